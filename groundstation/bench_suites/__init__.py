@@ -1,0 +1,1 @@
+"""Benchmark suites, one module per subsystem (see groundstation.bench)."""

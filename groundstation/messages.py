@@ -1,0 +1,61 @@
+"""Typed runtime messages (frozen dataclasses). Units and frames in every name; see docs/conventions.md.
+
+These are the only coupling between the runtime's parts (mocap source -> estimator -> loop ->
+link, loop -> snapshot -> REST/dashboard). Control-core messages (Setpoint, ControlOutput, ...) are
+in ``controllers.types``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.types import Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class MocapPose:
+    """One rigid body's pose in one mocap frame (world ENU, body FLU as defined in the mocap system).
+
+    ``tracked`` False means the mocap system lost the body in this frame: ``p_m``/``q_wxyz`` are then
+    NaN and must not be used. Times: ``t_mocap_s`` is the mocap system's capture time (its own
+    clock, seconds); ``t_arrival_s`` is the receiver's monotonic clock at arrival (for latency and
+    staleness only, never for differentiation).
+    """
+
+    body_id: int
+    name: str
+    frame: int  # mocap frame number, strictly increasing per source
+    t_mocap_s: float
+    t_arrival_s: float
+    p_m: Vec3
+    q_wxyz: tuple[float, float, float, float]
+    tracked: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class MocapFrame:
+    """All bodies of one mocap frame."""
+
+    frame: int
+    t_mocap_s: float
+    t_arrival_s: float
+    bodies: tuple[MocapPose, ...]
+
+    def body(self, body_id: int) -> MocapPose | None:
+        for b in self.bodies:
+            if b.body_id == body_id:
+                return b
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class MocapStats:
+    """Health of a mocap source since it started."""
+
+    frames: int = 0
+    rate_hz: float = 0.0  # from mocap timestamps, over the last ~1 s
+    latency_ms: float = float("nan")  # arrival - capture, when the clocks are comparable (NaN: unknown)
+    bad_packets: int = 0  # malformed / wrong magic / bad CRC
+    duplicates: int = 0
+    out_of_order: int = 0
+    stale: int = 0
