@@ -20,8 +20,8 @@ from collections.abc import Sequence
 # name -> (module, help). Modules are imported lazily so that one broken subsystem never stops the
 # others (e.g. `groundstation bench` still works if the dashboard cannot import).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("groundstation.app_cli_demo", "fly the simulated vehicle with the dashboard (loopback)"),
-    "serve": ("groundstation.app_cli_serve", "run the ground station against a vehicle"),
+    "demo": ("groundstation.commands.demo", "fly the simulated vehicle with the dashboard (loopback)"),
+    "serve": ("groundstation.commands.serve", "run the ground station against a vehicle"),
     "sim": ("groundstation.sim.cli", "run the fake vehicle alone and print its addresses"),
     "bench": ("groundstation.bench", "run the benchmark suite"),
     "experiment": ("groundstation.experiments", "reproduce the thesis's experiments"),

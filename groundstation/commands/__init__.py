@@ -1,0 +1,1 @@
+"""CLI subcommands that start the runtime (demo, serve)."""
