@@ -1,0 +1,222 @@
+"""Typed operator commands and the ONE thread-safe queue into the control loop.
+
+REST handlers (asyncio thread) and dashboard callbacks (viser's threads) never touch loop state:
+they ``submit`` a command here and may wait for its ``CommandOutcome``. The loop drains the queue on
+its own thread and replies through the future. Submitting is thread-safe
+(``loop.call_soon_threadsafe``) and never blocks; a full queue is refused at once.
+
+Outcomes:
+
+* ``OutcomeStatus.OK``        done (or started, for long actions such as a landing);
+* ``OutcomeStatus.REFUSED``   valid but unsafe or impossible now (REST maps it to 409); state unchanged;
+* ``OutcomeStatus.INVALID``   the request breaks a bound (gains, trajectory limits: 422); state unchanged;
+* ``OutcomeStatus.FAILED``    the vehicle did not do it (COMMAND_ACK denied, timeout).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import threading
+from dataclasses import dataclass
+from enum import StrEnum
+
+from controllers.trajectory import TrajectorySpec
+from controllers.types import ControllerConfig, FlightGains
+
+
+# ------------------------------------------------------------------------------------------ commands
+@dataclass(frozen=True, slots=True)
+class Arm:
+    """Arm with the throttle held low (requires supervisor READY)."""
+
+    force: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Disarm:
+    """Disarm (refused while flying unless ``force``: use Land)."""
+
+    force: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SetMode:
+    mode: str  # ArduCopter mode name, e.g. "ACRO", "LAND"
+
+
+@dataclass(frozen=True, slots=True)
+class Takeoff:
+    """Take off vertically to ``altitude_m`` (world z, m) and hover there (requires ARMED)."""
+
+    altitude_m: float = 1.0
+    speed_m_s: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Land:
+    speed_m_s: float = 0.3
+
+
+@dataclass(frozen=True, slots=True)
+class FlyTrajectory:
+    """Replace the reference by ``spec`` built from the current reference (requires FLYING)."""
+
+    spec: TrajectorySpec
+
+
+@dataclass(frozen=True, slots=True)
+class SetGains:
+    """New gains; validated (sigma~ <= 1, [4.2.36] against the active trajectory) before use."""
+
+    gains: FlightGains
+
+
+@dataclass(frozen=True, slots=True)
+class SetControllerConfig:
+    config: ControllerConfig
+
+
+@dataclass(frozen=True, slots=True)
+class SetManipulator:
+    """Arm joint and gripper; None leaves as is. Updates the CoM model [10.2.2]."""
+
+    arm_angle_rad: float | None = None  # gamma in [0, pi]
+    gripper_closed: bool | None = None
+    m_load_kg: float | None = None  # grasped load the CoM model should assume, kg
+
+
+@dataclass(frozen=True, slots=True)
+class SetMocapBody:
+    """Which mocap rigid body is the vehicle (refused while armed)."""
+
+    vehicle_body_id: int
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderStart:
+    name: str | None = None  # file stem; None: a timestamp
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderStop:
+    pass
+
+
+Command = (Arm | Disarm | SetMode | Takeoff | Land | FlyTrajectory | SetGains | SetControllerConfig
+           | SetManipulator | SetMocapBody | RecorderStart | RecorderStop)
+
+
+class OutcomeStatus(StrEnum):
+    OK = "ok"
+    REFUSED = "refused"  # unsafe / not possible now -> HTTP 409
+    INVALID = "invalid"  # breaks a bound -> HTTP 422
+    FAILED = "failed"  # vehicle said no / timed out -> HTTP 502
+
+
+@dataclass(frozen=True, slots=True)
+class CommandOutcome:
+    status: OutcomeStatus
+    detail: str = ""  # reason / what was done
+    field: str = ""  # for INVALID: the offending field (e.g. "kb", "trajectory")
+
+    @property
+    def ok(self) -> bool:
+        return self.status is OutcomeStatus.OK
+
+
+# ------------------------------------------------------------------------------------------- queue
+@dataclass(frozen=True, slots=True)
+class PendingCommand:
+    command: Command
+    reply: concurrent.futures.Future[CommandOutcome]
+
+
+class CommandQueue:
+    """The one queue into the control loop. ``submit`` from any thread; the loop ``get``s on its own.
+
+    ``bind(loop)`` is called by the control loop when it starts (on its thread). Before that, or
+    after ``close``, submissions are refused immediately.
+    """
+
+    def __init__(self, maxsize: int = 64) -> None:
+        self._maxsize = maxsize
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._queue: asyncio.Queue[PendingCommand] | None = None
+        self._lock = threading.Lock()
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        with self._lock:
+            self._loop = loop
+            self._queue = asyncio.Queue(self._maxsize)
+
+    def close(self) -> None:
+        with self._lock:
+            q, self._queue, self._loop = self._queue, None, None
+        while q is not None and not q.empty():
+            p = q.get_nowait()
+            _resolve(p.reply, CommandOutcome(OutcomeStatus.REFUSED, "control loop stopped"))
+
+    def submit(self, command: Command) -> concurrent.futures.Future[CommandOutcome]:
+        """Thread-safe, non-blocking. The future resolves with the loop's outcome."""
+        fut: concurrent.futures.Future[CommandOutcome] = concurrent.futures.Future()
+        with self._lock:
+            loop, q = self._loop, self._queue
+        if loop is None or q is None or loop.is_closed():
+            fut.set_result(CommandOutcome(OutcomeStatus.REFUSED, "control loop is not running"))
+            return fut
+        pending = PendingCommand(command, fut)
+
+        def put() -> None:
+            try:
+                q.put_nowait(pending)
+            except asyncio.QueueFull:
+                _resolve(fut, CommandOutcome(OutcomeStatus.REFUSED, "command queue full; try again"))
+
+        try:
+            on_loop_thread = asyncio.get_running_loop() is loop
+        except RuntimeError:
+            on_loop_thread = False
+        if on_loop_thread:
+            put()
+        else:
+            try:
+                loop.call_soon_threadsafe(put)
+            except RuntimeError:  # loop closed meanwhile
+                _resolve(fut, CommandOutcome(OutcomeStatus.REFUSED, "control loop is not running"))
+        return fut
+
+    async def call(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
+        """Submit and await the outcome (from a coroutine on any event loop)."""
+        fut = self.submit(command)
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
+        except TimeoutError:
+            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+
+    def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
+        """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread)."""
+        try:
+            return self.submit(command).result(timeout_s)
+        except concurrent.futures.TimeoutError:
+            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+
+    async def get(self) -> PendingCommand:
+        """Loop side: the next command (awaits)."""
+        q = self._queue
+        if q is None:
+            raise RuntimeError("CommandQueue.get before bind")
+        return await q.get()
+
+
+def _resolve(fut: concurrent.futures.Future[CommandOutcome], outcome: CommandOutcome) -> None:
+    if not fut.done():
+        fut.set_result(outcome)
+
+
+
+__all__ = [
+    "Arm", "Command", "CommandOutcome", "CommandQueue", "Disarm", "FlyTrajectory", "Land", "OutcomeStatus",
+    "PendingCommand", "RecorderStart", "RecorderStop", "SetControllerConfig", "SetGains", "SetManipulator",
+    "SetMocapBody", "SetMode", "Takeoff",
+]

@@ -1,0 +1,149 @@
+"""The immutable ``Snapshot`` the control loop publishes every tick (docs/runtime.md §Concurrency).
+
+The loop builds one ``Snapshot`` per tick and swaps a single reference (atomic in CPython); REST
+handlers, the telemetry websocket and the dashboard only ever *read* the latest one through a
+``SnapshotSource``. Nothing here is mutable; every field has its unit and frame in its name
+(docs/conventions.md). ``None`` means "not available yet" (no mocap, no reference, ...).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Protocol
+
+from controllers.types import ControllerConfig, ControlOutput, FlightGains, FlightState, Setpoint, Vec3
+from groundstation.interfaces import LinkStatus, RateThrustCommand
+from groundstation.messages import MocapStats
+
+
+class SupervisorState(StrEnum):
+    """Safety supervisor states (docs/runtime.md §Supervisor)."""
+
+    DISCONNECTED = "disconnected"  # no vehicle heartbeat
+    CONNECTED = "connected"  # link up, but mocap stale or preflight failing
+    READY = "ready"  # fresh mocap, live link, preflight ok: arming allowed
+    ARMED = "armed"  # motors armed, throttle held low, on the ground
+    FLYING = "flying"  # following a reference
+    LANDING = "landing"  # descending to the ground (commanded or failsafe)
+    LANDED = "landed"  # touched down, still armed (disarm follows)
+
+
+class Failsafe(StrEnum):
+    """Active failsafe (``NONE``: nominal)."""
+
+    NONE = "none"
+    MOCAP_LOST = "mocap_lost"  # no fresh tracked pose for longer than the mocap timeout
+    LINK_LOST = "link_lost"  # no vehicle heartbeat for longer than the link timeout
+    GEOFENCE = "geofence"  # estimated CoM outside the fence box
+    CONTROLLER_ERROR = "controller_error"  # NaN / exception in a tick
+    OPERATOR = "operator"  # shutdown / Ctrl-C landing
+
+
+class EventLevel(StrEnum):
+    INFO = "info"
+    WARNING = "warning"
+    ERROR = "error"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One operator-visible event (state change, failsafe, refused command, STATUSTEXT...)."""
+
+    t_s: float  # loop clock, s
+    level: EventLevel
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorView:
+    state: SupervisorState = SupervisorState.DISCONNECTED
+    reason: str = "no vehicle heartbeat yet"  # why the supervisor is in this state
+    failsafe: Failsafe = Failsafe.NONE
+    failsafe_reason: str = ""
+    since_s: float = 0.0  # loop clock when the state was entered, s
+    preflight_ok: bool = False
+    preflight_problems: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleView:
+    """Estimated vehicle (the mocap rigid body), world ENU / body FLU."""
+
+    t_mocap_s: float  # capture time of the pose used, mocap clock, s
+    age_s: float  # loop clock - arrival of that pose, s
+    p_m: Vec3  # vehicle body origin, world ENU, m
+    v_m_s: Vec3  # world ENU, m/s
+    q_wxyz: tuple[float, float, float, float]  # body FLU -> world ENU
+    omega_b_rad_s: Vec3  # body FLU rates, rad/s
+    rpy_rad: Vec3  # ZYX Euler (roll phi, pitch theta, yaw psi) [C.0.5-C.0.7], rad
+
+
+@dataclass(frozen=True, slots=True)
+class ManipulatorView:
+    arm_angle_rad: float = math.pi / 2.0  # commanded gamma (0 forward, pi/2 down, pi back)
+    gripper_closed: bool = False  # commanded
+    m_load_kg: float = 0.0  # grasped load the CoM model assumes, kg
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectoryView:
+    name: str = "none"  # kind of the active trajectory ("hold", "goto", "circle", "sequence", ...)
+    t_s: float = 0.0  # time into it, s
+    duration_s: float = 0.0  # inf: endless
+    max_accel_m_s2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStats:
+    rate_hz: float = 0.0  # configured tick rate (0: every mocap frame)
+    measured_rate_hz: float = 0.0  # over the last ~1 s of ticks
+    period_jitter_ms_p99: float = 0.0  # |period - nominal|, p99 over the last ~1 s (real clock)
+    tick_us_last: float = 0.0  # compute time of the last tick, us
+    tick_us_max: float = 0.0  # over the last ~1 s
+    ticks: int = 0
+    tick_errors: int = 0  # exceptions caught in ticks (each became a failsafe)
+    lockstep: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderStatus:
+    recording: bool = False
+    path: str = ""  # current (or last) file
+    rows: int = 0
+    dropped_rows: int = 0  # rows lost because the writer fell behind (bounded queue full)
+    error: str = ""  # e.g. disk full: recording stopped, flight continues
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """Everything an operator sees, as of one tick. Built by the loop only."""
+
+    seq: int = 0  # tick counter
+    t_s: float = 0.0  # loop clock (monotonic, or mocap time in lockstep), s
+    supervisor: SupervisorView = field(default_factory=SupervisorView)
+    vehicle: VehicleView | None = None
+    com: FlightState | None = None  # robot CoM after the CoM transform [10.2.2]
+    p_eef_m: Vec3 | None = None  # end effector (gripper tip) [10.2.3], world ENU
+    reference: Setpoint | None = None  # CoM reference p* [10.3.1]
+    control: ControlOutput | None = None
+    command: RateThrustCommand | None = None  # last command sent to the link
+    m_total_kg: float = 0.0
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    gains: FlightGains = field(default_factory=FlightGains)
+    manipulator: ManipulatorView = field(default_factory=ManipulatorView)
+    trajectory: TrajectoryView = field(default_factory=TrajectoryView)
+    link: LinkStatus = field(default_factory=LinkStatus)
+    mocap: MocapStats = field(default_factory=MocapStats)
+    mocap_source: str = ""
+    vehicle_body_id: int = 1
+    loop: LoopStats = field(default_factory=LoopStats)
+    recorder: RecorderStatus = field(default_factory=RecorderStatus)
+    events: tuple[Event, ...] = ()  # most recent last, bounded (last ~50)
+
+
+class SnapshotSource(Protocol):
+    """What readers (REST, websocket, dashboard) hold: the latest snapshot, never a mutable state."""
+
+    def latest(self) -> Snapshot: ...
