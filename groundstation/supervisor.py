@@ -1,0 +1,417 @@
+"""Safety supervisor: the state machine every snapshot shows, and its failsafes (docs/runtime.md).
+
+States: disconnected -> connected -> ready (fresh mocap, live link, preflight ok) -> armed ->
+flying -> landing -> landed (-> ready after the disarm).
+
+``Supervisor.update(inputs)`` is called once per tick by the control loop with what the loop
+knows (link, mocap age, estimate, faults); it returns a ``Decision``: the ``ControlMode`` to command
+with and edge-triggered ``Action``s (land here, hold at a point, disarm, ...) that the loop applies.
+Operator requests (arm, takeoff, land, disarm) go through ``request_*`` methods that return a
+refusal reason (``None`` when allowed). The supervisor has no I/O and no clock of its own: all
+times come in ``inputs.t_s`` (seconds on the loop clock).
+
+Failsafes (each with its reason recorded in the view and as an event):
+
+* mocap lost > ``mocap_timeout_s`` (100 ms): ``BLIND``, level the attitude open loop for ``mocap_hold_s``,
+  then descend at ``blind_descent_m_s`` and disarm after the predicted touchdown; if mocap returns,
+  land closed-loop from there;
+* link lost: shown; commands keep being computed fresh each tick (never replayed); on return, hold here;
+* geofence breach: hold (or land) at the nearest point inside the fence;
+* NaN / controller error / tilt > max: closed-loop landing; if faults persist, blind descent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from enum import StrEnum
+
+from controllers.geometry import mat_mul, mat_T_vec, so3_exp
+from controllers.trajectory import Geofence
+from controllers.types import Mat3, Vec3
+from groundstation.settings import GeofenceAction, SafetySettings
+from groundstation.snapshot import Event, EventLevel, Failsafe, SupervisorState, SupervisorView
+
+_ARM_GRACE_S = 3.0  # vehicle may report 'disarmed' for this long after an accepted arm (heartbeat lag)
+_FAULT_PERSIST_S = 0.5  # controller faults persisting this long during a landing: go blind
+_S = SupervisorState
+
+
+class ControlMode(StrEnum):
+    OFF = "off"  # not armed: nothing is commanded (RC released)
+    GROUND = "ground"  # armed on the ground: throttle held low, zero rates
+    TRACK = "track"  # closed loop on the reference
+    BLIND = "blind"  # mocap lost: open-loop level hold, then descent (see BlindLander)
+
+
+class ActionKind(StrEnum):
+    LAND_HERE = "land_here"  # replace the reference by a landing from the current position
+    HOLD_HERE = "hold_here"  # replace the reference by a hold at the current position
+    HOLD_AT = "hold_at"  # hold at ``point_m``
+    LAND_AT = "land_at"  # land below ``point_m`` (after moving there)
+    START_BLIND = "start_blind"  # begin the open-loop hold + descent
+    DISARM = "disarm"
+
+
+@dataclass(frozen=True, slots=True)
+class Action:
+    kind: ActionKind
+    reason: str
+    point_m: Vec3 | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorInputs:
+    t_s: float  # loop clock, s
+    link_connected: bool
+    vehicle_armed: bool  # as the vehicle reports it
+    mocap_age_s: float  # loop clock - arrival of the latest tracked vehicle pose, s (inf: never)
+    preflight_problems: tuple[str, ...] = ()
+    com_p_m: Vec3 | None = None  # estimated CoM, world ENU
+    com_v_m_s: Vec3 | None = None
+    tilt_rad: float = 0.0  # angle between thrust axis and world z (NaN: unknown)
+    fault: str = ""  # non-empty: NaN or exception in this tick (description)
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    mode: ControlMode
+    actions: tuple[Action, ...] = ()
+    events: tuple[Event, ...] = ()
+
+
+class Supervisor:
+    """The state machine (memory: state, failsafe latch, timers)."""
+
+    def __init__(self, safety: SafetySettings) -> None:
+        self._cfg = safety
+        self._fence = Geofence(safety.fence_lower_m, safety.fence_upper_m)
+        self._view = SupervisorView()
+        self._mode = ControlMode.OFF
+        self._t = 0.0
+        self._armed_at_s = -math.inf
+        self._z_ground_m = safety.ground_z_m  # CoM height at arming (on the ground)
+        self._down_since_s: float | None = None
+        self._fault_since_s: float | None = None
+        self._blind_end_s = math.inf
+        self._fence_latched = False
+        self._pending: list[Action] = []
+        self._events: list[Event] = []
+        self._last: SupervisorInputs | None = None
+
+    # ------------------------------------------------------------------ views
+    @property
+    def view(self) -> SupervisorView:
+        return self._view
+
+    @property
+    def state(self) -> SupervisorState:
+        return self._view.state
+
+    @property
+    def mode(self) -> ControlMode:
+        return self._mode
+
+    @property
+    def ground_z_m(self) -> float:
+        """Height of the CoM when the vehicle was armed (its height standing on the ground), m."""
+        return self._z_ground_m
+
+    # ------------------------------------------------------------------ operator requests
+    def request_arm(self) -> str | None:
+        if self.state is not _S.READY:
+            return f"cannot arm in state '{self.state}': {self._view.reason}"
+        return None
+
+    def on_armed(self, t_s: float, com_p_m: Vec3 | None) -> None:
+        """The vehicle accepted the arm command."""
+        self._armed_at_s = t_s
+        if com_p_m is not None:
+            self._z_ground_m = com_p_m[2]
+        self._set(_S.ARMED, "armed, throttle held low", t_s)
+        self._mode = ControlMode.GROUND
+
+    def request_takeoff(self) -> str | None:
+        if self.state is not _S.ARMED:
+            return f"take-off needs state 'armed', now '{self.state}'"
+        if self._view.failsafe is not Failsafe.NONE:
+            return f"failsafe active: {self._view.failsafe_reason}"
+        return None
+
+    def on_takeoff(self, t_s: float) -> None:
+        self._set(_S.FLYING, "taking off", t_s)
+        self._mode = ControlMode.TRACK
+
+    def request_trajectory(self) -> str | None:
+        if self.state is not _S.FLYING:
+            return f"trajectories need state 'flying', now '{self.state}'"
+        if self._view.failsafe not in (Failsafe.NONE, Failsafe.GEOFENCE):
+            return f"failsafe active: {self._view.failsafe_reason}"
+        return None
+
+    def request_land(self) -> str | None:
+        if self.state in (_S.FLYING,):
+            return None
+        if self.state is _S.LANDING:
+            return "already landing"
+        return f"nothing to land in state '{self.state}'"
+
+    def on_land(self, t_s: float, reason: str = "landing (operator)") -> None:
+        self._set(_S.LANDING, reason, t_s)
+        self._mode = ControlMode.TRACK
+
+    def request_disarm(self, force: bool) -> str | None:
+        if force:
+            return None
+        if self.state in (_S.FLYING, _S.LANDING):
+            return f"refusing to disarm in the air (state '{self.state}'): land first, or force"
+        if self.state not in (_S.ARMED, _S.LANDED):
+            return f"not armed (state '{self.state}')"
+        return None
+
+    def on_disarmed(self, t_s: float, reason: str = "disarmed") -> None:
+        self._mode = ControlMode.OFF
+        self._armed_at_s = -math.inf
+        self._view = replace(self._view, failsafe=Failsafe.NONE, failsafe_reason="")
+        self._set(_S.CONNECTED, reason, t_s)  # the next update settles connected/ready
+
+    def request_shutdown(self, t_s: float) -> tuple[Action, ...]:
+        """Ctrl-C / lifespan end: land a flying vehicle, disarm one on the ground."""
+        if self.state is _S.FLYING:
+            self._failsafe(Failsafe.OPERATOR, "shutdown requested: landing before exit")
+            self.on_land(t_s, "landing for shutdown")
+            return (Action(ActionKind.LAND_HERE, "shutdown"),)
+        if self.state in (_S.ARMED, _S.LANDED):
+            return (Action(ActionKind.DISARM, "shutdown"),)
+        return ()
+
+    # ------------------------------------------------------------------ per tick
+    def update(self, inp: SupervisorInputs) -> Decision:
+        self._t = inp.t_s
+        self._last = inp
+        cfg = self._cfg
+        mocap_fresh = inp.mocap_age_s <= cfg.mocap_timeout_s
+        st = self.state
+        armed_states = (_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED)
+
+        if st not in armed_states:
+            self._mode = ControlMode.OFF
+            if not inp.link_connected:
+                self._set(_S.DISCONNECTED, "no vehicle heartbeat", inp.t_s)
+            elif not mocap_fresh:
+                age = "never" if math.isinf(inp.mocap_age_s) else f"{inp.mocap_age_s * 1e3:.0f} ms old"
+                self._set(_S.CONNECTED, f"mocap not fresh ({age})", inp.t_s)
+            elif inp.preflight_problems:
+                self._set(_S.CONNECTED, "preflight: " + "; ".join(inp.preflight_problems), inp.t_s)
+            else:
+                self._set(_S.READY, "ready to arm", inp.t_s)
+            self._view = replace(self._view, preflight_ok=not inp.preflight_problems,
+                                 preflight_problems=inp.preflight_problems)
+            return self._decision()
+
+        # The vehicle disarmed itself (or confirmed our disarm).
+        if inp.link_connected and not inp.vehicle_armed and inp.t_s - self._armed_at_s > _ARM_GRACE_S:
+            self._event(EventLevel.WARNING if st in (_S.FLYING, _S.LANDING) else EventLevel.INFO,
+                        f"vehicle reports disarmed (was '{st}')")
+            self.on_disarmed(inp.t_s, "vehicle disarmed")
+            return self._decision()
+
+        self._check_link(inp)
+        if self._mode is ControlMode.BLIND:
+            self._blind_step(inp, mocap_fresh)
+            return self._decision()
+        if not mocap_fresh and st in (_S.FLYING, _S.LANDING):
+            self._start_blind(inp)
+            return self._decision()
+        if not mocap_fresh and st in (_S.ARMED, _S.LANDED):
+            if self._view.failsafe is not Failsafe.MOCAP_LOST:
+                self._failsafe(Failsafe.MOCAP_LOST, "mocap lost on the ground: disarming")
+                self._act(ActionKind.DISARM, "mocap lost on the ground")
+            return self._decision()
+
+        fault = inp.fault
+        if not fault and st in (_S.FLYING, _S.LANDING) and math.isfinite(inp.tilt_rad) \
+                and inp.tilt_rad > cfg.max_tilt_rad:
+            fault = f"tilt {math.degrees(inp.tilt_rad):.0f} deg > max {math.degrees(cfg.max_tilt_rad):.0f} deg"
+        if fault:
+            self._on_fault(inp, fault)
+            return self._decision()
+        self._fault_since_s = None
+
+        if st is _S.FLYING:
+            self._check_fence(inp)
+        if st is _S.LANDING:
+            self._check_touchdown(inp)
+        return self._decision()
+
+    # ------------------------------------------------------------------ internals
+    def _check_link(self, inp: SupervisorInputs) -> None:
+        lost = self._view.failsafe is Failsafe.LINK_LOST
+        if not inp.link_connected and not lost and self._view.failsafe is Failsafe.NONE:
+            self._failsafe(Failsafe.LINK_LOST, "vehicle heartbeat lost: commands continue, vehicle failsafes apply")
+        elif inp.link_connected and lost:
+            self._clear_failsafe("link back")
+            if self.state is _S.FLYING:
+                self._act(ActionKind.HOLD_HERE, "link back: holding at the current position")
+
+    def _check_fence(self, inp: SupervisorInputs) -> None:
+        if inp.com_p_m is None:
+            return
+        inside = self._fence.contains(inp.com_p_m, self._cfg.fence_margin_m)
+        if inside:
+            if self._fence_latched and self._fence.contains(inp.com_p_m):
+                self._fence_latched = False
+                if self._view.failsafe is Failsafe.GEOFENCE:
+                    self._clear_failsafe("back inside the geofence")
+            return
+        if self._fence_latched:
+            return
+        self._fence_latched = True
+        p = inp.com_p_m
+        target = self._fence.clamp(p)
+        self._failsafe(Failsafe.GEOFENCE, f"CoM ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m outside the geofence")
+        if self._cfg.geofence_action is GeofenceAction.LAND:
+            self.on_land(inp.t_s, "geofence breach: landing")
+            self._act(ActionKind.LAND_AT, "geofence breach", target)
+        else:
+            self._act(ActionKind.HOLD_AT, "geofence breach: holding at the fence", target)
+
+    def _on_fault(self, inp: SupervisorInputs, fault: str) -> None:
+        st = self.state
+        if self._fault_since_s is None:
+            self._fault_since_s = inp.t_s
+        if st is _S.FLYING:
+            self._failsafe(Failsafe.CONTROLLER_ERROR, fault)
+            self.on_land(inp.t_s, f"controller fault: landing ({fault})")
+            self._act(ActionKind.LAND_HERE, fault)
+        elif st is _S.LANDING:
+            if self._view.failsafe is Failsafe.NONE:
+                self._failsafe(Failsafe.CONTROLLER_ERROR, fault)
+            if inp.t_s - self._fault_since_s >= _FAULT_PERSIST_S:
+                self._start_blind(inp, f"controller faults persist ({fault}): blind descent")
+        elif st in (_S.ARMED, _S.LANDED):
+            if self._view.failsafe is not Failsafe.CONTROLLER_ERROR:
+                self._failsafe(Failsafe.CONTROLLER_ERROR, fault)
+                self._act(ActionKind.DISARM, f"fault on the ground: {fault}")
+
+    def _start_blind(self, inp: SupervisorInputs, reason: str = "") -> None:
+        age = inp.mocap_age_s
+        why = reason or (f"mocap lost ({'never seen' if math.isinf(age) else f'{age * 1e3:.0f} ms'} "
+                         f"> {self._cfg.mocap_timeout_s * 1e3:.0f} ms): level hold, then descent")
+        self._failsafe(Failsafe.MOCAP_LOST if not reason else Failsafe.CONTROLLER_ERROR, why)
+        self._set(_S.LANDING, why, inp.t_s)
+        self._mode = ControlMode.BLIND
+        height = 2.0
+        if inp.com_p_m is not None:
+            height = max(0.0, inp.com_p_m[2] - self._z_ground_m)
+        # Predicted touchdown: hold, then descent at blind speed, plus a margin (s).
+        self._blind_end_s = inp.t_s + self._cfg.mocap_hold_s + height / self._cfg.blind_descent_m_s + 2.0
+        self._act(ActionKind.START_BLIND, why)
+
+    def _blind_step(self, inp: SupervisorInputs, mocap_fresh: bool) -> None:
+        if mocap_fresh and not inp.fault and inp.com_p_m is not None:
+            self._mode = ControlMode.TRACK
+            self._event(EventLevel.WARNING, "mocap back during blind descent: closed-loop landing from here")
+            self._act(ActionKind.LAND_HERE, "mocap back")
+            self._down_since_s = None
+            return
+        if inp.t_s >= self._blind_end_s:
+            self._mode = ControlMode.GROUND
+            self._set(_S.LANDED, "blind descent finished (predicted touchdown)", inp.t_s)
+            self._act(ActionKind.DISARM, "blind landing complete")
+
+    def _check_touchdown(self, inp: SupervisorInputs) -> None:
+        if inp.com_p_m is None or inp.com_v_m_s is None:
+            return
+        near = inp.com_p_m[2] - self._z_ground_m < self._cfg.touchdown_height_m
+        still = abs(inp.com_v_m_s[2]) < 0.15
+        if near and still:
+            if self._down_since_s is None:
+                self._down_since_s = inp.t_s
+            elif inp.t_s - self._down_since_s >= self._cfg.touchdown_hold_s:
+                self._down_since_s = None
+                self._mode = ControlMode.GROUND
+                self._set(_S.LANDED, "touched down", inp.t_s)
+                if self._cfg.disarm_on_landed:
+                    self._act(ActionKind.DISARM, "landed")
+        else:
+            self._down_since_s = None
+
+    def _set(self, state: SupervisorState, reason: str, t_s: float) -> None:
+        v = self._view
+        if v.state is state and v.reason == reason:
+            return
+        if v.state is not state:
+            self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}")
+            self._view = replace(v, state=state, reason=reason, since_s=t_s)
+        else:
+            self._view = replace(v, reason=reason)
+
+    def _failsafe(self, kind: Failsafe, reason: str) -> None:
+        self._view = replace(self._view, failsafe=kind, failsafe_reason=reason)
+        self._event(EventLevel.ERROR if kind is not Failsafe.OPERATOR else EventLevel.WARNING,
+                    f"failsafe {kind}: {reason}")
+
+    def _clear_failsafe(self, reason: str) -> None:
+        self._event(EventLevel.INFO, f"failsafe {self._view.failsafe} cleared: {reason}")
+        self._view = replace(self._view, failsafe=Failsafe.NONE, failsafe_reason="")
+
+    def _act(self, kind: ActionKind, reason: str, point_m: Vec3 | None = None) -> None:
+        self._pending.append(Action(kind, reason, point_m))
+
+    def _event(self, level: EventLevel, text: str) -> None:
+        self._events.append(Event(self._t, level, text))
+
+    def _decision(self) -> Decision:
+        d = Decision(self._mode, tuple(self._pending), tuple(self._events))
+        self._pending.clear()
+        self._events.clear()
+        return d
+
+    def take_events(self) -> tuple[Event, ...]:
+        """Events raised by request/on_* calls outside ``update`` (e.g. from a command handler)."""
+        ev = tuple(self._events)
+        self._events.clear()
+        return ev
+
+
+class BlindLander:
+    """Open-loop attitude levelling and descent without mocap (ControlMode.BLIND).
+
+    At the loss the last estimated attitude R is known. The lander commands body rates that level
+    the thrust axis, omega = k (n x e3) (world) so that n-dot = omega x n = k (e3 - (n.e3) n),
+    omega_b = R^T omega [2.0.4], and dead-reckons R with R <- R exp(S(omega_b) dt) assuming the
+    vehicle's rate loop tracks. Thrust: hover thrust m g / n_z during ``hold_s``, then a descent
+    entry at -a_d until the descent speed, then hover thrust (constant speed).
+    """
+
+    def __init__(self, R_wb: Mat3, mass_kg: float, g_m_s2: float, hold_s: float, descent_m_s: float,
+                 k_level_1_s: float = 2.0, a_entry_m_s2: float = 1.0) -> None:
+        self._R = R_wb
+        self._m = mass_kg
+        self._g = g_m_s2
+        self._hold_s = hold_s
+        self._vd = descent_m_s
+        self._k = k_level_1_s
+        self._ad = a_entry_m_s2
+        self._t = 0.0
+
+    def step(self, dt_s: float) -> tuple[Vec3, float]:
+        """(body FLU rates rad/s, thrust N) for the next ``dt_s`` seconds."""
+        R = self._R
+        n = (R[0][2], R[1][2], R[2][2])
+        w_world = (self._k * n[1], -self._k * n[0], 0.0)  # k (n x e3)
+        w_b = mat_T_vec(R, w_world)
+        self._R = mat_mul(R, so3_exp((w_b[0] * dt_s, w_b[1] * dt_s, w_b[2] * dt_s)))
+        t_desc = self._t - self._hold_s
+        acc = -self._ad if 0.0 <= t_desc < self._vd / self._ad else 0.0
+        nz = max(n[2], 0.5)
+        thrust = self._m * (self._g + acc) / nz
+        self._t += dt_s
+        return w_b, thrust
+
+    @property
+    def level_error_rad(self) -> float:
+        R = self._R
+        return math.acos(max(-1.0, min(1.0, R[2][2])))
+
