@@ -1,0 +1,669 @@
+"""The control loop: one asyncio task that owns all vehicle state (docs/runtime.md §Concurrency).
+
+The tick is: latest pose -> estimate -> CoM model -> supervisor -> reference -> controller ->
+command -> link -> snapshot (+ recorder). Everything else only talks to it through the
+``CommandQueue`` and reads its immutable ``Snapshot``.
+
+Timing:
+
+* real clock, ``rate_hz > 0``: a periodic task with absolute deadlines (no drift);
+* real clock, ``rate_hz == 0``: one tick per new mocap frame, run from the frame callback;
+* lockstep (docs/architecture.md §Lockstep): the clock is the mocap capture time; on each frame the
+  loop runs every tick due up to ``t_k`` (or one per frame with ``rate_hz == 0``), then
+  ``link.lockstep_ack(t_k)``.
+
+An exception in a tick is logged, counted and handed to the supervisor as a fault (landing), and the
+vehicle gets a safe command in the same tick; the loop never stops silently.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
+from controllers.flight import FlightController
+from controllers.gains import GainError, check_reference, validate_gains
+from controllers.geometry import R_from_quat_wxyz, euler_zyx_from_R, mat_vec
+from controllers.trajectory import (
+    GotoSpec,
+    Hold,
+    LandSpec,
+    Trajectory,
+    TrajectoryError,
+    build,
+    check_trajectory,
+    land,
+    takeoff,
+)
+from controllers.types import ControlOutput, FlightState, Mat3, Setpoint, Vec3
+from groundstation import commands_api as ca
+from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
+from groundstation.interfaces import CommandResult, LinkStatus, MocapSource, RateThrustCommand, VehicleLink
+from groundstation.messages import MocapFrame, MocapPose
+from groundstation.settings import Settings
+from groundstation.snapshot import (
+    Event,
+    EventLevel,
+    LoopStats,
+    ManipulatorView,
+    RecorderStatus,
+    Snapshot,
+    SupervisorState,
+    TrajectoryView,
+    VehicleView,
+)
+from groundstation.supervisor import ActionKind, BlindLander, ControlMode, Decision, Supervisor, SupervisorInputs
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------- contracts
+class EstimateLike(Protocol):
+    """What the loop needs of the estimator's output (groundstation.estimator.VehicleEstimate)."""
+
+    @property
+    def t_mocap_s(self) -> float: ...
+    @property
+    def p_m(self) -> Vec3: ...
+    @property
+    def v_m_s(self) -> Vec3: ...
+    @property
+    def q_wxyz(self) -> tuple[float, float, float, float]: ...
+    @property
+    def omega_b_rad_s(self) -> Vec3: ...
+
+
+class PoseEstimator(Protocol):
+    def update(self, pose: MocapPose) -> EstimateLike | None:
+        """Feed one tracked pose (mocap timestamps); the estimate, or None until enough samples."""
+        ...
+
+    def reset(self) -> None: ...
+
+
+class RecorderLike(Protocol):
+    def push(self, snap: Snapshot) -> None: ...
+    def status(self) -> RecorderStatus: ...
+    def start(self, name: str | None) -> str: ...
+    def stop(self) -> str: ...
+
+
+class MonotonicClock:
+    def now_s(self) -> float:
+        return time.monotonic()
+
+
+class LockstepClock:
+    """Simulated time: the capture time of the latest mocap frame (set by the loop)."""
+
+    def __init__(self) -> None:
+        self._t = 0.0
+
+    def now_s(self) -> float:
+        return self._t
+
+    def advance_to(self, t_s: float) -> None:
+        if t_s > self._t:
+            self._t = t_s
+
+
+@dataclass(frozen=True, slots=True)
+class _Est:
+    """Estimate converted once per frame for the tick (world ENU, body FLU)."""
+
+    t_mocap_s: float
+    t_arrival_s: float
+    p_m: Vec3
+    v_m_s: Vec3
+    q_wxyz: tuple[float, float, float, float]
+    R_wb: Mat3
+    omega_b_rad_s: Vec3
+    omega_rad_s: Vec3  # world frame, omega = R omega_b [2.0.4]
+
+
+def _tilt(R: Mat3) -> float:
+    return math.acos(max(-1.0, min(1.0, R[2][2])))
+
+
+# ---------------------------------------------------------------------------------------- the loop
+class ControlLoop:
+    """Owns: supervisor, controller, reference, manipulator state, estimate. Built by ``app.build_runtime``."""
+
+    def __init__(self, settings: Settings, link: VehicleLink, mocap: MocapSource, estimator: PoseEstimator,
+                 commands: CommandQueue, recorder: RecorderLike | None = None,
+                 clock: MonotonicClock | LockstepClock | None = None,
+                 preflight: Callable[[], tuple[str, ...]] | None = None) -> None:
+        self._s = settings
+        self._link = link
+        self._mocap = mocap
+        self._estimator = estimator
+        self._commands = commands
+        self._recorder = recorder
+        self._lockstep = settings.loop.lockstep
+        self._clock = clock if clock is not None else (LockstepClock() if self._lockstep else MonotonicClock())
+        self._preflight = preflight or (lambda: ())
+        self._rate_hz = settings.loop.rate_hz
+        self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
+        self._sup = Supervisor(settings.safety)
+        self._fence = settings.safety.geofence()
+        self._gains = settings.gains.flight_gains()
+        self._ctrl_cfg = settings.gains.controller_config()
+        self._ctrl = FlightController(self._gains, self._ctrl_cfg)
+        self._arm_angle = settings.vehicle.arm_angle_rad
+        self._gripper_closed = False
+        self._m_load = 0.0
+        self._model = settings.vehicle.robot_model(self._arm_angle, self._m_load)
+        validate_model(self._model)
+        self._mass = total_mass(self._model)
+        self._body_id = (settings.mocap.vehicle_body().id if settings.mocap.vehicle_body() is not None else 1)
+        self._traj: Trajectory | None = None
+        self._traj_name = "none"
+        self._traj_t0 = 0.0
+        self._land_after_move = False  # fence landing: land when the move to the fence point ends
+        self._blind: BlindLander | None = None
+        self._est: _Est | None = None
+        self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
+        self._fault = ""
+        self._t_last_tick: float | None = None
+        self._next_tick_s: float | None = None
+        self._seq = 0
+        self._tick_errors = 0
+        self._periods: deque[float] = deque(maxlen=512)
+        self._tick_us: deque[float] = deque(maxlen=512)
+        self._events: deque[Event] = deque(maxlen=settings.loop.snapshot_events_max)
+        self._last_cmd: RateThrustCommand | None = None
+        self._last_out: ControlOutput | None = None
+        self._last_ref: Setpoint | None = None
+        self._snapshot = Snapshot(gains=self._gains, controller=self._ctrl_cfg, m_total_kg=self._mass,
+                                  loop=LoopStats(rate_hz=self._rate_hz, lockstep=self._lockstep),
+                                  manipulator=ManipulatorView(self._arm_angle, False, 0.0))
+        self._tasks: list[asyncio.Task[None]] = []
+        self._running = False
+        self._link_status = LinkStatus()
+        self._seen_statustext = 0
+        self.on_tick: Callable[[Snapshot], None] | None = None  # hook for benchmarks (called after publish)
+
+    # ------------------------------------------------------------------ public
+    def latest(self) -> Snapshot:
+        return self._snapshot
+
+    @property
+    def clock(self) -> MonotonicClock | LockstepClock:
+        return self._clock
+
+    async def start(self) -> None:
+        aloop = asyncio.get_running_loop()
+        self._commands.bind(aloop)
+        self._running = True
+        await self._link.start()
+        await self._mocap.start(self._on_frame)
+        self._tasks.append(asyncio.create_task(self._command_task(), name="gs-commands"))
+        if not self._lockstep and self._rate_hz > 0:
+            self._tasks.append(asyncio.create_task(self._periodic_task(), name="gs-tick"))
+        if not self._lockstep:
+            self._tasks.append(asyncio.create_task(self._idle_task(), name="gs-idle"))
+        self._event(EventLevel.INFO, f"control loop started ({'lockstep' if self._lockstep else 'real clock'}, "
+                    f"{self._rate_hz:g} Hz)")
+
+    async def stop(self) -> None:
+        self._running = False
+        self._commands.close()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        with contextlib.suppress(Exception):
+            await self._mocap.stop()
+        with contextlib.suppress(Exception):
+            self._link.release()
+        with contextlib.suppress(Exception):
+            await self._link.stop()
+
+    async def shutdown_safely(self, timeout_s: float = 60.0) -> bool:
+        """Land a flying vehicle and disarm (Ctrl-C). True when the vehicle ends disarmed (or never armed)."""
+        for a in self._sup.request_shutdown(self._clock.now_s()):
+            await self._apply_action(a.kind, a.reason, a.point_m)
+        self._drain_sup_events()
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            st = self._sup.state
+            if st not in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
+                          SupervisorState.LANDED):
+                return True
+            if st in (SupervisorState.ARMED, SupervisorState.LANDED):
+                await self._apply_action(ActionKind.DISARM, "shutdown", None)
+            await asyncio.sleep(0.05)
+        return False
+
+    # ------------------------------------------------------------------ mocap
+    def _on_frame(self, frame: MocapFrame) -> None:
+        """Mocap callback (loop thread). Updates the estimate; drives the ticks in lockstep / per-frame mode."""
+        if self._lockstep:
+            assert isinstance(self._clock, LockstepClock)
+            self._clock.advance_to(frame.t_mocap_s)
+        pose = frame.body(self._body_id)
+        if pose is not None and pose.tracked:
+            try:
+                est = self._estimator.update(pose)
+            except Exception as exc:  # a broken estimate must not kill the callback
+                log.exception("estimator failed")
+                self._fault = f"estimator error: {exc!r}"
+                est = None
+            if est is not None:
+                R = R_from_quat_wxyz(est.q_wxyz)
+                self._est = _Est(est.t_mocap_s, pose.t_arrival_s, est.p_m, est.v_m_s, est.q_wxyz, R,
+                                 est.omega_b_rad_s, mat_vec(R, est.omega_b_rad_s))
+                self._last_pose_t_s = frame.t_mocap_s if self._lockstep else pose.t_arrival_s
+        if self._lockstep:
+            t_k = frame.t_mocap_s
+            if self._period_s <= 0.0:
+                self._tick(t_k)
+            else:
+                if self._next_tick_s is None:
+                    self._next_tick_s = t_k
+                while self._next_tick_s <= t_k + 1e-9:
+                    self._tick(self._next_tick_s)
+                    self._next_tick_s += self._period_s
+            self._link.lockstep_ack(t_k)
+        elif self._period_s <= 0.0:
+            self._tick(self._clock.now_s())
+
+    # ------------------------------------------------------------------ tasks
+    async def _periodic_task(self) -> None:
+        aloop = asyncio.get_running_loop()
+        period = self._period_s
+        next_t = aloop.time() + period
+        while self._running:
+            delay = next_t - aloop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            self._tick(self._clock.now_s())
+            next_t += period
+            now = aloop.time()
+            if next_t < now - period:  # fell far behind (suspend, overload): skip, do not burst
+                next_t = now + period
+
+    async def _idle_task(self) -> None:
+        """Keep the supervisor and snapshot alive without mocap (per-frame mode): 10 Hz housekeeping."""
+        while self._running:
+            await asyncio.sleep(0.1)
+            if self._period_s <= 0.0 and (self._t_last_tick is None or self._clock.now_s() - self._t_last_tick > 0.1):
+                self._tick(self._clock.now_s())
+
+    async def _command_task(self) -> None:
+        while self._running:
+            pending = await self._commands.get()
+            try:
+                outcome = await self._handle(pending.command)
+            except Exception as exc:
+                log.exception("command %r failed", pending.command)
+                outcome = CommandOutcome(OutcomeStatus.FAILED, f"internal error: {exc!r}")
+            self._drain_sup_events()
+            level = EventLevel.INFO if outcome.ok else EventLevel.WARNING
+            self._event(level, f"{type(pending.command).__name__}: {outcome.status}"
+                        + (f" ({outcome.detail})" if outcome.detail else ""))
+            if not pending.reply.done():
+                pending.reply.set_result(outcome)
+
+    # ------------------------------------------------------------------ the tick
+    def _tick(self, now: float) -> None:
+        t0 = time.perf_counter()
+        dt = self._period_s if self._t_last_tick is None else now - self._t_last_tick
+        if dt <= 0.0:
+            dt = self._period_s or 1e-3
+        if self._t_last_tick is not None:
+            self._periods.append(now - self._t_last_tick)
+        self._t_last_tick = now
+        self._link_status = self._link.status()
+        try:
+            est, com_p, com_v = self._com_estimate()
+            decision = self._sup.update(self._supervisor_inputs(now, est, com_p, com_v))
+            self._fault = ""
+            self._apply_decision(decision, now, est)
+            cmd, out, ref = self._command(now, dt, est, com_p, com_v, decision.mode)
+        except Exception as exc:  # never a silent stop: log, count, failsafe, safe command
+            log.exception("tick failed")
+            self._tick_errors += 1
+            self._fault = f"tick error: {exc!r}"
+            cmd, out, ref = self._safe_command(), None, self._last_ref
+            est, com_p, com_v = self._est, None, None
+        if cmd is not None:
+            try:
+                self._link.send_command(cmd)
+            except Exception as exc:
+                log.exception("send_command failed")
+                self._fault = f"link send error: {exc!r}"
+        self._last_cmd, self._last_out, self._last_ref = cmd, out, ref
+        self._tick_us.append((time.perf_counter() - t0) * 1e6)
+        self._publish(now, est, com_p, com_v)
+
+    def _com_estimate(self) -> tuple[_Est | None, Vec3 | None, Vec3 | None]:
+        est = self._est
+        if est is None:
+            return None, None, None
+        p, v = com_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)  # [10.2.2]
+        return est, p, v
+
+    def _mocap_age(self, now: float) -> float:
+        if not math.isfinite(self._last_pose_t_s):
+            return math.inf
+        ref_now = now if self._lockstep else time.monotonic()
+        return max(0.0, ref_now - self._last_pose_t_s)
+
+    def _supervisor_inputs(self, now: float, est: _Est | None, com_p: Vec3 | None,
+                           com_v: Vec3 | None) -> SupervisorInputs:
+        ls = self._link_status
+        fault = self._fault
+        if not fault and com_p is not None and not all(math.isfinite(c) for c in (*com_p, *(com_v or ()))):
+            fault = "non-finite estimate"
+        return SupervisorInputs(
+            t_s=now, link_connected=ls.connected, vehicle_armed=ls.armed, mocap_age_s=self._mocap_age(now),
+            preflight_problems=self._preflight(), com_p_m=com_p, com_v_m_s=com_v,
+            tilt_rad=_tilt(est.R_wb) if est is not None else math.nan, fault=fault)
+
+    def _apply_decision(self, d: Decision, now: float, est: _Est | None) -> None:
+        for e in d.events:
+            self._events.append(e)
+        for a in d.actions:
+            if a.kind is ActionKind.DISARM:
+                asyncio.get_running_loop().create_task(self._apply_action(a.kind, a.reason, a.point_m))
+            else:
+                self._apply_sync_action(a.kind, a.reason, a.point_m, now, est)
+
+    def _apply_sync_action(self, kind: ActionKind, reason: str, point: Vec3 | None, now: float,
+                           est: _Est | None) -> None:
+        here = self._here(now)
+        if kind is ActionKind.LAND_HERE:
+            self._set_traj(land(here, self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+        elif kind is ActionKind.HOLD_HERE:
+            self._set_traj(Hold(here.p_m, here.yaw_rad), "hold", now)
+        elif kind is ActionKind.HOLD_AT and point is not None:
+            self._set_traj(build(GotoSpec(point, speed_m_s=0.3), here), "hold-at-fence", now)
+        elif kind is ActionKind.LAND_AT and point is not None:
+            to = build(GotoSpec(point, speed_m_s=0.3), here)
+            self._set_traj(to, "fence-land", now)  # the land follows when the move ends (see _command)
+            self._land_after_move = True
+        elif kind is ActionKind.START_BLIND:
+            R = est.R_wb if est is not None else ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+            sf = self._s.safety
+            self._blind = BlindLander(R, self._mass, self._gains.g_m_s2, sf.mocap_hold_s, sf.blind_descent_m_s)
+
+    async def _apply_action(self, kind: ActionKind, reason: str, point: Vec3 | None) -> None:
+        if kind is ActionKind.DISARM:
+            rep = await self._link.disarm(force=False)
+            if rep.result is CommandResult.ACCEPTED:
+                self._sup.on_disarmed(self._clock.now_s(), f"disarmed ({reason})")
+            else:
+                self._event(EventLevel.ERROR, f"disarm ({reason}) not accepted: {rep.result} {rep.detail}")
+        elif kind is ActionKind.LAND_HERE:
+            self._apply_sync_action(kind, reason, point, self._clock.now_s(), self._est)
+
+    def _here(self, now: float) -> Setpoint:
+        """Rest setpoint at the current reference point (or the CoM estimate when there is none)."""
+        if self._traj is not None and self._last_ref is not None:
+            sp = self._traj.sample(now - self._traj_t0)
+            return Setpoint(p_m=sp.p_m, yaw_rad=sp.yaw_rad)
+        est, p, _ = self._com_estimate()
+        if est is None or p is None:
+            return Setpoint()
+        return Setpoint(p_m=p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
+
+    def _set_traj(self, traj: Trajectory, name: str, now: float) -> None:
+        self._traj, self._traj_name, self._traj_t0 = traj, name, now
+        self._land_after_move = False
+
+    def _command(self, now: float, dt: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
+                 mode: ControlMode) -> tuple[RateThrustCommand | None, ControlOutput | None, Setpoint | None]:
+        servo = dict(arm_angle_rad=self._arm_angle, gripper_closed=self._gripper_closed)
+        if mode is ControlMode.OFF:
+            if not self._link_status.connected:
+                return None, None, None
+            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, **servo), None, None  # throttle low (arming)
+        if mode is ControlMode.GROUND:
+            self._ctrl.reset()
+            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, **servo), None, None
+        if mode is ControlMode.BLIND:
+            if self._blind is None:
+                return self._safe_command(), None, None
+            rates, thrust = self._blind.step(dt)
+            return RateThrustCommand(rates, thrust, **servo), None, None
+        # TRACK
+        if est is None or com_p is None or com_v is None or self._traj is None:
+            raise RuntimeError("tracking without an estimate or a reference")
+        t_traj = now - self._traj_t0
+        if self._land_after_move and t_traj >= self._traj.duration_s:
+            self._set_traj(land(self._here(now), self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+            t_traj = 0.0
+        ref = self._traj.sample(t_traj)
+        on_ground = com_p[2] - self._sup.ground_z_m < 0.05 and ref.p_m[2] - self._sup.ground_z_m < 0.1
+        out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
+        if not (math.isfinite(out.thrust_N) and all(math.isfinite(w) for w in out.omega_b_rad_s)):
+            raise FloatingPointError("controller output is not finite")
+        return RateThrustCommand(out.omega_b_rad_s, max(0.0, out.thrust_N), **servo), out, ref
+
+    def _safe_command(self) -> RateThrustCommand | None:
+        """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""
+        if self._sup.mode in (ControlMode.OFF, ControlMode.GROUND):
+            return RateThrustCommand((0.0, 0.0, 0.0), 0.0) if self._link_status.connected else None
+        return RateThrustCommand((0.0, 0.0, 0.0), self._mass * self._gains.g_m_s2)
+
+    # ------------------------------------------------------------------ snapshot
+    def _publish(self, now: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None) -> None:
+        self._seq += 1
+        self._drain_sup_events()
+        ls = self._link_status
+        if len(ls.statustext) != self._seen_statustext:
+            for txt in ls.statustext[self._seen_statustext:] if len(ls.statustext) > self._seen_statustext else ():
+                self._event(EventLevel.WARNING, f"vehicle: {txt}")
+            self._seen_statustext = len(ls.statustext)
+        vehicle = None
+        com = None
+        p_eef = None
+        if est is not None:
+            vehicle = VehicleView(est.t_mocap_s, self._mocap_age(now), est.p_m, est.v_m_s, est.q_wxyz,
+                                  est.omega_b_rad_s, euler_zyx_from_R(est.R_wb))
+            if com_p is not None and com_v is not None:
+                com = FlightState(com_p, com_v, est.R_wb)
+            if self._model.arm is not None:
+                with contextlib.suppress(Exception):
+                    p_eef = end_effector_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)[0]
+        traj = self._traj
+        tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, traj.max_accel_m_s2())
+              if traj is not None else TrajectoryView())
+        snap = Snapshot(
+            seq=self._seq, t_s=now, supervisor=self._sup.view, vehicle=vehicle, com=com, p_eef_m=p_eef,
+            reference=self._last_ref, control=self._last_out, command=self._last_cmd, m_total_kg=self._mass,
+            controller=self._ctrl_cfg, gains=self._gains,
+            manipulator=ManipulatorView(self._arm_angle, self._gripper_closed, self._m_load), trajectory=tv,
+            link=ls, mocap=self._mocap.stats(), mocap_source=self._mocap.name, vehicle_body_id=self._body_id,
+            loop=self._loop_stats(), recorder=self._recorder.status() if self._recorder else RecorderStatus(),
+            events=tuple(self._events))
+        self._snapshot = snap  # the one atomic swap readers see
+        if self._recorder is not None:
+            self._recorder.push(snap)
+        if self.on_tick is not None:
+            self.on_tick(snap)
+
+    def _loop_stats(self) -> LoopStats:
+        per = self._periods
+        n = len(per)
+        if n >= 2:
+            recent = list(per)[-min(n, max(2, int(self._rate_hz) or 100)):]
+            mean = sum(recent) / len(recent)
+            rate = 1.0 / mean if mean > 0 else 0.0
+            nominal = self._period_s if self._period_s > 0 else mean
+            jit = sorted(abs(p - nominal) for p in recent)
+            j99 = jit[min(len(jit) - 1, int(0.99 * len(jit)))] * 1e3
+        else:
+            rate, j99 = 0.0, 0.0
+        tus = self._tick_us
+        return LoopStats(rate_hz=self._rate_hz, measured_rate_hz=rate, period_jitter_ms_p99=j99,
+                         tick_us_last=tus[-1] if tus else 0.0, tick_us_max=max(tus) if tus else 0.0,
+                         ticks=self._seq, tick_errors=self._tick_errors, lockstep=self._lockstep)
+
+    def _event(self, level: EventLevel, text: str) -> None:
+        self._events.append(Event(self._clock.now_s(), level, text))
+        (log.warning if level is not EventLevel.INFO else log.info)("%s", text)
+
+    def _drain_sup_events(self) -> None:
+        for e in self._sup.take_events():
+            self._events.append(e)
+
+    # ------------------------------------------------------------------ commands (loop thread)
+    async def _handle(self, cmd: ca.Command) -> CommandOutcome:
+        now = self._clock.now_s()
+        ok, refused, invalid = OutcomeStatus.OK, OutcomeStatus.REFUSED, OutcomeStatus.INVALID
+        if isinstance(cmd, ca.Arm):
+            why = self._sup.request_arm()
+            if why is not None and not cmd.force:
+                return CommandOutcome(refused, why)
+            rep = await self._link.arm(force=cmd.force)
+            if rep.result is not CommandResult.ACCEPTED:
+                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            _, com_p, _ = self._com_estimate()
+            self._ctrl.reset()
+            self._sup.on_armed(self._clock.now_s(), com_p)
+            return CommandOutcome(ok, "armed, throttle held low")
+        if isinstance(cmd, ca.Disarm):
+            why = self._sup.request_disarm(cmd.force)
+            if why is not None:
+                return CommandOutcome(refused, why)
+            rep = await self._link.disarm(force=cmd.force)
+            if rep.result is not CommandResult.ACCEPTED:
+                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            self._sup.on_disarmed(self._clock.now_s(), "disarmed (operator)")
+            self._traj = None
+            return CommandOutcome(ok, "disarmed")
+        if isinstance(cmd, ca.SetMode):
+            mode = cmd.mode.strip().upper()
+            if not mode.isidentifier():
+                return CommandOutcome(invalid, f"mode must be an ArduCopter mode name, got {cmd.mode!r}", "mode")
+            if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING) and mode != "ACRO" \
+                    and self._s.link.backend.value == "rc_override":
+                return CommandOutcome(refused, f"leaving ACRO for {mode} in the air is unsafe with RC override; "
+                                      "use land")
+            rep = await self._link.set_mode(mode)
+            if rep.result is not CommandResult.ACCEPTED:
+                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            return CommandOutcome(ok, f"mode {mode}")
+        if isinstance(cmd, ca.Takeoff):
+            why = self._sup.request_takeoff()
+            if why is not None:
+                return CommandOutcome(refused, why)
+            est, com_p, _ = self._com_estimate()
+            if est is None or com_p is None:
+                return CommandOutcome(refused, "no estimate")
+            if cmd.altitude_m - com_p[2] < 0.2:
+                return CommandOutcome(invalid, f"altitude_m {cmd.altitude_m} must be at least 0.2 m above the CoM "
+                                      f"({com_p[2]:.2f} m)", "altitude_m")
+            start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
+            try:
+                traj = takeoff(start, cmd.altitude_m, min(cmd.speed_m_s, self._s.safety.max_speed_m_s))
+                self._check(traj)
+            except (TrajectoryError, GainError) as exc:
+                return CommandOutcome(invalid, str(exc), "altitude_m")
+            self._ctrl.reset()
+            self._set_traj(traj, "takeoff", now)
+            self._sup.on_takeoff(now)
+            return CommandOutcome(ok, f"taking off to {cmd.altitude_m:.2f} m")
+        if isinstance(cmd, ca.Land):
+            why = self._sup.request_land()
+            if why is not None:
+                return CommandOutcome(refused, why)
+            here = self._here(now)
+            try:
+                traj = build(LandSpec(self._sup.ground_z_m, cmd.speed_m_s), here)
+            except TrajectoryError as exc:
+                return CommandOutcome(invalid, str(exc), "speed_m_s")
+            self._set_traj(traj, "land", now)
+            self._sup.on_land(now)
+            return CommandOutcome(ok, "landing")
+        if isinstance(cmd, ca.FlyTrajectory):
+            why = self._sup.request_trajectory()
+            if why is not None:
+                return CommandOutcome(refused, why)
+            try:
+                traj = build(cmd.spec, self._here(now))
+                self._check(traj)
+            except (TrajectoryError, GainError) as exc:
+                return CommandOutcome(invalid, str(exc), "trajectory")
+            self._set_traj(traj, type(cmd.spec).__name__.removesuffix("Spec").lower(), now)
+            return CommandOutcome(ok, f"{self._traj_name}: {traj.duration_s:.1f} s, "
+                                  f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
+        if isinstance(cmd, ca.SetGains | ca.SetControllerConfig):
+            gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
+            cfg = cmd.config if isinstance(cmd, ca.SetControllerConfig) else self._ctrl_cfg
+            a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
+            try:
+                validate_gains(gains, cfg, a_max)
+            except GainError as exc:
+                return CommandOutcome(invalid, str(exc), exc.condition)
+            if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
+                return CommandOutcome(refused, "gains/variant can only change on the ground: a new controller "
+                                      "would restart the integral state delta-hat mid-flight")
+            self._gains, self._ctrl_cfg = gains, cfg
+            self._ctrl = FlightController(gains, cfg, a_max)
+            return CommandOutcome(ok, "controller updated")
+        if isinstance(cmd, ca.SetManipulator):
+            angle = self._arm_angle if cmd.arm_angle_rad is None else cmd.arm_angle_rad
+            load = self._m_load if cmd.m_load_kg is None else cmd.m_load_kg
+            if not (math.isfinite(angle) and 0.0 <= angle <= math.pi):
+                return CommandOutcome(invalid, f"arm_angle_rad must be within [0, pi], got {angle}", "arm_angle_rad")
+            if not (math.isfinite(load) and 0.0 <= load <= 2.0):
+                return CommandOutcome(invalid, f"m_load_kg must be within [0, 2] kg, got {load}", "m_load_kg")
+            model = self._s.vehicle.robot_model(angle, load)
+            try:
+                validate_model(model)
+            except ValueError as exc:
+                return CommandOutcome(invalid, str(exc), "m_load_kg")
+            self._arm_angle, self._m_load, self._model = angle, load, model
+            self._mass = total_mass(model)
+            if cmd.gripper_closed is not None:
+                self._gripper_closed = cmd.gripper_closed
+            return CommandOutcome(ok, f"arm {angle:.3f} rad, gripper {'closed' if self._gripper_closed else 'open'}, "
+                                  f"mass {self._mass:.3f} kg")
+        if isinstance(cmd, ca.SetMocapBody):
+            if self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
+                                   SupervisorState.LANDED):
+                return CommandOutcome(refused, "cannot change the vehicle body while armed")
+            if not 0 <= cmd.vehicle_body_id <= 65535:
+                return CommandOutcome(invalid, "vehicle_body_id must be within [0, 65535]", "vehicle_body_id")
+            self._body_id = cmd.vehicle_body_id
+            self._est = None
+            self._last_pose_t_s = -math.inf
+            self._estimator.reset()
+            return CommandOutcome(ok, f"vehicle body id {cmd.vehicle_body_id}")
+        if isinstance(cmd, ca.RecorderStart):
+            if self._recorder is None:
+                return CommandOutcome(refused, "no recorder configured")
+            if self._recorder.status().recording:
+                return CommandOutcome(refused, "already recording")
+            try:
+                path = self._recorder.start(cmd.name)
+            except (OSError, ValueError) as exc:
+                return CommandOutcome(invalid if isinstance(exc, ValueError) else OutcomeStatus.FAILED, str(exc),
+                                      "name")
+            return CommandOutcome(ok, path)
+        if isinstance(cmd, ca.RecorderStop):
+            if self._recorder is None or not self._recorder.status().recording:
+                return CommandOutcome(refused, "not recording")
+            return CommandOutcome(ok, self._recorder.stop())
+        return CommandOutcome(invalid, f"unknown command {type(cmd).__name__}", "command")
+
+    def _check(self, traj: Trajectory) -> None:
+        """Geofence and (4.2.36) refusals (TrajectoryError / GainError)."""
+        check_trajectory(traj, self._fence, math.inf)
+        check_reference(self._gains, self._ctrl_cfg, traj.max_accel_m_s2())
+
+
+__all__ = ["ControlLoop", "EstimateLike", "LockstepClock", "MonotonicClock", "PoseEstimator", "RecorderLike"]

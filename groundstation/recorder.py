@@ -1,0 +1,320 @@
+"""The recorder ("Save data"): one CSV per recording under the data directory, written off the loop.
+
+The loop hands every published ``Snapshot`` to ``push`` (a reference to an immutable object, no
+copy, never blocks: a bounded queue, rows are counted as dropped when it is full). A background
+thread formats and writes the rows, flushes (and fsyncs) at least every second, so a crash loses at
+most ~1 s. Disk errors (disk full, ...) stop the recording with ``status().error`` set; the flight is
+not affected.
+
+Format: a CSV whose header names every column with its unit suffix (``_m``, ``_m_s``, ``_rad``,
+``_N``, ``_us``, ...; text/flag columns have none). It holds everything the thesis's 33-column file
+had (time, mocap pose and Euler angles, velocities, reference, thrust, rates, PWM) and more: CoM,
+end effector, full reference derivatives, controller errors, delta-hat, V2/V3, supervisor state,
+failsafe, link and mocap health. NaN marks a value not available in that tick.
+
+At stop the thread writes ``<name>.summary.json`` (RMS and max position error per axis and in
+norm, over the rows with a reference) and ``<name>.png`` (position vs reference per axis, like the
+thesis's Fig. 11.1) with matplotlib's Agg backend.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from groundstation.snapshot import RecorderStatus, Snapshot
+
+_NAN = float("nan")
+_NAN3 = (_NAN, _NAN, _NAN)
+_FLUSH_S = 1.0
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def _v3(prefix: str, unit: str, get: Callable[[Snapshot], tuple[float, float, float] | None]
+        ) -> list[tuple[str, Callable[[Snapshot], object]]]:
+    cols: list[tuple[str, Callable[[Snapshot], object]]] = []
+    for i, ax in enumerate("xyz"):
+        cols.append((f"{prefix}_{ax}_{unit}", lambda s, i=i: (get(s) or _NAN3)[i]))
+    return cols
+
+
+def _columns() -> list[tuple[str, Callable[[Snapshot], object]]]:
+    c: list[tuple[str, Callable[[Snapshot], object]]] = [
+        ("t_s", lambda s: s.t_s),
+        ("tick", lambda s: s.seq),
+        ("supervisor_state", lambda s: s.supervisor.state.value),
+        ("failsafe", lambda s: s.supervisor.failsafe.value),
+        ("t_mocap_s", lambda s: s.vehicle.t_mocap_s if s.vehicle else _NAN),
+        ("mocap_age_s", lambda s: s.vehicle.age_s if s.vehicle else _NAN),
+    ]
+    c += _v3("p_vehicle", "m", lambda s: s.vehicle.p_m if s.vehicle else None)
+    for i, n in enumerate("wxyz"):
+        c.append((f"q_vehicle_{n}", lambda s, i=i: s.vehicle.q_wxyz[i] if s.vehicle else _NAN))
+    for i, n in enumerate(("roll", "pitch", "yaw")):
+        c.append((f"{n}_rad", lambda s, i=i: s.vehicle.rpy_rad[i] if s.vehicle else _NAN))
+    c += _v3("v_vehicle", "m_s", lambda s: s.vehicle.v_m_s if s.vehicle else None)
+    c += _v3("omega_b_flu", "rad_s", lambda s: s.vehicle.omega_b_rad_s if s.vehicle else None)
+    c += _v3("p_com", "m", lambda s: s.com.p_m if s.com else None)
+    c += _v3("v_com", "m_s", lambda s: s.com.v_m_s if s.com else None)
+    c += _v3("p_eef", "m", lambda s: s.p_eef_m)
+    c += _v3("p_ref", "m", lambda s: s.reference.p_m if s.reference else None)
+    c += _v3("v_ref", "m_s", lambda s: s.reference.v_m_s if s.reference else None)
+    c += _v3("a_ref", "m_s2", lambda s: s.reference.a_m_s2 if s.reference else None)
+    c += _v3("j_ref", "m_s3", lambda s: s.reference.j_m_s3 if s.reference else None)
+    c += [
+        ("yaw_ref_rad", lambda s: s.reference.yaw_rad if s.reference else _NAN),
+        ("yaw_rate_ref_rad_s", lambda s: s.reference.yaw_rate_rad_s if s.reference else _NAN),
+    ]
+    c += _v3("e_p", "m", lambda s: s.control.e_p_m if s.control else None)
+    c += _v3("e_v", "m_s", lambda s: s.control.e_v_m_s if s.control else None)
+    c += _v3("u_c", "m_s2", lambda s: s.control.u_c_m_s2 if s.control else None)
+    c += _v3("n_des", "1", lambda s: s.control.n_des if s.control else None)
+    c += _v3("delta_hat", "m_s2", lambda s: s.control.delta_hat_m_s2 if s.control else None)
+    c += [
+        ("thrust_acc_m_s2", lambda s: s.control.thrust_acc_m_s2 if s.control else _NAN),
+        ("V2", lambda s: s.control.V2 if s.control else _NAN),
+        ("V3", lambda s: s.control.V3 if s.control else _NAN),
+    ]
+    c += _v3("rates_cmd_b_flu", "rad_s", lambda s: s.command.rates_b_flu_rad_s if s.command else None)
+    c += [
+        ("thrust_cmd_N", lambda s: s.command.thrust_N if s.command else _NAN),
+        ("mass_total_kg", lambda s: s.m_total_kg),
+        ("arm_angle_cmd_rad", lambda s: s.manipulator.arm_angle_rad),
+        ("gripper_closed", lambda s: int(s.manipulator.gripper_closed)),
+        ("m_load_kg", lambda s: s.manipulator.m_load_kg),
+    ]
+    for ch in range(8):
+        c.append((f"pwm_ch{ch + 1}_us", lambda s, ch=ch: s.link.last_pwm_us[ch] if len(s.link.last_pwm_us) > ch
+                  else _NAN))
+    c += [
+        ("link_connected", lambda s: int(s.link.connected)),
+        ("vehicle_armed", lambda s: int(s.link.armed)),
+        ("vehicle_mode", lambda s: s.link.mode),
+        ("battery_V", lambda s: s.link.battery_v),
+        ("mocap_rate_Hz", lambda s: s.mocap.rate_hz),
+        ("loop_tick_us", lambda s: s.loop.tick_us_last),
+        ("trajectory", lambda s: s.trajectory.name),
+        ("t_trajectory_s", lambda s: s.trajectory.t_s),
+    ]
+    return c
+
+
+COLUMNS = _columns()
+HEADER = tuple(name for name, _ in COLUMNS)
+
+
+def format_row(s: Snapshot) -> list[str]:
+    out: list[str] = []
+    for _, get in COLUMNS:
+        v = get(s)
+        out.append(f"{v:.6g}" if isinstance(v, float) else str(v))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class AxisError:
+    rms_m: float
+    max_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Summary:
+    rows: int
+    rows_with_reference: int
+    duration_s: float
+    x: AxisError
+    y: AxisError
+    z: AxisError
+    norm: AxisError
+
+
+def summarize(t: list[float], p: list[tuple[float, float, float]], r: list[tuple[float, float, float]]) -> Summary:
+    """RMS / max of the CoM position error p - p* per axis and in norm (rows with both present)."""
+    errs = [(a[0] - b[0], a[1] - b[1], a[2] - b[2]) for a, b in zip(p, r, strict=True)]
+    n = len(errs)
+
+    def stat(vals: list[float]) -> AxisError:
+        if not vals:
+            return AxisError(_NAN, _NAN)
+        return AxisError(math.sqrt(sum(v * v for v in vals) / len(vals)), max(abs(v) for v in vals))
+
+    norms = [math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) for e in errs]
+    return Summary(len(t), n, (t[-1] - t[0]) if len(t) > 1 else 0.0, stat([e[0] for e in errs]),
+                   stat([e[1] for e in errs]), stat([e[2] for e in errs]), stat(norms))
+
+
+def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: list[tuple[float, float, float]],
+         title: str) -> None:
+    """Position vs reference per axis (thesis Fig. 11.1 style), PNG via Agg."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 7), dpi=100)
+    axes = fig.subplots(3, 1, sharex=True)
+    for i, ax in enumerate(axes):
+        ax.plot(t, [q[i] for q in p], label=f"{'xyz'[i]} (CoM)", lw=1.2)
+        ax.plot(t, [q[i] for q in r], "--", label=f"{'xyz'[i]}* (reference)", lw=1.0)
+        ax.set_ylabel(f"{'xyz'[i]} [m]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.savefig(path)
+
+
+class Recorder:
+    """Start/stop from the loop thread; the writer thread does all file I/O."""
+
+    def __init__(self, data_dir: Path, queue_size: int = 4096) -> None:
+        self._dir = Path(data_dir)
+        self._q: queue.Queue[Snapshot | None] = queue.Queue(maxsize=queue_size)
+        self._lock = threading.Lock()
+        self._status = RecorderStatus()
+        self._thread: threading.Thread | None = None
+        self._active = False
+        self._dropped = 0
+
+    # -- loop side ------------------------------------------------------------------------------
+    def status(self) -> RecorderStatus:
+        with self._lock:
+            return self._status
+
+    def push(self, snap: Snapshot) -> None:
+        if not self._active:
+            return
+        try:
+            self._q.put_nowait(snap)
+        except queue.Full:
+            self._dropped += 1
+
+    def start(self, name: str | None = None) -> str:
+        """Open ``<data_dir>/<name>.csv`` (``ValueError`` for a bad name, ``OSError`` if it cannot)."""
+        if self._active:
+            raise ValueError("already recording")
+        if self._thread is not None:
+            self._thread.join(timeout=30.0)  # the previous recording's summary/plots
+        stem = name or time.strftime("flight_%Y%m%d_%H%M%S")
+        if not _NAME_RE.match(stem):
+            raise ValueError(f"recording name must match {_NAME_RE.pattern}, got {stem!r}")
+        self._dir.mkdir(parents=True, exist_ok=True)
+        path = self._dir / f"{stem}.csv"
+        if path.exists():
+            raise ValueError(f"recording {path.name} already exists")
+        fh = open(path, "w", newline="")  # noqa: SIM115 - owned by the writer thread
+        self._dropped = 0
+        with self._lock:
+            self._status = RecorderStatus(recording=True, path=str(path))
+        self._q = queue.Queue(maxsize=self._q.maxsize)
+        self._active = True
+        self._thread = threading.Thread(target=self._writer, args=(fh, path, self._q), name="gs-recorder",
+                                        daemon=True)
+        self._thread.start()
+        return str(path)
+
+    def stop(self) -> str:
+        """Stop; the summary and plot are written by the thread. Returns the CSV path."""
+        self._active = False
+        try:
+            self._q.put(None, timeout=1.0)
+        except queue.Full:
+            pass
+        return self.status().path
+
+    def wait(self, timeout_s: float = 30.0) -> None:
+        """Wait for the writer (tests, shutdown)."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def list(self) -> list[Path]:
+        return sorted(self._dir.glob("*.csv")) if self._dir.is_dir() else []
+
+    def path_of(self, name: str) -> Path | None:
+        """The file ``name`` (csv, png or summary json) in the data directory, or None (no path tricks)."""
+        if not re.match(r"^[A-Za-z0-9_.-]{1,80}$", name) or name.startswith("."):
+            return None
+        p = self._dir / name
+        return p if p.is_file() else None
+
+    # -- writer thread --------------------------------------------------------------------------
+    def _writer(self, fh: object, path: Path, q: queue.Queue[Snapshot | None]) -> None:
+        import io
+
+        assert isinstance(fh, io.TextIOWrapper)
+        w = csv.writer(fh)
+        rows = 0
+        t_plot: list[float] = []
+        p_plot: list[tuple[float, float, float]] = []
+        r_plot: list[tuple[float, float, float]] = []
+        t_all: list[float] = []
+        last_flush = time.monotonic()
+        error = ""
+        try:
+            w.writerow(HEADER)
+            while True:
+                try:
+                    snap: Snapshot | None = q.get(timeout=0.2)
+                except queue.Empty:
+                    snap = _EMPTY
+                if snap is None:
+                    break
+                if snap is not _EMPTY:
+                    w.writerow(format_row(snap))
+                    rows += 1
+                    t_all.append(snap.t_s)
+                    if snap.com is not None and snap.reference is not None:
+                        t_plot.append(snap.t_s)
+                        p_plot.append(snap.com.p_m)
+                        r_plot.append(snap.reference.p_m)
+                    if rows % 64 == 0:
+                        with self._lock:
+                            self._status = RecorderStatus(True, str(path), rows, self._dropped)
+                if time.monotonic() - last_flush >= _FLUSH_S:  # durability: lose at most ~1 s
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                    last_flush = time.monotonic()
+            fh.flush()
+        except OSError as exc:  # disk full, removed medium...: stop recording, flight continues
+            error = f"recording stopped: {exc.strerror or exc}"
+            self._active = False
+        finally:
+            try:
+                fh.close()
+            except OSError as exc:
+                error = error or f"recording stopped: {exc.strerror or exc}"
+        with self._lock:
+            self._status = RecorderStatus(False, str(path), rows, self._dropped, error)
+        if error:
+            return
+        try:
+            summ = summarize(t_plot, p_plot, r_plot)
+            summ = Summary(rows, summ.rows_with_reference, (t_all[-1] - t_all[0]) if len(t_all) > 1 else 0.0,
+                           summ.x, summ.y, summ.z, summ.norm)
+            stem = path.with_suffix("")
+            Path(f"{stem}.summary.json").write_text(json.dumps(_summary_dict(summ), indent=2))
+            if t_plot:
+                plot(Path(f"{stem}.png"), [t - t_plot[0] for t in t_plot], p_plot, r_plot, path.name)
+        except Exception as exc:  # summary/plot failure must not hide the CSV
+            with self._lock:
+                self._status = RecorderStatus(False, str(path), rows, self._dropped, f"summary failed: {exc!r}")
+
+
+_EMPTY: Snapshot = Snapshot(seq=-1)  # 'no row this time' marker of the writer loop
+
+
+def _summary_dict(s: Summary) -> dict[str, object]:
+    def ax(a: AxisError) -> dict[str, float | None]:
+        return {"rms_m": None if math.isnan(a.rms_m) else a.rms_m, "max_m": None if math.isnan(a.max_m) else a.max_m}
+
+    return {"rows": s.rows, "rows_with_reference": s.rows_with_reference, "duration_s": s.duration_s,
+            "error_x": ax(s.x), "error_y": ax(s.y), "error_z": ax(s.z), "error_norm": ax(s.norm)}
