@@ -1,0 +1,353 @@
+"""The flight controller of Part I, acting on the robot's centre of mass (spec "Flight controller").
+
+One step, in the order of the spec:
+
+* outer loop   u_c = a* + g e3 + u_b(e_p, e_v) - delta-hat                     [3.2.4], [4.2.25], [5.1.1]
+  with u_b the component-wise bounded law [4.2.26] or PD [3.2.3];
+* inner loop   T = n^T u_c, n* = u_c/||u_c||                                    [3.2.5]
+               e_v-dot = T n - g e3 - a*  (model prediction), u_b-dot per axis  [4.2.31] (corrected)
+               u_c-dot = j* + u_b-dot - delta-hat-dot                           [5.1.9]
+               omega*  = S(n*) u_c-dot / ||u_c||                                 [3.2.8]
+               omega_a = omega* - ks ||u_c|| S(n) dV2/de_v - kn S(n*) n           [3.2.6]
+               omega   = Pi(n) omega_a + omega_y n                               [6.1.2]
+* integral     delta-hat-dot = k_I (.) dV3/de_v, dV3/de_v = dV2/de_v - mu3 (dn*/de_v)^T n,
+               dn*/de_v = Pi(n*) D / ||u_c||, mu3 = 1/ks                         [5.0.9], [5.0.11], [5.1.10]
+               with a per-axis box |delta-hat_i| <= delta_max_i (an axis at its bound stops integrating
+               outwards: anti-windup) and a freeze input; explicit Euler over dt.
+* heading      nu = psi-dot* - ky sin(psi - psi*), q_a = e2^T R^T Pi(n) omega_a,
+               omega_y = (nu cos(theta) - q_a sin(phi)) / cos(phi)               [6.1.3]-[6.2.1], sign corrected
+               limited to |omega_y| <= omega_y_max (guard near cos(phi) = 0; flagged).
+
+Degenerate thrust (``||u_c|| < UC_DEGENERATE_M_S2``): n* = u_c/||u_c|| is undefined. The controller then
+holds n* at its last valid value (e3 before the first valid step), sets omega* = 0 and drops the attitude
+term of dV3/de_v (dV3/de_v = dV2/de_v), and flags ``uc_degenerate``. T = n^T u_c is still returned (it
+is then close to 0). With the bounded variant and gains that pass [4.2.36], this can only happen when
+delta-hat is large enough to cancel gravity (its box makes that impossible with the default box).
+
+Inputs must be finite (``ControllerInputError`` otherwise: the supervisor treats it as a controller fault).
+
+The hot path is scalar float arithmetic, unrolled per axis (the budget is 20 us a step in CPython).
+"""
+
+from __future__ import annotations
+
+import math
+
+from controllers._fastinit import fast_constructor
+from controllers.gains import validate_gains
+from controllers.saturation import bounded_axis, bounded_law_bound
+from controllers.types import (
+    ControlFlags,
+    ControllerConfig,
+    ControllerVariant,
+    ControlOutput,
+    FlightGains,
+    FlightState,
+    OmegaStarMode,
+    Setpoint,
+    Vec3,
+)
+
+UC_DEGENERATE_M_S2 = 0.1
+"""Below this ||u_c|| (m/s^2, about 1 % of g) n* is held at its last valid value (see module doc)."""
+
+BOUNDED_SATURATION_FRACTION = 0.9
+"""``bounded_saturated[i]`` is set when |u_b,i| exceeds this fraction of its bound [4.2.8]."""
+
+_sqrt, _cos, _sin, _isfinite, _copysign, _INF = math.sqrt, math.cos, math.sin, math.isfinite, math.copysign, math.inf
+_NO_FLAGS = ControlFlags()
+_NO_CLIP = (False, False, False)
+
+# positional constructors equivalent to ControlOutput(...)/ControlFlags(...), about twice as fast
+_make_output = fast_constructor(ControlOutput, 13)
+_make_flags = fast_constructor(ControlFlags, 5)
+
+
+class ControllerInputError(ValueError):
+    """A non-finite state/reference, or a non-positive dt or mass, was passed to a controller step."""
+
+
+def _median3(a: float, b: float, c: float) -> float:
+    if a > b:
+        a, b = b, a
+    if b > c:
+        b = c
+    return a if a > b else b
+
+
+class FlightController:
+    """Bounded (or PD) backstepping flight controller with integral action and heading control.
+
+    Memory: the integral state delta-hat (m/s^2, world ENU), the last valid n*, and for the numeric
+    omega* mode the previous u_c and the last three raw u_c-dot samples. Everything else is recomputed
+    each step from its arguments. The constructor validates the gains (``GainError``) for references
+    with ||a*|| <= ``a_ref_max_m_s2``.
+    """
+
+    __slots__ = (
+        "_gains",
+        "_config",
+        "_bounded",
+        "_heading",
+        "_integral",
+        "_numeric",
+        "_ub_limit",
+        "_mu3",
+        "_k",
+        "_dh",
+        "_n_star_last",
+        "_uc_prev",
+        "_ducs",
+    )
+
+    def __init__(
+        self,
+        gains: FlightGains | None = None,
+        config: ControllerConfig | None = None,
+        a_ref_max_m_s2: float = 0.0,
+    ) -> None:
+        gains = FlightGains() if gains is None else gains
+        config = ControllerConfig() if config is None else config
+        validate_gains(gains, config, a_ref_max_m_s2)
+        self._gains = gains
+        self._config = config
+        self._bounded = config.variant is ControllerVariant.BOUNDED
+        self._heading = config.heading_enabled
+        self._integral = config.integral_enabled
+        self._numeric = config.omega_star_mode is OmegaStarMode.NUMERIC
+        self._ub_limit = BOUNDED_SATURATION_FRACTION * bounded_law_bound(gains.kb, gains.k_tilde, gains.c_tilde)
+        self._mu3 = 1.0 / gains.ks
+        kc = gains.k_tilde * gains.c_tilde
+        # gain scalars, unpacked at once in step() (attribute look-ups cost ~40 ns each in CPython)
+        self._k = (
+            gains.g_m_s2, gains.kb, kc, kc * gains.c_tilde**2, gains.c_tilde, gains.k1, gains.k2,
+            gains.ks, gains.kn, gains.ky, gains.omega_y_max_rad_s, *gains.k_i, *gains.delta_max_m_s2,
+        )  # fmt: skip
+        self._dh: Vec3 = (0.0, 0.0, 0.0)
+        self._n_star_last: Vec3 = (0.0, 0.0, 1.0)
+        self._uc_prev: Vec3 | None = None
+        self._ducs: list[Vec3] = []
+
+    @property
+    def gains(self) -> FlightGains:
+        return self._gains
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self._config
+
+    @property
+    def delta_hat(self) -> Vec3:
+        """The integral state delta-hat, m/s^2, world ENU."""
+        return self._dh
+
+    def reset_integral(self) -> None:
+        """delta-hat := 0."""
+        self._dh = (0.0, 0.0, 0.0)
+
+    def reset(self) -> None:
+        """Forget everything: delta-hat, the last valid n*, and the numeric-omega* filter."""
+        self._dh = (0.0, 0.0, 0.0)
+        self._n_star_last = (0.0, 0.0, 1.0)
+        self._uc_prev = None
+        self._ducs = []
+
+    def step(
+        self, state: FlightState, ref: Setpoint, dt_s: float, mass_kg: float, freeze_integral: bool = False
+    ) -> ControlOutput:
+        """One control step over ``dt_s`` seconds for a robot of total mass ``mass_kg`` (see module doc).
+
+        ``freeze_integral``: hold delta-hat (disarmed, on the ground, ...). Returns a ``ControlOutput``.
+        """
+        (px, py, pz), (vx, vy, vz) = state.p_m, state.v_m_s
+        R = state.R_wb
+        (r11, r12, r13), (r21, r22, r23), (r31, r32, r33) = R
+        (rpx, rpy, rpz), (rvx, rvy, rvz) = ref.p_m, ref.v_m_s
+        (ax, ay, az), (jx, jy, jz) = ref.a_m_s2, ref.j_m_s3
+        if not (0.0 < dt_s < _INF and 0.0 < mass_kg < _INF):
+            raise ControllerInputError(f"dt_s and mass_kg must be finite and > 0 (dt_s={dt_s}, mass_kg={mass_kg})")
+        gm, kb, kc, kc3, ct, k1, k2, ks, kn, ky, wmax, kix, kiy, kiz, mx, my, mz = self._k
+
+        # ---- errors ------------------------------------------------------------------------------
+        epx, epy, epz = px - rpx, py - rpy, pz - rpz
+        evx, evy, evz = vx - rvx, vy - rvy, vz - rvz
+
+        # ---- u_b per axis, its partials, dV2/de_v and V2 ------------------------------------------
+        if self._bounded:
+            ubx, dpx, dvx, wx, Vx = bounded_axis(epx, evx, kb, kc, kc3, ct)  # [4.2.26]
+            uby, dpy, dvy, wy, Vy = bounded_axis(epy, evy, kb, kc, kc3, ct)
+            ubz, dpz, dvz, wz, Vz = bounded_axis(epz, evz, kb, kc, kc3, ct)
+            V2 = Vx + Vy + Vz  # [4.2.27]
+            lim = self._ub_limit
+            if abs(ubx) > lim or abs(uby) > lim or abs(ubz) > lim:
+                sat = (abs(ubx) > lim, abs(uby) > lim, abs(ubz) > lim)
+            else:
+                sat = _NO_CLIP
+        else:
+            kp, kd = 2.0 * k1 * k2, k1 + k2  # [3.2.3], mu1 = k1 k2, mu2 = 1
+            ubx, uby, ubz = -kp * epx - kd * evx, -kp * epy - kd * evy, -kp * epz - kd * evz
+            dpx = dpy = dpz = -kp
+            dvx = dvy = dvz = -kd
+            wx, wy, wz = evx + k1 * epx, evy + k1 * epy, evz + k1 * epz  # [3.2.7]
+            V2 = 0.5 * k1 * k2 * (epx * epx + epy * epy + epz * epz) + 0.5 * (wx * wx + wy * wy + wz * wz)  # [3.1.24]
+            sat = _NO_CLIP
+
+        # ---- outer loop [5.1.1] (sign of delta-hat per [5.0.2]) -----------------------------------
+        dhx, dhy, dhz = self._dh
+        ucx, ucy, ucz = ax + ubx - dhx, ay + uby - dhy, az + gm + ubz - dhz
+        nuc = _sqrt(ucx * ucx + ucy * ucy + ucz * ucz)
+        nx, ny, nz = r13, r23, r33  # n = R e3
+        T = nx * ucx + ny * ucy + nz * ucz  # [3.2.5]
+        degenerate = not nuc > UC_DEGENERATE_M_S2
+        if degenerate:
+            nsx, nsy, nsz = self._n_star_last
+        else:
+            inv_nuc = 1.0 / nuc
+            nsx, nsy, nsz = ucx * inv_nuc, ucy * inv_nuc, ucz * inv_nuc
+        n_ns = nx * nsx + ny * nsy + nz * nsz
+        mu3 = self._mu3
+        V3 = V2 + mu3 * (1.0 - n_ns)  # [3.1.46]
+
+        # ---- dV3/de_v [5.0.9] (exact Jacobian: Pi(n*) D / ||u_c||, D = diag(du_b/de_v)) -------------
+        if degenerate:
+            w3x, w3y, w3z = wx, wy, wz
+        else:
+            c3 = mu3 * inv_nuc
+            # Pi(n*) n = n - n* (n*^T n)
+            w3x = wx - c3 * dvx * (nx - nsx * n_ns)
+            w3y = wy - c3 * dvy * (ny - nsy * n_ns)
+            w3z = wz - c3 * dvz * (nz - nsz * n_ns)
+
+        # ---- integral action [5.1.10], box + anti-windup, freeze ------------------------------------
+        clipped = _NO_CLIP
+        if self._integral and not freeze_integral:
+            ddx, ddy, ddz = kix * w3x, kiy * w3y, kiz * w3z
+            nhx, nhy, nhz = dhx + dt_s * ddx, dhy + dt_s * ddy, dhz + dt_s * ddz
+            if nhx >= mx or nhx <= -mx or nhy >= my or nhy <= -my or nhz >= mz or nhz <= -mz:
+                # Box |delta-hat_i| <= delta_max_i. Clamping the integrator state is the anti-windup: an
+                # axis at its bound that keeps pushing outwards stops integrating (its rate becomes 0),
+                # and integrates again as soon as dV3/de_v turns back inwards.
+                nhx = mx if nhx > mx else (-mx if nhx < -mx else nhx)
+                nhy = my if nhy > my else (-my if nhy < -my else nhy)
+                nhz = mz if nhz > mz else (-mz if nhz < -mz else nhz)
+                clipped = (abs(nhx) >= mx, abs(nhy) >= my, abs(nhz) >= mz)
+                # the rate actually applied this step
+                ddx, ddy, ddz = (nhx - dhx) / dt_s, (nhy - dhy) / dt_s, (nhz - dhz) / dt_s
+        else:
+            ddx = ddy = ddz = 0.0
+            nhx, nhy, nhz = dhx, dhy, dhz
+
+        # ---- omega* [3.2.8] ----------------------------------------------------------------------
+        if self._numeric:
+            ucdx, ucdy, ucdz = _numeric_uc_dot(self._uc_prev, self._ducs, (ucx, ucy, ucz), dt_s)
+        else:
+            # e_v-dot predicted by the model, then u_b-dot per axis ([4.2.31] with e_v,i in row i)
+            edx, edy, edz = T * nx - ax, T * ny - ay, T * nz - gm - az
+            ucdx = jx + dpx * evx + dvx * edx - ddx  # [5.1.9]
+            ucdy = jy + dpy * evy + dvy * edy - ddy
+            ucdz = jz + dpz * evz + dvz * edz - ddz
+        if degenerate:
+            osx = osy = osz = 0.0
+        else:
+            # S(n*) u_c-dot / ||u_c||
+            osx = (nsy * ucdz - nsz * ucdy) * inv_nuc
+            osy = (nsz * ucdx - nsx * ucdz) * inv_nuc
+            osz = (nsx * ucdy - nsy * ucdx) * inv_nuc
+
+        # ---- omega_a [3.2.6] -----------------------------------------------------------------------
+        kv = ks * nuc
+        oax = osx - kv * (ny * wz - nz * wy) - kn * (nsy * nz - nsz * ny)
+        oay = osy - kv * (nz * wx - nx * wz) - kn * (nsz * nx - nsx * nz)
+        oaz = osz - kv * (nx * wy - ny * wx) - kn * (nsx * ny - nsy * nx)
+
+        # ---- heading [6.1.2]-[6.2.1] ---------------------------------------------------------------
+        guard = False
+        if self._heading:
+            k = nx * oax + ny * oay + nz * oaz
+            pax, pay, paz = oax - k * nx, oay - k * ny, oaz - k * nz  # Pi(n) omega_a
+            q_a = r12 * pax + r22 * pay + r32 * paz  # e2^T R^T Pi(n) omega_a
+            # ZYX angles [C.0.5-C.0.7] without trig: cos(theta) = hypot(R32, R33) >= 0
+            c_th = _sqrt(r32 * r32 + r33 * r33)
+            if c_th > 1e-12:
+                s_ph, c_ph = r32 / c_th, r33 / c_th
+            else:
+                s_ph, c_ph = 0.0, 1.0
+            h = _sqrt(r11 * r11 + r21 * r21)  # = cos(theta) as well; psi = atan2(R21, R11)
+            if h > 1e-12:
+                psi_s = ref.yaw_rad
+                sin_err = (r21 * _cos(psi_s) - r11 * _sin(psi_s)) / h  # sin(psi - psi*)
+            else:
+                sin_err = 0.0  # psi undefined at gimbal lock: no heading feedback
+            nu = ref.yaw_rate_rad_s - ky * sin_err
+            num = nu * c_th - q_a * s_ph  # corrected sign: minus (spec, from [C.0.8])
+            if abs(num) < wmax * abs(c_ph):
+                omega_y = num / c_ph
+            else:
+                omega_y = _copysign(wmax, num) * (1.0 if c_ph >= 0.0 else -1.0)
+                guard = True
+            ox, oy, oz = pax + omega_y * nx, pay + omega_y * ny, paz + omega_y * nz
+        else:
+            ox, oy, oz = oax, oay, oaz
+
+        # body rates omega_b = R^T omega [2.0.4]
+        obx = r11 * ox + r21 * oy + r31 * oz
+        oby = r12 * ox + r22 * oy + r32 * oz
+        obz = r13 * ox + r23 * oy + r33 * oz
+
+        if degenerate or guard or freeze_integral or clipped is not _NO_CLIP or sat is not _NO_CLIP:
+            flags = _make_flags(clipped, freeze_integral, guard, degenerate, sat)
+        else:
+            flags = _NO_FLAGS
+        out = _make_output(
+            T,
+            mass_kg * T,
+            (nsx, nsy, nsz),
+            (ucx, ucy, ucz),
+            (ox, oy, oz),
+            (obx, oby, obz),
+            (epx, epy, epz),
+            (evx, evy, evz),
+            V2,
+            V3,
+            (nhx, nhy, nhz),
+            (ddx, ddy, ddz),
+            flags,
+        )
+        # A non-finite input reaches at least one of these (NaN propagates; min/max would hide it in
+        # delta-hat, so the state is committed only after this check).
+        if not _isfinite(mass_kg * T + obx + oby + obz + ox + oy + oz + V3 + nhx + nhy + nhz):
+            raise ControllerInputError("non-finite state, reference or result (state left unchanged)")
+        self._dh = (nhx, nhy, nhz)
+        if not degenerate:
+            self._n_star_last = (nsx, nsy, nsz)
+        if self._numeric:
+            self._commit_numeric(ucx, ucy, ucz, dt_s)
+        return out
+
+    def _commit_numeric(self, ucx: float, ucy: float, ucz: float, dt_s: float) -> None:
+        prev = self._uc_prev
+        self._uc_prev = (ucx, ucy, ucz)
+        if prev is not None:
+            self._ducs.append(((ucx - prev[0]) / dt_s, (ucy - prev[1]) / dt_s, (ucz - prev[2]) / dt_s))
+            if len(self._ducs) > 3:
+                del self._ducs[0]
+
+
+def _numeric_uc_dot(prev: Vec3 | None, history: list[Vec3], uc: Vec3, dt_s: float) -> Vec3:
+    """u_c-dot by backward difference and a 3-sample median per component (the thesis's ch. 10).
+
+    ``history`` holds the previous raw differences (at most 3, newest last); this step's difference
+    replaces the oldest. The first step has no previous u_c: u_c-dot = 0. With two samples the median
+    is their mean.
+    """
+    if prev is None:
+        return (0.0, 0.0, 0.0)
+    raw = ((uc[0] - prev[0]) / dt_s, (uc[1] - prev[1]) / dt_s, (uc[2] - prev[2]) / dt_s)
+    h = history[-2:] + [raw]
+    if len(h) == 1:
+        return raw
+    if len(h) == 2:
+        a, b = h
+        return (0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]))
+    a, b, c = h
+    return (_median3(a[0], b[0], c[0]), _median3(a[1], b[1], c[1]), _median3(a[2], b[2], c[2]))
