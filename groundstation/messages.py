@@ -59,3 +59,7 @@ class MocapStats:
     duplicates: int = 0
     out_of_order: int = 0
     stale: int = 0
+    # latest (arrival - capture) above the smallest seen recently, ms: delay on top of the best case,
+    # valid even when the clocks are not comparable (their offset cancels). NaN: no frame yet.
+    latency_excess_ms: float = float("nan")
+    age_s: float = float("inf")  # arrival-clock time since the latest accepted frame (inf: none yet)

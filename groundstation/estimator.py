@@ -1,0 +1,296 @@
+"""Vehicle state from mocap poses: position, velocity, attitude and angular velocity.
+
+Two estimators behind one ``update(pose) -> VehicleEstimate`` interface, both on **mocap
+timestamps** (``MocapPose.t_mocap_s``), never arrival times:
+
+* ``MedianDifferenceEstimator`` (default, the thesis's filter, ch. 10.1): backward differences of
+  position, ``d_k = (p_k - p_{k-1}) / (t_k - t_{k-1})``, filtered by a component-wise median of the
+  last 3 differences.
+* ``KalmanEstimator``: a constant-velocity Kalman filter per axis (state p, v; white-acceleration
+  process noise). It measures better on noisy data (tests/test_estimator.py compares both).
+
+Angular velocity, both estimators: from orientation differences, the log map of the body-frame
+increment ``R_{k-1}^T R_k = exp([omega_b]x dt)``, so ``omega_b = log(R_{k-1}^T R_k) / dt`` (body FLU)
+and ``omega = R_k omega_b`` (world, [2.0.4]; exact for a constant rate over the step), with the same
+3-sample median on ``omega_b``.
+
+Safe handling: an untracked or non-finite pose gives ``valid=False`` (last values held); a sample
+with ``dt <= 0`` (duplicate or reordered) is ignored; a gap longer than ``max_gap_s`` restarts the
+differences (the first sample after it is ``valid=False``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from controllers.types import Mat3, Vec3
+from groundstation.messages import MocapPose
+
+Quat = tuple[float, float, float, float]
+_NAN3: Vec3 = (math.nan, math.nan, math.nan)
+_NAN_M: Mat3 = (_NAN3, _NAN3, _NAN3)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleEstimate:
+    """Estimated vehicle state at mocap time ``t_s`` (world ENU, body FLU).
+
+    ``valid`` False: not usable (no pose yet, untracked, or only one sample since a restart); the
+    fields then hold the last valid values, or NaN before the first.
+    """
+
+    t_s: float  # mocap capture time, s
+    p_m: Vec3  # position, world ENU, m
+    v_m_s: Vec3  # velocity, world ENU, m/s
+    R_wb: Mat3  # attitude, body FLU -> world ENU (rows)
+    q_wxyz: Quat  # same rotation as R_wb
+    omega_rad_s: Vec3  # angular velocity, world frame, rad/s
+    omega_b_rad_s: Vec3  # body rates, FLU, rad/s
+    valid: bool
+
+
+INVALID_ESTIMATE = VehicleEstimate(math.nan, _NAN3, _NAN3, _NAN_M, (math.nan,) * 4, _NAN3, _NAN3, False)
+
+
+class EstimatorKind(StrEnum):
+    MEDIAN = "median"  # thesis: backward difference + 3-sample median
+    KALMAN = "kalman"  # constant-velocity Kalman filter per axis
+
+
+class EstimatorConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: EstimatorKind = EstimatorKind.MEDIAN
+    max_gap_s: float = Field(0.25, gt=0.0, le=5.0, description="longer gaps restart the differences, s")
+    kf_accel_psd: float = Field(20.0, gt=0.0, description="Kalman: white-acceleration PSD q, (m/s^2)^2 s")
+    kf_pos_std_m: float = Field(0.001, gt=0.0, description="Kalman: mocap position noise (1 sigma), m")
+
+
+class Estimator(Protocol):
+    def update(self, pose: MocapPose) -> VehicleEstimate: ...
+    def reset(self) -> None: ...
+
+
+def make_estimator(cfg: EstimatorConfig | None = None) -> Estimator:
+    cfg = cfg or EstimatorConfig()
+    if cfg.kind is EstimatorKind.KALMAN:
+        return KalmanEstimator(cfg.kf_accel_psd, cfg.kf_pos_std_m, cfg.max_gap_s)
+    return MedianDifferenceEstimator(cfg.max_gap_s)
+
+
+# --- small quaternion helpers (tuples: fast in CPython) -------------------------------------------
+
+
+def quat_to_matrix(q: Quat) -> Mat3:
+    w, x, y, z = q
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
+    """omega_b = log(R_prev^T R_now) / dt via q_rel = q_prev^* q_now (shortest way round)."""
+    aw, ax, ay, az = q_prev[0], -q_prev[1], -q_prev[2], -q_prev[3]
+    bw, bx, by, bz = q_now
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / dt_s if s < 1e-9 else 2.0 * math.atan2(s, w) / (s * dt_s)
+    return (x * k, y * k, z * k)
+
+
+def _mat_vec(R: Mat3, v: Vec3) -> Vec3:
+    return (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
+            R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
+            R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])
+
+
+def _med3(a: float, b: float, c: float) -> float:
+    return max(min(a, b), min(max(a, b), c))
+
+
+def _median(hist: list[Vec3]) -> Vec3:
+    """Component-wise median of the last (up to) 3 vectors; mean of 2."""
+    if len(hist) >= 3:
+        a, b, c = hist[-3], hist[-2], hist[-1]
+        return (_med3(a[0], b[0], c[0]), _med3(a[1], b[1], c[1]), _med3(a[2], b[2], c[2]))
+    if len(hist) == 2:
+        a, b = hist
+        return (0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]))
+    return hist[-1]
+
+
+def _usable(pose: MocapPose) -> bool:
+    if not pose.tracked:
+        return False
+    p, q = pose.p_m, pose.q_wxyz
+    return (math.isfinite(pose.t_mocap_s) and math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
+            and math.isfinite(q[0]) and math.isfinite(q[1]) and math.isfinite(q[2]) and math.isfinite(q[3]))
+
+
+def _unit(q: Quat) -> Quat:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+class _AttitudeRate:
+    """omega_b from consecutive orientations + 3-sample median (shared by both estimators)."""
+
+    __slots__ = ("_q", "_hist")
+
+    def __init__(self) -> None:
+        self._q: Quat | None = None
+        self._hist: list[Vec3] = []
+
+    def reset(self) -> None:
+        self._q = None
+        self._hist = []
+
+    def seed(self, q: Quat) -> None:
+        self._q = q
+        self._hist = []
+
+    def update(self, q: Quat, dt_s: float) -> Vec3 | None:
+        prev, self._q = self._q, q
+        if prev is None:
+            return None
+        self._hist.append(body_rate_from_quats(prev, q, dt_s))
+        if len(self._hist) > 3:
+            del self._hist[0]
+        return _median(self._hist)
+
+
+class _Base:
+    def __init__(self, max_gap_s: float) -> None:
+        self.max_gap_s = max_gap_s
+        self._last = INVALID_ESTIMATE
+        self._t: float | None = None
+        self._att = _AttitudeRate()
+        self.ignored = 0  # samples dropped (dt <= 0)
+
+    def reset(self) -> None:
+        self._t = None
+        self._att.reset()
+        self._reset_translation()
+        self._last = INVALID_ESTIMATE
+
+    def _reset_translation(self) -> None:
+        raise NotImplementedError
+
+    def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
+        raise NotImplementedError
+
+    def update(self, pose: MocapPose) -> VehicleEstimate:
+        if not _usable(pose):
+            if self._last.valid:
+                self._last = _invalidated(self._last)
+            return self._last
+        t = pose.t_mocap_s
+        dt: float | None = None
+        if self._t is not None:
+            dt = t - self._t
+            if dt <= 0.0:
+                self.ignored += 1
+                return self._last
+            if dt > self.max_gap_s:
+                self._t = None
+                self._att.reset()
+                self._reset_translation()
+                dt = None
+        self._t = t
+        q = _unit(pose.q_wxyz)
+        R = quat_to_matrix(q)
+        pv = self._translate(pose.p_m, dt)
+        wb: Vec3 | None = None
+        if dt is None:
+            self._att.seed(q)
+        else:
+            wb = self._att.update(q, dt)
+        if pv is None or wb is None:
+            self._last = VehicleEstimate(t, pose.p_m, self._last.v_m_s, R, q, self._last.omega_rad_s,
+                                         self._last.omega_b_rad_s, False)
+            return self._last
+        p, v = pv
+        self._last = VehicleEstimate(t, p, v, R, q, _mat_vec(R, wb), wb, True)
+        return self._last
+
+
+def _invalidated(e: VehicleEstimate) -> VehicleEstimate:
+    return VehicleEstimate(e.t_s, e.p_m, e.v_m_s, e.R_wb, e.q_wxyz, e.omega_rad_s, e.omega_b_rad_s, False)
+
+
+class MedianDifferenceEstimator(_Base):
+    """The thesis's estimator: backward difference of position + 3-sample component-wise median."""
+
+    def __init__(self, max_gap_s: float = 0.25) -> None:
+        super().__init__(max_gap_s)
+        self._p: Vec3 | None = None
+        self._hist: list[Vec3] = []
+
+    def _reset_translation(self) -> None:
+        self._p = None
+        self._hist = []
+
+    def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
+        prev, self._p = self._p, p
+        if prev is None or dt_s is None:
+            return None
+        inv = 1.0 / dt_s
+        self._hist.append(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
+        if len(self._hist) > 3:
+            del self._hist[0]
+        return p, _median(self._hist)
+
+
+class KalmanEstimator(_Base):
+    """Constant-velocity Kalman filter per axis: x = (p, v), F = [[1, dt], [0, 1]],
+    Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]], measurement p with variance r^2."""
+
+    def __init__(self, accel_psd: float = 20.0, pos_std_m: float = 0.001, max_gap_s: float = 0.25) -> None:
+        super().__init__(max_gap_s)
+        self.q = accel_psd
+        self.r2 = pos_std_m * pos_std_m
+        self._x: list[list[float]] = []  # per axis [p, v, P00, P01, P11]
+        self._n = 0
+
+    def _reset_translation(self) -> None:
+        self._x = []
+        self._n = 0
+
+    def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
+        if dt_s is None or not self._x:
+            self._x = [[p[i], 0.0, self.r2, 0.0, 100.0] for i in range(3)]  # v unknown: large variance
+            self._n = 1
+            return None
+        q, r2, dt = self.q, self.r2, dt_s
+        q00, q01, q11 = q * dt * dt * dt / 3.0, q * dt * dt / 2.0, q * dt
+        out_p = [0.0, 0.0, 0.0]
+        out_v = [0.0, 0.0, 0.0]
+        for i in range(3):
+            s = self._x[i]
+            x0, x1, p00, p01, p11 = s
+            # predict
+            x0 += dt * x1
+            p00, p01, p11 = p00 + dt * (2.0 * p01 + dt * p11) + q00, p01 + dt * p11 + q01, p11 + q11
+            # update with z = p[i]
+            innov = p[i] - x0
+            sv = p00 + r2
+            k0, k1 = p00 / sv, p01 / sv
+            x0 += k0 * innov
+            x1 += k1 * innov
+            p00, p01, p11 = (1.0 - k0) * p00, (1.0 - k0) * p01, p11 - k1 * p01
+            s[0], s[1], s[2], s[3], s[4] = x0, x1, p00, p01, p11
+            out_p[i], out_v[i] = x0, x1
+        self._n += 1
+        return (out_p[0], out_p[1], out_p[2]), (out_v[0], out_v[1], out_v[2])

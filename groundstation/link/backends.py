@@ -1,0 +1,302 @@
+"""The two command backends: ``RateThrustCommand`` (FLU, newtons) -> what goes on the wire.
+
+Pure mapping, no I/O and no pymavlink: ``groundstation.link.mavlink`` encodes the results.
+
+* ``RcOverrideBackend`` (the thesis's way, ch. 9.1/10.2): ArduCopter ACRO reads the sticks as body
+  rates (FRD). Each stick is the inverse of ArduCopter's own chain
+  ``pwm -> norm_input_dz -> circular limit -> input_expo -> x ACRO_*_RATE``; the throttle is the
+  inverse of ``get_pilot_desired_throttle`` (its mid-stick curve around MOT_THST_HOVER) applied to
+  the thrust demand of the thrust model. Stick directions are ArduCopter's: roll high = roll right
+  (+p FRD), pitch high = nose up (+q FRD, so pitch LOW = nose down), yaw high = clockwise seen from
+  above (+r FRD).
+* ``AttitudeTargetBackend``: SET_ATTITUDE_TARGET body rates (FRD, rad/s) and a thrust in [0, 1]
+  (ArduCopter GUIDED_NOGPS with GUID_OPTIONS bit 3 "SetAttitudeTarget interprets Thrust As Thrust",
+  or PX4 offboard).
+
+Body rates arrive FLU (docs/conventions.md): ``(p, q, r)_FLU -> (p, -q, -r)_FRD``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from controllers.types import Vec3
+from groundstation.interfaces import RateThrustCommand
+from groundstation.link.config import (
+    AcroRates,
+    ArmServo,
+    GripperServo,
+    LinkConfig,
+    PwmRange,
+    ThrottlePwm,
+    ThrustModel,
+)
+
+RC_IGNORE = 65535  # RC_CHANNELS_OVERRIDE ch1..8: UINT16_MAX = "ignore this field"
+RC_RELEASE = 0  # ch1..8: 0 = release the channel back to the RC radio
+N_RC_CHANNELS = 8
+_HOVER_MIN, _HOVER_MAX = 0.125, 0.6875  # AP_MOTORS_THST_HOVER_MIN/MAX: ArduCopter clamps MOT_THST_HOVER
+
+
+class CommandValueError(ValueError):
+    """A command with a non-finite field: the backend refuses it instead of sending a wrong value."""
+
+
+def flu_to_frd(v: Vec3) -> Vec3:
+    """Body vector FLU -> FRD: (x, y, z) -> (x, -y, -z) (docs/conventions.md)."""
+    return (v[0], -v[1], -v[2])
+
+
+# --- sticks ----------------------------------------------------------------------------------------
+
+
+def acro_expo(x: float, expo: float) -> float:
+    """ArduPilot ``input_expo``: y = (1-e) x / (1 - e|x|) for e < 0.95, x clamped to [-1, 1]."""
+    x = min(1.0, max(-1.0, x))
+    if expo >= 0.95:
+        return x
+    return (1.0 - expo) * x / (1.0 - expo * abs(x))
+
+
+def inverse_acro_expo(y: float, expo: float) -> float:
+    """Inverse of ``acro_expo`` on [-1, 1]: x = y / (1 - e + e|y|)."""
+    y = min(1.0, max(-1.0, y))
+    if expo >= 0.95:
+        return y
+    return y / (1.0 - expo + expo * abs(y))
+
+
+def pwm_from_stick(stick: float, rng: PwmRange) -> int:
+    """Inverse of ArduPilot ``RC_Channel::norm_input_dz`` (stick in [-1, 1], dead zone skipped)."""
+    stick = min(1.0, max(-1.0, stick))
+    dz_lo = rng.trim_us - rng.deadzone_us
+    dz_hi = rng.trim_us + rng.deadzone_us
+    if stick > 0.0:
+        return int(math.ceil(dz_hi + stick * (rng.max_us - dz_hi)))  # ceil: the FC needs pwm > dz_hi to move
+    if stick < 0.0:
+        return int(math.floor(dz_lo + stick * (dz_lo - rng.min_us)))
+    return rng.trim_us
+
+
+def stick_from_pwm(pwm_us: int, rng: PwmRange) -> float:
+    """ArduPilot ``norm_input_dz`` (for tests and for the fake vehicle's reference)."""
+    dz_lo = rng.trim_us - rng.deadzone_us
+    dz_hi = rng.trim_us + rng.deadzone_us
+    if pwm_us < dz_lo:
+        v = (pwm_us - dz_lo) / (dz_lo - rng.min_us)
+    elif pwm_us > dz_hi:
+        v = (pwm_us - dz_hi) / (rng.max_us - dz_hi)
+    else:
+        v = 0.0
+    return min(1.0, max(-1.0, v))
+
+
+# --- throttle --------------------------------------------------------------------------------------
+
+
+def thrust_demand(thrust_N: float, model: ThrustModel, hover_throttle: float) -> float:
+    """Total thrust (N) -> normalised thrust demand d in [0, 1] (unclamped here).
+
+    Hover: d = MOT_THST_HOVER at T = m_hover g, and d is linear in T because ArduCopter's mixer
+    linearises the motors with MOT_THST_EXPO. If the vehicle does not linearise, the GCS inverts
+    the thrust curve T/T_max = (1-e) u + e u^2 itself: u = ((e-1) + sqrt((1-e)^2 + 4 e f)) / (2 e).
+    """
+    f = thrust_N * hover_throttle / (model.hover_mass_kg * model.g_m_s2)
+    if model.linearised_by_vehicle:
+        return f
+    e = model.thrust_expo
+    f = max(0.0, f)
+    if abs(e) < 1e-6:
+        return f
+    disc = (1.0 - e) * (1.0 - e) + 4.0 * e * f
+    return ((e - 1.0) + math.sqrt(max(0.0, disc))) / (2.0 * e)
+
+
+def pilot_throttle_expo(hover_throttle: float) -> float:
+    """ArduCopter ``get_pilot_desired_throttle``: expo = clamp(-(thr_mid - 0.5) / 0.375, -0.5, 1)."""
+    thr_mid = min(_HOVER_MAX, max(_HOVER_MIN, hover_throttle))
+    return min(1.0, max(-0.5, -(thr_mid - 0.5) / 0.375))
+
+
+def pilot_throttle(stick_01: float, hover_throttle: float) -> float:
+    """ArduCopter's stick -> throttle demand: s (1 - ex) + ex s^3 (mid stick = 0.5 -> MOT_THST_HOVER)."""
+    s = min(1.0, max(0.0, stick_01))
+    ex = pilot_throttle_expo(hover_throttle)
+    return s * (1.0 - ex) + ex * s * s * s
+
+
+def throttle_stick_from_demand(demand: float, hover_throttle: float) -> float:
+    """Inverse of ``pilot_throttle`` on [0, 1] (monotone cubic; safeguarded Newton, bracketed)."""
+    d = min(1.0, max(0.0, demand))
+    ex = pilot_throttle_expo(hover_throttle)
+    lo, hi, s = 0.0, 1.0, d
+    for _ in range(30):
+        f = s * (1.0 - ex) + ex * s * s * s - d
+        if abs(f) < 1e-10:
+            break
+        if f > 0.0:
+            hi = s
+        else:
+            lo = s
+        df = (1.0 - ex) + 3.0 * ex * s * s
+        s_new = s - f / df if df > 1e-9 else 0.5 * (lo + hi)
+        s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
+    return s
+
+
+def throttle_pwm_from_stick(stick_01: float, rng: ThrottlePwm) -> int:
+    """Inverse of ArduPilot ``pwm_to_range_dz`` for the throttle (dead zone at the low end)."""
+    s = min(1.0, max(0.0, stick_01))
+    low = rng.min_us + rng.deadzone_us
+    if s <= 0.0:
+        return rng.min_us
+    return int(math.ceil(low + s * (rng.max_us - low)))
+
+
+# --- servos ----------------------------------------------------------------------------------------
+
+
+def arm_pwm_from_angle(arm_angle_rad: float, servo: ArmServo) -> int:
+    """Arm joint gamma (rad, clamped to [0, pi]) -> PWM, piecewise-linear in the calibration points."""
+    a = min(math.pi, max(0.0, arm_angle_rad))
+    pts = servo.points
+    for (a0, p0), (a1, p1) in zip(pts, pts[1:], strict=False):
+        if a <= a1:
+            return int(round(p0 + (p1 - p0) * (a - a0) / (a1 - a0)))
+    return int(pts[-1][1])
+
+
+def gripper_pwm(closed: bool, servo: GripperServo) -> int:
+    return servo.closed_us if closed else servo.open_us
+
+
+# --- backends --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RcOverride:
+    """RC_CHANNELS_OVERRIDE ch1..ch8 in microseconds (0 = release, 65535 = ignore), and what it means."""
+
+    pwm_us: tuple[int, int, int, int, int, int, int, int]
+    rates_frd_rad_s: Vec3  # body rates the vehicle will fly (after the limits below)
+    thrust_demand_01: float  # throttle demand after clamping
+    rate_saturated: bool  # roll/pitch outside the stick circle or yaw beyond full stick
+    thrust_saturated: bool  # demand clamped to [throttle_min, throttle_max]
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET with the attitude ignored: body rates FRD (rad/s) and thrust in [0, 1]."""
+
+    rates_frd_rad_s: Vec3
+    thrust_01: float
+    thrust_saturated: bool
+
+
+def _check_finite(cmd: RateThrustCommand) -> None:
+    vals = (*cmd.rates_b_flu_rad_s, cmd.thrust_N)
+    if not all(math.isfinite(v) for v in vals):
+        raise CommandValueError(f"non-finite command: rates {cmd.rates_b_flu_rad_s}, thrust {cmd.thrust_N}")
+    if cmd.arm_angle_rad is not None and not math.isfinite(cmd.arm_angle_rad):
+        raise CommandValueError(f"non-finite arm angle {cmd.arm_angle_rad}")
+
+
+class RcOverrideBackend:
+    """RC override in ACRO. Remembers the last arm/gripper PWM so ``None`` keeps the servo where it is
+    (the value is re-sent, which also keeps the override alive against RC_OVERRIDE_TIME); 65535 only
+    until a first value was given."""
+
+    def __init__(self, cfg: LinkConfig, acro: AcroRates, hover_throttle: float) -> None:
+        self._cfg = cfg
+        self._acro = acro
+        self._hover = hover_throttle
+        self._rp_full = math.radians(acro.rp_rate_deg_s)
+        self._y_full = math.radians(acro.y_rate_deg_s)
+        self._arm_pwm = RC_IGNORE
+        self._gripper_pwm = RC_IGNORE
+        ch = cfg.channels
+        self._idx = (ch.roll - 1, ch.pitch - 1, ch.throttle - 1, ch.yaw - 1, ch.arm - 1, ch.gripper - 1)
+
+    @property
+    def acro(self) -> AcroRates:
+        return self._acro
+
+    @property
+    def hover_throttle(self) -> float:
+        return self._hover
+
+    def encode(self, cmd: RateThrustCommand) -> RcOverride:
+        _check_finite(cmd)
+        cfg, acro = self._cfg, self._acro
+        p, q, r = flu_to_frd(cmd.rates_b_flu_rad_s)
+        # Stick values before ArduCopter's expo (inverse of input_expo), then its circular limit.
+        sx = inverse_acro_expo(p / self._rp_full, acro.rp_expo)
+        sy = inverse_acro_expo(q / self._rp_full, acro.rp_expo)
+        sz = inverse_acro_expo(r / self._y_full, acro.y_expo)
+        sat = abs(p) > self._rp_full or abs(q) > self._rp_full or abs(r) > self._y_full
+        norm = math.hypot(sx, sy)
+        if norm > 1.0:
+            sx, sy, sat = sx / norm, sy / norm, True
+        pwm_roll = pwm_from_stick(sx, cfg.roll_pwm)
+        pwm_pitch = pwm_from_stick(sy, cfg.pitch_pwm)
+        pwm_yaw = pwm_from_stick(sz, cfg.yaw_pwm)
+        flown = (
+            self._rp_full * acro_expo(stick_from_pwm(pwm_roll, cfg.roll_pwm), acro.rp_expo),
+            self._rp_full * acro_expo(stick_from_pwm(pwm_pitch, cfg.pitch_pwm), acro.rp_expo),
+            self._y_full * acro_expo(stick_from_pwm(pwm_yaw, cfg.yaw_pwm), acro.y_expo),
+        )
+        d = thrust_demand(cmd.thrust_N, cfg.thrust, self._hover)
+        d_cl = min(cfg.thrust.throttle_max, max(cfg.thrust.throttle_min, d))
+        pwm_thr = throttle_pwm_from_stick(throttle_stick_from_demand(d_cl, self._hover), cfg.throttle_pwm)
+        if cmd.arm_angle_rad is not None:
+            self._arm_pwm = arm_pwm_from_angle(cmd.arm_angle_rad, cfg.arm_servo)
+        if cmd.gripper_closed is not None:
+            self._gripper_pwm = gripper_pwm(cmd.gripper_closed, cfg.gripper)
+        chans = [RC_IGNORE] * N_RC_CHANNELS
+        i_r, i_p, i_t, i_y, i_a, i_g = self._idx
+        chans[i_r], chans[i_p], chans[i_t], chans[i_y] = pwm_roll, pwm_pitch, pwm_thr, pwm_yaw
+        chans[i_a], chans[i_g] = self._arm_pwm, self._gripper_pwm
+        return RcOverride(
+            pwm_us=(chans[0], chans[1], chans[2], chans[3], chans[4], chans[5], chans[6], chans[7]),
+            rates_frd_rad_s=flown,
+            thrust_demand_01=d_cl,
+            rate_saturated=sat,
+            thrust_saturated=d_cl != d,
+        )
+
+    def throttle_low(self) -> RcOverride:
+        """Sticks centred, throttle at the bottom (for arming: ArduCopter refuses to arm above min)."""
+        cfg = self._cfg
+        chans = [RC_IGNORE] * N_RC_CHANNELS
+        i_r, i_p, i_t, i_y, i_a, i_g = self._idx
+        chans[i_r], chans[i_p], chans[i_y] = cfg.roll_pwm.trim_us, cfg.pitch_pwm.trim_us, cfg.yaw_pwm.trim_us
+        chans[i_t] = cfg.throttle_pwm.min_us
+        chans[i_a], chans[i_g] = self._arm_pwm, self._gripper_pwm
+        return RcOverride(
+            pwm_us=(chans[0], chans[1], chans[2], chans[3], chans[4], chans[5], chans[6], chans[7]),
+            rates_frd_rad_s=(0.0, 0.0, 0.0),
+            thrust_demand_01=0.0,
+            rate_saturated=False,
+            thrust_saturated=False,
+        )
+
+
+class AttitudeTargetBackend:
+    """SET_ATTITUDE_TARGET body rates + thrust (no stick scaling: the autopilot takes rad/s)."""
+
+    def __init__(self, cfg: LinkConfig, hover_throttle: float) -> None:
+        self._cfg = cfg
+        self._hover = hover_throttle
+
+    @property
+    def hover_throttle(self) -> float:
+        return self._hover
+
+    def encode(self, cmd: RateThrustCommand) -> AttitudeTarget:
+        _check_finite(cmd)
+        d = thrust_demand(cmd.thrust_N, self._cfg.thrust, self._hover)
+        th = self._cfg.thrust
+        d_cl = min(th.throttle_max, max(th.throttle_min, d))
+        return AttitudeTarget(rates_frd_rad_s=flu_to_frd(cmd.rates_b_flu_rad_s), thrust_01=d_cl,
+                              thrust_saturated=d_cl != d)

@@ -1,0 +1,163 @@
+"""Settings of the MAVLink link and its command backends (frozen pydantic models, no side effects).
+
+The runtime core embeds ``LinkConfig`` in the top-level settings model. Units follow
+docs/conventions.md except where ArduPilot's own parameter units are named (deg/s for ACRO rates).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class CommandBackendKind(StrEnum):
+    RC_OVERRIDE = "rc_override"  # RC_CHANNELS_OVERRIDE in ACRO (the thesis's way)
+    ATTITUDE_TARGET = "attitude_target"  # SET_ATTITUDE_TARGET body rates + thrust (GUIDED_NOGPS / PX4 offboard)
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ChannelMap(_Frozen):
+    """RC channel numbers (1-based) of each input, ArduCopter's default RCMAP plus the servo channels."""
+
+    roll: int = Field(1, ge=1, le=8)
+    pitch: int = Field(2, ge=1, le=8)
+    throttle: int = Field(3, ge=1, le=8)
+    yaw: int = Field(4, ge=1, le=8)
+    arm: int = Field(6, ge=1, le=8, description="arm joint servo (RC6 -> AUX1 in the thesis)")
+    gripper: int = Field(7, ge=1, le=8, description="gripper servo (RC7 -> AUX2 in the thesis)")
+
+    @model_validator(mode="after")
+    def _distinct(self) -> ChannelMap:
+        chans = [self.roll, self.pitch, self.throttle, self.yaw, self.arm, self.gripper]
+        if len(set(chans)) != len(chans):
+            raise ValueError(f"RC channels must be distinct, got {chans}")
+        return self
+
+
+class PwmRange(_Frozen):
+    """One stick's RC calibration (RCn_MIN/TRIM/MAX/DZ on the vehicle), microseconds."""
+
+    min_us: int = Field(1100, ge=800, le=2200)
+    trim_us: int = Field(1500, ge=800, le=2200)
+    max_us: int = Field(1900, ge=800, le=2200)
+    deadzone_us: int = Field(20, ge=0, le=200, description="RCn_DZ: compensated so small rates are not lost")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PwmRange:
+        if not (self.min_us < self.trim_us - self.deadzone_us and self.trim_us + self.deadzone_us < self.max_us):
+            raise ValueError(f"need min < trim-dz and trim+dz < max, got {self.min_us}/{self.trim_us}/{self.max_us} "
+                             f"dz {self.deadzone_us}")
+        return self
+
+
+class ThrottlePwm(_Frozen):
+    """Throttle RC calibration (RC3_MIN/MAX/DZ); ArduCopter's throttle dead zone sits at the low end."""
+
+    min_us: int = Field(1100, ge=800, le=2200)
+    max_us: int = Field(1900, ge=800, le=2200)
+    deadzone_us: int = Field(30, ge=0, le=200, description="RC3_DZ (ArduCopter default 30)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ThrottlePwm:
+        if self.min_us + self.deadzone_us >= self.max_us:
+            raise ValueError(f"need min + dz < max, got {self.min_us} + {self.deadzone_us} >= {self.max_us}")
+        return self
+
+
+class AcroRates(_Frozen):
+    """ArduCopter ACRO stick scaling: full stick = rate; expo shapes the stick curve (ArduPilot units)."""
+
+    rp_rate_deg_s: float = Field(360.0, gt=0.0, le=1080.0, description="ACRO_RP_RATE, deg/s at full stick")
+    y_rate_deg_s: float = Field(202.5, gt=0.0, le=1080.0, description="ACRO_Y_RATE, deg/s at full stick")
+    rp_expo: float = Field(0.0, ge=-0.5, le=0.95, description="ACRO_RP_EXPO (inverted by the backend)")
+    y_expo: float = Field(0.0, ge=-0.5, le=0.95, description="ACRO_Y_EXPO (inverted by the backend)")
+
+
+class ThrustModel(_Frozen):
+    """Total thrust (N) -> normalised thrust demand.
+
+    ArduCopter: thrust demand d in [0, 1] is linear in thrust, the mixer linearises the motors with
+    MOT_THST_EXPO; hover is d = MOT_THST_HOVER at weight ``hover_mass_kg * g``. So
+    ``d = T * MOT_THST_HOVER / (m_hover g)``. ``linearised_by_vehicle`` False (a vehicle that does not
+    linearise, e.g. expo 0 on curved motors) makes the GCS invert ``d = (1-e) u + e u^2`` itself.
+    """
+
+    hover_throttle: float = Field(0.39, gt=0.05, lt=0.95, description="MOT_THST_HOVER, thrust demand at hover")
+    thrust_expo: float = Field(0.65, ge=-1.0, le=1.0, description="MOT_THST_EXPO")
+    hover_mass_kg: float = Field(1.442, gt=0.0, description="mass flown when MOT_THST_HOVER was learned, kg")
+    g_m_s2: float = Field(9.81, gt=0.0)
+    linearised_by_vehicle: bool = True
+    throttle_min: float = Field(0.0, ge=0.0, le=1.0, description="lowest demand sent while armed")
+    throttle_max: float = Field(0.9, ge=0.0, le=1.0, description="highest demand sent")
+
+    @model_validator(mode="after")
+    def _range(self) -> ThrustModel:
+        if self.throttle_min >= self.throttle_max:
+            raise ValueError(f"throttle_min {self.throttle_min} must be < throttle_max {self.throttle_max}")
+        return self
+
+
+class ArmServo(_Frozen):
+    """Arm joint calibration: piecewise-linear (angle_rad, pwm_us) points, angles increasing.
+
+    Thesis default: 2000 us at 0 rad (forward) down to 920 us at pi (backward).
+    """
+
+    points: tuple[tuple[float, int], ...] = ((0.0, 2000), (math.pi, 920))
+
+    @model_validator(mode="after")
+    def _monotone(self) -> ArmServo:
+        if len(self.points) < 2:
+            raise ValueError("need at least two calibration points")
+        angles = [a for a, _ in self.points]
+        if any(b <= a for a, b in zip(angles, angles[1:], strict=False)):
+            raise ValueError(f"calibration angles must increase strictly, got {angles}")
+        if angles[0] > 0.0 + 1e-9 or angles[-1] < math.pi - 1e-9:
+            raise ValueError(f"calibration must cover [0, pi], got [{angles[0]}, {angles[-1]}]")
+        if any(not 800 <= p <= 2200 for _, p in self.points):
+            raise ValueError("calibration PWM must be within 800..2200 us")
+        return self
+
+
+class GripperServo(_Frozen):
+    open_us: int = Field(1000, ge=800, le=2200)
+    closed_us: int = Field(1600, ge=800, le=2200)
+
+
+class LinkConfig(_Frozen):
+    """The MAVLink link to the vehicle (issue 4 §MAVLink link)."""
+
+    url: str = Field("udpin:0.0.0.0:14550", description="pymavlink connection string: udpin:/udpout:/tcp:/tcpin:"
+                     "host:port, or a serial device '/dev/ttyUSB0,57600'")
+    source_system: int = Field(255, ge=1, le=255)
+    source_component: int = Field(190, ge=0, le=255, description="MAV_COMP_ID_MISSIONPLANNER")
+    target_system: int = Field(1, ge=1, le=255)
+    target_component: int = Field(1, ge=0, le=255)
+    backend: CommandBackendKind = CommandBackendKind.RC_OVERRIDE
+    command_rate_max_hz: float = Field(0.0, ge=0.0, description="0: send every command; >0: drop commands that come "
+                                       "sooner than 1/rate after the previous one (slow radios)")
+    channels: ChannelMap = ChannelMap()
+    roll_pwm: PwmRange = PwmRange()
+    pitch_pwm: PwmRange = PwmRange()
+    yaw_pwm: PwmRange = PwmRange()
+    throttle_pwm: ThrottlePwm = ThrottlePwm()
+    acro: AcroRates | None = Field(None, description="None: read ACRO_* from the vehicle on connect (defaults "
+                                   "until read); set: override the vehicle's values")
+    thrust: ThrustModel = ThrustModel()
+    thrust_params_from_vehicle: bool = Field(True, description="replace hover_throttle/thrust_expo by the vehicle's "
+                                             "MOT_THST_HOVER/MOT_THST_EXPO when read")
+    arm_servo: ArmServo = ArmServo()
+    gripper: GripperServo = GripperServo()
+    heartbeat_period_s: float = Field(1.0, gt=0.0, le=5.0)
+    link_loss_timeout_s: float = Field(1.5, gt=0.0, le=10.0, description="no vehicle heartbeat for this long = lost")
+    ack_timeout_s: float = Field(1.5, gt=0.0, le=30.0, description="COMMAND_ACK wait per attempt")
+    command_retries: int = Field(2, ge=0, le=10)
+    param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="total time to read the preflight params")
+    fix_params: bool = Field(False, description="opt-in: PARAM_SET the preflight fixes (ACRO_TRAINER=0, ...)")
+    rc_override_time_s: float = Field(1.0, gt=0.0, le=10.0, description="value RC_OVERRIDE_TIME is set to when fixing")
+    statustext_max: int = Field(50, ge=1, le=1000)

@@ -1,0 +1,494 @@
+"""``MavlinkLink``: the vehicle over MAVLink 2 (the only ground-station module importing pymavlink).
+
+* Any pymavlink connection string: ``udpin:``/``udpout:``/``tcp:``/``tcpin:`` host:port, or a serial
+  device ``/dev/ttyUSB0,57600``.
+* Never blocks the event loop: the connection's fd is watched with ``loop.add_reader`` (one
+  non-blocking read burst per wake-up); without an fd, one reader thread hands messages over with
+  ``call_soon_threadsafe``. Sends are immediate. Opening a TCP/serial connection runs in a thread.
+* Periodic work (GCS heartbeat at 1 Hz as sysid 255 / compid 190, link-loss detection) is timed on the
+  injected ``Clock``: in lockstep it follows simulated time. It is serviced on every send, every
+  ``lockstep_ack`` and by a 20 Hz housekeeping task.
+* Arm / disarm / mode / land are ``async`` with COMMAND_ACK, per-attempt timeouts and retries.
+* Parameters the preflight needs are read with PARAM_REQUEST_READ (retried until the deadline);
+  ``groundstation.link.params`` checks them; fixes are PARAM_SET only when ``fix_params`` is set.
+* Bytes that are not MAVLink are counted (``LinkStatus.packets_bad``), never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from groundstation.interfaces import Clock, CommandReply, CommandResult, LinkStatus, RateThrustCommand
+from groundstation.link.backends import (
+    RC_RELEASE,
+    AttitudeTarget,
+    AttitudeTargetBackend,
+    RcOverride,
+    RcOverrideBackend,
+)
+from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
+from groundstation.link.params import PreflightReport, check_params, preflight_param_names
+
+os.environ["MAVLINK20"] = "1"  # MAVLink 2 framing (must be set before the dialect is chosen)
+from pymavlink import mavutil  # noqa: E402
+
+mavutil.set_dialect("ardupilotmega")
+mavlink: Any = mavutil.mavlink
+
+log = logging.getLogger(__name__)
+
+ARDUCOPTER_MODES: dict[str, int] = {name: num for num, name in mavutil.mode_mapping_acm.items()}
+_MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
+_FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: bypass pre-arm / in-flight checks
+_READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop responsive)
+_ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
+
+
+class _MonotonicClock:
+    def now_s(self) -> float:
+        return time.monotonic()
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    t_s: float  # link clock when received
+    severity: int  # MAV_SEVERITY (0 emergency .. 7 debug)
+    text: str
+
+
+def split_serial(url: str) -> tuple[str, int] | None:
+    """'/dev/ttyUSB0,57600' -> ('/dev/ttyUSB0', 57600); None for network URLs."""
+    if url.startswith(("udp", "tcp", "mcast:", "ws")):
+        return None
+    if "," in url:
+        dev, baud = url.rsplit(",", 1)
+        return dev, int(baud)
+    return url, 57600
+
+
+class MavlinkLink:
+    """``VehicleLink`` over pymavlink. Construct, ``await start()``, then use from the loop thread."""
+
+    name = "mavlink"
+
+    def __init__(self, cfg: LinkConfig, clock: Clock | None = None) -> None:
+        self.cfg = cfg
+        self._clock: Clock = clock if clock is not None else _MonotonicClock()
+        self._conn: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._reader_fd: int | None = None
+        self._reader_thread: threading.Thread | None = None
+        self._stop_thread = threading.Event()
+        self._house_task: asyncio.Task[None] | None = None
+        self._t0 = self._clock.now_s()
+        self._next_hb_s = -math.inf
+        self._last_cmd_s = -math.inf
+        # vehicle state (written only by the reader, on the loop thread)
+        self._hb_t_s = -math.inf
+        self._armed = False
+        self._custom_mode = -1
+        self._battery_v = math.nan
+        self._battery_pct = math.nan
+        self._bad = 0
+        self._received = 0
+        self._statustext: deque[StatusText] = deque(maxlen=cfg.statustext_max)
+        self._text_count = 0
+        self._last_pwm: tuple[int, ...] = ()
+        self._params: dict[str, float] = {}
+        self._param_types: dict[str, int] = {}
+        self._ack_waiters: dict[int, list[asyncio.Future[tuple[int, int]]]] = {}
+        self._param_event = asyncio.Event()
+        self._preflight: PreflightReport | None = None
+        acro = cfg.acro if cfg.acro is not None else AcroRates()
+        self._rc = RcOverrideBackend(cfg, acro, cfg.thrust.hover_throttle)
+        self._att = AttitudeTargetBackend(cfg, cfg.thrust.hover_throttle)
+        self.last_rc: RcOverride | None = None
+        self.last_attitude_target: AttitudeTarget | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._param_event = asyncio.Event()
+        self._conn = await asyncio.to_thread(self._open)
+        fd = getattr(self._conn, "fd", None)
+        if isinstance(fd, int) and fd >= 0:
+            self._reader_fd = fd
+            self._loop.add_reader(fd, self._on_readable)
+        else:
+            self._stop_thread.clear()
+            self._reader_thread = threading.Thread(target=self._thread_reader, name="mavlink-reader", daemon=True)
+            self._reader_thread.start()
+        self._service()
+        self._house_task = asyncio.create_task(self._housekeeping(), name="mavlink-housekeeping")
+
+    def _open(self) -> Any:
+        serial = split_serial(self.cfg.url)
+        kw = {"source_system": self.cfg.source_system, "source_component": self.cfg.source_component,
+              "dialect": "ardupilotmega"}
+        if serial is not None:
+            conn = mavutil.mavlink_connection(serial[0], baud=serial[1], autoreconnect=True, **kw)
+        elif self.cfg.url.startswith("tcp:"):
+            conn = mavutil.mavlink_connection(self.cfg.url, retries=1, autoreconnect=False, **kw)
+        else:
+            conn = mavutil.mavlink_connection(self.cfg.url, **kw)
+        conn.mav.robust_parsing = True
+        return conn
+
+    async def stop(self) -> None:
+        if self._conn is None:
+            return
+        with contextlib.suppress(Exception):
+            self.release()
+        if self._house_task is not None:
+            self._house_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._house_task
+            self._house_task = None
+        if self._reader_fd is not None and self._loop is not None:
+            self._loop.remove_reader(self._reader_fd)
+            self._reader_fd = None
+        if self._reader_thread is not None:
+            self._stop_thread.set()
+            await asyncio.to_thread(self._reader_thread.join, 2.0)
+            self._reader_thread = None
+        for waiters in self._ack_waiters.values():
+            for f in waiters:
+                if not f.done():
+                    f.cancel()
+        self._ack_waiters.clear()
+        with contextlib.suppress(Exception):
+            self._conn.close()
+        self._conn = None
+
+    async def _housekeeping(self) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            self._service()
+
+    def _service(self) -> None:
+        """Periodic duties on the injected clock: the GCS heartbeat."""
+        if self._conn is None:
+            return
+        now = self._clock.now_s()
+        if now >= self._next_hb_s:
+            period = self.cfg.heartbeat_period_s
+            # keep a 1/period cadence; after a gap (or the first time) restart from now
+            self._next_hb_s = now + period if now - self._next_hb_s > period else self._next_hb_s + period
+            self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                          mavlink.MAV_STATE_ACTIVE)
+
+    # --- receive ---------------------------------------------------------------------------------
+
+    def _on_readable(self) -> None:
+        conn = self._conn
+        if conn is None:
+            return
+        for _ in range(_READ_BURST):
+            try:
+                msg = conn.recv_msg()
+            except Exception as exc:  # a broken socket / TCP EOF: count it, keep the loop alive
+                self._bad += 1
+                log.warning("mavlink read error: %r", exc)
+                if self.cfg.url.startswith("tcp") and self._reader_fd is not None and self._loop is not None:
+                    self._loop.remove_reader(self._reader_fd)
+                    self._reader_fd = None
+                return
+            if msg is None:
+                return
+            self._handle(msg)
+
+    def _thread_reader(self) -> None:
+        loop = self._loop
+        assert loop is not None
+        while not self._stop_thread.is_set():
+            try:
+                msg = self._conn.recv_match(blocking=True, timeout=0.1)
+            except Exception as exc:
+                log.warning("mavlink read error: %r", exc)
+                loop.call_soon_threadsafe(self._count_bad)
+                time.sleep(0.1)
+                continue
+            if msg is not None:
+                loop.call_soon_threadsafe(self._handle, msg)
+
+    def _count_bad(self) -> None:
+        self._bad += 1
+
+    def _handle(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self._bad += 1
+            return
+        self._received += 1
+        if msg.get_srcSystem() != self.cfg.target_system:
+            return
+        if mtype == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return
+            self._hb_t_s = self._clock.now_s()
+            self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._custom_mode = int(msg.custom_mode)
+        elif mtype == "COMMAND_ACK":
+            tgt = getattr(msg, "target_system", 0)
+            if tgt not in (0, self.cfg.source_system):
+                return
+            for f in self._ack_waiters.get(int(msg.command), []):
+                if not f.done():
+                    f.set_result((int(msg.command), int(msg.result)))
+        elif mtype == "STATUSTEXT":
+            self._statustext.append(StatusText(self._clock.now_s(), int(msg.severity), str(msg.text)))
+            self._text_count += 1
+        elif mtype == "PARAM_VALUE":
+            name = str(msg.param_id)
+            self._params[name] = float(msg.param_value)
+            self._param_types[name] = int(msg.param_type)
+            self._param_event.set()
+        elif mtype == "SYS_STATUS":
+            if msg.voltage_battery != 65535:
+                self._battery_v = msg.voltage_battery / 1000.0
+            if msg.battery_remaining >= 0:
+                self._battery_pct = float(msg.battery_remaining)
+
+    # --- status ----------------------------------------------------------------------------------
+
+    def status(self) -> LinkStatus:
+        age = self._clock.now_s() - self._hb_t_s
+        return LinkStatus(
+            connected=age <= self.cfg.link_loss_timeout_s,
+            heartbeat_age_s=age,
+            armed=self._armed,
+            mode=_MODE_NAMES.get(self._custom_mode, "UNKNOWN"),
+            system_id=self.cfg.target_system if self._hb_t_s > -math.inf else 0,
+            battery_v=self._battery_v,
+            battery_remaining_pct=self._battery_pct,
+            last_pwm_us=self._last_pwm,
+            statustext=tuple(f"{_severity_name(s.severity)}: {s.text}" for s in self._statustext),
+            packets_bad=self._bad,
+        )
+
+    def statustexts(self) -> tuple[StatusText, ...]:
+        return tuple(self._statustext)
+
+    @property
+    def messages_received(self) -> int:
+        return self._received
+
+    def params(self) -> dict[str, float]:
+        """Parameters read so far (ArduPilot names and units), a copy."""
+        return dict(self._params)
+
+    # --- commands --------------------------------------------------------------------------------
+
+    def send_command(self, cmd: RateThrustCommand) -> None:
+        """Encode and send now with the configured backend. Raises ``CommandValueError`` on NaN/inf
+        (nothing is sent: the caller's failsafe decides; the vehicle keeps the previous command until
+        RC_OVERRIDE_TIME)."""
+        conn = self._conn
+        if conn is None:
+            return
+        now = self._clock.now_s()
+        if self.cfg.command_rate_max_hz > 0.0 and now - self._last_cmd_s < 1.0 / self.cfg.command_rate_max_hz:
+            return
+        self._service()
+        if self.cfg.backend is CommandBackendKind.RC_OVERRIDE:
+            rc = self._rc.encode(cmd)
+            self._send_rc(rc.pwm_us)
+            self.last_rc = rc
+        else:
+            att = self._att.encode(cmd)
+            t_ms = int((now - self._t0) * 1000.0) & 0xFFFFFFFF
+            conn.mav.set_attitude_target_send(t_ms, self.cfg.target_system, self.cfg.target_component, _ATT_IGNORE,
+                                              (1.0, 0.0, 0.0, 0.0), *att.rates_frd_rad_s, att.thrust_01)
+            self.last_attitude_target = att
+        self._last_cmd_s = now
+
+    def send_throttle_low(self) -> None:
+        """RC backend: sticks centred and throttle at the bottom (arming and on the ground)."""
+        if self._conn is None or self.cfg.backend is not CommandBackendKind.RC_OVERRIDE:
+            return
+        self._service()
+        rc = self._rc.throttle_low()
+        self._send_rc(rc.pwm_us)
+        self.last_rc = rc
+
+    def _send_rc(self, pwm: tuple[int, ...]) -> None:
+        self._conn.mav.rc_channels_override_send(self.cfg.target_system, self.cfg.target_component, *pwm)
+        self._last_pwm = pwm
+
+    def release(self) -> None:
+        """All-zero overrides: every channel goes back to the RC radio / the vehicle's failsafes."""
+        if self._conn is None:
+            return
+        pwm = (RC_RELEASE,) * 8
+        self._send_rc(pwm)
+
+    def lockstep_ack(self, t_mocap_s: float) -> None:
+        """TIMESYNC(tc1=0, ts1=t ns): every command for mocap frames up to t is on the wire."""
+        if self._conn is None:
+            return
+        self._service()
+        self._conn.mav.timesync_send(0, int(round(t_mocap_s * 1e9)))
+
+    async def arm(self, force: bool = False) -> CommandReply:
+        return await self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, _FORCE_MAGIC if force else 0.0)
+
+    async def disarm(self, force: bool = False) -> CommandReply:
+        return await self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, _FORCE_MAGIC if force else 0.0)
+
+    async def set_mode(self, mode: str) -> CommandReply:
+        num = ARDUCOPTER_MODES.get(mode.upper())
+        if num is None:
+            return CommandReply(CommandResult.UNSUPPORTED, f"unknown ArduCopter mode {mode!r}; "
+                                f"known: {', '.join(sorted(ARDUCOPTER_MODES))}")
+        return await self.command_long(mavlink.MAV_CMD_DO_SET_MODE,
+                                       float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(num))
+
+    async def land(self) -> CommandReply:
+        return await self.set_mode("LAND")
+
+    async def command_long(self, command: int, *params: float) -> CommandReply:
+        """COMMAND_LONG with retries (confirmation counts up); waits for the matching COMMAND_ACK."""
+        if self._conn is None:
+            return CommandReply(CommandResult.FAILED, "link not started")
+        p = list(params) + [0.0] * (7 - len(params))
+        loop = asyncio.get_running_loop()
+        n_text = self._text_count
+        attempts = 1 + self.cfg.command_retries
+        for confirmation in range(attempts):
+            fut: asyncio.Future[tuple[int, int]] = loop.create_future()
+            self._ack_waiters.setdefault(command, []).append(fut)
+            try:
+                self._conn.mav.command_long_send(self.cfg.target_system, self.cfg.target_component, command,
+                                                 confirmation, *p)
+                deadline = loop.time() + self.cfg.ack_timeout_s
+                while True:
+                    remaining = deadline - loop.time()
+                    if remaining <= 0:
+                        break
+                    try:
+                        _, result = await asyncio.wait_for(asyncio.shield(fut), remaining)
+                    except TimeoutError:
+                        break
+                    if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                        fut = loop.create_future()
+                        self._ack_waiters[command].append(fut)
+                        continue
+                    return _reply(result, self._texts_since(n_text))
+            finally:
+                waiters = self._ack_waiters.get(command, [])
+                self._ack_waiters[command] = [f for f in waiters if not f.done() and f is not fut]
+                if not fut.done():
+                    fut.cancel()
+        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+        return CommandReply(CommandResult.TIMEOUT, f"no COMMAND_ACK for {name} after {attempts} attempt(s) of "
+                            f"{self.cfg.ack_timeout_s:g} s")
+
+    def _texts_since(self, count_before: int) -> str:
+        """The STATUSTEXTs that arrived since ``count_before`` (ArduCopter explains refusals there)."""
+        n_new = min(self._text_count - count_before, len(self._statustext), 3)
+        return "; ".join(s.text for s in list(self._statustext)[len(self._statustext) - n_new:]) if n_new > 0 else ""
+
+    # --- parameters ------------------------------------------------------------------------------
+
+    async def read_params(self, names: Iterable[str], timeout_s: float | None = None) -> dict[str, float]:
+        """PARAM_REQUEST_READ each name not read yet, re-requesting the missing ones every 0.3 s until
+        all arrived or the deadline. Returns what was read (missing names are absent)."""
+        names = tuple(names)
+        if self._conn is None:
+            return {}
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + (self.cfg.param_timeout_s if timeout_s is None else timeout_s)
+        while True:
+            missing = [n for n in names if n not in self._params]
+            if not missing:
+                break
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                break
+            for n in missing:
+                self._conn.mav.param_request_read_send(self.cfg.target_system, self.cfg.target_component,
+                                                       n.encode("ascii"), -1)
+            wait_until = loop.time() + min(0.3, remaining)
+            while loop.time() < wait_until and any(n not in self._params for n in missing):
+                self._param_event.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._param_event.wait(), max(0.0, wait_until - loop.time()))
+        return {n: self._params[n] for n in names if n in self._params}
+
+    async def set_param(self, name: str, value: float) -> CommandReply:
+        """PARAM_SET and wait for the PARAM_VALUE echo carrying the new value (retried)."""
+        if self._conn is None:
+            return CommandReply(CommandResult.FAILED, "link not started")
+        ptype = self._param_types.get(name, mavlink.MAV_PARAM_TYPE_REAL32)
+        loop = asyncio.get_running_loop()
+        for _ in range(1 + self.cfg.command_retries):
+            self._params.pop(name, None)
+            self._conn.mav.param_set_send(self.cfg.target_system, self.cfg.target_component, name.encode("ascii"),
+                                          float(value), ptype)
+            deadline = loop.time() + self.cfg.ack_timeout_s
+            while name not in self._params and loop.time() < deadline:
+                self._param_event.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._param_event.wait(), max(0.0, deadline - loop.time()))
+            got = self._params.get(name)
+            if got is not None:
+                if abs(got - value) <= 1e-4 * max(1.0, abs(value)):
+                    return CommandReply(CommandResult.ACCEPTED, f"{name} = {got:g}")
+                return CommandReply(CommandResult.DENIED, f"{name} is {got:g} after setting {value:g}")
+        return CommandReply(CommandResult.TIMEOUT, f"no PARAM_VALUE echo for {name}")
+
+    async def preflight(self) -> PreflightReport:
+        """Read the parameters that matter, check them, apply the fixes if ``fix_params``, and switch
+        the backends to the vehicle's ACRO rates / thrust model. Returns the (post-fix) report."""
+        names = preflight_param_names(self.cfg)
+        values = await self.read_params(names)
+        report = check_params(values, self.cfg)
+        if self.cfg.fix_params and report.fixes():
+            for name, value in report.fixes():
+                reply = await self.set_param(name, value)
+                log.warning("preflight fix %s=%g: %s %s", name, value, reply.result.value, reply.detail)
+            report = check_params(await self.read_params(names), self.cfg)
+        self._apply_report(report)
+        for issue in report.issues:
+            log.warning("preflight %s %s: %s", issue.severity.value, issue.name, issue.message)
+        return report
+
+    def _apply_report(self, report: PreflightReport) -> None:
+        self._preflight = report
+        cfg = self.cfg
+        if cfg.thrust_params_from_vehicle and report.thrust_expo != cfg.thrust.thrust_expo:
+            cfg = cfg.model_copy(update={"thrust": cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})})
+        self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle)
+        self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
+
+    def preflight_report(self) -> PreflightReport | None:
+        return self._preflight
+
+
+def _reply(result: int, texts: str) -> CommandReply:
+    m = mavlink
+    name = m.enums["MAV_RESULT"][result].name if result in m.enums["MAV_RESULT"] else str(result)
+    detail = f"{name}{': ' + texts if texts else ''}"
+    if result == m.MAV_RESULT_ACCEPTED:
+        return CommandReply(CommandResult.ACCEPTED, detail)
+    if result in (m.MAV_RESULT_TEMPORARILY_REJECTED, m.MAV_RESULT_DENIED):
+        return CommandReply(CommandResult.DENIED, detail)
+    if result == m.MAV_RESULT_UNSUPPORTED:
+        return CommandReply(CommandResult.UNSUPPORTED, detail)
+    return CommandReply(CommandResult.FAILED, detail)
+
+
+def _severity_name(sev: int) -> str:
+    names = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+    return names[sev] if 0 <= sev < len(names) else str(sev)

@@ -1,0 +1,166 @@
+"""Preflight check of the ArduCopter parameters the command backends depend on (issue 4).
+
+Pure: takes the values read from the vehicle (name -> value, ArduPilot's own units) and the link
+settings, returns a typed report: clear issues, the fixes to PARAM_SET if the user opted in, and the
+effective ACRO rates / thrust model the backends must use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import StrEnum
+
+from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
+
+GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3  # "SetAttitudeTarget interprets Thrust As Thrust"
+
+
+class Severity(StrEnum):
+    WARNING = "warning"  # flyable, but the operator should know
+    ERROR = "error"  # flying would be wrong or unsafe: preflight fails
+
+
+@dataclass(frozen=True, slots=True)
+class ParamIssue:
+    name: str
+    value: float | None  # as read; None: not read
+    severity: Severity
+    message: str
+    fix: float | None = None  # value PARAM_SET would write when fixing is enabled; None: no automatic fix
+
+
+@dataclass(frozen=True, slots=True)
+class PreflightReport:
+    issues: tuple[ParamIssue, ...]
+    acro: AcroRates  # rates/expo the RC backend uses (the vehicle's, or the settings' override)
+    hover_throttle: float  # MOT_THST_HOVER in use
+    thrust_expo: float  # MOT_THST_EXPO in use
+
+    @property
+    def ok(self) -> bool:
+        return not any(i.severity is Severity.ERROR for i in self.issues)
+
+    def fixes(self) -> tuple[tuple[str, float], ...]:
+        return tuple((i.name, i.fix) for i in self.issues if i.fix is not None)
+
+    def summary(self) -> str:
+        if not self.issues:
+            return "preflight: parameters ok"
+        return "; ".join(f"{i.severity.value.upper()} {i.name}: {i.message}" for i in self.issues)
+
+
+def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
+    """The parameters read on connect for this configuration."""
+    names = ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "MOT_THST_HOVER",
+             "MOT_THST_EXPO"]
+    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        names.append("RC_OVERRIDE_TIME")
+        ch = cfg.channels
+        for n in (ch.roll, ch.pitch, ch.yaw):
+            names += [f"RC{n}_MIN", f"RC{n}_MAX", f"RC{n}_TRIM", f"RC{n}_DZ"]
+        names += [f"RC{ch.throttle}_MIN", f"RC{ch.throttle}_MAX", f"RC{ch.throttle}_DZ"]
+    else:
+        names.append("GUID_OPTIONS")
+    return tuple(names)
+
+
+def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightReport:
+    issues: list[ParamIssue] = []
+
+    def get(name: str) -> float | None:
+        v = values.get(name)
+        if v is None:
+            issues.append(ParamIssue(name, None, Severity.WARNING, "not read from the vehicle; using the settings"))
+        return v
+
+    # ACRO rates and expo: the vehicle's values unless the settings override them.
+    read = {n: get(n) for n in ("ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO")}
+    default = AcroRates()
+    if cfg.acro is None:
+        rp = read["ACRO_RP_RATE"] if read["ACRO_RP_RATE"] is not None else default.rp_rate_deg_s
+        yr = read["ACRO_Y_RATE"] if read["ACRO_Y_RATE"] is not None else default.y_rate_deg_s
+        rpe = read["ACRO_RP_EXPO"] if read["ACRO_RP_EXPO"] is not None else default.rp_expo
+        ye = read["ACRO_Y_EXPO"] if read["ACRO_Y_EXPO"] is not None else default.y_expo
+        for name, v in (("ACRO_RP_RATE", rp), ("ACRO_Y_RATE", yr)):
+            if v <= 0.0:
+                issues.append(ParamIssue(name, v, Severity.ERROR, f"{v:g} deg/s: ACRO would not rotate"))
+        for name, e in (("ACRO_RP_EXPO", rpe), ("ACRO_Y_EXPO", ye)):
+            if not -0.5 <= e <= 0.95:
+                issues.append(ParamIssue(name, e, Severity.ERROR, f"expo {e:g} outside [-0.5, 0.95]", fix=0.0))
+            elif e != 0.0:
+                issues.append(ParamIssue(name, e, Severity.WARNING, f"expo {e:g}: compensated by the RC backend "
+                                         "(inverse expo); 0 is simpler", fix=0.0))
+        rp, yr = max(rp, 1.0), max(yr, 1.0)
+        rpe, ye = min(0.95, max(-0.5, rpe)), min(0.95, max(-0.5, ye))
+        acro = AcroRates(rp_rate_deg_s=min(rp, 1080.0), y_rate_deg_s=min(yr, 1080.0), rp_expo=rpe, y_expo=ye)
+    else:
+        acro = cfg.acro
+        want = {"ACRO_RP_RATE": acro.rp_rate_deg_s, "ACRO_Y_RATE": acro.y_rate_deg_s,
+                "ACRO_RP_EXPO": acro.rp_expo, "ACRO_Y_EXPO": acro.y_expo}
+        for name, w in want.items():
+            v = read[name]
+            if v is not None and abs(v - w) > 1e-3 * max(1.0, abs(w)):
+                issues.append(ParamIssue(name, v, Severity.ERROR, f"vehicle has {v:g}, settings override {w:g}: "
+                                         "the stick scaling would be wrong", fix=w))
+    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        res = acro.rp_rate_deg_s / 400.0  # deg/s per microsecond of stick travel (~400 us per half stick)
+        if res > 1.5:
+            issues.append(ParamIssue("ACRO_RP_RATE", acro.rp_rate_deg_s, Severity.WARNING,
+                                     f"coarse: about {res:.1f} deg/s per PWM microsecond"))
+
+    trainer = get("ACRO_TRAINER")
+    if trainer is not None and trainer != 0.0:
+        issues.append(ParamIssue("ACRO_TRAINER", trainer, Severity.ERROR,
+                                 f"{trainer:g}: the trainer levels/limits the attitude; the controller needs pure "
+                                 "rate control (0)", fix=0.0))
+
+    hover = cfg.thrust.hover_throttle
+    expo = cfg.thrust.thrust_expo
+    v_hover = get("MOT_THST_HOVER")
+    v_expo = get("MOT_THST_EXPO")
+    if cfg.thrust_params_from_vehicle:
+        if v_hover is not None:
+            if not 0.125 <= v_hover <= 0.6875:
+                issues.append(ParamIssue("MOT_THST_HOVER", v_hover, Severity.WARNING,
+                                         f"{v_hover:g} outside ArduCopter's [0.125, 0.6875]: clamped"))
+            hover = min(0.6875, max(0.125, v_hover))
+        if v_expo is not None:
+            expo = min(1.0, max(-1.0, v_expo))
+
+    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        t = get("RC_OVERRIDE_TIME")
+        if t is not None:
+            if t == 0.0:
+                issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.ERROR, "0 disables RC overrides",
+                                         fix=cfg.rc_override_time_s))
+            elif t < 0.0:
+                issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.ERROR, f"{t:g}: overrides never time out, "
+                                         "a dead ground station would keep the last command",
+                                         fix=cfg.rc_override_time_s))
+            elif t > 3.0:
+                issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.WARNING, f"{t:g} s: a lost link keeps the "
+                                         "last command that long", fix=cfg.rc_override_time_s))
+        ch = cfg.channels
+        for n, rng, axis in ((ch.roll, cfg.roll_pwm, "roll"), (ch.pitch, cfg.pitch_pwm, "pitch"),
+                             (ch.yaw, cfg.yaw_pwm, "yaw")):
+            for suffix, want_us in (("MIN", rng.min_us), ("MAX", rng.max_us), ("TRIM", rng.trim_us),
+                                    ("DZ", rng.deadzone_us)):
+                _check_rc(issues, values, f"RC{n}_{suffix}", want_us, axis)
+        tr = cfg.throttle_pwm
+        for suffix, want_us in (("MIN", tr.min_us), ("MAX", tr.max_us), ("DZ", tr.deadzone_us)):
+            _check_rc(issues, values, f"RC{ch.throttle}_{suffix}", want_us, "throttle")
+    else:
+        g = get("GUID_OPTIONS")
+        if g is not None and not int(g) & GUID_OPTIONS_THRUST_AS_THRUST:
+            issues.append(ParamIssue("GUID_OPTIONS", g, Severity.ERROR, "bit 3 (thrust as thrust) is clear: "
+                                     "ArduCopter would read the thrust as a climb rate",
+                                     fix=float(int(g) | GUID_OPTIONS_THRUST_AS_THRUST)))
+    return PreflightReport(issues=tuple(issues), acro=acro, hover_throttle=hover, thrust_expo=expo)
+
+
+def _check_rc(issues: list[ParamIssue], values: Mapping[str, float], name: str, want_us: int, axis: str) -> None:
+    v = values.get(name)
+    if v is not None and int(round(v)) != want_us:
+        issues.append(ParamIssue(name, v, Severity.WARNING, f"vehicle {v:g} us, settings {want_us} us: the {axis} "
+                                 "stick mapping assumes the settings (fix the settings to match)"))

@@ -1,0 +1,87 @@
+"""Frame/quaternion conversions of the mocap receivers: each system's convention -> ENU/FLU ``q_wxyz``.
+
+Pure functions on tuples (fast, no numpy in the per-frame path). docs/conventions.md: world ENU,
+body FLU, ``q_wxyz`` scalar first, body-to-world (same rotation as ``R_wb``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from controllers.types import Mat3, Vec3
+from groundstation.mocap.config import UpAxis
+
+Quat = tuple[float, float, float, float]
+NAN3: Vec3 = (math.nan, math.nan, math.nan)
+NAN4: Quat = (math.nan, math.nan, math.nan, math.nan)
+
+
+def quat_from_matrix(R: Mat3) -> Quat:
+    """Rotation matrix (rows) -> unit ``q_wxyz`` with w >= 0 (Shepperd's method: stable for every R)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    return normalize_quat(q)
+
+
+def matrix_from_quat(q: Quat) -> Mat3:
+    w, x, y, z = q
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def normalize_quat(q: Quat) -> Quat:
+    """Unit norm, scalar part >= 0 (q and -q are the same rotation). Raises ValueError on a zero/NaN q."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if not n > 1e-9 or not math.isfinite(n):
+        raise ValueError(f"not a rotation quaternion: {q}")
+    s = 1.0 / n if q[0] >= 0.0 else -1.0 / n
+    return (q[0] * s, q[1] * s, q[2] * s, q[3] * s)
+
+
+def column_major_to_rows(m9: tuple[float, ...] | list[float]) -> Mat3:
+    """QTM's 6D rotation: nine floats, column by column (r11 r21 r31 r12 ...) -> rows."""
+    return ((m9[0], m9[3], m9[6]), (m9[1], m9[4], m9[7]), (m9[2], m9[5], m9[8]))
+
+
+# Y-up (OptiTrack/Motive default: x, y up, z toward the viewer) -> Z-up: a +90 deg turn about x,
+# p_enu = C p with C = [[1,0,0],[0,0,-1],[0,1,0]]. Quaternion of C: (cos 45, sin 45, 0, 0).
+_C_YUP: Quat = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def to_enu(p_m: Vec3, q_wxyz: Quat, up: UpAxis) -> tuple[Vec3, Quat]:
+    """Re-express a pose given in the mocap world (``up`` axis) in ENU.
+
+    Z-up systems are taken as ENU as calibrated (x east, y north by the lab's L-frame). Y-up: both
+    the world and the body axes (defined at rigid-body creation, aligned with the world) turn with
+    C, so R' = C R C^T, i.e. q' = q_C q q_C^*.
+    """
+    if up is UpAxis.Z:
+        return p_m, normalize_quat(q_wxyz)
+    x, y, z = p_m
+    qc = _C_YUP
+    qc_conj = (qc[0], -qc[1], -qc[2], -qc[3])
+    return (x, -z, y), normalize_quat(_qmul(_qmul(qc, q_wxyz), qc_conj))

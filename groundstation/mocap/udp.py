@@ -1,0 +1,104 @@
+"""The project's UDP mocap receiver (MCP1 datagrams, decoded by ``groundstation.mocap.wire``).
+
+An asyncio datagram endpoint: datagrams are handled on the loop thread as they arrive, checked
+(duplicates, out-of-order, stale; see ``checks``), named by the settings and handed to ``on_frame``.
+Malformed datagrams are counted and dropped. MCP1 is already ENU/FLU, so no frame conversion.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable
+
+from groundstation.messages import MocapFrame, MocapPose, MocapStats
+from groundstation.mocap.bodies import BodyTable
+from groundstation.mocap.checks import FrameChecker, Verdict
+from groundstation.mocap.config import MocapConfig
+from groundstation.mocap.wire import WireError, decode
+
+log = logging.getLogger(__name__)
+
+
+def parse_host_port(address: str, default_port: int) -> tuple[str, int]:
+    """'host:port' / 'host' / ':port' -> (host, port)."""
+    host, sep, port = address.rpartition(":")
+    if not sep:
+        return address or "0.0.0.0", default_port
+    return host or "0.0.0.0", int(port)
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpMocapSource) -> None:
+        self._owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self._owner.handle_datagram(data)
+
+    def error_received(self, exc: Exception) -> None:
+        log.warning("mocap udp socket error: %r", exc)
+
+
+class UdpMocapSource:
+    """``MocapSource`` for MCP1 over UDP. ``arrival_clock`` is the receiver's monotonic clock."""
+
+    name = "udp"
+
+    def __init__(self, cfg: MocapConfig, arrival_clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self._clock = arrival_clock
+        self._bodies = BodyTable(cfg)
+        self.checker = FrameChecker(cfg.stale_timeout_s, cfg.clocks_comparable)
+        self._on_frame: Callable[[MocapFrame], None] | None = None
+        self._transport: asyncio.DatagramTransport | None = None
+
+    @property
+    def bound_address(self) -> tuple[str, int] | None:
+        if self._transport is None:
+            return None
+        addr = self._transport.get_extra_info("sockname")
+        return (addr[0], addr[1])
+
+    async def start(self, on_frame: Callable[[MocapFrame], None]) -> None:
+        self._on_frame = on_frame
+        host, port = parse_host_port(self.cfg.address, 5005)
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_datagram_endpoint(lambda: _Protocol(self), local_addr=(host, port))
+        self._transport = transport
+
+    async def stop(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        self._on_frame = None
+
+    def stats(self) -> MocapStats:
+        return self.checker.stats(self._clock())
+
+    def is_stale(self) -> bool:
+        return self.checker.is_stale(self._clock())
+
+    def handle_datagram(self, data: bytes) -> MocapFrame | None:
+        """Decode, check and deliver one datagram; returns the frame delivered (None if dropped)."""
+        t_arrival = self._clock()
+        try:
+            wf = decode(data)
+        except WireError as exc:
+            self.checker.bad_packet()
+            log.debug("bad mocap datagram: %s", exc)
+            return None
+        t_mocap = wf.t_capture_us * 1e-6
+        verdict, frame_no = self.checker.check(wf.frame, t_mocap, t_arrival)
+        if verdict is not Verdict.OK:
+            return None
+        poses = [MocapPose(body_id=b.body_id, name=self._bodies.name_for_id(b.body_id, b.name), frame=frame_no,
+                           t_mocap_s=t_mocap, t_arrival_s=t_arrival, p_m=b.p_m, q_wxyz=b.q_wxyz, tracked=b.tracked)
+                 for b in wf.bodies]
+        frame = self._bodies.assemble(frame_no, t_mocap, t_arrival, poses)
+        if self._on_frame is not None:
+            try:
+                self._on_frame(frame)
+            except Exception:  # the consumer's bug must not kill the receiver
+                log.exception("mocap on_frame callback failed")
+        return frame
