@@ -119,6 +119,7 @@ class CommandOutcome:
     status: OutcomeStatus
     detail: str = ""  # reason / what was done
     field: str = ""  # for INVALID: the offending field (e.g. "kb", "trajectory")
+    supervisor_state: str = ""  # supervisor state right after the command was handled (set by the loop)
 
     @property
     def ok(self) -> bool:

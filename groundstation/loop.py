@@ -25,13 +25,13 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
 from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference, validate_gains
-from controllers.geometry import R_from_quat_wxyz, euler_zyx_from_R, mat_vec
+from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
     GotoSpec,
     Hold,
@@ -46,8 +46,9 @@ from controllers.trajectory import (
 from controllers.types import ControlOutput, FlightState, Mat3, Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
+from groundstation.estimator import Estimator
 from groundstation.interfaces import CommandResult, LinkStatus, MocapSource, RateThrustCommand, VehicleLink
-from groundstation.messages import MocapFrame, MocapPose
+from groundstation.messages import MocapFrame
 from groundstation.settings import Settings
 from groundstation.snapshot import (
     Event,
@@ -66,29 +67,6 @@ log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------------------- contracts
-class EstimateLike(Protocol):
-    """What the loop needs of the estimator's output (groundstation.estimator.VehicleEstimate)."""
-
-    @property
-    def t_mocap_s(self) -> float: ...
-    @property
-    def p_m(self) -> Vec3: ...
-    @property
-    def v_m_s(self) -> Vec3: ...
-    @property
-    def q_wxyz(self) -> tuple[float, float, float, float]: ...
-    @property
-    def omega_b_rad_s(self) -> Vec3: ...
-
-
-class PoseEstimator(Protocol):
-    def update(self, pose: MocapPose) -> EstimateLike | None:
-        """Feed one tracked pose (mocap timestamps); the estimate, or None until enough samples."""
-        ...
-
-    def reset(self) -> None: ...
-
-
 class RecorderLike(Protocol):
     def push(self, snap: Snapshot) -> None: ...
     def status(self) -> RecorderStatus: ...
@@ -137,7 +115,7 @@ def _tilt(R: Mat3) -> float:
 class ControlLoop:
     """Owns: supervisor, controller, reference, manipulator state, estimate. Built by ``app.build_runtime``."""
 
-    def __init__(self, settings: Settings, link: VehicleLink, mocap: MocapSource, estimator: PoseEstimator,
+    def __init__(self, settings: Settings, link: VehicleLink, mocap: MocapSource, estimator: Estimator,
                  commands: CommandQueue, recorder: RecorderLike | None = None,
                  clock: MonotonicClock | LockstepClock | None = None,
                  preflight: Callable[[], tuple[str, ...]] | None = None) -> None:
@@ -259,10 +237,9 @@ class ControlLoop:
                 log.exception("estimator failed")
                 self._fault = f"estimator error: {exc!r}"
                 est = None
-            if est is not None:
-                R = R_from_quat_wxyz(est.q_wxyz)
-                self._est = _Est(est.t_mocap_s, pose.t_arrival_s, est.p_m, est.v_m_s, est.q_wxyz, R,
-                                 est.omega_b_rad_s, mat_vec(R, est.omega_b_rad_s))
+            if est is not None and est.valid:
+                self._est = _Est(est.t_s, pose.t_arrival_s, est.p_m, est.v_m_s, est.q_wxyz, est.R_wb,
+                                 est.omega_b_rad_s, est.omega_rad_s)
                 self._last_pose_t_s = frame.t_mocap_s if self._lockstep else pose.t_arrival_s
         if self._lockstep:
             t_k = frame.t_mocap_s
@@ -313,7 +290,7 @@ class ControlLoop:
             self._event(level, f"{type(pending.command).__name__}: {outcome.status}"
                         + (f" ({outcome.detail})" if outcome.detail else ""))
             if not pending.reply.done():
-                pending.reply.set_result(outcome)
+                pending.reply.set_result(replace(outcome, supervisor_state=self._sup.state.value))
 
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: float) -> None:
@@ -666,4 +643,4 @@ class ControlLoop:
         check_reference(self._gains, self._ctrl_cfg, traj.max_accel_m_s2())
 
 
-__all__ = ["ControlLoop", "EstimateLike", "LockstepClock", "MonotonicClock", "PoseEstimator", "RecorderLike"]
+__all__ = ["ControlLoop", "LockstepClock", "MonotonicClock", "RecorderLike"]

@@ -32,6 +32,7 @@ from controllers.types import (
     OmegaStarMode,
     RobotModel,
 )
+from groundstation.estimator import EstimatorConfig
 from groundstation.link.config import LinkConfig
 from groundstation.mocap.config import MocapConfig
 
@@ -176,6 +177,7 @@ class Settings(BaseSettings):
     gains: GainSettings = GainSettings()
     link: LinkConfig = LinkConfig()
     mocap: MocapConfig = MocapConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
     loop: LoopSettings = LoopSettings()
     safety: SafetySettings = SafetySettings()
     api: ApiSettings = ApiSettings()

@@ -1,0 +1,390 @@
+"""REST API (FastAPI; OpenAPI at /docs). The lifespan owns the runtime: loop task, sockets, dashboard.
+
+Handlers never touch loop state: they put a typed command on the one ``CommandQueue`` and await
+its ``CommandOutcome``, or read the latest immutable ``Snapshot``. Errors leave the state unchanged:
+
+* 422: the request is invalid (pydantic bound, gain condition, trajectory limit); the message names
+  the field and the bound;
+* 409: valid, but unsafe or impossible now (e.g. arming when not ready); the message gives the reason;
+* 502: the vehicle refused or did not answer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from typing import Annotated, Any, Literal
+
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse, Response
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from controllers import trajectory as tr
+from controllers.types import ControllerConfig
+from groundstation import commands_api as ca
+from groundstation.app import Runtime
+from groundstation.commands_api import CommandOutcome, OutcomeStatus
+from groundstation.settings import GainSettings
+from groundstation.snapshot import Snapshot
+
+log = logging.getLogger(__name__)
+_SNAPSHOT = TypeAdapter(Snapshot)
+_PI = math.pi
+
+
+# ------------------------------------------------------------------------------------------ models
+class _Req(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ArmRequest(_Req):
+    force: bool = Field(False, description="skip the vehicle's pre-arm checks (the supervisor still requires ready)")
+
+
+class DisarmRequest(_Req):
+    force: bool = Field(False, description="disarm even in the air (motors stop!)")
+
+
+class ModeRequest(_Req):
+    mode: str = Field(min_length=1, max_length=32, description="ArduCopter mode name, e.g. ACRO, LAND")
+
+
+class TakeoffRequest(_Req):
+    altitude_m: float = Field(1.0, gt=0.2, le=10.0, description="hover height of the CoM, world ENU z, m")
+    speed_m_s: float = Field(0.5, gt=0.0, le=2.0, description="peak climb speed, m/s")
+
+
+class LandRequest(_Req):
+    speed_m_s: float = Field(0.3, gt=0.0, le=1.5, description="peak descent speed, m/s")
+
+
+Vec3Model = tuple[float, float, float]
+
+
+class HoldTrajectory(_Req):
+    kind: Literal["hold"] = "hold"
+    p_m: Vec3Model | None = Field(None, description="point, world ENU, m (null: the current reference)")
+    yaw_rad: float | None = Field(None, ge=-_PI, le=_PI, description="heading psi*, ENU, rad (null: current)")
+
+
+class GotoTrajectory(_Req):
+    kind: Literal["goto"] = "goto"
+    target_m: Vec3Model = Field(description="target CoM position, world ENU, m")
+    yaw_rad: float | None = Field(None, ge=-_PI, le=_PI, description="final heading, rad (null: current)")
+    duration_s: float | None = Field(None, gt=0.0, le=600.0, description="move time, s (or give speed_m_s)")
+    speed_m_s: float | None = Field(0.5, gt=0.0, le=2.0, description="peak speed, m/s (ignored with duration_s)")
+
+
+class CircleTrajectory(_Req):
+    kind: Literal["circle"] = "circle"
+    centre_m: Vec3Model = Field(description="circle centre, world ENU, m")
+    radius_m: float = Field(gt=0.0, le=5.0, description="radius, m")
+    omega_rad_s: float = Field(ge=-3.0, le=3.0, description="angular speed (positive: CCW from above), rad/s")
+    duration_s: float = Field(gt=0.0, le=3600.0, description="time on the circle, s")
+    tilt_rad: float = Field(0.0, ge=-_PI / 2, le=_PI / 2, description="plane tilt about world x, rad")
+    approach_speed_m_s: float = Field(0.5, gt=0.0, le=2.0, description="peak speed of the entry move, m/s")
+
+
+class LandTrajectory(_Req):
+    kind: Literal["land"] = "land"
+    speed_m_s: float = Field(0.3, gt=0.0, le=1.5, description="peak descent speed, m/s")
+
+
+class ThesisSequenceTrajectory(_Req):
+    kind: Literal["thesis_sequence"] = "thesis_sequence"
+    leg_s: float = Field(30.0, gt=1.0, le=600.0, description="duration of each of the five legs (§11.1), s")
+    smooth: bool = Field(True, description="min-jerk moves between the points (false: the thesis's steps)")
+    move_s: float = Field(6.0, gt=0.5, le=60.0, description="duration of each smooth move, s")
+
+
+class PlannerTrajectory(_Req):
+    kind: Literal["planner"] = "planner"
+    text: str = Field(min_length=1, max_length=20000, description="old GUI planner text: 'time_s: command' lines")
+
+
+LegModel = Annotated[HoldTrajectory | GotoTrajectory | CircleTrajectory, Field(discriminator="kind")]
+
+
+class SequenceTrajectory(_Req):
+    kind: Literal["sequence"] = "sequence"
+    legs: list[LegModel] = Field(min_length=1, max_length=100, description="legs flown in order")
+    hold_s: list[float] | None = Field(None, description="per leg: hold time after it, s (hold legs only)")
+
+
+TrajectoryRequest = Annotated[
+    HoldTrajectory | GotoTrajectory | CircleTrajectory | LandTrajectory | ThesisSequenceTrajectory
+    | PlannerTrajectory | SequenceTrajectory,
+    Field(discriminator="kind"),
+]
+
+
+class ManipulatorRequest(_Req):
+    arm_angle_rad: float | None = Field(None, ge=0.0, le=_PI, description="arm joint gamma (0 fwd, pi/2 down), rad")
+    gripper_closed: bool | None = Field(None, description="close (true) or open (false) the gripper")
+    m_load_kg: float | None = Field(None, ge=0.0, le=2.0, description="grasped load mass for the CoM model, kg")
+
+
+class MocapRequest(_Req):
+    vehicle_body_id: int = Field(ge=0, le=65535, description="mocap rigid-body id of the vehicle")
+
+
+class RecorderStartRequest(_Req):
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]{1,64}$", description="file stem (null: timestamp)")
+
+
+class Outcome(BaseModel):
+    status: str = Field(description="ok")
+    detail: str = Field(description="what was done")
+    supervisor_state: str
+
+
+# ------------------------------------------------------------------------------------------ helpers
+def _leg_spec(m: HoldTrajectory | GotoTrajectory | CircleTrajectory) -> tr.LegSpec:
+    if isinstance(m, HoldTrajectory):
+        return tr.HoldSpec(m.p_m, m.yaw_rad)
+    if isinstance(m, GotoTrajectory):
+        return tr.GotoSpec(m.target_m, m.yaw_rad, m.duration_s, m.speed_m_s)
+    return tr.CircleSpec(m.centre_m, m.radius_m, m.omega_rad_s, m.duration_s, m.tilt_rad, m.approach_speed_m_s)
+
+
+def trajectory_spec(m: Any) -> tr.TrajectorySpec:
+    """REST model -> ``controllers.trajectory`` spec."""
+    if isinstance(m, HoldTrajectory | GotoTrajectory | CircleTrajectory):
+        return _leg_spec(m)
+    if isinstance(m, LandTrajectory):
+        return tr.LandSpec(speed_m_s=m.speed_m_s)
+    if isinstance(m, ThesisSequenceTrajectory):
+        return tr.ThesisSequenceSpec(m.leg_s, m.smooth, m.move_s)
+    if isinstance(m, PlannerTrajectory):
+        return tr.PlannerTextSpec(m.text)
+    legs: list[tr.LegSpec] = []
+    for i, leg in enumerate(m.legs):
+        spec = _leg_spec(leg)
+        if isinstance(spec, tr.HoldSpec):
+            hold = m.hold_s[i] if m.hold_s is not None and i < len(m.hold_s) else (
+                math.inf if i == len(m.legs) - 1 else 0.0)
+            spec = tr.HoldSpec(spec.p_m, spec.yaw_rad, hold)
+        legs.append(spec)
+    return tr.SequenceSpec(tuple(legs))
+
+
+def _reply(runtime: Runtime, out: CommandOutcome) -> JSONResponse:
+    state = out.supervisor_state or runtime.loop.latest().supervisor.state.value
+    if out.status is OutcomeStatus.OK:
+        return JSONResponse({"status": "ok", "detail": out.detail, "supervisor_state": state})
+    if out.status is OutcomeStatus.REFUSED:
+        return JSONResponse({"detail": out.detail, "supervisor_state": state}, status_code=409)
+    if out.status is OutcomeStatus.INVALID:
+        return JSONResponse({"detail": [{"loc": ["body", out.field or "body"], "msg": out.detail,
+                                         "type": "value_error"}]}, status_code=422)
+    return JSONResponse({"detail": out.detail, "supervisor_state": state}, status_code=502)
+
+
+_CMD_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"model": Outcome},
+    409: {"description": "unsafe or impossible now; state unchanged"},
+    422: {"description": "invalid: names the field and bound; state unchanged"},
+    502: {"description": "the vehicle refused or did not answer"},
+}
+
+
+def _rt(request: Request) -> Runtime:
+    rt: Runtime | None = getattr(request.app.state, "runtime", None)
+    if rt is None:
+        raise HTTPException(503, "runtime not started")
+    return rt
+
+
+def _snapshot_json(s: Snapshot) -> bytes:
+    return _SNAPSHOT.dump_json(s)
+
+
+# ------------------------------------------------------------------------------------------ app
+def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = False) -> FastAPI:
+    """The FastAPI app. ``make_runtime`` is called in the lifespan (so sockets open with the server)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        rt = make_runtime()
+        await rt.start()
+        app.state.runtime = rt
+        if start_dashboard:
+            _maybe_start_dashboard(rt)
+        try:
+            yield
+        finally:
+            app.state.runtime = None
+            for extra in rt.extras:
+                stop = getattr(extra, "stop", None)
+                if callable(stop):
+                    with contextlib.suppress(Exception):
+                        res = stop()
+                        if asyncio.iscoroutine(res):
+                            await res
+            await rt.stop(land_first=True)
+
+    app = FastAPI(title="Aerial-manipulator ground station", version="0.1.0", lifespan=lifespan,
+                  description="Control, telemetry and recording. All units SI; frames world ENU / body FLU.")
+
+    async def run(request: Request, cmd: ca.Command) -> JSONResponse:
+        rt = _rt(request)
+        return _reply(rt, await rt.commands.call(cmd, timeout_s=10.0))
+
+    @app.get("/health", summary="liveness: loop ticking, supervisor state")
+    async def health(request: Request) -> dict[str, Any]:
+        rt = _rt(request)
+        s = rt.loop.latest()
+        return {"status": "ok", "ticks": s.seq, "t_s": s.t_s, "supervisor_state": s.supervisor.state.value,
+                "link_connected": s.link.connected, "mocap_frames": s.mocap.frames}
+
+    @app.get("/state", summary="latest snapshot (SI units, ENU/FLU; null = not available)",
+             responses={200: {"content": {"application/json": {"schema": _SNAPSHOT.json_schema()}}}})
+    async def state(request: Request) -> Response:
+        return Response(_snapshot_json(_rt(request).loop.latest()), media_type="application/json")
+
+    @app.websocket("/telemetry")
+    async def telemetry(ws: WebSocket, rate_hz: float = 10.0) -> None:
+        """Snapshots at ``rate_hz`` (bounded by settings.api.telemetry_rate_max_hz) until the client leaves."""
+        rt: Runtime | None = getattr(ws.app.state, "runtime", None)
+        await ws.accept()
+        if rt is None or not (math.isfinite(rate_hz) and rate_hz > 0):
+            await ws.close(code=1008, reason="rate_hz must be > 0")
+            return
+        period = 1.0 / min(rate_hz, rt.settings.api.telemetry_rate_max_hz)
+        last_seq = -1
+        try:
+            while True:
+                s = rt.loop.latest()
+                if s.seq != last_seq:
+                    await ws.send_text(_snapshot_json(s).decode())
+                    last_seq = s.seq
+                await asyncio.sleep(period)
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
+    @app.post("/arm", responses=_CMD_RESPONSES, summary="arm with the throttle held low (needs 'ready')")
+    async def arm(request: Request, body: ArmRequest | None = None) -> JSONResponse:
+        return await run(request, ca.Arm((body or ArmRequest()).force))
+
+    @app.post("/disarm", responses=_CMD_RESPONSES, summary="disarm (refused in the air unless force)")
+    async def disarm(request: Request, body: DisarmRequest | None = None) -> JSONResponse:
+        return await run(request, ca.Disarm((body or DisarmRequest()).force))
+
+    @app.post("/mode", responses=_CMD_RESPONSES, summary="set the vehicle's flight mode")
+    async def mode(request: Request, body: ModeRequest) -> JSONResponse:
+        return await run(request, ca.SetMode(body.mode))
+
+    @app.post("/takeoff", responses=_CMD_RESPONSES, summary="take off vertically and hover (needs 'armed')")
+    async def takeoff(request: Request, body: TakeoffRequest | None = None) -> JSONResponse:
+        b = body or TakeoffRequest()
+        return await run(request, ca.Takeoff(b.altitude_m, b.speed_m_s))
+
+    @app.post("/land", responses=_CMD_RESPONSES, summary="land vertically below the current reference")
+    async def land(request: Request, body: LandRequest | None = None) -> JSONResponse:
+        return await run(request, ca.Land((body or LandRequest()).speed_m_s))
+
+    @app.get("/controller", summary="controller variant and gains")
+    async def get_controller(request: Request) -> GainSettings:
+        s = _rt(request).loop.latest()
+        g, c = s.gains, s.controller
+        return GainSettings(kb=g.kb, ks=g.ks, kn=g.kn, ky=g.ky, k_i=g.k_i, k_tilde=g.k_tilde, c_tilde=g.c_tilde,
+                            k1=g.k1, k2=g.k2, delta_max_m_s2=g.delta_max_m_s2, omega_y_max_rad_s=g.omega_y_max_rad_s,
+                            variant=c.variant, integral_enabled=c.integral_enabled,
+                            omega_star_mode=c.omega_star_mode, heading_enabled=c.heading_enabled)
+
+    @app.put("/controller", responses=_CMD_RESPONSES,
+             summary="set variant + gains (validated: sigma~ <= 1, [4.2.36]; on the ground only)")
+    async def put_controller(request: Request, body: GainSettings) -> JSONResponse:
+        rt = _rt(request)
+        cfg: ControllerConfig = body.controller_config()
+        out = await rt.commands.call(ca.SetControllerConfig(cfg), timeout_s=10.0)
+        if out.ok:
+            out = await rt.commands.call(ca.SetGains(body.flight_gains()), timeout_s=10.0)
+        return _reply(rt, out)
+
+    @app.post("/trajectory", responses=_CMD_RESPONSES,
+              summary="fly a trajectory from the current reference (refused outside the fence or if it breaks "
+                      "[4.2.36])")
+    async def trajectory(request: Request, body: TrajectoryRequest) -> JSONResponse:
+        return await run(request, ca.FlyTrajectory(trajectory_spec(body)))
+
+    @app.put("/manipulator", responses=_CMD_RESPONSES, summary="arm joint angle, gripper, load mass")
+    async def manipulator(request: Request, body: ManipulatorRequest) -> JSONResponse:
+        return await run(request, ca.SetManipulator(body.arm_angle_rad, body.gripper_closed, body.m_load_kg))
+
+    @app.get("/mocap", summary="mocap source, configured bodies and stats")
+    async def get_mocap(request: Request) -> dict[str, Any]:
+        rt = _rt(request)
+        s = rt.loop.latest()
+        st = s.mocap
+        return {"source": s.mocap_source, "kind": rt.settings.mocap.kind.value, "address": rt.settings.mocap.address,
+                "vehicle_body_id": s.vehicle_body_id,
+                "bodies": [b.model_dump(mode="json") for b in rt.settings.mocap.bodies],
+                "stats": json.loads(TypeAdapter(type(st)).dump_json(st))}
+
+    @app.put("/mocap", responses=_CMD_RESPONSES, summary="choose the vehicle's rigid body (not while armed)")
+    async def put_mocap(request: Request, body: MocapRequest) -> JSONResponse:
+        return await run(request, ca.SetMocapBody(body.vehicle_body_id))
+
+    @app.post("/recorder/start", responses=_CMD_RESPONSES, summary="start a CSV recording")
+    async def recorder_start(request: Request, body: RecorderStartRequest | None = None) -> JSONResponse:
+        return await run(request, ca.RecorderStart((body or RecorderStartRequest()).name))
+
+    @app.post("/recorder/stop", responses=_CMD_RESPONSES, summary="stop; summary + plots are written after")
+    async def recorder_stop(request: Request) -> JSONResponse:
+        return await run(request, ca.RecorderStop())
+
+    @app.get("/recorder", summary="recorder status and the recordings in the data directory")
+    async def recorder_list(request: Request) -> dict[str, Any]:
+        rt = _rt(request)
+        st = rt.recorder.status()
+        files = []
+        for p in rt.recorder.list():
+            summ = p.with_suffix("").as_posix() + ".summary.json"
+            summary = None
+            with contextlib.suppress(OSError, ValueError):
+                summary = json.loads(open(summ).read())
+            files.append({"name": p.name, "bytes": p.stat().st_size, "summary": summary,
+                          "plot": p.with_suffix(".png").name if p.with_suffix(".png").is_file() else None})
+        return {"recording": st.recording, "path": st.path, "rows": st.rows, "dropped_rows": st.dropped_rows,
+                "error": st.error, "files": files}
+
+    @app.get("/recorder/{name}", summary="download a recording (csv), its plot (png) or summary (json)")
+    async def recorder_download(request: Request, name: str) -> FileResponse:
+        p = _rt(request).recorder.path_of(name)
+        if p is None:
+            raise HTTPException(404, f"no recording file named {name!r}")
+        media = {".csv": "text/csv", ".png": "image/png", ".json": "application/json"}.get(p.suffix,
+                                                                                            "application/octet-stream")
+        return FileResponse(p, media_type=media, filename=p.name)
+
+    @app.get("/settings", summary="the settings in use (read-only)")
+    async def settings_view(request: Request) -> dict[str, Any]:
+        return _rt(request).settings.model_dump(mode="json")
+
+    return app
+
+
+def _maybe_start_dashboard(rt: Runtime) -> None:
+    """Start web.dashboard if it exists (it reads snapshots and submits commands like REST)."""
+    try:
+        from web import dashboard  # type: ignore[attr-defined]
+    except ImportError:
+        return
+    start = getattr(dashboard, "start", None)
+    if start is None:
+        return
+    try:
+        handle = start(snapshots=rt.loop, commands=rt.commands, settings=rt.settings)
+    except Exception:
+        log.exception("dashboard failed to start; REST keeps running")
+        return
+    rt.extras.append(handle)
+
+
+__all__ = ["create_app", "trajectory_spec"]

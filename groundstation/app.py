@@ -1,0 +1,117 @@
+"""Build the runtime from ``Settings``: link, mocap source, estimator, recorder, command queue, loop.
+
+``build_runtime(settings)`` wires the real pieces (MAVLink link from ``settings.link``, the mocap
+source from the factory, the estimator from ``settings.estimator``); tests and benchmarks may pass
+their own ``link``/``mocap``. Nothing opens a socket until ``Runtime.start()``. ``Runtime`` is what
+the FastAPI lifespan owns (groundstation.api).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from dataclasses import dataclass, field
+
+from groundstation.commands_api import CommandQueue
+from groundstation.estimator import make_estimator
+from groundstation.interfaces import MocapSource, VehicleLink
+from groundstation.loop import ControlLoop, LockstepClock, MonotonicClock
+from groundstation.recorder import Recorder
+from groundstation.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+class Preflight:
+    """Reads and checks the vehicle's parameters once the link is up (the link's ``preflight``).
+
+    ``problems()`` is what the supervisor sees: () when the check passed (or the link cannot
+    check), else the reasons (parameters not read yet, ACRO_TRAINER on, ...).
+    """
+
+    def __init__(self, link: VehicleLink) -> None:
+        self._link = link
+        self._problems: tuple[str, ...] = ("vehicle parameters not read yet",)
+        self._task: asyncio.Task[None] | None = None
+        if not hasattr(link, "preflight"):
+            self._problems = ()
+
+    def problems(self) -> tuple[str, ...]:
+        return self._problems
+
+    def start(self) -> None:
+        if hasattr(self._link, "preflight"):
+            self._task = asyncio.create_task(self._run(), name="gs-preflight")
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+
+    async def _run(self) -> None:
+        while True:
+            if self._link.status().connected:
+                try:
+                    report = await self._link.preflight()  # type: ignore[attr-defined]
+                except Exception as exc:
+                    self._problems = (f"preflight failed: {exc!r}",)
+                    await asyncio.sleep(2.0)
+                    continue
+                errors = tuple(f"{i.name}: {i.message}" for i in report.issues if i.severity.value == "error")
+                self._problems = errors
+                if not errors:
+                    return
+                await asyncio.sleep(5.0)  # re-check (the operator may fix parameters)
+            else:
+                await asyncio.sleep(0.2)
+
+
+@dataclass
+class Runtime:
+    settings: Settings
+    commands: CommandQueue
+    loop: ControlLoop
+    recorder: Recorder
+    link: VehicleLink
+    mocap: MocapSource
+    preflight: Preflight
+    extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
+
+    async def start(self) -> None:
+        await self.loop.start()
+        self.preflight.start()
+
+    async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
+        """Land and disarm a flying vehicle first (``land_first``), then stop everything."""
+        if land_first:
+            try:
+                ok = await self.loop.shutdown_safely(land_timeout_s)
+                if not ok:
+                    log.error("shutdown: vehicle still armed after %.0f s; releasing the link", land_timeout_s)
+            except Exception:
+                log.exception("shutdown landing failed")
+        if self.recorder.status().recording:
+            self.recorder.stop()
+        await self.preflight.stop()
+        await self.loop.stop()
+        self.recorder.wait(30.0)
+
+
+def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: MocapSource | None = None) -> Runtime:
+    clock: MonotonicClock | LockstepClock = LockstepClock() if settings.loop.lockstep else MonotonicClock()
+    if link is None:
+        from groundstation.link.mavlink import MavlinkLink
+
+        link = MavlinkLink(settings.link, clock)
+    if mocap is None:
+        from groundstation.mocap.factory import make_mocap_source
+
+        mocap = make_mocap_source(settings.mocap)
+    commands = CommandQueue()
+    recorder = Recorder(settings.data_dir)
+    preflight = Preflight(link)
+    loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands, recorder, clock,
+                       preflight.problems)
+    return Runtime(settings, commands, loop, recorder, link, mocap, preflight)
