@@ -458,7 +458,8 @@ class MavlinkLink:
             for name, value in report.fixes():
                 reply = await self.set_param(name, value)
                 log.warning("preflight fix %s=%g: %s %s", name, value, reply.result.value, reply.detail)
-            report = check_params(await self.read_params(names), self.cfg)
+            # set_param stored each echo: re-check what is known now (no second full read)
+            report = check_params({n: self._params[n] for n in names if n in self._params}, self.cfg)
         self._apply_report(report)
         for issue in report.issues:
             log.warning("preflight %s %s: %s", issue.severity.value, issue.name, issue.message)
