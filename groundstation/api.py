@@ -29,7 +29,7 @@ from controllers.types import ControllerConfig
 from groundstation import commands_api as ca
 from groundstation.app import Runtime
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
-from groundstation.settings import GainSettings
+from groundstation.settings import GainSettings, Settings
 from groundstation.snapshot import Snapshot
 
 log = logging.getLogger(__name__)
@@ -387,4 +387,34 @@ def _maybe_start_dashboard(rt: Runtime) -> None:
     rt.extras.append(handle)
 
 
-__all__ = ["create_app", "trajectory_spec"]
+
+
+def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboard: bool = True,
+               banner: Callable[[str], None] | None = None) -> int:
+    """Serve REST (+dashboard) until Ctrl-C/SIGTERM; the lifespan then lands and disarms before exit."""
+    import uvicorn
+
+    app = create_app(make_runtime, start_dashboard=dashboard)
+    config = uvicorn.Config(app, host=settings.api.host, port=settings.api.port, log_level="warning",
+                            lifespan="on", ws="auto")
+    server = uvicorn.Server(config)
+
+    async def main() -> None:
+        serve = asyncio.create_task(server.serve())
+        while not server.started and not serve.done():
+            await asyncio.sleep(0.05)
+        if server.started and banner is not None:
+            banner(f"REST:      http://{settings.api.host}:{settings.api.port}  (OpenAPI: /docs)")
+            if dashboard:
+                rt = getattr(app.state, "runtime", None)
+                if rt is not None and rt.extras:
+                    banner(f"dashboard: http://{settings.api.host}:{settings.api.dashboard_port}")
+                else:
+                    banner("dashboard: not available in this build (web.dashboard missing)")
+        await serve
+
+    asyncio.run(main())
+    return 0 if server.started else 1
+
+
+__all__ = ["create_app", "run_server", "trajectory_spec"]
