@@ -1,0 +1,1191 @@
+"""The fake vehicle's flight software: an ArduCopter (4.x) emulation on simulated time.
+
+It is the vehicle's side of the MAVLink link. ``ArduCopterSim`` holds the parameter table, the RC
+inputs (RC_CHANNELS_OVERRIDE from the GCS), the flight mode, arming and the failsafes, and turns
+pilot/GCS input into ``FlightInputs`` (FRD body-rate targets + throttle) and ``ServoInputs``. The
+physics (``groundstation.sim.physics``) runs ArduCopter's rate PID, mixer [2.0.1] and motors from
+those. No sockets here: ``handle`` takes decoded MAVLink messages, outgoing packets collect in an
+outbox that ``groundstation.sim.vehicle`` sends; everything runs on the simulated time passed in.
+
+What follows ArduCopter (names are its parameters, in its units):
+
+* ACRO (``mode_acro.cpp``): sticks ``norm_input_dz`` with RCn_DZ, circular roll/pitch limit, rate =
+  ACRO_RP_RATE / ACRO_Y_RATE (deg/s) x ``input_expo(stick, ACRO_*_EXPO)``, ACRO_TRAINER 1 (levelling,
+  mixed out by stick) or 2 (levelling + angle limit at ANGLE_MAX via ``sqrt_controller``),
+  throttle through ``get_pilot_desired_throttle`` (mid stick = MOT_THST_HOVER or ACRO_THR_MID).
+* Angle modes use ``sqrt_controller`` on the attitude error with ATC_ANG_{RLL,PIT,YAW}_P and
+  ATC_ACCEL_{R,P,Y}_MAX. The rate-input shaping (acceleration limits) of ``input_rate_bf_roll_pitch_yaw``,
+  the rate PIDs and the mixer run in the physics (``RateLoopConfig``), as they run on the flight
+  controller below the mode code.
+* STABILIZE (lean angle = stick x ANGLE_MAX, angle boost), ALT_HOLD (climb rate = throttle stick
+  around mid with THR_DZ, PILOT_SPEED_UP/DN), LAND (descend at LAND_SPEED, level, disarm on
+  touchdown), GUIDED_NOGPS (SET_ATTITUDE_TARGET, GUID_OPTIONS bit 3 = thrust, GUID_TIMEOUT).
+* Arming: "Arm: Throttle too high", "Arm: Mode not armable", "PreArm: RC not found"; the ACK is
+  MAV_RESULT_FAILED as ArduPilot's. Auto-disarm after DISARM_DELAY landed with throttle low.
+* Failsafes: RC (overrides older than RC_OVERRIDE_TIME and no receiver -> "Radio Failsafe", LAND
+  when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from SYSID_MYGCS for FS_GCS_TIMEOUT ->
+  "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed -> "Crash: Disarming").
+  RTL needs a position estimate the vehicle does not have, so an RTL action lands, as ArduCopter's
+  fallback does.
+
+Simplified (documented in docs/simulator.md): the vertical position controller is a PI velocity
+loop (PSC_POSZ_P, PSC_VELZ_P, PSC_VELZ_I) instead of ArduPilot's three-stage one; altitude and
+attitude are the true state (no EKF, no sensor noise); no battery failsafe; no RC receiver.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
+
+GRAVITY_M_S2 = 9.80665
+UINT16_MAX = 65535
+FORCE_ARM_MAGIC = 21196.0  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the checks
+LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+THROTTLE_ZERO_HOLD_S = 3.0  # ArduCopter: throttle_zero after 3 s at zero stick
+ACRO_LEVEL_MAX_ANGLE_CD = 3000.0
+ACRO_LEVEL_MAX_OVERSHOOT_CD = 1000.0
+N_RC = 8
+STATUSTEXT_LEN = 50
+
+
+class Mode(IntEnum):
+    """ArduCopter's custom_mode numbers (HEARTBEAT.custom_mode)."""
+
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+    DRIFT = 11
+    SPORT = 13
+    FLIP = 14
+    AUTOTUNE = 15
+    POSHOLD = 16
+    BRAKE = 17
+    THROW = 18
+    AVOID_ADSB = 19
+    GUIDED_NOGPS = 20
+    SMART_RTL = 21
+
+
+SUPPORTED_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS, Mode.LAND})
+ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS})
+MANUAL_THROTTLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO})
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+
+P_INT8 = mavlink2.MAV_PARAM_TYPE_INT8
+P_INT16 = mavlink2.MAV_PARAM_TYPE_INT16
+P_INT32 = mavlink2.MAV_PARAM_TYPE_INT32
+P_REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    name: str
+    default: float
+    lo: float
+    hi: float
+    mav_type: int = P_REAL32  # ArduPilot's storage type; the value always travels as a float
+
+
+def _rc_defs() -> list[ParamDef]:
+    out: list[ParamDef] = []
+    for ch in range(1, N_RC + 1):
+        dz = {1: 20.0, 2: 20.0, 3: 30.0, 4: 20.0}.get(ch, 0.0)  # Copter's set_default_dead_zone
+        out += [ParamDef(f"RC{ch}_MIN", 1000, 800, 2200, P_INT16), ParamDef(f"RC{ch}_MAX", 2000, 800, 2200, P_INT16),
+                ParamDef(f"RC{ch}_TRIM", 1500, 800, 2200, P_INT16), ParamDef(f"RC{ch}_DZ", dz, 0, 200, P_INT16)]
+    return out
+
+
+PARAM_DEFS: tuple[ParamDef, ...] = tuple([
+    ParamDef("SYSID_THISMAV", 1, 1, 255, P_INT16),
+    ParamDef("SYSID_MYGCS", 255, 1, 255, P_INT16),
+    ParamDef("ACRO_RP_RATE", 360.0, 1.0, 1080.0),  # deg/s at full stick
+    ParamDef("ACRO_Y_RATE", 202.5, 1.0, 1080.0),
+    ParamDef("ACRO_RP_EXPO", 0.3, -0.5, 0.95),
+    ParamDef("ACRO_Y_EXPO", 0.0, -0.5, 0.95),
+    ParamDef("ACRO_TRAINER", 2, 0, 2, P_INT8),  # 0 off, 1 levelling, 2 levelling + limited
+    ParamDef("ACRO_BAL_ROLL", 1.0, 0.0, 3.0),
+    ParamDef("ACRO_BAL_PITCH", 1.0, 0.0, 3.0),
+    ParamDef("ACRO_THR_MID", 0.0, 0.0, 1.0),
+    ParamDef("ANGLE_MAX", 3000, 1000, 8000, P_INT16),  # centidegrees
+    ParamDef("PILOT_Y_RATE", 202.5, 1.0, 500.0),
+    ParamDef("PILOT_Y_EXPO", 0.0, -0.5, 1.0),
+    ParamDef("PILOT_SPEED_UP", 250, 50, 500, P_INT16),  # cm/s
+    ParamDef("PILOT_SPEED_DN", 0, 0, 500, P_INT16),  # cm/s, 0: PILOT_SPEED_UP
+    ParamDef("PILOT_ACCEL_Z", 250, 50, 500, P_INT16),  # cm/s/s
+    ParamDef("THR_DZ", 100, 0, 300, P_INT16),  # of 1000
+    ParamDef("LAND_SPEED", 50, 30, 200, P_INT16),  # cm/s
+    ParamDef("RC_OVERRIDE_TIME", 3.0, -1.0, 120.0),  # s; 0 disables overrides, -1 never times out
+    ParamDef("MOT_THST_HOVER", 0.35, 0.125, 0.6875),
+    ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
+    ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.2),
+    ParamDef("MOT_SPIN_MIN", 0.15, 0.0, 0.3),
+    ParamDef("MOT_PWM_MIN", 1000, 0, 2000, P_INT16),
+    ParamDef("MOT_PWM_MAX", 2000, 0, 2000, P_INT16),
+    ParamDef("FS_THR_ENABLE", 1, 0, 7, P_INT8),
+    ParamDef("FS_THR_VALUE", 975, 910, 1100, P_INT16),
+    ParamDef("FS_GCS_ENABLE", 0, 0, 7, P_INT8),
+    ParamDef("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0),
+    ParamDef("FS_CRASH_CHECK", 1, 0, 2, P_INT8),
+    ParamDef("DISARM_DELAY", 10, 0, 127, P_INT8),
+    ParamDef("ARMING_CHECK", 1, 0, 1048575, P_INT32),
+    ParamDef("ATC_ANG_RLL_P", 4.5, 0.0, 12.0),
+    ParamDef("ATC_ANG_PIT_P", 4.5, 0.0, 12.0),
+    ParamDef("ATC_ANG_YAW_P", 4.5, 0.0, 12.0),
+    ParamDef("ATC_ACCEL_R_MAX", 110000.0, 0.0, 180000.0),  # cd/s/s, 0 disables shaping
+    ParamDef("ATC_ACCEL_P_MAX", 110000.0, 0.0, 180000.0),
+    ParamDef("ATC_ACCEL_Y_MAX", 27000.0, 0.0, 72000.0),
+    ParamDef("ATC_ANGLE_BOOST", 1, 0, 1, P_INT8),
+    ParamDef("PSC_POSZ_P", 1.0, 0.0, 3.0),
+    ParamDef("PSC_VELZ_P", 5.0, 0.0, 10.0),
+    ParamDef("PSC_VELZ_I", 1.0, 0.0, 10.0),
+    ParamDef("GUID_OPTIONS", 8, 0, 255, P_INT32),  # bit 3: SET_ATTITUDE_TARGET thrust is thrust
+    ParamDef("GUID_TIMEOUT", 3.0, 0.1, 5.0),
+    ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
+    ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
+    *_rc_defs(),
+])
+_DEF_BY_NAME = {d.name: d for d in PARAM_DEFS}
+
+
+@dataclass(frozen=True, slots=True)
+class RcCal:
+    min_us: int
+    max_us: int
+    trim_us: int
+    dz_us: int
+
+
+@dataclass(frozen=True, slots=True)
+class CopterParams:
+    """Typed view of the parameter table (rebuilt on every PARAM_SET). ArduPilot units kept."""
+
+    sysid: int
+    gcs_sysid: int
+    acro_rp_rate_dps: float
+    acro_y_rate_dps: float
+    acro_rp_expo: float
+    acro_y_expo: float
+    acro_trainer: int
+    acro_bal_roll: float
+    acro_bal_pitch: float
+    acro_thr_mid: float
+    angle_max_cd: float
+    pilot_y_rate_dps: float
+    pilot_y_expo: float
+    pilot_speed_up_cm_s: float
+    pilot_speed_dn_cm_s: float
+    thr_dz: float
+    land_speed_cm_s: float
+    rc_override_time_s: float
+    mot_thst_hover: float
+    fs_thr_enable: int
+    fs_gcs_enable: int
+    fs_gcs_timeout_s: float
+    fs_crash_check: int
+    disarm_delay_s: float
+    arming_check: int
+    ang_p_rpy: tuple[float, float, float]
+    accel_max_rpy_cdss: tuple[float, float, float]
+    angle_boost: bool
+    posz_p: float
+    velz_p: float
+    velz_i: float
+    guid_options: int
+    guid_timeout_s: float
+    rc: tuple[RcCal, ...]  # RC1..RC8
+
+    @staticmethod
+    def from_values(v: dict[str, float]) -> CopterParams:
+        rc = tuple(RcCal(int(v[f"RC{c}_MIN"]), int(v[f"RC{c}_MAX"]), int(v[f"RC{c}_TRIM"]), int(v[f"RC{c}_DZ"]))
+                   for c in range(1, N_RC + 1))
+        return CopterParams(
+            sysid=int(v["SYSID_THISMAV"]), gcs_sysid=int(v["SYSID_MYGCS"]),
+            acro_rp_rate_dps=v["ACRO_RP_RATE"], acro_y_rate_dps=v["ACRO_Y_RATE"],
+            acro_rp_expo=v["ACRO_RP_EXPO"], acro_y_expo=v["ACRO_Y_EXPO"], acro_trainer=int(v["ACRO_TRAINER"]),
+            acro_bal_roll=v["ACRO_BAL_ROLL"], acro_bal_pitch=v["ACRO_BAL_PITCH"], acro_thr_mid=v["ACRO_THR_MID"],
+            angle_max_cd=v["ANGLE_MAX"], pilot_y_rate_dps=v["PILOT_Y_RATE"], pilot_y_expo=v["PILOT_Y_EXPO"],
+            pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
+            pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
+            thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
+            mot_thst_hover=v["MOT_THST_HOVER"], fs_thr_enable=int(v["FS_THR_ENABLE"]),
+            fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
+            fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
+            arming_check=int(v["ARMING_CHECK"]),
+            ang_p_rpy=(v["ATC_ANG_RLL_P"], v["ATC_ANG_PIT_P"], v["ATC_ANG_YAW_P"]),
+            accel_max_rpy_cdss=(v["ATC_ACCEL_R_MAX"], v["ATC_ACCEL_P_MAX"], v["ATC_ACCEL_Y_MAX"]),
+            angle_boost=bool(v["ATC_ANGLE_BOOST"]), posz_p=v["PSC_POSZ_P"], velz_p=v["PSC_VELZ_P"],
+            velz_i=v["PSC_VELZ_I"], guid_options=int(v["GUID_OPTIONS"]), guid_timeout_s=v["GUID_TIMEOUT"], rc=rc,
+        )
+
+
+class ParamError(ValueError):
+    """A parameter name or value the table refuses (unknown, non-finite, out of range)."""
+
+
+class ParamTable:
+    """ArduPilot-style parameter store: ordered definitions, float values, typed snapshot."""
+
+    def __init__(self, overrides: Iterable[tuple[str, float]] = ()) -> None:
+        self._values = {d.name: float(d.default) for d in PARAM_DEFS}
+        for name, value in overrides:
+            self.set(name, value)
+        self.view = CopterParams.from_values(self._values)
+
+    def __len__(self) -> int:
+        return len(PARAM_DEFS)
+
+    def index(self, name: str) -> int:
+        for i, d in enumerate(PARAM_DEFS):
+            if d.name == name:
+                return i
+        raise ParamError(f"unknown parameter {name!r}")
+
+    def get(self, name: str) -> float:
+        if name not in self._values:
+            raise ParamError(f"unknown parameter {name!r}")
+        return self._values[name]
+
+    def set(self, name: str, value: float) -> float:
+        d = _DEF_BY_NAME.get(name)
+        if d is None:
+            raise ParamError(f"unknown parameter {name!r}")
+        if not math.isfinite(value):
+            raise ParamError(f"{name}: non-finite value {value!r}")
+        if d.mav_type != P_REAL32:
+            value = float(round(value))
+        if not d.lo <= value <= d.hi:
+            raise ParamError(f"{name}: {value:g} outside [{d.lo:g}, {d.hi:g}]")
+        self._values[name] = float(value)
+        self.view = CopterParams.from_values(self._values)
+        return self._values[name]
+
+
+# ---------------------------------------------------------------------------------------------
+# ArduPilot helper maths (AP_Math / RC_Channel), plain floats for speed
+# ---------------------------------------------------------------------------------------------
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def input_expo(x: float, expo: float) -> float:
+    """ArduPilot ``input_expo``: (1 − e)·x / (1 − e·|x|), identity for e >= 0.95; full stick stays 1."""
+    x = _clamp(x, -1.0, 1.0)
+    if expo < 0.95:
+        return (1.0 - expo) * x / (1.0 - expo * abs(x))
+    return x
+
+
+def norm_input_dz(pwm_us: int, cal: RcCal) -> float:
+    """``RC_Channel::norm_input_dz``: stick in [−1, 1] around trim with a dead zone."""
+    dz_min = cal.trim_us - cal.dz_us
+    dz_max = cal.trim_us + cal.dz_us
+    if pwm_us < dz_min and dz_min > cal.min_us:
+        r = (pwm_us - dz_min) / (dz_min - cal.min_us)
+    elif pwm_us > dz_max and cal.max_us > dz_max:
+        r = (pwm_us - dz_max) / (cal.max_us - dz_max)
+    else:
+        r = 0.0
+    return _clamp(r, -1.0, 1.0)
+
+
+def throttle_control_in(pwm_us: int, cal: RcCal) -> float:
+    """``RC_Channel::pwm_to_range_dz`` for the throttle: 0..1000 above RC3_MIN + RC3_DZ (integer maths)."""
+    r_in = int(_clamp(pwm_us, cal.min_us, cal.max_us))
+    low = cal.min_us + cal.dz_us
+    if r_in > low and cal.max_us > low:
+        return float((1000 * (r_in - low)) // (cal.max_us - low))
+    return 0.0
+
+
+def pilot_desired_throttle(control_in: float, thr_mid: float) -> float:
+    """``Mode::get_pilot_desired_throttle``: stick 0..1000 -> throttle 0..1 with mid stick = thr_mid."""
+    mid = 500.0
+    c = _clamp(control_in, 0.0, 1000.0)
+    t_in = c * 0.5 / mid if c < mid else 0.5 + (c - mid) * 0.5 / (1000.0 - mid)
+    expo = _clamp(-(thr_mid - 0.5) / 0.375, -0.5, 1.0)
+    return t_in * (1.0 - expo) + expo * t_in * t_in * t_in
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
+    """AP_Math ``sqrt_controller``: P near zero, sqrt (constant deceleration) far away."""
+    if second_ord_lim <= 0.0:
+        rate = error * p
+    elif p == 0.0:
+        rate = math.copysign(math.sqrt(2.0 * second_ord_lim * abs(error)), error)
+    else:
+        linear = second_ord_lim / (p * p)
+        if abs(error) > linear:
+            rate = math.copysign(math.sqrt(2.0 * second_ord_lim * (abs(error) - 0.5 * linear)), error)
+        else:
+            rate = error * p
+    if dt > 0.0:
+        lim = abs(error) / dt
+        rate = _clamp(rate, -lim, lim)
+    return rate
+
+
+def euler_ned_from_q_enu_flu(q_wxyz: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of body FRD in world NED, as ArduPilot reports them, from q (FLU -> ENU).
+
+    R_ned_frd = T R_enu_flu D with T = ENU->NED, D = FLU->FRD (docs/conventions.md); ZYX Euler [C.0.5-7].
+    """
+    w, x, y, z = q_wxyz
+    r11 = 1 - 2 * (y * y + z * z)
+    r21 = 2 * (x * y + w * z)
+    r31 = 2 * (x * z - w * y)
+    r32 = 2 * (y * z + w * x)
+    r33 = 1 - 2 * (x * x + y * y)
+    # T R: rows (r2, r1, -r3); (T R) D: columns x (1, -1, -1)
+    n11, n21, n31, n32, n33 = r21, r11, -r31, r32, r33
+    roll = math.atan2(n32, n33)
+    pitch = math.asin(_clamp(-n31, -1.0, 1.0))
+    yaw = math.atan2(n21, n11)
+    return roll, pitch, yaw
+
+
+def euler_rate_to_body_rate(roll: float, pitch: float, er: tuple[float, float, float]) -> tuple[float, float, float]:
+    """``AC_AttitudeControl::euler_rate_to_ang_vel`` (ZYX Euler rates -> FRD body rates)."""
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    sr, cr = math.sin(roll), math.cos(roll)
+    return (er[0] - sp * er[2], cr * er[1] + sr * cp * er[2], -sr * er[1] + cp * cr * er[2])
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# ---------------------------------------------------------------------------------------------
+# Telemetry streams
+# ---------------------------------------------------------------------------------------------
+
+STREAM_DEFAULT_HZ: dict[int, float] = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
+    mavlink2.MAVLINK_MSG_ID_RC_CHANNELS: 4.0,
+    mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 4.0,
+}
+MIN_INTERVAL_S = 0.001
+
+
+@dataclass(slots=True)
+class _Stream:
+    interval_s: float  # 0: off
+    next_due_s: float = 0.0
+
+
+@dataclass(slots=True)
+class AutopilotCounters:
+    messages_in: int = 0
+    ignored: int = 0  # wrong target, not from the GCS, unsupported
+    rc_overrides: int = 0
+    commands: int = 0
+    param_sets_refused: int = 0
+
+
+class _Outbox:
+    """File-like sink for pymavlink's ``MAVLink.send``."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.packets.append(bytes(buf))
+
+
+@dataclass(slots=True)
+class _GuidedTarget:
+    t_s: float
+    q_ned_frd: tuple[float, float, float, float] | None  # attitude target (None: rates)
+    rates_frd_rad_s: tuple[float, float, float]
+    thrust_01: float | None  # None: climb-rate interpretation
+    climb_m_s: float = 0.0
+
+
+@dataclass(slots=True)
+class _Timers:
+    last_override_s: float = -math.inf
+    overrides_seen: bool = False
+    rc_failsafe: bool = False
+    last_gcs_hb_s: float = -math.inf
+    gcs_seen: bool = False
+    gcs_failsafe: bool = False
+    last_nonzero_thr_s: float = 0.0
+    landed_since_s: float | None = None
+    disarm_low_since_s: float | None = None
+
+
+@dataclass(slots=True)
+class _CtrlState:
+    yaw_tgt: float = 0.0  # NED yaw target of angle modes, rad
+    z_tgt_m: float = 0.0
+    velz_i: float = 0.0  # m/s/s
+    last_t_s: float | None = None
+
+
+class ArduCopterSim:
+    """ArduCopter's MAVLink behaviour and flight modes on simulated time (see module docstring).
+
+    Call ``update(state)`` at the loop rate with the latest physics state, ``handle(msg)`` for each
+    decoded message (in arrival order), read ``flight``/``servo`` for the physics, and send the
+    packets returned by ``drain()``.
+    """
+
+    def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
+                 motor_max_thrust_N: float = 8.0) -> None:
+        self.params = ParamTable(params)
+        self.compid = compid
+        self._motor_max_thrust_N = motor_max_thrust_N
+        self._out = _Outbox()
+        self._mav = mavlink2.MAVLink(self._out, srcSystem=self.params.view.sysid, srcComponent=compid)
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.counters = AutopilotCounters()
+        self.flight = FlightInputs()
+        self.servo = ServoInputs()
+        self._rc = [0] * N_RC  # override values in us, 0 = released / none
+        self._servo_pwm = [0] * 16  # last DO_SET_SERVO per output (0: none)
+        self._t = _Timers()
+        self._c = _CtrlState()
+        self._guided: _GuidedTarget | None = None
+        self._state: PhysicsState | None = None
+        self._now_s = 0.0
+        self._euler = (0.0, 0.0, 0.0)
+        self._streams = {mid: _Stream(1.0 / hz if hz > 0 else 0.0) for mid, hz in STREAM_DEFAULT_HZ.items()}
+        self._handlers: dict[str, Callable[[Any], None]] = {
+            "HEARTBEAT": self._on_heartbeat, "RC_CHANNELS_OVERRIDE": self._on_rc_override,
+            "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command, "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param_list, "PARAM_REQUEST_READ": self._on_param_read,
+            "PARAM_SET": self._on_param_set, "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
+            "TIMESYNC": self._on_timesync, "REQUEST_DATA_STREAM": self._on_ignored_ok,
+        }
+
+    # ----------------------------------------------------------------------------- public API
+    @property
+    def gcs_sysid(self) -> int:
+        return self.params.view.gcs_sysid
+
+    @property
+    def sysid(self) -> int:
+        return self.params.view.sysid
+
+    def drain(self) -> list[bytes]:
+        """Packets to send (in order) since the last call."""
+        out, self._out.packets = self._out.packets, []
+        return out
+
+    def rc_pwm_us(self) -> tuple[int, ...]:
+        """RC1..RC8 as the autopilot sees them (0: no signal)."""
+        return tuple(self._rc)
+
+    def handle(self, msg: Any) -> None:
+        """One decoded MAVLink message, applied at the current simulated time."""
+        self.counters.messages_in += 1
+        handler = self._handlers.get(msg.get_type())
+        if handler is None:
+            self.counters.ignored += 1
+            return
+        handler(msg)
+
+    def update(self, state: PhysicsState) -> None:
+        """One pass of the main loop at ``state.t_s``: failsafes, mode, outputs, due telemetry.
+
+        Idempotent at an unchanged time (dt = 0 integrates nothing), so the vehicle may call it again
+        right after applying commands so that they act from this instant.
+        """
+        self._state = state
+        self._now_s = t = state.t_s
+        dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
+        self._c.last_t_s = t
+        self._euler = euler_ned_from_q_enu_flu(state.q_wxyz)
+        self._check_failsafes(state)
+        self._run_mode(state, dt)
+        self._land_and_disarm_checks(state)
+        self.servo = ServoInputs(arm_pwm_us=self._servo_out(6), gripper_pwm_us=self._servo_out(7),
+                                 arm_torque_Nm=self.servo.arm_torque_Nm)
+        self._send_due_streams(t)
+
+    # ----------------------------------------------------------------------------- sending
+    def _send(self, msg: Any) -> None:
+        self._mav.send(msg)
+
+    def _time_boot_ms(self) -> int:
+        return int(self._now_s * 1000.0) & 0xFFFFFFFF
+
+    def statustext(self, severity: int, text: str) -> None:
+        self._send(self._mav.statustext_encode(severity, text[:STATUSTEXT_LEN].encode("ascii", "replace")))
+
+    def _ack(self, command: int, result: int, src: Any) -> None:
+        self._send(self._mav.command_ack_encode(command, result, 0, 0, src.get_srcSystem(), src.get_srcComponent()))
+
+    def _send_due_streams(self, t: float) -> None:
+        for mid, s in self._streams.items():
+            if s.interval_s > 0.0 and t + 1e-9 >= s.next_due_s:
+                self._send_message(mid)
+                # fixed-rate schedule on sim time; skip missed slots instead of bursting
+                s.next_due_s += s.interval_s
+                if s.next_due_s <= t:
+                    s.next_due_s = t + s.interval_s
+
+    def _send_message(self, mid: int) -> bool:
+        st = self._state
+        m = self._mav
+        if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+            base = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                    | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
+            if self.mode == Mode.GUIDED_NOGPS:
+                base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+            if self.armed:
+                base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+            status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
+            if self._t.rc_failsafe or self._t.gcs_failsafe:
+                status = mavlink2.MAV_STATE_CRITICAL
+            self._send(m.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                          base, int(self.mode), status))
+        elif mid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
+                       | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
+            health = sensors
+            if not self._rc_present():
+                health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+            if self._prearm_failure() is not None:
+                health &= ~mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            v = st.battery_v if st is not None else 0.0
+            rem = int(round(100 * st.battery_remaining_01)) if st is not None else -1
+            self._send(m.sys_status_encode(sensors, sensors, health, 0, int(v * 1000) & 0xFFFF, -1, rem,
+                                           0, 0, 0, 0, 0, 0))
+        elif mid == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
+            v = st.battery_v if st is not None else 0.0
+            rem = int(round(100 * st.battery_remaining_01)) if st is not None else -1
+            cells = [int(v * 1000) & 0xFFFF] + [UINT16_MAX] * 9
+            self._send(m.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+                                               32767, cells, -1, -1, -1, rem))
+        elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
+            r, p, y = self._euler
+            g = st.gyro_frd_rad_s if st is not None else (0.0, 0.0, 0.0)
+            self._send(m.attitude_encode(self._time_boot_ms(), r, p, y, g[0], g[1], g[2]))
+        elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = _q_ned_frd(st.q_wxyz) if st is not None else (1.0, 0.0, 0.0, 0.0)
+            g = st.gyro_frd_rad_s if st is not None else (0.0, 0.0, 0.0)
+            self._send(m.attitude_quaternion_encode(self._time_boot_ms(), *q, *g))
+        elif mid == mavlink2.MAVLINK_MSG_ID_RC_CHANNELS:
+            ch = list(self._rc) + [0] * (18 - N_RC)
+            self._send(m.rc_channels_encode(self._time_boot_ms(), N_RC if self._rc_present() else 0, *ch, 255))
+        elif mid == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            motors = self._motor_pwm(st)
+            servos = [*motors, self._servo_pwm[4], self._servo_out(6), self._servo_out(7), self._servo_pwm[7]]
+            extra = self._servo_pwm[8:16]
+            self._send(m.servo_output_raw_encode(int(self._now_s * 1e6) & 0xFFFFFFFF, 0, *servos, *extra))
+        elif mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+            version = (4 << 24) | (5 << 16) | (7 << 8) | mavlink2.FIRMWARE_VERSION_TYPE_OFFICIAL
+            self._send(m.autopilot_version_encode(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                                  0x5349_4D00_0000_0001))
+        else:
+            return False
+        return True
+
+    def _motor_pwm(self, st: PhysicsState | None) -> list[int]:
+        pmin = int(self.params.get("MOT_PWM_MIN"))
+        pmax = int(self.params.get("MOT_PWM_MAX"))
+        if st is None or not self.armed:
+            return [pmin] * 4
+        e = self.params.get("MOT_THST_EXPO")
+        out = []
+        for f in st.motor_thrust_N:
+            th = _clamp(f / self._motor_max_thrust_N, 0.0, 1.0)
+            # invert ArduPilot's thrust curve thrust = (1 - e) a + e a^2 to the actuator a
+            a = th if abs(e) < 1e-6 else (-(1 - e) + math.sqrt((1 - e) ** 2 + 4 * e * th)) / (2 * e)
+            out.append(int(round(pmin + (pmax - pmin) * _clamp(a, 0.0, 1.0))))
+        return out
+
+    # ----------------------------------------------------------------------------- inputs
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        return ts in (0, self.sysid)
+
+    def _on_ignored_ok(self, msg: Any) -> None:
+        pass
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcSystem() == self.gcs_sysid:
+            self._t.last_gcs_hb_s = self._now_s
+            self._t.gcs_seen = True
+            if self._t.gcs_failsafe:
+                self._t.gcs_failsafe = False
+                self.statustext(mavlink2.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+
+    def _on_timesync(self, msg: Any) -> None:
+        if msg.tc1 == 0:  # a request: answer as ArduPilot does
+            self._send(self._mav.timesync_encode(int(self._now_s * 1e9), msg.ts1))
+
+    def _on_rc_override(self, msg: Any) -> None:
+        if msg.get_srcSystem() != self.gcs_sysid or not self._for_us(msg):
+            self.counters.ignored += 1  # ArduPilot: only accept control from our GCS
+            return
+        if self.params.view.rc_override_time_s == 0.0:
+            self.counters.ignored += 1  # overrides disabled
+            return
+        self.counters.rc_overrides += 1
+        vals = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
+                msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw)
+        for i, v in enumerate(vals):
+            if v == UINT16_MAX:
+                continue  # MAVLink: ignore this field (keep the last value)
+            self._rc[i] = int(v)  # 0 releases the channel
+            if i in (5, 6) and v != 0:
+                self._servo_pwm[i] = 0  # RC passthrough takes the servo back from DO_SET_SERVO
+        self._t.last_override_s = self._now_s
+        self._t.overrides_seen = True
+        if self._t.rc_failsafe:
+            self._t.rc_failsafe = False
+            self.statustext(mavlink2.MAV_SEVERITY_INFO, "Radio Failsafe Cleared")
+
+    def _on_set_mode(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            self.counters.ignored += 1
+            return
+        ok = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and self.set_mode(int(msg.custom_mode))
+        self._send(self._mav.command_ack_encode(mavlink2.MAV_CMD_DO_SET_MODE,
+                                                mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_FAILED,
+                                                0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_command(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            self.counters.ignored += 1
+            return
+        self.counters.commands += 1
+        c = msg.command
+        p = (msg.param1, msg.param2, msg.param3, msg.param4)
+        ok, bad, fail, unsup = (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_DENIED, mavlink2.MAV_RESULT_FAILED,
+                                mavlink2.MAV_RESULT_UNSUPPORTED)
+        if any(not math.isfinite(x) for x in p):
+            self._ack(c, bad, msg)
+        elif c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = abs(p[1] - FORCE_ARM_MAGIC) < 0.5
+            if p[0] >= 0.5:
+                self._ack(c, ok if self.arm(force) else fail, msg)
+            else:
+                self.disarm("Disarming")
+                self._ack(c, ok, msg)
+        elif c == mavlink2.MAV_CMD_DO_SET_MODE:
+            self._ack(c, ok if self.set_mode(int(p[1])) else fail, msg)
+        elif c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(c, ok if self._set_interval(int(p[0]), p[1]) else fail, msg)
+        elif c == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
+            s = self._streams.get(int(p[0]))
+            if s is None:
+                self._ack(c, fail, msg)
+            else:
+                self._ack(c, ok, msg)
+                us = int(s.interval_s * 1e6) if s.interval_s else -1
+                self._send(self._mav.message_interval_encode(int(p[0]), us))
+        elif c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p[0])
+            self._ack(c, ok if mid in self._streams or mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION else fail, msg)
+            self._send_message(mid)
+        elif c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(c, ok, msg)
+            self._send_message(mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        elif c == mavlink2.MAV_CMD_DO_SET_SERVO:
+            self._ack(c, ok if self._do_set_servo(int(p[0]), p[1]) else bad, msg)
+        else:
+            self.counters.ignored += 1
+            self._ack(c, unsup, msg)
+
+    def _set_interval(self, mid: int, interval_us: float) -> bool:
+        s = self._streams.get(mid)
+        if s is None:
+            return False
+        if interval_us < 0:
+            s.interval_s = 0.0
+        elif interval_us == 0:
+            hz = STREAM_DEFAULT_HZ[mid]
+            s.interval_s = 1.0 / hz if hz > 0 else 0.0
+        else:
+            s.interval_s = max(MIN_INTERVAL_S, interval_us * 1e-6)
+        s.next_due_s = self._now_s
+        return True
+
+    def _do_set_servo(self, servo: int, pwm: float) -> bool:
+        if not 5 <= servo <= 16 or not 800 <= pwm <= 2200:
+            return False  # 1-4 are the motors
+        self._servo_pwm[servo - 1] = int(round(pwm))
+        return True
+
+    def _on_set_attitude_target(self, msg: Any) -> None:
+        if not self._for_us(msg) or self.mode != Mode.GUIDED_NOGPS:
+            self.counters.ignored += 1
+            return
+        tm = msg.type_mask
+        rr, pr, yr = bool(tm & 1), bool(tm & 2), bool(tm & 4)
+        thr_ignore = bool(tm & mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+        att_ignore = bool(tm & mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+        vals = (*msg.q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
+        if thr_ignore or not all(math.isfinite(v) for v in vals) or (rr or pr or yr) and not (rr and pr and yr):
+            self.counters.ignored += 1  # ArduCopter refuses ignored thrust and partial rate masks
+            return
+        q: tuple[float, float, float, float] | None = None
+        if not att_ignore:
+            qn = math.sqrt(sum(v * v for v in msg.q))
+            if abs(qn - 1.0) > 1e-3:
+                self.counters.ignored += 1
+                return
+            q = (msg.q[0], msg.q[1], msg.q[2], msg.q[3])
+        rates = (0.0, 0.0, 0.0) if rr else (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        if q is None and rr:
+            self.counters.ignored += 1  # neither attitude nor rates
+            return
+        if self.params.view.guid_options & 8:
+            self._guided = _GuidedTarget(self._now_s, q, rates, _clamp(msg.thrust, 0.0, 1.0))
+        else:
+            th = _clamp(msg.thrust, 0.0, 1.0)
+            up, dn = self.params.view.pilot_speed_up_cm_s / 100.0, self.params.view.pilot_speed_dn_cm_s / 100.0
+            climb = (th - 0.5) * 2.0 * (up if th > 0.5 else dn)
+            self._guided = _GuidedTarget(self._now_s, q, rates, None, climb)
+
+    def _on_param_list(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        for i in range(len(self.params)):
+            self._send_param(i)
+
+    def _on_param_read(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        try:
+            i = msg.param_index if msg.param_index >= 0 else self.params.index(_param_name(msg.param_id))
+        except ParamError:
+            self.counters.ignored += 1
+            return
+        if 0 <= i < len(self.params):
+            self._send_param(i)
+
+    def _on_param_set(self, msg: Any) -> None:
+        if not self._for_us(msg):
+            return
+        name = _param_name(msg.param_id)
+        try:
+            self.params.set(name, float(msg.param_value))
+        except ParamError as exc:
+            self.counters.param_sets_refused += 1
+            self.statustext(mavlink2.MAV_SEVERITY_WARNING, f"Param: {exc}")
+            if name in _DEF_BY_NAME:
+                self._send_param(self.params.index(name))  # current value: the GCS sees the set failed
+            return
+        if name == "SYSID_THISMAV":
+            self._mav.srcSystem = self.sysid
+        self._send_param(self.params.index(name))
+
+    def _send_param(self, i: int) -> None:
+        d = PARAM_DEFS[i]
+        self._send(self._mav.param_value_encode(d.name.encode("ascii"), self.params.get(d.name), d.mav_type,
+                                                len(self.params), i))
+
+    # ----------------------------------------------------------------------------- modes, arming
+    def _rc_present(self) -> bool:
+        pv = self.params.view
+        if pv.rc_override_time_s == 0.0 or not self._t.overrides_seen:
+            return False
+        return pv.rc_override_time_s < 0 or self._now_s - self._t.last_override_s < pv.rc_override_time_s
+
+    def _ch(self, i: int) -> int:
+        """RC channel i (0-based) if its input is valid, else 0."""
+        return self._rc[i] if self._rc_present() else 0
+
+    def _stick(self, i: int) -> float:
+        v = self._ch(i)
+        return 0.0 if v == 0 else norm_input_dz(v, self.params.view.rc[i])
+
+    def _thr_control_in(self) -> float:
+        v = self._ch(2)
+        return 0.0 if v == 0 else throttle_control_in(v, self.params.view.rc[2])
+
+    def _pilot_climb_rate_m_s(self) -> float:
+        """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""
+        if not self._rc_present():
+            return 0.0
+        pv = self.params.view
+        c = self._thr_control_in()
+        top, bottom = 500.0 + pv.thr_dz, 500.0 - pv.thr_dz
+        if c < bottom:
+            return pv.pilot_speed_dn_cm_s / 100.0 * (c - bottom) / bottom
+        if c > top:
+            return pv.pilot_speed_up_cm_s / 100.0 * (c - top) / (1000.0 - top)
+        return 0.0
+
+    def _prearm_failure(self) -> str | None:
+        pv = self.params.view
+        if pv.arming_check == 0:
+            return None
+        if pv.fs_thr_enable != 0 and not self._t.overrides_seen:
+            return "PreArm: RC not found"
+        return None
+
+    def arm(self, force: bool = False) -> bool:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1): ArduCopter's pre-arm and arm checks (skipped with force)."""
+        if self.armed:
+            return True
+        reason = None if force else self._arm_failure()
+        if reason is not None:
+            self.statustext(mavlink2.MAV_SEVERITY_CRITICAL, reason)
+            return False
+        self.armed = True
+        self._c = _CtrlState(yaw_tgt=self._euler[2], z_tgt_m=self._state.p_enu_m[2] if self._state else 0.0)
+        self._t.last_nonzero_thr_s = self._now_s
+        self._t.disarm_low_since_s = None
+        self._t.landed_since_s = None
+        return True
+
+    def _arm_failure(self) -> str | None:
+        pre = self._prearm_failure()
+        if pre is not None:
+            return pre
+        if self.mode not in ARMABLE_MODES:
+            return "Arm: Mode not armable"
+        if self._state is not None and self._state.crashed:
+            return "Arm: Vehicle crashed"
+        if self.mode == Mode.GUIDED_NOGPS:
+            return None  # ArduCopter skips the throttle check when armed from the GCS in guided
+        if self._pilot_climb_rate_m_s() > 0.0 and self.mode not in MANUAL_THROTTLE_MODES:
+            return "Arm: Throttle too high"
+        if self.mode in MANUAL_THROTTLE_MODES and self._thr_control_in() > 0.0:
+            return "Arm: Throttle too high"
+        return None
+
+    def disarm(self, reason: str) -> None:
+        if not self.armed:
+            return
+        self.armed = False
+        self.statustext(mavlink2.MAV_SEVERITY_INFO, reason)
+        self.flight = FlightInputs()
+
+    def set_mode(self, number: int) -> bool:
+        try:
+            mode = Mode(number)
+        except ValueError:
+            mode = None
+        if mode is None or mode not in SUPPORTED_MODES:
+            self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Flight mode change failed")
+            return False
+        self._enter(mode)
+        return True
+
+    def _enter(self, mode: Mode) -> None:
+        if mode == self.mode:
+            return
+        self.mode = mode
+        st = self._state
+        self._c.yaw_tgt = self._euler[2]
+        self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
+        self._c.velz_i = 0.0
+        self._guided = None
+
+    # ----------------------------------------------------------------------------- failsafes
+    def _check_failsafes(self, st: PhysicsState) -> None:
+        pv = self.params.view
+        t = self._now_s
+        if self._t.overrides_seen and not self._rc_present() and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
+            self._t.rc_failsafe = True
+            if self.armed and self._landed_now(st) and self.mode in MANUAL_THROTTLE_MODES:
+                self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe - Disarming")
+                self.disarm("Disarming")
+            else:
+                self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe")
+                if self.armed and pv.fs_thr_enable != 0:
+                    self._enter(Mode.LAND)
+        if (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
+                and t - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s and self.armed):
+            self._t.gcs_failsafe = True
+            self.statustext(mavlink2.MAV_SEVERITY_WARNING, "GCS Failsafe")
+            self._enter(Mode.LAND)
+        if st.crashed and self.armed and pv.fs_crash_check != 0:
+            self.statustext(mavlink2.MAV_SEVERITY_EMERGENCY, "Crash: Disarming")
+            self.disarm("Disarming")
+
+    def _landed_now(self, st: PhysicsState) -> bool:
+        return st.on_ground and abs(st.v_enu_m_s[2]) < 1.0
+
+    def _land_and_disarm_checks(self, st: PhysicsState) -> None:
+        t = self._now_s
+        pv = self.params.view
+        if not self.armed:
+            self._t.landed_since_s = None
+            self._t.disarm_low_since_s = None
+            return
+        # land detector: on the ground, not moving vertically, throttle at the bottom or descending
+        low = self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == Mode.LAND
+        if self._landed_now(st) and low:
+            if self._t.landed_since_s is None:
+                self._t.landed_since_s = t
+        else:
+            self._t.landed_since_s = None
+        landed = self._t.landed_since_s is not None and t - self._t.landed_since_s >= LAND_DETECT_S
+        if landed and self.mode == Mode.LAND:
+            self.disarm("Disarming: landed")
+            return
+        thr_low = (self._thr_control_in() <= 0.0) if self.mode in MANUAL_THROTTLE_MODES \
+            else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_present()
+        if landed and thr_low and pv.disarm_delay_s > 0:
+            if self._t.disarm_low_since_s is None:
+                self._t.disarm_low_since_s = t
+            elif t - self._t.disarm_low_since_s >= pv.disarm_delay_s:
+                self.disarm("Disarming: auto (landed)")
+        else:
+            self._t.disarm_low_since_s = None
+
+    # ----------------------------------------------------------------------------- flight modes
+    def _run_mode(self, st: PhysicsState, dt: float) -> None:
+        if not self.armed:
+            self.flight = FlightInputs()
+            return
+        if self.mode == Mode.ACRO:
+            self._run_acro(st, dt)
+        elif self.mode == Mode.STABILIZE:
+            self._run_stabilize(st, dt)
+        elif self.mode == Mode.ALT_HOLD:
+            self._run_alt_hold(st, dt)
+        elif self.mode == Mode.LAND:
+            self._run_land(st, dt)
+        elif self.mode == Mode.GUIDED_NOGPS:
+            self._run_guided_nogps(st, dt)
+
+    def _throttle_zero(self) -> bool:
+        if self._thr_control_in() > 0.0:
+            self._t.last_nonzero_thr_s = self._now_s
+            return False
+        return self._now_s - self._t.last_nonzero_thr_s > THROTTLE_ZERO_HOLD_S or not self._rc_present()
+
+    def acro_rate_request_frd_rad_s(self) -> tuple[float, float, float]:
+        """``ModeAcro::get_pilot_desired_angle_rates`` (FRD body rates, rad/s) from the sticks and attitude."""
+        pv = self.params.view
+        r_in, p_in, y_in = self._stick(0), self._stick(1), self._stick(3)
+        total = math.hypot(r_in, p_in)
+        if total > 1.0:
+            r_in, p_in = r_in / total, p_in / total
+        rp = pv.acro_rp_rate_dps * 100.0
+        req = [rp * input_expo(r_in, pv.acro_rp_expo), rp * input_expo(p_in, pv.acro_rp_expo),
+               pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo)]  # cd/s
+        if pv.acro_trainer != 0:
+            roll_cd = math.degrees(self._euler[0]) * 100.0
+            pitch_cd = math.degrees(self._euler[1]) * 100.0
+            lv = [-_clamp(roll_cd, -ACRO_LEVEL_MAX_ANGLE_CD, ACRO_LEVEL_MAX_ANGLE_CD) * pv.acro_bal_roll,
+                  -_clamp(pitch_cd, -ACRO_LEVEL_MAX_ANGLE_CD, ACRO_LEVEL_MAX_ANGLE_CD) * pv.acro_bal_pitch, 0.0]
+            if pv.acro_trainer == 2:
+                amax = pv.angle_max_cd
+                p_lim = rp / ACRO_LEVEL_MAX_OVERSHOOT_CD
+                for i, ang in ((0, roll_cd), (1, pitch_cd)):
+                    acc = pv.accel_max_rpy_cdss[i]
+                    if ang > amax:
+                        lv[i] += sqrt_controller(amax - ang, p_lim, acc, 0.0)
+                    elif ang < -amax:
+                        lv[i] += sqrt_controller(-amax - ang, p_lim, acc, 0.0)
+            bf = euler_rate_to_body_rate(self._euler[0], self._euler[1], (lv[0], lv[1], lv[2]))
+            if pv.acro_trainer == 2:
+                req = [req[i] + bf[i] for i in range(3)]
+            else:
+                mix = _clamp(1.0 - max(abs(r_in), abs(p_in), abs(y_in)), 0.0, 1.0) * math.cos(self._euler[1])
+                for i in range(3):
+                    b = bf[i] * mix
+                    lim = abs(abs(req[i]) - abs(b))
+                    req[i] = _clamp(req[i] + b, -lim, lim)
+        k = math.pi / 18000.0
+        return (req[0] * k, req[1] * k, req[2] * k)
+
+    def _run_acro(self, st: PhysicsState, dt: float) -> None:
+        pv = self.params.view
+        if self._throttle_zero():
+            self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
+            return
+        thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
+        thr = pilot_desired_throttle(self._thr_control_in(), thr_mid)
+        rates = self.acro_rate_request_frd_rad_s()
+        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
+
+    def _angle_rates(self, roll_t: float, pitch_t: float, yaw_rate_t: float, dt: float,
+                     q_target: tuple[float, float, float, float] | None = None) -> tuple[float, float, float]:
+        """Attitude controller: sqrt_controller on the body-frame attitude error + yaw-rate feedforward."""
+        pv = self.params.view
+        c = self._c
+        c.yaw_tgt = _wrap_pi(c.yaw_tgt + yaw_rate_t * dt)
+        q_t = q_target if q_target is not None else _q_from_euler(roll_t, pitch_t, c.yaw_tgt)
+        q = _q_from_euler(*self._euler)
+        e = _rotvec(_qmul(_qconj(q), q_t))  # body-frame (FRD) error rotation
+        out = []
+        for i in range(3):
+            acc = math.radians(pv.accel_max_rpy_cdss[i] / 100.0)
+            out.append(sqrt_controller(e[i], pv.ang_p_rpy[i], acc, 0.0))
+        ff = euler_rate_to_body_rate(self._euler[0], self._euler[1], (0.0, 0.0, yaw_rate_t))
+        return (out[0] + ff[0], out[1] + ff[1], out[2] + ff[2])
+
+    def _boost(self, thr: float) -> float:
+        """``get_throttle_boost``: 1/cos(tilt), faded out when inverted."""
+        if not self.params.view.angle_boost:
+            return thr
+        ct = math.cos(self._euler[0]) * math.cos(self._euler[1])
+        inverted = _clamp(10.0 * ct, 0.0, 1.0)
+        return thr * inverted / _clamp(ct, 0.5, 1.0)
+
+    def _pilot_lean(self) -> tuple[float, float, float]:
+        pv = self.params.view
+        r_in, p_in = self._stick(0), self._stick(1)
+        total = math.hypot(r_in, p_in)
+        if total > 1.0:
+            r_in, p_in = r_in / total, p_in / total
+        amax = math.radians(pv.angle_max_cd / 100.0)
+        yaw_rate = math.radians(pv.pilot_y_rate_dps) * input_expo(self._stick(3), pv.pilot_y_expo)
+        return r_in * amax, p_in * amax, yaw_rate
+
+    def _run_stabilize(self, st: PhysicsState, dt: float) -> None:
+        pv = self.params.view
+        if self._throttle_zero():
+            self._c.yaw_tgt = self._euler[2]
+            self.flight = FlightInputs(armed=True, throttle_01=0.0)
+            return
+        r, p, yr = self._pilot_lean()
+        rates = self._angle_rates(r, p, yr, dt)
+        thr = self._boost(pilot_desired_throttle(self._thr_control_in(), pv.mot_thst_hover))
+        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=_clamp(thr, 0.0, 1.0))
+
+    def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool) -> float:
+        """Simplified position-z controller: z target -> velocity (PSC_POSZ_P) -> accel (PI, PSC_VELZ_*)."""
+        pv = self.params.view
+        c = self._c
+        z, vz = st.p_enu_m[2], st.v_enu_m_s[2]
+        if hold_alt:
+            c.z_tgt_m += climb_m_s * dt
+            # keep the target reachable (ArduPilot limits the position error)
+            c.z_tgt_m = _clamp(c.z_tgt_m, z - 1.0, z + 1.0)
+            v_sp = climb_m_s + pv.posz_p * (c.z_tgt_m - z)
+        else:
+            v_sp = climb_m_s
+        ev = v_sp - vz
+        c.velz_i = _clamp(c.velz_i + pv.velz_i * ev * dt, -0.5 * GRAVITY_M_S2, 0.5 * GRAVITY_M_S2)
+        a = pv.velz_p * ev + c.velz_i
+        return _clamp(self._boost(pv.mot_thst_hover * (1.0 + a / GRAVITY_M_S2)), 0.0, 1.0)
+
+    def _run_alt_hold(self, st: PhysicsState, dt: float) -> None:
+        climb = self._pilot_climb_rate_m_s()
+        if st.on_ground and climb <= 0.0:
+            # landed: ground idle, targets follow the vehicle
+            self._c.z_tgt_m = st.p_enu_m[2]
+            self._c.velz_i = 0.0
+            self._c.yaw_tgt = self._euler[2]
+            self.flight = FlightInputs(armed=True, throttle_01=0.0)
+            return
+        r, p, yr = self._pilot_lean()
+        rates = self._angle_rates(r, p, yr, dt)
+        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates,
+                                   throttle_01=self._vertical(st, climb, dt, hold_alt=True))
+
+    def _run_land(self, st: PhysicsState, dt: float) -> None:
+        rates = self._angle_rates(0.0, 0.0, 0.0, dt)
+        thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
+        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
+
+    def _run_guided_nogps(self, st: PhysicsState, dt: float) -> None:
+        g = self._guided
+        if g is None or self._now_s - g.t_s > self.params.view.guid_timeout_s:
+            # no target yet / timed out: level, hold altitude (ArduCopter's guided angle timeout)
+            rates = self._angle_rates(0.0, 0.0, 0.0, dt)
+            self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates,
+                                       throttle_01=self._vertical(st, 0.0, dt, hold_alt=True))
+            return
+        if g.q_ned_frd is not None:
+            rates = self._angle_rates(0.0, 0.0, 0.0, 0.0, q_target=g.q_ned_frd)
+            rates = (rates[0] + g.rates_frd_rad_s[0], rates[1] + g.rates_frd_rad_s[1],
+                     rates[2] + g.rates_frd_rad_s[2])
+        else:
+            rates = g.rates_frd_rad_s
+            self._c.yaw_tgt = self._euler[2]
+        if g.thrust_01 is not None:
+            thr = g.thrust_01
+            self._c.z_tgt_m = st.p_enu_m[2]
+        else:
+            thr = self._vertical(st, g.climb_m_s, dt, hold_alt=True)
+        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
+
+    def _servo_out(self, servo: int) -> int:
+        """SERVO6/7: the last DO_SET_SERVO, else RC6/RC7 passthrough (0: no signal, the servo holds)."""
+        cmd = self._servo_pwm[servo - 1]
+        if cmd:
+            return cmd
+        return self._rc[servo - 1]
+
+
+# ---------------------------------------------------------------------------------------------
+# quaternion helpers (NED/FRD, w x y z)
+# ---------------------------------------------------------------------------------------------
+Q = tuple[float, float, float, float]
+
+
+def _q_from_euler(roll: float, pitch: float, yaw: float) -> Q:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _qmul(a: Q, b: Q) -> Q:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _qconj(a: Q) -> Q:
+    return (a[0], -a[1], -a[2], -a[3])
+
+
+def _rotvec(q: Q) -> tuple[float, float, float]:
+    w, x, y, z = q
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2 * x, 2 * y, 2 * z)
+    ang = 2.0 * math.atan2(s, w)
+    return (x / s * ang, y / s * ang, z / s * ang)
+
+
+def _q_ned_frd(q_enu_flu: Q) -> Q:
+    """q (FRD -> NED) from q (FLU -> ENU): q_ned_enu ⊗ q ⊗ q_flu_frd (both 180° rotations)."""
+    s = math.sqrt(0.5)
+    q_ne = (0.0, s, s, 0.0)  # ENU -> NED: 180° about (1, 1, 0)/√2
+    q_fl = (0.0, 1.0, 0.0, 0.0)  # FRD -> FLU: 180° about x
+    return _qmul(_qmul(q_ne, q_enu_flu), q_fl)
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\0", 1)[0]

@@ -1,0 +1,110 @@
+"""`groundstation sim`: run the fake vehicle alone and print its MAVLink and mocap addresses.
+
+Any MAVLink client can connect: send to the printed UDP address (the vehicle replies to every
+address it hears from), or pass ``--gcs host:port`` to push telemetry to a GCS that listens
+(``udpout``-style, e.g. QGroundControl on 14550). Mocap (MCP1, docs/simulator.md §Mocap) goes to
+``--mocap-target``. ``--lockstep`` waits for the GCS's TIMESYNC ack after each mocap frame
+(docs/architecture.md §Lockstep). Ctrl-C exits cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from groundstation.sim.mocap_stream import MocapStreamConfig
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected host:port, got {text!r}")
+    try:
+        p = int(port)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"bad port in {text!r}") from exc
+    if not 0 < p < 65536:
+        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
+    return (host, p)
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        v = float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from exc
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    return (name.strip().upper(), v)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lockstep", action="store_true", help="lockstep with the GCS (default: real time)")
+    p.add_argument("--mavlink-host", default="127.0.0.1", help="address to bind the MAVLink UDP port on")
+    p.add_argument("--mavlink-port", type=int, default=14555, help="MAVLink UDP port (0: any free port)")
+    p.add_argument("--gcs", type=_hostport, action="append", default=[], metavar="HOST:PORT",
+                   help="also send telemetry to this address (udpout), repeatable; default 127.0.0.1:14550, "
+                        "where the ground station's link listens (udpin:0.0.0.0:14550)")
+    p.add_argument("--no-gcs-out", action="store_true", help="only reply to addresses that send to the vehicle")
+    p.add_argument("--mocap-target", type=_hostport, default=("127.0.0.1", 5005), metavar="HOST:PORT",
+                   help="where MCP1 mocap datagrams go")
+    p.add_argument("--mocap-rate", type=float, default=100.0, help="mocap rate, Hz (1..500)")
+    p.add_argument("--mocap-latency-ms", type=float, default=0.0, help="capture-to-send latency, ms")
+    p.add_argument("--mocap-noise-mm", type=float, default=0.0, help="position noise 1-sigma, mm")
+    p.add_argument("--mocap-noise-deg", type=float, default=0.0, help="orientation noise 1-sigma, deg")
+    p.add_argument("--mocap-drop", type=float, default=0.0, help="probability a mocap datagram is lost")
+    p.add_argument("--seed", type=int, default=0, help="seed of the physics and the mocap noise")
+    p.add_argument("--arm", choices=("none", "arm", "bar"), default="arm",
+                   help="what is fitted under the vehicle: nothing, the servo arm + gripper, or the test bar")
+    p.add_argument("--disturbances", choices=("none", "lab"), default="none",
+                   help="battery sag, wind, ground-effect turbulence and a wrong thrust model ('lab')")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="boot parameter value (ArduPilot units), repeatable")
+    p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
+
+
+def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The SimVehicle the arguments describe (not started)."""
+    import math
+
+    from groundstation.sim.config import ArmKind, DisturbanceConfig, PhysicsConfig
+    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+
+    mocap = MocapStreamConfig(rate_hz=args.mocap_rate, latency_s=args.mocap_latency_ms / 1000.0,
+                              pos_noise_m=args.mocap_noise_mm / 1000.0,
+                              rot_noise_rad=math.radians(args.mocap_noise_deg), frame_drop_prob=args.mocap_drop,
+                              target=args.mocap_target)
+    dist = DisturbanceConfig.lab() if args.disturbances == "lab" else DisturbanceConfig()
+    phys = dataclasses.replace(PhysicsConfig(), arm_kind=ArmKind(args.arm), disturbances=dist)
+    gcs = () if args.no_gcs_out else tuple(args.gcs or [("127.0.0.1", 14550)])
+    cfg = SimVehicleConfig(mavlink_bind=(args.mavlink_host, args.mavlink_port), gcs_targets=gcs,
+                           mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param))
+    return SimVehicle(cfg, physics_config=phys)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        vehicle = build(args)
+    except (ValueError, OSError) as exc:
+        print(f"groundstation sim: {exc}", file=sys.stderr)
+        return 2
+    mh, mp = vehicle.mavlink_address
+    th, tp = vehicle.mocap_target
+    print(f"MAVLink: udp {mh}:{mp} (sysid {vehicle.autopilot.sysid}, GCS sysid {vehicle.autopilot.gcs_sysid})"
+          f"{''.join(f', udpout {h}:{p}' for h, p in vehicle.config.gcs_targets)}")
+    print(f"mocap:   MCP1 to udp {th}:{tp} at {args.mocap_rate:g} Hz")
+    print(f"time:    {'lockstep (waits for TIMESYNC acks)' if args.lockstep else 'real time'}; Ctrl-C to stop",
+          flush=True)
+    try:
+        vehicle.run(until_s=args.duration)
+    except KeyboardInterrupt:
+        print("\nstopping", file=sys.stderr)
+    finally:
+        vehicle.stop()
+        vehicle.close()
+    s = vehicle.stats()
+    print(f"stopped at t = {s.t_sim_s:.3f} s: {s.frames_sent} mocap frames, {s.mavlink_in} MAVLink in "
+          f"({s.mavlink_bad} bad), {s.mavlink_out} out", file=sys.stderr)
+    return 0

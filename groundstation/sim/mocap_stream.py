@@ -1,0 +1,106 @@
+"""The fake vehicle's mocap system: samples body poses and encodes MCP1 frames (docs/simulator.md §Mocap).
+
+``MocapStreamer`` is the vehicle's side of the mocap link. It does no timing of its own: the vehicle
+loop (``groundstation.sim.vehicle``) calls ``capture`` at each capture time ``t_k`` and sends the
+returned datagram ``latency_s`` later. Noise and dropouts come from one seeded generator, so a run
+is reproducible for a seed. Encoding is ``groundstation.mocap.wire.encode`` (the one codec).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.mocap import wire
+from groundstation.sim.interface import BodyPose
+
+MAX_RATE_HZ = 500.0
+
+
+@dataclass(frozen=True, slots=True)
+class MocapStreamConfig:
+    """Mocap stream settings. Rates in Hz, times in seconds, noise as 1-sigma."""
+
+    rate_hz: float = 100.0  # capture rate, 1..500 Hz
+    latency_s: float = 0.0  # capture -> datagram sent (rounded to the physics step)
+    pos_noise_m: float = 0.0  # Gaussian, per axis, world ENU
+    rot_noise_rad: float = 0.0  # Gaussian small rotation (per axis of a rotation vector, body frame)
+    frame_drop_prob: float = 0.0  # a whole datagram is lost
+    body_drop_prob: float = 0.0  # a body is reported untracked in a frame (occlusion)
+    target: tuple[str, int] = ("127.0.0.1", 5005)  # the ground station's default mocap port  # where the datagrams go
+
+    def __post_init__(self) -> None:
+        if not (1.0 <= self.rate_hz <= MAX_RATE_HZ):
+            raise ValueError(f"mocap rate_hz {self.rate_hz!r} outside [1, {MAX_RATE_HZ:g}]")
+        for name in ("latency_s", "pos_noise_m", "rot_noise_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"mocap {name} must be finite and >= 0, got {v!r}")
+        for name in ("frame_drop_prob", "body_drop_prob"):
+            v = getattr(self, name)
+            if not (0.0 <= v < 1.0):
+                raise ValueError(f"mocap {name} must be in [0, 1), got {v!r}")
+        if not 0 < self.target[1] < 65536:
+            raise ValueError(f"mocap target port {self.target[1]!r} invalid")
+
+
+@dataclass(frozen=True, slots=True)
+class CapturedFrame:
+    """One captured frame: ``payload`` is None when the datagram is dropped."""
+
+    frame: int
+    t_capture_us: int
+    payload: bytes | None
+
+
+class MocapStreamer:
+    """Turns ``BodyPose``s at a capture time into MCP1 datagrams with noise and dropouts."""
+
+    def __init__(self, config: MocapStreamConfig, seed: int = 0) -> None:
+        self.config = config
+        self._rng = np.random.default_rng([seed, 0x4D435031])  # own stream, independent of physics
+        self._frame = 0
+        self.frames_captured = 0
+        self.frames_dropped = 0
+
+    def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
+        cfg = self.config
+        self._frame += 1
+        self.frames_captured += 1
+        t_us = int(round(t_capture_s * 1e6))
+        dropped = cfg.frame_drop_prob > 0.0 and self._rng.random() < cfg.frame_drop_prob
+        out = []
+        for b in bodies:
+            tracked = not (cfg.body_drop_prob > 0.0 and self._rng.random() < cfg.body_drop_prob)
+            p, q = b.p_enu_m, b.q_wxyz
+            if cfg.pos_noise_m > 0.0:
+                n = self._rng.normal(0.0, cfg.pos_noise_m, 3)
+                p = (p[0] + float(n[0]), p[1] + float(n[1]), p[2] + float(n[2]))
+            if cfg.rot_noise_rad > 0.0:
+                q = _perturb(q, self._rng.normal(0.0, cfg.rot_noise_rad, 3))
+            out.append(wire.WireBody(b.body_id, b.name, tracked, p, _unit(q)))
+        if dropped:
+            self.frames_dropped += 1
+            return CapturedFrame(self._frame, t_us, None)
+        return CapturedFrame(self._frame, t_us, wire.encode(wire.WireFrame(self._frame, t_us, tuple(out))))
+
+
+def _unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def _perturb(q: tuple[float, float, float, float], rv: np.ndarray) -> tuple[float, float, float, float]:
+    """q ⊗ exp(rv/2): a small body-frame rotation error."""
+    ang = float(np.linalg.norm(rv))
+    if ang < 1e-15:
+        return q
+    s = math.sin(ang / 2) / ang
+    d = (math.cos(ang / 2), float(rv[0]) * s, float(rv[1]) * s, float(rv[2]) * s)
+    aw, ax, ay, az = q
+    bw, bx, by, bz = d
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)

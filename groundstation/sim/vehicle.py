@@ -1,0 +1,363 @@
+"""The fake vehicle: physics + ArduCopter emulation + mocap stream + sockets, in real time or lockstep.
+
+``SimVehicle`` owns a physics model (``groundstation.sim.physics.QuadArmPhysics`` by default), an
+``ArduCopterSim`` and a ``MocapStreamer``, and the two UDP sockets:
+
+* MAVLink: bound to ``config.mavlink_bind``; replies go to every address a valid MAVLink packet came
+  from (like a SITL UDP port), plus the optional ``config.gcs_targets`` (``udpout``-style).
+* Mocap: MCP1 datagrams to ``config.mocap.target``.
+
+Time is simulated, on an integer grid of physics steps (1 kHz): the autopilot runs every
+``autopilot_period_steps``, mocap frames are captured every 1/rate and sent ``latency`` later.
+
+* Real time: each chunk is paced to the wall clock on a monotonic deadline schedule (the mocap send
+  deadlines end with a short spin, so the stream's period jitter stays well under 2 ms); MAVLink is
+  read while waiting. If the host falls more than ``max_lag_s`` behind, the schedule is re-based
+  (counted in ``stats().overruns``) instead of bursting.
+* Lockstep (docs/architecture.md §Lockstep): after sending the frame captured at ``t_k`` the loop
+  blocks until a TIMESYNC with ``tc1 = 0`` and ``ts1 >= t_k`` (ns) arrives from SYSID_MYGCS. Every
+  packet that arrived before it is applied, in order, from ``t_k`` on. A dropped frame (configured
+  dropouts) is not waited for: the GCS never saw it. The wait polls the socket with a short timeout
+  and checks the stop flag, so ``stop()`` always ends it.
+
+Run it in a thread (``start``/``stop``/``join``) or in the foreground (``run``), e.g. from
+``groundstation sim``.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from groundstation.sim.autopilot import ArduCopterSim
+from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
+from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
+
+MAX_PEERS = 8
+RECV_BYTES = 65535
+SPIN_S = 0.0015  # final busy-wait before a mocap deadline
+
+
+class PhysicsModel(Protocol):
+    """What the vehicle needs of the physics (``QuadArmPhysics`` implements it)."""
+
+    dt_s: float
+
+    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None: ...
+    def state(self) -> PhysicsState: ...
+    def mocap_bodies(self) -> list[BodyPose]: ...
+
+
+@dataclass(frozen=True, slots=True)
+class SimVehicleConfig:
+    mavlink_bind: tuple[str, int] = ("127.0.0.1", 14555)  # port 0: any free port (see mavlink_address)
+    gcs_targets: tuple[tuple[str, int], ...] = ()  # always send telemetry here too (udpout)
+    mocap: MocapStreamConfig = field(default_factory=MocapStreamConfig)
+    lockstep: bool = False
+    seed: int = 0
+    autopilot_rate_hz: float = 200.0  # main-loop rate; must divide the physics rate
+    params: tuple[tuple[str, float], ...] = ()  # parameter values at boot (a vehicle's param file)
+    poll_s: float = 0.05  # lockstep wait poll period (stop-flag latency)
+    max_lag_s: float = 0.2  # real time: re-base the schedule when this far behind
+
+
+@dataclass(frozen=True, slots=True)
+class SimStats:
+    t_sim_s: float
+    frames_sent: int
+    frames_dropped: int
+    mavlink_in: int
+    mavlink_bad: int  # datagrams with undecodable bytes / bad CRC
+    mavlink_out: int
+    lockstep_acks: int
+    overruns: int
+    peers: tuple[tuple[str, int], ...]
+
+
+class SimVehicle:
+    """The fake vehicle. ``physics`` defaults to ``QuadArmPhysics(physics_config or PhysicsConfig(), seed)``.
+
+    The autopilot boots with the parameters a tuned vehicle would have for this airframe
+    (``boot_params``: MOT_THST_HOVER learned for the carried mass, motor and attitude-controller
+    values from the physics config), then ``config.params`` on top.
+    """
+
+    def __init__(self, config: SimVehicleConfig, physics: PhysicsModel | None = None,
+                 physics_config: PhysicsConfig | None = None) -> None:
+        self.config = config
+        if physics_config is None:
+            physics_config = getattr(physics, "config", None)
+        if physics is None:
+            from groundstation.sim.physics import QuadArmPhysics
+
+            physics_config = physics_config or PhysicsConfig()
+            physics = QuadArmPhysics(physics_config, seed=config.seed)
+        self.physics = physics
+        self.physics_config = physics_config
+        self._dt = physics.dt_s
+        ratio = 1.0 / (config.autopilot_rate_hz * self._dt)
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"autopilot_rate_hz {config.autopilot_rate_hz} must divide the physics rate")
+        self._ap_steps = int(round(ratio))
+        self._frame_steps = 1.0 / (config.mocap.rate_hz * self._dt)
+        self._latency_steps = int(round(config.mocap.latency_s / self._dt))
+        boot = boot_params(physics_config) if isinstance(physics_config, PhysicsConfig) else ()
+        max_thrust = physics_config.motors.max_thrust_N if isinstance(physics_config, PhysicsConfig) else 10.0
+        self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust)
+        self.streamer = MocapStreamer(config.mocap, seed=config.seed)
+        self._mav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._mav_sock.bind(config.mavlink_bind)
+        self._mav_sock.setblocking(False)
+        self._mocap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._mocap_sock.setblocking(False)
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self._peers: deque[tuple[str, int]] = deque(maxlen=MAX_PEERS)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._step = 0
+        self._k = 0  # next capture index
+        self._pending: deque[tuple[int, CapturedFrame]] = deque()
+        self._acked_ns = -1
+        self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0
+        self._frames_sent = 0
+        self._wall0: float | None = None
+        self.send_times_s: deque[float] = deque(maxlen=100_000)  # perf_counter at each mocap send
+        self._closed = False
+        self.error: BaseException | None = None
+
+    # ------------------------------------------------------------------ addresses, stats
+    @property
+    def mavlink_address(self) -> tuple[str, int]:
+        host, port = self._mav_sock.getsockname()[:2]
+        return (str(host), int(port))
+
+    @property
+    def mocap_target(self) -> tuple[str, int]:
+        return self.config.mocap.target
+
+    @property
+    def t_sim_s(self) -> float:
+        return self._step * self._dt
+
+    def stats(self) -> SimStats:
+        return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in, self._mav_bad,
+                        self._mav_out, self._acks, self._overruns, tuple(self._peers))
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Run the loop in a daemon thread until ``stop()``."""
+        if self._thread is not None:
+            raise RuntimeError("SimVehicle already started")
+        self._thread = threading.Thread(target=self._thread_main, name="sim-vehicle", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout_s: float = 5.0) -> bool:
+        """Wait for the thread; True if it ended. Closes the sockets once it has."""
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                return False
+        self.close()
+        return True
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._mav_sock.close()
+            self._mocap_sock.close()
+
+    def __enter__(self) -> SimVehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self.join()
+
+    def _thread_main(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # surfaced to the owner through .error
+            self.error = exc
+            raise
+
+    def run(self, until_s: float | None = None) -> None:
+        """Run the loop in this thread until ``stop()`` (or simulated time ``until_s``)."""
+        end_step = None if until_s is None else int(round(until_s / self._dt))
+        if self._step == 0 and self._k == 0:
+            self._autopilot_tick()
+        while not self._stop.is_set():
+            if end_step is not None and self._step >= end_step:
+                break
+            self._advance_one_event()
+
+    # ------------------------------------------------------------------ the loop
+    def _next_capture_step(self) -> int:
+        return int(round(self._k * self._frame_steps))
+
+    def _advance_one_event(self) -> None:
+        next_ap = (self._step // self._ap_steps + 1) * self._ap_steps
+        next_cap = self._next_capture_step()
+        nxt = min(next_ap, next_cap)
+        if self._pending:
+            nxt = min(nxt, self._pending[0][0])
+        n = nxt - self._step
+        if n > 0:
+            ap = self.autopilot
+            self.physics.step(ap.flight, ap.servo, n)
+            self._step = nxt
+            if not self.config.lockstep:
+                self._wait_wall(self._step * self._dt, spin=False)
+        if self._step % self._ap_steps == 0 and n > 0:
+            self._autopilot_tick()
+        if self._step == next_cap:
+            cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
+            self._pending.append((self._step + self._latency_steps, cf))
+            self._k += 1
+        while self._pending and self._pending[0][0] == self._step:
+            _, cf = self._pending.popleft()
+            self._send_frame(cf)
+
+    def _autopilot_tick(self) -> None:
+        self.autopilot.update(self.physics.state())
+        self._flush()
+
+    def _send_frame(self, cf: CapturedFrame) -> None:
+        if cf.payload is not None:
+            if not self.config.lockstep:
+                self._wait_wall(self._step * self._dt, spin=True)
+            try:
+                self._mocap_sock.sendto(cf.payload, self.config.mocap.target)
+            except OSError:
+                pass  # nobody listening yet / buffer full: a lost datagram, as on a real network
+            self.send_times_s.append(time.perf_counter())
+            self._frames_sent += 1
+        if self.config.lockstep:
+            if cf.payload is not None:
+                self._wait_ack(cf.t_capture_us * 1000)
+            else:
+                self._poll_mavlink(0.0)
+
+    # ------------------------------------------------------------------ real time
+    def _wait_wall(self, t_sim_s: float, spin: bool) -> None:
+        now = time.perf_counter()
+        if self._wall0 is None:
+            self._wall0 = now - t_sim_s
+        deadline = self._wall0 + t_sim_s
+        if now - deadline > self.config.max_lag_s:
+            self._overruns += 1
+            self._wall0 = now - t_sim_s
+            return
+        guard = SPIN_S if spin else 0.0
+        while not self._stop.is_set():
+            remaining = deadline - time.perf_counter()
+            if remaining <= guard:
+                break
+            self._poll_mavlink(min(remaining - guard, self.config.poll_s))
+        if spin:
+            while time.perf_counter() < deadline:
+                pass
+        else:
+            self._poll_mavlink(0.0)
+
+    # ------------------------------------------------------------------ lockstep
+    def _wait_ack(self, t_k_ns: int) -> None:
+        while self._acked_ns < t_k_ns and not self._stop.is_set():
+            self._poll_mavlink(self.config.poll_s, until_ack_ns=t_k_ns)
+        self._acks += 1
+        # commands that arrived before the ack act from t_k on
+        self._autopilot_tick()
+
+    # ------------------------------------------------------------------ MAVLink I/O
+    def _poll_mavlink(self, timeout_s: float, until_ack_ns: int | None = None) -> None:
+        """Read and apply datagrams; returns after ``timeout_s``, or as soon as the lockstep ack is in."""
+        first = True
+        while True:
+            if first and timeout_s > 0:
+                r, _, _ = select.select([self._mav_sock], [], [], timeout_s)
+                if not r:
+                    return
+            first = False
+            try:
+                data, addr = self._mav_sock.recvfrom(RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable reported on a UDP socket
+            self._on_datagram(data, (str(addr[0]), int(addr[1])))
+            if until_ack_ns is not None and self._acked_ns >= until_ack_ns:
+                return
+
+    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        parser = self._parsers.get(addr)
+        if parser is None:
+            if len(self._parsers) >= 4 * MAX_PEERS:
+                self._parsers.clear()
+            parser = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
+            parser.robust_parsing = True
+            self._parsers[addr] = parser
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises MAVError (and others) on malformed input
+            self._mav_bad += 1
+            return
+        good = False
+        bad = False
+        gcs = self.autopilot.gcs_sysid
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                bad = True
+                continue
+            good = True
+            self._mav_in += 1
+            self.autopilot.handle(m)
+            if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.get_srcSystem() == gcs:
+                self._acked_ns = max(self._acked_ns, int(m.ts1))
+        if bad or not msgs and data:
+            self._mav_bad += 1
+        if good and addr not in self._peers:
+            self._peers.append(addr)
+        self._flush()
+
+    def _flush(self) -> None:
+        pkts = self.autopilot.drain()
+        if not pkts:
+            return
+        dests: Iterable[tuple[str, int]] = (*self._peers, *self.config.gcs_targets)
+        for p in pkts:
+            for d in dests:
+                try:
+                    self._mav_sock.sendto(p, d)
+                except OSError:
+                    pass  # unreachable peer: UDP semantics
+            self._mav_out += 1
+
+
+def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
+    """The parameters a tuned ArduCopter on this airframe would have (its param file).
+
+    MOT_THST_HOVER is what MOT_HOVER_LEARN converges to for the carried mass (vehicle + arm or bar,
+    no load): m g / (4 T_max) in ArduPilot's normalised-thrust units.
+    """
+    hover = min(max(cfg.ideal_hover_throttle(cfg.carried_mass_kg()), 0.125), 0.6875)
+    rl, mo = cfg.rate_loop, cfg.motors
+    cd = lambda rad: math.degrees(rad) * 100.0  # rad -> centidegrees
+    return (
+        ("MOT_THST_HOVER", round(hover, 4)), ("MOT_THST_EXPO", mo.mot_thst_expo), ("MOT_SPIN_MIN", mo.mot_spin_min),
+        ("MOT_PWM_MIN", float(mo.mot_pwm_min_us)), ("MOT_PWM_MAX", float(mo.mot_pwm_max_us)),
+        ("ATC_ANG_RLL_P", rl.angle_p[0]), ("ATC_ANG_PIT_P", rl.angle_p[1]), ("ATC_ANG_YAW_P", rl.angle_p[2]),
+        ("ATC_ACCEL_R_MAX", round(cd(rl.accel_max_rad_s2[0]))), ("ATC_ACCEL_P_MAX", round(cd(rl.accel_max_rad_s2[1]))),
+        ("ATC_ACCEL_Y_MAX", round(cd(rl.accel_max_rad_s2[2]))),
+    )
