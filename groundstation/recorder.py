@@ -116,7 +116,7 @@ def format_row(s: Snapshot) -> list[str]:
     out: list[str] = []
     for _, get in COLUMNS:
         v = get(s)
-        out.append(f"{v:.6g}" if isinstance(v, float) else str(v))
+        out.append(f"{v:.10g}" if isinstance(v, float) else str(v))
     return out
 
 

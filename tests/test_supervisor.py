@@ -1,0 +1,188 @@
+"""Safety supervisor: states, refusals and every failsafe, driven tick by tick with explicit inputs."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from controllers.geometry import R_from_euler_zyx
+from groundstation.settings import GeofenceAction, SafetySettings
+from groundstation.snapshot import Failsafe, SupervisorState
+from groundstation.supervisor import ActionKind, BlindLander, ControlMode, Supervisor, SupervisorInputs
+
+S = SupervisorState
+DT = 0.02
+
+
+def inputs(t: float, **kw: object) -> SupervisorInputs:
+    base: dict[str, object] = dict(t_s=t, link_connected=True, vehicle_armed=False, mocap_age_s=0.01,
+                                   com_p_m=(0.0, 0.0, 0.1), com_v_m_s=(0.0, 0.0, 0.0), tilt_rad=0.0)
+    base.update(kw)
+    return SupervisorInputs(**base)  # type: ignore[arg-type]
+
+
+def flying(sup: Supervisor, t: float = 0.0) -> float:
+    sup.update(inputs(t))
+    assert sup.state is S.READY
+    assert sup.request_arm() is None
+    sup.on_armed(t, (0.0, 0.0, 0.1))
+    assert sup.request_takeoff() is None
+    sup.on_takeoff(t)
+    d = sup.update(inputs(t + DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.state is S.FLYING and d.mode is ControlMode.TRACK
+    return t + DT
+
+
+def test_ground_states_and_arming_refusals() -> None:
+    sup = Supervisor(SafetySettings())
+    sup.update(inputs(0.0, link_connected=False))
+    assert sup.state is S.DISCONNECTED and "heartbeat" in sup.view.reason
+    assert "cannot arm" in (sup.request_arm() or "")
+    sup.update(inputs(0.1, mocap_age_s=math.inf))
+    assert sup.state is S.CONNECTED and "mocap" in sup.view.reason
+    sup.update(inputs(0.2, preflight_problems=("ACRO_TRAINER: must be 0",)))
+    assert sup.state is S.CONNECTED and "ACRO_TRAINER" in sup.view.reason and not sup.view.preflight_ok
+    assert sup.request_arm() is not None
+    sup.update(inputs(0.3))
+    assert sup.state is S.READY and sup.request_arm() is None
+    assert sup.request_takeoff() is not None  # not armed
+    assert sup.request_disarm(False) is not None
+
+
+def test_takeoff_land_touchdown_disarm() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    assert sup.request_disarm(False) is not None  # in the air
+    assert sup.request_land() is None
+    sup.on_land(t)
+    assert sup.state is S.LANDING and sup.request_land() == "already landing"
+    actions = []
+    for k in range(100):
+        d = sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.12)))
+        actions += d.actions
+    assert sup.state is S.LANDED and sup.mode is ControlMode.GROUND
+    assert [a.kind for a in actions] == [ActionKind.DISARM]
+    sup.on_disarmed(t + 3.0)
+    sup.update(inputs(t + 3.1))
+    assert sup.state is S.READY
+
+
+def test_no_touchdown_while_still_moving_down() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.on_land(t)
+    for k in range(100):
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.15), com_v_m_s=(0.0, 0.0, -0.3)))
+    assert sup.state is S.LANDING
+
+
+def test_mocap_loss_goes_blind_then_lands_and_disarms() -> None:
+    cfg = SafetySettings(mocap_timeout_s=0.1, mocap_hold_s=1.0, blind_descent_m_s=0.5)
+    sup = Supervisor(cfg)
+    t = flying(sup)
+    d = sup.update(inputs(t, vehicle_armed=True, mocap_age_s=0.05, com_p_m=(0.0, 0.0, 1.1)))
+    assert sup.state is S.FLYING  # 50 ms: still fresh
+    d = sup.update(inputs(t + DT, vehicle_armed=True, mocap_age_s=0.12, com_p_m=(0.0, 0.0, 1.1)))
+    assert sup.state is S.LANDING and d.mode is ControlMode.BLIND
+    assert sup.view.failsafe is Failsafe.MOCAP_LOST and "120 ms" in sup.view.failsafe_reason
+    assert [a.kind for a in d.actions] == [ActionKind.START_BLIND]
+    # predicted: hold 1 s + 1.0 m / 0.5 m/s + 2 s margin = 5 s
+    kinds = []
+    k = 2
+    while sup.state is S.LANDING and k < 1000:
+        kinds += [a.kind for a in sup.update(inputs(t + k * DT, vehicle_armed=True,
+                                               mocap_age_s=0.12 + k * DT)).actions]
+        k += 1
+    assert sup.state is S.LANDED and kinds == [ActionKind.DISARM]
+    assert 4.9 <= (k - 1) * DT <= 5.1
+
+
+def test_mocap_back_during_blind_lands_closed_loop() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.update(inputs(t, vehicle_armed=True, mocap_age_s=0.5, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.mode is ControlMode.BLIND
+    d = sup.update(inputs(t + DT, vehicle_armed=True, mocap_age_s=0.01, com_p_m=(0.0, 0.0, 0.9)))
+    assert d.mode is ControlMode.TRACK and sup.state is S.LANDING
+    assert [a.kind for a in d.actions] == [ActionKind.LAND_HERE]
+
+
+def test_link_loss_shown_and_resume_holds_here() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    d = sup.update(inputs(t, vehicle_armed=True, link_connected=False, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.view.failsafe is Failsafe.LINK_LOST and sup.state is S.FLYING and d.mode is ControlMode.TRACK
+    assert any("heartbeat lost" in e.text for e in d.events)
+    d = sup.update(inputs(t + 1.0, vehicle_armed=True, link_connected=True, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.view.failsafe is Failsafe.NONE
+    assert [a.kind for a in d.actions] == [ActionKind.HOLD_HERE]
+
+
+def test_vehicle_disarming_itself_is_noticed() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.update(inputs(t + 1.0, vehicle_armed=False))  # within the heartbeat grace after arming
+    assert sup.state is S.FLYING
+    sup.update(inputs(t + 5.0, vehicle_armed=False))
+    assert sup.state in (S.CONNECTED, S.READY) and sup.mode is ControlMode.OFF
+
+
+@pytest.mark.parametrize("action", [GeofenceAction.HOLD, GeofenceAction.LAND])
+def test_geofence_breach(action: GeofenceAction) -> None:
+    sup = Supervisor(SafetySettings(fence_lower_m=(-1.0, -1.0, -0.5), fence_upper_m=(1.0, 1.0, 2.0),
+                                    fence_margin_m=0.2, geofence_action=action))
+    t = flying(sup)
+    d = sup.update(inputs(t, vehicle_armed=True, com_p_m=(1.1, 0.0, 1.0)))  # within the margin
+    assert not d.actions
+    d = sup.update(inputs(t + DT, vehicle_armed=True, com_p_m=(1.3, 0.0, 1.0)))
+    assert sup.view.failsafe is Failsafe.GEOFENCE
+    assert len(d.actions) == 1 and d.actions[0].point_m == (1.0, 0.0, 1.0)
+    if action is GeofenceAction.HOLD:
+        assert d.actions[0].kind is ActionKind.HOLD_AT and sup.state is S.FLYING
+        d = sup.update(inputs(t + 2 * DT, vehicle_armed=True, com_p_m=(1.35, 0.0, 1.0)))
+        assert not d.actions  # latched: one action per breach
+        sup.update(inputs(t + 3 * DT, vehicle_armed=True, com_p_m=(0.9, 0.0, 1.0)))
+        assert sup.view.failsafe is Failsafe.NONE
+    else:
+        assert d.actions[0].kind is ActionKind.LAND_AT and sup.state is S.LANDING
+
+
+def test_controller_fault_lands_and_persisting_faults_go_blind() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    d = sup.update(inputs(t, vehicle_armed=True, fault="non-finite estimate", com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.state is S.LANDING and sup.view.failsafe is Failsafe.CONTROLLER_ERROR
+    assert [a.kind for a in d.actions] == [ActionKind.LAND_HERE]
+    mode = d.mode
+    for k in range(1, 40):
+        mode = sup.update(inputs(t + k * DT, vehicle_armed=True, fault="tick error", com_p_m=(0.0, 0.0, 1.0))).mode
+    assert mode is ControlMode.BLIND
+
+
+def test_excess_tilt_is_a_fault() -> None:
+    sup = Supervisor(SafetySettings(max_tilt_rad=0.8))
+    t = flying(sup)
+    sup.update(inputs(t, vehicle_armed=True, tilt_rad=0.9, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.state is S.LANDING and "tilt" in sup.view.failsafe_reason
+
+
+def test_shutdown_lands_when_flying() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    acts = sup.request_shutdown(t)
+    assert [a.kind for a in acts] == [ActionKind.LAND_HERE] and sup.state is S.LANDING
+    assert sup.view.failsafe is Failsafe.OPERATOR
+
+
+def test_blind_lander_levels_and_descends() -> None:
+    R = R_from_euler_zyx(0.2, -0.15, 1.0)
+    bl = BlindLander(R, mass_kg=1.5, g_m_s2=9.81, hold_s=1.0, descent_m_s=0.4)
+    thrusts = []
+    for _ in range(int(3.0 / 0.01)):
+        _, thrust = bl.step(0.01)
+        thrusts.append(thrust)
+    assert bl.level_error_rad < 0.01  # levelled (dead-reckoned)
+    hover = 1.5 * 9.81
+    assert min(thrusts[100:140]) == pytest.approx(1.5 * (9.81 - 1.0), rel=1e-3)  # descent entry
+    assert thrusts[-1] == pytest.approx(hover, rel=1e-3)  # then constant speed
