@@ -35,6 +35,17 @@ def quat_from_matrix(R: Mat3) -> Quat:
     return normalize_quat(q)
 
 
+def is_rotation(R: Mat3, tol: float = 1e-3) -> bool:
+    """R R^T = I and det R = +1 within ``tol`` (float32 mocap matrices: 1e-3)."""
+    for i in range(3):
+        for j in range(i, 3):
+            d = R[i][0] * R[j][0] + R[i][1] * R[j][1] + R[i][2] * R[j][2]
+            if abs(d - (1.0 if i == j else 0.0)) > tol:
+                return False
+    (a, b, c), (d, e, f), (g, h, k) = R
+    return abs(a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) - 1.0) <= tol
+
+
 def matrix_from_quat(q: Quat) -> Mat3:
     w, x, y, z = q
     return (

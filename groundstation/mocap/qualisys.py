@@ -22,7 +22,15 @@ from groundstation.messages import MocapFrame, MocapPose, MocapStats
 from groundstation.mocap.bodies import BodyTable
 from groundstation.mocap.checks import FrameChecker, Verdict
 from groundstation.mocap.config import MocapConfig, UpAxis
-from groundstation.mocap.convert import NAN3, NAN4, Quat, column_major_to_rows, quat_from_matrix, to_enu
+from groundstation.mocap.convert import (
+    NAN3,
+    NAN4,
+    Quat,
+    column_major_to_rows,
+    is_rotation,
+    quat_from_matrix,
+    to_enu,
+)
 from groundstation.mocap.udp import parse_host_port
 
 log = logging.getLogger(__name__)
@@ -54,8 +62,11 @@ def pose_from_qtm(position_mm: Sequence[float], rotation9: Sequence[float], up: 
     if not all(math.isfinite(v) for v in vals):
         return False, NAN3, NAN4
     p = (position_mm[0] * 1e-3, position_mm[1] * 1e-3, position_mm[2] * 1e-3)
+    R = column_major_to_rows(tuple(rotation9))
+    if not is_rotation(R):
+        return False, NAN3, NAN4
     try:
-        q = quat_from_matrix(column_major_to_rows(tuple(rotation9)))
+        q = quat_from_matrix(R)
         p_enu, q_enu = to_enu(p, q, up)
     except ValueError:
         return False, NAN3, NAN4
