@@ -5,7 +5,8 @@ One step, in the order of the spec:
 * outer loop   u_c = a* + g e3 + u_b(e_p, e_v) - delta-hat                     [3.2.4], [4.2.25], [5.1.1]
   with u_b the component-wise bounded law [4.2.26] or PD [3.2.3];
 * inner loop   T = n^T u_c, n* = u_c/||u_c||                                    [3.2.5]
-               e_v-dot = T n - g e3 - a*  (model prediction), u_b-dot per axis  [4.2.31] (corrected)
+               e_v-dot = T n - g e3 - a* + delta-hat  (model prediction, see below), u_b-dot per axis
+                                                                                [4.2.31] (corrected)
                u_c-dot = j* + u_b-dot - delta-hat-dot                           [5.1.9]
                omega*  = S(n*) u_c-dot / ||u_c||                                 [3.2.8]
                omega_a = omega* - ks ||u_c|| S(n) dV2/de_v - kn S(n*) n           [3.2.6]
@@ -18,11 +19,20 @@ One step, in the order of the spec:
                omega_y = (nu cos(theta) - q_a sin(phi)) / cos(phi)               [6.1.3]-[6.2.1], sign corrected
                limited to |omega_y| <= omega_y_max (guard near cos(phi) = 0; flagged).
 
+Prediction of e_v-dot: the spec writes T n - g e3 - a*, the disturbance-free model. With integral
+action the controller's own model is [5.0.4], e_v-dot = T n - g e3 - a* + delta, and its best estimate
+of delta is delta-hat, so it is used (certainty equivalence). Without it, at the equilibrium
+(e = 0, delta-hat = delta) the prediction is -delta-hat != 0, omega* is not 0, and a horizontal
+disturbance leaves a steady position error (4.6 cm for delta = (1, -1, -1) m/s^2 on the §11.1
+sequence, against 0.5 mm with it). With delta-hat = delta = 0 both forms agree.
+
 Degenerate thrust (``||u_c|| < UC_DEGENERATE_M_S2``): n* = u_c/||u_c|| is undefined. The controller then
 holds n* at its last valid value (e3 before the first valid step), sets omega* = 0 and drops the attitude
 term of dV3/de_v (dV3/de_v = dV2/de_v), and flags ``uc_degenerate``. T = n^T u_c is still returned (it
-is then close to 0). With the bounded variant and gains that pass [4.2.36], this can only happen when
-delta-hat is large enough to cancel gravity (its box makes that impossible with the default box).
+is then close to 0). With the bounded variant, gains that pass [4.2.36] and a reference within the
+validated ||a*||max, ||u_c|| > g - ||a*||max - ||u_b|| - ||delta-hat|| stays well above the threshold
+unless the box on delta-hat is made large enough to cancel gravity; the PD variant (unbounded u_b)
+or a reference beyond the validated bound (e.g. a* = -g e3) can reach it.
 
 Inputs must be finite (``ControllerInputError`` otherwise: the supervisor treats it as a controller fault).
 
@@ -241,8 +251,9 @@ class FlightController:
         if self._numeric:
             ucdx, ucdy, ucdz = _numeric_uc_dot(self._uc_prev, self._ducs, (ucx, ucy, ucz), dt_s)
         else:
-            # e_v-dot predicted by the model, then u_b-dot per axis ([4.2.31] with e_v,i in row i)
-            edx, edy, edz = T * nx - ax, T * ny - ay, T * nz - gm - az
+            # e_v-dot predicted by the model of [5.0.4] with delta ~ delta-hat (certainty equivalence):
+            # T n - g e3 - a* + delta-hat; then u_b-dot per axis ([4.2.31] with e_v,i in row i).
+            edx, edy, edz = T * nx - ax + dhx, T * ny - ay + dhy, T * nz - gm - az + dhz
             ucdx = jx + dpx * evx + dvx * edx - ddx  # [5.1.9]
             ucdy = jy + dpy * evy + dvy * edy - ddy
             ucdz = jz + dpz * evz + dvz * edz - ddz
