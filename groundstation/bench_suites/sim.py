@@ -109,9 +109,17 @@ class _Bounded:
     def run(self, until_s: float) -> None:
         import threading
 
-        th = threading.Thread(target=self.v.run, kwargs={"until_s": until_s}, daemon=True)
+        def target() -> None:
+            try:
+                self.v.run(until_s=until_s)
+            except BaseException as exc:
+                self.v.error = exc
+
+        th = threading.Thread(target=target, daemon=True)
         th.start()
         th.join(RESPONDER_TIMEOUT_S + until_s)
+        if self.v.error is not None:
+            raise RuntimeError(f"vehicle failed: {self.v.error!r}")
         if th.is_alive():
             self.v.stop()
             th.join(2.0)
@@ -137,7 +145,8 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
     if not jit:
         raise RuntimeError("no mocap frames sent")
     p99 = jit[min(len(jit) - 1, int(0.99 * len(jit)))]
-    return {"sim_realtime_jitter_p99_ms": round(p99, 4), "sim_realtime_jitter_median_ms": round(statistics.median(jit), 4),
+    return {"sim_realtime_jitter_p99_ms": round(p99, 4),
+            "sim_realtime_jitter_median_ms": round(statistics.median(jit), 4),
             "sim_realtime_overruns": float(vehicle.stats().overruns)}
 
 

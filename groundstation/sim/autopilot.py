@@ -618,6 +618,8 @@ class ArduCopterSim:
         pmax = int(self.params.get("MOT_PWM_MAX"))
         if st is None or not self.armed:
             return [pmin] * 4
+        if any(st.motor_pwm_us):
+            return list(st.motor_pwm_us)  # the physics' ESC outputs
         e = self.params.get("MOT_THST_EXPO")
         out = []
         for f in st.motor_thrust_N:

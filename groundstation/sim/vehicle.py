@@ -134,6 +134,7 @@ class SimVehicle:
         self.send_times_s: deque[float] = deque(maxlen=100_000)  # perf_counter at each mocap send
         self._closed = False
         self.error: BaseException | None = None
+        self.latest_state: PhysicsState | None = None
 
     # ------------------------------------------------------------------ addresses, stats
     @property
@@ -231,7 +232,9 @@ class SimVehicle:
             self._send_frame(cf)
 
     def _autopilot_tick(self) -> None:
-        self.autopilot.update(self.physics.state())
+        st = self.physics.state()
+        self.latest_state = st  # an immutable snapshot, safe to read from other threads
+        self.autopilot.update(st)
         self._flush()
 
     def _send_frame(self, cf: CapturedFrame) -> None:
