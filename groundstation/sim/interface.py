@@ -49,6 +49,12 @@ class PhysicsState:
     battery_v: float
     battery_remaining_01: float
     crashed: bool  # attitude/impact beyond ArduCopter's crash check
+    # Added by the physics (defaults keep older constructors valid):
+    motor_pwm_us: tuple[int, int, int, int] = (0, 0, 0, 0)  # ESC outputs MOT_1..4 (ArduCopter order), SERVO_OUTPUT_RAW
+    battery_current_A: float = 0.0
+    battery_consumed_mAh: float = 0.0
+    arm_rate_rad_s: float = 0.0  # d(gamma)/dt
+    att_target_error_rad: float = 0.0  # angle between the onboard attitude target and the attitude (crash check)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,195 @@
+"""The fake vehicle's disturbances: battery sag, wind and gusts, ground effect, a mismatched thrust model.
+
+Each is a small class with memory, stepped at the onboard loop's rate by ``QuadArmPhysics``, drawing its
+randomness from its own ``numpy.random.Generator`` (spawned from the physics seed), so that enabling one
+disturbance does not change the random sequence of another, and a seed gives bit-identical runs.
+Forces are returned as plain float tuples (world ENU, N; torques N m, body FLU) for MuJoCo's ``xfrc_applied``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from groundstation.sim.config import (
+    G_M_S2,
+    BatteryConfig,
+    GroundEffectConfig,
+    MotorConfig,
+    ThrustMismatchConfig,
+    WindConfig,
+)
+from groundstation.sim.interface import Vec3
+
+# Open-circuit voltage of one LiPo cell vs state of charge (typical discharge curve at low C, estimate).
+_SOC = (0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.00)
+_OCV = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 4.00, 4.08, 4.20)
+CELL_FULL_V = _OCV[-1]
+
+
+def cell_ocv_v(soc_01: float) -> float:
+    """Open-circuit cell voltage at a state of charge (piecewise linear in the table above)."""
+    s = min(max(soc_01, 0.0), 1.0)
+    for i in range(1, len(_SOC)):
+        if s <= _SOC[i]:
+            f = (s - _SOC[i - 1]) / (_SOC[i] - _SOC[i - 1])
+            return _OCV[i - 1] + f * (_OCV[i] - _OCV[i - 1])
+    return _OCV[-1]
+
+
+def lift_scale(voltage_ratio: float, expo: float) -> float:
+    """Thrust at a voltage relative to full, same actuator: (1 - e) v + e v^2 (ArduCopter's lift_max model)."""
+    v = max(voltage_ratio, 0.0)
+    return (1.0 - expo) * v + expo * v * v
+
+
+class Battery:
+    """A LiPo pack drained by the rotor power P = P_hover (T / m_q g)^1.5; V = n OCV(soc) - I R.
+
+    Disabled: an ideal supply at full voltage (``thrust_scale`` 1, ``remaining_01`` constant).
+    """
+
+    def __init__(self, cfg: BatteryConfig, hover_weight_N: float, expo: float) -> None:
+        self._cfg = cfg
+        self._w_hover = hover_weight_N
+        self._expo = expo
+        self._v_full = cfg.cells * CELL_FULL_V
+        self.soc_01 = cfg.initial_remaining_01
+        self.current_A = 0.0
+        self.consumed_mAh = 0.0
+        self.voltage_v = cfg.cells * cell_ocv_v(self.soc_01) if cfg.enabled else self._v_full
+        self.thrust_scale = lift_scale(self.voltage_v / self._v_full, expo) if cfg.enabled else 1.0
+
+    @property
+    def enabled(self) -> bool:
+        return self._cfg.enabled
+
+    def step(self, total_thrust_N: float, dt: float) -> None:
+        cfg = self._cfg
+        if not cfg.enabled:
+            return
+        t = max(total_thrust_N, 0.0) / self._w_hover
+        power_w = cfg.hover_power_W * t * math.sqrt(t)
+        v_oc = cfg.cells * cell_ocv_v(self.soc_01)
+        # current from P = V I with V = V_oc - I R (the smaller root); collapse to V_oc / 2R beyond the maximum
+        r = cfg.internal_resistance_ohm
+        if r > 0.0:
+            disc = v_oc * v_oc - 4.0 * r * power_w
+            i = (v_oc - math.sqrt(disc)) / (2.0 * r) if disc > 0.0 else v_oc / (2.0 * r)
+        else:
+            i = power_w / v_oc if v_oc > 0.0 else 0.0
+        self.current_A = i
+        used_mAh = i * dt / 3.6
+        self.consumed_mAh += used_mAh
+        self.soc_01 = max(self.soc_01 - used_mAh / cfg.capacity_mAh, 0.0)
+        self.voltage_v = max(v_oc - i * r, 0.0)
+        self.thrust_scale = lift_scale(self.voltage_v / self._v_full, self._expo)
+
+
+class GaussMarkov3:
+    """Three independent first-order Gauss-Markov processes, unit variance, correlation time ``tau_s``."""
+
+    def __init__(self, rng: np.random.Generator, tau_s: float) -> None:
+        self._rng = rng
+        self._tau = tau_s
+        self._dt = -1.0
+        self._phi = 0.0
+        self._sig = 0.0
+        self.x: list[float] = [float(v) for v in rng.standard_normal(3)]  # start in the stationary distribution
+
+    def step(self, dt: float) -> None:
+        if dt != self._dt:
+            self._dt = dt
+            self._phi = math.exp(-dt / self._tau)
+            self._sig = math.sqrt(1.0 - self._phi * self._phi)
+        n = self._rng.standard_normal(3)
+        phi, sig, x = self._phi, self._sig, self.x
+        x[0] = phi * x[0] + sig * float(n[0])
+        x[1] = phi * x[1] + sig * float(n[1])
+        x[2] = phi * x[2] + sig * float(n[2])
+
+
+class Wind:
+    """Constant wind plus gusts (ENU, m/s)."""
+
+    def __init__(self, cfg: WindConfig, rng: np.random.Generator) -> None:
+        self._cfg = cfg
+        self._gust = GaussMarkov3(rng, cfg.gust_tau_s) if cfg.gust_std_m_s > 0.0 else None
+
+    def step(self, dt: float) -> Vec3:
+        mx, my, mz = self._cfg.mean_enu_m_s
+        g = self._gust
+        if g is None:
+            return (mx, my, mz)
+        g.step(dt)
+        s = self._cfg.gust_std_m_s
+        return (mx + s * g.x[0], my + s * g.x[1], mz + s * g.x[2])
+
+
+def drag_force_enu(v_enu: Vec3, wind_enu: Vec3, k_lin: float, k_quad: float) -> Vec3:
+    """Airframe drag against the air velocity: F = (k_lin + k_quad |w - v|)(w - v), N."""
+    rx, ry, rz = wind_enu[0] - v_enu[0], wind_enu[1] - v_enu[1], wind_enu[2] - v_enu[2]
+    k = k_lin + k_quad * math.sqrt(rx * rx + ry * ry + rz * rz)
+    return (k * rx, k * ry, k * rz)
+
+
+class GroundEffect:
+    """Ground effect near the surface below (thesis §11.2: the downwash bounces back chaotically)."""
+
+    def __init__(self, cfg: GroundEffectConfig, rng: np.random.Generator, rotor_diameter_m: float) -> None:
+        self._cfg = cfg
+        self._radius = rotor_diameter_m / 2.0
+        self._h0 = cfg.height_scale * rotor_diameter_m
+        active = any(s > 0.0 for s in cfg.force_std_N) or cfg.torque_std_Nm > 0.0
+        self._force = GaussMarkov3(rng, cfg.tau_s) if active else None
+        self._torque = GaussMarkov3(rng, cfg.tau_s) if active else None
+
+    @property
+    def influence_height_m(self) -> float:
+        return self._h0
+
+    def thrust_gain(self, height_m: float) -> float:
+        """Cheeseman-Bennett T_IGE / T_OGE for a rotor ``height_m`` above the surface (1 when disabled)."""
+        if not self._cfg.thrust_gain:
+            return 1.0
+        z = max(height_m, self._radius / 2.0)  # the formula diverges at z = R/4; cap the gain at 4/3
+        r = self._radius / (4.0 * z)
+        return 1.0 / (1.0 - r * r)
+
+    def turbulence(self, height_m: float, dt: float) -> tuple[Vec3, Vec3]:
+        """Random force (ENU, N) and torque (body FLU, N m), std growing as (1 - h/h0)^2 below h0."""
+        f, t = self._force, self._torque
+        if f is None or t is None:
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        f.step(dt)
+        t.step(dt)
+        if height_m >= self._h0:
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        w = 1.0 - max(height_m, 0.0) / self._h0
+        w *= w
+        sf = self._cfg.force_std_N
+        st = self._cfg.torque_std_Nm * w
+        return (
+            (w * sf[0] * f.x[0], w * sf[1] * f.x[1], w * sf[2] * f.x[2]),
+            (st * t.x[0], st * t.x[1], st * t.x[2]),
+        )
+
+
+class ThrustModel:
+    """The rotors' true thrust: T_i = T_max s_i ((1 - e) a + e a^2), e and s_i possibly not ArduCopter's."""
+
+    def __init__(self, cfg: ThrustMismatchConfig, motors: MotorConfig, rng: np.random.Generator) -> None:
+        self.expo = motors.mot_thst_expo if cfg.true_expo is None else cfg.true_expo
+        spread = rng.standard_normal(4) * cfg.per_motor_scale_std
+        self.max_thrust_N: tuple[float, float, float, float] = tuple(  # type: ignore[assignment]
+            motors.max_thrust_N * cfg.max_thrust_scale * max(1.0 + float(s), 0.3) for s in spread
+        )
+
+    def thrust_N(self, motor: int, actuator_01: float) -> float:
+        a = actuator_01
+        return self.max_thrust_N[motor] * ((1.0 - self.expo) * a + self.expo * a * a)
+
+
+def hover_weight_N(mass_kg: float) -> float:
+    return mass_kg * G_M_S2

@@ -1,0 +1,524 @@
+"""The fake vehicle's physics: MuJoCo rigid-body dynamics and contacts, with ArduCopter's onboard loop in the middle.
+
+``QuadArmPhysics`` advances MuJoCo at ``dt_s`` (1 kHz) and, at the onboard loop rate (400 Hz: every 2 or 3
+steps, scheduled exactly on the 2.5 ms grid), runs
+
+1. ArduCopter's ACRO attitude/rate controller and X mixer (``groundstation.sim.rate_loop``), giving each
+   ESC an actuator value;
+2. the rotors' true thrust curve (``ThrustModel``), scaled by battery sag and ground effect, written as the
+   control of the rotor actuators, whose ``filterexact`` dynamics is the first-order motor lag and whose 6-D
+   gear adds the drag torque c_tau T_i about the rotor axis ([2.0.1]);
+3. airframe drag against wind and gusts, and ground-effect turbulence, as ``xfrc_applied`` on the vehicle;
+4. the arm servo (speed-limited target for MuJoCo's position actuator) or the arm torque (torque mode);
+5. the crash check.
+
+The gripper acts on each ``step`` call: closing within ``grasp_tolerance_m`` of a free load activates a weld
+equality to the arm at the current relative pose, opening deactivates it. Loads can be added during a run
+(``spawn_load``): the model is regenerated with the load appended and the state copied over.
+
+Frames: world ENU, vehicle body FLU (``q_wxyz`` body -> world), gyro reported FRD (docs/conventions.md).
+Everything runs on simulated time; the same seed and the same inputs give bit-identical states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from fractions import Fraction
+
+import mujoco
+import numpy as np
+
+from groundstation.sim.config import G_M_S2, ArmKind, DisturbanceConfig, LoadConfig, PhysicsConfig
+from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
+from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
+from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
+from groundstation.sim.rate_loop import AcroController
+
+VEHICLE_BODY_ID = 1
+BAR_BODY_ID = 2
+TARGET_BODY_ID0 = 10  # targets: 10, 11, ... in configuration order
+LOAD_BODY_ID0 = 20  # loads: 20, 21, ... in the order they appeared (configuration, then spawn_load)
+
+
+class PhysicsInputError(ValueError):
+    """An input the physics refuses (NaN/inf setpoint, negative step count, bad load); state is unchanged."""
+
+
+@dataclass(slots=True)
+class _CrashMonitor:
+    """ArduCopter's crash check (lean and attitude error > 30 deg for 2 s while flying) plus impact/inverted."""
+
+    timer_s: float = 0.0
+    crashed: bool = False
+    was_touching: bool = True
+    last_speed_m_s: float = 0.0
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _rotate(q: Quat, v: Vec3) -> Vec3:
+    """R(q) v for a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
+
+
+class QuadArmPhysics:
+    """The IRIS+ with arm/bar, loads, table and ground in MuJoCo; ArduCopter's rate loop runs inside ``step``."""
+
+    def __init__(self, config: PhysicsConfig, seed: int = 0) -> None:
+        self._cfg = config
+        self.dt_s: float = config.dt_s
+        self._seed = int(seed)
+        period = Fraction(1) / (Fraction(config.rate_loop.loop_hz).limit_denominator(10**6)
+                                * Fraction(config.dt_s).limit_denominator(10**9))
+        self._tick_num, self._tick_den = period.numerator, period.denominator  # steps per tick = num / den
+        self._rotors = rotor_positions_flu(config)
+        self._reach_m = vehicle_reach_m(config)
+        self._top_m = config.scene.table.height_m if config.scene.table is not None else 0.0
+        self._drag_lin = config.airframe.drag_linear_N_s_m
+        self._drag_quad = config.airframe.drag_quadratic_N_s2_m2
+        self._servo_speed = config.arm.servo_speed_rad_s
+        self._torque_applied = False
+        self._grasped: int | None = None
+        self._init_world(self._seed)
+
+    # ------------------------------------------------------------------ construction
+    def _init_world(self, seed: int) -> None:
+        cfg = self._cfg
+        self._loads: list[LoadConfig] = list(cfg.scene.loads)
+        self._grasped = None  # index into self._loads
+        self._compile()
+        d, idx = self._data, self._idx
+        if idx.arm_qpos >= 0:
+            d.qpos[idx.arm_qpos] = cfg.arm.initial_angle_rad
+        if cfg.initial_height_m is not None:
+            # started in the air "as if it had been hovering": rotors already at the carried weight's thrust
+            d.act[0:4] = cfg.carried_mass_kg() * G_M_S2 / 4.0
+        self._step_count = 0
+        self._tick_index = 0
+        self._next_tick_step = 0
+        self._controller = AcroController(cfg.rate_loop, cfg.motors)
+        self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4  # type: ignore[assignment]
+        self._att_error_rad = 0.0
+        self._on_ground = True
+        self._crash = _CrashMonitor()
+        # arm and gripper
+        self._servo_cmd_rad = cfg.arm.initial_angle_rad
+        self._servo_target_rad = cfg.arm.initial_angle_rad
+        self._torque_mode = False
+        self._arm_torque_Nm = 0.0
+        self._gripper_closed = False
+        # disturbances, each with its own random stream
+        streams = np.random.SeedSequence(seed).spawn(3)
+        self._rng_wind, self._rng_ground, self._rng_thrust = (np.random.default_rng(s) for s in streams)
+        self._dist_cfg = cfg.disturbances
+        self._battery = Battery(cfg.disturbances.battery, hover_weight_N(cfg.airframe.mass_kg),
+                                cfg.motors.mot_thst_expo)
+        self._make_disturbances(cfg.disturbances)
+        self._apply_model_overrides()
+        mujoco.mj_forward(self._model, self._data)
+
+    def _compile(self) -> None:
+        self._model, self._idx = compile_model(self._cfg, self._loads)
+        self._data = mujoco.MjData(self._model)
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        d, idx = self._data, self._idx
+        self._qpos = d.qpos
+        self._qvel = d.qvel
+        self._ctrl = d.ctrl
+        self._act = d.act
+        self._xfrc = d.xfrc_applied[idx.vehicle_body]
+        self._vq = idx.vehicle_qpos
+        self._vd = idx.vehicle_dof
+        self._servo_act = idx.servo_act
+        self._contacts_on = True
+        self._free_loads = len(self._loads) - (0 if self._grasped is None else 1)
+
+    def _make_disturbances(self, dcfg: DisturbanceConfig) -> None:
+        cfg = self._cfg
+        self._wind = Wind(dcfg.wind, self._rng_wind)
+        self._ground = GroundEffect(dcfg.ground_effect, self._rng_ground, cfg.airframe.rotor_diameter_m)
+        self._thrust = ThrustModel(dcfg.thrust_mismatch, cfg.motors, self._rng_thrust)
+        self._ge_active = dcfg.ground_effect.thrust_gain or any(s > 0.0 for s in dcfg.ground_effect.force_std_N) \
+            or dcfg.ground_effect.torque_std_Nm > 0.0
+
+    def _apply_model_overrides(self) -> None:
+        """Runtime model edits that must survive a rebuild: servo on/off, the arm CoM with the gripper state."""
+        idx, m, arm = self._idx, self._model, self._cfg.arm
+        if idx.servo_act >= 0:
+            kp = 0.0 if self._torque_mode else arm.servo_kp_Nm_rad
+            kv = 0.0 if self._torque_mode else arm.servo_kv_Nm_s_rad
+            m.actuator_gainprm[idx.servo_act, 0] = kp
+            m.actuator_biasprm[idx.servo_act, 1] = -kp
+            m.actuator_biasprm[idx.servo_act, 2] = -kv
+            self._ctrl[idx.servo_act] = self._servo_target_rad
+            self._ctrl[idx.motor_torque_act] = self._arm_torque_Nm if self._torque_mode else 0.0
+        if idx.arm_body >= 0:
+            m.body_ipos[idx.arm_body, 0] = arm.com_closed_m if self._gripper_closed else arm.com_open_m
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def time_s(self) -> float:
+        """Simulated time since the start/reset: step count x dt (exact, no float accumulation)."""
+        return self._step_count * self.dt_s
+
+    @property
+    def config(self) -> PhysicsConfig:
+        return self._cfg
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model (read-only use: viewers, tests). Replaced by ``spawn_load``/``reset``."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The MuJoCo state (read-only use). Replaced by ``spawn_load``/``reset``."""
+        return self._data
+
+    def reset(self, seed: int | None = None) -> None:
+        """Back to the configured initial scene (loads spawned during the run are removed), optionally reseeded."""
+        if seed is not None:
+            self._seed = int(seed)
+        self._init_world(self._seed)
+
+    def set_disturbances(self, cfg: DisturbanceConfig) -> None:
+        """Swap the disturbance configuration mid-run. Random streams continue; the battery keeps its charge."""
+        old = self._battery
+        self._battery = Battery(cfg.battery, hover_weight_N(self._cfg.airframe.mass_kg), self._cfg.motors.mot_thst_expo)
+        if old.enabled and cfg.battery.enabled:
+            b = self._battery
+            b.soc_01, b.consumed_mAh, b.voltage_v, b.thrust_scale = (
+                old.soc_01, old.consumed_mAh, old.voltage_v, old.thrust_scale)
+        self._dist_cfg = cfg
+        self._make_disturbances(cfg)
+
+    def spawn_load(self, name: str, p_enu_m: Vec3, mass_kg: float = 0.236) -> None:
+        """Add a free load body (at rest at ``p_enu_m``) now; the run continues from the same state."""
+        try:
+            load = LoadConfig(name=name, p_enu_m=(float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2])),
+                              mass_kg=float(mass_kg))
+        except (ValueError, TypeError, IndexError) as exc:
+            raise PhysicsInputError(f"spawn_load: {exc}") from exc
+        taken = {ld.name for ld in self._loads} | {t.name for t in self._cfg.scene.targets} | {
+            self._cfg.mocap.vehicle_name}
+        if name in taken:
+            raise PhysicsInputError(f"spawn_load: a body named {name!r} exists")
+        old_m, old_d = self._model, self._data
+        self._loads.append(load)
+        self._compile()
+        new_d = self._data
+        # The new load's body and joint come last, so every old address is a prefix of the new ones.
+        new_d.time = old_d.time
+        new_d.qpos[: old_m.nq] = old_d.qpos
+        new_d.qvel[: old_m.nv] = old_d.qvel
+        new_d.qacc_warmstart[: old_m.nv] = old_d.qacc_warmstart
+        new_d.act[: old_m.na] = old_d.act
+        new_d.ctrl[: old_m.nu] = old_d.ctrl
+        new_d.eq_active[: old_m.neq] = old_d.eq_active
+        self._model.eq_data[: old_m.neq] = old_m.eq_data
+        new_d.xfrc_applied[: old_m.nbody] = old_d.xfrc_applied
+        self._apply_model_overrides()
+        mujoco.mj_forward(self._model, new_d)
+
+    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` x ``dt_s`` with these inputs held. Raises ``PhysicsInputError`` on NaN/inf."""
+        if not isinstance(n_steps, int) or n_steps < 0:
+            raise PhysicsInputError(f"n_steps must be a non-negative int, got {n_steps!r}")
+        r = flight.rate_sp_frd_rad_s
+        if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
+                and math.isfinite(r[2])):
+            raise PhysicsInputError(f"non-finite flight input: {flight!r}")
+        if servo.arm_torque_Nm is not None and not math.isfinite(servo.arm_torque_Nm):
+            raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
+        if n_steps == 0:
+            return
+        self._apply_servo_inputs(servo)
+        model, data = self._model, self._data
+        remaining = n_steps
+        while remaining > 0:
+            if self._step_count == self._next_tick_step:
+                self._tick(flight)
+            k = min(remaining, self._next_tick_step - self._step_count)
+            mujoco.mj_step(model, data, nstep=k)
+            self._step_count += k
+            remaining -= k
+
+    def state(self) -> PhysicsState:
+        """Ground truth now."""
+        qp = self._qpos[self._vq : self._vq + 7].tolist()
+        qv = self._qvel[self._vd : self._vd + 6].tolist()
+        idx = self._idx
+        act = self._act[0:4].tolist()
+        b = self._battery
+        return PhysicsState(
+            t_s=self.time_s,
+            p_enu_m=(qp[0], qp[1], qp[2]),
+            v_enu_m_s=(qv[0], qv[1], qv[2]),
+            q_wxyz=(qp[3], qp[4], qp[5], qp[6]),
+            gyro_frd_rad_s=(qv[3], -qv[4], -qv[5]),
+            arm_angle_rad=float(self._qpos[idx.arm_qpos]) if idx.arm_qpos >= 0 else 0.0,
+            gripper_closed=self._gripper_closed,
+            grasped_load=self._loads[self._grasped].name if self._grasped is not None else None,
+            on_ground=self._on_ground,
+            motor_thrust_N=(act[0], act[1], act[2], act[3]),
+            battery_v=b.voltage_v,
+            battery_remaining_01=b.soc_01,
+            crashed=self._crash.crashed,
+            motor_pwm_us=self._pwm,
+            battery_current_A=b.current_A,
+            battery_consumed_mAh=b.consumed_mAh,
+            arm_rate_rad_s=float(self._qvel[idx.arm_dof]) if idx.arm_dof >= 0 else 0.0,
+            att_target_error_rad=self._att_error_rad,
+        )
+
+    def mocap_bodies(self) -> list[BodyPose]:
+        """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""
+        cfg = self._cfg
+        qp = self._qpos[self._vq : self._vq + 7].tolist()
+        q: Quat = (qp[3], qp[4], qp[5], qp[6])
+        off = _rotate(q, cfg.mocap.origin_body_m)
+        out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (qp[0] + off[0], qp[1] + off[1], qp[2] + off[2]),
+                        _qmul(q, cfg.mocap.axes_q_wxyz))]
+        if cfg.arm_kind is ArmKind.BAR:
+            e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
+            out.append(BodyPose(BAR_BODY_ID, "bar", (qp[0] + e[0], qp[1] + e[1], qp[2] + e[2]), q))
+        for i, t in enumerate(cfg.scene.targets):
+            out.append(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0)))
+        for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
+            lq = self._qpos[adr : adr + 7].tolist()
+            out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (lq[0], lq[1], lq[2]), (lq[3], lq[4], lq[5], lq[6])))
+        return out
+
+    def gripper_tip_enu_m(self) -> Vec3:
+        """World position of the gripper tip site (ARM only), from the current state."""
+        if self._idx.tip_site < 0:
+            raise PhysicsInputError("no arm fitted")
+        mujoco.mj_kinematics(self._model, self._data)
+        p = self._data.site_xpos[self._idx.tip_site].tolist()
+        return (p[0], p[1], p[2])
+
+    # ------------------------------------------------------------------ servo and gripper
+    def _apply_servo_inputs(self, servo: ServoInputs) -> None:
+        idx, arm = self._idx, self._cfg.arm
+        if idx.arm_body < 0:
+            return
+        torque_mode = servo.arm_torque_Nm is not None
+        if torque_mode != self._torque_mode:
+            self._torque_mode = torque_mode
+            # bumpless back to the servo: it starts from where the arm is
+            self._servo_target_rad = self._servo_cmd_rad = float(self._qpos[idx.arm_qpos])
+            self._apply_model_overrides()
+        if torque_mode:
+            tau = float(servo.arm_torque_Nm)  # type: ignore[arg-type]
+            self._arm_torque_Nm = min(max(tau, -arm.torque_max_Nm), arm.torque_max_Nm)
+            self._ctrl[idx.motor_torque_act] = self._arm_torque_Nm
+        elif servo.arm_pwm_us > 0:  # 0: no signal, hold the last command
+            self._servo_cmd_rad = arm.servo_angle_rad(float(servo.arm_pwm_us))
+        if servo.gripper_pwm_us > 0:
+            closed = arm.gripper_closed(float(servo.gripper_pwm_us))
+            if closed != self._gripper_closed:
+                self._set_gripper(closed)
+
+    def _set_gripper(self, closed: bool) -> None:
+        idx, m, d = self._idx, self._model, self._data
+        self._gripper_closed = closed
+        m.body_ipos[idx.arm_body, 0] = self._cfg.arm.com_closed_m if closed else self._cfg.arm.com_open_m
+        if not closed:
+            if self._grasped is not None:
+                d.eq_active[idx.load_welds[self._grasped]] = 0
+                self._grasped = None
+                self._free_loads += 1
+            return
+        if not self._loads:
+            return
+        mujoco.mj_kinematics(m, d)
+        tip = d.site_xpos[idx.tip_site]
+        best, best_dist = None, self._cfg.arm.grasp_tolerance_m
+        for i, b in enumerate(idx.load_bodies):
+            dist = float(np.linalg.norm(d.xpos[b] - tip))
+            if dist <= best_dist:
+                best, best_dist = i, dist
+        if best is None:
+            return
+        # weld at the current relative pose: pos and quat of the load in the arm's frame
+        b1, b2 = idx.arm_body, idx.load_bodies[best]
+        r1 = d.xmat[b1].reshape(3, 3)
+        rel_p = r1.T @ (d.xpos[b2] - d.xpos[b1])
+        q1_inv = np.empty(4)
+        mujoco.mju_negQuat(q1_inv, d.xquat[b1])
+        rel_q = np.empty(4)
+        mujoco.mju_mulQuat(rel_q, q1_inv, d.xquat[b2])
+        eq = idx.load_welds[best]
+        m.eq_data[eq, 0:3] = 0.0
+        m.eq_data[eq, 3:6] = rel_p
+        m.eq_data[eq, 6:10] = rel_q
+        d.eq_active[eq] = 1
+        self._grasped = best
+        self._free_loads -= 1
+
+    # ------------------------------------------------------------------ the onboard loop tick
+    def _surface_height_m(self, x: float, y: float) -> float:
+        t = self._cfg.scene.table
+        if t is not None and abs(x - t.center_enu_m[0]) <= t.size_m[0] / 2 and abs(y - t.center_enu_m[1]) <= \
+                t.size_m[1] / 2:
+            return t.height_m
+        return 0.0
+
+    def _vehicle_low(self, z: float, vz: float) -> bool:
+        """Whether any vehicle part may touch the ground or the table within the next tick (with margin)."""
+        return z - self._reach_m - 0.05 - 0.01 * abs(vz) <= self._top_m
+
+    def _vehicle_touching(self) -> bool:
+        d = self._data
+        n = d.ncon
+        if n == 0:
+            return False
+        veh, env = self._idx.vehicle_geoms, self._idx.env_geoms
+        for g1, g2 in d.contact.geom[:n].tolist():
+            if (g1 in veh and g2 in env) or (g2 in veh and g1 in env):
+                return True
+        return False
+
+    def _set_contacts(self, enabled: bool) -> None:
+        """Collision detection only when something can touch: saves ~1/3 of MuJoCo's step in free flight."""
+        if enabled != self._contacts_on:
+            self._contacts_on = enabled
+            opt = self._model.opt
+            if enabled:
+                opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+            else:
+                opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+    def _tick(self, flight: FlightInputs) -> None:
+        k = self._tick_index
+        nxt = -((-(k + 1) * self._tick_num) // self._tick_den)  # ceil((k + 1) * steps_per_tick)
+        dt = (nxt - self._next_tick_step) * self.dt_s  # this tick's period (2 or 3 ms at 400 Hz / 1 kHz)
+        self._tick_index = k + 1
+        self._next_tick_step = nxt
+
+        vq, vd = self._vq, self._vd
+        qp = self._qpos[vq : vq + 7].tolist()
+        qv = self._qvel[vd : vd + 6].tolist()
+        q: Quat = (qp[3], qp[4], qp[5], qp[6])
+        z = qp[2]
+        low = self._vehicle_low(z, qv[2])
+        touching = low and self._contacts_on and self._vehicle_touching()
+        self._on_ground = touching
+        self._set_contacts(low or self._free_loads > 0)
+
+        ctl = self._controller
+        a = ctl.update(flight.armed, flight.rate_sp_frd_rad_s, flight.throttle_01, q, (qv[3], -qv[4], -qv[5]),
+                       touching, dt)
+        self._pwm = ctl.pwm_us
+        self._att_error_rad = ctl.att_error_rad
+
+        # battery: drained by the thrust actually produced (the lagged actuator state)
+        b = self._battery
+        if b.enabled:
+            act = self._act
+            b.step(float(act[0] + act[1] + act[2] + act[3]), dt)
+        scale = b.thrust_scale
+
+        # rotor thrust = true curve x battery x ground effect; MuJoCo lags it (filterexact) and adds c_tau T
+        tm = self._thrust.max_thrust_N
+        e = self._thrust.expo
+        e1 = 1.0 - e
+        a0, a1, a2, a3 = a
+        ctrl = self._ctrl
+        fx = fy = fz = tx = ty = tz = 0.0
+        if self._ge_active:
+            h = z - self._surface_height_m(qp[0], qp[1])
+            ge = self._ground
+            g = [1.0, 1.0, 1.0, 1.0]
+            if h < ge.influence_height_m:
+                w, qx, qy, qz = q
+                r31, r32, r33 = 2.0 * (qx * qz - w * qy), 2.0 * (qy * qz + w * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+                for i, p in enumerate(self._rotors):
+                    g[i] = ge.thrust_gain(h + r31 * p[0] + r32 * p[1] + r33 * p[2])
+            (fx, fy, fz), t_body = ge.turbulence(h, dt)
+            if t_body[0] or t_body[1] or t_body[2]:
+                tx, ty, tz = _rotate(q, t_body)
+            ctrl[0] = tm[0] * (e1 * a0 + e * a0 * a0) * scale * g[0]
+            ctrl[1] = tm[1] * (e1 * a1 + e * a1 * a1) * scale * g[1]
+            ctrl[2] = tm[2] * (e1 * a2 + e * a2 * a2) * scale * g[2]
+            ctrl[3] = tm[3] * (e1 * a3 + e * a3 * a3) * scale * g[3]
+        else:
+            ctrl[0] = tm[0] * (e1 * a0 + e * a0 * a0) * scale
+            ctrl[1] = tm[1] * (e1 * a1 + e * a1 * a1) * scale
+            ctrl[2] = tm[2] * (e1 * a2 + e * a2 * a2) * scale
+            ctrl[3] = tm[3] * (e1 * a3 + e * a3 * a3) * scale
+
+        # airframe drag against the air (wind + gusts), plus the turbulence
+        wx, wy, wz = self._wind.step(dt)
+        rx, ry, rz = wx - qv[0], wy - qv[1], wz - qv[2]
+        kd = self._drag_lin + self._drag_quad * math.sqrt(rx * rx + ry * ry + rz * rz)
+        xf = self._xfrc
+        xf[0] = kd * rx + fx
+        xf[1] = kd * ry + fy
+        xf[2] = kd * rz + fz
+        if tx or ty or tz or self._torque_applied:
+            xf[3] = tx
+            xf[4] = ty
+            xf[5] = tz
+            self._torque_applied = bool(tx or ty or tz)
+
+        # arm servo: the target moves towards the command at the servo's speed
+        if self._servo_act >= 0 and not self._torque_mode:
+            err = self._servo_cmd_rad - self._servo_target_rad
+            lim = self._servo_speed * dt
+            self._servo_target_rad += lim if err > lim else (-lim if err < -lim else err)
+            ctrl[self._servo_act] = self._servo_target_rad
+
+        self._crash_check(flight, q, qv, touching, dt)
+
+    def _crash_check(self, flight: FlightInputs, q: Quat, qv: Sequence[float], touching: bool, dt: float) -> None:
+        c = self._crash
+        if c.crashed:
+            return
+        w, x, y, _ = q
+        cos_lean = 1.0 - 2.0 * (x * x + y * y)  # R33: cos(roll) cos(pitch)
+        speed = math.sqrt(qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])
+        cc = self._cfg.crash
+        if touching and not c.was_touching and max(speed, c.last_speed_m_s) > cc.impact_speed_m_s:
+            c.crashed = True
+        if touching and cos_lean < 0.0:
+            c.crashed = True  # on its back
+        flying = flight.armed and flight.throttle_01 > 0.0 and not touching
+        lim = math.radians(cc.angle_deg)
+        if flying and cos_lean < math.cos(lim) and self._att_error_rad > lim:
+            c.timer_s += dt
+            if c.timer_s >= cc.time_s:
+                c.crashed = True
+        else:
+            c.timer_s = 0.0
+        c.was_touching = touching
+        c.last_speed_m_s = speed
+
+
+def hover_inputs(config: PhysicsConfig, throttle_01: float | None = None) -> FlightInputs:
+    """Armed, zero rates, throttle at MOT_THST_HOVER (or the given value): for tests and benchmarks."""
+    thr = config.motors.mot_thst_hover if throttle_01 is None else throttle_01
+    return FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=thr)
+
+
+def with_loads(config: PhysicsConfig, loads: Sequence[LoadConfig]) -> PhysicsConfig:
+    """The configuration with these loads in the initial scene."""
+    return replace(config, scene=replace(config.scene, loads=tuple(loads)))

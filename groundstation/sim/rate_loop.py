@@ -1,0 +1,365 @@
+"""ArduCopter's onboard controller as it runs in ACRO, for the fake vehicle: rate shaping, attitude target,
+rate PIDs, the X mixer and the thrust linearisation. Pure Python floats (it runs at 400 Hz inside the
+physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks.
+
+What it reproduces (ArduCopter 4.x, AC_AttitudeControl_Multi / AP_MotorsMatrix / AC_PID):
+
+* ``input_rate_bf_roll_pitch_yaw``: the body-rate target (FRD) is acceleration-limited (ATC_ACCEL_*_MAX) and
+  integrated into an attitude target; the attitude error gives a correction through ``sqrt_controller``
+  (ATC_ANG_*_P, half the accel limit), added to the feed-forward rate. ``rate_loop_only`` (ACRO_OPTIONS bit 1)
+  skips the attitude target. Simplification: the error is the full rotation vector (ArduCopter splits thrust
+  vector and heading and lowers yaw priority on large errors).
+* ``rate_controller_run``: one AC_PID per FRD axis, target/error/derivative filters, I anti-windup from the
+  mixer's saturation flags.
+* ``output_armed_stabilizing`` of AP_MotorsMatrix: normalised X factors (+-0.5), throttle_avg_max from the
+  throttle/hover mix, yaw headroom, rpy scaling and throttle adjustment.
+* ``apply_thrust_curve_and_volt_scaling`` without battery compensation (MOT_BAT_VOLT_MAX = 0, its default):
+  normalised thrust t -> actuator a with thrust = (1 - e) a + e a^2, then a in [MOT_SPIN_MIN, MOT_SPIN_MAX].
+
+The mixer is the inverse of the thesis's [2.0.1] with each axis normalised to a unit command: motor i gets
+throttle + roll_i * roll + pitch_i * pitch + yaw_i * yaw, the factors' signs being those of the rotor's
+position (y, x) and of its drag torque (-c_tau or +c_tau) in [2.0.1].
+
+Motor order is ArduCopter's QUAD X: MOT_1 front-right (CCW), MOT_2 rear-left (CCW), MOT_3 front-left (CW),
+MOT_4 rear-right (CW). The thesis's T1..T4 of [2.0.1] (front-right, rear-right, rear-left, front-left) are
+MOT_1, MOT_4, MOT_2, MOT_3.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+from groundstation.sim.config import AxisPidConfig, MotorConfig, RateLoopConfig
+from groundstation.sim.interface import Quat, Vec3
+
+# ArduCopter QUAD X factors (AP_MotorsMatrix::setup_motors + normalise_rpy_factors), order MOT_1..MOT_4.
+ROLL_FACTORS = (-0.5, 0.5, 0.5, -0.5)
+PITCH_FACTORS = (0.5, -0.5, 0.5, -0.5)
+YAW_FACTORS = (0.5, 0.5, -0.5, -0.5)  # +: CCW propeller (its reaction torque yaws the body clockwise, FRD +r)
+
+# AC_ATTITUDE_ACCEL_RP_CONTROLLER_MIN/MAX_RADSS, AC_ATTITUDE_ACCEL_Y_CONTROLLER_MIN/MAX_RADSS
+_ACCEL_RP_CTRL_MIN = math.radians(40.0)
+_ACCEL_RP_CTRL_MAX = math.radians(720.0)
+_ACCEL_Y_CTRL_MIN = math.radians(10.0)
+_ACCEL_Y_CTRL_MAX = math.radians(120.0)
+
+
+class SpoolState(IntEnum):
+    """AP_Motors::SpoolState, reduced to the three the physics needs."""
+
+    SHUT_DOWN = 0  # disarmed: motors stopped
+    GROUND_IDLE = 1  # armed, throttle zero, on the ground: idling, no stabilisation
+    THROTTLE_UNLIMITED = 2  # flying
+
+
+def _lp_alpha(cutoff_hz: float, dt: float) -> float:
+    """First-order low-pass coefficient (AP's calc_lowpass_alpha_dt); 1 when the filter is off."""
+    if cutoff_hz <= 0.0 or dt <= 0.0:
+        return 1.0
+    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt / (dt + rc)
+
+
+def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
+    """AP_Math ``sqrt_controller``: linear near zero, square-root beyond, never overshooting in one step."""
+    if second_ord_lim <= 0.0:
+        correction = error * p
+    elif p == 0.0:
+        correction = math.copysign(math.sqrt(2.0 * second_ord_lim * abs(error)), error)
+    else:
+        linear_dist = second_ord_lim / (p * p)
+        if abs(error) > linear_dist:
+            correction = math.copysign(math.sqrt(2.0 * second_ord_lim * (abs(error) - linear_dist / 2.0)), error)
+        else:
+            correction = error * p
+    if dt > 0.0:
+        lim = abs(error) / dt
+        correction = min(max(correction, -lim), lim)
+    return correction
+
+
+def thrust_to_actuator(thrust_01: float, expo: float) -> float:
+    """ArduCopter's thrust linearisation: normalised thrust -> actuator in [0, 1] (inverse of (1-e)a + e a^2)."""
+    t = min(max(thrust_01, 0.0), 1.0)
+    if expo == 0.0:
+        return t
+    a = ((expo - 1.0) + math.sqrt((1.0 - expo) * (1.0 - expo) + 4.0 * expo * t)) / (2.0 * expo)
+    return min(max(a, 0.0), 1.0)
+
+
+def actuator_to_thrust(actuator_01: float, expo: float) -> float:
+    """The thrust curve MOT_THST_EXPO models: normalised thrust of an actuator value in [0, 1]."""
+    a = min(max(actuator_01, 0.0), 1.0)
+    return (1.0 - expo) * a + expo * a * a
+
+
+class RatePid:
+    """One AC_PID on a rate axis (rad/s in, normalised thrust command out)."""
+
+    __slots__ = ("_cfg", "_target", "_error", "_derivative", "_integrator", "_reset", "_alphas")
+
+    def __init__(self, cfg: AxisPidConfig) -> None:
+        self._cfg = cfg
+        self._target = 0.0
+        self._error = 0.0
+        self._derivative = 0.0
+        self._integrator = 0.0
+        self._reset = True
+        self._alphas: dict[float, tuple[float, float, float]] = {}  # per dt: target, error, derivative filters
+
+    @property
+    def integrator(self) -> float:
+        return self._integrator
+
+    def reset(self) -> None:
+        """Forget everything (disarmed)."""
+        self._integrator = 0.0
+        self._reset = True
+
+    def reset_i(self) -> None:
+        self._integrator = 0.0
+
+    def update(self, target: float, measurement: float, dt: float, limit: bool) -> float:
+        """AC_PID::update_all; ``limit``: the output saturated last time (stop the I term growing)."""
+        c = self._cfg
+        if self._reset:
+            self._reset = False
+            self._target = target
+            self._error = target - measurement
+            self._derivative = 0.0
+        else:
+            al = self._alphas.get(dt)
+            if al is None:
+                al = self._alphas[dt] = (_lp_alpha(c.fltt_hz, dt), _lp_alpha(c.flte_hz, dt), _lp_alpha(c.fltd_hz, dt))
+            error_last = self._error
+            self._target += al[0] * (target - self._target)
+            self._error += al[1] * ((self._target - measurement) - self._error)
+            if dt > 0.0:
+                self._derivative += al[2] * ((self._error - error_last) / dt - self._derivative)
+        err = self._error
+        if c.i > 0.0 and dt > 0.0:
+            i = self._integrator
+            if not limit or (i > 0.0 and err < 0.0) or (i < 0.0 and err > 0.0):
+                i += err * c.i * dt
+                imax = c.imax
+                self._integrator = imax if i > imax else (-imax if i < -imax else i)
+        else:
+            self._integrator = 0.0
+        return err * c.p + self._integrator + self._derivative * c.d + self._target * c.ff
+
+
+class AcroController:
+    """ArduCopter's attitude + rate controller and motor mixer in ACRO (see the module docstring).
+
+    ``update`` takes the pilot's FRD body-rate target (after ACRO_RP_RATE/expo, done by the autopilot), the
+    throttle in [0, 1] (normalised thrust, before MOT_THST_EXPO), the FLU->ENU attitude and the FRD gyro, and
+    returns the four ESC actuator values (thrust-curve input in [0, 1], MOT_1..4). The ESC PWMs, the spool
+    state and the attitude error of that tick are then in ``pwm_us``, ``spool`` and ``att_error_rad``.
+    The arithmetic is unrolled on plain floats on purpose: this runs 400 times per simulated second.
+    """
+
+    def __init__(self, loop: RateLoopConfig, motors: MotorConfig) -> None:
+        self._loop = loop
+        self._motors = motors
+        self._pid_r = RatePid(loop.roll)
+        self._pid_p = RatePid(loop.pitch)
+        self._pid_y = RatePid(loop.yaw)
+        self._limit_rp = False
+        self._limit_yaw = False
+        self._tgt_r = self._tgt_p = self._tgt_y = 0.0  # shaped FRD rate target, rad/s
+        self._att_target: Quat = (1.0, 0.0, 0.0, 0.0)  # FLU -> ENU
+        lims = []
+        for i, acc in enumerate(loop.accel_max_rad_s2):
+            lo, hi = (_ACCEL_RP_CTRL_MIN, _ACCEL_RP_CTRL_MAX) if i < 2 else (_ACCEL_Y_CTRL_MIN, _ACCEL_Y_CTRL_MAX)
+            lims.append(min(max(acc / 2.0, lo), hi) if acc > 0.0 else 0.0)
+        self._att_accel_lim = (lims[0], lims[1], lims[2])
+        m = motors
+        self._pwm_off = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
+        self._pwm_gain = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
+        self._yaw_headroom = m.mot_yaw_headroom * 0.001
+        # MOT_SPIN_ARM (0.10) when idling on the ground
+        self._pwm_idle = int(round(m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * 0.10))
+        self.spool = SpoolState.SHUT_DOWN
+        self.pwm_us: tuple[int, int, int, int] = (m.mot_pwm_min_us,) * 4  # type: ignore[assignment]
+        self.att_error_rad = 0.0
+
+    @property
+    def attitude_target_q_wxyz(self) -> Quat:
+        return self._att_target
+
+    @property
+    def rate_target_frd_rad_s(self) -> Vec3:
+        return (self._tgt_r, self._tgt_p, self._tgt_y)
+
+    def integrators(self) -> Vec3:
+        return (self._pid_r.integrator, self._pid_p.integrator, self._pid_y.integrator)
+
+    def _relax(self, q_body: Quat) -> None:
+        self._att_target = q_body
+        self._tgt_r = self._tgt_p = self._tgt_y = 0.0
+        self.att_error_rad = 0.0
+
+    def update(
+        self,
+        armed: bool,
+        rate_sp_frd: Vec3,
+        throttle_01: float,
+        q_body: Quat,
+        gyro_frd: Vec3,
+        on_ground: bool,
+        dt: float,
+    ) -> tuple[float, float, float, float]:
+        m = self._motors
+        if not armed:
+            self._pid_r.reset()
+            self._pid_p.reset()
+            self._pid_y.reset()
+            self._relax(q_body)
+            self.spool = SpoolState.SHUT_DOWN
+            pwm0 = m.mot_pwm_min_us
+            self.pwm_us = (pwm0, pwm0, pwm0, pwm0)
+            return (0.0, 0.0, 0.0, 0.0)
+        throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
+        if throttle <= 0.0 and on_ground:
+            # ArduCopter ACRO, spool GROUND_IDLE: reset yaw target and I terms, hold the attitude target
+            self._pid_r.reset_i()
+            self._pid_p.reset_i()
+            self._pid_y.reset_i()
+            self._relax(q_body)
+            self.spool = SpoolState.GROUND_IDLE
+            p = self._pwm_idle
+            self.pwm_us = (p, p, p, p)
+            return (0.0, 0.0, 0.0, 0.0)
+        self.spool = SpoolState.THROTTLE_UNLIMITED
+        loop = self._loop
+
+        # --- input shaping: acceleration-limited rate target (input_shaping_ang_vel) ---
+        acc = loop.accel_max_rad_s2
+        tc = loop.input_tc_s
+        k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
+        t0, t1, t2 = self._tgt_r, self._tgt_p, self._tgt_y
+        d0 = t0 + (rate_sp_frd[0] - t0) * k_tc
+        d1 = t1 + (rate_sp_frd[1] - t1) * k_tc
+        d2 = t2 + (rate_sp_frd[2] - t2) * k_tc
+        if acc[0] > 0.0:
+            st = acc[0] * dt
+            d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
+        if acc[1] > 0.0:
+            st = acc[1] * dt
+            d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
+        if acc[2] > 0.0:
+            st = acc[2] * dt
+            d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
+        self._tgt_r, self._tgt_p, self._tgt_y = d0, d1, d2
+
+        if loop.rate_loop_only:
+            rt0, rt1, rt2 = d0, d1, d2
+            self._att_target = q_body
+            self.att_error_rad = 0.0
+        else:
+            # --- integrate the attitude target by the FLU body rate (p, -q, -r) ---
+            vx, vy, vz = d0, -d1, -d2
+            ang = math.sqrt(vx * vx + vy * vy + vz * vz) * dt
+            aw, ax, ay, az = self._att_target
+            if ang > 1e-12:
+                sh = math.sin(0.5 * ang) / ang * dt
+                cw, cx, cy, cz = math.cos(0.5 * ang), vx * sh, vy * sh, vz * sh
+                aw, ax, ay, az = (aw * cw - ax * cx - ay * cy - az * cz, aw * cx + ax * cw + ay * cz - az * cy,
+                                  aw * cy - ax * cz + ay * cw + az * cx, aw * cz + ax * cy - ay * cx + az * cw)
+                n = 1.0 / math.sqrt(aw * aw + ax * ax + ay * ay + az * az)
+                aw, ax, ay, az = aw * n, ax * n, ay * n, az * n
+                self._att_target = (aw, ax, ay, az)
+            # --- attitude error: q_err = conj(q_body) * q_target, rotation vector (FLU, then FRD) ---
+            bw, bx, by, bz = q_body
+            ew = bw * aw + bx * ax + by * ay + bz * az
+            ex = bw * ax - bx * aw - by * az + bz * ay
+            ey = bw * ay + bx * az - by * aw - bz * ax
+            ez = bw * az - bx * ay + by * ax - bz * aw
+            if ew < 0.0:
+                ew, ex, ey, ez = -ew, -ex, -ey, -ez
+            sn = math.sqrt(ex * ex + ey * ey + ez * ez)
+            angle = 2.0 * math.atan2(sn, ew)
+            k = angle / sn if sn > 1e-12 else 2.0
+            self.att_error_rad = angle
+            ap = loop.angle_p
+            lim = self._att_accel_lim
+            c0 = sqrt_controller(ex * k, ap[0], lim[0], dt)
+            c1 = sqrt_controller(-ey * k, ap[1], lim[1], dt)
+            c2 = sqrt_controller(-ez * k, ap[2], lim[2], dt)
+            # feed-forward: the target rate rotated into the body frame, v_b = q_err v_t q_err^-1 (FLU)
+            tx = 2.0 * (ey * vz - ez * vy)
+            ty = 2.0 * (ez * vx - ex * vz)
+            tz = 2.0 * (ex * vy - ey * vx)
+            rt0 = c0 + vx + ew * tx + (ey * tz - ez * ty)
+            rt1 = c1 - (vy + ew * ty + (ez * tx - ex * tz))
+            rt2 = c2 - (vz + ew * tz + (ex * ty - ey * tx))
+        rmax = loop.rate_max_rad_s
+        if rmax[0] > 0.0:
+            rt0 = min(max(rt0, -rmax[0]), rmax[0])
+        if rmax[1] > 0.0:
+            rt1 = min(max(rt1, -rmax[1]), rmax[1])
+        if rmax[2] > 0.0:
+            rt2 = min(max(rt2, -rmax[2]), rmax[2])
+
+        # --- rate PIDs (FRD) ---
+        roll = self._pid_r.update(rt0, gyro_frd[0], dt, self._limit_rp)
+        pitch = self._pid_p.update(rt1, gyro_frd[1], dt, self._limit_rp)
+        yaw = self._pid_y.update(rt2, gyro_frd[2], dt, self._limit_yaw)
+
+        # --- mixer: AP_MotorsMatrix::output_armed_stabilizing, compensation gain 1 ---
+        mix = loop.thr_mix_min if on_ground else loop.thr_mix_man
+        avg_max = throttle * (1.0 - mix) + m.mot_thst_hover * mix
+        avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
+        best_rpy = 0.5 if avg_max > 0.5 else avg_max
+        rf, pf, yf = ROLL_FACTORS, PITCH_FACTORS, YAW_FACTORS
+        o0 = roll * rf[0] + pitch * pf[0]
+        o1 = roll * rf[1] + pitch * pf[1]
+        o2 = roll * rf[2] + pitch * pf[2]
+        o3 = roll * rf[3] + pitch * pf[3]
+        rp_low = min(o0, o1, o2, o3)
+        rp_high = max(o0, o1, o2, o3)
+        limit_rp = rp_high - rp_low > 1.0 or avg_max < -rp_low
+        limit_yaw = False
+        yaw_allowed = min(best_rpy + rp_low, 1.0 - (best_rpy + rp_high))
+        if yaw_allowed < self._yaw_headroom:
+            yaw_allowed = self._yaw_headroom
+        if yaw > yaw_allowed:
+            yaw, limit_yaw = yaw_allowed, True
+        elif yaw < -yaw_allowed:
+            yaw, limit_yaw = -yaw_allowed, True
+        o0 += yaw * yf[0]
+        o1 += yaw * yf[1]
+        o2 += yaw * yf[2]
+        o3 += yaw * yf[3]
+        rpy_low = min(o0, o1, o2, o3)
+        rpy_high = max(o0, o1, o2, o3)
+        rpy_scale = 1.0
+        if rpy_high - rpy_low > 1.0:
+            rpy_scale = 1.0 / (rpy_high - rpy_low)
+        if avg_max + rpy_low < 0.0:
+            rpy_scale = min(rpy_scale, -avg_max / rpy_low)
+        rpy_high *= rpy_scale
+        rpy_low *= rpy_scale
+        best_rpy = -rpy_low
+        thr_adj = throttle - best_rpy
+        if rpy_scale < 1.0:
+            limit_rp = limit_yaw = True
+            thr_adj = 0.0
+        elif thr_adj < 0.0:
+            thr_adj = 0.0
+        elif thr_adj > 1.0 - (best_rpy + rpy_high):
+            thr_adj = 1.0 - (best_rpy + rpy_high)
+        base = best_rpy + thr_adj
+        self._limit_rp = limit_rp
+        self._limit_yaw = limit_yaw
+
+        expo = m.mot_thst_expo
+        a0 = thrust_to_actuator(base + rpy_scale * o0, expo)
+        a1 = thrust_to_actuator(base + rpy_scale * o1, expo)
+        a2 = thrust_to_actuator(base + rpy_scale * o2, expo)
+        a3 = thrust_to_actuator(base + rpy_scale * o3, expo)
+        off, gain = self._pwm_off, self._pwm_gain
+        self.pwm_us = (int(off + gain * a0 + 0.5), int(off + gain * a1 + 0.5), int(off + gain * a2 + 0.5),
+                       int(off + gain * a3 + 0.5))
+        return (a0, a1, a2, a3)
