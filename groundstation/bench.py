@@ -20,6 +20,7 @@ SUITES: list[tuple[str, str]] = [
     ("controllers", "groundstation.bench_suites.controllers"),
     ("sim", "groundstation.bench_suites.sim"),
     ("runtime", "groundstation.bench_suites.runtime"),
+    ("runtime_io", "groundstation.bench_suites.runtime_io"),
 ]
 
 

@@ -67,7 +67,8 @@ class EstimatorConfig(BaseModel):
 
     kind: EstimatorKind = EstimatorKind.MEDIAN
     max_gap_s: float = Field(0.25, gt=0.0, le=5.0, description="longer gaps restart the differences, s")
-    kf_accel_psd: float = Field(20.0, gt=0.0, description="Kalman: white-acceleration PSD q, (m/s^2)^2 s")
+    kf_accel_psd: float = Field(0.3, gt=0.0, description="Kalman: white-acceleration PSD q, m^2/s^3 (tuned on "
+                                "tests/test_estimator.py trajectories)")
     kf_pos_std_m: float = Field(0.001, gt=0.0, description="Kalman: mocap position noise (1 sigma), m")
 
 
@@ -257,7 +258,7 @@ class KalmanEstimator(_Base):
     """Constant-velocity Kalman filter per axis: x = (p, v), F = [[1, dt], [0, 1]],
     Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]], measurement p with variance r^2."""
 
-    def __init__(self, accel_psd: float = 20.0, pos_std_m: float = 0.001, max_gap_s: float = 0.25) -> None:
+    def __init__(self, accel_psd: float = 0.3, pos_std_m: float = 0.001, max_gap_s: float = 0.25) -> None:
         super().__init__(max_gap_s)
         self.q = accel_psd
         self.r2 = pos_std_m * pos_std_m

@@ -412,3 +412,31 @@ def test_attitude_target_backend_on_the_wire() -> None:
                 await link.stop()
 
     run(body)
+
+
+def test_fast_rc_override_frames_match_pymavlink() -> None:
+    """The per-tick RC_CHANNELS_OVERRIDE framing is byte-identical to pymavlink's own pack."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(2.0)
+
+    async def body() -> None:
+        link = make_link(sink.getsockname()[1])
+        await link.start()
+        try:
+            sink.recv(512)  # the first GCS heartbeat
+            mav = link._conn.mav
+            for pwm in [(1500, 1600, 1100, 1400, 65535, 920, 1600, 65535), (0,) * 8, (1, 0, 0, 0, 0, 0, 0, 0)]:
+                seq = mav.seq
+                link._send_rc(pwm)
+                ours = sink.recv(512)
+                mav.seq = seq
+                mav.rc_channels_override_send(1, 1, *pwm)
+                assert ours == sink.recv(512)
+        finally:
+            await link.stop()
+
+    try:
+        run(body)
+    finally:
+        sink.close()

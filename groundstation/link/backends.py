@@ -126,11 +126,17 @@ def pilot_throttle(stick_01: float, hover_throttle: float) -> float:
     return s * (1.0 - ex) + ex * s * s * s
 
 
-def throttle_stick_from_demand(demand: float, hover_throttle: float) -> float:
-    """Inverse of ``pilot_throttle`` on [0, 1] (monotone cubic; safeguarded Newton, bracketed)."""
-    d = min(1.0, max(0.0, demand))
+def throttle_stick_from_demand(demand: float, hover_throttle: float, guess: float | None = None) -> float:
+    """Inverse of ``pilot_throttle`` on [0, 1] (monotone cubic; safeguarded Newton, bracketed).
+    ``guess``: a start (the previous tick's stick converges in one or two steps)."""
+    if demand <= 0.0:
+        return 0.0
+    if demand >= 1.0:
+        return 1.0
+    d = demand
     ex = pilot_throttle_expo(hover_throttle)
-    lo, hi, s = 0.0, 1.0, d
+    lo, hi = 0.0, 1.0
+    s = guess if guess is not None and 0.0 < guess < 1.0 else d
     for _ in range(30):
         f = s * (1.0 - ex) + ex * s * s * s - d
         if abs(f) < 1e-10:
@@ -202,6 +208,42 @@ def _check_finite(cmd: RateThrustCommand) -> None:
         raise CommandValueError(f"non-finite arm angle {cmd.arm_angle_rad}")
 
 
+class _StickAxis:
+    """One rate stick with its constants precomputed (the per-tick path stays a few float ops)."""
+
+    __slots__ = ("full", "expo", "trim", "dz_lo", "dz_hi", "span_lo", "span_hi", "lo", "hi")
+
+    def __init__(self, full_rate_rad_s: float, expo: float, rng: PwmRange) -> None:
+        self.full = full_rate_rad_s
+        self.expo = expo if expo < 0.95 else 0.0  # ArduPilot ignores expo >= 0.95
+        self.trim = rng.trim_us
+        self.dz_lo = rng.trim_us - rng.deadzone_us
+        self.dz_hi = rng.trim_us + rng.deadzone_us
+        self.span_lo = float(self.dz_lo - rng.min_us)
+        self.span_hi = float(rng.max_us - self.dz_hi)
+        self.lo, self.hi = rng.min_us, rng.max_us
+
+    def stick(self, rate: float) -> float:
+        """Rate (rad/s, FRD) -> stick in [-1, 1] before ArduCopter's expo (``inverse_acro_expo``)."""
+        y = rate / self.full
+        y = 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
+        e = self.expo
+        return y / (1.0 - e + e * abs(y)) if e != 0.0 else y
+
+    def pwm_and_rate(self, stick: float) -> tuple[int, float]:
+        """``pwm_from_stick`` and the rate ArduCopter will fly from that (integer) PWM."""
+        if stick > 0.0:
+            pwm = min(self.hi, int(math.ceil(self.dz_hi + stick * self.span_hi)))
+            x = (pwm - self.dz_hi) / self.span_hi
+        elif stick < 0.0:
+            pwm = max(self.lo, int(math.floor(self.dz_lo + stick * self.span_lo)))
+            x = (pwm - self.dz_lo) / self.span_lo
+        else:
+            return self.trim, 0.0
+        e = self.expo
+        return pwm, self.full * ((1.0 - e) * x / (1.0 - e * abs(x)) if e != 0.0 else x)
+
+
 class RcOverrideBackend:
     """RC override in ACRO. Remembers the last arm/gripper PWM so ``None`` keeps the servo where it is
     (the value is re-sent, which also keeps the override alive against RC_OVERRIDE_TIME); 65535 only
@@ -213,6 +255,15 @@ class RcOverrideBackend:
         self._hover = hover_throttle
         self._rp_full = math.radians(acro.rp_rate_deg_s)
         self._y_full = math.radians(acro.y_rate_deg_s)
+        self._roll = _StickAxis(self._rp_full, acro.rp_expo, cfg.roll_pwm)
+        self._pitch = _StickAxis(self._rp_full, acro.rp_expo, cfg.pitch_pwm)
+        self._yaw = _StickAxis(self._y_full, acro.y_expo, cfg.yaw_pwm)
+        th = cfg.thrust
+        self._thr_min, self._thr_max = th.throttle_min, th.throttle_max
+        self._linear_gain = hover_throttle / (th.hover_mass_kg * th.g_m_s2) if th.linearised_by_vehicle else 0.0
+        self._thr_cache = (math.nan, 0)  # (demand, pwm): the inverse throttle curve only when it changes
+        self._thr_stick: float | None = None
+        self._arm_cache = (math.nan, RC_IGNORE)
         self._arm_pwm = RC_IGNORE
         self._gripper_pwm = RC_IGNORE
         ch = cfg.channels
@@ -227,39 +278,46 @@ class RcOverrideBackend:
         return self._hover
 
     def encode(self, cmd: RateThrustCommand) -> RcOverride:
-        _check_finite(cmd)
-        cfg, acro = self._cfg, self._acro
-        p, q, r = flu_to_frd(cmd.rates_b_flu_rad_s)
+        w_flu = cmd.rates_b_flu_rad_s
+        p, q, r = w_flu[0], -w_flu[1], -w_flu[2]  # FLU -> FRD
+        thrust = cmd.thrust_N
+        isf = math.isfinite
+        if not (isf(p) and isf(q) and isf(r) and isf(thrust)):
+            raise CommandValueError(f"non-finite command: rates {w_flu}, thrust {thrust}")
         # Stick values before ArduCopter's expo (inverse of input_expo), then its circular limit.
-        sx = inverse_acro_expo(p / self._rp_full, acro.rp_expo)
-        sy = inverse_acro_expo(q / self._rp_full, acro.rp_expo)
-        sz = inverse_acro_expo(r / self._y_full, acro.y_expo)
+        sx, sy, sz = self._roll.stick(p), self._pitch.stick(q), self._yaw.stick(r)
         sat = abs(p) > self._rp_full or abs(q) > self._rp_full or abs(r) > self._y_full
         norm = math.hypot(sx, sy)
         if norm > 1.0:
             sx, sy, sat = sx / norm, sy / norm, True
-        pwm_roll = pwm_from_stick(sx, cfg.roll_pwm)
-        pwm_pitch = pwm_from_stick(sy, cfg.pitch_pwm)
-        pwm_yaw = pwm_from_stick(sz, cfg.yaw_pwm)
-        flown = (
-            self._rp_full * acro_expo(stick_from_pwm(pwm_roll, cfg.roll_pwm), acro.rp_expo),
-            self._rp_full * acro_expo(stick_from_pwm(pwm_pitch, cfg.pitch_pwm), acro.rp_expo),
-            self._y_full * acro_expo(stick_from_pwm(pwm_yaw, cfg.yaw_pwm), acro.y_expo),
-        )
-        d = thrust_demand(cmd.thrust_N, cfg.thrust, self._hover)
-        d_cl = min(cfg.thrust.throttle_max, max(cfg.thrust.throttle_min, d))
-        pwm_thr = throttle_pwm_from_stick(throttle_stick_from_demand(d_cl, self._hover), cfg.throttle_pwm)
-        if cmd.arm_angle_rad is not None:
-            self._arm_pwm = arm_pwm_from_angle(cmd.arm_angle_rad, cfg.arm_servo)
+        pwm_roll, fr = self._roll.pwm_and_rate(sx)
+        pwm_pitch, fp = self._pitch.pwm_and_rate(sy)
+        pwm_yaw, fy = self._yaw.pwm_and_rate(sz)
+        if self._linear_gain:
+            d = thrust * self._linear_gain
+        else:
+            d = thrust_demand(thrust, self._cfg.thrust, self._hover)
+        d_cl = self._thr_max if d > self._thr_max else (self._thr_min if d < self._thr_min else d)
+        if d_cl != self._thr_cache[0]:
+            self._thr_stick = throttle_stick_from_demand(d_cl, self._hover, self._thr_stick)
+            self._thr_cache = (d_cl, throttle_pwm_from_stick(self._thr_stick, self._cfg.throttle_pwm))
+        pwm_thr = self._thr_cache[1]
+        a = cmd.arm_angle_rad
+        if a is not None:
+            if a != self._arm_cache[0]:
+                if not isf(a):
+                    raise CommandValueError(f"non-finite arm angle {a}")
+                self._arm_cache = (a, arm_pwm_from_angle(a, self._cfg.arm_servo))
+            self._arm_pwm = self._arm_cache[1]
         if cmd.gripper_closed is not None:
-            self._gripper_pwm = gripper_pwm(cmd.gripper_closed, cfg.gripper)
+            self._gripper_pwm = gripper_pwm(cmd.gripper_closed, self._cfg.gripper)
         chans = [RC_IGNORE] * N_RC_CHANNELS
         i_r, i_p, i_t, i_y, i_a, i_g = self._idx
         chans[i_r], chans[i_p], chans[i_t], chans[i_y] = pwm_roll, pwm_pitch, pwm_thr, pwm_yaw
         chans[i_a], chans[i_g] = self._arm_pwm, self._gripper_pwm
         return RcOverride(
             pwm_us=(chans[0], chans[1], chans[2], chans[3], chans[4], chans[5], chans[6], chans[7]),
-            rates_frd_rad_s=flown,
+            rates_frd_rad_s=(fr, fp, fy),
             thrust_demand_01=d_cl,
             rate_saturated=sat,
             thrust_saturated=d_cl != d,

@@ -54,6 +54,40 @@ _READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop
 _ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
 
 
+class _RcOverridePacker:
+    """RC_CHANNELS_OVERRIDE framed directly (MAVLink 2, unsigned): the per-tick path without
+    pymavlink's generic message objects. Byte-identical to pymavlink's ``pack`` (tested); the field
+    order, CRC_EXTRA and CRC come from pymavlink itself."""
+
+    def __init__(self, conn: Any, target_system: int, target_component: int) -> None:
+        from pymavlink.generator import mavcrc
+
+        cls = mavlink.MAVLink_rc_channels_override_message
+        self._mav = conn.mav
+        self._write = conn.write
+        self._payload = cls.unpacker  # wire order: chan1..8, target_system, target_component, chan9..18
+        self._crc_extra = bytes([cls.crc_extra])
+        self._msg_id = cls.id
+        self._target = (target_system, target_component)
+        self._crc = mavcrc.x25crc
+        self._fast = getattr(mavcrc, "mcrf4xx", None)
+
+    def usable(self) -> bool:
+        return not self._mav.signing.sign_outgoing and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
+
+    def send(self, pwm: tuple[int, ...]) -> None:
+        mav = self._mav
+        payload = self._payload.pack(*pwm, *self._target, *(0,) * 10).rstrip(b"\0") or b"\0"
+        msg_id = self._msg_id
+        head = bytes((0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFF,
+                      (msg_id >> 8) & 0xFF, msg_id >> 16))
+        body = head[1:] + payload + self._crc_extra
+        crc = self._fast(body, 0xFFFF) if self._fast is not None else self._crc(body).crc
+        self._write(head + payload + bytes((crc & 0xFF, crc >> 8)))
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+
+
 class _MonotonicClock:
     def now_s(self) -> float:
         return time.monotonic()
@@ -85,6 +119,7 @@ class MavlinkLink:
         self.cfg = cfg
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
+        self._rc_packer: _RcOverridePacker | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reader_fd: int | None = None
         self._reader_thread: threading.Thread | None = None
@@ -121,6 +156,7 @@ class MavlinkLink:
         self._loop = asyncio.get_running_loop()
         self._param_event = asyncio.Event()
         self._conn = await asyncio.to_thread(self._open)
+        self._rc_packer = _RcOverridePacker(self._conn, self.cfg.target_system, self.cfg.target_component)
         fd = getattr(self._conn, "fd", None)
         if isinstance(fd, int) and fd >= 0:
             self._reader_fd = fd
@@ -323,7 +359,11 @@ class MavlinkLink:
         self.last_rc = rc
 
     def _send_rc(self, pwm: tuple[int, ...]) -> None:
-        self._conn.mav.rc_channels_override_send(self.cfg.target_system, self.cfg.target_component, *pwm)
+        packer = self._rc_packer
+        if packer is not None and packer.usable():
+            packer.send(pwm)
+        else:
+            self._conn.mav.rc_channels_override_send(self.cfg.target_system, self.cfg.target_component, *pwm)
         self._last_pwm = pwm
 
     def release(self) -> None:

@@ -16,6 +16,7 @@ from groundstation.messages import MocapFrame, MocapPose, MocapStats
 from groundstation.mocap.bodies import BodyTable
 from groundstation.mocap.checks import FrameChecker, Verdict
 from groundstation.mocap.config import MocapConfig
+from groundstation.mocap.convert import NAN3, NAN4
 from groundstation.mocap.wire import WireError, decode
 
 log = logging.getLogger(__name__)
@@ -93,7 +94,8 @@ class UdpMocapSource:
         if verdict is not Verdict.OK:
             return None
         poses = [MocapPose(body_id=b.body_id, name=self._bodies.name_for_id(b.body_id, b.name), frame=frame_no,
-                           t_mocap_s=t_mocap, t_arrival_s=t_arrival, p_m=b.p_m, q_wxyz=b.q_wxyz, tracked=b.tracked)
+                           t_mocap_s=t_mocap, t_arrival_s=t_arrival, p_m=b.p_m if b.tracked else NAN3,
+                           q_wxyz=b.q_wxyz if b.tracked else NAN4, tracked=b.tracked)
                  for b in wf.bodies]
         frame = self._bodies.assemble(frame_no, t_mocap, t_arrival, poses)
         if self._on_frame is not None:
