@@ -1,0 +1,320 @@
+"""The operator's dashboard: a viser server (loopback by default) with the 3D scene, panels and live plots.
+
+``start(snapshots, commands, settings, ...)`` opens it and returns a ``Dashboard``; ``Dashboard.stop()``
+closes it. The FastAPI lifespan (groundstation.api) does both.
+
+Concurrency (docs/architecture.md §The concurrency rule): the dashboard never touches loop state.
+
+* Its own update thread reads ``snapshots.latest()`` at ``update_hz`` (30 Hz by default) and moves
+  the scene; the plots redraw every 3rd update (10 Hz), the panels' read-only texts and the status
+  bar every 6th (5 Hz). The control loop never calls into the dashboard, so a slow or closed browser
+  cannot slow it (viser buffers per client on its own event-loop thread).
+* GUI callbacks run in viser's worker threads and only submit typed commands through the one
+  ``CommandQueue`` (``call_blocking``, exactly what REST awaits) and read snapshots.
+* Every GUI element and scene node is created on the server (not per client), so several browsers
+  see the same state.
+
+The port: viser silently moves to the next free port when the configured one is taken. Here the
+port is checked first, and the port viser actually bound is checked after it starts; either failure
+raises ``DashboardPortError`` with a clear message. Port 0 means "any free port" (tests).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from groundstation.messages import MocapPose
+from groundstation.settings import Settings
+from groundstation.snapshot import EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
+from web.notify import Level, Notifier
+from web.panels import CommandSink, PanelContext, fmt
+from web.panels.connection import ConnectionPanel
+from web.panels.controller import ControllerPanel
+from web.panels.data import DataPanel, DirectoryStore, RecordingStore
+from web.panels.manipulator import ManipulatorPanel
+from web.panels.simulator import SimulatorControl, SimulatorPanel
+from web.panels.tasks import TaskRegistry, TasksPanel
+from web.panels.trajectory import TrajectoryPanel
+from web.panels.vehicle import VehiclePanel
+from web.paths import ReferenceAhead
+from web.plots import COL, LivePlots, PlotHistory
+from web.scene import Scene
+
+log = logging.getLogger(__name__)
+
+UPDATE_HZ = 30.0
+PLOT_EVERY = 3  # updates per plot redraw (10 Hz at 30 Hz)
+TEXT_EVERY = 6  # updates per status/panel text refresh (5 Hz)
+FLOWN_PATH_S = 20.0  # flown path shown, s
+AHEAD_S = 10.0  # reference path ahead, s
+
+
+class DashboardPortError(RuntimeError):
+    """The configured dashboard port is taken (viser would have moved to another one)."""
+
+
+def ensure_port_free(host: str, port: int) -> None:
+    """Raise ``DashboardPortError`` unless ``host:port`` can be bound now (port 0: anything goes)."""
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will: TIME_WAIT is no conflict
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise DashboardPortError(
+                f"dashboard port {port} on {host} is in use ({exc.strerror or exc}); stop the program using it or "
+                f"choose another port (--set api.dashboard_port=N)") from exc
+
+
+@dataclass(frozen=True, slots=True)
+class DashboardStats:
+    updates: int  # update-thread iterations so far
+    update_rate_hz: float  # measured over the last ~2 s
+    plot_rate_hz: float
+    clients: int
+    errors: int  # exceptions caught in the update thread (each logged)
+    last_seq: int  # seq of the last snapshot drawn
+
+
+def status_html(snap: Snapshot) -> str:
+    """The status bar: link, mocap rate and latency, loop rate and jitter, supervisor state, failsafe."""
+    sup, ln, m, lp = snap.supervisor, snap.link, snap.mocap, snap.loop
+
+    def badge(text: str, ok: bool | None) -> str:
+        colour = "#2e7d32" if ok else ("#9e9e9e" if ok is None else "#c62828")
+        return (f'<span style="background:{colour};color:white;border-radius:4px;padding:1px 6px;'
+                f'margin-right:4px;white-space:nowrap">{text}</span>')
+
+    link_ok = ln.connected
+    mocap_ok = m.frames > 0 and m.age_s < 0.5
+    state_ok: bool | None = (None if sup.state in (SupervisorState.DISCONNECTED, SupervisorState.CONNECTED)
+                             else True)
+    fs = sup.failsafe is not Failsafe.NONE
+    parts = [
+        badge(f"link {'connected' if link_ok else 'DISCONNECTED'}", link_ok),
+        badge(f"mocap {fmt(m.rate_hz, 0, 'Hz')} · {fmt(m.latency_ms, 1, 'ms')}", mocap_ok),
+        badge(f"loop {fmt(lp.measured_rate_hz, 0, 'Hz')} · jitter p99 {fmt(lp.period_jitter_ms_p99, 1, 'ms')}",
+              lp.measured_rate_hz > 0 and lp.tick_errors == 0),
+        badge(f"state {sup.state.value}", state_ok),
+        badge(f"failsafe {sup.failsafe.value}: {sup.failsafe_reason}" if fs else "no failsafe", not fs),
+    ]
+    reason = f'<div style="font-size:0.8em;color:#555">{sup.reason}</div>' if sup.reason else ""
+    return f'<div id="gs-status" style="font-size:0.85em;line-height:1.9">{"".join(parts)}</div>{reason}'
+
+
+class Dashboard:
+    """A running dashboard. Build with ``start``."""
+
+    def __init__(self, server: viser.ViserServer, snapshots: SnapshotSource, commands: CommandSink,
+                 settings: Settings, *, tasks: TaskRegistry | None = None, simulator: SimulatorControl | None = None,
+                 recordings: RecordingStore | None = None,
+                 mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
+                 update_hz: float = UPDATE_HZ) -> None:
+        if not (update_hz > 0):
+            raise ValueError(f"update_hz must be > 0, got {update_hz}")
+        self.server = server
+        self.snapshots = snapshots
+        self.settings = settings
+        self.update_hz = update_hz
+        self._mocap_bodies = mocap_bodies
+        self.notifier = Notifier(server)
+        ctx = PanelContext(server, commands, snapshots, settings, self.notifier)
+        self.ctx = ctx
+        gui = server.gui
+        gui.configure_theme(control_layout="fixed", control_width="large", show_logo=False, show_share_button=False)
+        self.scene = Scene(server, settings)
+        self.ahead = ReferenceAhead()
+        self.history = PlotHistory(capacity=max(2, int(FLOWN_PATH_S * update_hz)))
+        self.status = gui.add_html(status_html(snapshots.latest()))
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Vehicle", viser.Icon.DRONE):
+            self.vehicle = VehiclePanel(ctx)
+        with tabs.add_tab("Trajectory", viser.Icon.ROUTE):
+            self.trajectory = TrajectoryPanel(ctx, self.scene.show_preview, self.scene.gizmo_position_m, self.ahead)
+        with tabs.add_tab("Arm", viser.Icon.HAND_GRAB):
+            self.manipulator = ManipulatorPanel(ctx)
+        with tabs.add_tab("Controller", viser.Icon.ADJUSTMENTS):
+            self.controller = ControllerPanel(ctx)
+        with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.plots = LivePlots(server, self.history)
+        with tabs.add_tab("Link", viser.Icon.PLUG):
+            self.connection = ConnectionPanel(ctx)
+        with tabs.add_tab("Tasks", viser.Icon.LIST_CHECK):
+            self.tasks = TasksPanel(ctx, tasks)
+        with tabs.add_tab("Data", viser.Icon.DATABASE):
+            store = recordings if recordings is not None else DirectoryStore(Path(settings.data_dir))
+            self.data = DataPanel(ctx, store)
+        self.simulator: SimulatorPanel | None = None
+        if simulator is not None:
+            with tabs.add_tab("Simulator", viser.Icon.CUBE):
+                self.simulator = SimulatorPanel(ctx, simulator, None)
+        self.scene.on_gizmo_release(self.trajectory.target_from_gizmo)
+
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._updates = 0
+        self._errors = 0
+        self._last_seq = -1
+        self._times: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
+        self._plot_times: deque[float] = deque(maxlen=max(2, int(2 * update_hz / PLOT_EVERY)))
+        self._seen_events: deque[tuple[float, str]] = deque(maxlen=500)
+        self._last_failsafe = Failsafe.NONE
+        first = snapshots.latest()
+        self._seen_events.extend((e.t_s, e.text) for e in first.events)  # history before we started: not news
+        self._last_failsafe = first.supervisor.failsafe
+
+    # ------------------------------------------------------------------------------------------ lifecycle
+    @property
+    def host(self) -> str:
+        return self.server.get_host()
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.host
+        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        return f"http://{shown}:{self.port}"
+
+    def start_updates(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="gs-dashboard-update", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the update thread and the viser server (idempotent; never raises)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        with contextlib.suppress(Exception):
+            self.server.stop()
+
+    def stats(self) -> DashboardStats:
+        return DashboardStats(self._updates, _rate(self._times), _rate(self._plot_times),
+                              len(self.server.get_clients()), self._errors, self._last_seq)
+
+    # ------------------------------------------------------------------------------------------ updates
+    def _run(self) -> None:
+        period = 1.0 / self.update_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.update_once(self._updates)
+            except Exception:
+                self._errors += 1
+                if self._errors <= 5 or self._errors % 100 == 0:
+                    log.exception("dashboard update failed (%d so far); continuing", self._errors)
+            self._updates += 1
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < -period:  # fell behind (busy host): re-base instead of bursting
+                next_t = time.monotonic()
+                delay = 0.0
+            self._stop.wait(max(0.0, delay))
+
+    def update_once(self, k: int = 0) -> Snapshot:
+        """One update: scene every call, plots and paths every ``PLOT_EVERY``-th, texts every ``TEXT_EVERY``-th."""
+        now = time.monotonic()
+        self._times.append(now)
+        snap = self.snapshots.latest()
+        self._notify_events(snap)
+        new = self.history.add(snap)
+        if new or k == 0:
+            bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
+            with self.server.atomic():
+                self.scene.update(snap, bodies)
+            self._last_seq = snap.seq
+        if k % PLOT_EVERY == 0:
+            self._plot_times.append(now)
+            self.plots.refresh()
+            self.scene.set_paths(*self._paths(snap))
+        if k % TEXT_EVERY == 0:
+            self.status.content = status_html(snap)
+            for panel in (self.vehicle, self.trajectory, self.manipulator, self.controller, self.connection,
+                          self.data):
+                panel.refresh(snap)
+            self.tasks.refresh()
+        return snap
+
+    def _paths(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
+        arr = self.history.array()
+        if len(arr) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        t = arr[:, COL["t_s"]]
+        recent = arr[t >= t[-1] - FLOWN_PATH_S]
+        flown = recent[:, COL["p_x_m"]:COL["p_z_m"] + 1]
+        ahead = self.ahead.ahead(snap, AHEAD_S)
+        if ahead is None:  # the active trajectory is not known here: the recent reference history instead
+            ahead = recent[:, COL["ref_x_m"]:COL["ref_z_m"] + 1]
+        return flown, ahead
+
+    def _notify_events(self, snap: Snapshot) -> None:
+        sup = snap.supervisor
+        if sup.failsafe is not self._last_failsafe:
+            if sup.failsafe is not Failsafe.NONE:
+                self.notifier.broadcast(f"FAILSAFE: {sup.failsafe.value}", sup.failsafe_reason or sup.reason,
+                                        Level.ERROR)
+            else:
+                self.notifier.broadcast("failsafe cleared", sup.reason, Level.INFO)
+            self._last_failsafe = sup.failsafe
+        for e in snap.events:
+            key = (e.t_s, e.text)
+            if key in self._seen_events:
+                continue
+            self._seen_events.append(key)
+            if e.level is EventLevel.ERROR:
+                self.notifier.broadcast("error", e.text, Level.ERROR)
+            elif e.level is EventLevel.WARNING:
+                self.notifier.broadcast("warning", e.text, Level.WARNING)
+
+
+def _rate(times: deque[float]) -> float:
+    if len(times) < 2 or times[-1] <= times[0]:
+        return 0.0
+    return (len(times) - 1) / (times[-1] - times[0])
+
+
+def start(snapshots: SnapshotSource, commands: CommandSink, settings: Settings, *, port: int | None = None,
+          host: str | None = None, tasks: TaskRegistry | None = None, simulator: SimulatorControl | None = None,
+          recordings: RecordingStore | None = None, mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
+          update_hz: float = UPDATE_HZ) -> Dashboard:
+    """Open the dashboard on ``host:port`` (default ``settings.api.host`` / ``settings.api.dashboard_port``).
+
+    Raises ``DashboardPortError`` if the port is taken. The URL is logged and is ``Dashboard.url``.
+    """
+    host = settings.api.host if host is None else host
+    port = settings.api.dashboard_port if port is None else port
+    ensure_port_free(host, port)
+    server = viser.ViserServer(host=host, port=port, label="Aerial manipulator ground station", verbose=False)
+    bound = server.get_port()
+    if port != 0 and bound != port:
+        server.stop()
+        raise DashboardPortError(f"dashboard port {port} on {host} was taken while starting (viser bound {bound}); "
+                                 "choose another port (--set api.dashboard_port=N)")
+    try:
+        dash = Dashboard(server, snapshots, commands, settings, tasks=tasks, simulator=simulator,
+                         recordings=recordings, mocap_bodies=mocap_bodies, update_hz=update_hz)
+    except Exception:
+        server.stop()
+        raise
+    dash.start_updates()
+    log.info("dashboard: %s", dash.url)
+    return dash
+
+
+__all__ = ["Dashboard", "DashboardPortError", "DashboardStats", "ensure_port_free", "start", "status_html"]

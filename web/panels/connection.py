@@ -1,0 +1,42 @@
+"""Connection panel: MAVLink link state; mocap source, rate and body ids; which body is the vehicle.
+
+The link (re)connects by itself (``settings.link.url``); this panel shows its state and lets the
+operator choose the vehicle's rigid body (``SetMocapBody``, refused while armed).
+"""
+
+from __future__ import annotations
+
+import viser
+
+from groundstation import commands_api as ca
+from groundstation.commands_api import CommandOutcome
+from groundstation.snapshot import Snapshot
+from web.panels import PanelContext, client_of, fmt
+
+
+class ConnectionPanel:
+    def __init__(self, ctx: PanelContext) -> None:
+        self.ctx = ctx
+        gui = ctx.server.gui
+        s = ctx.settings
+        self.link = gui.add_markdown("link: —")
+        self.mocap = gui.add_markdown("mocap: —")
+        bodies = "  \n".join(f"- {b.id}: {b.name} ({b.role.value})" for b in s.mocap.bodies)
+        gui.add_markdown(f"MAVLink `{s.link.url}`  \nmocap {s.mocap.kind.value} `{s.mocap.address}`  \n"
+                         f"bodies:  \n{bodies}")
+        ids = tuple(str(b.id) for b in s.mocap.bodies)
+        vb = s.mocap.vehicle_body()
+        self.body = gui.add_dropdown("vehicle body id", ids, initial_value=str(vb.id) if vb is not None else ids[0])
+        self.body_button = gui.add_button("Use as vehicle", hint="not while armed")
+        self.body_button.on_click(lambda e: self.use_body(client_of(e)))
+
+    def use_body(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
+        body_id = int(self.body.value)
+        return self.ctx.send(f"vehicle body {body_id}", ca.SetMocapBody(body_id), client)
+
+    def refresh(self, snap: Snapshot) -> None:
+        ln, m = snap.link, snap.mocap
+        self.link.content = (f"link **{'connected' if ln.connected else 'DISCONNECTED'}** · sysid {ln.system_id} · "
+                             f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}")
+        self.mocap.content = (f"mocap **{snap.mocap_source or '—'}** · {fmt(m.rate_hz, 0, 'Hz')} · latency "
+                              f"{fmt(m.latency_ms, 1, 'ms')} · frames {m.frames} · vehicle body {snap.vehicle_body_id}")
