@@ -151,9 +151,13 @@ class FlightController:
         """The integral state delta-hat, m/s^2, world ENU."""
         return self._dh
 
-    def reset_integral(self) -> None:
-        """delta-hat := 0."""
-        self._dh = (0.0, 0.0, 0.0)
+    def reset_integral(self, delta_hat_m_s2: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        """delta-hat := ``delta_hat_m_s2`` (default 0), clipped to the box; must be finite (ValueError)."""
+        x, y, z = (float(c) for c in delta_hat_m_s2)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            raise ValueError(f"delta-hat must be finite, got {delta_hat_m_s2!r}")
+        mx, my, mz = self._gains.delta_max_m_s2
+        self._dh = (min(mx, max(-mx, x)), min(my, max(-my, y)), min(mz, max(-mz, z)))
 
     def reset(self) -> None:
         """Forget everything: delta-hat, the last valid n*, and the numeric-omega* filter."""
@@ -294,7 +298,8 @@ class FlightController:
             if abs(num) < wmax * abs(c_ph):
                 omega_y = num / c_ph
             else:
-                omega_y = _copysign(wmax, num) * (1.0 if c_ph >= 0.0 else -1.0)
+                # (a NaN num lands here too: keep it NaN so that the finiteness check below sees it)
+                omega_y = _copysign(wmax, num) * (1.0 if c_ph >= 0.0 else -1.0) if num == num else num
                 guard = True
             ox, oy, oz = pax + omega_y * nx, pay + omega_y * ny, paz + omega_y * nz
         else:

@@ -55,10 +55,10 @@ def validate_gains(gains: FlightGains, config: ControllerConfig, a_ref_max_m_s2:
     if config.heading_enabled:
         _positive("ky", gains.ky)
         _positive("omega_y_max_rad_s", gains.omega_y_max_rad_s)
-    if config.integral_enabled:
-        for i, axis in enumerate("xyz"):
+    for i, axis in enumerate("xyz"):
+        _positive(f"delta_max_{axis}_m_s2", gains.delta_max_m_s2[i])
+        if config.integral_enabled:
             _positive(f"k_I{axis}", gains.k_i[i])
-            _positive(f"delta_max_{axis}_m_s2", gains.delta_max_m_s2[i])
     if config.variant is ControllerVariant.PD:
         _positive("k1", gains.k1)
         _positive("k2", gains.k2)

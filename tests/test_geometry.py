@@ -142,7 +142,7 @@ def test_so3_exp_orthonormalize_and_angles() -> None:
         # a rotation of angle ||w|| (mod 2 pi): trace = 1 + 2 cos ||w||
         assert np.trace(R) == pytest.approx(1.0 + 2.0 * math.cos(geo.norm(w)))
         noisy = tuple(tuple(x + 1e-4 * RNG.normal() for x in row) for row in R.tolist())
-        Ro = _np(geo.orthonormalize(noisy))  # type: ignore[arg-type]
+        Ro = _np(geo.orthonormalize(noisy))
         np.testing.assert_allclose(Ro @ Ro.T, np.eye(3), atol=1e-13)
         np.testing.assert_allclose(Ro, R, atol=1e-3)
     np.testing.assert_allclose(geo.so3_exp((1e-10, 0.0, 0.0)), _np(geo.skew((1e-10, 0.0, 0.0))) + np.eye(3), atol=1e-20)
