@@ -256,6 +256,7 @@ def test_params_read_with_retry_preflight_and_opt_in_fix() -> None:
     port = free_udp_port()
     params = {"ACRO_RP_RATE": 180.0, "ACRO_Y_RATE": 90.0, "ACRO_RP_EXPO": 0.0, "ACRO_Y_EXPO": 0.0,
               "ACRO_TRAINER": 2.0, "MOT_THST_HOVER": 0.45, "MOT_THST_EXPO": 0.65, "RC_OVERRIDE_TIME": 1.0,
+              "ACRO_THR_MID": 0.0,
               **{f"RC{n}_{k}": v for n in (1, 2, 4) for k, v in (("MIN", 1100), ("MAX", 1900), ("TRIM", 1500),
                                                                    ("DZ", 20))},
               "RC3_MIN": 1100, "RC3_MAX": 1900, "RC3_DZ": 30}

@@ -24,7 +24,7 @@ def test_good_vehicle_passes_and_its_values_are_used() -> None:
     assert r.ok and r.issues == ()
     assert r.acro == AcroRates(rp_rate_deg_s=360.0, y_rate_deg_s=202.5)
     assert r.hover_throttle == 0.42 and r.thrust_expo == 0.6
-    assert set(GOOD) == set(preflight_param_names(LinkConfig()))
+    assert set(GOOD) | {"ACRO_THR_MID"} == set(preflight_param_names(LinkConfig()))
 
 
 def test_trainer_on_is_an_error_with_a_fix() -> None:
@@ -65,9 +65,21 @@ def test_missing_params_warn_and_fall_back() -> None:
     assert r.hover_throttle == LinkConfig().thrust.hover_throttle
 
 
-def test_rc_calibration_mismatch_warns() -> None:
-    r = check_params({**GOOD, "RC1_MAX": 2000}, LinkConfig())
-    assert r.ok and names(r) == {"RC1_MAX"}
+def test_rc_calibration_from_the_vehicle_or_a_warning() -> None:
+    r = check_params({**GOOD, "RC1_MAX": 2000, "RC3_MIN": 1000}, LinkConfig())
+    assert r.ok and r.issues == ()
+    assert r.roll_pwm.max_us == 2000 and r.throttle_pwm.min_us == 1000 and r.pitch_pwm.max_us == 1900
+    pinned = LinkConfig(rc_calibration_from_vehicle=False)
+    r = check_params({**GOOD, "RC1_MAX": 2000}, pinned)
+    assert r.ok and names(r) == {"RC1_MAX"} and r.roll_pwm.max_us == 1900
+    broken = check_params({**GOOD, "RC1_TRIM": 1000}, LinkConfig())  # trim at the bottom: unusable
+    assert not broken.ok and broken.roll_pwm == LinkConfig().roll_pwm
+
+
+def test_acro_thr_mid_sets_the_throttle_curve() -> None:
+    assert check_params({**GOOD, "ACRO_THR_MID": 0.5}, LinkConfig()).throttle_mid == 0.5
+    r = check_params({**GOOD, "ACRO_THR_MID": 0.0}, LinkConfig())
+    assert r.throttle_mid == r.hover_throttle == 0.42
 
 
 def test_attitude_target_needs_thrust_as_thrust() -> None:

@@ -249,10 +249,14 @@ class RcOverrideBackend:
     (the value is re-sent, which also keeps the override alive against RC_OVERRIDE_TIME); 65535 only
     until a first value was given."""
 
-    def __init__(self, cfg: LinkConfig, acro: AcroRates, hover_throttle: float) -> None:
+    def __init__(self, cfg: LinkConfig, acro: AcroRates, hover_throttle: float,
+                 throttle_mid: float | None = None) -> None:
+        """``hover_throttle``: MOT_THST_HOVER (thrust model); ``throttle_mid``: mid stick of ACRO's
+        throttle curve (ACRO_THR_MID when set on the vehicle, else MOT_THST_HOVER)."""
         self._cfg = cfg
         self._acro = acro
         self._hover = hover_throttle
+        self._thr_mid = hover_throttle if throttle_mid is None else throttle_mid
         self._rp_full = math.radians(acro.rp_rate_deg_s)
         self._y_full = math.radians(acro.y_rate_deg_s)
         self._roll = _StickAxis(self._rp_full, acro.rp_expo, cfg.roll_pwm)
@@ -299,7 +303,7 @@ class RcOverrideBackend:
             d = thrust_demand(thrust, self._cfg.thrust, self._hover)
         d_cl = self._thr_max if d > self._thr_max else (self._thr_min if d < self._thr_min else d)
         if d_cl != self._thr_cache[0]:
-            self._thr_stick = throttle_stick_from_demand(d_cl, self._hover, self._thr_stick)
+            self._thr_stick = throttle_stick_from_demand(d_cl, self._thr_mid, self._thr_stick)
             self._thr_cache = (d_cl, throttle_pwm_from_stick(self._thr_stick, self._cfg.throttle_pwm))
         pwm_thr = self._thr_cache[1]
         a = cmd.arm_angle_rad

@@ -146,6 +146,8 @@ class LinkConfig(_Frozen):
     pitch_pwm: PwmRange = PwmRange()
     yaw_pwm: PwmRange = PwmRange()
     throttle_pwm: ThrottlePwm = ThrottlePwm()
+    rc_calibration_from_vehicle: bool = Field(True, description="use the vehicle's RCn_MIN/MAX/TRIM/DZ for the "
+                                              "sticks when read (else the settings, with a warning on mismatch)")
     acro: AcroRates | None = Field(None, description="None: read ACRO_* from the vehicle on connect (defaults "
                                    "until read); set: override the vehicle's values")
     thrust: ThrustModel = ThrustModel()

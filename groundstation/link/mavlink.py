@@ -508,9 +508,12 @@ class MavlinkLink:
     def _apply_report(self, report: PreflightReport) -> None:
         self._preflight = report
         cfg = self.cfg
-        if cfg.thrust_params_from_vehicle and report.thrust_expo != cfg.thrust.thrust_expo:
-            cfg = cfg.model_copy(update={"thrust": cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})})
-        self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle)
+        update: dict[str, Any] = {"roll_pwm": report.roll_pwm, "pitch_pwm": report.pitch_pwm,
+                                  "yaw_pwm": report.yaw_pwm, "throttle_pwm": report.throttle_pwm}
+        if cfg.thrust_params_from_vehicle:
+            update["thrust"] = cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})
+        cfg = cfg.model_copy(update=update)
+        self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
 
     def preflight_report(self) -> PreflightReport | None:

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 
-from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
+from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig, PwmRange, ThrottlePwm
 
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3  # "SetAttitudeTarget interprets Thrust As Thrust"
 
@@ -34,8 +34,13 @@ class ParamIssue:
 class PreflightReport:
     issues: tuple[ParamIssue, ...]
     acro: AcroRates  # rates/expo the RC backend uses (the vehicle's, or the settings' override)
-    hover_throttle: float  # MOT_THST_HOVER in use
+    hover_throttle: float  # MOT_THST_HOVER in use (thrust model)
     thrust_expo: float  # MOT_THST_EXPO in use
+    throttle_mid: float  # mid-stick throttle of ACRO's curve: ACRO_THR_MID if > 0, else MOT_THST_HOVER
+    roll_pwm: PwmRange  # RC calibration the sticks use (the vehicle's, or the settings')
+    pitch_pwm: PwmRange
+    yaw_pwm: PwmRange
+    throttle_pwm: ThrottlePwm
 
     @property
     def ok(self) -> bool:
@@ -55,7 +60,7 @@ def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
     names = ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "MOT_THST_HOVER",
              "MOT_THST_EXPO"]
     if cfg.backend is CommandBackendKind.RC_OVERRIDE:
-        names.append("RC_OVERRIDE_TIME")
+        names += ["RC_OVERRIDE_TIME", "ACRO_THR_MID"]
         ch = cfg.channels
         for n in (ch.roll, ch.pitch, ch.yaw):
             names += [f"RC{n}_MIN", f"RC{n}_MAX", f"RC{n}_TRIM", f"RC{n}_DZ"]
@@ -142,25 +147,71 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
                 issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.WARNING, f"{t:g} s: a lost link keeps the "
                                          "last command that long", fix=cfg.rc_override_time_s))
         ch = cfg.channels
-        for n, rng, axis in ((ch.roll, cfg.roll_pwm, "roll"), (ch.pitch, cfg.pitch_pwm, "pitch"),
-                             (ch.yaw, cfg.yaw_pwm, "yaw")):
-            for suffix, want_us in (("MIN", rng.min_us), ("MAX", rng.max_us), ("TRIM", rng.trim_us),
-                                    ("DZ", rng.deadzone_us)):
-                _check_rc(issues, values, f"RC{n}_{suffix}", want_us, axis)
-        tr = cfg.throttle_pwm
-        for suffix, want_us in (("MIN", tr.min_us), ("MAX", tr.max_us), ("DZ", tr.deadzone_us)):
-            _check_rc(issues, values, f"RC{ch.throttle}_{suffix}", want_us, "throttle")
+        rc_ranges = [_rc_range(issues, values, n, rng, axis, cfg.rc_calibration_from_vehicle)
+                     for n, rng, axis in ((ch.roll, cfg.roll_pwm, "roll"), (ch.pitch, cfg.pitch_pwm, "pitch"),
+                                          (ch.yaw, cfg.yaw_pwm, "yaw"))]
+        roll_pwm, pitch_pwm, yaw_pwm = rc_ranges
+        throttle_pwm = _throttle_range(issues, values, ch.throttle, cfg.throttle_pwm, cfg.rc_calibration_from_vehicle)
+        thr_mid_v = values.get("ACRO_THR_MID")
+        throttle_mid = thr_mid_v if thr_mid_v is not None and thr_mid_v > 0.0 else hover
     else:
+        roll_pwm, pitch_pwm, yaw_pwm, throttle_pwm = cfg.roll_pwm, cfg.pitch_pwm, cfg.yaw_pwm, cfg.throttle_pwm
+        throttle_mid = hover
         g = get("GUID_OPTIONS")
         if g is not None and not int(g) & GUID_OPTIONS_THRUST_AS_THRUST:
             issues.append(ParamIssue("GUID_OPTIONS", g, Severity.ERROR, "bit 3 (thrust as thrust) is clear: "
                                      "ArduCopter would read the thrust as a climb rate",
                                      fix=float(int(g) | GUID_OPTIONS_THRUST_AS_THRUST)))
-    return PreflightReport(issues=tuple(issues), acro=acro, hover_throttle=hover, thrust_expo=expo)
+    return PreflightReport(issues=tuple(issues), acro=acro, hover_throttle=hover, thrust_expo=expo,
+                           throttle_mid=throttle_mid, roll_pwm=roll_pwm, pitch_pwm=pitch_pwm, yaw_pwm=yaw_pwm,
+                           throttle_pwm=throttle_pwm)
 
 
-def _check_rc(issues: list[ParamIssue], values: Mapping[str, float], name: str, want_us: int, axis: str) -> None:
-    v = values.get(name)
-    if v is not None and int(round(v)) != want_us:
-        issues.append(ParamIssue(name, v, Severity.WARNING, f"vehicle {v:g} us, settings {want_us} us: the {axis} "
-                                 "stick mapping assumes the settings (fix the settings to match)"))
+def _rc_range(issues: list[ParamIssue], values: Mapping[str, float], n: int, rng: PwmRange, axis: str,
+              from_vehicle: bool) -> PwmRange:
+    """The stick calibration in use: the vehicle's RCn_* when read and allowed, else the settings'."""
+    want = {"MIN": rng.min_us, "MAX": rng.max_us, "TRIM": rng.trim_us, "DZ": rng.deadzone_us}
+    got = {k: values.get(f"RC{n}_{k}") for k in want}
+    if from_vehicle and all(v is not None for v in got.values()):
+        try:
+            return PwmRange(min_us=int(round(got["MIN"])), max_us=int(round(got["MAX"])),  # type: ignore[arg-type]
+                            trim_us=int(round(got["TRIM"])), deadzone_us=int(round(got["DZ"])))  # type: ignore[arg-type]
+        except ValueError as exc:
+            issues.append(ParamIssue(f"RC{n}_MIN", got["MIN"], Severity.ERROR, f"{axis} RC calibration unusable: "
+                                     f"{_first_error(exc)}"))
+            return rng
+    for k, w in want.items():
+        v = got[k]
+        if v is not None and int(round(v)) != w:
+            issues.append(ParamIssue(f"RC{n}_{k}", v, Severity.WARNING, f"vehicle {v:g} us, settings {w} us: the "
+                                     f"{axis} stick mapping assumes the settings (fix the settings to match)"))
+    return rng
+
+
+def _throttle_range(issues: list[ParamIssue], values: Mapping[str, float], n: int, rng: ThrottlePwm,
+                    from_vehicle: bool) -> ThrottlePwm:
+    want = {"MIN": rng.min_us, "MAX": rng.max_us, "DZ": rng.deadzone_us}
+    got = {k: values.get(f"RC{n}_{k}") for k in want}
+    if from_vehicle and all(v is not None for v in got.values()):
+        try:
+            return ThrottlePwm(min_us=int(round(got["MIN"])), max_us=int(round(got["MAX"])),  # type: ignore[arg-type]
+                               deadzone_us=int(round(got["DZ"])))  # type: ignore[arg-type]
+        except ValueError as exc:
+            issues.append(ParamIssue(f"RC{n}_MIN", got["MIN"], Severity.ERROR, f"throttle RC calibration unusable: "
+                                     f"{_first_error(exc)}"))
+            return rng
+    for k, w in want.items():
+        v = got[k]
+        if v is not None and int(round(v)) != w:
+            issues.append(ParamIssue(f"RC{n}_{k}", v, Severity.WARNING, f"vehicle {v:g} us, settings {w} us: the "
+                                     "throttle mapping assumes the settings (fix the settings to match)"))
+    return rng
+
+
+def _first_error(exc: ValueError) -> str:
+    errors = getattr(exc, "errors", None)
+    if callable(errors):
+        errs = errors()
+        if errs:
+            return str(errs[0].get("msg", exc))
+    return str(exc)
