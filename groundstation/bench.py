@@ -19,6 +19,7 @@ from typing import Any
 SUITES: list[tuple[str, str]] = [
     ("controllers", "groundstation.bench_suites.controllers"),
     ("sim", "groundstation.bench_suites.sim"),
+    ("sim_physics", "groundstation.bench_suites.sim_physics"),
     ("runtime", "groundstation.bench_suites.runtime"),
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
 ]

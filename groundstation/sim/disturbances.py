@@ -88,7 +88,13 @@ class Battery:
 
 
 class GaussMarkov3:
-    """Three independent first-order Gauss-Markov processes, unit variance, correlation time ``tau_s``."""
+    """Three independent first-order Gauss-Markov processes, unit variance, correlation time ``tau_s``.
+
+    Normal draws come from the generator in blocks (one numpy call per ``_BLOCK`` steps): the sequence is
+    the generator's, so it stays seeded and deterministic.
+    """
+
+    _BLOCK = 512
 
     def __init__(self, rng: np.random.Generator, tau_s: float) -> None:
         self._rng = rng
@@ -96,18 +102,28 @@ class GaussMarkov3:
         self._dt = -1.0
         self._phi = 0.0
         self._sig = 0.0
-        self.x: list[float] = [float(v) for v in rng.standard_normal(3)]  # start in the stationary distribution
+        self._buf: list[list[float]] = []
+        self._k = 0
+        self.x: list[float] = list(self._draw())  # start in the stationary distribution
+
+    def _draw(self) -> list[float]:
+        if self._k >= len(self._buf):
+            self._buf = self._rng.standard_normal((self._BLOCK, 3)).tolist()
+            self._k = 0
+        n = self._buf[self._k]
+        self._k += 1
+        return n
 
     def step(self, dt: float) -> None:
         if dt != self._dt:
             self._dt = dt
             self._phi = math.exp(-dt / self._tau)
             self._sig = math.sqrt(1.0 - self._phi * self._phi)
-        n = self._rng.standard_normal(3)
+        n = self._draw()
         phi, sig, x = self._phi, self._sig, self.x
-        x[0] = phi * x[0] + sig * float(n[0])
-        x[1] = phi * x[1] + sig * float(n[1])
-        x[2] = phi * x[2] + sig * float(n[2])
+        x[0] = phi * x[0] + sig * n[0]
+        x[1] = phi * x[1] + sig * n[1]
+        x[2] = phi * x[2] + sig * n[2]
 
 
 class Wind:

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from fractions import Fraction
 
 import mujoco
 import numpy as np
 
-from groundstation.sim.config import G_M_S2, ArmKind, DisturbanceConfig, LoadConfig, PhysicsConfig
+from groundstation.sim.config import G_M_S2, ArmKind, CrashConfig, DisturbanceConfig, LoadConfig, PhysicsConfig
 from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
@@ -46,14 +46,40 @@ class PhysicsInputError(ValueError):
     """An input the physics refuses (NaN/inf setpoint, negative step count, bad load); state is unchanged."""
 
 
-@dataclass(slots=True)
-class _CrashMonitor:
-    """ArduCopter's crash check (lean and attitude error > 30 deg for 2 s while flying) plus impact/inverted."""
+class CrashCheck:
+    """The crash flag, latched until reset.
 
-    timer_s: float = 0.0
-    crashed: bool = False
-    was_touching: bool = True
-    last_speed_m_s: float = 0.0
+    ArduCopter's crash_check.cpp: armed, flying (throttle up, not touching), lean above 30 deg and attitude
+    error above 30 deg, continuously for 2 s. Plus what the real vehicle would not survive: touching the
+    ground/table faster than ``impact_speed_m_s``, or lying on its back.
+    """
+
+    def __init__(self, cfg: CrashConfig) -> None:
+        self._lim_rad = math.radians(cfg.angle_deg)
+        self._cos_lim = math.cos(self._lim_rad)
+        self._time_s = cfg.time_s
+        self._impact = cfg.impact_speed_m_s
+        self.timer_s = 0.0
+        self.crashed = False
+        self._was_touching = True
+        self._last_speed = 0.0
+
+    def update(self, flying: bool, touching: bool, cos_lean: float, att_error_rad: float, speed_m_s: float,
+               dt: float) -> bool:
+        if not self.crashed:
+            if touching and not self._was_touching and max(speed_m_s, self._last_speed) > self._impact:
+                self.crashed = True
+            if touching and cos_lean < 0.0:
+                self.crashed = True
+            if flying and not touching and cos_lean < self._cos_lim and att_error_rad > self._lim_rad:
+                self.timer_s += dt
+                if self.timer_s >= self._time_s - 1e-9:
+                    self.crashed = True
+            else:
+                self.timer_s = 0.0
+        self._was_touching = touching
+        self._last_speed = speed_m_s
+        return self.crashed
 
 
 def _qmul(a: Quat, b: Quat) -> Quat:
@@ -116,7 +142,7 @@ class QuadArmPhysics:
         self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4  # type: ignore[assignment]
         self._att_error_rad = 0.0
         self._on_ground = True
-        self._crash = _CrashMonitor()
+        self._crash = CrashCheck(cfg.crash)
         # arm and gripper
         self._servo_cmd_rad = cfg.arm.initial_angle_rad
         self._servo_target_rad = cfg.arm.initial_angle_rad
@@ -433,8 +459,8 @@ class QuadArmPhysics:
         # battery: drained by the thrust actually produced (the lagged actuator state)
         b = self._battery
         if b.enabled:
-            act = self._act
-            b.step(float(act[0] + act[1] + act[2] + act[3]), dt)
+            t = self._act[0:4].tolist()
+            b.step(t[0] + t[1] + t[2] + t[3], dt)
         scale = b.thrust_scale
 
         # rotor thrust = true curve x battery x ground effect; MuJoCo lags it (filterexact) and adds c_tau T
@@ -490,27 +516,11 @@ class QuadArmPhysics:
         self._crash_check(flight, q, qv, touching, dt)
 
     def _crash_check(self, flight: FlightInputs, q: Quat, qv: Sequence[float], touching: bool, dt: float) -> None:
-        c = self._crash
-        if c.crashed:
-            return
-        w, x, y, _ = q
-        cos_lean = 1.0 - 2.0 * (x * x + y * y)  # R33: cos(roll) cos(pitch)
+        _, x, y, _ = q
+        cos_lean = 1.0 - 2.0 * (x * x + y * y)  # R33 = cos(roll) cos(pitch)
         speed = math.sqrt(qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])
-        cc = self._cfg.crash
-        if touching and not c.was_touching and max(speed, c.last_speed_m_s) > cc.impact_speed_m_s:
-            c.crashed = True
-        if touching and cos_lean < 0.0:
-            c.crashed = True  # on its back
-        flying = flight.armed and flight.throttle_01 > 0.0 and not touching
-        lim = math.radians(cc.angle_deg)
-        if flying and cos_lean < math.cos(lim) and self._att_error_rad > lim:
-            c.timer_s += dt
-            if c.timer_s >= cc.time_s:
-                c.crashed = True
-        else:
-            c.timer_s = 0.0
-        c.was_touching = touching
-        c.last_speed_m_s = speed
+        flying = flight.armed and flight.throttle_01 > 0.0
+        self._crash.update(flying, touching, cos_lean, self._att_error_rad, speed, dt)
 
 
 def hover_inputs(config: PhysicsConfig, throttle_01: float | None = None) -> FlightInputs:

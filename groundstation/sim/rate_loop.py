@@ -174,6 +174,16 @@ class AcroController:
             lo, hi = (_ACCEL_RP_CTRL_MIN, _ACCEL_RP_CTRL_MAX) if i < 2 else (_ACCEL_Y_CTRL_MIN, _ACCEL_Y_CTRL_MAX)
             lims.append(min(max(acc / 2.0, lo), hi) if acc > 0.0 else 0.0)
         self._att_accel_lim = (lims[0], lims[1], lims[2])
+        # sqrt_controller's linear region per axis: |e| <= lim / p^2
+        self._lin_dist = tuple(
+            (lm / (p * p) if p > 0.0 else 0.0) if lm > 0.0 else math.inf
+            for lm, p in zip(lims, loop.angle_p, strict=True)
+        )
+        expo = motors.mot_thst_expo
+        # thrust_to_actuator unrolled: a = c1 + sqrt(c2 + c3 t) * c4  (expo != 0)
+        self._expo = expo
+        if expo != 0.0:
+            self._t2a = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo))
         m = motors
         self._pwm_off = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
         self._pwm_gain = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
@@ -283,10 +293,13 @@ class AcroController:
             k = angle / sn if sn > 1e-12 else 2.0
             self.att_error_rad = angle
             ap = loop.angle_p
+            ld = self._lin_dist
+            e0, e1, e2 = ex * k, -ey * k, -ez * k
+            # sqrt_controller, its linear region inline (p dt < 1 there, so no overshoot clamp is needed)
             lim = self._att_accel_lim
-            c0 = sqrt_controller(ex * k, ap[0], lim[0], dt)
-            c1 = sqrt_controller(-ey * k, ap[1], lim[1], dt)
-            c2 = sqrt_controller(-ez * k, ap[2], lim[2], dt)
+            c0 = e0 * ap[0] if -ld[0] <= e0 <= ld[0] else sqrt_controller(e0, ap[0], lim[0], dt)
+            c1 = e1 * ap[1] if -ld[1] <= e1 <= ld[1] else sqrt_controller(e1, ap[1], lim[1], dt)
+            c2 = e2 * ap[2] if -ld[2] <= e2 <= ld[2] else sqrt_controller(e2, ap[2], lim[2], dt)
             # feed-forward: the target rate rotated into the body frame, v_b = q_err v_t q_err^-1 (FLU)
             tx = 2.0 * (ey * vz - ez * vy)
             ty = 2.0 * (ez * vx - ex * vz)
@@ -354,11 +367,22 @@ class AcroController:
         self._limit_rp = limit_rp
         self._limit_yaw = limit_yaw
 
-        expo = m.mot_thst_expo
-        a0 = thrust_to_actuator(base + rpy_scale * o0, expo)
-        a1 = thrust_to_actuator(base + rpy_scale * o1, expo)
-        a2 = thrust_to_actuator(base + rpy_scale * o2, expo)
-        a3 = thrust_to_actuator(base + rpy_scale * o3, expo)
+        t0_ = base + rpy_scale * o0
+        t1_ = base + rpy_scale * o1
+        t2_ = base + rpy_scale * o2
+        t3_ = base + rpy_scale * o3
+        if self._expo == 0.0:
+            a0, a1, a2, a3 = t0_, t1_, t2_, t3_
+        else:
+            c1, c2, c3, c4 = self._t2a
+            a0 = c1 + math.sqrt(c2 + c3 * (t0_ if t0_ > 0.0 else 0.0)) * c4
+            a1 = c1 + math.sqrt(c2 + c3 * (t1_ if t1_ > 0.0 else 0.0)) * c4
+            a2 = c1 + math.sqrt(c2 + c3 * (t2_ if t2_ > 0.0 else 0.0)) * c4
+            a3 = c1 + math.sqrt(c2 + c3 * (t3_ if t3_ > 0.0 else 0.0)) * c4
+        a0 = 0.0 if a0 < 0.0 else (1.0 if a0 > 1.0 else a0)
+        a1 = 0.0 if a1 < 0.0 else (1.0 if a1 > 1.0 else a1)
+        a2 = 0.0 if a2 < 0.0 else (1.0 if a2 > 1.0 else a2)
+        a3 = 0.0 if a3 < 0.0 else (1.0 if a3 > 1.0 else a3)
         off, gain = self._pwm_off, self._pwm_gain
         self.pwm_us = (int(off + gain * a0 + 0.5), int(off + gain * a1 + 0.5), int(off + gain * a2 + 0.5),
                        int(off + gain * a3 + 0.5))
