@@ -260,3 +260,47 @@ def test_mocap_wire_header_carries_capture_time() -> None:
         assert raw[:4] == b"MCP1"
         (t_us,) = struct.unpack_from("<Q", raw, 12)
         assert t_us == wire.decode(raw).t_capture_us == round(p.t_s * 1e6)
+
+
+def test_real_time_mode_streams_and_answers() -> None:
+    """Real time (the default): the same sockets, no acks; bounded by socket timeouts, no timing asserted."""
+    pilot = SimPilot(recv_timeout_s=5.0)
+    vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0),
+                                          mocap=MocapStreamConfig(target=pilot.mocap_address)))
+    pilot.connect(vehicle.mavlink_address)
+    pilot.acking = False
+    vehicle.start()
+    try:
+        pilot.step(5)
+        assert pilot.param_get("ACRO_Y_RATE") == 202.5
+        t = [f.t_capture_us for f in pilot.log.frames]
+        assert all(b - a == 10_000 for a, b in zip(t, t[1:], strict=False))
+    finally:
+        vehicle.stop()
+        assert vehicle.join(5.0)
+        pilot.close()
+    assert vehicle.error is None and vehicle.stats().lockstep_acks == 0
+
+
+def test_cli_prints_addresses_and_exits_cleanly_on_ctrl_c() -> None:
+    import os
+    import signal
+    import subprocess
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "sim", "--lockstep", "--mavlink-port", "0",
+                             "--no-gcs-out", "--mocap-target", "127.0.0.1:9"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()  # blocks until the vehicle is up (or the process died: "")
+        second = proc.stdout.readline()
+        assert first.startswith("MAVLink: udp 127.0.0.1:"), first
+        assert second.startswith("mocap:   MCP1 to udp 127.0.0.1:9"), second
+        proc.send_signal(signal.SIGINT)  # lockstep with a silent GCS: it is waiting for an ack
+        rc = proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert rc == 0

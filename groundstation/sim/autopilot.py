@@ -471,6 +471,11 @@ class ArduCopterSim:
         self._c = _CtrlState()
         self._guided: _GuidedTarget | None = None
         self._state: PhysicsState | None = None
+        self._next_stream_due_s = 0.0
+        self._rc_live = False
+        self._sticks = (0.0, 0.0, 0.0)
+        self._thr_in = 0.0
+        self._changed = False  # an input that changes the outputs arrived since take_inputs_changed()
         self._now_s = 0.0
         self._euler = (0.0, 0.0, 0.0)
         self._streams = {mid: _Stream(1.0 / hz if hz > 0 else 0.0) for mid, hz in STREAM_DEFAULT_HZ.items()}
@@ -490,6 +495,11 @@ class ArduCopterSim:
     @property
     def sysid(self) -> int:
         return self.params.view.sysid
+
+    def take_inputs_changed(self) -> bool:
+        """True (once) if a message since the last call changed what ``update`` would output."""
+        c, self._changed = self._changed, False
+        return c
 
     def drain(self) -> list[bytes]:
         """Packets to send (in order) since the last call."""
@@ -520,6 +530,7 @@ class ArduCopterSim:
         dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
         self._c.last_t_s = t
         self._euler = euler_ned_from_q_enu_flu(state.q_wxyz)
+        self._refresh_rc()
         self._check_failsafes(state)
         self._run_mode(state, dt)
         self._land_and_disarm_checks(state)
@@ -541,6 +552,8 @@ class ArduCopterSim:
         self._send(self._mav.command_ack_encode(command, result, 0, 0, src.get_srcSystem(), src.get_srcComponent()))
 
     def _send_due_streams(self, t: float) -> None:
+        if t + 1e-9 < self._next_stream_due_s:
+            return
         for mid, s in self._streams.items():
             if s.interval_s > 0.0 and t + 1e-9 >= s.next_due_s:
                 self._send_message(mid)
@@ -548,6 +561,8 @@ class ArduCopterSim:
                 s.next_due_s += s.interval_s
                 if s.next_due_s <= t:
                     s.next_due_s = t + s.interval_s
+        self._next_stream_due_s = min((s.next_due_s for s in self._streams.values() if s.interval_s > 0.0),
+                                      default=math.inf)
 
     def _send_message(self, mid: int) -> bool:
         st = self._state
@@ -572,7 +587,7 @@ class ArduCopterSim:
                        | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
                        | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
             health = sensors
-            if not self._rc_present():
+            if not self._rc_live:
                 health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
             if self._prearm_failure() is not None:
                 health &= ~mavlink2.MAV_SYS_STATUS_PREARM_CHECK
@@ -596,7 +611,7 @@ class ArduCopterSim:
             self._send(m.attitude_quaternion_encode(self._time_boot_ms(), *q, *g))
         elif mid == mavlink2.MAVLINK_MSG_ID_RC_CHANNELS:
             ch = list(self._rc) + [0] * (18 - N_RC)
-            self._send(m.rc_channels_encode(self._time_boot_ms(), N_RC if self._rc_present() else 0, *ch, 255))
+            self._send(m.rc_channels_encode(self._time_boot_ms(), N_RC if self._rc_live else 0, *ch, 255))
         elif mid == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             motors = self._motor_pwm(st)
             servos = [*motors, self._servo_pwm[4], self._servo_out(6), self._servo_out(7), self._servo_pwm[7]]
@@ -659,14 +674,20 @@ class ArduCopterSim:
         self.counters.rc_overrides += 1
         vals = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw)
+        was_live = self._rc_live
         for i, v in enumerate(vals):
             if v == UINT16_MAX:
                 continue  # MAVLink: ignore this field (keep the last value)
+            if self._rc[i] != v:
+                self._changed = True
             self._rc[i] = int(v)  # 0 releases the channel
             if i in (5, 6) and v != 0:
                 self._servo_pwm[i] = 0  # RC passthrough takes the servo back from DO_SET_SERVO
         self._t.last_override_s = self._now_s
         self._t.overrides_seen = True
+        if not was_live:
+            self._changed = True
+        self._refresh_rc()
         if self._t.rc_failsafe:
             self._t.rc_failsafe = False
             self.statustext(mavlink2.MAV_SEVERITY_INFO, "Radio Failsafe Cleared")
@@ -735,12 +756,14 @@ class ArduCopterSim:
         else:
             s.interval_s = max(MIN_INTERVAL_S, interval_us * 1e-6)
         s.next_due_s = self._now_s
+        self._next_stream_due_s = min(self._next_stream_due_s, s.next_due_s)
         return True
 
     def _do_set_servo(self, servo: int, pwm: float) -> bool:
         if not 5 <= servo <= 16 or not 800 <= pwm <= 2200:
             return False  # 1-4 are the motors
         self._servo_pwm[servo - 1] = int(round(pwm))
+        self._changed = True
         return True
 
     def _on_set_attitude_target(self, msg: Any) -> None:
@@ -768,11 +791,13 @@ class ArduCopterSim:
             return
         if self.params.view.guid_options & 8:
             self._guided = _GuidedTarget(self._now_s, q, rates, _clamp(msg.thrust, 0.0, 1.0))
+            self._changed = True
         else:
             th = _clamp(msg.thrust, 0.0, 1.0)
             up, dn = self.params.view.pilot_speed_up_cm_s / 100.0, self.params.view.pilot_speed_dn_cm_s / 100.0
             climb = (th - 0.5) * 2.0 * (up if th > 0.5 else dn)
             self._guided = _GuidedTarget(self._now_s, q, rates, None, climb)
+            self._changed = True
 
     def _on_param_list(self, msg: Any) -> None:
         if not self._for_us(msg):
@@ -803,6 +828,8 @@ class ArduCopterSim:
             if name in _DEF_BY_NAME:
                 self._send_param(self.params.index(name))  # current value: the GCS sees the set failed
             return
+        self._changed = True
+        self._refresh_rc()
         if name == "SYSID_THISMAV":
             self._mav.srcSystem = self.sysid
         self._send_param(self.params.index(name))
@@ -819,24 +846,25 @@ class ArduCopterSim:
             return False
         return pv.rc_override_time_s < 0 or self._now_s - self._t.last_override_s < pv.rc_override_time_s
 
-    def _ch(self, i: int) -> int:
-        """RC channel i (0-based) if its input is valid, else 0."""
-        return self._rc[i] if self._rc_present() else 0
+    def _refresh_rc(self) -> None:
+        """Decode the RC inputs once (per loop pass and per override): live flag, sticks, throttle."""
+        pv = self.params.view
+        live = self._rc_present()
+        rc = self._rc
+        self._rc_live = live
 
-    def _stick(self, i: int) -> float:
-        v = self._ch(i)
-        return 0.0 if v == 0 else norm_input_dz(v, self.params.view.rc[i])
+        def stick(i: int) -> float:
+            return 0.0 if not live or rc[i] == 0 else norm_input_dz(rc[i], pv.rc[i])
 
-    def _thr_control_in(self) -> float:
-        v = self._ch(2)
-        return 0.0 if v == 0 else throttle_control_in(v, self.params.view.rc[2])
+        self._sticks = (stick(0), stick(1), stick(3))  # roll, pitch, yaw in [-1, 1]
+        self._thr_in = 0.0 if not live or rc[2] == 0 else throttle_control_in(rc[2], pv.rc[2])  # 0..1000
 
     def _pilot_climb_rate_m_s(self) -> float:
         """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""
-        if not self._rc_present():
+        if not self._rc_live:
             return 0.0
         pv = self.params.view
-        c = self._thr_control_in()
+        c = self._thr_in
         top, bottom = 500.0 + pv.thr_dz, 500.0 - pv.thr_dz
         if c < bottom:
             return pv.pilot_speed_dn_cm_s / 100.0 * (c - bottom) / bottom
@@ -861,6 +889,7 @@ class ArduCopterSim:
             self.statustext(mavlink2.MAV_SEVERITY_CRITICAL, reason)
             return False
         self.armed = True
+        self._changed = True
         self._c = _CtrlState(yaw_tgt=self._euler[2], z_tgt_m=self._state.p_enu_m[2] if self._state else 0.0)
         self._t.last_nonzero_thr_s = self._now_s
         self._t.disarm_low_since_s = None
@@ -879,7 +908,7 @@ class ArduCopterSim:
             return None  # ArduCopter skips the throttle check when armed from the GCS in guided
         if self._pilot_climb_rate_m_s() > 0.0 and self.mode not in MANUAL_THROTTLE_MODES:
             return "Arm: Throttle too high"
-        if self.mode in MANUAL_THROTTLE_MODES and self._thr_control_in() > 0.0:
+        if self.mode in MANUAL_THROTTLE_MODES and self._thr_in > 0.0:
             return "Arm: Throttle too high"
         return None
 
@@ -887,6 +916,7 @@ class ArduCopterSim:
         if not self.armed:
             return
         self.armed = False
+        self._changed = True
         self.statustext(mavlink2.MAV_SEVERITY_INFO, reason)
         self.flight = FlightInputs()
 
@@ -905,6 +935,7 @@ class ArduCopterSim:
         if mode == self.mode:
             return
         self.mode = mode
+        self._changed = True
         st = self._state
         self._c.yaw_tgt = self._euler[2]
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
@@ -915,7 +946,7 @@ class ArduCopterSim:
     def _check_failsafes(self, st: PhysicsState) -> None:
         pv = self.params.view
         t = self._now_s
-        if self._t.overrides_seen and not self._rc_present() and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
+        if self._t.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
             self._t.rc_failsafe = True
             if self.armed and self._landed_now(st) and self.mode in MANUAL_THROTTLE_MODES:
                 self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe - Disarming")
@@ -954,8 +985,8 @@ class ArduCopterSim:
         if landed and self.mode == Mode.LAND:
             self.disarm("Disarming: landed")
             return
-        thr_low = (self._thr_control_in() <= 0.0) if self.mode in MANUAL_THROTTLE_MODES \
-            else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_present()
+        thr_low = (self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES \
+            else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_live
         if landed and thr_low and pv.disarm_delay_s > 0:
             if self._t.disarm_low_since_s is None:
                 self._t.disarm_low_since_s = t
@@ -981,15 +1012,15 @@ class ArduCopterSim:
             self._run_guided_nogps(st, dt)
 
     def _throttle_zero(self) -> bool:
-        if self._thr_control_in() > 0.0:
+        if self._thr_in > 0.0:
             self._t.last_nonzero_thr_s = self._now_s
             return False
-        return self._now_s - self._t.last_nonzero_thr_s > THROTTLE_ZERO_HOLD_S or not self._rc_present()
+        return self._now_s - self._t.last_nonzero_thr_s > THROTTLE_ZERO_HOLD_S or not self._rc_live
 
     def acro_rate_request_frd_rad_s(self) -> tuple[float, float, float]:
         """``ModeAcro::get_pilot_desired_angle_rates`` (FRD body rates, rad/s) from the sticks and attitude."""
         pv = self.params.view
-        r_in, p_in, y_in = self._stick(0), self._stick(1), self._stick(3)
+        r_in, p_in, y_in = self._sticks[0], self._sticks[1], self._sticks[2]
         total = math.hypot(r_in, p_in)
         if total > 1.0:
             r_in, p_in = r_in / total, p_in / total
@@ -1028,7 +1059,7 @@ class ArduCopterSim:
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
             return
         thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
-        thr = pilot_desired_throttle(self._thr_control_in(), thr_mid)
+        thr = pilot_desired_throttle(self._thr_in, thr_mid)
         rates = self.acro_rate_request_frd_rad_s()
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
 
@@ -1058,12 +1089,12 @@ class ArduCopterSim:
 
     def _pilot_lean(self) -> tuple[float, float, float]:
         pv = self.params.view
-        r_in, p_in = self._stick(0), self._stick(1)
+        r_in, p_in = self._sticks[0], self._sticks[1]
         total = math.hypot(r_in, p_in)
         if total > 1.0:
             r_in, p_in = r_in / total, p_in / total
         amax = math.radians(pv.angle_max_cd / 100.0)
-        yaw_rate = math.radians(pv.pilot_y_rate_dps) * input_expo(self._stick(3), pv.pilot_y_expo)
+        yaw_rate = math.radians(pv.pilot_y_rate_dps) * input_expo(self._sticks[2], pv.pilot_y_expo)
         return r_in * amax, p_in * amax, yaw_rate
 
     def _run_stabilize(self, st: PhysicsState, dt: float) -> None:
@@ -1074,7 +1105,7 @@ class ArduCopterSim:
             return
         r, p, yr = self._pilot_lean()
         rates = self._angle_rates(r, p, yr, dt)
-        thr = self._boost(pilot_desired_throttle(self._thr_control_in(), pv.mot_thst_hover))
+        thr = self._boost(pilot_desired_throttle(self._thr_in, pv.mot_thst_hover))
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=_clamp(thr, 0.0, 1.0))
 
     def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool) -> float:

@@ -219,7 +219,11 @@ class SimVehicle:
             ap = self.autopilot
             self.physics.step(ap.flight, ap.servo, n)
             self._step = nxt
-            if not self.config.lockstep:
+            send_due = bool(self._pending) and self._pending[0][0] == nxt or (nxt == next_cap
+                                                                              and self._latency_steps == 0)
+            if not self.config.lockstep and not send_due:
+                # pace to the wall clock; before a mocap send the spin in _send_frame does it, after the
+                # autopilot pass and the capture have been computed ahead of the deadline
                 self._wait_wall(self._step * self._dt, spin=False)
         if self._step % self._ap_steps == 0 and n > 0:
             self._autopilot_tick()
@@ -280,8 +284,9 @@ class SimVehicle:
         while self._acked_ns < t_k_ns and not self._stop.is_set():
             self._poll_mavlink(self.config.poll_s, until_ack_ns=t_k_ns)
         self._acks += 1
-        # commands that arrived before the ack act from t_k on
-        self._autopilot_tick()
+        if self.autopilot.take_inputs_changed():
+            # commands that arrived before the ack act from t_k on (update is idempotent at equal time)
+            self._autopilot_tick()
 
     # ------------------------------------------------------------------ MAVLink I/O
     def _poll_mavlink(self, timeout_s: float, until_ack_ns: int | None = None) -> None:
@@ -339,6 +344,8 @@ class SimVehicle:
         if not pkts:
             return
         dests: Iterable[tuple[str, int]] = (*self._peers, *self.config.gcs_targets)
+        if not dests:
+            return  # nobody to talk to yet (like a serial port with nothing attached)
         for p in pkts:
             for d in dests:
                 try:
