@@ -23,6 +23,7 @@ Everything runs on simulated time; the same seed and the same inputs give bit-id
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import replace
 from fractions import Fraction
@@ -109,6 +110,8 @@ class QuadArmPhysics:
     def __init__(self, config: PhysicsConfig, seed: int = 0) -> None:
         self._cfg = config
         self.dt_s: float = config.dt_s
+        # Public methods serialise on this lock: a runner thread may step while another spawns a load.
+        self._lock = threading.Lock()
         self._seed = int(seed)
         period = Fraction(1) / (Fraction(config.rate_loop.loop_hz).limit_denominator(10**6)
                                 * Fraction(config.dt_s).limit_denominator(10**9))
@@ -221,125 +224,133 @@ class QuadArmPhysics:
 
     def reset(self, seed: int | None = None) -> None:
         """Back to the configured initial scene (loads spawned during the run are removed), optionally reseeded."""
-        if seed is not None:
-            self._seed = int(seed)
-        self._init_world(self._seed)
+        with self._lock:
+            if seed is not None:
+                self._seed = int(seed)
+            self._init_world(self._seed)
 
     def set_disturbances(self, cfg: DisturbanceConfig) -> None:
         """Swap the disturbance configuration mid-run. Random streams continue; the battery keeps its charge."""
-        old = self._battery
-        self._battery = Battery(cfg.battery, hover_weight_N(self._cfg.airframe.mass_kg), self._cfg.motors.mot_thst_expo)
-        if old.enabled and cfg.battery.enabled:
-            b = self._battery
-            b.soc_01, b.consumed_mAh, b.voltage_v, b.thrust_scale = (
-                old.soc_01, old.consumed_mAh, old.voltage_v, old.thrust_scale)
-        self._dist_cfg = cfg
-        self._make_disturbances(cfg)
+        with self._lock:
+            old = self._battery
+            w = hover_weight_N(self._cfg.airframe.mass_kg)
+            self._battery = Battery(cfg.battery, w, self._cfg.motors.mot_thst_expo)
+            if old.enabled and cfg.battery.enabled:
+                b = self._battery
+                b.soc_01, b.consumed_mAh, b.voltage_v, b.thrust_scale = (
+                    old.soc_01, old.consumed_mAh, old.voltage_v, old.thrust_scale)
+            self._dist_cfg = cfg
+            self._make_disturbances(cfg)
 
     def spawn_load(self, name: str, p_enu_m: Vec3, mass_kg: float = 0.236) -> None:
         """Add a free load body (at rest at ``p_enu_m``) now; the run continues from the same state."""
-        try:
-            load = LoadConfig(name=name, p_enu_m=(float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2])),
-                              mass_kg=float(mass_kg))
-        except (ValueError, TypeError, IndexError) as exc:
-            raise PhysicsInputError(f"spawn_load: {exc}") from exc
-        taken = {ld.name for ld in self._loads} | {t.name for t in self._cfg.scene.targets} | {
-            self._cfg.mocap.vehicle_name}
-        if name in taken:
-            raise PhysicsInputError(f"spawn_load: a body named {name!r} exists")
-        old_m, old_d = self._model, self._data
-        self._loads.append(load)
-        self._compile()
-        new_d = self._data
-        # The new load's body and joint come last, so every old address is a prefix of the new ones.
-        new_d.time = old_d.time
-        new_d.qpos[: old_m.nq] = old_d.qpos
-        new_d.qvel[: old_m.nv] = old_d.qvel
-        new_d.qacc_warmstart[: old_m.nv] = old_d.qacc_warmstart
-        new_d.act[: old_m.na] = old_d.act
-        new_d.ctrl[: old_m.nu] = old_d.ctrl
-        new_d.eq_active[: old_m.neq] = old_d.eq_active
-        self._model.eq_data[: old_m.neq] = old_m.eq_data
-        new_d.xfrc_applied[: old_m.nbody] = old_d.xfrc_applied
-        self._apply_model_overrides()
-        mujoco.mj_forward(self._model, new_d)
+        with self._lock:
+            try:
+                load = LoadConfig(name=name, p_enu_m=(float(p_enu_m[0]), float(p_enu_m[1]), float(p_enu_m[2])),
+                                  mass_kg=float(mass_kg))
+            except (ValueError, TypeError, IndexError) as exc:
+                raise PhysicsInputError(f"spawn_load: {exc}") from exc
+            taken = {ld.name for ld in self._loads} | {t.name for t in self._cfg.scene.targets} | {
+                self._cfg.mocap.vehicle_name}
+            if name in taken:
+                raise PhysicsInputError(f"spawn_load: a body named {name!r} exists")
+            old_m, old_d = self._model, self._data
+            self._loads.append(load)
+            self._compile()
+            new_d = self._data
+            # The new load's body and joint come last, so every old address is a prefix of the new ones.
+            new_d.time = old_d.time
+            new_d.qpos[: old_m.nq] = old_d.qpos
+            new_d.qvel[: old_m.nv] = old_d.qvel
+            new_d.qacc_warmstart[: old_m.nv] = old_d.qacc_warmstart
+            new_d.act[: old_m.na] = old_d.act
+            new_d.ctrl[: old_m.nu] = old_d.ctrl
+            new_d.eq_active[: old_m.neq] = old_d.eq_active
+            self._model.eq_data[: old_m.neq] = old_m.eq_data
+            new_d.xfrc_applied[: old_m.nbody] = old_d.xfrc_applied
+            self._apply_model_overrides()
+            mujoco.mj_forward(self._model, new_d)
 
     def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None:
         """Advance ``n_steps`` x ``dt_s`` with these inputs held. Raises ``PhysicsInputError`` on NaN/inf."""
-        if not isinstance(n_steps, int) or n_steps < 0:
-            raise PhysicsInputError(f"n_steps must be a non-negative int, got {n_steps!r}")
-        r = flight.rate_sp_frd_rad_s
-        if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
-                and math.isfinite(r[2])):
-            raise PhysicsInputError(f"non-finite flight input: {flight!r}")
-        if servo.arm_torque_Nm is not None and not math.isfinite(servo.arm_torque_Nm):
-            raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
-        if n_steps == 0:
-            return
-        self._apply_servo_inputs(servo)
-        model, data = self._model, self._data
-        remaining = n_steps
-        while remaining > 0:
-            if self._step_count == self._next_tick_step:
-                self._tick(flight)
-            k = min(remaining, self._next_tick_step - self._step_count)
-            mujoco.mj_step(model, data, nstep=k)
-            self._step_count += k
-            remaining -= k
+        with self._lock:
+            if not isinstance(n_steps, int) or n_steps < 0:
+                raise PhysicsInputError(f"n_steps must be a non-negative int, got {n_steps!r}")
+            r = flight.rate_sp_frd_rad_s
+            if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
+                    and math.isfinite(r[2])):
+                raise PhysicsInputError(f"non-finite flight input: {flight!r}")
+            if servo.arm_torque_Nm is not None and not math.isfinite(servo.arm_torque_Nm):
+                raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
+            if n_steps == 0:
+                return
+            self._apply_servo_inputs(servo)
+            model, data = self._model, self._data
+            remaining = n_steps
+            while remaining > 0:
+                if self._step_count == self._next_tick_step:
+                    self._tick(flight)
+                k = min(remaining, self._next_tick_step - self._step_count)
+                mujoco.mj_step(model, data, nstep=k)
+                self._step_count += k
+                remaining -= k
 
     def state(self) -> PhysicsState:
         """Ground truth now."""
-        qp = self._qpos[self._vq : self._vq + 7].tolist()
-        qv = self._qvel[self._vd : self._vd + 6].tolist()
-        idx = self._idx
-        act = self._act[0:4].tolist()
-        b = self._battery
-        return PhysicsState(
-            t_s=self.time_s,
-            p_enu_m=(qp[0], qp[1], qp[2]),
-            v_enu_m_s=(qv[0], qv[1], qv[2]),
-            q_wxyz=(qp[3], qp[4], qp[5], qp[6]),
-            gyro_frd_rad_s=(qv[3], -qv[4], -qv[5]),
-            arm_angle_rad=float(self._qpos[idx.arm_qpos]) if idx.arm_qpos >= 0 else 0.0,
-            gripper_closed=self._gripper_closed,
-            grasped_load=self._loads[self._grasped].name if self._grasped is not None else None,
-            on_ground=self._on_ground,
-            motor_thrust_N=(act[0], act[1], act[2], act[3]),
-            battery_v=b.voltage_v,
-            battery_remaining_01=b.soc_01,
-            crashed=self._crash.crashed,
-            motor_pwm_us=self._pwm,
-            battery_current_A=b.current_A,
-            battery_consumed_mAh=b.consumed_mAh,
-            arm_rate_rad_s=float(self._qvel[idx.arm_dof]) if idx.arm_dof >= 0 else 0.0,
-            att_target_error_rad=self._att_error_rad,
-        )
+        with self._lock:
+            qp = self._qpos[self._vq : self._vq + 7].tolist()
+            qv = self._qvel[self._vd : self._vd + 6].tolist()
+            idx = self._idx
+            act = self._act[0:4].tolist()
+            b = self._battery
+            return PhysicsState(
+                t_s=self.time_s,
+                p_enu_m=(qp[0], qp[1], qp[2]),
+                v_enu_m_s=(qv[0], qv[1], qv[2]),
+                q_wxyz=(qp[3], qp[4], qp[5], qp[6]),
+                gyro_frd_rad_s=(qv[3], -qv[4], -qv[5]),
+                arm_angle_rad=float(self._qpos[idx.arm_qpos]) if idx.arm_qpos >= 0 else 0.0,
+                gripper_closed=self._gripper_closed,
+                grasped_load=self._loads[self._grasped].name if self._grasped is not None else None,
+                on_ground=self._on_ground,
+                motor_thrust_N=(act[0], act[1], act[2], act[3]),
+                battery_v=b.voltage_v,
+                battery_remaining_01=b.soc_01,
+                crashed=self._crash.crashed,
+                motor_pwm_us=self._pwm,
+                battery_current_A=b.current_A,
+                battery_consumed_mAh=b.consumed_mAh,
+                arm_rate_rad_s=float(self._qvel[idx.arm_dof]) if idx.arm_dof >= 0 else 0.0,
+                att_target_error_rad=self._att_error_rad,
+            )
 
     def mocap_bodies(self) -> list[BodyPose]:
         """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""
-        cfg = self._cfg
-        qp = self._qpos[self._vq : self._vq + 7].tolist()
-        q: Quat = (qp[3], qp[4], qp[5], qp[6])
-        off = _rotate(q, cfg.mocap.origin_body_m)
-        out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (qp[0] + off[0], qp[1] + off[1], qp[2] + off[2]),
-                        _qmul(q, cfg.mocap.axes_q_wxyz))]
-        if cfg.arm_kind is ArmKind.BAR:
-            e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
-            out.append(BodyPose(BAR_BODY_ID, "bar", (qp[0] + e[0], qp[1] + e[1], qp[2] + e[2]), q))
-        for i, t in enumerate(cfg.scene.targets):
-            out.append(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0)))
-        for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
-            lq = self._qpos[adr : adr + 7].tolist()
-            out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (lq[0], lq[1], lq[2]), (lq[3], lq[4], lq[5], lq[6])))
-        return out
+        with self._lock:
+            cfg = self._cfg
+            qp = self._qpos[self._vq : self._vq + 7].tolist()
+            q: Quat = (qp[3], qp[4], qp[5], qp[6])
+            off = _rotate(q, cfg.mocap.origin_body_m)
+            out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (qp[0] + off[0], qp[1] + off[1], qp[2] + off[2]),
+                            _qmul(q, cfg.mocap.axes_q_wxyz))]
+            if cfg.arm_kind is ArmKind.BAR:
+                e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
+                out.append(BodyPose(BAR_BODY_ID, "bar", (qp[0] + e[0], qp[1] + e[1], qp[2] + e[2]), q))
+            for i, t in enumerate(cfg.scene.targets):
+                out.append(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0)))
+            for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
+                lq = self._qpos[adr : adr + 7].tolist()
+                out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (lq[0], lq[1], lq[2]), (lq[3], lq[4], lq[5], lq[6])))
+            return out
 
     def gripper_tip_enu_m(self) -> Vec3:
         """World position of the gripper tip site (ARM only), from the current state."""
-        if self._idx.tip_site < 0:
-            raise PhysicsInputError("no arm fitted")
-        mujoco.mj_kinematics(self._model, self._data)
-        p = self._data.site_xpos[self._idx.tip_site].tolist()
-        return (p[0], p[1], p[2])
+        with self._lock:
+            if self._idx.tip_site < 0:
+                raise PhysicsInputError("no arm fitted")
+            mujoco.mj_kinematics(self._model, self._data)
+            p = self._data.site_xpos[self._idx.tip_site].tolist()
+            return (p[0], p[1], p[2])
 
     # ------------------------------------------------------------------ servo and gripper
     def _apply_servo_inputs(self, servo: ServoInputs) -> None:
