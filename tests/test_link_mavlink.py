@@ -40,7 +40,7 @@ class ManualClock:
 class FakeAutopilot:
     """An ArduCopter-like MAVLink peer in a thread (bounded: stops when told or after 60 s)."""
 
-    def __init__(self, port: int, params: dict[str, float] | None = None) -> None:
+    def __init__(self, port: int, params: dict[str, float] | None = None, scheme: str = "udpin") -> None:
         self.port = port
         self.params = dict(params or {})
         self.heartbeats = True
@@ -58,7 +58,7 @@ class FakeAutopilot:
         self.param_sets: list[tuple[str, float]] = []
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self.conn: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
+        self.conn: Any = mavutil.mavlink_connection(f"{scheme}:127.0.0.1:{port}", source_system=1, source_component=1)
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def __enter__(self) -> FakeAutopilot:
@@ -72,7 +72,8 @@ class FakeAutopilot:
 
     def send(self, fn: Callable[[Any], None]) -> None:
         with self._lock:
-            if self.conn.clients:
+            clients = getattr(self.conn, "clients", None)  # udpin: peers seen; tcpin: the accepted socket
+            if clients if clients is not None else self.conn.port is not None:
                 fn(self.conn.mav)
 
     def write_raw(self, data: bytes) -> None:
@@ -441,3 +442,27 @@ def test_fast_rc_override_frames_match_pymavlink() -> None:
         run(body)
     finally:
         sink.close()
+
+
+def test_tcp_reconnects_after_the_vehicle_restarts() -> None:
+    port = free_udp_port()  # the same number is free for TCP in practice; a clash fails loudly at bind
+
+    async def body() -> None:
+        link = MavlinkLink(LinkConfig(url=f"tcp:127.0.0.1:{port}", link_loss_timeout_s=0.3, ack_timeout_s=0.5))
+        await link.start()  # nothing listening yet: retried in the background, no exception
+        try:
+            assert not link.status().connected
+            with FakeAutopilot(port, scheme="tcpin"):
+                assert await until(lambda: link.status().connected, timeout=10.0)
+                assert (await link.set_mode("ACRO")).result is CommandResult.ACCEPTED
+            assert await until(lambda: not link.status().connected, timeout=5.0)
+            bad_after_loss = link.status().packets_bad
+            await asyncio.sleep(0.3)
+            assert link.status().packets_bad - bad_after_loss <= 1  # EOF handled once, no busy loop
+            with FakeAutopilot(port, scheme="tcpin"):
+                assert await until(lambda: link.status().connected, timeout=10.0)
+                assert (await link.set_mode("LAND")).result is CommandResult.ACCEPTED
+        finally:
+            await link.stop()
+
+    run(body, timeout=40.0)

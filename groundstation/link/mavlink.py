@@ -21,6 +21,7 @@ import contextlib
 import logging
 import math
 import os
+import socket
 import threading
 import time
 from collections import deque
@@ -51,7 +52,12 @@ ARDUCOPTER_MODES: dict[str, int] = {name: num for num, name in mavutil.mode_mapp
 _MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
 _FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: bypass pre-arm / in-flight checks
 _READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop responsive)
+_RECONNECT_S = 1.0  # TCP reconnect period, s
 _ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
+
+
+class LinkConnectError(ConnectionError):
+    """The connection string could not be opened (bad device, port in use, ...)."""
 
 
 class _RcOverridePacker:
@@ -120,6 +126,8 @@ class MavlinkLink:
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
         self._rc_packer: _RcOverridePacker | None = None
+        self._started = False
+        self._reconnect_task: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._reader_fd: int | None = None
         self._reader_thread: threading.Thread | None = None
@@ -138,6 +146,8 @@ class MavlinkLink:
         self._received = 0
         self._statustext: deque[StatusText] = deque(maxlen=cfg.statustext_max)
         self._text_count = 0
+        self._text_view: tuple[str, ...] = ()
+        self._text_view_count = 0
         self._last_pwm: tuple[int, ...] = ()
         self._params: dict[str, float] = {}
         self._param_types: dict[str, int] = {}
@@ -153,11 +163,49 @@ class MavlinkLink:
     # --- lifecycle -------------------------------------------------------------------------------
 
     async def start(self) -> None:
+        """Open the connection. A TCP vehicle that is not up yet is retried in the background (status:
+        disconnected); any other failure raises ``LinkConnectError``."""
         self._loop = asyncio.get_running_loop()
         self._param_event = asyncio.Event()
-        self._conn = await asyncio.to_thread(self._open)
-        self._rc_packer = _RcOverridePacker(self._conn, self.cfg.target_system, self.cfg.target_component)
-        fd = getattr(self._conn, "fd", None)
+        self._started = True
+        try:
+            conn = await asyncio.to_thread(self._open)
+        except (OSError, ValueError) as exc:
+            if not self._stream:
+                raise LinkConnectError(f"cannot open {self.cfg.url!r}: {exc!r}") from exc
+            log.warning("mavlink %s: %r; retrying every %.1f s", self.cfg.url, exc, _RECONNECT_S)
+            self._reconnect_task = asyncio.create_task(self._reconnect(), name="mavlink-reconnect")
+        else:
+            self._attach(conn)
+        self._house_task = asyncio.create_task(self._housekeeping(), name="mavlink-housekeeping")
+
+    @property
+    def _stream(self) -> bool:
+        return self.cfg.url.startswith("tcp:")
+
+    @property
+    def _tcp_server(self) -> bool:
+        return self.cfg.url.startswith("tcpin:")
+
+    def _open(self) -> Any:
+        serial = split_serial(self.cfg.url)
+        kw = {"source_system": self.cfg.source_system, "source_component": self.cfg.source_component,
+              "dialect": "ardupilotmega"}
+        if serial is not None:
+            conn = mavutil.mavlink_connection(serial[0], baud=serial[1], autoreconnect=True, **kw)
+        elif self._stream:
+            conn = mavutil.mavlink_connection(self.cfg.url, retries=0, reconnect_delay=0.1, autoreconnect=False,
+                                              **kw)
+        else:
+            conn = mavutil.mavlink_connection(self.cfg.url, **kw)
+        conn.mav.robust_parsing = True
+        return conn
+
+    def _attach(self, conn: Any) -> None:
+        assert self._loop is not None
+        self._conn = conn
+        self._rc_packer = _RcOverridePacker(conn, self.cfg.target_system, self.cfg.target_component)
+        fd = getattr(conn, "fd", None)
         if isinstance(fd, int) and fd >= 0:
             self._reader_fd = fd
             self._loop.add_reader(fd, self._on_readable)
@@ -166,34 +214,54 @@ class MavlinkLink:
             self._reader_thread = threading.Thread(target=self._thread_reader, name="mavlink-reader", daemon=True)
             self._reader_thread.start()
         self._service()
-        self._house_task = asyncio.create_task(self._housekeeping(), name="mavlink-housekeeping")
 
-    def _open(self) -> Any:
-        serial = split_serial(self.cfg.url)
-        kw = {"source_system": self.cfg.source_system, "source_component": self.cfg.source_component,
-              "dialect": "ardupilotmega"}
-        if serial is not None:
-            conn = mavutil.mavlink_connection(serial[0], baud=serial[1], autoreconnect=True, **kw)
-        elif self.cfg.url.startswith("tcp:"):
-            conn = mavutil.mavlink_connection(self.cfg.url, retries=1, autoreconnect=False, **kw)
-        else:
-            conn = mavutil.mavlink_connection(self.cfg.url, **kw)
-        conn.mav.robust_parsing = True
-        return conn
-
-    async def stop(self) -> None:
-        if self._conn is None:
-            return
-        with contextlib.suppress(Exception):
-            self.release()
-        if self._house_task is not None:
-            self._house_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._house_task
-            self._house_task = None
+    def _detach(self) -> None:
         if self._reader_fd is not None and self._loop is not None:
             self._loop.remove_reader(self._reader_fd)
             self._reader_fd = None
+        if self._conn is not None:
+            with contextlib.suppress(Exception):
+                self._conn.close()
+        self._conn = None
+        self._rc_packer = None
+
+    def _connection_lost(self, why: str) -> None:
+        """TCP: the vehicle closed or reset the connection. Drop it and reconnect in the background."""
+        self._bad += 1
+        log.warning("mavlink %s lost: %s; reconnecting", self.cfg.url, why)
+        self._detach()
+        if self._started and (self._reconnect_task is None or self._reconnect_task.done()):
+            self._reconnect_task = asyncio.get_running_loop().create_task(self._reconnect(), name="mavlink-reconnect")
+
+    async def _reconnect(self) -> None:
+        while self._started:
+            await asyncio.sleep(_RECONNECT_S)
+            try:
+                conn = await asyncio.to_thread(self._open)
+            except (OSError, ValueError) as exc:
+                log.debug("mavlink reconnect %s: %r", self.cfg.url, exc)
+                continue
+            if not self._started:
+                with contextlib.suppress(Exception):
+                    conn.close()
+                return
+            self._attach(conn)
+            log.warning("mavlink %s reconnected", self.cfg.url)
+            return
+
+    async def stop(self) -> None:
+        if not self._started:
+            return
+        if self._conn is not None:
+            with contextlib.suppress(Exception):
+                self.release()
+        self._started = False
+        for task in (self._house_task, self._reconnect_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+        self._house_task = self._reconnect_task = None
         if self._reader_thread is not None:
             self._stop_thread.set()
             await asyncio.to_thread(self._reader_thread.join, 2.0)
@@ -203,9 +271,7 @@ class MavlinkLink:
                 if not f.done():
                     f.cancel()
         self._ack_waiters.clear()
-        with contextlib.suppress(Exception):
-            self._conn.close()
-        self._conn = None
+        self._detach()
 
     async def _housekeeping(self) -> None:
         while True:
@@ -230,19 +296,47 @@ class MavlinkLink:
         conn = self._conn
         if conn is None:
             return
+        port = getattr(conn, "port", None) if self._stream or self._tcp_server else None
+        if port is not None:  # pymavlink's TCP recv hides EOF (returns b""): look first, or we would spin
+            try:
+                eof = port.recv(1, socket.MSG_PEEK) == b""
+                why = "closed by the peer"
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                eof, why = True, repr(exc)
+            if eof:
+                if self._stream:
+                    self._connection_lost(why)
+                    return
+                port.close()  # tcpin: back to listening for the next client
+                conn.port = None
+                conn.fd = conn.listen.fileno()
+                self._swap_reader(conn)
+                return
         for _ in range(_READ_BURST):
             try:
                 msg = conn.recv_msg()
-            except Exception as exc:  # a broken socket / TCP EOF: count it, keep the loop alive
+            except Exception as exc:  # a broken socket: count it, keep the loop alive
+                if self._stream:
+                    self._connection_lost(repr(exc))
+                    return
                 self._bad += 1
                 log.warning("mavlink read error: %r", exc)
-                if self.cfg.url.startswith("tcp") and self._reader_fd is not None and self._loop is not None:
-                    self._loop.remove_reader(self._reader_fd)
-                    self._reader_fd = None
                 return
             if msg is None:
-                return
+                break
             self._handle(msg)
+        self._swap_reader(conn)
+
+    def _swap_reader(self, conn: Any) -> None:
+        """tcpin: pymavlink replaces the listening fd by the accepted client's (and back)."""
+        fd = getattr(conn, "fd", None)
+        if self._conn is conn and isinstance(fd, int) and fd >= 0 and fd != self._reader_fd and self._loop:
+            if self._reader_fd is not None:
+                self._loop.remove_reader(self._reader_fd)
+            self._reader_fd = fd
+            self._loop.add_reader(fd, self._on_readable)
 
     def _thread_reader(self) -> None:
         loop = self._loop
@@ -309,9 +403,16 @@ class MavlinkLink:
             battery_v=self._battery_v,
             battery_remaining_pct=self._battery_pct,
             last_pwm_us=self._last_pwm,
-            statustext=tuple(f"{_severity_name(s.severity)}: {s.text}" for s in self._statustext),
+            statustext=self._statustext_view(),
             packets_bad=self._bad,
         )
+
+    def _statustext_view(self) -> tuple[str, ...]:
+        """'SEVERITY: text', most recent last; rebuilt only when a new STATUSTEXT arrived."""
+        if self._text_view_count != self._text_count:
+            self._text_view = tuple(f"{_severity_name(s.severity)}: {s.text}" for s in self._statustext)
+            self._text_view_count = self._text_count
+        return self._text_view
 
     def statustexts(self) -> tuple[StatusText, ...]:
         return tuple(self._statustext)
