@@ -356,6 +356,13 @@ class MavlinkLink:
         self._bad += 1
 
     def _handle(self, msg: Any) -> None:
+        try:
+            self._dispatch(msg)
+        except Exception as exc:  # a message with unexpected content: count it, never crash the reader
+            self._bad += 1
+            log.warning("mavlink message %s not handled: %r", getattr(msg, "get_type", lambda: "?")(), exc)
+
+    def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self._bad += 1
@@ -364,7 +371,10 @@ class MavlinkLink:
         if msg.get_srcSystem() != self.cfg.target_system:
             return
         if mtype == "HEARTBEAT":
+            # the autopilot's own heartbeat only (not a GCS, gimbal, companion computer, ...)
             if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return
+            if self.cfg.target_component and msg.get_srcComponent() != self.cfg.target_component:
                 return
             self._hb_t_s = self._clock.now_s()
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -104,9 +104,9 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
         want = {"ACRO_RP_RATE": acro.rp_rate_deg_s, "ACRO_Y_RATE": acro.y_rate_deg_s,
                 "ACRO_RP_EXPO": acro.rp_expo, "ACRO_Y_EXPO": acro.y_expo}
         for name, w in want.items():
-            v = read[name]
-            if v is not None and abs(v - w) > 1e-3 * max(1.0, abs(w)):
-                issues.append(ParamIssue(name, v, Severity.ERROR, f"vehicle has {v:g}, settings override {w:g}: "
+            got = read[name]
+            if got is not None and abs(got - w) > 1e-3 * max(1.0, abs(w)):
+                issues.append(ParamIssue(name, got, Severity.ERROR, f"vehicle has {got:g}, settings override {w:g}: "
                                          "the stick scaling would be wrong", fix=w))
     if cfg.backend is CommandBackendKind.RC_OVERRIDE:
         res = acro.rp_rate_deg_s / 400.0  # deg/s per microsecond of stick travel (~400 us per half stick)

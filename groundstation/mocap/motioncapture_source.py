@@ -55,6 +55,14 @@ def pose_from_rigid_body(position: Any, rotation: Any, up: UpAxis) -> tuple[bool
     return True, p_enu, q_enu
 
 
+def _resolve(fut: asyncio.Future[None], error: BaseException | None) -> None:
+    if not fut.done():
+        if error is None:
+            fut.set_result(None)
+        else:
+            fut.set_exception(error)
+
+
 class MotionCaptureSource:
     """``MocapSource`` over libmotioncapture. ``connect`` is injectable (tests, other bindings)."""
 
@@ -104,10 +112,9 @@ class MotionCaptureSource:
         try:
             mc = connect(kind, options)
         except Exception as exc:
-            msg = f"motioncapture {kind} {options}: {exc!r}"
-            loop.call_soon_threadsafe(lambda: ready.done() or ready.set_exception(ConnectionError(msg)))
+            loop.call_soon_threadsafe(_resolve, ready, ConnectionError(f"motioncapture {kind} {options}: {exc!r}"))
             return
-        loop.call_soon_threadsafe(lambda: ready.done() or ready.set_result(None))
+        loop.call_soon_threadsafe(_resolve, ready, None)
         while not self._stop.is_set():
             try:
                 mc.waitForNextFrame()
