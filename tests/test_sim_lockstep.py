@@ -176,8 +176,8 @@ def test_gcs_heartbeat_loss(enabled: int) -> None:
 
 def test_gripper_grasps_and_releases_via_rc7() -> None:
     with sim() as (p, v):
-        tip = v.physics.gripper_tip_enu_m()  # type: ignore[attr-defined]
-        v.physics.spawn_load("brick", (tip[0], tip[1], 0.03))  # type: ignore[attr-defined]
+        tip = v.call(lambda ph: ph.gripper_tip_enu_m())  # on the loop thread: the physics is not thread-safe
+        v.call(lambda ph: ph.spawn_load("brick", (tip[0], tip[1], 0.03)))
         p.rc[6] = 1000  # open
         p.run_for(0.3)
         assert v.latest_state is not None and v.latest_state.grasped_load is None

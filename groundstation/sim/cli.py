@@ -90,14 +90,15 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"groundstation sim: {exc}", file=sys.stderr)
         return 2
-    mh, mp = vehicle.mavlink_address
-    th, tp = vehicle.mocap_target
-    print(f"MAVLink: udp {mh}:{mp} (sysid {vehicle.autopilot.sysid}, GCS sysid {vehicle.autopilot.gcs_sysid})"
-          f"{''.join(f', udpout {h}:{p}' for h, p in vehicle.config.gcs_targets)}")
-    print(f"mocap:   MCP1 to udp {th}:{tp} at {args.mocap_rate:g} Hz")
-    print(f"time:    {'lockstep (waits for TIMESYNC acks)' if args.lockstep else 'real time'}; Ctrl-C to stop",
-          flush=True)
     try:
+        mh, mp = vehicle.mavlink_address
+        th, tp = vehicle.mocap_target
+        outs = "".join(f", udpout {h}:{p}" for h, p in vehicle.config.gcs_targets)
+        ap = vehicle.autopilot
+        print(f"MAVLink: udp {mh}:{mp} (sysid {ap.sysid}, GCS sysid {ap.gcs_sysid}){outs}")
+        print(f"mocap:   MCP1 to udp {th}:{tp} at {args.mocap_rate:g} Hz")
+        mode = "lockstep (waits for TIMESYNC acks)" if args.lockstep else "real time"
+        print(f"time:    {mode}; Ctrl-C to stop", flush=True)
         vehicle.run(until_s=args.duration)
     except KeyboardInterrupt:
         print("\nstopping", file=sys.stderr)

@@ -32,9 +32,9 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Generic, Protocol, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -43,6 +43,7 @@ from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
 
+T = TypeVar("T")
 MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
@@ -82,6 +83,16 @@ class SimStats:
     lockstep_acks: int
     overruns: int
     peers: tuple[tuple[str, int], ...]
+
+
+class _Call(Generic[T]):
+    """A function to run on the loop thread, and its outcome."""
+
+    def __init__(self, fn: Callable[[Any], T]) -> None:
+        self.fn = fn
+        self.done = threading.Event()
+        self.result: T | None = None
+        self.exc: BaseException | None = None
 
 
 class SimVehicle:
@@ -135,6 +146,7 @@ class SimVehicle:
         self._closed = False
         self.error: BaseException | None = None
         self.latest_state: PhysicsState | None = None
+        self._calls: deque[_Call[Any]] = deque()
 
     # ------------------------------------------------------------------ addresses, stats
     @property
@@ -187,12 +199,42 @@ class SimVehicle:
         self.stop()
         self.join()
 
+    def call(self, fn: Callable[[Any], T], timeout_s: float = 5.0) -> T:
+        """Run ``fn(physics)`` on the loop thread between physics steps and return its result.
+
+        The thread-safe way to touch the physics while the vehicle runs (spawn a load, read the
+        gripper tip, change disturbances). In lockstep it runs while simulated time is stopped, so
+        runs stay deterministic. Without a running thread it runs here and now.
+        """
+        th = self._thread
+        if th is None or not th.is_alive():
+            return fn(self.physics)
+        c: _Call[T] = _Call(fn)
+        self._calls.append(c)
+        if not c.done.wait(timeout_s):
+            raise TimeoutError("SimVehicle.call: the loop did not run the call in time")
+        if c.exc is not None:
+            raise c.exc
+        return c.result  # type: ignore[return-value]
+
+    def _run_calls(self) -> None:
+        while self._calls:
+            c = self._calls.popleft()
+            try:
+                c.result = c.fn(self.physics)
+            except Exception as exc:  # handed back to the caller
+                c.exc = exc
+            c.done.set()
+
     def _thread_main(self) -> None:
         try:
             self.run()
         except BaseException as exc:  # surfaced to the owner through .error
             self.error = exc
             raise
+        finally:
+            self._stop.set()
+            self._run_calls()  # nobody waits forever on a dead loop
 
     def run(self, until_s: float | None = None) -> None:
         """Run the loop in this thread until ``stop()`` (or simulated time ``until_s``)."""
@@ -209,6 +251,8 @@ class SimVehicle:
         return int(round(self._k * self._frame_steps))
 
     def _advance_one_event(self) -> None:
+        if self._calls:
+            self._run_calls()
         next_ap = (self._step // self._ap_steps + 1) * self._ap_steps
         next_cap = self._next_capture_step()
         nxt = min(next_ap, next_cap)
@@ -283,6 +327,8 @@ class SimVehicle:
     def _wait_ack(self, t_k_ns: int) -> None:
         while self._acked_ns < t_k_ns and not self._stop.is_set():
             self._poll_mavlink(self.config.poll_s, until_ack_ns=t_k_ns)
+            if self._calls:
+                self._run_calls()
         self._acks += 1
         if self.autopilot.take_inputs_changed():
             # commands that arrived before the ack act from t_k on (update is idempotent at equal time)
