@@ -71,3 +71,74 @@ def test_arm_disarm_the_fake_vehicle_over_real_sockets() -> None:
         await asyncio.wait_for(body(), 60.0)
 
     asyncio.run(main())
+
+
+class LockstepClock:
+    """The ground station's clock in lockstep: the time of the latest mocap frame."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now_s(self) -> float:
+        return self.t
+
+
+def _fly_lockstep(heartbeat_period_s: float, sim_seconds: float) -> tuple[tuple[str, ...], bool, float]:
+    """Arm the lockstep fake vehicle on the ground and ack every frame for ``sim_seconds`` of simulated
+    time, with the GCS heartbeat on the lockstep clock. Returns (statustexts, still armed, sim time)."""
+
+    async def body() -> tuple[tuple[str, ...], bool, float]:
+        clock = LockstepClock()
+        link_box: list[MavlinkLink] = []
+
+        def on_frame(f: MocapFrame) -> None:  # the ground station's lockstep duty, per frame
+            clock.t = f.t_mocap_s
+            if link_box:
+                link_box[0].send_throttle_low()
+                link_box[0].lockstep_ack(f.t_mocap_s)
+
+        mocap = UdpMocapSource(MocapConfig(address="127.0.0.1:0"))
+        await mocap.start(on_frame)
+        addr = mocap.bound_address
+        assert addr is not None
+        vehicle = SimVehicle(SimVehicleConfig(
+            mavlink_bind=("127.0.0.1", 0), lockstep=True, mocap=MocapStreamConfig(target=addr),
+            params=(("FS_GCS_ENABLE", 1.0), ("FS_GCS_TIMEOUT", 2.0), ("DISARM_DELAY", 0.0),
+                    ("ACRO_TRAINER", 0.0))))
+        host, port = vehicle.mavlink_address
+        link = MavlinkLink(LinkConfig(url=f"udpout:{host}:{port}", heartbeat_period_s=heartbeat_period_s,
+                                      ack_timeout_s=2.0), clock)
+        await link.start()
+        link_box.append(link)
+        link.lockstep_ack(0.0)
+        vehicle.start()
+        try:
+            assert await until(lambda: link.status().connected), "no heartbeat in lockstep"
+            report = await link.preflight()  # the vehicle's RC calibration: what "throttle low" means
+            assert report.ok, report.summary()
+            assert (await link.set_mode("ACRO")).result is CommandResult.ACCEPTED
+            r = await link.arm()
+            assert r.result is CommandResult.ACCEPTED, r
+            t_armed = clock.t
+            assert await until(lambda: clock.t >= t_armed + sim_seconds, timeout=60.0), "lockstep stalled"
+            return link.status().statustext, link.status().armed, vehicle.t_sim_s
+        finally:
+            await link.stop()
+            await mocap.stop()
+            vehicle.stop()
+            assert vehicle.join(5.0)
+
+    async def main() -> tuple[tuple[str, ...], bool, float]:
+        return await asyncio.wait_for(body(), 90.0)
+
+    return asyncio.run(main())
+
+
+def test_lockstep_heartbeat_on_simulated_time_keeps_the_gcs_failsafe_quiet() -> None:
+    texts, armed, t_sim = _fly_lockstep(heartbeat_period_s=1.0, sim_seconds=6.0)
+    assert t_sim >= 6.0
+    assert not any("GCS Failsafe" in t for t in texts), texts
+    assert armed
+    # control: a heartbeat slower than FS_GCS_TIMEOUT (2 s) on the same clock does trip it
+    texts, armed, _ = _fly_lockstep(heartbeat_period_s=4.0, sim_seconds=6.0)
+    assert any("GCS Failsafe" in t for t in texts), texts
