@@ -118,7 +118,11 @@ def _mat_vec(R: Mat3, v: Vec3) -> Vec3:
 
 
 def _med3(a: float, b: float, c: float) -> float:
-    return max(min(a, b), min(max(a, b), c))
+    if a > b:
+        a, b = b, a
+    if c <= a:
+        return a
+    return b if c >= b else c
 
 
 def _median(hist: list[Vec3]) -> Vec3:

@@ -10,12 +10,15 @@ import random
 from collections.abc import Callable
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from groundstation.estimator import (
     EstimatorConfig,
     EstimatorKind,
     KalmanEstimator,
     MedianDifferenceEstimator,
+    _med3,
     make_estimator,
 )
 from groundstation.messages import MocapPose
@@ -183,3 +186,8 @@ def test_before_any_pose_everything_is_nan_and_invalid() -> None:
     assert isinstance(est, KalmanEstimator)
     est.reset()
     assert isinstance(make_estimator(), MedianDifferenceEstimator)
+
+
+@given(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6), st.floats(-1e6, 1e6))
+def test_median_of_three(a: float, b: float, c: float) -> None:
+    assert _med3(a, b, c) == sorted((a, b, c))[1]
