@@ -134,7 +134,7 @@ class Dashboard:
         ctx = PanelContext(server, commands, snapshots, settings, self.notifier)
         self.ctx = ctx
         gui = server.gui
-        gui.configure_theme(control_layout="fixed", control_width="large", show_logo=False, show_share_button=False)
+        gui.configure_theme(control_width="large", show_logo=False, show_share_button=False)
         self.scene = Scene(server, settings)
         self.ahead = ReferenceAhead()
         self.history = PlotHistory(capacity=max(2, int(FLOWN_PATH_S * update_hz)))

@@ -236,11 +236,13 @@ class Scene:
     def on_gizmo_release(self, cb: Callable[[Vec3], None]) -> None:
         """Call ``cb(position_m)`` (world ENU) when the operator releases the gizmo."""
 
-        def handler(_event: object) -> None:
+        def handler(event: object) -> None:
+            if getattr(event, "phase", "end") != "end":
+                return
             p = self.gizmo.position
             cb((float(p[0]), float(p[1]), float(p[2])))
 
-        self.gizmo.on_drag_end(handler)
+        self.gizmo.on_update(handler)
 
     def gizmo_position_m(self) -> Vec3:
         p = self.gizmo.position
