@@ -155,20 +155,8 @@ def com_from_vehicle(
     p = p_q + R c_b, v = v_q + omega x (R c_b) + R (dc_b/dgamma) gamma-dot, with ``arm_rate_rad_s`` =
     gamma-dot (0 for a position-commanded arm at rest). [10.2.2], [10.2.4], [10.2.5]
     """
-    if model.oblivious or (model.arm is None and model.bar is None):
-        return p_q_m, v_q_m_s
-    cx, cz, dcx, dcz = _offsets_b(model)
-    (r11, _, r13), (r21, _, r23), (r31, _, r33) = R_wb
-    ox, oy, oz = r11 * cx + r13 * cz, r21 * cx + r23 * cz, r31 * cx + r33 * cz  # R c_b
-    wx, wy, wz = omega_rad_s
-    p = (p_q_m[0] + ox, p_q_m[1] + oy, p_q_m[2] + oz)
-    vx = v_q_m_s[0] + wy * oz - wz * oy
-    vy = v_q_m_s[1] + wz * ox - wx * oz
-    vz = v_q_m_s[2] + wx * oy - wy * ox
-    if arm_rate_rad_s != 0.0:
-        dx, dz = dcx * arm_rate_rad_s, dcz * arm_rate_rad_s
-        vx, vy, vz = vx + r11 * dx + r13 * dz, vy + r21 * dx + r23 * dz, vz + r31 * dx + r33 * dz
-    return p, (vx, vy, vz)
+    state = com_flight_state(p_q_m, v_q_m_s, R_wb, omega_rad_s, model, arm_rate_rad_s)
+    return state.p_m, state.v_m_s
 
 
 def com_flight_state(
@@ -179,9 +167,23 @@ def com_flight_state(
     model: RobotModel,
     arm_rate_rad_s: float = 0.0,
 ) -> FlightState:
-    """The controller's input: ``FlightState`` of the CoM from the vehicle's state (``com_from_vehicle``)."""
-    p, v = com_from_vehicle(p_q_m, v_q_m_s, R_wb, omega_rad_s, model, arm_rate_rad_s)
-    return _make_state(p, v, R_wb)
+    """The controller's input: the ``FlightState`` of the CoM (see ``com_from_vehicle``), once a tick.
+
+    The model is not re-validated here (hot path): call ``validate_model`` when it changes.
+    """
+    if model.oblivious or (model.arm is None and model.bar is None):
+        return _make_state(p_q_m, v_q_m_s, R_wb)
+    cx, cz, dcx, dcz = _offsets_b(model)
+    (r11, _, r13), (r21, _, r23), (r31, _, r33) = R_wb
+    ox, oy, oz = r11 * cx + r13 * cz, r21 * cx + r23 * cz, r31 * cx + r33 * cz  # R c_b
+    wx, wy, wz = omega_rad_s
+    vx = v_q_m_s[0] + wy * oz - wz * oy  # v_q + omega x (R c_b)
+    vy = v_q_m_s[1] + wz * ox - wx * oz
+    vz = v_q_m_s[2] + wx * oy - wy * ox
+    if arm_rate_rad_s != 0.0:  # + R (dc_b/dgamma) gamma-dot
+        dx, dz = dcx * arm_rate_rad_s, dcz * arm_rate_rad_s
+        vx, vy, vz = vx + r11 * dx + r13 * dz, vy + r21 * dx + r23 * dz, vz + r31 * dx + r33 * dz
+    return _make_state((p_q_m[0] + ox, p_q_m[1] + oy, p_q_m[2] + oz), (vx, vy, vz), R_wb)
 
 
 def vehicle_from_com(p_m: Vec3, R_wb: Mat3, model: RobotModel) -> Vec3:

@@ -285,14 +285,13 @@ class FlightController:
             c_th = _sqrt(r32 * r32 + r33 * r33)
             if c_th > 1e-12:
                 s_ph, c_ph = r32 / c_th, r33 / c_th
-            else:
-                s_ph, c_ph = 0.0, 1.0
-            h = _sqrt(r11 * r11 + r21 * r21)  # = cos(theta) as well; psi = atan2(R21, R11)
-            if h > 1e-12:
+                # psi = atan2(R21, R11) with (R11, R21) = cos(theta) (cos psi, sin psi), so
+                # sin(psi - psi*) = (R21 cos psi* - R11 sin psi*) / cos(theta)
                 psi_s = ref.yaw_rad
-                sin_err = (r21 * _cos(psi_s) - r11 * _sin(psi_s)) / h  # sin(psi - psi*)
+                sin_err = (r21 * _cos(psi_s) - r11 * _sin(psi_s)) / c_th
             else:
-                sin_err = 0.0  # psi undefined at gimbal lock: no heading feedback
+                # gimbal lock (theta = +-90 deg): phi and psi undefined, no heading feedback
+                s_ph, c_ph, sin_err = 0.0, 1.0, 0.0
             nu = ref.yaw_rate_rad_s - ky * sin_err
             num = nu * c_th - q_a * s_ph  # corrected sign: minus (spec, from [C.0.8])
             if abs(num) < wmax * abs(c_ph):

@@ -79,7 +79,7 @@ class IdealPlant:
         """The controllers' inputs (plain float tuples)."""
         P, V, R = self.p.tolist(), self.v.tolist(), self.R.tolist()
         return [
-            FlightState((p[0], p[1], p[2]), (v[0], v[1], v[2]), (tuple(r[0]), tuple(r[1]), tuple(r[2])))  # type: ignore[arg-type]
+            FlightState(tuple(p), tuple(v), (tuple(r[0]), tuple(r[1]), tuple(r[2])))  # type: ignore[arg-type]
             for p, v, r in zip(P, V, R, strict=True)
         ]
 
@@ -96,18 +96,14 @@ def fly(
 ) -> None:
     """Close the loop for ``duration_s``: each period every controller steps once on its robot's state."""
     n_steps = int(round(duration_s / dt_s))
-    N = len(controllers)
-    T = np.empty(N)
-    W = np.empty((N, 3))
     for k in range(n_steps):
         t = k * dt_s
         ref = reference(t)
         outs = [c.step(s, ref, dt_s, mass_kg) for c, s in zip(controllers, plant.states(), strict=True)]
-        for i, o in enumerate(outs):
-            T[i] = o.thrust_acc_m_s2
-            W[i] = o.omega_rad_s
         if on_step is not None:
             on_step(t, outs)
+        T = np.array([o.thrust_acc_m_s2 for o in outs])
+        W = np.array([o.omega_rad_s for o in outs])
         plant.step(T, W, dt_s, substeps)
 
 

@@ -87,9 +87,10 @@ def test_hover_from_200_random_states_with_disturbance() -> None:
 
 
 def test_circle_from_random_states_with_disturbance() -> None:
-    """The §11.1 circle (centre (0.6, -0.3, 2), r = 1 m, 0.1 rad/s): below 2 cm after 60 s."""
+    """The §11.1 circle (centre (0.6, -0.3, 2), r = 1 m, 0.1 rad/s), 200 random initial states: every robot
+    is within 2 cm of the moving reference after 60 s."""
     rng = np.random.default_rng(11)
-    n = 40
+    n = 200
     r0 = circle_ref(0.0)
     plant = random_initial_states(rng, n, np.array(r0.p_m), np.array(r0.v_m_s), 0.0)
     ctrls = [FlightController(a_ref_max_m_s2=CIRCLE_R * CIRCLE_W**2) for _ in range(n)]
