@@ -169,3 +169,14 @@ def test_factory_chooses_by_kind() -> None:
         make_mocap_source(MocapConfig(kind=MocapKind.MOTIONCAPTURE, address=":10.0.0.1"))
     with pytest.raises(ValueError):
         MocapConfig(bodies=(BodyConfig(id=1, name="a"), BodyConfig(id=1, name="b")))
+
+
+def test_bodies_matched_by_id_then_by_name() -> None:
+    src = UdpMocapSource(cfg(), ManualClock(1.0))
+    out = src.handle_datagram(frame(1, 0.5, (WireBody(42, "box", True, (1.0, 0.0, 0.0), Q0),  # id unknown, name known
+                                             WireBody(1, "rigid_body_1", True, (0.0, 0.0, 1.0), Q0),
+                                             WireBody(77, "stray", True, (5.0, 5.0, 5.0), Q0))))
+    assert out is not None
+    assert [(b.body_id, b.name) for b in out.bodies] == [(1, "vehicle"), (7, "box"), (9, "goal"), (77, "stray")]
+    box = out.body(7)
+    assert box is not None and box.p_m == (1.0, 0.0, 0.0)

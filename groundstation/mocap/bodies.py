@@ -22,6 +22,17 @@ class BodyTable:
     def name_for_id(self, body_id: int, fallback_name: str) -> str:
         return self._by_id.get(body_id, fallback_name)
 
+    def resolve(self, body_id: int, name: str) -> tuple[int, str]:
+        """A body as the mocap system sent it -> (id, name) per the settings: by id first, then by name;
+        unconfigured bodies keep what they were sent as."""
+        cfg_name = self._by_id.get(body_id)
+        if cfg_name is not None:
+            return body_id, cfg_name
+        cfg_id = self._by_name.get(name)
+        if cfg_id is not None:
+            return cfg_id, name
+        return body_id, name
+
     def assemble(self, frame: int, t_mocap_s: float, t_arrival_s: float,
                  poses: list[MocapPose]) -> MocapFrame:
         seen = {p.body_id for p in poses}

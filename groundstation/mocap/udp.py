@@ -93,10 +93,13 @@ class UdpMocapSource:
         verdict, frame_no = self.checker.check(wf.frame, t_mocap, t_arrival)
         if verdict is not Verdict.OK:
             return None
-        poses = [MocapPose(body_id=b.body_id, name=self._bodies.name_for_id(b.body_id, b.name), frame=frame_no,
-                           t_mocap_s=t_mocap, t_arrival_s=t_arrival, p_m=b.p_m if b.tracked else NAN3,
-                           q_wxyz=b.q_wxyz if b.tracked else NAN4, tracked=b.tracked)
-                 for b in wf.bodies]
+        resolve = self._bodies.resolve
+        poses = []
+        for b in wf.bodies:
+            bid, name = resolve(b.body_id, b.name)
+            poses.append(MocapPose(body_id=bid, name=name, frame=frame_no, t_mocap_s=t_mocap, t_arrival_s=t_arrival,
+                                   p_m=b.p_m if b.tracked else NAN3, q_wxyz=b.q_wxyz if b.tracked else NAN4,
+                                   tracked=b.tracked))
         frame = self._bodies.assemble(frame_no, t_mocap, t_arrival, poses)
         if self._on_frame is not None:
             try:
