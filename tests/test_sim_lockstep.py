@@ -304,3 +304,64 @@ def test_cli_prints_addresses_and_exits_cleanly_on_ctrl_c() -> None:
             proc.kill()
             proc.wait(5)
     assert rc == 0
+
+
+# ------------------------------------------------------------------------------ mocap stream
+def _pose(name: str = "vehicle", p: tuple[float, float, float] = (1.0, 2.0, 3.0)):  # type: ignore[no-untyped-def]
+    from groundstation.sim.interface import BodyPose
+
+    return BodyPose(1, name, p, (1.0, 0.0, 0.0, 0.0))
+
+
+def test_mocap_streamer_noise_and_dropouts_are_seeded_and_sized() -> None:
+    from groundstation.sim.mocap_stream import MocapStreamer
+
+    cfg = MocapStreamConfig(pos_noise_m=0.002, rot_noise_rad=0.01, frame_drop_prob=0.1, body_drop_prob=0.05)
+    a, b, c = MocapStreamer(cfg, seed=1), MocapStreamer(cfg, seed=1), MocapStreamer(cfg, seed=2)
+    fa = [a.capture(k * 0.01, [_pose()]) for k in range(2000)]
+    fb = [b.capture(k * 0.01, [_pose()]) for k in range(2000)]
+    fc = [c.capture(k * 0.01, [_pose()]) for k in range(2000)]
+    assert fa == fb and fa != fc
+    assert [f.frame for f in fa] == list(range(1, 2001))  # lost frames still use up their number
+    sent = [wire.decode(f.payload) for f in fa if f.payload is not None]
+    assert 0.07 < 1 - len(sent) / 2000 < 0.13 and a.frames_dropped == 2000 - len(sent)
+    tracked = [fr.bodies[0] for fr in sent if fr.bodies[0].tracked]
+    assert 0.02 < 1 - len(tracked) / len(sent) < 0.08
+    xs = [bd.p_m[0] - 1.0 for bd in tracked]
+    mean = sum(xs) / len(xs)
+    std = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
+    assert abs(mean) < 0.0003 and std == pytest.approx(0.002, rel=0.1)
+    angles = [2 * math.acos(min(1.0, abs(bd.q_wxyz[0]))) for bd in tracked]
+    rms = math.sqrt(sum(x * x for x in angles) / len(angles))
+    assert rms == pytest.approx(0.01 * math.sqrt(3), rel=0.1)  # 3-axis rotation vector, 0.01 rad per axis
+    assert sent[0].t_capture_us == 0 and sent[-1].t_capture_us % 10_000 == 0
+
+
+def test_mocap_config_is_validated() -> None:
+    for bad in ({"rate_hz": 0.5}, {"rate_hz": 501.0}, {"latency_s": -0.001}, {"pos_noise_m": math.nan},
+                {"frame_drop_prob": 1.0}, {"target": ("127.0.0.1", 0)}):
+        with pytest.raises(ValueError):
+            MocapStreamConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_lockstep_with_dropped_frames_and_latency_never_stalls() -> None:
+    lossy = MocapStreamConfig(rate_hz=200.0, latency_s=0.012, frame_drop_prob=0.2)
+    with sim(seed=3, mocap=lossy) as (p, v):
+        p.command(*ATTITUDE_100HZ)
+        p.step(200)
+        nums = [f.frame for f in p.log.frames]
+        assert nums == sorted(nums) and nums[-1] - nums[0] + 1 > len(nums)  # gaps: lost datagrams
+        t = [f.t_capture_us for f in p.log.frames]
+        assert all((b - a) % 5_000 == 0 for a, b in zip(t, t[1:], strict=False))  # 200 Hz grid
+        # each frame is sent `latency` after its capture: while the GCS holds its ack, the vehicle waits there
+        p.acking = False
+        for _ in range(5):
+            p.step(1)
+            assert v.t_sim_s - p.t_s == pytest.approx(0.012, abs=1e-9)
+            p.send_raw(_ack_bytes(p))
+        p.acking = True
+        p.step(20)
+
+
+def _ack_bytes(p: SimPilot) -> bytes:
+    return p.mav.timesync_encode(0, round(p.t_s * 1e6) * 1000).pack(p.mav)
