@@ -170,8 +170,11 @@ def test_arming_refusals_and_reasons() -> None:
     assert h.arm() == mavlink2.MAV_RESULT_FAILED and h.texts()[-1] == "Arm: Mode not armable"
     assert not h.ap.armed
     h.mode(Mode.ACRO)
+    h.tick(int(3.1 / DT))  # the overrides stop: RC failsafe, no arming
+    assert h.arm() == mavlink2.MAV_RESULT_FAILED and h.texts()[-1] == "PreArm: Radio failsafe on"
+    h.rc(1500, 1500, 1000, 1500)
     assert h.arm() == mavlink2.MAV_RESULT_ACCEPTED and h.ap.armed
-    h.tick()
+    assert h.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_HEARTBEAT) == 0
     hb = h.of("HEARTBEAT")[-1]
     assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == Mode.ACRO
     assert hb.type == mavlink2.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA

@@ -878,6 +878,8 @@ class ArduCopterSim:
             return None
         if pv.fs_thr_enable != 0 and not self._t.overrides_seen:
             return "PreArm: RC not found"
+        if pv.fs_thr_enable != 0 and not self._rc_live:
+            return "PreArm: Radio failsafe on"  # overrides stopped (RC_OVERRIDE_TIME)
         return None
 
     def arm(self, force: bool = False) -> bool:
