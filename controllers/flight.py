@@ -17,7 +17,8 @@ One step, in the order of the spec:
                outwards: anti-windup) and a freeze input; explicit Euler over dt.
 * heading      nu = psi-dot* - ky sin(psi - psi*), q_a = e2^T R^T Pi(n) omega_a,
                omega_y = (nu cos(theta) - q_a sin(phi)) / cos(phi)               [6.1.3]-[6.2.1], sign corrected
-               limited to |omega_y| <= omega_y_max (guard near cos(phi) = 0; flagged).
+               limited to |omega_y| <= omega_y_max (guard near cos(phi) = 0; flagged). With heading
+               control disabled, omega = omega_a.
 
 Prediction of e_v-dot: the spec writes T n - g e3 - a*, the disturbance-free model. With integral
 action the controller's own model is [5.0.4], e_v-dot = T n - g e3 - a* + delta, and its best estimate

@@ -93,8 +93,12 @@ def fly(
     mass_kg: float = 1.442,
     substeps: int = 2,
     on_step: Callable[[float, list[ControlOutput]], None] | None = None,
+    thrust_nonnegative: bool = False,
 ) -> None:
-    """Close the loop for ``duration_s``: each period every controller steps once on its robot's state."""
+    """Close the loop for ``duration_s``: each period every controller steps once on its robot's state.
+
+    ``thrust_nonnegative``: apply max(T, 0) like real rotors (the ideal model itself allows T < 0).
+    """
     n_steps = int(round(duration_s / dt_s))
     for k in range(n_steps):
         t = k * dt_s
@@ -103,6 +107,8 @@ def fly(
         if on_step is not None:
             on_step(t, outs)
         T = np.array([o.thrust_acc_m_s2 for o in outs])
+        if thrust_nonnegative:
+            T = np.maximum(T, 0.0)
         W = np.array([o.omega_rad_s for o in outs])
         plant.step(T, W, dt_s, substeps)
 

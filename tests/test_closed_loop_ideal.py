@@ -86,6 +86,22 @@ def test_hover_from_200_random_states_with_disturbance() -> None:
     assert np.abs(roll).max() > math.radians(3.0)
 
 
+def test_hover_recovery_with_thrust_that_cannot_push() -> None:
+    """Real rotors cannot pull: with T clamped at 0 the recoveries from up to 150 deg still converge."""
+    rng = np.random.default_rng(77)
+    n = 30
+    plant = random_initial_states(rng, n, np.array(P_HOVER), np.zeros(3), 0.0)
+    ctrls = [FlightController() for _ in range(n)]
+    negative: list[int] = []
+    fly(
+        plant, ctrls, lambda t: Setpoint(p_m=P_HOVER), 60.0, DT, thrust_nonnegative=True,
+        on_step=lambda t, outs: negative.append(sum(o.thrust_acc_m_s2 < 0.0 for o in outs)),
+    )  # fmt: skip
+    assert sum(negative) > 20  # the clamp did act
+    err = np.linalg.norm(plant.p - np.array(P_HOVER), axis=1)
+    assert err.max() < 0.01, np.sort(err)[-5:]
+
+
 def test_circle_from_random_states_with_disturbance() -> None:
     """The §11.1 circle (centre (0.6, -0.3, 2), r = 1 m, 0.1 rad/s), 200 random initial states: every robot
     is within 2 cm of the moving reference after 60 s."""
