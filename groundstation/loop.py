@@ -152,7 +152,8 @@ class ControlLoop:
         self._fault = ""
         self._t_last_tick: float | None = None
         self._next_tick_s: float | None = None
-        self._seq = 0
+        self._seq = 0  # snapshots published
+        self._ticks = 0
         self._tick_errors = 0
         self._periods: deque[float] = deque(maxlen=512)
         self._tick_us: deque[float] = deque(maxlen=512)
@@ -289,12 +290,16 @@ class ControlLoop:
             level = EventLevel.INFO if outcome.ok else EventLevel.WARNING
             self._event(level, f"{type(pending.command).__name__}: {outcome.status}"
                         + (f" ({outcome.detail})" if outcome.detail else ""))
+            if self._t_last_tick is not None:  # readers see the command's effect at once, not a tick later
+                _, com_p, com_v = self._com_estimate()
+                self._publish(self._t_last_tick, self._est, com_p, com_v, record=False)
             if not pending.reply.done():
                 pending.reply.set_result(replace(outcome, supervisor_state=self._sup.state.value))
 
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: float) -> None:
         t0 = time.perf_counter()
+        self._ticks += 1
         dt = self._period_s if self._t_last_tick is None else now - self._t_last_tick
         if dt <= 0.0:
             dt = self._period_s or 1e-3
@@ -435,7 +440,8 @@ class ControlLoop:
         return RateThrustCommand((0.0, 0.0, 0.0), self._mass * self._gains.g_m_s2)
 
     # ------------------------------------------------------------------ snapshot
-    def _publish(self, now: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None) -> None:
+    def _publish(self, now: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
+                 record: bool = True) -> None:
         self._seq += 1
         self._drain_sup_events()
         ls = self._link_status
@@ -466,9 +472,9 @@ class ControlLoop:
             loop=self._loop_stats(), recorder=self._recorder.status() if self._recorder else RecorderStatus(),
             events=tuple(self._events))
         self._snapshot = snap  # the one atomic swap readers see
-        if self._recorder is not None:
+        if self._recorder is not None and record:
             self._recorder.push(snap)
-        if self.on_tick is not None:
+        if self.on_tick is not None and record:
             self.on_tick(snap)
 
     def _loop_stats(self) -> LoopStats:
@@ -486,7 +492,7 @@ class ControlLoop:
         tus = self._tick_us
         return LoopStats(rate_hz=self._rate_hz, measured_rate_hz=rate, period_jitter_ms_p99=j99,
                          tick_us_last=tus[-1] if tus else 0.0, tick_us_max=max(tus) if tus else 0.0,
-                         ticks=self._seq, tick_errors=self._tick_errors, lockstep=self._lockstep)
+                         ticks=self._ticks, tick_errors=self._tick_errors, lockstep=self._lockstep)
 
     def _event(self, level: EventLevel, text: str) -> None:
         self._events.append(Event(self._clock.now_s(), level, text))
