@@ -365,3 +365,41 @@ def test_lockstep_with_dropped_frames_and_latency_never_stalls() -> None:
 
 def _ack_bytes(p: SimPilot) -> bytes:
     return p.mav.timesync_encode(0, round(p.t_s * 1e6) * 1000).pack(p.mav)
+
+
+# ------------------------------------------------------------------------------ the other modes, real physics
+def test_alt_hold_climbs_on_stick_and_holds_at_mid_stabilize_leans_to_angle_max() -> None:
+    with sim() as (p, v):
+        assert p.command(*ATTITUDE_100HZ) == mavlink2.MAV_RESULT_ACCEPTED
+        assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[2] = HOVER_PWM  # ALT_HOLD arms with the throttle in the mid band
+        assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[2] = 1900  # climb rate = PILOT_SPEED_UP x (897 - 600) / 400 = 1.86 m/s
+        p.run_for(1.5)
+        st = v.latest_state
+        assert st is not None and st.v_enu_m_s[2] == pytest.approx(1.86, abs=0.2)
+        p.rc[2] = HOVER_PWM
+        p.run_for(4.0)
+        z0 = v.latest_state.p_enu_m[2]
+        p.run_for(2.0)
+        assert z0 > 2.0 and abs(v.latest_state.p_enu_m[2] - z0) < 0.05  # altitude held
+        assert p.set_mode(Mode.STABILIZE) == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[0] = 2000  # full right stick = ANGLE_MAX (30 deg) of right roll
+        p.run_for(1.0)
+        assert math.degrees(p.log.attitude[-1].roll) == pytest.approx(30.0, abs=2.0)
+
+
+def test_guided_nogps_set_attitude_target_flies_and_times_out_level() -> None:
+    with sim(params=(("ACRO_TRAINER", 0), ("FS_THR_ENABLE", 0))) as (p, v):
+        p.overriding = False  # no RC at all: SET_ATTITUDE_TARGET only
+        assert p.set_mode(Mode.GUIDED_NOGPS) == mavlink2.MAV_RESULT_ACCEPTED
+        assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
+        mask = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+        for _ in range(100):  # 1 s of body rates 0 and thrust 0.5 > MOT_THST_HOVER (0.41): climbs
+            p.send(p.mav.set_attitude_target_encode(0, 1, 1, mask, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.5))
+            p.step()
+        st = v.latest_state
+        assert st is not None and st.p_enu_m[2] > 0.6 and st.v_enu_m_s[2] > 1.0
+        p.run_for(3.5)  # GUID_TIMEOUT (3 s): level, hold altitude, still armed
+        assert v.autopilot.armed and v.autopilot.flight.throttle_01 < 0.5
+        assert abs(p.log.frames[-1].bodies[0].q_wxyz[0]) > math.cos(math.radians(5) / 2)  # level
