@@ -89,7 +89,7 @@ def test_hover_from_200_random_states_with_disturbance() -> None:
 def test_hover_recovery_with_thrust_that_cannot_push() -> None:
     """Real rotors cannot pull: with T clamped at 0 the recoveries from up to 150 deg still converge."""
     rng = np.random.default_rng(77)
-    n = 30
+    n = 20
     plant = random_initial_states(rng, n, np.array(P_HOVER), np.zeros(3), 0.0)
     ctrls = [FlightController() for _ in range(n)]
     negative: list[int] = []

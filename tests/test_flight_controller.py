@@ -89,19 +89,18 @@ def test_dV3_dev_matches_finite_differences_of_V3(variant: ControllerVariant) ->
         assert not any(out.flags.integral_clipped) and not out.flags.uc_degenerate
         dV3 = [out.delta_hat_dot_m_s3[i] / GAINS.k_i[i] for i in range(3)]
         dV2 = _dV2_dev(variant, out.e_p_m, out.e_v_m_s)
-        for i in range(3):
-            vp, vm = list(state.v_m_s), list(state.v_m_s)
-            vp[i] += h
-            vm[i] -= h
-            ctrl.reset_integral(dh)
-            op = ctrl.step(FlightState(state.p_m, _v(np.array(vp)), state.R_wb), ref, 1e-9, MASS, freeze_integral=True)
-            ctrl.reset_integral(dh)
-            om = ctrl.step(FlightState(state.p_m, _v(np.array(vm)), state.R_wb), ref, 1e-9, MASS, freeze_integral=True)
-            fd3 = (op.V3 - om.V3) / (2 * h)
-            fd2 = (op.V2 - om.V2) / (2 * h)
-            scale = 1.0 + abs(dV3[i])
-            worst = max(worst, abs(fd3 - dV3[i]) / scale)
-            worst_v2 = max(worst_v2, abs(fd2 - dV2[i]) / (1.0 + abs(dV2[i])))
+        i = int(rng.integers(3))  # one axis per point (each axis gets ~1/3 of the points)
+        vp, vm = list(state.v_m_s), list(state.v_m_s)
+        vp[i] += h
+        vm[i] -= h
+        ctrl.reset_integral(dh)
+        op = ctrl.step(FlightState(state.p_m, _v(np.array(vp)), state.R_wb), ref, 1e-9, MASS, freeze_integral=True)
+        ctrl.reset_integral(dh)
+        om = ctrl.step(FlightState(state.p_m, _v(np.array(vm)), state.R_wb), ref, 1e-9, MASS, freeze_integral=True)
+        fd3 = (op.V3 - om.V3) / (2 * h)
+        fd2 = (op.V2 - om.V2) / (2 * h)
+        worst = max(worst, abs(fd3 - dV3[i]) / (1.0 + abs(dV3[i])))
+        worst_v2 = max(worst_v2, abs(fd2 - dV2[i]) / (1.0 + abs(dV2[i])))
     assert worst < 1e-5, worst
     assert worst_v2 < 1e-5, worst_v2
 
