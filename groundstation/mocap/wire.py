@@ -95,22 +95,24 @@ def decode(data: bytes) -> WireFrame:
     if crc != zlib.crc32(data[: expected - _CRC.size]):
         raise WireError("CRC mismatch")
     bodies = []
-    for i in range(n):
-        bid, flags, raw_name, x, y, z, qw, qx, qy, qz, _r = _BODY.unpack_from(data, HEADER_SIZE + i * BODY_SIZE)
+    unpack_body = _BODY.unpack_from
+    isfinite, sqrt, nan4 = math.isfinite, math.sqrt, (math.nan,) * 4
+    for off in range(HEADER_SIZE, HEADER_SIZE + n * BODY_SIZE, BODY_SIZE):
+        bid, flags, raw_name, x, y, z, qw, qx, qy, qz, _r = unpack_body(data, off)
         try:
             name = raw_name.rstrip(b"\0").decode("utf-8")
         except UnicodeDecodeError as exc:
             raise WireError(f"body {bid}: name is not UTF-8") from exc
         tracked = bool(flags & FLAG_TRACKED)
         if tracked:
-            vals = (x, y, z, qw, qx, qy, qz)
-            if not all(math.isfinite(v) for v in vals):
+            # One check for all seven: a NaN or an inf anywhere makes the sum non-finite.
+            if not isfinite(x + y + z + qw + qx + qy + qz):
                 raise WireError(f"body {bid}: tracked but non-finite pose")
-            qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qn = sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             if abs(qn - 1.0) > 1e-3:
                 raise WireError(f"body {bid}: quaternion norm {qn:.6f} is not 1")
             q = (qw / qn, qx / qn, qy / qn, qz / qn)
         else:
-            q = (math.nan,) * 4
+            q = nan4
         bodies.append(WireBody(bid, name, tracked, (x, y, z), q))
     return WireFrame(frame, t_us, tuple(bodies))
