@@ -81,6 +81,7 @@ class SimStats:
     mavlink_bad: int  # datagrams with undecodable bytes / bad CRC
     mavlink_out: int
     lockstep_acks: int
+    lockstep_blocked_s: float  # wall time blocked waiting for the GCS (its compute + the IPC round trip)
     overruns: int
     peers: tuple[tuple[str, int], ...]
 
@@ -141,6 +142,7 @@ class SimVehicle:
         self._acked_ns = -1
         self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0
         self._frames_sent = 0
+        self._blocked_s = 0.0
         self._wall0: float | None = None
         self.send_times_s: deque[float] = deque(maxlen=100_000)  # perf_counter at each mocap send
         self._closed = False
@@ -164,7 +166,7 @@ class SimVehicle:
 
     def stats(self) -> SimStats:
         return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in, self._mav_bad,
-                        self._mav_out, self._acks, self._overruns, tuple(self._peers))
+                        self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers))
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -340,7 +342,10 @@ class SimVehicle:
         first = True
         while True:
             if first and timeout_s > 0:
+                t0 = time.perf_counter()
                 r, _, _ = select.select([self._mav_sock], [], [], timeout_s)
+                if until_ack_ns is not None:
+                    self._blocked_s += time.perf_counter() - t0
                 if not r:
                     return
             first = False
