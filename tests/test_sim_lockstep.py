@@ -193,7 +193,7 @@ def test_gripper_grasps_and_releases_via_rc7() -> None:
 
 
 def _scripted_flight(seed: int) -> tuple[list[bytes], list[tuple[float, ...]]]:
-    noisy = MocapStreamConfig(pos_noise_m=0.001, rot_noise_rad=0.002, frame_drop_prob=0.0)
+    noisy = MocapStreamConfig(pos_noise_m=0.001, rot_noise_rad=0.002, frame_drop_prob=0.05)
     with sim(seed=seed, mocap=noisy) as (p, v):
         p.command(*ATTITUDE_100HZ)
         takeoff(p, climb_s=0.6)

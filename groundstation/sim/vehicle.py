@@ -297,11 +297,10 @@ class SimVehicle:
                 pass  # nobody listening yet / buffer full: a lost datagram, as on a real network
             self.send_times_s.append(time.perf_counter())
             self._frames_sent += 1
-        if self.config.lockstep:
-            if cf.payload is not None:
-                self._wait_ack(cf.t_capture_us * 1000)
-            else:
-                self._poll_mavlink(0.0)
+        if self.config.lockstep and cf.payload is not None:
+            # a lost frame is not waited for (the GCS never saw it); its packets are read at the next wait,
+            # never at a wall-clock-dependent moment, so runs stay deterministic
+            self._wait_ack(cf.t_capture_us * 1000)
 
     # ------------------------------------------------------------------ real time
     def _wait_wall(self, t_sim_s: float, spin: bool) -> None:
