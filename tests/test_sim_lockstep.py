@@ -282,7 +282,8 @@ def test_real_time_mode_streams_and_answers() -> None:
     assert vehicle.error is None and vehicle.stats().lockstep_acks == 0
 
 
-def test_cli_prints_addresses_and_exits_cleanly_on_ctrl_c() -> None:
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_cli_prints_addresses_and_exits_cleanly_on_ctrl_c(sig: str) -> None:
     import os
     import signal
     import subprocess
@@ -297,7 +298,7 @@ def test_cli_prints_addresses_and_exits_cleanly_on_ctrl_c() -> None:
         second = proc.stdout.readline()
         assert first.startswith("MAVLink: udp 127.0.0.1:"), first
         assert second.startswith("mocap:   MCP1 to udp 127.0.0.1:9"), second
-        proc.send_signal(signal.SIGINT)  # lockstep with a silent GCS: it is waiting for an ack
+        proc.send_signal(getattr(signal, sig))  # lockstep with a silent GCS: it is waiting for an ack
         rc = proc.wait(timeout=20)
     finally:
         if proc.poll() is None:

@@ -4,14 +4,16 @@ Any MAVLink client can connect: send to the printed UDP address (the vehicle rep
 address it hears from), or pass ``--gcs host:port`` to push telemetry to a GCS that listens
 (``udpout``-style, e.g. QGroundControl on 14550). Mocap (MCP1, docs/simulator.md §Mocap) goes to
 ``--mocap-target``. ``--lockstep`` waits for the GCS's TIMESYNC ack after each mocap frame
-(docs/architecture.md §Lockstep). Ctrl-C exits cleanly.
+(docs/architecture.md §Lockstep). Ctrl-C (SIGINT) and SIGTERM exit cleanly with status 0.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
+import threading
 
 from groundstation.sim.mocap_stream import MocapStreamConfig
 
@@ -90,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"groundstation sim: {exc}", file=sys.stderr)
         return 2
+    previous = None
+    if threading.current_thread() is threading.main_thread():  # SIGTERM (e.g. from `groundstation demo`): stop
+        previous = signal.signal(signal.SIGTERM, lambda *_: vehicle.stop())
     try:
         mh, mp = vehicle.mavlink_address
         th, tp = vehicle.mocap_target
@@ -105,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         vehicle.stop()
         vehicle.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     s = vehicle.stats()
     print(f"stopped at t = {s.t_sim_s:.3f} s: {s.frames_sent} mocap frames, {s.mavlink_in} MAVLink in "
           f"({s.mavlink_bad} bad), {s.mavlink_out} out", file=sys.stderr)
