@@ -117,6 +117,20 @@ class RecorderStatus:
 
 
 @dataclass(frozen=True, slots=True)
+class TaskView:
+    """The active (or last) task of ``groundstation.tasks`` (docs/runtime.md §Tasks)."""
+
+    name: str = ""  # "" : no task has run
+    status: str = "idle"  # idle / running / paused / aborting / succeeded / failed / aborted
+    phase: str = ""  # the state machine's phase, e.g. "descend_pick"
+    progress: float = 0.0  # 0..1
+    paused: bool = False  # paused by the operator, or the task is waiting (e.g. descent held: error too large)
+    pause_reason: str = ""
+    result: str = ""  # why it ended (finished tasks)
+    events: tuple[str, ...] = ()  # "t_s: text", most recent last, bounded
+
+
+@dataclass(frozen=True, slots=True)
 class Snapshot:
     """Everything an operator sees, as of one tick. Built by the loop only."""
 
@@ -141,6 +155,7 @@ class Snapshot:
     loop: LoopStats = field(default_factory=LoopStats)
     recorder: RecorderStatus = field(default_factory=RecorderStatus)
     events: tuple[Event, ...] = ()  # most recent last, bounded (last ~50)
+    task: TaskView = field(default_factory=TaskView)
 
 
 class SnapshotSource(Protocol):
