@@ -18,8 +18,9 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 from controllers.trajectory import TrajectorySpec
 from controllers.types import ControllerConfig, FlightGains
@@ -103,8 +104,32 @@ class RecorderStop:
     pass
 
 
+@dataclass(frozen=True, slots=True)
+class StartTask:
+    """Start a registered task (groundstation.tasks) with its parameters (validated against its schema)."""
+
+    name: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class PauseTask:
+    """Hold position; the task resumes its current phase on ResumeTask."""
+
+
+@dataclass(frozen=True, slots=True)
+class ResumeTask:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class AbortTask:
+    """First: hover in place, land after the abort timeout; a second AbortTask lands at once."""
+
+
 Command = (Arm | Disarm | SetMode | Takeoff | Land | FlyTrajectory | SetGains | SetControllerConfig
-           | SetManipulator | SetMocapBody | RecorderStart | RecorderStop)
+           | SetManipulator | SetMocapBody | RecorderStart | RecorderStop | StartTask | PauseTask | ResumeTask
+           | AbortTask)
 
 
 class OutcomeStatus(StrEnum):
@@ -219,5 +244,5 @@ def _resolve(fut: concurrent.futures.Future[CommandOutcome], outcome: CommandOut
 __all__ = [
     "Arm", "Command", "CommandOutcome", "CommandQueue", "Disarm", "FlyTrajectory", "Land", "OutcomeStatus",
     "PendingCommand", "RecorderStart", "RecorderStop", "SetControllerConfig", "SetGains", "SetManipulator",
-    "SetMocapBody", "SetMode", "Takeoff",
+    "SetMocapBody", "SetMode", "Takeoff", "StartTask", "PauseTask", "ResumeTask", "AbortTask",
 ]
