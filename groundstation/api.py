@@ -363,6 +363,34 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
                                                                                             "application/octet-stream")
         return FileResponse(p, media_type=media, filename=p.name)
 
+    # ------------------------------------------------------------------ tasks (docs/runtime.md §Tasks)
+    @app.get("/tasks", summary="the registered tasks, each with its parameter JSON schema")
+    async def tasks_list(request: Request) -> list[dict[str, Any]]:
+        return [{"name": t.name, "description": t.description, "params_schema": t.params_schema}
+                for t in _rt(request).loop.tasks.list()]
+
+    @app.get("/tasks/status", summary="the active (or last) task: name, status, phase, progress, pause, events")
+    async def tasks_status(request: Request) -> dict[str, Any]:
+        return json.loads(TypeAdapter(type(_rt(request).loop.latest().task)).dump_json(_rt(request).loop.latest().task))
+
+    @app.post("/tasks/pause", responses=_CMD_RESPONSES, summary="pause the task: hold position")
+    async def tasks_pause(request: Request) -> JSONResponse:
+        return await run(request, ca.PauseTask())
+
+    @app.post("/tasks/resume", responses=_CMD_RESPONSES, summary="resume the paused task's current phase")
+    async def tasks_resume(request: Request) -> JSONResponse:
+        return await run(request, ca.ResumeTask())
+
+    @app.post("/tasks/abort", responses=_CMD_RESPONSES,
+              summary="abort: hover in place, land after the timeout; a second abort lands at once")
+    async def tasks_abort(request: Request) -> JSONResponse:
+        return await run(request, ca.AbortTask())
+
+    @app.post("/tasks/{name}/start", responses=_CMD_RESPONSES,
+              summary="start a task with parameters (422: unknown task / bad params / unreachable; 409: not now)")
+    async def tasks_start(request: Request, name: str, body: dict[str, Any] | None = None) -> JSONResponse:
+        return await run(request, ca.StartTask(name, dict(body or {})))
+
     @app.get("/settings", summary="the settings in use (read-only)")
     async def settings_view(request: Request) -> dict[str, Any]:
         return _rt(request).settings.model_dump(mode="json")

@@ -62,6 +62,17 @@ from groundstation.snapshot import (
     VehicleView,
 )
 from groundstation.supervisor import ActionKind, BlindLander, ControlMode, Decision, Supervisor, SupervisorInputs
+from groundstation.tasks import (
+    BodyObs,
+    BodyRole,
+    TaskContext,
+    TaskInputs,
+    TaskOutputs,
+    TaskParamError,
+    TaskRefused,
+    TaskRunner,
+    default_registry,
+)
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +158,12 @@ class ControlLoop:
         self._traj_t0 = 0.0
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
         self._blind: BlindLander | None = None
+        # tasks (docs/runtime.md §Tasks): the registry, the active task, the non-vehicle mocap bodies
+        self.tasks = default_registry()
+        self._task = TaskRunner(abort_hold_s=10.0)
+        self._body_roles = {b.id: (b.name, BodyRole(b.role.value)) for b in settings.mocap.bodies
+                            if b.role.value != "vehicle"}
+        self._bodies: tuple[BodyObs, ...] = ()
         self._est: _Est | None = None
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
         self._fault = ""
@@ -230,6 +247,10 @@ class ControlLoop:
         if self._lockstep:
             assert isinstance(self._clock, LockstepClock)
             self._clock.advance_to(frame.t_mocap_s)
+        if self._body_roles:  # loads and targets, for the tasks
+            roles = self._body_roles
+            self._bodies = tuple(BodyObs(roles[b.body_id][0], roles[b.body_id][1], b.p_m, b.tracked)
+                                 for b in frame.bodies if b.body_id in roles)
         pose = frame.body(self._body_id)
         if pose is not None and pose.tracked:
             try:
@@ -312,6 +333,8 @@ class ControlLoop:
             decision = self._sup.update(self._supervisor_inputs(now, est, com_p, com_v))
             self._fault = ""
             self._apply_decision(decision, now, est)
+            if self._task.active:
+                self._step_task(now, est, com_p)
             cmd, out, ref = self._command(now, dt, est, com_p, com_v, decision.mode)
         except Exception as exc:  # never a silent stop: log, count, failsafe, safe command
             log.exception("tick failed")
@@ -470,7 +493,7 @@ class ControlLoop:
             manipulator=ManipulatorView(self._arm_angle, self._gripper_closed, self._m_load), trajectory=tv,
             link=ls, mocap=self._mocap.stats(), mocap_source=self._mocap.name, vehicle_body_id=self._body_id,
             loop=self._loop_stats(), recorder=self._recorder.status() if self._recorder else RecorderStatus(),
-            events=tuple(self._events))
+            events=tuple(self._events), task=self._task.view())
         self._snapshot = snap  # the one atomic swap readers see
         if self._recorder is not None and record:
             self._recorder.push(snap)
@@ -637,11 +660,101 @@ class ControlLoop:
                 return CommandOutcome(invalid if isinstance(exc, ValueError) else OutcomeStatus.FAILED, str(exc),
                                       "name")
             return CommandOutcome(ok, path)
+        if isinstance(cmd, ca.StartTask | ca.PauseTask | ca.ResumeTask | ca.AbortTask):
+            return self._handle_task(cmd, now)
         if isinstance(cmd, ca.RecorderStop):
             if self._recorder is None or not self._recorder.status().recording:
                 return CommandOutcome(refused, "not recording")
             return CommandOutcome(ok, self._recorder.stop())
         return CommandOutcome(invalid, f"unknown command {type(cmd).__name__}", "command")
+
+    # ------------------------------------------------------------------ tasks (docs/runtime.md §Tasks)
+    def _handle_task(self, cmd: ca.StartTask | ca.PauseTask | ca.ResumeTask | ca.AbortTask,
+                     now: float) -> CommandOutcome:
+        run = self._task
+        if isinstance(cmd, ca.StartTask):
+            if run.active:
+                return CommandOutcome(OutcomeStatus.REFUSED, f"task {run.view().name} is {run.view().status}; "
+                                      "abort it first")
+            ctx = TaskContext(self._fence, self._model, self._sup.ground_z_m, self._bodies, self._sup.state)
+            try:
+                task = self.tasks.create(cmd.name, dict(cmd.params), ctx)
+            except TaskParamError as exc:
+                return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.field)
+            except TaskRefused as exc:
+                return CommandOutcome(OutcomeStatus.REFUSED, str(exc))
+            run.start(task, now)
+            self._drain_task_events()
+            return CommandOutcome(OutcomeStatus.OK, f"task {cmd.name} started")
+        why = run.pause(now) if isinstance(cmd, ca.PauseTask) else (
+            run.resume(now) if isinstance(cmd, ca.ResumeTask) else run.abort(now))
+        self._drain_task_events()
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        return CommandOutcome(OutcomeStatus.OK, run.view().status)
+
+    def _step_task(self, now: float, est: _Est | None, com_p: Vec3 | None) -> None:
+        """Step the active task (before the reference is sampled) and apply what it asks for."""
+        run, sup = self._task, self._sup.view
+        if sup.failsafe.value != "none":
+            run.cancel(now, f"failsafe {sup.failsafe.value}: {sup.failsafe_reason}")
+            self._drain_task_events()
+            return
+        p_eef = None
+        if est is not None and self._model.arm is not None:
+            p_eef = end_effector_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)[0]
+        traj = self._traj
+        inp = TaskInputs(
+            t_s=now, state=self._sup.state, com_p_m=com_p, p_eef_m=p_eef,
+            yaw_rad=euler_zyx_from_R(est.R_wb)[2] if est is not None else 0.0,
+            reference_done=traj is not None and now - self._traj_t0 >= traj.duration_s,
+            reference_p_m=self._here(now).p_m if traj is not None else None, model=self._model,
+            bodies=self._bodies, ground_z_m=self._sup.ground_z_m)
+        try:
+            out = run.step(inp)
+            self._apply_task_outputs(out, now)
+        except (TrajectoryError, GainError, ValueError) as exc:
+            run.cancel(now, f"task request refused: {exc}")
+            self._event(EventLevel.ERROR, f"task ended: {exc}; holding")
+            self._set_traj(Hold(self._here(now).p_m, self._here(now).yaw_rad), "hold", now)
+        self._drain_task_events()
+
+    def _apply_task_outputs(self, out: TaskOutputs, now: float) -> None:
+        if out.arm_angle_rad is not None or out.m_load_kg is not None or out.gripper_closed is not None:
+            angle = self._arm_angle if out.arm_angle_rad is None else out.arm_angle_rad
+            load = self._m_load if out.m_load_kg is None else out.m_load_kg
+            model = self._s.vehicle.robot_model(angle, load)
+            validate_model(model)  # ComModelError (ValueError): the task is ended
+            self._arm_angle, self._m_load, self._model = angle, load, model
+            self._mass = total_mass(model)  # [10.2.4]; the CoM [10.2.2] follows from self._model
+            if out.gripper_closed is not None:
+                self._gripper_closed = out.gripper_closed
+        if out.takeoff_altitude_m is not None:
+            why = self._sup.request_takeoff()
+            est, com_p, _ = self._com_estimate()
+            if why is not None or est is None or com_p is None:
+                raise ValueError(f"take-off refused: {why or 'no estimate'}")
+            start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
+            traj = takeoff(start, out.takeoff_altitude_m, min(0.5, self._s.safety.max_speed_m_s))
+            self._check(traj)
+            self._ctrl.reset()
+            self._set_traj(traj, "takeoff", now)
+            self._sup.on_takeoff(now)
+        if out.trajectory is not None:
+            req = out.trajectory
+            traj = req if hasattr(req, "sample") else build(req, self._here(now))  # type: ignore[arg-type]
+            self._check(traj)  # type: ignore[arg-type]
+            self._set_traj(traj, f"task:{self._task.view().name}", now)  # type: ignore[arg-type]
+        if out.land:
+            why = self._sup.request_land()
+            if why is not None:
+                raise ValueError(f"landing refused: {why}")
+            self._set_traj(land(self._here(now), self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+            self._sup.on_land(now)
+
+    def _drain_task_events(self) -> None:
+        for t, text in self._task.take_new_events():
+            self._events.append(Event(t, EventLevel.INFO, f"task: {text}"))
 
     def _check(self, traj: Trajectory) -> None:
         """Geofence and (4.2.36) refusals (TrajectoryError / GainError)."""
