@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 from dataclasses import dataclass, field
 
@@ -80,6 +81,10 @@ class Runtime:
     extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
 
     async def start(self) -> None:
+        # Everything imported and built so far lives for the whole run: move it out of the cyclic
+        # collector's reach so a full collection never walks it (a multi-ms pause inside a tick).
+        gc.collect()
+        gc.freeze()
         await self.loop.start()
         self.preflight.start()
 

@@ -174,6 +174,10 @@ class ControlLoop:
         self._tick_errors = 0
         self._periods: deque[float] = deque(maxlen=512)
         self._tick_us: deque[float] = deque(maxlen=512)
+        self._tick_t0: float | None = None
+        self._latency_ms = math.nan
+        self._stats_cache: tuple[float, float] | None = None
+        self._tick_us_max = 0.0
         self._events: deque[Event] = deque(maxlen=settings.loop.snapshot_events_max)
         self._last_cmd: RateThrustCommand | None = None
         self._last_out: ControlOutput | None = None
@@ -244,6 +248,7 @@ class ControlLoop:
     # ------------------------------------------------------------------ mocap
     def _on_frame(self, frame: MocapFrame) -> None:
         """Mocap callback (loop thread). Updates the estimate; drives the ticks in lockstep / per-frame mode."""
+        self._tick_t0 = time.perf_counter()  # a tick this frame drives is timed from here (estimate included)
         if self._lockstep:
             assert isinstance(self._clock, LockstepClock)
             self._clock.advance_to(frame.t_mocap_s)
@@ -276,16 +281,22 @@ class ControlLoop:
             self._link.lockstep_ack(t_k)
         elif self._period_s <= 0.0:
             self._tick(self._clock.now_s())
+        self._tick_t0 = None
 
     # ------------------------------------------------------------------ tasks
     async def _periodic_task(self) -> None:
         aloop = asyncio.get_running_loop()
         period = self._period_s
+        # The selector's timeout has 1 ms resolution: sleep to just before the deadline, then spin the
+        # last ~1.5 ms (bounded; other callbacks wait at most that long) so the period jitter stays < 1 ms.
+        spin_s = min(0.0015, 0.2 * period)
         next_t = aloop.time() + period
         while self._running:
-            delay = next_t - aloop.time()
+            delay = next_t - aloop.time() - spin_s
             if delay > 0:
                 await asyncio.sleep(delay)
+            while aloop.time() < next_t:
+                pass
             self._tick(self._clock.now_s())
             next_t += period
             now = aloop.time()
@@ -319,7 +330,8 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: float) -> None:
-        t0 = time.perf_counter()
+        t0 = self._tick_t0 if self._tick_t0 is not None else time.perf_counter()
+        self._tick_t0 = None  # only the first tick of a frame includes the estimate
         self._ticks += 1
         dt = self._period_s if self._t_last_tick is None else now - self._t_last_tick
         if dt <= 0.0:
@@ -350,6 +362,8 @@ class ControlLoop:
                 self._fault = f"link send error: {exc!r}"
         self._last_cmd, self._last_out, self._last_ref = cmd, out, ref
         self._tick_us.append((time.perf_counter() - t0) * 1e6)
+        if cmd is not None and est is not None and not self._lockstep:
+            self._latency_ms = (time.monotonic() - est.t_arrival_s) * 1e3
         self._publish(now, est, com_p, com_v)
 
     def _com_estimate(self) -> tuple[_Est | None, Vec3 | None, Vec3 | None]:
@@ -501,6 +515,20 @@ class ControlLoop:
             self.on_tick(snap)
 
     def _loop_stats(self) -> LoopStats:
+        # rate/jitter are recomputed every 16 ticks (a sort of ~100 periods); the per-tick fields every time
+        if self._ticks % 16 == 0 or self._stats_cache is None:
+            self._stats_cache = self._rate_jitter()
+        rate, j99 = self._stats_cache
+        tus = self._tick_us
+        return LoopStats(rate_hz=self._rate_hz, measured_rate_hz=rate, period_jitter_ms_p99=j99,
+                         tick_us_last=tus[-1] if tus else 0.0, tick_us_max=self._tick_us_max,
+                         mocap_to_command_ms_last=self._latency_ms, ticks=self._ticks,
+                         tick_errors=self._tick_errors, lockstep=self._lockstep)
+
+    def _rate_jitter(self) -> tuple[float, float]:
+        """(measured rate Hz, p99 |period - nominal| ms) over the last ~1 s; also refreshes the max tick time."""
+        tus = self._tick_us
+        self._tick_us_max = max(list(tus)[-100:]) if tus else 0.0
         per = self._periods
         n = len(per)
         if n >= 2:
@@ -512,10 +540,7 @@ class ControlLoop:
             j99 = jit[min(len(jit) - 1, int(0.99 * len(jit)))] * 1e3
         else:
             rate, j99 = 0.0, 0.0
-        tus = self._tick_us
-        return LoopStats(rate_hz=self._rate_hz, measured_rate_hz=rate, period_jitter_ms_p99=j99,
-                         tick_us_last=tus[-1] if tus else 0.0, tick_us_max=max(tus) if tus else 0.0,
-                         ticks=self._ticks, tick_errors=self._tick_errors, lockstep=self._lockstep)
+        return rate, j99
 
     def _event(self, level: EventLevel, text: str) -> None:
         self._events.append(Event(self._clock.now_s(), level, text))

@@ -100,8 +100,9 @@ class LoopStats:
     rate_hz: float = 0.0  # configured tick rate (0: every mocap frame)
     measured_rate_hz: float = 0.0  # over the last ~1 s of ticks
     period_jitter_ms_p99: float = 0.0  # |period - nominal|, p99 over the last ~1 s (real clock)
-    tick_us_last: float = 0.0  # compute time of the last tick, us
+    tick_us_last: float = 0.0  # compute time of the last tick (estimate, when frame-driven, to command sent), us
     tick_us_max: float = 0.0  # over the last ~1 s
+    mocap_to_command_ms_last: float = float("nan")  # arrival of the pose used -> command sent (real clock), ms
     ticks: int = 0
     tick_errors: int = 0  # exceptions caught in ticks (each became a failsafe)
     lockstep: bool = False

@@ -1,0 +1,205 @@
+"""Runtime benchmarks (``groundstation bench --only runtime``): the real runtime flying the fake vehicle.
+
+Everything runs as in ``groundstation demo``: the fake vehicle in real time on loopback (thread),
+the full runtime (MAVLink link, UDP mocap source, estimator, supervisor, controller, recorder) and
+the REST server (uvicorn, same event loop as the control loop) with clients attached.
+
+Keys:
+
+* ``tick_us_median``: one frame-driven tick, from the mocap frame callback (estimate) through the
+  CoM model, supervisor, controller, command encode and send (hovering, every-frame mode);
+* ``mocap_to_command_ms_p99`` / ``_median``: pose arrival (receiver's monotonic clock) to the
+  MAVLink command sent, at 200 Hz mocap, with 10 REST clients polling ``/state`` at 20 Hz and one
+  telemetry websocket at 50 Hz (the dashboard's load) attached;
+* ``loop_jitter_ms_p99``: |period - 10 ms| of the periodic 100 Hz loop;
+* ``rss_mb_start`` and ``rss_mb_after_10min`` (full) or ``rss_mb_after_60s_quick`` (``--quick``):
+  process RSS after start-up and after that long flying with the clients attached and recording.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from typing import Any
+
+N_CLIENTS = 10
+
+
+def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _pct(vals: list[float], q: float) -> float:
+    v = sorted(vals)
+    return v[min(len(v) - 1, int(q * len(v)))] if v else math.nan
+
+
+class _Session:
+    """The fake vehicle as a subprocess (as ``groundstation demo`` runs it) and matching settings."""
+
+    def __init__(self, mocap_hz: float, rate_hz: float, data_dir: str) -> None:
+        import subprocess
+        import sys
+
+        from groundstation.settings import load_settings
+
+        mport, vport = _free_port(), _free_port()
+        self.sim = subprocess.Popen(
+            [sys.executable, "-m", "groundstation.cli", "sim", "--mavlink-port", str(vport), "--no-gcs-out",
+             "--mocap-target", f"127.0.0.1:{mport}", "--mocap-rate", f"{mocap_hz:g}", "--arm", "none"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        pwm = {"min_us": 1000, "max_us": 2000}
+        self.api_port = _free_port(socket.SOCK_STREAM)
+        self.settings = load_settings(None, {
+            "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
+                     "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},
+            "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"},
+            "loop": {"rate_hz": rate_hz}, "api": {"port": self.api_port}, "data_dir": data_dir})
+
+    def stop(self) -> None:
+        self.sim.terminate()
+        try:
+            self.sim.wait(5.0)
+        except Exception:
+            self.sim.kill()
+            self.sim.wait(5.0)
+
+
+async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, clients: bool,
+                           record: bool) -> dict[str, Any]:
+    import psutil
+    import uvicorn
+
+    from groundstation import commands_api as ca
+    from groundstation.api import create_app
+    from groundstation.app import build_runtime
+    from groundstation.snapshot import Snapshot, SupervisorState
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ses = _Session(mocap_hz, rate_hz, tmp)
+        holder: dict[str, Any] = {}
+
+        def make():  # type: ignore[no-untyped-def]
+            rt = build_runtime(ses.settings)
+            holder["rt"] = rt
+            return rt
+
+        app = create_app(make, start_dashboard=False)
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=ses.api_port, log_level="error"))
+        serve = asyncio.create_task(server.serve())
+        t_end = time.monotonic() + 20.0
+        while not server.started and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        rt = holder["rt"]
+        proc = psutil.Process()
+        rss_start = proc.memory_info().rss / 2**20
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        stop_ev = ctx.Event()
+        client_proc = ctx.Process(target=_clients_main, args=(ses.api_port, stop_ev), daemon=True) if clients else None
+        if client_proc is not None:
+            client_proc.start()  # the REST/websocket clients are another process, as real clients would be
+        try:
+            t_end = time.monotonic() + 30.0
+            while rt.loop.latest().supervisor.state is not SupervisorState.READY and time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+            if record:
+                await rt.commands.call(ca.RecorderStart("bench"))
+            for cmd in (ca.Arm(), ca.Takeoff(1.0, 0.5)):
+                out = await rt.commands.call(cmd, timeout_s=10.0)
+                if not out.ok:
+                    raise RuntimeError(f"bench flight: {type(cmd).__name__} {out.status}: {out.detail}")
+            await asyncio.sleep(4.0)  # climb
+            log: list[tuple[float, float, float]] = []  # (perf_counter at publish, tick_us, latency ms)
+
+            def on_tick(s: Snapshot) -> None:
+                log.append((time.perf_counter(), s.loop.tick_us_last, s.loop.mocap_to_command_ms_last))
+
+            rt.loop.on_tick = on_tick
+            await asyncio.sleep(measure_s)
+            rt.loop.on_tick = None
+            rss_end = proc.memory_info().rss / 2**20
+            state = rt.loop.latest().supervisor.state
+        finally:
+            stop_ev.set()
+            if client_proc is not None:
+                client_proc.join(5.0)
+                if client_proc.is_alive():
+                    client_proc.terminate()
+            server.should_exit = True
+            await serve
+            ses.stop()
+    return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "state": state.value}
+
+
+def _clients_main(port: int, stop: Any) -> None:
+    """Child process: N_CLIENTS REST pollers (GET /state at 20 Hz) and one telemetry websocket at 50 Hz."""
+    threads = [threading.Thread(target=_rest_client, args=(port, stop), daemon=True) for _ in range(N_CLIENTS)]
+    threads.append(threading.Thread(target=_ws_client, args=(port, stop), daemon=True))
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
+def _rest_client(port: int, stop: Any) -> None:
+    import httpx
+
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=2.0) as c:
+        while not stop.is_set():
+            try:
+                c.get("/state")
+            except httpx.HTTPError:
+                pass
+            stop.wait(0.05)
+
+
+def _ws_client(port: int, stop: Any) -> None:
+    try:
+        from websockets.sync.client import connect
+    except ImportError:  # uvicorn[standard] brings websockets; without it the REST clients alone load the loop
+        return
+    try:
+        with connect(f"ws://127.0.0.1:{port}/telemetry?rate_hz=50", open_timeout=5.0) as ws:
+            while not stop.is_set():
+                json.loads(ws.recv(timeout=2.0))
+    except Exception:
+        return
+
+
+def run_bench(quick: bool) -> dict[str, float]:
+    out: dict[str, float] = {}
+    long_s = 60.0 if quick else 600.0
+    res = asyncio.run(_fly_and_measure(200.0, 0.0, long_s, clients=True, record=True))
+    log = res["log"]
+    ticks = [t for _, t, _ in log if t > 0]
+    lat = [la for _, _, la in log if math.isfinite(la)]
+    out["tick_us_median"] = round(statistics.median(ticks), 2)
+    out["tick_us_p99"] = round(_pct(ticks, 0.99), 2)
+    out["mocap_to_command_ms_median"] = round(statistics.median(lat), 4)
+    out["mocap_to_command_ms_p99"] = round(_pct(lat, 0.99), 4)
+    out["mocap_to_command_samples"] = float(len(lat))
+    out["rss_mb_start"] = round(res["rss_start"], 1)
+    out["rss_mb_after_10min" if not quick else "rss_mb_after_60s_quick"] = round(res["rss_end"], 1)
+    res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False))
+    stamps = [t for t, _, _ in res["log"]]
+    periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    jit = [abs(p - 0.01) * 1e3 for p in periods]
+    out["loop_jitter_ms_p99"] = round(_pct(jit, 0.99), 4)
+    out["loop_jitter_ms_median"] = round(statistics.median(jit), 4)
+    return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(json.dumps(run_bench("--quick" in sys.argv), indent=1))
