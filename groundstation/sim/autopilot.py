@@ -454,10 +454,12 @@ class ArduCopterSim:
     """
 
     def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
-                 motor_max_thrust_N: float = 8.0) -> None:
+                 motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False) -> None:
         self.params = ParamTable(params)
         self.compid = compid
         self._motor_max_thrust_N = motor_max_thrust_N
+        # lockstep: the GCS's TIMESYNC requests are lockstep acks (consumed by the vehicle loop), not answered
+        self._gcs_timesync_is_ack = gcs_timesync_is_ack
         self._out = _Outbox()
         self._mav = mavlink2.MAVLink(self._out, srcSystem=self.params.view.sysid, srcComponent=compid)
         self.mode = Mode.STABILIZE
@@ -661,6 +663,8 @@ class ArduCopterSim:
                 self.statustext(mavlink2.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
     def _on_timesync(self, msg: Any) -> None:
+        if self._gcs_timesync_is_ack and msg.get_srcSystem() == self.gcs_sysid:
+            return
         if msg.tc1 == 0:  # a request: answer as ArduPilot does
             self._send(self._mav.timesync_encode(int(self._now_s * 1e9), msg.ts1))
 

@@ -125,7 +125,8 @@ class SimVehicle:
         self._latency_steps = int(round(config.mocap.latency_s / self._dt))
         boot = boot_params(physics_config) if isinstance(physics_config, PhysicsConfig) else ()
         max_thrust = physics_config.motors.max_thrust_N if isinstance(physics_config, PhysicsConfig) else 10.0
-        self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust)
+        self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust,
+                                       gcs_timesync_is_ack=config.lockstep)
         self.streamer = MocapStreamer(config.mocap, seed=config.seed)
         self._mav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mav_sock.bind(config.mavlink_bind)
