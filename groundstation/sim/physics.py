@@ -35,7 +35,7 @@ from groundstation.sim.config import G_M_S2, ArmKind, CrashConfig, DisturbanceCo
 from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
-from groundstation.sim.rate_loop import AcroController
+from groundstation.sim.rate_loop_jit import make_acro_controller
 
 VEHICLE_BODY_ID = 1
 BAR_BODY_ID = 2
@@ -129,6 +129,8 @@ class QuadArmPhysics:
     # ------------------------------------------------------------------ construction
     def _init_world(self, seed: int) -> None:
         cfg = self._cfg
+        self._target_poses = tuple(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0))
+                                   for i, t in enumerate(cfg.scene.targets))
         self._loads: list[LoadConfig] = list(cfg.scene.loads)
         self._grasped = None  # index into self._loads
         self._compile()
@@ -141,7 +143,7 @@ class QuadArmPhysics:
         self._step_count = 0
         self._tick_index = 0
         self._next_tick_step = 0
-        self._controller = AcroController(cfg.rate_loop, cfg.motors)
+        self._controller = make_acro_controller(cfg.rate_loop, cfg.motors)  # compiled if numba is there
         self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4  # type: ignore[assignment]
         self._att_error_rad = 0.0
         self._on_ground = True
@@ -168,12 +170,16 @@ class QuadArmPhysics:
         self._bind_views()
 
     def _bind_views(self) -> None:
+        """Memoryviews on MjData's arrays: element access from Python is ~8x cheaper than through numpy.
+
+        They alias MjData's own buffers (valid as long as this MjData, rebound on every rebuild).
+        """
         d, idx = self._data, self._idx
-        self._qpos = d.qpos
-        self._qvel = d.qvel
-        self._ctrl = d.ctrl
-        self._act = d.act
-        self._xfrc = d.xfrc_applied[idx.vehicle_body]
+        self._qpos = memoryview(d.qpos)
+        self._qvel = memoryview(d.qvel)
+        self._ctrl = memoryview(d.ctrl)
+        self._act = memoryview(d.act)
+        self._xfrc = memoryview(d.xfrc_applied[idx.vehicle_body])
         self._vq = idx.vehicle_qpos
         self._vd = idx.vehicle_dof
         self._servo_act = idx.servo_act
@@ -187,6 +193,10 @@ class QuadArmPhysics:
         self._thrust = ThrustModel(dcfg.thrust_mismatch, cfg.motors, self._rng_thrust)
         self._ge_active = dcfg.ground_effect.thrust_gain or any(s > 0.0 for s in dcfg.ground_effect.force_std_N) \
             or dcfg.ground_effect.torque_std_Nm > 0.0
+        # no gusts: the air velocity is the constant mean wind (Wind.step would return it every tick)
+        w = dcfg.wind
+        self._wind_const: Vec3 | None = None if w.gust_std_m_s > 0.0 else (
+            w.mean_enu_m_s[0], w.mean_enu_m_s[1], w.mean_enu_m_s[2])
 
     def _apply_model_overrides(self) -> None:
         """Runtime model edits that must survive a rebuild: servo on/off, the arm CoM with the gripper state."""
@@ -285,62 +295,61 @@ class QuadArmPhysics:
             if n_steps == 0:
                 return
             self._apply_servo_inputs(servo)
-            model, data = self._model, self._data
+            model, data, mj_step = self._model, self._data, mujoco.mj_step
             remaining = n_steps
             while remaining > 0:
                 if self._step_count == self._next_tick_step:
                     self._tick(flight)
-                k = min(remaining, self._next_tick_step - self._step_count)
-                mujoco.mj_step(model, data, nstep=k)
+                k = self._next_tick_step - self._step_count
+                if k > remaining:
+                    k = remaining
+                mj_step(model, data, k)  # MuJoCo runs the k physics steps to the next onboard tick in C
                 self._step_count += k
                 remaining -= k
 
     def state(self) -> PhysicsState:
         """Ground truth now."""
         with self._lock:
-            qp = self._qpos[self._vq : self._vq + 7].tolist()
-            qv = self._qvel[self._vd : self._vd + 6].tolist()
-            idx = self._idx
-            act = self._act[0:4].tolist()
+            qp, qv, vq, vd, idx, act = self._qpos, self._qvel, self._vq, self._vd, self._idx, self._act
             b = self._battery
             return PhysicsState(
-                t_s=self.time_s,
-                p_enu_m=(qp[0], qp[1], qp[2]),
-                v_enu_m_s=(qv[0], qv[1], qv[2]),
-                q_wxyz=(qp[3], qp[4], qp[5], qp[6]),
-                gyro_frd_rad_s=(qv[3], -qv[4], -qv[5]),
-                arm_angle_rad=float(self._qpos[idx.arm_qpos]) if idx.arm_qpos >= 0 else 0.0,
-                gripper_closed=self._gripper_closed,
-                grasped_load=self._loads[self._grasped].name if self._grasped is not None else None,
-                on_ground=self._on_ground,
-                motor_thrust_N=(act[0], act[1], act[2], act[3]),
-                battery_v=b.voltage_v,
-                battery_remaining_01=b.soc_01,
-                crashed=self._crash.crashed,
-                motor_pwm_us=self._pwm,
-                battery_current_A=b.current_A,
-                battery_consumed_mAh=b.consumed_mAh,
-                arm_rate_rad_s=float(self._qvel[idx.arm_dof]) if idx.arm_dof >= 0 else 0.0,
-                att_target_error_rad=self._att_error_rad,
+                self._step_count * self.dt_s,  # t_s
+                (qp[vq], qp[vq + 1], qp[vq + 2]),  # p_enu_m
+                (qv[vd], qv[vd + 1], qv[vd + 2]),  # v_enu_m_s
+                (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6]),  # q_wxyz
+                (qv[vd + 3], -qv[vd + 4], -qv[vd + 5]),  # gyro_frd_rad_s
+                qp[idx.arm_qpos] if idx.arm_qpos >= 0 else 0.0,  # arm_angle_rad
+                self._gripper_closed,
+                self._loads[self._grasped].name if self._grasped is not None else None,  # grasped_load
+                self._on_ground,
+                (act[0], act[1], act[2], act[3]),  # motor_thrust_N
+                b.voltage_v,
+                b.soc_01,  # battery_remaining_01
+                self._crash.crashed,
+                self._pwm,  # motor_pwm_us
+                b.current_A,
+                b.consumed_mAh,
+                qv[idx.arm_dof] if idx.arm_dof >= 0 else 0.0,  # arm_rate_rad_s
+                self._att_error_rad,  # att_target_error_rad
             )
 
     def mocap_bodies(self) -> list[BodyPose]:
         """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""
         with self._lock:
             cfg = self._cfg
-            qp = self._qpos[self._vq : self._vq + 7].tolist()
-            q: Quat = (qp[3], qp[4], qp[5], qp[6])
+            qp, vq = self._qpos, self._vq
+            x, y, z = qp[vq], qp[vq + 1], qp[vq + 2]
+            q: Quat = (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6])
             off = _rotate(q, cfg.mocap.origin_body_m)
-            out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (qp[0] + off[0], qp[1] + off[1], qp[2] + off[2]),
+            out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (x + off[0], y + off[1], z + off[2]),
                             _qmul(q, cfg.mocap.axes_q_wxyz))]
             if cfg.arm_kind is ArmKind.BAR:
                 e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
-                out.append(BodyPose(BAR_BODY_ID, "bar", (qp[0] + e[0], qp[1] + e[1], qp[2] + e[2]), q))
-            for i, t in enumerate(cfg.scene.targets):
-                out.append(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0)))
+                out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), q))
+            out.extend(self._target_poses)  # fixed markers: the same immutable poses every frame
             for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
-                lq = self._qpos[adr : adr + 7].tolist()
-                out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (lq[0], lq[1], lq[2]), (lq[3], lq[4], lq[5], lq[6])))
+                out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (qp[adr], qp[adr + 1], qp[adr + 2]),
+                                    (qp[adr + 3], qp[adr + 4], qp[adr + 5], qp[adr + 6])))
             return out
 
     def gripper_tip_enu_m(self) -> Vec3:
@@ -419,10 +428,6 @@ class QuadArmPhysics:
             return t.height_m
         return 0.0
 
-    def _vehicle_low(self, z: float, vz: float) -> bool:
-        """Whether any vehicle part may touch the ground or the table within the next tick (with margin)."""
-        return z - self._reach_m - 0.05 - 0.01 * abs(vz) <= self._top_m
-
     def _vehicle_touching(self) -> bool:
         d = self._data
         n = d.ncon
@@ -452,37 +457,40 @@ class QuadArmPhysics:
         self._next_tick_step = nxt
 
         vq, vd = self._vq, self._vd
-        qp = self._qpos[vq : vq + 7].tolist()
-        qv = self._qvel[vd : vd + 6].tolist()
-        q: Quat = (qp[3], qp[4], qp[5], qp[6])
-        z = qp[2]
-        low = self._vehicle_low(z, qv[2])
+        qpos, qvel = self._qpos, self._qvel
+        px, py, z = qpos[vq], qpos[vq + 1], qpos[vq + 2]
+        q: Quat = (qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6])
+        vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
+        gyro: Vec3 = (qvel[vd + 3], -qvel[vd + 4], -qvel[vd + 5])
+        # may any vehicle part touch the ground or the table within the next tick (with margin)?
+        low = z - self._reach_m - 0.05 - 0.01 * abs(vz) <= self._top_m
         touching = low and self._contacts_on and self._vehicle_touching()
         self._on_ground = touching
-        self._set_contacts(low or self._free_loads > 0)
+        contacts = low or self._free_loads > 0
+        if contacts != self._contacts_on:
+            self._set_contacts(contacts)
 
         ctl = self._controller
-        a = ctl.update(flight.armed, flight.rate_sp_frd_rad_s, flight.throttle_01, q, (qv[3], -qv[4], -qv[5]),
-                       touching, dt)
+        a0, a1, a2, a3 = ctl.update(flight.armed, flight.rate_sp_frd_rad_s, flight.throttle_01, q, gyro, touching,
+                                    dt)
         self._pwm = ctl.pwm_us
         self._att_error_rad = ctl.att_error_rad
 
         # battery: drained by the thrust actually produced (the lagged actuator state)
         b = self._battery
         if b.enabled:
-            t = self._act[0:4].tolist()
-            b.step(t[0] + t[1] + t[2] + t[3], dt)
+            act = self._act
+            b.step(act[0] + act[1] + act[2] + act[3], dt)
         scale = b.thrust_scale
 
         # rotor thrust = true curve x battery x ground effect; MuJoCo lags it (filterexact) and adds c_tau T
         tm = self._thrust.max_thrust_N
         e = self._thrust.expo
         e1 = 1.0 - e
-        a0, a1, a2, a3 = a
         ctrl = self._ctrl
         fx = fy = fz = tx = ty = tz = 0.0
         if self._ge_active:
-            h = z - self._surface_height_m(qp[0], qp[1])
+            h = z - self._surface_height_m(px, py)
             ge = self._ground
             g = [1.0, 1.0, 1.0, 1.0]
             if h < ge.influence_height_m:
@@ -504,8 +512,9 @@ class QuadArmPhysics:
             ctrl[3] = tm[3] * (e1 * a3 + e * a3 * a3) * scale
 
         # airframe drag against the air (wind + gusts), plus the turbulence
-        wx, wy, wz = self._wind.step(dt)
-        rx, ry, rz = wx - qv[0], wy - qv[1], wz - qv[2]
+        air = self._wind_const
+        wx, wy, wz = self._wind.step(dt) if air is None else air
+        rx, ry, rz = wx - vx, wy - vy, wz - vz
         kd = self._drag_lin + self._drag_quad * math.sqrt(rx * rx + ry * ry + rz * rz)
         xf = self._xfrc
         xf[0] = kd * rx + fx
@@ -524,14 +533,10 @@ class QuadArmPhysics:
             self._servo_target_rad += lim if err > lim else (-lim if err < -lim else err)
             ctrl[self._servo_act] = self._servo_target_rad
 
-        self._crash_check(flight, q, qv, touching, dt)
-
-    def _crash_check(self, flight: FlightInputs, q: Quat, qv: Sequence[float], touching: bool, dt: float) -> None:
-        _, x, y, _ = q
-        cos_lean = 1.0 - 2.0 * (x * x + y * y)  # R33 = cos(roll) cos(pitch)
-        speed = math.sqrt(qv[0] * qv[0] + qv[1] * qv[1] + qv[2] * qv[2])
-        flying = flight.armed and flight.throttle_01 > 0.0
-        self._crash.update(flying, touching, cos_lean, self._att_error_rad, speed, dt)
+        # crash check: R33 = cos(roll) cos(pitch); speed of the CoM
+        x_, y_ = q[1], q[2]
+        self._crash.update(flight.armed and flight.throttle_01 > 0.0, touching, 1.0 - 2.0 * (x_ * x_ + y_ * y_),
+                           self._att_error_rad, math.sqrt(vx * vx + vy * vy + vz * vz), dt)
 
 
 def hover_inputs(config: PhysicsConfig, throttle_01: float | None = None) -> FlightInputs:

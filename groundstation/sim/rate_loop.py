@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from enum import IntEnum
 
-from groundstation.sim.config import AxisPidConfig, MotorConfig, RateLoopConfig
+from groundstation.sim.config import MotorConfig, RateLoopConfig
 from groundstation.sim.interface import Quat, Vec3
 
 # ArduCopter QUAD X factors (AP_MotorsMatrix::setup_motors + normalise_rpy_factors), order MOT_1..MOT_4.
@@ -94,59 +94,24 @@ def actuator_to_thrust(actuator_01: float, expo: float) -> float:
     return (1.0 - expo) * a + expo * a * a
 
 
-class RatePid:
-    """One AC_PID on a rate axis (rad/s in, normalised thrust command out)."""
+class _DtConsts:
+    """Everything of one update that depends only on the tick period (2 or 3 ms at 400 Hz / 1 kHz)."""
 
-    __slots__ = ("_cfg", "_target", "_error", "_derivative", "_integrator", "_reset", "_alphas")
+    __slots__ = ("k_tc", "st0", "st1", "st2", "alphas")
 
-    def __init__(self, cfg: AxisPidConfig) -> None:
-        self._cfg = cfg
-        self._target = 0.0
-        self._error = 0.0
-        self._derivative = 0.0
-        self._integrator = 0.0
-        self._reset = True
-        self._alphas: dict[float, tuple[float, float, float]] = {}  # per dt: target, error, derivative filters
-
-    @property
-    def integrator(self) -> float:
-        return self._integrator
-
-    def reset(self) -> None:
-        """Forget everything (disarmed)."""
-        self._integrator = 0.0
-        self._reset = True
-
-    def reset_i(self) -> None:
-        self._integrator = 0.0
-
-    def update(self, target: float, measurement: float, dt: float, limit: bool) -> float:
-        """AC_PID::update_all; ``limit``: the output saturated last time (stop the I term growing)."""
-        c = self._cfg
-        if self._reset:
-            self._reset = False
-            self._target = target
-            self._error = target - measurement
-            self._derivative = 0.0
-        else:
-            al = self._alphas.get(dt)
-            if al is None:
-                al = self._alphas[dt] = (_lp_alpha(c.fltt_hz, dt), _lp_alpha(c.flte_hz, dt), _lp_alpha(c.fltd_hz, dt))
-            error_last = self._error
-            self._target += al[0] * (target - self._target)
-            self._error += al[1] * ((self._target - measurement) - self._error)
-            if dt > 0.0:
-                self._derivative += al[2] * ((self._error - error_last) / dt - self._derivative)
-        err = self._error
-        if c.i > 0.0 and dt > 0.0:
-            i = self._integrator
-            if not limit or (i > 0.0 and err < 0.0) or (i < 0.0 and err > 0.0):
-                i += err * c.i * dt
-                imax = c.imax
-                self._integrator = imax if i > imax else (-imax if i < -imax else i)
-        else:
-            self._integrator = 0.0
-        return err * c.p + self._integrator + self._derivative * c.d + self._target * c.ff
+    def __init__(self, loop: RateLoopConfig, dt: float) -> None:
+        tc = loop.input_tc_s
+        self.k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
+        acc = loop.accel_max_rad_s2
+        # acceleration limit per tick, rad/s; inf: no limit (t +- inf never clamps a finite target)
+        self.st0 = acc[0] * dt if acc[0] > 0.0 else math.inf
+        self.st1 = acc[1] * dt if acc[1] > 0.0 else math.inf
+        self.st2 = acc[2] * dt if acc[2] > 0.0 else math.inf
+        # AC_PID target / error / derivative filter coefficients, roll, pitch, yaw
+        self.alphas = tuple(
+            (_lp_alpha(c.fltt_hz, dt), _lp_alpha(c.flte_hz, dt), _lp_alpha(c.fltd_hz, dt))
+            for c in (loop.roll, loop.pitch, loop.yaw)
+        )
 
 
 class AcroController:
@@ -156,15 +121,33 @@ class AcroController:
     throttle in [0, 1] (normalised thrust, before MOT_THST_EXPO), the FLU->ENU attitude and the FRD gyro, and
     returns the four ESC actuator values (thrust-curve input in [0, 1], MOT_1..4). The ESC PWMs, the spool
     state and the attitude error of that tick are then in ``pwm_us``, ``spool`` and ``att_error_rad``.
-    The arithmetic is unrolled on plain floats on purpose: this runs 400 times per simulated second.
+
+    This runs 400 times per simulated second inside the physics, so it is written for CPython's speed: one
+    method, plain floats, the three AC_PIDs (AC_PID::update_all, I anti-windup from the mixer's saturation
+    flags) inlined on flat attributes, and everything that depends only on the configuration or on the tick
+    period precomputed. The floating-point operations and their order are those of the straightforward
+    formulation (``tests/test_sim_rate_loop.py`` checks bit-equality against one on random inputs).
     """
+
+    __slots__ = (
+        "_loop", "_motors", "_dts", "_pid_reset", "_pt", "_pe", "_pd", "_pi", "_pidc",
+        "_limit_rp", "_limit_yaw", "_tgt_r", "_tgt_p", "_tgt_y", "_att_target", "_att_accel_lim", "_lin_dist",
+        "_ap", "_rmax", "_only", "_expo", "_t2a", "_pwm_off", "_pwm_gain", "_yaw_headroom", "_pwm_idle",
+        "_pwm_min", "_hover", "_mix_man", "_mix_min", "spool", "pwm_us", "att_error_rad",
+    )
 
     def __init__(self, loop: RateLoopConfig, motors: MotorConfig) -> None:
         self._loop = loop
         self._motors = motors
-        self._pid_r = RatePid(loop.roll)
-        self._pid_p = RatePid(loop.pitch)
-        self._pid_y = RatePid(loop.yaw)
+        self._dts: dict[float, _DtConsts] = {}
+        # AC_PID state per FRD axis (roll, pitch, yaw): filtered target, error, derivative; integrator
+        self._pid_reset = True
+        self._pt: Vec3 = (0.0, 0.0, 0.0)
+        self._pe: Vec3 = (0.0, 0.0, 0.0)
+        self._pd: Vec3 = (0.0, 0.0, 0.0)
+        self._pi: Vec3 = (0.0, 0.0, 0.0)
+        r, p, y = loop.roll, loop.pitch, loop.yaw
+        self._pidc = ((r.p, r.i, r.d, r.ff, r.imax), (p.p, p.i, p.d, p.ff, p.imax), (y.p, y.i, y.d, y.ff, y.imax))
         self._limit_rp = False
         self._limit_yaw = False
         self._tgt_r = self._tgt_p = self._tgt_y = 0.0  # shaped FRD rate target, rad/s
@@ -179,17 +162,24 @@ class AcroController:
             (lm / (p * p) if p > 0.0 else 0.0) if lm > 0.0 else math.inf
             for lm, p in zip(lims, loop.angle_p, strict=True)
         )
+        self._ap = loop.angle_p
+        self._rmax = loop.rate_max_rad_s
+        self._only = loop.rate_loop_only
         expo = motors.mot_thst_expo
         # thrust_to_actuator unrolled: a = c1 + sqrt(c2 + c3 t) * c4  (expo != 0)
         self._expo = expo
-        if expo != 0.0:
-            self._t2a = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo))
+        self._t2a = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo)) \
+            if expo != 0.0 else (0.0, 0.0, 0.0, 0.0)
         m = motors
         self._pwm_off = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
         self._pwm_gain = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
         self._yaw_headroom = m.mot_yaw_headroom * 0.001
         # MOT_SPIN_ARM (0.10) when idling on the ground
         self._pwm_idle = int(round(m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * 0.10))
+        self._pwm_min = m.mot_pwm_min_us
+        self._hover = m.mot_thst_hover
+        self._mix_man = loop.thr_mix_man
+        self._mix_min = loop.thr_mix_min
         self.spool = SpoolState.SHUT_DOWN
         self.pwm_us: tuple[int, int, int, int] = (m.mot_pwm_min_us,) * 4  # type: ignore[assignment]
         self.att_error_rad = 0.0
@@ -203,12 +193,21 @@ class AcroController:
         return (self._tgt_r, self._tgt_p, self._tgt_y)
 
     def integrators(self) -> Vec3:
-        return (self._pid_r.integrator, self._pid_p.integrator, self._pid_y.integrator)
+        """The three rate PIDs' I terms (roll, pitch, yaw; normalised thrust units)."""
+        return self._pi
 
     def _relax(self, q_body: Quat) -> None:
         self._att_target = q_body
         self._tgt_r = self._tgt_p = self._tgt_y = 0.0
         self.att_error_rad = 0.0
+
+    def _consts(self, dt: float) -> _DtConsts:
+        c = self._dts.get(dt)
+        if c is None:
+            if len(self._dts) > 16:  # only a few periods ever occur; never grow without bound
+                self._dts.clear()
+            c = self._dts[dt] = _DtConsts(self._loop, dt)
+        return c
 
     def update(
         self,
@@ -220,50 +219,43 @@ class AcroController:
         on_ground: bool,
         dt: float,
     ) -> tuple[float, float, float, float]:
-        m = self._motors
         if not armed:
-            self._pid_r.reset()
-            self._pid_p.reset()
-            self._pid_y.reset()
+            self._pid_reset = True
+            self._pi = (0.0, 0.0, 0.0)
             self._relax(q_body)
             self.spool = SpoolState.SHUT_DOWN
-            pwm0 = m.mot_pwm_min_us
+            pwm0 = self._pwm_min
             self.pwm_us = (pwm0, pwm0, pwm0, pwm0)
             return (0.0, 0.0, 0.0, 0.0)
         throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
         if throttle <= 0.0 and on_ground:
             # ArduCopter ACRO, spool GROUND_IDLE: reset yaw target and I terms, hold the attitude target
-            self._pid_r.reset_i()
-            self._pid_p.reset_i()
-            self._pid_y.reset_i()
+            self._pi = (0.0, 0.0, 0.0)
             self._relax(q_body)
             self.spool = SpoolState.GROUND_IDLE
             p = self._pwm_idle
             self.pwm_us = (p, p, p, p)
             return (0.0, 0.0, 0.0, 0.0)
         self.spool = SpoolState.THROTTLE_UNLIMITED
-        loop = self._loop
+        k = self._dts.get(dt)
+        if k is None:
+            k = self._consts(dt)
 
         # --- input shaping: acceleration-limited rate target (input_shaping_ang_vel) ---
-        acc = loop.accel_max_rad_s2
-        tc = loop.input_tc_s
-        k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
+        k_tc = k.k_tc
         t0, t1, t2 = self._tgt_r, self._tgt_p, self._tgt_y
         d0 = t0 + (rate_sp_frd[0] - t0) * k_tc
         d1 = t1 + (rate_sp_frd[1] - t1) * k_tc
         d2 = t2 + (rate_sp_frd[2] - t2) * k_tc
-        if acc[0] > 0.0:
-            st = acc[0] * dt
-            d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
-        if acc[1] > 0.0:
-            st = acc[1] * dt
-            d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
-        if acc[2] > 0.0:
-            st = acc[2] * dt
-            d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
+        st = k.st0
+        d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
+        st = k.st1
+        d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
+        st = k.st2
+        d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
         self._tgt_r, self._tgt_p, self._tgt_y = d0, d1, d2
 
-        if loop.rate_loop_only:
+        if self._only:
             rt0, rt1, rt2 = d0, d1, d2
             self._att_target = q_body
             self.att_error_rad = 0.0
@@ -290,16 +282,15 @@ class AcroController:
                 ew, ex, ey, ez = -ew, -ex, -ey, -ez
             sn = math.sqrt(ex * ex + ey * ey + ez * ez)
             angle = 2.0 * math.atan2(sn, ew)
-            k = angle / sn if sn > 1e-12 else 2.0
+            kk = angle / sn if sn > 1e-12 else 2.0
             self.att_error_rad = angle
-            ap = loop.angle_p
-            ld = self._lin_dist
-            e0, e1, e2 = ex * k, -ey * k, -ez * k
+            ap0, ap1, ap2 = self._ap
+            ld0, ld1, ld2 = self._lin_dist
+            e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
             # sqrt_controller, its linear region inline (p dt < 1 there, so no overshoot clamp is needed)
-            lim = self._att_accel_lim
-            c0 = e0 * ap[0] if -ld[0] <= e0 <= ld[0] else sqrt_controller(e0, ap[0], lim[0], dt)
-            c1 = e1 * ap[1] if -ld[1] <= e1 <= ld[1] else sqrt_controller(e1, ap[1], lim[1], dt)
-            c2 = e2 * ap[2] if -ld[2] <= e2 <= ld[2] else sqrt_controller(e2, ap[2], lim[2], dt)
+            c0 = e0 * ap0 if -ld0 <= e0 <= ld0 else sqrt_controller(e0, ap0, self._att_accel_lim[0], dt)
+            c1 = e1 * ap1 if -ld1 <= e1 <= ld1 else sqrt_controller(e1, ap1, self._att_accel_lim[1], dt)
+            c2 = e2 * ap2 if -ld2 <= e2 <= ld2 else sqrt_controller(e2, ap2, self._att_accel_lim[2], dt)
             # feed-forward: the target rate rotated into the body frame, v_b = q_err v_t q_err^-1 (FLU)
             tx = 2.0 * (ey * vz - ez * vy)
             ty = 2.0 * (ez * vx - ex * vz)
@@ -307,29 +298,74 @@ class AcroController:
             rt0 = c0 + vx + ew * tx + (ey * tz - ez * ty)
             rt1 = c1 - (vy + ew * ty + (ez * tx - ex * tz))
             rt2 = c2 - (vz + ew * tz + (ex * ty - ey * tx))
-        rmax = loop.rate_max_rad_s
-        if rmax[0] > 0.0:
-            rt0 = min(max(rt0, -rmax[0]), rmax[0])
-        if rmax[1] > 0.0:
-            rt1 = min(max(rt1, -rmax[1]), rmax[1])
-        if rmax[2] > 0.0:
-            rt2 = min(max(rt2, -rmax[2]), rmax[2])
+        rmax0, rmax1, rmax2 = self._rmax
+        if rmax0 > 0.0:
+            rt0 = min(max(rt0, -rmax0), rmax0)
+        if rmax1 > 0.0:
+            rt1 = min(max(rt1, -rmax1), rmax1)
+        if rmax2 > 0.0:
+            rt2 = min(max(rt2, -rmax2), rmax2)
 
-        # --- rate PIDs (FRD) ---
-        roll = self._pid_r.update(rt0, gyro_frd[0], dt, self._limit_rp)
-        pitch = self._pid_p.update(rt1, gyro_frd[1], dt, self._limit_rp)
-        yaw = self._pid_y.update(rt2, gyro_frd[2], dt, self._limit_yaw)
+        # --- rate PIDs (FRD), AC_PID::update_all inlined: roll, pitch (limit_rp), yaw (limit_yaw) ---
+        g0, g1, g2 = gyro_frd
+        if self._pid_reset:
+            self._pid_reset = False
+            ft0, ft1, ft2 = rt0, rt1, rt2
+            fe0, fe1, fe2 = rt0 - g0, rt1 - g1, rt2 - g2
+            fd0 = fd1 = fd2 = 0.0
+        else:
+            (at0, ae0, ad0), (at1, ae1, ad1), (at2, ae2, ad2) = k.alphas
+            ft0, ft1, ft2 = self._pt
+            el0, el1, el2 = self._pe
+            fd0, fd1, fd2 = self._pd
+            ft0 += at0 * (rt0 - ft0)
+            ft1 += at1 * (rt1 - ft1)
+            ft2 += at2 * (rt2 - ft2)
+            fe0 = el0 + ae0 * ((ft0 - g0) - el0)
+            fe1 = el1 + ae1 * ((ft1 - g1) - el1)
+            fe2 = el2 + ae2 * ((ft2 - g2) - el2)
+            if dt > 0.0:
+                fd0 += ad0 * ((fe0 - el0) / dt - fd0)
+                fd1 += ad1 * ((fe1 - el1) / dt - fd1)
+                fd2 += ad2 * ((fe2 - el2) / dt - fd2)
+        self._pt = (ft0, ft1, ft2)
+        self._pe = (fe0, fe1, fe2)
+        self._pd = (fd0, fd1, fd2)
+        i0, i1, i2 = self._pi
+        (kp0, ki0, kd0, kff0, imax0), (kp1, ki1, kd1, kff1, imax1), (kp2, ki2, kd2, kff2, imax2) = self._pidc
+        if dt > 0.0:
+            lim = self._limit_rp
+            if ki0 > 0.0 and (not lim or (i0 > 0.0 and fe0 < 0.0) or (i0 < 0.0 and fe0 > 0.0)):
+                i0 += fe0 * ki0 * dt
+                i0 = imax0 if i0 > imax0 else (-imax0 if i0 < -imax0 else i0)
+            if ki1 > 0.0 and (not lim or (i1 > 0.0 and fe1 < 0.0) or (i1 < 0.0 and fe1 > 0.0)):
+                i1 += fe1 * ki1 * dt
+                i1 = imax1 if i1 > imax1 else (-imax1 if i1 < -imax1 else i1)
+            if ki2 > 0.0 and (not self._limit_yaw or (i2 > 0.0 and fe2 < 0.0) or (i2 < 0.0 and fe2 > 0.0)):
+                i2 += fe2 * ki2 * dt
+                i2 = imax2 if i2 > imax2 else (-imax2 if i2 < -imax2 else i2)
+        if ki0 <= 0.0 or dt <= 0.0:
+            i0 = 0.0
+        if ki1 <= 0.0 or dt <= 0.0:
+            i1 = 0.0
+        if ki2 <= 0.0 or dt <= 0.0:
+            i2 = 0.0
+        self._pi = (i0, i1, i2)
+        roll = fe0 * kp0 + i0 + fd0 * kd0 + ft0 * kff0
+        pitch = fe1 * kp1 + i1 + fd1 * kd1 + ft1 * kff1
+        yaw = fe2 * kp2 + i2 + fd2 * kd2 + ft2 * kff2
 
         # --- mixer: AP_MotorsMatrix::output_armed_stabilizing, compensation gain 1 ---
-        mix = loop.thr_mix_min if on_ground else loop.thr_mix_man
-        avg_max = throttle * (1.0 - mix) + m.mot_thst_hover * mix
+        mix = self._mix_min if on_ground else self._mix_man
+        avg_max = throttle * (1.0 - mix) + self._hover * mix
         avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
         best_rpy = 0.5 if avg_max > 0.5 else avg_max
-        rf, pf, yf = ROLL_FACTORS, PITCH_FACTORS, YAW_FACTORS
-        o0 = roll * rf[0] + pitch * pf[0]
-        o1 = roll * rf[1] + pitch * pf[1]
-        o2 = roll * rf[2] + pitch * pf[2]
-        o3 = roll * rf[3] + pitch * pf[3]
+        # QUAD X factors (ROLL_FACTORS, PITCH_FACTORS): +-0.5, so each product is an exact half
+        hr, hp = roll * 0.5, pitch * 0.5
+        o0 = -hr + hp
+        o1 = hr + -hp
+        o2 = hr + hp
+        o3 = -hr + -hp
         rp_low = min(o0, o1, o2, o3)
         rp_high = max(o0, o1, o2, o3)
         limit_rp = rp_high - rp_low > 1.0 or avg_max < -rp_low
@@ -341,10 +377,11 @@ class AcroController:
             yaw, limit_yaw = yaw_allowed, True
         elif yaw < -yaw_allowed:
             yaw, limit_yaw = -yaw_allowed, True
-        o0 += yaw * yf[0]
-        o1 += yaw * yf[1]
-        o2 += yaw * yf[2]
-        o3 += yaw * yf[3]
+        hy = yaw * 0.5  # YAW_FACTORS: +0.5 (MOT_1, MOT_2 CCW), -0.5 (MOT_3, MOT_4 CW)
+        o0 += hy
+        o1 += hy
+        o2 += -hy
+        o3 += -hy
         rpy_low = min(o0, o1, o2, o3)
         rpy_high = max(o0, o1, o2, o3)
         rpy_scale = 1.0
@@ -374,11 +411,11 @@ class AcroController:
         if self._expo == 0.0:
             a0, a1, a2, a3 = t0_, t1_, t2_, t3_
         else:
-            c1, c2, c3, c4 = self._t2a
-            a0 = c1 + math.sqrt(c2 + c3 * (t0_ if t0_ > 0.0 else 0.0)) * c4
-            a1 = c1 + math.sqrt(c2 + c3 * (t1_ if t1_ > 0.0 else 0.0)) * c4
-            a2 = c1 + math.sqrt(c2 + c3 * (t2_ if t2_ > 0.0 else 0.0)) * c4
-            a3 = c1 + math.sqrt(c2 + c3 * (t3_ if t3_ > 0.0 else 0.0)) * c4
+            c1_, c2_, c3_, c4_ = self._t2a
+            a0 = c1_ + math.sqrt(c2_ + c3_ * (t0_ if t0_ > 0.0 else 0.0)) * c4_
+            a1 = c1_ + math.sqrt(c2_ + c3_ * (t1_ if t1_ > 0.0 else 0.0)) * c4_
+            a2 = c1_ + math.sqrt(c2_ + c3_ * (t2_ if t2_ > 0.0 else 0.0)) * c4_
+            a3 = c1_ + math.sqrt(c2_ + c3_ * (t3_ if t3_ > 0.0 else 0.0)) * c4_
         a0 = 0.0 if a0 < 0.0 else (1.0 if a0 > 1.0 else a0)
         a1 = 0.0 if a1 < 0.0 else (1.0 if a1 > 1.0 else a1)
         a2 = 0.0 if a2 < 0.0 else (1.0 if a2 > 1.0 else a2)

@@ -1,0 +1,369 @@
+"""ArduCopter's ACRO rate loop and X mixer compiled with numba: the same arithmetic as ``rate_loop.AcroController``.
+
+The physics calls the onboard controller 400 times per simulated second; in CPython that costs ~18 us per
+tick, about four MuJoCo steps. ``JitAcroController`` runs the identical floating-point operations, in the same
+order, as one numba ``njit`` kernel (no fastmath, so no reassociation or fused multiply-add; sin, cos, atan2
+and sqrt are the C library's, as CPython's ``math``), on a flat state vector: ~2 us per tick including the
+call. ``tests/test_sim_rate_loop.py`` checks that it is bit-identical to the pure-Python controller on random
+input sequences that reach every branch, so a run gives the same trajectory with or without numba.
+
+``make_acro_controller`` returns the compiled controller when numba imports (and ``GS_SIM_NO_JIT`` is not
+set), else the pure-Python one. The kernel is compiled once per machine (``cache=True``: ~numba's import
+plus a cache load, ~0.1 s, in later processes; the first compile takes a few seconds and happens at the
+first construction).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from groundstation.sim.config import MotorConfig, RateLoopConfig
+from groundstation.sim.interface import Quat, Vec3
+from groundstation.sim.rate_loop import AcroController, SpoolState
+
+try:  # numba is a declared dependency; the pure-Python controller is the fallback (identical results)
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _numba = None
+
+
+def _jit(fn: Any) -> Any:
+    """numba.njit, compiled lazily on the first call and cached on disk; identity without numba."""
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, fastmath=False, error_model="python")(fn)
+
+# state vector layout (float64)
+_TGT = 0  # 0..2 shaped FRD rate target, rad/s
+_ATT = 3  # 3..6 attitude target q_wxyz, FLU -> ENU
+_PT, _PE, _PD, _PI = 7, 10, 13, 16  # AC_PID filtered target, error, derivative, integrator (roll, pitch, yaw)
+_RESET, _LIM_RP, _LIM_Y, _ATT_ERR, _SPOOL = 19, 20, 21, 22, 23
+_N_STATE = 24
+# constant vector layout (float64)
+_C_TC, _C_ACC, _C_ALIM, _C_LD, _C_AP, _C_RMAX = 0, 1, 4, 7, 10, 13
+_C_ONLY, _C_EXPO, _C_T2A, _C_PWM_OFF, _C_PWM_GAIN, _C_YAW_HR = 16, 17, 18, 22, 23, 24
+_C_PWM_IDLE, _C_PWM_MIN, _C_HOVER, _C_MIX_MAN, _C_MIX_MIN = 25, 26, 27, 28, 29
+_C_PID = 30  # 30..44: (p, i, d, ff, imax) roll, pitch, yaw
+_C_FLT = 45  # 45..53: (fltt, flte, fltd) Hz roll, pitch, yaw
+_N_CONST = 54
+
+
+def _constants(loop: RateLoopConfig, motors: MotorConfig) -> np.ndarray:
+    """The configuration as the kernel reads it, from the pure-Python controller's own precomputation."""
+    ref = AcroController(loop, motors)
+    c = np.zeros(_N_CONST)
+    c[_C_TC] = loop.input_tc_s
+    c[_C_ACC:_C_ACC + 3] = loop.accel_max_rad_s2
+    c[_C_ALIM:_C_ALIM + 3] = ref._att_accel_lim
+    c[_C_LD:_C_LD + 3] = ref._lin_dist
+    c[_C_AP:_C_AP + 3] = loop.angle_p
+    c[_C_RMAX:_C_RMAX + 3] = loop.rate_max_rad_s
+    c[_C_ONLY] = 1.0 if loop.rate_loop_only else 0.0
+    c[_C_EXPO] = ref._expo
+    c[_C_T2A:_C_T2A + 4] = ref._t2a
+    c[_C_PWM_OFF] = ref._pwm_off
+    c[_C_PWM_GAIN] = ref._pwm_gain
+    c[_C_YAW_HR] = ref._yaw_headroom
+    c[_C_PWM_IDLE] = ref._pwm_idle
+    c[_C_PWM_MIN] = ref._pwm_min
+    c[_C_HOVER] = ref._hover
+    c[_C_MIX_MAN] = ref._mix_man
+    c[_C_MIX_MIN] = ref._mix_min
+    for j, pid in enumerate((loop.roll, loop.pitch, loop.yaw)):
+        c[_C_PID + 5 * j:_C_PID + 5 * j + 5] = (pid.p, pid.i, pid.d, pid.ff, pid.imax)
+        c[_C_FLT + 3 * j:_C_FLT + 3 * j + 3] = (pid.fltt_hz, pid.flte_hz, pid.fltd_hz)
+    return c
+
+
+@_jit
+def _lp_alpha(cutoff_hz: float, dt: float) -> float:
+    if cutoff_hz <= 0.0 or dt <= 0.0:
+        return 1.0
+    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt / (dt + rc)
+
+
+@_jit
+def _sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
+    if second_ord_lim <= 0.0:
+        correction = error * p
+    elif p == 0.0:
+        correction = math.copysign(math.sqrt(2.0 * second_ord_lim * abs(error)), error)
+    else:
+        linear_dist = second_ord_lim / (p * p)
+        if abs(error) > linear_dist:
+            correction = math.copysign(math.sqrt(2.0 * second_ord_lim * (abs(error) - linear_dist / 2.0)), error)
+        else:
+            correction = error * p
+    if dt > 0.0:
+        lim = abs(error) / dt
+        correction = min(max(correction, -lim), lim)
+    return correction
+
+
+@_jit
+def _clamp01(a: float) -> float:
+    return 0.0 if a < 0.0 else (1.0 if a > 1.0 else a)
+
+
+@_jit
+def _kernel(s: np.ndarray, c: np.ndarray, armed: bool, r0: float, r1: float, r2: float,
+            throttle_01: float, bw: float, bx: float, by: float, bz: float, g0: float, g1: float, g2: float,
+            on_ground: bool, dt: float) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """One tick of ``AcroController.update`` on the state vector ``s``: (a0..a3, pwm0..3, spool, att_error)."""
+    if not armed:
+        s[_RESET] = 1.0
+        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
+        s[_ATT_ERR] = 0.0
+        s[_SPOOL] = 0.0  # SHUT_DOWN
+        p = c[_C_PWM_MIN]
+        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 0.0, 0.0)
+    throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
+    if throttle <= 0.0 and on_ground:
+        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
+        s[_ATT_ERR] = 0.0
+        s[_SPOOL] = 1.0  # GROUND_IDLE
+        p = c[_C_PWM_IDLE]
+        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 1.0, 0.0)
+    s[_SPOOL] = 2.0  # THROTTLE_UNLIMITED
+
+    # --- input shaping: acceleration-limited rate target ---
+    tc = c[_C_TC]
+    k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
+    t0, t1, t2 = s[_TGT], s[_TGT + 1], s[_TGT + 2]
+    d0 = t0 + (r0 - t0) * k_tc
+    d1 = t1 + (r1 - t1) * k_tc
+    d2 = t2 + (r2 - t2) * k_tc
+    acc = c[_C_ACC]
+    st = acc * dt if acc > 0.0 else math.inf
+    d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
+    acc = c[_C_ACC + 1]
+    st = acc * dt if acc > 0.0 else math.inf
+    d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
+    acc = c[_C_ACC + 2]
+    st = acc * dt if acc > 0.0 else math.inf
+    d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
+    s[_TGT], s[_TGT + 1], s[_TGT + 2] = d0, d1, d2
+
+    if c[_C_ONLY] != 0.0:
+        rt0, rt1, rt2 = d0, d1, d2
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_ATT_ERR] = 0.0
+    else:
+        vx, vy, vz = d0, -d1, -d2
+        ang = math.sqrt(vx * vx + vy * vy + vz * vz) * dt
+        aw, ax, ay, az = s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3]
+        if ang > 1e-12:
+            sh = math.sin(0.5 * ang) / ang * dt
+            cw, cx, cy, cz = math.cos(0.5 * ang), vx * sh, vy * sh, vz * sh
+            aw, ax, ay, az = (aw * cw - ax * cx - ay * cy - az * cz, aw * cx + ax * cw + ay * cz - az * cy,
+                              aw * cy - ax * cz + ay * cw + az * cx, aw * cz + ax * cy - ay * cx + az * cw)
+            n = 1.0 / math.sqrt(aw * aw + ax * ax + ay * ay + az * az)
+            aw, ax, ay, az = aw * n, ax * n, ay * n, az * n
+            s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = aw, ax, ay, az
+        ew = bw * aw + bx * ax + by * ay + bz * az
+        ex = bw * ax - bx * aw - by * az + bz * ay
+        ey = bw * ay + bx * az - by * aw - bz * ax
+        ez = bw * az - bx * ay + by * ax - bz * aw
+        if ew < 0.0:
+            ew, ex, ey, ez = -ew, -ex, -ey, -ez
+        sn = math.sqrt(ex * ex + ey * ey + ez * ez)
+        angle = 2.0 * math.atan2(sn, ew)
+        kk = angle / sn if sn > 1e-12 else 2.0
+        s[_ATT_ERR] = angle
+        e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
+        ap, ld = c[_C_AP], c[_C_LD]
+        c0 = e0 * ap if -ld <= e0 <= ld else _sqrt_controller(e0, ap, c[_C_ALIM], dt)
+        ap, ld = c[_C_AP + 1], c[_C_LD + 1]
+        c1 = e1 * ap if -ld <= e1 <= ld else _sqrt_controller(e1, ap, c[_C_ALIM + 1], dt)
+        ap, ld = c[_C_AP + 2], c[_C_LD + 2]
+        c2 = e2 * ap if -ld <= e2 <= ld else _sqrt_controller(e2, ap, c[_C_ALIM + 2], dt)
+        tx = 2.0 * (ey * vz - ez * vy)
+        ty = 2.0 * (ez * vx - ex * vz)
+        tz = 2.0 * (ex * vy - ey * vx)
+        rt0 = c0 + vx + ew * tx + (ey * tz - ez * ty)
+        rt1 = c1 - (vy + ew * ty + (ez * tx - ex * tz))
+        rt2 = c2 - (vz + ew * tz + (ex * ty - ey * tx))
+    rmax = c[_C_RMAX]
+    if rmax > 0.0:
+        rt0 = min(max(rt0, -rmax), rmax)
+    rmax = c[_C_RMAX + 1]
+    if rmax > 0.0:
+        rt1 = min(max(rt1, -rmax), rmax)
+    rmax = c[_C_RMAX + 2]
+    if rmax > 0.0:
+        rt2 = min(max(rt2, -rmax), rmax)
+
+    # --- rate PIDs (AC_PID::update_all) ---
+    if s[_RESET] != 0.0:
+        s[_RESET] = 0.0
+        s[_PT], s[_PT + 1], s[_PT + 2] = rt0, rt1, rt2
+        s[_PE], s[_PE + 1], s[_PE + 2] = rt0 - g0, rt1 - g1, rt2 - g2
+        s[_PD] = s[_PD + 1] = s[_PD + 2] = 0.0
+    else:
+        for j in range(3):
+            rt = rt0 if j == 0 else (rt1 if j == 1 else rt2)
+            g = g0 if j == 0 else (g1 if j == 1 else g2)
+            a_t = _lp_alpha(c[_C_FLT + 3 * j], dt)
+            a_e = _lp_alpha(c[_C_FLT + 3 * j + 1], dt)
+            a_d = _lp_alpha(c[_C_FLT + 3 * j + 2], dt)
+            el = s[_PE + j]
+            ft = s[_PT + j] + a_t * (rt - s[_PT + j])
+            s[_PT + j] = ft
+            fe = el + a_e * ((ft - g) - el)
+            s[_PE + j] = fe
+            if dt > 0.0:
+                s[_PD + j] = s[_PD + j] + a_d * ((fe - el) / dt - s[_PD + j])
+    roll = pitch = yaw = 0.0
+    for j in range(3):
+        kp, ki, kd, kff, imax = (c[_C_PID + 5 * j], c[_C_PID + 5 * j + 1], c[_C_PID + 5 * j + 2],
+                                 c[_C_PID + 5 * j + 3], c[_C_PID + 5 * j + 4])
+        err = s[_PE + j]
+        if ki > 0.0 and dt > 0.0:
+            i = s[_PI + j]
+            limit = s[_LIM_Y] != 0.0 if j == 2 else s[_LIM_RP] != 0.0
+            if not limit or (i > 0.0 and err < 0.0) or (i < 0.0 and err > 0.0):
+                i += err * ki * dt
+                s[_PI + j] = imax if i > imax else (-imax if i < -imax else i)
+        else:
+            s[_PI + j] = 0.0
+        o = err * kp + s[_PI + j] + s[_PD + j] * kd + s[_PT + j] * kff
+        if j == 0:
+            roll = o
+        elif j == 1:
+            pitch = o
+        else:
+            yaw = o
+
+    # --- mixer: AP_MotorsMatrix::output_armed_stabilizing ---
+    mix = c[_C_MIX_MIN] if on_ground else c[_C_MIX_MAN]
+    avg_max = throttle * (1.0 - mix) + c[_C_HOVER] * mix
+    avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
+    best_rpy = 0.5 if avg_max > 0.5 else avg_max
+    hr, hp = roll * 0.5, pitch * 0.5
+    o0 = -hr + hp
+    o1 = hr + -hp
+    o2 = hr + hp
+    o3 = -hr + -hp
+    rp_low = min(o0, o1, o2, o3)
+    rp_high = max(o0, o1, o2, o3)
+    limit_rp = rp_high - rp_low > 1.0 or avg_max < -rp_low
+    limit_yaw = False
+    yaw_allowed = min(best_rpy + rp_low, 1.0 - (best_rpy + rp_high))
+    if yaw_allowed < c[_C_YAW_HR]:
+        yaw_allowed = c[_C_YAW_HR]
+    if yaw > yaw_allowed:
+        yaw, limit_yaw = yaw_allowed, True
+    elif yaw < -yaw_allowed:
+        yaw, limit_yaw = -yaw_allowed, True
+    hy = yaw * 0.5
+    o0 += hy
+    o1 += hy
+    o2 += -hy
+    o3 += -hy
+    rpy_low = min(o0, o1, o2, o3)
+    rpy_high = max(o0, o1, o2, o3)
+    rpy_scale = 1.0
+    if rpy_high - rpy_low > 1.0:
+        rpy_scale = 1.0 / (rpy_high - rpy_low)
+    if avg_max + rpy_low < 0.0:
+        rpy_scale = min(rpy_scale, -avg_max / rpy_low)
+    rpy_high *= rpy_scale
+    rpy_low *= rpy_scale
+    best_rpy = -rpy_low
+    thr_adj = throttle - best_rpy
+    if rpy_scale < 1.0:
+        limit_rp = limit_yaw = True
+        thr_adj = 0.0
+    elif thr_adj < 0.0:
+        thr_adj = 0.0
+    elif thr_adj > 1.0 - (best_rpy + rpy_high):
+        thr_adj = 1.0 - (best_rpy + rpy_high)
+    base = best_rpy + thr_adj
+    s[_LIM_RP] = 1.0 if limit_rp else 0.0
+    s[_LIM_Y] = 1.0 if limit_yaw else 0.0
+    t0_ = base + rpy_scale * o0
+    t1_ = base + rpy_scale * o1
+    t2_ = base + rpy_scale * o2
+    t3_ = base + rpy_scale * o3
+    if c[_C_EXPO] == 0.0:
+        a0, a1, a2, a3 = t0_, t1_, t2_, t3_
+    else:
+        k1, k2, k3, k4 = c[_C_T2A], c[_C_T2A + 1], c[_C_T2A + 2], c[_C_T2A + 3]
+        a0 = k1 + math.sqrt(k2 + k3 * (t0_ if t0_ > 0.0 else 0.0)) * k4
+        a1 = k1 + math.sqrt(k2 + k3 * (t1_ if t1_ > 0.0 else 0.0)) * k4
+        a2 = k1 + math.sqrt(k2 + k3 * (t2_ if t2_ > 0.0 else 0.0)) * k4
+        a3 = k1 + math.sqrt(k2 + k3 * (t3_ if t3_ > 0.0 else 0.0)) * k4
+    a0, a1, a2, a3 = _clamp01(a0), _clamp01(a1), _clamp01(a2), _clamp01(a3)
+    off, gain = c[_C_PWM_OFF], c[_C_PWM_GAIN]
+    # int(x + 0.5) of the pure-Python controller: x > 0 here, so truncation = floor
+    return (a0, a1, a2, a3, math.floor(off + gain * a0 + 0.5), math.floor(off + gain * a1 + 0.5),
+            math.floor(off + gain * a2 + 0.5), math.floor(off + gain * a3 + 0.5), 2.0, s[_ATT_ERR])
+
+
+_SPOOLS = (SpoolState.SHUT_DOWN, SpoolState.GROUND_IDLE, SpoolState.THROTTLE_UNLIMITED)
+
+
+def jit_available() -> bool:
+    return _numba is not None and not os.environ.get("GS_SIM_NO_JIT")
+
+
+class JitAcroController:
+    """``AcroController``'s API and results, one compiled call per tick (see the module docstring)."""
+
+    __slots__ = ("_k", "_s", "_c", "spool", "pwm_us", "att_error_rad")
+
+    def __init__(self, loop: RateLoopConfig, motors: MotorConfig) -> None:
+        if _numba is None:
+            raise RuntimeError("numba is not installed")
+        self._k = _kernel
+        self._c = _constants(loop, motors)
+        self._s = np.zeros(_N_STATE)
+        self._s[_ATT] = 1.0
+        self._s[_RESET] = 1.0
+        self.spool = SpoolState.SHUT_DOWN
+        m = motors.mot_pwm_min_us
+        self.pwm_us: tuple[int, int, int, int] = (m, m, m, m)
+        self.att_error_rad = 0.0
+
+    @property
+    def attitude_target_q_wxyz(self) -> Quat:
+        s = self._s
+        return (float(s[_ATT]), float(s[_ATT + 1]), float(s[_ATT + 2]), float(s[_ATT + 3]))
+
+    @property
+    def rate_target_frd_rad_s(self) -> Vec3:
+        s = self._s
+        return (float(s[_TGT]), float(s[_TGT + 1]), float(s[_TGT + 2]))
+
+    def integrators(self) -> Vec3:
+        s = self._s
+        return (float(s[_PI]), float(s[_PI + 1]), float(s[_PI + 2]))
+
+    def update(self, armed: bool, rate_sp_frd: Vec3, throttle_01: float, q_body: Quat, gyro_frd: Vec3,
+               on_ground: bool, dt: float) -> tuple[float, float, float, float]:
+        # float()/bool() on the commands: one compiled specialisation whatever number types the caller used (the
+        # attitude, gyro and dt come from the physics as floats)
+        a0, a1, a2, a3, p0, p1, p2, p3, spool, err = self._k(
+            self._s, self._c, bool(armed), float(rate_sp_frd[0]), float(rate_sp_frd[1]), float(rate_sp_frd[2]),
+            float(throttle_01), q_body[0], q_body[1], q_body[2], q_body[3], gyro_frd[0], gyro_frd[1], gyro_frd[2],
+            bool(on_ground), dt)
+        self.pwm_us = (int(p0), int(p1), int(p2), int(p3))
+        self.spool = _SPOOLS[int(spool)]
+        self.att_error_rad = err
+        return (a0, a1, a2, a3)
+
+
+def make_acro_controller(loop: RateLoopConfig, motors: MotorConfig) -> AcroController | JitAcroController:
+    """The compiled controller when numba is available (and ``GS_SIM_NO_JIT`` unset), else the pure-Python one."""
+    if jit_available():
+        return JitAcroController(loop, motors)
+    return AcroController(loop, motors)
