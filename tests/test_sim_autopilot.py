@@ -433,3 +433,15 @@ def test_timesync_is_answered() -> None:
     h.send(h.gcs.timesync_encode(0, 123456789))
     ts = h.of("TIMESYNC")[-1]
     assert ts.ts1 == 123456789 and ts.tc1 == pytest.approx(h.t * 1e9, abs=1e3)
+
+
+def test_legacy_request_data_stream_sets_rates() -> None:
+    h = Harness()
+    h.send(h.gcs.request_data_stream_encode(1, 1, mavlink2.MAV_DATA_STREAM_EXTRA1, 25, 1))
+    n0 = len(h.of("ATTITUDE"))
+    h.tick(int(1.0 / DT))
+    assert len(h.of("ATTITUDE")) - n0 == pytest.approx(25, abs=1)
+    h.send(h.gcs.request_data_stream_encode(1, 1, mavlink2.MAV_DATA_STREAM_ALL, 0, 0))
+    n0 = len(h.of("ATTITUDE")) + len(h.of("SYS_STATUS"))
+    h.tick(int(1.0 / DT))
+    assert len(h.of("ATTITUDE")) + len(h.of("SYS_STATUS")) == n0 and h.of("HEARTBEAT")  # heartbeat stays

@@ -486,7 +486,7 @@ class ArduCopterSim:
             "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command, "SET_MODE": self._on_set_mode,
             "PARAM_REQUEST_LIST": self._on_param_list, "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set, "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
-            "TIMESYNC": self._on_timesync, "REQUEST_DATA_STREAM": self._on_ignored_ok,
+            "TIMESYNC": self._on_timesync, "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
 
     # ----------------------------------------------------------------------------- public API
@@ -651,8 +651,24 @@ class ArduCopterSim:
         ts = getattr(msg, "target_system", 0)
         return ts in (0, self.sysid)
 
-    def _on_ignored_ok(self, msg: Any) -> None:
-        pass
+    def _on_request_data_stream(self, msg: Any) -> None:
+        """The legacy stream request (MAVProxy, Mission Planner): ArduPilot's SRx_ groups."""
+        if not self._for_us(msg):
+            return
+        groups = {
+            mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: (mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+                                                       mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS),
+            mavlink2.MAV_DATA_STREAM_RC_CHANNELS: (mavlink2.MAVLINK_MSG_ID_RC_CHANNELS,
+                                                   mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW),
+            mavlink2.MAV_DATA_STREAM_EXTRA1: (mavlink2.MAVLINK_MSG_ID_ATTITUDE,),
+        }
+        sid = msg.req_stream_id
+        ids = [m for g in groups.values() for m in g] if sid == mavlink2.MAV_DATA_STREAM_ALL else groups.get(sid, ())
+        for mid in ids:
+            if not msg.start_stop or msg.req_message_rate == 0:
+                self._set_interval(mid, -1)
+            else:
+                self._set_interval(mid, 1e6 / max(1, msg.req_message_rate))
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcSystem() == self.gcs_sysid:
