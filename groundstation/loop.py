@@ -618,6 +618,8 @@ class ControlLoop:
                 return CommandOutcome(invalid, str(exc), "speed_m_s")
             self._set_traj(traj, "land", now)
             self._sup.on_land(now)
+            self._task.cancel(now, "operator landing")  # the operator took over from the task
+            self._drain_task_events()
             return CommandOutcome(ok, "landing")
         if isinstance(cmd, ca.FlyTrajectory):
             why = self._sup.request_trajectory()
@@ -629,6 +631,8 @@ class ControlLoop:
             except (TrajectoryError, GainError) as exc:
                 return CommandOutcome(invalid, str(exc), "trajectory")
             self._set_traj(traj, type(cmd.spec).__name__.removesuffix("Spec").lower(), now)
+            self._task.cancel(now, "operator trajectory")  # the operator took over from the task
+            self._drain_task_events()
             return CommandOutcome(ok, f"{self._traj_name}: {traj.duration_s:.1f} s, "
                                   f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
         if isinstance(cmd, ca.SetGains | ca.SetControllerConfig):
