@@ -148,14 +148,13 @@ def test_start_pause_resume_abort_cycle(env: Env) -> None:
     assert env.c.post("/arm").status_code == 200
     r = env.c.post("/tasks/takeoff_hover_land/start", json={"altitude_m": 1.0, "hover_s": 30.0})
     assert r.status_code == 200, r.text
-    s = env.wait(lambda s: s["supervisor"]["state"] == "flying" and s["task"]["phase"] == "fly" or
-                 s["task"]["phase"] == "takeoff" and s["supervisor"]["state"] == "flying")
+    s = env.wait(lambda s: s["supervisor"]["state"] == "flying")
     assert s["task"]["name"] == "takeoff_hover_land" and s["task"]["status"] == "running"
     assert env.c.post("/tasks/takeoff_hover_land/start", json={}).status_code == 409  # one at a time
     assert env.c.post("/tasks/pause").status_code == 200
     s = env.state()
     assert s["task"]["paused"] and s["task"]["status"] == "paused" and "operator" in s["task"]["pause_reason"]
-    assert s["trajectory"]["name"].startswith("task:") or s["trajectory"]["name"] == "hold"
+    env.wait(lambda s: s["trajectory"]["name"] == "task:takeoff_hover_land")  # the hold, from the next tick
     assert env.c.post("/tasks/resume").status_code == 200
     assert env.state()["task"]["status"] == "running"
     assert env.c.post("/tasks/abort").status_code == 200
