@@ -402,17 +402,22 @@ def _maybe_start_dashboard(rt: Runtime) -> None:
     """Start web.dashboard if it exists (it reads snapshots and submits commands like REST)."""
     try:
         from web import dashboard  # type: ignore[attr-defined]
-    except ImportError:
+    except ImportError as exc:
+        log.warning("dashboard not available: %s", exc)
         return
     start = getattr(dashboard, "start", None)
     if start is None:
         return
-    try:
-        handle = start(snapshots=rt.loop, commands=rt.commands, settings=rt.settings)
-    except Exception:
-        log.exception("dashboard failed to start; REST keeps running")
+    full = {"tasks": rt.loop.tasks, "recordings": rt.recorder}
+    for extra in (full, {}):  # the full panel set, else the core panels only
+        try:
+            handle = start(snapshots=rt.loop, commands=rt.commands, settings=rt.settings, **extra)
+        except Exception:
+            log.exception("dashboard failed to start%s", " with all panels; retrying without tasks/recordings"
+                          if extra else "; REST keeps running")
+            continue
+        rt.extras.append(handle)
         return
-    rt.extras.append(handle)
 
 
 
@@ -438,10 +443,13 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
                 if rt is not None and rt.extras:
                     banner(f"dashboard: http://{settings.api.host}:{settings.api.dashboard_port}")
                 else:
-                    banner("dashboard: not available in this build (web.dashboard missing)")
+                    banner("dashboard: not running (web.dashboard missing or failed: see the log)")
         await serve
 
-    asyncio.run(main())
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:  # uvicorn re-raises the captured SIGINT after its (landing) shutdown
+        pass
     return 0 if server.started else 1
 
 

@@ -281,3 +281,17 @@ def test_recorder_endpoints(env: Env) -> None:
     assert csv_text.splitlines()[0].startswith("t_s,tick,supervisor_state")
     assert env.c.get("/recorder/api_run.png").content[:4] == b"\x89PNG"
     assert env.c.get("/recorder/nothing.csv").status_code == 404
+
+
+def test_shutdown_lands_and_disarms_a_flying_vehicle(tmp_path: Path) -> None:
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0}})
+    link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
+    app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
+    with TestClient(app) as client:
+        env = Env(client, link, mocap)
+        env.fly()
+        assert link.armed and "disarm" not in link.calls
+    # leaving the lifespan (Ctrl-C in `serve`/`demo`) landed first, then disarmed, then stopped the link
+    assert not link.armed
+    assert link.calls.index("disarm") < link.calls.index("stop")
+    assert link.released >= 1
