@@ -38,7 +38,7 @@ from groundstation.messages import MocapPose
 from groundstation.settings import Settings
 from groundstation.snapshot import EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
 from web.notify import Level, Notifier
-from web.panels import CommandSink, PanelContext, fmt
+from web.panels import CommandSink, PanelContext, fmt, set_text
 from web.panels.connection import ConnectionPanel
 from web.panels.controller import ControllerPanel
 from web.panels.data import DataPanel, DirectoryStore, RecordingStore
@@ -144,7 +144,7 @@ class Dashboard:
             self.vehicle = VehiclePanel(ctx)
         with tabs.add_tab("Trajectory", viser.Icon.ROUTE):
             self.trajectory = TrajectoryPanel(ctx, self.scene.show_preview, self.scene.gizmo_position_m, self.ahead)
-        with tabs.add_tab("Arm", viser.Icon.HAND_GRAB):
+        with tabs.add_tab("Manipulator", viser.Icon.HAND_GRAB):
             self.manipulator = ManipulatorPanel(ctx)
         with tabs.add_tab("Controller", viser.Icon.ADJUSTMENTS):
             self.controller = ControllerPanel(ctx)
@@ -168,6 +168,7 @@ class Dashboard:
         self._updates = 0
         self._errors = 0
         self._last_seq = -1
+        self._plotted_seq = -1
         self._times: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
         self._plot_times: deque[float] = deque(maxlen=max(2, int(2 * update_hz / PLOT_EVERY)))
         self._seen_events: deque[tuple[float, str]] = deque(maxlen=500)
@@ -239,12 +240,14 @@ class Dashboard:
             with self.server.atomic():
                 self.scene.update(snap, bodies)
             self._last_seq = snap.seq
-        if k % PLOT_EVERY == 0:
+        if k % PLOT_EVERY == 0 and snap.seq != self._plotted_seq and self.server.get_clients():
+            # nobody watching or nothing new: skip (each redraw's bytes cost the process's event loop)
+            self._plotted_seq = snap.seq
             self._plot_times.append(now)
             self.plots.refresh()
             self.scene.set_paths(*self._paths(snap))
         if k % TEXT_EVERY == 0:
-            self.status.content = status_html(snap)
+            set_text(self.status, status_html(snap))
             for panel in (self.vehicle, self.trajectory, self.manipulator, self.controller, self.connection,
                           self.data):
                 panel.refresh(snap)

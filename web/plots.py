@@ -134,14 +134,25 @@ PLOTS: tuple[PlotSpec, ...] = (
 )
 
 
-def plot_data(history: PlotHistory, spec: PlotSpec) -> tuple[np.ndarray, ...]:
-    """uPlot data for one plot: (t relative to the newest sample, series...)."""
-    arr = history.array()
+MAX_POINTS = 300  # per series sent to the browser (the history may hold more)
+
+
+def plot_data(history: PlotHistory, spec: PlotSpec, arr: np.ndarray | None = None,
+              max_points: int = MAX_POINTS) -> tuple[np.ndarray, ...]:
+    """uPlot data for one plot: (t relative to the newest sample, series...), float32, at most ``max_points``.
+
+    Older samples are thinned (every k-th, the newest always kept) so that one redraw stays small:
+    the bytes go through viser's event loop in the ground station's process.
+    """
+    if arr is None:
+        arr = history.array()
     if len(arr) == 0:
-        return (np.zeros(1), *[np.full(1, NAN) for _ in spec.columns])
+        return (np.zeros(1, np.float32), *[np.full(1, NAN, np.float32) for _ in spec.columns])
+    step = max(1, -(-len(arr) // max_points))
+    arr = arr[::-1][::step][::-1]
     t = arr[:, COL["t_s"]]
     t = t - t[-1]
-    return (t, *[arr[:, COL[c]] for c in spec.columns])
+    return (t.astype(np.float32), *[arr[:, COL[c]].astype(np.float32) for c in spec.columns])
 
 
 class LivePlots:
@@ -161,5 +172,6 @@ class LivePlots:
                     legend=uplot.Legend(show=True), aspect=2.2))
 
     def refresh(self) -> None:
+        arr = self.history.array()
         for spec, h in zip(PLOTS, self.handles, strict=True):
-            h.data = plot_data(self.history, spec)
+            h.data = plot_data(self.history, spec, arr)

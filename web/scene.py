@@ -142,6 +142,8 @@ class Scene:
         sc = server.scene
         self._settings = settings
         sc.set_up_direction("+z")
+        server.initial_camera.position = (2.6, -3.2, 2.4)  # south-east of the origin, looking at hover height
+        server.initial_camera.look_at = (0.0, 0.0, 0.8)
         sc.add_grid("/world/grid", width=10.0, height=10.0, cell_size=0.5, section_size=1.0, plane="xy")
         sc.add_frame("/world/enu", axes_length=0.5, axes_radius=0.01)
         sc.add_label("/world/enu/east", "E (x)", position=(0.55, 0.0, 0.0))

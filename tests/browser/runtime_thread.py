@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -29,11 +31,13 @@ def free_udp_port() -> int:
 def sim_settings(mocap_port: int, mavlink_port: int, data_dir: str, extra: dict[str, Any] | None = None) -> Settings:
     """Settings for the fake vehicle with the servo arm fitted (matches ``ArmKind.ARM``), loopback only."""
     over: dict[str, Any] = {
-        "link": {"url": f"udpout:127.0.0.1:{mavlink_port}"},
+        # the fake vehicle's RC calibration (1000..2000 us); fix_params sets what the preflight needs (ACRO_TRAINER 0)
+        "link": {"url": f"udpout:127.0.0.1:{mavlink_port}", "fix_params": True,
+                 **{f"{ch}_pwm": {"min_us": 1000, "max_us": 2000} for ch in ("roll", "pitch", "yaw", "throttle")}},
         "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}",
                   "bodies": [{"id": 1, "name": "vehicle", "role": "vehicle"},
                              {"id": 10, "name": "target0", "role": "target"}]},
-        "loop": {"lockstep": False, "rate_hz": 50.0},
+        "loop": {"lockstep": False, "rate_hz": 35.0},
         "vehicle": {"arm": {}},
         "api": {"dashboard_port": 0},
         "data_dir": data_dir,
@@ -104,15 +108,39 @@ class RuntimeThread:
         return pred(self.latest())
 
 
-def sim_runtime(data_dir: str, extra: dict[str, Any] | None = None) -> tuple[Any, Callable[[], Runtime], Settings]:
-    """A started real-time ``SimVehicle`` (arm fitted) and a runtime factory connected to it over loopback."""
-    from groundstation.sim.mocap_stream import MocapStreamConfig
-    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+class SimProcess:
+    """The fake vehicle as its own process (``groundstation sim``, as ``groundstation demo`` runs it), so its
+    1 kHz physics does not share the test process's GIL with the control loop and the dashboard."""
 
-    mocap_port = free_udp_port()
-    sim = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0),
-                                      mocap=MocapStreamConfig(rate_hz=100.0, target=("127.0.0.1", mocap_port)),
-                                      params=(("ACRO_TRAINER", 0.0),)))  # the controller needs pure rate control
-    settings = sim_settings(mocap_port, sim.mavlink_address[1], data_dir, extra)
-    sim.start()
-    return sim, (lambda: build_runtime(settings)), settings
+    def __init__(self, mavlink_port: int, mocap_port: int, lockstep: bool = False, arm: bool = True) -> None:
+        cmd = [sys.executable, "-m", "groundstation.cli", "sim", "--mavlink-port", str(mavlink_port), "--no-gcs-out",
+               "--mocap-target", f"127.0.0.1:{mocap_port}", "--mocap-rate", "100", "--arm", "arm" if arm else "none",
+               "--param", "ACRO_TRAINER=0",  # the controller needs pure rate control
+               # lockstep runs faster than the wall clock: no auto-disarm while the browser test reads the page
+               *(["--lockstep", "--param", "DISARM_DELAY=0"] if lockstep else [])]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def stop(self) -> str:
+        """Stop it (SIGTERM, then kill after 10 s); returns its stderr tail for diagnostics."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            _, err = self.proc.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10.0)
+        return (err or b"").decode(errors="replace")[-2000:]
+
+
+def sim_runtime(data_dir: str, extra: dict[str, Any] | None = None,
+                lockstep: bool = False, arm: bool = True) -> tuple[SimProcess, Callable[[], Runtime], Settings]:
+    """A started fake vehicle (arm fitted, own process) and a runtime factory connected to it over loopback.
+
+    ``lockstep``: the simulator waits for the ground station's ack of every mocap frame
+    (docs/architecture.md §Lockstep), so the flight does not depend on how busy the machine is.
+    """
+    mocap_port, mavlink_port = free_udp_port(), free_udp_port()
+    over = {"loop": {"lockstep": lockstep, "rate_hz": 35.0}, **({} if arm else {"vehicle": {"arm": None}}),
+            **(extra or {})}
+    settings = sim_settings(mocap_port, mavlink_port, data_dir, over)
+    return SimProcess(mavlink_port, mocap_port, lockstep, arm), (lambda: build_runtime(settings)), settings

@@ -68,3 +68,9 @@ def fmt(x: float, digits: int = 2, unit: str = "") -> str:
     if x != x or x in (float("inf"), float("-inf")):
         return "—"
     return f"{x:.{digits}f}{(' ' + unit) if unit else ''}"
+
+
+def set_text(handle: viser.GuiMarkdownHandle | viser.GuiHtmlHandle, text: str) -> None:
+    """Set a markdown/html element only when its text changed (re-rendering costs the update thread)."""
+    if handle.content != text:
+        handle.content = text

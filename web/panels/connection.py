@@ -11,7 +11,7 @@ import viser
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.snapshot import Snapshot
-from web.panels import PanelContext, client_of, fmt
+from web.panels import PanelContext, client_of, fmt, set_text
 
 
 class ConnectionPanel:
@@ -36,7 +36,8 @@ class ConnectionPanel:
 
     def refresh(self, snap: Snapshot) -> None:
         ln, m = snap.link, snap.mocap
-        self.link.content = (f"link **{'connected' if ln.connected else 'DISCONNECTED'}** · sysid {ln.system_id} · "
-                             f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}")
-        self.mocap.content = (f"mocap **{snap.mocap_source or '—'}** · {fmt(m.rate_hz, 0, 'Hz')} · latency "
-                              f"{fmt(m.latency_ms, 1, 'ms')} · frames {m.frames} · vehicle body {snap.vehicle_body_id}")
+        set_text(self.link, (f"link **{'connected' if ln.connected else 'DISCONNECTED'}** · sysid {ln.system_id} · "
+                             f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}"))
+        set_text(self.mocap, (f"mocap **{snap.mocap_source or '—'}** · {fmt(m.rate_hz, 0, 'Hz')} · latency "
+                              f"{fmt(m.latency_ms, 1, 'ms')} · frames {m.frames} · "
+                              f"vehicle body {snap.vehicle_body_id}"))

@@ -24,7 +24,7 @@ from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.settings import GainSettings
 from groundstation.snapshot import Snapshot
-from web.panels import PanelContext, client_of, fmt
+from web.panels import PanelContext, client_of, fmt, set_text
 
 SCALAR_GAINS: tuple[tuple[str, str, str], ...] = (
     # (field, label, bound shown to the operator)
@@ -123,17 +123,17 @@ class ControllerPanel:
                 f"{max_reference_acceleration(fg):.2f} m/s²")
 
     def _update_bounds(self) -> None:
-        self.bounds.content = self._bounds_text()
+        set_text(self.bounds, self._bounds_text())
 
     def refresh(self, snap: Snapshot) -> None:
         v = self.ctx.settings.vehicle
         c = snap.controller
-        self.status.content = (f"in use: **{c.variant.value}** · integral {'on' if c.integral_enabled else 'off'} · "
-                               f"heading {'on' if c.heading_enabled else 'off'} · kb {snap.gains.kb:g}")
+        set_text(self.status, (f"in use: **{c.variant.value}** · integral {'on' if c.integral_enabled else 'off'} · "
+                               f"heading {'on' if c.heading_enabled else 'off'} · kb {snap.gains.kb:g}"))
         fitted = "arm" if v.arm is not None else ("bar" if v.bar is not None else "none")
-        self.model.content = (f"mass (total) {fmt(snap.m_total_kg, 3, 'kg')} · load "
+        set_text(self.model, (f"mass (total) {fmt(snap.m_total_kg, 3, 'kg')} · load "
                               f"{fmt(snap.manipulator.m_load_kg, 3, 'kg')} · attached: {fitted} · "
-                              f"{'CoM-oblivious (§11.1 c)' if v.oblivious else 'CoM-aware [10.2.2]'}")
+                              f"{'CoM-oblivious (§11.1 c)' if v.oblivious else 'CoM-aware [10.2.2]'}"))
 
 
 def _first_error(exc: Exception) -> str:

@@ -18,7 +18,7 @@ from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.snapshot import Snapshot
 from web.notify import Level
-from web.panels import PanelContext, client_of
+from web.panels import PanelContext, client_of, set_text
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 MAX_DOWNLOAD_BYTES = 200 * 1024 * 1024
@@ -110,5 +110,5 @@ class DataPanel:
         r = snap.recorder
         state = "**recording**" if r.recording else "idle"
         err = f" · ⚠ {r.error}" if r.error else ""
-        self.status.content = (f"recorder {state} · {Path(r.path).name or '—'} · {r.rows} rows · "
-                               f"dropped {r.dropped_rows}{err}")
+        set_text(self.status, (f"recorder {state} · {Path(r.path).name or '—'} · {r.rows} rows · "
+                               f"dropped {r.dropped_rows}{err}"))

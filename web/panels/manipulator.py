@@ -12,7 +12,7 @@ import viser
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.snapshot import Snapshot
-from web.panels import PanelContext, client_of, fmt
+from web.panels import PanelContext, client_of, fmt, set_text
 
 
 class ManipulatorPanel:
@@ -53,5 +53,6 @@ class ManipulatorPanel:
 
     def refresh(self, snap: Snapshot) -> None:
         man = snap.manipulator
-        self.status.content = (f"γ {fmt(math.degrees(man.arm_angle_rad), 0, 'deg')} · gripper "
-                               f"**{'closed' if man.gripper_closed else 'open'}** · load {fmt(man.m_load_kg, 3, 'kg')}")
+        set_text(self.status, (f"γ {fmt(math.degrees(man.arm_angle_rad), 0, 'deg')} · gripper "
+                               f"**{'closed' if man.gripper_closed else 'open'}** · "
+                               f"load {fmt(man.m_load_kg, 3, 'kg')}"))

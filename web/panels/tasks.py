@@ -15,7 +15,7 @@ from typing import Protocol
 import viser
 
 from groundstation.commands_api import CommandOutcome
-from web.panels import PanelContext, client_of
+from web.panels import PanelContext, client_of, set_text
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,6 +121,6 @@ class TasksPanel:
         st = self.registry.status()
         phase = f" · phase {st.phase}" if st.phase else ""
         detail = f"  \n{st.detail}" if st.detail else ""
-        self.status.content = f"**{st.active or 'no task'}** · {st.state}{phase}{detail}"
+        set_text(self.status, f"**{st.active or 'no task'}** · {st.state}{phase}{detail}")
         p = st.progress_01
         self.progress.value = 100.0 * min(max(p, 0.0), 1.0) if math.isfinite(p) else 0.0

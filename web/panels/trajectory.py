@@ -21,7 +21,7 @@ from controllers.types import Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.snapshot import Snapshot
-from web.panels import PanelContext, client_of
+from web.panels import PanelContext, client_of, set_text
 from web.paths import ReferenceAhead, sample_path
 
 KINDS = ("hold", "goto", "circle", "land", "thesis_sequence", "planner")
@@ -160,11 +160,11 @@ class TrajectoryPanel:
             _traj, pts, text = self.build_preview(self.ctx.snapshots.latest())
         except (tr.TrajectoryError, ValueError) as exc:
             self._show_preview(None)
-            self.preview_text.content = f"⚠ {exc}"
+            set_text(self.preview_text, f"⚠ {exc}")
             self.ctx.reject("preview", str(exc), client)
             return None
         self._show_preview(pts)
-        self.preview_text.content = text
+        set_text(self.preview_text, text)
         return pts
 
     def send(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
@@ -201,7 +201,7 @@ class TrajectoryPanel:
             self.ctx.reject("save home", "no reference or CoM estimate yet", client)
             return None
         self.home_m = p
-        self.home_text.content = f"home: ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m"
+        set_text(self.home_text, f"home: ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m")
         return p
 
     def go_home(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
@@ -218,4 +218,4 @@ class TrajectoryPanel:
     def refresh(self, snap: Snapshot) -> None:
         t = snap.trajectory
         dur = f"{t.duration_s:.1f} s" if math.isfinite(t.duration_s) else "endless"
-        self.status.content = f"active: **{t.name}** · {t.t_s:.1f} s of {dur} · max ||a*|| {t.max_accel_m_s2:.2f} m/s²"
+        set_text(self.status, f"active: **{t.name}** · {t.t_s:.1f} s of {dur} · max ||a*|| {t.max_accel_m_s2:.2f} m/s²")

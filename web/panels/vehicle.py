@@ -9,7 +9,7 @@ import viser
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.snapshot import Snapshot
-from web.panels import PanelContext, client_of, fmt
+from web.panels import PanelContext, client_of, fmt, set_text
 
 MODES = ("ACRO", "STABILIZE", "ALT_HOLD", "GUIDED_NOGPS", "LAND")
 
@@ -89,6 +89,6 @@ class VehiclePanel:
     def refresh(self, snap: Snapshot) -> None:
         ln, sup = snap.link, snap.supervisor
         pct = ln.battery_remaining_pct
-        self.status.content = (
+        set_text(self.status, (
             f"**{sup.state.value}** · {'ARMED' if ln.armed else 'disarmed'} · mode {ln.mode}  \n"
-            f"battery {fmt(ln.battery_v, 2, 'V')} ({fmt(pct, 0, '%')})")
+            f"battery {fmt(ln.battery_v, 2, 'V')} ({fmt(pct, 0, '%')})"))
