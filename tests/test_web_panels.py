@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -17,9 +18,11 @@ from controllers import trajectory as tr
 from controllers.types import ControllerVariant
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
+from groundstation.snapshot import TaskView
+from groundstation.tasks import default_registry
 from web import dashboard
 from web.notify import Level
-from web.panels.tasks import TaskInfo, TaskParameter, TaskStatus
+from web.panels.tasks import param_fields
 
 
 @pytest.fixture(scope="module")
@@ -313,32 +316,6 @@ def test_tasks_panel_without_registry_is_disabled(fresh) -> None:
     assert dash.tasks.start() is None
 
 
-class _Registry:
-    def __init__(self) -> None:
-        self.calls: list[tuple[str, object]] = []
-
-    def tasks(self) -> tuple[TaskInfo, ...]:
-        return (TaskInfo("pick", "pick a load", (TaskParameter("height_m", 1.0, 0.3, 2.5),)),
-                TaskInfo("hover", "hover"))
-
-    def status(self) -> TaskStatus:
-        return TaskStatus("pick", "running", "approach", 0.4)
-
-    def start(self, name: str, parameters: dict[str, float]) -> CommandOutcome:
-        self.calls.append(("start", (name, parameters)))
-        return CommandOutcome(OutcomeStatus.OK, "started")
-
-    def pause(self) -> CommandOutcome:
-        self.calls.append(("pause", None))
-        return CommandOutcome(OutcomeStatus.REFUSED, "nothing running")
-
-    def resume(self) -> CommandOutcome:
-        return CommandOutcome(OutcomeStatus.OK)
-
-    def abort(self) -> CommandOutcome:
-        return CommandOutcome(OutcomeStatus.OK)
-
-
 class _Sim:
     def __init__(self) -> None:
         self.calls: list[tuple[str, object]] = []
@@ -363,21 +340,47 @@ class _Sim:
         return f"spawned {name}"
 
 
+def test_task_parameters_from_the_registry_schema() -> None:
+    infos = {i.name: i for i in default_registry().list()}
+    fields = {f.name: f for f in param_fields(infos["inspection_circle"].params_schema)}
+    assert fields["point_m"].kind == "vec3" and fields["point_m"].required
+    assert fields["radius_m"].kind == "number" and fields["radius_m"].maximum == 3.0
+    pick = {f.name: f for f in param_fields(infos["pick_and_place"].params_schema)}
+    assert pick["load_body"].optional and pick["pick_m"].kind == "vec3" and pick["max_grasp_attempts"].kind == "integer"
+
+
 def test_tasks_and_simulator_hooks(tmp_path: Path) -> None:
-    reg, sim = _Registry(), _Sim()
+    sim = _Sim()
     q, src = FakeQueue(), Source(flying_snapshot())
-    dash = dashboard.start(src, q, settings(str(tmp_path)), tasks=reg, simulator=sim)
+    dash = dashboard.start(src, q, settings(str(tmp_path)), tasks=default_registry(), simulator=sim)
     try:
         t = dash.tasks
-        t.task.value = "pick"
-        t.params["pick"]["height_m"].value = 1.4
+        t.task.value = "takeoff_hover_land"
+        t.widgets["takeoff_hover_land"]["altitude_m"].value = 1.5
         assert t.start() is not None
-        assert reg.calls == [("start", ("pick", {"height_m": 1.4}))]
-        out = t._act("pause", None)
-        assert out is not None and out.status is OutcomeStatus.REFUSED
-        assert dash.notifier.sent[-1].level is Level.ERROR
-        t.refresh()
-        assert "approach" in t.status.content and t.progress.value == pytest.approx(40.0)
+        t.task.value = "inspection_circle"
+        missing = t.start()  # point_m is required and empty
+        assert missing is not None and missing.status is OutcomeStatus.INVALID and "point_m" in missing.detail
+        t.widgets["inspection_circle"]["point_m"].value = "0.5 0 1"
+        t.start()
+        t.task.value = "pick_and_place"
+        t.widgets["pick_and_place"]["pick_m"].value = "0.5 0.2 nope"
+        assert t.start().status is OutcomeStatus.INVALID  # type: ignore[union-attr]
+        t.widgets["pick_and_place"]["pick_m"].value = ""
+        t.start()
+        t.pause()
+        t.resume()
+        t.abort()
+        starts = [c for c in q.commands if isinstance(c, ca.StartTask)]
+        assert starts[0] == ca.StartTask("takeoff_hover_land", {"altitude_m": 1.5, "hover_s": 5.0})
+        assert starts[1].name == "inspection_circle" and starts[1].params["point_m"] == [0.5, 0.0, 1.0]
+        assert "pick_m" not in starts[2].params and "load_body" not in starts[2].params  # empty = not given
+        assert starts[2].params["max_grasp_attempts"] == 3
+        assert q.commands[-3:] == [ca.PauseTask(), ca.ResumeTask(), ca.AbortTask()]
+        t.refresh(replace(flying_snapshot(), task=TaskView("pick_and_place", "running", "descend_pick", 0.4, True,
+                                                           "error too large", "", ("1.00: started",))))
+        assert "descend_pick" in t.status.content and "error too large" in t.status.content
+        assert t.progress.value == pytest.approx(40.0) and "started" in t.events.content
         s = dash.simulator
         assert s is not None
         s.wind.value = (0.3, 0.0, 0.0)
@@ -389,7 +392,6 @@ def test_tasks_and_simulator_hooks(tmp_path: Path) -> None:
         s.bar.value = True
         assert s.apply_bar() is None and "refused" in dash.notifier.sent[-1].title
         assert ("wind", ((0.3, 0.0, 0.0), 0.2)) in sim.calls and ("spawn", ("load1", (0.5, 0.1, 0.0), 0.1)) in sim.calls
-        assert q.commands == []  # the simulator hook never goes through the vehicle's command queue
     finally:
         dash.stop()
 

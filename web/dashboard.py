@@ -44,7 +44,7 @@ from web.panels.controller import ControllerPanel
 from web.panels.data import DataPanel, DirectoryStore, RecordingStore
 from web.panels.manipulator import ManipulatorPanel
 from web.panels.simulator import SimulatorControl, SimulatorPanel
-from web.panels.tasks import TaskRegistry, TasksPanel
+from web.panels.tasks import TaskCatalogue, TasksPanel
 from web.panels.trajectory import TrajectoryPanel
 from web.panels.vehicle import VehiclePanel
 from web.paths import ReferenceAhead
@@ -119,7 +119,7 @@ class Dashboard:
     """A running dashboard. Build with ``start``."""
 
     def __init__(self, server: viser.ViserServer, snapshots: SnapshotSource, commands: CommandSink,
-                 settings: Settings, *, tasks: TaskRegistry | None = None, simulator: SimulatorControl | None = None,
+                 settings: Settings, *, tasks: TaskCatalogue | None = None, simulator: SimulatorControl | None = None,
                  recordings: RecordingStore | None = None,
                  mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
                  update_hz: float = UPDATE_HZ) -> None:
@@ -249,9 +249,8 @@ class Dashboard:
         if k % TEXT_EVERY == 0:
             set_text(self.status, status_html(snap))
             for panel in (self.vehicle, self.trajectory, self.manipulator, self.controller, self.connection,
-                          self.data):
+                          self.data, self.tasks):
                 panel.refresh(snap)
-            self.tasks.refresh()
         return snap
 
     def _paths(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
@@ -293,7 +292,7 @@ def _rate(times: deque[float]) -> float:
 
 
 def start(snapshots: SnapshotSource, commands: CommandSink, settings: Settings, *, port: int | None = None,
-          host: str | None = None, tasks: TaskRegistry | None = None, simulator: SimulatorControl | None = None,
+          host: str | None = None, tasks: TaskCatalogue | None = None, simulator: SimulatorControl | None = None,
           recordings: RecordingStore | None = None, mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
           update_hz: float = UPDATE_HZ) -> Dashboard:
     """Open the dashboard on ``host:port`` (default ``settings.api.host`` / ``settings.api.dashboard_port``).
