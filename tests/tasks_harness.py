@@ -60,6 +60,9 @@ BODIES = [{"id": 1, "name": "vehicle", "role": "vehicle"},
           {"id": 20, "name": "brick", "role": "load"}]
 
 
+# ACRO_OPTIONS bit 1 (rate loop only): the ground station commands body rates and closes the attitude loop
+# itself, so the onboard attitude-target integration only adds lag (with it, the yaw oscillates, see
+# docs/runtime.md §Tasks, known problems)
 RATE_LOOP_ONLY = True
 
 
@@ -95,9 +98,9 @@ def gs_settings(mocap_port: int, mavlink: tuple[str, int], data_dir: Path,
         "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}", "bodies": BODIES},
         "loop": {"lockstep": True, "rate_hz": 50.0},
         "vehicle": {"arm": {}},
-        # heading gain: the thesis's ky = 5 1/s oscillates against the IRIS+'s yaw-acceleration limit
-        # (ATC_ACCEL_Y_MAX 27000 cdeg/s^2) in the simulator; 1.5 1/s is well damped
-        "gains": {},
+        # heading gain: the simulated IRIS+'s yaw rate loop is slow (a 1.8 rad/s step takes ~0.8 s: ATC_RAT_YAW
+        # P 0.18 on I_z 0.053 kg m^2), so the thesis's ky = 5 1/s makes the heading loop oscillate; 1 1/s is damped
+        "gains": {"ky": 1.0},
         "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
         "data_dir": str(data_dir),
     }

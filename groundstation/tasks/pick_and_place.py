@@ -71,6 +71,8 @@ class PickAndPlaceParams(TaskParams):
     grasp_tol_m: float = Field(0.03, gt=0.0, le=0.1, description="tip to load centre before closing, m")
     settle_s: float = Field(0.6, ge=0.0, le=10.0, description="wait at the bottom before checking, s")
     gripper_s: float = Field(0.6, ge=0.0, le=5.0, description="gripper close/open time, s")
+    confirm_s: float = Field(4.0, gt=0.0, le=30.0, description="longest wait for the load to rise with the "
+                             "vehicle on the test lift, s")
     lift_m: float = Field(0.08, gt=0.01, le=0.3, description="test lift to confirm the grasp / release, m")
     max_grasp_attempts: int = Field(3, ge=1, le=10, description="grasp tries before giving up")
     max_pause_s: float = Field(30.0, gt=0.0, le=600.0, description="longest a descent may stay paused, s")
@@ -275,9 +277,12 @@ class PickAndPlace(Task):
             return NOTHING
         if self._issue_once():
             self._load_z0 = centre[2]
-            self._event(f"closing the gripper (tip {d * 100:.1f} cm from the load centre)")
+            self._event(f"closing the gripper (tip {d * 100:.1f} cm from the load centre); model m_L = "
+                        f"{self.p.m_load_kg:g} kg for the test lift")
             self._grip_t0 = inp.t_s
-            return TaskOutputs(gripper_closed=True)
+            # the model gets the load now, so the controller can lift it [10.2.2], [10.2.4]; it is removed
+            # again if the grasp is not confirmed
+            return TaskOutputs(gripper_closed=True, m_load_kg=self.p.m_load_kg)
         if inp.t_s - self._grip_t0 >= self.p.gripper_s:
             self._goto_phase("confirm_grasp", 0.4)
         return NOTHING
@@ -287,16 +292,19 @@ class PickAndPlace(Task):
         if self._issue_once():
             t = self._target_eef
             return self._goto_eef(inp, (t[0], t[1], t[2] + self.p.lift_m), self.p.step_speed_m_s)
-        if not inp.reference_done or self._in_phase_s() < 0.3:
+        if not inp.reference_done:
             return NOTHING
         load = inp.body(self.load_name) if self.load_name else None
         lifted = load is not None and load.tracked and load.p_m[2] - self._load_z0 > 0.5 * self.p.lift_m
         at_tip = load is not None and _norm(_sub(load.p_m, inp.p_eef_m)) < self.p.grasp_tol_m + 0.03
         if lifted and at_tip:
+            assert load is not None
             self._event(f"grasp confirmed (attempt {self.attempts + 1}): load lifted "
-                        f"{(load.p_m[2] - self._load_z0) * 100:.1f} cm; model m_L = {self.p.m_load_kg:g} kg")  # type: ignore[union-attr]
+                        f"{(load.p_m[2] - self._load_z0) * 100:.1f} cm with the vehicle")
             self._goto_phase("climb_pick", 0.5)
-            return TaskOutputs(m_load_kg=self.p.m_load_kg)
+            return NOTHING
+        if self._in_phase_s() < self.p.confirm_s:
+            return NOTHING
         return self._retry(inp, "the load did not move with the vehicle")
 
     def _retry(self, inp: TaskInputs, why: str) -> TaskOutputs:
