@@ -2,10 +2,8 @@
 seeded, with the lab disturbances on (ground-effect thrust gain and turbulence, wind and gusts, battery sag,
 thrust-model mismatch).
 
-Backend: SET_ATTITUDE_TARGET in GUIDED_NOGPS. With RC override in ACRO the simulator's yaw diverges (see
-docs/runtime.md §Tasks, known problems), so these runs use the attitude-target backend, which does not carry
-RC6/RC7: the gripper never closes on the vehicle, and every grasp fails for real (the load body stays on the
-table). That is what the failed-grasp test exercises: the task must see it, retry, give up and land safely.
+Backend: RC override in ACRO (the thesis's), arm joint on RC6 and gripper on RC7 through the link's PWM
+calibration; the harness runs ArduCopter's rate loop only (ACRO_OPTIONS bit 1) and ky = 1 (see the harness).
 """
 
 from __future__ import annotations
@@ -18,13 +16,9 @@ from tasks_harness import LOAD_M, Rig, dist, lab_disturbances
 from groundstation import commands_api as ca
 from groundstation.snapshot import Snapshot, SupervisorState
 
-GUIDED = {"link": {"backend": "attitude_target"}}
-NO_RC_FS = (("FS_THR_ENABLE", 0.0),)  # no RC override in this backend: no radio failsafe
-
 
 async def _armed(rig: Rig) -> None:
     await rig.until_ready()
-    assert (await rig.call(ca.SetMode("GUIDED_NOGPS"))).ok
     assert (await rig.call(ca.Arm())).ok
 
 
@@ -39,12 +33,14 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
             phases.append(s.task.phase)
 
     async def body() -> None:
-        async with Rig(seed=1, disturbances=lab_disturbances(), settings_extra=GUIDED, sim_params=NO_RC_FS,
-                       wall_limit_s=100.0) as rig:
+        async with Rig(seed=1, disturbances=lab_disturbances(), wall_limit_s=100.0) as rig:
             await _armed(rig)
             home = rig.snap().com
             assert home is not None
-            out = await rig.call(ca.StartTask("pick_and_place", {"max_grasp_attempts": 3}))
+            # the gripper closes 6 cm above the load's centre: the task's own tolerance accepts that, the
+            # gripper (4 cm, groundstation.sim) cannot hold it, so every grasp really fails
+            out = await rig.call(ca.StartTask("pick_and_place", {"max_grasp_attempts": 3, "grasp_above_m": 0.05,
+                                                                 "grasp_tol_m": 0.05, "confirm_s": 2.0}))
             assert out.ok, out
             done = await rig.run_until(lambda s: s.task.status in ("succeeded", "failed", "aborted"), 120.0,
                                        on_snapshot=watch)
@@ -73,8 +69,7 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
 
 def test_abort_mid_task_hovers_then_lands_safely() -> None:
     async def body() -> None:
-        async with Rig(seed=2, disturbances=lab_disturbances(), settings_extra=GUIDED, sim_params=NO_RC_FS,
-                       with_load=False, wall_limit_s=60.0) as rig:
+        async with Rig(seed=2, disturbances=lab_disturbances(), with_load=False, wall_limit_s=60.0) as rig:
             await _armed(rig)
             assert (await rig.call(ca.StartTask("takeoff_hover_land", {"altitude_m": 1.0, "hover_s": 20.0}))).ok
             assert await rig.run_until(lambda s: s.task.phase == "fly", 20.0)
