@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
+from groundstation.sim.mavlink_fast import decode_datagram
 from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
 
 T = TypeVar("T")
@@ -368,7 +369,7 @@ class SimVehicle:
             parser.robust_parsing = True
             self._parsers[addr] = parser
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs = decode_datagram(parser, data)  # parse_buffer's result; one-packet datagrams fast
         except Exception:  # pymavlink raises MAVError (and others) on malformed input
             self._mav_bad += 1
             return

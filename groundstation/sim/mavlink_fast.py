@@ -1,0 +1,122 @@
+"""Fast MAVLink 2 framing for the fake vehicle's hot path, byte-for-byte and object-for-object pymavlink's.
+
+In lockstep the vehicle receives an RC override and a TIMESYNC per mocap frame, and pymavlink's parser costs
+~20 us per datagram in its byte-wise state machine (``parse_buffer`` -> ``parse_char`` -> ``decode``). A UDP
+datagram from a GCS is normally exactly one unsigned MAVLink 2 packet, so:
+
+* ``decode_datagram(parser, data)`` checks that case (complete packet, no signing, a message without arrays
+  or strings, the parser holding no partial bytes and no callback) and decodes it the way
+  ``MAVLink.decode`` does (same checks, CRC with CRC_EXTRA, the same message object with the same header,
+  ``_msgbuf``, ``_payload`` and ``_crc``), updating the parser's byte and packet counters; anything else
+  (several packets, MAVLink 1, signed, bad CRC, garbage) goes to ``parser.parse_buffer`` unchanged.
+* ``FramePacker`` packs one message type from its field values as ``MAVLink.send`` would (payload in wire
+  order, trailing zeros stripped, header, CRC), for a sender that owns its sequence counter.
+
+``tests/test_sim_mavlink_fast.py`` checks both against pymavlink on random messages and on bad input.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+_V2 = 0xFD
+_HDR = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid low 16, high 8
+_CRC = struct.Struct("<H")
+_x25 = mavlink2.x25crc  # pymavlink's CRC-16/MCRF4XX (fastcrc when installed)
+_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's function itself, when pymavlink found it
+
+
+def _crc16(buf: bytearray) -> int:
+    """CRC-16/MCRF4XX from 0xFFFF, as ``x25crc(buf).crc``."""
+    if _mcrf4xx is not None:
+        return int(_mcrf4xx(bytes(buf), 0xFFFF))
+    return int(_x25(buf).crc)
+
+
+def _simple(cls: Any) -> bool:
+    """A message type whose decode is a plain field reorder: no arrays, no char fields."""
+    return all(n == 1 for n in cls.lengths) and not any(t.startswith("char") for t in cls.fieldtypes)
+
+
+_FAST_TYPES: dict[int, Any] = {mid: cls for mid, cls in mavlink2.mavlink_map.items() if _simple(cls)}
+_TEMPLATES: dict[int, dict[str, Any]] = {}
+
+
+def _new_message(cls: Any, values: list[Any]) -> Any:
+    """``cls(*values)`` without running its __init__ each time: the attributes __init__ sets, copied from a
+    template instance, then the field values (pymavlink messages are plain __dict__ objects)."""
+    tpl = _TEMPLATES.get(cls.id)
+    if tpl is None:
+        tpl = _TEMPLATES[cls.id] = dict(vars(cls(*([0] * len(cls.fieldnames)))))
+    m = object.__new__(cls)
+    d = m.__dict__
+    d.update(tpl)
+    d.update(zip(cls.fieldnames, values, strict=True))
+    return m
+
+
+def decode_datagram(parser: Any, data: bytes) -> list[Any]:
+    """The messages in one datagram, as ``parser.parse_buffer(data) or []`` would return them."""
+    n = len(data)
+    if (n >= 12 and data[0] == _V2 and data[2] == 0 and n == data[1] + 12 and parser.buf_len() == 0
+            and parser.callback is None and parser.signing.secret_key is None):
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        cls = _FAST_TYPES.get(msg_id)
+        if cls is not None:
+            mlen = data[1]
+            msgbuf = bytearray(data)
+            crc = _CRC.unpack_from(data, n - 2)[0]
+            crcbuf = msgbuf[1 : n - 2]
+            crcbuf.append(cls.crc_extra)
+            if crc == _crc16(crcbuf):
+                size = cls.unpacker.size
+                body = data[10 : 10 + mlen]
+                if mlen < size:
+                    body += bytes(size - mlen)  # MAVLink 2 trailing-zero truncation
+                t = cls.unpacker.unpack(body[:size])
+                order = cls.orders
+                m = _new_message(cls, [t[order[i]] for i in range(len(t))])
+                m._signed = False
+                m._msgbuf = msgbuf
+                m._payload = msgbuf[6 : n - 2]  # (sic) what pymavlink's decode stores
+                m._crc = crc
+                m._header = mavlink2.MAVLink_header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+                parser.total_bytes_received += n
+                parser.total_packets_received += 1
+                return [m]
+    return parser.parse_buffer(data) or []
+
+
+class FramePacker:
+    """Packs one MAVLink 2 message type from its field values (declaration order), unsigned.
+
+    ``pack(seq, *fields)`` returns the bytes ``MAVLink.send`` would write for the same message, system,
+    component and sequence number.
+    """
+
+    def __init__(self, cls: Any, src_system: int, src_component: int) -> None:
+        if not _simple(cls):
+            raise ValueError(f"{cls.msgname}: arrays/strings are not supported by FramePacker")
+        self._struct = cls.unpacker  # the wire layout (pymavlink packs with the same Struct)
+        # declaration order -> wire order (fields sorted by size on the wire)
+        self._wire_index = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
+        self._crc_extra = bytes((cls.crc_extra,))
+        self._id = cls.id
+        self._sys = src_system
+        self._comp = src_component
+
+    def pack(self, seq: int, *fields: Any) -> bytes:
+        payload = self._struct.pack(*[fields[i] for i in self._wire_index])
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        buf = bytearray(_HDR.pack(_V2, plen, 0, 0, seq & 0xFF, self._sys, self._comp, self._id & 0xFFFF,
+                                  self._id >> 16))
+        buf += payload[:plen]
+        crc = _x25(buf[1:])
+        crc.accumulate(self._crc_extra)
+        buf += _CRC.pack(crc.crc)
+        return bytes(buf)
