@@ -18,13 +18,27 @@ import time
 from typing import Any
 
 RESPONDER_TIMEOUT_S = 20.0
+HOVER_RATE_HZ = 100.0  # the bench's mocap rate (frame period for the responder's climb-rate estimate)
+HOVER_Z_M = 1.0  # the responder holds this height (vehicle mocap z, ENU)
+HOVER_KP_US_M = 100.0  # throttle PWM per metre of height error
+HOVER_KD_US_M_S = 120.0  # throttle PWM per m/s of climb rate
+WARMUP_S = 4.0  # simulated: mode, arm, climb to HOVER_Z_M and settle before the timed part
 
 
 def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
-    """Minimal lockstep GCS: ACRO, arm, mid-stick hover; ack every frame. Runs in a child process."""
+    """Minimal lockstep GCS, in a child process: ACRO, arm, then hold 1 m with a PD on the mocap height.
+
+    Per frame it reads t_capture_us and the vehicle's z from the MCP1 bytes (fixed offsets, no decode), sends
+    one RC override (throttle from the PD, sticks centred) and the TIMESYNC ack, both framed by
+    ``FramePacker`` (pymavlink's bytes, ~10x cheaper to make): the GCS's own compute is kept out of the
+    number as far as possible, while the vehicle does the full work of a flight (commands that change every
+    frame, the vehicle in the air).
+    """
     import struct
 
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from groundstation.sim.mavlink_fast import FramePacker
 
     class Sink:
         def __init__(self) -> None:
@@ -48,30 +62,43 @@ def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
     vehicle = addr_q.get(timeout=RESPONDER_TIMEOUT_S)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     out.setblocking(False)
-    hb = pack(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
-    low = pack(mav.rc_channels_override_encode(1, 1, 1500, 1500, 1000, 1500, 0, 1500, 1000, 0))
-    hover = pack(mav.rc_channels_override_encode(1, 1, 1500, 1500, 1515, 1500, 0, 1500, 1000, 0))
-    acro = pack(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1, 1, 0, 0, 0, 0, 0))
-    arm = pack(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    rc_pk = FramePacker(mavlink2.MAVLink_rc_channels_override_message, 255, 190)
+    ts_pk = FramePacker(mavlink2.MAVLink_timesync_message, 255, 190)
+
+    def fast(packer: FramePacker, *fields: Any) -> bytes:
+        b = packer.pack(mav.seq, *fields)
+        mav.seq = (mav.seq + 1) % 256  # one sequence counter for both framings, as one MAVLink link
+        return b
+
     n = 0
+    z_prev = None
     while not stop_ev.is_set():
         try:
             data = ms.recv(65535)
         except TimeoutError:
             continue
         t_us = struct.unpack_from("<Q", data, 12)[0]  # MCP1 header: t_capture_us at byte 12
-        out.sendto(low if n < 100 else hover, vehicle)
-        if n % 100 == 0:
-            out.sendto(hb, vehicle)
+        z = struct.unpack_from("<d", data, 60)[0]  # first body (the vehicle): x, y, z at bytes 44, 52, 60
+        vz = 0.0 if z_prev is None else (z - z_prev) * HOVER_RATE_HZ
+        z_prev = z
+        thr = 1000
+        if n >= 60:  # armed: PD on height around mid stick (1515 us = MOT_THST_HOVER in ACRO)
+            thr = int(min(max(1515.0 + HOVER_KP_US_M * (HOVER_Z_M - z) - HOVER_KD_US_M_S * vz, 1300.0), 1800.0))
+        out.sendto(fast(rc_pk, 1, 1, 1500, 1500, thr, 1500, 0, 1500, 1000, 0, *(0,) * 10), vehicle)
+        if n % 100 == 0:  # 1 Hz GCS heartbeat on mocap time
+            out.sendto(pack(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)),
+                       vehicle)
         if n == 20:
-            out.sendto(acro, vehicle)
+            out.sendto(pack(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1, 1, 0, 0, 0, 0, 0)),
+                       vehicle)
         if n == 50:
-            out.sendto(arm, vehicle)
-        out.sendto(pack(mav.timesync_encode(0, t_us * 1000)), vehicle)
+            out.sendto(pack(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                                    0, 0)), vehicle)
+        out.sendto(fast(ts_pk, 0, t_us * 1000), vehicle)
         n += 1
 
 
-def bench_lockstep(sim_s: float, warmup_s: float = 2.0) -> dict[str, float]:
+def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]:
     from groundstation.sim.mocap_stream import MocapStreamConfig
     from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -89,6 +116,9 @@ def bench_lockstep(sim_s: float, warmup_s: float = 2.0) -> dict[str, float]:
         runner.run(warmup_s)
         if not vehicle.autopilot.armed:
             raise RuntimeError("bench vehicle did not arm")
+        st = vehicle.physics.state()
+        if abs(st.p_enu_m[2] - HOVER_Z_M) > 0.3:  # the number is for a flight, not a vehicle sitting on the ground
+            raise RuntimeError(f"bench vehicle not hovering at {HOVER_Z_M} m: z = {st.p_enu_m[2]:.2f} m")
         blocked0 = vehicle.stats().lockstep_blocked_s
         t0 = time.perf_counter()
         runner.run(warmup_s + sim_s)

@@ -118,7 +118,11 @@ class QuadArmPhysics:
         self._tick_num, self._tick_den = period.numerator, period.denominator  # steps per tick = num / den
         self._rotors = rotor_positions_flu(config)
         self._reach_m = vehicle_reach_m(config)
-        self._top_m = config.scene.table.height_m if config.scene.table is not None else 0.0
+        t = config.scene.table
+        # the table as the contact check sees it: centre, half-extents grown by the vehicle's reach + 5 cm, top
+        self._table_box = None if t is None else (
+            t.center_enu_m[0], t.center_enu_m[1], t.size_m[0] / 2 + self._reach_m + 0.05,
+            t.size_m[1] / 2 + self._reach_m + 0.05, t.height_m)
         self._drag_lin = config.airframe.drag_linear_N_s_m
         self._drag_quad = config.airframe.drag_quadratic_N_s2_m2
         self._servo_speed = config.arm.servo_speed_rad_s
@@ -462,8 +466,13 @@ class QuadArmPhysics:
         q: Quat = (qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6])
         vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
         gyro: Vec3 = (qvel[vd + 3], -qvel[vd + 4], -qvel[vd + 5])
-        # may any vehicle part touch the ground or the table within the next tick (with margin)?
-        low = z - self._reach_m - 0.05 - 0.01 * abs(vz) <= self._top_m
+        # may any vehicle part touch the ground or the table within the next tick (with margin)? Every vehicle
+        # geom is within reach_m of the CoM; the table counts only when the vehicle is over or beside it.
+        top = 0.0
+        tb = self._table_box
+        if tb is not None and abs(px - tb[0]) <= tb[2] + 0.01 * abs(vx) and abs(py - tb[1]) <= tb[3] + 0.01 * abs(vy):
+            top = tb[4]
+        low = z - self._reach_m - 0.05 - 0.01 * abs(vz) <= top
         touching = low and self._contacts_on and self._vehicle_touching()
         self._on_ground = touching
         contacts = low or self._free_loads > 0
