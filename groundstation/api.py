@@ -16,7 +16,7 @@ import contextlib
 import json
 import logging
 import math
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from typing import Annotated, Any, Literal
 
@@ -424,32 +424,59 @@ def _maybe_start_dashboard(rt: Runtime) -> None:
 
 def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboard: bool = True,
                banner: Callable[[str], None] | None = None) -> int:
-    """Serve REST (+dashboard) until Ctrl-C/SIGTERM; the lifespan then lands and disarms before exit."""
+    """Serve REST (+dashboard) until Ctrl-C/SIGTERM; the lifespan then lands and disarms before exit.
+
+    Signals are handled here, not by uvicorn or asyncio.run (either would cancel the lifespan, and so
+    the landing): the first Ctrl-C/SIGTERM asks the server to stop, which runs the lifespan shutdown
+    (land, disarm, stop); a third one forces the exit.
+    """
+    import signal
+
     import uvicorn
+
+    class _Server(uvicorn.Server):
+        @contextlib.contextmanager
+        def capture_signals(self) -> Iterator[None]:  # we install our own handlers
+            yield
 
     app = create_app(make_runtime, start_dashboard=dashboard)
     config = uvicorn.Config(app, host=settings.api.host, port=settings.api.port, log_level="warning",
                             lifespan="on", ws="auto")
-    server = uvicorn.Server(config)
+    server = _Server(config)
+    say = banner or (lambda line: None)
+    hits = {"n": 0}
+
+    def on_signal() -> None:
+        hits["n"] += 1
+        if hits["n"] == 1:
+            say("stopping: landing and disarming first (Ctrl-C twice more to force)")
+            server.should_exit = True
+        elif hits["n"] >= 3:
+            say("forced exit")
+            server.force_exit = True
+            for task in asyncio.all_tasks():
+                task.cancel()
 
     async def main() -> None:
+        aloop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                aloop.add_signal_handler(sig, on_signal)
         serve = asyncio.create_task(server.serve())
         while not server.started and not serve.done():
             await asyncio.sleep(0.05)
-        if server.started and banner is not None:
-            banner(f"REST:      http://{settings.api.host}:{settings.api.port}  (OpenAPI: /docs)")
+        if server.started:
+            say(f"REST:      http://{settings.api.host}:{settings.api.port}  (OpenAPI: /docs)")
             if dashboard:
                 rt = getattr(app.state, "runtime", None)
                 if rt is not None and rt.extras:
-                    banner(f"dashboard: http://{settings.api.host}:{settings.api.dashboard_port}")
+                    say(f"dashboard: http://{settings.api.host}:{settings.api.dashboard_port}")
                 else:
-                    banner("dashboard: not running (web.dashboard missing or failed: see the log)")
-        await serve
+                    say("dashboard: not running (web.dashboard missing or failed: see the log)")
+        with contextlib.suppress(asyncio.CancelledError):
+            await serve
 
-    try:
-        asyncio.run(main())
-    except KeyboardInterrupt:  # uvicorn re-raises the captured SIGINT after its (landing) shutdown
-        pass
+    asyncio.run(main())
     return 0 if server.started else 1
 
 

@@ -1,7 +1,7 @@
 """`groundstation demo`: the fake vehicle in real time + the ground station + REST (+ dashboard), loopback.
 
-The fake vehicle runs as a subprocess (``groundstation sim``) on free loopback ports; the ground
-station connects to it exactly as to a real vehicle (MAVLink over UDP, MCP1 mocap over UDP).
+The fake vehicle runs in a child process on free loopback ports; the ground station connects to it
+exactly as to a real vehicle (MAVLink over UDP, MCP1 mocap over UDP).
 ``--fly`` takes off and flies the §11.1 sequence by itself. Ctrl-C lands and disarms first, then
 stops the fake vehicle and exits.
 """
@@ -11,12 +11,11 @@ from __future__ import annotations
 import argparse
 import logging
 import socket
-import subprocess
 import sys
 import time
 from typing import Any
 
-from groundstation.settings import Settings, add_settings_arguments, settings_from_args
+from groundstation.settings import Settings, add_settings_arguments, overrides_to_dict, settings_from_args
 
 
 def free_udp_port() -> int:
@@ -25,12 +24,48 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def sim_command(settings: Settings, mavlink_port: int, mocap_port: int) -> list[str]:
-    """The ``groundstation sim`` command line matching the vehicle profile."""
-    fitted = "arm" if settings.vehicle.arm is not None else ("bar" if settings.vehicle.bar is not None else "none")
-    return [sys.executable, "-m", "groundstation.cli", "sim", "--mavlink-port", str(mavlink_port), "--no-gcs-out",
-            "--mocap-target", f"127.0.0.1:{mocap_port}", "--mocap-rate", f"{settings.sim.mocap_rate_hz:g}",
-            "--seed", str(settings.sim.seed), "--arm", fitted]
+def _vehicle_fitting(settings: Settings) -> str:
+    return "arm" if settings.vehicle.arm is not None else ("bar" if settings.vehicle.bar is not None else "none")
+
+
+def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, seed: int, fitting: str,
+                     stop: Any) -> None:
+    """Child process: the fake vehicle in real time until ``stop`` is set (or the parent dies).
+
+    SIGINT is ignored here: on Ctrl-C the ground station lands the vehicle first, and only then stops
+    this process. ACRO runs rate-loop only (ACRO_OPTIONS bit 1): the ground station closes the attitude
+    loop itself, as in the thesis, and ArduCopter's own attitude target would fight it (see docs/runtime.md).
+    """
+    import dataclasses
+    import os
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from groundstation.sim.config import ArmKind, PhysicsConfig
+    from groundstation.sim.mocap_stream import MocapStreamConfig
+    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+
+    base = PhysicsConfig()
+    physics = dataclasses.replace(base, arm_kind=ArmKind(fitting),
+                                  rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
+    vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", mavlink_port), seed=seed,
+                                          mocap=MocapStreamConfig(rate_hz=mocap_rate_hz,
+                                                                  target=("127.0.0.1", mocap_port))),
+                         physics_config=physics)
+    parent = os.getppid()
+
+    def watchdog() -> None:
+        while not stop.wait(0.5):
+            if os.getppid() != parent:  # the ground station died: do not fly on forever
+                break
+        vehicle.stop()
+
+    threading.Thread(target=watchdog, daemon=True).start()
+    try:
+        vehicle.run()
+    finally:
+        vehicle.close()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -51,18 +86,34 @@ def run(args: argparse.Namespace) -> int:
                              "loop": {"lockstep": False}}
     if args.port is not None:
         extra["api"] = {"port": args.port}
+    given = overrides_to_dict(list(args.overrides or []))
+    # The fake vehicle's RC calibration is 1000..2000 us and it boots with ACRO_TRAINER on (fixed on
+    # connect); its yaw-rate loop is slower than the real IRIS+'s, so the thesis's ky = 5 1/s makes the
+    # heading loop ring there: 1 1/s unless --set gains.ky=... says otherwise.
+    pwm = {"min_us": 1000, "max_us": 2000}
+    for key, value in (("fix_params", True), ("roll_pwm", pwm), ("pitch_pwm", pwm), ("yaw_pwm", pwm),
+                       ("throttle_pwm", pwm)):
+        if key not in given.get("link", {}):
+            extra["link"][key] = value
+    if "ky" not in given.get("gains", {}):
+        extra["gains"] = {"ky": 1.0}
     try:
         settings = settings_from_args(args, extra)
     except (ValueError, OSError) as exc:
         print(f"groundstation demo: {exc}", file=sys.stderr)
         return 2
-    cmd = sim_command(settings, mav_port, mocap_port)
-    sim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    stop = ctx.Event()
+    sim = ctx.Process(target=run_fake_vehicle, name="fake-vehicle", daemon=True,
+                      args=(mav_port, mocap_port, settings.sim.mocap_rate_hz, settings.sim.seed,
+                            _vehicle_fitting(settings), stop))
+    sim.start()
     try:
-        time.sleep(0.5)
-        if sim.poll() is not None:
-            out = sim.stdout.read() if sim.stdout else ""
-            print(f"groundstation demo: the fake vehicle did not start:\n{out}", file=sys.stderr)
+        time.sleep(1.0)
+        if not sim.is_alive():
+            print(f"groundstation demo: the fake vehicle did not start (exit code {sim.exitcode})", file=sys.stderr)
             return 1
         print(f"fake vehicle: pid {sim.pid}, MAVLink udp 127.0.0.1:{mav_port}, mocap MCP1 -> 127.0.0.1:{mocap_port} "
               f"at {settings.sim.mocap_rate_hz:g} Hz (real time)", flush=True)
@@ -76,12 +127,11 @@ def run(args: argparse.Namespace) -> int:
         return run_server(settings, make_runtime, dashboard=not args.no_dashboard,
                           banner=lambda line: print(line, flush=True))
     finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait(timeout=5.0)
+        stop.set()
+        sim.join(5.0)
+        if sim.is_alive():
+            sim.terminate()
+            sim.join(5.0)
 
 
 class _AutoPilot:
