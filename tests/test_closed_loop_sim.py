@@ -31,6 +31,10 @@ from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 from groundstation.snapshot import Failsafe, Snapshot, SupervisorState
 
+# ACRO in rate-loop-only mode (ACRO_OPTIONS bit 1): the ground station closes the attitude loop itself, as in
+# the thesis; the simulator's default ACRO attitude target makes its yaw ring (docs/runtime.md, known problems).
+# Its yaw-rate loop is slower than the real IRIS+'s, so the heading gain is 1 1/s instead of the thesis's 5.
+KY = 1.0
 WALL_LIMIT_S = 150.0  # per test, generous for a loaded 2-core machine; the flights take far less
 S = SupervisorState
 
@@ -39,6 +43,12 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def _physics() -> PhysicsConfig:
+    base = PhysicsConfig()
+    return dataclasses.replace(base, arm_kind=ArmKind.NONE,
+                               rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
 
 
 class UdpProxy:
@@ -84,7 +94,7 @@ class Flight:
         self.sim = SimVehicle(
             SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True,
                              mocap=MocapStreamConfig(rate_hz=100.0, target=("127.0.0.1", self.mocap_port))),
-            physics_config=dataclasses.replace(PhysicsConfig(), arm_kind=ArmKind.NONE))
+            physics_config=_physics())
         self.proxy = UdpProxy(self.sim.mavlink_address) if proxy else None
         port = self.proxy.port if self.proxy else self.sim.mavlink_address[1]
         pwm = {"min_us": 1000, "max_us": 2000}
@@ -93,6 +103,7 @@ class Flight:
                      "yaw_pwm": pwm, "throttle_pwm": pwm},
             "mocap": {"kind": "udp", "address": f"127.0.0.1:{self.mocap_port}"},
             "loop": {"lockstep": True, "rate_hz": rate_hz},
+            "gains": {"ky": KY},
             "data_dir": str(tmp),
         })
         self.rt: Runtime = build_runtime(self.settings)
