@@ -349,6 +349,33 @@ def test_same_seed_same_inputs_bit_identical_and_reset_reproduces() -> None:
 
 
 # ---------------------------------------------------------------------------------------------- contacts, crash
+def _flight_over_the_table(ph: QuadArmPhysics, cfg: PhysicsConfig) -> list[PhysicsState]:
+    """Hover, drift over the table edge, descend onto the table top, then fall off it to the ground."""
+    out = []
+    hover = _hover_thr(cfg)
+    for k in range(900):
+        thr = hover if k < 300 else (hover * 0.9 if k < 600 else 0.0)
+        pitch_rate = -2.0 if 100 <= k < 140 else (2.0 if 200 <= k < 240 else 0.0)  # lean nose down: drift +x
+        ph.step(FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, pitch_rate, 0.0), throttle_01=thr), NO_SERVO, 3)
+        out.append(ph.state())
+    return out
+
+
+def test_skipping_collision_detection_in_free_flight_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The physics switches MuJoCo's collision detection off while no vehicle part can touch anything (far
+    # above the ground, away from the table). That must be a pure speed-up: the same flight with contacts
+    # always on gives bit-identical states.
+    cfg = _cfg(initial_height_m=1.3, initial_xy_enu_m=(1.2, 0.0))  # beside the table (2.5 +- 0.4 m in x)
+    fast = _flight_over_the_table(QuadArmPhysics(cfg, seed=2), cfg)
+    monkeypatch.setattr(QuadArmPhysics, "_set_contacts", lambda self, enabled: None)  # stays on from the start
+    always = QuadArmPhysics(cfg, seed=2)
+    assert always._contacts_on
+    assert _flight_over_the_table(always, cfg) == fast
+    # and the flight did go through both regimes: in the air away from everything, then touching
+    assert any(not s.on_ground for s in fast) and any(s.on_ground for s in fast)
+    assert max(s.p_enu_m[0] for s in fast) > 1.7  # drifted to within the table's contact margin
+
+
 def test_ground_contact_at_rest() -> None:
     cfg = _cfg()
     ph = QuadArmPhysics(cfg)

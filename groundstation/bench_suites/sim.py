@@ -3,8 +3,12 @@
 * ``sim_lockstep_realtime_factor``: simulated seconds per wall second in lockstep, quadrotor + servo arm,
   1 kHz physics, 100 Hz mocap, over real loopback sockets, not counting the time the simulator is blocked
   waiting for the GCS's ack (the GCS's compute and the IPC wake-up). The GCS is a minimal responder in its
-  own process: per mocap frame it sends one RC override and the TIMESYNC ack. The vehicle is armed in ACRO
-  and hovers. Target >= 100. ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait.
+  own process: per mocap frame it sends one RC override (throttle from a PD that holds 1 m) and the TIMESYNC
+  ack. The vehicle is armed in ACRO and hovers in the air (checked). Target >= 100.
+  ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait.
+  ``sim_lockstep_cpu_realtime_factor``: simulated seconds per CPU second of the vehicle's thread (kernel time
+  of its socket calls included): what the simulator costs, nearly independent of other load on the machine
+  (wall-time figures on the shared 2-core VM swing 2-5x with the other engineers' test runs).
 * ``sim_realtime_jitter_p99_ms``: real-time mode, p99 of |period - 1/rate| of the mocap stream's send
   times (perf_counter at each sendto), 100 Hz over 10 s (quick: 3 s). Target <= 2 ms.
 """
@@ -130,6 +134,7 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
             "sim_lockstep_realtime_factor": round(sim_s / max(wall - blocked, 1e-9), 2),
             "sim_lockstep_realtime_factor_e2e": round(sim_s / wall, 2),  # including the GCS and the round trips
             "sim_lockstep_blocked_per_frame_us": round(blocked / (sim_s * 100.0) * 1e6, 1),
+            "sim_lockstep_cpu_realtime_factor": round(sim_s / max(runner.cpu_s, 1e-9), 2),
         }
     finally:
         stop_ev.set()
@@ -143,15 +148,18 @@ class _Bounded:
 
     def __init__(self, vehicle: Any) -> None:
         self.v = vehicle
+        self.cpu_s = 0.0  # CPU time of the vehicle's thread in the last run
 
     def run(self, until_s: float) -> None:
         import threading
 
         def target() -> None:
+            c0 = time.thread_time()
             try:
                 self.v.run(until_s=until_s)
             except BaseException as exc:
                 self.v.error = exc
+            self.cpu_s = time.thread_time() - c0
 
         th = threading.Thread(target=target, daemon=True)
         th.start()

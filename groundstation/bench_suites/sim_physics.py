@@ -3,7 +3,10 @@
 ``sim_physics_realtime_factor``: quadrotor + arm, MuJoCo at 1 kHz, ArduCopter's rate loop at 400 Hz, hover
 inputs (armed, zero rates, the hover throttle of the carried mass), default disturbances (none), in the air.
 Also ``sim_physics_mj_step_us`` (MuJoCo's step alone, same model, same state) and ``sim_physics_tick_us`` (the
-Python part per onboard-loop tick, derived), to show where the time goes. Medians over repeats.
+Python part per onboard-loop tick, derived), to show where the time goes, and
+``sim_physics_cpu_realtime_factor`` (per CPU second of this thread: steadier on a shared machine). The onboard
+controller is the numba kernel when numba is installed (``groundstation.sim.rate_loop_jit``); with
+``GS_SIM_NO_JIT=1`` the pure-Python one. Medians over repeats.
 """
 
 from __future__ import annotations
@@ -26,27 +29,28 @@ def _physics(disturbances: DisturbanceConfig | None = None) -> tuple[QuadArmPhys
     return QuadArmPhysics(cfg, seed=1), cfg
 
 
-def _rtf(ph: QuadArmPhysics, cfg: PhysicsConfig, sim_s: float, repeats: int) -> float:
+def _rtf(ph: QuadArmPhysics, cfg: PhysicsConfig, sim_s: float, repeats: int) -> tuple[float, float]:
     flight = hover_inputs(cfg, cfg.ideal_hover_throttle(cfg.carried_mass_kg()))
     servo = ServoInputs()
     n = int(round(sim_s / ph.dt_s))
     ph.step(flight, servo, 200)  # warm up
-    out = []
+    out, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for _ in range(n // 10):
             ph.step(flight, servo, 10)  # 10 ms per call, as a 100 Hz mocap/lockstep driver calls it
         out.append(sim_s / (time.perf_counter() - t0))
-    return statistics.median(out)
+        cpu.append(sim_s / (time.thread_time() - c0))
+    return statistics.median(out), statistics.median(cpu)
 
 
 def run_bench(quick: bool) -> dict[str, float]:
     sim_s = 2.0 if quick else 10.0
     repeats = 3 if quick else 5
     ph, cfg = _physics()
-    rtf = _rtf(ph, cfg, sim_s, repeats)
+    rtf, rtf_cpu = _rtf(ph, cfg, sim_s, repeats)
     ph_lab, cfg_lab = _physics(DisturbanceConfig.lab())
-    rtf_lab = _rtf(ph_lab, cfg_lab, sim_s, repeats)
+    rtf_lab, _ = _rtf(ph_lab, cfg_lab, sim_s, repeats)
     # MuJoCo alone on the same model and state (contacts as the physics leaves them in free flight)
     m, d = ph.model, ph.data
     steps = int(sim_s / ph.dt_s)
@@ -61,6 +65,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     tick_us = (wall_per_sim_s_us - mj_us / ph.dt_s) / ticks_per_s
     return {
         "sim_physics_realtime_factor": round(rtf, 1),
+        "sim_physics_cpu_realtime_factor": round(rtf_cpu, 1),
         "sim_physics_lab_disturbances_realtime_factor": round(rtf_lab, 1),
         "sim_physics_mj_step_us": round(mj_us, 2),
         "sim_physics_tick_us": round(tick_us, 2),
