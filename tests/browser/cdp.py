@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import itertools
 import json
-import os
 import shutil
 import subprocess
 import tempfile
@@ -36,10 +35,11 @@ class CdpError(RuntimeError):
 
 
 class Page:
-    def __init__(self, ws_url: str, timeout_s: float = 20.0) -> None:
+    def __init__(self, ws_url: str, timeout_s: float = 60.0) -> None:
         self._ws: ClientConnection = connect(ws_url, max_size=64 * 1024 * 1024, open_timeout=timeout_s)
         self._ids = itertools.count(1)
         self._timeout = timeout_s
+        self.target_id = ""
 
     def call(self, method: str, timeout_s: float | None = None, **params: Any) -> dict[str, Any]:
         mid = next(self._ids)
@@ -131,6 +131,7 @@ class Page:
         return path
 
     def close(self) -> None:
+        """Close this page's DevTools connection (the tab stays open: ``Chromium.close_page`` closes it)."""
         try:
             self._ws.close()
         except Exception:
@@ -150,11 +151,9 @@ class Chromium:
         if exe is None:
             raise CdpError("chromium not found")
         profile = tempfile.mkdtemp(prefix="gs-chromium-")
-        # niced: on a small CI machine the browser (WebGL in software) must not starve the control loop
-        # and the fake vehicle, which in a real set-up run on another computer than the operator's browser
         proc = subprocess.Popen([exe, *FLAGS, f"--user-data-dir={profile}", "--remote-debugging-port=0",
                                  f"--window-size={width},{height}", url],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=lambda: os.nice(15))
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         port_file = Path(profile) / "DevToolsActivePort"
         end = time.monotonic() + timeout_s
         while time.monotonic() < end and not port_file.is_file():
@@ -187,8 +186,17 @@ class Chromium:
     def new_page(self, url: str) -> Page:
         target = self._json(f"/json/new?{url}", method="PUT")
         page = Page(target["webSocketDebuggerUrl"])
+        page.target_id = target["id"]
         self.pages.append(page)
         return page
+
+    def close_page(self, page: Page) -> None:
+        """Close a tab opened with ``new_page`` (its websocket to the dashboard closes too)."""
+        page.close()
+        if page.target_id:
+            req = urllib.request.Request(f"http://127.0.0.1:{self.port}/json/close/{page.target_id}")
+            with urllib.request.urlopen(req, timeout=10.0) as r:  # answers plain text ("Target is closing")
+                r.read()
 
     def close(self) -> None:
         for p in self.pages:

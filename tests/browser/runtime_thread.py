@@ -1,5 +1,5 @@
 """Run a real ground-station ``Runtime`` (control loop, command queue, supervisor) on its own asyncio
-thread, for the dashboard tests: against the fake vehicle (``SimVehicle`` in real time over loopback
+thread, for the dashboard tests: against the fake vehicle (``SimVehicle`` in lockstep over loopback
 UDP, MAVLink + MCP1) or against the socket-free doubles of ``tests/runtime_doubles``.
 
 Every wait is bounded: ``RuntimeThread.__enter__`` fails after ``start_timeout_s``, ``wait_for``
@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from groundstation.app import Runtime, build_runtime
-from groundstation.settings import Settings, load_settings
+from groundstation.settings import Settings
 from groundstation.snapshot import Snapshot
 
 
@@ -26,25 +25,6 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def sim_settings(mocap_port: int, mavlink_port: int, data_dir: str, extra: dict[str, Any] | None = None) -> Settings:
-    """Settings for the fake vehicle with the servo arm fitted (matches ``ArmKind.ARM``), loopback only."""
-    over: dict[str, Any] = {
-        # the fake vehicle's RC calibration (1000..2000 us); fix_params sets what the preflight needs (ACRO_TRAINER 0)
-        "link": {"url": f"udpout:127.0.0.1:{mavlink_port}", "fix_params": True,
-                 **{f"{ch}_pwm": {"min_us": 1000, "max_us": 2000} for ch in ("roll", "pitch", "yaw", "throttle")}},
-        "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}",
-                  "bodies": [{"id": 1, "name": "vehicle", "role": "vehicle"},
-                             {"id": 10, "name": "target0", "role": "target"}]},
-        "loop": {"lockstep": False, "rate_hz": 35.0},
-        "vehicle": {"arm": {}},
-        "api": {"dashboard_port": 0},
-        "data_dir": data_dir,
-    }
-    for k, v in (extra or {}).items():
-        over[k] = v
-    return load_settings(None, over)
 
 
 class RuntimeThread:
@@ -108,39 +88,37 @@ class RuntimeThread:
         return pred(self.latest())
 
 
-class SimProcess:
-    """The fake vehicle as its own process (``groundstation sim``, as ``groundstation demo`` runs it), so its
-    1 kHz physics does not share the test process's GIL with the control loop and the dashboard."""
+class LockstepSim:
+    """The fake vehicle (``SimVehicle``, MuJoCo + ArduCopter emulation) in lockstep on a thread, with the
+    flight recipe of ``tests/tasks_harness.py`` (the §11.2 lab: table, two targets, a brick; rate loop only,
+    hover mass with the arm, ky = 1/s; docs/runtime.md §Tasks). In lockstep the simulated time only
+    advances as the ground station answers, so the flight does not depend on how busy the machine is
+    (this one also renders WebGL in software for the browser test)."""
 
-    def __init__(self, mavlink_port: int, mocap_port: int, lockstep: bool = False, arm: bool = True) -> None:
-        cmd = [sys.executable, "-m", "groundstation.cli", "sim", "--mavlink-port", str(mavlink_port), "--no-gcs-out",
-               "--mocap-target", f"127.0.0.1:{mocap_port}", "--mocap-rate", "100", "--arm", "arm" if arm else "none",
-               "--param", "ACRO_TRAINER=0",  # the controller needs pure rate control
-               # lockstep runs faster than the wall clock: no auto-disarm while the browser test reads the page
-               *(["--lockstep", "--param", "DISARM_DELAY=0"] if lockstep else [])]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    def __init__(self, data_dir: str, extra: dict[str, Any] | None = None) -> None:
+        from tasks_harness import gs_settings, physics_config
 
-    def stop(self) -> str:
-        """Stop it (SIGTERM, then kill after 10 s); returns its stderr tail for diagnostics."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-        try:
-            _, err = self.proc.communicate(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate(timeout=10.0)
-        return (err or b"").decode(errors="replace")[-2000:]
+        from groundstation.sim.mocap_stream import MocapStreamConfig
+        from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
+        mocap_port = free_udp_port()
+        self.vehicle = SimVehicle(
+            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True,
+                             mocap=MocapStreamConfig(target=("127.0.0.1", mocap_port)),
+                             # pure rate control; no auto-disarm while a test reads the page (sim time runs fast)
+                             params=(("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0))),
+            physics_config=physics_config(None, with_load=True))
+        self.settings: Settings = gs_settings(mocap_port, self.vehicle.mavlink_address, Path(data_dir),
+                                              {"api": {"dashboard_port": 0}, **(extra or {})})
 
-def sim_runtime(data_dir: str, extra: dict[str, Any] | None = None,
-                lockstep: bool = False, arm: bool = True) -> tuple[SimProcess, Callable[[], Runtime], Settings]:
-    """A started fake vehicle (arm fitted, own process) and a runtime factory connected to it over loopback.
+    def start(self) -> None:
+        """After the runtime is up: the first mocap frame must find the ground station listening."""
+        self.vehicle.start()
 
-    ``lockstep``: the simulator waits for the ground station's ack of every mocap frame
-    (docs/architecture.md §Lockstep), so the flight does not depend on how busy the machine is.
-    """
-    mocap_port, mavlink_port = free_udp_port(), free_udp_port()
-    over = {"loop": {"lockstep": lockstep, "rate_hz": 35.0}, **({} if arm else {"vehicle": {"arm": None}}),
-            **(extra or {})}
-    settings = sim_settings(mocap_port, mavlink_port, data_dir, over)
-    return SimProcess(mavlink_port, mocap_port, lockstep, arm), (lambda: build_runtime(settings)), settings
+    def make_runtime(self) -> Runtime:
+        return build_runtime(self.settings)
+
+    def stop(self) -> None:
+        self.vehicle.stop()
+        self.vehicle.join(10.0)
+        self.vehicle.close()

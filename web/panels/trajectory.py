@@ -142,8 +142,9 @@ class TrajectoryPanel:
         """Build the form's trajectory from the current reference; (trajectory, path, summary). Raises on error."""
         spec = self.spec()
         traj = tr.build(spec, start_setpoint(snap))
-        horizon = min(traj.duration_s, PREVIEW_MAX_S) if math.isfinite(traj.duration_s) else 10.0
-        pts = sample_path(traj, 0.0, horizon, n=400)
+        # an endless trajectory (a sequence ending in a hold) is drawn over PREVIEW_MAX_S
+        horizon = min(traj.duration_s, PREVIEW_MAX_S) if math.isfinite(traj.duration_s) else PREVIEW_MAX_S
+        pts = sample_path(traj, 0.0, horizon, n=1200)
         a_lim = max_reference_acceleration(snap.gains)
         problems = ""
         try:
