@@ -111,7 +111,7 @@ def status_html(snap: Snapshot) -> str:
         badge(f"state {sup.state.value}", state_ok),
         badge(f"failsafe {sup.failsafe.value}: {sup.failsafe_reason}" if fs else "no failsafe", not fs),
     ]
-    reason = f'<div style="font-size:0.8em;color:#555">{sup.reason}</div>' if sup.reason else ""
+    reason = f'<div style="font-size:0.8em;color:#555;margin-bottom:0.6em">{sup.reason}</div>' if sup.reason else ""
     return f'<div id="gs-status" style="font-size:0.85em;line-height:1.9">{"".join(parts)}</div>{reason}'
 
 

@@ -150,7 +150,8 @@ class Scene:
         sc.add_label("/world/enu/north", "N (y)", position=(0.0, 0.55, 0.0))
         sf = settings.safety
         self.fence = sc.add_line_segments("/world/fence", _box_edges(sf.fence_lower_m, sf.fence_upper_m),
-                                          colors=(220, 60, 60), thickness=0.01)
+                                          colors=(220, 60, 60), thickness=1.5,
+                                          thickness_units="screen")
 
         # vehicle, in body FLU under its frame
         self.vehicle = sc.add_frame("/vehicle", show_axes=True, axes_length=0.15, axes_radius=0.006, visible=False)
@@ -194,19 +195,21 @@ class Scene:
                                             visible=False)
         self.n_frame = sc.add_frame("/thrust/n", show_axes=False, visible=False)
         sc.add_line_segments("/thrust/n/shaft", np.array([[[0, 0, 0], [0, 0, THRUST_ARROW_M]]], np.float32),
-                             colors=COLOUR_N, thickness=0.012)
+                             colors=COLOUR_N, thickness=4.0, thickness_units="screen")
         sc.add_icosphere("/thrust/n/head", radius=0.02, color=COLOUR_N, position=(0.0, 0.0, THRUST_ARROW_M))
         self.n_des_frame = sc.add_frame("/thrust/n_des", show_axes=False, visible=False)
         sc.add_line_segments("/thrust/n_des/shaft", np.array([[[0, 0, 0], [0, 0, THRUST_ARROW_M]]], np.float32),
-                             colors=COLOUR_N_DES, thickness=0.008)
+                             colors=COLOUR_N_DES, thickness=3.0, thickness_units="screen")
         sc.add_icosphere("/thrust/n_des/head", radius=0.015, color=COLOUR_N_DES, position=(0.0, 0.0, THRUST_ARROW_M))
 
         # paths
         empty = path_segments(np.zeros((0, 3)))
-        self.flown = sc.add_line_segments("/paths/flown", empty, colors=COLOUR_FLOWN, thickness=0.008)
-        self.ahead = sc.add_line_segments("/paths/ahead", empty, colors=COLOUR_AHEAD, thickness=0.012)
-        self.preview = sc.add_line_segments("/paths/preview", empty, colors=COLOUR_PREVIEW, thickness=0.01,
-                                            visible=False)
+        self.flown = sc.add_line_segments("/paths/flown", empty, colors=COLOUR_FLOWN, thickness=2.5,
+                                          thickness_units="screen")
+        self.ahead = sc.add_line_segments("/paths/ahead", empty, colors=COLOUR_AHEAD, thickness=3.5,
+                                          thickness_units="screen")
+        self.preview = sc.add_line_segments("/paths/preview", empty, colors=COLOUR_PREVIEW, thickness=2.5,
+                                            thickness_units="screen", visible=False)
 
         # mocap bodies (loads, targets) configured in settings.mocap.bodies
         self._bodies: dict[int, viser.SceneNodeHandle] = {}
