@@ -59,6 +59,15 @@ def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
         mav.send(msg)
         return sink.buf
 
+    import os
+
+    # SCHED_BATCH: the responder never preempts the task that wakes it, so the vehicle's mocap sendto is not
+    # charged with the GCS's compute (it runs when the vehicle blocks on the ack, or on the other core)
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:
+            pass  # not permitted here: the numbers then include some GCS compute, nothing breaks
     ms = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ms.bind(("127.0.0.1", 0))
     ms.settimeout(1.0)

@@ -9,8 +9,8 @@ input sequences that reach every branch, so a run gives the same trajectory with
 
 ``make_acro_controller`` returns the compiled controller when numba imports (and ``GS_SIM_NO_JIT`` is not
 set), else the pure-Python one. The kernel is compiled once per machine (``cache=True``: ~numba's import
-plus a cache load, ~0.1 s, in later processes; the first compile takes a few seconds and happens at the
-first construction).
+plus a cache load, ~0.5 s each, in later processes; the first compile takes ~5 s), at the first
+construction, so that no tick of a running simulation waits for it.
 """
 
 from __future__ import annotations
@@ -329,6 +329,8 @@ class JitAcroController:
         self._s = np.zeros(_N_STATE)
         self._s[_ATT] = 1.0
         self._s[_RESET] = 1.0
+        # compile (or load from the cache) now, on a scratch state, not on the first tick of a real-time run
+        _kernel(self._s.copy(), self._c, True, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0.0025)
         self.spool = SpoolState.SHUT_DOWN
         m = motors.mot_pwm_min_us
         self.pwm_us: tuple[int, int, int, int] = (m, m, m, m)
