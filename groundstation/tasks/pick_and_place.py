@@ -59,7 +59,7 @@ class PickAndPlaceParams(TaskParams):
     load_half_height_m: float = Field(0.025, ge=0.0, le=0.3, description="load centre above its base, m")
     m_load_kg: float = Field(0.236, gt=0.0, le=1.0, description="load mass for the CoM model, kg")
     transit_height_m: float = Field(0.35, ge=0.1, le=2.0, description="end effector above the targets in transit, m")
-    grasp_above_m: float = Field(0.015, ge=-0.03, le=0.05, description="tip above the load centre when closing, m")
+    grasp_above_m: float = Field(0.01, ge=-0.03, le=0.1, description="tip above the load centre when closing, m")
     release_above_m: float = Field(0.01, ge=0.0, le=0.1, description="load base above the surface at release, m")
     arm_angle_rad: float = Field(math.pi / 2, ge=0.0, le=math.pi, description="gamma during the task (pi/2: down)")
     speed_m_s: float = Field(0.4, gt=0.0, le=1.5, description="transit peak speed, m/s")
@@ -68,9 +68,12 @@ class PickAndPlaceParams(TaskParams):
     err_min_m: float = Field(0.015, gt=0.0, le=0.2, description="horizontal error threshold at the target, m")
     err_max_m: float = Field(0.08, gt=0.0, le=0.5, description="horizontal error threshold far above, m")
     err_slope: float = Field(0.25, gt=0.0, le=5.0, description="threshold growth per metre of height, m/m")
-    grasp_tol_m: float = Field(0.03, gt=0.0, le=0.1, description="tip to load centre before closing, m")
+    grasp_tol_m: float = Field(0.02, gt=0.0, le=0.1, description="tip to the grasp point (load centre + "
+                               "grasp_above_m) before closing, 3-D, m")
     settle_s: float = Field(0.6, ge=0.0, le=10.0, description="wait at the bottom before checking, s")
     gripper_s: float = Field(0.6, ge=0.0, le=5.0, description="gripper close/open time, s")
+    grasp_wait_s: float = Field(10.0, gt=0.0, le=60.0, description="longest wait for the tip to reach the grasp "
+                                "point (ground effect lifts the vehicle near the surface), s")
     confirm_s: float = Field(4.0, gt=0.0, le=30.0, description="longest wait for the load to rise with the "
                              "vehicle on the test lift, s")
     lift_m: float = Field(0.08, gt=0.01, le=0.3, description="test lift to confirm the grasp / release, m")
@@ -149,6 +152,7 @@ class PickAndPlace(Task):
         self.p = p
         pick, self.load_name, place, self.place_name = _resolve(p, ctx.bodies)
         self._pick0, self._place0 = pick, place
+        self._load_offset: Vec3 = (0.0, 0.0, -p.grasp_above_m)  # held load's centre - tip, world ENU, m
         m = RobotModel(ctx.model.m_vehicle_kg, ctx.model.arm, ctx.model.bar, p.arm_angle_rad, 0.0, ctx.model.oblivious)
         m_loaded = RobotModel(m.m_vehicle_kg, m.arm, m.bar, p.arm_angle_rad, p.m_load_kg, m.oblivious)
         _check_reach("pick", self._grasp_point(pick), m, ctx)
@@ -161,6 +165,8 @@ class PickAndPlace(Task):
         self._paused_since: float | None = None
         self._target_eef: Vec3 = self._above(pick)
         self._load_z0 = 0.0
+        self._tip_z0 = 0.0
+        self._held_d0 = math.nan
         self._failing = ""  # a failure being carried out safely (home + land), reported at the end
         self.phase = "takeoff"
 
@@ -169,7 +175,9 @@ class PickAndPlace(Task):
         return (pick[0], pick[1], pick[2] + self.p.grasp_above_m)
 
     def _release_point(self, place: Vec3) -> Vec3:
-        return (place[0], place[1], place[2] + self.p.release_above_m + self.p.load_half_height_m)
+        """Tip point that puts the held load's centre ``release_above_m`` + half its height over ``place``."""
+        o = self._load_offset
+        return (place[0] - o[0], place[1] - o[1], place[2] + self.p.release_above_m + self.p.load_half_height_m - o[2])
 
     def _above(self, pt: Vec3) -> Vec3:
         return (pt[0], pt[1], pt[2] + self.p.transit_height_m)
@@ -269,11 +277,11 @@ class PickAndPlace(Task):
             return NOTHING
         load = inp.body(self.load_name) if self.load_name else None
         centre = load.p_m if load is not None and load.tracked else self._pick0
-        d = _norm(_sub(inp.p_eef_m, (centre[0], centre[1], centre[2])))
-        if d > self.p.grasp_tol_m + self.p.grasp_above_m:
-            if self._in_phase_s() > self.p.settle_s + 5.0:  # could not get close enough: retry from above
-                self._event(f"tip {d * 100:.1f} cm from the load centre (> {self.p.grasp_tol_m * 100:.1f} cm): retry")
-                return self._retry(inp, "tip not within the grasp tolerance")
+        d = _norm(_sub(inp.p_eef_m, self._grasp_point(centre)))  # tip to where it should close, 3-D
+        if d > self.p.grasp_tol_m and not self._issued:
+            if self._in_phase_s() > self.p.settle_s + self.p.grasp_wait_s:  # not close enough: retry from above
+                return self._retry(inp, f"tip {d * 100:.1f} cm from the grasp point (> "
+                                   f"{self.p.grasp_tol_m * 100:.1f} cm)")
             return NOTHING
         if self._issue_once():
             self._load_z0 = centre[2]
@@ -284,6 +292,8 @@ class PickAndPlace(Task):
             # again if the grasp is not confirmed
             return TaskOutputs(gripper_closed=True, m_load_kg=self.p.m_load_kg)
         if inp.t_s - self._grip_t0 >= self.p.gripper_s:
+            self._tip_z0 = inp.p_eef_m[2]
+            self._held_d0 = _norm(_sub(centre, inp.p_eef_m)) if load is not None and load.tracked else math.nan
             self._goto_phase("confirm_grasp", 0.4)
         return NOTHING
 
@@ -292,20 +302,28 @@ class PickAndPlace(Task):
         if self._issue_once():
             t = self._target_eef
             return self._goto_eef(inp, (t[0], t[1], t[2] + self.p.lift_m), self.p.step_speed_m_s)
-        if not inp.reference_done:
-            return NOTHING
+        # "the load moves with the vehicle": the tip has risen and the load kept its distance to the tip
         load = inp.body(self.load_name) if self.load_name else None
-        lifted = load is not None and load.tracked and load.p_m[2] - self._load_z0 > 0.5 * self.p.lift_m
-        at_tip = load is not None and _norm(_sub(load.p_m, inp.p_eef_m)) < self.p.grasp_tol_m + 0.03
-        if lifted and at_tip:
-            assert load is not None
+        if load is None or not load.tracked or not math.isfinite(self._held_d0):
+            if self._in_phase_s() < self.p.confirm_s:
+                return NOTHING
+            return self._retry(inp, "the load is not tracked")
+        rise = inp.p_eef_m[2] - self._tip_z0
+        drift = abs(_norm(_sub(load.p_m, inp.p_eef_m)) - self._held_d0)
+        if drift > 0.015:
+            return self._retry(inp, f"the load did not move with the vehicle (stayed {drift * 100:.1f} cm behind)")
+        if rise >= min(0.5 * self.p.lift_m, 0.02) and load.p_m[2] - self._load_z0 >= 0.8 * rise:
+            # where the load sits relative to the tip (it is held where the gripper caught it): the placement
+            # puts the *load*, not the tip, over target 2
+            self._load_offset = _sub(load.p_m, inp.p_eef_m)
             self._event(f"grasp confirmed (attempt {self.attempts + 1}): load lifted "
-                        f"{(load.p_m[2] - self._load_z0) * 100:.1f} cm with the vehicle")
+                        f"{(load.p_m[2] - self._load_z0) * 100:.1f} cm with the vehicle, held "
+                        f"{_norm(self._load_offset) * 100:.1f} cm from the tip")
             self._goto_phase("climb_pick", 0.5)
             return NOTHING
         if self._in_phase_s() < self.p.confirm_s:
             return NOTHING
-        return self._retry(inp, "the load did not move with the vehicle")
+        return self._retry(inp, f"the vehicle did not lift the load ({rise * 100:.1f} cm in {self.p.confirm_s:g} s)")
 
     def _retry(self, inp: TaskInputs, why: str) -> TaskOutputs:
         self.attempts += 1
