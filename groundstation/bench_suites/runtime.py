@@ -13,7 +13,9 @@ Keys:
   telemetry websocket at 50 Hz (the dashboard's load) attached;
 * ``loop_jitter_ms_p99``: |period - 10 ms| of the periodic 100 Hz loop;
 * ``rss_mb_start`` and ``rss_mb_after_10min`` (full) or ``rss_mb_after_60s_quick`` (``--quick``):
-  process RSS after start-up and after that long flying with the clients attached and recording.
+  process RSS after start-up and after that long flying with the clients attached and recording;
+* ``runtime_bench_still_flying``: 1 when the vehicle was still hovering at the end (the mocap timeout is
+  0.5 s here so that a loaded machine's stalls do not land it: timing is measured, not the failsafe).
 """
 
 from __future__ import annotations
@@ -43,34 +45,36 @@ def _pct(vals: list[float], q: float) -> float:
 
 
 class _Session:
-    """The fake vehicle as a subprocess (as ``groundstation demo`` runs it) and matching settings."""
+    """The fake vehicle in a child process, exactly as ``groundstation demo`` runs it, and matching settings."""
 
     def __init__(self, mocap_hz: float, rate_hz: float, data_dir: str) -> None:
-        import subprocess
-        import sys
+        import multiprocessing
 
+        from groundstation.commands.demo import run_fake_vehicle
         from groundstation.settings import load_settings
 
         mport, vport = _free_port(), _free_port()
-        self.sim = subprocess.Popen(
-            [sys.executable, "-m", "groundstation.cli", "sim", "--mavlink-port", str(vport), "--no-gcs-out",
-             "--mocap-target", f"127.0.0.1:{mport}", "--mocap-rate", f"{mocap_hz:g}", "--arm", "none"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ctx = multiprocessing.get_context("spawn")
+        self._stop = ctx.Event()
+        self.sim = ctx.Process(target=run_fake_vehicle, args=(vport, mport, mocap_hz, 0, "none", self._stop),
+                               daemon=True)
+        self.sim.start()
         pwm = {"min_us": 1000, "max_us": 2000}
         self.api_port = _free_port(socket.SOCK_STREAM)
         self.settings = load_settings(None, {
             "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
                      "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},
-            "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"},
-            "loop": {"rate_hz": rate_hz}, "api": {"port": self.api_port}, "data_dir": data_dir})
+            "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"}, "gains": {"ky": 1.0},
+            "loop": {"rate_hz": rate_hz}, "api": {"port": self.api_port}, "data_dir": data_dir,
+            # timing is measured here, not the failsafe: a loaded shared machine must not end the hover
+            "safety": {"mocap_timeout_s": 0.5}})
 
     def stop(self) -> None:
-        self.sim.terminate()
-        try:
-            self.sim.wait(5.0)
-        except Exception:
-            self.sim.kill()
-            self.sim.wait(5.0)
+        self._stop.set()
+        self.sim.join(5.0)
+        if self.sim.is_alive():
+            self.sim.terminate()
+            self.sim.join(5.0)
 
 
 async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, clients: bool,
@@ -138,7 +142,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             server.should_exit = True
             await serve
             ses.stop()
-    return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "state": state.value}
+    return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "flying": state is SupervisorState.FLYING}
 
 
 def _clients_main(port: int, stop: Any) -> None:
@@ -190,6 +194,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     out["mocap_to_command_samples"] = float(len(lat))
     out["rss_mb_start"] = round(res["rss_start"], 1)
     out["rss_mb_after_10min" if not quick else "rss_mb_after_60s_quick"] = round(res["rss_end"], 1)
+    out["runtime_bench_still_flying"] = 1.0 if res["flying"] else 0.0  # 0: the figures include a landing
     res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False))
     stamps = [t for t, _, _ in res["log"]]
     periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
