@@ -1,0 +1,325 @@
+"""The production lockstep closed loop: the real ground-station ``Runtime`` (control loop, supervisor, MAVLink
+link, MCP1 receiver, command queue, recorder) flying the fake vehicle (``SimVehicle``: MuJoCo physics,
+ArduCopter emulation, mocap stream) over loopback sockets, in lockstep (docs/architecture.md §Lockstep).
+
+Used by ``groundstation experiment`` and by the closed-loop tests. Everything runs on one asyncio loop in the
+caller's thread, except the simulator's own thread. Every wait is bounded by simulated time *and* by a
+wall-clock ceiling, so a stalled run raises instead of hanging.
+
+**Exact reproducibility.** In lockstep the simulator waits for the ground station's TIMESYNC ack after each
+mocap frame, so physics and ground station only depend on what the ground station sends and *when in
+simulated time*. Operator commands arrive on the command queue from another coroutine, though, and which
+frame they land in would depend on the machine's speed. ``LockstepRig.hold_when(pred)`` removes that: the
+ack of the first frame whose published snapshot satisfies ``pred`` is held back (simulated time stands
+still, the simulator keeps answering COMMAND_LONGs and parameter requests at that instant), the caller
+issues its commands, and ``release()`` sends the ack. Start-up is gated the same way: the first frame after
+the link comes up is held until the link's preflight has read (and fixed) the vehicle's parameters. With
+that, the same seed gives the same flight bit for bit.
+
+``LockstepRig`` is an async context manager::
+
+    async with LockstepRig(RigConfig(seed=3, physics=PhysicsConfig(arm_kind=ArmKind.BAR))) as rig:
+        await rig.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, max_sim_s=15.0)
+        await rig.call(ca.Arm()); await rig.call(ca.Takeoff(2.0, 0.5)); rig.release()
+        await rig.run_until(lambda s: s.t_s > 30.0, max_sim_s=40.0)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from groundstation.app import Preflight, Runtime
+from groundstation.commands_api import Command, CommandOutcome, CommandQueue
+from groundstation.estimator import make_estimator
+from groundstation.interfaces import CommandReply, LinkStatus, RateThrustCommand, VehicleLink
+from groundstation.link.mavlink import MavlinkLink
+from groundstation.loop import ControlLoop, LockstepClock
+from groundstation.mocap.factory import make_mocap_source
+from groundstation.recorder import Recorder
+from groundstation.settings import Settings, load_settings
+from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.interface import PhysicsState
+from groundstation.sim.mocap_stream import MocapStreamConfig
+from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+from groundstation.snapshot import Snapshot
+
+Predicate = Callable[[Snapshot], bool]
+
+
+class LockstepStalled(TimeoutError):
+    """A lockstep run exceeded its wall-clock ceiling (the simulator or the ground station stopped)."""
+
+
+class SimulatorFailed(RuntimeError):
+    """The simulator's thread died; ``__cause__`` is its exception."""
+
+
+def free_udp_port() -> int:
+    """A free UDP port on loopback (bound and released; the caller binds it again at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def deep_merge(base: dict[str, Any], extra: dict[str, Any] | None) -> dict[str, Any]:
+    """``base`` updated by ``extra``; nested dicts are merged key by key, anything else replaced."""
+    out = dict(base)
+    for k, v in (extra or {}).items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """One lockstep rig. ``settings_overrides`` are merged (nested) over the loopback link/mocap settings."""
+
+    seed: int = 0
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    mocap: MocapStreamConfig = field(default_factory=MocapStreamConfig)  # its target is replaced
+    sim_params: tuple[tuple[str, float], ...] = ()  # vehicle parameters at boot, e.g. (("FS_THR_ENABLE", 0.0),)
+    settings_overrides: dict[str, Any] = field(default_factory=dict)
+    data_dir: Path = Path("/tmp/gs-lockstep")
+    wall_limit_s: float = 120.0  # ceiling on every wait of the whole run, s (wall clock)
+    gate_preflight: bool = True  # hold the first linked frame until the preflight is done (reproducibility)
+
+
+def rig_settings(mocap_port: int, mavlink: tuple[str, int], config: RigConfig) -> Settings:
+    """Ground-station settings for the loopback rig: udpout to the vehicle, MCP1 in, lockstep clock."""
+    base: dict[str, Any] = {
+        "link": {"url": f"udpout:{mavlink[0]}:{mavlink[1]}", "ack_timeout_s": 2.0},
+        "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}"},
+        "loop": {"lockstep": True},
+        "data_dir": str(config.data_dir),
+    }
+    return load_settings(None, deep_merge(base, config.settings_overrides))
+
+
+class GatedLink:
+    """A ``VehicleLink`` that forwards everything to the real link but can hold one lockstep ack.
+
+    ``lockstep_ack(t)`` (called by the loop after the ticks of each frame) checks the armed predicate against
+    the loop's latest snapshot; when it holds, the ack is kept back and the waiter is woken. ``release()``
+    sends it. While held, simulated time stands still.
+    """
+
+    def __init__(self, inner: VehicleLink) -> None:
+        self.inner = inner
+        self.latest: Callable[[], Snapshot] | None = None  # the loop's ``latest``, set once the loop exists
+        self._pred: Predicate | None = None
+        self._waiter: asyncio.Future[Snapshot] | None = None
+        self._held_t_s: float | None = None
+        self.acks_sent = 0
+
+    # -- the VehicleLink protocol, forwarded
+    async def start(self) -> None:
+        await self.inner.start()
+
+    async def stop(self) -> None:
+        await self.inner.stop()
+
+    def status(self) -> LinkStatus:
+        return self.inner.status()
+
+    def send_command(self, cmd: RateThrustCommand) -> None:
+        self.inner.send_command(cmd)
+
+    def release(self) -> None:
+        self.inner.release()
+
+    async def arm(self, force: bool = False) -> CommandReply:
+        return await self.inner.arm(force)
+
+    async def disarm(self, force: bool = False) -> CommandReply:
+        return await self.inner.disarm(force)
+
+    async def set_mode(self, mode: str) -> CommandReply:
+        return await self.inner.set_mode(mode)
+
+    def __getattr__(self, name: str) -> Any:  # preflight(), params, ... of the concrete link
+        return getattr(self.inner, name)
+
+    # -- the gate
+    @property
+    def held(self) -> bool:
+        return self._held_t_s is not None
+
+    def lockstep_ack(self, t_mocap_s: float) -> None:
+        if self._held_t_s is not None:  # already holding (a second frame cannot arrive, but be safe)
+            self._held_t_s = max(self._held_t_s, t_mocap_s)
+            return
+        if self._pred is not None and self.latest is not None:
+            snap = self.latest()
+            if self._pred(snap):
+                self._pred = None
+                self._held_t_s = t_mocap_s
+                if self._waiter is not None and not self._waiter.done():
+                    self._waiter.set_result(snap)
+                return
+        self._send(t_mocap_s)
+
+    def _send(self, t_mocap_s: float) -> None:
+        self.acks_sent += 1
+        self.inner.lockstep_ack(t_mocap_s)
+
+    def arm_gate(self, pred: Predicate) -> asyncio.Future[Snapshot]:
+        if self._pred is not None or self.held:
+            raise RuntimeError("a lockstep gate is already armed or held")
+        self._waiter = asyncio.get_running_loop().create_future()
+        self._pred = pred
+        return self._waiter
+
+    def disarm_gate(self) -> None:
+        self._pred = None
+
+    def open(self) -> None:
+        """Send the held ack (no-op when nothing is held)."""
+        t = self._held_t_s
+        self._held_t_s = None
+        if t is not None:
+            self._send(t)
+
+
+class LockstepRig:
+    """The lockstep closed loop (see the module doc). ``log`` gets every published tick snapshot."""
+
+    def __init__(self, config: RigConfig, physics: Any = None) -> None:
+        self.config = config
+        self.physics_model = physics  # a PhysicsModel to fly instead of QuadArmPhysics(config.physics)
+        self.log: list[Snapshot] = []
+        self.on_snapshot: Callable[[Snapshot], None] | None = None  # called on every tick, loop thread
+        self._wall0 = time.monotonic()
+
+    async def __aenter__(self) -> LockstepRig:
+        self._wall0 = time.monotonic()
+        cfg = self.config
+        mocap_port = free_udp_port()
+        mocap = MocapStreamConfig(rate_hz=cfg.mocap.rate_hz, latency_s=cfg.mocap.latency_s,
+                                  pos_noise_m=cfg.mocap.pos_noise_m, rot_noise_rad=cfg.mocap.rot_noise_rad,
+                                  frame_drop_prob=cfg.mocap.frame_drop_prob, body_drop_prob=cfg.mocap.body_drop_prob,
+                                  target=("127.0.0.1", mocap_port))
+        self.vehicle = SimVehicle(
+            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed, mocap=mocap,
+                             params=cfg.sim_params),
+            physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
+        self.settings = rig_settings(mocap_port, self.vehicle.mavlink_address, cfg)
+        self.gate = GatedLink(MavlinkLink(self.settings.link, LockstepClock()))
+        self.rt: Runtime = build_lockstep_runtime(self.settings, self.gate)
+        self.gate.latest = self.rt.loop.latest
+        self.rt.loop.on_tick = self._on_tick
+        await self.rt.start()
+        self.vehicle.start()
+        if cfg.gate_preflight:
+            await self._gate_preflight()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            self.gate.disarm_gate()
+            self.gate.open()
+            await self.rt.stop(land_first=False)
+        finally:
+            self.vehicle.stop()
+            if not self.vehicle.join(10.0):
+                raise LockstepStalled("the simulator thread did not stop within 10 s")
+
+    def _on_tick(self, s: Snapshot) -> None:
+        self.log.append(s)
+        if self.on_snapshot is not None:
+            self.on_snapshot(s)
+
+    async def _gate_preflight(self) -> None:
+        await self.hold_when(lambda s: s.link.connected, max_sim_s=30.0)
+        while self.rt.preflight.problems() and "not read yet" in " ".join(self.rt.preflight.problems()):
+            self._check_wall()
+            await asyncio.sleep(0.01)
+        self.release()
+
+    # ------------------------------------------------------------------ reading
+    def snap(self) -> Snapshot:
+        return self.rt.loop.latest()
+
+    def truth(self) -> PhysicsState | None:
+        """The simulator's latest ground truth (its autopilot pass), any thread."""
+        return self.vehicle.latest_state
+
+    def sim_call(self, fn: Callable[[Any], Any]) -> Any:
+        """Run ``fn(physics)`` on the simulator's thread (while simulated time waits) and return its result."""
+        return self.vehicle.call(fn)
+
+    def wall_elapsed_s(self) -> float:
+        return time.monotonic() - self._wall0
+
+    # ------------------------------------------------------------------ driving
+    async def call(self, cmd: Command, timeout_s: float = 10.0) -> CommandOutcome:
+        """Submit one operator command and wait for its outcome (as REST does)."""
+        return await self.rt.commands.call(cmd, timeout_s=timeout_s)
+
+    def _check_wall(self) -> None:
+        if self.wall_elapsed_s() > self.config.wall_limit_s:
+            raise LockstepStalled(f"lockstep run exceeded {self.config.wall_limit_s:g} s of wall time "
+                                  f"at t_sim {self.snap().t_s:.2f} s")
+        if self.vehicle.error is not None:
+            raise SimulatorFailed(f"simulator failed: {self.vehicle.error!r}") from self.vehicle.error
+
+    async def hold_when(self, pred: Predicate, max_sim_s: float) -> Snapshot:
+        """Run until the first frame whose snapshot satisfies ``pred`` and hold its ack (time stops there).
+
+        Also holds (and returns that snapshot) when ``max_sim_s`` more simulated seconds have passed; the
+        caller checks ``pred`` on the result. A frame still held from a previous call is released first;
+        ``release()`` continues without a new gate.
+        """
+        t_end = self.snap().t_s + max_sim_s
+        self.gate.open()
+        fut = self.gate.arm_gate(lambda s: pred(s) or s.t_s >= t_end)
+        try:
+            while not fut.done():
+                self._check_wall()
+                await asyncio.wait({fut}, timeout=0.05)
+        except BaseException:
+            self.gate.disarm_gate()
+            raise
+        return fut.result()
+
+    def release(self) -> None:
+        """Let simulated time run on from a ``hold_when``."""
+        self.gate.open()
+
+    async def run_until(self, pred: Predicate, max_sim_s: float) -> bool:
+        """Run until ``pred`` holds at a frame (exactly that frame, then continue) or ``max_sim_s`` pass."""
+        s = await self.hold_when(pred, max_sim_s)
+        self.release()
+        return pred(s)
+
+    async def wait_sim(self, sim_s: float) -> Snapshot:
+        """Run ``sim_s`` simulated seconds and hold there (``release()`` continues)."""
+        t_end = self.snap().t_s + sim_s
+        return await self.hold_when(lambda s: s.t_s >= t_end, sim_s + 1.0)
+
+
+def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
+    """``app.build_runtime`` for lockstep with the link given: loop and link share one ``LockstepClock``.
+
+    The link's periodic duties (the GCS heartbeat) must run on the loop's simulated clock, so the clock is
+    taken from the link (``GatedLink(MavlinkLink(cfg, LockstepClock()))``) instead of made anew.
+    """
+    if not settings.loop.lockstep:
+        raise ValueError("build_lockstep_runtime needs settings.loop.lockstep = true")
+    clock = link.inner._clock  # noqa: SLF001  (the clock the link was built with)
+    if not isinstance(clock, LockstepClock):
+        raise TypeError("the link must be built on a LockstepClock")
+    mocap = make_mocap_source(settings.mocap)
+    commands = CommandQueue()
+    recorder = Recorder(settings.data_dir)
+    preflight = Preflight(link)  # type: ignore[arg-type]
+    loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands,  # type: ignore[arg-type]
+                       recorder, clock, preflight.problems)
+    return Runtime(settings, commands, loop, recorder, link, mocap, preflight)  # type: ignore[arg-type]
