@@ -22,6 +22,7 @@ SUITES: list[tuple[str, str]] = [
     ("sim_physics", "groundstation.bench_suites.sim_physics"),
     ("runtime", "groundstation.bench_suites.runtime"),
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
+    ("dashboard", "groundstation.bench_suites.dashboard"),
 ]
 
 
