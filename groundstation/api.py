@@ -302,10 +302,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     async def put_controller(request: Request, body: GainSettings) -> JSONResponse:
         rt = _rt(request)
         cfg: ControllerConfig = body.controller_config()
-        out = await rt.commands.call(ca.SetControllerConfig(cfg), timeout_s=10.0)
-        if out.ok:
-            out = await rt.commands.call(ca.SetGains(body.flight_gains()), timeout_s=10.0)
-        return _reply(rt, out)
+        return _reply(rt, await rt.commands.call(ca.SetGains(body.flight_gains(), cfg), timeout_s=10.0))
 
     @app.post("/trajectory", responses=_CMD_RESPONSES,
               summary="fly a trajectory from the current reference (refused outside the fence or if it breaks "

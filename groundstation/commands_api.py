@@ -68,9 +68,13 @@ class FlyTrajectory:
 
 @dataclass(frozen=True, slots=True)
 class SetGains:
-    """New gains; validated (sigma~ <= 1, [4.2.36] against the active trajectory) before use."""
+    """New gains (and, with ``config``, the variant/structure in the same step: all or nothing).
+
+    Validated (sigma~ <= 1, [4.2.36] against the active trajectory) before use; refused in the air.
+    """
 
     gains: FlightGains
+    config: ControllerConfig | None = None  # None: keep the current controller structure
 
 
 @dataclass(frozen=True, slots=True)

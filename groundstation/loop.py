@@ -186,6 +186,7 @@ class ControlLoop:
                                   loop=LoopStats(rate_hz=self._rate_hz, lockstep=self._lockstep),
                                   manipulator=ManipulatorView(self._arm_angle, False, 0.0))
         self._tasks: list[asyncio.Task[None]] = []
+        self._background: set[asyncio.Task[None]] = set()  # supervisor-requested disarms in flight
         self._running = False
         self._link_status = LinkStatus()
         self._seen_statustext = 0
@@ -394,8 +395,10 @@ class ControlLoop:
         for e in d.events:
             self._events.append(e)
         for a in d.actions:
-            if a.kind is ActionKind.DISARM:
-                asyncio.get_running_loop().create_task(self._apply_action(a.kind, a.reason, a.point_m))
+            if a.kind is ActionKind.DISARM:  # awaits the vehicle's ACK: runs beside the ticks
+                task = asyncio.get_running_loop().create_task(self._apply_action(a.kind, a.reason, a.point_m))
+                self._background.add(task)
+                task.add_done_callback(self._background.discard)
             else:
                 self._apply_sync_action(a.kind, a.reason, a.point_m, now, est)
 
@@ -637,7 +640,8 @@ class ControlLoop:
                                   f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
         if isinstance(cmd, ca.SetGains | ca.SetControllerConfig):
             gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
-            cfg = cmd.config if isinstance(cmd, ca.SetControllerConfig) else self._ctrl_cfg
+            cfg = (cmd.config if isinstance(cmd, ca.SetControllerConfig) or cmd.config is not None
+                   else self._ctrl_cfg)
             a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
             try:
                 validate_gains(gains, cfg, a_max)
