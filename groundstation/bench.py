@@ -23,11 +23,26 @@ SUITES: list[tuple[str, str]] = [
     ("runtime", "groundstation.bench_suites.runtime"),
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
     ("dashboard", "groundstation.bench_suites.dashboard"),
+    ("system", "groundstation.bench_suites.system"),
 ]
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; else the platform's processor string)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def machine_info() -> dict[str, Any]:
     return {
+        "host": platform.node(),
+        "cpu_model": _cpu_model(),
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),
@@ -61,16 +76,46 @@ def collect(quick: bool, only: list[str]) -> dict[str, Any]:
     return out
 
 
+def table_rows(res: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """(measure, median, p99, other) rows: ``<m>_median``/``<m>_p99`` pairs (with any ``_<rate>hz`` suffix
+    after the statistic, e.g. ``loop_jitter_ms_p99_35hz``) share one row; single figures fill ``other``."""
+    rows: dict[str, dict[str, str]] = {}
+    order: list[str] = []
+
+    def fmt(v: Any) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    for k, v in res.items():
+        parts = k.split("_")
+        stat = next((i for i, p in enumerate(parts) if p in ("median", "p99")), None)
+        if stat is None:
+            name, col = k, "other"
+        else:
+            name, col = "_".join(parts[:stat] + parts[stat + 1:]), parts[stat]
+        if name not in rows:
+            rows[name] = {}
+            order.append(name)
+        rows[name][col] = fmt(v)
+    return [(n, rows[n].get("median", ""), rows[n].get("p99", ""), rows[n].get("other", "")) for n in order]
+
+
+def machine_line(m: dict[str, Any]) -> str:
+    return (f"machine: {m.get('host', '?')}: {m.get('cpu_model', m['processor'])} x{m['cpus']} ({m['machine']}), "
+            f"{m['system']}, {m['implementation']} {m['python']}")
+
+
 def run(args: argparse.Namespace) -> int:
     res = collect(args.quick, args.only)
     if args.json:
         print(json.dumps(res, indent=None, sort_keys=False))
         return 0
     m = res.pop("machine")
-    print(f"machine: {m['processor']} x{m['cpus']}, {m['system']}, {m['implementation']} {m['python']}")
-    width = max((len(k) for k in res), default=10)
-    for k, v in res.items():
-        print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")
+    rows = table_rows(res)
+    w = max([len(r[0]) for r in rows] + [7])
+    print(machine_line(m))
+    print(f"  {'measure':<{w}}  {'median':>10}  {'p99':>10}  {'value':>10}")
+    for name, med, p99, other in rows:
+        print(f"  {name:<{w}}  {med:>10}  {p99:>10}  {other:>10}")
     return 0
 
 
