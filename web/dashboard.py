@@ -87,6 +87,7 @@ class DashboardStats:
     clients: int
     errors: int  # exceptions caught in the update thread (each logged)
     last_seq: int  # seq of the last snapshot drawn
+    update_ms_p99: float  # compute time of one update (scene, plots, texts), p99 over the last ~2 s, ms
 
 
 def status_html(snap: Snapshot) -> str:
@@ -171,6 +172,7 @@ class Dashboard:
         self._plotted_seq = -1
         self._times: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
         self._plot_times: deque[float] = deque(maxlen=max(2, int(2 * update_hz / PLOT_EVERY)))
+        self._durations: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
         self._seen_events: deque[tuple[float, str]] = deque(maxlen=500)
         self._last_failsafe = Failsafe.NONE
         first = snapshots.latest()
@@ -206,16 +208,20 @@ class Dashboard:
             self.server.stop()
 
     def stats(self) -> DashboardStats:
+        durs = sorted(self._durations)
+        p99 = durs[min(len(durs) - 1, int(0.99 * len(durs)))] * 1e3 if durs else 0.0
         return DashboardStats(self._updates, _rate(self._times), _rate(self._plot_times),
-                              len(self.server.get_clients()), self._errors, self._last_seq)
+                              len(self.server.get_clients()), self._errors, self._last_seq, p99)
 
     # ------------------------------------------------------------------------------------------ updates
     def _run(self) -> None:
         period = 1.0 / self.update_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
+            t0 = time.perf_counter()
             try:
                 self.update_once(self._updates)
+                self._durations.append(time.perf_counter() - t0)
             except Exception:
                 self._errors += 1
                 if self._errors <= 5 or self._errors % 100 == 0:

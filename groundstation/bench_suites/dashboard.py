@@ -9,7 +9,7 @@ never renders); a fourth client connects and never reads (a stalled browser). Re
 * ``dashboard_plot_hz_3clients``: the plot redraw rate (target 10 Hz);
 * ``dashboard_loop_period_p99_ms`` / ``..._no_dashboard``: the 100 Hz publisher's period p99 with the
   dashboard and its clients, and alone (the difference is what the dashboard costs the loop, via the GIL);
-* ``dashboard_full_update_ms_median``: one full update (scene + plots + paths + status) with 4 clients;
+* ``dashboard_update_ms_p99``: compute time of one update in the dashboard's thread (with the 4 clients);
 * ``dashboard_rx_kB_s_per_client``: bytes a client receives per second.
 """
 
@@ -158,18 +158,7 @@ def run_bench(quick: bool) -> dict[str, float]:
         out["dashboard_errors"] = float(st.errors)
         out["dashboard_loop_period_p99_ms"] = _p99_ms(pub.periods)
         out["dashboard_rx_kB_s_per_client"] = float(np.median(rx))
-        times = []
-        for _ in range(30 if quick else 120):  # one full update: scene + plots + paths + texts
-            snap = pub.latest()
-            t0 = time.perf_counter()
-            dash.history.add(snap)
-            dash.scene.update(snap)
-            dash.plots.refresh()
-            dash.scene.set_paths(*dash._paths(snap))
-            dash.status.content = dashboard.status_html(snap)
-            times.append(time.perf_counter() - t0)
-            time.sleep(0.01)
-        out["dashboard_full_update_ms_median"] = float(np.median(times) * 1e3)
+        out["dashboard_update_ms_p99"] = st.update_ms_p99
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()
