@@ -73,9 +73,12 @@ def test_update_thread_follows_the_latest_snapshot(tmp_path: Path) -> None:
     dash = dashboard.start(src, FakeQueue(), settings(str(tmp_path)))
     try:
         assert _wait(lambda: dash.stats().last_seq == 1)
-        src.snap = flying_snapshot(seq=2, p=(1.0, 1.0, 1.5))
+        src.snap = replace(flying_snapshot(seq=2, p=(1.0, 1.0, 1.5)),
+                           supervisor=SupervisorView(SupervisorState.FLYING, "following the reference"))
         assert _wait(lambda: tuple(dash.scene.vehicle.position) == pytest.approx((1.0, 1.0, 1.5)))
-        assert _wait(lambda: "flying" in dash.status.content or "state" in dash.status.content)
+        assert _wait(lambda: "state flying" in dash.status.content and "following the reference" in
+                     dash.status.content)
+        assert _wait(lambda: "flying" in dash.vehicle.status.content)
         st = dash.stats()
         assert st.updates > 0 and st.errors == 0 and st.last_seq == 2
     finally:
