@@ -187,6 +187,24 @@ class ControlLoop:
                                   manipulator=ManipulatorView(self._arm_angle, False, 0.0))
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[None]] = set()  # supervisor-requested disarms in flight
+        self._handlers: dict[type, Callable[..., object]] = {
+            ca.Arm: self._on_arm,
+            ca.Disarm: self._on_disarm,
+            ca.SetMode: self._on_set_mode,
+            ca.Takeoff: self._on_takeoff,
+            ca.Land: self._on_land,
+            ca.FlyTrajectory: self._on_fly_trajectory,
+            ca.SetGains: self._on_set_controller,
+            ca.SetControllerConfig: self._on_set_controller,
+            ca.SetManipulator: self._on_set_manipulator,
+            ca.SetMocapBody: self._on_set_mocap_body,
+            ca.RecorderStart: self._on_recorder_start,
+            ca.StartTask: self._on_task,
+            ca.PauseTask: self._on_task,
+            ca.ResumeTask: self._on_task,
+            ca.AbortTask: self._on_task,
+            ca.RecorderStop: self._on_recorder_stop,
+        }
         self._running = False
         self._link_status = LinkStatus()
         self._seen_statustext = 0
@@ -555,151 +573,169 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ commands (loop thread)
     async def _handle(self, cmd: ca.Command) -> CommandOutcome:
-        now = self._clock.now_s()
-        ok, refused, invalid = OutcomeStatus.OK, OutcomeStatus.REFUSED, OutcomeStatus.INVALID
-        if isinstance(cmd, ca.Arm):
-            why = self._sup.request_arm()
-            if why is not None and not cmd.force:
-                return CommandOutcome(refused, why)
-            rep = await self._link.arm(force=cmd.force)
-            if rep.result is not CommandResult.ACCEPTED:
-                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
-            _, com_p, _ = self._com_estimate()
-            self._ctrl.reset()
-            self._sup.on_armed(self._clock.now_s(), com_p)
-            return CommandOutcome(ok, "armed, throttle held low")
-        if isinstance(cmd, ca.Disarm):
-            why = self._sup.request_disarm(cmd.force)
-            if why is not None:
-                return CommandOutcome(refused, why)
-            rep = await self._link.disarm(force=cmd.force)
-            if rep.result is not CommandResult.ACCEPTED:
-                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
-            self._sup.on_disarmed(self._clock.now_s(), "disarmed (operator)")
-            self._traj = None
-            return CommandOutcome(ok, "disarmed")
-        if isinstance(cmd, ca.SetMode):
-            mode = cmd.mode.strip().upper()
-            if not mode.isidentifier():
-                return CommandOutcome(invalid, f"mode must be an ArduCopter mode name, got {cmd.mode!r}", "mode")
-            if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING) and mode != "ACRO" \
-                    and self._s.link.backend.value == "rc_override":
-                return CommandOutcome(refused, f"leaving ACRO for {mode} in the air is unsafe with RC override; "
-                                      "use land")
-            rep = await self._link.set_mode(mode)
-            if rep.result is not CommandResult.ACCEPTED:
-                return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
-            return CommandOutcome(ok, f"mode {mode}")
-        if isinstance(cmd, ca.Takeoff):
-            why = self._sup.request_takeoff()
-            if why is not None:
-                return CommandOutcome(refused, why)
-            est, com_p, _ = self._com_estimate()
-            if est is None or com_p is None:
-                return CommandOutcome(refused, "no estimate")
-            if cmd.altitude_m - com_p[2] < 0.2:
-                return CommandOutcome(invalid, f"altitude_m {cmd.altitude_m} must be at least 0.2 m above the CoM "
-                                      f"({com_p[2]:.2f} m)", "altitude_m")
-            start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
-            try:
-                traj = takeoff(start, cmd.altitude_m, min(cmd.speed_m_s, self._s.safety.max_speed_m_s))
-                self._check(traj)
-            except (TrajectoryError, GainError) as exc:
-                return CommandOutcome(invalid, str(exc), "altitude_m")
-            self._ctrl.reset()
-            self._set_traj(traj, "takeoff", now)
-            self._sup.on_takeoff(now)
-            return CommandOutcome(ok, f"taking off to {cmd.altitude_m:.2f} m")
-        if isinstance(cmd, ca.Land):
-            why = self._sup.request_land()
-            if why is not None:
-                return CommandOutcome(refused, why)
-            here = self._here(now)
-            try:
-                traj = build(LandSpec(self._sup.ground_z_m, cmd.speed_m_s), here)
-            except TrajectoryError as exc:
-                return CommandOutcome(invalid, str(exc), "speed_m_s")
-            self._set_traj(traj, "land", now)
-            self._sup.on_land(now)
-            self._task.cancel(now, "operator landing")  # the operator took over from the task
-            self._drain_task_events()
-            return CommandOutcome(ok, "landing")
-        if isinstance(cmd, ca.FlyTrajectory):
-            why = self._sup.request_trajectory()
-            if why is not None:
-                return CommandOutcome(refused, why)
-            try:
-                traj = build(cmd.spec, self._here(now))
-                self._check(traj)
-            except (TrajectoryError, GainError) as exc:
-                return CommandOutcome(invalid, str(exc), "trajectory")
-            self._set_traj(traj, type(cmd.spec).__name__.removesuffix("Spec").lower(), now)
-            self._task.cancel(now, "operator trajectory")  # the operator took over from the task
-            self._drain_task_events()
-            return CommandOutcome(ok, f"{self._traj_name}: {traj.duration_s:.1f} s, "
-                                  f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
-        if isinstance(cmd, ca.SetGains | ca.SetControllerConfig):
-            gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
-            cfg = (cmd.config if isinstance(cmd, ca.SetControllerConfig) or cmd.config is not None
-                   else self._ctrl_cfg)
-            a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
-            try:
-                validate_gains(gains, cfg, a_max)
-            except GainError as exc:
-                return CommandOutcome(invalid, str(exc), exc.condition)
-            if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
-                return CommandOutcome(refused, "gains/variant can only change on the ground: a new controller "
-                                      "would restart the integral state delta-hat mid-flight")
-            self._gains, self._ctrl_cfg = gains, cfg
-            self._ctrl = FlightController(gains, cfg, a_max)
-            return CommandOutcome(ok, "controller updated")
-        if isinstance(cmd, ca.SetManipulator):
-            angle = self._arm_angle if cmd.arm_angle_rad is None else cmd.arm_angle_rad
-            load = self._m_load if cmd.m_load_kg is None else cmd.m_load_kg
-            if not (math.isfinite(angle) and 0.0 <= angle <= math.pi):
-                return CommandOutcome(invalid, f"arm_angle_rad must be within [0, pi], got {angle}", "arm_angle_rad")
-            if not (math.isfinite(load) and 0.0 <= load <= 2.0):
-                return CommandOutcome(invalid, f"m_load_kg must be within [0, 2] kg, got {load}", "m_load_kg")
-            model = self._s.vehicle.robot_model(angle, load)
-            try:
-                validate_model(model)
-            except ValueError as exc:
-                return CommandOutcome(invalid, str(exc), "m_load_kg")
-            self._arm_angle, self._m_load, self._model = angle, load, model
-            self._mass = total_mass(model)
-            if cmd.gripper_closed is not None:
-                self._gripper_closed = cmd.gripper_closed
-            return CommandOutcome(ok, f"arm {angle:.3f} rad, gripper {'closed' if self._gripper_closed else 'open'}, "
-                                  f"mass {self._mass:.3f} kg")
-        if isinstance(cmd, ca.SetMocapBody):
-            if self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
-                                   SupervisorState.LANDED):
-                return CommandOutcome(refused, "cannot change the vehicle body while armed")
-            if not 0 <= cmd.vehicle_body_id <= 65535:
-                return CommandOutcome(invalid, "vehicle_body_id must be within [0, 65535]", "vehicle_body_id")
-            self._body_id = cmd.vehicle_body_id
-            self._est = None
-            self._last_pose_t_s = -math.inf
-            self._estimator.reset()
-            return CommandOutcome(ok, f"vehicle body id {cmd.vehicle_body_id}")
-        if isinstance(cmd, ca.RecorderStart):
-            if self._recorder is None:
-                return CommandOutcome(refused, "no recorder configured")
-            if self._recorder.status().recording:
-                return CommandOutcome(refused, "already recording")
-            try:
-                path = self._recorder.start(cmd.name)
-            except (OSError, ValueError) as exc:
-                return CommandOutcome(invalid if isinstance(exc, ValueError) else OutcomeStatus.FAILED, str(exc),
-                                      "name")
-            return CommandOutcome(ok, path)
-        if isinstance(cmd, ca.StartTask | ca.PauseTask | ca.ResumeTask | ca.AbortTask):
-            return self._handle_task(cmd, now)
-        if isinstance(cmd, ca.RecorderStop):
-            if self._recorder is None or not self._recorder.status().recording:
-                return CommandOutcome(refused, "not recording")
-            return CommandOutcome(ok, self._recorder.stop())
-        return CommandOutcome(invalid, f"unknown command {type(cmd).__name__}", "command")
+        """Run one operator command on the loop thread (between ticks). Each kind has its own handler."""
+        handler = self._handlers.get(type(cmd))
+        if handler is None:
+            return CommandOutcome(OutcomeStatus.INVALID, f"unknown command {type(cmd).__name__}", "command")
+        result = handler(cmd, self._clock.now_s())
+        return await result if asyncio.iscoroutine(result) else result  # type: ignore[no-any-return]
+
+    async def _on_arm(self, cmd: ca.Arm, now: float) -> CommandOutcome:
+        why = self._sup.request_arm()  # force skips the vehicle's pre-arm checks, never 'ready'
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        rep = await self._link.arm(force=cmd.force)
+        if rep.result is not CommandResult.ACCEPTED:
+            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+        _, com_p, _ = self._com_estimate()
+        self._ctrl.reset()
+        self._sup.on_armed(self._clock.now_s(), com_p)
+        return CommandOutcome(OutcomeStatus.OK, "armed, throttle held low")
+
+    async def _on_disarm(self, cmd: ca.Disarm, now: float) -> CommandOutcome:
+        why = self._sup.request_disarm(cmd.force)
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        rep = await self._link.disarm(force=cmd.force)
+        if rep.result is not CommandResult.ACCEPTED:
+            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+        self._sup.on_disarmed(self._clock.now_s(), "disarmed (operator)")
+        self._traj = None
+        return CommandOutcome(OutcomeStatus.OK, "disarmed")
+
+    async def _on_set_mode(self, cmd: ca.SetMode, now: float) -> CommandOutcome:
+        mode = cmd.mode.strip().upper()
+        if not mode.isidentifier():
+            return CommandOutcome(OutcomeStatus.INVALID, f"mode must be an ArduCopter mode name, got {cmd.mode!r}",
+                                  "mode")
+        if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING) and mode != "ACRO" \
+                and self._s.link.backend.value == "rc_override":
+            return CommandOutcome(OutcomeStatus.REFUSED,
+                                  f"leaving ACRO for {mode} in the air is unsafe with RC override; use land")
+        rep = await self._link.set_mode(mode)
+        if rep.result is not CommandResult.ACCEPTED:
+            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+        return CommandOutcome(OutcomeStatus.OK, f"mode {mode}")
+
+    def _on_takeoff(self, cmd: ca.Takeoff, now: float) -> CommandOutcome:
+        why = self._sup.request_takeoff()
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        est, com_p, _ = self._com_estimate()
+        if est is None or com_p is None:
+            return CommandOutcome(OutcomeStatus.REFUSED, "no estimate")
+        if cmd.altitude_m - com_p[2] < 0.2:
+            return CommandOutcome(OutcomeStatus.INVALID,
+                                  f"altitude_m {cmd.altitude_m} must be at least 0.2 m above the CoM "
+                                  f"({com_p[2]:.2f} m)", "altitude_m")
+        start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
+        try:
+            traj = takeoff(start, cmd.altitude_m, min(cmd.speed_m_s, self._s.safety.max_speed_m_s))
+            self._check(traj)
+        except (TrajectoryError, GainError) as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), "altitude_m")
+        self._ctrl.reset()
+        self._set_traj(traj, "takeoff", now)
+        self._sup.on_takeoff(now)
+        return CommandOutcome(OutcomeStatus.OK, f"taking off to {cmd.altitude_m:.2f} m")
+
+    def _on_land(self, cmd: ca.Land, now: float) -> CommandOutcome:
+        why = self._sup.request_land()
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        here = self._here(now)
+        try:
+            traj = build(LandSpec(self._sup.ground_z_m, cmd.speed_m_s), here)
+        except TrajectoryError as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), "speed_m_s")
+        self._set_traj(traj, "land", now)
+        self._sup.on_land(now)
+        self._task.cancel(now, "operator landing")  # the operator took over from the task
+        self._drain_task_events()
+        return CommandOutcome(OutcomeStatus.OK, "landing")
+
+    def _on_fly_trajectory(self, cmd: ca.FlyTrajectory, now: float) -> CommandOutcome:
+        why = self._sup.request_trajectory()
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
+        try:
+            traj = build(cmd.spec, self._here(now))
+            self._check(traj)
+        except (TrajectoryError, GainError) as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), "trajectory")
+        self._set_traj(traj, type(cmd.spec).__name__.removesuffix("Spec").lower(), now)
+        self._task.cancel(now, "operator trajectory")  # the operator took over from the task
+        self._drain_task_events()
+        return CommandOutcome(OutcomeStatus.OK, f"{self._traj_name}: {traj.duration_s:.1f} s, "
+                              f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
+
+    def _on_set_controller(self, cmd: ca.SetGains | ca.SetControllerConfig, now: float) -> CommandOutcome:
+        gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
+        cfg = (cmd.config if isinstance(cmd, ca.SetControllerConfig) or cmd.config is not None
+               else self._ctrl_cfg)
+        a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
+        try:
+            validate_gains(gains, cfg, a_max)
+        except GainError as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
+        if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
+            return CommandOutcome(OutcomeStatus.REFUSED, "gains/variant can only change on the ground: a new "
+                                  "controller would restart the integral state delta-hat mid-flight")
+        self._gains, self._ctrl_cfg = gains, cfg
+        self._ctrl = FlightController(gains, cfg, a_max)
+        return CommandOutcome(OutcomeStatus.OK, "controller updated")
+
+    def _on_set_manipulator(self, cmd: ca.SetManipulator, now: float) -> CommandOutcome:
+        angle = self._arm_angle if cmd.arm_angle_rad is None else cmd.arm_angle_rad
+        load = self._m_load if cmd.m_load_kg is None else cmd.m_load_kg
+        if not (math.isfinite(angle) and 0.0 <= angle <= math.pi):
+            return CommandOutcome(OutcomeStatus.INVALID, f"arm_angle_rad must be within [0, pi], got {angle}",
+                                  "arm_angle_rad")
+        if not (math.isfinite(load) and 0.0 <= load <= 2.0):
+            return CommandOutcome(OutcomeStatus.INVALID, f"m_load_kg must be within [0, 2] kg, got {load}", "m_load_kg")
+        model = self._s.vehicle.robot_model(angle, load)
+        try:
+            validate_model(model)
+        except ValueError as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), "m_load_kg")
+        self._arm_angle, self._m_load, self._model = angle, load, model
+        self._mass = total_mass(model)
+        if cmd.gripper_closed is not None:
+            self._gripper_closed = cmd.gripper_closed
+        grip = "closed" if self._gripper_closed else "open"
+        return CommandOutcome(OutcomeStatus.OK, f"arm {angle:.3f} rad, gripper {grip}, mass {self._mass:.3f} kg")
+
+    def _on_set_mocap_body(self, cmd: ca.SetMocapBody, now: float) -> CommandOutcome:
+        if self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
+                               SupervisorState.LANDED):
+            return CommandOutcome(OutcomeStatus.REFUSED, "cannot change the vehicle body while armed")
+        if not 0 <= cmd.vehicle_body_id <= 65535:
+            return CommandOutcome(OutcomeStatus.INVALID, "vehicle_body_id must be within [0, 65535]", "vehicle_body_id")
+        self._body_id = cmd.vehicle_body_id
+        self._est = None
+        self._last_pose_t_s = -math.inf
+        self._estimator.reset()
+        return CommandOutcome(OutcomeStatus.OK, f"vehicle body id {cmd.vehicle_body_id}")
+
+    def _on_recorder_start(self, cmd: ca.RecorderStart, now: float) -> CommandOutcome:
+        if self._recorder is None:
+            return CommandOutcome(OutcomeStatus.REFUSED, "no recorder configured")
+        if self._recorder.status().recording:
+            return CommandOutcome(OutcomeStatus.REFUSED, "already recording")
+        try:
+            path = self._recorder.start(cmd.name)
+        except (OSError, ValueError) as exc:
+            status = OutcomeStatus.INVALID if isinstance(exc, ValueError) else OutcomeStatus.FAILED
+            return CommandOutcome(status, str(exc), "name")
+        return CommandOutcome(OutcomeStatus.OK, path)
+
+    def _on_task(self, cmd: ca.StartTask | ca.PauseTask | ca.ResumeTask | ca.AbortTask, now: float) -> CommandOutcome:
+        return self._handle_task(cmd, now)
+
+    def _on_recorder_stop(self, cmd: ca.RecorderStop, now: float) -> CommandOutcome:
+        if self._recorder is None or not self._recorder.status().recording:
+            return CommandOutcome(OutcomeStatus.REFUSED, "not recording")
+        return CommandOutcome(OutcomeStatus.OK, self._recorder.stop())
 
     # ------------------------------------------------------------------ tasks (docs/runtime.md §Tasks)
     def _handle_task(self, cmd: ca.StartTask | ca.PauseTask | ca.ResumeTask | ca.AbortTask,
