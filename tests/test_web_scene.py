@@ -129,3 +129,13 @@ def test_fence_and_paths(dash: _Holder) -> None:
     sc.set_paths(flown, flown + 1.0)
     assert np.asarray(sc.flown.points).shape == (2, 2, 3)
     assert np.asarray(sc.ahead.points)[0, 0] == pytest.approx((1.0, 1.0, 2.0))
+
+
+def test_gizmo_release_reports_its_position(dash: _Holder) -> None:
+    got: list[tuple[float, float, float]] = []
+    dash.scene.on_gizmo_release(got.append)
+    dash.scene.gizmo.position = (0.4, -0.6, 1.2)
+    dash.scene.gizmo_event(type("E", (), {"phase": "update"})())  # still dragging: nothing yet
+    assert got == []
+    dash.scene.gizmo_event(type("E", (), {"phase": "end"})())
+    assert got == [pytest.approx((0.4, -0.6, 1.2))]

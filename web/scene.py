@@ -234,20 +234,22 @@ class Scene:
         self.gizmo.translation_limits = ((lo[0], up[0]), (lo[1], up[1]), (max(lo[2], 0.0), up[2]))
         sc.add_label("/goto_gizmo/label", "goto target", position=(0.0, 0.0, 0.1))
         self._fixed_bar = arm is None and bar is not None  # the bar hangs along -n [10.2.5]: gamma = pi/2
+        self._gizmo_cb: Callable[[Vec3], None] | None = None
         self._last_arm_angle = math.nan
         self._last_gripper: bool | None = None
 
     # -------------------------------------------------------------------------------- updates
     def on_gizmo_release(self, cb: Callable[[Vec3], None]) -> None:
-        """Call ``cb(position_m)`` (world ENU) when the operator releases the gizmo."""
+        """Call ``cb(position_m)`` (world ENU) when the operator releases the gizmo (not while dragging)."""
+        self._gizmo_cb = cb
+        self.gizmo.on_update(self.gizmo_event)
 
-        def handler(event: object) -> None:
-            if getattr(event, "phase", "end") != "end":
-                return
-            p = self.gizmo.position
-            cb((float(p[0]), float(p[1]), float(p[2])))
-
-        self.gizmo.on_update(handler)
+    def gizmo_event(self, event: object) -> None:
+        """viser's transform-controls update: only the end of a drag ("end" phase) sets the target."""
+        if self._gizmo_cb is None or getattr(event, "phase", "end") != "end":
+            return
+        p = self.gizmo.position
+        self._gizmo_cb((float(p[0]), float(p[1]), float(p[2])))
 
     def gizmo_position_m(self) -> Vec3:
         p = self.gizmo.position
