@@ -96,9 +96,10 @@ def test_arm_refused_when_not_ready_then_full_flight(env: Env) -> None:
     env.mocap.enabled = False
     env.wait_state("connected")
     before = _key_state(env.state())
-    r = env.c.post("/arm")
-    assert r.status_code == 409 and "mocap" in r.json()["detail"]
-    assert _key_state(env.state()) == before and env.link.armed is False
+    for body in (None, {"force": True}):  # force skips the vehicle's pre-arm checks, never the supervisor's
+        r = env.c.post("/arm", json=body)
+        assert r.status_code == 409 and "mocap" in r.json()["detail"]
+    assert _key_state(env.state()) == before and env.link.armed is False and "arm" not in env.link.calls
     env.mocap.enabled = True
     env.fly()
     assert env.link.armed
