@@ -87,13 +87,12 @@ def quat_z_to(v: Vec3) -> Quat:
     if not (n > 1e-9 and math.isfinite(n)):
         return (1.0, 0.0, 0.0, 0.0)
     x, y, z = v[0] / n, v[1] / n, v[2] / n
-    # axis = e3 x v = (-y, x, 0); angle = acos(z); half-angle form avoids acos
-    w = 1.0 + z
-    if w < 1e-9:  # v = -e3: half turn about x
-        return (0.0, 1.0, 0.0, 0.0)
-    q = (w, -y, x, 0.0)
-    qn = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)
-    return (q[0] / qn, q[1] / qn, q[2] / qn, 0.0)
+    # axis = e3 x v = (-y, x, 0), angle = atan2(|e3 x v|, e3 . v): well conditioned for every direction
+    s = math.hypot(x, y)
+    angle = math.atan2(s, z)
+    ax, ay = (-y / s, x / s) if s > 1e-300 else (1.0, 0.0)  # v = -e3: half turn about x
+    h = 0.5 * angle
+    return (math.cos(h), ax * math.sin(h), ay * math.sin(h), 0.0)
 
 
 def thrust_axis_from_quat(q_wxyz: Quat) -> Vec3:
