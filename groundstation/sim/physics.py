@@ -133,6 +133,7 @@ class QuadArmPhysics:
     # ------------------------------------------------------------------ construction
     def _init_world(self, seed: int) -> None:
         cfg = self._cfg
+        self._state_cache: PhysicsState | None = None
         self._target_poses = tuple(BodyPose(TARGET_BODY_ID0 + i, t.name, t.p_enu_m, (1.0, 0.0, 0.0, 0.0))
                                    for i, t in enumerate(cfg.scene.targets))
         self._loads: list[LoadConfig] = list(cfg.scene.loads)
@@ -255,6 +256,7 @@ class QuadArmPhysics:
                     old.soc_01, old.consumed_mAh, old.voltage_v, old.thrust_scale)
             self._dist_cfg = cfg
             self._make_disturbances(cfg)
+            self._state_cache = None
 
     def spawn_load(self, name: str, p_enu_m: Vec3, mass_kg: float = 0.236) -> None:
         """Add a free load body (at rest at ``p_enu_m``) now; the run continues from the same state."""
@@ -284,6 +286,7 @@ class QuadArmPhysics:
             new_d.xfrc_applied[: old_m.nbody] = old_d.xfrc_applied
             self._apply_model_overrides()
             mujoco.mj_forward(self._model, new_d)
+            self._state_cache = None
 
     def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None:
         """Advance ``n_steps`` x ``dt_s`` with these inputs held. Raises ``PhysicsInputError`` on NaN/inf."""
@@ -298,6 +301,7 @@ class QuadArmPhysics:
                 raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
             if n_steps == 0:
                 return
+            self._state_cache = None
             self._apply_servo_inputs(servo)
             model, data, mj_step = self._model, self._data, mujoco.mj_step
             remaining = n_steps
@@ -312,11 +316,13 @@ class QuadArmPhysics:
                 remaining -= k
 
     def state(self) -> PhysicsState:
-        """Ground truth now."""
+        """Ground truth now (the same immutable object until the state changes: step, reset, load, disturbances)."""
         with self._lock:
+            if self._state_cache is not None:
+                return self._state_cache
             qp, qv, vq, vd, idx, act = self._qpos, self._qvel, self._vq, self._vd, self._idx, self._act
             b = self._battery
-            return PhysicsState(
+            self._state_cache = PhysicsState(
                 self._step_count * self.dt_s,  # t_s
                 (qp[vq], qp[vq + 1], qp[vq + 2]),  # p_enu_m
                 (qv[vd], qv[vd + 1], qv[vd + 2]),  # v_enu_m_s
@@ -336,6 +342,7 @@ class QuadArmPhysics:
                 qv[idx.arm_dof] if idx.arm_dof >= 0 else 0.0,  # arm_rate_rad_s
                 self._att_error_rad,  # att_target_error_rad
             )
+            return self._state_cache
 
     def mocap_bodies(self) -> list[BodyPose]:
         """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""

@@ -1,6 +1,7 @@
 """ArduCopter's onboard controller as it runs in ACRO, for the fake vehicle: rate shaping, attitude target,
 rate PIDs, the X mixer and the thrust linearisation. Pure Python floats (it runs at 400 Hz inside the
-physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks.
+physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks. The physics normally runs
+its numba-compiled twin (``groundstation.sim.rate_loop_jit``, bit-identical); this one is the fallback.
 
 What it reproduces (ArduCopter 4.x, AC_AttitudeControl_Multi / AP_MotorsMatrix / AC_PID):
 
