@@ -49,6 +49,7 @@ from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStat
 from groundstation.estimator import Estimator
 from groundstation.interfaces import CommandResult, LinkStatus, MocapSource, RateThrustCommand, VehicleLink
 from groundstation.messages import MocapFrame
+from groundstation.pose_guard import PoseGuard, PoseVerdict
 from groundstation.settings import Settings
 from groundstation.snapshot import (
     Event,
@@ -152,7 +153,8 @@ class ControlLoop:
         self._model = settings.vehicle.robot_model(self._arm_angle, self._m_load)
         validate_model(self._model)
         self._mass = total_mass(self._model)
-        self._body_id = (settings.mocap.vehicle_body().id if settings.mocap.vehicle_body() is not None else 1)
+        vehicle_body = settings.mocap.vehicle_body()
+        self._body_id = vehicle_body.id if vehicle_body is not None else 1
         self._traj: Trajectory | None = None
         self._traj_name = "none"
         self._traj_t0 = 0.0
@@ -166,6 +168,9 @@ class ControlLoop:
         self._bodies: tuple[BodyObs, ...] = ()
         self._est: _Est | None = None
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
+        self._pose_guard = PoseGuard()  # jumps / frozen pose in flight (docs/reliability.md)
+        self._pose_verdict = PoseVerdict.OK
+        self._pose_old_event_t_s = -math.inf
         self._fault = ""
         self._t_last_tick: float | None = None
         self._next_tick_s: float | None = None
@@ -276,6 +281,8 @@ class ControlLoop:
             self._bodies = tuple(BodyObs(roles[b.body_id][0], roles[b.body_id][1], b.p_m, b.tracked)
                                  for b in frame.bodies if b.body_id in roles)
         pose = frame.body(self._body_id)
+        if pose is not None and pose.tracked and not self._pose_plausible(pose.t_mocap_s, pose.p_m, pose.q_wxyz):
+            pose = None  # a jump (body swap) or a frozen pose: no pose, the mocap-lost failsafe follows
         if pose is not None and pose.tracked:
             try:
                 est = self._estimator.update(pose)
@@ -301,6 +308,21 @@ class ControlLoop:
         elif self._period_s <= 0.0:
             self._tick(self._clock.now_s())
         self._tick_t0 = None
+
+    def _pose_plausible(self, t_s: float, p_m: Vec3, q_wxyz: tuple[float, float, float, float]) -> bool:
+        """``PoseGuard`` (groundstation/pose_guard.py) in flight; an event when a rejection starts."""
+        airborne = self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING)
+        verdict = self._pose_guard.check(t_s, p_m, q_wxyz, airborne)
+        if verdict is PoseVerdict.OLD:  # interleaved with good frames: at most one event a second
+            if not t_s - self._pose_old_event_t_s < 1.0:
+                self._pose_old_event_t_s = t_s
+                self._event(EventLevel.WARNING, self._pose_guard.last_reason)
+        elif verdict is not self._pose_verdict and verdict is not PoseVerdict.OK:
+            self._event(EventLevel.ERROR, self._pose_guard.last_reason)
+            self._pose_verdict = verdict
+        else:
+            self._pose_verdict = verdict
+        return verdict is PoseVerdict.OK
 
     # ------------------------------------------------------------------ tasks
     async def _periodic_task(self) -> None:
@@ -464,19 +486,19 @@ class ControlLoop:
 
     def _command(self, now: float, dt: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
                  mode: ControlMode) -> tuple[RateThrustCommand | None, ControlOutput | None, Setpoint | None]:
-        servo = dict(arm_angle_rad=self._arm_angle, gripper_closed=self._gripper_closed)
+        arm, grip = self._arm_angle, self._gripper_closed
         if mode is ControlMode.OFF:
             if not self._link_status.connected:
                 return None, None, None
-            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, **servo), None, None  # throttle low (arming)
+            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, arm, grip), None, None  # throttle low (arming)
         if mode is ControlMode.GROUND:
             self._ctrl.reset()
-            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, **servo), None, None
+            return RateThrustCommand((0.0, 0.0, 0.0), 0.0, arm, grip), None, None
         if mode is ControlMode.BLIND:
             if self._blind is None:
                 return self._safe_command(), None, None
             rates, thrust = self._blind.step(dt)
-            return RateThrustCommand(rates, thrust, **servo), None, None
+            return RateThrustCommand(rates, thrust, arm, grip), None, None
         # TRACK
         if est is None or com_p is None or com_v is None or self._traj is None:
             raise RuntimeError("tracking without an estimate or a reference")
@@ -489,7 +511,7 @@ class ControlLoop:
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         if not (math.isfinite(out.thrust_N) and all(math.isfinite(w) for w in out.omega_b_rad_s)):
             raise FloatingPointError("controller output is not finite")
-        return RateThrustCommand(out.omega_b_rad_s, max(0.0, out.thrust_N), **servo), out, ref
+        return RateThrustCommand(out.omega_b_rad_s, max(0.0, out.thrust_N), arm, grip), out, ref
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""
@@ -578,7 +600,9 @@ class ControlLoop:
         if handler is None:
             return CommandOutcome(OutcomeStatus.INVALID, f"unknown command {type(cmd).__name__}", "command")
         result = handler(cmd, self._clock.now_s())
-        return await result if asyncio.iscoroutine(result) else result  # type: ignore[no-any-return]
+        outcome = await result if asyncio.iscoroutine(result) else result
+        assert isinstance(outcome, CommandOutcome)
+        return outcome
 
     async def _on_arm(self, cmd: ca.Arm, now: float) -> CommandOutcome:
         why = self._sup.request_arm()  # force skips the vehicle's pre-arm checks, never 'ready'
@@ -671,8 +695,7 @@ class ControlLoop:
 
     def _on_set_controller(self, cmd: ca.SetGains | ca.SetControllerConfig, now: float) -> CommandOutcome:
         gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
-        cfg = (cmd.config if isinstance(cmd, ca.SetControllerConfig) or cmd.config is not None
-               else self._ctrl_cfg)
+        cfg = cmd.config if cmd.config is not None else self._ctrl_cfg
         a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
         try:
             validate_gains(gains, cfg, a_max)
