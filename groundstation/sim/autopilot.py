@@ -477,6 +477,7 @@ class ArduCopterSim:
         self._rc_live = False
         self._sticks = (0.0, 0.0, 0.0)
         self._thr_in = 0.0
+        self._rc_key: tuple[object, ...] | None = None  # inputs of the last _refresh_rc
         self._changed = False  # an input that changes the outputs arrived since take_inputs_changed()
         self._now_s = 0.0
         self._euler = (0.0, 0.0, 0.0)
@@ -536,8 +537,9 @@ class ArduCopterSim:
         self._check_failsafes(state)
         self._run_mode(state, dt)
         self._land_and_disarm_checks(state)
-        self.servo = ServoInputs(arm_pwm_us=self._servo_out(6), gripper_pwm_us=self._servo_out(7),
-                                 arm_torque_Nm=self.servo.arm_torque_Nm)
+        arm_us, grip_us = self._servo_out(6), self._servo_out(7)
+        if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
+            self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
         self._send_due_streams(t)
 
     # ----------------------------------------------------------------------------- sending
@@ -872,6 +874,10 @@ class ArduCopterSim:
         live = self._rc_present()
         rc = self._rc
         self._rc_live = live
+        key = (live, tuple(rc), pv)  # the view is rebuilt on every PARAM_SET, so identity covers the calibration
+        if key == self._rc_key:
+            return  # same inputs, same sticks and throttle
+        self._rc_key = key
 
         def stick(i: int) -> float:
             return 0.0 if not live or rc[i] == 0 else norm_input_dz(rc[i], pv.rc[i])
