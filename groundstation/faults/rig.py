@@ -1,0 +1,95 @@
+"""The production lockstep rig with the fault proxies on both wires.
+
+``FaultRig`` is ``groundstation.lockstep_harness.LockstepRig`` (the real ``Runtime`` flying ``SimVehicle`` over
+loopback, in lockstep) with the simulator's mocap stream sent to a ``MocapFaultProxy`` and the ground
+station's MAVLink ``udpout`` pointed at a ``MavlinkFaultProxy``::
+
+    async with FaultRig(RigConfig(seed=1)) as rig:
+        ...  # take off
+        rig.mocap.inject(MocapFault(MocapFaultKind.DROPOUT, 0.5))
+        rig.link.inject(LinkFault(LinkFaultKind.CUT, 2.0))
+
+``reboot_vehicle(boot_s)`` emulates an autopilot reboot in flight: the link goes silent for the boot time
+(the proxy) and the autopilot restarts from its boot parameters, disarmed, while the physics keeps going
+(the motors stop: the vehicle falls). No simulator change is needed: the swap runs on the simulator's
+thread through ``SimVehicle.call`` while simulated time waits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from groundstation.faults.proxy import LinkFault, LinkFaultKind, MavlinkFaultProxy, MocapFaultProxy
+from groundstation.lockstep_harness import (
+    GatedLink,
+    LockstepRig,
+    build_lockstep_runtime,
+    free_udp_port,
+    rig_settings,
+)
+from groundstation.sim.autopilot import ArduCopterSim
+from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.mocap_stream import MocapStreamConfig
+from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params
+
+
+class FaultRig(LockstepRig):
+    """``LockstepRig`` with ``self.mocap`` (MocapFaultProxy) and ``self.link`` (MavlinkFaultProxy) in the wires."""
+
+    mocap: MocapFaultProxy
+    link: MavlinkFaultProxy
+
+    async def __aenter__(self) -> FaultRig:
+        import time
+
+        self._wall0 = time.monotonic()
+        cfg = self.config
+        gs_mocap_port = free_udp_port()
+        self.mocap = MocapFaultProxy(("127.0.0.1", gs_mocap_port), lockstep=True)
+        m = cfg.mocap
+        stream = MocapStreamConfig(rate_hz=m.rate_hz, latency_s=m.latency_s, pos_noise_m=m.pos_noise_m,
+                                   rot_noise_rad=m.rot_noise_rad, frame_drop_prob=m.frame_drop_prob,
+                                   body_drop_prob=m.body_drop_prob, target=self.mocap.address)
+        self.vehicle = SimVehicle(
+            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed, mocap=stream,
+                             params=cfg.sim_params),
+            physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
+        self.link = MavlinkFaultProxy(self.vehicle.mavlink_address, clock=lambda: self.mocap.now_s, lockstep=True)
+        self.mocap.acker = self.link.ack_to_vehicle
+        self.mocap.on_frame = self.link.on_frame
+        self.settings = rig_settings(gs_mocap_port, self.link.address, cfg)
+        from groundstation.link.mavlink import MavlinkLink
+        from groundstation.loop import LockstepClock
+
+        self.gate = GatedLink(MavlinkLink(self.settings.link, LockstepClock()))
+        self.rt = build_lockstep_runtime(self.settings, self.gate)
+        self.gate.latest = self.rt.loop.latest
+        self.rt.loop.on_tick = self._on_tick
+        await self.rt.start()
+        self.vehicle.start()
+        if cfg.gate_preflight:
+            await self._gate_preflight()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            await super().__aexit__(*exc)
+        finally:
+            self.mocap.close()
+            self.link.close()
+
+    async def reboot_vehicle(self, boot_s: float = 2.0) -> None:
+        """Autopilot reboot in flight: link silent for ``boot_s`` (mocap time), autopilot back disarmed."""
+        self.link.inject(LinkFault(LinkFaultKind.CUT, boot_s))
+        while self.link.pending():  # the silence starts at the next frame; the reset follows it
+            self._check_wall()
+            await asyncio.sleep(0.002)
+        v = self.vehicle
+        pc = v.physics_config if isinstance(v.physics_config, PhysicsConfig) else PhysicsConfig()
+
+        def reboot(_: Any) -> None:
+            v.autopilot = ArduCopterSim((*boot_params(pc), *v.config.params),
+                                        motor_max_thrust_N=pc.motors.max_thrust_N, gcs_timesync_is_ack=True)
+
+        await asyncio.to_thread(v.call, reboot)

@@ -1,0 +1,319 @@
+"""Fault injection in lockstep: the real runtime flies the fake vehicle through the fault proxies.
+
+Every test takes off to 1.0 m, hovers, injects one fault on the wire (``groundstation.faults.proxy``), and
+checks, on the simulator's ground truth sampled every tick: the vehicle never leaves the geofence box, never
+flips (tilt < 90 deg) and is not crashed; it ends as docs/reliability.md's table says (holds, or lands and
+disarms); and the event is recorded (snapshot events / supervisor failsafe reason). Bounded in simulated and
+wall time (the rig raises ``LockstepStalled``), so nothing hangs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from groundstation import commands_api as ca
+from groundstation.faults.proxy import LinkFault, LinkFaultKind, MocapFault, MocapFaultKind
+from groundstation.faults.rig import FaultRig
+from groundstation.lockstep_harness import RigConfig
+from groundstation.settings import SafetySettings
+from groundstation.sim.config import ArmKind, PhysicsConfig
+from groundstation.sim.interface import PhysicsState
+from groundstation.sim.mocap_stream import MocapStreamConfig
+from groundstation.snapshot import Failsafe, Snapshot, SupervisorState
+
+S = SupervisorState
+ALT_M = 1.0
+_PWM = {"min_us": 1000, "max_us": 2000}
+OVERRIDES: dict[str, Any] = {
+    "link": {"fix_params": True, "roll_pwm": _PWM, "pitch_pwm": _PWM, "yaw_pwm": _PWM, "throttle_pwm": _PWM},
+    "loop": {"rate_hz": 50.0},
+}
+FENCE = SafetySettings()
+
+
+def tilt_rad(q: tuple[float, float, float, float]) -> float:
+    w, x, y, z = q
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))  # R[2][2] of body FLU -> ENU
+
+
+@dataclass
+class Watch:
+    """Ground truth every tick: worst fence excursion and tilt, crash flag."""
+
+    truths: list[PhysicsState] = field(default_factory=list)
+
+    def add(self, st: PhysicsState | None) -> None:
+        if st is not None and (not self.truths or st.t_s != self.truths[-1].t_s):
+            self.truths.append(st)
+
+    def outside_fence_m(self) -> float:
+        worst = 0.0
+        lo, hi = FENCE.fence_lower_m, FENCE.fence_upper_m
+        for st in self.truths:
+            for i in range(3):
+                worst = max(worst, lo[i] - st.p_enu_m[i], st.p_enu_m[i] - hi[i])
+        return worst
+
+    def max_tilt_rad(self) -> float:
+        return max(tilt_rad(st.q_wxyz) for st in self.truths)
+
+    def crashed(self) -> bool:
+        return any(st.crashed for st in self.truths)
+
+
+def rig_config(tmp: Path, seed: int = 1, wall_limit_s: float = 150.0, **over: Any) -> RigConfig:
+    """The rig of every fault test; ``over``: extra settings sections."""
+    return RigConfig(seed=seed, physics=PhysicsConfig(arm_kind=ArmKind.NONE),
+                     mocap=MocapStreamConfig(rate_hz=100.0), settings_overrides={**OVERRIDES, **over},
+                     data_dir=tmp, wall_limit_s=wall_limit_s)
+
+
+async def take_off(rig: FaultRig) -> Snapshot:
+    s = await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
+    assert s.supervisor.state is S.READY, s.supervisor
+    rig.release()
+    assert (await rig.call(ca.RecorderStart("fault"))).ok
+    assert (await rig.call(ca.Arm())).ok
+    assert (await rig.call(ca.Takeoff(ALT_M, 0.5))).ok
+    ok = await rig.run_until(lambda s: s.com is not None and abs(s.com.p_m[2] - ALT_M) < 0.05
+                             and s.trajectory.t_s > 4.0, max_sim_s=15.0)
+    assert ok, rig.snap().supervisor
+    return await rig.wait_sim(1.0)
+
+
+def fly(tmp: Path, script: Callable[[FaultRig, Watch], Awaitable[Any]], config: RigConfig | None = None
+        ) -> tuple[Watch, Any, list[Snapshot]]:
+    watch = Watch()
+
+    async def main() -> tuple[Any, list[Snapshot]]:
+        async with FaultRig(config or rig_config(tmp)) as rig:
+            rig.on_snapshot = lambda _s: watch.add(rig.truth())
+            result = await script(rig, watch)
+            return result, rig.log
+
+    result, log = asyncio.run(main())
+    assert watch.outside_fence_m() <= 0.0, f"left the geofence by {watch.outside_fence_m():.2f} m"
+    assert watch.max_tilt_rad() < math.pi / 2, f"flipped: tilt {math.degrees(watch.max_tilt_rad()):.0f} deg"
+    assert not watch.crashed()
+    return watch, result, log
+
+
+def events_text(log: list[Snapshot]) -> str:
+    return "\n".join(e.text for e in log[-1].events)
+
+
+def disarmed_on_ground(s: Snapshot) -> bool:
+    return not s.link.armed and s.supervisor.state in (S.CONNECTED, S.READY)
+
+
+async def hover_steady(rig: FaultRig, sim_s: float) -> Snapshot:
+    s = await rig.wait_sim(sim_s)
+    rig.release()
+    return s
+
+
+# ---------------------------------------------------------------------------------------- mocap dropouts
+@pytest.mark.parametrize("duration_s", [0.02, 0.1, 0.5, 2.0])
+def test_mocap_dropout(tmp_path: Path, duration_s: float) -> None:
+    """Below the 100 ms mocap timeout nothing happens (holds); beyond it the blind failsafe lands."""
+
+    async def script(rig: FaultRig, watch: Watch) -> tuple[float, Snapshot]:
+        s0 = await take_off(rig)
+        rig.release()
+        t0 = s0.t_s
+        rig.mocap.inject(MocapFault(MocapFaultKind.DROPOUT, duration_s))
+        s = await hover_steady(rig, duration_s + 1.5)
+        if duration_s <= FENCE.mocap_timeout_s:
+            assert s.supervisor.state is S.FLYING and s.supervisor.failsafe is Failsafe.NONE
+            assert s.com is not None and abs(s.com.p_m[2] - ALT_M) < 0.1
+        else:
+            ok = await rig.run_until(disarmed_on_ground, max_sim_s=20.0)
+            assert ok, rig.snap().supervisor
+        return rig.snap().t_s - t0, rig.snap()
+
+    watch, (t_end, s), log = fly(tmp_path, script)
+    st = watch.truths[-1]
+    lost = [x for x in log if x.supervisor.failsafe is Failsafe.MOCAP_LOST]
+    if duration_s <= FENCE.mocap_timeout_s:
+        assert not lost and not st.on_ground
+    else:
+        assert lost and st.on_ground and not s.link.armed
+        assert "mocap" in events_text(log).lower() or "mocap" in lost[0].supervisor.failsafe_reason.lower()
+        print(f"\ndropout {duration_s} s: on the ground and disarmed {t_end:.2f} s after the fault")
+    assert s.mocap.frames > 0 and rig_stats_ok(s)
+
+
+def rig_stats_ok(s: Snapshot) -> bool:
+    return s.loop.tick_errors == 0
+
+
+# ---------------------------------------------------------------------------------------- faults it rides through
+def test_benign_wire_faults_in_sequence_hold(tmp_path: Path) -> None:
+    """Duplicates, stale frames (< 1 s old), reordering and garbage bytes on the MAVLink link, one after the
+    other in one flight: the receiver drops what it must (counted), the vehicle holds its point."""
+    faults = [MocapFault(MocapFaultKind.DUPLICATE, 1.0), MocapFault(MocapFaultKind.STALE, 1.0, delay_s=0.3),
+              MocapFault(MocapFaultKind.REORDER, 1.0), LinkFault(LinkFaultKind.GARBAGE, 2.0, corrupt_prob=0.5, seed=3)]
+
+    async def script(rig: FaultRig, watch: Watch) -> list[Snapshot]:
+        s0 = await take_off(rig)
+        rig.release()
+        p0 = s0.com.p_m if s0.com else (0.0, 0.0, ALT_M)
+        after = []
+        for f in faults:
+            (rig.mocap if isinstance(f, MocapFault) else rig.link).inject(f)  # type: ignore[attr-defined]
+            s = await hover_steady(rig, f.duration_s + 0.5)
+            assert s.supervisor.state is S.FLYING and s.supervisor.failsafe is Failsafe.NONE, (f, s.supervisor)
+            assert s.com is not None and math.dist(s.com.p_m, p0) < 0.1, (f, s.com.p_m)
+            after.append(s)
+        assert rig.mocap.stats().duplicated > 50 and rig.mocap.stats().stale_sent > 50
+        assert rig.mocap.stats().reordered > 20
+        lp = rig.link.stats()
+        assert lp.garbage_sent > 20 and lp.corrupted > 10
+        return after
+
+    watch, after, log = fly(tmp_path, script)
+    dup, stale, reorder, garbage = after
+    assert dup.mocap.duplicates > 50  # counted by the receiver's checks (docs/runtime.md), none accepted
+    assert stale.mocap.out_of_order > 50
+    assert reorder.mocap.out_of_order > stale.mocap.out_of_order
+    assert garbage.link.connected
+    assert garbage.link.packets_bad > reorder.link.packets_bad + 20  # counted by the link, shown in /state
+    print(f"\nreceiver: duplicates {garbage.mocap.duplicates}, out of order {garbage.mocap.out_of_order}; "
+          f"link bad packets {garbage.link.packets_bad}")
+
+
+# ---------------------------------------------------------------------------------------- faults that land
+def _lost_then_landed(log: list[Snapshot]) -> Snapshot:
+    lost = [x for x in log if x.supervisor.failsafe is Failsafe.MOCAP_LOST]
+    assert lost, "no mocap-lost failsafe"
+    return lost[0]
+
+
+@pytest.mark.parametrize("kind", [MocapFaultKind.BODY_LOST, MocapFaultKind.BODY_ID_CHANGED])
+def test_vehicle_body_lost_or_renumbered_lands(tmp_path: Path, kind: MocapFaultKind) -> None:
+    """The vehicle's rigid body untracked, or arriving under another id: no vehicle pose -> blind landing."""
+
+    async def script(rig: FaultRig, watch: Watch) -> float:
+        s0 = await take_off(rig)
+        rig.release()
+        rig.mocap.inject(MocapFault(kind, 30.0, other_body_id=7))
+        ok = await rig.run_until(disarmed_on_ground, max_sim_s=25.0)
+        assert ok, rig.snap().supervisor
+        return rig.snap().t_s - s0.t_s
+
+    watch, t_land, log = fly(tmp_path, script)
+    first = _lost_then_landed(log)
+    assert "mocap lost" in first.supervisor.failsafe_reason
+    assert watch.truths[-1].on_ground
+    print(f"\n{kind}: down and disarmed {t_land:.2f} s after the fault")
+
+
+def test_body_swap_with_a_load_on_the_floor(tmp_path: Path) -> None:
+    """The vehicle's id swapped with a brick's on the floor 0.8 m away: the estimate jumps 1 m down and sideways."""
+
+    async def script(rig: FaultRig, watch: Watch) -> float:
+        await rig.hold_when(lambda s: s.link.connected, max_sim_s=5.0)
+        await asyncio.to_thread(rig.sim_call, lambda ph: ph.spawn_load("brick", (0.8, 0.0, 0.03)))
+        rig.release()
+        s0 = await take_off(rig)
+        rig.release()
+        rig.mocap.inject(MocapFault(MocapFaultKind.BODY_SWAP, 30.0, other_body_id=20))
+        ok = await rig.run_until(disarmed_on_ground, max_sim_s=25.0)
+        assert ok, rig.snap().supervisor
+        return rig.snap().t_s - s0.t_s
+
+    watch, t_land, log = fly(tmp_path, script)
+    assert "vehicle pose jumped" in events_text(log)  # the pose guard latched: blind landing
+    first = _lost_then_landed(log)
+    assert watch.truths[-1].on_ground and math.hypot(*watch.truths[-1].p_enu_m[:2]) < 0.5
+    print(f"\nbody swap: down and disarmed {t_land:.2f} s after the fault (mocap lost at +"
+          f"{first.t_s - (t_land and first.t_s):.2f})")
+
+
+def test_frozen_pose(tmp_path: Path) -> None:
+    """The same pose repeated with fresh timestamps for 3 s."""
+
+    async def script(rig: FaultRig, watch: Watch) -> float:
+        s0 = await take_off(rig)
+        rig.release()
+        rig.mocap.inject(MocapFault(MocapFaultKind.FROZEN, 3.0))
+        ok = await rig.run_until(disarmed_on_ground, max_sim_s=25.0)
+        assert ok, rig.snap().supervisor
+        return rig.snap().t_s - s0.t_s
+
+    watch, t_land, log = fly(tmp_path, script)
+    assert "vehicle pose frozen" in events_text(log)
+    _lost_then_landed(log)
+    assert watch.truths[-1].on_ground
+    print(f"\nfrozen pose: down and disarmed {t_land:.2f} s after the fault")
+
+
+def test_stale_frames_older_than_a_second(tmp_path: Path) -> None:
+    """Frames from 1.5 s ago replayed after each frame (beyond the receiver's restart threshold)."""
+
+    async def script(rig: FaultRig, watch: Watch) -> Snapshot:
+        s0 = await take_off(rig)
+        rig.release()
+        rig.mocap.inject(MocapFault(MocapFaultKind.STALE, 2.0, delay_s=1.5))
+        s = await hover_steady(rig, 3.0)
+        assert s.com is not None and s0.com is not None and math.dist(s.com.p_m, s0.com.p_m) < 0.1
+        assert s.supervisor.state is S.FLYING and s.supervisor.failsafe is Failsafe.NONE
+        return s
+
+    watch, s, log = fly(tmp_path, script)
+    assert rig_stats_ok(s) and "older than the last one" in events_text(log)  # the pose guard dropped them
+    assert abs(watch.truths[-1].p_enu_m[2] - ALT_M) < 0.1
+
+
+# ---------------------------------------------------------------------------------------- the MAVLink link
+def test_link_cut_then_restored_holds(tmp_path: Path) -> None:
+    """Both directions dead for 2 s (below RC_OVERRIDE_TIME 3 s): detected, shown, then a hold where it is."""
+
+    async def script(rig: FaultRig, watch: Watch) -> tuple[float, Snapshot]:
+        s0 = await take_off(rig)
+        rig.release()
+        rig.link.inject(LinkFault(LinkFaultKind.CUT, 2.0))
+        s = await rig.hold_when(lambda s: s.supervisor.failsafe is Failsafe.LINK_LOST, max_sim_s=3.0)
+        rig.release()
+        assert s.supervisor.failsafe is Failsafe.LINK_LOST
+        detected = s.t_s - s0.t_s
+        ok = await rig.run_until(lambda s: s.link.connected and s.supervisor.failsafe is Failsafe.NONE, 5.0)
+        assert ok
+        s = await hover_steady(rig, 2.0)
+        assert s.supervisor.state is S.FLYING and s.link.armed
+        return detected, s
+
+    watch, (detected, s), log = fly(tmp_path, script)
+    assert detected <= 2.0
+    assert not watch.truths[-1].on_ground
+    print(f"\nlink cut: detected after {detected:.2f} s; after it: {s.supervisor.state}, {s.trajectory.name}")
+
+
+def test_vehicle_reboot_mid_flight(tmp_path: Path) -> None:
+    """The autopilot reboots at 1 m (link silent 2 s, back disarmed): the vehicle falls; the ground station
+    sees the link loss, then a disarmed vehicle, and stops commanding."""
+
+    async def script(rig: FaultRig, watch: Watch) -> Snapshot:
+        await take_off(rig)
+        rig.release()
+        await rig.reboot_vehicle(2.0)
+        ok = await rig.run_until(lambda s: s.link.connected and not s.link.armed and s.t_s > 0, max_sim_s=6.0)
+        assert ok, rig.snap().supervisor
+        s = await hover_steady(rig, 3.0)
+        return s
+
+    watch, s, log = fly(tmp_path, script)
+    ev = events_text(log)
+    assert "no vehicle heartbeat" in ev or any(x.supervisor.failsafe is Failsafe.LINK_LOST for x in log)
+    assert "vehicle reports disarmed" in ev and s.supervisor.state in (S.CONNECTED, S.READY)
+    assert watch.truths[-1].on_ground and not s.link.armed
+    fall = next(st.t_s for st in watch.truths if st.t_s > log[0].t_s and st.on_ground and st.p_enu_m[2] < 0.3
+                and st.t_s > 5.0)
+    print(f"\nreboot: fell to the ground at t {fall:.2f} s; {s.supervisor.state}")
