@@ -25,6 +25,7 @@ import pytest
 from controllers.trajectory import ThesisSequenceSpec
 from groundstation import commands_api as ca
 from groundstation.app import Runtime, build_runtime
+from groundstation.lockstep_harness import free_udp_port
 from groundstation.settings import Settings, load_settings
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.mocap_stream import MocapStreamConfig
@@ -35,14 +36,11 @@ from groundstation.snapshot import Failsafe, Snapshot, SupervisorState
 # the thesis; the simulator's default ACRO attitude target makes its yaw ring (docs/runtime.md, known problems).
 # Its yaw-rate loop is slower than the real IRIS+'s, so the heading gain is 1 1/s instead of the thesis's 5.
 KY = 1.0
-WALL_LIMIT_S = 150.0  # per test, generous for a loaded 2-core machine; the flights take far less
+WALL_LIMIT_S = 300.0  # per test: the flights take ~5-40 s of wall time, far more on a loaded shared 2-core machine
 S = SupervisorState
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_free_port = free_udp_port  # the shared lockstep harness's (groundstation/lockstep_harness.py)
 
 
 def _physics() -> PhysicsConfig:
