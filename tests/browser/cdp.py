@@ -125,6 +125,8 @@ class Page:
         return False
 
     def screenshot(self, path: Path) -> Path:
+        self.call("Page.bringToFront")  # a background tab shows a stale, dimmed frame
+        time.sleep(0.5)
         data = self.call("Page.captureScreenshot", timeout_s=90.0, format="png")["data"]  # software WebGL: slow
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(base64.b64decode(data))
