@@ -458,7 +458,9 @@ class ControlLoop:
         elif kind is ActionKind.START_BLIND:
             R = est.R_wb if est is not None else ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
             sf = self._s.safety
-            self._blind = BlindLander(R, self._mass, self._gains.g_m_s2, sf.mocap_hold_s, sf.blind_descent_m_s)
+            # hover thrust per unit mass is g - delta-hat_z [5.1.1]: keep what the integral learned (battery sag)
+            g_eff = self._gains.g_m_s2 - self._ctrl.delta_hat[2]
+            self._blind = BlindLander(R, self._mass, g_eff, sf.mocap_hold_s, sf.blind_descent_m_s)
 
     async def _apply_action(self, kind: ActionKind, reason: str, point: Vec3 | None) -> None:
         if kind is ActionKind.DISARM:

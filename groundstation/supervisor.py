@@ -382,7 +382,9 @@ class BlindLander:
     the thrust axis, omega = k (n x e3) (world) so that n-dot = omega x n = k (e3 - (n.e3) n),
     omega_b = R^T omega [2.0.4], and dead-reckons R with R <- R exp(S(omega_b) dt) assuming the
     vehicle's rate loop tracks. Thrust: hover thrust m g / n_z during ``hold_s``, then a descent
-    entry at -a_d until the descent speed, then hover thrust (constant speed).
+    entry at -a_d until the descent speed, then hover thrust (constant speed). ``g_m_s2`` is the hover
+    thrust per unit mass: pass g - delta-hat_z so that what the integral action learned (a sagging
+    battery, a wrong thrust model) still holds without mocap.
     """
 
     def __init__(self, R_wb: Mat3, mass_kg: float, g_m_s2: float, hold_s: float, descent_m_s: float,
