@@ -28,7 +28,10 @@ from controllers import trajectory as tr
 from controllers.types import ControllerConfig
 from groundstation import commands_api as ca
 from groundstation.app import Runtime
+from groundstation.audit import FILE_NAME as AUDIT_FILE
+from groundstation.audit import AuditedCommands, AuditLog
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
+from groundstation.security import SecurityError, SecuritySettings, check_dashboard_bind, install
 from groundstation.settings import GainSettings, Settings
 from groundstation.snapshot import Snapshot
 
@@ -205,16 +208,23 @@ def _snapshot_json(s: Snapshot) -> bytes:
 
 
 # ------------------------------------------------------------------------------------------ app
-def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = False) -> FastAPI:
-    """The FastAPI app. ``make_runtime`` is called in the lifespan (so sockets open with the server)."""
+def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = False,
+               security: SecuritySettings | None = None, host: str = "127.0.0.1") -> FastAPI:
+    """The FastAPI app. ``make_runtime`` is called in the lifespan (so sockets open with the server).
+
+    ``security`` (groundstation/security.py) installs the token/CORS policy for a server bound on ``host``
+    (raises ``InsecureBindError`` for a bind it refuses). Every command is audited (``data_dir/audit.jsonl``).
+    """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         rt = make_runtime()
+        audit = AuditLog(rt.settings.data_dir / AUDIT_FILE)
+        app.state.audit = audit
         await rt.start()
         app.state.runtime = rt
         if start_dashboard:
-            _maybe_start_dashboard(rt)
+            _maybe_start_dashboard(rt, audit)
         try:
             yield
         finally:
@@ -227,13 +237,20 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
                         if asyncio.iscoroutine(res):
                             await res
             await rt.stop(land_first=True)
+            audit.close()
 
     app = FastAPI(title="Aerial-manipulator ground station", version="0.1.0", lifespan=lifespan,
                   description="Control, telemetry and recording. All units SI; frames world ENU / body FLU.")
 
+    if security is not None:
+        install(app, security, host)
+
     async def run(request: Request, cmd: ca.Command) -> JSONResponse:
         rt = _rt(request)
-        return _reply(rt, await rt.commands.call(cmd, timeout_s=10.0))
+        client = request.client.host if request.client else "?"
+        audited = AuditedCommands(rt.commands, request.app.state.audit,
+                                  f"rest {client} {request.method} {request.url.path}")
+        return _reply(rt, await audited.call(cmd, timeout_s=10.0))
 
     @app.get("/health", summary="liveness: loop ticking, supervisor state")
     async def health(request: Request) -> dict[str, Any]:
@@ -395,7 +412,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     return app
 
 
-def _maybe_start_dashboard(rt: Runtime) -> None:
+def _maybe_start_dashboard(rt: Runtime, audit: AuditLog) -> None:
     """Start web.dashboard if it exists (it reads snapshots and submits commands like REST)."""
     try:
         from web import dashboard  # type: ignore[attr-defined]
@@ -408,7 +425,8 @@ def _maybe_start_dashboard(rt: Runtime) -> None:
     full = {"tasks": rt.loop.tasks, "recordings": rt.recorder}
     for extra in (full, {}):  # the full panel set, else the core panels only
         try:
-            handle = start(snapshots=rt.loop, commands=rt.commands, settings=rt.settings, **extra)
+            handle = start(snapshots=rt.loop, commands=AuditedCommands(rt.commands, audit, "dashboard"),
+                           settings=rt.settings, **extra)
         except Exception:
             log.exception("dashboard failed to start%s", " with all panels; retrying without tasks/recordings"
                           if extra else "; REST keeps running")
@@ -436,7 +454,16 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
         def capture_signals(self) -> Iterator[None]:  # we install our own handlers
             yield
 
-    app = create_app(make_runtime, start_dashboard=dashboard)
+    try:
+        if dashboard:
+            check_dashboard_bind(settings.api.host)
+        app = create_app(make_runtime, start_dashboard=dashboard, security=settings.api.security,
+                         host=settings.api.host)
+    except SecurityError as exc:
+        log.error("%s", exc)
+        if banner is not None:
+            banner(f"refused: {exc}")
+        return 2
     config = uvicorn.Config(app, host=settings.api.host, port=settings.api.port, log_level="warning",
                             lifespan="on", ws="auto")
     server = _Server(config)

@@ -35,6 +35,7 @@ from controllers.types import (
 from groundstation.estimator import EstimatorConfig
 from groundstation.link.config import LinkConfig
 from groundstation.mocap.config import MocapConfig
+from groundstation.security import SecuritySettings
 
 
 class _Frozen(BaseModel):
@@ -166,6 +167,7 @@ class ApiSettings(_Frozen):
     port: int = Field(8000, ge=0, le=65535)
     dashboard_port: int = Field(8080, ge=0, le=65535)
     telemetry_rate_max_hz: float = Field(50.0, gt=0.0, le=500.0)
+    security: SecuritySettings = SecuritySettings()  # token, CORS, bind policy (groundstation/security.py)
 
 
 class Settings(BaseSettings):

@@ -79,7 +79,9 @@ class FakeMocap:
                  pose: Callable[[float], tuple[float, float, float]] | None = None) -> None:
         self.rate_hz = rate_hz
         self.body_id = body_id
-        self.pose = pose or (lambda t: (0.0, 0.0, 0.1))
+        # a real mocap pose is never bit-identical frame to frame (noise); a constant one is a frozen pose
+        # (groundstation/pose_guard.py), so the default dithers by 1 nm
+        self.pose = pose or (lambda t: (0.0, 0.0, 0.1 + 1e-9 * (self._frames % 2)))
         self.enabled = True
         self._task: asyncio.Task[None] | None = None
         self._frames = 0
