@@ -25,6 +25,7 @@ import json
 import math
 import socket
 import statistics
+import sys
 import tempfile
 import threading
 import time
@@ -132,7 +133,13 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             await asyncio.sleep(measure_s)
             rt.loop.on_tick = None
             rss_end = proc.memory_info().rss / 2**20
-            state = rt.loop.latest().supervisor.state
+            sup = rt.loop.latest().supervisor
+            state = sup.state
+            if state is not SupervisorState.FLYING:
+                ev = [e.text for e in rt.loop.latest().events][-6:]
+                why = sup.failsafe_reason or sup.reason
+                print(f"runtime bench: the vehicle stopped flying ({state.value}: {why}); last events: {ev}",
+                      file=sys.stderr)
         finally:
             stop_ev.set()
             if client_proc is not None:
