@@ -50,6 +50,7 @@ from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 from groundstation.snapshot import Snapshot
 
 Predicate = Callable[[Snapshot], bool]
+PREFLIGHT_WALL_S = 20.0  # longest the start-up gate waits for the link's preflight (wall clock)
 
 
 class LockstepStalled(TimeoutError):
@@ -237,8 +238,16 @@ class LockstepRig:
             self.on_snapshot(s)
 
     async def _gate_preflight(self) -> None:
+        """Hold the first linked frame until the preflight passed (parameters read, fixed, thrust model set).
+
+        The preflight runs on wall-clock retries; holding simulated time meanwhile makes the frame at which
+        the supervisor can become ``ready`` independent of the machine's speed. A preflight that still
+        fails after ``PREFLIGHT_WALL_S`` is released as it is (the supervisor then reports why it is not
+        ready).
+        """
         await self.hold_when(lambda s: s.link.connected, max_sim_s=30.0)
-        while self.rt.preflight.problems() and "not read yet" in " ".join(self.rt.preflight.problems()):
+        t_end = time.monotonic() + PREFLIGHT_WALL_S
+        while self.rt.preflight.problems() and time.monotonic() < t_end:
             self._check_wall()
             await asyncio.sleep(0.01)
         self.release()

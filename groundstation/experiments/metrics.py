@@ -41,7 +41,6 @@ class Sample:
     saturated: bool  # any |u_b,i| > 90 % of its bound
     integral_clipped: bool  # any δ̂_i at its box
     delta_hat_z_m_s2: float  # integral state, z component
-    battery_v: float  # NaN: not reported yet
 
 
 @dataclass(frozen=True, slots=True)

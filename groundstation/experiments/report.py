@@ -156,7 +156,7 @@ def write_11_2(res: PickPlaceResult, out_dir: Path) -> Path:
               f"| RMS CoM error while flying [mm] | {_mm(res.rms_m)} |",
               f"| max CoM error [mm] | {_mm(res.max_m)} |",
               f"| descent pauses (count, total s) | {len(res.pauses)}, {sum(b - a for a, b in res.pauses):.1f} |",
-              f"| grasp attempts | {res.grasp_attempts} |", ""]
+              f"| gripper closings / failed grasp attempts | {res.gripper_closings} / {res.grasp_failures} |", ""]
     if res.samples:
         t = [s.t_s for s in res.samples]
         fig_3d(out_dir / "fig_11_2a.png", "§11.2 pick and place (Fig. 11.2a)",

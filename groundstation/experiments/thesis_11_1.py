@@ -179,7 +179,7 @@ def sample_of(s: Snapshot, model: RobotModel) -> Sample | None:
     fl = s.control.flags
     return Sample(t_s=s.t_s, ref_p_m=s.reference.p_m, tracked_p_m=s.com.p_m, com_p_m=com, vehicle_p_m=s.vehicle.p_m,
                   saturated=any(fl.bounded_saturated), integral_clipped=any(fl.integral_clipped),
-                  delta_hat_z_m_s2=s.control.delta_hat_m_s2[2], battery_v=s.link.battery_v)
+                  delta_hat_z_m_s2=s.control.delta_hat_m_s2[2])
 
 
 async def _fly(cfg: Configuration, p: Params, report: Callable[[float], None]) -> FlightRecord:

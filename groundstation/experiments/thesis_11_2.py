@@ -92,7 +92,8 @@ class PickPlaceResult:
     rms_m: float
     max_m: float
     pauses: list[tuple[float, float]]
-    grasp_attempts: int
+    gripper_closings: int  # "closing the gripper" events (the tip was within grasp_tol_m of the load)
+    grasp_failures: int  # "grasp attempt N failed" events (tip too far, or the test lift lost the load)
     events: list[str]
     samples: list[PPSample] = field(default_factory=list)
     home_m: Vec3 = (0.0, 0.0, 0.0)
@@ -143,12 +144,16 @@ async def _fly(p: Params, report: Callable[[float], None]) -> PickPlaceResult:
     samples: list[PPSample] = []
     pauses: list[tuple[float, float]] = []
     pause_t0: list[float] = []
+    task_events: list[str] = []  # every task event of the run (the snapshot keeps only the most recent)
 
     def on_tick(s: Snapshot) -> None:
         if s.seq % 35 == 0:
             report(s.t_s)
         if s.task.name != "pick_and_place":
             return
+        if s.task.events and (not task_events or s.task.events[-1] != task_events[-1]):
+            seen = set(task_events[-len(s.task.events):])
+            task_events.extend(e for e in s.task.events if e not in seen)
         if s.task.paused and not pause_t0:
             pause_t0.append(s.t_s)
         elif not s.task.paused and pause_t0:
@@ -189,7 +194,7 @@ async def _fly(p: Params, report: Callable[[float], None]) -> PickPlaceResult:
                     return tuple(b.p_enu_m)
             raise KeyError("brick")
         load = rig.sim_call(read_load)
-        events = list(s.task.events)
+        events = task_events
         status = "crashed" if crashed else s.task.status
         result = s.task.result or ("out of simulated time" if s.task.status == "running" else "")
         sim_s = s.t_s
@@ -204,7 +209,8 @@ async def _fly(p: Params, report: Callable[[float], None]) -> PickPlaceResult:
         placed=d_place < PLACE_TOL_M, load_to_target2_m=d_place,
         rms_m=math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else math.nan,
         max_m=max(errs) if errs else math.nan, pauses=pauses,
-        grasp_attempts=sum("closing the gripper" in e for e in events), events=events, samples=samples,
+        gripper_closings=sum("closing the gripper" in e for e in events),
+        grasp_failures=sum("grasp attempt" in e and "failed" in e for e in events), events=events, samples=samples,
         home_m=home, notes=notes)
 
 
@@ -217,6 +223,7 @@ def to_json(r: PickPlaceResult) -> dict[str, Any]:
         return round(x, nd) if math.isfinite(x) else None
     return {"experiment": "thesis-11.2", "seed": r.seed, "status": r.status, "result": r.result,
             "placed": r.placed, "load_to_target2_m": num(r.load_to_target2_m), "rms_com_error_m": num(r.rms_m),
-            "max_com_error_m": num(r.max_m), "grasp_attempts": r.grasp_attempts,
+            "max_com_error_m": num(r.max_m), "gripper_closings": r.gripper_closings,
+            "grasp_failures": r.grasp_failures,
             "pauses": [[num(a, 3), num(b, 3)] for a, b in r.pauses], "sim_s": num(r.sim_s, 3),
             "events": r.events}
