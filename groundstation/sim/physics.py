@@ -31,11 +31,12 @@ from fractions import Fraction
 import mujoco
 import numpy as np
 
+from groundstation.sim import physics_jit as ff
 from groundstation.sim.config import G_M_S2, ArmKind, CrashConfig, DisturbanceConfig, LoadConfig, PhysicsConfig
 from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
-from groundstation.sim.rate_loop_jit import make_acro_controller
+from groundstation.sim.rate_loop_jit import _SPOOLS, JitAcroController, make_acro_controller
 
 VEHICLE_BODY_ID = 1
 BAR_BODY_ID = 2
@@ -56,30 +57,30 @@ class CrashCheck:
     """
 
     def __init__(self, cfg: CrashConfig) -> None:
-        self._lim_rad = math.radians(cfg.angle_deg)
-        self._cos_lim = math.cos(self._lim_rad)
+        self.lim_rad = math.radians(cfg.angle_deg)
+        self.cos_lim = math.cos(self.lim_rad)
         self._time_s = cfg.time_s
         self._impact = cfg.impact_speed_m_s
         self.timer_s = 0.0
         self.crashed = False
-        self._was_touching = True
-        self._last_speed = 0.0
+        self.was_touching = True
+        self.last_speed = 0.0
 
     def update(self, flying: bool, touching: bool, cos_lean: float, att_error_rad: float, speed_m_s: float,
                dt: float) -> bool:
         if not self.crashed:
-            if touching and not self._was_touching and max(speed_m_s, self._last_speed) > self._impact:
+            if touching and not self.was_touching and max(speed_m_s, self.last_speed) > self._impact:
                 self.crashed = True
             if touching and cos_lean < 0.0:
                 self.crashed = True
-            if flying and not touching and cos_lean < self._cos_lim and att_error_rad > self._lim_rad:
+            if flying and not touching and cos_lean < self.cos_lim and att_error_rad > self.lim_rad:
                 self.timer_s += dt
                 if self.timer_s >= self._time_s - 1e-9:
                     self.crashed = True
             else:
                 self.timer_s = 0.0
-        self._was_touching = touching
-        self._last_speed = speed_m_s
+        self.was_touching = touching
+        self.last_speed = speed_m_s
         return self.crashed
 
 
@@ -107,8 +108,11 @@ def _rotate(q: Quat, v: Vec3) -> Vec3:
 class QuadArmPhysics:
     """The IRIS+ with arm/bar, loads, table and ground in MuJoCo; ArduCopter's rate loop runs inside ``step``."""
 
-    def __init__(self, config: PhysicsConfig, seed: int = 0) -> None:
+    def __init__(self, config: PhysicsConfig, seed: int = 0, compiled_free_flight: bool = True) -> None:
+        """``compiled_free_flight``: use ``physics_jit``'s kernel for free-flight ticks when it is available (the
+        same results: False is for A/B tests and benchmarks)."""
         self._cfg = config
+        self._ff_allowed = bool(compiled_free_flight)
         self.dt_s: float = config.dt_s
         # Public methods serialise on this lock: a runner thread may step while another spawns a load.
         self._lock = threading.Lock()
@@ -190,6 +194,7 @@ class QuadArmPhysics:
         self._servo_act = idx.servo_act
         self._contacts_on = True
         self._free_loads = len(self._loads) - (0 if self._grasped is None else 1)
+        self._ff_dirty = True  # the free-flight kernel's constants and arrays are re-read before its next use
 
     def _make_disturbances(self, dcfg: DisturbanceConfig) -> None:
         cfg = self._cfg
@@ -202,6 +207,7 @@ class QuadArmPhysics:
         w = dcfg.wind
         self._wind_const: Vec3 | None = None if w.gust_std_m_s > 0.0 else (
             w.mean_enu_m_s[0], w.mean_enu_m_s[1], w.mean_enu_m_s[2])
+        self._ff_dirty = True
 
     def _apply_model_overrides(self) -> None:
         """Runtime model edits that must survive a rebuild: servo on/off, the arm CoM with the gripper state."""
@@ -305,6 +311,10 @@ class QuadArmPhysics:
             self._apply_servo_inputs(servo)
             model, data, mj_step = self._model, self._data, mujoco.mj_step
             remaining = n_steps
+            if self._ff_dirty:
+                self._ff_setup()
+            if self._ff_ok and not self._contacts_on and not self._torque_applied and self._free_loads == 0:
+                remaining = self._free_flight(flight, n_steps)  # compiled; hands back at a possible contact
             while remaining > 0:
                 if self._step_count == self._next_tick_step:
                     self._tick(flight)
@@ -371,6 +381,64 @@ class QuadArmPhysics:
             mujoco.mj_kinematics(self._model, self._data)
             p = self._data.site_xpos[self._idx.tip_site].tolist()
             return (p[0], p[1], p[2])
+
+    # ------------------------------------------------------------------ the compiled free-flight path
+    def _ff_setup(self) -> None:
+        """(Re)bind the free-flight kernel to this MjData and load its constants (physics_jit's layout)."""
+        self._ff_dirty = False
+        ctl = self._controller
+        self._ff_ok = (self._ff_allowed and ff.FREE_FLIGHT_AVAILABLE and isinstance(ctl, JitAcroController)
+                       and not self._ge_active and self._wind_const is not None and not self._battery.enabled)
+        if not self._ff_ok:
+            return
+        cfg, d, idx = self._cfg, self._data, self._idx
+        f = np.zeros(ff.N_F)
+        iv = np.zeros(ff.N_I, dtype=np.int64)
+        f[ff.F_DT] = self.dt_s
+        f[ff.F_REACH] = self._reach_m
+        if self._table_box is not None:
+            f[ff.F_HAS_TABLE] = 1.0
+            f[ff.F_TB_X:ff.F_TB_TOP + 1] = self._table_box
+        f[ff.F_DRAG_LIN], f[ff.F_DRAG_QUAD] = self._drag_lin, self._drag_quad
+        f[ff.F_WIND:ff.F_WIND + 3] = self._wind_const
+        f[ff.F_TM:ff.F_TM + 4] = self._thrust.max_thrust_N
+        f[ff.F_EXPO] = self._thrust.expo
+        f[ff.F_SERVO_SPEED] = self._servo_speed
+        f[ff.F_COS_LIM], f[ff.F_LIM_RAD], f[ff.F_CRASH_T] = self._crash.cos_lim, self._crash.lim_rad, \
+            cfg.crash.time_s
+        iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
+        iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
+        self._ff_f, self._ff_i = f, iv
+        self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
+        self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.xfrc_applied[idx.vehicle_body],
+                         ctl._s, ctl._c, f, iv)
+
+    def _free_flight(self, flight: FlightInputs, n_steps: int) -> int:
+        """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest."""
+        f, iv, cr = self._ff_fv, self._ff_iv, self._crash
+        r = flight.rate_sp_frd_rad_s
+        f[ff.F_ARMED] = 1.0 if flight.armed else 0.0
+        f[ff.F_R0], f[ff.F_R1], f[ff.F_R2] = float(r[0]), float(r[1]), float(r[2])
+        f[ff.F_THR] = float(flight.throttle_01)
+        f[ff.F_SCALE] = self._battery.thrust_scale
+        f[ff.F_SERVO_ON] = 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0
+        f[ff.F_SERVO_TGT], f[ff.F_SERVO_CMD] = self._servo_target_rad, self._servo_cmd_rad
+        f[ff.F_CRASH_TIMER], f[ff.F_CRASHED], f[ff.F_LAST_SPEED] = cr.timer_s, 1.0 if cr.crashed else 0.0, \
+            cr.last_speed
+        iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, self._next_tick_step
+        remaining = ff.free_flight(*self._ff_args, n_steps)
+        self._step_count, self._tick_index, self._next_tick_step = iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK]
+        if iv[ff.I_TICKS]:
+            pwm = (int(f[ff.F_PWM]), int(f[ff.F_PWM + 1]), int(f[ff.F_PWM + 2]), int(f[ff.F_PWM + 3]))
+            ctl = self._controller
+            ctl.pwm_us = self._pwm = pwm  # type: ignore[assignment]
+            ctl.spool = _SPOOLS[int(f[ff.F_SPOOL])]
+            ctl.att_error_rad = self._att_error_rad = f[ff.F_ATT_ERR]
+            self._on_ground = False
+            self._servo_target_rad = f[ff.F_SERVO_TGT]
+            cr.timer_s, cr.crashed, cr.last_speed = f[ff.F_CRASH_TIMER], f[ff.F_CRASHED] != 0.0, f[ff.F_LAST_SPEED]
+            cr.was_touching = False
+        return remaining
 
     # ------------------------------------------------------------------ servo and gripper
     def _apply_servo_inputs(self, servo: ServoInputs) -> None:

@@ -1,0 +1,179 @@
+"""The physics' free-flight fast path: the onboard-loop ticks and MuJoCo's steps of one ``step`` call in one kernel.
+
+In free flight (no contact possible, no free load, no battery sag, no gusts, no ground effect: the bench's and
+most of a closed-loop flight's situation) ``QuadArmPhysics._tick`` is plain arithmetic on a handful of MjData
+entries between ``mj_step`` calls, yet costs ~15 us of CPython per 400 Hz tick, three MuJoCo steps' worth.
+``free_flight`` runs, in one numba ``njit`` call, exactly what the Python loop of ``QuadArmPhysics.step`` does
+for such ticks: the contact-possibility check, ArduCopter's controller (``rate_loop_jit._kernel``, the same
+compiled function the Python tick calls), the rotor thrust and drag, the servo target and the crash check, then
+``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same ``MjModel`` and
+``MjData``), with the same floating-point operations in the same order (no fastmath) as the Python tick. It
+hands back to Python, untouched, at the first tick that needs anything else (a possible contact): the Python
+tick then runs it. ``tests/test_sim_physics_jit.py`` checks bit-identical trajectories with and without it.
+
+Unavailable (no numba, ``GS_SIM_NO_JIT`` set, libmujoco not found): ``FREE_FLIGHT_AVAILABLE`` is False and the
+physics uses its Python loop only.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from groundstation.sim.rate_loop_jit import _jit, _kernel, _numba, jit_available
+
+# float state/constant vector layout (float64), shared with QuadArmPhysics
+F_DT = 0  # physics step, s
+F_REACH = 1  # vehicle reach, m
+F_HAS_TABLE, F_TB_X, F_TB_Y, F_TB_HX, F_TB_HY, F_TB_TOP = 2, 3, 4, 5, 6, 7
+F_DRAG_LIN, F_DRAG_QUAD = 8, 9
+F_WIND = 10  # 10..12 constant wind ENU, m/s
+F_TM = 13  # 13..16 per-rotor max thrust, N
+F_EXPO = 17  # true thrust expo
+F_SCALE = 18  # battery thrust scale (1 without sag)
+F_SERVO_ON = 19  # 1: the servo's target is rate limited (an arm, not in torque mode)
+F_SERVO_SPEED = 20  # rad/s
+F_SERVO_TGT, F_SERVO_CMD = 21, 22  # rad (in/out: the target moves)
+F_COS_LIM, F_LIM_RAD, F_CRASH_T = 23, 24, 25  # crash check: cos(angle), angle, time
+F_CRASH_TIMER, F_CRASHED, F_LAST_SPEED = 26, 27, 28  # crash check state (in/out)
+F_ATT_ERR = 29  # out: the controller's attitude error of the last tick
+F_PWM = 30  # 30..33 out: ESC PWMs of the last tick
+F_SPOOL = 34  # out: the spool code of the last tick
+F_ARMED, F_R0, F_R1, F_R2, F_THR = 35, 36, 37, 38, 39  # the held flight inputs
+N_F = 40
+# int state vector layout (int64)
+I_STEP, I_TICK, I_NEXT_TICK = 0, 1, 2  # step count, tick index, step of the next tick (in/out)
+I_TICK_NUM, I_TICK_DEN = 3, 4  # steps per tick = num / den
+I_VQ, I_VD, I_SERVO_ACT = 5, 6, 7  # qpos/qvel address of the free joint, servo actuator id
+I_TICKS = 8  # out: ticks run by the last call
+N_I = 9
+
+
+def _libmujoco() -> str | None:
+    import mujoco
+
+    here = os.path.dirname(mujoco.__file__)
+    for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+        found = sorted(glob.glob(os.path.join(here, pattern)))
+        if found:
+            return found[0]
+    return None
+
+
+_mj_step: Any = None
+if _numba is not None and jit_available():
+    _lib = _libmujoco()
+    if _lib is not None:
+        try:
+            import llvmlite.binding as _llvm
+            from numba import types as _types
+
+            _llvm.load_library_permanently(_lib)  # the same libmujoco the bindings loaded: one process image
+            # mj_step(const mjModel* m, mjData* d); pointers passed as intp (same register class in the C ABI)
+            _mj_step = _types.ExternalFunction("mj_step", _types.void(_types.intp, _types.intp))
+        except Exception:  # pragma: no cover - a platform where the symbol cannot be bound: Python loop only
+            _mj_step = None
+
+FREE_FLIGHT_AVAILABLE = _mj_step is not None
+
+
+def _free_flight_py(*_args: Any) -> int:  # pragma: no cover - never called: FREE_FLIGHT_AVAILABLE is False
+    raise RuntimeError("free-flight kernel unavailable")
+
+
+if FREE_FLIGHT_AVAILABLE:
+    mj_step_c = _mj_step
+
+    @_jit
+    def _free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
+                     xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
+                     n_steps: int) -> int:
+        """Up to ``n_steps`` physics steps of ``QuadArmPhysics.step``'s loop; returns the steps not done.
+
+        Stops before a tick that may touch (the Python tick runs that one). ``s``/``c``: the controller's
+        state and constants; ``f``/``iv``: the layouts above.
+        """
+        vq, vd = iv[I_VQ], iv[I_VD]
+        dt_s = f[F_DT]
+        armed = f[F_ARMED] != 0.0
+        r0, r1, r2, thr = f[F_R0], f[F_R1], f[F_R2], f[F_THR]
+        remaining = n_steps
+        ticks = 0
+        while remaining > 0:
+            step = iv[I_STEP]
+            if step == iv[I_NEXT_TICK]:
+                px, py, z = qpos[vq], qpos[vq + 1], qpos[vq + 2]
+                vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
+                top = 0.0
+                if f[F_HAS_TABLE] != 0.0 and abs(px - f[F_TB_X]) <= f[F_TB_HX] + 0.01 * abs(vx) and \
+                        abs(py - f[F_TB_Y]) <= f[F_TB_HY] + 0.01 * abs(vy):
+                    top = f[F_TB_TOP]
+                if z - f[F_REACH] - 0.05 - 0.01 * abs(vz) <= top:
+                    break  # a contact is possible: the Python tick decides
+                k = iv[I_TICK]
+                nxt = -((-(k + 1) * iv[I_TICK_NUM]) // iv[I_TICK_DEN])
+                dt = (nxt - iv[I_NEXT_TICK]) * dt_s
+                iv[I_TICK] = k + 1
+                iv[I_NEXT_TICK] = nxt
+                qw, qx, qy, qz = qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6]
+                a0, a1, a2, a3, p0, p1, p2, p3, spool, err = _kernel(
+                    s, c, armed, r0, r1, r2, thr, qw, qx, qy, qz, qvel[vd + 3], -qvel[vd + 4], -qvel[vd + 5],
+                    False, dt)
+                f[F_PWM], f[F_PWM + 1], f[F_PWM + 2], f[F_PWM + 3] = p0, p1, p2, p3
+                f[F_SPOOL] = spool
+                f[F_ATT_ERR] = err
+                # rotor thrust: true curve x battery scale (QuadArmPhysics._tick without ground effect)
+                e = f[F_EXPO]
+                e1 = 1.0 - e
+                scale = f[F_SCALE]
+                ctrl[0] = f[F_TM] * (e1 * a0 + e * a0 * a0) * scale
+                ctrl[1] = f[F_TM + 1] * (e1 * a1 + e * a1 * a1) * scale
+                ctrl[2] = f[F_TM + 2] * (e1 * a2 + e * a2 * a2) * scale
+                ctrl[3] = f[F_TM + 3] * (e1 * a3 + e * a3 * a3) * scale
+                # airframe drag against the constant wind (no turbulence: + 0.0 as the Python tick adds it)
+                rx, ry, rz = f[F_WIND] - vx, f[F_WIND + 1] - vy, f[F_WIND + 2] - vz
+                kd = f[F_DRAG_LIN] + f[F_DRAG_QUAD] * math.sqrt(rx * rx + ry * ry + rz * rz)
+                xfrc[0] = kd * rx + 0.0
+                xfrc[1] = kd * ry + 0.0
+                xfrc[2] = kd * rz + 0.0
+                # arm servo target, speed limited
+                if f[F_SERVO_ON] != 0.0:
+                    tgt = f[F_SERVO_TGT]
+                    serr = f[F_SERVO_CMD] - tgt
+                    lim = f[F_SERVO_SPEED] * dt
+                    tgt += lim if serr > lim else (-lim if serr < -lim else serr)
+                    f[F_SERVO_TGT] = tgt
+                    ctrl[iv[I_SERVO_ACT]] = tgt
+                # crash check (CrashCheck.update with touching False)
+                speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+                if f[F_CRASHED] == 0.0:
+                    cos_lean = 1.0 - 2.0 * (qx * qx + qy * qy)
+                    if armed and thr > 0.0 and cos_lean < f[F_COS_LIM] and err > f[F_LIM_RAD]:
+                        f[F_CRASH_TIMER] += dt
+                        if f[F_CRASH_TIMER] >= f[F_CRASH_T] - 1e-9:
+                            f[F_CRASHED] = 1.0
+                    else:
+                        f[F_CRASH_TIMER] = 0.0
+                f[F_LAST_SPEED] = speed
+                ticks += 1
+            kk = iv[I_NEXT_TICK] - step
+            if kk > remaining:
+                kk = remaining
+            for _ in range(kk):
+                mj_step_c(m_addr, d_addr)
+            iv[I_STEP] = step + kk
+            remaining -= kk
+        iv[I_TICKS] = ticks
+        return remaining
+else:
+    _free_flight = _free_flight_py
+
+
+def free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, xfrc: np.ndarray,
+                s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
+    """``_free_flight`` (see the module docstring); returns the steps left for the Python loop."""
+    return int(_free_flight(m_addr, d_addr, qpos, qvel, ctrl, xfrc, s, c, f, iv, n_steps))

@@ -1,0 +1,104 @@
+"""The physics' compiled free-flight path (groundstation/sim/physics_jit.py): the Python loop's results bit for bit.
+
+Each case flies the same input sequence twice, with and without the kernel, through take-off from the ground,
+free flight with changing rates, servo commands, a flip that trips the crash check (bar), and a landing, and
+compares every ``PhysicsState`` and the raw MuJoCo state. The kernel must also have run most of the ticks (the
+comparison would otherwise be vacuous).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from groundstation.sim import physics_jit
+from groundstation.sim.config import ArmKind, DisturbanceConfig, PhysicsConfig
+from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
+from groundstation.sim.physics import QuadArmPhysics
+
+
+def test_kernel_available() -> None:
+    """numba is a dependency and libmujoco ships with the mujoco wheel: the fast path exists here."""
+    assert physics_jit.FREE_FLIGHT_AVAILABLE or os.environ.get("GS_SIM_NO_JIT")
+
+
+class _TickCounter:
+    """Counts the ticks the kernel ran (wraps physics_jit.free_flight for one test)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.ticks = 0
+        orig = physics_jit.free_flight
+
+        def counted(*args: object) -> int:
+            rest = orig(*args)  # type: ignore[arg-type]
+            self.ticks += int(args[9][physics_jit.I_TICKS])  # type: ignore[index]
+            return rest
+
+        monkeypatch.setattr(physics_jit, "free_flight", counted)
+
+
+def _fly(cfg: PhysicsConfig, compiled: bool, sim_s: float, seed: int = 3) -> tuple[list[PhysicsState], QuadArmPhysics]:
+    ph = QuadArmPhysics(cfg, seed=seed, compiled_free_flight=compiled)
+    rng = np.random.default_rng(11)
+    out = []
+    i = 0
+    while ph.time_s < sim_s:
+        t = ph.time_s
+        rates = tuple(float(x) for x in rng.normal(0.0, 0.3, 3)) if i % 20 else (0.0, 0.0, 0.0)
+        if 6.0 < t < 8.5:
+            rates = (6.0, 0.0, 0.0)  # a flip held > 2 s: the crash check's timer (unless it recovers)
+        thr = 0.55 if t < 2.0 else (0.42 + 0.05 * math.sin(i / 30.0) if t < 9.0 else 0.25)
+        servo = ServoInputs(arm_pwm_us=1000 + (i * 37) % 1000, gripper_pwm_us=1000 if i % 400 < 200 else 1600)
+        ph.step(FlightInputs(armed=t > 0.3, rate_sp_frd_rad_s=rates, throttle_01=thr), servo, 5 if i % 3 else 4)
+        out.append(ph.state())
+        i += 1
+    return out, ph
+
+
+@pytest.mark.parametrize("kind", [ArmKind.ARM, ArmKind.BAR, ArmKind.NONE])
+def test_free_flight_kernel_is_bit_identical(kind: ArmKind, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = replace(PhysicsConfig(), arm_kind=kind)
+    counter = _TickCounter(monkeypatch)
+    fast, ph_fast = _fly(cfg, True, 12.0)
+    slow, ph_slow = _fly(cfg, False, 12.0)
+    assert counter.ticks > 0.5 * 12.0 * cfg.rate_loop.loop_hz  # most of the 400 Hz ticks ran compiled
+    assert any(s.on_ground for s in fast) and max(s.p_enu_m[2] for s in fast) > 2.0  # ground and free flight
+    for a, b in zip(fast, slow, strict=True):
+        assert a == b, (a.t_s, a, b)
+    for name in ("qpos", "qvel", "act", "ctrl", "xfrc_applied"):
+        assert np.array_equal(getattr(ph_fast.data, name), getattr(ph_slow.data, name)), name
+
+
+def test_kernel_runs_the_crash_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = replace(PhysicsConfig(), arm_kind=ArmKind.BAR)
+    fast, _ = _fly(cfg, True, 12.0)
+    slow, _ = _fly(cfg, False, 12.0)
+    crashed_fast = [s.t_s for s in fast if s.crashed]
+    assert crashed_fast and crashed_fast[0] == next(s.t_s for s in slow if s.crashed)
+
+
+def test_disturbances_use_the_python_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Battery sag, gusts and ground effect are not in the kernel: with them the Python tick runs every time."""
+    cfg = replace(PhysicsConfig(), initial_height_m=2.0, disturbances=DisturbanceConfig.lab())
+    counter = _TickCounter(monkeypatch)
+    fast, _ = _fly(cfg, True, 1.0)
+    slow, _ = _fly(cfg, False, 1.0)
+    assert counter.ticks == 0
+    assert fast == slow
+
+
+def test_no_jit_environment_disables_the_kernel() -> None:
+    code = ("from groundstation.sim import physics_jit as f; from groundstation.sim.physics import QuadArmPhysics, "
+            "hover_inputs; from groundstation.sim.config import PhysicsConfig; from groundstation.sim.interface "
+            "import ServoInputs; p = QuadArmPhysics(PhysicsConfig()); p.step(hover_inputs(p.config), ServoInputs(), "
+            "50); print(f.FREE_FLIGHT_AVAILABLE, p._ff_ok, p.time_s)")
+    env = {**os.environ, "GS_SIM_NO_JIT": "1"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "False", "0.05"]
