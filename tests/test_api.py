@@ -60,8 +60,11 @@ def _key_state(s: dict) -> tuple:
 
 @pytest.fixture()
 def env(tmp_path: Path) -> Iterator[Env]:
+    # mocap timeout 0.5 s: on a loaded shared machine the fake mocap task can be late by > 100 ms, and these
+    # tests are about the API (the mocap failsafe itself is tested in test_supervisor / test_closed_loop_sim)
     settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0},
-                                    "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5]}})
+                                    "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5],
+                                               "mocap_timeout_s": 0.5}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
     with TestClient(app) as client:
@@ -74,7 +77,7 @@ def test_health_state_settings_docs(env: Env) -> None:
     h = env.c.get("/health").json()
     assert h["status"] == "ok" and h["link_connected"] and h["ticks"] > 0
     s = env.state()
-    assert s["vehicle"]["p_m"] == [0.0, 0.0, 0.1] and s["com"]["p_m"] == pytest.approx([0.0, 0.0, 0.1])
+    assert s["vehicle"]["p_m"] == pytest.approx([0.0, 0.0, 0.1]) and s["com"]["p_m"] == pytest.approx([0.0, 0.0, 0.1])
     assert s["link"]["battery_v"] is None  # NaN is served as null, never as invalid JSON
     st = env.c.get("/settings").json()
     assert st["loop"]["rate_hz"] == 100.0 and st["gains"]["kb"] == 0.5 and st["link"]["source_system"] == 255
@@ -285,7 +288,8 @@ def test_recorder_endpoints(env: Env) -> None:
 
 
 def test_shutdown_lands_and_disarms_a_flying_vehicle(tmp_path: Path) -> None:
-    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0}})
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0},
+                                    "safety": {"mocap_timeout_s": 0.5}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
     with TestClient(app) as client:
