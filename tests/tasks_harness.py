@@ -100,7 +100,9 @@ def gs_settings(mocap_port: int, mavlink: tuple[str, int], data_dir: Path,
         "vehicle": {"arm": {}},
         # heading gain: the simulated IRIS+'s yaw rate loop is slow (a 1.8 rad/s step takes ~0.8 s: ATC_RAT_YAW
         # P 0.18 on I_z 0.053 kg m^2), so the thesis's ky = 5 1/s makes the heading loop oscillate; 1 1/s is damped
-        "gains": {"ky": 1.0},
+        # position loop: stiffer than the thesis's kb = 0.5 (which holds off only ~0.47 m/s^2 by itself, spec
+        # §Outer loop): near the table the downwash turbulence needs it; both conditions ([4.2.36], sigma~) hold
+        "gains": {"ky": 1.0, "kb": 1.5, "k_i": [2.5, 2.5, 3.0]},
         "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
         "data_dir": str(data_dir),
     }
@@ -124,6 +126,7 @@ class Rig:
     physics: Any = None  # a PhysicsModel to fly instead of QuadArmPhysics (e.g. the torque-driven arm)
     wall_limit_s: float = 120.0
     sim_params: tuple[tuple[str, float], ...] = ()
+    mocap_rate_hz: float = 100.0
 
     async def __aenter__(self) -> Rig:
         self._wall0 = time.monotonic()
@@ -131,7 +134,7 @@ class Rig:
         pcfg = physics_config(self.disturbances, self.with_load)
         self.vehicle = SimVehicle(
             SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=self.seed,
-                             mocap=MocapStreamConfig(target=("127.0.0.1", mocap_port)),
+                             mocap=MocapStreamConfig(target=("127.0.0.1", mocap_port), rate_hz=self.mocap_rate_hz),
                              params=(("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0), *self.sim_params)),
             physics=self.physics, physics_config=pcfg if self.physics is None else None)
         if self.physics is None:

@@ -59,7 +59,7 @@ class PickAndPlaceParams(TaskParams):
     load_half_height_m: float = Field(0.025, ge=0.0, le=0.3, description="load centre above its base, m")
     m_load_kg: float = Field(0.236, gt=0.0, le=1.0, description="load mass for the CoM model, kg")
     transit_height_m: float = Field(0.35, ge=0.1, le=2.0, description="end effector above the targets in transit, m")
-    grasp_above_m: float = Field(0.01, ge=-0.03, le=0.1, description="tip above the load centre when closing, m")
+    grasp_above_m: float = Field(0.015, ge=-0.03, le=0.1, description="tip above the load centre when closing, m")
     release_above_m: float = Field(0.01, ge=0.0, le=0.1, description="load base above the surface at release, m")
     arm_angle_rad: float = Field(math.pi / 2, ge=0.0, le=math.pi, description="gamma during the task (pi/2: down)")
     speed_m_s: float = Field(0.4, gt=0.0, le=1.5, description="transit peak speed, m/s")
@@ -67,17 +67,20 @@ class PickAndPlaceParams(TaskParams):
     step_speed_m_s: float = Field(0.15, gt=0.0, le=0.5, description="peak speed of a descent step, m/s")
     err_min_m: float = Field(0.015, gt=0.0, le=0.2, description="horizontal error threshold at the target, m")
     err_max_m: float = Field(0.08, gt=0.0, le=0.5, description="horizontal error threshold far above, m")
+    place_err_m: float = Field(0.012, gt=0.0, le=0.2, description="horizontal error threshold at the place "
+                               "point (where the load ends), m")
     err_slope: float = Field(0.25, gt=0.0, le=5.0, description="threshold growth per metre of height, m/m")
-    grasp_tol_m: float = Field(0.02, gt=0.0, le=0.1, description="tip to the grasp point (load centre + "
+    grasp_tol_m: float = Field(0.015, gt=0.0, le=0.1, description="tip to the grasp point (load centre + "
                                "grasp_above_m) before closing, 3-D, m")
     settle_s: float = Field(0.6, ge=0.0, le=10.0, description="wait at the bottom before checking, s")
     gripper_s: float = Field(0.6, ge=0.0, le=5.0, description="gripper close/open time, s")
     grasp_wait_s: float = Field(10.0, gt=0.0, le=60.0, description="longest wait for the tip to reach the grasp "
                                 "point (ground effect lifts the vehicle near the surface), s")
-    confirm_s: float = Field(4.0, gt=0.0, le=30.0, description="longest wait for the load to rise with the "
+    confirm_s: float = Field(6.0, gt=0.0, le=30.0, description="longest wait for the load to rise with the "
                              "vehicle on the test lift, s")
     lift_m: float = Field(0.08, gt=0.01, le=0.3, description="test lift to confirm the grasp / release, m")
     max_grasp_attempts: int = Field(3, ge=1, le=10, description="grasp tries before giving up")
+    backoff_s: float = Field(6.0, gt=0.0, le=60.0, description="a descent paused this long backs up one step, s")
     max_pause_s: float = Field(30.0, gt=0.0, le=600.0, description="longest a descent may stay paused, s")
     transit_altitude_m: float = Field(0.0, ge=0.0, le=3.0, description="take-off height when armed on the "
                                       "ground (0: the transit height over target 1)")
@@ -95,9 +98,11 @@ def _hdist(a: Vec3, b: Vec3) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
-def descent_threshold_m(height_m: float, p: PickAndPlaceParams) -> float:
-    """Horizontal error allowed for the next descent step at ``height_m`` above the final point (m)."""
-    return min(p.err_max_m, max(p.err_min_m, p.err_slope * max(0.0, height_m)))
+def descent_threshold_m(height_m: float, p: PickAndPlaceParams, err_min_m: float | None = None) -> float:
+    """Horizontal error allowed for the next descent step at ``height_m`` above the final point (m):
+    ``clamp(err_slope * h, err_min, err_max)``, shrinking as the end effector nears the target."""
+    lo = p.err_min_m if err_min_m is None else err_min_m
+    return min(p.err_max_m, max(lo, p.err_slope * max(0.0, height_m)))
 
 
 def _resolve(p: PickAndPlaceParams, bodies: tuple[BodyObs, ...]) -> tuple[Vec3, str | None, Vec3, str | None]:
@@ -165,6 +170,7 @@ class PickAndPlace(Task):
         self._paused_since: float | None = None
         self._target_eef: Vec3 = self._above(pick)
         self._load_z0 = 0.0
+        self._next_backoff_s = math.inf
         self._tip_z0 = 0.0
         self._held_d0 = math.nan
         self._failing = ""  # a failure being carried out safely (home + land), reported at the end
@@ -238,17 +244,19 @@ class PickAndPlace(Task):
             self._goto_phase("descend_pick", 0.15)
         return NOTHING
 
-    def _descend(self, inp: TaskInputs, final: Vec3, next_phase: str, progress: float) -> TaskOutputs:
+    def _descend(self, inp: TaskInputs, final: Vec3, next_phase: str, progress: float,
+                 err_min_m: float | None = None) -> TaskOutputs:
         """One tick of the stepped descent towards the tip point ``final`` (see the module doc)."""
         assert inp.p_eef_m is not None
         if not inp.reference_done:
             return NOTHING
         h = inp.p_eef_m[2] - final[2]
         err = _hdist(inp.p_eef_m, final)
-        thr = descent_threshold_m(h, self.p)
+        thr = descent_threshold_m(h, self.p, err_min_m)
         if err > thr:
             if self._paused_since is None:
                 self._paused_since = inp.t_s
+                self._next_backoff_s = self.p.backoff_s
                 self.pauses += 1
                 self.hold_reason = (f"descent paused at {h:.2f} m above the target: horizontal error "
                                     f"{err * 100:.1f} cm > {thr * 100:.1f} cm")
@@ -256,6 +264,13 @@ class PickAndPlace(Task):
             elif inp.t_s - self._paused_since > self.p.max_pause_s:
                 return self._fail(inp, f"descent paused for more than {self.p.max_pause_s:g} s (error "
                                   f"{err * 100:.1f} cm)")
+            elif inp.t_s - self._paused_since > self._next_backoff_s:
+                # stuck (e.g. the load or a foot dragging on the surface): back up one step, then carry on
+                self._next_backoff_s += self.p.backoff_s
+                cur = self._target_eef
+                self._event(f"descent still paused after {inp.t_s - self._paused_since:.0f} s: backing up "
+                            f"{self.p.step_m * 100:.0f} cm")
+                return self._goto_eef(inp, (final[0], final[1], cur[2] + self.p.step_m), self.p.step_speed_m_s)
             return NOTHING
         if self._paused_since is not None:
             self._event(f"descent resumed: horizontal error {err * 100:.1f} cm <= {thr * 100:.1f} cm")
@@ -359,11 +374,24 @@ class PickAndPlace(Task):
         return NOTHING
 
     def _ph_descend_place(self, inp: TaskInputs) -> TaskOutputs:
-        return self._descend(inp, self._release_point(self._place(inp)), "release", 0.75)
+        return self._descend(inp, self._release_point(self._place(inp)), "release", 0.75, self.p.place_err_m)
 
     def _ph_release(self, inp: TaskInputs) -> TaskOutputs:
+        assert inp.p_eef_m is not None
         if self._in_phase_s() < self.p.settle_s:
             return NOTHING
+        if not self._issued:  # open only while the load itself is over the target (turbulence moves it)
+            load = inp.body(self.load_name) if self.load_name else None
+            o = self._load_offset
+            p_load = load.p_m if load is not None and load.tracked else (
+                inp.p_eef_m[0] + o[0], inp.p_eef_m[1] + o[1], inp.p_eef_m[2] + o[2])
+            err = _hdist(p_load, self._place(inp))
+            if err > self.p.place_err_m:
+                if self._in_phase_s() < self.p.settle_s + self.p.grasp_wait_s:
+                    self.hold_reason = f"release held: load {err * 100:.1f} cm from the target"
+                    return NOTHING
+                self._event(f"releasing {err * 100:.1f} cm from the target after {self.p.grasp_wait_s:g} s")
+            self.hold_reason = ""
         if self._issue_once():
             self._event("opening the gripper")
             self._grip_t0 = inp.t_s
