@@ -115,6 +115,7 @@ class FlightSummary:
     settling_s: float  # mean over the legs that settled (inf when none did)
     settled_legs: int
     sat_frac: float
+    clip_frac: float  # share of ticks with δ̂ at its box
     steady_z_m: float  # mean over legs of the signed steady z error
 
 
@@ -126,5 +127,6 @@ def summarize(legs: Sequence[LegMetrics]) -> FlightSummary:
         steady_m=sum(m.steady_m for m in legs) / n, track_rms_m=sum(m.track_rms_m for m in legs) / n,
         track_steady_m=sum(m.track_steady_m for m in legs) / n,
         settling_s=sum(settled) / len(settled) if settled else math.inf, settled_legs=len(settled),
-        sat_frac=sum(m.sat_frac for m in legs) / n, steady_z_m=sum(m.steady_z_m for m in legs) / n,
+        sat_frac=sum(m.sat_frac for m in legs) / n, clip_frac=sum(m.clip_frac for m in legs) / n,
+        steady_z_m=sum(m.steady_z_m for m in legs) / n,
     )

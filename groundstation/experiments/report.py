@@ -136,7 +136,8 @@ def write_11_1(res: Results, out_dir: Path) -> Path:
               "(as AUTOTUNE would re-tune it); with the bare IRIS+ gains both bar configurations oscillate and tip "
               "over during the climb in this simulator.",
               "- MOT_THST_HOVER was learned with what the vehicle carries; the oblivious controller (c) computes the "
-              "thrust for m_q alone (20 % short), which its integral action has to make up.",
+              "thrust for m_q alone (20 % short), which its integral action has to make up; once the battery sag "
+              "adds to it, δ̂ sits at its 3 m/s² box and the vehicle sinks (in the full 30 s-leg run, to the floor).",
               "- Command path: SET_ATTITUDE_TARGET (body rates + thrust) in GUIDED_NOGPS; the simulator's RC-override "
               "ACRO path is unstable in yaw (docs/runtime.md, known problems).",
               "- The step references are the thesis's (Hold legs); the PD ablation uses k1 = k2 = 1 1/s.", ""]

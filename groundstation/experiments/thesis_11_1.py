@@ -337,8 +337,9 @@ def claims(sm: dict[str, FlightSummary]) -> list[Claim]:
         out.append(Claim("(c) oblivious is worse than (a) and (b) on the robot's CoM",
                          c.rms_m > a.rms_m and c.rms_m > b.rms_m,
                          f"RMS CoM error (a) {_mm(a.rms_m)}, (b) {_mm(b.rms_m)}, (c) {_mm(c.rms_m)}; steady (c) "
-                         f"{_mm(c.steady_m)}, of it {_mm(c.steady_z_m)} in z (the bar's 70 mm CoM offset, plus the "
-                         f"thrust it lacks once m_q-only thrust and battery sag exceed the integral's box)"))
+                         f"{_mm(c.steady_m)}, of it {_mm(c.steady_z_m)} in z: the bar's 70 mm CoM offset, plus the "
+                         f"thrust it lacks (m_q-only thrust, then battery sag) once δ̂ is at its box "
+                         f"({100 * c.clip_frac:.0f} % of the ticks)"))
         out.append(Claim("(c) tracks even its own point (the vehicle) worse than (b) tracks the CoM "
                          "(slower convergence: the bar is a disturbance)",
                          c.track_rms_m > b.track_rms_m,
@@ -380,7 +381,8 @@ def to_json(res: Results) -> dict[str, Any]:
             entry["summary"] = {"rms_m": num(s.rms_m), "max_m": num(s.max_m), "steady_m": num(s.steady_m),
                                 "track_rms_m": num(s.track_rms_m), "track_steady_m": num(s.track_steady_m),
                                 "settling_s": num(s.settling_s, 3), "settled_legs": s.settled_legs,
-                                "sat_frac": num(s.sat_frac), "steady_z_m": num(s.steady_z_m)}
+                                "sat_frac": num(s.sat_frac), "clip_frac": num(s.clip_frac),
+                                "steady_z_m": num(s.steady_z_m)}
         configs[k] = entry
     return {"experiment": "thesis-11.1", "seed": res.params.seed, "leg_s": res.params.leg_s,
             "configurations": configs,

@@ -52,7 +52,7 @@ BODIES = [{"id": 1, "name": "vehicle", "role": "vehicle"},
           {"id": 10, "name": "target1", "role": "target"},
           {"id": 11, "name": "target2", "role": "target"},
           {"id": 20, "name": "brick", "role": "load"}]
-MAX_SIM_S = 150.0
+MAX_SIM_S = 240.0  # the task gives up after 3 failed grasps and lands by ~200 s
 QUICK_MAX_SIM_S = 90.0
 
 
