@@ -39,6 +39,8 @@ _BODY = struct.Struct("<HH16s3d4dI")
 _CRC = struct.Struct("<I")
 HEADER_SIZE = _HEADER.size
 BODY_SIZE = _BODY.size
+HEADER_FORMAT = _HEADER.format  # struct layouts, for an encoder that packs a fixed body set in one call
+BODY_FORMAT = _BODY.format
 FLAG_TRACKED = 0x0001
 
 

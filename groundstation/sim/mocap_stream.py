@@ -9,6 +9,8 @@ is reproducible for a seed. Encoding is ``groundstation.mocap.wire.encode`` (the
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -18,6 +20,7 @@ from groundstation.mocap import wire
 from groundstation.sim.interface import BodyPose
 
 MAX_RATE_HZ = 500.0
+_CRC = struct.Struct("<I")  # MCP1 trailer: zlib.crc32 of the preceding bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,12 +68,19 @@ class MocapStreamer:
         self._frame = 0
         self.frames_captured = 0
         self.frames_dropped = 0
+        # no noise, no dropouts: every body tracked with its true pose, packed by one precompiled struct per body set
+        cfg = config
+        self._exact = cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
+            and cfg.rot_noise_rad == 0.0
+        self._packers: dict[tuple[tuple[int, str], ...], tuple[struct.Struct, tuple[bytes, ...]]] = {}
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
         self._frame += 1
         self.frames_captured += 1
         t_us = int(round(t_capture_s * 1e6))
+        if self._exact:
+            return CapturedFrame(self._frame, t_us, self._encode_exact(t_us, bodies))
         dropped = cfg.frame_drop_prob > 0.0 and self._rng.random() < cfg.frame_drop_prob
         out = []
         for b in bodies:
@@ -86,6 +96,31 @@ class MocapStreamer:
             self.frames_dropped += 1
             return CapturedFrame(self._frame, t_us, None)
         return CapturedFrame(self._frame, t_us, wire.encode(wire.WireFrame(self._frame, t_us, tuple(out))))
+
+    def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
+        """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py)."""
+        key = tuple((b.body_id, b.name) for b in bodies)
+        packer = self._packers.get(key)
+        if packer is None:
+            names = tuple(b.name.encode("utf-8") for b in bodies)
+            if len(bodies) > wire.MAX_BODIES or any(len(n) > 16 for n in names):
+                # wire.encode raises its WireError for these
+                return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
+                    wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in bodies)))
+            fmt = wire.HEADER_FORMAT + wire.BODY_FORMAT.lstrip("<") * len(bodies)
+            if len(self._packers) > 64:
+                self._packers.clear()
+            packer = self._packers[key] = (struct.Struct(fmt), names)
+        st, names = packer
+        args: list[object] = [wire.MAGIC, wire.VERSION, len(bodies), 0, self._frame & 0xFFFFFFFF, t_us, 0]
+        flag = wire.FLAG_TRACKED
+        for b, name in zip(bodies, names, strict=True):
+            p = b.p_enu_m
+            q = b.q_wxyz
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            args += (b.body_id, flag, name, p[0], p[1], p[2], q[0] / n, q[1] / n, q[2] / n, q[3] / n, 0)
+        payload = st.pack(*args)
+        return payload + _CRC.pack(zlib.crc32(payload))
 
 
 def _unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

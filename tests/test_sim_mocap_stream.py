@@ -1,0 +1,58 @@
+"""The mocap streamer's precompiled-struct encoder gives ``wire.encode``'s bytes (and its errors)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from groundstation.mocap import wire
+from groundstation.sim.interface import BodyPose
+from groundstation.sim.mocap_stream import MocapStreamConfig, MocapStreamer
+
+
+def _reference(frame: int, t_us: int, bodies: list[BodyPose]) -> bytes:
+    def unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        n = math.sqrt(sum(x * x for x in q))
+        return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+    return wire.encode(wire.WireFrame(frame, t_us, tuple(
+        wire.WireBody(b.body_id, b.name, True, b.p_enu_m, unit(b.q_wxyz)) for b in bodies)))
+
+
+def _bodies(rng: np.random.Generator, n: int) -> list[BodyPose]:
+    out = []
+    for i in range(n):
+        q = rng.normal(size=4) * rng.uniform(0.5, 2.0)  # not unit: the streamer normalises
+        name = "vehicle" if i == 0 else ("b" * 16 if i == 1 else f"load{i}")  # 16 bytes: the longest name
+        out.append(BodyPose(i + 1, name, tuple(float(x) for x in rng.normal(0.0, 3.0, 3)),  # type: ignore[arg-type]
+                            (float(q[0]), float(q[1]), float(q[2]), float(q[3]))))
+    return out
+
+
+def test_exact_frames_are_wire_encode_bytes() -> None:
+    rng = np.random.default_rng(4)
+    s = MocapStreamer(MocapStreamConfig(), seed=0)
+    for k in range(300):
+        bodies = _bodies(rng, int(rng.integers(0, 6)))
+        cf = s.capture(k * 0.01, bodies)
+        assert cf.payload == _reference(k + 1, int(round(k * 0.01 * 1e6)), bodies)
+        assert wire.decode(cf.payload).frame == k + 1
+
+
+def test_body_sets_change_between_frames() -> None:
+    """A load appearing mid-run (spawn_load) changes the body set: the next frame has it."""
+    rng = np.random.default_rng(5)
+    s = MocapStreamer(MocapStreamConfig(), seed=0)
+    a, b = _bodies(rng, 2), _bodies(rng, 3)
+    for k, bodies in enumerate((a, b, a, b)):
+        assert s.capture(k * 0.01, bodies).payload == _reference(k + 1, k * 10_000, bodies)
+
+
+def test_exact_encoder_keeps_wire_errors() -> None:
+    s = MocapStreamer(MocapStreamConfig(), seed=0)
+    with pytest.raises(wire.WireError):
+        s.capture(0.0, [BodyPose(1, "x" * 17, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))])
+    with pytest.raises(wire.WireError):
+        s.capture(0.0, [BodyPose(i, f"b{i}", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) for i in range(33)])
