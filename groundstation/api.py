@@ -5,8 +5,9 @@ its ``CommandOutcome``, or read the latest immutable ``Snapshot``. Errors leave 
 
 * 422: the request is invalid (pydantic bound, gain condition, trajectory limit); the message names
   the field and the bound;
-* 409: valid, but unsafe or impossible now (e.g. arming when not ready); the message gives the reason;
-* 502: the vehicle refused or did not answer.
+* 409: valid, but unsafe or impossible now (e.g. arming when not ready, or the vehicle said no); the
+  message gives the reason;
+* 502: the vehicle did not answer.
 """
 
 from __future__ import annotations
@@ -42,7 +43,9 @@ _PI = math.pi
 
 # ------------------------------------------------------------------------------------------ models
 class _Req(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: no silent coercion ("force": 0 or "yes" is not a bool, "1.5" is not a number); found by
+    # schemathesis (tests/test_fuzz_api.py). JSON arrays for tuples stay allowed (Vec3Model).
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class ArmRequest(_Req):
@@ -66,7 +69,7 @@ class LandRequest(_Req):
     speed_m_s: float = Field(0.3, gt=0.0, le=1.5, description="peak descent speed, m/s")
 
 
-Vec3Model = tuple[float, float, float]
+Vec3Model = Annotated[tuple[float, float, float], Field(strict=False)]  # a JSON array of 3 numbers
 
 
 class HoldTrajectory(_Req):
@@ -190,9 +193,10 @@ def _reply(runtime: Runtime, out: CommandOutcome) -> JSONResponse:
 
 _CMD_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"model": Outcome},
-    409: {"description": "unsafe or impossible now; state unchanged"},
+    400: {"description": "the body is not valid JSON; state unchanged"},
+    409: {"description": "unsafe or impossible now (or the vehicle refused); state unchanged"},
     422: {"description": "invalid: names the field and bound; state unchanged"},
-    502: {"description": "the vehicle refused or did not answer"},
+    502: {"description": "the vehicle did not answer"},
 }
 
 
@@ -368,7 +372,8 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         return {"recording": st.recording, "path": st.path, "rows": st.rows, "dropped_rows": st.dropped_rows,
                 "error": st.error, "files": files}
 
-    @app.get("/recorder/{name}", summary="download a recording (csv), its plot (png) or summary (json)")
+    @app.get("/recorder/{name}", summary="download a recording (csv), its plot (png) or summary (json)",
+             responses={404: {"description": "no such file in the data directory"}})
     async def recorder_download(request: Request, name: str) -> FileResponse:
         p = _rt(request).recorder.path_of(name)
         if p is None:

@@ -47,7 +47,14 @@ from controllers.types import ControlOutput, FlightState, Mat3, Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
 from groundstation.estimator import Estimator
-from groundstation.interfaces import CommandResult, LinkStatus, MocapSource, RateThrustCommand, VehicleLink
+from groundstation.interfaces import (
+    CommandReply,
+    CommandResult,
+    LinkStatus,
+    MocapSource,
+    RateThrustCommand,
+    VehicleLink,
+)
 from groundstation.messages import MocapFrame
 from groundstation.pose_guard import PoseGuard, PoseVerdict
 from groundstation.settings import Settings
@@ -117,6 +124,14 @@ class _Est:
     R_wb: Mat3
     omega_b_rad_s: Vec3
     omega_rad_s: Vec3  # world frame, omega = R omega_b [2.0.4]
+
+
+def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
+    """A link reply other than ACCEPTED as the operator's outcome: the vehicle said no (denied/failed: 409, not
+    possible now), did not know the request (unsupported: 422), or did not answer (timeout: 502)."""
+    status = {CommandResult.TIMEOUT: OutcomeStatus.FAILED,
+              CommandResult.UNSUPPORTED: OutcomeStatus.INVALID}.get(rep.result, OutcomeStatus.REFUSED)
+    return CommandOutcome(status, f"vehicle: {rep.result} {rep.detail}".strip())
 
 
 def _tilt(R: Mat3) -> float:
@@ -612,7 +627,7 @@ class ControlLoop:
             return CommandOutcome(OutcomeStatus.REFUSED, why)
         rep = await self._link.arm(force=cmd.force)
         if rep.result is not CommandResult.ACCEPTED:
-            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            return _vehicle_refusal(rep)
         _, com_p, _ = self._com_estimate()
         self._ctrl.reset()
         self._sup.on_armed(self._clock.now_s(), com_p)
@@ -624,7 +639,7 @@ class ControlLoop:
             return CommandOutcome(OutcomeStatus.REFUSED, why)
         rep = await self._link.disarm(force=cmd.force)
         if rep.result is not CommandResult.ACCEPTED:
-            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            return _vehicle_refusal(rep)
         self._sup.on_disarmed(self._clock.now_s(), "disarmed (operator)")
         self._traj = None
         return CommandOutcome(OutcomeStatus.OK, "disarmed")
@@ -640,7 +655,7 @@ class ControlLoop:
                                   f"leaving ACRO for {mode} in the air is unsafe with RC override; use land")
         rep = await self._link.set_mode(mode)
         if rep.result is not CommandResult.ACCEPTED:
-            return CommandOutcome(OutcomeStatus.FAILED, f"vehicle: {rep.result} {rep.detail}".strip())
+            return _vehicle_refusal(rep)
         return CommandOutcome(OutcomeStatus.OK, f"mode {mode}")
 
     def _on_takeoff(self, cmd: ca.Takeoff, now: float) -> CommandOutcome:

@@ -117,11 +117,11 @@ def test_arm_refused_when_not_ready_then_full_flight(env: Env) -> None:
     assert env.c.post("/land").status_code == 409
 
 
-def test_vehicle_denial_is_502(env: Env) -> None:
+def test_vehicle_denial_is_409(env: Env) -> None:
     env.wait_state("ready")
     env.link.deny_arm = True
     r = env.c.post("/arm")
-    assert r.status_code == 502 and "PreArm" in r.json()["detail"]
+    assert r.status_code == 409 and "PreArm" in r.json()["detail"]  # the vehicle said no: not possible now
     assert env.state()["supervisor"]["state"] == "ready"
 
 
@@ -154,7 +154,7 @@ def test_mode(env: Env) -> None:
     env.wait_state("ready")
     assert env.c.post("/mode", json={"mode": "STABILIZE"}).status_code == 200 and env.link.mode == "STABILIZE"
     assert env.c.post("/mode", json={"mode": ""}).status_code == 422
-    assert env.c.post("/mode", json={"mode": "NOPE"}).status_code == 502
+    assert env.c.post("/mode", json={"mode": "NOPE"}).status_code == 409  # the fake vehicle denies it
     assert env.c.post("/mode", json={"mode": "ACRO"}).status_code == 200
     env.fly()
     r = env.c.post("/mode", json={"mode": "STABILIZE"})

@@ -1,0 +1,56 @@
+"""schemathesis against the REST API's OpenAPI spec: no 5xx, every response documented and schema-valid.
+
+The app is the real one (``api.create_app`` with the runtime on the fake link/mocap doubles, lifespan running
+in a module fixture); schemathesis generates requests from the spec (valid and invalid bodies, paths,
+queries) and checks each response: not a server error, status code documented for the operation, body
+conforming to the documented schema, content type documented. 502 (the vehicle did not answer) cannot
+happen with the fake link, which always answers.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import schemathesis
+import schemathesis.specs.openapi.checks as checks
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, settings
+from runtime_doubles import FakeLink, FakeMocap
+
+from groundstation.api import create_app
+from groundstation.app import build_runtime
+from groundstation.settings import load_settings
+
+_DATA = Path(tempfile.mkdtemp(prefix="gs-fuzz-api-"))
+_SETTINGS = load_settings(None, {"data_dir": str(_DATA), "loop": {"rate_hz": 50.0}})
+APP = create_app(lambda: build_runtime(_SETTINGS, link=FakeLink(), mocap=FakeMocap()))
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def running_runtime() -> Iterator[None]:
+    """Run the app's lifespan (the runtime) for the whole module; schemathesis's requests share the app."""
+    with TestClient(APP):
+        yield
+
+
+# Not checked, by design:
+# * positive_data_acceptance: a schema-valid request may be refused by a domain rule (409 not now, 422 a
+#   trajectory outside the geofence or beyond [4.2.36]; docs/runtime.md §REST);
+# * unsupported_method / allow_header_conformance: methods not in the spec (OPTIONS) get starlette's 405.
+EXCLUDED = [checks.positive_data_acceptance, checks.unsupported_method, checks.allow_header_conformance]
+# PUT /controller takes settings.GainSettings, a lax pydantic model (it also loads TOML/env, where "true"
+# must parse): 0/1 are accepted for its booleans. Reported to the runtime owner; the other checks apply.
+LAX_BODIES = {("PUT", "/controller")}
+
+
+@schema.parametrize()
+@settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
+def test_openapi_conformance(case: schemathesis.Case) -> None:
+    excluded = list(EXCLUDED)
+    if (case.method.upper(), case.path) in LAX_BODIES:
+        excluded.append(checks.negative_data_rejection)
+    case.call_and_validate(excluded_checks=excluded)
