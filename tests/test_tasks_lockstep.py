@@ -11,10 +11,14 @@ from __future__ import annotations
 import asyncio
 import math
 
-from tasks_harness import LOAD_M, Rig, dist, lab_disturbances
+from tasks_harness import LOAD_HALF_M, LOAD_M, TARGET2_M, Rig, dist, lab_disturbances
 
 from groundstation import commands_api as ca
 from groundstation.snapshot import Snapshot, SupervisorState
+
+# A compact pick-and-place (transit 0.25 m above the targets, quicker steps): 20 seeded flights in one test
+COMPACT = {"transit_height_m": 0.25, "speed_m_s": 0.6, "step_m": 0.06, "step_speed_m_s": 0.25, "settle_s": 0.3,
+           "gripper_s": 0.4, "err_min_m": 0.02, "lift_m": 0.06}
 
 
 async def _armed(rig: Rig) -> None:
@@ -37,10 +41,10 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
             await _armed(rig)
             home = rig.snap().com
             assert home is not None
-            # the gripper closes 6 cm above the load's centre: the task's own tolerance accepts that, the
-            # gripper (4 cm, groundstation.sim) cannot hold it, so every grasp really fails
-            out = await rig.call(ca.StartTask("pick_and_place", {"max_grasp_attempts": 3, "grasp_above_m": 0.05,
-                                                                 "grasp_tol_m": 0.05, "confirm_s": 2.0}))
+            # the gripper is told to close 8 cm above the load's centre (within 2 cm of that point): the
+            # gripper (4 cm reach, groundstation.sim) cannot catch it there, so every grasp really fails
+            out = await rig.call(ca.StartTask("pick_and_place", {"max_grasp_attempts": 3, "grasp_above_m": 0.08,
+                                                                 "confirm_s": 2.0}))
             assert out.ok, out
             done = await rig.run_until(lambda s: s.task.status in ("succeeded", "failed", "aborted"), 120.0,
                                        on_snapshot=watch)
@@ -93,3 +97,48 @@ def test_abort_mid_task_hovers_then_lands_safely() -> None:
             assert any("abort: landing" in e for e in rig.snap().task.events)
 
     asyncio.run(asyncio.wait_for(body(), 90.0))
+
+
+def _pick_and_place(seed: int) -> dict:
+    async def body() -> dict:
+        async with Rig(seed=seed, disturbances=lab_disturbances(), wall_limit_s=120.0) as rig:
+            await _armed(rig)
+            assert (await rig.call(ca.StartTask("pick_and_place", COMPACT))).ok
+            pauses: list[str] = []
+
+            def watch(s: Snapshot) -> None:
+                if s.task.paused and (not pauses or pauses[-1] != s.task.pause_reason):
+                    pauses.append(s.task.pause_reason)
+
+            done = await rig.run_until(lambda s: s.task.status in ("succeeded", "failed", "aborted"), 200.0,
+                                       on_snapshot=watch)
+            s = rig.snap()
+            await rig.run_until(lambda s: False, 1.0)
+            truth = rig.truth()
+            assert truth is not None
+            goal = (TARGET2_M[0], TARGET2_M[1], TARGET2_M[2] + LOAD_HALF_M[2])  # resting on target 2
+            return {"seed": seed, "done": done, "status": s.task.status, "result": s.task.result,
+                    "load_err_m": dist(rig.load_position(), goal), "t_sim_s": s.t_s, "events": s.task.events,
+                    "pauses": pauses, "crashed": truth.crashed, "armed": rig.snap().link.armed}
+
+    return asyncio.run(asyncio.wait_for(body(), 180.0))
+
+
+def test_pick_and_place_succeeds_in_19_of_20_seeds_with_turbulence_and_gusts() -> None:
+    """20 seeds, lab disturbances: >= 19 place the load within 3 cm of target 2 and land; none crashes; the
+    descent pauses (and says so) when turbulence or a gust pushes the error out, and resumes."""
+    runs = [_pick_and_place(seed) for seed in range(20)]
+    ok = [r for r in runs if r["status"] == "succeeded" and r["load_err_m"] < 0.03]
+    summary = [(r["seed"], r["status"], round(r["load_err_m"], 3), round(r["t_sim_s"], 1)) for r in runs]
+    print("pick_and_place seeds:", summary)
+    assert len(ok) >= 19, summary
+    for r in runs:  # every run ends safely, success or not
+        assert r["done"] and not r["crashed"] and not r["armed"], (r["seed"], r["result"])
+        assert r["status"] in ("succeeded", "failed"), (r["seed"], r["result"])
+    # pauses: reported in the TaskView while held, logged with the error and the threshold, then resumed
+    paused_runs = [r for r in runs if r["pauses"]]
+    assert len(paused_runs) >= 15, [len(r["pauses"]) for r in runs]
+    for r in paused_runs:
+        text = "\n".join(r["events"])
+        assert "descent paused" in text and "descent resumed" in text
+        assert all("horizontal error" in p and "> " in p for p in r["pauses"])
