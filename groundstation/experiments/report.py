@@ -140,7 +140,8 @@ def write_11_1(res: Results, out_dir: Path) -> Path:
               "adds to it, δ̂ sits at its 3 m/s² box and the vehicle sinks (in the full 30 s-leg run, to the floor).",
               "- Command path: SET_ATTITUDE_TARGET (body rates + thrust) in GUIDED_NOGPS; the simulator's RC-override "
               "ACRO path is unstable in yaw (docs/runtime.md, known problems).",
-              "- The step references are the thesis's (Hold legs); the PD ablation uses k1 = k2 = 1 1/s.", ""]
+              "- The step references are the thesis's (Hold legs); the PD ablation uses k1 = k2 = 1 1/s (the thesis "
+              "gives none for PD in flight).", ""]
     md = out_dir / "report_11_1.md"
     md.write_text("\n".join(lines) + "\n")
     return md

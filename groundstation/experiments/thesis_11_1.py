@@ -315,14 +315,14 @@ SIMILAR_ABS_M = 0.01  # ... or within 1 cm
 def evaluate(records: dict[str, FlightRecord], p: Params) -> Results:
     legs = {k: r.legs() for k, r in records.items() if r.ok}
     summary = {k: summarize(v) for k, v in legs.items()}
-    return Results(p, records, legs, summary, claims(summary))
+    return Results(p, records, legs, summary, claims(summary, records))
 
 
 def _mm(x: float) -> str:
     return f"{1e3 * x:.1f} mm" if math.isfinite(x) else "n/a"
 
 
-def claims(sm: dict[str, FlightSummary]) -> list[Claim]:
+def claims(sm: dict[str, FlightSummary], records: dict[str, FlightRecord] | None = None) -> list[Claim]:
     """One line per claim of §11.1, judged on the figures of this run (never adjusted to agree)."""
     out: list[Claim] = []
     a, b, c = sm.get("a"), sm.get("b"), sm.get("c")
@@ -351,12 +351,18 @@ def claims(sm: dict[str, FlightSummary]) -> list[Claim]:
                          ni.steady_m > 2.0 * b.steady_m and ni.steady_m > 0.02,
                          f"steady CoM error with the integral {_mm(b.steady_m)}, without {_mm(ni.steady_m)} "
                          f"(signed z: {_mm(b.steady_z_m)} vs {_mm(ni.steady_z_m)}); needed: > 2x and > 20 mm"))
-    pd = sm.get("b_pd")
-    if b and pd:
-        out.append(Claim("the bounded law saturates its input where PD does not bound it (informative)",
-                         b.sat_frac > 0.0,
-                         f"bounded law near its bound on {100 * b.sat_frac:.1f} % of the ticks; RMS CoM error "
-                         f"bounded {_mm(b.rms_m)}, PD {_mm(pd.rms_m)}; max bounded {_mm(b.max_m)}, PD {_mm(pd.max_m)}"))
+    pd_rec = records.get("b_pd") if records else None
+    if b and pd_rec is not None:
+        pd = sm.get("b_pd")
+        if pd is None:
+            holds, ev = True, f"PD lost the vehicle ({pd_rec.problem}); the bounded law flew every step"
+        else:
+            holds = pd.rms_m >= b.rms_m
+            ev = (f"RMS CoM error bounded {_mm(b.rms_m)}, PD {_mm(pd.rms_m)}; max bounded {_mm(b.max_m)}, "
+                  f"PD {_mm(pd.max_m)}")
+        out.append(Claim("the bounded law [4.2.26] flies the large steps safely where PD [3.2.3] does not "
+                         "(ch. 4: PD is only smooth in a region of initial errors)", holds,
+                         f"{ev}; bounded law beyond 90 % of its bound on {100 * b.sat_frac:.1f} % of the ticks"))
     return out
 
 
