@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from groundstation.sim import physics_jit
-from groundstation.sim.config import ArmKind, DisturbanceConfig, PhysicsConfig
+from groundstation.sim.config import ArmKind, BatteryConfig, DisturbanceConfig, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
 
@@ -37,7 +37,7 @@ class _TickCounter:
 
         def counted(*args: object) -> int:
             rest = orig(*args)  # type: ignore[arg-type]
-            self.ticks += int(args[9][physics_jit.I_TICKS])  # type: ignore[index]
+            self.ticks += int(args[10][physics_jit.I_TICKS])  # type: ignore[index]
             return rest
 
         monkeypatch.setattr(physics_jit, "free_flight", counted)
@@ -61,9 +61,12 @@ def _fly(cfg: PhysicsConfig, compiled: bool, sim_s: float, seed: int = 3) -> tup
     return out, ph
 
 
-@pytest.mark.parametrize("kind", [ArmKind.ARM, ArmKind.BAR, ArmKind.NONE])
-def test_free_flight_kernel_is_bit_identical(kind: ArmKind, monkeypatch: pytest.MonkeyPatch) -> None:
-    cfg = replace(PhysicsConfig(), arm_kind=kind)
+@pytest.mark.parametrize(("kind", "battery"), [(ArmKind.ARM, False), (ArmKind.BAR, False), (ArmKind.NONE, False),
+                                               (ArmKind.ARM, True)])
+def test_free_flight_kernel_is_bit_identical(kind: ArmKind, battery: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a small pack so that the sag is large within the run
+    dist = DisturbanceConfig(battery=BatteryConfig(enabled=True, capacity_mAh=60.0)) if battery else DisturbanceConfig()
+    cfg = replace(PhysicsConfig(), arm_kind=kind, disturbances=dist)
     counter = _TickCounter(monkeypatch)
     fast, ph_fast = _fly(cfg, True, 12.0)
     slow, ph_slow = _fly(cfg, False, 12.0)
@@ -71,6 +74,8 @@ def test_free_flight_kernel_is_bit_identical(kind: ArmKind, monkeypatch: pytest.
     assert any(s.on_ground for s in fast) and max(s.p_enu_m[2] for s in fast) > 2.0  # ground and free flight
     for a, b in zip(fast, slow, strict=True):
         assert a == b, (a.t_s, a, b)
+    if battery:
+        assert fast[-1].battery_remaining_01 < 0.5 and fast[-1].battery_v < 12.0  # it did sag (12.6 V full)
     for name in ("qpos", "qvel", "act", "ctrl", "xfrc_applied"):
         assert np.array_equal(getattr(ph_fast.data, name), getattr(ph_slow.data, name)), name
 
@@ -84,7 +89,7 @@ def test_kernel_runs_the_crash_check(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_disturbances_use_the_python_loop(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Battery sag, gusts and ground effect are not in the kernel: with them the Python tick runs every time."""
+    """Gusts and ground effect are not in the kernel: with them the Python tick runs every time."""
     cfg = replace(PhysicsConfig(), initial_height_m=2.0, disturbances=DisturbanceConfig.lab())
     counter = _TickCounter(monkeypatch)
     fast, _ = _fly(cfg, True, 1.0)

@@ -65,6 +65,12 @@ class Battery:
     def enabled(self) -> bool:
         return self._cfg.enabled
 
+    def constants(self) -> tuple[float, float, float, float, float, float, float]:
+        """(hover weight N, hover power W, cells, R ohm, capacity mAh, full voltage V, expo): for a compiled step."""
+        c = self._cfg
+        return (self._w_hover, c.hover_power_W, float(c.cells), c.internal_resistance_ohm, c.capacity_mAh,
+                self._v_full, self._expo)
+
     def step(self, total_thrust_N: float, dt: float) -> None:
         cfg = self._cfg
         if not cfg.enabled:

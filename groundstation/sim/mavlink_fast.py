@@ -17,6 +17,7 @@ datagram from a GCS is normally exactly one unsigned MAVLink 2 packet, so:
 
 from __future__ import annotations
 
+import operator
 import struct
 from typing import Any
 
@@ -41,21 +42,30 @@ def _simple(cls: Any) -> bool:
     return all(n == 1 for n in cls.lengths) and not any(t.startswith("char") for t in cls.fieldtypes)
 
 
-_FAST_TYPES: dict[int, Any] = {mid: cls for mid, cls in mavlink2.mavlink_map.items() if _simple(cls)}
-_TEMPLATES: dict[int, dict[str, Any]] = {}
+class _Decoder:
+    """What decoding one message type needs, precomputed: its class, wire size, CRC_EXTRA, field order and the
+    attributes pymavlink's ``__init__`` sets (copied from a template instance instead of running it)."""
+
+    __slots__ = ("cls", "size", "crc_extra", "unpack", "reorder", "names", "template", "zeros")
+
+    def __init__(self, cls: Any) -> None:
+        self.cls = cls
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.unpack = cls.unpacker.unpack
+        order = list(cls.orders)
+        # wire order -> declaration order in one C call (itemgetter of one index returns a bare item)
+        self.reorder = operator.itemgetter(*order) if len(order) > 1 else (lambda t: (t[order[0]],))
+        self.names = tuple(cls.fieldnames)
+        self.template = dict(vars(cls(*([0] * len(cls.fieldnames)))))
+        self.zeros = [bytes(k) for k in range(self.size + 1)]  # MAVLink 2 trailing-zero padding
 
 
-def _new_message(cls: Any, values: list[Any]) -> Any:
-    """``cls(*values)`` without running its __init__ each time: the attributes __init__ sets, copied from a
-    template instance, then the field values (pymavlink messages are plain __dict__ objects)."""
-    tpl = _TEMPLATES.get(cls.id)
-    if tpl is None:
-        tpl = _TEMPLATES[cls.id] = dict(vars(cls(*([0] * len(cls.fieldnames)))))
-    m = object.__new__(cls)
-    d = m.__dict__
-    d.update(tpl)
-    d.update(zip(cls.fieldnames, values, strict=True))
-    return m
+_FAST_TYPES: dict[int, _Decoder] = {}
+for _mid, _cls in mavlink2.mavlink_map.items():
+    if _simple(_cls):
+        _FAST_TYPES[_mid] = _Decoder(_cls)
+_new_header = mavlink2.MAVLink_header
 
 
 def decode_datagram(parser: Any, data: bytes) -> list[Any]:
@@ -64,26 +74,25 @@ def decode_datagram(parser: Any, data: bytes) -> list[Any]:
     if (n >= 12 and data[0] == _V2 and data[2] == 0 and n == data[1] + 12 and parser.buf_len() == 0
             and parser.callback is None and parser.signing.secret_key is None):
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-        cls = _FAST_TYPES.get(msg_id)
-        if cls is not None:
+        dec = _FAST_TYPES.get(msg_id)
+        if dec is not None:
             mlen = data[1]
-            msgbuf = bytearray(data)
             crc = _CRC.unpack_from(data, n - 2)[0]
-            crcbuf = msgbuf[1 : n - 2]
-            crcbuf.append(cls.crc_extra)
-            if crc == _crc16(crcbuf):
-                size = cls.unpacker.size
-                body = data[10 : 10 + mlen]
-                if mlen < size:
-                    body += bytes(size - mlen)  # MAVLink 2 trailing-zero truncation
-                t = cls.unpacker.unpack(body[:size])
-                order = cls.orders
-                m = _new_message(cls, [t[order[i]] for i in range(len(t))])
-                m._signed = False
-                m._msgbuf = msgbuf
-                m._payload = msgbuf[6 : n - 2]  # (sic) what pymavlink's decode stores
-                m._crc = crc
-                m._header = mavlink2.MAVLink_header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+            if crc == _crc16(bytearray(data[1 : n - 2] + dec.crc_extra)):
+                size = dec.size
+                body = data[10 : 10 + mlen] if mlen >= size else data[10 : 10 + mlen] + dec.zeros[size - mlen]
+                values = dec.reorder(dec.unpack(body[:size]))
+                cls = dec.cls
+                m = object.__new__(cls)
+                attrs = dec.template.copy()
+                attrs.update(zip(dec.names, values, strict=True))
+                msgbuf = bytearray(data)
+                attrs["_signed"] = False
+                attrs["_msgbuf"] = msgbuf
+                attrs["_payload"] = msgbuf[6 : n - 2]  # (sic) what pymavlink's decode stores
+                attrs["_crc"] = crc
+                attrs["_header"] = _new_header(msg_id, 0, data[3], mlen, data[4], data[5], data[6])
+                m.__dict__ = attrs
                 parser.total_bytes_received += n
                 parser.total_packets_received += 1
                 return [m]

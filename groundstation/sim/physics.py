@@ -388,7 +388,7 @@ class QuadArmPhysics:
         self._ff_dirty = False
         ctl = self._controller
         self._ff_ok = (self._ff_allowed and ff.FREE_FLIGHT_AVAILABLE and isinstance(ctl, JitAcroController)
-                       and not self._ge_active and self._wind_const is not None and not self._battery.enabled)
+                       and not self._ge_active and self._wind_const is not None)
         if not self._ff_ok:
             return
         cfg, d, idx = self._cfg, self._data, self._idx
@@ -404,13 +404,18 @@ class QuadArmPhysics:
         f[ff.F_TM:ff.F_TM + 4] = self._thrust.max_thrust_N
         f[ff.F_EXPO] = self._thrust.expo
         f[ff.F_SERVO_SPEED] = self._servo_speed
+        b = self._battery
+        if b.enabled:
+            f[ff.F_BAT_ON] = 1.0
+            f[ff.F_BAT_W:ff.F_BAT_EXPO + 1] = b.constants()
         f[ff.F_COS_LIM], f[ff.F_LIM_RAD], f[ff.F_CRASH_T] = self._crash.cos_lim, self._crash.lim_rad, \
             cfg.crash.time_s
         iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
         iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
         self._ff_f, self._ff_i = f, iv
         self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
-        self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.xfrc_applied[idx.vehicle_body],
+        self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.act,
+                         d.xfrc_applied[idx.vehicle_body],
                          ctl._s, ctl._c, f, iv)
 
     def _free_flight(self, flight: FlightInputs, n_steps: int) -> int:
@@ -420,7 +425,11 @@ class QuadArmPhysics:
         f[ff.F_ARMED] = 1.0 if flight.armed else 0.0
         f[ff.F_R0], f[ff.F_R1], f[ff.F_R2] = float(r[0]), float(r[1]), float(r[2])
         f[ff.F_THR] = float(flight.throttle_01)
-        f[ff.F_SCALE] = self._battery.thrust_scale
+        b = self._battery
+        f[ff.F_SCALE] = b.thrust_scale
+        if b.enabled:
+            f[ff.F_BAT_SOC], f[ff.F_BAT_I], f[ff.F_BAT_MAH], f[ff.F_BAT_V] = b.soc_01, b.current_A, b.consumed_mAh, \
+                b.voltage_v
         f[ff.F_SERVO_ON] = 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0
         f[ff.F_SERVO_TGT], f[ff.F_SERVO_CMD] = self._servo_target_rad, self._servo_cmd_rad
         f[ff.F_CRASH_TIMER], f[ff.F_CRASHED], f[ff.F_LAST_SPEED] = cr.timer_s, 1.0 if cr.crashed else 0.0, \
@@ -438,6 +447,10 @@ class QuadArmPhysics:
             self._servo_target_rad = f[ff.F_SERVO_TGT]
             cr.timer_s, cr.crashed, cr.last_speed = f[ff.F_CRASH_TIMER], f[ff.F_CRASHED] != 0.0, f[ff.F_LAST_SPEED]
             cr.was_touching = False
+            if b.enabled:
+                b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = f[ff.F_BAT_SOC], f[ff.F_BAT_I], \
+                    f[ff.F_BAT_MAH], f[ff.F_BAT_V]
+                b.thrust_scale = f[ff.F_SCALE]
         return remaining
 
     # ------------------------------------------------------------------ servo and gripper

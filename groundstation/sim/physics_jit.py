@@ -1,15 +1,16 @@
 """The physics' free-flight fast path: the onboard-loop ticks and MuJoCo's steps of one ``step`` call in one kernel.
 
-In free flight (no contact possible, no free load, no battery sag, no gusts, no ground effect: the bench's and
-most of a closed-loop flight's situation) ``QuadArmPhysics._tick`` is plain arithmetic on a handful of MjData
-entries between ``mj_step`` calls, yet costs ~15 us of CPython per 400 Hz tick, three MuJoCo steps' worth.
+In free flight (no contact possible, no free load, no gusts, no ground effect: the bench's and most of a
+closed-loop flight's situation, battery sag or not) ``QuadArmPhysics._tick`` is plain arithmetic on a handful of
+MjData entries between ``mj_step`` calls, yet costs ~15 us of CPython per 400 Hz tick, three MuJoCo steps' worth.
 ``free_flight`` runs, in one numba ``njit`` call, exactly what the Python loop of ``QuadArmPhysics.step`` does
 for such ticks: the contact-possibility check, ArduCopter's controller (``rate_loop_jit._kernel``, the same
-compiled function the Python tick calls), the rotor thrust and drag, the servo target and the crash check, then
-``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same ``MjModel`` and
-``MjData``), with the same floating-point operations in the same order (no fastmath) as the Python tick. It
-hands back to Python, untouched, at the first tick that needs anything else (a possible contact): the Python
-tick then runs it. ``tests/test_sim_physics_jit.py`` checks bit-identical trajectories with and without it.
+compiled function the Python tick calls), the battery, the rotor thrust and drag, the servo target and the
+crash check, then ``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same
+``MjModel`` and ``MjData``), with the same floating-point operations in the same order (no fastmath) as the
+Python tick. It hands back to Python, untouched, at the first tick that needs anything else (a possible
+contact): the Python tick then runs it. ``tests/test_sim_physics_jit.py`` checks bit-identical trajectories
+with and without it.
 
 Unavailable (no numba, ``GS_SIM_NO_JIT`` set, libmujoco not found): ``FREE_FLIGHT_AVAILABLE`` is False and the
 physics uses its Python loop only.
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.sim import disturbances
 from groundstation.sim.rate_loop_jit import _jit, _kernel, _numba, jit_available
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
@@ -44,7 +46,10 @@ F_ATT_ERR = 29  # out: the controller's attitude error of the last tick
 F_PWM = 30  # 30..33 out: ESC PWMs of the last tick
 F_SPOOL = 34  # out: the spool code of the last tick
 F_ARMED, F_R0, F_R1, F_R2, F_THR = 35, 36, 37, 38, 39  # the held flight inputs
-N_F = 40
+F_BAT_ON = 40  # 1: battery sag (Battery.step each tick)
+F_BAT_W, F_BAT_P, F_BAT_CELLS, F_BAT_R, F_BAT_CAP, F_BAT_VFULL, F_BAT_EXPO = 41, 42, 43, 44, 45, 46, 47
+F_BAT_SOC, F_BAT_I, F_BAT_MAH, F_BAT_V = 48, 49, 50, 51  # battery state (in/out); F_SCALE is its thrust scale
+N_F = 52
 # int state vector layout (int64)
 I_STEP, I_TICK, I_NEXT_TICK = 0, 1, 2  # step count, tick index, step of the next tick (in/out)
 I_TICK_NUM, I_TICK_DEN = 3, 4  # steps per tick = num / den
@@ -87,10 +92,47 @@ def _free_flight_py(*_args: Any) -> int:  # pragma: no cover - never called: FRE
 
 if FREE_FLIGHT_AVAILABLE:
     mj_step_c = _mj_step
+    _SOC = np.array(disturbances._SOC)
+    _OCV = np.array(disturbances._OCV)
+
+    @_jit
+    def _cell_ocv_v(soc_01: float) -> float:
+        """``disturbances.cell_ocv_v`` (min/max written as CPython's, for signed zeros and NaN)."""
+        s = soc_01 if not (0.0 > soc_01) else 0.0
+        s = s if not (1.0 < s) else 1.0
+        for i in range(1, _SOC.shape[0]):
+            if s <= _SOC[i]:
+                f = (s - _SOC[i - 1]) / (_SOC[i] - _SOC[i - 1])
+                return _OCV[i - 1] + f * (_OCV[i] - _OCV[i - 1])
+        return _OCV[_OCV.shape[0] - 1]
+
+    @_jit
+    def _battery_step(f: np.ndarray, total_thrust_N: float, dt: float) -> None:
+        """``disturbances.Battery.step`` on the F_BAT_* entries, the same operations in the same order."""
+        t = (total_thrust_N if not (0.0 > total_thrust_N) else 0.0) / f[F_BAT_W]
+        power_w = f[F_BAT_P] * t * math.sqrt(t)
+        v_oc = f[F_BAT_CELLS] * _cell_ocv_v(f[F_BAT_SOC])
+        r = f[F_BAT_R]
+        if r > 0.0:
+            disc = v_oc * v_oc - 4.0 * r * power_w
+            i = (v_oc - math.sqrt(disc)) / (2.0 * r) if disc > 0.0 else v_oc / (2.0 * r)
+        else:
+            i = power_w / v_oc if v_oc > 0.0 else 0.0
+        f[F_BAT_I] = i
+        used_mAh = i * dt / 3.6
+        f[F_BAT_MAH] += used_mAh
+        soc = f[F_BAT_SOC] - used_mAh / f[F_BAT_CAP]
+        f[F_BAT_SOC] = soc if not (0.0 > soc) else 0.0
+        v = v_oc - i * r
+        f[F_BAT_V] = v if not (0.0 > v) else 0.0
+        ratio = f[F_BAT_V] / f[F_BAT_VFULL]
+        ratio = ratio if not (0.0 > ratio) else 0.0
+        e = f[F_BAT_EXPO]
+        f[F_SCALE] = (1.0 - e) * ratio + e * ratio * ratio
 
     @_jit
     def _free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
-                     xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
+                     act: np.ndarray, xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
                      n_steps: int) -> int:
         """Up to ``n_steps`` physics steps of ``QuadArmPhysics.step``'s loop; returns the steps not done.
 
@@ -126,6 +168,9 @@ if FREE_FLIGHT_AVAILABLE:
                 f[F_PWM], f[F_PWM + 1], f[F_PWM + 2], f[F_PWM + 3] = p0, p1, p2, p3
                 f[F_SPOOL] = spool
                 f[F_ATT_ERR] = err
+                # battery: drained by the thrust actually produced (the lagged actuator state)
+                if f[F_BAT_ON] != 0.0:
+                    _battery_step(f, act[0] + act[1] + act[2] + act[3], dt)
                 # rotor thrust: true curve x battery scale (QuadArmPhysics._tick without ground effect)
                 e = f[F_EXPO]
                 e1 = 1.0 - e
@@ -173,7 +218,7 @@ else:
     _free_flight = _free_flight_py
 
 
-def free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, xfrc: np.ndarray,
-                s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
+def free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, act: np.ndarray,
+                xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
     """``_free_flight`` (see the module docstring); returns the steps left for the Python loop."""
-    return int(_free_flight(m_addr, d_addr, qpos, qvel, ctrl, xfrc, s, c, f, iv, n_steps))
+    return int(_free_flight(m_addr, d_addr, qpos, qvel, ctrl, act, xfrc, s, c, f, iv, n_steps))
