@@ -31,7 +31,7 @@ from groundstation.lockstep_harness import (
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.mocap_stream import MocapStreamConfig
-from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params
+from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params, sign_mavlink
 
 
 class FaultRig(LockstepRig):
@@ -89,7 +89,10 @@ class FaultRig(LockstepRig):
         pc = v.physics_config if isinstance(v.physics_config, PhysicsConfig) else PhysicsConfig()
 
         def reboot(_: Any) -> None:
-            v.autopilot = ArduCopterSim((*boot_params(pc), *v.config.params),
-                                        motor_max_thrust_N=pc.motors.max_thrust_N, gcs_timesync_is_ack=True)
+            ap = ArduCopterSim((*boot_params(pc), *v.config.params), motor_max_thrust_N=pc.motors.max_thrust_N,
+                               gcs_timesync_is_ack=True)
+            if v.config.signing_key is not None:  # the key survives a reboot (ArduPilot keeps it in storage)
+                sign_mavlink(ap._mav, v.config.signing_key)  # noqa: SLF001
+            v.autopilot = ap
 
         await asyncio.to_thread(v.call, reboot)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from enum import StrEnum
+from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -163,3 +164,5 @@ class LinkConfig(_Frozen):
     fix_params: bool = Field(False, description="opt-in: PARAM_SET the preflight fixes (ACRO_TRAINER=0, ...)")
     rc_override_time_s: float = Field(1.0, gt=0.0, le=10.0, description="value RC_OVERRIDE_TIME is set to when fixing")
     statustext_max: int = Field(50, ge=1, le=1000)
+    signing_key_file: Path | None = Field(None, description="MAVLink 2 signing: file with the 32-byte key as 64 hex "
+                                          "characters (groundstation/link/signing.py); None: unsigned")

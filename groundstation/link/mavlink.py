@@ -199,6 +199,10 @@ class MavlinkLink:
         else:
             conn = mavutil.mavlink_connection(self.cfg.url, **kw)
         conn.mav.robust_parsing = True
+        if self.cfg.signing_key_file is not None:  # sign all output, refuse unsigned input but RADIO_STATUS
+            from groundstation.link.signing import apply_signing, load_key
+
+            apply_signing(conn.mav, load_key(self.cfg.signing_key_file))
         return conn
 
     def _attach(self, conn: Any) -> None:

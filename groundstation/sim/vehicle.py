@@ -71,6 +71,7 @@ class SimVehicleConfig:
     params: tuple[tuple[str, float], ...] = ()  # parameter values at boot (a vehicle's param file)
     poll_s: float = 0.05  # lockstep wait poll period (stop-flag latency)
     max_lag_s: float = 0.2  # real time: re-base the schedule when this far behind
+    signing_key: bytes | None = None  # MAVLink 2 signing (32 bytes): sign all output, refuse unsigned input
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +129,8 @@ class SimVehicle:
         max_thrust = physics_config.motors.max_thrust_N if isinstance(physics_config, PhysicsConfig) else 10.0
         self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust,
                                        gcs_timesync_is_ack=config.lockstep)
+        if config.signing_key is not None:
+            sign_mavlink(self.autopilot._mav, config.signing_key)  # noqa: SLF001
         self.streamer = MocapStreamer(config.mocap, seed=config.seed)
         self._mav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mav_sock.bind(config.mavlink_bind)
@@ -367,6 +370,9 @@ class SimVehicle:
                 self._parsers.clear()
             parser = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
             parser.robust_parsing = True
+            if self.config.signing_key is not None:
+                parser.signing.secret_key = self.config.signing_key
+                parser.signing.allow_unsigned_callback = _unsigned_ok
             self._parsers[addr] = parser
         try:
             msgs = decode_datagram(parser, data)  # parse_buffer's result; one-packet datagrams fast
@@ -405,6 +411,22 @@ class SimVehicle:
                 except OSError:
                     pass  # unreachable peer: UDP semantics
             self._mav_out += 1
+
+
+def _unsigned_ok(_mav: Any, msg_id: int) -> bool:
+    """Signed link: only RADIO_STATUS may arrive unsigned (as ArduPilot)."""
+    return bool(msg_id == mavlink2.MAVLINK_MSG_ID_RADIO_STATUS)
+
+
+def sign_mavlink(mav: Any, key: bytes, link_id: int = 0) -> None:
+    """The vehicle side of MAVLink 2 signing on a pymavlink ``MAVLink`` (ArduPilot after SETUP_SIGNING)."""
+    if len(key) != 32:
+        raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
+    mav.signing.secret_key = key
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)  # 10 us units since 2015-01-01
+    mav.signing.sign_outgoing = True
+    mav.signing.allow_unsigned_callback = _unsigned_ok
 
 
 def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
