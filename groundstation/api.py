@@ -135,6 +135,14 @@ class ManipulatorRequest(_Req):
     m_load_kg: float | None = Field(None, ge=0.0, le=2.0, description="grasped load mass for the CoM model, kg")
 
 
+class RobotModelRequest(_Req):
+    m_vehicle_kg: float | None = Field(None, ge=0.1, le=20.0, description="vehicle with battery m_q, kg (null: keep)")
+    attachment: Literal["none", "arm", "bar"] | None = Field(
+        None, description="fitted under the vehicle: nothing, the arm + gripper (§9.4), the fixed bar (§11.1)")
+    m_load_kg: float | None = Field(None, ge=0.0, le=2.0, description="grasped load m_L, kg (needs the arm)")
+    oblivious: bool | None = Field(None, description="controller ignores arm/bar/load (§11.1 (c)); false: CoM-aware")
+
+
 class MocapRequest(_Req):
     vehicle_body_id: int = Field(ge=0, le=65535, description="mocap rigid-body id of the vehicle")
 
@@ -213,8 +221,13 @@ def _snapshot_json(s: Snapshot) -> bytes:
 
 # ------------------------------------------------------------------------------------------ app
 def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = False,
-               security: SecuritySettings | None = None, host: str = "127.0.0.1") -> FastAPI:
+               security: SecuritySettings | None = None, host: str = "127.0.0.1",
+               dashboard_options: dict[str, Any] | None = None) -> FastAPI:
     """The FastAPI app. ``make_runtime`` is called in the lifespan (so sockets open with the server).
+
+    ``start_dashboard``: the lifespan starts ``web.dashboard`` (``dashboard_options`` go to its ``start``,
+    e.g. ``simulator=``); if it cannot (port taken, ...), start-up fails: the runtime is stopped again, the
+    error is kept in ``app.state.startup_error`` and raised (uvicorn then exits), never a REST-only fallback.
 
     ``security`` (groundstation/security.py) installs the token/CORS policy for a server bound on ``host``
     (raises ``InsecureBindError`` for a bind it refuses). Every command is audited (``data_dir/audit.jsonl``).
@@ -228,7 +241,14 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         await rt.start()
         app.state.runtime = rt
         if start_dashboard:
-            _maybe_start_dashboard(rt, audit)
+            try:
+                app.state.dashboard = start_dashboard_for(rt, audit, dashboard_options or {})
+            except Exception as exc:
+                app.state.startup_error = exc
+                app.state.runtime = None
+                await rt.stop(land_first=True, land_timeout_s=10.0)  # nothing flies yet: a quick stop
+                audit.close()
+                raise
         try:
             yield
         finally:
@@ -319,11 +339,34 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
                             omega_star_mode=c.omega_star_mode, heading_enabled=c.heading_enabled)
 
     @app.put("/controller", responses=_CMD_RESPONSES,
-             summary="set variant + gains (validated: sigma~ <= 1, [4.2.36]; on the ground only)")
+             summary="set variant + gains (validated: sigma~ <= 1, [4.2.36]); in flight delta-hat carries over")
     async def put_controller(request: Request, body: GainSettings) -> JSONResponse:
-        rt = _rt(request)
         cfg: ControllerConfig = body.controller_config()
-        return _reply(rt, await rt.commands.call(ca.SetGains(body.flight_gains(), cfg), timeout_s=10.0))
+        return await run(request, ca.SetGains(body.flight_gains(), cfg))
+
+    @app.post("/controller/reset_integral", responses=_CMD_RESPONSES,
+              summary="delta-hat := 0 (in flight only while |delta-hat| <= 0.5 m/s^2: it holds the hover correction)")
+    async def reset_integral(request: Request) -> JSONResponse:
+        return await run(request, ca.ResetIntegral())
+
+    @app.get("/model", summary="the CoM model in use [10.2.2]: vehicle mass, arm/bar, load, oblivious")
+    async def get_model(request: Request) -> dict[str, Any]:
+        s = _rt(request).loop.latest()
+        m = s.model
+        attachment = "arm" if m.arm is not None else ("bar" if m.bar is not None else "none")
+        return {"m_vehicle_kg": m.m_vehicle_kg, "attachment": attachment, "m_load_kg": m.m_load_kg,
+                "oblivious": m.oblivious, "arm_angle_rad": m.arm_angle_rad, "m_total_kg": s.m_total_kg}
+
+    @app.put("/model", responses=_CMD_RESPONSES,
+             summary="change the CoM model (validated; applied at once on the ground, 409 while flying/landing)")
+    async def put_model(request: Request, body: RobotModelRequest) -> JSONResponse:
+        att = None if body.attachment is None else ca.Attachment(body.attachment)
+        return await run(request, ca.SetRobotModel(body.m_vehicle_kg, att, body.m_load_kg, body.oblivious))
+
+    @app.post("/link/reconnect", responses=_CMD_RESPONSES,
+              summary="close and reopen the MAVLink connection (409 while armed)")
+    async def link_reconnect(request: Request) -> JSONResponse:
+        return await run(request, ca.ReconnectLink())
 
     @app.post("/trajectory", responses=_CMD_RESPONSES,
               summary="fly a trajectory from the current reference (refused outside the fence or if it breaks "
@@ -417,34 +460,27 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     return app
 
 
-def _maybe_start_dashboard(rt: Runtime, audit: AuditLog) -> None:
-    """Start web.dashboard if it exists (it reads snapshots and submits commands like REST)."""
-    try:
-        from web import dashboard  # type: ignore[attr-defined]
-    except ImportError as exc:
-        log.warning("dashboard not available: %s", exc)
-        return
-    start = getattr(dashboard, "start", None)
-    if start is None:
-        return
-    full = {"tasks": rt.loop.tasks, "recordings": rt.recorder}
-    for extra in (full, {}):  # the full panel set, else the core panels only
-        try:
-            handle = start(snapshots=rt.loop, commands=AuditedCommands(rt.commands, audit, "dashboard"),
-                           settings=rt.settings, **extra)
-        except Exception:
-            log.exception("dashboard failed to start%s", " with all panels; retrying without tasks/recordings"
-                          if extra else "; REST keeps running")
-            continue
-        rt.extras.append(handle)
-        return
+def start_dashboard_for(rt: Runtime, audit: AuditLog, options: dict[str, Any]) -> Any:
+    """Start ``web.dashboard`` on the runtime (snapshots in, audited commands out, like REST) and return its
+    handle (also appended to ``rt.extras``, whose ``stop`` the lifespan calls). Raises what ``start`` raises,
+    e.g. ``web.dashboard.DashboardPortError`` when the configured port is taken."""
+    from web import dashboard
+
+    handle = dashboard.start(snapshots=rt.loop, commands=AuditedCommands(rt.commands, audit, "dashboard"),
+                             settings=rt.settings, tasks=rt.loop.tasks, recordings=rt.recorder, **options)
+    rt.extras.append(handle)
+    return handle
 
 
 
 
 def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboard: bool = True,
-               banner: Callable[[str], None] | None = None) -> int:
+               banner: Callable[[str], None] | None = None, dashboard_options: dict[str, Any] | None = None) -> int:
     """Serve REST (+dashboard) until Ctrl-C/SIGTERM; the lifespan then lands and disarms before exit.
+
+    Returns 0 after a clean run, 2 for a refused configuration (insecure bind, dashboard port taken, checked
+    before anything starts), 1 when start-up failed (e.g. the dashboard port was taken meanwhile); the
+    reason goes to ``banner``.
 
     Signals are handled here, not by uvicorn or asyncio.run (either would cancel the lifespan, and so
     the landing): the first Ctrl-C/SIGTERM asks the server to stop, which runs the lifespan shutdown
@@ -459,20 +495,22 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
         def capture_signals(self) -> Iterator[None]:  # we install our own handlers
             yield
 
+    from web.dashboard import DashboardPortError, ensure_port_free
+
+    say = banner or (lambda line: None)
     try:
         if dashboard:
             check_dashboard_bind(settings.api.host)
+            ensure_port_free(settings.api.host, settings.api.dashboard_port)  # fail before anything starts
         app = create_app(make_runtime, start_dashboard=dashboard, security=settings.api.security,
-                         host=settings.api.host)
-    except SecurityError as exc:
+                         host=settings.api.host, dashboard_options=dashboard_options)
+    except (SecurityError, DashboardPortError) as exc:
         log.error("%s", exc)
-        if banner is not None:
-            banner(f"refused: {exc}")
+        say(f"refused: {exc}")
         return 2
     config = uvicorn.Config(app, host=settings.api.host, port=settings.api.port, log_level="warning",
                             lifespan="on", ws="auto")
     server = _Server(config)
-    say = banner or (lambda line: None)
     hits = {"n": 0}
 
     def on_signal() -> None:
@@ -496,17 +534,18 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
             await asyncio.sleep(0.05)
         if server.started:
             say(f"REST:      http://{settings.api.host}:{settings.api.port}  (OpenAPI: /docs)")
-            if dashboard:
-                rt = getattr(app.state, "runtime", None)
-                if rt is not None and rt.extras:
-                    say(f"dashboard: http://{settings.api.host}:{settings.api.dashboard_port}")
-                else:
-                    say("dashboard: not running (web.dashboard missing or failed: see the log)")
+            handle = getattr(app.state, "dashboard", None)
+            if handle is not None:
+                say(f"dashboard: {handle.url}")
         with contextlib.suppress(asyncio.CancelledError):
             await serve
 
     asyncio.run(main())
-    return 0 if server.started else 1
+    if not server.started:
+        err = getattr(app.state, "startup_error", None)
+        say(f"start-up failed: {err}" if err is not None else "start-up failed (see the log)")
+        return 1
+    return 0
 
 
 __all__ = ["create_app", "run_server", "trajectory_spec"]

@@ -70,7 +70,8 @@ class FlyTrajectory:
 class SetGains:
     """New gains (and, with ``config``, the variant/structure in the same step: all or nothing).
 
-    Validated (sigma~ <= 1, [4.2.36] against the active trajectory) before use; refused in the air.
+    Validated (sigma~ <= 1, [4.2.36] against the active trajectory) before use; allowed in flight: the new
+    controller starts from the old one's delta-hat [5.1.10], clipped to the new box.
     """
 
     gains: FlightGains
@@ -89,6 +90,37 @@ class SetManipulator:
     arm_angle_rad: float | None = None  # gamma in [0, pi]
     gripper_closed: bool | None = None
     m_load_kg: float | None = None  # grasped load the CoM model should assume, kg
+
+
+class Attachment(StrEnum):
+    """What is fitted under the vehicle, for the CoM model [10.2.2]."""
+
+    NONE = "none"
+    ARM = "arm"  # the 1-DOF arm + gripper (§9.4)
+    BAR = "bar"  # the fixed test bar (§11.1, [10.2.5])
+
+
+@dataclass(frozen=True, slots=True)
+class SetRobotModel:
+    """The CoM model [10.2.2]: vehicle mass, what is attached, the grasped load, CoM-aware vs oblivious
+    (§11.1 (c)). None leaves a field as is. Validated with ``controllers.com.validate_model`` (422);
+    applied at once on the ground, refused (409) while flying or landing: the CoM estimate, hence the
+    tracking error, would jump."""
+
+    m_vehicle_kg: float | None = None
+    attachment: Attachment | None = None
+    m_load_kg: float | None = None
+    oblivious: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ResetIntegral:
+    """delta-hat [5.1.10] := 0. In flight only while |delta-hat| is small (it carries the hover correction)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReconnectLink:
+    """Close and reopen the MAVLink connection (refused while armed: the vehicle would be without commands)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,7 +165,7 @@ class AbortTask:
 
 Command = (Arm | Disarm | SetMode | Takeoff | Land | FlyTrajectory | SetGains | SetControllerConfig
            | SetManipulator | SetMocapBody | RecorderStart | RecorderStop | StartTask | PauseTask | ResumeTask
-           | AbortTask)
+           | AbortTask | SetRobotModel | ResetIntegral | ReconnectLink)
 
 
 class OutcomeStatus(StrEnum):
@@ -246,7 +278,9 @@ def _resolve(fut: concurrent.futures.Future[CommandOutcome], outcome: CommandOut
 
 
 __all__ = [
-    "Arm", "Command", "CommandOutcome", "CommandQueue", "Disarm", "FlyTrajectory", "Land", "OutcomeStatus",
+    "Arm", "Attachment", "Command", "CommandOutcome", "CommandQueue", "Disarm", "FlyTrajectory", "Land",
+    "OutcomeStatus",
     "PendingCommand", "RecorderStart", "RecorderStop", "SetControllerConfig", "SetGains", "SetManipulator",
-    "SetMocapBody", "SetMode", "Takeoff", "StartTask", "PauseTask", "ResumeTask", "AbortTask",
+    "SetMocapBody", "SetMode", "Takeoff", "StartTask", "PauseTask", "ResumeTask", "AbortTask", "ReconnectLink",
+    "ResetIntegral", "SetRobotModel",
 ]

@@ -55,14 +55,19 @@ from groundstation.interfaces import (
     RateThrustCommand,
     VehicleLink,
 )
-from groundstation.messages import MocapFrame
+from groundstation.messages import MocapFrame, MocapPose
 from groundstation.pose_guard import PoseGuard, PoseVerdict
-from groundstation.settings import Settings
+from groundstation.settings import ArmSettings, BarSettings, Settings, VehicleProfile
 from groundstation.snapshot import (
+    PREVIEW_REFRESH_S,
+    PREVIEW_SPAN_S,
+    BodyRoleView,
+    BodyView,
     Event,
     EventLevel,
     LoopStats,
     ManipulatorView,
+    PathPreview,
     RecorderStatus,
     Snapshot,
     SupervisorState,
@@ -83,6 +88,8 @@ from groundstation.tasks import (
 )
 
 log = logging.getLogger(__name__)
+
+RESET_INTEGRAL_MAX_M_S2 = 0.5  # ResetIntegral in flight only while every |delta-hat| component is below this
 
 
 # ---------------------------------------------------------------------------------------- contracts
@@ -165,7 +172,8 @@ class ControlLoop:
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
-        self._model = settings.vehicle.robot_model(self._arm_angle, self._m_load)
+        self._profile: VehicleProfile = settings.vehicle  # replaced by SetRobotModel (on the ground)
+        self._model = self._profile.robot_model(self._arm_angle, self._m_load)
         validate_model(self._model)
         self._mass = total_mass(self._model)
         vehicle_body = settings.mocap.vehicle_body()
@@ -181,6 +189,10 @@ class ControlLoop:
         self._body_roles = {b.id: (b.name, BodyRole(b.role.value)) for b in settings.mocap.bodies
                             if b.role.value != "vehicle"}
         self._bodies: tuple[BodyObs, ...] = ()
+        self._body_names = {b.id: (b.name, b.role.value) for b in settings.mocap.bodies}
+        self._other_poses: tuple[MocapPose, ...] = ()  # the latest frame's non-vehicle bodies (Snapshot.bodies)
+        self._preview = PathPreview()
+        self._preview_traj: Trajectory | None = None
         self._est: _Est | None = None
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
         self._pose_guard = PoseGuard()  # jumps / frozen pose in flight (docs/reliability.md)
@@ -224,6 +236,9 @@ class ControlLoop:
             ca.ResumeTask: self._on_task,
             ca.AbortTask: self._on_task,
             ca.RecorderStop: self._on_recorder_stop,
+            ca.SetRobotModel: self._on_set_robot_model,
+            ca.ResetIntegral: self._on_reset_integral,
+            ca.ReconnectLink: self._on_reconnect_link,
         }
         self._running = False
         self._link_status = LinkStatus()
@@ -295,6 +310,7 @@ class ControlLoop:
             roles = self._body_roles
             self._bodies = tuple(BodyObs(roles[b.body_id][0], roles[b.body_id][1], b.p_m, b.tracked)
                                  for b in frame.bodies if b.body_id in roles)
+        self._other_poses = tuple(b for b in frame.bodies if b.body_id != self._body_id)
         pose = frame.body(self._body_id)
         if pose is not None and pose.tracked and not self._pose_plausible(pose.t_mocap_s, pose.p_m, pose.q_wxyz):
             pose = None  # a jump (body swap) or a frozen pose: no pose, the mocap-lost failsafe follows
@@ -558,7 +574,8 @@ class ControlLoop:
                 with contextlib.suppress(Exception):
                     p_eef = end_effector_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)[0]
         traj = self._traj
-        tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, traj.max_accel_m_s2())
+        tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, traj.max_accel_m_s2(),
+                             self._path_preview(traj, now - self._traj_t0))
               if traj is not None else TrajectoryView())
         snap = Snapshot(
             seq=self._seq, t_s=now, supervisor=self._sup.view, vehicle=vehicle, com=com, p_eef_m=p_eef,
@@ -567,12 +584,40 @@ class ControlLoop:
             manipulator=ManipulatorView(self._arm_angle, self._gripper_closed, self._m_load), trajectory=tv,
             link=ls, mocap=self._mocap.stats(), mocap_source=self._mocap.name, vehicle_body_id=self._body_id,
             loop=self._loop_stats(), recorder=self._recorder.status() if self._recorder else RecorderStatus(),
-            events=tuple(self._events), task=self._task.view())
+            events=tuple(self._events), task=self._task.view(), bodies=self._body_views(now), model=self._model)
         self._snapshot = snap  # the one atomic swap readers see
         if self._recorder is not None and record:
             self._recorder.push(snap)
         if self.on_tick is not None and record:
             self.on_tick(snap)
+
+    def _path_preview(self, traj: Trajectory, t_s: float) -> PathPreview:
+        """The path ahead (``PathPreview``): resampled only when the trajectory changes or the window runs short."""
+        pv = self._preview
+        if traj is self._preview_traj and t_s < pv.t0_s + PREVIEW_REFRESH_S:
+            return pv
+        t0 = max(0.0, t_s)
+        t_end = t0 + PREVIEW_SPAN_S
+        if math.isfinite(traj.duration_s):
+            t_end = max(t0, min(t_end, traj.duration_s))
+        n = int((t_end - t0) / pv.dt_s + 1e-9) + 1
+        pts = tuple(traj.sample(t0 + i * pv.dt_s).p_m for i in range(n))
+        self._preview, self._preview_traj = PathPreview(t0, pv.dt_s, pts), traj
+        return self._preview
+
+    def _body_views(self, now: float) -> tuple[BodyView, ...]:
+        poses = self._other_poses
+        if not poses:
+            return ()
+        ref_now = now if self._lockstep else time.monotonic()
+        out = []
+        for b in poses:
+            name, role = self._body_names.get(b.body_id, (b.name, "other"))
+            if role == "vehicle":  # another vehicle body configured (not the one in use)
+                role = "other"
+            t = b.t_mocap_s if self._lockstep else b.t_arrival_s
+            out.append(BodyView(b.body_id, name, BodyRoleView(role), b.p_m, b.q_wxyz, b.tracked, max(0.0, ref_now - t)))
+        return tuple(out)
 
     def _loop_stats(self) -> LoopStats:
         # rate/jitter are recomputed every 16 ticks (a sort of ~100 periods); the per-tick fields every time
@@ -718,12 +763,67 @@ class ControlLoop:
             validate_gains(gains, cfg, a_max)
         except GainError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
-        if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
-            return CommandOutcome(OutcomeStatus.REFUSED, "gains/variant can only change on the ground: a new "
-                                  "controller would restart the integral state delta-hat mid-flight")
-        self._gains, self._ctrl_cfg = gains, cfg
-        self._ctrl = FlightController(gains, cfg, a_max)
-        return CommandOutcome(OutcomeStatus.OK, "controller updated")
+        new = FlightController(gains, cfg, a_max)
+        # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
+        # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.
+        new.reset_integral(self._ctrl.delta_hat)
+        dh = new.delta_hat
+        self._gains, self._ctrl_cfg, self._ctrl = gains, cfg, new
+        return CommandOutcome(OutcomeStatus.OK, f"controller updated (delta-hat kept: {dh[0]:.3f}, {dh[1]:.3f}, "
+                              f"{dh[2]:.3f} m/s^2)")
+
+    def _on_reset_integral(self, cmd: ca.ResetIntegral, now: float) -> CommandOutcome:
+        dh = self._ctrl.delta_hat
+        big = max(abs(c) for c in dh)
+        if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING) and big > RESET_INTEGRAL_MAX_M_S2:
+            return CommandOutcome(OutcomeStatus.REFUSED, f"delta-hat ({dh[0]:.2f}, {dh[1]:.2f}, {dh[2]:.2f}) m/s^2 "
+                                  f"carries the hover correction; resetting it in flight (|delta-hat| > "
+                                  f"{RESET_INTEGRAL_MAX_M_S2} m/s^2) would drop the vehicle; land first")
+        self._ctrl.reset_integral((0.0, 0.0, 0.0))
+        return CommandOutcome(OutcomeStatus.OK, "integral delta-hat reset to 0")
+
+    def _on_set_robot_model(self, cmd: ca.SetRobotModel, now: float) -> CommandOutcome:
+        """The CoM model [10.2.2] (mass, arm/bar, load, oblivious): validated (422), on the ground only (409)."""
+        p = self._profile
+        m_q = p.m_vehicle_kg if cmd.m_vehicle_kg is None else cmd.m_vehicle_kg
+        load = self._m_load if cmd.m_load_kg is None else cmd.m_load_kg
+        arm, bar = p.arm, p.bar
+        if cmd.attachment is not None:
+            arm = (self._s.vehicle.arm or ArmSettings()) if cmd.attachment is ca.Attachment.ARM else None
+            bar = (self._s.vehicle.bar or BarSettings()) if cmd.attachment is ca.Attachment.BAR else None
+        oblivious = p.oblivious if cmd.oblivious is None else cmd.oblivious
+        if not (math.isfinite(m_q) and 0.1 <= m_q <= 20.0):
+            return CommandOutcome(OutcomeStatus.INVALID, f"m_vehicle_kg must be within [0.1, 20] kg, got {m_q}",
+                                  "m_vehicle_kg")
+        if not (math.isfinite(load) and 0.0 <= load <= 2.0):
+            return CommandOutcome(OutcomeStatus.INVALID, f"m_load_kg must be within [0, 2] kg, got {load}", "m_load_kg")
+        profile = p.model_copy(update={"m_vehicle_kg": m_q, "arm": arm, "bar": bar, "oblivious": oblivious})
+        model = profile.robot_model(self._arm_angle, load)
+        try:
+            validate_model(model)
+        except ValueError as exc:
+            return CommandOutcome(OutcomeStatus.INVALID, str(exc), "m_load_kg" if "load" in str(exc) else "attachment")
+        if model != self._model and self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
+            return CommandOutcome(OutcomeStatus.REFUSED, "the robot model can only change on the ground: the CoM "
+                                  "estimate and the mass the controller uses would jump mid-flight")
+        self._profile, self._m_load, self._model = profile, load, model
+        self._mass = total_mass(model)
+        fitted = "arm" if arm is not None else ("bar" if bar is not None else "nothing")
+        return CommandOutcome(OutcomeStatus.OK, f"model: m_q {m_q:.3f} kg, {fitted} attached, load {load:.3f} kg, "
+                              f"{'CoM-oblivious' if oblivious else 'CoM-aware'}; total {self._mass:.3f} kg")
+
+    async def _on_reconnect_link(self, cmd: ca.ReconnectLink, now: float) -> CommandOutcome:
+        if self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
+                               SupervisorState.LANDED):
+            return CommandOutcome(OutcomeStatus.REFUSED, "cannot restart the link while armed: the vehicle "
+                                  "would be left without commands")
+        try:
+            await self._link.stop()
+            await self._link.start()
+        except Exception as exc:  # the link stays down; its status shows it, the operator may retry
+            log.exception("link restart failed")
+            return CommandOutcome(OutcomeStatus.FAILED, f"link restart failed: {exc!r}")
+        return CommandOutcome(OutcomeStatus.OK, "link restarted")
 
     def _on_set_manipulator(self, cmd: ca.SetManipulator, now: float) -> CommandOutcome:
         angle = self._arm_angle if cmd.arm_angle_rad is None else cmd.arm_angle_rad
@@ -733,7 +833,7 @@ class ControlLoop:
                                   "arm_angle_rad")
         if not (math.isfinite(load) and 0.0 <= load <= 2.0):
             return CommandOutcome(OutcomeStatus.INVALID, f"m_load_kg must be within [0, 2] kg, got {load}", "m_load_kg")
-        model = self._s.vehicle.robot_model(angle, load)
+        model = self._profile.robot_model(angle, load)
         try:
             validate_model(model)
         except ValueError as exc:
@@ -832,7 +932,7 @@ class ControlLoop:
         if out.arm_angle_rad is not None or out.m_load_kg is not None or out.gripper_closed is not None:
             angle = self._arm_angle if out.arm_angle_rad is None else out.arm_angle_rad
             load = self._m_load if out.m_load_kg is None else out.m_load_kg
-            model = self._s.vehicle.robot_model(angle, load)
+            model = self._profile.robot_model(angle, load)
             validate_model(model)  # ComModelError (ValueError): the task is ended
             self._arm_angle, self._m_load, self._model = angle, load, model
             self._mass = total_mass(model)  # [10.2.4]; the CoM [10.2.2] follows from self._model

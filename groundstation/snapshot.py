@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Protocol
 
-from controllers.types import ControllerConfig, ControlOutput, FlightGains, FlightState, Setpoint, Vec3
+from controllers.types import ControllerConfig, ControlOutput, FlightGains, FlightState, RobotModel, Setpoint, Vec3
 from groundstation.interfaces import LinkStatus, RateThrustCommand
 from groundstation.messages import MocapStats
 
@@ -88,11 +88,57 @@ class ManipulatorView:
 
 
 @dataclass(frozen=True, slots=True)
+class PathPreview:
+    """The active trajectory's reference p*(t) sampled every ``dt_s`` from trajectory time ``t0_s`` (world ENU).
+
+    The loop samples ``PREVIEW_SPAN_S`` ahead when the trajectory changes and again once the trajectory time
+    has moved ``PREVIEW_REFRESH_S`` past ``t0_s``, so a reader always finds at least the next 10 s (fewer
+    only where the trajectory ends) without the loop sampling every tick.
+    """
+
+    t0_s: float = 0.0  # trajectory time of points_m[0], s
+    dt_s: float = 0.2  # sample spacing, s (5 Hz)
+    points_m: tuple[Vec3, ...] = ()  # p*(t0 + i dt), world ENU, m; ends at the trajectory's end
+
+    def window(self, t_s: float, horizon_s: float) -> tuple[Vec3, ...]:
+        """The samples with trajectory time in [t_s, t_s + horizon_s] (empty when none is)."""
+        if not self.points_m or not (self.dt_s > 0.0):
+            return ()
+        i0 = max(0, math.floor((t_s - self.t0_s) / self.dt_s))
+        i1 = min(len(self.points_m), math.floor((t_s + horizon_s - self.t0_s) / self.dt_s) + 1)
+        return self.points_m[i0:i1] if i1 > i0 else ()
+
+
+PREVIEW_SPAN_S = 20.0  # sampled ahead of t0, s
+PREVIEW_REFRESH_S = 10.0  # resampled once the trajectory time passes t0 + this, s
+
+
+@dataclass(frozen=True, slots=True)
 class TrajectoryView:
     name: str = "none"  # kind of the active trajectory ("hold", "goto", "circle", "sequence", ...)
     t_s: float = 0.0  # time into it, s
     duration_s: float = 0.0  # inf: endless
     max_accel_m_s2: float = 0.0
+    preview: PathPreview = field(default_factory=PathPreview)  # the reference path ahead
+
+
+class BodyRoleView(StrEnum):
+    LOAD = "load"
+    TARGET = "target"
+    OTHER = "other"  # tracked by the mocap system but not in settings.mocap.bodies
+
+
+@dataclass(frozen=True, slots=True)
+class BodyView:
+    """A non-vehicle mocap body (a load, a target) as of the latest frame, world ENU / body FLU."""
+
+    body_id: int
+    name: str
+    role: BodyRoleView
+    p_m: Vec3  # NaN when not tracked
+    q_wxyz: tuple[float, float, float, float]  # body -> world ENU; NaN when not tracked
+    tracked: bool
+    age_s: float  # loop clock - the frame's arrival (capture time in lockstep), s
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +203,8 @@ class Snapshot:
     recorder: RecorderStatus = field(default_factory=RecorderStatus)
     events: tuple[Event, ...] = ()  # most recent last, bounded (last ~50)
     task: TaskView = field(default_factory=TaskView)
+    bodies: tuple[BodyView, ...] = ()  # loads, targets and other mocap bodies of the latest frame
+    model: RobotModel = field(default_factory=RobotModel)  # the CoM model in use [10.2.2] (mass, arm/bar, load)
 
 
 class SnapshotSource(Protocol):

@@ -183,10 +183,15 @@ def test_controller_get_put(env: Env) -> None:
     assert s["gains"]["kb"] == 0.4 and s["controller"]["variant"] == "pd"
     env.fly()
     before = _key_state(env.state())
-    r = env.c.put("/controller", json={**g, "kb": 0.45})
-    assert r.status_code == 409 and "ground" in r.json()["detail"]
+    r = env.c.put("/controller", json={**g, "kb": 5.0})  # in flight too: an invalid change is 422, state unchanged
+    assert r.status_code == 422 and "4.2.36" in json.dumps(r.json())
     env.wait_ticks()
     assert _key_state(env.state()) == before
+    r = env.c.put("/controller", json={**g, "kb": 0.45})  # a valid one applies in flight (delta-hat carried over)
+    assert r.status_code == 200 and "delta-hat kept" in r.json()["detail"]
+    env.wait_ticks()
+    s = env.state()
+    assert s["gains"]["kb"] == 0.45 and s["supervisor"]["state"] == "flying", s["supervisor"]
 
 
 def test_trajectory_endpoint(env: Env) -> None:

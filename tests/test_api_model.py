@@ -1,0 +1,169 @@
+"""REST for the gaps between the runtime and the dashboard: PUT/GET /model (the CoM model [10.2.2]),
+POST /controller/reset_integral, POST /link/reconnect, the snapshot's bodies and path ahead, and the
+dashboard port policy of ``run_server`` (a taken port fails start-up; no REST-only fallback)."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from runtime_doubles import FakeLink, FakeMocap
+
+from groundstation.api import create_app, run_server
+from groundstation.app import build_runtime
+from groundstation.settings import load_settings
+
+
+class Env:
+    def __init__(self, client: TestClient, link: FakeLink) -> None:
+        self.c, self.link = client, link
+
+    def state(self) -> dict:
+        return self.c.get("/state").json()
+
+    def wait(self, pred, max_s: float = 5.0) -> dict:  # type: ignore[no-untyped-def]
+        t_end = time.monotonic() + max_s
+        s = self.state()
+        while not pred(s) and time.monotonic() < t_end:
+            time.sleep(0.02)
+            s = self.state()
+        assert pred(s), s["supervisor"]
+        return s
+
+    def fly(self) -> None:
+        self.wait(lambda s: s["supervisor"]["state"] == "ready")
+        assert self.c.post("/arm").status_code == 200
+        assert self.c.post("/takeoff", json={"altitude_m": 1.5}).status_code == 200
+        self.wait(lambda s: s["supervisor"]["state"] == "flying")
+
+
+def _settings(tmp_path: Path, **more: object):  # type: ignore[no-untyped-def]
+    return load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0},
+                                "vehicle": {"arm": {}},
+                                "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5],
+                                           "mocap_timeout_s": 0.5}, **more})
+
+
+@pytest.fixture()
+def env(tmp_path: Path) -> Iterator[Env]:
+    settings = _settings(tmp_path)
+    link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
+    with TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
+        yield Env(client, link)
+
+
+def test_model_get_put_on_the_ground_and_refused_in_flight(env: Env) -> None:
+    env.wait(lambda s: s["supervisor"]["state"] == "ready")
+    m = env.c.get("/model").json()
+    assert m["attachment"] == "arm" and m["m_vehicle_kg"] == pytest.approx(1.442) and not m["oblivious"]
+    total0 = m["m_total_kg"]
+    assert total0 == pytest.approx(1.442 + 0.290)
+    # invalid: a load without an arm (validate_model), a mass out of bounds: 422, nothing changes
+    r = env.c.put("/model", json={"attachment": "bar", "m_load_kg": 0.2})
+    assert r.status_code == 422 and "arm" in r.text
+    assert env.c.put("/model", json={"m_vehicle_kg": -1.0}).status_code == 422
+    assert env.c.get("/model").json() == m
+    # on the ground: applied at once, seen in the snapshot (model and total mass)
+    r = env.c.put("/model", json={"attachment": "bar", "oblivious": True})
+    assert r.status_code == 200, r.text
+    s = env.state()
+    assert s["model"]["bar"] is not None and s["model"]["arm"] is None and s["model"]["oblivious"] is True
+    assert s["m_total_kg"] == pytest.approx(1.442)  # oblivious: the controller uses m_q alone [10.2.4]
+    assert env.c.put("/model", json={"oblivious": False}).status_code == 200
+    assert env.state()["m_total_kg"] == pytest.approx(1.442 + 0.350)
+    assert env.c.put("/model", json={"attachment": "arm", "oblivious": False, "m_load_kg": 0.1}).status_code == 200
+    assert env.state()["m_total_kg"] == pytest.approx(1.442 + 0.290 + 0.1)
+    # flying: a change is refused (409) and the model stays; re-sending the model in use is fine
+    env.fly()
+    r = env.c.put("/model", json={"m_vehicle_kg": 1.6})
+    assert r.status_code == 409 and "ground" in r.json()["detail"]
+    assert env.state()["model"]["m_vehicle_kg"] == pytest.approx(1.442)
+    assert env.c.put("/model", json={"m_vehicle_kg": 1.442}).status_code == 200
+
+
+def test_reset_integral_and_link_reconnect(env: Env) -> None:
+    env.wait(lambda s: s["supervisor"]["state"] == "ready")
+    r = env.c.post("/link/reconnect")
+    assert r.status_code == 200, r.text
+    assert env.link.calls.count("start") >= 2 and "stop" in env.link.calls  # the loop restarted its link
+    env.wait(lambda s: s["supervisor"]["state"] == "ready")
+    assert env.c.post("/controller/reset_integral").status_code == 200
+    env.fly()
+    r = env.c.post("/link/reconnect")
+    assert r.status_code == 409 and "armed" in r.json()["detail"]
+
+
+def test_snapshot_path_ahead_follows_a_rest_trajectory(env: Env) -> None:
+    env.fly()
+    r = env.c.post("/trajectory", json={"kind": "goto", "target_m": [1.0, 0.0, 1.5], "duration_s": 4.0})
+    assert r.status_code == 200
+    s = env.wait(lambda s: s["trajectory"]["name"] == "goto")
+    pv = s["trajectory"]["preview"]
+    assert pv["dt_s"] == pytest.approx(0.2) and 0.0 <= pv["t0_s"] <= s["trajectory"]["t_s"] + 1e-9
+    pts = pv["points_m"]
+    assert pts[-1] == pytest.approx([1.0, 0.0, 1.5], abs=1e-6)  # ends where the goto ends (4 s: 21 samples)
+    assert len(pts) == int(round((4.0 - pv["t0_s"]) / 0.2)) + 1
+    xs = [p[0] for p in pts]
+    assert xs == sorted(xs) and xs[0] < 0.5
+
+
+def _taken_port() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    return s
+
+
+def test_run_server_fails_when_the_dashboard_port_is_taken(tmp_path: Path) -> None:
+    with _taken_port() as held:
+        port = held.getsockname()[1]
+        settings = _settings(tmp_path, api={"port": 0, "dashboard_port": port})
+        built: list[object] = []
+        lines: list[str] = []
+
+        def make():  # type: ignore[no-untyped-def]
+            rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap())
+            built.append(rt)
+            return rt
+
+        rc = run_server(settings, make, dashboard=True, banner=lines.append)
+    assert rc != 0 and not built  # refused before the runtime (sockets, link) was even built
+    assert any(f"dashboard port {port}" in ln and "in use" in ln for ln in lines), lines
+
+
+def test_lifespan_fails_when_the_dashboard_cannot_start(tmp_path: Path) -> None:
+    """The port is taken between run_server's check and the lifespan: start-up fails, the runtime stops."""
+    from web.dashboard import DashboardPortError
+
+    with _taken_port() as held:
+        settings = _settings(tmp_path, api={"dashboard_port": held.getsockname()[1]})
+        link = FakeLink()
+        app = create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap()), start_dashboard=True)
+        with pytest.raises(DashboardPortError), TestClient(app):
+            pass
+    assert "stop" in link.calls and isinstance(app.state.startup_error, DashboardPortError)
+
+
+def test_run_server_banner_prints_the_dashboard_url(tmp_path: Path) -> None:
+    """Port 0 (any free port): the banner shows the port the dashboard really bound, then a SIGINT stops it."""
+    import os
+    import signal
+    import threading
+
+    settings = _settings(tmp_path, api={"port": 0, "dashboard_port": 0})
+    lines: list[str] = []
+
+    def banner(line: str) -> None:
+        lines.append(line)
+        if line.startswith("dashboard:"):
+            threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+
+    rc = run_server(settings, lambda: build_runtime(settings, link=FakeLink(), mocap=FakeMocap()), banner=banner)
+    dash = [ln for ln in lines if ln.startswith("dashboard:")]
+    assert rc == 0 and dash, lines
+    url = dash[0].split()[-1]
+    assert url.startswith("http://127.0.0.1:") and not url.endswith(":0")
