@@ -19,7 +19,17 @@ from web_fixtures import FakeQueue, Source, flying_snapshot, settings
 from controllers import trajectory as tr
 from controllers.types import Setpoint
 from groundstation.app import build_runtime
-from groundstation.snapshot import Event, EventLevel, Failsafe, LoopStats, Snapshot, SupervisorState, SupervisorView
+from groundstation.snapshot import (
+    Event,
+    EventLevel,
+    Failsafe,
+    LoopStats,
+    PathPreview,
+    Snapshot,
+    SupervisorState,
+    SupervisorView,
+    TrajectoryView,
+)
 from web import dashboard
 from web.notify import Level
 from web.paths import ReferenceAhead
@@ -159,19 +169,20 @@ def test_sample_row_units_and_missing_values() -> None:
     assert np.isnan(empty[COL["p_x_m"]]) and np.isnan(empty[COL["thrust_N"]])
 
 
-def test_reference_ahead_only_while_it_matches_the_loop() -> None:
+def test_reference_ahead_from_the_loops_preview() -> None:
+    """The path ahead is the loop's own trajectory (Snapshot.trajectory.preview), whoever sent it."""
     start = Setpoint(p_m=(0.0, 0.0, 1.0))
     traj = tr.build(tr.GotoSpec((2.0, 0.0, 1.0), None, 4.0, None), start)
-    ra = ReferenceAhead()
-    ra.remember(traj, "goto")
+    pv = PathPreview(0.0, 0.2, tuple(traj.sample(0.2 * i).p_m for i in range(21)))
     snap = replace(flying_snapshot(), reference=traj.sample(1.0),
-                   trajectory=replace(flying_snapshot().trajectory, name="goto", t_s=1.0, duration_s=4.0))
-    pts = ra.ahead(snap, 10.0)
-    assert pts is not None
+                   trajectory=TrajectoryView("goto", 1.0, 4.0, 1.0, pv))
+    pts = ReferenceAhead().ahead(snap, 10.0)
+    assert pts is not None and len(pts) == 1 + 16  # the reference now, then t = 1.0 .. 4.0 s
     assert pts[0] == pytest.approx(traj.sample(1.0).p_m) and pts[-1] == pytest.approx((2.0, 0.0, 1.0))
-    # the loop flies something else (REST, failsafe): fall back, and forget
-    other = replace(snap, reference=Setpoint(p_m=(0.0, 1.0, 1.0)))
-    assert ra.ahead(other) is None and ra.ahead(snap) is None
+    assert pts[1] == pytest.approx(traj.sample(1.0).p_m)
+    short = ReferenceAhead().ahead(snap, 1.0)  # the horizon bounds it: t in [1, 2] s
+    assert short is not None and len(short) == 1 + 6 and short[-1] == pytest.approx(traj.sample(2.0).p_m)
+    assert ReferenceAhead().ahead(replace(snap, trajectory=TrajectoryView())) is None  # nothing active
 
 
 # ------------------------------------------------------------------------------------------ real command path

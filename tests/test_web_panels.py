@@ -139,7 +139,7 @@ def test_manipulator_angle_gripper_load(fresh) -> None:
 
 
 # ------------------------------------------------------------------------------------------ controller
-def test_controller_form_is_sent_as_config_then_gains(fresh) -> None:
+def test_controller_form_is_sent_as_one_gains_command(fresh) -> None:
     dash, q, _, _ = fresh
     c = dash.controller
     c.load_from(fresh[2].snap)
@@ -148,12 +148,29 @@ def test_controller_form_is_sent_as_config_then_gains(fresh) -> None:
     c.variant.value = "bounded"
     c.integral.value = False
     c.apply()
-    assert len(q.commands) == 2
-    cfg, gains = q.commands
-    assert isinstance(cfg, ca.SetControllerConfig) and cfg.config.variant is ControllerVariant.BOUNDED
-    assert cfg.config.integral_enabled is False
+    (gains,) = q.commands  # the model fields equal the model in use: no SetRobotModel
     assert isinstance(gains, ca.SetGains) and gains.gains.kb == 0.4 and gains.gains.k_i == (1.0, 1.2, 1.8)
+    assert gains.config is not None and gains.config.variant is ControllerVariant.BOUNDED
+    assert gains.config.integral_enabled is False
     c.load_from(fresh[2].snap)
+
+
+def test_controller_form_sends_a_changed_model_first(fresh) -> None:
+    dash, q, src, _ = fresh
+    c = dash.controller
+    c.load_from(src.snap)
+    c.m_vehicle.value = 1.5
+    c.attachment.value = "bar"
+    c.oblivious.value = True
+    c.m_load.value = 0.0
+    c.apply()
+    assert q.commands[0] == ca.SetRobotModel(1.5, ca.Attachment.BAR, 0.0, True)
+    assert isinstance(q.commands[1], ca.SetGains)
+    q.commands.clear()
+    q.outcomes[ca.SetRobotModel] = CommandOutcome(OutcomeStatus.REFUSED, "only on the ground")
+    out = c.apply()  # refused (in flight): the gains are not sent either
+    assert out.status is OutcomeStatus.REFUSED and [type(x) for x in q.commands] == [ca.SetRobotModel]
+    c.load_from(src.snap)
 
 
 def test_controller_form_breaking_sigma_bound_is_not_sent(fresh) -> None:
@@ -170,19 +187,10 @@ def test_controller_form_breaking_sigma_bound_is_not_sent(fresh) -> None:
     assert "largest ||a*||" in c._bounds_text()
 
 
-def test_controller_gains_not_sent_when_config_refused(fresh) -> None:
-    dash, q, _, _ = fresh
-    q.outcomes[ca.SetControllerConfig] = CommandOutcome(OutcomeStatus.REFUSED, "on the ground only")
-    dash.controller.load_from(fresh[2].snap)
-    out = dash.controller.apply()
-    assert out.status is OutcomeStatus.REFUSED
-    assert [type(c) for c in q.commands] == [ca.SetControllerConfig]
-
-
-def test_reset_integral_resends_the_config_in_use(fresh) -> None:
+def test_reset_integral_sends_reset_integral(fresh) -> None:
     dash, q, src, _ = fresh
     dash.controller.reset_integral()
-    assert q.commands == [ca.SetControllerConfig(src.snap.controller)]
+    assert q.commands == [ca.ResetIntegral()]
 
 
 # ------------------------------------------------------------------------------------------ trajectory

@@ -1,24 +1,19 @@
-"""The reference path ahead and the flown path for the scene.
+"""The reference path ahead for the scene, from the loop's own trajectory.
 
-``ReferenceAhead`` remembers the trajectories this dashboard sent (built the way the loop builds them,
-``controllers.trajectory.build`` from the current reference) and samples the next ``horizon_s`` of
-the one in use. It trusts a remembered trajectory only while it matches what the loop reports:
-same kind (``TrajectoryView.name``) and ``sample(t)`` within ``MATCH_TOL_M`` of the published
-reference. Otherwise (a REST client sent one, a failsafe took over) ``ahead`` returns None and
-the scene falls back to the recent reference history.
+The loop publishes the active trajectory's reference sampled at 5 Hz (``Snapshot.trajectory.preview``,
+a ``PathPreview`` it resamples only when the trajectory changes or the window runs short), so the path
+ahead is the real one for any trajectory, whoever sent it (REST, this dashboard, a task, a failsafe).
+``sample_path`` samples a locally built trajectory (the Trajectory panel's preview).
 """
 
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
 
 from controllers.trajectory import Trajectory
 from groundstation.snapshot import Snapshot
-
-MATCH_TOL_M = 0.05
 
 
 def sample_path(traj: Trajectory, t0_s: float, horizon_s: float, n: int = 200) -> np.ndarray:
@@ -31,28 +26,16 @@ def sample_path(traj: Trajectory, t0_s: float, horizon_s: float, n: int = 200) -
 
 
 class ReferenceAhead:
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._traj: Trajectory | None = None
-        self._name = ""
-
-    def remember(self, traj: Trajectory, name: str) -> None:
-        with self._lock:
-            self._traj, self._name = traj, name
-
-    def forget(self) -> None:
-        with self._lock:
-            self._traj, self._name = None, ""
+    """The next ``horizon_s`` of the loop's reference, from the snapshot (stateless; kept as a class for the
+    dashboard's wiring)."""
 
     def ahead(self, snap: Snapshot, horizon_s: float = 10.0) -> np.ndarray | None:
-        with self._lock:
-            traj, name = self._traj, self._name
-        ref = snap.reference
-        if traj is None or ref is None or snap.trajectory.name != name:
+        """(N, 3) world ENU, m: the current reference, then the published samples up to ``t + horizon_s``.
+        None without an active trajectory (or before its first preview)."""
+        tv = snap.trajectory
+        if tv.name == "none" or not tv.preview.points_m:
             return None
-        t = snap.trajectory.t_s
-        p = traj.sample(t).p_m
-        if math.dist(p, ref.p_m) > MATCH_TOL_M:
-            self.forget()
-            return None
-        return sample_path(traj, t, horizon_s)
+        pts = tv.preview.window(tv.t_s, horizon_s)
+        head = [snap.reference.p_m] if snap.reference is not None else []
+        arr = np.array([*head, *pts], dtype=float).reshape(-1, 3)
+        return arr if len(arr) else None

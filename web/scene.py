@@ -13,6 +13,7 @@ Geometry (pure functions below, tested headless):
   ``a(gamma) = (cos gamma, 0, -sin gamma)`` (gamma 0 forward, pi/2 down, pi back), i.e. the joint frame is
   the body frame rotated by ``+gamma`` about body y (``arm_joint_wxyz``);
 * the gripper's two fingers at the tip are spread apart when open and together when closed;
+* mocap bodies (``Snapshot.bodies``): loads as boxes, targets as discs, unconfigured bodies as grey dots;
 * thrust arrows: ``n = R e3`` (third column of ``R_wb``) and ``n*`` (``ControlOutput.n_des`` [3.2.5]) are
   drawn from the robot CoM, each a unit-length frame whose z axis is turned onto the vector.
 """
@@ -55,6 +56,8 @@ COLOUR_AHEAD = (230, 120, 20)
 COLOUR_PREVIEW = (150, 60, 220)
 COLOUR_LOAD = (200, 120, 40)
 COLOUR_TARGET = (40, 190, 120)
+COLOUR_OTHER = (150, 150, 150)
+MAX_BODIES = 64  # scene nodes for mocap bodies at most (a misconfigured source cannot flood the scene)
 
 
 # ------------------------------------------------------------------------------------------ geometry
@@ -210,19 +213,12 @@ class Scene:
         self.preview = sc.add_line_segments("/paths/preview", empty, colors=COLOUR_PREVIEW, thickness=2.5,
                                             thickness_units="screen", visible=False)
 
-        # mocap bodies (loads, targets) configured in settings.mocap.bodies
+        # mocap bodies: loads (boxes) and targets (discs) of settings.mocap.bodies are created here; any other
+        # body the snapshot reports (Snapshot.bodies) gets a small grey marker the first time it is seen
         self._bodies: dict[int, viser.SceneNodeHandle] = {}
         for b in settings.mocap.bodies:
-            role = b.role.value
-            if role == "vehicle":
-                continue
-            if role == "load":
-                node = sc.add_box(f"/bodies/{b.name}", color=COLOUR_LOAD, dimensions=(0.06, 0.06, 0.06), visible=False)
-            else:
-                node = sc.add_cylinder(f"/bodies/{b.name}", radius=0.08, height=0.01, color=COLOUR_TARGET,
-                                       visible=False)
-            sc.add_label(f"/bodies/{b.name}/label", f"{role} {b.name} ({b.id})", position=(0.0, 0.0, 0.06))
-            self._bodies[b.id] = node
+            if b.role.value != "vehicle":
+                self._add_body(b.id, b.name, b.role.value)
         self.body_markers = tuple(BodyMarker(b.id, b.name, b.role.value) for b in settings.mocap.bodies
                                   if b.role.value != "vehicle")
 
@@ -236,6 +232,32 @@ class Scene:
         self._gizmo_cb: Callable[[Vec3], None] | None = None
         self._last_arm_angle = math.nan
         self._last_gripper: bool | None = None
+
+    def _add_body(self, body_id: int, name: str, role: str) -> viser.SceneNodeHandle:
+        sc = self._server.scene
+        path = f"/bodies/{body_id}_{''.join(c if c.isalnum() else '_' for c in name)}"
+        if role == "load":
+            node = sc.add_box(path, color=COLOUR_LOAD, dimensions=(0.06, 0.06, 0.06), visible=False)
+        elif role == "target":
+            node = sc.add_cylinder(path, radius=0.08, height=0.01, color=COLOUR_TARGET, visible=False)
+        else:
+            node = sc.add_icosphere(path, radius=0.02, color=COLOUR_OTHER, visible=False)
+        sc.add_label(f"{path}/label", f"{role} {name} ({body_id})", position=(0.0, 0.0, 0.06))
+        self._bodies[body_id] = node
+        return node
+
+    def _move_body(self, body_id: int, name: str, role: str, p_m: Vec3, q_wxyz: Quat, tracked: bool) -> None:
+        node = self._bodies.get(body_id)
+        if node is None:
+            if not tracked or len(self._bodies) >= MAX_BODIES:
+                return
+            node = self._add_body(body_id, name, role)
+        if tracked and _finite3(p_m) and all(math.isfinite(c) for c in q_wxyz):
+            node.position = p_m
+            node.wxyz = q_wxyz
+            node.visible = True
+        else:
+            node.visible = False
 
     # -------------------------------------------------------------------------------- updates
     def on_gizmo_release(self, cb: Callable[[Vec3], None]) -> None:
@@ -294,16 +316,11 @@ class Scene:
             self.n_des_frame.visible = True
         else:
             self.n_des_frame.visible = False
-        for pose in mocap_bodies:
-            node = self._bodies.get(pose.body_id)
-            if node is None:
-                continue
-            if pose.tracked and _finite3(pose.p_m):
-                node.position = pose.p_m
-                node.wxyz = pose.q_wxyz
-                node.visible = True
-            else:
-                node.visible = False
+        for b in snap.bodies:  # the loop's view of the latest mocap frame (loads, targets, others)
+            self._move_body(b.body_id, b.name, b.role.value, b.p_m, b.q_wxyz, b.tracked)
+        for pose in mocap_bodies:  # an extra source the app may pass (configured bodies only)
+            if pose.body_id in self._bodies:
+                self._move_body(pose.body_id, pose.name, "", pose.p_m, pose.q_wxyz, pose.tracked)
 
     def set_paths(self, flown_m: np.ndarray, ahead_m: np.ndarray) -> None:
         self.flown.points = path_segments(flown_m)

@@ -1,7 +1,9 @@
-"""Connection panel: MAVLink link state; mocap source, rate and body ids; which body is the vehicle.
+"""Connection panel: MAVLink link state; mocap source, rate and body ids; which body is the vehicle; reconnect.
 
-The link (re)connects by itself (``settings.link.url``); this panel shows its state and lets the
-operator choose the vehicle's rigid body (``SetMocapBody``, refused while armed).
+The link (re)connects by itself (``settings.link.url``: a UDP link hears the vehicle again as soon as it
+sends, TCP reconnects every second); the panel says so while the heartbeat is missing. "Reconnect link"
+sends ``ReconnectLink``: the loop closes and reopens the connection (refused while armed, 409). It also
+lets the operator choose the vehicle's rigid body (``SetMocapBody``, refused while armed).
 """
 
 from __future__ import annotations
@@ -29,6 +31,11 @@ class ConnectionPanel:
         self.body = gui.add_dropdown("vehicle body id", ids, initial_value=str(vb.id) if vb is not None else ids[0])
         self.body_button = gui.add_button("Use as vehicle", hint="not while armed")
         self.body_button.on_click(lambda e: self.use_body(client_of(e)))
+        self.reconnect_button = gui.add_button("Reconnect link", hint="close and reopen MAVLink (not while armed)")
+        self.reconnect_button.on_click(lambda e: self.reconnect(client_of(e)))
+
+    def reconnect(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
+        return self.ctx.send("reconnect link", ca.ReconnectLink(), client)
 
     def use_body(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
         body_id = int(self.body.value)
@@ -36,7 +43,10 @@ class ConnectionPanel:
 
     def refresh(self, snap: Snapshot) -> None:
         ln, m = snap.link, snap.mocap
-        set_text(self.link, (f"link **{'connected' if ln.connected else 'DISCONNECTED'}** · sysid {ln.system_id} · "
+        state = "connected" if ln.connected else (
+            "DISCONNECTED: no heartbeat yet, listening" if ln.heartbeat_age_s == float("inf")
+            else "DISCONNECTED: heartbeat lost, reconnecting by itself (or press Reconnect link)")
+        set_text(self.link, (f"link **{state}** · sysid {ln.system_id} · "
                              f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}"))
         set_text(self.mocap, (f"mocap **{snap.mocap_source or '—'}** · {fmt(m.rate_hz, 0, 'Hz')} · latency "
                               f"{fmt(m.latency_ms, 1, 'ms')} · frames {m.frames} · "

@@ -1,14 +1,16 @@
 """Controller panel: variant, every gain with its bound, integral enable/reset, mass/load/arm, all one form.
 
-The form is checked here first with the same model REST uses (``groundstation.settings.GainSettings``,
+The gains are checked here first with the same model REST uses (``groundstation.settings.GainSettings``,
 which runs ``controllers.gains.validate_gains``: positive gains, sigma~ = k~ c~ <= 1 (Note 4.2.1) and
-3 (rho~ + kb sigma~ + M sigma~') < g [4.2.36]); then it goes as ``SetControllerConfig`` + ``SetGains``,
-exactly like ``PUT /controller``. The loop re-checks [4.2.36] against the active trajectory and
-refuses changes in flight. "Reset integral" re-sends the current configuration: the loop then builds
-a new controller, whose delta-hat [5.1.10] starts at zero (on the ground only).
+3 (rho~ + kb sigma~ + M sigma~') < g [4.2.36]). "Apply" then sends, in this order:
 
-Mass, arm and the CoM-aware/oblivious choice (§11.1 (c)) come from the vehicle profile in the
-settings; they are shown here read-only (the runtime has no command to change them in flight).
+1. ``SetRobotModel`` (as ``PUT /model``), only when the model fields (vehicle mass, load, arm / fixed bar /
+   nothing, CoM-aware vs oblivious §11.1 (c)) differ from the model in use; the loop validates it with
+   ``controllers.com.validate_model`` and refuses a change while flying (409): then nothing else is sent;
+2. ``SetGains(gains, config)`` (as ``PUT /controller``): variant and gains in one all-or-nothing step;
+   allowed in flight, the new controller keeps delta-hat [5.1.10].
+
+"Reset integral" sends ``ResetIntegral`` (in flight refused while |delta-hat| is large).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import viser
 from pydantic import ValidationError
 
 from controllers.gains import max_reference_acceleration
-from controllers.types import ControllerVariant, FlightGains, OmegaStarMode
+from controllers.types import ControllerVariant, FlightGains, OmegaStarMode, RobotModel
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome
 from groundstation.settings import GainSettings
@@ -65,8 +67,18 @@ class ControllerPanel:
                                            initial_value=g.omega_star_mode.value)
         self.bounds = gui.add_markdown(self._bounds_text())
         self.model = gui.add_markdown("model: —")
-        self.apply_button = gui.add_button("Apply controller", color="blue", hint="on the ground only")
-        self.reset_button = gui.add_button("Reset integral δ̂", hint="rebuilds the controller (on the ground only)")
+        v = ctx.settings.vehicle
+        self.m_vehicle = gui.add_number("vehicle mass m_q (kg)", v.m_vehicle_kg, min=0.1, max=20.0, step=0.001,
+                                        hint="with battery; the CoM model [10.2.2] (on the ground only)")
+        self.m_load = gui.add_number("load m_L (kg)", 0.0, min=0.0, max=2.0, step=0.001, hint="needs the arm")
+        fitted = "arm" if v.arm is not None else ("bar" if v.bar is not None else "none")
+        self.attachment = gui.add_dropdown("attached", tuple(a.value for a in ca.Attachment), initial_value=fitted,
+                                           hint="arm + gripper (§9.4), fixed bar (§11.1), or nothing")
+        self.oblivious = gui.add_checkbox("CoM-oblivious (§11.1 c)", v.oblivious,
+                                          hint="off: CoM-aware [10.2.2]; on: the controller ignores arm/bar/load")
+        self.apply_button = gui.add_button("Apply controller", color="blue",
+                                           hint="gains: also in flight; model: on the ground only")
+        self.reset_button = gui.add_button("Reset integral δ̂", hint="δ̂ := 0 (in flight only while |δ̂| is small)")
         self.load_button = gui.add_button("Load values in use")
         self.apply_button.on_click(lambda e: self.apply(client_of(e)))
         self.reset_button.on_click(lambda e: self.reset_integral(client_of(e)))
@@ -87,19 +99,27 @@ class ControllerPanel:
                 raise ValueError(f"{k} must be finite, got {v}")
         return GainSettings.model_validate(values)
 
+    def model_command(self) -> ca.SetRobotModel:
+        """The form's model fields as a command (``ValueError`` for a non-finite mass)."""
+        m_q, m_l = float(self.m_vehicle.value), float(self.m_load.value)
+        if not (math.isfinite(m_q) and math.isfinite(m_l)):
+            raise ValueError(f"masses must be finite, got m_q {m_q}, m_L {m_l}")
+        return ca.SetRobotModel(m_q, ca.Attachment(self.attachment.value), m_l, bool(self.oblivious.value))
+
     def apply(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
         try:
             gs = self.form()
+            model = self.model_command()
         except (ValidationError, ValueError) as exc:
             return self.ctx.reject("controller", _first_error(exc), client)
-        out = self.ctx.send("controller variant", ca.SetControllerConfig(gs.controller_config()), client)
-        if not out.ok:
-            return out
-        return self.ctx.send("controller gains", ca.SetGains(gs.flight_gains()), client)
+        if not _same_model(model, self.ctx.snapshots.latest().model):
+            out = self.ctx.send("robot model", model, client)
+            if not out.ok:
+                return out
+        return self.ctx.send("controller", ca.SetGains(gs.flight_gains(), gs.controller_config()), client)
 
     def reset_integral(self, client: viser.ClientHandle | None = None) -> CommandOutcome:
-        cfg = self.ctx.snapshots.latest().controller
-        return self.ctx.send("reset integral", ca.SetControllerConfig(cfg), client)
+        return self.ctx.send("reset integral", ca.ResetIntegral(), client)
 
     def load_from(self, snap: Snapshot) -> None:
         g, c = snap.gains, snap.controller
@@ -111,6 +131,11 @@ class ControllerPanel:
         self.integral.value = c.integral_enabled
         self.heading.value = c.heading_enabled
         self.omega_star.value = c.omega_star_mode.value
+        m = snap.model
+        self.m_vehicle.value = m.m_vehicle_kg
+        self.m_load.value = m.m_load_kg
+        self.attachment.value = _attachment(m).value
+        self.oblivious.value = m.oblivious
         self._update_bounds()
 
     def _bounds_text(self) -> str:
@@ -126,14 +151,26 @@ class ControllerPanel:
         set_text(self.bounds, self._bounds_text())
 
     def refresh(self, snap: Snapshot) -> None:
-        v = self.ctx.settings.vehicle
-        c = snap.controller
+        c, m = snap.controller, snap.model
+        dh = snap.control.delta_hat_m_s2 if snap.control is not None else None
+        dh_text = f" · δ̂ ({dh[0]:.2f}, {dh[1]:.2f}, {dh[2]:.2f}) m/s²" if dh is not None else ""
         set_text(self.status, (f"in use: **{c.variant.value}** · integral {'on' if c.integral_enabled else 'off'} · "
-                               f"heading {'on' if c.heading_enabled else 'off'} · kb {snap.gains.kb:g}"))
-        fitted = "arm" if v.arm is not None else ("bar" if v.bar is not None else "none")
-        set_text(self.model, (f"mass (total) {fmt(snap.m_total_kg, 3, 'kg')} · load "
-                              f"{fmt(snap.manipulator.m_load_kg, 3, 'kg')} · attached: {fitted} · "
-                              f"{'CoM-oblivious (§11.1 c)' if v.oblivious else 'CoM-aware [10.2.2]'}"))
+                               f"heading {'on' if c.heading_enabled else 'off'} · kb {snap.gains.kb:g}{dh_text}"))
+        set_text(self.model, (f"model in use: m_q {fmt(m.m_vehicle_kg, 3, 'kg')} · total "
+                              f"{fmt(snap.m_total_kg, 3, 'kg')} · load {fmt(m.m_load_kg, 3, 'kg')} · "
+                              f"attached: {_attachment(m).value} · "
+                              f"{'CoM-oblivious (§11.1 c)' if m.oblivious else 'CoM-aware [10.2.2]'}"))
+
+
+def _attachment(m: RobotModel) -> ca.Attachment:
+    return ca.Attachment.ARM if m.arm is not None else (ca.Attachment.BAR if m.bar is not None else ca.Attachment.NONE)
+
+
+def _same_model(cmd: ca.SetRobotModel, m: RobotModel) -> bool:
+    """Whether sending ``cmd`` would leave the model ``m`` as it is (so it need not be sent, e.g. in flight)."""
+    return (cmd.attachment is _attachment(m) and cmd.oblivious is m.oblivious
+            and abs((cmd.m_vehicle_kg or 0.0) - m.m_vehicle_kg) < 1e-6
+            and abs((cmd.m_load_kg or 0.0) - m.m_load_kg) < 1e-6)
 
 
 def _first_error(exc: Exception) -> str:

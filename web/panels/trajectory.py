@@ -176,14 +176,8 @@ class TrajectoryPanel:
         return self._fly(f"trajectory {self.kind.value}", spec, client)
 
     def _fly(self, label: str, spec: tr.TrajectorySpec, client: viser.ClientHandle | None) -> CommandOutcome:
-        snap = self.ctx.snapshots.latest()
         out = self.ctx.send(label, ca.FlyTrajectory(spec), client)
-        if out.ok:
-            try:
-                self._ahead.remember(tr.build(spec, start_setpoint(snap)), type(spec).__name__.removesuffix("Spec")
-                                     .lower())
-            except (tr.TrajectoryError, ValueError):
-                self._ahead.forget()
+        if out.ok:  # the path ahead now comes from the loop (Snapshot.trajectory.preview)
             self._show_preview(None)
         return out
 
