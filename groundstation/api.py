@@ -215,8 +215,28 @@ def _rt(request: Request) -> Runtime:
     return rt
 
 
+class _JsonCache:
+    """The latest snapshot's JSON, serialised once however many clients read it (found by the load test,
+    docs/reliability.md: 50 REST + 20 telemetry clients serialising each snapshot themselves saturated the
+    event loop the control loop runs on). Keyed on the snapshot object itself (immutable); one entry."""
+
+    def __init__(self) -> None:
+        self._entry: tuple[Snapshot | None, bytes] = (None, b"")
+
+    def get(self, s: Snapshot) -> bytes:
+        snap, data = self._entry  # one tuple read: consistent from any thread
+        if snap is s:
+            return data
+        data = _SNAPSHOT.dump_json(s)
+        self._entry = (s, data)
+        return data
+
+
+_JSON = _JsonCache()
+
+
 def _snapshot_json(s: Snapshot) -> bytes:
-    return _SNAPSHOT.dump_json(s)
+    return _JSON.get(s)
 
 
 # ------------------------------------------------------------------------------------------ app

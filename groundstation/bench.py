@@ -24,6 +24,7 @@ SUITES: list[tuple[str, str]] = [
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
     ("dashboard", "groundstation.bench_suites.dashboard"),
     ("system", "groundstation.bench_suites.system"),
+    ("load", "groundstation.bench_suites.load"),
 ]
 
 

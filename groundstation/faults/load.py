@@ -1,0 +1,340 @@
+"""Load test in real time: the ground station flying the fake vehicle while many clients watch it.
+
+``python -m groundstation.faults.load [--duration 60] [--rest 50] [--ws 20] [--dashboards 5]`` (also
+``groundstation bench --only load``, ``groundstation/bench_suites/load.py``):
+
+1. starts ``groundstation demo`` (the fake vehicle in real time in its own process, the ground station with
+   REST and the viser dashboard) on free loopback ports, arms it, takes off to 1 m and hovers;
+2. records ``idle_s`` of hover with no client (``idle.csv``): the idle tick-period jitter;
+3. records ``duration_s`` with the clients attached (``load.csv``): ``rest`` clients polling ``GET /state``
+   at ``rest_hz`` each, ``ws`` telemetry websockets at ``ws_hz``, ``dashboards`` websocket clients of the viser
+   server reading every scene/GUI update (what a browser tab receives);
+4. lands, disarms, stops; compares the two recordings.
+
+Jitter is measured from the recordings (each row is one tick, ``t_s`` is the tick's monotonic time): p99 of
+|period - 1/rate|. "Nothing dropped": the recorder's ``dropped_rows`` is 0 and no period is longer than 1.5
+nominal periods (a missing row would show as a gap). The clients run in this process (another process than
+the ground station, as remote clients would be).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from groundstation.recording_reader import read_recording
+
+RATE_HZ = 35.0
+
+
+@dataclass(frozen=True, slots=True)
+class LoadConfig:
+    duration_s: float = 60.0
+    idle_s: float = 10.0
+    rest: int = 50
+    rest_hz: float = 10.0
+    ws: int = 20
+    ws_hz: float = 10.0
+    dashboards: int = 5
+    wall_limit_s: float = 240.0  # the whole run, s
+
+
+@dataclass
+class ClientStats:
+    rest_requests: int = 0
+    rest_errors: int = 0
+    rest_latency_ms: list[float] = field(default_factory=list)
+    ws_messages: int = 0
+    ws_errors: int = 0
+    dash_messages: int = 0
+    dash_bytes: int = 0
+    dash_errors: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class PeriodStats:
+    rows: int
+    jitter_ms_p50: float
+    jitter_ms_p99: float
+    jitter_ms_max: float
+    gaps: int  # periods longer than 1.5 nominal (a missing row)
+
+
+@dataclass(frozen=True, slots=True)
+class LoadResult:
+    idle: PeriodStats
+    loaded: PeriodStats
+    dropped_rows_idle: int
+    dropped_rows_loaded: int
+    rest_requests: int
+    rest_errors: int
+    rest_latency_ms_p50: float
+    rest_latency_ms_p99: float
+    ws_messages: int
+    ws_errors: int
+    dash_messages: int
+    dash_errors: int
+    landed_after_s: float
+    config: LoadConfig
+
+    @property
+    def jitter_ratio(self) -> float:
+        return self.loaded.jitter_ms_p99 / max(self.idle.jitter_ms_p99, 1e-6)
+
+
+def _pct(vals: list[float], q: float) -> float:
+    if not vals:
+        return math.nan
+    s = sorted(vals)
+    return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+
+def period_stats(t_s: list[float], rate_hz: float = RATE_HZ) -> PeriodStats:
+    """Tick-period jitter of one recording (pure)."""
+    nominal = 1.0 / rate_hz
+    periods = [b - a for a, b in zip(t_s, t_s[1:], strict=False)]
+    jit = [abs(p - nominal) * 1e3 for p in periods]
+    return PeriodStats(len(t_s), _pct(jit, 0.5), _pct(jit, 0.99), max(jit, default=math.nan),
+                       sum(1 for p in periods if p > 1.5 * nominal))
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class GroundStationProcess:
+    """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
+
+    def __init__(self, data_dir: Path, dashboard: bool = True) -> None:
+        self.port = _free_tcp_port()
+        self.dash_port = _free_tcp_port()
+        self.data_dir = data_dir
+        cmd = [sys.executable, "-m", "groundstation.cli", "demo", "--port", str(self.port),
+               "--set", f"api.dashboard_port={self.dash_port}", "--set", f"data_dir={json.dumps(str(data_dir))}",
+               "--set", f"loop.rate_hz={RATE_HZ}"]
+        if not dashboard:
+            cmd.append("--no-dashboard")
+        self.log_path = data_dir / "groundstation.log"
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop)
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def kill9(self) -> None:
+        """SIGKILL the ground station only (its fake-vehicle child keeps flying: it is the vehicle)."""
+        self.proc.send_signal(signal.SIGKILL)
+
+    def stop(self, timeout_s: float = 60.0) -> int | None:
+        """Ctrl-C (the ground station lands first), then wait; kill the group if it does not exit."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10.0)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGKILL)  # the fake vehicle child, if still there
+        self._log.close()
+        return self.proc.returncode
+
+
+async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
+    t_end = time.monotonic() + timeout_s
+    last: dict[str, Any] = {}
+    while time.monotonic() < t_end:
+        with contextlib.suppress(Exception):
+            r = await client.get(f"{base}/state", timeout=2.0)
+            if r.status_code == 200:
+                last = r.json()
+                if pred(last):
+                    return last
+        await asyncio.sleep(0.1)
+    raise TimeoutError(f"timed out waiting for {what}; last supervisor {last.get('supervisor')}")
+
+
+async def take_off(client: Any, base: str, altitude_m: float = 1.0) -> dict[str, Any]:
+    await wait_state(client, base, lambda s: s["supervisor"]["state"] == "ready", 60.0, "ready")
+    r = await client.post(f"{base}/arm", json={})
+    assert r.status_code == 200, r.text
+    r = await client.post(f"{base}/takeoff", json={"altitude_m": altitude_m, "speed_m_s": 0.5})
+    assert r.status_code == 200, r.text
+    return await wait_state(client, base, lambda s: s["com"] is not None and abs(s["com"]["p_m"][2] - altitude_m)
+                            < 0.1 and s["trajectory"]["t_s"] > 5.0, 40.0, "hover")
+
+
+async def land(client: Any, base: str) -> float:
+    t0 = time.monotonic()
+    r = await client.post(f"{base}/land", json={})
+    assert r.status_code == 200, r.text
+    await wait_state(client, base, lambda s: not s["link"]["armed"] and s["supervisor"]["state"] in
+                     ("connected", "ready"), 60.0, "landed and disarmed")
+    return time.monotonic() - t0
+
+
+async def _rest_client(client: Any, base: str, hz: float, stop: asyncio.Event, cs: ClientStats) -> None:
+    period = 1.0 / hz
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        try:
+            r = await client.get(f"{base}/state", timeout=5.0)
+            cs.rest_requests += 1
+            if r.status_code != 200:
+                cs.rest_errors += 1
+            cs.rest_latency_ms.append((time.perf_counter() - t0) * 1e3)
+        except Exception:
+            cs.rest_errors += 1
+        await asyncio.sleep(max(0.0, period - (time.perf_counter() - t0)))
+
+
+async def _ws_client(url: str, stop: asyncio.Event, cs: ClientStats, dashboard: bool) -> None:
+    import viser
+    import websockets
+
+    protocols = [f"viser-v{viser.__version__}"] if dashboard else None  # viser refuses other clients
+    try:
+        async with websockets.connect(url, max_size=None, open_timeout=10.0,
+                                      subprotocols=protocols) as ws:  # type: ignore[arg-type]
+            while not stop.is_set():
+                try:
+                    msg = await asyncio.wait_for(ws.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                if dashboard:
+                    cs.dash_messages += 1
+                    cs.dash_bytes += len(msg)
+                else:
+                    cs.ws_messages += 1
+    except Exception:
+        if dashboard:
+            cs.dash_errors += 1
+        else:
+            cs.ws_errors += 1
+
+
+async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadConfig | None,
+                  cs: ClientStats) -> dict[str, Any]:
+    r = await client.post(f"{base}/recorder/start", json={"name": name})
+    assert r.status_code == 200, r.text
+    stop = asyncio.Event()
+    tasks: list[asyncio.Task[None]] = []
+    if cfg is not None:
+        import httpx
+
+        limits = httpx.Limits(max_connections=cfg.rest + 5, max_keepalive_connections=cfg.rest + 5)
+        load_client = httpx.AsyncClient(limits=limits)
+        port = int(base.rsplit(":", 1)[1])
+        tasks += [asyncio.create_task(_rest_client(load_client, base, cfg.rest_hz, stop, cs)) for _ in range(cfg.rest)]
+        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{port}/telemetry?rate_hz={cfg.ws_hz}", stop, cs,
+                                                 False)) for _ in range(cfg.ws)]
+        dash = cfg.dashboards
+        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{_DASH_PORT[0]}", stop, cs, True))
+                  for _ in range(dash)]
+    await asyncio.sleep(seconds)
+    stop.set()
+    r = await client.post(f"{base}/recorder/stop", json={})  # the recording covers exactly the loaded span
+    assert r.status_code == 200, r.text
+    await asyncio.sleep(0.5)
+    for t in tasks:
+        t.cancel()
+    for t in tasks:
+        with contextlib.suppress(BaseException):
+            await t
+    if cfg is not None:
+        await load_client.aclose()
+    await asyncio.sleep(1.5)  # the writer finishes the file
+    return (await client.get(f"{base}/recorder")).json()
+
+
+_DASH_PORT = [0]
+
+
+async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
+    import httpx
+
+    gs = GroundStationProcess(data_dir)
+    _DASH_PORT[0] = gs.dash_port
+    t_wall0 = time.monotonic()
+    try:
+        async with httpx.AsyncClient() as client:
+            base = gs.base
+            await wait_state(client, base, lambda s: True, 60.0, "the REST server")
+            await take_off(client, base)
+            idle_stats = ClientStats()
+            rec_idle = await _record(client, base, "idle", cfg.idle_s, None, idle_stats)
+            cs = ClientStats()
+            rec_load = await _record(client, base, "load", cfg.duration_s, cfg, cs)
+            landed_s = await land(client, base)
+            if time.monotonic() - t_wall0 > cfg.wall_limit_s:
+                raise TimeoutError("load run exceeded its wall-clock limit")
+    finally:
+        gs.stop()
+    idle = read_recording(data_dir / "idle.csv")
+    loaded = read_recording(data_dir / "load.csv")
+    st_idle = rec_idle.get("status", rec_idle)
+    st_load = rec_load.get("status", rec_load)
+    return LoadResult(
+        idle=period_stats(idle.column("t_s")), loaded=period_stats(loaded.column("t_s")),
+        dropped_rows_idle=int(st_idle.get("dropped_rows", -1)) if isinstance(st_idle, dict) else -1,
+        dropped_rows_loaded=int(st_load.get("dropped_rows", -1)) if isinstance(st_load, dict) else -1,
+        rest_requests=cs.rest_requests, rest_errors=cs.rest_errors,
+        rest_latency_ms_p50=_pct(cs.rest_latency_ms, 0.5), rest_latency_ms_p99=_pct(cs.rest_latency_ms, 0.99),
+        ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
+        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg)
+
+
+def summary(r: LoadResult) -> dict[str, float]:
+    return {
+        "load_idle_jitter_ms_p99": r.idle.jitter_ms_p99, "load_loaded_jitter_ms_p99": r.loaded.jitter_ms_p99,
+        "load_jitter_ratio": r.jitter_ratio, "load_idle_jitter_ms_max": r.idle.jitter_ms_max,
+        "load_loaded_jitter_ms_max": r.loaded.jitter_ms_max, "load_rows_loaded": float(r.loaded.rows),
+        "load_gaps_loaded": float(r.loaded.gaps), "load_dropped_rows": float(r.dropped_rows_loaded),
+        "load_rest_requests": float(r.rest_requests), "load_rest_errors": float(r.rest_errors),
+        "load_rest_latency_ms_p50": r.rest_latency_ms_p50, "load_rest_latency_ms_p99": r.rest_latency_ms_p99,
+        "load_ws_messages": float(r.ws_messages), "load_ws_errors": float(r.ws_errors),
+        "load_dashboard_messages": float(r.dash_messages), "load_dashboard_errors": float(r.dash_errors),
+        "load_landed_after_s": r.landed_after_s,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m groundstation.faults.load", description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=60.0, help="loaded recording, s")
+    p.add_argument("--idle", type=float, default=10.0, help="idle recording, s")
+    p.add_argument("--rest", type=int, default=50)
+    p.add_argument("--ws", type=int, default=20)
+    p.add_argument("--dashboards", type=int, default=5)
+    p.add_argument("--data-dir", type=Path, default=None)
+    a = p.parse_args(argv)
+    cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
+                     wall_limit_s=a.duration + a.idle + 180.0)
+    data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
+    r = asyncio.run(run_load(cfg, data_dir))
+    out = summary(r)
+    print(json.dumps({**out, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
+    ok = r.jitter_ratio <= 2.0 and r.dropped_rows_loaded == 0 and r.loaded.gaps == 0
+    print("PASS" if ok else "FAIL: jitter ratio > 2, or rows dropped", file=sys.stderr)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
