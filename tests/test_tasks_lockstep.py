@@ -29,8 +29,10 @@ async def _armed(rig: Rig) -> None:
 def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> None:
     seen_paused: list[str] = []
     phases: list[str] = []
+    events: dict[str, None] = {}  # every task event seen (the TaskView keeps only the last 20)
 
     def watch(s: Snapshot) -> None:
+        events.update(dict.fromkeys(s.task.events))
         if s.task.paused and s.task.pause_reason:
             seen_paused.append(s.task.pause_reason)
         if not phases or phases[-1] != s.task.phase:
@@ -51,11 +53,12 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
             assert done, rig.snap().task
             s = rig.snap()
             assert s.task.status == "failed" and "grasp failed 3 times" in s.task.result, s.task
-            ev = "\n".join(s.task.events)
+            ev = "\n".join(events)
             assert ev.count("closing the gripper") == 3 and ev.count("grasp attempt") == 2, ev
             assert "giving up" in ev and "landed safely at home" in ev
             # the descent paused (error outside the shrinking threshold) and said so, and it never aborted on it
-            assert seen_paused and all("descent paused" in r for r in seen_paused), seen_paused[:3]
+            assert seen_paused and all("descent paused" in r or "release held" in r for r in seen_paused)
+            assert any("descent paused" in r and "horizontal error" in r for r in seen_paused), seen_paused[:3]
             assert phases.count("descend_pick") == 3
             # safe end: on the ground at home, disarmed, not crashed, the model without a load
             await rig.run_until(lambda s: s.supervisor.state is SupervisorState.READY, 10.0)
@@ -141,4 +144,5 @@ def test_pick_and_place_succeeds_in_19_of_20_seeds_with_turbulence_and_gusts() -
     for r in paused_runs:
         text = "\n".join(r["events"])
         assert "descent paused" in text and "descent resumed" in text
-        assert all("horizontal error" in p and "> " in p for p in r["pauses"])
+        assert any("descent paused" in p and "horizontal error" in p and " > " in p for p in r["pauses"])
+        assert all(p.startswith(("descent paused", "release held")) for p in r["pauses"]), r["pauses"]

@@ -300,7 +300,7 @@ class PickAndPlace(Task):
             return NOTHING
         if self._issue_once():
             self._load_z0 = centre[2]
-            self._event(f"closing the gripper (tip {d * 100:.1f} cm from the load centre); model m_L = "
+            self._event(f"closing the gripper (tip {d * 100:.1f} cm from the grasp point); model m_L = "
                         f"{self.p.m_load_kg:g} kg for the test lift")
             self._grip_t0 = inp.t_s
             # the model gets the load now, so the controller can lift it [10.2.2], [10.2.4]; it is removed
