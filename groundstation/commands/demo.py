@@ -29,8 +29,11 @@ def _vehicle_fitting(settings: Settings) -> str:
 
 
 def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, seed: int, fitting: str,
-                     stop: Any) -> None:
+                     stop: Any, control: Any = None) -> None:
     """Child process: the fake vehicle in real time until ``stop`` is set (or the parent dies).
+
+    ``control``: this process's end of the demo's pipe, served by ``groundstation.sim.control`` (the
+    dashboard's Simulator panel: disturbances, wind, reset, fixed bar, spawn a load).
 
     SIGINT is ignored here: on Ctrl-C the ground station lands the vehicle first, and only then stops
     this process. ACRO runs rate-loop only (ACRO_OPTIONS bit 1): the ground station closes the attitude
@@ -62,6 +65,10 @@ def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, s
         vehicle.stop()
 
     threading.Thread(target=watchdog, daemon=True).start()
+    if control is not None:
+        from groundstation.sim.control import start_control_thread
+
+        start_control_thread(control, vehicle, stop)
     try:
         vehicle.run()
     finally:
@@ -106,9 +113,10 @@ def run(args: argparse.Namespace) -> int:
 
     ctx = multiprocessing.get_context("spawn")
     stop = ctx.Event()
+    ours, theirs = ctx.Pipe()  # the Simulator panel's control channel (groundstation/sim/control.py)
     sim = ctx.Process(target=run_fake_vehicle, name="fake-vehicle", daemon=True,
                       args=(mav_port, mocap_port, settings.sim.mocap_rate_hz, settings.sim.seed,
-                            _vehicle_fitting(settings), stop))
+                            _vehicle_fitting(settings), stop, theirs))
     sim.start()
     try:
         time.sleep(1.0)
@@ -116,7 +124,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"groundstation demo: the fake vehicle did not start (exit code {sim.exitcode})", file=sys.stderr)
             return 1
         print(f"fake vehicle: pid {sim.pid}, MAVLink udp 127.0.0.1:{mav_port}, mocap MCP1 -> 127.0.0.1:{mocap_port} "
-              f"at {settings.sim.mocap_rate_hz:g} Hz (real time)", flush=True)
+              f"at {settings.sim.mocap_rate_hz:g} Hz (real time); the same as: groundstation sim --arm "
+              f"{_vehicle_fitting(settings)} --rate-loop-only --seed {settings.sim.seed} --mavlink-port {mav_port} "
+              f"--no-gcs-out --mocap-target 127.0.0.1:{mocap_port} --mocap-rate {settings.sim.mocap_rate_hz:g}",
+              flush=True)
+        from groundstation.sim.control import PipeSimulatorControl
+
+        simulator = PipeSimulatorControl(ours)
 
         def make_runtime():  # type: ignore[no-untyped-def]
             rt = build_runtime(settings)
@@ -125,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             return rt
 
         return run_server(settings, make_runtime, dashboard=not args.no_dashboard,
-                          banner=lambda line: print(line, flush=True))
+                          banner=lambda line: print(line, flush=True), dashboard_options={"simulator": simulator})
     finally:
         stop.set()
         sim.join(5.0)

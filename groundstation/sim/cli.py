@@ -4,7 +4,9 @@ Any MAVLink client can connect: send to the printed UDP address (the vehicle rep
 address it hears from), or pass ``--gcs host:port`` to push telemetry to a GCS that listens
 (``udpout``-style, e.g. QGroundControl on 14550). Mocap (MCP1, docs/simulator.md §Mocap) goes to
 ``--mocap-target``. ``--lockstep`` waits for the GCS's TIMESYNC ack after each mocap frame
-(docs/architecture.md §Lockstep). Ctrl-C (SIGINT) and SIGTERM exit cleanly with status 0.
+(docs/architecture.md §Lockstep). ``--rate-loop-only`` runs ACRO as a rate loop only, as ``groundstation
+demo`` does: its fake vehicle is ``groundstation sim --arm none --rate-loop-only --mocap-rate 100`` (with the
+profile's fitting for ``--arm``). Ctrl-C (SIGINT) and SIGTERM exit cleanly with status 0.
 """
 
 from __future__ import annotations
@@ -62,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="what is fitted under the vehicle: nothing, the servo arm + gripper, or the test bar")
     p.add_argument("--disturbances", choices=("none", "lab"), default="none",
                    help="battery sag, wind, ground-effect turbulence and a wrong thrust model ('lab')")
+    p.add_argument("--rate-loop-only", action="store_true",
+                   help="ACRO 'rate loop only' (ACRO_OPTIONS bit 1, RateLoopConfig.rate_loop_only): the GCS closes the "
+                        "attitude loop; what `groundstation demo` runs and how a real vehicle should be set up")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="boot parameter value (ArduPilot units), repeatable")
     p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
@@ -79,7 +84,9 @@ def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
                               rot_noise_rad=math.radians(args.mocap_noise_deg), frame_drop_prob=args.mocap_drop,
                               target=args.mocap_target)
     dist = DisturbanceConfig.lab() if args.disturbances == "lab" else DisturbanceConfig()
-    phys = dataclasses.replace(PhysicsConfig(), arm_kind=ArmKind(args.arm), disturbances=dist)
+    base = PhysicsConfig()
+    rate_loop = dataclasses.replace(base.rate_loop, rate_loop_only=True) if args.rate_loop_only else base.rate_loop
+    phys = dataclasses.replace(base, arm_kind=ArmKind(args.arm), disturbances=dist, rate_loop=rate_loop)
     gcs = () if args.no_gcs_out else tuple(args.gcs or [("127.0.0.1", 14550)])
     cfg = SimVehicleConfig(mavlink_bind=(args.mavlink_host, args.mavlink_port), gcs_targets=gcs,
                            mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param))
