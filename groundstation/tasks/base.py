@@ -27,6 +27,7 @@ from controllers.trajectory import Geofence, HoldSpec, Trajectory, TrajectorySpe
 from controllers.types import RobotModel, Vec3
 from groundstation.snapshot import SupervisorState, TaskView
 
+_list = list  # ``TaskRegistry.list`` shadows the builtin inside the class body
 TrajectoryRequest = TrajectorySpec | Trajectory  # a spec the loop builds from the current reference, or a built one
 
 
@@ -344,8 +345,8 @@ class TaskRegistry:
     def list(self) -> list[TaskInfo]:
         return [e.info for e in self._entries.values()]
 
-    def names(self) -> list[str]:
-        return list(self._entries)
+    def names(self) -> _list[str]:
+        return _list(self._entries)
 
     def create(self, name: str, params: dict[str, Any], ctx: TaskContext) -> Task:
         """Validate and build. ``TaskParamError`` (422): unknown task / bad parameters / unreachable target;

@@ -11,8 +11,15 @@ from dataclasses import dataclass
 
 from pydantic import Field
 
-from controllers.com import arm_direction_b
-from controllers.trajectory import THESIS_POINTS_M, HoldSpec, ThesisSequenceSpec, Trajectory, TrajectoryError, build
+from controllers.trajectory import (
+    THESIS_POINTS_M,
+    GotoSpec,
+    HoldSpec,
+    ThesisSequenceSpec,
+    Trajectory,
+    TrajectoryError,
+    build,
+)
 from controllers.types import Mat3, Setpoint, Vec3
 from groundstation.snapshot import SupervisorState
 from groundstation.tasks.base import (
@@ -239,8 +246,6 @@ class InspectionCircle(Task):
                 rel = (inp.com_p_m[0] - self.centre[0], inp.com_p_m[1] - self.centre[1])
                 ph = math.atan2(rel[1], rel[0]) if math.hypot(*rel) > 1e-6 else 0.0
                 self.circle = FacingCircle(self.centre, self.p.radius_m, self.p.omega_rad_s, self.run_s, ph)
-                from controllers.trajectory import GotoSpec
-
                 yaw = math.atan2(-math.sin(ph), -math.cos(ph))
                 return TaskOutputs(trajectory=GotoSpec(self.circle.point_at(ph), yaw_rad=yaw,
                                                        speed_m_s=self.p.approach_speed_m_s))
@@ -291,7 +296,6 @@ def make_inspection(p: InspectionParams, ctx: TaskContext) -> Task:
     if p.height_m < arm.delta_b_m:
         raise TaskParamError("height_m", f"height_m {p.height_m} m: the point would be above the arm joint, out of "
                              "the arm's reach (gamma in [0, pi] points forward, down or back)")
-    _ = arm_direction_b
     return t
 
 

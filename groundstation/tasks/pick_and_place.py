@@ -29,7 +29,7 @@ import math
 from pydantic import Field
 
 from controllers.com import com_reference_from_end_effector
-from controllers.trajectory import GotoSpec, HoldSpec
+from controllers.trajectory import GotoSpec
 from controllers.types import RobotModel, Vec3
 from groundstation.snapshot import SupervisorState
 from groundstation.tasks.base import (
@@ -267,20 +267,20 @@ class PickAndPlace(Task):
             elif inp.t_s - self._paused_since > self._next_backoff_s:
                 # stuck (e.g. the load or a foot dragging on the surface): back up one step, then carry on
                 self._next_backoff_s += self.p.backoff_s
-                cur = self._target_eef
+                up = self._target_eef[2] + self.p.step_m
                 self._event(f"descent still paused after {inp.t_s - self._paused_since:.0f} s: backing up "
                             f"{self.p.step_m * 100:.0f} cm")
-                return self._goto_eef(inp, (final[0], final[1], cur[2] + self.p.step_m), self.p.step_speed_m_s)
+                return self._goto_eef(inp, (final[0], final[1], up), self.p.step_speed_m_s)
             return NOTHING
         if self._paused_since is not None:
             self._event(f"descent resumed: horizontal error {err * 100:.1f} cm <= {thr * 100:.1f} cm")
             self._paused_since = None
             self.hold_reason = ""
-        cur = self._target_eef[2]
-        if cur - final[2] <= 1e-3:
+        z_now = self._target_eef[2]
+        if z_now - final[2] <= 1e-3:
             self._goto_phase(next_phase, progress)
             return NOTHING
-        z = max(final[2], cur - self.p.step_m)
+        z = max(final[2], z_now - self.p.step_m)
         return self._goto_eef(inp, (final[0], final[1], z), self.p.step_speed_m_s)
 
     def _ph_descend_pick(self, inp: TaskInputs) -> TaskOutputs:
@@ -456,4 +456,4 @@ def make_pick_and_place(p: PickAndPlaceParams, ctx: TaskContext) -> Task:
     return PickAndPlace(p, ctx)
 
 
-__all__ = ["HoldSpec", "PickAndPlace", "PickAndPlaceParams", "descent_threshold_m", "make_pick_and_place"]
+__all__ = ["PickAndPlace", "PickAndPlaceParams", "descent_threshold_m", "make_pick_and_place"]
