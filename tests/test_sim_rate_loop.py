@@ -229,6 +229,15 @@ class _RefAcro:
             ap = loop.angle_p
             ld = self._lin_dist
             e0, e1, e2 = ex * k, -ey * k, -ez * k
+            # heading-error limit: AC_ATTITUDE_ACCEL_Y_CONTROLLER_MAX_RADSS (120 deg/s^2) / ATC_ANG_YAW_P
+            ylim = math.radians(120.0) / ap[2] if ap[2] > 0.0 else math.inf
+            if abs(e2) > ylim:
+                e2 = math.copysign(ylim, e2)
+                th = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                sh = math.sin(0.5 * th) / th
+                ew, ex, ey, ez = math.cos(0.5 * th), e0 * sh, -e1 * sh, -e2 * sh
+                self._att_target = (bw * ew - bx * ex - by * ey - bz * ez, bw * ex + bx * ew + by * ez - bz * ey,
+                                    bw * ey - bx * ez + by * ew + bz * ex, bw * ez + bx * ey - by * ex + bz * ew)
             # sqrt_controller, its linear region inline (p dt < 1 there, so no overshoot clamp is needed)
             lim = self._att_accel_lim
             c0 = e0 * ap[0] if -ld[0] <= e0 <= ld[0] else sqrt_controller(e0, ap[0], lim[0], dt)

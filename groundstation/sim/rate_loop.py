@@ -133,7 +133,7 @@ class AcroController:
     __slots__ = (
         "_loop", "_motors", "_dts", "_pid_reset", "_pt", "_pe", "_pd", "_pi", "_pidc",
         "_limit_rp", "_limit_yaw", "_tgt_r", "_tgt_p", "_tgt_y", "_att_target", "_att_accel_lim", "_lin_dist",
-        "_ap", "_rmax", "_only", "_expo", "_t2a", "_pwm_off", "_pwm_gain", "_yaw_headroom", "_pwm_idle",
+        "_ap", "_yaw_err_lim", "_rmax", "_only", "_expo", "_t2a", "_pwm_off", "_pwm_gain", "_yaw_headroom", "_pwm_idle",
         "_pwm_min", "_hover", "_mix_man", "_mix_min", "spool", "pwm_us", "att_error_rad",
     )
 
@@ -164,6 +164,8 @@ class AcroController:
             for lm, p in zip(lims, loop.angle_p, strict=True)
         )
         self._ap = loop.angle_p
+        # AC_AttitudeControl: |heading error| <= AC_ATTITUDE_ACCEL_Y_CONTROLLER_MAX_RADSS / ATC_ANG_YAW_P (0.47 rad)
+        self._yaw_err_lim = _ACCEL_Y_CTRL_MAX / loop.angle_p[2] if loop.angle_p[2] > 0.0 else math.inf
         self._rmax = loop.rate_max_rad_s
         self._only = loop.rate_loop_only
         expo = motors.mot_thst_expo
@@ -288,6 +290,15 @@ class AcroController:
             ap0, ap1, ap2 = self._ap
             ld0, ld1, ld2 = self._lin_dist
             e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
+            if e2 > self._yaw_err_lim or e2 < -self._yaw_err_lim:
+                # thrust_heading_rotation_angles: the heading error is limited to ACCEL_Y_CONTROLLER_MAX / ANG_YAW_P
+                # and the target moved there (body * q_err), so it cannot run away while yaw saturates
+                e2 = self._yaw_err_lim if e2 > 0.0 else -self._yaw_err_lim
+                th = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                sh = math.sin(0.5 * th) / th
+                ew, ex, ey, ez = math.cos(0.5 * th), e0 * sh, -e1 * sh, -e2 * sh
+                self._att_target = (bw * ew - bx * ex - by * ey - bz * ez, bw * ex + bx * ew + by * ez - bz * ey,
+                                    bw * ey - bx * ez + by * ew + bz * ex, bw * ez + bx * ey - by * ex + bz * ew)
             # sqrt_controller, its linear region inline (p dt < 1 there, so no overshoot clamp is needed)
             c0 = e0 * ap0 if -ld0 <= e0 <= ld0 else sqrt_controller(e0, ap0, self._att_accel_lim[0], dt)
             c1 = e1 * ap1 if -ld1 <= e1 <= ld1 else sqrt_controller(e1, ap1, self._att_accel_lim[1], dt)

@@ -23,7 +23,7 @@ import numpy as np
 
 from groundstation.sim.config import MotorConfig, RateLoopConfig
 from groundstation.sim.interface import Quat, Vec3
-from groundstation.sim.rate_loop import AcroController, SpoolState
+from groundstation.sim.rate_loop import _ACCEL_Y_CTRL_MAX, AcroController, SpoolState
 
 try:  # numba is a declared dependency; the pure-Python controller is the fallback (identical results)
     import numba as _numba
@@ -180,6 +180,15 @@ def _kernel(s: np.ndarray, c: np.ndarray, armed: bool, r0: float, r1: float, r2:
         kk = angle / sn if sn > 1e-12 else 2.0
         s[_ATT_ERR] = angle
         e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
+        ylim = _ACCEL_Y_CTRL_MAX / c[_C_AP + 2] if c[_C_AP + 2] > 0.0 else math.inf
+        if e2 > ylim or e2 < -ylim:  # the heading-error limit (AcroController.update)
+            e2 = ylim if e2 > 0.0 else -ylim
+            th = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            sh = math.sin(0.5 * th) / th
+            ew, ex, ey, ez = math.cos(0.5 * th), e0 * sh, -e1 * sh, -e2 * sh
+            s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = (
+                bw * ew - bx * ex - by * ey - bz * ez, bw * ex + bx * ew + by * ez - bz * ey,
+                bw * ey - bx * ez + by * ew + bz * ex, bw * ez + bx * ey - by * ex + bz * ew)
         ap, ld = c[_C_AP], c[_C_LD]
         c0 = e0 * ap if -ld <= e0 <= ld else _sqrt_controller(e0, ap, c[_C_ALIM], dt)
         ap, ld = c[_C_AP + 1], c[_C_LD + 1]
