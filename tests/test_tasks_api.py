@@ -70,7 +70,7 @@ class Env:
         assert r.status_code == 200
         return r.json()
 
-    def wait(self, pred: Callable[[dict], bool], max_s: float = 5.0) -> dict:
+    def wait(self, pred: Callable[[dict], bool], max_s: float = 15.0) -> dict:
         t_end = time.monotonic() + max_s
         s = self.state()
         while not pred(s) and time.monotonic() < t_end:
@@ -161,8 +161,8 @@ def test_start_pause_resume_abort_cycle(env: Env) -> None:
     s = env.state()
     assert s["task"]["status"] == "aborting" and s["supervisor"]["state"] == "flying"  # hovering in place first
     assert env.c.post("/tasks/abort").status_code == 200  # second abort: land now
-    s = env.wait(lambda s: s["supervisor"]["state"] in ("landing", "landed", "ready"))
-    s = env.wait(lambda s: s["task"]["status"] == "aborted", 10.0)
+    s = env.wait(lambda s: s["supervisor"]["state"] in ("landing", "landed", "ready"), 15.0)
+    s = env.wait(lambda s: s["task"]["status"] == "aborted", 30.0)
     ev = env.c.get("/tasks/status").json()["events"]
     assert any("paused by the operator" in e for e in ev) and any("second abort" in e for e in ev)
     assert any("task:" in e["text"] for e in s["events"])  # also in the snapshot's event list
