@@ -101,6 +101,8 @@ def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
         if n % 100 == 0:  # 1 Hz GCS heartbeat on mocap time
             out.sendto(pack(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)),
                        vehicle)
+        if n == 10:  # as the project's GCS requires before flying rates (link/params.py preflight): no trainer
+            out.sendto(pack(mav.param_set_encode(1, 1, b"ACRO_TRAINER", 0.0, mavlink2.MAV_PARAM_TYPE_INT8)), vehicle)
         if n == 20:
             out.sendto(pack(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1, 1, 0, 0, 0, 0, 0)),
                        vehicle)
@@ -129,6 +131,8 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
         runner.run(warmup_s)
         if not vehicle.autopilot.armed:
             raise RuntimeError("bench vehicle did not arm")
+        if vehicle.autopilot.params.get("ACRO_TRAINER") != 0.0:
+            raise RuntimeError("bench vehicle: ACRO_TRAINER was not set to 0")
         st = vehicle.physics.state()
         if abs(st.p_enu_m[2] - HOVER_Z_M) > 0.3:  # the number is for a flight, not a vehicle sitting on the ground
             raise RuntimeError(f"bench vehicle not hovering at {HOVER_Z_M} m: z = {st.p_enu_m[2]:.2f} m")

@@ -4,9 +4,11 @@
 inputs (armed, zero rates, the hover throttle of the carried mass), default disturbances (none), in the air.
 Also ``sim_physics_mj_step_us`` (MuJoCo's step alone, same model, same state) and ``sim_physics_tick_us`` (the
 Python part per onboard-loop tick, derived), to show where the time goes, and
-``sim_physics_cpu_realtime_factor`` (per CPU second of this thread: steadier on a shared machine). The onboard
-controller is the numba kernel when numba is installed (``groundstation.sim.rate_loop_jit``); with
-``GS_SIM_NO_JIT=1`` the pure-Python one. Medians over repeats.
+``sim_physics_cpu_realtime_factor`` (per CPU second of this thread: steadier on a shared machine). In free flight
+the ticks and MuJoCo's steps run in one compiled kernel (``groundstation.sim.physics_jit``) when numba is installed;
+``sim_physics_python_loop_cpu_realtime_factor`` is the same flight through the Python tick loop (the onboard
+controller still compiled), measured in the same run; with ``GS_SIM_NO_JIT=1`` everything is pure Python.
+Medians over repeats.
 """
 
 from __future__ import annotations
@@ -22,11 +24,12 @@ from groundstation.sim.interface import ServoInputs
 from groundstation.sim.physics import QuadArmPhysics, hover_inputs
 
 
-def _physics(disturbances: DisturbanceConfig | None = None) -> tuple[QuadArmPhysics, PhysicsConfig]:
+def _physics(disturbances: DisturbanceConfig | None = None,
+             compiled_free_flight: bool = True) -> tuple[QuadArmPhysics, PhysicsConfig]:
     cfg = replace(PhysicsConfig(), initial_height_m=2.0)
     if disturbances is not None:
         cfg = replace(cfg, disturbances=disturbances)
-    return QuadArmPhysics(cfg, seed=1), cfg
+    return QuadArmPhysics(cfg, seed=1, compiled_free_flight=compiled_free_flight), cfg
 
 
 def _rtf(ph: QuadArmPhysics, cfg: PhysicsConfig, sim_s: float, repeats: int) -> tuple[float, float]:
@@ -51,6 +54,8 @@ def run_bench(quick: bool) -> dict[str, float]:
     rtf, rtf_cpu = _rtf(ph, cfg, sim_s, repeats)
     ph_lab, cfg_lab = _physics(DisturbanceConfig.lab())
     rtf_lab, _ = _rtf(ph_lab, cfg_lab, sim_s, repeats)
+    ph_py, cfg_py = _physics(compiled_free_flight=False)  # the same flight through the Python tick loop (A/B)
+    _, rtf_py_cpu = _rtf(ph_py, cfg_py, sim_s, repeats)
     # MuJoCo alone on the same model and state (contacts as the physics leaves them in free flight)
     m, d = ph.model, ph.data
     steps = int(sim_s / ph.dt_s)
@@ -66,6 +71,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     return {
         "sim_physics_realtime_factor": round(rtf, 1),
         "sim_physics_cpu_realtime_factor": round(rtf_cpu, 1),
+        "sim_physics_python_loop_cpu_realtime_factor": round(rtf_py_cpu, 1),
         "sim_physics_lab_disturbances_realtime_factor": round(rtf_lab, 1),
         "sim_physics_mj_step_us": round(mj_us, 2),
         "sim_physics_tick_us": round(tick_us, 2),

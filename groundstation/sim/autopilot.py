@@ -478,7 +478,9 @@ class ArduCopterSim:
         self._sticks = (0.0, 0.0, 0.0)
         self._thr_in = 0.0
         self._rc_key: tuple[object, ...] | None = None  # inputs of the last _refresh_rc
-        self._changed = False  # an input that changes the outputs arrived since take_inputs_changed()
+        self._changed_flag = False  # an input that changes the outputs arrived since take_inputs_changed()
+        self._dirty = True  # _changed was set since the last full main-loop pass (see _steady_pass)
+        self._steady_key: tuple[object, ...] | None = None  # the RC key of the last full pass
         self._now_s = 0.0
         self._euler = (0.0, 0.0, 0.0)
         self._streams = {mid: _Stream(1.0 / hz if hz > 0 else 0.0) for mid, hz in STREAM_DEFAULT_HZ.items()}
@@ -498,6 +500,17 @@ class ArduCopterSim:
     @property
     def sysid(self) -> int:
         return self.params.view.sysid
+
+    @property
+    def _changed(self) -> bool:
+        return self._changed_flag
+
+    @_changed.setter
+    def _changed(self, v: bool) -> None:
+        # every site that changes what update() outputs sets _changed: it also forces the next pass to be full
+        self._changed_flag = v
+        if v:
+            self._dirty = True
 
     def take_inputs_changed(self) -> bool:
         """True (once) if a message since the last call changed what ``update`` would output."""
@@ -534,6 +547,9 @@ class ArduCopterSim:
         self._c.last_t_s = t
         self._euler = euler_ned_from_q_enu_flu(state.q_wxyz)
         self._refresh_rc()
+        if self._steady_pass(state):
+            self._send_due_streams(t)
+            return
         self._check_failsafes(state)
         self._run_mode(state, dt)
         self._land_and_disarm_checks(state)
@@ -541,6 +557,30 @@ class ArduCopterSim:
         if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
         self._send_due_streams(t)
+
+    def _steady_pass(self, st: PhysicsState) -> bool:
+        """True when this pass would reproduce the last one, after doing the little it would change.
+
+        Armed ACRO without the trainer (ACRO_TRAINER 0, as a GCS that commands rates sets it) outputs a function of
+        the RC inputs and the parameters only: with the same RC key (live flag, channels, parameter view) as the
+        last full pass, no output-changing message since (``_changed``), the throttle up (no ground-idle timer),
+        RC live (no radio failsafe), no GCS failsafe due, not crashed and not on the ground (no land detector,
+        no crash disarm), a full pass would only refresh the throttle-up time and clear the land-detector timers:
+        that is done here and the rest skipped (half the lockstep autopilot cost; identical outputs, tested in
+        tests/test_sim_autopilot_steady.py). Anything else runs the full pass and records its RC key.
+        """
+        pv = self.params.view
+        if (self._dirty or not self.armed or self.mode != Mode.ACRO or pv.acro_trainer != 0 or not self._rc_live
+                or self._thr_in <= 0.0 or st.crashed or st.on_ground or self._rc_key is not self._steady_key
+                or (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
+                    and self._now_s - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s)):
+            self._steady_key = self._rc_key
+            self._dirty = False
+            return False
+        self._t.last_nonzero_thr_s = self._now_s
+        self._t.landed_since_s = None
+        self._t.disarm_low_since_s = None
+        return True
 
     # ----------------------------------------------------------------------------- sending
     def _send(self, msg: Any) -> None:
