@@ -242,6 +242,7 @@ class ControlLoop:
         }
         self._running = False
         self._link_status = LinkStatus()
+        self._mode_warned = ""  # vehicle mode last warned about (not the backend's), "" when none
         self._seen_statustext = 0
         self.on_tick: Callable[[Snapshot], None] | None = None  # hook for benchmarks (called after publish)
 
@@ -412,6 +413,7 @@ class ControlLoop:
             self._periods.append(now - self._t_last_tick)
         self._t_last_tick = now
         self._link_status = self._link.status()
+        self._check_vehicle_mode()
         try:
             est, com_p, com_v = self._com_estimate()
             decision = self._sup.update(self._supervisor_inputs(now, est, com_p, com_v))
@@ -670,6 +672,9 @@ class ControlLoop:
         why = self._sup.request_arm()  # force skips the vehicle's pre-arm checks, never 'ready'
         if why is not None:
             return CommandOutcome(OutcomeStatus.REFUSED, why)
+        why = await self._select_flight_mode()
+        if why is not None:
+            return CommandOutcome(OutcomeStatus.REFUSED, why)
         rep = await self._link.arm(force=cmd.force)
         if rep.result is not CommandResult.ACCEPTED:
             return _vehicle_refusal(rep)
@@ -677,6 +682,48 @@ class ControlLoop:
         self._ctrl.reset()
         self._sup.on_armed(self._clock.now_s(), com_p)
         return CommandOutcome(OutcomeStatus.OK, "armed, throttle held low")
+
+    async def _select_flight_mode(self) -> str | None:
+        """Before arming: the mode the command backend needs (``LinkConfig.required_mode``: RC override -> ACRO,
+        SET_ATTITUDE_TARGET -> GUIDED_NOGPS), set if needed and confirmed from the vehicle's heartbeat.
+
+        ArduCopter boots in STABILIZE, where RC-override rates would be read as angle sticks (a second attitude loop
+        in series with ours). Returns None when the vehicle is in the mode, else why not (the arm is refused).
+        """
+        want = self._s.link.required_mode()
+        if self._link.status().mode == want:
+            return None
+        rep = await self._link.set_mode(want)
+        if rep.result is not CommandResult.ACCEPTED:
+            detail = f": {rep.detail}" if rep.detail else ""
+            return f"the vehicle did not accept mode {want} ({rep.result.value}{detail}); not arming"
+        # the ACK is not the mode: wait for a heartbeat sent after it (ArduCopter sends 1 Hz), bounded twice:
+        # 2.5 heartbeat periods of the loop's clock (sim time in lockstep) and 10 s of wall time
+        loop = asyncio.get_running_loop()
+        t_ack, wall_end = self._clock.now_s(), loop.time() + 10.0
+        mode = self._link.status().mode
+        while mode != want:
+            st = self._link.status()
+            mode, now = st.mode, self._clock.now_s()
+            if mode == want:
+                break
+            if now - st.heartbeat_age_s > t_ack + 1e-6 or now > t_ack + 2.5 or loop.time() > wall_end:
+                return f"the vehicle did not enter {want} (heartbeat says {mode}); not arming"
+            await asyncio.sleep(0.02)
+        self._event(EventLevel.INFO, f"vehicle in {want} for the {self._s.link.backend.value} backend")
+        return None
+
+    def _check_vehicle_mode(self) -> None:
+        """While armed: warn once per change when the vehicle's mode is not the backend's (e.g. RC failsafe -> LAND)."""
+        ls, want = self._link_status, self._s.link.required_mode()
+        airborne = self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING)
+        if not (airborne and ls.connected) or ls.mode == want:
+            self._mode_warned = ""
+            return
+        if ls.mode != self._mode_warned:
+            self._mode_warned = ls.mode
+            self._event(EventLevel.WARNING, f"vehicle switched to {ls.mode}, not {want}: the "
+                        f"{self._s.link.backend.value} commands are not flown as rates (vehicle failsafe?)")
 
     async def _on_disarm(self, cmd: ca.Disarm, now: float) -> CommandOutcome:
         why = self._sup.request_disarm(cmd.force)

@@ -140,6 +140,10 @@ class LinkConfig(_Frozen):
     target_system: int = Field(1, ge=1, le=255)
     target_component: int = Field(1, ge=0, le=255)
     backend: CommandBackendKind = CommandBackendKind.RC_OVERRIDE
+    flight_mode: str | None = Field(None, min_length=1, max_length=32, pattern=r"^[A-Za-z_][A-Za-z0-9_]*$",
+                                    description="ArduCopter mode the arm procedure selects and confirms from the "
+                                    "heartbeat before arming; None: the backend's (rc_override -> ACRO, "
+                                    "attitude_target -> GUIDED_NOGPS)")
     command_rate_max_hz: float = Field(0.0, ge=0.0, description="0: send every command; >0: drop commands that come "
                                        "sooner than 1/rate after the previous one (slow radios)")
     channels: ChannelMap = ChannelMap()
@@ -166,3 +170,9 @@ class LinkConfig(_Frozen):
     statustext_max: int = Field(50, ge=1, le=1000)
     signing_key_file: Path | None = Field(None, description="MAVLink 2 signing: file with the 32-byte key as 64 hex "
                                           "characters (groundstation/link/signing.py); None: unsigned")
+
+    def required_mode(self) -> str:
+        """The flight mode the command backend needs (thesis: ACRO, throttle low, arm, take off)."""
+        if self.flight_mode is not None:
+            return self.flight_mode.upper()
+        return "ACRO" if self.backend is CommandBackendKind.RC_OVERRIDE else "GUIDED_NOGPS"
