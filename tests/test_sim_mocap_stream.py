@@ -56,3 +56,19 @@ def test_exact_encoder_keeps_wire_errors() -> None:
         s.capture(0.0, [BodyPose(1, "x" * 17, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))])
     with pytest.raises(wire.WireError):
         s.capture(0.0, [BodyPose(i, f"b{i}", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) for i in range(33)])
+
+
+def test_config_swapped_mid_run_takes_effect() -> None:
+    """A fault injector may replace the streamer's config during a run (e.g. bodies untracked): the next frame
+    follows it, and switching back gives exact frames again."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(6)
+    s = MocapStreamer(MocapStreamConfig(), seed=0)
+    bodies = _bodies(rng, 2)
+    assert all(b.tracked for b in wire.decode(s.capture(0.0, bodies).payload or b"").bodies)
+    exact = s.config
+    s.config = replace(exact, body_drop_prob=0.999999)
+    assert not any(b.tracked for b in wire.decode(s.capture(0.01, bodies).payload or b"").bodies)
+    s.config = exact
+    assert s.capture(0.02, bodies).payload == _reference(3, 20_000, bodies)

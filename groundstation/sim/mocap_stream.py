@@ -69,9 +69,6 @@ class MocapStreamer:
         self.frames_captured = 0
         self.frames_dropped = 0
         # no noise, no dropouts: every body tracked with its true pose, packed by one precompiled struct per body set
-        cfg = config
-        self._exact = cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
-            and cfg.rot_noise_rad == 0.0
         self._packers: dict[tuple[tuple[int, str], ...], tuple[struct.Struct, tuple[bytes, ...]]] = {}
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
@@ -79,7 +76,8 @@ class MocapStreamer:
         self._frame += 1
         self.frames_captured += 1
         t_us = int(round(t_capture_s * 1e6))
-        if self._exact:
+        if cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
+                and cfg.rot_noise_rad == 0.0:  # checked each frame: the config may be swapped during a run
             return CapturedFrame(self._frame, t_us, self._encode_exact(t_us, bodies))
         dropped = cfg.frame_drop_prob > 0.0 and self._rng.random() < cfg.frame_drop_prob
         out = []
