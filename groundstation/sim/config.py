@@ -147,8 +147,11 @@ class RateLoopConfig:
     # ardu ATC_RAT_RLL_*/PIT_*: P 0.135, I 0.135, D 0.0036, IMAX 0.5, FLTT 20, FLTE 0, FLTD 20
     roll: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.135, 0.135, 0.0036, 0.5, 20.0, 0.0, 20.0))
     pitch: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.135, 0.135, 0.0036, 0.5, 20.0, 0.0, 20.0))
-    # ardu ATC_RAT_YAW_*: P 0.18, I 0.018, D 0, IMAX 0.5, FLTT 20, FLTE 2.5, FLTD 0
-    yaw: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.18, 0.018, 0.0, 0.5, 20.0, 2.5, 0.0))
+    # ATC_RAT_YAW_*: the sim airframe's tune, like a real vehicle after autotune (ArduCopter's defaults P 0.18,
+    # I 0.018, FLTE 2.5 cross over at ~4 rad/s with this airframe's 23.4 rad/s^2 per unit yaw command, below
+    # ATC_ANG_YAW_P 4.5: the angle loop rang). P 0.8, I 0.08, D 0, IMAX 0.5, FLTT 20, FLTE 5, FLTD 0: a 90 deg
+    # ACRO heading step settles in ~2.5 s without residual oscillation (docs/simulator.md §Rate loop tune)
+    yaw: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.8, 0.08, 0.0, 0.5, 20.0, 5.0, 0.0))
     angle_p: Vec3 = (4.5, 4.5, 4.5)  # ardu ATC_ANG_RLL_P / PIT_P / YAW_P
     # ardu ATC_ACCEL_R_MAX / P_MAX 110000 cdeg/s^2, ATC_ACCEL_Y_MAX 27000 cdeg/s^2 (FRD axes)
     accel_max_rad_s2: Vec3 = (_cdeg(110000.0), _cdeg(110000.0), _cdeg(27000.0))

@@ -18,6 +18,7 @@ physics uses its Python loop only.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import math
 import os
@@ -214,6 +215,34 @@ if FREE_FLIGHT_AVAILABLE:
             remaining -= kk
         iv[I_TICKS] = ticks
         return remaining
+
+    def _drop_stale_cache() -> None:
+        """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` inlines
+        ``rate_loop_jit._kernel`` and the battery tables of ``disturbances``, so a change there would leave a stale
+        compiled kernel (old gains law, old limits). Their source hash is kept beside the cache; a change flushes
+        this module's cached kernels (recompiled once, ~5 s)."""
+        import hashlib
+
+        from groundstation.sim import rate_loop_jit
+
+        h = hashlib.sha256()
+        for mod in (rate_loop_jit, disturbances):
+            with open(str(mod.__file__), "rb") as fh:
+                h.update(fh.read())
+        digest = h.hexdigest()
+        try:
+            stamp = os.path.join(_free_flight._cache._cache_path, "physics_jit.callees.sha256")
+            with contextlib.suppress(OSError), open(stamp) as fh:
+                if fh.read().strip() == digest:
+                    return
+            for dispatcher in (_free_flight, _battery_step, _cell_ocv_v):
+                dispatcher._cache.flush()
+            with open(stamp, "w") as fh:
+                fh.write(digest)
+        except (AttributeError, OSError):  # no disk cache (or read-only): nothing stale to load
+            pass
+
+    _drop_stale_cache()
 else:
     _free_flight = _free_flight_py
 
