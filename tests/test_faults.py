@@ -317,3 +317,81 @@ def test_vehicle_reboot_mid_flight(tmp_path: Path) -> None:
     fall = next(st.t_s for st in watch.truths if st.t_s > log[0].t_s and st.on_ground and st.p_enu_m[2] < 0.3
                 and st.t_s > 5.0)
     print(f"\nreboot: fell to the ground at t {fall:.2f} s; {s.supervisor.state}")
+
+
+# ---------------------------------------------------------------------------------------- real time: kill -9
+def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Path) -> None:
+    """``groundstation serve`` (a subprocess) flies the fake vehicle (a thread here) in real time; kill -9 it at
+    1 m: no more RC overrides, the vehicle's RC failsafe (RC_OVERRIDE_TIME, set to 1 s by the preflight fix)
+    lands it (LAND) and it disarms on touchdown. Bounded: 90 s of wall time in all."""
+    import dataclasses
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    from groundstation.faults.load import TAKEOFF_RETRIES, take_off
+    from groundstation.lockstep_harness import free_udp_port
+    from groundstation.sim.autopilot import Mode
+    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+
+    base_phys = PhysicsConfig(arm_kind=ArmKind.NONE)
+    phys = dataclasses.replace(base_phys, rate_loop=dataclasses.replace(base_phys.rate_loop, rate_loop_only=True))
+    mocap_port = free_udp_port()
+    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(
+        rate_hz=100.0, target=("127.0.0.1", mocap_port))), physics_config=phys)
+    import socket as _s
+
+    with _s.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        rest_port = s.getsockname()[1]
+    pwm = json.dumps(_PWM)
+    cmd = [sys.executable, "-m", "groundstation.cli", "serve", "--mavlink", f"udpout:127.0.0.1:{v.mavlink_address[1]}",
+           "--mocap", f"udp:127.0.0.1:{mocap_port}", "--port", str(rest_port), "--no-dashboard",
+           "--set", "link.fix_params=true", "--set", f"link.roll_pwm={pwm}", "--set", f"link.pitch_pwm={pwm}",
+           "--set", f"link.yaw_pwm={pwm}", "--set", f"link.throttle_pwm={pwm}", "--set", "gains.ky=1.0",
+           "--set", f"data_dir={json.dumps(str(tmp_path))}"]
+    watch = Watch()
+    v.start()
+    log = open(tmp_path / "serve.log", "w")  # noqa: SIM115
+    gs = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        async def fly() -> None:
+            async with httpx.AsyncClient() as client:
+                await take_off(client, f"http://127.0.0.1:{rest_port}", ALT_M)
+
+        try:
+            asyncio.run(asyncio.wait_for(fly(), 75.0))
+        except TimeoutError as exc:
+            raise AssertionError(f"{exc}; vehicle {v.latest_state}, texts {v.autopilot.counters}") from exc
+        st = v.latest_state
+        assert st is not None and abs(st.p_enu_m[2] - ALT_M) < 0.15 and v.autopilot.armed
+        gs.send_signal(signal.SIGKILL)
+        gs.wait(10.0)
+        t_kill = v.t_sim_s
+        t_land_mode = t_down = None
+        wall_end = time.monotonic() + 30.0
+        while time.monotonic() < wall_end:
+            watch.add(v.latest_state)
+            if t_land_mode is None and v.autopilot.mode is Mode.LAND:
+                t_land_mode = v.t_sim_s
+            if not v.autopilot.armed and v.latest_state is not None and v.latest_state.on_ground:
+                t_down = v.t_sim_s
+                break
+            time.sleep(0.01)
+    finally:
+        if gs.poll() is None:
+            gs.kill()
+            gs.wait(10.0)
+        log.close()
+        v.stop()
+        v.join(5.0)
+    assert t_land_mode is not None, "the vehicle never switched to LAND"
+    assert t_down is not None, "the vehicle did not land and disarm within 30 s"
+    assert watch.outside_fence_m() <= 0.0 and watch.max_tilt_rad() < math.pi / 2 and not watch.crashed()
+    last = watch.truths[-1]  # LAND has no horizontal position control without GPS: it drifts (in the fence)
+    print(f"\nkill -9 at 1 m: LAND after {t_land_mode - t_kill:.2f} s, down and disarmed after {t_down - t_kill:.2f} s"
+          f" (sim time), drift {math.hypot(last.p_enu_m[0], last.p_enu_m[1]):.2f} m; retries {TAKEOFF_RETRIES}")

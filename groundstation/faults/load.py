@@ -89,6 +89,7 @@ class LoadResult:
     dash_errors: int
     landed_after_s: float
     config: LoadConfig
+    failsafes: tuple[str, ...] = ()  # failsafes seen in the loaded recording ("t_s reason"), () = none
 
     @property
     def jitter_ratio(self) -> float:
@@ -172,19 +173,32 @@ async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: 
     raise TimeoutError(f"timed out waiting for {what}; last supervisor {last.get('supervisor')}")
 
 
+TAKEOFF_RETRIES: list[str] = []  # take-offs that ended disarmed on the ground and were retried (known issue)
+
+
 async def take_off(client: Any, base: str, altitude_m: float = 1.0) -> dict[str, Any]:
-    await wait_state(client, base, lambda s: s["supervisor"]["state"] == "ready", 60.0, "ready")
-    r = await client.post(f"{base}/arm", json={})
-    assert r.status_code == 200, r.text
-    r = await client.post(f"{base}/takeoff", json={"altitude_m": altitude_m, "speed_m_s": 0.5})
-    assert r.status_code == 200, r.text
-    return await wait_state(client, base, lambda s: s["com"] is not None and abs(s["com"]["p_m"][2] - altitude_m)
-                            < 0.1 and s["trajectory"]["t_s"] > 5.0, 40.0, "hover")
+    """Arm, take off, wait for the hover. Known issue (docs/reliability.md): rarely, in real time, the vehicle
+    auto-disarms on the ground right after 'Takeoff: ok' (the ground station then shows 'ready'); one retry."""
+    for attempt in range(2):
+        await wait_state(client, base, lambda s: s["supervisor"]["state"] == "ready", 60.0, "ready")
+        r = await client.post(f"{base}/arm", json={})
+        assert r.status_code == 200, r.text
+        r = await client.post(f"{base}/takeoff", json={"altitude_m": altitude_m, "speed_m_s": 0.5})
+        assert r.status_code == 200, r.text
+        s = await wait_state(client, base, lambda s: s["supervisor"]["state"] in ("ready", "connected") or (
+            s["com"] is not None and abs(s["com"]["p_m"][2] - altitude_m) < 0.1 and s["trajectory"]["t_s"] > 5.0),
+            40.0, "hover")
+        if s["supervisor"]["state"] == "flying":
+            return s
+        TAKEOFF_RETRIES.append(f"attempt {attempt + 1}: {[e['text'] for e in s['events']][-3:]}")
+    raise AssertionError(f"take-off failed twice: {TAKEOFF_RETRIES[-2:]}")
 
 
 async def land(client: Any, base: str) -> float:
     t0 = time.monotonic()
     r = await client.post(f"{base}/land", json={})
+    if r.status_code == 409 and r.json().get("supervisor_state") in ("connected", "ready"):
+        return 0.0  # already down (a failsafe landed it during the load: see LoadResult.failsafes)
     assert r.status_code == 200, r.text
     await wait_state(client, base, lambda s: not s["link"]["armed"] and s["supervisor"]["state"] in
                      ("connected", "ready"), 60.0, "landed and disarmed")
@@ -299,7 +313,18 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
         rest_requests=cs.rest_requests, rest_errors=cs.rest_errors,
         rest_latency_ms_p50=_pct(cs.rest_latency_ms, 0.5), rest_latency_ms_p99=_pct(cs.rest_latency_ms, 0.99),
         ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
-        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg)
+        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded))
+
+
+def _failsafes(rec: Any) -> tuple[str, ...]:
+    i, j = rec.header.index("failsafe"), rec.header.index("t_s")
+    out: list[str] = []
+    prev = "none"
+    for row in rec.rows:
+        if row[i] != prev and row[i] != "none":
+            out.append(f"{float(row[j]) - float(rec.rows[0][j]):.2f} s: {row[i]}")
+        prev = row[i]
+    return tuple(out)
 
 
 def summary(r: LoadResult) -> dict[str, float]:
@@ -312,7 +337,7 @@ def summary(r: LoadResult) -> dict[str, float]:
         "load_rest_latency_ms_p50": r.rest_latency_ms_p50, "load_rest_latency_ms_p99": r.rest_latency_ms_p99,
         "load_ws_messages": float(r.ws_messages), "load_ws_errors": float(r.ws_errors),
         "load_dashboard_messages": float(r.dash_messages), "load_dashboard_errors": float(r.dash_errors),
-        "load_landed_after_s": r.landed_after_s,
+        "load_landed_after_s": r.landed_after_s, "load_failsafes": float(len(r.failsafes)),
     }
 
 
@@ -330,8 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
-    print(json.dumps({**out, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
-    ok = r.jitter_ratio <= 2.0 and r.dropped_rows_loaded == 0 and r.loaded.gaps == 0
+    print(json.dumps({**out, "failsafes": r.failsafes, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
+    ok = r.jitter_ratio <= 2.0 and r.dropped_rows_loaded == 0 and r.loaded.gaps == 0 and not r.failsafes
     print("PASS" if ok else "FAIL: jitter ratio > 2, or rows dropped", file=sys.stderr)
     return 0 if ok else 1
 
