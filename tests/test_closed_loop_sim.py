@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 
-from controllers.trajectory import ThesisSequenceSpec
+from controllers.trajectory import HoldSpec, ThesisSequenceSpec
 from groundstation import commands_api as ca
 from groundstation.app import Runtime, build_runtime
 from groundstation.lockstep_harness import free_udp_port
@@ -32,10 +32,8 @@ from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 from groundstation.snapshot import Failsafe, Snapshot, SupervisorState
 
-# ACRO in rate-loop-only mode (ACRO_OPTIONS bit 1): the ground station closes the attitude loop itself, as in
-# the thesis; the simulator's default ACRO attitude target makes its yaw ring (docs/runtime.md, known problems).
-# Its yaw-rate loop is slower than the real IRIS+'s, so the heading gain is 1 1/s instead of the thesis's 5.
-KY = 1.0
+# The thesis's set-up: the ground station selects ACRO before arming (ArduCopter's default ACRO, attitude
+# target on) and flies the default gains, heading gain ky = 5 1/s included (FlightGains).
 WALL_LIMIT_S = 300.0  # per test: the flights take ~5-40 s of wall time, far more on a loaded shared 2-core machine
 S = SupervisorState
 
@@ -44,9 +42,7 @@ _free_port = free_udp_port  # the shared lockstep harness's (groundstation/locks
 
 
 def _physics() -> PhysicsConfig:
-    base = PhysicsConfig()
-    return dataclasses.replace(base, arm_kind=ArmKind.NONE,
-                               rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
+    return dataclasses.replace(PhysicsConfig(), arm_kind=ArmKind.NONE)
 
 
 class UdpProxy:
@@ -101,7 +97,6 @@ class Flight:
                      "yaw_pwm": pwm, "throttle_pwm": pwm},
             "mocap": {"kind": "udp", "address": f"127.0.0.1:{self.mocap_port}"},
             "loop": {"lockstep": True, "rate_hz": rate_hz},
-            "gains": {"ky": KY},
             "data_dir": str(tmp),
         })
         self.rt: Runtime = build_runtime(self.settings)
@@ -267,3 +262,49 @@ def test_every_mocap_frame_mode_flies(tmp_path: Path, rate_hz: float) -> None:
 
     _, rms = fly(tmp_path, script, rate_hz=rate_hz)
     assert rms < 0.03
+
+
+def heading_step_metrics(log: list[Snapshot], t0: float) -> dict[str, float]:
+    """Heading error |wrap(psi - psi*)| (deg) and yaw-rate amplitude (rad/s) windows after a step at ``t0``."""
+    def window(a: float, b: float) -> list[Snapshot]:
+        return [s for s in log if t0 + a <= s.t_s <= t0 + b and s.vehicle is not None and s.reference is not None]
+
+    def err_deg(s: Snapshot) -> float:
+        assert s.vehicle is not None and s.reference is not None
+        e = s.vehicle.rpy_rad[2] - s.reference.yaw_rad
+        return abs(math.degrees(math.atan2(math.sin(e), math.cos(e))))
+
+    def rate_amp(ss: list[Snapshot]) -> float:
+        return max(abs(s.vehicle.omega_b_rad_s[2]) for s in ss if s.vehicle is not None)
+
+    settle = window(10.0, 14.0)
+    errs = [err_deg(s) for s in window(0.0, 14.0)]
+    return {"err_after_10s_deg": max(err_deg(s) for s in settle),
+            "rms_deg": math.sqrt(sum(e * e for e in errs) / len(errs)),
+            "rate_amp_4_7": rate_amp(window(4.0, 7.0)), "rate_amp_7_10": rate_amp(window(7.0, 10.0)),
+            "rate_amp_10_14": rate_amp(settle), "rate_peak": rate_amp(window(0.0, 4.0))}
+
+
+def test_heading_step_90_deg_settles_with_ky_5_in_acro(tmp_path: Path) -> None:
+    """Hover, then a 90 deg heading step (the reference jumps): ky = 5 1/s [6.1.3] through ArduCopter's default
+    ACRO (selected by the arm procedure) settles: < 3 deg after 10 s, the yaw-rate amplitude decaying."""
+    async def script(f: Flight) -> float:
+        await f.take_off(1.5)
+        await f.wait_sim(3.0)
+        s = f.now()
+        assert s.link.mode == "ACRO" and s.gains.ky == 5.0
+        await f.call(ca.FlyTrajectory(HoldSpec(yaw_rad=s.vehicle.rpy_rad[2] + math.pi / 2)))
+        t_step = f.now().t_s
+        await f.wait_sim(14.5)
+        return t_step
+
+    f, t_step = fly(tmp_path, script)
+    m = heading_step_metrics(f.log, t_step)
+    print("\nheading step 90 deg, ky 5, ACRO: " + ", ".join(f"{k} {v:.3f}" for k, v in m.items()))
+    assert m["rate_peak"] > 0.5  # it did turn
+    assert m["err_after_10s_deg"] < 3.0
+    assert m["rate_amp_10_14"] < m["rate_amp_4_7"] or m["rate_amp_10_14"] < 0.02  # decaying, not ringing
+    assert m["rate_amp_10_14"] < 0.1
+    st = f.sim.latest_state
+    assert st is not None and not st.crashed
+
