@@ -65,7 +65,7 @@ class _Session:
         self.settings = load_settings(None, {
             "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
                      "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},
-            "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"}, "gains": {"ky": 1.0},
+            "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"},
             "loop": {"rate_hz": rate_hz}, "api": {"port": self.api_port}, "data_dir": data_dir,
             # timing is measured here, not the failsafe: a loaded shared machine must not end the hover
             "safety": {"mocap_timeout_s": 0.5}})

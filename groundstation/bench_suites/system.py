@@ -161,7 +161,7 @@ async def _lockstep(sim_s: float) -> dict[str, float]:
         rig = LockstepRig(RigConfig(
             physics=PhysicsConfig(arm_kind=ArmKind.NONE), sim_params=(("FS_THR_ENABLE", 0.0),),
             settings_overrides={"link": {"backend": "attitude_target", "fix_params": True},
-                                "loop": {"rate_hz": 35.0}, "gains": {"ky": 1.5}},
+                                "loop": {"rate_hz": 35.0}},
             data_dir=Path(tmp), wall_limit_s=120.0))
         async with rig:
             await rig.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, 20.0)

@@ -49,9 +49,7 @@ def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, s
     from groundstation.sim.mocap_stream import MocapStreamConfig
     from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
-    base = PhysicsConfig()
-    physics = dataclasses.replace(base, arm_kind=ArmKind(fitting),
-                                  rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
+    physics = dataclasses.replace(PhysicsConfig(), arm_kind=ArmKind(fitting))  # default ACRO, the airframe's tune
     vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", mavlink_port), seed=seed,
                                           mocap=MocapStreamConfig(rate_hz=mocap_rate_hz,
                                                                   target=("127.0.0.1", mocap_port))),
@@ -95,15 +93,12 @@ def run(args: argparse.Namespace) -> int:
         extra["api"] = {"port": args.port}
     given = overrides_to_dict(list(args.overrides or []))
     # The fake vehicle's RC calibration is 1000..2000 us and it boots with ACRO_TRAINER on (fixed on
-    # connect); its yaw-rate loop is slower than the real IRIS+'s, so the thesis's ky = 5 1/s makes the
-    # heading loop ring there: 1 1/s unless --set gains.ky=... says otherwise.
+    # connect); the arm procedure selects ACRO; the thesis's gains (ky = 5 1/s) unless --set gains.* says otherwise.
     pwm = {"min_us": 1000, "max_us": 2000}
     for key, value in (("fix_params", True), ("roll_pwm", pwm), ("pitch_pwm", pwm), ("yaw_pwm", pwm),
                        ("throttle_pwm", pwm)):
         if key not in given.get("link", {}):
             extra["link"][key] = value
-    if "ky" not in given.get("gains", {}):
-        extra["gains"] = {"ky": 1.0}
     try:
         settings = settings_from_args(args, extra)
     except (ValueError, OSError) as exc:
