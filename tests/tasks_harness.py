@@ -60,10 +60,8 @@ BODIES = [{"id": 1, "name": "vehicle", "role": "vehicle"},
           {"id": 20, "name": "brick", "role": "load"}]
 
 
-# ACRO_OPTIONS bit 1 (rate loop only): the ground station commands body rates and closes the attitude loop
-# itself, so the onboard attitude-target integration only adds lag (with it, the yaw oscillates, see
-# docs/runtime.md §Tasks, known problems)
-RATE_LOOP_ONLY = True
+# ArduCopter's default ACRO (attitude target on, ACRO_OPTIONS 0), selected by the ground station's arm procedure
+RATE_LOOP_ONLY = False
 
 
 def free_udp_port() -> int:
@@ -98,11 +96,10 @@ def gs_settings(mocap_port: int, mavlink: tuple[str, int], data_dir: Path,
         "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}", "bodies": BODIES},
         "loop": {"lockstep": True, "rate_hz": 50.0},
         "vehicle": {"arm": {}},
-        # heading gain: the simulated IRIS+'s yaw rate loop is slow (a 1.8 rad/s step takes ~0.8 s: ATC_RAT_YAW
-        # P 0.18 on I_z 0.053 kg m^2), so the thesis's ky = 5 1/s makes the heading loop oscillate; 1 1/s is damped
+        # heading gain: the thesis's ky = 5 1/s (FlightGains' default; the sim airframe's yaw tune has margin)
         # position loop: stiffer than the thesis's kb = 0.5 (which holds off only ~0.47 m/s^2 by itself, spec
         # §Outer loop): near the table the downwash turbulence needs it; both conditions ([4.2.36], sigma~) hold
-        "gains": {"ky": 1.0, "kb": 1.5, "k_i": [2.5, 2.5, 3.0]},
+        "gains": {"kb": 1.5, "k_i": [2.5, 2.5, 3.0]},
         "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
         "data_dir": str(data_dir),
     }

@@ -385,10 +385,13 @@ class PickAndPlace(Task):
             o = self._load_offset
             p_load = load.p_m if load is not None and load.tracked else (
                 inp.p_eef_m[0] + o[0], inp.p_eef_m[1] + o[1], inp.p_eef_m[2] + o[2])
-            err = _hdist(p_load, self._place(inp))
-            if err > self.p.place_err_m:
+            place = self._place(inp)
+            err = _hdist(p_load, place)
+            dz = p_load[2] - (place[2] + self.p.load_half_height_m + self.p.release_above_m)  # drop height error
+            if err > self.p.place_err_m or abs(dz) > 0.015:
                 if self._in_phase_s() < self.p.settle_s + self.p.grasp_wait_s:
-                    self.hold_reason = f"release held: load {err * 100:.1f} cm from the target"
+                    self.hold_reason = (f"release held: load {err * 100:.1f} cm from the target, "
+                                        f"{dz * 100:+.1f} cm off the release height")
                     return NOTHING
                 self._event(f"releasing {err * 100:.1f} cm from the target after {self.p.grasp_wait_s:g} s")
             self.hold_reason = ""
