@@ -85,6 +85,19 @@ def test_dead_zone_is_skipped() -> None:
     out = rc().encode(cmd(p=0.01))
     assert out.pwm_us[0] > 1520
     assert out.rates_frd_rad_s[0] > 0.0
+    out = rc().encode(cmd(p=-0.01))
+    assert out.pwm_us[0] < 1480 and out.rates_frd_rad_s[0] < 0.0
+
+
+def test_rate_under_half_a_microsecond_is_centred() -> None:
+    # 1 us past the dead zone is 2 pi / 380 rad/s of roll (~0.95 deg/s): a rate well under half of that is flown
+    # as 0 (trim), not rounded up to a constant 0.95 deg/s that would tilt an open-loop (blind) descent
+    step = math.radians(360.0) / 380.0
+    for p in (0.3 * step, -0.3 * step, 1e-9):
+        out = rc().encode(cmd(p=p))
+        assert out.pwm_us[0] == 1500 and out.rates_frd_rad_s[0] == 0.0
+    out = rc().encode(cmd(p=0.7 * step))
+    assert out.pwm_us[0] == 1521 and out.rates_frd_rad_s[0] == pytest.approx(step)
 
 
 @settings(max_examples=200, deadline=None)

@@ -72,10 +72,14 @@ def pwm_from_stick(stick: float, rng: PwmRange) -> int:
     stick = min(1.0, max(-1.0, stick))
     dz_lo = rng.trim_us - rng.deadzone_us
     dz_hi = rng.trim_us + rng.deadzone_us
+    # nearest microsecond past the dead zone's edge (the FC moves for pwm > dz_hi); under half a step: centred
+    # (rounding every small rate up to the first step would fly it as a constant ~1 us rate, e.g. 0.8 deg/s)
     if stick > 0.0:
-        return int(math.ceil(dz_hi + stick * (rng.max_us - dz_hi)))  # ceil: the FC needs pwm > dz_hi to move
+        k = round(stick * (rng.max_us - dz_hi))
+        return dz_hi + k if k > 0 else rng.trim_us
     if stick < 0.0:
-        return int(math.floor(dz_lo + stick * (dz_lo - rng.min_us)))
+        k = round(stick * (dz_lo - rng.min_us))
+        return dz_lo + k if k < 0 else rng.trim_us
     return rng.trim_us
 
 
@@ -232,11 +236,18 @@ class _StickAxis:
 
     def pwm_and_rate(self, stick: float) -> tuple[int, float]:
         """``pwm_from_stick`` and the rate ArduCopter will fly from that (integer) PWM."""
+        # nearest microsecond past the dead zone (see ``pwm_from_stick``); under half a step: centred, rate 0
         if stick > 0.0:
-            pwm = min(self.hi, int(math.ceil(self.dz_hi + stick * self.span_hi)))
+            k = round(stick * self.span_hi)
+            if k <= 0:
+                return self.trim, 0.0
+            pwm = min(self.hi, self.dz_hi + k)
             x = (pwm - self.dz_hi) / self.span_hi
         elif stick < 0.0:
-            pwm = max(self.lo, int(math.floor(self.dz_lo + stick * self.span_lo)))
+            k = round(stick * self.span_lo)
+            if k >= 0:
+                return self.trim, 0.0
+            pwm = max(self.lo, self.dz_lo + k)
             x = (pwm - self.dz_lo) / self.span_lo
         else:
             return self.trim, 0.0
