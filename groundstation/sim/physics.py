@@ -113,6 +113,7 @@ class QuadArmPhysics:
         same results: False is for A/B tests and benchmarks)."""
         self._cfg = config
         self._ff_allowed = bool(compiled_free_flight)
+        self._ff_ok = False  # the compiled free-flight path is usable (set by _ff_setup, lazily after a rebuild)
         self.dt_s: float = config.dt_s
         # Public methods serialise on this lock: a runner thread may step while another spawns a load.
         self._lock = threading.Lock()
@@ -412,7 +413,6 @@ class QuadArmPhysics:
             cfg.crash.time_s
         iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
         iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
-        self._ff_f, self._ff_i = f, iv
         self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
         self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.act,
                          d.xfrc_applied[idx.vehicle_body],

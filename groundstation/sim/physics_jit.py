@@ -10,7 +10,8 @@ crash check, then ``mj_step`` of libmujoco itself (called through its C symbol o
 ``MjModel`` and ``MjData``), with the same floating-point operations in the same order (no fastmath) as the
 Python tick. It hands back to Python, untouched, at the first tick that needs anything else (a possible
 contact): the Python tick then runs it. ``tests/test_sim_physics_jit.py`` checks bit-identical trajectories
-with and without it.
+with and without it. A MuJoCo *error* (not a warning) inside this ``mj_step`` would abort the process instead of
+raising ``mujoco.FatalError``; its step errors are arena overflows, which need contacts (none here: free flight).
 
 Unavailable (no numba, ``GS_SIM_NO_JIT`` set, libmujoco not found): ``FREE_FLIGHT_AVAILABLE`` is False and the
 physics uses its Python loop only.
