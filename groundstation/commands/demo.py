@@ -36,8 +36,8 @@ def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, s
     dashboard's Simulator panel: disturbances, wind, reset, fixed bar, spawn a load).
 
     SIGINT is ignored here: on Ctrl-C the ground station lands the vehicle first, and only then stops
-    this process. ACRO runs rate-loop only (ACRO_OPTIONS bit 1): the ground station closes the attitude
-    loop itself, as in the thesis, and ArduCopter's own attitude target would fight it (see docs/runtime.md).
+    this process. ACRO as the airframe boots it (``groundstation sim --rate-loop-only`` gives the "rate
+    loop only" option, ACRO_OPTIONS bit 1, for comparison).
     """
     import dataclasses
     import os
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             return 1
         print(f"fake vehicle: pid {sim.pid}, MAVLink udp 127.0.0.1:{mav_port}, mocap MCP1 -> 127.0.0.1:{mocap_port} "
               f"at {settings.sim.mocap_rate_hz:g} Hz (real time); the same as: groundstation sim --arm "
-              f"{_vehicle_fitting(settings)} --rate-loop-only --seed {settings.sim.seed} --mavlink-port {mav_port} "
+              f"{_vehicle_fitting(settings)} --seed {settings.sim.seed} --mavlink-port {mav_port} "
               f"--no-gcs-out --mocap-target 127.0.0.1:{mocap_port} --mocap-rate {settings.sim.mocap_rate_hz:g}",
               flush=True)
         from groundstation.sim.control import PipeSimulatorControl

@@ -4,9 +4,10 @@ Any MAVLink client can connect: send to the printed UDP address (the vehicle rep
 address it hears from), or pass ``--gcs host:port`` to push telemetry to a GCS that listens
 (``udpout``-style, e.g. QGroundControl on 14550). Mocap (MCP1, docs/simulator.md §Mocap) goes to
 ``--mocap-target``. ``--lockstep`` waits for the GCS's TIMESYNC ack after each mocap frame
-(docs/architecture.md §Lockstep). ``--rate-loop-only`` runs ACRO as a rate loop only, as ``groundstation
-demo`` does: its fake vehicle is ``groundstation sim --arm none --rate-loop-only --mocap-rate 100`` (with the
-profile's fitting for ``--arm``). Ctrl-C (SIGINT) and SIGTERM exit cleanly with status 0.
+(docs/architecture.md §Lockstep). ``--rate-loop-only`` runs ACRO as a rate loop only (ACRO_OPTIONS bit 1:
+the GCS closes the attitude loop), the option the demo and the tests used before the sim's yaw was tuned;
+``groundstation demo`` prints the ``groundstation sim`` command equivalent to its fake vehicle. Ctrl-C (SIGINT)
+and SIGTERM exit cleanly with status 0.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="battery sag, wind, ground-effect turbulence and a wrong thrust model ('lab')")
     p.add_argument("--rate-loop-only", action="store_true",
                    help="ACRO 'rate loop only' (ACRO_OPTIONS bit 1, RateLoopConfig.rate_loop_only): the GCS closes the "
-                        "attitude loop; what `groundstation demo` runs and how a real vehicle should be set up")
+                        "attitude loop, ArduCopter's own ACRO attitude target is off")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="boot parameter value (ArduPilot units), repeatable")
     p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
