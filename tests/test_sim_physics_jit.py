@@ -1,9 +1,9 @@
 """The physics' compiled free-flight path (groundstation/sim/physics_jit.py): the Python loop's results bit for bit.
 
 Each case flies the same input sequence twice, with and without the kernel, through take-off from the ground,
-free flight with changing rates, servo commands, a flip that trips the crash check (bar), and a landing, and
-compares every ``PhysicsState`` and the raw MuJoCo state. The kernel must also have run most of the ticks (the
-comparison would otherwise be vacuous).
+free flight with changing rates, servo commands, the torque-driven arm, a flip that trips the crash check (bar)
+and a landing, and compares every ``PhysicsState`` and the raw MuJoCo state. The kernel must also have run most
+of the ticks (the comparison would otherwise be vacuous).
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ def _fly(cfg: PhysicsConfig, compiled: bool, sim_s: float, seed: int = 3) -> tup
             rates = (6.0, 0.0, 0.0)  # a flip held > 2 s: the crash check's timer (unless it recovers)
         thr = 0.55 if t < 2.0 else (0.42 + 0.05 * math.sin(i / 30.0) if t < 9.0 else 0.25)
         servo = ServoInputs(arm_pwm_us=1000 + (i * 37) % 1000, gripper_pwm_us=1000 if i % 400 < 200 else 1600)
+        if 3.0 < t < 4.5:  # torque-driven arm (ch. 8 controller), then bumpless back to the servo
+            servo = ServoInputs(arm_pwm_us=0, arm_torque_Nm=0.3 * math.sin(4.0 * t))
         ph.step(FlightInputs(armed=t > 0.3, rate_sp_frd_rad_s=rates, throttle_01=thr), servo, 5 if i % 3 else 4)
         out.append(ph.state())
         i += 1
