@@ -378,7 +378,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
                 "oblivious": m.oblivious, "arm_angle_rad": m.arm_angle_rad, "m_total_kg": s.m_total_kg}
 
     @app.put("/model", responses=_CMD_RESPONSES,
-             summary="change the CoM model (validated; applied at once on the ground, 409 while flying/landing)")
+             summary="change the CoM model (validated; applied at once while disarmed, 409 while armed)")
     async def put_model(request: Request, body: RobotModelRequest) -> JSONResponse:
         att = None if body.attachment is None else ca.Attachment(body.attachment)
         return await run(request, ca.SetRobotModel(body.m_vehicle_kg, att, body.m_load_kg, body.oblivious))

@@ -104,8 +104,8 @@ class Attachment(StrEnum):
 class SetRobotModel:
     """The CoM model [10.2.2]: vehicle mass, what is attached, the grasped load, CoM-aware vs oblivious
     (§11.1 (c)). None leaves a field as is. Validated with ``controllers.com.validate_model`` (422);
-    applied at once on the ground, refused (409) while flying or landing: the CoM estimate, hence the
-    tracking error, would jump."""
+    applied at once while disarmed, refused (409) while armed: in flight the CoM estimate, hence the
+    tracking error, would jump. The load alone also changes with ``SetManipulator`` (at any time)."""
 
     m_vehicle_kg: float | None = None
     attachment: Attachment | None = None

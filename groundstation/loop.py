@@ -830,7 +830,7 @@ class ControlLoop:
         return CommandOutcome(OutcomeStatus.OK, "integral delta-hat reset to 0")
 
     def _on_set_robot_model(self, cmd: ca.SetRobotModel, now: float) -> CommandOutcome:
-        """The CoM model [10.2.2] (mass, arm/bar, load, oblivious): validated (422), on the ground only (409)."""
+        """The CoM model [10.2.2] (mass, arm/bar, load, oblivious): validated (422), disarmed only (409)."""
         p = self._profile
         m_q = p.m_vehicle_kg if cmd.m_vehicle_kg is None else cmd.m_vehicle_kg
         load = self._m_load if cmd.m_load_kg is None else cmd.m_load_kg
@@ -850,9 +850,13 @@ class ControlLoop:
             validate_model(model)
         except ValueError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), "m_load_kg" if "load" in str(exc) else "attachment")
-        if model != self._model and self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING):
-            return CommandOutcome(OutcomeStatus.REFUSED, "the robot model can only change on the ground: the CoM "
-                                  "estimate and the mass the controller uses would jump mid-flight")
+        if model != self._model and self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING,
+                                                        SupervisorState.LANDING, SupervisorState.LANDED):
+            # in the air the CoM estimate and the mass the controller uses would jump; armed on the ground the
+            # touchdown check's reference height (the CoM at arming) would be off
+            return CommandOutcome(OutcomeStatus.REFUSED, "the robot model can only change on the ground, disarmed "
+                                  "(in flight the CoM estimate and the controller's mass would jump); the load "
+                                  "alone: PUT /manipulator")
         self._profile, self._m_load, self._model = profile, load, model
         self._mass = total_mass(model)
         fitted = "arm" if arm is not None else ("bar" if bar is not None else "nothing")

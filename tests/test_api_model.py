@@ -77,8 +77,13 @@ def test_model_get_put_on_the_ground_and_refused_in_flight(env: Env) -> None:
     assert env.state()["m_total_kg"] == pytest.approx(1.442 + 0.350)
     assert env.c.put("/model", json={"attachment": "arm", "oblivious": False, "m_load_kg": 0.1}).status_code == 200
     assert env.state()["m_total_kg"] == pytest.approx(1.442 + 0.290 + 0.1)
+    # armed (still on the ground): refused, the touchdown check's reference height was taken at arming
+    assert env.c.post("/arm").status_code == 200
+    r = env.c.put("/model", json={"attachment": "none", "m_load_kg": 0.0})
+    assert r.status_code == 409 and "disarmed" in r.json()["detail"]
     # flying: a change is refused (409) and the model stays; re-sending the model in use is fine
-    env.fly()
+    assert env.c.post("/takeoff", json={"altitude_m": 1.5}).status_code == 200
+    env.wait(lambda s: s["supervisor"]["state"] == "flying")
     r = env.c.put("/model", json={"m_vehicle_kg": 1.6})
     assert r.status_code == 409 and "ground" in r.json()["detail"]
     assert env.state()["model"]["m_vehicle_kg"] == pytest.approx(1.442)

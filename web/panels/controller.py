@@ -6,7 +6,7 @@ which runs ``controllers.gains.validate_gains``: positive gains, sigma~ = k~ c~ 
 
 1. ``SetRobotModel`` (as ``PUT /model``), only when the model fields (vehicle mass, load, arm / fixed bar /
    nothing, CoM-aware vs oblivious §11.1 (c)) differ from the model in use; the loop validates it with
-   ``controllers.com.validate_model`` and refuses a change while flying (409): then nothing else is sent;
+   ``controllers.com.validate_model`` and refuses a change while armed (409): then nothing else is sent;
 2. ``SetGains(gains, config)`` (as ``PUT /controller``): variant and gains in one all-or-nothing step;
    allowed in flight, the new controller keeps delta-hat [5.1.10].
 
