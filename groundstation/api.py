@@ -19,6 +19,7 @@ import logging
 import math
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
@@ -420,8 +421,10 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     async def recorder_stop(request: Request) -> JSONResponse:
         return await run(request, ca.RecorderStop())
 
+    # File I/O: plain ``def`` handlers run in the threadpool, so a data directory with hundreds of recordings
+    # cannot stall the control loop's event loop (it did: 640 ms, tests/test_load.py::test_slow_handlers)
     @app.get("/recorder", summary="recorder status and the recordings in the data directory")
-    async def recorder_list(request: Request) -> dict[str, Any]:
+    def recorder_list(request: Request) -> dict[str, Any]:
         rt = _rt(request)
         st = rt.recorder.status()
         files = []
@@ -429,7 +432,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
             summ = p.with_suffix("").as_posix() + ".summary.json"
             summary = None
             with contextlib.suppress(OSError, ValueError):
-                summary = json.loads(open(summ).read())
+                summary = json.loads(Path(summ).read_text())
             files.append({"name": p.name, "bytes": p.stat().st_size, "summary": summary,
                           "plot": p.with_suffix(".png").name if p.with_suffix(".png").is_file() else None})
         return {"recording": st.recording, "path": st.path, "rows": st.rows, "dropped_rows": st.dropped_rows,
@@ -437,7 +440,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
 
     @app.get("/recorder/{name}", summary="download a recording (csv), its plot (png) or summary (json)",
              responses={404: {"description": "no such file in the data directory"}})
-    async def recorder_download(request: Request, name: str) -> FileResponse:
+    def recorder_download(request: Request, name: str) -> FileResponse:
         p = _rt(request).recorder.path_of(name)
         if p is None:
             raise HTTPException(404, f"no recording file named {name!r}")

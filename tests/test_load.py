@@ -29,3 +29,76 @@ def test_load_short(tmp_path: Path) -> None:
     assert r.loaded.rows >= 0.8 * 35.0 * cfg.duration_s
     assert r.idle.gaps == 0
     print(f"failsafes under load: {r.failsafes or 'none'}")
+
+
+def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
+    """Slow REST handlers while the loop ticks at 100 Hz (real clock, fake link/mocap): the file-heavy
+    ``GET /recorder`` over 300 recordings (it ran on the event loop and stalled the loop 640 ms: now in the
+    threadpool), a handler sleeping 200 ms, and one burning 200 ms of CPU (a slow dashboard callback in a
+    viser thread is the same: it only competes for the GIL). Coarse bound: ticks keep coming (at least half
+    the nominal count; the blocking /recorder gave 11 of 150); the jitter figures are printed (wall clock)."""
+    import json
+    import threading
+    import time
+
+    from fastapi.testclient import TestClient
+    from runtime_doubles import FakeLink, FakeMocap
+
+    from groundstation.api import create_app
+    from groundstation.app import build_runtime
+    from groundstation.settings import load_settings
+
+    for i in range(300):
+        (tmp_path / f"f{i}.csv").write_text("t_s\n0\n")
+        (tmp_path / f"f{i}.summary.json").write_text(json.dumps({"rows": 1}))
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0}})
+    ticks: list[float] = []
+
+    def make() -> object:
+        rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap())
+        rt.loop.on_tick = lambda _s: ticks.append(time.perf_counter())
+        return rt
+
+    app = create_app(make)  # type: ignore[arg-type]
+
+    @app.get("/test/sleep")
+    def slow_sleep() -> dict[str, bool]:
+        time.sleep(0.2)
+        return {"ok": True}
+
+    @app.get("/test/busy")
+    def slow_busy() -> dict[str, bool]:
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.2:
+            pass
+        return {"ok": True}
+
+    def window(path: str | None, seconds: float = 1.5) -> tuple[int, float, float]:
+        t0 = time.perf_counter()
+
+        def hammer() -> None:
+            while time.perf_counter() - t0 < seconds:
+                if path is None:
+                    time.sleep(0.05)
+                else:
+                    assert c.get(path).status_code == 200
+
+        th = [threading.Thread(target=hammer) for _ in range(4)]
+        for x in th:
+            x.start()
+        for x in th:
+            x.join(seconds + 10.0)
+        ts = [t for t in ticks if t0 <= t <= time.perf_counter()]
+        jit = sorted(abs(b - a - 0.01) * 1e3 for a, b in zip(ts, ts[1:], strict=False))
+        return len(ts), jit[int(0.99 * (len(jit) - 1))], jit[-1]
+
+    out = {}
+    with TestClient(app) as c:
+        time.sleep(0.5)
+        for name, path in (("idle", None), ("recorder_list_300", "/recorder"), ("sleep_200ms", "/test/sleep"),
+                           ("cpu_200ms", "/test/busy")):
+            out[name] = window(path)
+    for name, (n, p99, mx) in out.items():
+        print(f"\n{name}: {n} ticks in 1.5 s (nominal 150), period jitter p99 {p99:.2f} ms, max {mx:.2f} ms", end="")
+    for name in ("idle", "recorder_list_300", "sleep_200ms"):
+        assert out[name][0] >= 75, (name, out[name])
