@@ -67,4 +67,4 @@ def test_ch8_arm_controller_tracks_while_the_vehicle_flies_the_inspection_circle
     assert s.e_r_max <= E_R_BOUND, s.e_r_max
     # gamma moved (the pointing angle follows the circle) and the arm points at the point within ~10 degrees
     assert max(gammas) - min(gammas) < 1.0 and 0.3 < sum(gammas) / len(gammas) < 1.2
-    assert max(pointing_err) < 0.25, max(pointing_err)  # mostly the heading lag (ky = 1 1/s) on the circle
+    assert max(pointing_err) < 0.25, max(pointing_err)  # heading lag on the circle included
