@@ -108,7 +108,8 @@ def test_snapshot_path_ahead_follows_a_rest_trajectory(env: Env) -> None:
     assert r.status_code == 200
     s = env.wait(lambda s: s["trajectory"]["name"] == "goto")
     pv = s["trajectory"]["preview"]
-    assert pv["dt_s"] == pytest.approx(0.2) and 0.0 <= pv["t0_s"] <= s["trajectory"]["t_s"] + 1e-9
+    # t_s may be a hair below 0 right after the command (published at the last tick's time); t0 is >= 0
+    assert pv["dt_s"] == pytest.approx(0.2) and 0.0 <= pv["t0_s"] <= max(0.0, s["trajectory"]["t_s"]) + 1e-9
     pts = pv["points_m"]
     assert pts[-1] == pytest.approx([1.0, 0.0, 1.5], abs=1e-6)  # ends where the goto ends (4 s: 21 samples)
     assert len(pts) == int(round((4.0 - pv["t0_s"]) / 0.2)) + 1
