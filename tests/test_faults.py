@@ -319,54 +319,136 @@ def test_vehicle_reboot_mid_flight(tmp_path: Path) -> None:
     print(f"\nreboot: fell to the ground at t {fall:.2f} s; {s.supervisor.state}")
 
 
-# ---------------------------------------------------------------------------------------- real time: kill -9
-def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Path) -> None:
-    """``groundstation serve`` (a subprocess) flies the fake vehicle (a thread here) in real time; kill -9 it at
-    1 m: no more RC overrides, the vehicle's RC failsafe (RC_OVERRIDE_TIME, set to 1 s by the preflight fix)
-    lands it (LAND) and it disarms on touchdown. Bounded: 90 s of wall time in all."""
-    import dataclasses
-    import json
-    import signal
-    import subprocess
-    import sys
-    import time
+# ---------------------------------------------------------------------------------------- real time
+class RealTimeFlight:
+    """``groundstation serve`` (a subprocess, as in the lab) flying SimVehicle (a thread here) in real time,
+    optionally with the mocap stream through a ``MocapFaultProxy`` in real-time mode (datagrams really
+    withheld / delayed)."""
 
-    import httpx
+    def __init__(self, tmp: Path, mocap_proxy: bool = False) -> None:
+        import dataclasses
+        import json
+        import socket
+        import subprocess
+        import sys
 
-    from groundstation.faults.load import TAKEOFF_RETRIES, take_off
-    from groundstation.lockstep_harness import free_udp_port
-    from groundstation.sim.autopilot import Mode
-    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+        from groundstation.faults.proxy import MocapFaultProxy
+        from groundstation.lockstep_harness import free_udp_port
+        from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
-    base_phys = PhysicsConfig(arm_kind=ArmKind.NONE)
-    phys = dataclasses.replace(base_phys, rate_loop=dataclasses.replace(base_phys.rate_loop, rate_loop_only=True))
-    mocap_port = free_udp_port()
-    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(
-        rate_hz=100.0, target=("127.0.0.1", mocap_port))), physics_config=phys)
-    import socket as _s
+        base = PhysicsConfig(arm_kind=ArmKind.NONE)
+        phys = dataclasses.replace(base, rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
+        gs_mocap_port = free_udp_port()
+        self.proxy = MocapFaultProxy(("127.0.0.1", gs_mocap_port), lockstep=False) if mocap_proxy else None
+        target = self.proxy.address if self.proxy else ("127.0.0.1", gs_mocap_port)
+        self.v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(
+            rate_hz=100.0, target=target)), physics_config=phys)
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            self.rest_port = int(sk.getsockname()[1])
+        pwm = json.dumps(_PWM)
+        cmd = [sys.executable, "-m", "groundstation.cli", "serve",
+               "--mavlink", f"udpout:127.0.0.1:{self.v.mavlink_address[1]}",
+               "--mocap", f"udp:127.0.0.1:{gs_mocap_port}",
+               "--port", str(self.rest_port), "--no-dashboard", "--set", "link.fix_params=true",
+               "--set", f"link.roll_pwm={pwm}", "--set", f"link.pitch_pwm={pwm}", "--set", f"link.yaw_pwm={pwm}",
+               "--set", f"link.throttle_pwm={pwm}", "--set", "gains.ky=1.0",
+               "--set", f"data_dir={json.dumps(str(tmp))}"]
+        self.watch = Watch()
+        self.v.start()
+        self._log = open(tmp / "serve.log", "w")  # noqa: SIM115  (closed in close)
+        self.gs = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT)
 
-    with _s.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        rest_port = s.getsockname()[1]
-    pwm = json.dumps(_PWM)
-    cmd = [sys.executable, "-m", "groundstation.cli", "serve", "--mavlink", f"udpout:127.0.0.1:{v.mavlink_address[1]}",
-           "--mocap", f"udp:127.0.0.1:{mocap_port}", "--port", str(rest_port), "--no-dashboard",
-           "--set", "link.fix_params=true", "--set", f"link.roll_pwm={pwm}", "--set", f"link.pitch_pwm={pwm}",
-           "--set", f"link.yaw_pwm={pwm}", "--set", f"link.throttle_pwm={pwm}", "--set", "gains.ky=1.0",
-           "--set", f"data_dir={json.dumps(str(tmp_path))}"]
-    watch = Watch()
-    v.start()
-    log = open(tmp_path / "serve.log", "w")  # noqa: SIM115
-    gs = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    try:
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.rest_port}"
+
+    def take_off(self) -> None:
+        import httpx
+
+        from groundstation.faults.load import take_off
+
         async def fly() -> None:
             async with httpx.AsyncClient() as client:
-                await take_off(client, f"http://127.0.0.1:{rest_port}", ALT_M)
+                await take_off(client, self.base, ALT_M)
 
         try:
             asyncio.run(asyncio.wait_for(fly(), 75.0))
         except TimeoutError as exc:
-            raise AssertionError(f"{exc}; vehicle {v.latest_state}, texts {v.autopilot.counters}") from exc
+            raise AssertionError(f"{exc}; vehicle {self.v.latest_state}") from exc
+
+    def state(self) -> dict[str, Any]:
+        import httpx
+
+        return dict(httpx.get(f"{self.base}/state", timeout=5.0).json())
+
+    def close(self) -> None:
+        if self.gs.poll() is None:
+            self.gs.kill()
+            self.gs.wait(10.0)
+        self._log.close()
+        self.v.stop()
+        self.v.join(5.0)
+        if self.proxy is not None:
+            self.proxy.close()
+
+
+def test_realtime_mocap_jitter_then_a_real_dropout(tmp_path: Path) -> None:
+    """Real time, real datagrams: 2 s of 0-25 ms arrival jitter (reordering included) -> holds; then 500 ms
+    with every datagram withheld -> mocap-lost failsafe, blind then closed-loop landing, disarmed."""
+    import time
+
+    f = RealTimeFlight(tmp_path, mocap_proxy=True)
+    assert f.proxy is not None
+    try:
+        f.take_off()
+        f.proxy.inject(MocapFault(MocapFaultKind.JITTER, 2.0, delay_s=0.025, seed=2))
+        t_end = time.monotonic() + 2.5
+        while time.monotonic() < t_end:
+            f.watch.add(f.v.latest_state)
+            time.sleep(0.01)
+        s = f.state()
+        assert s["supervisor"]["state"] == "flying" and s["supervisor"]["failsafe"] == "none", s["supervisor"]
+        assert abs(f.v.latest_state.p_enu_m[2] - ALT_M) < 0.15  # type: ignore[union-attr]
+        jitter_stats = f.proxy.stats()
+        assert jitter_stats.delayed > 100
+        f.proxy.inject(MocapFault(MocapFaultKind.DROPOUT, 0.5))
+        t0 = f.v.t_sim_s
+        t_down = None
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            f.watch.add(f.v.latest_state)
+            st = f.v.latest_state
+            if st is not None and st.on_ground and not f.v.autopilot.armed:
+                t_down = f.v.t_sim_s
+                break
+            time.sleep(0.01)
+        s = f.state()
+        events = " ".join(e["text"] for e in s["events"])
+    finally:
+        f.close()
+    assert t_down is not None, "not landed and disarmed within 30 s"
+    assert "mocap lost" in events and f.proxy.stats().withheld > 30
+    w = f.watch
+    assert w.outside_fence_m() <= 0.0 and w.max_tilt_rad() < math.pi / 2 and not w.crashed()
+    print(f"\nreal time: jitter 2 s held ({jitter_stats.delayed} datagrams delayed); dropout 500 ms: down and "
+          f"disarmed {t_down - t0:.2f} s after")
+
+
+def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Path) -> None:
+    """``groundstation serve`` (a subprocess) flies the fake vehicle (a thread here) in real time; kill -9 it at
+    1 m: no more RC overrides, the vehicle's RC failsafe (RC_OVERRIDE_TIME) lands it (LAND) and it disarms on
+    touchdown. Bounded: ~2 min of wall time in all."""
+    import signal
+    import time
+
+    from groundstation.faults.load import TAKEOFF_RETRIES
+    from groundstation.sim.autopilot import Mode
+
+    f = RealTimeFlight(tmp_path)
+    v, gs, watch = f.v, f.gs, f.watch
+    try:
+        f.take_off()
         st = v.latest_state
         assert st is not None and abs(st.p_enu_m[2] - ALT_M) < 0.15 and v.autopilot.armed
         gs.send_signal(signal.SIGKILL)
@@ -383,12 +465,7 @@ def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Pat
                 break
             time.sleep(0.01)
     finally:
-        if gs.poll() is None:
-            gs.kill()
-            gs.wait(10.0)
-        log.close()
-        v.stop()
-        v.join(5.0)
+        f.close()
     assert t_land_mode is not None, "the vehicle never switched to LAND"
     assert t_down is not None, "the vehicle did not land and disarm within 30 s"
     assert watch.outside_fence_m() <= 0.0 and watch.max_tilt_rad() < math.pi / 2 and not watch.crashed()
