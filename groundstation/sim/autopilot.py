@@ -1009,6 +1009,7 @@ class ArduCopterSim:
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
         self._c.velz_i = 0.0
         self._guided = None
+        self._send_message(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)  # ArduCopter's set_mode notifies the GCS at once
 
     # ----------------------------------------------------------------------------- failsafes
     def _check_failsafes(self, st: PhysicsState) -> None:
