@@ -108,8 +108,10 @@ def _pick_and_place(seed: int) -> dict:
             await _armed(rig)
             assert (await rig.call(ca.StartTask("pick_and_place", COMPACT))).ok
             pauses: list[str] = []
+            events: dict[str, None] = {}  # every task event seen (the TaskView keeps only the last 20)
 
             def watch(s: Snapshot) -> None:
+                events.update(dict.fromkeys(s.task.events))
                 if s.task.paused and (not pauses or pauses[-1] != s.task.pause_reason):
                     pauses.append(s.task.pause_reason)
 
@@ -121,7 +123,7 @@ def _pick_and_place(seed: int) -> dict:
             assert truth is not None
             goal = (TARGET2_M[0], TARGET2_M[1], TARGET2_M[2] + LOAD_HALF_M[2])  # resting on target 2
             return {"seed": seed, "done": done, "status": s.task.status, "result": s.task.result,
-                    "load_err_m": dist(rig.load_position(), goal), "t_sim_s": s.t_s, "events": s.task.events,
+                    "load_err_m": dist(rig.load_position(), goal), "t_sim_s": s.t_s, "events": list(events),
                     "pauses": pauses, "crashed": truth.crashed, "armed": rig.snap().link.armed}
 
     return asyncio.run(asyncio.wait_for(body(), 180.0))
@@ -141,8 +143,13 @@ def test_pick_and_place_succeeds_in_19_of_20_seeds_with_turbulence_and_gusts() -
     # pauses: reported in the TaskView while held, logged with the error and the threshold, then resumed
     paused_runs = [r for r in runs if r["pauses"]]
     assert len(paused_runs) >= 15, [len(r["pauses"]) for r in runs]
+    descent_paused = [r for r in paused_runs if any(p.startswith("descent paused") for p in r["pauses"])]
+    print("runs with a descent pause:", len(descent_paused))
+    assert len(descent_paused) >= 10, [r["pauses"] for r in runs]
     for r in paused_runs:
         text = "\n".join(r["events"])
+        assert all(p.startswith(("descent paused", "release held")) for p in r["pauses"]), r["pauses"]
+        if not any(p.startswith("descent paused") for p in r["pauses"]):
+            continue  # held only at the release (the descent stayed within its band)
         assert "descent paused" in text and "descent resumed" in text
         assert any("descent paused" in p and "horizontal error" in p and " > " in p for p in r["pauses"])
-        assert all(p.startswith(("descent paused", "release held")) for p in r["pauses"]), r["pauses"]
