@@ -82,7 +82,7 @@ def write_11_1(res: Results, out_dir: Path) -> Path:
     lines = ["# §11.1 in simulation: flight tests (a) no arm, (b) bar CoM-aware, (c) bar oblivious", ""]
     p = res.params
     lines += [f"Seed {p.seed}, {p.leg_s:g} s per leg, lockstep, 35 Hz loop, 28 ms mocap latency, 1 mm / 0.5 mrad "
-              "mocap noise, battery sag (full 3S pack), the §11.1 gains (heading ky = 1.5 1/s, see below). "
+              "mocap noise, battery sag (full 3S pack), the §11.1 gains (heading ky = 5 1/s). "
               "Errors are ||p − p*|| of the robot's CoM as built (bar included whatever the controller "
               "believes), from the mocap estimate; *tracked* is the point the controller flies (the vehicle in "
               "(a) and (c)). Steady: RMS over the last third of a leg. Settling: until the error stays within "
@@ -130,16 +130,14 @@ def write_11_1(res: Results, out_dir: Path) -> Path:
         fig_3d(out_dir / "fig_11_1_3d.png", "§11.1 CoM paths", paths3d)
         lines.append("![3D paths](fig_11_1_3d.png)")
     lines += ["", "## Set-up and deviations from the thesis", "",
-              "- Heading gain ky = 1.5 1/s instead of 5: with ky = 5 the simulated yaw loop diverges (ATC_ACCEL_Y_MAX "
-              "behind 28 ms of latency at 35 Hz) and tips the vehicle over within 8 s of the take-off.",
               "- With the bar fitted, the vehicle's roll/pitch rate PIDs are scaled by the inertia ratio the bar adds "
               "(as AUTOTUNE would re-tune it); with the bare IRIS+ gains both bar configurations oscillate and tip "
               "over during the climb in this simulator.",
               "- MOT_THST_HOVER was learned with what the vehicle carries; the oblivious controller (c) computes the "
               "thrust for m_q alone (20 % short), which its integral action has to make up; once the battery sag "
               "adds to it, δ̂ sits at its 3 m/s² box and the vehicle sinks (in the full 30 s-leg run, to the floor).",
-              "- Command path: SET_ATTITUDE_TARGET (body rates + thrust) in GUIDED_NOGPS; the simulator's RC-override "
-              "ACRO path is unstable in yaw (docs/runtime.md, known problems).",
+              "- Command path: the thesis's RC override in ACRO (ArduCopter's default ACRO, the simulated airframe's "
+              "yaw rate tune: docs/simulator.md).",
               "- The step references are the thesis's (Hold legs); the PD ablation uses k1 = k2 = 1 1/s (the thesis "
               "gives none for PD in flight).", ""]
     md = out_dir / "report_11_1.md"

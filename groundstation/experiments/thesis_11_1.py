@@ -14,14 +14,14 @@ Configurations:
 * ``b_no_integral``  (b) with the integral action off [5.1.10] (ablation);
 * ``b_pd``  (b) with the PD law [3.2.3] instead of the bounded law [4.2.26] (ablation).
 
-Every configuration is the same operator session, as a user would fly it: wait for ``ready``, GUIDED_NOGPS,
-arm, take off to 2 m, hold, start the §11.1 trajectory. The vehicle's MOT_THST_HOVER was learned with what it
-carries (docs/simulator.md), and ``link.thrust.hover_mass_kg`` says so in every configuration: the oblivious
-controller (c) therefore commands the thrust for m_q alone, 20 % short, and the integral action has to find
-the difference, which is the thesis's "seen as a disturbance".
+Every configuration is the same operator session, as a user would fly it: wait for ``ready``, arm (the
+ground station selects ACRO first), take off to 2 m, hold, start the §11.1 trajectory. The vehicle's
+MOT_THST_HOVER was learned with what it carries (docs/simulator.md), and ``link.thrust.hover_mass_kg`` says so
+in every configuration: the oblivious controller (c) therefore commands the thrust for m_q alone, 20 % short,
+and the integral action has to find the difference, which is the thesis's "seen as a disturbance".
 
-Command backend: SET_ATTITUDE_TARGET body rates + thrust in GUIDED_NOGPS (docs/runtime.md §Tasks, known
-problems: the RC-override/ACRO path of the simulator is not stable in yaw).
+Command backend: the thesis's RC override in ACRO (ArduCopter's default ACRO, the sim airframe's yaw tune), the
+thesis's heading gain ky = 5 1/s.
 """
 
 from __future__ import annotations
@@ -58,10 +58,6 @@ MOCAP_LATENCY_S = 0.028
 MOCAP_POS_NOISE_M = 0.001  # 1 mm, per axis
 MOCAP_ROT_NOISE_RAD = 0.0005
 BATTERY_INITIAL_01 = 1.0  # a full pack: it sags over the flight (internal resistance at once, then the drain)
-# Heading gain: the thesis's ky = 5 1/s makes the yaw loop diverge in this simulator (IRIS+ yaw-acceleration
-# limit ATC_ACCEL_Y_MAX behind 28 ms of mocap latency and a 35 Hz loop: the yaw oscillation grows from take-off
-# and the vehicle tips over within 8 s). 1.5 1/s is well damped; heading is not what §11.1 measures.
-KY_SIM = 1.5
 M_VEHICLE_KG = 1.442
 M_BAR_KG = 0.350
 
@@ -157,16 +153,16 @@ def rig_config(cfg: Configuration, p: Params) -> RigConfig:
         physics = tuned_for_bar(physics)
     carried = physics.carried_mass_kg()
     overrides: dict[str, Any] = {
-        "link": {"backend": "attitude_target", "fix_params": True, "thrust": {"hover_mass_kg": carried}},
+        "link": {"backend": "rc_override", "fix_params": True, "thrust": {"hover_mass_kg": carried}},
         "loop": {"rate_hz": RATE_HZ},
         "vehicle": {"bar": {} if cfg.bar_fitted else None, "oblivious": cfg.oblivious},
-        "gains": {"variant": cfg.variant.value, "integral_enabled": cfg.integral, "ky": KY_SIM},
+        "gains": {"variant": cfg.variant.value, "integral_enabled": cfg.integral},
     }
     return RigConfig(
         seed=p.seed, physics=physics,
         mocap=MocapStreamConfig(rate_hz=MOCAP_RATE_HZ, latency_s=MOCAP_LATENCY_S, pos_noise_m=MOCAP_POS_NOISE_M,
                                 rot_noise_rad=MOCAP_ROT_NOISE_RAD),
-        sim_params=(("FS_THR_ENABLE", 0.0), ("DISARM_DELAY", 0.0)),  # no RC overrides with this backend
+        sim_params=(("DISARM_DELAY", 0.0),),
         settings_overrides=overrides, data_dir=p.data_dir / f"11_1_{cfg.key}", wall_limit_s=p.wall_limit_s)
 
 
@@ -203,7 +199,7 @@ async def _fly(cfg: Configuration, p: Params, report: Callable[[float], None]) -
         s = await rig.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, max_sim_s=20.0)
         if s.supervisor.state is not SupervisorState.READY:
             raise RuntimeError(f"{cfg.key}: never ready: {s.supervisor}")
-        for cmd in (ca.SetMode("GUIDED_NOGPS"), ca.Arm(), ca.Takeoff(ALTITUDE_M, 0.5)):
+        for cmd in (ca.Arm(), ca.Takeoff(ALTITUDE_M, 0.5)):
             out = await rig.call(cmd)
             if not out.ok:
                 raise RuntimeError(f"{cfg.key}: {type(cmd).__name__} refused: {out.detail}")

@@ -30,7 +30,6 @@ from groundstation.sim.config import (
     GroundEffectConfig,
     LoadConfig,
     PhysicsConfig,
-    RateLoopConfig,
     SceneConfig,
     TableConfig,
     TargetConfig,
@@ -112,15 +111,12 @@ def rig_config(p: Params) -> RigConfig:
     scene = SceneConfig(table=TableConfig(TABLE_XY_M, TABLE_SIZE_M, TABLE_H_M),
                         targets=(TargetConfig("target1", TARGET1_M), TargetConfig("target2", TARGET2_M)),
                         loads=(LoadConfig("brick", LOAD_M, half_extents_m=LOAD_HALF_M),))
-    physics = PhysicsConfig(scene=scene, disturbances=dist, rate_loop=RateLoopConfig(rate_loop_only=True))
+    physics = PhysicsConfig(scene=scene, disturbances=dist)  # ArduCopter's default ACRO, the airframe's tune
     overrides: dict[str, Any] = {
         "link": {"backend": p.backend, "fix_params": True, "thrust": {"hover_mass_kg": physics.carried_mass_kg()}},
         "mocap": {"bodies": BODIES},
         "loop": {"rate_hz": 35.0},
         "vehicle": {"arm": {}},
-        # heading loop off: with RC override in ACRO the simulator yaws against the commanded rate
-        # (docs/runtime.md §Tasks, known problems); the task does not need a heading
-        "gains": {"heading_enabled": False},
         "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
     }
     return RigConfig(seed=p.seed, physics=physics,
@@ -199,9 +195,8 @@ async def _fly(p: Params, report: Callable[[float], None]) -> PickPlaceResult:
         result = s.task.result or ("out of simulated time" if s.task.status == "running" else "")
         sim_s = s.t_s
     if p.backend == "rc_override":
-        notes.append("RC override in ACRO (the only backend that drives the gripper, RC7), heading loop off and "
-                     "the vehicle's ACRO_OPTIONS rate-loop-only: the simulator's ACRO yaw is unstable otherwise "
-                     "(docs/runtime.md, known problems).")
+        notes.append("RC override in ACRO (the only backend that drives the gripper, RC7), selected by the arm "
+                     "procedure; the thesis's gains, heading ky = 5 1/s.")
     d_place = math.dist(load, (TARGET2_M[0], TARGET2_M[1], TABLE_H_M + LOAD_HALF_M[2]))
     errs = [math.dist(x.com_p_m, x.ref_p_m) for x in samples]
     return PickPlaceResult(
