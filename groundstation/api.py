@@ -556,7 +556,10 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
         while not server.started and not serve.done():
             await asyncio.sleep(0.05)
         if server.started:
-            say(f"REST:      http://{settings.api.host}:{settings.api.port}  (OpenAPI: /docs)")
+            port = settings.api.port
+            with contextlib.suppress(AttributeError, IndexError, OSError):  # the port really bound (0: any free port)
+                port = server.servers[0].sockets[0].getsockname()[1]
+            say(f"REST:      http://{settings.api.host}:{port}  (OpenAPI: /docs)")
             handle = getattr(app.state, "dashboard", None)
             if handle is not None:
                 say(f"dashboard: {handle.url}")

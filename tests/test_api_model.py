@@ -173,3 +173,5 @@ def test_run_server_banner_prints_the_dashboard_url(tmp_path: Path) -> None:
     assert rc == 0 and dash, lines
     url = dash[0].split()[-1]
     assert url.startswith("http://127.0.0.1:") and not url.endswith(":0")
+    rest = [ln for ln in lines if ln.startswith("REST:")]
+    assert rest and ":0 " not in rest[0], rest  # the REST port really bound, too
