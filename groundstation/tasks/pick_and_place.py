@@ -170,6 +170,7 @@ class PickAndPlace(Task):
         self._paused_since: float | None = None
         self._target_eef: Vec3 = self._above(pick)
         self._load_z0 = 0.0
+        self._grip_t0 = 0.0  # when the gripper was told to close / open
         self._next_backoff_s = math.inf
         self._tip_z0 = 0.0
         self._held_d0 = math.nan
