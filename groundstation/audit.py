@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from groundstation.commands_api import Command, CommandOutcome, CommandQueue, OutcomeStatus
+from groundstation.commands_api import Command, CommandOutcome, CommandQueue, OutcomeStatus, SubmitCalls
 
 log = logging.getLogger(__name__)
 FILE_NAME = "audit.jsonl"
@@ -136,7 +136,7 @@ class AuditLog:
             self._q.task_done()
 
 
-class AuditedCommands:
+class AuditedCommands(SubmitCalls):
     """The ``CommandQueue`` interface (submit / call / call_blocking), recording every outcome in ``log``."""
 
     def __init__(self, inner: CommandQueue, audit: AuditLog, source: str) -> None:
@@ -158,21 +158,6 @@ class AuditedCommands:
 
         fut.add_done_callback(done)
         return fut
-
-    async def call(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        import asyncio
-
-        fut = self.submit(command)
-        try:
-            return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
-        except TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
-
-    def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        try:
-            return self.submit(command).result(timeout_s)
-        except concurrent.futures.TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
 
     def __getattr__(self, name: str) -> Any:  # anything else of the queue (bind, close, get: the loop's side)
         return getattr(self._inner, name)

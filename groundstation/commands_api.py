@@ -194,7 +194,29 @@ class PendingCommand:
     reply: concurrent.futures.Future[CommandOutcome]
 
 
-class CommandQueue:
+class SubmitCalls:
+    """``call``/``call_blocking`` on top of a ``submit(command) -> Future`` (CommandQueue and its wrappers)."""
+
+    def submit(self, command: Command) -> concurrent.futures.Future[CommandOutcome]:
+        raise NotImplementedError
+
+    async def call(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
+        """Submit and await the outcome (from a coroutine on any event loop)."""
+        fut = self.submit(command)
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
+        except TimeoutError:
+            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+
+    def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
+        """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread)."""
+        try:
+            return self.submit(command).result(timeout_s)
+        except concurrent.futures.TimeoutError:
+            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+
+
+class CommandQueue(SubmitCalls):
     """The one queue into the control loop. ``submit`` from any thread; the loop ``get``s on its own.
 
     ``bind(loop)`` is called by the control loop when it starts (on its thread). Before that, or
@@ -247,21 +269,6 @@ class CommandQueue:
             except RuntimeError:  # loop closed meanwhile
                 _resolve(fut, CommandOutcome(OutcomeStatus.REFUSED, "control loop is not running"))
         return fut
-
-    async def call(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        """Submit and await the outcome (from a coroutine on any event loop)."""
-        fut = self.submit(command)
-        try:
-            return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
-        except TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
-
-    def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread)."""
-        try:
-            return self.submit(command).result(timeout_s)
-        except concurrent.futures.TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
 
     async def get(self) -> PendingCommand:
         """Loop side: the next command (awaits)."""

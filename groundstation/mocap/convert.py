@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+from controllers.geometry import quat_wxyz_from_R
 from controllers.types import Mat3, Vec3
 from groundstation.mocap.config import UpAxis
 
@@ -17,22 +18,8 @@ NAN4: Quat = (math.nan, math.nan, math.nan, math.nan)
 
 
 def quat_from_matrix(R: Mat3) -> Quat:
-    """Rotation matrix (rows) -> unit ``q_wxyz`` with w >= 0 (Shepperd's method: stable for every R)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
-    elif r00 > r11 and r00 > r22:
-        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
-    elif r11 > r22:
-        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
-        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
-        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
-    return normalize_quat(q)
+    """Rotation matrix (rows) -> unit ``q_wxyz`` with w >= 0 (controllers.geometry, Shepperd's method)."""
+    return normalize_quat(quat_wxyz_from_R(R))
 
 
 def is_rotation(R: Mat3, tol: float = 1e-3) -> bool:
