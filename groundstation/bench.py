@@ -8,12 +8,14 @@ stopping the others.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
 import platform
 import sys
 import time
+from collections.abc import Iterator
 from typing import Any
 
 SUITES: list[tuple[str, str]] = [
@@ -105,11 +107,32 @@ def machine_line(m: dict[str, Any]) -> str:
             f"{m['system']}, {m['implementation']} {m['python']}")
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send everything written to stdout (fd 1, child processes included) to stderr for the duration.
+
+    Suites start servers whose libraries print banners (viser, uvicorn); with ``--json`` stdout must
+    carry the one JSON object and nothing else.
+    """
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def run(args: argparse.Namespace) -> int:
-    res = collect(args.quick, args.only)
     if args.json:
-        print(json.dumps(res, indent=None, sort_keys=False))
+        with _stdout_to_stderr():
+            res = collect(args.quick, args.only)
+        print(json.dumps(res, indent=None, sort_keys=False), flush=True)
         return 0
+    res = collect(args.quick, args.only)
     m = res.pop("machine")
     rows = table_rows(res)
     w = max([len(r[0]) for r in rows] + [7])
