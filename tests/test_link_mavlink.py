@@ -11,10 +11,11 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from typing import Any
 
 import pytest
+from async_helpers import run, until
 
 from groundstation.interfaces import CommandResult, RateThrustCommand
 from groundstation.link.config import LinkConfig
@@ -154,21 +155,6 @@ class FakeAutopilot:
                                                len(names), names.index(name)))
 
 
-def run(coro_fn: Callable[[], Awaitable[None]], timeout: float = 30.0) -> None:
-    async def main() -> None:
-        await asyncio.wait_for(coro_fn(), timeout)
-
-    asyncio.run(main())
-
-
-async def until(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Poll (bounded) until pred() holds."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.01)
-    return pred()
 
 
 def make_link(port: int, clock: Any = None, **kw: Any) -> MavlinkLink:

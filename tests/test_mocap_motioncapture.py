@@ -8,16 +8,15 @@ matrix/quaternion helpers. Untested: a real Vicon/OptiTrack/VRPN stream.
 
 from __future__ import annotations
 
-import asyncio
 import math
 import threading
 import time
-from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pytest
+from async_helpers import run, until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -63,20 +62,6 @@ class FakeMocap:
         return bodies
 
 
-def run(fn: Callable[[], Awaitable[None]], timeout: float = 20.0) -> None:
-    async def main() -> None:
-        await asyncio.wait_for(fn(), timeout)
-
-    asyncio.run(main())
-
-
-async def until(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.005)
-    return pred()
 
 
 def test_thread_hands_frames_to_the_loop() -> None:

@@ -10,10 +10,9 @@ from __future__ import annotations
 import asyncio
 import math
 import struct
-import time
-from collections.abc import Awaitable, Callable
 
 import pytest
+from async_helpers import run, until
 
 from groundstation.messages import MocapFrame
 from groundstation.mocap.config import BodyConfig, MocapConfig, MocapKind, UpAxis
@@ -86,20 +85,6 @@ class FakeQtm:
             writer.close()
 
 
-def run(fn: Callable[[], Awaitable[None]], timeout: float = 20.0) -> None:
-    async def main() -> None:
-        await asyncio.wait_for(fn(), timeout)
-
-    asyncio.run(main())
-
-
-async def until(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.005)
-    return pred()
 
 
 def test_stream_from_fake_qtm_server() -> None:

@@ -3,13 +3,11 @@ staleness, rate and latency (mocap timestamps; arrival clock injected so nothing
 
 from __future__ import annotations
 
-import asyncio
 import math
 import socket
-import time
-from collections.abc import Awaitable, Callable
 
 import pytest
+from async_helpers import run, until
 
 from groundstation.messages import MocapFrame
 from groundstation.mocap.checks import FrameChecker, Verdict
@@ -43,20 +41,6 @@ def frame(n: int, t_s: float, bodies: tuple[WireBody, ...] | None = None) -> byt
     return encode(WireFrame(n, int(round(t_s * 1e6)), bodies))
 
 
-def run(fn: Callable[[], Awaitable[None]], timeout: float = 20.0) -> None:
-    async def main() -> None:
-        await asyncio.wait_for(fn(), timeout)
-
-    asyncio.run(main())
-
-
-async def until(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        await asyncio.sleep(0.005)
-    return pred()
 
 
 def test_loopback_multi_body_malformed_duplicates_reordered_stale() -> None:
