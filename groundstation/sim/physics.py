@@ -134,6 +134,20 @@ class QuadArmPhysics:
         self._torque_applied = False
         self._grasped: int | None = None
         self._init_world(self._seed)
+        self._ff_warm_up()
+
+    def _ff_warm_up(self) -> None:
+        """Load (or compile) the free-flight kernel now, not at the first take-off.
+
+        numba compiles/loads a kernel on its first call; done lazily that is a multi-second stall of a real-time
+        vehicle right as it leaves the ground (the ground station then sees mocap lost). A call with 0 steps
+        runs no step and changes no state (the kernel only zeroes its tick counter), and the real bind still
+        happens before the first use (``_ff_dirty``).
+        """
+        self._ff_setup()
+        if self._ff_ok:
+            ff.free_flight(*self._ff_args, 0)
+        self._ff_dirty = True
 
     # ------------------------------------------------------------------ construction
     def _init_world(self, seed: int) -> None:
