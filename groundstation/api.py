@@ -34,7 +34,7 @@ from groundstation.audit import FILE_NAME as AUDIT_FILE
 from groundstation.audit import AuditedCommands, AuditLog
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
 from groundstation.security import SecurityError, SecuritySettings, check_dashboard_bind, install
-from groundstation.settings import GainSettings, Settings
+from groundstation.settings import GainRequest, GainSettings, Settings
 from groundstation.snapshot import Snapshot
 
 log = logging.getLogger(__name__)
@@ -361,7 +361,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
 
     @app.put("/controller", responses=_CMD_RESPONSES,
              summary="set variant + gains (validated: sigma~ <= 1, [4.2.36]); in flight delta-hat carries over")
-    async def put_controller(request: Request, body: GainSettings) -> JSONResponse:
+    async def put_controller(request: Request, body: GainRequest) -> JSONResponse:
         cfg: ControllerConfig = body.controller_config()
         return await run(request, ca.SetGains(body.flight_gains(), cfg))
 

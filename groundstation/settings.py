@@ -18,7 +18,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
 from controllers.gains import GainError, validate_gains
@@ -110,6 +110,43 @@ class GainSettings(_Frozen):
         except GainError as exc:
             raise ValueError(str(exc)) from exc
         return self
+
+
+def _json_kind_ok(kind: type, value: Any) -> bool:
+    """``value`` is the JSON type ``kind`` asks for: a bool for bool, a number (not a bool, not a string) for
+    float, a string or the member for an enum."""
+    if kind is bool:
+        return isinstance(value, bool)
+    if kind is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(kind, type) and issubclass(kind, StrEnum):
+        return isinstance(value, str)
+    return True
+
+
+class GainRequest(GainSettings):
+    """``GainSettings`` as a REST body (``PUT /controller``): strict JSON types, the same fields and checks.
+
+    The settings sources stay lax on purpose (an environment variable is the string ``"true"``), but a
+    request must not be coerced: ``0``/``1`` is not a boolean, ``"1.5"`` is not a number (found by
+    schemathesis, tests/test_fuzz_api.py). A wrong type is a 422 whose ``loc`` names the field.
+    """
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_json(cls, value: Any, info: ValidationInfo) -> Any:
+        name = info.field_name or "?"
+        default = GainSettings.model_fields[name].default
+        if isinstance(default, tuple):  # a vector: a JSON array of numbers
+            ok = isinstance(value, list | tuple) and all(_json_kind_ok(float, v) for v in value)
+            want = "an array of numbers"
+        else:
+            kind = type(default)
+            ok = _json_kind_ok(kind, value)
+            want = {bool: "a JSON boolean (true/false)", float: "a JSON number"}.get(kind, "a string")
+        if not ok:
+            raise ValueError(f"{name} must be {want}, got {value!r}")
+        return value
 
 
 class LoopSettings(_Frozen):

@@ -42,15 +42,9 @@ def running_runtime() -> Iterator[None]:
 #   trajectory outside the geofence or beyond [4.2.36]; docs/runtime.md §REST);
 # * unsupported_method / allow_header_conformance: methods not in the spec (OPTIONS) get starlette's 405.
 EXCLUDED = [checks.positive_data_acceptance, checks.unsupported_method, checks.allow_header_conformance]
-# PUT /controller takes settings.GainSettings, a lax pydantic model (it also loads TOML/env, where "true"
-# must parse): 0/1 are accepted for its booleans. Reported to the runtime owner; the other checks apply.
-LAX_BODIES = {("PUT", "/controller")}
 
 
 @schema.parametrize()
 @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
 def test_openapi_conformance(case: schemathesis.Case) -> None:
-    excluded = list(EXCLUDED)
-    if (case.method.upper(), case.path) in LAX_BODIES:
-        excluded.append(checks.negative_data_rejection)
-    case.call_and_validate(excluded_checks=excluded)
+    case.call_and_validate(excluded_checks=EXCLUDED)

@@ -172,3 +172,24 @@ def test_audit_log_survives_a_disk_error(tmp_path: Path) -> None:
     log.record(rec)
     assert log.dropped >= 1
     log.close()
+
+
+def test_put_controller_is_strict_but_settings_sources_stay_lax(client: TestClient,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """REST: 0/1 are not booleans, "0.4" is not a number (422 naming the field); env/TOML still parse "false"."""
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    g = client.get("/controller").json()
+    for field, bad in (("integral_enabled", 0), ("heading_enabled", 1), ("kb", "0.4"), ("kn", True),
+                       ("k_i", ["1.5", 1.5, 2.0]), ("variant", 1)):
+        r = client.put("/controller", json={**g, field: bad}, headers=auth)
+        assert r.status_code == 422, (field, r.text)
+        assert [e["loc"][-1] for e in r.json()["detail"]] == [field], r.text
+        assert field in r.json()["detail"][0]["msg"]
+    r = client.put("/controller", json={**g, "integral_enabled": False, "kb": 0.4, "k_i": [1, 1, 2]}, headers=auth)
+    assert r.status_code == 200, r.text
+    s = client.get("/controller").json()
+    assert s["integral_enabled"] is False and s["kb"] == 0.4 and s["k_i"] == [1.0, 1.0, 2.0]
+    monkeypatch.setenv("GS_GAINS__INTEGRAL_ENABLED", "false")
+    monkeypatch.setenv("GS_GAINS__KB", "0.45")
+    lax = load_settings()
+    assert lax.gains.integral_enabled is False and lax.gains.kb == 0.45
