@@ -523,8 +523,8 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
     say = banner or (lambda line: None)
     try:
         if dashboard:
-            check_dashboard_bind(settings.api.host)
-            ensure_port_free(settings.api.host, settings.api.dashboard_port)  # fail before anything starts
+            check_dashboard_bind(settings.api.dashboard_bind_host(), settings.api.security)  # token proxy?
+            ensure_port_free(settings.api.dashboard_bind_host(), settings.api.dashboard_port)  # fail before start
         app = create_app(make_runtime, start_dashboard=dashboard, security=settings.api.security,
                          host=settings.api.host, dashboard_options=dashboard_options)
     except (SecurityError, DashboardPortError) as exc:

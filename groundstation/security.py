@@ -2,8 +2,9 @@
 
 * **Loopback by default.** ``check_bind(host, token)`` refuses, with a message saying what to do, a REST
   bind beyond loopback (0.0.0.0, a LAN address, a hostname that is not localhost) unless a token is set.
-  The dashboard (viser) has no way to check a token on its websocket, so ``check_dashboard_bind`` refuses
-  it beyond loopback whatever the token: reach it through an SSH tunnel (``ssh -L 8080:127.0.0.1:8080``).
+  The dashboard (viser) cannot check a token itself: when it must be protected (beyond loopback, or
+  ``require_token``), ``dashboard_needs_proxy`` says so and ``web.auth_proxy`` serves it behind a token-checking
+  reverse proxy (viser itself stays on 127.0.0.1); ``check_dashboard_bind`` refuses that without a token.
 * **Token.** ``SecuritySettings.token`` (or ``token_file``: the token on its first line; keep it mode 0600).
   With a token set, every state-changing request (POST/PUT/PATCH/DELETE) needs ``Authorization: Bearer
   <token>``; beyond loopback *every* request does, websockets included (``?token=`` is accepted there, as
@@ -100,13 +101,29 @@ def check_bind(host: str, token: str | None, what: str = "REST API") -> None:
         "'Authorization: Bearer <token>', or bind 127.0.0.1.")
 
 
-def check_dashboard_bind(host: str) -> None:
-    """The dashboard cannot check a token: beyond loopback it is refused (use an SSH tunnel)."""
-    if is_loopback(host):
-        return
+def dashboard_needs_proxy(host: str, cfg: SecuritySettings) -> bool:
+    """The dashboard must sit behind the token proxy (``web.auth_proxy``): bound beyond loopback, or every
+    state change needs the token (``require_token``: the dashboard's buttons are state changes)."""
+    return not is_loopback(host) or cfg.require_token
+
+
+def check_dashboard_bind(host: str, cfg: SecuritySettings | None = None) -> str | None:
+    """The token the dashboard proxy must require (None: no proxy needed, plain loopback).
+
+    Raises ``InsecureBindError`` when the dashboard needs the proxy but no token is configured (the message
+    says what to set), ``SecurityError`` for an unusable token."""
+    cfg = cfg if cfg is not None else SecuritySettings()
+    if not dashboard_needs_proxy(host, cfg):
+        return None
+    token = resolve_token(cfg)
+    if token:
+        return token
+    where = (f"on {host!r}: beyond loopback anyone on the network could fly the vehicle" if not is_loopback(host)
+             else "with api.security.require_token set: its buttons change state")
     raise InsecureBindError(
-        f"refusing to serve the dashboard on {host!r}: it has no authentication (viser cannot check a token). "
-        "Keep it on 127.0.0.1 and reach it from another machine with 'ssh -L 8080:127.0.0.1:8080 <this host>'.")
+        f"refusing to serve the dashboard {where}, and no token is configured. Set one (api.security.token_file "
+        "= \"...\" in the config, or GS_API__SECURITY__TOKEN): the dashboard then asks for it (open "
+        "http://<host>:<port>/?token=<token> once), or bind 127.0.0.1 and use 'ssh -L 8080:127.0.0.1:8080'.")
 
 
 def bearer_ok(header_value: str | None, token: str) -> bool:

@@ -18,7 +18,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
 from controllers.gains import GainError, validate_gains
@@ -68,6 +68,11 @@ class VehicleProfile(_Frozen):
     bar: BarSettings | None = Field(None, description="fitted fixed bar (None: no bar)")
     oblivious: bool = Field(False, description="controller ignores arm/bar/load (§11.1 configuration (c))")
     arm_angle_rad: float = Field(math.pi / 2.0, ge=0.0, le=math.pi, description="initial arm angle gamma, rad")
+
+    def carried_mass_kg(self) -> float:
+        """m_q plus the fitted arm and bar (no load), kg: what the vehicle flies when it learns its hover throttle."""
+        return (self.m_vehicle_kg + (self.arm.m_arm_kg if self.arm is not None else 0.0)
+                + (self.bar.m_bar_kg if self.bar is not None else 0.0))
 
     def robot_model(self, arm_angle_rad: float, m_load_kg: float) -> RobotModel:
         arm = None if self.arm is None else ArmGeometry(self.arm.m_arm_kg, self.arm.length_m, self.arm.delta_l_m,
@@ -203,8 +208,14 @@ class ApiSettings(_Frozen):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     dashboard_port: int = Field(8080, ge=0, le=65535)
+    dashboard_host: str | None = Field(None, description="dashboard bind address (None: host); beyond loopback "
+                                       "it needs security.token and is served by the token proxy")
     telemetry_rate_max_hz: float = Field(50.0, gt=0.0, le=500.0)
     security: SecuritySettings = SecuritySettings()  # token, CORS, bind policy (groundstation/security.py)
+
+    def dashboard_bind_host(self) -> str:
+        """Where the dashboard listens: ``dashboard_host``, else the REST ``host``."""
+        return self.host if self.dashboard_host is None else self.dashboard_host
 
 
 class Settings(BaseSettings):
@@ -222,6 +233,23 @@ class Settings(BaseSettings):
     api: ApiSettings = ApiSettings()
     sim: SimSettings = SimSettings()
     data_dir: Path = Field(Path("data"), description="recordings go here")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _hover_mass_from_vehicle(cls, data: Any) -> Any:
+        """``link.thrust.hover_mass_kg`` unset: the vehicle profile's carried mass (m_q + arm or bar), what the
+        vehicle learned MOT_THST_HOVER with. Invalid sections are left to the field validation (it names them)."""
+        if not isinstance(data, dict):
+            return data
+        try:
+            vehicle = VehicleProfile.model_validate(data.get("vehicle", {}))
+            link = LinkConfig.model_validate(data.get("link", {}))
+        except ValidationError:
+            return data
+        if link.thrust.hover_mass_kg is not None:
+            return data
+        thrust = link.thrust.model_copy(update={"hover_mass_kg": vehicle.carried_mass_kg()})
+        return {**data, "link": link.model_copy(update={"thrust": thrust})}
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

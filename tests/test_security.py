@@ -42,15 +42,15 @@ def test_loopback_classification() -> None:
         assert not is_loopback(h), h
 
 
-def test_bind_beyond_loopback_needs_a_token_and_the_dashboard_is_refused() -> None:
+def test_bind_beyond_loopback_needs_a_token() -> None:
     check_bind("127.0.0.1", None)
     check_bind("0.0.0.0", TOKEN)
     with pytest.raises(InsecureBindError, match="token"):
         check_bind("0.0.0.0", None)
     with pytest.raises(InsecureBindError, match="192.168.1.10"):
         check_bind("192.168.1.10", "")
-    check_dashboard_bind("127.0.0.1")
-    with pytest.raises(InsecureBindError, match="ssh -L"):
+    assert check_dashboard_bind("127.0.0.1") is None  # the dashboard: tests/test_security_dashboard.py
+    with pytest.raises(InsecureBindError, match="no token"):
         check_dashboard_bind("0.0.0.0")
 
 
@@ -65,10 +65,10 @@ def test_run_server_refuses_before_binding(tmp_path: Path) -> None:
     assert run_server(settings, never, dashboard=False, banner=said.append) == 2  # type: ignore[arg-type]
     assert said and "refused" in said[0] and "token" in said[0]
     settings = load_settings(None, {"data_dir": str(tmp_path),
-                                    "api": {"host": "0.0.0.0", "port": 0, "security": {"token": TOKEN}}})
+                                    "api": {"port": 0, "dashboard_host": "0.0.0.0", "dashboard_port": 0}})
     said.clear()
     assert run_server(settings, never, dashboard=True, banner=said.append) == 2  # type: ignore[arg-type]
-    assert "dashboard" in said[0]
+    assert "dashboard" in said[0] and "no token" in said[0]
 
 
 def test_token_rules(tmp_path: Path) -> None:

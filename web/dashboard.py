@@ -35,8 +35,10 @@ import numpy as np
 import viser
 
 from groundstation.messages import MocapPose
+from groundstation.security import check_dashboard_bind
 from groundstation.settings import Settings
 from groundstation.snapshot import EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
+from web.auth_proxy import AuthProxy
 from web.notify import Level, Notifier
 from web.panels import CommandSink, PanelContext, fmt, set_text
 from web.panels.connection import ConnectionPanel
@@ -123,10 +125,11 @@ class Dashboard:
                  settings: Settings, *, tasks: TaskCatalogue | None = None, simulator: SimulatorControl | None = None,
                  recordings: RecordingStore | None = None,
                  mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
-                 update_hz: float = UPDATE_HZ) -> None:
+                 update_hz: float = UPDATE_HZ, proxy: AuthProxy | None = None) -> None:
         if not (update_hz > 0):
             raise ValueError(f"update_hz must be > 0, got {update_hz}")
         self.server = server
+        self.proxy = proxy  # the token proxy the operator connects to (None: viser directly, loopback)
         self.snapshots = snapshots
         self.settings = settings
         self.update_hz = update_hz
@@ -182,11 +185,11 @@ class Dashboard:
     # ------------------------------------------------------------------------------------------ lifecycle
     @property
     def host(self) -> str:
-        return self.server.get_host()
+        return self.proxy.listen_host if self.proxy is not None else self.server.get_host()
 
     @property
     def port(self) -> int:
-        return self.server.get_port()
+        return self.proxy.port if self.proxy is not None else self.server.get_port()
 
     @property
     def url(self) -> str:
@@ -204,6 +207,8 @@ class Dashboard:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self.proxy is not None:
+            self.proxy.stop()
         with contextlib.suppress(Exception):
             self.server.stop()
 
@@ -301,27 +306,43 @@ def start(snapshots: SnapshotSource, commands: CommandSink, settings: Settings, 
           host: str | None = None, tasks: TaskCatalogue | None = None, simulator: SimulatorControl | None = None,
           recordings: RecordingStore | None = None, mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
           update_hz: float = UPDATE_HZ) -> Dashboard:
-    """Open the dashboard on ``host:port`` (default ``settings.api.host`` / ``settings.api.dashboard_port``).
+    """Open the dashboard on ``host:port`` (default ``settings.api.dashboard_bind_host()`` / ``dashboard_port``).
 
-    Raises ``DashboardPortError`` if the port is taken. The URL is logged and is ``Dashboard.url``.
+    When it must be protected (beyond loopback, or ``api.security.require_token``:
+    ``security.dashboard_needs_proxy``), viser listens on 127.0.0.1 on a free port and ``web.auth_proxy``
+    on ``host:port`` requires the token. Raises ``InsecureBindError`` for that without a token,
+    ``DashboardPortError`` if the port is taken. The URL is logged and is ``Dashboard.url``.
     """
-    host = settings.api.host if host is None else host
+    host = settings.api.dashboard_bind_host() if host is None else host
     port = settings.api.dashboard_port if port is None else port
+    token = check_dashboard_bind(host, settings.api.security)
     ensure_port_free(host, port)
-    server = viser.ViserServer(host=host, port=port, label="Aerial manipulator ground station", verbose=False)
+    viser_host, viser_port = ("127.0.0.1", 0) if token is not None else (host, port)
+    server = viser.ViserServer(host=viser_host, port=viser_port, label="Aerial manipulator ground station",
+                               verbose=False)
     bound = server.get_port()
-    if port != 0 and bound != port:
+    if viser_port != 0 and bound != viser_port:
         server.stop()
         raise DashboardPortError(f"dashboard port {port} on {host} was taken while starting (viser bound {bound}); "
                                  "choose another port (--set api.dashboard_port=N)")
+    proxy: AuthProxy | None = None
     try:
+        if token is not None:
+            proxy = AuthProxy(host, port, viser_host, bound, token, what="dashboard")
+            try:
+                proxy.start()
+            except OSError as exc:
+                raise DashboardPortError(f"dashboard port {port} on {host}: {exc.strerror or exc}; choose another "
+                                         "port (--set api.dashboard_port=N)") from exc
         dash = Dashboard(server, snapshots, commands, settings, tasks=tasks, simulator=simulator,
-                         recordings=recordings, mocap_bodies=mocap_bodies, update_hz=update_hz)
+                         recordings=recordings, mocap_bodies=mocap_bodies, update_hz=update_hz, proxy=proxy)
     except Exception:
+        if proxy is not None:
+            proxy.stop()
         server.stop()
         raise
     dash.start_updates()
-    log.info("dashboard: %s", dash.url)
+    log.info("dashboard: %s%s", dash.url, " (token required: open it once with ?token=<token>)" if proxy else "")
     return dash
 
 

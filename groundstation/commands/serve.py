@@ -43,6 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "optitrack:<host> | vrpn:<host>")
     p.add_argument("--host", default=None, help="REST bind address (default settings.api.host)")
     p.add_argument("--port", type=int, default=None, help="REST port (default settings.api.port)")
+    p.add_argument("--dashboard-host", default=None, help="dashboard bind address (default: the REST one); beyond "
+                   "loopback it needs api.security.token(_file) and is served behind the token proxy")
+    p.add_argument("--dashboard-port", type=int, default=None, help="dashboard port (default settings.api."
+                   "dashboard_port)")
     p.add_argument("--no-dashboard", action="store_true", help="REST only")
     add_settings_arguments(p)
 
@@ -58,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
             api["host"] = args.host
         if args.port is not None:
             api["port"] = args.port
+        if args.dashboard_host:
+            api["dashboard_host"] = args.dashboard_host
+        if args.dashboard_port is not None:
+            api["dashboard_port"] = args.dashboard_port
         extra: dict[str, Any] = {"link": {"url": args.mavlink}, "mocap": mocap_override(args.mocap)}
         if api:
             extra["api"] = api
