@@ -14,6 +14,15 @@ With tau applied, the arm's ideal model [7.1.15] becomes omega_l-dot = alpha [7.
 [8.2.2] disagree on the sign of kl e_r-dot; [8.2.2]/[8.2.3] is right.) Only the part of alpha
 orthogonal to r is actuated; for the revolute joint about body y the joint torque is y_b^T tau,
 y_b = R e2. The thesis never flew this controller (§12.1): its arm was a position servo.
+
+What l and tau are (ch. 7, [7.0.2]): the arm is a point mass m_l at p_l = p_q - d r, pushed by the
+force f_l s_perp (s_perp orthogonal to r), and tau = l f_l s with s = S(r) s_perp [7.1.14]. A torque
+acting about the joint moves that point mass only through the lever (p_l - p_q) = -d r: the torque on
+the arm is (-d r) x f_l s_perp = -d f_l s. So for tau to be a physical torque, **l = d** (the joint to
+arm-CoM distance, about 0.055 m, not the 0.14 m arm length), and tau is the torque on the *vehicle*;
+the joint applies -y_b^T tau to the arm. (With l = the arm length the thrust term l m_l T S(r) n would
+over-compensate the pseudo-gravity torque d m_l T S(r) n by l/d ~ 2.5 and the arm would fall over.)
+[7.1.15] itself cannot tell: l cancels there. ``ManipulatorParams.from_model`` therefore sets l = d.
 """
 
 from __future__ import annotations
@@ -45,7 +54,8 @@ class ManipulatorGains:
 
 @dataclass(frozen=True, slots=True)
 class ManipulatorParams:
-    """Masses and lengths of [7.1.16]: m_q, m_l, d = ||p_q - p_l|| and the lever l (m)."""
+    """Masses and lengths of [7.1.16]: m_q, m_l, d = ||p_q - p_l|| and the lever l (m); physically l = d
+    (module doc), which ``from_model`` uses."""
 
     m_vehicle_kg: float
     m_arm_kg: float
@@ -60,13 +70,14 @@ class ManipulatorParams:
 
     @staticmethod
     def from_model(model: RobotModel) -> ManipulatorParams:
-        """From a RobotModel with an arm: d = ||o + delta_l a(gamma)|| at the model's gamma, l = arm length."""
+        """From a RobotModel with an arm: d = ||o + delta_l a(gamma)|| at the model's gamma and the lever
+        l = d (the torque acts on the arm's CoM through p_l - p_q = -d r, module doc; not the arm length)."""
         arm = model.arm
         if arm is None:
             raise ValueError("the manipulator controller needs a RobotModel with an arm")
         ox, oy, oz = arm_com_offset_b(arm, model.arm_angle_rad)
         d = math.sqrt(ox * ox + oy * oy + oz * oz)
-        return ManipulatorParams(model.m_vehicle_kg, arm.m_arm_kg, d, arm.length_m)
+        return ManipulatorParams(model.m_vehicle_kg, arm.m_arm_kg, d, d)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,8 +88,8 @@ class ManipulatorOutput:
     e_omega_rad_s: Vec3  # omega_l - omega_l* [8.2.4]
     e_r_dot: Vec3  # [8.2.6], 1/s
     alpha_rad_s2: Vec3  # [8.2.3]
-    tau_Nm: Vec3  # [7.1.16]
-    joint_torque_Nm: float  # y_b^T tau, about body y (FLU)
+    tau_Nm: Vec3  # [7.1.16], the torque on the vehicle (world frame), N m
+    joint_torque_Nm: float  # y_b^T tau, about body y (FLU); the joint applies -joint_torque_Nm to the arm
 
 
 def r_bar_from_arm(R_wb: Mat3, model: RobotModel) -> Vec3:

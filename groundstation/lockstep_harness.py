@@ -22,6 +22,12 @@ that, the same seed gives the same flight bit for bit.
         await rig.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, max_sim_s=15.0)
         await rig.call(ca.Arm()); await rig.call(ca.Takeoff(2.0, 0.5)); rig.release()
         await rig.run_until(lambda s: s.t_s > 30.0, max_sim_s=40.0)
+
+**The §11.2 lab** (``lab_rig_config``, used by the task tests, the gain-change test and the browser test): a
+low table 0.9 m east of the take-off point with target 1 (the brick on it) and target 2 0.5 m apart on it,
+the mocap bodies named in the settings, a 50 Hz loop, the arm fitted, ArduCopter's default ACRO (the
+thesis's RC override) and ``lab_disturbances()`` (ground-effect thrust gain and turbulence, draughts and
+gusts, battery sag, thrust-model mismatch) when asked for.
 """
 
 from __future__ import annotations
@@ -30,10 +36,11 @@ import asyncio
 import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from groundstation import commands_api as ca
 from groundstation.app import Preflight, Runtime
 from groundstation.commands_api import Command, CommandOutcome, CommandQueue
 from groundstation.estimator import make_estimator
@@ -43,11 +50,20 @@ from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.mocap.factory import make_mocap_source
 from groundstation.recorder import Recorder
 from groundstation.settings import Settings, load_settings
-from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.config import (
+    DisturbanceConfig,
+    GroundEffectConfig,
+    LoadConfig,
+    PhysicsConfig,
+    SceneConfig,
+    TableConfig,
+    TargetConfig,
+    WindConfig,
+)
 from groundstation.sim.interface import PhysicsState
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
-from groundstation.snapshot import Snapshot
+from groundstation.snapshot import Snapshot, SupervisorState
 
 Predicate = Callable[[Snapshot], bool]
 PREFLIGHT_WALL_S = 20.0  # longest the start-up gate waits for the link's preflight (wall clock)
@@ -302,11 +318,61 @@ class LockstepRig:
         """Let simulated time run on from a ``hold_when``."""
         self.gate.open()
 
-    async def run_until(self, pred: Predicate, max_sim_s: float) -> bool:
-        """Run until ``pred`` holds at a frame (exactly that frame, then continue) or ``max_sim_s`` pass."""
-        s = await self.hold_when(pred, max_sim_s)
+    async def run_until(self, pred: Predicate, max_sim_s: float,
+                        on_snapshot: Callable[[Snapshot], None] | None = None) -> bool:
+        """Run until ``pred`` holds at a frame (exactly that frame, then continue) or ``max_sim_s`` pass.
+        ``on_snapshot`` is called on every tick meanwhile (besides ``self.on_snapshot``)."""
+        prev = self.on_snapshot
+        if on_snapshot is not None:
+            def both(s: Snapshot) -> None:
+                if prev is not None:
+                    prev(s)
+                on_snapshot(s)
+            self.on_snapshot = both
+        try:
+            s = await self.hold_when(pred, max_sim_s)
+        finally:
+            self.on_snapshot = prev
         self.release()
         return pred(s)
+
+    async def until_ready(self, max_sim_s: float = 15.0) -> Snapshot:
+        """Run until the supervisor is ``ready`` (held there: the caller's next command lands at that frame).
+        Raises ``AssertionError`` naming the supervisor's view when it is not within ``max_sim_s``."""
+        s = await self.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, max_sim_s)
+        if s.supervisor.state is not SupervisorState.READY:
+            raise AssertionError(f"never ready: {s.supervisor}")
+        return s
+
+    async def arm(self) -> None:
+        """``until_ready``, then arm (the link selects the backend's mode first) while time is held there, so the
+        caller's next commands land at the same frame (``release``/``run_until`` continue); raises when refused."""
+        await self.until_ready()
+        out = await self.call(ca.Arm())
+        if not out.ok:
+            raise AssertionError(f"arm refused: {out}")
+
+    async def take_off(self, altitude_m: float = 0.9, speed_m_s: float = 0.5, max_sim_s: float = 20.0) -> None:
+        """Arm, take off to ``altitude_m`` (CoM, world z) at ``speed_m_s``, and run until the CoM is within
+        5 cm of it more than 4 s into the climb; raises when refused or not there within ``max_sim_s``."""
+        await self.arm()
+        out = await self.call(ca.Takeoff(altitude_m, speed_m_s))
+        if not out.ok:
+            raise AssertionError(f"take-off refused: {out}")
+        ok = await self.run_until(lambda s: s.com is not None and abs(s.com.p_m[2] - altitude_m) < 0.05
+                                  and s.trajectory.t_s > 4.0, max_sim_s)
+        if not ok:
+            raise AssertionError(f"not at {altitude_m} m after the take-off: {self.snap().trajectory}")
+
+    def load_position(self, name: str = "brick") -> tuple[float, float, float]:
+        """Ground truth of a load's centre (physics, on the simulator's thread), world ENU, m."""
+        def read(ph: Any) -> tuple[float, float, float]:
+            for b in ph.mocap_bodies():
+                if b.name == name:
+                    return (float(b.p_enu_m[0]), float(b.p_enu_m[1]), float(b.p_enu_m[2]))
+            raise KeyError(name)
+        result: tuple[float, float, float] = self.vehicle.call(read)
+        return result
 
     async def wait_sim(self, sim_s: float) -> Snapshot:
         """Run ``sim_s`` simulated seconds and hold there (``release()`` continues)."""
@@ -332,3 +398,77 @@ def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
     loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands,  # type: ignore[arg-type]
                        recorder, clock, preflight.problems)
     return Runtime(settings, commands, loop, recorder, link, mocap, preflight)  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------------------------------ the §11.2 lab
+# A compact lab: a low table 0.9 m east of the take-off point, target 1 (with the brick on it) and target 2
+# 0.5 m apart on it. The thesis's §11.2 layout is the same, scaled down to keep lockstep runs short.
+TABLE_XY_M = (0.9, 0.0)
+TABLE_SIZE_M = (0.5, 0.9)
+TABLE_H_M = 0.40
+TARGET1_M = (0.9, -0.25, TABLE_H_M)
+TARGET2_M = (0.9, 0.25, TABLE_H_M)
+LOAD_HALF_M = (0.03, 0.05, 0.025)
+LOAD_M = (TARGET1_M[0], TARGET1_M[1], TABLE_H_M + LOAD_HALF_M[2])
+
+# mocap ids as the simulator streams them: vehicle 1, targets 10.., loads 20..
+LAB_BODIES = ({"id": 1, "name": "vehicle", "role": "vehicle"},
+              {"id": 10, "name": "target1", "role": "target"},
+              {"id": 11, "name": "target2", "role": "target"},
+              {"id": 20, "name": "brick", "role": "load"})
+# pure rate control in ACRO; no auto-disarm on the ground (a test may wait there)
+LAB_SIM_PARAMS: tuple[tuple[str, float], ...] = (("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0))
+# Position-loop gains for placing a load within 3 cm in the downwash over the table (docs/runtime.md §Tasks,
+# measured there against the thesis's kb = 0.5, k_I = (1.5, 1.5, 2)); both gain conditions ([4.2.36], sigma~) hold.
+PICK_PLACE_GAINS: dict[str, Any] = {"kb": 1.5, "k_i": [2.5, 2.5, 3.0]}
+
+
+def lab_disturbances(gust_std_m_s: float = 0.3, mean_wind_m_s: float = 0.2) -> DisturbanceConfig:
+    """Ground-effect thrust gain and turbulence (the §11.2 downwash) plus draughts and gusts (lab preset)."""
+    lab = DisturbanceConfig.lab()
+    return replace(lab, wind=WindConfig(mean_enu_m_s=(mean_wind_m_s, 0.0, 0.0), gust_std_m_s=gust_std_m_s,
+                                        gust_tau_s=2.0),
+                   ground_effect=GroundEffectConfig(thrust_gain=True, force_std_N=(0.6, 0.6, 1.0),
+                                                    torque_std_Nm=0.03))
+
+
+def lab_physics_config(disturbances: DisturbanceConfig | None = None, with_load: bool = True) -> PhysicsConfig:
+    """The fake vehicle (arm fitted, ArduCopter's default ACRO) in the lab scene; the brick on target 1."""
+    scene = SceneConfig(table=TableConfig(TABLE_XY_M, TABLE_SIZE_M, TABLE_H_M),
+                        targets=(TargetConfig("target1", TARGET1_M), TargetConfig("target2", TARGET2_M)),
+                        loads=(LoadConfig("brick", LOAD_M, half_extents_m=LOAD_HALF_M),) if with_load else ())
+    return PhysicsConfig(scene=scene, disturbances=disturbances or DisturbanceConfig())
+
+
+def lab_settings_overrides(gains: dict[str, Any] | None = None,
+                           extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Ground-station settings of the lab (over ``rig_settings``' loopback base): the bodies, a 50 Hz loop, the
+    arm fitted (so ``link.thrust.hover_mass_kg`` defaults to m_q + m_l, what the vehicle learned its hover
+    throttle with), a fence around the lab; ``gains`` over the thesis's §11.1 gains; ``extra`` merged last."""
+    over: dict[str, Any] = {
+        "mocap": {"bodies": [dict(b) for b in LAB_BODIES]},
+        "loop": {"rate_hz": 50.0},
+        "vehicle": {"arm": {}},
+        "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
+    }
+    if gains:
+        over["gains"] = dict(gains)
+    return deep_merge(over, extra)
+
+
+def lab_rig_config(seed: int = 0, disturbances: DisturbanceConfig | None = None, with_load: bool = True,
+                   gains: dict[str, Any] | None = None, settings_extra: dict[str, Any] | None = None,
+                   wall_limit_s: float = 120.0, data_dir: Path = Path("/tmp/gs-lockstep-lab"),
+                   sim_params: tuple[tuple[str, float], ...] = ()) -> RigConfig:
+    """One seeded lockstep rig in the lab (100 Hz mocap without noise; ``lab_disturbances()`` when given)."""
+    return RigConfig(seed=seed, physics=lab_physics_config(disturbances, with_load),
+                     sim_params=LAB_SIM_PARAMS + sim_params,
+                     settings_overrides=lab_settings_overrides(gains, settings_extra), data_dir=data_dir,
+                     wall_limit_s=wall_limit_s)
+
+
+def lab_settings(mocap_port: int, mavlink: tuple[str, int], data_dir: Path,
+                 extra: dict[str, Any] | None = None, gains: dict[str, Any] | None = None) -> Settings:
+    """The lab's ground-station settings for a rig built by hand (e.g. the browser test's runtime thread)."""
+    return rig_settings(mocap_port, mavlink, RigConfig(settings_overrides=lab_settings_overrides(gains, extra),
+                                                       data_dir=data_dir))

@@ -1,7 +1,7 @@
 """Gains and variant changed in flight (docs/runtime.md §Supervisor): the real runtime flying the fake vehicle in
-lockstep (tests/tasks_harness.py) with the lab disturbances (battery sag, thrust-model mismatch, wind), so the
-integral delta-hat [5.1.10] carries a real hover correction. The new controller starts from the old delta-hat
-(clipped to its box): the vehicle keeps hovering across the change, with no altitude drop."""
+lockstep (groundstation/lockstep_harness.py, the lab) with the lab disturbances (battery sag, thrust-model
+mismatch, wind), so the integral delta-hat [5.1.10] carries a real hover correction. The new controller starts
+from the old delta-hat (clipped to its box): the vehicle keeps hovering across the change, with no altitude drop."""
 
 from __future__ import annotations
 
@@ -9,10 +9,9 @@ import asyncio
 import math
 from dataclasses import replace
 
-from tasks_harness import Rig, lab_disturbances
-
 from controllers.types import ControllerVariant
 from groundstation import commands_api as ca
+from groundstation.lockstep_harness import PICK_PLACE_GAINS, LockstepRig, lab_disturbances, lab_rig_config
 from groundstation.snapshot import Snapshot, SupervisorState
 
 ALT_M = 0.9
@@ -26,7 +25,8 @@ def test_gain_and_variant_change_in_flight_keeps_hovering() -> None:
             errs.append(math.dist(s.com.p_m, s.reference.p_m))
 
     async def body() -> None:
-        async with Rig(seed=4, disturbances=lab_disturbances(), with_load=False, wall_limit_s=90.0) as rig:
+        async with LockstepRig(lab_rig_config(4, lab_disturbances(), with_load=False, gains=PICK_PLACE_GAINS,
+                                              wall_limit_s=90.0)) as rig:
             await rig.take_off(ALT_M)
             await rig.run_until(lambda s: False, 6.0)  # hover: delta-hat learns the hover correction
             s0 = rig.snap()

@@ -150,3 +150,51 @@ def test_params_are_validated() -> None:
         ManipulatorParams(1.442, 0.29, 0.0, 0.14)
     with pytest.raises(ValueError):
         ManipulatorParams.from_model(RobotModel())
+
+
+def _point_mass_arm_accel(r: geo.Vec3, T: float, n: geo.Vec3, tau_on_arm: geo.Vec3, p: ManipulatorParams) -> geo.Vec3:
+    """omega_l-dot of the ch. 7 two-body model [7.0.2] itself, the lever taken from the geometry, not from p:
+    vehicle m_q at p_q, arm m_l at p_l = p_q - d r, a rigid link (tension along r) and a torque ``tau_on_arm``
+    about the joint, which pushes the arm's mass with F = S(r) tau / d ((p_l - p_q) x F = tau, F orthogonal to r).
+    Then p_q'' - p_l'' = m T n / m_q - F (1/m_q + 1/m_l) (+ tension along r) and omega_l-dot = S(r)(p_q'' - p_l'')/d
+    [7.1.4]-[7.1.10]."""
+    mq, ml, d = p.m_vehicle_kg, p.m_arm_kg, p.d_m
+    F = geo.scale(1.0 / d, geo.cross(r, tau_on_arm))
+    rel = geo.sub(geo.scale((mq + ml) * T / mq, n), geo.scale(1.0 / mq + 1.0 / ml, F))
+    return geo.scale(1.0 / d, geo.cross(r, rel))
+
+
+def test_tau_on_the_physical_two_body_arm_gives_alpha_with_lever_d() -> None:
+    """[7.1.16] on the physical model: the joint applies -tau (tau is the torque on the vehicle) and the arm's
+    angular acceleration is the actuated part of alpha, exactly, only with the lever l = d that
+    ``from_model`` uses. With l = the arm length (0.14 m, the former ``from_model``) the same check fails: the
+    thrust term over-compensates the pseudo-gravity torque by l/d ~ 2.5 (groundstation.sim.torque_arm)."""
+    rng = np.random.default_rng(5)
+    for gamma in (0.0, 0.4, math.pi / 2, 2.5, math.pi):
+        model = RobotModel(arm=ARM, arm_angle_rad=gamma)
+        p = ManipulatorParams.from_model(model)
+        d = math.hypot(ARM.delta_l_m * math.cos(gamma), ARM.delta_b_m + ARM.delta_l_m * math.sin(gamma))
+        assert p.d_m == pytest.approx(d) and p.lever_m == pytest.approx(d)
+        wrong = ManipulatorParams(p.m_vehicle_kg, p.m_arm_kg, p.d_m, ARM.length_m)
+        for _ in range(50):
+            r, rs, n = _unit(rng), _unit(rng), _unit(rng)
+            w, ws, wds = (tuple(rng.normal(size=3).tolist()) for _ in range(3))
+            R = geo.R_from_quat_wxyz(tuple(rng.normal(size=4).tolist()))
+            R = (R[0][:2] + (n[0],), R[1][:2] + (n[1],), R[2][:2] + (n[2],))  # only n = R e3 enters tau
+            T = float(rng.uniform(5.0, 15.0))
+            out = manipulator_step(r, w, rs, ws, wds, T, R, GAINS, p)
+            wdot = _point_mass_arm_accel(r, T, n, geo.scale(-1.0, out.tau_Nm), p)
+            a = out.alpha_rad_s2
+            a_perp = geo.sub(a, geo.scale(geo.dot(a, r), r))  # along r: not actuated (the link's spin)
+            np.testing.assert_allclose(wdot, a_perp, atol=1e-9)
+            bad = manipulator_step(r, w, rs, ws, wds, T, R, GAINS, wrong)
+            wdot_bad = _point_mass_arm_accel(r, T, n, geo.scale(-1.0, bad.tau_Nm), wrong)
+            b = bad.alpha_rad_s2
+            b_perp = geo.sub(b, geo.scale(geo.dot(b, r), r))
+            # the wrong lever l: omega_l-dot - alpha = (1 - l/d) (m T/(m_q d) S(r) n - alpha_perp), the pseudo-gravity
+            # torque over-compensated and alpha scaled by l/d
+            k = 1.0 - ARM.length_m / d
+            miss = geo.scale(k, geo.sub(geo.scale((p.m_vehicle_kg + p.m_arm_kg) * T / (p.m_vehicle_kg * d),
+                                                  geo.cross(r, n)), b_perp))
+            np.testing.assert_allclose(geo.sub(wdot_bad, b_perp), miss, atol=1e-9)
+            assert k < -1.0 and geo.norm(miss) > 1.0  # far from alpha: l = arm length is not a physical lever

@@ -11,11 +11,18 @@ from __future__ import annotations
 import asyncio
 import math
 
-from tasks_harness import TABLE_H_M, TABLE_XY_M, Rig, lab_disturbances, physics_config
-
 from controllers.com import arm_direction_b
 from controllers.geometry import R_from_quat_wxyz
 from groundstation import commands_api as ca
+from groundstation.lockstep_harness import (
+    PICK_PLACE_GAINS,
+    TABLE_H_M,
+    TABLE_XY_M,
+    LockstepRig,
+    lab_disturbances,
+    lab_physics_config,
+    lab_rig_config,
+)
 from groundstation.sim.physics import QuadArmPhysics
 from groundstation.sim.torque_arm import TorqueArmPhysics
 from groundstation.snapshot import Snapshot, SupervisorState
@@ -25,12 +32,12 @@ POINT = (TABLE_XY_M[0], TABLE_XY_M[1], TABLE_H_M)  # inspect the middle of the t
 
 
 def test_ch8_arm_controller_tracks_while_the_vehicle_flies_the_inspection_circle() -> None:
-    phys = TorqueArmPhysics(QuadArmPhysics(physics_config(lab_disturbances(), with_load=False), seed=4))
+    phys = TorqueArmPhysics(QuadArmPhysics(lab_physics_config(lab_disturbances(), with_load=False), seed=4))
     pointing_err: list[float] = []
     gammas: list[float] = []
 
     async def body() -> None:
-        async with Rig(seed=4, physics=phys, wall_limit_s=120.0) as rig:
+        async with LockstepRig(lab_rig_config(4, with_load=False, gains=PICK_PLACE_GAINS), physics=phys) as rig:
             await rig.take_off(0.9)
             out = await rig.call(ca.StartTask("inspection_circle", {"point_m": list(POINT), "radius_m": 0.7,
                                                                     "height_m": 0.5, "omega_rad_s": 0.4}))

@@ -1,29 +1,33 @@
-"""Tasks flown by the real ground-station runtime against the fake vehicle in lockstep (tests/tasks_harness.py),
-seeded, with the lab disturbances on (ground-effect thrust gain and turbulence, wind and gusts, battery sag,
-thrust-model mismatch).
+"""Tasks flown by the real ground-station runtime against the fake vehicle in lockstep
+(groundstation/lockstep_harness.py, the §11.2 lab), seeded, with the lab disturbances on (ground-effect thrust
+gain and turbulence, wind and gusts, battery sag, thrust-model mismatch).
 
 Backend: RC override in ACRO (the thesis's), arm joint on RC6 and gripper on RC7 through the link's PWM
-calibration; the harness runs ArduCopter's rate loop only (ACRO_OPTIONS bit 1) and ky = 1 (see the harness).
+calibration; ArduCopter's default ACRO and the thesis's ky = 5. pick_and_place flies ``PICK_PLACE_GAINS``
+(see its docstring and docs/runtime.md §Tasks for why).
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
-
-from tasks_harness import LOAD_HALF_M, LOAD_M, TARGET2_M, Rig, dist, lab_disturbances
+from math import dist
 
 from groundstation import commands_api as ca
+from groundstation.lockstep_harness import (
+    LOAD_HALF_M,
+    LOAD_M,
+    PICK_PLACE_GAINS,
+    TARGET2_M,
+    LockstepRig,
+    lab_disturbances,
+    lab_rig_config,
+)
 from groundstation.snapshot import Snapshot, SupervisorState
 
 # A compact pick-and-place (transit 0.25 m above the targets, quicker steps): 20 seeded flights in one test
 COMPACT = {"transit_height_m": 0.25, "speed_m_s": 0.6, "step_m": 0.06, "step_speed_m_s": 0.25, "settle_s": 0.3,
            "gripper_s": 0.4, "err_min_m": 0.02, "lift_m": 0.06}
-
-
-async def _armed(rig: Rig) -> None:
-    await rig.until_ready()
-    assert (await rig.call(ca.Arm())).ok
 
 
 def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> None:
@@ -39,8 +43,9 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
             phases.append(s.task.phase)
 
     async def body() -> None:
-        async with Rig(seed=1, disturbances=lab_disturbances(), wall_limit_s=100.0) as rig:
-            await _armed(rig)
+        cfg = lab_rig_config(1, lab_disturbances(), gains=PICK_PLACE_GAINS, wall_limit_s=100.0)
+        async with LockstepRig(cfg) as rig:
+            await rig.arm()
             home = rig.snap().com
             assert home is not None
             # the gripper is told to close 8 cm above the load's centre (within 2 cm of that point): the
@@ -76,12 +81,11 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
 
 def test_abort_mid_task_hovers_then_lands_safely() -> None:
     async def body() -> None:
-        async with Rig(seed=2, disturbances=lab_disturbances(), with_load=False, wall_limit_s=60.0) as rig:
-            await _armed(rig)
+        async with LockstepRig(lab_rig_config(2, lab_disturbances(), with_load=False, wall_limit_s=60.0)) as rig:
+            await rig.arm()
             assert (await rig.call(ca.StartTask("takeoff_hover_land", {"altitude_m": 1.0, "hover_s": 20.0}))).ok
             assert await rig.run_until(lambda s: s.task.phase == "fly", 20.0)
-            await rig.run_until(lambda s: False, 2.0)
-            s0 = rig.snap()
+            s0 = await rig.wait_sim(2.0)  # held there: the abort lands at this frame
             assert s0.com is not None and abs(s0.com.p_m[2] - 1.0) < 0.1
             out = await rig.call(ca.AbortTask())
             assert out.ok and out.detail == "aborting", out
@@ -104,8 +108,8 @@ def test_abort_mid_task_hovers_then_lands_safely() -> None:
 
 def _pick_and_place(seed: int) -> dict:
     async def body() -> dict:
-        async with Rig(seed=seed, disturbances=lab_disturbances(), wall_limit_s=120.0) as rig:
-            await _armed(rig)
+        async with LockstepRig(lab_rig_config(seed, lab_disturbances(), gains=PICK_PLACE_GAINS)) as rig:
+            await rig.arm()
             assert (await rig.call(ca.StartTask("pick_and_place", COMPACT))).ok
             pauses: list[str] = []
             events: dict[str, None] = {}  # every task event seen (the TaskView keeps only the last 20)

@@ -106,7 +106,7 @@ def thrust_demand(thrust_N: float, model: ThrustModel, hover_throttle: float) ->
     linearises the motors with MOT_THST_EXPO. If the vehicle does not linearise, the GCS inverts
     the thrust curve T/T_max = (1-e) u + e u^2 itself: u = ((e-1) + sqrt((1-e)^2 + 4 e f)) / (2 e).
     """
-    f = thrust_N * hover_throttle / (model.hover_mass_kg * model.g_m_s2)
+    f = thrust_N * hover_throttle / (model.hover_mass() * model.g_m_s2)
     if model.linearised_by_vehicle:
         return f
     e = model.thrust_expo
@@ -275,7 +275,7 @@ class RcOverrideBackend:
         self._yaw = _StickAxis(self._y_full, acro.y_expo, cfg.yaw_pwm)
         th = cfg.thrust
         self._thr_min, self._thr_max = th.throttle_min, th.throttle_max
-        self._linear_gain = hover_throttle / (th.hover_mass_kg * th.g_m_s2) if th.linearised_by_vehicle else 0.0
+        self._linear_gain = hover_throttle / (th.hover_mass() * th.g_m_s2) if th.linearised_by_vehicle else 0.0
         self._thr_cache = (math.nan, 0)  # (demand, pwm): the inverse throttle curve only when it changes
         self._thr_stick: float | None = None
         self._arm_cache = (math.nan, RC_IGNORE)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+DEFAULT_HOVER_MASS_KG = 1.442  # the thesis's IRIS+ with battery (m_q), for a LinkConfig without a vehicle profile
+
 
 class CommandBackendKind(StrEnum):
     RC_OVERRIDE = "rc_override"  # RC_CHANNELS_OVERRIDE in ACRO (the thesis's way)
@@ -84,17 +86,25 @@ class ThrustModel(_Frozen):
 
     ArduCopter: thrust demand d in [0, 1] is linear in thrust, the mixer linearises the motors with
     MOT_THST_EXPO; hover is d = MOT_THST_HOVER at weight ``hover_mass_kg * g``. So
-    ``d = T * MOT_THST_HOVER / (m_hover g)``. ``linearised_by_vehicle`` False (a vehicle that does not
+    ``d = T * MOT_THST_HOVER / (m_hover g)``. The vehicle learns MOT_THST_HOVER carrying what it carries (the
+    arm or the bar), so ``m_hover`` is by default that total mass (a 1.442 kg m_hover on a 1.732 kg robot
+    over-drives the take-off by ~20 %). ``linearised_by_vehicle`` False (a vehicle that does not
     linearise, e.g. expo 0 on curved motors) makes the GCS invert ``d = (1-e) u + e u^2`` itself.
     """
 
     hover_throttle: float = Field(0.39, gt=0.05, lt=0.95, description="MOT_THST_HOVER, thrust demand at hover")
     thrust_expo: float = Field(0.65, ge=-1.0, le=1.0, description="MOT_THST_EXPO")
-    hover_mass_kg: float = Field(1.442, gt=0.0, description="mass flown when MOT_THST_HOVER was learned, kg")
+    hover_mass_kg: float | None = Field(None, gt=0.0, description="mass flown when MOT_THST_HOVER was learned, "
+                                        "kg; None: the configured vehicle's, m_q plus its arm or bar (the "
+                                        "top-level Settings fill it in; a LinkConfig alone: 1.442, the IRIS+)")
     g_m_s2: float = Field(9.81, gt=0.0)
     linearised_by_vehicle: bool = True
     throttle_min: float = Field(0.0, ge=0.0, le=1.0, description="lowest demand sent while armed")
     throttle_max: float = Field(0.9, ge=0.0, le=1.0, description="highest demand sent")
+
+    def hover_mass(self) -> float:
+        """``hover_mass_kg``, or ``DEFAULT_HOVER_MASS_KG`` when unset (no vehicle profile to derive it from)."""
+        return DEFAULT_HOVER_MASS_KG if self.hover_mass_kg is None else self.hover_mass_kg
 
     @model_validator(mode="after")
     def _range(self) -> ThrustModel:

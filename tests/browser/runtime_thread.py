@@ -90,14 +90,13 @@ class RuntimeThread:
 
 class LockstepSim:
     """The fake vehicle (``SimVehicle``, MuJoCo + ArduCopter emulation) in lockstep on a thread, with the
-    flight recipe of ``tests/tasks_harness.py`` (the §11.2 lab: table, two targets, a brick; rate loop only,
-    hover mass with the arm, ky = 1/s; docs/runtime.md §Tasks). In lockstep the simulated time only
+    flight recipe of ``groundstation/lockstep_harness.py``'s lab (the §11.2 lab: table, two targets, a brick;
+    the arm fitted, hover mass with the arm; docs/runtime.md §Tasks). In lockstep the simulated time only
     advances as the ground station answers, so the flight does not depend on how busy the machine is
     (this one also renders WebGL in software for the browser test)."""
 
     def __init__(self, data_dir: str, extra: dict[str, Any] | None = None) -> None:
-        from tasks_harness import gs_settings, physics_config
-
+        from groundstation.lockstep_harness import LAB_SIM_PARAMS, PICK_PLACE_GAINS, lab_physics_config, lab_settings
         from groundstation.sim.mocap_stream import MocapStreamConfig
         from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -106,10 +105,10 @@ class LockstepSim:
             SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True,
                              mocap=MocapStreamConfig(target=("127.0.0.1", mocap_port)),
                              # pure rate control; no auto-disarm while a test reads the page (sim time runs fast)
-                             params=(("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0))),
-            physics_config=physics_config(None, with_load=True))
-        self.settings: Settings = gs_settings(mocap_port, self.vehicle.mavlink_address, Path(data_dir),
-                                              {"api": {"dashboard_port": 0}, **(extra or {})})
+                             params=LAB_SIM_PARAMS),
+            physics_config=lab_physics_config(None, with_load=True))
+        self.settings: Settings = lab_settings(mocap_port, self.vehicle.mavlink_address, Path(data_dir),
+                                               {"api": {"dashboard_port": 0}, **(extra or {})}, PICK_PLACE_GAINS)
 
     def start(self) -> None:
         """After the runtime is up: the first mocap frame must find the ground station listening."""
