@@ -202,7 +202,7 @@ class MavlinkLink:
         if self.cfg.signing_key_file is not None:  # sign all output, refuse unsigned input but RADIO_STATUS
             from groundstation.link.signing import apply_signing, load_key
 
-            apply_signing(conn.mav, load_key(self.cfg.signing_key_file))
+            apply_signing(conn.mav, load_key(self.cfg.signing_key_file), clock=self._clock)  # lockstep: sim time
         return conn
 
     def _attach(self, conn: Any) -> None:

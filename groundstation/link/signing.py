@@ -6,12 +6,22 @@ same key goes to the vehicle (ArduPilot: ``SETUP_SIGNING`` from a GCS over a tru
 must carry a valid signature with a fresh timestamp, except RADIO_STATUS (injected unsigned by SiK radios,
 as ArduPilot also allows). Refused packets are counted by pymavlink (``signing.reject_count``,
 ``badsig_count``) and never reach a handler.
+
+**Timestamps** (MAVLink 2 signing: 48 bits of 10 us since 2015-01-01 UTC, strictly increasing per stream; a
+receiver refuses one not above the last it saw from that stream). ``ClockedSigning`` makes the next
+timestamp ``max(last used + 1, epoch + clock * 1e5)``: it follows a clock yet never repeats or goes back
+(pymavlink adds 1 per packet signed and raises it to any newer timestamp received). In real time the clock
+is the wall clock (``time.time``, as the spec recommends); in **lockstep** it is simulated time from a fixed
+epoch (``LOCKSTEP_EPOCH_10US``), so a signed lockstep run is bit for bit the same for a seed. Replays are
+still refused within a run; across lockstep runs with the same key they are not (simulated time restarts):
+use a fresh key per simulated session if that matters.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +30,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 KEY_BYTES = 32
 UNSIGNED_ALLOWED = frozenset({mav2.MAVLINK_MSG_ID_RADIO_STATUS})
 _EPOCH_2015_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01 UTC
+TICKS_PER_S = 100_000  # 10 us
+WALL_EPOCH_10US = -_EPOCH_2015_S * TICKS_PER_S  # + time.time() * 1e5 = now since 2015
+LOCKSTEP_EPOCH_10US = 10 * 365 * 86_400 * TICKS_PER_S  # simulated t = 0 is 2025-01-01 (about): fixed, reproducible
 
 
 class SigningKeyError(ValueError):
@@ -60,12 +73,44 @@ def allow_unsigned(_mav: Any, msg_id: int) -> bool:
     return msg_id in UNSIGNED_ALLOWED
 
 
-def apply_signing(mav: Any, key: bytes, link_id: int = 0) -> None:
-    """Sign everything ``mav`` (a pymavlink ``MAVLink``) sends; refuse unsigned input but RADIO_STATUS."""
+class ClockedSigning(mav2.MAVLinkSigning):  # type: ignore[misc]
+    """pymavlink's signing state whose ``timestamp`` is ``max(last used + 1, epoch + clock() * 1e5)``.
+
+    pymavlink reads ``timestamp`` to sign a packet and writes it back + 1, and raises it to a newer one
+    received (``max``); both go through this property, so timestamps stay strictly increasing."""
+
+    def __init__(self, clock_s: Callable[[], float], epoch_10us: int) -> None:
+        self._clock_s = clock_s
+        self._epoch_10us = epoch_10us
+        self._last = 0
+        super().__init__()
+
+    @property  # type: ignore[override]
+    def timestamp(self) -> int:
+        return max(self._last, self._epoch_10us + int(self._clock_s() * TICKS_PER_S))
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._last = int(value)
+
+
+def is_simulated(clock: Any) -> bool:
+    """A clock the control loop advances (``advance_to``: ``groundstation.loop.LockstepClock``) is simulated time."""
+    return callable(getattr(clock, "advance_to", None))
+
+
+def apply_signing(mav: Any, key: bytes, link_id: int = 0, clock: Any = None) -> None:
+    """Sign everything ``mav`` (a pymavlink ``MAVLink``) sends; refuse unsigned input but RADIO_STATUS.
+
+    ``clock`` (``now_s()``, the link's clock): simulated time (``is_simulated``) gives lockstep timestamps from
+    ``LOCKSTEP_EPOCH_10US``; otherwise (or None) the wall clock."""
     parse_key(key.hex())
-    s = mav.signing
+    if clock is not None and is_simulated(clock):
+        s = ClockedSigning(clock.now_s, LOCKSTEP_EPOCH_10US)
+    else:
+        s = ClockedSigning(time.time, WALL_EPOCH_10US)
     s.secret_key = key
     s.link_id = link_id
-    s.timestamp = int((time.time() - _EPOCH_2015_S) * 1e5)
     s.sign_outgoing = True
     s.allow_unsigned_callback = allow_unsigned
+    mav.signing = s
