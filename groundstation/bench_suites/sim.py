@@ -3,8 +3,9 @@
 * ``sim_lockstep_realtime_factor``: simulated seconds per wall second in lockstep, quadrotor + servo arm,
   1 kHz physics, 100 Hz mocap, over real loopback sockets, not counting the time the simulator is blocked
   waiting for the GCS's ack (the GCS's compute and the IPC wake-up). The GCS is a minimal responder in its
-  own process: per mocap frame it sends one RC override (throttle from a PD that holds 1 m) and the TIMESYNC
-  ack. The vehicle is armed in ACRO and hovers in the air (checked). Target >= 100.
+  own process: per mocap frame it sends one RC override (throttle from a PD that holds 1 m, a yaw stick that
+  changes every frame) and the TIMESYNC ack. The vehicle is armed in ACRO and hovers in the air (checked), and
+  its commanded yaw rate is non-zero at the end (checked). Target >= 100.
   ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait.
   ``sim_lockstep_cpu_realtime_factor``: simulated seconds per CPU second of the vehicle's thread (kernel time
   of its socket calls included): what the simulator costs, nearly independent of other load on the machine
@@ -27,6 +28,9 @@ HOVER_Z_M = 1.0  # the responder holds this height (vehicle mocap z, ENU)
 HOVER_KP_US_M = 100.0  # throttle PWM per metre of height error
 HOVER_KD_US_M_S = 120.0  # throttle PWM per m/s of climb rate
 WARMUP_S = 4.0  # simulated: mode, arm, climb to HOVER_Z_M and settle before the timed part
+# yaw stick offsets (us) cycled one per frame: +40..+89 then -40..-89, each frame a new value outside RC4_DZ
+# (20 us), so the commanded yaw rate changes every frame; zero mean
+YAW_DITHER_US = (*range(40, 90), *range(-40, -90, -1))
 
 
 def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
@@ -95,9 +99,13 @@ def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
         vz = 0.0 if z_prev is None else (z - z_prev) * HOVER_RATE_HZ
         z_prev = z
         thr = 1000
+        yaw = 1500
         if n >= 60:  # armed: PD on height around mid stick (1515 us = MOT_THST_HOVER in ACRO)
             thr = int(min(max(1515.0 + HOVER_KP_US_M * (HOVER_Z_M - z) - HOVER_KD_US_M_S * vz, 1300.0), 1800.0))
-        out.sendto(fast(rc_pk, 1, 1, 1500, 1500, thr, 1500, 0, 1500, 1000, 0, *(0,) * 10), vehicle)
+            # a yaw stick that moves every frame (outside the dead zone): the commanded rates change every frame,
+            # so every frame takes the autopilot's full pass, as with a GCS flying rates; it does not touch height
+            yaw = 1500 + YAW_DITHER_US[n % len(YAW_DITHER_US)]
+        out.sendto(fast(rc_pk, 1, 1, 1500, 1500, thr, yaw, 0, 1500, 1000, 0, *(0,) * 10), vehicle)
         if n % 100 == 0:  # 1 Hz GCS heartbeat on mocap time
             out.sendto(pack(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)),
                        vehicle)
@@ -141,7 +149,12 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
         runner.run(warmup_s + sim_s)
         wall = time.perf_counter() - t0
         blocked = vehicle.stats().lockstep_blocked_s - blocked0
+        z_end = vehicle.physics.state().p_enu_m[2]
+        yaw_cmd = vehicle.autopilot.flight.rate_sp_frd_rad_s[2]
         vehicle.close()
+        if abs(z_end - HOVER_Z_M) > 0.3 or yaw_cmd == 0.0:  # still flying, and flying the changing yaw stick
+            raise RuntimeError(f"bench vehicle not flying the responder's commands: z = {z_end:.2f} m, "
+                               f"yaw rate command {yaw_cmd!r}")
         return {
             # the simulator's own cost: wall time minus the time blocked waiting for the GCS's ack
             "sim_lockstep_realtime_factor": round(sim_s / max(wall - blocked, 1e-9), 2),

@@ -160,6 +160,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("GUID_TIMEOUT", 3.0, 0.1, 5.0),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
+    # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
+    # sets them to the fitted servo's and gripper's PWM range
+    ParamDef("SERVO6_MIN", 1100, 500, 2200, P_INT16), ParamDef("SERVO6_MAX", 1900, 800, 2200, P_INT16),
+    ParamDef("SERVO7_MIN", 1100, 500, 2200, P_INT16), ParamDef("SERVO7_MAX", 1900, 800, 2200, P_INT16),
     *_rc_defs(),
 ])
 _DEF_BY_NAME = {d.name: d for d in PARAM_DEFS}
@@ -171,6 +175,17 @@ class RcCal:
     max_us: int
     trim_us: int
     dz_us: int
+
+
+@dataclass(frozen=True, slots=True)
+class ServoRange:
+    """SERVOn_MIN/MAX: the PWM an output is constrained to, in us."""
+
+    min_us: int
+    max_us: int
+
+    def constrain(self, pwm_us: int) -> int:
+        return self.min_us if pwm_us < self.min_us else self.max_us if pwm_us > self.max_us else pwm_us
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,6 +226,8 @@ class CopterParams:
     guid_options: int
     guid_timeout_s: float
     rc: tuple[RcCal, ...]  # RC1..RC8
+    servo6_range: ServoRange  # the arm joint's output
+    servo7_range: ServoRange  # the gripper's output
 
     @staticmethod
     def from_values(v: dict[str, float]) -> CopterParams:
@@ -233,6 +250,8 @@ class CopterParams:
             accel_max_rpy_cdss=(v["ATC_ACCEL_R_MAX"], v["ATC_ACCEL_P_MAX"], v["ATC_ACCEL_Y_MAX"]),
             angle_boost=bool(v["ATC_ANGLE_BOOST"]), posz_p=v["PSC_POSZ_P"], velz_p=v["PSC_VELZ_P"],
             velz_i=v["PSC_VELZ_I"], guid_options=int(v["GUID_OPTIONS"]), guid_timeout_s=v["GUID_TIMEOUT"], rc=rc,
+            servo6_range=ServoRange(int(v["SERVO6_MIN"]), int(v["SERVO6_MAX"])),
+            servo7_range=ServoRange(int(v["SERVO7_MIN"]), int(v["SERVO7_MAX"])),
         )
 
 
@@ -482,7 +501,8 @@ class ArduCopterSim:
         self._dirty = True  # _changed was set since the last full main-loop pass (see _steady_pass)
         self._steady_key: tuple[object, ...] | None = None  # the RC key of the last full pass
         self._now_s = 0.0
-        self._euler = (0.0, 0.0, 0.0)
+        self._euler_q: tuple[float, float, float, float] | None = None  # the attitude _euler_v was computed from
+        self._euler_v = (0.0, 0.0, 0.0)
         self._streams = {mid: _Stream(1.0 / hz if hz > 0 else 0.0) for mid, hz in STREAM_DEFAULT_HZ.items()}
         self._handlers: dict[str, Callable[[Any], None]] = {
             "HEARTBEAT": self._on_heartbeat, "RC_CHANNELS_OVERRIDE": self._on_rc_override,
@@ -517,6 +537,10 @@ class ArduCopterSim:
         c, self._changed = self._changed, False
         return c
 
+    def has_output(self) -> bool:
+        """True if packets are waiting for ``drain``."""
+        return bool(self._out.packets)
+
     def drain(self) -> list[bytes]:
         """Packets to send (in order) since the last call."""
         out, self._out.packets = self._out.packets, []
@@ -545,7 +569,6 @@ class ArduCopterSim:
         self._now_s = t = state.t_s
         dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
         self._c.last_t_s = t
-        self._euler = euler_ned_from_q_enu_flu(state.q_wxyz)
         self._refresh_rc()
         if self._steady_pass(state):
             self._send_due_streams(t)
@@ -557,6 +580,18 @@ class ArduCopterSim:
         if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
         self._send_due_streams(t)
+
+    @property
+    def _euler(self) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) NED/FRD of the current state, computed when first needed for an attitude."""
+        st = self._state
+        if st is None:
+            return self._euler_v
+        q = st.q_wxyz
+        if q is not self._euler_q:
+            self._euler_v = euler_ned_from_q_enu_flu(q)
+            self._euler_q = q
+        return self._euler_v
 
     def _steady_pass(self, st: PhysicsState) -> bool:
         """True when this pass would reproduce the last one, after doing the little it would change.
@@ -720,31 +755,52 @@ class ArduCopterSim:
                 self._t.gcs_failsafe = False
                 self.statustext(mavlink2.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
+    def handle_timesync(self, src_system: int, tc1: int, ts1: int) -> None:
+        """``handle`` of a TIMESYNC given its fields (for a decoder that builds no message object)."""
+        self.counters.messages_in += 1
+        self._timesync(src_system, tc1, ts1)
+
+    def handle_rc_override(self, src_system: int, target_system: int, chan_us: tuple[int, ...]) -> None:
+        """``handle`` of an RC_CHANNELS_OVERRIDE given its fields (chan_us: chan1_raw..chan8_raw, us)."""
+        self.counters.messages_in += 1
+        self._rc_override(src_system, target_system, chan_us)
+
     def _on_timesync(self, msg: Any) -> None:
-        if self._gcs_timesync_is_ack and msg.get_srcSystem() == self.gcs_sysid:
+        self._timesync(msg.get_srcSystem(), msg.tc1, msg.ts1)
+
+    def _timesync(self, src_system: int, tc1: int, ts1: int) -> None:
+        if self._gcs_timesync_is_ack and src_system == self.gcs_sysid:
             return
-        if msg.tc1 == 0:  # a request: answer as ArduPilot does
-            self._send(self._mav.timesync_encode(int(self._now_s * 1e9), msg.ts1))
+        if tc1 == 0:  # a request: answer as ArduPilot does
+            self._send(self._mav.timesync_encode(int(self._now_s * 1e9), ts1))
 
     def _on_rc_override(self, msg: Any) -> None:
-        if msg.get_srcSystem() != self.gcs_sysid or not self._for_us(msg):
+        self._rc_override(msg.get_srcSystem(), msg.target_system,
+                          (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
+                           msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw))
+
+    def _rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...]) -> None:
+        if src_system != self.gcs_sysid or target_system not in (0, self.sysid):
             self.counters.ignored += 1  # ArduPilot: only accept control from our GCS
             return
         if self.params.view.rc_override_time_s == 0.0:
             self.counters.ignored += 1  # overrides disabled
             return
         self.counters.rc_overrides += 1
-        vals = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
-                msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw)
         was_live = self._rc_live
-        for i, v in enumerate(vals):
+        rc, changed = self._rc, False
+        for i in range(N_RC):
+            v = vals[i]
             if v == UINT16_MAX:
                 continue  # MAVLink: ignore this field (keep the last value)
-            if self._rc[i] != v:
-                self._changed = True
-            self._rc[i] = int(v)  # 0 releases the channel
-            if i in (5, 6) and v != 0:
+            if rc[i] != v:
+                rc[i] = int(v)  # 0 releases the channel
+                changed = True
+            if (i == 5 or i == 6) and v != 0 and self._servo_pwm[i]:
                 self._servo_pwm[i] = 0  # RC passthrough takes the servo back from DO_SET_SERVO
+                changed = True
+        if changed:
+            self._changed = True
         self._t.last_override_s = self._now_s
         self._t.overrides_seen = True
         if not was_live:
@@ -1236,11 +1292,16 @@ class ArduCopterSim:
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
 
     def _servo_out(self, servo: int) -> int:
-        """SERVO6/7: the last DO_SET_SERVO, else RC6/RC7 passthrough (0: no signal, the servo holds)."""
+        """SERVO6/7: the last DO_SET_SERVO, else RC6/RC7 passed through and constrained to SERVOn_MIN/MAX as
+        ArduPilot's output stage does (0: no signal, the servo holds)."""
         cmd = self._servo_pwm[servo - 1]
         if cmd:
             return cmd
-        return self._rc[servo - 1]
+        rc = self._rc[servo - 1]
+        if rc == 0:
+            return 0
+        pv = self.params.view
+        return (pv.servo6_range if servo == 6 else pv.servo7_range).constrain(rc)
 
 
 # ---------------------------------------------------------------------------------------------

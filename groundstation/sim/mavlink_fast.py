@@ -12,7 +12,11 @@ datagram from a GCS is normally exactly one unsigned MAVLink 2 packet, so:
 * ``FramePacker`` packs one message type from its field values as ``MAVLink.send`` would (payload in wire
   order, trailing zeros stripped, header, CRC), for a sender that owns its sequence counter.
 
-``tests/test_sim_mavlink_fast.py`` checks both against pymavlink on random messages and on bad input.
+* ``HotPacket`` splits the per-frame RC_CHANNELS_OVERRIDE and TIMESYNC into their fields with no message object
+  at all, for the vehicle's lockstep hot path (the autopilot takes them through ``handle_rc_override`` and
+  ``handle_timesync``, the same code ``handle`` runs).
+
+``tests/test_sim_mavlink_fast.py`` checks all three against pymavlink on random messages and on bad input.
 """
 
 from __future__ import annotations
@@ -97,6 +101,59 @@ def decode_datagram(parser: Any, data: bytes) -> list[Any]:
                 parser.total_packets_received += 1
                 return [m]
     return parser.parse_buffer(data) or []
+
+
+class HotPacket:
+    """The per-frame inbound messages of a lockstep flight, decoded to their fields without a message object.
+
+    ``split(data)`` returns ``(msg_id, src_system, src_component, payload)`` when the datagram is exactly one
+    unsigned MAVLink 2 packet (incompat flags 0) of a hot type, RC_CHANNELS_OVERRIDE or TIMESYNC, with a good
+    CRC (CRC_EXTRA included), the payload zero-padded to the type's full wire size as MAVLink 2 trailing-zero
+    truncation requires; else None, and the caller hands the datagram to pymavlink (``decode_datagram``).
+    ``rc_override(payload)`` and ``timesync(payload)`` give the fields the autopilot uses (each ~0.3 us, where
+    a pymavlink message object costs ~9 us and ``parse_buffer`` ~20 us).
+    """
+
+    RC_CHANNELS_OVERRIDE = mavlink2.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE
+    TIMESYNC = mavlink2.MAVLINK_MSG_ID_TIMESYNC
+
+    def __init__(self) -> None:
+        rc, ts = mavlink2.MAVLink_rc_channels_override_message, mavlink2.MAVLink_timesync_message
+        # the wire layouts this relies on (pymavlink's dialect): fail at import, not with silently wrong fields
+        if rc.ordered_fieldnames[:10] != [f"chan{i}_raw" for i in range(1, 9)] + ["target_system", "target_component"]:
+            raise RuntimeError("RC_CHANNELS_OVERRIDE wire order changed")
+        if ts.ordered_fieldnames[:2] != ["tc1", "ts1"]:
+            raise RuntimeError("TIMESYNC wire order changed")
+        self._types = {cls.id: (cls.unpacker.size, bytes((cls.crc_extra,)), [bytes(k) for k in
+                                                                               range(cls.unpacker.size + 1)])
+                       for cls in (rc, ts)}
+        self._rc = struct.Struct("<8HB")  # chan1_raw..chan8_raw (us), target_system
+        self._ts = struct.Struct("<qq")  # tc1, ts1 (ns)
+
+    def split(self, data: bytes) -> tuple[int, int, int, bytes] | None:
+        n = len(data)
+        if n < 12 or data[0] != _V2 or data[2] != 0 or n != data[1] + 12:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        t = self._types.get(msg_id)
+        if t is None:
+            return None
+        size, extra, zeros = t
+        if _CRC.unpack_from(data, n - 2)[0] != _crc16(bytearray(data[1 : n - 2] + extra)):
+            return None  # pymavlink reports it (BAD_DATA)
+        mlen = n - 12
+        body = data[10 : 10 + size] if mlen >= size else data[10 : 10 + mlen] + zeros[size - mlen]
+        return msg_id, data[5], data[6], body
+
+    def rc_override(self, payload: bytes) -> tuple[int, tuple[int, ...]]:
+        """(target_system, (chan1_raw .. chan8_raw)) of an RC_CHANNELS_OVERRIDE payload from ``split``."""
+        v = self._rc.unpack_from(payload)
+        return v[8], v[:8]
+
+    def timesync(self, payload: bytes) -> tuple[int, int]:
+        """(tc1, ts1) of a TIMESYNC payload from ``split``."""
+        tc1, ts1 = self._ts.unpack_from(payload)
+        return tc1, ts1
 
 
 class FramePacker:

@@ -41,13 +41,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
-from groundstation.sim.mavlink_fast import decode_datagram
+from groundstation.sim.mavlink_fast import HotPacket, decode_datagram
 from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
 
 T = TypeVar("T")
 MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
+_HOT = HotPacket()
 
 
 class PhysicsModel(Protocol):
@@ -101,10 +102,16 @@ class _Call(Generic[T]):
 class SimVehicle:
     """The fake vehicle. ``physics`` defaults to ``QuadArmPhysics(physics_config or PhysicsConfig(), seed)``.
 
+    ``fast_inbound`` (default True): RC_CHANNELS_OVERRIDE and TIMESYNC datagrams from a known peer skip
+    pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink (the
+    same results: for A/B tests).
+
     The autopilot boots with the parameters a tuned vehicle would have for this airframe
     (``boot_params``: MOT_THST_HOVER learned for the carried mass, motor and attitude-controller
     values from the physics config), then ``config.params`` on top.
     """
+
+    fast_inbound = True
 
     def __init__(self, config: SimVehicleConfig, physics: PhysicsModel | None = None,
                  physics_config: PhysicsConfig | None = None) -> None:
@@ -365,6 +372,11 @@ class SimVehicle:
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         parser = self._parsers.get(addr)
+        if parser is not None and self.fast_inbound and self.config.signing_key is None and parser.buf_len() == 0:
+            hot = _HOT.split(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
+            if hot is not None:
+                self._on_hot(hot, len(data), parser, addr)
+                return
         if parser is None:
             if len(self._parsers) >= 4 * MAX_PEERS:
                 self._parsers.clear()
@@ -397,10 +409,29 @@ class SimVehicle:
             self._peers.append(addr)
         self._flush()
 
+    def _on_hot(self, hot: tuple[int, int, int, bytes], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
+        """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers."""
+        msg_id, src_system, _src_component, payload = hot
+        parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
+        parser.total_packets_received += 1
+        self._mav_in += 1
+        ap = self.autopilot
+        if msg_id == HotPacket.RC_CHANNELS_OVERRIDE:
+            target, chans = _HOT.rc_override(payload)
+            ap.handle_rc_override(src_system, target, chans)
+        else:
+            tc1, ts1 = _HOT.timesync(payload)
+            ap.handle_timesync(src_system, tc1, ts1)
+            if tc1 == 0 and src_system == ap.gcs_sysid and ts1 > self._acked_ns:
+                self._acked_ns = ts1
+        if addr not in self._peers:
+            self._peers.append(addr)
+        self._flush()
+
     def _flush(self) -> None:
-        pkts = self.autopilot.drain()
-        if not pkts:
+        if not self.autopilot.has_output():
             return
+        pkts = self.autopilot.drain()
         dests: Iterable[tuple[str, int]] = (*self._peers, *self.config.gcs_targets)
         if not dests:
             return  # nobody to talk to yet (like a serial port with nothing attached)
@@ -433,10 +464,11 @@ def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
     """The parameters a tuned ArduCopter on this airframe would have (its param file).
 
     MOT_THST_HOVER is what MOT_HOVER_LEARN converges to for the carried mass (vehicle + arm or bar,
-    no load): m g / (4 T_max) in ArduPilot's normalised-thrust units.
+    no load): m g / (4 T_max) in ArduPilot's normalised-thrust units. SERVO6/7_MIN/MAX are the fitted arm
+    servo's calibrated PWM range and the gripper's open..closed travel.
     """
     hover = min(max(cfg.ideal_hover_throttle(cfg.carried_mass_kg()), 0.125), 0.6875)
-    rl, mo = cfg.rate_loop, cfg.motors
+    rl, mo, arm = cfg.rate_loop, cfg.motors, cfg.arm
     cd = lambda rad: math.degrees(rad) * 100.0  # rad -> centidegrees
     return (
         ("MOT_THST_HOVER", round(hover, 4)), ("MOT_THST_EXPO", mo.mot_thst_expo), ("MOT_SPIN_MIN", mo.mot_spin_min),
@@ -444,4 +476,9 @@ def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
         ("ATC_ANG_RLL_P", rl.angle_p[0]), ("ATC_ANG_PIT_P", rl.angle_p[1]), ("ATC_ANG_YAW_P", rl.angle_p[2]),
         ("ATC_ACCEL_R_MAX", round(cd(rl.accel_max_rad_s2[0]))), ("ATC_ACCEL_P_MAX", round(cd(rl.accel_max_rad_s2[1]))),
         ("ATC_ACCEL_Y_MAX", round(cd(rl.accel_max_rad_s2[2]))),
+        # SERVO6/7 limits: the arm servo's calibrated range (0..pi) and the gripper's open..closed travel
+        ("SERVO6_MIN", math.floor(min(arm.servo_pwm_at_0_us, arm.servo_pwm_at_pi_us))),
+        ("SERVO6_MAX", math.ceil(max(arm.servo_pwm_at_0_us, arm.servo_pwm_at_pi_us))),
+        ("SERVO7_MIN", math.floor(min(arm.gripper_pwm_open_us, arm.gripper_pwm_closed_us))),
+        ("SERVO7_MAX", math.ceil(max(arm.gripper_pwm_open_us, arm.gripper_pwm_closed_us))),
     )
