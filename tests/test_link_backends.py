@@ -1,4 +1,5 @@
-"""Command backends: FLU -> FRD, ACRO stick scaling (expo, dead zone, circular limit), throttle, servos."""
+"""Command backends: FLU -> FRD, ACRO stick scaling (expo, dead zone, circular limit), throttle, servos (RC6/RC7,
+or DO_SET_SERVO with the attitude-target backend), the thrust model's hover mass from the vehicle profile."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from groundstation.link.backends import (
     AttitudeTargetBackend,
     CommandValueError,
     RcOverrideBackend,
+    ServoCommander,
+    ServoSet,
     acro_expo,
     arm_pwm_from_angle,
     inverse_acro_expo,
@@ -22,7 +25,8 @@ from groundstation.link.backends import (
     throttle_stick_from_demand,
     thrust_demand,
 )
-from groundstation.link.config import AcroRates, ArmServo, CommandBackendKind, LinkConfig, ThrustModel
+from groundstation.link.config import AcroRates, ArmServo, CommandBackendKind, LinkConfig, ServoOutputs, ThrustModel
+from groundstation.settings import load_settings
 
 CFG = LinkConfig()
 ACRO = AcroRates(rp_rate_deg_s=360.0, y_rate_deg_s=180.0)
@@ -198,17 +202,68 @@ def test_non_finite_commands_are_refused(bad: float) -> None:
     with pytest.raises(CommandValueError):
         rc().encode(cmd(thrust=bad))
     with pytest.raises(CommandValueError):
-        AttitudeTargetBackend(CFG, 0.39).encode(cmd(arm_angle_rad=bad))
+        AttitudeTargetBackend(CFG, 0.39).encode(cmd(arm_angle_rad=bad), 0.0)
 
 
 def test_attitude_target_backend() -> None:
     cfg = LinkConfig(backend=CommandBackendKind.ATTITUDE_TARGET)
-    out = AttitudeTargetBackend(cfg, 0.39).encode(cmd(p=0.1, q=0.2, r=0.3, thrust=W))
+    out = AttitudeTargetBackend(cfg, 0.39).encode(cmd(p=0.1, q=0.2, r=0.3, thrust=W), 0.0)
     assert out.rates_frd_rad_s == (0.1, -0.2, -0.3)
     assert out.thrust_01 == pytest.approx(0.39)
-    assert AttitudeTargetBackend(cfg, 0.39).encode(cmd(thrust=100 * W)).thrust_01 == cfg.thrust.throttle_max
+    assert AttitudeTargetBackend(cfg, 0.39).encode(cmd(thrust=100 * W), 0.0).thrust_01 == cfg.thrust.throttle_max
+    assert out.servos == ()  # no arm angle or gripper given yet: no DO_SET_SERVO
 
 
 def test_throttle_low_for_arming() -> None:
     out = rc().throttle_low()
     assert out.pwm_us[:4] == (1500, 1500, 1100, 1500)
+
+
+def test_attitude_target_sends_arm_and_gripper_as_do_set_servo_on_change_rate_limited_and_refreshed() -> None:
+    """SERVO6 (arm, the RC calibration: 2000 us at 0 .. 920 us at pi) and SERVO7 (gripper 1000/1600): due at once,
+    then a change waits out min_interval_s (and the latest value goes), an unchanged value is re-sent every
+    refresh_s."""
+    b = AttitudeTargetBackend(LinkConfig(backend=CommandBackendKind.ATTITUDE_TARGET), 0.39)
+    first = b.encode(cmd(arm_angle_rad=math.pi / 2, gripper_closed=False), 0.0).servos
+    assert first == (ServoSet(6, 1460), ServoSet(7, 1000))
+    assert b.encode(cmd(arm_angle_rad=math.pi / 2, gripper_closed=False), 0.02).servos == ()  # unchanged
+    assert b.encode(cmd(arm_angle_rad=0.0, gripper_closed=True), 0.05).servos == ()  # changed, but too soon
+    assert b.encode(cmd(arm_angle_rad=math.pi, gripper_closed=True), 0.08).servos == ()
+    assert b.encode(cmd(), 0.10).servos == (ServoSet(6, 920), ServoSet(7, 1600))  # the latest values, at 0.1 s
+    assert b.encode(cmd(arm_angle_rad=math.pi, gripper_closed=True), 0.5).servos == ()
+    assert b.encode(cmd(arm_angle_rad=math.pi, gripper_closed=True), 1.1).servos == (ServoSet(6, 920),
+                                                                                     ServoSet(7, 1600))  # refresh
+    # a sweeping angle (the inspection circle moves gamma every tick) goes out at most every min_interval_s
+    sent = [(2.0 + 0.02 * k, sv) for k in range(200)
+            for sv in b.encode(cmd(arm_angle_rad=1.0 + 0.002 * k), 2.0 + 0.02 * k).servos]
+    arm = [(t, sv) for t, sv in sent if sv.servo == 6]
+    gaps = [t1 - t0 for (t0, _), (t1, _) in zip(arm, arm[1:], strict=False)]
+    assert min(gaps) >= 0.1 - 1e-9 and max(gaps) <= 0.12 + 1e-9  # 50 Hz ticks: every 5th or 6th
+    assert len({sv.pwm_us for _, sv in arm}) == len(arm) >= 30  # 4 s, each a new value, the last one sent
+
+
+def test_servo_outputs_are_configurable_and_validated() -> None:
+    c = ServoCommander(ServoOutputs(arm=9, gripper=10), ArmServo(), LinkConfig().gripper)
+    assert c.update(0.0, True, 0.0) == (ServoSet(9, 2000), ServoSet(10, 1600))
+    with pytest.raises(ValueError):
+        ServoOutputs(arm=7, gripper=7)
+    with pytest.raises(ValueError):
+        ServoOutputs(arm=4)  # 1-4 are the motors
+    with pytest.raises(CommandValueError):
+        c.update(math.nan, None, 1.0)
+
+
+def test_hover_mass_defaults_to_the_vehicle_profiles_carried_mass() -> None:
+    """The vehicle learns MOT_THST_HOVER with what it carries: unset, ``hover_mass_kg`` is m_q (+ arm, + bar)."""
+    assert load_settings().link.thrust.hover_mass_kg == pytest.approx(1.442)
+    assert load_settings(None, {"vehicle": {"arm": {}}}).link.thrust.hover_mass_kg == pytest.approx(1.442 + 0.290)
+    assert load_settings(None, {"vehicle": {"bar": {}, "m_vehicle_kg": 1.5}}).link.thrust.hover_mass_kg == \
+        pytest.approx(1.5 + 0.350)
+    assert load_settings(None, {"vehicle": {"arm": {}}, "link": {"thrust": {"hover_mass_kg": 1.6}}}
+                         ).link.thrust.hover_mass_kg == 1.6  # explicit wins
+    assert ThrustModel().hover_mass() == 1.442  # a LinkConfig alone (no vehicle profile): the IRIS+
+    # the thrust model uses it: the hover weight of the carried mass maps to MOT_THST_HOVER
+    cfg = load_settings(None, {"vehicle": {"arm": {}}}).link
+    assert rc(cfg=cfg).encode(cmd(thrust=(1.442 + 0.290) * 9.81)).thrust_demand_01 == pytest.approx(0.39)
+    with pytest.raises(ValueError, match="vehicle.arm.m_arm_kg"):  # a bad section is still reported by name
+        load_settings(None, {"vehicle": {"arm": {"m_arm_kg": -1.0}}})

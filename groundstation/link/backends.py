@@ -11,7 +11,11 @@ Pure mapping, no I/O and no pymavlink: ``groundstation.link.mavlink`` encodes th
   above (+r FRD).
 * ``AttitudeTargetBackend``: SET_ATTITUDE_TARGET body rates (FRD, rad/s) and a thrust in [0, 1]
   (ArduCopter GUIDED_NOGPS with GUID_OPTIONS bit 3 "SetAttitudeTarget interprets Thrust As Thrust",
-  or PX4 offboard).
+  or PX4 offboard). It has no RC channels for the arm joint and the gripper, so those go as
+  MAV_CMD_DO_SET_SERVO on their servo outputs (``ServoCommander``: on change, rate-limited, refreshed).
+  Not RC override of ch6/ch7 alone: overrides that stop (they would be sent only on change) expire after
+  RC_OVERRIDE_TIME, and ArduCopter then sees its RC input come and go (radio failsafe); a DO_SET_SERVO
+  value stays until the next one.
 
 Body rates arrive FLU (docs/conventions.md): ``(p, q, r)_FLU -> (p, -q, -r)_FRD``.
 """
@@ -29,6 +33,7 @@ from groundstation.link.config import (
     GripperServo,
     LinkConfig,
     PwmRange,
+    ServoOutputs,
     ThrottlePwm,
     ThrustModel,
 )
@@ -196,12 +201,60 @@ class RcOverride:
 
 
 @dataclass(frozen=True, slots=True)
+class ServoSet:
+    """One MAV_CMD_DO_SET_SERVO: autopilot output ``servo`` (SERVOn, 1-based) to ``pwm_us``."""
+
+    servo: int
+    pwm_us: int
+
+
+@dataclass(frozen=True, slots=True)
 class AttitudeTarget:
-    """SET_ATTITUDE_TARGET with the attitude ignored: body rates FRD (rad/s) and thrust in [0, 1]."""
+    """SET_ATTITUDE_TARGET with the attitude ignored: body rates FRD (rad/s) and thrust in [0, 1]; plus the
+    DO_SET_SERVO commands (arm joint, gripper) due with it."""
 
     rates_frd_rad_s: Vec3
     thrust_01: float
     thrust_saturated: bool
+    servos: tuple[ServoSet, ...] = ()
+
+
+class ServoCommander:
+    """Arm joint and gripper PWM -> the DO_SET_SERVO commands due now (pure: the caller passes the time).
+
+    Per output: a new value is due at once unless the previous DO_SET_SERVO went less than ``min_interval_s``
+    ago (then it is due when that interval ends, with the latest value); an unchanged value is due again every
+    ``refresh_s``. Angle and gripper use the same calibrations as the RC backend (``arm_pwm_from_angle``,
+    ``gripper_pwm``). ``None`` keeps the last value; nothing is sent before a first value.
+    """
+
+    def __init__(self, outputs: ServoOutputs, arm_servo: ArmServo, gripper: GripperServo) -> None:
+        self._out = outputs
+        self._arm_cal = arm_servo
+        self._grip_cal = gripper
+        self._want: dict[int, int] = {}  # servo output -> PWM wanted, us
+        self._sent: dict[int, tuple[int, float]] = {}  # servo output -> (PWM, time) of its last DO_SET_SERVO
+        self._arm_cache = (math.nan, 0)
+
+    def update(self, arm_angle_rad: float | None, gripper_closed: bool | None, now_s: float) -> tuple[ServoSet, ...]:
+        if arm_angle_rad is not None:
+            if arm_angle_rad != self._arm_cache[0]:
+                if not math.isfinite(arm_angle_rad):
+                    raise CommandValueError(f"non-finite arm angle {arm_angle_rad}")
+                self._arm_cache = (arm_angle_rad, arm_pwm_from_angle(arm_angle_rad, self._arm_cal))
+            self._want[self._out.arm] = self._arm_cache[1]
+        if gripper_closed is not None:
+            self._want[self._out.gripper] = gripper_pwm(gripper_closed, self._grip_cal)
+        due: list[ServoSet] = []
+        for servo, pwm in self._want.items():
+            last = self._sent.get(servo)
+            if last is not None:
+                age = now_s - last[1]
+                if age < self._out.min_interval_s or (pwm == last[0] and age < self._out.refresh_s):
+                    continue
+            self._sent[servo] = (pwm, now_s)
+            due.append(ServoSet(servo, pwm))
+        return tuple(due)
 
 
 def _check_finite(cmd: RateThrustCommand) -> None:
@@ -356,20 +409,24 @@ class RcOverrideBackend:
 
 
 class AttitudeTargetBackend:
-    """SET_ATTITUDE_TARGET body rates + thrust (no stick scaling: the autopilot takes rad/s)."""
+    """SET_ATTITUDE_TARGET body rates + thrust (no stick scaling: the autopilot takes rad/s); the arm joint and
+    the gripper as DO_SET_SERVO (``ServoCommander``, ``cfg.servo_outputs``)."""
 
     def __init__(self, cfg: LinkConfig, hover_throttle: float) -> None:
         self._cfg = cfg
         self._hover = hover_throttle
+        self._servos = ServoCommander(cfg.servo_outputs, cfg.arm_servo, cfg.gripper)
 
     @property
     def hover_throttle(self) -> float:
         return self._hover
 
-    def encode(self, cmd: RateThrustCommand) -> AttitudeTarget:
+    def encode(self, cmd: RateThrustCommand, now_s: float) -> AttitudeTarget:
+        """``now_s``: the link's clock, s (paces the servo commands)."""
         _check_finite(cmd)
         d = thrust_demand(cmd.thrust_N, self._cfg.thrust, self._hover)
         th = self._cfg.thrust
         d_cl = min(th.throttle_max, max(th.throttle_min, d))
+        servos = self._servos.update(cmd.arm_angle_rad, cmd.gripper_closed, now_s)
         return AttitudeTarget(rates_frd_rad_s=flu_to_frd(cmd.rates_b_flu_rad_s), thrust_01=d_cl,
-                              thrust_saturated=d_cl != d)
+                              thrust_saturated=d_cl != d, servos=servos)

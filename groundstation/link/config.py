@@ -140,6 +140,26 @@ class GripperServo(_Frozen):
     closed_us: int = Field(1600, ge=800, le=2200)
 
 
+class ServoOutputs(_Frozen):
+    """The arm joint and the gripper as autopilot servo outputs, for the backend without RC channels
+    (``attitude_target``): MAV_CMD_DO_SET_SERVO, which ArduCopter accepts in any mode for an output whose
+    SERVOn_FUNCTION is 0 (disabled) or an RC passthrough. The RC backend uses RC6/RC7 (``ChannelMap``) instead."""
+
+    arm: int = Field(6, ge=5, le=16, description="SERVOn output of the arm joint (1-4 are the motors; on a Pixhawk "
+                     "AUX1 is SERVO9)")
+    gripper: int = Field(7, ge=5, le=16, description="SERVOn output of the gripper")
+    min_interval_s: float = Field(0.1, gt=0.0, le=5.0, description="at most one DO_SET_SERVO per output this often: "
+                                  "a change sooner waits, and the latest value is sent")
+    refresh_s: float = Field(1.0, gt=0.0, le=60.0, description="an unchanged value is re-sent this often (a lost "
+                             "COMMAND_LONG is not retried; the ACK is not awaited)")
+
+    @model_validator(mode="after")
+    def _distinct(self) -> ServoOutputs:
+        if self.arm == self.gripper:
+            raise ValueError(f"the arm and the gripper need distinct servo outputs, got {self.arm} for both")
+        return self
+
+
 class LinkConfig(_Frozen):
     """The MAVLink link to the vehicle (issue 4 §MAVLink link)."""
 
@@ -170,6 +190,7 @@ class LinkConfig(_Frozen):
                                              "MOT_THST_HOVER/MOT_THST_EXPO when read")
     arm_servo: ArmServo = ArmServo()
     gripper: GripperServo = GripperServo()
+    servo_outputs: ServoOutputs = ServoOutputs()
     heartbeat_period_s: float = Field(1.0, gt=0.0, le=5.0)
     link_loss_timeout_s: float = Field(1.5, gt=0.0, le=10.0, description="no vehicle heartbeat for this long = lost")
     ack_timeout_s: float = Field(1.5, gt=0.0, le=30.0, description="COMMAND_ACK wait per attempt")

@@ -457,10 +457,13 @@ class MavlinkLink:
             self._send_rc(rc.pwm_us)
             self.last_rc = rc
         else:
-            att = self._att.encode(cmd)
+            att = self._att.encode(cmd, now)
             t_ms = int((now - self._t0) * 1000.0) & 0xFFFFFFFF
             conn.mav.set_attitude_target_send(t_ms, self.cfg.target_system, self.cfg.target_component, _ATT_IGNORE,
                                               (1.0, 0.0, 0.0, 0.0), *att.rates_frd_rad_s, att.thrust_01)
+            for sv in att.servos:  # arm joint / gripper (backends.ServoCommander); the ACK is not awaited
+                conn.mav.command_long_send(self.cfg.target_system, self.cfg.target_component,
+                                           mavlink.MAV_CMD_DO_SET_SERVO, 0, sv.servo, sv.pwm_us, 0, 0, 0, 0, 0)
             self.last_attitude_target = att
         self._last_cmd_s = now
 
