@@ -492,6 +492,9 @@ class ArduCopterSim:
         self._c = _CtrlState()
         self._guided: _GuidedTarget | None = None
         self._state: PhysicsState | None = None
+        self._state_stale = False  # passes were skipped since _state (skip_silent_pass): fetch it when needed
+        # where skip_silent_pass's caller gets the state now (the vehicle: its physics' state); None: never skip
+        self.state_source: Callable[[], PhysicsState] | None = None
         self._next_stream_due_s = 0.0
         self._rc_live = False
         self._sticks = (0.0, 0.0, 0.0)
@@ -566,6 +569,7 @@ class ArduCopterSim:
         right after applying commands so that they act from this instant.
         """
         self._state = state
+        self._state_stale = False
         self._now_s = t = state.t_s
         dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
         self._c.last_t_s = t
@@ -581,10 +585,42 @@ class ArduCopterSim:
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
         self._send_due_streams(t)
 
+    def skip_silent_pass(self, t_s: float, crashed: bool, on_ground: bool) -> bool:
+        """The pass at ``t_s`` without a ``PhysicsState``, when it would be a steady pass that sends nothing.
+
+        ``crashed``/``on_ground``: the state's flags at ``t_s`` (all a steady pass reads of it). Returns True after
+        doing exactly what ``update`` would do in that pass (the clock, the throttle-up time and land-detector
+        timers of ``_steady_pass``); the state is then fetched from ``state_source`` when next needed (a message
+        handler, an attitude). False: nothing changed, run ``update``. Identical outputs and packets either way
+        (tests/test_sim_fast_paths.py flies both).
+        """
+        c = self._c
+        if self._dirty or crashed or on_ground or c.last_t_s is None or t_s + 1e-9 >= self._next_stream_due_s \
+                or self.state_source is None:
+            return False
+        now = self._now_s
+        self._now_s = t_s
+        if self._rc_present() != self._rc_live or not self._steady_ok(False, False):
+            self._now_s = now  # update() decides (the RC key changes, or a full pass is due)
+            return False
+        c.last_t_s = t_s
+        self._t.last_nonzero_thr_s = t_s
+        self._t.landed_since_s = None
+        self._t.disarm_low_since_s = None
+        self._state_stale = True
+        return True
+
+    def _current_state(self) -> PhysicsState | None:
+        """The state at the current time (fetched after skipped passes)."""
+        if self._state_stale and self.state_source is not None:
+            self._state = self.state_source()
+            self._state_stale = False
+        return self._state
+
     @property
     def _euler(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw) NED/FRD of the current state, computed when first needed for an attitude."""
-        st = self._state
+        st = self._current_state()
         if st is None:
             return self._euler_v
         q = st.q_wxyz
@@ -604,11 +640,7 @@ class ArduCopterSim:
         that is done here and the rest skipped (half the lockstep autopilot cost; identical outputs, tested in
         tests/test_sim_autopilot_steady.py). Anything else runs the full pass and records its RC key.
         """
-        pv = self.params.view
-        if (self._dirty or not self.armed or self.mode != Mode.ACRO or pv.acro_trainer != 0 or not self._rc_live
-                or self._thr_in <= 0.0 or st.crashed or st.on_ground or self._rc_key is not self._steady_key
-                or (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
-                    and self._now_s - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s)):
+        if not self._steady_ok(st.crashed, st.on_ground):
             self._steady_key = self._rc_key
             self._dirty = False
             return False
@@ -616,6 +648,15 @@ class ArduCopterSim:
         self._t.landed_since_s = None
         self._t.disarm_low_since_s = None
         return True
+
+    def _steady_ok(self, crashed: bool, on_ground: bool) -> bool:
+        """``_steady_pass``'s condition at ``_now_s`` (after ``_refresh_rc``)."""
+        pv = self.params.view
+        return not (self._dirty or not self.armed or self.mode != Mode.ACRO or pv.acro_trainer != 0
+                    or not self._rc_live or self._thr_in <= 0.0 or crashed or on_ground
+                    or self._rc_key is not self._steady_key
+                    or (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
+                        and self._now_s - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
 
     # ----------------------------------------------------------------------------- sending
     def _send(self, msg: Any) -> None:
@@ -644,7 +685,7 @@ class ArduCopterSim:
                                       default=math.inf)
 
     def _send_message(self, mid: int) -> bool:
-        st = self._state
+        st = self._current_state()
         m = self._mav
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             base = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
@@ -1014,7 +1055,8 @@ class ArduCopterSim:
             return False
         self.armed = True
         self._changed = True
-        self._c = _CtrlState(yaw_tgt=self._euler[2], z_tgt_m=self._state.p_enu_m[2] if self._state else 0.0)
+        st = self._current_state()
+        self._c = _CtrlState(yaw_tgt=self._euler[2], z_tgt_m=st.p_enu_m[2] if st else 0.0)
         self._t.last_nonzero_thr_s = self._now_s
         self._t.disarm_low_since_s = None
         self._t.landed_since_s = None
@@ -1026,7 +1068,8 @@ class ArduCopterSim:
             return pre
         if self.mode not in ARMABLE_MODES:
             return "Arm: Mode not armable"
-        if self._state is not None and self._state.crashed:
+        st = self._current_state()
+        if st is not None and st.crashed:
             return "Arm: Vehicle crashed"
         if self.mode == Mode.GUIDED_NOGPS:
             return None  # ArduCopter skips the throttle check when armed from the GCS in guided
@@ -1060,7 +1103,7 @@ class ArduCopterSim:
             return
         self.mode = mode
         self._changed = True
-        st = self._state
+        st = self._current_state()
         self._c.yaw_tgt = self._euler[2]
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
         self._c.velz_i = 0.0

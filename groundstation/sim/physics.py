@@ -210,6 +210,9 @@ class QuadArmPhysics:
         self._contacts_on = True
         self._free_loads = len(self._loads) - (0 if self._grasped is None else 1)
         self._ff_dirty = True  # the free-flight kernel's constants and arrays are re-read before its next use
+        self._ff_synced = False  # the kernel's state vectors hold the Python-side state (see _free_flight)
+        self._checked_flight: FlightInputs | None = None
+        self._applied_servo: ServoInputs | None = None  # re-applied after every rebuild/reset
 
     def _make_disturbances(self, dcfg: DisturbanceConfig) -> None:
         cfg = self._cfg
@@ -223,6 +226,7 @@ class QuadArmPhysics:
         self._wind_const: Vec3 | None = None if w.gust_std_m_s > 0.0 else (
             w.mean_enu_m_s[0], w.mean_enu_m_s[1], w.mean_enu_m_s[2])
         self._ff_dirty = True
+        self._ff_synced = False
 
     def _apply_model_overrides(self) -> None:
         """Runtime model edits that must survive a rebuild: servo on/off, the arm CoM with the gripper state."""
@@ -314,22 +318,31 @@ class QuadArmPhysics:
         with self._lock:
             if not isinstance(n_steps, int) or n_steps < 0:
                 raise PhysicsInputError(f"n_steps must be a non-negative int, got {n_steps!r}")
-            r = flight.rate_sp_frd_rad_s
-            if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
-                    and math.isfinite(r[2])):
-                raise PhysicsInputError(f"non-finite flight input: {flight!r}")
+            if flight is not self._checked_flight:  # inputs are immutable: one check per new object
+                r = flight.rate_sp_frd_rad_s
+                if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
+                        and math.isfinite(r[2])):
+                    raise PhysicsInputError(f"non-finite flight input: {flight!r}")
+                self._checked_flight = flight
             if servo.arm_torque_Nm is not None and not math.isfinite(servo.arm_torque_Nm):
                 raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
             if n_steps == 0:
                 return
             self._state_cache = None
-            self._apply_servo_inputs(servo)
+            if servo is not self._applied_servo:
+                # the same object again changes nothing: its values were applied, and only reset/rebuild (which
+                # clear _applied_servo) or another servo input change what applying it would
+                self._apply_servo_inputs(servo)
+                self._applied_servo = servo
             model, data, mj_step = self._model, self._data, mujoco.mj_step
             remaining = n_steps
             if self._ff_dirty:
                 self._ff_setup()
             if self._ff_ok and not self._contacts_on and not self._torque_applied and self._free_loads == 0:
                 remaining = self._free_flight(flight, n_steps)  # compiled; hands back at a possible contact
+                self._ff_synced = remaining == 0  # else the Python ticks below move the state on
+            else:
+                self._ff_synced = False
             while remaining > 0:
                 if self._step_count == self._next_tick_step:
                     self._tick(flight)
@@ -368,6 +381,10 @@ class QuadArmPhysics:
                 self._att_error_rad,  # att_target_error_rad
             )
             return self._state_cache
+
+    def pass_flags(self) -> tuple[float, bool, bool]:
+        """(t_s, crashed, on_ground) of ``state()`` without building it: what a steady autopilot pass reads."""
+        return self._step_count * self.dt_s, self._crash.crashed, self._on_ground
 
     def mocap_bodies(self) -> list[BodyPose]:
         """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""
@@ -428,6 +445,8 @@ class QuadArmPhysics:
         iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
         iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
         self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
+        self._ff_flight: FlightInputs | None = None  # the flight inputs written into f
+        self._ff_synced = False
         self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.act,
                          d.xfrc_applied[idx.vehicle_body],
                          ctl._s, ctl._c, f, iv)
@@ -435,20 +454,26 @@ class QuadArmPhysics:
     def _free_flight(self, flight: FlightInputs, n_steps: int) -> int:
         """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest."""
         f, iv, cr = self._ff_fv, self._ff_iv, self._crash
-        r = flight.rate_sp_frd_rad_s
-        f[ff.F_ARMED] = 1.0 if flight.armed else 0.0
-        f[ff.F_R0], f[ff.F_R1], f[ff.F_R2] = float(r[0]), float(r[1]), float(r[2])
-        f[ff.F_THR] = float(flight.throttle_01)
+        if flight is not self._ff_flight:  # the kernel only reads these: written once per new inputs object
+            r = flight.rate_sp_frd_rad_s
+            f[ff.F_ARMED] = 1.0 if flight.armed else 0.0
+            f[ff.F_R0], f[ff.F_R1], f[ff.F_R2] = float(r[0]), float(r[1]), float(r[2])
+            f[ff.F_THR] = float(flight.throttle_01)
+            self._ff_flight = flight
         b = self._battery
-        f[ff.F_SCALE] = b.thrust_scale
-        if b.enabled:
-            f[ff.F_BAT_SOC], f[ff.F_BAT_I], f[ff.F_BAT_MAH], f[ff.F_BAT_V] = b.soc_01, b.current_A, b.consumed_mAh, \
-                b.voltage_v
         f[ff.F_SERVO_ON] = 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0
         f[ff.F_SERVO_TGT], f[ff.F_SERVO_CMD] = self._servo_target_rad, self._servo_cmd_rad
-        f[ff.F_CRASH_TIMER], f[ff.F_CRASHED], f[ff.F_LAST_SPEED] = cr.timer_s, 1.0 if cr.crashed else 0.0, \
-            cr.last_speed
-        iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, self._next_tick_step
+        if not self._ff_synced:
+            # the state the kernel carries (step/tick counters, battery, crash check) moved on in Python since the
+            # kernel's last call (or the arrays are new): copy it in. Synced, f/iv already hold exactly these values.
+            f[ff.F_SCALE] = b.thrust_scale
+            if b.enabled:
+                f[ff.F_BAT_SOC], f[ff.F_BAT_I], f[ff.F_BAT_MAH], f[ff.F_BAT_V] = b.soc_01, b.current_A, \
+                    b.consumed_mAh, b.voltage_v
+            f[ff.F_CRASH_TIMER], f[ff.F_CRASHED], f[ff.F_LAST_SPEED] = cr.timer_s, 1.0 if cr.crashed else 0.0, \
+                cr.last_speed
+            iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, \
+                self._next_tick_step
         remaining = ff.free_flight(*self._ff_args, n_steps)
         self._step_count, self._tick_index, self._next_tick_step = iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK]
         if iv[ff.I_TICKS]:

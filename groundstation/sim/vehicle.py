@@ -87,6 +87,8 @@ class SimStats:
     lockstep_blocked_s: float  # wall time blocked waiting for the GCS (its compute + the IPC round trip)
     overruns: int
     peers: tuple[tuple[str, int], ...]
+    fast_datagrams: int = 0  # inbound datagrams decoded by HotPacket (no pymavlink message object)
+    passes_skipped: int = 0  # silent steady autopilot passes run without a PhysicsState
 
 
 class _Call(Generic[T]):
@@ -103,8 +105,9 @@ class SimVehicle:
     """The fake vehicle. ``physics`` defaults to ``QuadArmPhysics(physics_config or PhysicsConfig(), seed)``.
 
     ``fast_inbound`` (default True): RC_CHANNELS_OVERRIDE and TIMESYNC datagrams from a known peer skip
-    pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink (the
-    same results: for A/B tests).
+    pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink.
+    ``skip_silent_passes`` (default True): an autopilot pass that would be steady and send nothing runs without
+    a ``PhysicsState`` (``ArduCopterSim.skip_silent_pass``). Both give the same results (A/B tests).
 
     The autopilot boots with the parameters a tuned vehicle would have for this airframe
     (``boot_params``: MOT_THST_HOVER learned for the carried mass, motor and attitude-controller
@@ -112,6 +115,7 @@ class SimVehicle:
     """
 
     fast_inbound = True
+    skip_silent_passes = True
 
     def __init__(self, config: SimVehicleConfig, physics: PhysicsModel | None = None,
                  physics_config: PhysicsConfig | None = None) -> None:
@@ -137,7 +141,7 @@ class SimVehicle:
         self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust,
                                        gcs_timesync_is_ack=config.lockstep)
         if config.signing_key is not None:
-            sign_mavlink(self.autopilot._mav, config.signing_key)  # noqa: SLF001
+            sign_mavlink(self.autopilot._mav, config.signing_key, sim_clock_s=self.signing_clock())  # noqa: SLF001
         self.streamer = MocapStreamer(config.mocap, seed=config.seed)
         self._mav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mav_sock.bind(config.mavlink_bind)
@@ -153,13 +157,19 @@ class SimVehicle:
         self._pending: deque[tuple[int, CapturedFrame]] = deque()
         self._acked_ns = -1
         self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0
+        self._fast_in = self._skipped = 0
         self._frames_sent = 0
         self._blocked_s = 0.0
         self._wall0: float | None = None
         self.send_times_s: deque[float] = deque(maxlen=100_000)  # perf_counter at each mocap send
         self._closed = False
         self.error: BaseException | None = None
-        self.latest_state: PhysicsState | None = None
+        self._latest_state: PhysicsState | None = None
+        self._latest_stale = False
+        # silent steady autopilot passes skip the PhysicsState (physics with pass_flags, QuadArmPhysics)
+        self._pass_flags: Callable[[], tuple[float, bool, bool]] | None = getattr(physics, "pass_flags", None)
+        if self._pass_flags is not None:
+            self.autopilot.state_source = physics.state
         self._calls: deque[_Call[Any]] = deque()
 
     # ------------------------------------------------------------------ addresses, stats
@@ -172,13 +182,18 @@ class SimVehicle:
     def mocap_target(self) -> tuple[str, int]:
         return self.config.mocap.target
 
+    def signing_clock(self) -> Callable[[], float] | None:
+        """The clock MAVLink signing timestamps follow: simulated time in lockstep, None (wall clock) else."""
+        return (lambda: self._step * self._dt) if self.config.lockstep else None
+
     @property
     def t_sim_s(self) -> float:
         return self._step * self._dt
 
     def stats(self) -> SimStats:
         return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in, self._mav_bad,
-                        self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers))
+                        self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers),
+                        self._fast_in, self._skipped)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -294,10 +309,29 @@ class SimVehicle:
             self._send_frame(cf)
 
     def _autopilot_tick(self) -> None:
+        flags = self._pass_flags
+        if flags is not None and self.skip_silent_passes:
+            t_s, crashed, on_ground = flags()
+            if self.autopilot.skip_silent_pass(t_s, crashed, on_ground):
+                self._latest_stale = True  # a steady pass that sends nothing: no PhysicsState built
+                self._skipped += 1
+                return
         st = self.physics.state()
-        self.latest_state = st  # an immutable snapshot, safe to read from other threads
+        self._latest_state = st
+        self._latest_stale = False
         self.autopilot.update(st)
         self._flush()
+
+    @property
+    def latest_state(self) -> PhysicsState | None:
+        """The physics state at the autopilot's last pass: an immutable snapshot, safe to read from other threads.
+
+        After passes the autopilot skipped (steady, nothing sent: ``ArduCopterSim.skip_silent_pass``) it is read
+        from the physics now (``QuadArmPhysics.state`` takes the physics' lock).
+        """
+        if self._latest_stale:
+            return self.physics.state()
+        return self._latest_state
 
     def _send_frame(self, cf: CapturedFrame) -> None:
         if cf.payload is not None:
@@ -415,6 +449,7 @@ class SimVehicle:
         parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
         parser.total_packets_received += 1
         self._mav_in += 1
+        self._fast_in += 1
         ap = self.autopilot
         if msg_id == HotPacket.RC_CHANNELS_OVERRIDE:
             target, chans = _HOT.rc_override(payload)
@@ -449,15 +484,22 @@ def _unsigned_ok(_mav: Any, msg_id: int) -> bool:
     return bool(msg_id == mavlink2.MAVLINK_MSG_ID_RADIO_STATUS)
 
 
-def sign_mavlink(mav: Any, key: bytes, link_id: int = 0) -> None:
-    """The vehicle side of MAVLink 2 signing on a pymavlink ``MAVLink`` (ArduPilot after SETUP_SIGNING)."""
+def sign_mavlink(mav: Any, key: bytes, link_id: int = 0, sim_clock_s: Callable[[], float] | None = None) -> None:
+    """The vehicle side of MAVLink 2 signing on a pymavlink ``MAVLink`` (ArduPilot after SETUP_SIGNING).
+
+    Timestamps follow the wall clock, or ``sim_clock_s`` (lockstep: simulated seconds, from the fixed epoch
+    the ground station uses too, so a signed lockstep run is reproducible); ``link.signing.ClockedSigning``."""
+    from groundstation.link.signing import LOCKSTEP_EPOCH_10US, WALL_EPOCH_10US, ClockedSigning
+
     if len(key) != 32:
         raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
-    mav.signing.secret_key = key
-    mav.signing.link_id = link_id
-    mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)  # 10 us units since 2015-01-01
-    mav.signing.sign_outgoing = True
-    mav.signing.allow_unsigned_callback = _unsigned_ok
+    s = (ClockedSigning(time.time, WALL_EPOCH_10US) if sim_clock_s is None
+         else ClockedSigning(sim_clock_s, LOCKSTEP_EPOCH_10US))
+    s.secret_key = key
+    s.link_id = link_id
+    s.sign_outgoing = True
+    s.allow_unsigned_callback = _unsigned_ok
+    mav.signing = s
 
 
 def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:

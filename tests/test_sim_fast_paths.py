@@ -1,0 +1,260 @@
+"""The fake vehicle's lockstep fast paths give exactly what the plain paths give, and SERVO6/7 are constrained.
+
+* ``HotPacket`` (groundstation.sim.mavlink_fast): the fields of RC_CHANNELS_OVERRIDE and TIMESYNC datagrams,
+  against pymavlink's own decode; anything else (another type, a bad CRC, MAVLink 1, signed) is left to pymavlink.
+* ``SimVehicle.fast_inbound`` and ``SimVehicle.skip_silent_passes``: a scripted flight over the real sockets
+  (ACRO take-off, stick moves, telemetry at 25 Hz, PARAM_SET, DO_SET_SERVO, RC6/RC7 passthrough, a mode change
+  after skipped passes, the RC failsafe and LAND) sends the same mocap bytes and MAVLink bytes, bit for bit, and
+  ends in the same state, with them on and off.
+* SERVO6/7 pass RC6/RC7 through constrained to SERVOn_MIN/MAX, as ArduPilot's output stage does.
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from groundstation.sim.autopilot import ArduCopterSim, Mode
+from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.interface import PhysicsState
+from groundstation.sim.mavlink_fast import HotPacket
+from groundstation.sim.mocap_stream import MocapStreamConfig
+from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params, sign_mavlink
+
+sys.path.insert(0, str(Path(__file__).parent))
+from sim_pilot import SimPilot  # noqa: E402
+
+HOT = HotPacket()
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.buf = b""
+
+    def write(self, b: bytes) -> None:
+        self.buf += bytes(b)
+
+
+def _packet(mav: Any, sink: _Sink, msg: Any) -> bytes:
+    sink.buf = b""
+    mav.send(msg)
+    return sink.buf
+
+
+def test_hot_packet_fields_are_pymavlinks() -> None:
+    rng = random.Random(3)
+    sink = _Sink()
+    mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
+    parser = mavlink2.MAVLink(None)
+    u16 = lambda: rng.choice([0, 65535, 1500, rng.randrange(65536)])  # noqa: E731
+    for _ in range(300):
+        rc = mav.rc_channels_override_encode(rng.randrange(256), rng.randrange(256), *[u16() for _ in range(8)],
+                                             *[u16() for _ in range(10)])
+        ts = mav.timesync_encode(rng.choice([0, rng.randrange(-2**63, 2**63)]), rng.randrange(-2**63, 2**63))
+        short = mav.rc_channels_override_encode(0, 0, 1500, 0, 0, 0, 0, 0, 0, 0)  # trailing zeros trimmed
+        for msg in (rc, ts, short):
+            data = _packet(mav, sink, msg)
+            (ref,) = parser.parse_buffer(data)
+            hot = HOT.split(data)
+            assert hot is not None
+            msg_id, sysid, compid, payload = hot
+            assert (msg_id, sysid, compid) == (ref.get_msgId(), ref.get_srcSystem(), ref.get_srcComponent())
+            if msg_id == HotPacket.RC_CHANNELS_OVERRIDE:
+                target, chans = HOT.rc_override(payload)
+                assert target == ref.target_system
+                assert chans == tuple(getattr(ref, f"chan{i}_raw") for i in range(1, 9))
+            else:
+                assert HOT.timesync(payload) == (ref.tc1, ref.ts1)
+
+
+def test_hot_packet_leaves_everything_else_to_pymavlink() -> None:
+    sink = _Sink()
+    mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
+    good = _packet(mav, sink, mav.rc_channels_override_encode(1, 1, 1500, 1500, 1000, 1500, 0, 0, 0, 0))
+    assert HOT.split(good) is not None
+    bad_crc = good[:-1] + bytes([good[-1] ^ 0x01])
+    flipped = good[:12] + bytes([good[12] ^ 0x40]) + good[13:]  # a payload bit: the CRC no longer matches
+    assert HOT.split(bad_crc) is None and HOT.split(flipped) is None
+    assert HOT.split(good[:-3]) is None and HOT.split(good + b"\x00") is None  # length != header's
+    assert HOT.split(good + good) is None  # two packets in one datagram
+    assert HOT.split(b"") is None and HOT.split(bytes(40)) is None
+    hb = _packet(mav, sink, mav.heartbeat_encode(6, 8, 0, 0, 0))
+    assert HOT.split(hb) is None  # not a hot type
+    v1 = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190, use_native=False)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    sink.buf = b""
+    v1.send(v1.timesync_encode(0, 5), force_mavlink1=True)
+    assert sink.buf[0] == 0xFE and HOT.split(sink.buf) is None  # MAVLink 1
+    signer = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
+    sign_mavlink(signer, bytes(range(32)))
+    signed = _packet(signer, sink, signer.timesync_encode(0, 5))
+    assert signed[2] & 0x01 and HOT.split(signed) is None  # signed: the parser checks the signature
+
+
+def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, bytes]], Any, Any]:
+    pilot = SimPilot()
+    vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=5,
+                                          mocap=MocapStreamConfig(target=pilot.mocap_address),
+                                          params=(("ACRO_TRAINER", 0),)))
+    vehicle.fast_inbound = vehicle.skip_silent_passes = fast
+    pilot.connect(vehicle.mavlink_address)
+    vehicle.start()
+    p = pilot
+    try:
+        p.step(2)
+        assert p.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 40_000) == 0
+        assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
+        assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[2] = 1600
+        p.run_for(1.2)
+        p.rc[2] = 1515
+        p.rc[5], p.rc[6] = 1700, 1600  # arm servo and gripper by passthrough
+        p.run_for(0.6)
+        p.rc[0], p.rc[3] = 1560, 1440
+        p.run_for(0.4)
+        p.rc[0], p.rc[3] = 1500, 1500
+        p.param_set("ACRO_RP_RATE", 200.0)
+        assert p.command(mavlink2.MAV_CMD_DO_SET_SERVO, 6, 1300) == mavlink2.MAV_RESULT_ACCEPTED
+        p.run_for(0.6)
+        p.rc[5] = 1710  # RC6 takes the servo back
+        p.run_for(0.6)
+        # after many skipped steady passes: ALT_HOLD takes its altitude target from the state at this instant
+        assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
+        p.run_for(0.8)
+        assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
+        p.run_for(0.4)
+        p.overriding = False  # RC failsafe after RC_OVERRIDE_TIME: LAND
+        p.run_for(3.4)
+        assert vehicle.autopilot.mode == Mode.LAND
+        msgs = sorted(((t, typ, bytes(m.get_msgbuf())) for typ, lst in p.log.by_type.items() for t, m in lst),
+                      key=lambda e: e[0])
+        stats = vehicle.stats()
+        if fast:  # the fast paths did run (most datagrams, most passes)
+            assert stats.fast_datagrams > 0.8 * stats.mavlink_in and stats.passes_skipped > 600, stats
+        else:
+            assert stats.fast_datagrams == stats.passes_skipped == 0, stats
+        return list(p.log.raw_frames), msgs, vehicle.latest_state, vehicle.physics.data.qpos.copy()
+    finally:
+        vehicle.stop()
+        assert vehicle.join(5.0), "vehicle thread did not stop"
+        pilot.close()
+        assert vehicle.error is None, vehicle.error
+
+
+def test_fast_paths_fly_bit_for_bit_like_the_plain_paths() -> None:
+    frames_f, msgs_f, st_f, qpos_f = _scripted_flight(fast=True)
+    frames_p, msgs_p, st_p, qpos_p = _scripted_flight(fast=False)
+    assert len(frames_f) > 800 and len(msgs_f) > 200
+    assert frames_f == frames_p  # every mocap datagram
+    # every MAVLink packet the pilot received, in order (per type the arrival order is the send order)
+    by_type_f = sorted(msgs_f, key=lambda e: e[1])
+    by_type_p = sorted(msgs_p, key=lambda e: e[1])
+    assert by_type_f == by_type_p
+    assert st_f == st_p and (qpos_f == qpos_p).all()
+    assert {typ for _, typ, _ in msgs_f} >= {"ATTITUDE", "HEARTBEAT", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT",
+                                             "SERVO_OUTPUT_RAW", "RC_CHANNELS"}
+
+
+def _state(t: float) -> PhysicsState:
+    return PhysicsState(t_s=t, p_enu_m=(0.0, 0.0, 1.0), v_enu_m_s=(0.0, 0.0, 0.0), q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                        gyro_frd_rad_s=(0.0, 0.0, 0.0), arm_angle_rad=1.57, gripper_closed=False, grasped_load=None,
+                        on_ground=False, motor_thrust_N=(3.5,) * 4, battery_v=12.4, battery_remaining_01=0.9,
+                        crashed=False)
+
+
+def _rc(ap: ArduCopterSim, *ch: int) -> None:
+    ap.handle_rc_override(255, 1, tuple(ch) + (65535,) * (8 - len(ch)))
+
+
+def test_servo6_servo7_follow_rc_within_servo_min_max() -> None:
+    ap = ArduCopterSim((("ACRO_TRAINER", 0),))  # ArduPilot's defaults: SERVOn_MIN 1100, SERVOn_MAX 1900
+    ap.update(_state(0.0))
+    _rc(ap, 1500, 1500, 1000, 1500, 0, 2200, 800)
+    ap.update(_state(0.005))
+    assert (ap.servo.arm_pwm_us, ap.servo.gripper_pwm_us) == (1900, 1100)
+    _rc(ap, 1500, 1500, 1000, 1500, 0, 1450, 1600)
+    ap.update(_state(0.01))
+    assert (ap.servo.arm_pwm_us, ap.servo.gripper_pwm_us) == (1450, 1600)  # inside: passed through
+    _rc(ap, 1500, 1500, 1000, 1500, 0, 0, 0)
+    ap.update(_state(0.015))
+    assert (ap.servo.arm_pwm_us, ap.servo.gripper_pwm_us) == (0, 0)  # no signal stays no signal (servo holds)
+    ap.params.set("SERVO6_MAX", 2050)
+    ap.params.set("SERVO7_MIN", 950)
+    _rc(ap, 1500, 1500, 1000, 1500, 0, 2200, 800)
+    ap.update(_state(0.02))
+    assert (ap.servo.arm_pwm_us, ap.servo.gripper_pwm_us) == (2050, 950)
+    ap.drain()
+    ap.handle(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                    mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0, 0, 0, 0, 0, 0))
+    parser = mavlink2.MAVLink(None)
+    raw = [m for b in ap.drain() for m in parser.parse_buffer(b) or [] if m.get_type() == "SERVO_OUTPUT_RAW"]
+    assert raw and (raw[-1].servo6_raw, raw[-1].servo7_raw) == (2050, 950)  # what the GCS sees, too
+
+
+def test_vehicle_boot_params_cover_the_fitted_servo_and_gripper() -> None:
+    cfg = PhysicsConfig()
+    ap = ArduCopterSim(boot_params(cfg))
+    arm = cfg.arm
+    assert ap.params.get("SERVO6_MIN") == min(arm.servo_pwm_at_0_us, arm.servo_pwm_at_pi_us)
+    assert ap.params.get("SERVO6_MAX") == max(arm.servo_pwm_at_0_us, arm.servo_pwm_at_pi_us)
+    assert ap.params.get("SERVO7_MIN") == min(arm.gripper_pwm_open_us, arm.gripper_pwm_closed_us)
+    assert ap.params.get("SERVO7_MAX") == max(arm.gripper_pwm_open_us, arm.gripper_pwm_closed_us)
+    ap.update(_state(0.0))
+    _rc(ap, 1500, 1500, 1000, 1500, 0, 2150, 2000)  # beyond the servo's 0 rad end and the gripper's closed end
+    ap.update(_state(0.005))
+    assert (ap.servo.arm_pwm_us, ap.servo.gripper_pwm_us) == (2000, 1600)
+    assert arm.servo_angle_rad(ap.servo.arm_pwm_us) == 0.0 and arm.gripper_closed(ap.servo.gripper_pwm_us)
+
+
+def test_skip_silent_pass_does_what_update_does() -> None:
+    """Twin autopilots, one skipping every pass it may, the other always updating: same outputs and packets."""
+    rng = random.Random(11)
+    states: list[PhysicsState] = []
+    src = lambda: states[-1]  # noqa: E731
+    params = (("ACRO_TRAINER", 0), ("FS_GCS_ENABLE", 1))
+    a, b = ArduCopterSim(params), ArduCopterSim(params)
+    a.state_source = src
+    skipped = 0
+    t = 0.0
+    texts: list[str] = []
+    parser = mavlink2.MAVLink(None)
+    for k in range(4000):
+        t = round(t + 0.005, 9)
+        on_ground = k < 400 or 2500 <= k < 2600
+        st = replace(_state(t), on_ground=on_ground, p_enu_m=(0.0, 0.0, 0.05 if on_ground else 1.0 + 1e-4 * k))
+        states.append(st)
+        if k % 7 == 0 or rng.random() < 0.05:  # the GCS's inputs: often the same, now and then a change
+            thr = 1000 if k < 200 or 3000 <= k < 3050 else 1515 + rng.choice([0, 0, 0, 30])
+            pitch = 1500 + rng.choice([0, 0, 100])
+            for ap in (a, b):
+                _rc(ap, 1500, pitch, thr, 1500)
+        if k == 200:
+            for ap in (a, b):
+                assert ap.set_mode(int(Mode.ACRO)) and ap.arm()
+        if k % 200 == 0 and k < 2800:  # GCS heartbeats (FS_GCS_ENABLE below: the failsafe fires after they stop)
+            for ap in (a, b):
+                ap.handle(_heartbeat_from_gcs())
+        if a.skip_silent_pass(st.t_s, st.crashed, st.on_ground):
+            skipped += 1
+        else:
+            a.update(st)
+        b.update(st)
+        assert (a.flight, a.servo, a.mode, a.armed) == (b.flight, b.servo, b.mode, b.armed), k
+        out = a.drain()
+        assert out == b.drain(), k
+        texts += [m.text for pkt in out for m in parser.parse_buffer(pkt) or [] if m.get_type() == "STATUSTEXT"]
+    assert skipped > 1000
+    assert a.mode == Mode.LAND and "GCS Failsafe" in str(texts)  # the failsafe fired in both, at the same pass
+
+
+def _heartbeat_from_gcs() -> Any:
+    sink = _Sink()
+    mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
+    mav.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+    (m,) = mavlink2.MAVLink(None).parse_buffer(sink.buf)
+    return m
