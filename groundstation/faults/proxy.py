@@ -319,11 +319,15 @@ class MavlinkFaultProxy:
     """GCS <-> vehicle MAVLink relay. The GCS sends to ``address``; replies go to whoever sent last.
 
     ``clock()`` is the fault clock (the mocap proxy's ``now_s`` in the rigs). ``signing_key`` (32 bytes) signs
-    the TIMESYNC acks it fabricates when the vehicle requires signing.
+    the TIMESYNC acks it fabricates when the vehicle requires signing (timestamps on the fault clock in
+    lockstep, ``link.signing.ClockedSigning``). ``tap`` (a list) gets every datagram relayed, as
+    ``("up" | "down", bytes)`` in relay order (the wire, for reproducibility checks).
     """
 
     def __init__(self, vehicle: tuple[str, int], clock: Callable[[], float], lockstep: bool,
-                 gcs_sysid: int = 255, signing_key: bytes | None = None) -> None:
+                 gcs_sysid: int = 255, signing_key: bytes | None = None,
+                 tap: list[tuple[str, bytes]] | None = None) -> None:
+        self.tap = tap
         self.vehicle = vehicle
         self.clock = clock
         self.lockstep = lockstep
@@ -340,13 +344,21 @@ class MavlinkFaultProxy:
 
         self._enc = mav2.MAVLink(None, srcSystem=gcs_sysid, srcComponent=190)
         if signing_key is not None:
+            from groundstation.link.signing import LOCKSTEP_EPOCH_10US, WALL_EPOCH_10US, ClockedSigning
+
+            fault_clock = self._fault_clock_s
+            self._enc.signing = (ClockedSigning(fault_clock, LOCKSTEP_EPOCH_10US) if lockstep
+                                 else ClockedSigning(time.time, WALL_EPOCH_10US))
             self._enc.signing.secret_key = signing_key
             self._enc.signing.link_id = 7
-            self._enc.signing.timestamp = int((time.time() - 1420070400) * 1e5)
             self._enc.signing.sign_outgoing = True
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mavlink-fault-proxy", daemon=True)
         self._thread.start()
+
+    def _fault_clock_s(self) -> float:
+        t = self.clock()
+        return 0.0 if math.isnan(t) else t
 
     @property
     def address(self) -> tuple[str, int]:
@@ -474,6 +486,8 @@ class MavlinkFaultProxy:
             return
         with self._lock:
             self._n[counter] += 1
+            if self.tap is not None and counter in ("up", "down"):
+                self.tap.append((counter, data))
 
 
 def _flip(data: bytes, rng: random.Random) -> bytes:

@@ -18,13 +18,17 @@ thread through ``SimVehicle.call`` while simulated time waits.
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from groundstation.faults.proxy import LinkFault, LinkFaultKind, MavlinkFaultProxy, MocapFaultProxy
 from groundstation.lockstep_harness import (
     GatedLink,
     LockstepRig,
+    RigConfig,
     build_lockstep_runtime,
+    deep_merge,
     free_udp_port,
     rig_settings,
 )
@@ -35,16 +39,36 @@ from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params,
 
 
 class FaultRig(LockstepRig):
-    """``LockstepRig`` with ``self.mocap`` (MocapFaultProxy) and ``self.link`` (MavlinkFaultProxy) in the wires."""
+    """``LockstepRig`` with ``self.mocap`` (MocapFaultProxy) and ``self.link`` (MavlinkFaultProxy) in the wires.
+
+    ``signing_key`` (32 bytes): MAVLink 2 signing on both ends (the ground station through a key file in
+    ``config.data_dir``, the fake vehicle through ``SimVehicleConfig.signing_key``, the proxy's fabricated
+    acks too); timestamps follow simulated time, so a signed run is reproducible. ``wire`` (a list) gets
+    every relayed datagram (``MavlinkFaultProxy.tap``).
+    """
 
     mocap: MocapFaultProxy
     link: MavlinkFaultProxy
+
+    def __init__(self, config: RigConfig, physics: Any = None, signing_key: bytes | None = None,
+                 wire: list[tuple[str, bytes]] | None = None) -> None:
+        super().__init__(config, physics)
+        self.signing_key = signing_key
+        self.wire = wire
 
     async def __aenter__(self) -> FaultRig:
         import time
 
         self._wall0 = time.monotonic()
         cfg = self.config
+        if self.signing_key is not None:
+            from groundstation.link.signing import write_key
+
+            key_file = Path(cfg.data_dir) / "mavlink-signing.key"
+            key_file.parent.mkdir(parents=True, exist_ok=True)
+            write_key(key_file, self.signing_key)
+            cfg = replace(cfg, settings_overrides=deep_merge(cfg.settings_overrides,
+                                                             {"link": {"signing_key_file": str(key_file)}}))
         gs_mocap_port = free_udp_port()
         self.mocap = MocapFaultProxy(("127.0.0.1", gs_mocap_port), lockstep=True)
         m = cfg.mocap
@@ -53,9 +77,10 @@ class FaultRig(LockstepRig):
                                    body_drop_prob=m.body_drop_prob, target=self.mocap.address)
         self.vehicle = SimVehicle(
             SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed, mocap=stream,
-                             params=cfg.sim_params),
+                             params=cfg.sim_params, signing_key=self.signing_key),
             physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
-        self.link = MavlinkFaultProxy(self.vehicle.mavlink_address, clock=lambda: self.mocap.now_s, lockstep=True)
+        self.link = MavlinkFaultProxy(self.vehicle.mavlink_address, clock=lambda: self.mocap.now_s, lockstep=True,
+                                      signing_key=self.signing_key, tap=self.wire)
         self.mocap.acker = self.link.ack_to_vehicle
         self.mocap.on_frame = self.link.on_frame
         self.settings = rig_settings(gs_mocap_port, self.link.address, cfg)
@@ -92,7 +117,7 @@ class FaultRig(LockstepRig):
             ap = ArduCopterSim((*boot_params(pc), *v.config.params), motor_max_thrust_N=pc.motors.max_thrust_N,
                                gcs_timesync_is_ack=True)
             if v.config.signing_key is not None:  # the key survives a reboot (ArduPilot keeps it in storage)
-                sign_mavlink(ap._mav, v.config.signing_key)  # noqa: SLF001
+                sign_mavlink(ap._mav, v.config.signing_key, sim_clock_s=v.signing_clock())  # noqa: SLF001
             v.autopilot = ap
 
         await asyncio.to_thread(v.call, reboot)

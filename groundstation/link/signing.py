@@ -10,11 +10,13 @@ as ArduPilot also allows). Refused packets are counted by pymavlink (``signing.r
 **Timestamps** (MAVLink 2 signing: 48 bits of 10 us since 2015-01-01 UTC, strictly increasing per stream; a
 receiver refuses one not above the last it saw from that stream). ``ClockedSigning`` makes the next
 timestamp ``max(last used + 1, epoch + clock * 1e5)``: it follows a clock yet never repeats or goes back
-(pymavlink adds 1 per packet signed and raises it to any newer timestamp received). In real time the clock
-is the wall clock (``time.time``, as the spec recommends); in **lockstep** it is simulated time from a fixed
-epoch (``LOCKSTEP_EPOCH_10US``), so a signed lockstep run is bit for bit the same for a seed. Replays are
-still refused within a run; across lockstep runs with the same key they are not (simulated time restarts):
-use a fresh key per simulated session if that matters.
+(pymavlink adds 1 per packet signed). In real time the clock is the wall clock (``time.time``, as the spec
+recommends) and, as pymavlink does, a newer timestamp received from the peer raises ours. In **lockstep** the
+clock is simulated time from a fixed epoch (``LOCKSTEP_EPOCH_10US``) on both ends and the peer's timestamps
+are not followed (when a packet arrives relative to our sends is wall-clock timing), so the timestamps, and
+with them the signatures, are the same for a seed. Replays are still refused within a run; across lockstep
+runs with the same key they are not (simulated time restarts): use a fresh key per simulated session if that
+matters.
 """
 
 from __future__ import annotations
@@ -105,12 +107,27 @@ def apply_signing(mav: Any, key: bytes, link_id: int = 0, clock: Any = None) -> 
     ``clock`` (``now_s()``, the link's clock): simulated time (``is_simulated``) gives lockstep timestamps from
     ``LOCKSTEP_EPOCH_10US``; otherwise (or None) the wall clock."""
     parse_key(key.hex())
-    if clock is not None and is_simulated(clock):
-        s = ClockedSigning(clock.now_s, LOCKSTEP_EPOCH_10US)
-    else:
-        s = ClockedSigning(time.time, WALL_EPOCH_10US)
+    simulated = clock is not None and is_simulated(clock)
+    s = ClockedSigning(clock.now_s, LOCKSTEP_EPOCH_10US) if simulated else ClockedSigning(time.time, WALL_EPOCH_10US)
     s.secret_key = key
     s.link_id = link_id
     s.sign_outgoing = True
     s.allow_unsigned_callback = allow_unsigned
     mav.signing = s
+    if simulated:
+        ignore_peer_timestamps(mav)
+
+
+def ignore_peer_timestamps(mav: Any) -> None:
+    """Keep ``mav``'s own signing timestamps on its clock: a verified packet's timestamp no longer raises them
+    (pymavlink's ``check_signature`` does; the per-stream replay check is unchanged). For lockstep."""
+    check = mav.check_signature
+    signing = mav.signing
+
+    def check_keeping_ours(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        ours = signing._last  # noqa: SLF001
+        ok = bool(check(msgbuf, src_system, src_component))
+        signing._last = ours  # noqa: SLF001
+        return ok
+
+    mav.check_signature = check_keeping_ours

@@ -1,0 +1,94 @@
+"""Signed lockstep is reproducible: MAVLink 2 signing timestamps follow simulated time on both ends.
+
+The real runtime flies the fake vehicle in lockstep through the fault rig with signing on (ground station
+key file, ``SimVehicleConfig.signing_key``): take-off and hover, every command given while simulated time is
+held. Two runs with the same seed must agree bit for bit: the ground station's estimate, states and commands,
+and every datagram each way on the wire, signatures included. Every packet is signed (RADIO_STATUS aside),
+and each stream's timestamps strictly increase and follow simulated time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from groundstation.faults.rig import FaultRig
+from groundstation.link.signing import LOCKSTEP_EPOCH_10US, TICKS_PER_S
+from groundstation.lockstep_harness import RigConfig
+from groundstation.sim.config import ArmKind, PhysicsConfig
+from groundstation.sim.mocap_stream import MocapStreamConfig
+from groundstation.snapshot import SupervisorState
+
+KEY = bytes(range(32))
+OVERRIDES: dict[str, Any] = {
+    "link": {"fix_params": True, **{k: {"min_us": 1000, "max_us": 2000}
+                                    for k in ("roll_pwm", "pitch_pwm", "yaw_pwm", "throttle_pwm")}},
+    "loop": {"rate_hz": 50.0},
+}
+
+
+def _flight(tmp: Path, seed: int) -> tuple[list[tuple[Any, ...]], list[tuple[str, bytes]], float]:
+    wire: list[tuple[str, bytes]] = []
+    cfg = RigConfig(seed=seed, physics=PhysicsConfig(arm_kind=ArmKind.NONE), mocap=MocapStreamConfig(rate_hz=100.0),
+                    settings_overrides=OVERRIDES, data_dir=tmp, wall_limit_s=100.0)
+
+    async def main() -> tuple[list[tuple[Any, ...]], float]:
+        trace: list[tuple[Any, ...]] = []
+        async with FaultRig(cfg, signing_key=KEY, wire=wire) as rig:
+            def sample(s: Any) -> None:
+                trace.append((s.t_s, s.supervisor.state, s.com, s.command))  # the CoM estimate, the command sent
+
+            rig.on_snapshot = sample
+            await rig.take_off(1.0)  # every command while simulated time is held: reproducible
+            s = await rig.wait_sim(1.5)
+            rig.release()
+            assert s.link.connected and s.link.armed and s.supervisor.state is SupervisorState.FLYING, s.link
+            return trace, s.t_s
+
+    trace, t_end_s = asyncio.run(main())
+    return trace, wire, t_end_s
+
+
+def _signed_timestamps(wire: list[tuple[str, bytes]], direction: str) -> dict[tuple[int, int, int], list[int]]:
+    """(link id, system, component) -> the signing timestamps of that stream, in wire order."""
+    parser = mav2.MAVLink(None)
+    parser.robust_parsing = True
+    streams: dict[tuple[int, int, int], list[int]] = {}
+    for d, data in wire:
+        if d != direction:
+            continue
+        i = 0
+        while i < len(data):
+            assert data[i] == mav2.PROTOCOL_MARKER_V2, f"not MAVLink 2: {data[i:i + 10]!r}"
+            plen, flags, sysid, compid = data[i + 1], data[i + 2], data[i + 5], data[i + 6]
+            msgid = int.from_bytes(data[i + 7:i + 10], "little")
+            end = i + 10 + plen + 2
+            if flags & mav2.MAVLINK_IFLAG_SIGNED:
+                link_id = data[end]
+                ts = int.from_bytes(data[end + 1:end + 7], "little")
+                streams.setdefault((link_id, sysid, compid), []).append(ts)
+                end += mav2.MAVLINK_SIGNATURE_BLOCK_LEN
+            else:
+                assert msgid == mav2.MAVLINK_MSG_ID_RADIO_STATUS, f"unsigned message {msgid} on a signed link"
+            i = end
+    return streams
+
+
+def test_signed_lockstep_is_bit_exact_for_a_seed(tmp_path: Path) -> None:
+    trace1, wire1, t1 = _flight(tmp_path / "a", seed=3)
+    trace2, wire2, t2 = _flight(tmp_path / "b", seed=3)
+    assert len(trace1) > 250 and len(wire1) > 1000
+    assert trace1 == trace2 and t1 == t2  # truth, estimate, states: bit for bit
+    for direction in ("up", "down"):  # every datagram each way, signatures and timestamps included (how the
+        # two directions interleave at the relay is wall-clock timing)
+        assert [d for k, d in wire1 if k == direction] == [d for k, d in wire2 if k == direction], direction
+    for direction in ("up", "down"):
+        streams = _signed_timestamps(wire1, direction)
+        assert streams, direction
+        for key, stamps in streams.items():
+            assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False)), (direction, key)  # replay-proof
+            first_s, last_s = ((ts - LOCKSTEP_EPOCH_10US) / TICKS_PER_S for ts in (stamps[0], stamps[-1]))
+            assert 0.0 <= first_s < last_s <= t1 + 1.0, (direction, key, first_s, last_s)  # simulated time
