@@ -418,9 +418,6 @@ LAB_BODIES = ({"id": 1, "name": "vehicle", "role": "vehicle"},
               {"id": 20, "name": "brick", "role": "load"})
 # pure rate control in ACRO; no auto-disarm on the ground (a test may wait there)
 LAB_SIM_PARAMS: tuple[tuple[str, float], ...] = (("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0))
-# Position-loop gains for placing a load within 3 cm in the downwash over the table (docs/runtime.md §Tasks,
-# measured there against the thesis's kb = 0.5, k_I = (1.5, 1.5, 2)); both gain conditions ([4.2.36], sigma~) hold.
-PICK_PLACE_GAINS: dict[str, Any] = {"kb": 1.5, "k_i": [2.5, 2.5, 3.0]}
 
 
 def lab_disturbances(gust_std_m_s: float = 0.3, mean_wind_m_s: float = 0.2) -> DisturbanceConfig:
@@ -444,7 +441,8 @@ def lab_settings_overrides(gains: dict[str, Any] | None = None,
                            extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Ground-station settings of the lab (over ``rig_settings``' loopback base): the bodies, a 50 Hz loop, the
     arm fitted (so ``link.thrust.hover_mass_kg`` defaults to m_q + m_l, what the vehicle learned its hover
-    throttle with), a fence around the lab; ``gains`` over the thesis's §11.1 gains; ``extra`` merged last."""
+    throttle with), a fence around the lab; the thesis's §11.1 gains (the settings' defaults) unless ``gains``
+    overrides some; ``extra`` merged last."""
     over: dict[str, Any] = {
         "mocap": {"bodies": [dict(b) for b in LAB_BODIES]},
         "loop": {"rate_hz": 50.0},

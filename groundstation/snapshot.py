@@ -65,6 +65,7 @@ class SupervisorView:
     since_s: float = 0.0  # loop clock when the state was entered, s
     preflight_ok: bool = False
     preflight_problems: tuple[str, ...] = ()
+    grounded: bool = False  # 'flying' but standing on the ground (e.g. sank onto it): see Supervisor._check_grounded
 
 
 @dataclass(frozen=True, slots=True)

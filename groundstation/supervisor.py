@@ -34,6 +34,10 @@ from groundstation.snapshot import Event, EventLevel, Failsafe, SupervisorState,
 
 _ARM_GRACE_S = 3.0  # vehicle may report 'disarmed' for this long after an accepted arm (heartbeat lag)
 _FAULT_PERSIST_S = 0.5  # controller faults persisting this long during a landing: go blind
+_GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as grounded
+_GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
+# band: a vehicle hovering a few cm up in ground effect, e.g. after a bounce, is not on the ground)
+_STILL_M_S = 0.15  # "still": CoM speed below this, m/s
 _S = SupervisorState
 
 
@@ -92,6 +96,7 @@ class Supervisor:
         self._armed_at_s = -math.inf
         self._z_ground_m = safety.ground_z_m  # CoM height at arming (on the ground)
         self._down_since_s: float | None = None
+        self._grounded_since_s: float | None = None  # 'flying', down and still since (None: not)
         self._fault_since_s: float | None = None
         self._blind_end_s = math.inf
         self._fence_latched = False
@@ -240,6 +245,7 @@ class Supervisor:
 
         if st is _S.FLYING:
             self._check_fence(inp)
+            self._check_grounded(inp)
         if st is _S.LANDING:
             self._check_touchdown(inp)
         return self._decision()
@@ -320,6 +326,37 @@ class Supervisor:
             self._set(_S.LANDED, "blind descent finished (predicted touchdown)", inp.t_s)
             self._act(ActionKind.DISARM, "blind landing complete")
 
+    def _down_and_still(self, inp: SupervisorInputs) -> bool:
+        """CoM within 3 cm of its height at arming (or below it) and slower than 0.15 m/s (3-D)."""
+        if inp.com_p_m is None or inp.com_v_m_s is None:
+            return False
+        v = inp.com_v_m_s
+        return (inp.com_p_m[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
+                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
+
+    def _check_grounded(self, inp: SupervisorInputs) -> None:
+        """'flying' but standing on the ground (sank onto it, or never lifted off): shown in the view
+        (``grounded`` and the reason) and as an event, after ``_GROUNDED_HOLD_S``; cleared when it moves or rises.
+        Only reported: the controller keeps flying the reference, and landing or disarming stays the operator's
+        (or the task's) decision."""
+        if not self._down_and_still(inp):
+            self._grounded_since_s = None
+            if self._view.grounded:
+                self._view = replace(self._view, grounded=False)
+                self._set(_S.FLYING, "flying (off the ground again)", inp.t_s)
+                self._event(EventLevel.INFO, "off the ground again")
+            return
+        if self._grounded_since_s is None:
+            self._grounded_since_s = inp.t_s
+        if not self._view.grounded and inp.t_s - self._grounded_since_s >= _GROUNDED_HOLD_S:
+            assert inp.com_p_m is not None
+            h = inp.com_p_m[2] - self._z_ground_m
+            why = (f"on the ground while flying: CoM {h:+.2f} m from its height at arming, still for "
+                   f"{_GROUNDED_HOLD_S:g} s (land or disarm)")
+            self._view = replace(self._view, grounded=True)
+            self._set(_S.FLYING, why, inp.t_s)
+            self._event(EventLevel.WARNING, why)
+
     def _check_touchdown(self, inp: SupervisorInputs) -> None:
         if inp.com_p_m is None or inp.com_v_m_s is None:
             return
@@ -343,7 +380,8 @@ class Supervisor:
             return
         if v.state is not state:
             self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}")
-            self._view = replace(v, state=state, reason=reason, since_s=t_s)
+            self._view = replace(v, state=state, reason=reason, since_s=t_s, grounded=False)
+            self._grounded_since_s = None
         else:
             self._view = replace(v, reason=reason)
 

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from controllers.types import ControllerVariant
 from groundstation import commands_api as ca
-from groundstation.lockstep_harness import PICK_PLACE_GAINS, LockstepRig, lab_disturbances, lab_rig_config
+from groundstation.lockstep_harness import LockstepRig, lab_disturbances, lab_rig_config
 from groundstation.snapshot import Snapshot, SupervisorState
 
 ALT_M = 0.9
@@ -25,7 +25,7 @@ def test_gain_and_variant_change_in_flight_keeps_hovering() -> None:
             errs.append(math.dist(s.com.p_m, s.reference.p_m))
 
     async def body() -> None:
-        async with LockstepRig(lab_rig_config(4, lab_disturbances(), with_load=False, gains=PICK_PLACE_GAINS,
+        async with LockstepRig(lab_rig_config(4, lab_disturbances(), with_load=False,
                                               wall_limit_s=90.0)) as rig:
             await rig.take_off(ALT_M)
             await rig.run_until(lambda s: False, 6.0)  # hover: delta-hat learns the hover correction

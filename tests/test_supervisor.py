@@ -186,3 +186,55 @@ def test_blind_lander_levels_and_descends() -> None:
     hover = 1.5 * 9.81
     assert min(thrusts[100:140]) == pytest.approx(1.5 * (9.81 - 1.0), rel=1e-3)  # descent entry
     assert thrusts[-1] == pytest.approx(hover, rel=1e-3)  # then constant speed
+
+
+def test_flying_but_on_the_ground_is_reported_as_grounded_then_cleared() -> None:
+    """Down (CoM within 3 cm of its arming height) and still for 1 s while 'flying': the view says
+    grounded (state stays flying, the controller keeps the vehicle), with a warning; moving again clears it."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    events: list[str] = []
+
+    def step(t: float, z: float, vz: float = 0.0) -> None:
+        d = sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.3, 0.0, z), com_v_m_s=(0.0, 0.0, vz)))
+        events.extend(e.text for e in d.events)
+
+    for k in range(100):  # hovering at 1 m: never grounded
+        step(t + k * DT, 1.0)
+    for k in range(100, 200):  # hovering still 6 cm over the ground (ground effect, after a bounce): not grounded
+        step(t + k * DT, 0.16)
+    assert not sup.view.grounded
+    t += 200 * DT
+    for k in range(45):  # sank onto the ground (2 cm above its height at arming, 0.1 m), still: not yet 1 s
+        step(t + k * DT, 0.12)
+    assert not sup.view.grounded and sup.state is S.FLYING
+    for k in range(45, 60):
+        step(t + k * DT, 0.12)
+    assert sup.view.grounded and sup.state is S.FLYING and sup.mode is ControlMode.TRACK
+    assert "on the ground while flying" in sup.view.reason
+    assert sum("on the ground while flying" in e for e in events) == 1
+    assert sup.request_disarm(False) is not None  # still refused without force: only reported
+    t += 60 * DT
+    step(t, 0.12, vz=0.4)  # lifting off again
+    assert not sup.view.grounded and "off the ground again" in events[-1]
+    # down but moving (sliding, bouncing) is not grounded; a still spell shorter than 1 s is not either
+    for k in range(1, 200):
+        step(t + k * DT, 0.12, vz=0.3 if (k // 40) % 2 else 0.0)
+    assert not sup.view.grounded
+    # landing resets it (the touchdown logic owns the ground from there)
+    for k in range(60):
+        step(t + 4.0 + k * DT, 0.12)
+    assert sup.view.grounded
+    sup.on_land(t + 5.3)
+    assert sup.state is S.LANDING and not sup.view.grounded
+
+
+def test_slow_lift_off_reports_grounded_until_it_rises() -> None:
+    """A take-off that does not lift the vehicle (too heavy, wrong thrust model) is on the ground, and says so."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    for k in range(1, 80):
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1)))
+    assert sup.view.grounded
+    sup.update(inputs(t + 80 * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.5), com_v_m_s=(0.0, 0.0, 0.5)))
+    assert not sup.view.grounded and sup.state is S.FLYING

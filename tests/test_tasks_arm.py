@@ -15,7 +15,6 @@ from controllers.com import arm_direction_b
 from controllers.geometry import R_from_quat_wxyz
 from groundstation import commands_api as ca
 from groundstation.lockstep_harness import (
-    PICK_PLACE_GAINS,
     TABLE_H_M,
     TABLE_XY_M,
     LockstepRig,
@@ -37,7 +36,7 @@ def test_ch8_arm_controller_tracks_while_the_vehicle_flies_the_inspection_circle
     gammas: list[float] = []
 
     async def body() -> None:
-        async with LockstepRig(lab_rig_config(4, with_load=False, gains=PICK_PLACE_GAINS), physics=phys) as rig:
+        async with LockstepRig(lab_rig_config(4, with_load=False), physics=phys) as rig:
             await rig.take_off(0.9)
             out = await rig.call(ca.StartTask("inspection_circle", {"point_m": list(POINT), "radius_m": 0.7,
                                                                     "height_m": 0.5, "omega_rad_s": 0.4}))

@@ -3,8 +3,8 @@
 gain and turbulence, wind and gusts, battery sag, thrust-model mismatch).
 
 Backend: RC override in ACRO (the thesis's), arm joint on RC6 and gripper on RC7 through the link's PWM
-calibration; ArduCopter's default ACRO and the thesis's ky = 5. pick_and_place flies ``PICK_PLACE_GAINS``
-(see its docstring and docs/runtime.md §Tasks for why).
+calibration; ArduCopter's default ACRO and the thesis's §11.1 gains (kb 0.5, ky 5, k_I (1.5, 1.5, 2): the
+settings' defaults).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from groundstation import commands_api as ca
 from groundstation.lockstep_harness import (
     LOAD_HALF_M,
     LOAD_M,
-    PICK_PLACE_GAINS,
     TARGET2_M,
     LockstepRig,
     lab_disturbances,
@@ -43,7 +42,7 @@ def test_failed_grasp_is_retried_then_aborted_safely_with_pauses_reported() -> N
             phases.append(s.task.phase)
 
     async def body() -> None:
-        cfg = lab_rig_config(1, lab_disturbances(), gains=PICK_PLACE_GAINS, wall_limit_s=100.0)
+        cfg = lab_rig_config(1, lab_disturbances(), wall_limit_s=100.0)
         async with LockstepRig(cfg) as rig:
             await rig.arm()
             home = rig.snap().com
@@ -108,7 +107,7 @@ def test_abort_mid_task_hovers_then_lands_safely() -> None:
 
 def _pick_and_place(seed: int) -> dict:
     async def body() -> dict:
-        async with LockstepRig(lab_rig_config(seed, lab_disturbances(), gains=PICK_PLACE_GAINS)) as rig:
+        async with LockstepRig(lab_rig_config(seed, lab_disturbances())) as rig:
             await rig.arm()
             assert (await rig.call(ca.StartTask("pick_and_place", COMPACT))).ok
             pauses: list[str] = []

@@ -20,6 +20,13 @@ Phases (``PickAndPlace.phase``)::
   ``max_grasp_attempts``; then the task gives up safely: gripper open, climb, home, land (FAILED).
 * After the grasp is confirmed the model gets m_L (mass [10.2.4] and CoM [10.2.2]); after the release
   is confirmed (the load stays behind when the vehicle climbs), m_L = 0.
+
+Gains: none of its own; it flies whatever the controller has, and succeeds with the thesis's §11.1 gains (the
+settings' defaults, kb 0.5, k_I (1.5, 1.5, 2)): in the lockstep lab with ground-effect turbulence and gusts,
+20/20 seeds placed within 1.3 cm, horizontal CoM error in the descents RMS 19 mm, max <= 41 mm, the descent
+paused 2.8 s a run on average (kb 1.5, k_I (2.5, 2.5, 3): RMS 15 mm, max <= 35 mm, paused 1.0 s; same
+placement). The shrinking threshold pauses the descent while the error is out, and the release waits for the
+release height, so the larger errors of the softer loop cost time, not accuracy (docs/runtime.md §Tasks).
 """
 
 from __future__ import annotations

@@ -96,7 +96,7 @@ class LockstepSim:
     (this one also renders WebGL in software for the browser test)."""
 
     def __init__(self, data_dir: str, extra: dict[str, Any] | None = None) -> None:
-        from groundstation.lockstep_harness import LAB_SIM_PARAMS, PICK_PLACE_GAINS, lab_physics_config, lab_settings
+        from groundstation.lockstep_harness import LAB_SIM_PARAMS, lab_physics_config, lab_settings
         from groundstation.sim.mocap_stream import MocapStreamConfig
         from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -108,7 +108,7 @@ class LockstepSim:
                              params=LAB_SIM_PARAMS),
             physics_config=lab_physics_config(None, with_load=True))
         self.settings: Settings = lab_settings(mocap_port, self.vehicle.mavlink_address, Path(data_dir),
-                                               {"api": {"dashboard_port": 0}, **(extra or {})}, PICK_PLACE_GAINS)
+                                               {"api": {"dashboard_port": 0}, **(extra or {})})
 
     def start(self) -> None:
         """After the runtime is up: the first mocap frame must find the ground station listening."""
