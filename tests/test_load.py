@@ -13,7 +13,19 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from groundstation.faults.load import LoadConfig, run_load
+from groundstation.faults.load import LoadConfig, _shares, period_stats, run_load
+
+
+def test_period_stats_pool_recordings_without_bridging_them() -> None:
+    """The idle baseline pools the windows before and after the load; the gap between them is not a period."""
+    dt = 1.0 / 35.0
+    before = [i * dt for i in range(10)]
+    after = [100.0 + i * dt + (0.002 if i == 5 else 0.0) for i in range(10)]  # one tick 2 ms late
+    pooled = period_stats(before, after)
+    assert pooled.rows == 20 and pooled.gaps == 0
+    assert abs(pooled.jitter_ms_max - 2.0) < 1e-6 and pooled.jitter_ms_p50 < 1e-6
+    assert period_stats(before + after).gaps == 1  # bridged: a 100 s "period"
+    assert _shares(50, 2) == [25, 25] and _shares(5, 2) == [3, 2] and sum(_shares(20, 3)) == 20
 
 
 def test_load_short(tmp_path: Path) -> None:
@@ -22,12 +34,14 @@ def test_load_short(tmp_path: Path) -> None:
     print(f"\nidle p99 {r.idle.jitter_ms_p99:.2f} ms, loaded p99 {r.loaded.jitter_ms_p99:.2f} ms "
           f"(x{r.jitter_ratio:.1f}, max {r.loaded.jitter_ms_max:.1f} ms); REST {r.rest_requests} requests, "
           f"p50 {r.rest_latency_ms_p50:.0f} ms p99 {r.rest_latency_ms_p99:.0f} ms; ws {r.ws_messages}, "
-          f"dashboards {r.dash_messages} messages; landed in {r.landed_after_s:.1f} s")
+          f"dashboards {r.dash_messages} messages; landed in {r.landed_after_s:.1f} s; load average / ground-station "
+          f"CPU share per phase (idle, loaded, idle): {[(p.loadavg_1min, round(p.gs_cpu_share, 2)) for p in r.phases]}")
     assert r.rest_errors == 0 and r.ws_errors == 0 and r.dash_errors == 0
     assert r.rest_requests >= cfg.rest and r.ws_messages >= cfg.ws * 5 and r.dash_messages >= cfg.dashboards
     assert r.dropped_rows_loaded == 0 and r.dropped_rows_idle == 0
     assert r.loaded.rows >= 0.8 * 35.0 * cfg.duration_s
-    assert r.idle.gaps == 0
+    assert r.idle.gaps == 0 and r.idle_before is not None and r.idle_after is not None
+    assert len(r.phases) == 3 and r.phases[1].gs_cpu_share > 0
     print(f"failsafes under load: {r.failsafes or 'none'}")
 
 

@@ -9,21 +9,29 @@
 3. records ``duration_s`` with the clients attached (``load.csv``): ``rest`` clients polling ``GET /state``
    at ``rest_hz`` each, ``ws`` telemetry websockets at ``ws_hz``, ``dashboards`` websocket clients of the viser
    server reading every scene/GUI update (what a browser tab receives);
-4. lands, disarms, stops; compares the two recordings.
+4. records ``idle_s`` of idle hover again (``idle_after.csv``);
+5. lands, disarms, stops; compares the recordings.
 
 Jitter is measured from the recordings (each row is one tick, ``t_s`` is the tick's monotonic time): p99 of
 |period - 1/rate|. "Nothing dropped": the recorder's ``dropped_rows`` is 0 and no period is longer than 1.5
-nominal periods (a missing row would show as a gap). The clients run in this process (another process than
-the ground station, as remote clients would be).
+nominal periods (a missing row would show as a gap).
+
+Fairness on a shared machine: the idle baseline is the periods of *both* idle windows pooled (before and after
+the load, so a change of background load during the run shows in both), and each phase records the 1-minute
+load average and the ground station process's CPU use, so a ratio can be read against what else ran. The
+clients run in ``client_procs`` worker processes (not the ground station's, nor this driver's), their share
+of each client kind spread evenly, so one client process's own event loop does not cap the load offered.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import math
+import multiprocessing
 import os
 import signal
 import socket
@@ -49,6 +57,7 @@ class LoadConfig:
     ws: int = 20
     ws_hz: float = 10.0
     dashboards: int = 5
+    client_procs: int = 2  # worker processes the clients are spread over
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -62,6 +71,18 @@ class ClientStats:
     dash_messages: int = 0
     dash_bytes: int = 0
     dash_errors: int = 0
+
+    def merge(self, other: ClientStats) -> None:
+        for k, v in asdict(other).items():
+            setattr(self, k, getattr(self, k) + v)
+
+
+@dataclass(frozen=True, slots=True)
+class PhaseLoad:
+    """What else the machine did during one phase (wall clock)."""
+
+    loadavg_1min: float  # os.getloadavg()[0] at the end of the phase
+    gs_cpu_share: float  # ground-station process CPU seconds per wall second (1.0 = one core)
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +111,9 @@ class LoadResult:
     landed_after_s: float
     config: LoadConfig
     failsafes: tuple[str, ...] = ()  # failsafes seen in the loaded recording ("t_s reason"), () = none
+    idle_before: PeriodStats | None = None  # the two idle windows alone (``idle`` pools them)
+    idle_after: PeriodStats | None = None
+    phases: tuple[PhaseLoad, ...] = ()  # idle before, loaded, idle after
 
     @property
     def jitter_ratio(self) -> float:
@@ -103,12 +127,12 @@ def _pct(vals: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
 
 
-def period_stats(t_s: list[float], rate_hz: float = RATE_HZ) -> PeriodStats:
-    """Tick-period jitter of one recording (pure)."""
+def period_stats(*recordings: list[float], rate_hz: float = RATE_HZ) -> PeriodStats:
+    """Tick-period jitter of one or more recordings' tick times (periods pooled; never across recordings)."""
     nominal = 1.0 / rate_hz
-    periods = [b - a for a, b in zip(t_s, t_s[1:], strict=False)]
+    periods = [b - a for t_s in recordings for a, b in zip(t_s, t_s[1:], strict=False)]
     jit = [abs(p - nominal) * 1e3 for p in periods]
-    return PeriodStats(len(t_s), _pct(jit, 0.5), _pct(jit, 0.99), max(jit, default=math.nan),
+    return PeriodStats(sum(len(t) for t in recordings), _pct(jit, 0.5), _pct(jit, 0.99), max(jit, default=math.nan),
                        sum(1 for p in periods if p > 1.5 * nominal))
 
 
@@ -245,75 +269,122 @@ async def _ws_client(url: str, stop: asyncio.Event, cs: ClientStats, dashboard: 
             cs.ws_errors += 1
 
 
+async def _clients(base: str, dash_port: int, rest: int, ws: int, dashboards: int, cfg: LoadConfig,
+                   seconds: float) -> ClientStats:
+    """``rest`` + ``ws`` + ``dashboards`` clients for ``seconds`` (one event loop), their stats."""
+    import httpx
+
+    cs = ClientStats()
+    stop = asyncio.Event()
+    limits = httpx.Limits(max_connections=rest + 5, max_keepalive_connections=rest + 5)
+    port = int(base.rsplit(":", 1)[1])
+    async with httpx.AsyncClient(limits=limits) as load_client:
+        tasks = [asyncio.create_task(_rest_client(load_client, base, cfg.rest_hz, stop, cs)) for _ in range(rest)]
+        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{port}/telemetry?rate_hz={cfg.ws_hz}", stop, cs,
+                                                 False)) for _ in range(ws)]
+        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{dash_port}", stop, cs, True))
+                  for _ in range(dashboards)]
+        await asyncio.sleep(seconds)
+        stop.set()
+        await asyncio.sleep(0.5)
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(BaseException):
+                await t
+    return cs
+
+
+def _client_worker(args: tuple[str, int, int, int, int, LoadConfig, float]) -> ClientStats:
+    """One client process (``multiprocessing``, spawn): its share of the clients."""
+    return asyncio.run(_clients(*args))
+
+
+def _warm_up() -> bool:
+    """Import what a client process needs before anything is measured."""
+    import httpx  # noqa: F401
+    import viser  # noqa: F401
+    import websockets  # noqa: F401
+
+    return True
+
+
+def _shares(n: int, k: int) -> list[int]:
+    return [n // k + (1 if i < n % k else 0) for i in range(k)]
+
+
+def _cpu_s(pid: int) -> float:
+    import psutil
+
+    with contextlib.suppress(Exception):
+        t = psutil.Process(pid).cpu_times()
+        return float(t.user + t.system)
+    return math.nan
+
+
 async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadConfig | None,
-                  cs: ClientStats) -> dict[str, Any]:
+                  cs: ClientStats, gs_pid: int, dash_port: int,
+                  pool: concurrent.futures.ProcessPoolExecutor | None = None) -> tuple[dict[str, Any], PhaseLoad]:
     r = await client.post(f"{base}/recorder/start", json={"name": name})
     assert r.status_code == 200, r.text
-    stop = asyncio.Event()
-    tasks: list[asyncio.Task[None]] = []
-    if cfg is not None:
-        import httpx
-
-        limits = httpx.Limits(max_connections=cfg.rest + 5, max_keepalive_connections=cfg.rest + 5)
-        load_client = httpx.AsyncClient(limits=limits)
-        port = int(base.rsplit(":", 1)[1])
-        tasks += [asyncio.create_task(_rest_client(load_client, base, cfg.rest_hz, stop, cs)) for _ in range(cfg.rest)]
-        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{port}/telemetry?rate_hz={cfg.ws_hz}", stop, cs,
-                                                 False)) for _ in range(cfg.ws)]
-        dash = cfg.dashboards
-        tasks += [asyncio.create_task(_ws_client(f"ws://127.0.0.1:{_DASH_PORT[0]}", stop, cs, True))
-                  for _ in range(dash)]
-    await asyncio.sleep(seconds)
-    stop.set()
-    r = await client.post(f"{base}/recorder/stop", json={})  # the recording covers exactly the loaded span
+    cpu0, wall0 = _cpu_s(gs_pid), time.monotonic()
+    if cfg is not None and pool is not None:
+        k = max(1, cfg.client_procs)
+        jobs = [(base, dash_port, a, b, c, cfg, seconds)
+                for a, b, c in zip(_shares(cfg.rest, k), _shares(cfg.ws, k), _shares(cfg.dashboards, k), strict=True)]
+        futs = [asyncio.wrap_future(pool.submit(_client_worker, j)) for j in jobs]
+        for part in await asyncio.wait_for(asyncio.gather(*futs), seconds + 60.0):
+            cs.merge(part)
+    else:
+        await asyncio.sleep(seconds)
+    phase = PhaseLoad(os.getloadavg()[0], (_cpu_s(gs_pid) - cpu0) / max(1e-9, time.monotonic() - wall0))
+    r = await client.post(f"{base}/recorder/stop", json={})  # the recording covers the span (+ the clients' exit)
     assert r.status_code == 200, r.text
-    await asyncio.sleep(0.5)
-    for t in tasks:
-        t.cancel()
-    for t in tasks:
-        with contextlib.suppress(BaseException):
-            await t
-    if cfg is not None:
-        await load_client.aclose()
     await asyncio.sleep(1.5)  # the writer finishes the file
-    return (await client.get(f"{base}/recorder")).json()
-
-
-_DASH_PORT = [0]
+    return (await client.get(f"{base}/recorder")).json(), phase
 
 
 async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
     gs = GroundStationProcess(data_dir)
-    _DASH_PORT[0] = gs.dash_port
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
             base = gs.base
             await wait_state(client, base, lambda s: True, 60.0, "the REST server")
             await take_off(client, base)
-            idle_stats = ClientStats()
-            rec_idle = await _record(client, base, "idle", cfg.idle_s, None, idle_stats)
+            rec_idle, ph_idle = await _record(client, base, "idle", cfg.idle_s, None, ClientStats(), gs.proc.pid,
+                                              gs.dash_port)
             cs = ClientStats()
-            rec_load = await _record(client, base, "load", cfg.duration_s, cfg, cs)
+            k = max(1, cfg.client_procs)
+            with concurrent.futures.ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn")) as pool:
+                warm = [asyncio.wrap_future(pool.submit(_warm_up)) for _ in range(k)]
+                await asyncio.wait_for(asyncio.gather(*warm), 60.0)  # processes up and imported, not measured
+                rec_load, ph_load = await _record(client, base, "load", cfg.duration_s, cfg, cs, gs.proc.pid,
+                                                  gs.dash_port, pool)
+            _, ph_after = await _record(client, base, "idle_after", cfg.idle_s, None, ClientStats(), gs.proc.pid,
+                                        gs.dash_port)
             landed_s = await land(client, base)
             if time.monotonic() - t_wall0 > cfg.wall_limit_s:
                 raise TimeoutError("load run exceeded its wall-clock limit")
     finally:
         gs.stop()
     idle = read_recording(data_dir / "idle.csv")
+    after = read_recording(data_dir / "idle_after.csv")
     loaded = read_recording(data_dir / "load.csv")
     st_idle = rec_idle.get("status", rec_idle)
     st_load = rec_load.get("status", rec_load)
+    t_idle, t_after = idle.column("t_s"), after.column("t_s")
     return LoadResult(
-        idle=period_stats(idle.column("t_s")), loaded=period_stats(loaded.column("t_s")),
+        idle=period_stats(t_idle, t_after), loaded=period_stats(loaded.column("t_s")),
         dropped_rows_idle=int(st_idle.get("dropped_rows", -1)) if isinstance(st_idle, dict) else -1,
         dropped_rows_loaded=int(st_load.get("dropped_rows", -1)) if isinstance(st_load, dict) else -1,
         rest_requests=cs.rest_requests, rest_errors=cs.rest_errors,
         rest_latency_ms_p50=_pct(cs.rest_latency_ms, 0.5), rest_latency_ms_p99=_pct(cs.rest_latency_ms, 0.99),
         ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
-        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded))
+        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded),
+        idle_before=period_stats(t_idle), idle_after=period_stats(t_after), phases=(ph_idle, ph_load, ph_after))
 
 
 def _failsafes(rec: Any) -> tuple[str, ...]:
@@ -338,7 +409,14 @@ def summary(r: LoadResult) -> dict[str, float]:
         "load_ws_messages": float(r.ws_messages), "load_ws_errors": float(r.ws_errors),
         "load_dashboard_messages": float(r.dash_messages), "load_dashboard_errors": float(r.dash_errors),
         "load_landed_after_s": r.landed_after_s, "load_failsafes": float(len(r.failsafes)),
+        "load_idle_before_jitter_ms_p99": r.idle_before.jitter_ms_p99 if r.idle_before else math.nan,
+        "load_idle_after_jitter_ms_p99": r.idle_after.jitter_ms_p99 if r.idle_after else math.nan,
+        **{f"load_{name}_loadavg": ph.loadavg_1min for name, ph in zip(_PHASES, r.phases, strict=False)},
+        **{f"load_{name}_gs_cpu_share": ph.gs_cpu_share for name, ph in zip(_PHASES, r.phases, strict=False)},
     }
+
+
+_PHASES = ("idle_before", "loaded", "idle_after")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -348,10 +426,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rest", type=int, default=50)
     p.add_argument("--ws", type=int, default=20)
     p.add_argument("--dashboards", type=int, default=5)
+    p.add_argument("--client-procs", type=int, default=2, help="worker processes for the clients")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
-                     wall_limit_s=a.duration + a.idle + 180.0)
+                     client_procs=a.client_procs, wall_limit_s=a.duration + 2 * a.idle + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
