@@ -14,7 +14,9 @@ failsafe, link and mocap health. NaN marks a value not available in that tick.
 
 At stop the thread writes ``<name>.summary.json`` (RMS and max position error per axis and in
 norm, over the rows with a reference) and ``<name>.png`` (position vs reference per axis, like the
-thesis's Fig. 11.1) with matplotlib's Agg backend.
+thesis's Fig. 11.1) with matplotlib's Agg backend. Memory stays flat however long the recording: the
+summary is accumulated as it goes (``ErrorAccumulator``) and the plot keeps a decimated trace of at most
+20 000 samples (``PlotTrace``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import queue
 import re
 import threading
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,19 +140,77 @@ class Summary:
     norm: AxisError
 
 
+class ErrorAccumulator:
+    """Running RMS and max of the CoM position error p - p* per axis and in norm: O(1) memory however
+    long the recording (the writer used to keep every row's p and p* until stop: ~300 B a row, 36 MB for
+    10 min at 200 Hz)."""
+
+    __slots__ = ("n", "_sq", "_max")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._sq = [0.0, 0.0, 0.0, 0.0]  # sum of squares: x, y, z, norm, m^2
+        self._max = [0.0, 0.0, 0.0, 0.0]  # max |error|: x, y, z, norm, m
+
+    def add(self, p: tuple[float, float, float], r: tuple[float, float, float]) -> None:
+        ex, ey, ez = p[0] - r[0], p[1] - r[1], p[2] - r[2]
+        n2 = ex * ex + ey * ey + ez * ez
+        sq, mx = self._sq, self._max
+        sq[0] += ex * ex
+        sq[1] += ey * ey
+        sq[2] += ez * ez
+        sq[3] += n2
+        for i, a in enumerate((abs(ex), abs(ey), abs(ez), math.sqrt(n2))):
+            if a > mx[i] or a != a:  # a NaN error stays visible (max is NaN from then on)
+                mx[i] = a
+        self.n += 1
+
+    def axis(self, i: int) -> AxisError:
+        if self.n == 0:
+            return AxisError(_NAN, _NAN)
+        return AxisError(math.sqrt(self._sq[i] / self.n), self._max[i])
+
+    def summary(self, rows: int, duration_s: float) -> Summary:
+        return Summary(rows, self.n, duration_s, self.axis(0), self.axis(1), self.axis(2), self.axis(3))
+
+
 def summarize(t: list[float], p: list[tuple[float, float, float]], r: list[tuple[float, float, float]]) -> Summary:
     """RMS / max of the CoM position error p - p* per axis and in norm (rows with both present)."""
-    errs = [(a[0] - b[0], a[1] - b[1], a[2] - b[2]) for a, b in zip(p, r, strict=True)]
-    n = len(errs)
+    acc = ErrorAccumulator()
+    for a, b in zip(p, r, strict=True):
+        acc.add(a, b)
+    return acc.summary(len(t), (t[-1] - t[0]) if len(t) > 1 else 0.0)
 
-    def stat(vals: list[float]) -> AxisError:
-        if not vals:
-            return AxisError(_NAN, _NAN)
-        return AxisError(math.sqrt(sum(v * v for v in vals) / len(vals)), max(abs(v) for v in vals))
 
-    norms = [math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) for e in errs]
-    return Summary(len(t), n, (t[-1] - t[0]) if len(t) > 1 else 0.0, stat([e[0] for e in errs]),
-                   stat([e[1] for e in errs]), stat([e[2] for e in errs]), stat(norms))
+class PlotTrace:
+    """Time, CoM position and reference kept for the stop-time plot, bounded: when ``max_points`` samples
+    are held, every second one is dropped and from then on only every ``stride``-th sample (doubled) is kept,
+    so a recording of any length keeps between max_points/2 and max_points evenly spaced samples."""
+
+    def __init__(self, max_points: int = 20_000) -> None:
+        self._max = max(2, max_points)
+        self._stride = 1
+        self._k = 0  # samples offered so far
+        self._cols: tuple[array[float], ...] = tuple(array("d") for _ in range(7))  # t, p xyz, r xyz
+
+    def add(self, t_s: float, p: tuple[float, float, float], r: tuple[float, float, float]) -> None:
+        k, self._k = self._k, self._k + 1
+        if k % self._stride:
+            return
+        if len(self._cols[0]) >= self._max:  # full: keep every second sample, halve the rate from now on
+            self._cols = tuple(col[::2] for col in self._cols)
+            self._stride *= 2
+            if k % self._stride:
+                return
+        for col, v in zip(self._cols, (t_s, *p, *r), strict=True):
+            col.append(v)
+
+    def __len__(self) -> int:
+        return len(self._cols[0])
+
+    def series(self) -> tuple[list[float], list[tuple[float, float, float]], list[tuple[float, float, float]]]:
+        t, px, py, pz, rx, ry, rz = self._cols
+        return list(t), list(zip(px, py, pz, strict=True)), list(zip(rx, ry, rz, strict=True))
 
 
 def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: list[tuple[float, float, float]],
@@ -253,10 +314,9 @@ class Recorder:
         assert isinstance(fh, io.TextIOWrapper)
         w = csv.writer(fh)
         rows = 0
-        t_plot: list[float] = []
-        p_plot: list[tuple[float, float, float]] = []
-        r_plot: list[tuple[float, float, float]] = []
-        t_all: list[float] = []
+        errors = ErrorAccumulator()  # bounded memory: the summary's sums, the plot's decimated trace
+        trace = PlotTrace()
+        t_first = t_last = _NAN
         last_flush = time.monotonic()
         error = ""
         try:
@@ -271,11 +331,12 @@ class Recorder:
                 if snap is not _EMPTY:
                     w.writerow(format_row(snap))
                     rows += 1
-                    t_all.append(snap.t_s)
+                    if rows == 1:
+                        t_first = snap.t_s
+                    t_last = snap.t_s
                     if snap.com is not None and snap.reference is not None:
-                        t_plot.append(snap.t_s)
-                        p_plot.append(snap.com.p_m)
-                        r_plot.append(snap.reference.p_m)
+                        errors.add(snap.com.p_m, snap.reference.p_m)
+                        trace.add(snap.t_s, snap.com.p_m, snap.reference.p_m)
                     if rows % 64 == 0:
                         with self._lock:
                             self._status = RecorderStatus(True, str(path), rows, self._dropped)
@@ -297,12 +358,11 @@ class Recorder:
         if error:
             return
         try:
-            summ = summarize(t_plot, p_plot, r_plot)
-            summ = Summary(rows, summ.rows_with_reference, (t_all[-1] - t_all[0]) if len(t_all) > 1 else 0.0,
-                           summ.x, summ.y, summ.z, summ.norm)
+            summ = errors.summary(rows, (t_last - t_first) if rows > 1 else 0.0)
             stem = path.with_suffix("")
             Path(f"{stem}.summary.json").write_text(json.dumps(_summary_dict(summ), indent=2))
-            if t_plot:
+            if len(trace):
+                t_plot, p_plot, r_plot = trace.series()
                 plot(Path(f"{stem}.png"), [t - t_plot[0] for t in t_plot], p_plot, r_plot, path.name)
         except Exception as exc:  # summary/plot failure must not hide the CSV
             with self._lock:

@@ -141,3 +141,37 @@ def test_bad_names_refused(tmp_path: Path) -> None:
 def test_summarize_empty() -> None:
     s = summarize([], [], [])
     assert s.rows == 0 and math.isnan(s.norm.rms_m)
+
+
+def test_plot_trace_is_bounded_and_evenly_spaced() -> None:
+    from groundstation.recorder import PlotTrace
+
+    tr = PlotTrace(max_points=1000)
+    n = 200_000  # ~17 min at 200 Hz
+    for k in range(n):
+        tr.add(0.005 * k, (float(k), 0.0, 1.0), (float(k), 0.0, 1.0 + 1e-3))
+    t, p, r = tr.series()
+    assert 500 <= len(tr) <= 1000 and len(t) == len(p) == len(r) == len(tr)
+    steps = {round(b - a, 9) for a, b in zip(t, t[1:], strict=False)}
+    assert len(steps) == 1  # one stride throughout
+    stride = steps.pop() / 0.005
+    assert t[0] == 0.0 and t[-1] >= 0.005 * (n - stride)  # spans the whole recording
+    assert all(pk[0] == round(tk / 0.005) for pk, tk in zip(p, t, strict=True))  # columns stay aligned
+    assert r[0] == (0.0, 0.0, 1.0 + 1e-3)
+
+
+def test_error_accumulator_matches_the_direct_formula() -> None:
+    from groundstation.recorder import ErrorAccumulator
+
+    ps = [(0.01 * math.sin(k), -0.02 * math.cos(0.5 * k), 0.003 * k) for k in range(50)]
+    rs = [(0.0, 0.0, 0.0)] * 50
+    acc = ErrorAccumulator()
+    for a, b in zip(ps, rs, strict=True):
+        acc.add(a, b)
+    s = acc.summary(50, 1.0)
+    norms = [math.sqrt(x * x + y * y + z * z) for x, y, z in ps]
+    assert s.rows_with_reference == 50
+    assert s.y.rms_m == pytest.approx(math.sqrt(sum(p[1] ** 2 for p in ps) / 50), rel=1e-12)
+    assert s.norm.max_m == pytest.approx(max(norms), rel=1e-12)
+    acc.add((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert math.isnan(acc.summary(51, 1.0).x.max_m)  # a NaN error is not hidden by max()
