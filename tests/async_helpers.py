@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any
 
 
 def run(fn: Callable[[], Awaitable[None]], timeout: float = 30.0) -> None:
@@ -24,3 +26,13 @@ async def until(pred: Callable[[], bool], timeout: float = 5.0, poll_s: float = 
             return True
         await asyncio.sleep(poll_s)
     return pred()
+
+
+@contextlib.asynccontextmanager
+async def started(thing: Any, *args: Any) -> AsyncIterator[None]:
+    """``await thing.start(*args)`` (a link, a mocap source), then always ``await thing.stop()``."""
+    await thing.start(*args)
+    try:
+        yield
+    finally:
+        await thing.stop()

@@ -15,10 +15,10 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
-from async_helpers import run, until
+from async_helpers import run, started, until
 
 from groundstation.interfaces import CommandResult, RateThrustCommand
-from groundstation.link.config import LinkConfig
+from groundstation.link.config import CommandBackendKind, LinkConfig
 from groundstation.link.mavlink import ARDUCOPTER_MODES, MavlinkLink, mavlink, mavutil
 
 W = 1.442 * 9.81
@@ -167,8 +167,7 @@ def test_heartbeat_status_and_gcs_identity() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 st = link.status()
                 assert st.system_id == 1 and st.mode == "STABILIZE" and not st.armed
@@ -177,8 +176,6 @@ def test_heartbeat_status_and_gcs_identity() -> None:
                 assert link.status().battery_remaining_pct == 87.0
                 assert await until(lambda: len(ap.gcs_heartbeats) >= 1)
                 assert ap.gcs_heartbeats[0] == (255, 190, 2)  # sysid 255, compid 190, MAVLink 2 framing
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -189,8 +186,7 @@ def test_arm_disarm_mode_land_with_acks() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 r = await link.set_mode("ACRO")
                 assert r.result is CommandResult.ACCEPTED, r
@@ -205,8 +201,6 @@ def test_arm_disarm_mode_land_with_acks() -> None:
                 assert r.result is CommandResult.ACCEPTED and not ap.armed
                 assert ap.commands[-1].param2 == 21196.0  # force magic
                 assert (await link.set_mode("WARP_DRIVE")).result is CommandResult.UNSUPPORTED
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -217,8 +211,7 @@ def test_refusal_carries_statustext_and_retry_and_timeout() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port, command_retries=1)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 ap.refuse_arm_text = "PreArm: Throttle too high"
                 r = await link.arm()
@@ -233,8 +226,6 @@ def test_refusal_carries_statustext_and_retry_and_timeout() -> None:
                 ap.ignore_commands = 10
                 r = await link.disarm()
                 assert r.result is CommandResult.TIMEOUT and "COMPONENT_ARM_DISARM" in r.detail
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -252,8 +243,7 @@ def test_params_read_with_retry_preflight_and_opt_in_fix() -> None:
         with FakeAutopilot(port, params) as ap:
             ap.ignore_param_reads = {"ACRO_RP_RATE": 2}  # lost twice: must be re-requested
             link = make_link(port)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 report = await link.preflight()
                 assert link.params()["ACRO_RP_RATE"] == 180.0
@@ -264,16 +254,11 @@ def test_params_read_with_retry_preflight_and_opt_in_fix() -> None:
                 link.send_command(RateThrustCommand((math.radians(180.0), 0.0, 0.0), W))
                 assert link.status().last_pwm_us[0] == 1900
                 assert link.last_rc is not None and link.last_rc.thrust_demand_01 == pytest.approx(0.45)
-            finally:
-                await link.stop()
             fixing = make_link(port, fix_params=True)
-            await fixing.start()
-            try:
+            async with started(fixing):
                 report = await fixing.preflight()
                 assert ("ACRO_TRAINER", 0.0) in ap.param_sets
                 assert report.ok, report.summary()
-            finally:
-                await fixing.stop()
 
     run(body)
 
@@ -285,8 +270,7 @@ def test_link_loss_detected_within_2s_on_the_injected_clock() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port, clock)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 ap.heartbeats = False
                 await asyncio.sleep(0.3)  # let in-flight heartbeats land
@@ -297,8 +281,6 @@ def test_link_loss_detected_within_2s_on_the_injected_clock() -> None:
                 assert not st.connected and 1.5 < st.heartbeat_age_s <= 2.0
                 ap.heartbeats = True
                 assert await until(lambda: link.status().connected)  # resumes
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -309,15 +291,12 @@ def test_link_loss_on_the_real_clock() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port, link_loss_timeout_s=0.3)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 ap.heartbeats = False
                 assert await until(lambda: not link.status().connected, timeout=5.0)
                 ap.heartbeats = True
                 assert await until(lambda: link.status().connected)
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -329,8 +308,7 @@ def test_gcs_heartbeat_follows_the_injected_clock() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port, clock)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: len(ap.gcs_heartbeats) == 1)
                 await asyncio.sleep(0.2)
                 assert len(ap.gcs_heartbeats) == 1  # wall time passes, the clock does not: no heartbeat
@@ -342,8 +320,6 @@ def test_gcs_heartbeat_follows_the_injected_clock() -> None:
                 await asyncio.sleep(0.1)
                 assert len(ap.gcs_heartbeats) == 6
                 assert ap.timesync[0] == (0, 100_000_000) and ap.timesync[-1] == (0, 5_000_000_000)
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -354,8 +330,7 @@ def test_commands_release_and_garbage() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port)
-            await link.start()
-            try:
+            async with started(link):
                 assert await until(lambda: link.status().connected)
                 link.send_command(RateThrustCommand((0.0, 0.5, 0.0), W, arm_angle_rad=math.pi / 2,
                                                     gripper_closed=True))
@@ -375,8 +350,6 @@ def test_commands_release_and_garbage() -> None:
                 with pytest.raises(ValueError):
                     link.send_command(RateThrustCommand((math.nan, 0.0, 0.0), W))
                 assert len(ap.rc) == 2  # nothing sent for a NaN command
-            finally:
-                await link.stop()
             assert await until(lambda: len(ap.rc) == 3)  # stop() releases the channels
             assert ap.rc[-1] == (0,) * 8
 
@@ -389,15 +362,12 @@ def test_attitude_target_backend_on_the_wire() -> None:
     async def body() -> None:
         with FakeAutopilot(port) as ap:
             link = make_link(port, backend="attitude_target")
-            await link.start()
-            try:
+            async with started(link):
                 link.send_command(RateThrustCommand((0.1, 0.2, 0.3), W))
                 assert await until(lambda: len(ap.attitude_targets) == 1)
                 m = ap.attitude_targets[0]
                 assert (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate) == pytest.approx((0.1, -0.2, -0.3))
                 assert m.thrust == pytest.approx(0.39) and m.type_mask == 128
-            finally:
-                await link.stop()
 
     run(body)
 
@@ -410,8 +380,7 @@ def test_fast_rc_override_frames_match_pymavlink() -> None:
 
     async def body() -> None:
         link = make_link(sink.getsockname()[1])
-        await link.start()
-        try:
+        async with started(link):
             sink.recv(512)  # the first GCS heartbeat
             mav = link._conn.mav
             for pwm in [(1500, 1600, 1100, 1400, 65535, 920, 1600, 65535), (0,) * 8, (1, 0, 0, 0, 0, 0, 0, 0)]:
@@ -420,6 +389,38 @@ def test_fast_rc_override_frames_match_pymavlink() -> None:
                 ours = sink.recv(512)
                 mav.seq = seq
                 mav.rc_channels_override_send(1, 1, *pwm)
+                assert ours == sink.recv(512)
+
+    try:
+        run(body)
+    finally:
+        sink.close()
+
+
+def test_fast_attitude_target_frames_match_pymavlink() -> None:
+    """The per-tick SET_ATTITUDE_TARGET framing (attitude-target backend) is byte-identical to pymavlink's."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(2.0)
+
+    async def body() -> None:
+        link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{sink.getsockname()[1]}",
+                                      backend=CommandBackendKind.ATTITUDE_TARGET))
+        await link.start()
+        try:
+            sink.recv(512)  # the first GCS heartbeat
+            mav = link._conn.mav
+            for cmd in (RateThrustCommand((0.1, -0.2, 0.3), 9.0), RateThrustCommand((0.0, 0.0, 0.0), 0.0),
+                        RateThrustCommand((-1.5, 2.0, -0.01), 40.0)):
+                seq = mav.seq
+                link.send_command(cmd)
+                ours = sink.recv(512)
+                att = link.last_attitude_target
+                assert att is not None
+                t_ms = int.from_bytes(ours[10:14], "little")  # the time_boot_ms the link chose
+                mav.seq = seq
+                mav.set_attitude_target_send(t_ms, 1, 1, 0b1000_0000, (1.0, 0.0, 0.0, 0.0), *att.rates_frd_rad_s,
+                                             att.thrust_01)
                 assert ours == sink.recv(512)
         finally:
             await link.stop()

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from async_helpers import run, until
+from async_helpers import run, started, until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -84,11 +84,8 @@ def test_thread_hands_frames_to_the_loop() -> None:
             got.append(f)
 
         src = MotionCaptureSource(cfg, connect=connect)
-        await src.start(on_frame)
-        try:
+        async with started(src, on_frame):
             assert await until(lambda: len(got) >= 6)
-        finally:
-            await src.stop()
         assert seen == [("vicon", {"hostname": "192.168.1.2"})]
         assert set(threads) == {loop_thread} and fake.thread == "motioncapture"
         f = got[-1]
@@ -123,11 +120,8 @@ def test_real_binding_mock_backend() -> None:
         cfg = MocapConfig(kind=MocapKind.MOTIONCAPTURE, address="mock", bodies=(BodyConfig(id=1, name="cf1"),))
         got: list[MocapFrame] = []
         src = MotionCaptureSource(cfg)  # the real motioncapture.connect
-        await src.start(got.append)
-        try:
+        async with started(src, got.append):
             assert await until(lambda: len(got) >= 3)
-        finally:
-            await src.stop()
         b = got[-1].body(1)
         assert b is not None and not b.tracked  # the mock streams no bodies
 

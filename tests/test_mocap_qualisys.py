@@ -12,7 +12,7 @@ import math
 import struct
 
 import pytest
-from async_helpers import run, until
+from async_helpers import run, started, until
 
 from groundstation.messages import MocapFrame
 from groundstation.mocap.config import BodyConfig, MocapConfig, MocapKind, UpAxis
@@ -105,8 +105,7 @@ def test_stream_from_fake_qtm_server() -> None:
                                       BodyConfig(id=9, name="missing")))
             got: list[MocapFrame] = []
             src = QualisysSource(cfg, connect_timeout_s=3.0)
-            await src.start(got.append)
-            try:
+            async with started(src, got.append):
                 assert await until(lambda: src.stats().frames + src.stats().duplicates
                                    + src.stats().out_of_order >= 7)
                 assert len(got) == 5
@@ -126,8 +125,6 @@ def test_stream_from_fake_qtm_server() -> None:
                 missing = f.body(9)
                 assert missing is not None and not missing.tracked
                 assert qtm.commands[:3] == ["version 1.20", "getparameters 6d", "streamframes allframes 6d"]
-            finally:
-                await src.stop()
             assert await until(lambda: "streamframes stop" in qtm.commands)
 
     run(body)

@@ -9,10 +9,11 @@ from __future__ import annotations
 import asyncio
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 import pytest
+from async_helpers import run, started, until
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from groundstation.interfaces import CommandResult
@@ -29,15 +30,6 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-async def _until(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        await asyncio.sleep(0.02)
-    return pred()
 
 
 def test_key_file_rules(tmp_path: Path) -> None:
@@ -59,6 +51,16 @@ def _vehicle(key: bytes | None) -> SimVehicle:
                                        mocap=MocapStreamConfig(target=("127.0.0.1", _free_port()))))
 
 
+def _fly(v: SimVehicle, body: Callable[[], Awaitable[None]]) -> None:
+    """Run the vehicle's thread around one bounded test coroutine."""
+    v.start()
+    try:
+        run(body, WALL_S)
+    finally:
+        v.stop()
+        v.join(5.0)
+
+
 def _raw_sender(key: bytes | None) -> tuple[socket.socket, mav2.MAVLink]:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -76,14 +78,12 @@ def test_signed_link_flies_and_unsigned_or_wrongly_signed_packets_are_refused(tm
     key_file = tmp_path / "mav.key"
     key = write_key(key_file)
     v = _vehicle(key)
-    v.start()
 
     async def body() -> None:
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{v.mavlink_address[1]}", ack_timeout_s=1.0,
                                       signing_key_file=key_file))
-        await link.start()
-        try:
-            assert await _until(lambda: link.status().connected), "signed heartbeats not accepted"
+        async with started(link):
+            assert await until(lambda: link.status().connected), "signed heartbeats not accepted"
             conn = link._conn  # noqa: SLF001
             assert conn.mav.signing.sign_outgoing and conn.mav.signing.goodsig_count > 0
             # a signed command is obeyed: RC overrides (throttle low) then arm
@@ -91,9 +91,9 @@ def test_signed_link_flies_and_unsigned_or_wrongly_signed_packets_are_refused(tm
             await asyncio.sleep(0.3)
             rep = await link.arm(force=True)
             assert rep.result is CommandResult.ACCEPTED, rep
-            assert await _until(lambda: v.autopilot.armed)
+            assert await until(lambda: v.autopilot.armed)
             rep = await link.disarm(force=True)
-            assert rep.result is CommandResult.ACCEPTED and await _until(lambda: not v.autopilot.armed)
+            assert rep.result is CommandResult.ACCEPTED and await until(lambda: not v.autopilot.armed)
 
             # unsigned, and signed with the wrong key, from a GCS impostor: refused by the vehicle
             for impostor_key in (None, bytes(32)):
@@ -120,36 +120,22 @@ def test_signed_link_flies_and_unsigned_or_wrongly_signed_packets_are_refused(tm
             bad0 = link.status().packets_bad
             link._handle(hb[0])  # noqa: SLF001  (what the reader does with it: counted, not applied)
             assert link.status().packets_bad == bad0 + 1
-        finally:
-            await link.stop()
 
-    try:
-        asyncio.run(asyncio.wait_for(body(), WALL_S))
-    finally:
-        v.stop()
-        v.join(5.0)
+    _fly(v, body)
 
 
 def test_unsigned_gcs_cannot_talk_to_a_signing_vehicle(tmp_path: Path) -> None:
     """A ground station without the key never sees the vehicle (its heartbeats fail) nor commands it."""
     v = _vehicle(write_key(tmp_path / "k"))
-    v.start()
 
     async def body() -> None:
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{v.mavlink_address[1]}", ack_timeout_s=0.3,
                                       command_retries=0))
-        await link.start()
-        try:
+        async with started(link):
             await asyncio.sleep(1.5)
             # the vehicle refuses its unsigned packets, so it never learns the peer and never answers
             assert not link.status().connected and v.stats().mavlink_bad > 0 and not v.stats().peers
             rep = await link.arm(force=True)
             assert rep.result is CommandResult.TIMEOUT and not v.autopilot.armed
-        finally:
-            await link.stop()
 
-    try:
-        asyncio.run(asyncio.wait_for(body(), WALL_S))
-    finally:
-        v.stop()
-        v.join(5.0)
+    _fly(v, body)
