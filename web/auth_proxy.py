@@ -223,8 +223,7 @@ class AuthProxy:
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        server = await asyncio.start_server(self._accept, self.listen_host, self._listen_port,
-                                            limit=MAX_HEAD_BYTES)
+        server = await asyncio.start_server(self._accept, self.listen_host, self._listen_port, limit=4 * _CHUNK)
         self._port = server.sockets[0].getsockname()[1]
         self._ready.set()
         try:
