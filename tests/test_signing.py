@@ -19,7 +19,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from groundstation.interfaces import CommandResult
 from groundstation.link.config import LinkConfig
 from groundstation.link.mavlink import MavlinkLink
-from groundstation.link.signing import SigningKeyError, allow_unsigned, load_key, parse_key, write_key
+from groundstation.link.signing import (
+    LOCKSTEP_EPOCH_10US,
+    SigningKeyError,
+    allow_unsigned,
+    apply_signing,
+    load_key,
+    parse_key,
+    write_key,
+)
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -139,3 +147,55 @@ def test_unsigned_gcs_cannot_talk_to_a_signing_vehicle(tmp_path: Path) -> None:
             assert rep.result is CommandResult.TIMEOUT and not v.autopilot.armed
 
     _fly(v, body)
+
+
+class _SimClock:
+    """A clock the loop advances (``advance_to``): simulated time for ``apply_signing``."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now_s(self) -> float:
+        return self.t
+
+    def advance_to(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+def _stamp(pkt: bytes) -> int:
+    return int.from_bytes(pkt[-12:-6], "little")
+
+
+def test_signing_timestamps_follow_the_clock_strictly_increasing_and_replays_are_refused() -> None:
+    key = bytes(range(32))
+    clock = _SimClock()
+    gcs = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+    apply_signing(gcs, key, clock=clock)
+    hb = [gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs) for _ in range(3)]  # three packets at t = 0
+    assert [_stamp(p) - LOCKSTEP_EPOCH_10US for p in hb] == [0, 1, 2]
+    clock.t = 0.5
+    assert _stamp(gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)) == LOCKSTEP_EPOCH_10US + 50_000  # 10 us units
+    clock.t = 0.2  # a clock going back never takes the timestamp back
+    assert _stamp(gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)) == LOCKSTEP_EPOCH_10US + 50_001
+
+    vehicle = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    apply_signing(vehicle, key, clock=_SimClock())
+    vehicle.robust_parsing = True
+    ahead = gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)
+    got = vehicle.parse_buffer(ahead) or []
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    # lockstep: the peer's newer timestamp does not raise ours (wall-clock arrival order would leak in)
+    assert _stamp(vehicle.heartbeat_encode(2, 3, 0, 0, 4).pack(vehicle)) == LOCKSTEP_EPOCH_10US
+    replay = vehicle.parse_buffer(ahead) or []
+    assert [m.get_type() for m in replay] == ["BAD_DATA"] and vehicle.signing.reject_count == 1
+
+    wall = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+    apply_signing(wall, key)  # real time: the wall clock, and a newer peer timestamp raises ours
+    wall.robust_parsing = True
+    now = _stamp(wall.heartbeat_encode(2, 3, 0, 0, 4).pack(wall))
+    assert abs(now - (time.time() - 1420070400) * 1e5) < 1e5  # within 1 s of the wall clock
+    future = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+    apply_signing(future, key)
+    future.signing.timestamp = now + 10**7  # 100 s ahead
+    wall.parse_buffer(future.heartbeat_encode(6, 8, 0, 0, 4).pack(future))
+    assert _stamp(wall.heartbeat_encode(2, 3, 0, 0, 4).pack(wall)) >= now + 10**7
