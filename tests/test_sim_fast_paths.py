@@ -136,8 +136,9 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
         stats = vehicle.stats()
         if fast:  # the fast paths did run (most datagrams, most passes)
             assert stats.fast_datagrams > 0.8 * stats.mavlink_in and stats.passes_skipped > 600, stats
+            assert stats.passes_from_flags > 20, stats
         else:
-            assert stats.fast_datagrams == stats.passes_skipped == 0, stats
+            assert stats.fast_datagrams == stats.passes_skipped == stats.passes_from_flags == 0, stats
         return list(p.log.raw_frames), msgs, vehicle.latest_state, vehicle.physics.data.qpos.copy()
     finally:
         vehicle.stop()
@@ -211,15 +212,17 @@ def test_vehicle_boot_params_cover_the_fitted_servo_and_gripper() -> None:
     assert arm.servo_angle_rad(ap.servo.arm_pwm_us) == 0.0 and arm.gripper_closed(ap.servo.gripper_pwm_us)
 
 
-def test_skip_silent_pass_does_what_update_does() -> None:
-    """Twin autopilots, one skipping every pass it may, the other always updating: same outputs and packets."""
+def test_passes_without_a_state_do_what_update_does() -> None:
+    """Twin autopilots, one skipping or running on flags every pass it may, the other always updating with the
+    state: the same outputs and packets after every pass (ground idle, arming, stick and throttle changes, the
+    GCS failsafe's switch to LAND inside a flags-only pass)."""
     rng = random.Random(11)
     states: list[PhysicsState] = []
     src = lambda: states[-1]  # noqa: E731
     params = (("ACRO_TRAINER", 0), ("FS_GCS_ENABLE", 1))
     a, b = ArduCopterSim(params), ArduCopterSim(params)
     a.state_source = src
-    skipped = 0
+    skipped = flagged = 0
     t = 0.0
     texts: list[str] = []
     parser = mavlink2.MAVLink(None)
@@ -241,6 +244,8 @@ def test_skip_silent_pass_does_what_update_does() -> None:
                 ap.handle(_heartbeat_from_gcs())
         if a.skip_silent_pass(st.t_s, st.crashed, st.on_ground):
             skipped += 1
+        elif a.update_from_flags(st.t_s, st.crashed, st.on_ground):
+            flagged += 1
         else:
             a.update(st)
         b.update(st)
@@ -248,7 +253,7 @@ def test_skip_silent_pass_does_what_update_does() -> None:
         out = a.drain()
         assert out == b.drain(), k
         texts += [m.text for pkt in out for m in parser.parse_buffer(pkt) or [] if m.get_type() == "STATUSTEXT"]
-    assert skipped > 1000
+    assert skipped > 1000 and flagged > 100
     assert a.mode == Mode.LAND and "GCS Failsafe" in str(texts)  # the failsafe fired in both, at the same pass
 
 

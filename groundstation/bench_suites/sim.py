@@ -222,8 +222,109 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
             "sim_realtime_overruns": float(vehicle.stats().overruns)}
 
 
+def bench_breakdown(frames: int) -> dict[str, float]:
+    """The lockstep frame's pieces without the sockets, in this thread, CPU us per 10 ms frame (medians of 5 runs).
+
+    The vehicle's own methods on the bench's situation (ACRO, trainer off, hovering at 1 m in free flight, an RC
+    override whose yaw stick changes every frame and the TIMESYNC ack): ``physics`` two 5 ms ``step`` calls,
+    ``mujoco`` the bare ``mj_step`` x 10 of the same model (part of ``physics``), ``autopilot`` the passes at
+    t + 5 and t + 10 ms and the one after the ack, ``mavlink_in`` the two datagrams (decode + handlers),
+    ``mocap`` the capture and MCP1 encode. The loop's socket calls and its cache misses after each wake-up are
+    the rest of ``1e4 / sim_lockstep_cpu_realtime_factor``.
+    """
+    import mujoco
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from groundstation.sim.autopilot import Mode
+    from groundstation.sim.mavlink_fast import FramePacker
+    from groundstation.sim.mocap_stream import MocapStreamConfig
+    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+
+    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, params=(("ACRO_TRAINER", 0),),
+                                    mocap=MocapStreamConfig(rate_hz=100.0, target=("127.0.0.1", 9))))
+    try:
+        rc = FramePacker(mavlink2.MAVLink_rc_channels_override_message, 255, 190)
+        ts = FramePacker(mavlink2.MAVLink_timesync_message, 255, 190)
+        peer = ("127.0.0.1", 9)  # never sent to: the bench only times the vehicle's side
+        seq = [0]
+
+        def pack(pk: FramePacker, *fields: int) -> bytes:  # the GCS's work: done outside the timed parts
+            seq[0] += 1
+            return pk.pack(seq[0] - 1, *fields)
+
+        def rc_bytes(thr: int, yaw: int) -> bytes:
+            return pack(rc, 1, 1, 1500, 1500, thr, yaw, 0, 1500, 1000, 0, *(0,) * 10)
+
+        ph, ap = v.physics, v.autopilot
+        v._autopilot_tick()  # noqa: SLF001
+        v._on_datagram(rc_bytes(1000, 1500), peer)  # noqa: SLF001
+        ap.set_mode(int(Mode.ACRO))
+        if not ap.arm():
+            raise RuntimeError("breakdown vehicle did not arm")
+        t_us = 0
+        thr = 1600
+        cpu = {k: 0.0 for k in ("physics", "autopilot", "mavlink_in", "mocap")}
+        rows: list[dict[str, float]] = []
+        clock = time.thread_time
+        for k in range(frames * 6 + 300):
+            if k == 300 or (k > 300 and (k - 300) % frames == 0):
+                if k > 300:
+                    rows.append({n: c / frames * 1e6 for n, c in cpu.items()})
+                cpu = dict.fromkeys(cpu, 0.0)
+            c0 = clock()
+            ph.step(ap.flight, ap.servo, 5)
+            c1 = clock()
+            v._autopilot_tick()  # noqa: SLF001
+            c2 = clock()
+            ph.step(ap.flight, ap.servo, 5)
+            c3 = clock()
+            v._autopilot_tick()  # noqa: SLF001
+            c4 = clock()
+            t_us += 10_000
+            v.streamer.capture(t_us * 1e-6, ph.mocap_bodies())
+            c5 = clock()
+            st = ph.state()
+            thr = int(min(max(1515.0 + HOVER_KP_US_M * (HOVER_Z_M - st.p_enu_m[2])
+                              - HOVER_KD_US_M_S * st.v_enu_m_s[2], 1300.0), 1800.0)) if k > 150 else 1600
+            rc_dg = rc_bytes(thr, 1500 + YAW_DITHER_US[k % len(YAW_DITHER_US)])
+            ts_dg = pack(ts, 0, t_us * 1000)
+            c6 = clock()
+            v._on_datagram(rc_dg, peer)  # noqa: SLF001
+            v._on_datagram(ts_dg, peer)  # noqa: SLF001
+            c7 = clock()
+            if ap.take_inputs_changed():
+                v._autopilot_tick()  # noqa: SLF001
+            c8 = clock()
+            cpu["physics"] += (c1 - c0) + (c3 - c2)
+            cpu["autopilot"] += (c2 - c1) + (c4 - c3) + (c8 - c7)
+            cpu["mocap"] += c5 - c4
+            cpu["mavlink_in"] += c7 - c6
+        st = ph.state()
+        if abs(st.p_enu_m[2] - HOVER_Z_M) > 0.5 or st.on_ground:
+            raise RuntimeError(f"breakdown vehicle not flying: z = {st.p_enu_m[2]:.2f} m")
+        m, d = ph.model, mujoco.MjData(ph.model)
+        mujoco.mj_copyData(d, m, ph.data)
+        mj = []
+        for _ in range(5):
+            c0 = clock()
+            for _ in range(frames):
+                mujoco.mj_step(m, d, 10)
+                mujoco.mj_copyData(d, m, ph.data)  # stay in free flight
+            c1 = clock()
+            for _ in range(frames):
+                mujoco.mj_copyData(d, m, ph.data)
+            mj.append(((c1 - c0) - (clock() - c1)) / frames * 1e6)
+    finally:
+        v.close()
+    out = {f"sim_frame_{n}_us": round(statistics.median(r[n] for r in rows), 1) for n in cpu}
+    out["sim_frame_mujoco_us"] = round(statistics.median(mj), 1)
+    out["sim_frame_python_us"] = round(sum(out[f"sim_frame_{n}_us"] for n in cpu) - out["sim_frame_mujoco_us"], 1)
+    return out
+
+
 def run_bench(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     out.update(bench_lockstep(5.0 if quick else 30.0))
+    out.update(bench_breakdown(200 if quick else 1000))
     out.update(bench_jitter(3.0 if quick else 10.0))
     return out

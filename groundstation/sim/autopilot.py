@@ -464,6 +464,15 @@ class _CtrlState:
     last_t_s: float | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class PassFlags:
+    """What a pass in STABILIZE/ACRO reads of the physics state (``ArduCopterSim.update_from_flags``)."""
+
+    t_s: float
+    crashed: bool
+    on_ground: bool
+
+
 class ArduCopterSim:
     """ArduCopter's MAVLink behaviour and flight modes on simulated time (see module docstring).
 
@@ -570,6 +579,31 @@ class ArduCopterSim:
         """
         self._state = state
         self._state_stale = False
+        self._pass(state)
+
+    def update_from_flags(self, t_s: float, crashed: bool, on_ground: bool) -> bool:
+        """``update`` at ``t_s`` without a ``PhysicsState``, in STABILIZE and ACRO when no telemetry is due.
+
+        Their pass reads only the time and the crashed/on-ground flags of the state (the attitude and the
+        vertical speed are fetched from ``state_source`` if a branch needs them). Returns False (nothing done)
+        where that does not hold: run ``update``. The same outputs and packets as ``update``
+        (tests/test_sim_fast_paths.py).
+        """
+        if self.state_source is None or self.mode not in MANUAL_THROTTLE_MODES \
+                or t_s + 1e-9 >= self._next_stream_due_s:
+            return False
+        self._state_stale = True
+        self._pass(PassFlags(t_s, crashed, on_ground))
+        return True
+
+    def _full_state(self, st: PhysicsState | PassFlags) -> PhysicsState:
+        if isinstance(st, PhysicsState):
+            return st
+        full = self._current_state()
+        assert full is not None  # a PassFlags pass has a state_source
+        return full
+
+    def _pass(self, state: PhysicsState | PassFlags) -> None:
         self._now_s = t = state.t_s
         dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
         self._c.last_t_s = t
@@ -629,7 +663,7 @@ class ArduCopterSim:
             self._euler_q = q
         return self._euler_v
 
-    def _steady_pass(self, st: PhysicsState) -> bool:
+    def _steady_pass(self, st: PhysicsState | PassFlags) -> bool:
         """True when this pass would reproduce the last one, after doing the little it would change.
 
         Armed ACRO without the trainer (ACRO_TRAINER 0, as a GCS that commands rates sets it) outputs a function of
@@ -1111,7 +1145,7 @@ class ArduCopterSim:
         self._send_message(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)  # ArduCopter's set_mode notifies the GCS at once
 
     # ----------------------------------------------------------------------------- failsafes
-    def _check_failsafes(self, st: PhysicsState) -> None:
+    def _check_failsafes(self, st: PhysicsState | PassFlags) -> None:
         pv = self.params.view
         t = self._now_s
         if self._t.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
@@ -1132,10 +1166,10 @@ class ArduCopterSim:
             self.statustext(mavlink2.MAV_SEVERITY_EMERGENCY, "Crash: Disarming")
             self.disarm("Disarming")
 
-    def _landed_now(self, st: PhysicsState) -> bool:
-        return st.on_ground and abs(st.v_enu_m_s[2]) < 1.0
+    def _landed_now(self, st: PhysicsState | PassFlags) -> bool:
+        return st.on_ground and abs(self._full_state(st).v_enu_m_s[2]) < 1.0
 
-    def _land_and_disarm_checks(self, st: PhysicsState) -> None:
+    def _land_and_disarm_checks(self, st: PhysicsState | PassFlags) -> None:
         t = self._now_s
         pv = self.params.view
         if not self.armed:
@@ -1164,20 +1198,22 @@ class ArduCopterSim:
             self._t.disarm_low_since_s = None
 
     # ----------------------------------------------------------------------------- flight modes
-    def _run_mode(self, st: PhysicsState, dt: float) -> None:
+    def _run_mode(self, st: PhysicsState | PassFlags, dt: float) -> None:
         if not self.armed:
             self.flight = FlightInputs()
             return
         if self.mode == Mode.ACRO:
-            self._run_acro(st, dt)
+            self._run_acro(dt)
         elif self.mode == Mode.STABILIZE:
-            self._run_stabilize(st, dt)
-        elif self.mode == Mode.ALT_HOLD:
-            self._run_alt_hold(st, dt)
-        elif self.mode == Mode.LAND:
-            self._run_land(st, dt)
-        elif self.mode == Mode.GUIDED_NOGPS:
-            self._run_guided_nogps(st, dt)
+            self._run_stabilize(dt)
+        else:  # these read the state (a failsafe may have just switched to LAND in a flags-only pass: fetch it)
+            full = self._full_state(st)
+            if self.mode == Mode.ALT_HOLD:
+                self._run_alt_hold(full, dt)
+            elif self.mode == Mode.LAND:
+                self._run_land(full, dt)
+            elif self.mode == Mode.GUIDED_NOGPS:
+                self._run_guided_nogps(full, dt)
 
     def _throttle_zero(self) -> bool:
         if self._thr_in > 0.0:
@@ -1221,7 +1257,7 @@ class ArduCopterSim:
         k = math.pi / 18000.0
         return (req[0] * k, req[1] * k, req[2] * k)
 
-    def _run_acro(self, st: PhysicsState, dt: float) -> None:
+    def _run_acro(self, dt: float) -> None:
         pv = self.params.view
         if self._throttle_zero():
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
@@ -1265,7 +1301,7 @@ class ArduCopterSim:
         yaw_rate = math.radians(pv.pilot_y_rate_dps) * input_expo(self._sticks[2], pv.pilot_y_expo)
         return r_in * amax, p_in * amax, yaw_rate
 
-    def _run_stabilize(self, st: PhysicsState, dt: float) -> None:
+    def _run_stabilize(self, dt: float) -> None:
         pv = self.params.view
         if self._throttle_zero():
             self._c.yaw_tgt = self._euler[2]

@@ -139,7 +139,9 @@ class HotPacket:
         if t is None:
             return None
         size, extra, zeros = t
-        if _CRC.unpack_from(data, n - 2)[0] != _crc16(bytearray(data[1 : n - 2] + extra)):
+        crc = _mcrf4xx(data[1 : n - 2] + extra, 0xFFFF) if _mcrf4xx is not None else _crc16(
+            bytearray(data[1 : n - 2] + extra))
+        if data[n - 2] | (data[n - 1] << 8) != crc:
             return None  # pymavlink reports it (BAD_DATA)
         mlen = n - 12
         body = data[10 : 10 + size] if mlen >= size else data[10 : 10 + mlen] + zeros[size - mlen]

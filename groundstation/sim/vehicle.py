@@ -89,6 +89,7 @@ class SimStats:
     peers: tuple[tuple[str, int], ...]
     fast_datagrams: int = 0  # inbound datagrams decoded by HotPacket (no pymavlink message object)
     passes_skipped: int = 0  # silent steady autopilot passes run without a PhysicsState
+    passes_from_flags: int = 0  # full STABILIZE/ACRO passes run on the state's flags only
 
 
 class _Call(Generic[T]):
@@ -106,8 +107,10 @@ class SimVehicle:
 
     ``fast_inbound`` (default True): RC_CHANNELS_OVERRIDE and TIMESYNC datagrams from a known peer skip
     pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink.
-    ``skip_silent_passes`` (default True): an autopilot pass that would be steady and send nothing runs without
-    a ``PhysicsState`` (``ArduCopterSim.skip_silent_pass``). Both give the same results (A/B tests).
+    ``skip_silent_passes`` (default True): an autopilot pass that would be steady and send nothing
+    (``ArduCopterSim.skip_silent_pass``), or a STABILIZE/ACRO pass with no telemetry due
+    (``ArduCopterSim.update_from_flags``), runs without a ``PhysicsState``. On or off, the same results (A/B
+    tests).
 
     The autopilot boots with the parameters a tuned vehicle would have for this airframe
     (``boot_params``: MOT_THST_HOVER learned for the carried mass, motor and attitude-controller
@@ -157,7 +160,7 @@ class SimVehicle:
         self._pending: deque[tuple[int, CapturedFrame]] = deque()
         self._acked_ns = -1
         self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0
-        self._fast_in = self._skipped = 0
+        self._fast_in = self._skipped = self._flag_passes = 0
         self._frames_sent = 0
         self._blocked_s = 0.0
         self._wall0: float | None = None
@@ -193,7 +196,7 @@ class SimVehicle:
     def stats(self) -> SimStats:
         return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in, self._mav_bad,
                         self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers),
-                        self._fast_in, self._skipped)
+                        self._fast_in, self._skipped, self._flag_passes)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -315,6 +318,11 @@ class SimVehicle:
             if self.autopilot.skip_silent_pass(t_s, crashed, on_ground):
                 self._latest_stale = True  # a steady pass that sends nothing: no PhysicsState built
                 self._skipped += 1
+                return
+            if self.autopilot.update_from_flags(t_s, crashed, on_ground):
+                self._latest_stale = True  # a full STABILIZE/ACRO pass, no telemetry due: no PhysicsState either
+                self._flag_passes += 1
+                self._flush()
                 return
         st = self.physics.state()
         self._latest_state = st
