@@ -118,12 +118,16 @@ def check_dashboard_bind(host: str, cfg: SecuritySettings | None = None) -> str 
     token = resolve_token(cfg)
     if token:
         return token
-    where = (f"on {host!r}: beyond loopback anyone on the network could fly the vehicle" if not is_loopback(host)
-             else "with api.security.require_token set: its buttons change state")
+    if is_loopback(host):
+        where, other = ("with api.security.require_token set: its buttons change state",
+                        "or unset require_token")
+    else:
+        where, other = (f"on {host!r}: beyond loopback anyone on the network could fly the vehicle",
+                        "or bind 127.0.0.1 and use 'ssh -L 8080:127.0.0.1:8080'")
     raise InsecureBindError(
         f"refusing to serve the dashboard {where}, and no token is configured. Set one (api.security.token_file "
         "= \"...\" in the config, or GS_API__SECURITY__TOKEN): the dashboard then asks for it (open "
-        "http://<host>:<port>/?token=<token> once), or bind 127.0.0.1 and use 'ssh -L 8080:127.0.0.1:8080'.")
+        f"http://<host>:<port>/?token=<token> once), {other}.")
 
 
 def bearer_ok(header_value: str | None, token: str) -> bool:
