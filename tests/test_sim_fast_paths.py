@@ -263,3 +263,36 @@ def _heartbeat_from_gcs() -> Any:
     mav.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
     (m,) = mavlink2.MAVLink(None).parse_buffer(sink.buf)
     return m
+
+
+def test_physics_step_through_a_probe_is_two_steps_or_stops_there() -> None:
+    """``QuadArmPhysics.step(..., n, probe_steps=p)``: all n steps only when the state at p is certainly airborne
+    and not crashed (then bit for bit two calls), else exactly p steps."""
+    from groundstation.sim.interface import ServoInputs
+    from groundstation.sim.physics import QuadArmPhysics, hover_inputs
+
+    cfg = PhysicsConfig()
+    one, two = QuadArmPhysics(cfg, seed=2), QuadArmPhysics(cfg, seed=2)
+    servo = ServoInputs(arm_pwm_us=1460, gripper_pwm_us=1000)
+    climb, hover = hover_inputs(cfg, 0.62), hover_inputs(cfg)
+    # on the ground: the probe cannot be certain, the call stops there
+    assert one.step(climb, servo, 10, 5) == 5 and two.step(climb, servo, 5) == 5
+    assert one.state() == two.state()
+    merged = 0
+    for k in range(400):
+        fl = climb if k < 150 else hover
+        done = one.step(fl, servo, 10, 5)
+        assert done in (5, 10)
+        two.step(fl, servo, 5)
+        if done == 10:
+            merged += 1
+            two.step(fl, servo, 5)
+        else:  # stopped at the probe (allowed whenever it cannot be sure): the caller runs its pass, then on
+            one.step(fl, servo, 5)
+            two.step(fl, servo, 5)
+        assert one.state() == two.state(), k
+    assert (one.data.qpos == two.data.qpos).all() and (one.data.qvel == two.data.qvel).all()
+    assert merged > 300 and not one.state().on_ground
+    py = QuadArmPhysics(cfg, seed=2, compiled_free_flight=False)  # no kernel: never certain, always stops
+    py.step(climb, servo, 1500)
+    assert not py.state().on_ground and py.step(hover, servo, 10, 5) == 5

@@ -628,21 +628,28 @@ class ArduCopterSim:
         handler, an attitude). False: nothing changed, run ``update``. Identical outputs and packets either way
         (tests/test_sim_fast_paths.py flies both).
         """
+        if not self.would_skip_pass(t_s, crashed, on_ground):
+            return False
         c = self._c
-        if self._dirty or crashed or on_ground or c.last_t_s is None or t_s + 1e-9 >= self._next_stream_due_s \
-                or self.state_source is None:
-            return False
-        now = self._now_s
         self._now_s = t_s
-        if self._rc_present() != self._rc_live or not self._steady_ok(False, False):
-            self._now_s = now  # update() decides (the RC key changes, or a full pass is due)
-            return False
         c.last_t_s = t_s
         self._t.last_nonzero_thr_s = t_s
         self._t.landed_since_s = None
         self._t.disarm_low_since_s = None
         self._state_stale = True
         return True
+
+    def would_skip_pass(self, t_s: float, crashed: bool = False, on_ground: bool = False) -> bool:
+        """Whether ``skip_silent_pass(t_s, crashed, on_ground)`` would skip, changing nothing (as long as no message
+        arrives in between: a caller may then run the physics through ``t_s`` and skip the pass afterwards)."""
+        if self._dirty or crashed or on_ground or self._c.last_t_s is None or self.state_source is None \
+                or t_s + 1e-9 >= self._next_stream_due_s:
+            return False
+        now = self._now_s
+        self._now_s = t_s
+        ok = self._rc_present() == self._rc_live and self._steady_ok(False, False)
+        self._now_s = now  # update() decides otherwise (the RC key changes, or a full pass is due)
+        return ok
 
     def _current_state(self) -> PhysicsState | None:
         """The state at the current time (fetched after skipped passes)."""

@@ -313,11 +313,19 @@ class QuadArmPhysics:
             mujoco.mj_forward(self._model, new_d)
             self._state_cache = None
 
-    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None:
-        """Advance ``n_steps`` x ``dt_s`` with these inputs held. Raises ``PhysicsInputError`` on NaN/inf."""
+    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1, probe_steps: int = 0) -> int:
+        """Advance ``n_steps`` x ``dt_s`` with these inputs held; returns the steps done (``n_steps``).
+
+        ``probe_steps`` (0 < p < n_steps, for a caller whose autopilot pass at p steps would be a steady pass as
+        long as the state then is neither crashed nor on the ground): stop after p steps and return p unless
+        that is certain, i.e. unless every tick up to p ran in the free-flight kernel (never touching) and the
+        crash flag is clear at p; else run all ``n_steps`` in this one call. The same states either way.
+        Raises ``PhysicsInputError`` on NaN/inf.
+        """
         with self._lock:
-            if not isinstance(n_steps, int) or n_steps < 0:
-                raise PhysicsInputError(f"n_steps must be a non-negative int, got {n_steps!r}")
+            if not isinstance(n_steps, int) or n_steps < 0 or not isinstance(probe_steps, int) or probe_steps < 0:
+                raise PhysicsInputError(f"n_steps/probe_steps must be non-negative ints, got {n_steps!r}, "
+                                        f"{probe_steps!r}")
             if flight is not self._checked_flight:  # inputs are immutable: one check per new object
                 r = flight.rate_sp_frd_rad_s
                 if not (math.isfinite(flight.throttle_01) and math.isfinite(r[0]) and math.isfinite(r[1])
@@ -326,8 +334,14 @@ class QuadArmPhysics:
                 self._checked_flight = flight
             if servo.arm_torque_Nm is not None and not math.isfinite(servo.arm_torque_Nm):
                 raise PhysicsInputError(f"non-finite arm torque: {servo.arm_torque_Nm!r}")
+            probe = -1  # absolute step of the probe
+            if 0 < probe_steps < n_steps:
+                if self._on_ground or not (self._ff_ok and not self._ff_dirty and not self._contacts_on):
+                    n_steps = probe_steps  # it cannot be certain (Python ticks, or touching now): stop there
+                else:
+                    probe = self._step_count + probe_steps
             if n_steps == 0:
-                return
+                return 0
             self._state_cache = None
             if servo is not self._applied_servo:
                 # the same object again changes nothing: its values were applied, and only reset/rebuild (which
@@ -339,19 +353,31 @@ class QuadArmPhysics:
             if self._ff_dirty:
                 self._ff_setup()
             if self._ff_ok and not self._contacts_on and not self._torque_applied and self._free_loads == 0:
-                remaining = self._free_flight(flight, n_steps)  # compiled; hands back at a possible contact
+                # compiled; hands back at a possible contact, and at the probe when crashed there
+                remaining = self._free_flight(flight, n_steps, probe)
                 self._ff_synced = remaining == 0  # else the Python ticks below move the state on
+                if remaining and self._step_count == probe:
+                    return n_steps - remaining
             else:
                 self._ff_synced = False
             while remaining > 0:
+                if self._step_count == probe:
+                    return n_steps - remaining  # reached in the Python loop: the caller's pass decides
                 if self._step_count == self._next_tick_step:
                     self._tick(flight)
                 k = self._next_tick_step - self._step_count
                 if k > remaining:
                     k = remaining
+                if self._step_count < probe < self._step_count + k:
+                    k = probe - self._step_count
                 mj_step(model, data, k)  # MuJoCo runs the k physics steps to the next onboard tick in C
                 self._step_count += k
                 remaining -= k
+            return n_steps
+
+    def time_after_s(self, n_steps: int) -> float:
+        """Simulated time ``n_steps`` from now, as ``time_s`` will read then."""
+        return (self._step_count + n_steps) * self.dt_s
 
     def state(self) -> PhysicsState:
         """Ground truth now (the same immutable object until the state changes: step, reset, load, disturbances)."""
@@ -451,7 +477,7 @@ class QuadArmPhysics:
                          d.xfrc_applied[idx.vehicle_body],
                          ctl._s, ctl._c, f, iv)
 
-    def _free_flight(self, flight: FlightInputs, n_steps: int) -> int:
+    def _free_flight(self, flight: FlightInputs, n_steps: int, probe: int = -1) -> int:
         """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest."""
         f, iv, cr = self._ff_fv, self._ff_iv, self._crash
         if flight is not self._ff_flight:  # the kernel only reads these: written once per new inputs object
@@ -474,6 +500,7 @@ class QuadArmPhysics:
                 cr.last_speed
             iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, \
                 self._next_tick_step
+        iv[ff.I_PROBE] = probe
         remaining = ff.free_flight(*self._ff_args, n_steps)
         self._step_count, self._tick_index, self._next_tick_step = iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK]
         if iv[ff.I_TICKS]:

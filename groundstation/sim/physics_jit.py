@@ -9,9 +9,11 @@ compiled function the Python tick calls), the battery, the rotor thrust and drag
 crash check, then ``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same
 ``MjModel`` and ``MjData``), with the same floating-point operations in the same order (no fastmath) as the
 Python tick. It hands back to Python, untouched, at the first tick that needs anything else (a possible
-contact): the Python tick then runs it. ``tests/test_sim_physics_jit.py`` checks bit-identical trajectories
-with and without it. A MuJoCo *error* (not a warning) inside this ``mj_step`` would abort the process instead of
-raising ``mujoco.FatalError``; its step errors are arena overflows, which need contacts (none here: free flight).
+contact): the Python tick then runs it; and at ``iv[I_PROBE]`` if the crash flag is set there (the
+physics' ``step(..., probe_steps=...)``: the vehicle's autopilot pass at that step must then run).
+``tests/test_sim_physics_jit.py`` checks bit-identical trajectories with and without it. A MuJoCo *error* (not a
+warning) inside this ``mj_step`` would abort the process instead of raising ``mujoco.FatalError``; its step
+errors are arena overflows, which need contacts (none here: free flight).
 
 Unavailable (no numba, ``GS_SIM_NO_JIT`` set, libmujoco not found): ``FREE_FLIGHT_AVAILABLE`` is False and the
 physics uses its Python loop only.
@@ -57,7 +59,8 @@ I_STEP, I_TICK, I_NEXT_TICK = 0, 1, 2  # step count, tick index, step of the nex
 I_TICK_NUM, I_TICK_DEN = 3, 4  # steps per tick = num / den
 I_VQ, I_VD, I_SERVO_ACT = 5, 6, 7  # qpos/qvel address of the free joint, servo actuator id
 I_TICKS = 8  # out: ticks run by the last call
-N_I = 9
+I_PROBE = 9  # in: a step at which to stop if the crash flag is set (QuadArmPhysics.step's probe), -1: none
+N_I = 10
 
 
 def _libmujoco() -> str | None:
@@ -147,8 +150,11 @@ if FREE_FLIGHT_AVAILABLE:
         r0, r1, r2, thr = f[F_R0], f[F_R1], f[F_R2], f[F_THR]
         remaining = n_steps
         ticks = 0
+        probe = iv[I_PROBE]
         while remaining > 0:
             step = iv[I_STEP]
+            if step == probe and f[F_CRASHED] != 0.0:
+                break  # the caller's autopilot pass at the probe must see the crash: hand back there
             if step == iv[I_NEXT_TICK]:
                 px, py, z = qpos[vq], qpos[vq + 1], qpos[vq + 2]
                 vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
@@ -210,6 +216,8 @@ if FREE_FLIGHT_AVAILABLE:
             kk = iv[I_NEXT_TICK] - step
             if kk > remaining:
                 kk = remaining
+            if step < probe < step + kk:
+                kk = probe - step  # stop at the probe to look at the crash flag (the same mj_steps, one by one)
             for _ in range(kk):
                 mj_step_c(m_addr, d_addr)
             iv[I_STEP] = step + kk

@@ -171,6 +171,9 @@ class SimVehicle:
         self._latest_stale = False
         # silent steady autopilot passes skip the PhysicsState (physics with pass_flags, QuadArmPhysics)
         self._pass_flags: Callable[[], tuple[float, bool, bool]] | None = getattr(physics, "pass_flags", None)
+        # lockstep: one physics call through a pass it will skip (QuadArmPhysics.step's probe_steps)
+        self._time_after: Callable[[int], float] | None = getattr(physics, "time_after_s", None) \
+            if self._pass_flags is not None else None
         if self._pass_flags is not None:
             self.autopilot.state_source = physics.state
         self._calls: deque[_Call[Any]] = deque()
@@ -293,6 +296,23 @@ class SimVehicle:
         n = nxt - self._step
         if n > 0:
             ap = self.autopilot
+            if nxt == next_ap and self._time_after is not None and self.config.lockstep and self.skip_silent_passes:
+                # the pass at next_ap will be skipped if the state then is airborne and not crashed: let one physics
+                # call run through it to the next event, the physics stopping there if it cannot be sure
+                end = min(next_cap, next_ap + self._ap_steps)
+                if self._pending:
+                    end = min(end, self._pending[0][0])
+                t_probe = self._time_after(n)
+                if end > nxt and ap.would_skip_pass(t_probe):
+                    if self.physics.step(ap.flight, ap.servo, end - self._step, n) > n:  # type: ignore[call-arg]
+                        if not ap.skip_silent_pass(t_probe, False, False):
+                            raise RuntimeError("lockstep: the autopilot refused a pass it had said it would skip")
+                        self._latest_stale = True
+                        self._skipped += 1
+                        nxt = end
+                    self._step = nxt
+                    self._after_step(next_cap, True)
+                    return
             self.physics.step(ap.flight, ap.servo, n)
             self._step = nxt
             send_due = bool(self._pending) and self._pending[0][0] == nxt or (nxt == next_cap
@@ -301,7 +321,11 @@ class SimVehicle:
                 # pace to the wall clock; before a mocap send the spin in _send_frame does it, after the
                 # autopilot pass and the capture have been computed ahead of the deadline
                 self._wait_wall(self._step * self._dt, spin=False)
-        if self._step % self._ap_steps == 0 and n > 0:
+        self._after_step(next_cap, n > 0)
+
+    def _after_step(self, next_cap: int, stepped: bool) -> None:
+        """At the step just reached: the autopilot pass if due, the mocap capture, the sends due."""
+        if stepped and self._step % self._ap_steps == 0:
             self._autopilot_tick()
         if self._step == next_cap:
             cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
