@@ -6,44 +6,27 @@ with the TaskView in the snapshot. State is unchanged after every refusal."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink
+from runtime_doubles import FakeLink, FakeMocap
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
-from groundstation.messages import MocapFrame, MocapPose, MocapStats
+from groundstation.messages import MocapFrame, MocapPose
 from groundstation.settings import load_settings
 
 LOAD = (0.9, -0.25, 0.425)
 T1, T2 = (0.9, -0.25, 0.4), (0.9, 0.25, 0.4)
 
 
-class SceneMocap:
+class SceneMocap(FakeMocap):
     """Vehicle (id 1) standing at the origin, target1 (10), target2 (11), brick (20); 100 Hz, loop thread."""
 
     name = "scene-mocap"
-
-    def __init__(self) -> None:
-        self._task: asyncio.Task[None] | None = None
-        self._frames = 0
-
-    async def start(self, on_frame: Callable[[MocapFrame], None]) -> None:
-        self._task = asyncio.create_task(self._run(on_frame))
-
-    async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-
-    def stats(self) -> MocapStats:
-        return MocapStats(frames=self._frames, rate_hz=100.0, latency_ms=0.0)
 
     async def _run(self, on_frame: Callable[[MocapFrame], None]) -> None:
         q = (1.0, 0.0, 0.0, 0.0)
@@ -52,7 +35,8 @@ class SceneMocap:
             t = time.monotonic()
             self._frames += 1
             n = self._frames
-            bodies = (MocapPose(1, "vehicle", n, t, t, (0.0, 0.0, 0.1), q), MocapPose(10, "target1", n, t, t, T1, q),
+            vz = 0.1 + 1e-9 * (n % 2)  # dithered: a bit-identical pose is a frozen pose (pose_guard)
+            bodies = (MocapPose(1, "vehicle", n, t, t, (0.0, 0.0, vz), q), MocapPose(10, "target1", n, t, t, T1, q),
                       MocapPose(11, "target2", n, t, t, T2, q), MocapPose(20, "brick", n, t, t, LOAD, q))
             on_frame(MocapFrame(n, t, t, bodies))
 
