@@ -77,6 +77,11 @@ class SimulatorFailed(RuntimeError):
     """The simulator's thread died; ``__cause__`` is its exception."""
 
 
+class RigStepFailed(RuntimeError):
+    """An operator step of the rig (``until_ready``, ``arm``, ``take_off``) was refused or did not happen in time;
+    the message says which and shows the supervisor's (or the command's) view."""
+
+
 def free_udp_port() -> int:
     """A free UDP port on loopback (bound and released; the caller binds it again at once)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -338,10 +343,10 @@ class LockstepRig:
 
     async def until_ready(self, max_sim_s: float = 15.0) -> Snapshot:
         """Run until the supervisor is ``ready`` (held there: the caller's next command lands at that frame).
-        Raises ``AssertionError`` naming the supervisor's view when it is not within ``max_sim_s``."""
+        Raises ``RigStepFailed`` naming the supervisor's view when it is not within ``max_sim_s``."""
         s = await self.hold_when(lambda s: s.supervisor.state is SupervisorState.READY, max_sim_s)
         if s.supervisor.state is not SupervisorState.READY:
-            raise AssertionError(f"never ready: {s.supervisor}")
+            raise RigStepFailed(f"never ready: {s.supervisor}")
         return s
 
     async def arm(self) -> None:
@@ -350,7 +355,7 @@ class LockstepRig:
         await self.until_ready()
         out = await self.call(ca.Arm())
         if not out.ok:
-            raise AssertionError(f"arm refused: {out}")
+            raise RigStepFailed(f"arm refused: {out}")
 
     async def take_off(self, altitude_m: float = 0.9, speed_m_s: float = 0.5, max_sim_s: float = 20.0) -> None:
         """Arm, take off to ``altitude_m`` (CoM, world z) at ``speed_m_s``, and run until the CoM is within
@@ -358,11 +363,11 @@ class LockstepRig:
         await self.arm()
         out = await self.call(ca.Takeoff(altitude_m, speed_m_s))
         if not out.ok:
-            raise AssertionError(f"take-off refused: {out}")
+            raise RigStepFailed(f"take-off refused: {out}")
         ok = await self.run_until(lambda s: s.com is not None and abs(s.com.p_m[2] - altitude_m) < 0.05
                                   and s.trajectory.t_s > 4.0, max_sim_s)
         if not ok:
-            raise AssertionError(f"not at {altitude_m} m after the take-off: {self.snap().trajectory}")
+            raise RigStepFailed(f"not at {altitude_m} m after the take-off: {self.snap().trajectory}")
 
     def load_position(self, name: str = "brick") -> tuple[float, float, float]:
         """Ground truth of a load's centre (physics, on the simulator's thread), world ENU, m."""

@@ -126,7 +126,7 @@ def test_flight_test_11_1_task_flies_the_five_legs_within_the_stated_rms_and_lan
             await _landed_and_disarmed(rig)
 
     asyncio.run(asyncio.wait_for(body(), 150.0))
-    assert phases[:4] == ["takeoff", "fly", "land", "done"] or phases[:3] == ["takeoff", "fly", "land"], phases
+    assert [ph for ph in phases if ph] == ["takeoff", "fly", "land"], phases
     report = []
     for k, name in enumerate(LEG_NAMES):
         e, t = errs[k], t_leg[k]
