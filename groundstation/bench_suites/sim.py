@@ -226,7 +226,7 @@ def bench_breakdown(frames: int) -> dict[str, float]:
     """The lockstep frame's pieces without the sockets, in this thread, CPU us per 10 ms frame (medians of 5 runs).
 
     The vehicle's own methods on the bench's situation (ACRO, trainer off, hovering at 1 m in free flight, an RC
-    override whose yaw stick changes every frame and the TIMESYNC ack): ``physics`` two 5 ms ``step`` calls,
+    override whose yaw stick changes every frame and the TIMESYNC ack): ``physics`` the frame's ``step`` calls,
     ``mujoco`` the bare ``mj_step`` x 10 of the same model (part of ``physics``), ``autopilot`` the passes at
     t + 5 and t + 10 ms and the one after the ack, ``mavlink_in`` the two datagrams (decode + handlers),
     ``mocap`` the capture and MCP1 encode. The loop's socket calls and its cache misses after each wake-up are
@@ -271,12 +271,19 @@ def bench_breakdown(frames: int) -> dict[str, float]:
                 if k > 300:
                     rows.append({n: c / frames * 1e6 for n, c in cpu.items()})
                 cpu = dict.fromkeys(cpu, 0.0)
+            # as SimVehicle._advance_one_event in lockstep: one physics call through the pass at t + 5 ms when the
+            # autopilot will skip it and the physics is sure of the state there, else two calls and that pass
             c0 = clock()
-            ph.step(ap.flight, ap.servo, 5)
+            t_probe = ph.time_after_s(5)
+            merged = ap.would_skip_pass(t_probe) and ph.step(ap.flight, ap.servo, 10, 5) == 10
             c1 = clock()
-            v._autopilot_tick()  # noqa: SLF001
+            if merged:
+                ap.skip_silent_pass(t_probe, False, False)
+            else:
+                v._autopilot_tick()  # noqa: SLF001
             c2 = clock()
-            ph.step(ap.flight, ap.servo, 5)
+            if not merged:
+                ph.step(ap.flight, ap.servo, 5)
             c3 = clock()
             v._autopilot_tick()  # noqa: SLF001
             c4 = clock()

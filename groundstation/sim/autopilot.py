@@ -871,16 +871,13 @@ class ArduCopterSim:
         self.counters.rc_overrides += 1
         was_live = self._rc_live
         rc, changed = self._rc, False
-        for i in range(N_RC):
-            v = vals[i]
-            if v == UINT16_MAX:
-                continue  # MAVLink: ignore this field (keep the last value)
-            if rc[i] != v:
-                rc[i] = int(v)  # 0 releases the channel
+        sp = self._servo_pwm
+        if UINT16_MAX not in vals and not sp[5] and not sp[6]:  # every channel given, no DO_SET_SERVO to take back
+            if tuple(rc) != vals:
+                rc[:] = vals
                 changed = True
-            if (i == 5 or i == 6) and v != 0 and self._servo_pwm[i]:
-                self._servo_pwm[i] = 0  # RC passthrough takes the servo back from DO_SET_SERVO
-                changed = True
+        else:
+            changed = self._rc_override_fields(vals)
         if changed:
             self._changed = True
         self._t.last_override_s = self._now_s
@@ -891,6 +888,21 @@ class ArduCopterSim:
         if self._t.rc_failsafe:
             self._t.rc_failsafe = False
             self.statustext(mavlink2.MAV_SEVERITY_INFO, "Radio Failsafe Cleared")
+
+    def _rc_override_fields(self, vals: tuple[int, ...]) -> bool:
+        """The channels one by one (65535 fields, passthrough taking servos back); True if anything changed."""
+        rc, changed = self._rc, False
+        for i in range(N_RC):
+            v = vals[i]
+            if v == UINT16_MAX:
+                continue  # MAVLink: ignore this field (keep the last value)
+            if rc[i] != v:
+                rc[i] = int(v)  # 0 releases the channel
+                changed = True
+            if (i == 5 or i == 6) and v != 0 and self._servo_pwm[i]:
+                self._servo_pwm[i] = 0  # RC passthrough takes the servo back from DO_SET_SERVO
+                changed = True
+        return changed
 
     def _on_set_mode(self, msg: Any) -> None:
         if not self._for_us(msg):
@@ -1056,12 +1068,15 @@ class ArduCopterSim:
         if key == self._rc_key:
             return  # same inputs, same sticks and throttle
         self._rc_key = key
-
-        def stick(i: int) -> float:
-            return 0.0 if not live or rc[i] == 0 else norm_input_dz(rc[i], pv.rc[i])
-
-        self._sticks = (stick(0), stick(1), stick(3))  # roll, pitch, yaw in [-1, 1]
-        self._thr_in = 0.0 if not live or rc[2] == 0 else throttle_control_in(rc[2], pv.rc[2])  # 0..1000
+        if not live:
+            self._sticks = (0.0, 0.0, 0.0)
+            self._thr_in = 0.0
+            return
+        cal = pv.rc
+        r, p, y = rc[0], rc[1], rc[3]
+        self._sticks = (0.0 if r == 0 else norm_input_dz(r, cal[0]), 0.0 if p == 0 else norm_input_dz(p, cal[1]),
+                        0.0 if y == 0 else norm_input_dz(y, cal[3]))  # roll, pitch, yaw in [-1, 1]
+        self._thr_in = 0.0 if rc[2] == 0 else throttle_control_in(rc[2], cal[2])  # 0..1000
 
     def _pilot_climb_rate_m_s(self) -> float:
         """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""

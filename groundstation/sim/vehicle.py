@@ -26,6 +26,7 @@ Run it in a thread (``start``/``stop``/``join``) or in the foreground (``run``),
 
 from __future__ import annotations
 
+import inspect
 import math
 import select
 import socket
@@ -172,8 +173,9 @@ class SimVehicle:
         # silent steady autopilot passes skip the PhysicsState (physics with pass_flags, QuadArmPhysics)
         self._pass_flags: Callable[[], tuple[float, bool, bool]] | None = getattr(physics, "pass_flags", None)
         # lockstep: one physics call through a pass it will skip (QuadArmPhysics.step's probe_steps)
+        probe_ok = "probe_steps" in inspect.signature(physics.step).parameters  # a wrapper may not pass it on
         self._time_after: Callable[[int], float] | None = getattr(physics, "time_after_s", None) \
-            if self._pass_flags is not None else None
+            if self._pass_flags is not None and probe_ok else None
         if self._pass_flags is not None:
             self.autopilot.state_source = physics.state
         self._calls: deque[_Call[Any]] = deque()
