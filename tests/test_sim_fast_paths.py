@@ -19,7 +19,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.sim.autopilot import ArduCopterSim, Mode
+from groundstation.sim.autopilot import STREAM_DEFAULT_HZ, ArduCopterSim, Mode
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import PhysicsState
 from groundstation.sim.mavlink_fast import HotPacket
@@ -212,35 +212,60 @@ def test_vehicle_boot_params_cover_the_fitted_servo_and_gripper() -> None:
     assert arm.servo_angle_rad(ap.servo.arm_pwm_us) == 0.0 and arm.gripper_closed(ap.servo.gripper_pwm_us)
 
 
+def _twin_script(k: int, rng: random.Random) -> tuple[bool, int | None, int, str | None]:
+    """(on_ground, RC3 throttle or None for no override now, RC2 pitch, mode to set) of pass k (5 ms)."""
+    if k < 2800:  # armed at 200 on the ground at zero throttle: the land detector's auto-disarm (DISARM_DELAY)
+        return True, 1000, 1500, "ACRO" if k == 200 else None
+    if k < 2900:
+        return True, 1000, 1500, "ACRO" if k == 2850 else None
+    if 3600 <= k < 4400:  # a long steady stretch: only skipped and flags-only passes
+        return False, 1515 if k % 7 == 0 else None, 1500, None
+    if 4400 <= k < 4450:  # throttle cut with the stick off centre: ACRO's throttle-zero hold (3 s since throttle up)
+        return False, 1000, 1600, None
+    if 4700 <= k < 5000:  # on the ground at a low but non-zero throttle: the land detector runs
+        return True, 1100 if k % 7 == 0 else None, 1500, None
+    if 5000 <= k < 5100:  # LAND there (disarms at once: landed for 1 s), then ACRO at zero throttle to arm again
+        return True, 1000, 1500, "LAND" if k == 5000 else ("ACRO" if k == 5090 else None)
+    if k >= 6500:  # LAND (the GCS failsafe, ~k 6200) touches down and disarms
+        return True, 1515, 1500, None
+    if k % 7 == 0 or rng.random() < 0.05:  # flying: the GCS's inputs, often the same, now and then a change
+        return False, 1515 + rng.choice([0, 0, 0, 30]), 1500 + rng.choice([0, 0, 100]), None
+    return False, None, 1500, None
+
+
 def test_passes_without_a_state_do_what_update_does() -> None:
     """Twin autopilots, one skipping or running on flags every pass it may, the other always updating with the
-    state: the same outputs and packets after every pass (ground idle, arming, stick and throttle changes, the
-    GCS failsafe's switch to LAND inside a flags-only pass)."""
+    state: the same outputs and packets after every pass, through ``_twin_script`` (ground idle to auto-disarm,
+    flight, a long steady stretch, a throttle cut, the land detector, LAND, the GCS failsafe's switch to LAND
+    inside a pass, touch-down)."""
     rng = random.Random(11)
     states: list[PhysicsState] = []
     src = lambda: states[-1]  # noqa: E731
     params = (("ACRO_TRAINER", 0), ("FS_GCS_ENABLE", 1))
     a, b = ArduCopterSim(params), ArduCopterSim(params)
     a.state_source = src
+    for ap in (a, b):  # no periodic telemetry: nothing forces a full pass now and then (STATUSTEXT, ACKs remain)
+        for mid in STREAM_DEFAULT_HZ:
+            ap.handle(_from_gcs(lambda mav, mid=mid: mav.command_long_encode(
+                1, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, -1, 0, 0, 0, 0, 0)))
     skipped = flagged = 0
     t = 0.0
     texts: list[str] = []
     parser = mavlink2.MAVLink(None)
-    for k in range(4000):
+    for k in range(7000):
         t = round(t + 0.005, 9)
-        on_ground = k < 400 or 2500 <= k < 2600
-        st = replace(_state(t), on_ground=on_ground, p_enu_m=(0.0, 0.0, 0.05 if on_ground else 1.0 + 1e-4 * k))
+        on_ground, thr, pitch, mode = _twin_script(k, rng)
+        z = 0.05 if on_ground else 1.0 + 1e-4 * (k % 1000)
+        st = replace(_state(t), on_ground=on_ground, p_enu_m=(0.0, 0.0, z), v_enu_m_s=(0.0, 0.0, -0.3 * (k >= 6300)))
         states.append(st)
-        if k % 7 == 0 or rng.random() < 0.05:  # the GCS's inputs: often the same, now and then a change
-            thr = 1000 if k < 200 or 3000 <= k < 3050 else 1515 + rng.choice([0, 0, 0, 30])
-            pitch = 1500 + rng.choice([0, 0, 100])
-            for ap in (a, b):
+        for ap in (a, b):
+            if thr is not None:
                 _rc(ap, 1500, pitch, thr, 1500)
-        if k == 200:
-            for ap in (a, b):
-                assert ap.set_mode(int(Mode.ACRO)) and ap.arm()
-        if k % 200 == 0 and k < 2800:  # GCS heartbeats (FS_GCS_ENABLE below: the failsafe fires after they stop)
-            for ap in (a, b):
+            if mode is not None:
+                assert ap.set_mode(int(Mode[mode]))
+                if mode == "ACRO":
+                    assert ap.arm()
+            if k % 200 == 0 and k < 5200:  # GCS heartbeats: the failsafe fires FS_GCS_TIMEOUT after they stop
                 ap.handle(_heartbeat_from_gcs())
         if a.skip_silent_pass(st.t_s, st.crashed, st.on_ground):
             skipped += 1
@@ -253,16 +278,24 @@ def test_passes_without_a_state_do_what_update_does() -> None:
         out = a.drain()
         assert out == b.drain(), k
         texts += [m.text for pkt in out for m in parser.parse_buffer(pkt) or [] if m.get_type() == "STATUSTEXT"]
-    assert skipped > 1000 and flagged > 100
-    assert a.mode == Mode.LAND and "GCS Failsafe" in str(texts)  # the failsafe fired in both, at the same pass
+        if k in (2799, 5001):
+            assert not a.armed, k
+    assert skipped > 2000 and flagged > 2000
+    assert texts.count("Disarming: landed") == 2 and "Disarming: auto (landed)" in texts and "GCS Failsafe" in texts
+    assert a.mode == Mode.LAND and not a.armed
+
+
+def _from_gcs(make: Any) -> Any:
+    """The message ``make(mav)`` as the vehicle receives it from the GCS (sysid 255)."""
+    sink = _Sink()
+    mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
+    mav.send(make(mav))
+    (m,) = mavlink2.MAVLink(None).parse_buffer(sink.buf)
+    return m
 
 
 def _heartbeat_from_gcs() -> Any:
-    sink = _Sink()
-    mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
-    mav.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
-    (m,) = mavlink2.MAVLink(None).parse_buffer(sink.buf)
-    return m
+    return _from_gcs(lambda mav: mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
 
 
 def test_physics_step_through_a_probe_is_two_steps_or_stops_there() -> None:
