@@ -1,4 +1,5 @@
-"""The mocap streamer's precompiled-struct encoder gives ``wire.encode``'s bytes (and its errors)."""
+"""The mocap streamer's precompiled-struct encoder (reusing the bytes of fixed bodies) gives ``wire.encode``'s
+bytes (and its errors)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,23 @@ def test_exact_frames_are_wire_encode_bytes() -> None:
         cf = s.capture(k * 0.01, bodies)
         assert cf.payload == _reference(k + 1, int(round(k * 0.01 * 1e6)), bodies)
         assert wire.decode(cf.payload).frame == k + 1
+
+
+def test_fixed_bodies_reuse_their_bytes_and_stay_exact() -> None:
+    """Targets are the same pose objects every frame (their packed bytes are reused); the vehicle is new each frame;
+    a fixed body dropping out and a new object at the same place are packed afresh: always wire.encode's bytes."""
+    rng = np.random.default_rng(6)
+    s = MocapStreamer(MocapStreamConfig(), seed=0)
+    targets = _bodies(rng, 4)[1:]
+    for k in range(60):
+        vehicle = _bodies(rng, 1)
+        fixed = targets if k % 20 != 7 else targets[:1]
+        if k == 30:
+            targets = [BodyPose(t.body_id, t.name, (t.p_enu_m[0] + 1.0, t.p_enu_m[1], t.p_enu_m[2]), t.q_wxyz)
+                       for t in targets]  # the same names and ids at new poses
+            fixed = targets
+        bodies = vehicle + list(fixed)
+        assert s.capture(k * 0.01, bodies).payload == _reference(k + 1, int(round(k * 0.01 * 1e6)), bodies), k
 
 
 def test_body_sets_change_between_frames() -> None:

@@ -21,6 +21,8 @@ from groundstation.sim.interface import BodyPose
 
 MAX_RATE_HZ = 500.0
 _CRC = struct.Struct("<I")  # MCP1 trailer: zlib.crc32 of the preceding bytes
+_HEADER = struct.Struct(wire.HEADER_FORMAT)
+_BODY = struct.Struct(wire.BODY_FORMAT)
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,8 +70,8 @@ class MocapStreamer:
         self._frame = 0
         self.frames_captured = 0
         self.frames_dropped = 0
-        # no noise, no dropouts: every body tracked with its true pose, packed by one precompiled struct per body set
-        self._packers: dict[tuple[tuple[int, str], ...], tuple[struct.Struct, tuple[bytes, ...]]] = {}
+        # no noise, no dropouts: every body tracked with its true pose; the previous frame's packed bodies by id()
+        self._segments: dict[int, tuple[BodyPose, bytes]] = {}
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
@@ -96,29 +98,38 @@ class MocapStreamer:
         return CapturedFrame(self._frame, t_us, wire.encode(wire.WireFrame(self._frame, t_us, tuple(out))))
 
     def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
-        """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py)."""
-        key = tuple((b.body_id, b.name) for b in bodies)
-        packer = self._packers.get(key)
-        if packer is None:
-            names = tuple(b.name.encode("utf-8") for b in bodies)
-            if len(bodies) > wire.MAX_BODIES or any(len(n) > 16 for n in names):
-                # wire.encode raises its WireError for these
-                return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
-                    wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in bodies)))
-            fmt = wire.HEADER_FORMAT + wire.BODY_FORMAT.lstrip("<") * len(bodies)
-            if len(self._packers) > 64:
-                self._packers.clear()
-            packer = self._packers[key] = (struct.Struct(fmt), names)
-        st, names = packer
-        args: list[object] = [wire.MAGIC, wire.VERSION, len(bodies), 0, self._frame & 0xFFFFFFFF, t_us, 0]
-        flag = wire.FLAG_TRACKED
-        for b, name in zip(bodies, names, strict=True):
-            p = b.p_enu_m
-            q = b.q_wxyz
-            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-            args += (b.body_id, flag, name, p[0], p[1], p[2], q[0] / n, q[1] / n, q[2] / n, q[3] / n, 0)
-        payload = st.pack(*args)
+        """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py).
+
+        The header and each body are packed by their precompiled structs (little-endian, no padding: the
+        concatenation is the one-call layout); a pose object that was in the previous frame too (a fixed target,
+        an immutable ``BodyPose``) reuses its packed bytes.
+        """
+        if len(bodies) > wire.MAX_BODIES:
+            return self._encode_checked(t_us, bodies)  # raises wire's WireError
+        prev, segs = self._segments, {}
+        parts = [_HEADER.pack(wire.MAGIC, wire.VERSION, len(bodies), 0, self._frame & 0xFFFFFFFF, t_us, 0)]
+        for b in bodies:
+            hit = prev.get(id(b))
+            if hit is not None and hit[0] is b:
+                seg = hit[1]
+            else:
+                name = b.name.encode("utf-8")
+                if len(name) > 16:
+                    return self._encode_checked(t_us, bodies)  # raises wire's WireError
+                p = b.p_enu_m
+                q = b.q_wxyz
+                n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+                seg = _BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], q[0] / n, q[1] / n, q[2] / n,
+                                 q[3] / n, 0)
+            segs[id(b)] = (b, seg)
+            parts.append(seg)
+        self._segments = segs
+        payload = b"".join(parts)
         return payload + _CRC.pack(zlib.crc32(payload))
+
+    def _encode_checked(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
+        return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
+            wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in bodies)))
 
 
 def _unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
