@@ -141,6 +141,10 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
     return CommandOutcome(status, f"vehicle: {rep.result} {rep.detail}".strip())
 
 
+_AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
+_isfinite = math.isfinite
+
+
 def _tilt(R: Mat3) -> float:
     return math.acos(max(-1.0, min(1.0, R[2][2])))
 
@@ -181,6 +185,7 @@ class ControlLoop:
         self._traj: Trajectory | None = None
         self._traj_name = "none"
         self._traj_t0 = 0.0
+        self._traj_amax = 0.0  # self._traj.max_accel_m_s2(), m/s^2
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
         self._blind: BlindLander | None = None
         # tasks (docs/runtime.md §Tasks): the registry, the active task, the non-vehicle mocap bodies
@@ -211,12 +216,14 @@ class ControlLoop:
         self._stats_cache: tuple[float, float] | None = None
         self._tick_us_max = 0.0
         self._events: deque[Event] = deque(maxlen=settings.loop.snapshot_events_max)
+        self._events_view: tuple[Event, ...] | None = ()  # tuple(self._events), None when stale
         self._last_cmd: RateThrustCommand | None = None
         self._last_out: ControlOutput | None = None
         self._last_ref: Setpoint | None = None
+        self._manip_view = ManipulatorView(self._arm_angle, False, 0.0)
         self._snapshot = Snapshot(gains=self._gains, controller=self._ctrl_cfg, m_total_kg=self._mass,
                                   loop=LoopStats(rate_hz=self._rate_hz, lockstep=self._lockstep),
-                                  manipulator=ManipulatorView(self._arm_angle, False, 0.0))
+                                  manipulator=self._manip_view)
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[None]] = set()  # supervisor-requested disarms in flight
         self._handlers: dict[type, Callable[..., object]] = {
@@ -243,6 +250,7 @@ class ControlLoop:
         self._running = False
         self._link_status = LinkStatus()
         self._mode_warned = ""  # vehicle mode last warned about (not the backend's), "" when none
+        self._required_mode = settings.link.required_mode()  # the mode the command backend flies in
         self._seen_statustext = 0
         self.on_tick: Callable[[Snapshot], None] | None = None  # hook for benchmarks (called after publish)
 
@@ -311,8 +319,13 @@ class ControlLoop:
             roles = self._body_roles
             self._bodies = tuple(BodyObs(roles[b.body_id][0], roles[b.body_id][1], b.p_m, b.tracked)
                                  for b in frame.bodies if b.body_id in roles)
-        self._other_poses = tuple(b for b in frame.bodies if b.body_id != self._body_id)
-        pose = frame.body(self._body_id)
+        bodies, body_id = frame.bodies, self._body_id
+        if len(bodies) == 1 and bodies[0].body_id == body_id:  # the usual frame: the vehicle alone
+            pose: MocapPose | None = bodies[0]
+            self._other_poses = ()
+        else:
+            pose = frame.body(body_id)
+            self._other_poses = tuple(b for b in bodies if b.body_id != body_id)
         if pose is not None and pose.tracked and not self._pose_plausible(pose.t_mocap_s, pose.p_m, pose.q_wxyz):
             pose = None  # a jump (body swap) or a frozen pose: no pose, the mocap-lost failsafe follows
         if pose is not None and pose.tracked:
@@ -360,16 +373,18 @@ class ControlLoop:
     async def _periodic_task(self) -> None:
         aloop = asyncio.get_running_loop()
         period = self._period_s
-        # The selector's timeout has 1 ms resolution: sleep to just before the deadline, then spin the
-        # last ~1.5 ms (bounded; other callbacks wait at most that long) so the period jitter stays < 1 ms.
-        spin_s = min(0.0015, 0.2 * period)
+        # The selector's timeout has 1 ms resolution (and wakes up to 1 ms late): await to ~1.5 ms before the
+        # deadline, then sleep the rest with time.sleep (clock_nanosleep: ~50 us timer slack, the GIL released,
+        # no busy-wait; other callbacks wait at most that long) so the period jitter stays well below 1 ms.
+        final_s = min(0.0015, 0.2 * period)
         next_t = aloop.time() + period
         while self._running:
-            delay = next_t - aloop.time() - spin_s
+            delay = next_t - aloop.time() - final_s
             if delay > 0:
                 await asyncio.sleep(delay)
-            while aloop.time() < next_t:
-                pass
+            rest = next_t - aloop.time()
+            if rest > 0.0:
+                time.sleep(rest)
             self._tick(self._clock.now_s())
             next_t += period
             now = aloop.time()
@@ -457,7 +472,9 @@ class ControlLoop:
                            com_v: Vec3 | None) -> SupervisorInputs:
         ls = self._link_status
         fault = self._fault
-        if not fault and com_p is not None and not all(math.isfinite(c) for c in (*com_p, *(com_v or ()))):
+        if not fault and com_p is not None and not (
+                _isfinite(com_p[0]) and _isfinite(com_p[1]) and _isfinite(com_p[2])
+                and (com_v is None or (_isfinite(com_v[0]) and _isfinite(com_v[1]) and _isfinite(com_v[2])))):
             fault = "non-finite estimate"
         return SupervisorInputs(
             t_s=now, link_connected=ls.connected, vehicle_armed=ls.armed, mocap_age_s=self._mocap_age(now),
@@ -466,7 +483,7 @@ class ControlLoop:
 
     def _apply_decision(self, d: Decision, now: float, est: _Est | None) -> None:
         for e in d.events:
-            self._events.append(e)
+            self._add_event(e)
         for a in d.actions:
             if a.kind is ActionKind.DISARM:  # awaits the vehicle's ACK: runs beside the ticks
                 task = asyncio.get_running_loop().create_task(self._apply_action(a.kind, a.reason, a.point_m))
@@ -517,6 +534,7 @@ class ControlLoop:
 
     def _set_traj(self, traj: Trajectory, name: str, now: float) -> None:
         self._traj, self._traj_name, self._traj_t0 = traj, name, now
+        self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
 
     def _command(self, now: float, dt: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
@@ -544,9 +562,10 @@ class ControlLoop:
         ref = self._traj.sample(t_traj)
         on_ground = com_p[2] - self._sup.ground_z_m < 0.05 and ref.p_m[2] - self._sup.ground_z_m < 0.1
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
-        if not (math.isfinite(out.thrust_N) and all(math.isfinite(w) for w in out.omega_b_rad_s)):
+        w, thrust = out.omega_b_rad_s, out.thrust_N
+        if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
             raise FloatingPointError("controller output is not finite")
-        return RateThrustCommand(out.omega_b_rad_s, max(0.0, out.thrust_N), arm, grip), out, ref
+        return RateThrustCommand(w, thrust if thrust > 0.0 else 0.0, arm, grip), out, ref
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""
@@ -576,22 +595,28 @@ class ControlLoop:
                 with contextlib.suppress(Exception):
                     p_eef = end_effector_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)[0]
         traj = self._traj
-        tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, traj.max_accel_m_s2(),
+        tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, self._traj_amax,
                              self._path_preview(traj, now - self._traj_t0))
               if traj is not None else TrajectoryView())
         snap = Snapshot(
             seq=self._seq, t_s=now, supervisor=self._sup.view, vehicle=vehicle, com=com, p_eef_m=p_eef,
             reference=self._last_ref, control=self._last_out, command=self._last_cmd, m_total_kg=self._mass,
             controller=self._ctrl_cfg, gains=self._gains,
-            manipulator=ManipulatorView(self._arm_angle, self._gripper_closed, self._m_load), trajectory=tv,
+            manipulator=self._manipulator_view(), trajectory=tv,
             link=ls, mocap=self._mocap.stats(), mocap_source=self._mocap.name, vehicle_body_id=self._body_id,
             loop=self._loop_stats(), recorder=self._recorder.status() if self._recorder else RecorderStatus(),
-            events=tuple(self._events), task=self._task.view(), bodies=self._body_views(now), model=self._model)
+            events=self._events_tuple(), task=self._task.view(), bodies=self._body_views(now), model=self._model)
         self._snapshot = snap  # the one atomic swap readers see
         if self._recorder is not None and record:
             self._recorder.push(snap)
         if self.on_tick is not None and record:
             self.on_tick(snap)
+
+    def _manipulator_view(self) -> ManipulatorView:
+        mv = self._manip_view
+        if (mv.arm_angle_rad, mv.gripper_closed, mv.m_load_kg) != (self._arm_angle, self._gripper_closed, self._m_load):
+            mv = self._manip_view = ManipulatorView(self._arm_angle, self._gripper_closed, self._m_load)
+        return mv
 
     def _path_preview(self, traj: Trajectory, t_s: float) -> PathPreview:
         """The path ahead (``PathPreview``): resampled only when the trajectory changes or the window runs short."""
@@ -650,12 +675,22 @@ class ControlLoop:
         return rate, j99
 
     def _event(self, level: EventLevel, text: str) -> None:
-        self._events.append(Event(self._clock.now_s(), level, text))
+        self._add_event(Event(self._clock.now_s(), level, text))
         (log.warning if level is not EventLevel.INFO else log.info)("%s", text)
+
+    def _add_event(self, e: Event) -> None:
+        self._events.append(e)
+        self._events_view = None  # the snapshot's tuple is rebuilt at the next publish
+
+    def _events_tuple(self) -> tuple[Event, ...]:
+        view = self._events_view
+        if view is None:
+            view = self._events_view = tuple(self._events)
+        return view
 
     def _drain_sup_events(self) -> None:
         for e in self._sup.take_events():
-            self._events.append(e)
+            self._add_event(e)
 
     # ------------------------------------------------------------------ commands (loop thread)
     async def _handle(self, cmd: ca.Command) -> CommandOutcome:
@@ -715,9 +750,8 @@ class ControlLoop:
 
     def _check_vehicle_mode(self) -> None:
         """While armed: warn once per change when the vehicle's mode is not the backend's (e.g. RC failsafe -> LAND)."""
-        ls, want = self._link_status, self._s.link.required_mode()
-        airborne = self._sup.state in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING)
-        if not (airborne and ls.connected) or ls.mode == want:
+        ls, want = self._link_status, self._required_mode
+        if ls.mode == want or not ls.connected or self._sup.state not in _AIRBORNE:
             self._mode_warned = ""
             return
         if ls.mode != self._mode_warned:
@@ -1014,7 +1048,7 @@ class ControlLoop:
 
     def _drain_task_events(self) -> None:
         for t, text in self._task.take_new_events():
-            self._events.append(Event(t, EventLevel.INFO, f"task: {text}"))
+            self._add_event(Event(t, EventLevel.INFO, f"task: {text}"))
 
     def _check(self, traj: Trajectory) -> None:
         """Geofence and (4.2.36) refusals (TrajectoryError / GainError)."""
