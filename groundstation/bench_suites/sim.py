@@ -10,6 +10,8 @@
   ``sim_lockstep_cpu_realtime_factor``: simulated seconds per CPU second of the vehicle's thread (kernel time
   of its socket calls included): what the simulator costs, nearly independent of other load on the machine
   (wall-time figures on the shared 2-core VM swing 2-5x with the other engineers' test runs).
+* ``sim_frame_{physics,mujoco,autopilot,mavlink_in,mocap,python}_us``: where one lockstep frame's CPU goes,
+  without the sockets (``bench_breakdown``).
 * ``sim_realtime_jitter_p99_ms``: real-time mode, p99 of |period - 1/rate| of the mocap stream's send
   times (perf_counter at each sendto), 100 Hz over 10 s (quick: 3 s). Target <= 2 ms.
 """
