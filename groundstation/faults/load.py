@@ -20,7 +20,8 @@ Fairness on a shared machine: the idle baseline is the periods of *both* idle wi
 the load, so a change of background load during the run shows in both), and each phase records the 1-minute
 load average and the ground station process's CPU use, so a ratio can be read against what else ran. The
 clients run in ``client_procs`` worker processes (not the ground station's, nor this driver's), their share
-of each client kind spread evenly, so one client process's own event loop does not cap the load offered.
+of each client kind spread evenly, so one client process's own event loop does not cap the load offered;
+they run at a lower priority (``client_nice``), as remote clients would not take the ground station's CPU.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class LoadConfig:
     ws_hz: float = 10.0
     dashboards: int = 5
     client_procs: int = 2  # worker processes the clients are spread over
+    client_nice: int = 10  # their nice increment: remote clients would not use the ground station's CPU
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -300,6 +302,13 @@ def _client_worker(args: tuple[str, int, int, int, int, LoadConfig, float]) -> C
     return asyncio.run(_clients(*args))
 
 
+def _client_init(nice: int) -> None:
+    """Worker start-up: lower priority (on one machine the clients share the ground station's cores; remote
+    clients would not)."""
+    with contextlib.suppress(OSError):
+        os.nice(nice)
+
+
 def _warm_up() -> bool:
     """Import what a client process needs before anything is measured."""
     import httpx  # noqa: F401
@@ -358,7 +367,8 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
                                               gs.dash_port)
             cs = ClientStats()
             k = max(1, cfg.client_procs)
-            with concurrent.futures.ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn")) as pool:
+            with concurrent.futures.ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn"),
+                                                        initializer=_client_init, initargs=(cfg.client_nice,)) as pool:
                 warm = [asyncio.wrap_future(pool.submit(_warm_up)) for _ in range(k)]
                 await asyncio.wait_for(asyncio.gather(*warm), 60.0)  # processes up and imported, not measured
                 rec_load, ph_load = await _record(client, base, "load", cfg.duration_s, cfg, cs, gs.proc.pid,
@@ -427,10 +437,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ws", type=int, default=20)
     p.add_argument("--dashboards", type=int, default=5)
     p.add_argument("--client-procs", type=int, default=2, help="worker processes for the clients")
+    p.add_argument("--client-nice", type=int, default=10, help="the clients' nice increment (0: same priority)")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
-                     client_procs=a.client_procs, wall_limit_s=a.duration + 2 * a.idle + 180.0)
+                     client_procs=a.client_procs, client_nice=a.client_nice,
+                     wall_limit_s=a.duration + 2 * a.idle + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
