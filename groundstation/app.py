@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import gc
 import logging
+import sys
 from dataclasses import dataclass, field
 
 from groundstation.commands_api import CommandQueue
@@ -22,6 +23,8 @@ from groundstation.recorder import Recorder
 from groundstation.settings import Settings
 
 log = logging.getLogger(__name__)
+
+SWITCH_INTERVAL_S = 0.0005  # sys.setswitchinterval while the runtime runs (the interpreter's default: 5 ms)
 
 
 class Preflight:
@@ -44,6 +47,16 @@ class Preflight:
     def start(self) -> None:
         if hasattr(self._link, "preflight"):
             self._task = asyncio.create_task(self._run(), name="gs-preflight")
+
+    def restart(self) -> None:
+        """Check again from the start (``ReconnectLink``: the vehicle may have rebooted, or be another one, with
+        other parameters); until the new check passes, ``problems()`` holds arming back. Loop thread only."""
+        if not hasattr(self._link, "preflight"):
+            return
+        if self._task is not None:
+            self._task.cancel()
+        self._problems = ("vehicle parameters not read yet",)
+        self._task = asyncio.create_task(self._run(), name="gs-preflight")
 
     async def stop(self) -> None:
         if self._task is not None:
@@ -79,12 +92,17 @@ class Runtime:
     mocap: MocapSource
     preflight: Preflight
     extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
+    _switch_interval_s: float | None = None  # the interpreter's, restored at stop
 
     async def start(self) -> None:
         # Everything imported and built so far lives for the whole run: move it out of the cyclic
         # collector's reach so a full collection never walks it (a multi-ms pause inside a tick).
         gc.collect()
         gc.freeze()
+        # Another Python thread (recorder writer, viser's server and scene threads) holding the GIL when a tick
+        # falls due keeps it up to the switch interval (5 ms by default): ask for it back after 0.5 ms.
+        self._switch_interval_s = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval_s, SWITCH_INTERVAL_S))
         await self.loop.start()
         self.preflight.start()
 
@@ -102,6 +120,9 @@ class Runtime:
         await self.preflight.stop()
         await self.loop.stop()
         self.recorder.wait(30.0)
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None
 
 
 def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: MocapSource | None = None) -> Runtime:
@@ -118,5 +139,5 @@ def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: Mo
     recorder = Recorder(settings.data_dir)
     preflight = Preflight(link)
     loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands, recorder, clock,
-                       preflight.problems)
+                       preflight.problems, preflight.restart)
     return Runtime(settings, commands, loop, recorder, link, mocap, preflight)

@@ -156,7 +156,8 @@ class ControlLoop:
     def __init__(self, settings: Settings, link: VehicleLink, mocap: MocapSource, estimator: Estimator,
                  commands: CommandQueue, recorder: RecorderLike | None = None,
                  clock: MonotonicClock | LockstepClock | None = None,
-                 preflight: Callable[[], tuple[str, ...]] | None = None) -> None:
+                 preflight: Callable[[], tuple[str, ...]] | None = None,
+                 recheck_preflight: Callable[[], None] | None = None) -> None:
         self._s = settings
         self._link = link
         self._mocap = mocap
@@ -166,6 +167,7 @@ class ControlLoop:
         self._lockstep = settings.loop.lockstep
         self._clock = clock if clock is not None else (LockstepClock() if self._lockstep else MonotonicClock())
         self._preflight = preflight or (lambda: ())
+        self._recheck_preflight = recheck_preflight or (lambda: None)  # after ReconnectLink
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
         self._sup = Supervisor(settings.safety)
@@ -211,7 +213,9 @@ class ControlLoop:
         self._tick_errors = 0
         self._periods: deque[float] = deque(maxlen=512)
         self._tick_us: deque[float] = deque(maxlen=512)
-        self._tick_t0: float | None = None
+        self._tick_t0: float | None = None  # perf_counter / thread_time at the frame that drives the next tick
+        self._tick_c0 = 0.0
+        self._tick_cpu_us = 0.0
         self._latency_ms = math.nan
         self._stats_cache: tuple[float, float] | None = None
         self._tick_us_max = 0.0
@@ -312,6 +316,7 @@ class ControlLoop:
     def _on_frame(self, frame: MocapFrame) -> None:
         """Mocap callback (loop thread). Updates the estimate; drives the ticks in lockstep / per-frame mode."""
         self._tick_t0 = time.perf_counter()  # a tick this frame drives is timed from here (estimate included)
+        self._tick_c0 = time.thread_time()
         if self._lockstep:
             assert isinstance(self._clock, LockstepClock)
             self._clock.advance_to(frame.t_mocap_s)
@@ -419,6 +424,7 @@ class ControlLoop:
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: float) -> None:
         t0 = self._tick_t0 if self._tick_t0 is not None else time.perf_counter()
+        c0 = self._tick_c0 if self._tick_t0 is not None else time.thread_time()
         self._tick_t0 = None  # only the first tick of a frame includes the estimate
         self._ticks += 1
         dt = self._period_s if self._t_last_tick is None else now - self._t_last_tick
@@ -451,6 +457,7 @@ class ControlLoop:
                 self._fault = f"link send error: {exc!r}"
         self._last_cmd, self._last_out, self._last_ref = cmd, out, ref
         self._tick_us.append((time.perf_counter() - t0) * 1e6)
+        self._tick_cpu_us = (time.thread_time() - c0) * 1e6
         if cmd is not None and est is not None and not self._lockstep:
             self._latency_ms = (time.monotonic() - est.t_arrival_s) * 1e3
         self._publish(now, est, com_p, com_v)
@@ -654,6 +661,7 @@ class ControlLoop:
         tus = self._tick_us
         return LoopStats(rate_hz=self._rate_hz, measured_rate_hz=rate, period_jitter_ms_p99=j99,
                          tick_us_last=tus[-1] if tus else 0.0, tick_us_max=self._tick_us_max,
+                         tick_cpu_us_last=self._tick_cpu_us,
                          mocap_to_command_ms_last=self._latency_ms, ticks=self._ticks,
                          tick_errors=self._tick_errors, lockstep=self._lockstep)
 
@@ -908,7 +916,8 @@ class ControlLoop:
         except Exception as exc:  # the link stays down; its status shows it, the operator may retry
             log.exception("link restart failed")
             return CommandOutcome(OutcomeStatus.FAILED, f"link restart failed: {exc!r}")
-        return CommandOutcome(OutcomeStatus.OK, "link restarted")
+        self._recheck_preflight()  # the parameters are read and checked again before arming is allowed
+        return CommandOutcome(OutcomeStatus.OK, "link restarted; vehicle parameters being re-checked")
 
     def _on_set_manipulator(self, cmd: ca.SetManipulator, now: float) -> CommandOutcome:
         angle = self._arm_angle if cmd.arm_angle_rad is None else cmd.arm_angle_rad

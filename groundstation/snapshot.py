@@ -149,6 +149,8 @@ class LoopStats:
     period_jitter_ms_p99: float = 0.0  # |period - nominal|, p99 over the last ~1 s (real clock)
     tick_us_last: float = 0.0  # compute time of the last tick (estimate, when frame-driven, to command sent), us
     tick_us_max: float = 0.0  # over the last ~1 s
+    tick_cpu_us_last: float = 0.0  # the same span in the loop thread's CPU time (time.thread_time), us: without
+    #                                the time other processes / threads held the CPU or the GIL
     mocap_to_command_ms_last: float = float("nan")  # arrival of the pose used -> command sent (real clock), ms
     ticks: int = 0
     tick_errors: int = 0  # exceptions caught in ticks (each became a failsafe)

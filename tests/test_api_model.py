@@ -102,6 +102,40 @@ def test_reset_integral_and_link_reconnect(env: Env) -> None:
     assert r.status_code == 409 and "armed" in r.json()["detail"]
 
 
+class _CheckedLink(FakeLink):
+    """A FakeLink with a parameter preflight: the first vehicle passes, the one after a reconnect has
+    ACRO_TRAINER on (an error: arming must stay refused)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.preflights = 0
+
+    async def preflight(self):  # type: ignore[no-untyped-def]
+        from groundstation.link.config import AcroRates, PwmRange, ThrottlePwm
+        from groundstation.link.params import ParamIssue, PreflightReport, Severity
+
+        self.preflights += 1
+        starts = self.calls.count("start")
+        issues = () if starts < 2 else (ParamIssue("ACRO_TRAINER", 2.0, Severity.ERROR, "trainer on"),)
+        return PreflightReport(issues, AcroRates(), 0.39, 0.65, 0.39, PwmRange(), PwmRange(), PwmRange(),
+                               ThrottlePwm())
+
+
+def test_link_reconnect_runs_the_preflight_again(tmp_path: Path) -> None:
+    link, mocap = _CheckedLink(), FakeMocap(rate_hz=100.0)
+    settings = _settings(tmp_path)
+    with TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
+        env = Env(client, link)
+        env.wait(lambda s: s["supervisor"]["state"] == "ready")
+        assert link.preflights == 1
+        r = client.post("/link/reconnect")
+        assert r.status_code == 200 and "re-checked" in r.json()["detail"], r.text
+        s = env.wait(lambda s: any("ACRO_TRAINER" in p for p in s["supervisor"]["preflight_problems"]))
+        assert link.preflights >= 2 and s["supervisor"]["state"] == "connected"
+        r = client.post("/arm")
+        assert r.status_code == 409 and "ACRO_TRAINER" in r.text  # the new vehicle's parameters hold arming back
+
+
 def test_snapshot_path_ahead_follows_a_rest_trajectory(env: Env) -> None:
     env.fly()
     r = env.c.post("/trajectory", json={"kind": "goto", "target_m": [1.0, 0.0, 1.5], "duration_s": 4.0})

@@ -7,13 +7,16 @@ the REST server (uvicorn, same event loop as the control loop) with clients atta
 Keys:
 
 * ``tick_us_median``: one frame-driven tick, from the mocap frame callback (estimate) through the
-  CoM model, supervisor, controller, command encode and send (hovering, every-frame mode);
+  CoM model, supervisor, controller, command encode and send (hovering, every-frame mode), wall time;
+  ``tick_cpu_us_median``: the same span in the loop thread's CPU time (without the time other processes
+  or threads held the CPU or the GIL: on a shared machine the wall figure carries their load);
 * ``mocap_to_command_ms_p99`` / ``_median``: pose arrival (receiver's monotonic clock) to the
   MAVLink command sent, at 200 Hz mocap, with 10 REST clients polling ``/state`` at 20 Hz and one
   telemetry websocket at 50 Hz (the dashboard's load) attached;
 * ``loop_jitter_ms_p99``: |period - 10 ms| of the periodic 100 Hz loop;
 * ``rss_mb_start`` and ``rss_mb_after_10min`` (full) or ``rss_mb_after_60s_quick`` (``--quick``):
-  process RSS after start-up and after that long flying with the clients attached and recording;
+  process RSS after start-up and after that long flying with the clients attached and recording (the
+  bench's own per-tick log is preallocated before ``rss_mb_start``, so it does not count as growth);
 * ``runtime_bench_still_flying``: 1 when the vehicle was still hovering at the end (the mocap timeout is
   0.5 s here so that a loaded machine's stalls do not land it: timing is measured, not the failsafe).
 """
@@ -29,9 +32,20 @@ import sys
 import tempfile
 import threading
 import time
+from array import array
 from typing import Any
 
 N_CLIENTS = 10
+
+
+def _set_event(ev: Any, proc: Any) -> None:
+    """Set a multiprocessing Event, bounded: ``Event.set`` blocks for ever when a process died inside its
+    ``wait`` (the sleeper count never comes back), so a dead child must not hang the bench."""
+    if proc is not None and not proc.is_alive():
+        return
+    t = threading.Thread(target=ev.set, daemon=True)
+    t.start()
+    t.join(2.0)
 
 
 def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -71,11 +85,31 @@ class _Session:
             "safety": {"mocap_timeout_s": 0.5}})
 
     def stop(self) -> None:
-        self._stop.set()
+        _set_event(self._stop, self.sim)
         self.sim.join(5.0)
         if self.sim.is_alive():
             self.sim.terminate()
             self.sim.join(5.0)
+
+
+class _TickLog:
+    """Per-tick samples in preallocated arrays (no allocation per tick, no RSS growth from the bench itself)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.n = 0
+        self._cap = capacity
+        self.t_s, self.tick_us, self.cpu_us, self.lat_ms = (array("d", bytes(8 * capacity)) for _ in range(4))
+
+    def on_tick(self, s: Any) -> None:
+        i = self.n
+        if i < self._cap:
+            lp = s.loop
+            self.t_s[i], self.tick_us[i], self.cpu_us[i], self.lat_ms[i] = (
+                time.perf_counter(), lp.tick_us_last, lp.tick_cpu_us_last, lp.mocap_to_command_ms_last)
+            self.n = i + 1
+
+    def column(self, name: str) -> list[float]:
+        return list(getattr(self, name)[: self.n])
 
 
 async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, clients: bool,
@@ -86,7 +120,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
     from groundstation import commands_api as ca
     from groundstation.api import create_app
     from groundstation.app import build_runtime
-    from groundstation.snapshot import Snapshot, SupervisorState
+    from groundstation.snapshot import SupervisorState
 
     with tempfile.TemporaryDirectory() as tmp:
         ses = _Session(mocap_hz, rate_hz, tmp)
@@ -104,6 +138,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
         while not server.started and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
         rt = holder["rt"]
+        log = _TickLog(int(1.5 * max(mocap_hz, rate_hz) * measure_s) + 1000)
         proc = psutil.Process()
         rss_start = proc.memory_info().rss / 2**20
         import multiprocessing
@@ -124,12 +159,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
                 if not out.ok:
                     raise RuntimeError(f"bench flight: {type(cmd).__name__} {out.status}: {out.detail}")
             await asyncio.sleep(4.0)  # climb
-            log: list[tuple[float, float, float]] = []  # (perf_counter at publish, tick_us, latency ms)
-
-            def on_tick(s: Snapshot) -> None:
-                log.append((time.perf_counter(), s.loop.tick_us_last, s.loop.mocap_to_command_ms_last))
-
-            rt.loop.on_tick = on_tick
+            rt.loop.on_tick = log.on_tick
             await asyncio.sleep(measure_s)
             rt.loop.on_tick = None
             rss_end = proc.memory_info().rss / 2**20
@@ -141,7 +171,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
                 print(f"runtime bench: the vehicle stopped flying ({state.value}: {why}); last events: {ev}",
                       file=sys.stderr)
         finally:
-            stop_ev.set()
+            _set_event(stop_ev, client_proc)
             if client_proc is not None:
                 client_proc.join(5.0)
                 if client_proc.is_alive():
@@ -192,10 +222,13 @@ def run_bench(quick: bool) -> dict[str, float]:
     long_s = 60.0 if quick else 600.0
     res = asyncio.run(_fly_and_measure(200.0, 0.0, long_s, clients=True, record=True))
     log = res["log"]
-    ticks = [t for _, t, _ in log if t > 0]
-    lat = [la for _, _, la in log if math.isfinite(la)]
+    ticks = [t for t in log.column("tick_us") if t > 0]
+    cpu = [t for t in log.column("cpu_us") if t > 0]
+    lat = [la for la in log.column("lat_ms") if math.isfinite(la)]
     out["tick_us_median"] = round(statistics.median(ticks), 2)
     out["tick_us_p99"] = round(_pct(ticks, 0.99), 2)
+    out["tick_cpu_us_median"] = round(statistics.median(cpu), 2)
+    out["tick_cpu_us_p99"] = round(_pct(cpu, 0.99), 2)
     out["mocap_to_command_ms_median"] = round(statistics.median(lat), 4)
     out["mocap_to_command_ms_p99"] = round(_pct(lat, 0.99), 4)
     out["mocap_to_command_samples"] = float(len(lat))
@@ -203,7 +236,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     out["rss_mb_after_10min" if not quick else "rss_mb_after_60s_quick"] = round(res["rss_end"], 1)
     out["runtime_bench_still_flying"] = 1.0 if res["flying"] else 0.0  # 0: the figures include a landing
     res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False))
-    stamps = [t for t, _, _ in res["log"]]
+    stamps = res["log"].column("t_s")
     periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
     jit = [abs(p - 0.01) * 1e3 for p in periods]
     out["loop_jitter_ms_p99"] = round(_pct(jit, 0.99), 4)

@@ -171,6 +171,8 @@ class MavlinkLink:
         disconnected); any other failure raises ``LinkConnectError``."""
         self._loop = asyncio.get_running_loop()
         self._param_event = asyncio.Event()
+        self._params.clear()  # a (re)start may reach a rebooted or another vehicle: read its parameters anew
+        self._param_types.clear()
         self._started = True
         try:
             conn = await asyncio.to_thread(self._open)
