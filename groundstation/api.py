@@ -145,7 +145,13 @@ class RobotModelRequest(_Req):
 
 
 class MocapRequest(_Req):
-    vehicle_body_id: int = Field(ge=0, le=65535, description="mocap rigid-body id of the vehicle")
+    vehicle_body_id: int | None = Field(None, ge=0, le=65535, description="mocap rigid-body id of the vehicle "
+                                        "(null: keep)")
+    kind: Literal["udp", "qualisys", "motioncapture"] | None = Field(
+        None, description="switch the mocap source (null: keep); needs address; disarmed only")
+    address: str | None = Field(None, min_length=1, max_length=200,
+                                description="the new source's address: udp bind host:port, qualisys QTM host[:port], "
+                                            "motioncapture '<type>:<host>'")
 
 
 class RecorderStartRequest(_Req):
@@ -404,13 +410,25 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         rt = _rt(request)
         s = rt.loop.latest()
         st = s.mocap
-        return {"source": s.mocap_source, "kind": rt.settings.mocap.kind.value, "address": rt.settings.mocap.address,
+        cfg = rt.loop.mocap_config
+        return {"source": s.mocap_source, "kind": cfg.kind.value, "address": cfg.address,
                 "vehicle_body_id": s.vehicle_body_id,
                 "bodies": [b.model_dump(mode="json") for b in rt.settings.mocap.bodies],
                 "stats": json.loads(TypeAdapter(type(st)).dump_json(st))}
 
-    @app.put("/mocap", responses=_CMD_RESPONSES, summary="choose the vehicle's rigid body (not while armed)")
+    @app.put("/mocap", responses=_CMD_RESPONSES,
+             summary="switch the mocap source (kind + address) and/or the vehicle's rigid body (not while armed)")
     async def put_mocap(request: Request, body: MocapRequest) -> JSONResponse:
+        if (body.kind is None) != (body.address is None) or (body.kind is None and body.vehicle_body_id is None):
+            loc = "address" if body.kind is not None and body.address is None else "kind"
+            return JSONResponse({"detail": [{"loc": ["body", loc], "type": "value_error",
+                                             "msg": "give kind and address together, and/or vehicle_body_id"}]},
+                                status_code=422)
+        if body.kind is not None and body.address is not None:
+            out = await run(request, ca.SetMocapSource(body.kind, body.address))
+            if out.status_code != 200 or body.vehicle_body_id is None:
+                return out
+        assert body.vehicle_body_id is not None
         return await run(request, ca.SetMocapBody(body.vehicle_body_id))
 
     @app.post("/recorder/start", responses=_CMD_RESPONSES, summary="start a CSV recording")

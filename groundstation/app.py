@@ -131,13 +131,13 @@ def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: Mo
         from groundstation.link.mavlink import MavlinkLink
 
         link = MavlinkLink(settings.link, clock)
-    if mocap is None:
-        from groundstation.mocap.factory import make_mocap_source
+    from groundstation.mocap.factory import make_mocap_source
 
+    if mocap is None:
         mocap = make_mocap_source(settings.mocap)
     commands = CommandQueue()
     recorder = Recorder(settings.data_dir)
     preflight = Preflight(link)
     loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands, recorder, clock,
-                       preflight.problems, preflight.restart)
+                       preflight.problems, preflight.restart, make_mocap_source)
     return Runtime(settings, commands, loop, recorder, link, mocap, preflight)

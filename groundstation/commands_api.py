@@ -131,6 +131,17 @@ class SetMocapBody:
 
 
 @dataclass(frozen=True, slots=True)
+class SetMocapSource:
+    """Switch the mocap source (``MocapConfig.kind`` and ``address``; the bodies stay) without a restart.
+    Disarmed only (409 while armed: the estimate would restart mid-flight). The old source is stopped and the
+    new one started; if it cannot start (port taken, host unknown, SDK missing) the old one is started again
+    and the command is refused with the reason."""
+
+    kind: str  # "udp" | "qualisys" | "motioncapture" (groundstation.mocap.config.MocapKind)
+    address: str  # as ``MocapConfig.address`` for that kind
+
+
+@dataclass(frozen=True, slots=True)
 class RecorderStart:
     name: str | None = None  # file stem; None: a timestamp
 
@@ -164,8 +175,8 @@ class AbortTask:
 
 
 Command = (Arm | Disarm | SetMode | Takeoff | Land | FlyTrajectory | SetGains | SetControllerConfig
-           | SetManipulator | SetMocapBody | RecorderStart | RecorderStop | StartTask | PauseTask | ResumeTask
-           | AbortTask | SetRobotModel | ResetIntegral | ReconnectLink)
+           | SetManipulator | SetMocapBody | SetMocapSource | RecorderStart | RecorderStop | StartTask | PauseTask
+           | ResumeTask | AbortTask | SetRobotModel | ResetIntegral | ReconnectLink)
 
 
 class OutcomeStatus(StrEnum):
@@ -288,6 +299,7 @@ __all__ = [
     "Arm", "Attachment", "Command", "CommandOutcome", "CommandQueue", "Disarm", "FlyTrajectory", "Land",
     "OutcomeStatus",
     "PendingCommand", "RecorderStart", "RecorderStop", "SetControllerConfig", "SetGains", "SetManipulator",
-    "SetMocapBody", "SetMode", "Takeoff", "StartTask", "PauseTask", "ResumeTask", "AbortTask", "ReconnectLink",
+    "SetMocapBody", "SetMocapSource", "SetMode", "Takeoff", "StartTask", "PauseTask", "ResumeTask", "AbortTask",
+    "ReconnectLink",
     "ResetIntegral", "SetRobotModel",
 ]

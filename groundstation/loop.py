@@ -28,6 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+from pydantic import ValidationError
+
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
 from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference, validate_gains
@@ -56,6 +58,7 @@ from groundstation.interfaces import (
     VehicleLink,
 )
 from groundstation.messages import MocapFrame, MocapPose
+from groundstation.mocap.config import MocapConfig
 from groundstation.pose_guard import PoseGuard, PoseVerdict
 from groundstation.settings import ArmSettings, BarSettings, Settings, VehicleProfile
 from groundstation.snapshot import (
@@ -142,7 +145,14 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
 
 
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
+_ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 _isfinite = math.isfinite
+
+
+async def _settle(iterations: int = 3) -> None:
+    """Let the event loop run the callbacks a ``stop()`` scheduled (transport close, socket release)."""
+    for _ in range(iterations):
+        await asyncio.sleep(0)
 
 
 def _tilt(R: Mat3) -> float:
@@ -157,7 +167,8 @@ class ControlLoop:
                  commands: CommandQueue, recorder: RecorderLike | None = None,
                  clock: MonotonicClock | LockstepClock | None = None,
                  preflight: Callable[[], tuple[str, ...]] | None = None,
-                 recheck_preflight: Callable[[], None] | None = None) -> None:
+                 recheck_preflight: Callable[[], None] | None = None,
+                 mocap_factory: Callable[[MocapConfig], MocapSource] | None = None) -> None:
         self._s = settings
         self._link = link
         self._mocap = mocap
@@ -168,6 +179,8 @@ class ControlLoop:
         self._clock = clock if clock is not None else (LockstepClock() if self._lockstep else MonotonicClock())
         self._preflight = preflight or (lambda: ())
         self._recheck_preflight = recheck_preflight or (lambda: None)  # after ReconnectLink
+        self._mocap_factory = mocap_factory  # builds the source for SetMocapSource (None: no switching)
+        self._mocap_cfg: MocapConfig = settings.mocap  # the source in use (immutable; swapped by SetMocapSource)
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
         self._sup = Supervisor(settings.safety)
@@ -241,6 +254,7 @@ class ControlLoop:
             ca.SetControllerConfig: self._on_set_controller,
             ca.SetManipulator: self._on_set_manipulator,
             ca.SetMocapBody: self._on_set_mocap_body,
+            ca.SetMocapSource: self._on_set_mocap_source,
             ca.RecorderStart: self._on_recorder_start,
             ca.StartTask: self._on_task,
             ca.PauseTask: self._on_task,
@@ -261,6 +275,11 @@ class ControlLoop:
     # ------------------------------------------------------------------ public
     def latest(self) -> Snapshot:
         return self._snapshot
+
+    @property
+    def mocap_config(self) -> MocapConfig:
+        """The mocap source configuration in use (``settings.mocap`` until a ``SetMocapSource``)."""
+        return self._mocap_cfg
 
     @property
     def clock(self) -> MonotonicClock | LockstepClock:
@@ -950,6 +969,43 @@ class ControlLoop:
         self._last_pose_t_s = -math.inf
         self._estimator.reset()
         return CommandOutcome(OutcomeStatus.OK, f"vehicle body id {cmd.vehicle_body_id}")
+
+    async def _on_set_mocap_source(self, cmd: ca.SetMocapSource, now: float) -> CommandOutcome:
+        if self._sup.state in _ARMED_STATES:
+            return CommandOutcome(OutcomeStatus.REFUSED, "cannot switch the mocap source while armed: the estimate "
+                                  "would restart in flight; land and disarm first")
+        if self._mocap_factory is None:
+            return CommandOutcome(OutcomeStatus.REFUSED, "this runtime cannot build mocap sources (no factory)")
+        try:
+            cfg = MocapConfig.model_validate({**self._mocap_cfg.model_dump(), "kind": cmd.kind,
+                                              "address": cmd.address})
+            new = self._mocap_factory(cfg)
+        except (ValidationError, ValueError) as exc:
+            field = "kind" if "kind" in str(exc) else "address"
+            return CommandOutcome(OutcomeStatus.INVALID, f"mocap {field}: {exc}", field)
+        old = self._mocap
+        with contextlib.suppress(Exception):
+            await old.stop()
+        await _settle()  # a closed datagram transport releases its socket on a later loop iteration
+        try:
+            await new.start(self._on_frame)
+        except Exception as exc:  # port taken, unknown host, SDK missing: back to the old source
+            with contextlib.suppress(Exception):
+                await new.stop()
+            await _settle()
+            try:
+                await old.start(self._on_frame)
+            except Exception as exc_old:
+                log.exception("mocap: the previous source did not restart")
+                self._event(EventLevel.ERROR, f"mocap: {old.name} did not restart either: {exc_old!r}")
+            return CommandOutcome(OutcomeStatus.REFUSED, f"cannot start mocap {cfg.kind.value} at {cfg.address!r}: "
+                                  f"{exc!r}; kept {old.name} at {self._mocap_cfg.address!r}")
+        self._mocap, self._mocap_cfg = new, cfg
+        self._est = None  # a new source: its poses are not differenced against the old one's
+        self._last_pose_t_s = -math.inf
+        self._estimator.reset()
+        self._pose_guard.reset()
+        return CommandOutcome(OutcomeStatus.OK, f"mocap source {cfg.kind.value} at {cfg.address}")
 
     def _on_recorder_start(self, cmd: ca.RecorderStart, now: float) -> CommandOutcome:
         if self._recorder is None:

@@ -136,6 +136,50 @@ def test_link_reconnect_runs_the_preflight_again(tmp_path: Path) -> None:
         assert r.status_code == 409 and "ACRO_TRAINER" in r.text  # the new vehicle's parameters hold arming back
 
 
+def test_put_mocap_switches_the_source_on_the_ground_and_refuses_in_flight(env: Env) -> None:
+    """PUT /mocap {kind, address}: the fake source is replaced by a UDP receiver that flies on (its MCP1 frames
+    make the supervisor ready); a source that cannot start is refused (409) and the one in use kept; armed: 409."""
+    from groundstation.mocap.wire import WireBody, WireFrame, encode
+
+    env.wait(lambda s: s["supervisor"]["state"] == "ready")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert env.c.put("/mocap", json={"kind": "udp"}).status_code == 422  # kind without address
+    assert env.c.put("/mocap", json={"kind": "vicon", "address": "x"}).status_code == 422
+    r = env.c.put("/mocap", json={"kind": "udp", "address": f"127.0.0.1:{port}"})
+    assert r.status_code == 200, r.text
+    m = env.c.get("/mocap").json()
+    assert m["kind"] == "udp" and m["address"] == f"127.0.0.1:{port}" and m["source"] == "udp"
+    # the fake source is stopped: without frames on the new port the vehicle pose goes stale
+    env.wait(lambda s: s["supervisor"]["state"] == "connected")
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        t_end = time.monotonic() + 5.0
+        k = 0
+        while env.state()["supervisor"]["state"] != "ready" and time.monotonic() < t_end:
+            k += 1
+            z = 0.1 + 1e-6 * (k % 2)
+            tx.sendto(encode(WireFrame(k, 10_000 * k, (WireBody(1, "vehicle", True, (0.0, 0.0, z),
+                                                                (1.0, 0.0, 0.0, 0.0)),))), ("127.0.0.1", port))
+            time.sleep(0.01)
+        s = env.state()
+        assert s["supervisor"]["state"] == "ready" and s["mocap"]["frames"] > 0 and s["mocap_source"] == "udp"
+        # a port that cannot be bound: refused, the UDP source in use stays
+        r = env.c.put("/mocap", json={"kind": "udp", "address": "203.0.113.1:9"})
+        assert r.status_code == 409 and "kept udp" in r.json()["detail"], r.text
+        assert env.c.get("/mocap").json()["address"] == f"127.0.0.1:{port}"
+        frames = env.state()["mocap"]["frames"]
+        tx.sendto(encode(WireFrame(k + 1, 10_000 * (k + 1), (WireBody(1, "vehicle", True, (0.0, 0.0, 0.1),
+                                                                      (1.0, 0.0, 0.0, 0.0)),))), ("127.0.0.1", port))
+        env.wait(lambda s: s["mocap"]["frames"] > frames)  # the restored receiver still receives
+        assert env.c.post("/arm").status_code == 200
+        r = env.c.put("/mocap", json={"kind": "udp", "address": f"127.0.0.1:{port}"})
+        assert r.status_code == 409 and "armed" in r.json()["detail"]
+    finally:
+        tx.close()
+
+
 def test_snapshot_path_ahead_follows_a_rest_trajectory(env: Env) -> None:
     env.fly()
     r = env.c.post("/trajectory", json={"kind": "goto", "target_m": [1.0, 0.0, 1.5], "duration_s": 4.0})
