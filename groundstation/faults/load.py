@@ -223,9 +223,10 @@ async def take_off(client: Any, base: str, altitude_m: float = 1.0) -> dict[str,
 async def land(client: Any, base: str) -> float:
     t0 = time.monotonic()
     r = await client.post(f"{base}/land", json={})
-    if r.status_code == 409 and r.json().get("supervisor_state") in ("connected", "ready"):
+    state = r.json().get("supervisor_state") if r.status_code == 409 else None
+    if state in ("connected", "ready"):
         return 0.0  # already down (a failsafe landed it during the load: see LoadResult.failsafes)
-    assert r.status_code == 200, r.text
+    assert r.status_code == 200 or state == "landing", r.text  # landing: a failsafe is landing it
     await wait_state(client, base, lambda s: not s["link"]["armed"] and s["supervisor"]["state"] in
                      ("connected", "ready"), 60.0, "landed and disarmed")
     return time.monotonic() - t0
