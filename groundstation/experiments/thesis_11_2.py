@@ -17,40 +17,32 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from controllers.geometry import add
 from controllers.types import Vec3
 from groundstation import commands_api as ca
-from groundstation.lockstep_harness import LockstepRig, RigConfig
-from groundstation.sim.config import (
-    DisturbanceConfig,
-    GroundEffectConfig,
-    LoadConfig,
-    PhysicsConfig,
-    SceneConfig,
-    TableConfig,
-    TargetConfig,
-    WindConfig,
+from groundstation.lockstep_harness import (
+    LAB_BODIES,
+    LAB_SIM_PARAMS,
+    LOAD_HALF_M,
+    TABLE_H_M,
+    TARGET1_M,
+    TARGET2_M,
+    LockstepRig,
+    RigConfig,
+    lab_disturbances,
+    lab_physics_config,
 )
+from groundstation.sim.config import ThrustMismatchConfig
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.snapshot import Snapshot, SupervisorState
 
-TABLE_XY_M = (0.9, 0.0)
-TABLE_SIZE_M = (0.5, 0.9)
-TABLE_H_M = 0.40
-TARGET1_M: Vec3 = (0.9, -0.25, TABLE_H_M)
-TARGET2_M: Vec3 = (0.9, 0.25, TABLE_H_M)
-LOAD_HALF_M: Vec3 = (0.03, 0.05, 0.025)
-LOAD_M: Vec3 = (TARGET1_M[0], TARGET1_M[1], TABLE_H_M + LOAD_HALF_M[2])
+# the lab (table, targets, brick, mocap bodies) is groundstation.lockstep_harness's §11.2 lab
 LOAD_KG = 0.236
 PLACE_TOL_M = 0.05
-BODIES = [{"id": 1, "name": "vehicle", "role": "vehicle"},
-          {"id": 10, "name": "target1", "role": "target"},
-          {"id": 11, "name": "target2", "role": "target"},
-          {"id": 20, "name": "brick", "role": "load"}]
 MAX_SIM_S = 240.0  # the task gives up after 3 failed grasps and lands by ~200 s
 QUICK_MAX_SIM_S = 90.0
 
@@ -103,18 +95,12 @@ class PickPlaceResult:
 
 
 def rig_config(p: Params) -> RigConfig:
-    lab = DisturbanceConfig.lab()
-    dist = DisturbanceConfig(battery=lab.battery,
-                             wind=WindConfig(mean_enu_m_s=(0.2, 0.0, 0.0), gust_std_m_s=0.3, gust_tau_s=2.0),
-                             ground_effect=GroundEffectConfig(thrust_gain=True, force_std_N=(0.6, 0.6, 1.0),
-                                                              torque_std_Nm=0.03))
-    scene = SceneConfig(table=TableConfig(TABLE_XY_M, TABLE_SIZE_M, TABLE_H_M),
-                        targets=(TargetConfig("target1", TARGET1_M), TargetConfig("target2", TARGET2_M)),
-                        loads=(LoadConfig("brick", LOAD_M, half_extents_m=LOAD_HALF_M),))
-    physics = PhysicsConfig(scene=scene, disturbances=dist)  # ArduCopter's default ACRO, the airframe's tune
+    # the lab's disturbances (battery, draughts and gusts, ground-effect turbulence) with the vehicle's own
+    # thrust model (no mismatch): the experiment is about the task, not about a mis-identified vehicle
+    physics = lab_physics_config(replace(lab_disturbances(), thrust_mismatch=ThrustMismatchConfig()))
     overrides: dict[str, Any] = {
         "link": {"backend": p.backend, "fix_params": True, "thrust": {"hover_mass_kg": physics.carried_mass_kg()}},
-        "mocap": {"bodies": BODIES},
+        "mocap": {"bodies": [dict(b) for b in LAB_BODIES]},
         "loop": {"rate_hz": 35.0},
         "vehicle": {"arm": {}},
         "safety": {"fence_lower_m": [-1.0, -1.5, -0.5], "fence_upper_m": [2.0, 1.5, 2.5]},
@@ -122,7 +108,7 @@ def rig_config(p: Params) -> RigConfig:
     return RigConfig(seed=p.seed, physics=physics,
                      mocap=MocapStreamConfig(rate_hz=100.0, latency_s=0.028, pos_noise_m=0.001,
                                              rot_noise_rad=0.0005),
-                     sim_params=(("ACRO_TRAINER", 0.0), ("DISARM_DELAY", 0.0)),
+                     sim_params=LAB_SIM_PARAMS,
                      settings_overrides=overrides, data_dir=p.data_dir / "11_2", wall_limit_s=p.wall_limit_s)
 
 
