@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import gc
 import logging
+import os
 import sys
 from dataclasses import dataclass, field
 
@@ -82,6 +83,31 @@ class Preflight:
                 await asyncio.sleep(0.2)
 
 
+def set_realtime(priority: int) -> tuple[int, int] | None:
+    """SCHED_FIFO at ``priority`` for the calling thread (the event loop's: the control loop and the REST
+    handlers), with SCHED_RESET_ON_FORK so that every thread or process it starts afterwards (recorder writer,
+    executor, viser, the fake vehicle) is scheduled normally. Returns the (policy, priority) to restore, or None
+    when ``priority`` is 0, the platform has no SCHED_FIFO, or permission is missing (then a warning: the loop
+    runs at normal priority)."""
+    if priority <= 0:
+        return None
+    if not hasattr(os, "SCHED_FIFO"):
+        log.warning("loop.realtime_priority=%d: no SCHED_FIFO on this platform; normal scheduling", priority)
+        return None
+    try:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except OSError as exc:  # EPERM without CAP_SYS_NICE / an RT budget
+        log.warning("loop.realtime_priority=%d refused (%s); normal scheduling", priority, exc.strerror or exc)
+        return None
+    return before
+
+
+def restore_scheduling(before: tuple[int, int]) -> None:
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+
+
 @dataclass
 class Runtime:
     settings: Settings
@@ -93,6 +119,7 @@ class Runtime:
     preflight: Preflight
     extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
     _switch_interval_s: float | None = None  # the interpreter's, restored at stop
+    _sched_before: tuple[int, int] | None = None  # (policy, priority) before set_realtime, restored at stop
 
     async def start(self) -> None:
         # Everything imported and built so far lives for the whole run: move it out of the cyclic
@@ -103,6 +130,7 @@ class Runtime:
         # falls due keeps it up to the switch interval (5 ms by default): ask for it back after 0.5 ms.
         self._switch_interval_s = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval_s, SWITCH_INTERVAL_S))
+        self._sched_before = set_realtime(self.settings.loop.realtime_priority)
         await self.loop.start()
         self.preflight.start()
 
@@ -123,6 +151,9 @@ class Runtime:
         if self._switch_interval_s is not None:
             sys.setswitchinterval(self._switch_interval_s)
             self._switch_interval_s = None
+        if self._sched_before is not None:
+            restore_scheduling(self._sched_before)
+            self._sched_before = None
 
 
 def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: MocapSource | None = None) -> Runtime:

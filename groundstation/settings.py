@@ -159,6 +159,9 @@ class LoopSettings(_Frozen):
     lockstep: bool = Field(False, description="drive the clock from mocap timestamps and ack each frame "
                            "(fake vehicle in lockstep, docs/architecture.md §Lockstep)")
     snapshot_events_max: int = Field(50, ge=1, le=1000)
+    realtime_priority: int = Field(0, ge=0, le=99, description="0: normal scheduling; 1-99: SCHED_FIFO priority of "
+                                   "the control loop's thread while the runtime runs (Linux, CAP_SYS_NICE; threads "
+                                   "and processes it starts stay normal); docs/runtime.md §Real-time priority")
 
 
 class GeofenceAction(StrEnum):

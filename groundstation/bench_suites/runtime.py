@@ -17,6 +17,13 @@ Keys:
 * ``rss_mb_start`` and ``rss_mb_after_10min`` (full) or ``rss_mb_after_60s_quick`` (``--quick``):
   process RSS after start-up and after that long flying with the clients attached and recording (the
   bench's own per-tick log is preallocated before ``rss_mb_start``, so it does not count as growth);
+* ``loop_jitter_ms_p99_normal_sched`` / ``_median_normal_sched``: the same 100 Hz loop without
+  ``loop.realtime_priority`` (normal scheduling: on a shared machine the other processes' load shows here).
+
+The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the event loop's thread only,
+docs/runtime.md §Real-time priority), as a control loop is deployed; where that is refused (no
+CAP_SYS_NICE) it runs normally and ``runtime_bench_realtime`` is 0.
+
 * ``runtime_bench_still_flying``: 1 when the vehicle was still hovering at the end (the mocap timeout is
   0.5 s here so that a loaded machine's stalls do not land it: timing is measured, not the failsafe).
 """
@@ -26,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import socket
 import statistics
 import sys
@@ -36,6 +44,7 @@ from array import array
 from typing import Any
 
 N_CLIENTS = 10
+RT_PRIORITY = 10  # loop.realtime_priority of the measured ground station
 
 
 def _set_event(ev: Any, proc: Any) -> None:
@@ -62,7 +71,7 @@ def _pct(vals: list[float], q: float) -> float:
 class _Session:
     """The fake vehicle in a child process, exactly as ``groundstation demo`` runs it, and matching settings."""
 
-    def __init__(self, mocap_hz: float, rate_hz: float, data_dir: str) -> None:
+    def __init__(self, mocap_hz: float, rate_hz: float, data_dir: str, rt_priority: int = RT_PRIORITY) -> None:
         import multiprocessing
 
         from groundstation.commands.demo import run_fake_vehicle
@@ -80,7 +89,8 @@ class _Session:
             "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
                      "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},
             "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"},
-            "loop": {"rate_hz": rate_hz}, "api": {"port": self.api_port}, "data_dir": data_dir,
+            "loop": {"rate_hz": rate_hz, "realtime_priority": rt_priority}, "api": {"port": self.api_port},
+            "data_dir": data_dir,
             # timing is measured here, not the failsafe: a loaded shared machine must not end the hover
             "safety": {"mocap_timeout_s": 0.5}})
 
@@ -113,7 +123,7 @@ class _TickLog:
 
 
 async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, clients: bool,
-                           record: bool) -> dict[str, Any]:
+                           record: bool, rt_priority: int = RT_PRIORITY) -> dict[str, Any]:
     import psutil
     import uvicorn
 
@@ -123,7 +133,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
     from groundstation.snapshot import SupervisorState
 
     with tempfile.TemporaryDirectory() as tmp:
-        ses = _Session(mocap_hz, rate_hz, tmp)
+        ses = _Session(mocap_hz, rate_hz, tmp, rt_priority)
         holder: dict[str, Any] = {}
 
         def make():  # type: ignore[no-untyped-def]
@@ -159,6 +169,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
                 if not out.ok:
                     raise RuntimeError(f"bench flight: {type(cmd).__name__} {out.status}: {out.detail}")
             await asyncio.sleep(4.0)  # climb
+            realtime = os.sched_getscheduler(0) & 0xFF == os.SCHED_FIFO if hasattr(os, "SCHED_FIFO") else False
             rt.loop.on_tick = log.on_tick
             await asyncio.sleep(measure_s)
             rt.loop.on_tick = None
@@ -179,7 +190,8 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             server.should_exit = True
             await serve
             ses.stop()
-    return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "flying": state is SupervisorState.FLYING}
+    return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "flying": state is SupervisorState.FLYING,
+            "realtime": realtime}
 
 
 def _clients_main(port: int, stop: Any) -> None:
@@ -235,12 +247,15 @@ def run_bench(quick: bool) -> dict[str, float]:
     out["rss_mb_start"] = round(res["rss_start"], 1)
     out["rss_mb_after_10min" if not quick else "rss_mb_after_60s_quick"] = round(res["rss_end"], 1)
     out["runtime_bench_still_flying"] = 1.0 if res["flying"] else 0.0  # 0: the figures include a landing
-    res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False))
-    stamps = res["log"].column("t_s")
-    periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-    jit = [abs(p - 0.01) * 1e3 for p in periods]
-    out["loop_jitter_ms_p99"] = round(_pct(jit, 0.99), 4)
-    out["loop_jitter_ms_median"] = round(statistics.median(jit), 4)
+    out["runtime_bench_realtime"] = 1.0 if res["realtime"] else 0.0
+    for prio, suffix in ((RT_PRIORITY, ""), (0, "_normal_sched")):
+        res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False,
+                                           rt_priority=prio))
+        stamps = res["log"].column("t_s")
+        periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+        jit = [abs(p - 0.01) * 1e3 for p in periods]
+        out[f"loop_jitter_ms_p99{suffix}"] = round(_pct(jit, 0.99), 4)
+        out[f"loop_jitter_ms_median{suffix}"] = round(statistics.median(jit), 4)
     return out
 
 
