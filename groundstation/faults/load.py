@@ -60,6 +60,7 @@ class LoadConfig:
     dashboards: int = 5
     client_procs: int = 2  # worker processes the clients are spread over
     client_nice: int = 10  # their nice increment: remote clients would not use the ground station's CPU
+    gs_realtime_priority: int = 0  # loop.realtime_priority of the ground station (0: normal scheduling)
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -147,13 +148,15 @@ def _free_tcp_port() -> int:
 class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
-    def __init__(self, data_dir: Path, dashboard: bool = True) -> None:
+    def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
         cmd = [sys.executable, "-m", "groundstation.cli", "demo", "--port", str(self.port),
                "--set", f"api.dashboard_port={self.dash_port}", "--set", f"data_dir={json.dumps(str(data_dir))}",
                "--set", f"loop.rate_hz={RATE_HZ}"]
+        if realtime_priority:
+            cmd += ["--set", f"loop.realtime_priority={realtime_priority}"]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
@@ -357,7 +360,7 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
 async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
-    gs = GroundStationProcess(data_dir)
+    gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
@@ -439,10 +442,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dashboards", type=int, default=5)
     p.add_argument("--client-procs", type=int, default=2, help="worker processes for the clients")
     p.add_argument("--client-nice", type=int, default=10, help="the clients' nice increment (0: same priority)")
+    p.add_argument("--gs-priority", type=int, default=0, help="the ground station's loop.realtime_priority "
+                   "(SCHED_FIFO 1-99 for its control-loop thread; 0: normal scheduling)")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
-                     client_procs=a.client_procs, client_nice=a.client_nice,
+                     client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
                      wall_limit_s=a.duration + 2 * a.idle + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
