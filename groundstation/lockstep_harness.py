@@ -222,17 +222,14 @@ class LockstepRig:
 
     async def __aenter__(self) -> LockstepRig:
         self._wall0 = time.monotonic()
-        cfg = self.config
-        mocap_port = free_udp_port()
-        mocap = MocapStreamConfig(rate_hz=cfg.mocap.rate_hz, latency_s=cfg.mocap.latency_s,
-                                  pos_noise_m=cfg.mocap.pos_noise_m, rot_noise_rad=cfg.mocap.rot_noise_rad,
-                                  frame_drop_prob=cfg.mocap.frame_drop_prob, body_drop_prob=cfg.mocap.body_drop_prob,
-                                  target=("127.0.0.1", mocap_port))
+        cfg = self._effective_config()
+        mocap_port = free_udp_port()  # the ground station's mocap receiver
         self.vehicle = SimVehicle(
-            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed, mocap=mocap,
-                             params=cfg.sim_params),
+            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed,
+                             mocap=replace(cfg.mocap, target=self._mocap_target(mocap_port)),
+                             params=cfg.sim_params, signing_key=self._signing_key()),
             physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
-        self.settings = rig_settings(mocap_port, self.vehicle.mavlink_address, cfg)
+        self.settings = rig_settings(mocap_port, self._link_address(self.vehicle.mavlink_address), cfg)
         self.gate = GatedLink(MavlinkLink(self.settings.link, LockstepClock()))
         self.rt: Runtime = build_lockstep_runtime(self.settings, self.gate)
         self.gate.latest = self.rt.loop.latest
@@ -242,6 +239,23 @@ class LockstepRig:
         if cfg.gate_preflight:
             await self._gate_preflight()
         return self
+
+    # the wiring, which a subclass may change (groundstation.faults.rig puts proxies in both wires)
+    def _effective_config(self) -> RigConfig:
+        """The rig's config as flown (a subclass may add settings, e.g. a signing key file)."""
+        return self.config
+
+    def _mocap_target(self, gs_mocap_port: int) -> tuple[str, int]:
+        """Where the simulator sends its mocap datagrams: straight to the ground station's receiver."""
+        return ("127.0.0.1", gs_mocap_port)
+
+    def _link_address(self, vehicle_address: tuple[str, int]) -> tuple[str, int]:
+        """Where the ground station's MAVLink ``udpout`` goes: straight to the simulator."""
+        return vehicle_address
+
+    def _signing_key(self) -> bytes | None:
+        """The simulator's MAVLink 2 signing key (None: unsigned)."""
+        return None
 
     async def __aexit__(self, *exc: object) -> None:
         try:

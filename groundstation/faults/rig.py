@@ -24,18 +24,13 @@ from typing import Any
 
 from groundstation.faults.proxy import LinkFault, LinkFaultKind, MavlinkFaultProxy, MocapFaultProxy
 from groundstation.lockstep_harness import (
-    GatedLink,
     LockstepRig,
     RigConfig,
-    build_lockstep_runtime,
     deep_merge,
-    free_udp_port,
-    rig_settings,
 )
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
-from groundstation.sim.mocap_stream import MocapStreamConfig
-from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params, sign_mavlink
+from groundstation.sim.vehicle import boot_params, sign_mavlink
 
 
 class FaultRig(LockstepRig):
@@ -56,46 +51,34 @@ class FaultRig(LockstepRig):
         self.signing_key = signing_key
         self.wire = wire
 
-    async def __aenter__(self) -> FaultRig:
-        import time
-
-        self._wall0 = time.monotonic()
+    def _effective_config(self) -> RigConfig:
+        """With a signing key: the ground station reads it from a key file in ``data_dir``."""
         cfg = self.config
-        if self.signing_key is not None:
-            from groundstation.link.signing import write_key
+        if self.signing_key is None:
+            return cfg
+        from groundstation.link.signing import write_key
 
-            key_file = Path(cfg.data_dir) / "mavlink-signing.key"
-            key_file.parent.mkdir(parents=True, exist_ok=True)
-            write_key(key_file, self.signing_key)
-            cfg = replace(cfg, settings_overrides=deep_merge(cfg.settings_overrides,
-                                                             {"link": {"signing_key_file": str(key_file)}}))
-        gs_mocap_port = free_udp_port()
+        key_file = Path(cfg.data_dir) / "mavlink-signing.key"
+        key_file.parent.mkdir(parents=True, exist_ok=True)
+        write_key(key_file, self.signing_key)
+        return replace(cfg, settings_overrides=deep_merge(cfg.settings_overrides,
+                                                          {"link": {"signing_key_file": str(key_file)}}))
+
+    def _mocap_target(self, gs_mocap_port: int) -> tuple[str, int]:
+        """The simulator's mocap goes to the mocap fault proxy, which relays it to the ground station."""
         self.mocap = MocapFaultProxy(("127.0.0.1", gs_mocap_port), lockstep=True)
-        m = cfg.mocap
-        stream = MocapStreamConfig(rate_hz=m.rate_hz, latency_s=m.latency_s, pos_noise_m=m.pos_noise_m,
-                                   rot_noise_rad=m.rot_noise_rad, frame_drop_prob=m.frame_drop_prob,
-                                   body_drop_prob=m.body_drop_prob, target=self.mocap.address)
-        self.vehicle = SimVehicle(
-            SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed, mocap=stream,
-                             params=cfg.sim_params, signing_key=self.signing_key),
-            physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
-        self.link = MavlinkFaultProxy(self.vehicle.mavlink_address, clock=lambda: self.mocap.now_s, lockstep=True,
+        return self.mocap.address
+
+    def _link_address(self, vehicle_address: tuple[str, int]) -> tuple[str, int]:
+        """The ground station's MAVLink goes to the link fault proxy, which relays it to the simulator."""
+        self.link = MavlinkFaultProxy(vehicle_address, clock=lambda: self.mocap.now_s, lockstep=True,
                                       signing_key=self.signing_key, tap=self.wire)
         self.mocap.acker = self.link.ack_to_vehicle
         self.mocap.on_frame = self.link.on_frame
-        self.settings = rig_settings(gs_mocap_port, self.link.address, cfg)
-        from groundstation.link.mavlink import MavlinkLink
-        from groundstation.loop import LockstepClock
+        return self.link.address
 
-        self.gate = GatedLink(MavlinkLink(self.settings.link, LockstepClock()))
-        self.rt = build_lockstep_runtime(self.settings, self.gate)
-        self.gate.latest = self.rt.loop.latest
-        self.rt.loop.on_tick = self._on_tick
-        await self.rt.start()
-        self.vehicle.start()
-        if cfg.gate_preflight:
-            await self._gate_preflight()
-        return self
+    def _signing_key(self) -> bytes | None:
+        return self.signing_key
 
     async def __aexit__(self, *exc: object) -> None:
         try:
