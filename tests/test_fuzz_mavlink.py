@@ -80,8 +80,8 @@ def _check_outputs(ap: ArduCopterSim) -> None:
     f = ap.flight
     assert all(math.isfinite(x) for x in f.rate_sp_frd_rad_s), f
     assert math.isfinite(f.throttle_01) and 0.0 <= f.throttle_01 <= 1.0, f
-    # SERVO6/7 pass RC6/RC7 through unconstrained (ArduPilot constrains to SERVOn_MIN/MAX): reported to the sim
-    # owner (docs/reliability.md); here only that they are integers a servo model can take
+    # RC6/RC7 passthrough is constrained to SERVOn_MIN/MAX (tests/test_sim_fast_paths.py); DO_SET_SERVO is not,
+    # so here only that the outputs are integers a servo model can take
     assert isinstance(ap.servo.arm_pwm_us, int) and isinstance(ap.servo.gripper_pwm_us, int), ap.servo
 
 
