@@ -308,6 +308,53 @@ class _StickAxis:
         return pwm, self.full * ((1.0 - e) * x / (1.0 - e * abs(x)) if e != 0.0 else x)
 
 
+class _ThrottleAxis:
+    """The throttle stick with its constants precomputed: demand -> PWM as ``throttle_stick_from_demand`` then
+    ``throttle_pwm_from_stick`` (the same arithmetic, step for step), recomputed only when the demand changes."""
+
+    __slots__ = ("ex", "one_m_ex", "three_ex", "min_us", "low", "span", "last_demand", "last_pwm", "stick")
+
+    def __init__(self, throttle_mid: float, rng: ThrottlePwm) -> None:
+        ex = pilot_throttle_expo(throttle_mid)
+        self.ex, self.one_m_ex, self.three_ex = ex, 1.0 - ex, 3.0 * ex
+        self.min_us = rng.min_us
+        self.low = rng.min_us + rng.deadzone_us
+        self.span = rng.max_us - self.low
+        self.last_demand = math.nan
+        self.last_pwm = rng.min_us
+        self.stick: float | None = None  # the last stick (the next Newton start)
+
+    def pwm(self, d: float) -> int:
+        """Clamped demand in [0, 1] -> throttle PWM (us)."""
+        if d == self.last_demand:
+            return self.last_pwm
+        if d <= 0.0:
+            s = 0.0
+        elif d >= 1.0:
+            s = 1.0
+        else:  # ``throttle_stick_from_demand``: safeguarded Newton on the pilot curve, warm-started
+            ex, one_m_ex, three_ex = self.ex, self.one_m_ex, self.three_ex
+            g = self.stick
+            s = g if g is not None and 0.0 < g < 1.0 else d
+            lo, hi = 0.0, 1.0
+            for _ in range(30):
+                f = s * one_m_ex + ex * s * s * s - d
+                if abs(f) < 1e-10:
+                    break
+                if f > 0.0:
+                    hi = s
+                else:
+                    lo = s
+                df = one_m_ex + three_ex * s * s
+                s_new = s - f / df if df > 1e-9 else 0.5 * (lo + hi)
+                s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
+        self.stick = s
+        # ``throttle_pwm_from_stick``
+        pwm = self.min_us if s <= 0.0 else int(math.ceil(self.low + (1.0 if s > 1.0 else s) * self.span))
+        self.last_demand, self.last_pwm = d, pwm
+        return pwm
+
+
 class RcOverrideBackend:
     """RC override in ACRO. Remembers the last arm/gripper PWM so ``None`` keeps the servo where it is
     (the value is re-sent, which also keeps the override alive against RC_OVERRIDE_TIME); 65535 only
@@ -329,8 +376,7 @@ class RcOverrideBackend:
         th = cfg.thrust
         self._thr_min, self._thr_max = th.throttle_min, th.throttle_max
         self._linear_gain = hover_throttle / (th.hover_mass() * th.g_m_s2) if th.linearised_by_vehicle else 0.0
-        self._thr_cache = (math.nan, 0)  # (demand, pwm): the inverse throttle curve only when it changes
-        self._thr_stick: float | None = None
+        self._throttle = _ThrottleAxis(self._thr_mid, cfg.throttle_pwm)  # recomputed only on a new demand
         self._arm_cache = (math.nan, RC_IGNORE)
         self._arm_pwm = RC_IGNORE
         self._gripper_pwm = RC_IGNORE
@@ -366,10 +412,7 @@ class RcOverrideBackend:
         else:
             d = thrust_demand(thrust, self._cfg.thrust, self._hover)
         d_cl = self._thr_max if d > self._thr_max else (self._thr_min if d < self._thr_min else d)
-        if d_cl != self._thr_cache[0]:
-            self._thr_stick = throttle_stick_from_demand(d_cl, self._thr_mid, self._thr_stick)
-            self._thr_cache = (d_cl, throttle_pwm_from_stick(self._thr_stick, self._cfg.throttle_pwm))
-        pwm_thr = self._thr_cache[1]
+        pwm_thr = self._throttle.pwm(d_cl)
         a = cmd.arm_angle_rad
         if a is not None:
             if a != self._arm_cache[0]:
