@@ -39,6 +39,7 @@ _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arm
 # band: a vehicle hovering a few cm up in ground effect, e.g. after a bounce, is not on the ground)
 _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
 _S = SupervisorState
+_ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))
 
 
 class ControlMode(StrEnum):
@@ -90,6 +91,11 @@ class Supervisor:
     def __init__(self, safety: SafetySettings) -> None:
         self._cfg = safety
         self._fence = Geofence(safety.fence_lower_m, safety.fence_upper_m)
+        # the box with the margin, precomputed (``Geofence.contains(p, margin)``: lower - margin <= p <= upper + margin)
+        m = safety.fence_margin_m
+        self._outer_lo_m: Vec3 = (self._fence.lower_m[0] - m, self._fence.lower_m[1] - m, self._fence.lower_m[2] - m)
+        self._outer_hi_m: Vec3 = (self._fence.upper_m[0] + m, self._fence.upper_m[1] + m, self._fence.upper_m[2] + m)
+        self._quiet: dict[ControlMode, Decision] = {}  # the action- and event-free Decision per mode (frozen: shared)
         self._view = SupervisorView()
         self._mode = ControlMode.OFF
         self._t = 0.0
@@ -196,10 +202,9 @@ class Supervisor:
         self._last = inp
         cfg = self._cfg
         mocap_fresh = inp.mocap_age_s <= cfg.mocap_timeout_s
-        st = self.state
-        armed_states = (_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED)
+        st = self._view.state
 
-        if st not in armed_states:
+        if st not in _ARMED_STATES:
             self._mode = ControlMode.OFF
             if not inp.link_connected:
                 self._set(_S.DISCONNECTED, "no vehicle heartbeat", inp.t_s)
@@ -210,8 +215,10 @@ class Supervisor:
                 self._set(_S.CONNECTED, "preflight: " + "; ".join(inp.preflight_problems), inp.t_s)
             else:
                 self._set(_S.READY, "ready to arm", inp.t_s)
-            self._view = replace(self._view, preflight_ok=not inp.preflight_problems,
-                                 preflight_problems=inp.preflight_problems)
+            v = self._view
+            if v.preflight_problems != inp.preflight_problems or v.preflight_ok == bool(inp.preflight_problems):
+                self._view = replace(v, preflight_ok=not inp.preflight_problems,
+                                     preflight_problems=inp.preflight_problems)
             return self._decision()
 
         # The vehicle disarmed itself (or confirmed our disarm).
@@ -263,7 +270,9 @@ class Supervisor:
     def _check_fence(self, inp: SupervisorInputs) -> None:
         if inp.com_p_m is None:
             return
-        inside = self._fence.contains(inp.com_p_m, self._cfg.fence_margin_m)
+        p = inp.com_p_m
+        lo, hi = self._outer_lo_m, self._outer_hi_m
+        inside = lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1] and lo[2] <= p[2] <= hi[2]
         if inside:
             if self._fence_latched and self._fence.contains(inp.com_p_m):
                 self._fence_latched = False
@@ -273,7 +282,6 @@ class Supervisor:
         if self._fence_latched:
             return
         self._fence_latched = True
-        p = inp.com_p_m
         target = self._fence.clamp(p)
         self._failsafe(Failsafe.GEOFENCE, f"CoM ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m outside the geofence")
         if self._cfg.geofence_action is GeofenceAction.LAND:
@@ -401,6 +409,11 @@ class Supervisor:
         self._events.append(Event(self._t, level, text))
 
     def _decision(self) -> Decision:
+        if not self._pending and not self._events:  # the usual tick: nothing happened
+            d = self._quiet.get(self._mode)
+            if d is None:
+                d = self._quiet[self._mode] = Decision(self._mode)
+            return d
         d = Decision(self._mode, tuple(self._pending), tuple(self._events))
         self._pending.clear()
         self._events.clear()
