@@ -98,13 +98,17 @@ class PoseGuard:
                 return PoseVerdict.FROZEN
         else:
             self._raw, self._same_since = raw, t_s
-        if self._t is not None:
-            dt = max(0.0, t_s - self._t)
-            pred = (self._p[0] + self._v[0] * dt, self._p[1] + self._v[1] * dt, self._p[2] + self._v[2] * dt)
-            err = math.dist(p_m, pred)
-            lim = self.cfg.gate_m + 0.5 * self.cfg.accel_max_m_s2 * dt * dt
+        t_last = self._t
+        if t_last is not None:
+            cfg = self.cfg
+            dt = max(0.0, t_s - t_last)
+            p0, v0 = self._p, self._v
+            # distance to the constant-velocity prediction (``math.hypot`` of the differences is ``math.dist``)
+            err = math.hypot(p_m[0] - (p0[0] + v0[0] * dt), p_m[1] - (p0[1] + v0[1] * dt),
+                             p_m[2] - (p0[2] + v0[2] * dt))
+            lim = cfg.gate_m + 0.5 * cfg.accel_max_m_s2 * dt * dt
             ang = _angle_between(q_wxyz, self._q)
-            lim_ang = self.cfg.gate_rad + self.cfg.omega_max_rad_s * dt
+            lim_ang = cfg.gate_rad + cfg.omega_max_rad_s * dt
             if err > lim or ang > lim_ang:
                 self.latched = True
                 self.rejected += 1
@@ -112,6 +116,11 @@ class PoseGuard:
                                     f"{dt * 1e3:.0f} ms (body swap or relabel?): mocap treated as lost until "
                                     f"landed and disarmed")
                 return PoseVerdict.JUMP
+            # accept (``_accept`` without its raw-pose bookkeeping: done above); t_s > t_last here
+            dt = t_s - t_last
+            self._v = ((p_m[0] - p0[0]) / dt, (p_m[1] - p0[1]) / dt, (p_m[2] - p0[2]) / dt)
+            self._t, self._p, self._q = t_s, p_m, q_wxyz
+            return PoseVerdict.OK
         self._accept(t_s, p_m, q_wxyz)
         return PoseVerdict.OK
 
