@@ -477,6 +477,8 @@ class ControlLoop:
         self._last_cmd, self._last_out, self._last_ref = cmd, out, ref
         self._tick_us.append((time.perf_counter() - t0) * 1e6)
         self._tick_cpu_us = (time.thread_time() - c0) * 1e6
+        if cmd is not None:  # the snapshot shows the link after this tick's command (its last_pwm_us), not before
+            self._link_status = self._link.status()
         if cmd is not None and est is not None and not self._lockstep:
             self._latency_ms = (time.monotonic() - est.t_arrival_s) * 1e3
         self._publish(now, est, com_p, com_v)
