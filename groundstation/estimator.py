@@ -125,23 +125,37 @@ def _med3(a: float, b: float, c: float) -> float:
     return b if c >= b else c
 
 
-def _median(hist: list[Vec3]) -> Vec3:
-    """Component-wise median of the last (up to) 3 vectors; mean of 2."""
-    if len(hist) >= 3:
-        a, b, c = hist[-3], hist[-2], hist[-1]
-        return (_med3(a[0], b[0], c[0]), _med3(a[1], b[1], c[1]), _med3(a[2], b[2], c[2]))
-    if len(hist) == 2:
-        a, b = hist
-        return (0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]))
-    return hist[-1]
+class _Median3:
+    """Component-wise median of the last 3 vectors pushed (mean of 2; the first alone): the thesis's 3-sample
+    median filter, with the two previous vectors in slots instead of a list (oldest first)."""
+
+    __slots__ = ("_a", "_b", "_n")
+
+    def __init__(self) -> None:
+        self._a: Vec3 = (0.0, 0.0, 0.0)  # the vector before the previous one
+        self._b: Vec3 = (0.0, 0.0, 0.0)  # the previous one
+        self._n = 0  # vectors seen (capped at 2)
+
+    def push(self, c: Vec3) -> Vec3:
+        """Add ``c``; the component-wise median of the last 3 (mean of 2, ``c`` alone at first)."""
+        a, b = self._a, self._b
+        self._a, self._b = b, c
+        n = self._n
+        if n >= 2:
+            return (_med3(a[0], b[0], c[0]), _med3(a[1], b[1], c[1]), _med3(a[2], b[2], c[2]))
+        self._n = n + 1
+        if n == 1:
+            return (0.5 * (b[0] + c[0]), 0.5 * (b[1] + c[1]), 0.5 * (b[2] + c[2]))
+        return c
 
 
 def _usable(pose: MocapPose) -> bool:
     if not pose.tracked:
         return False
     p, q = pose.p_m, pose.q_wxyz
-    return (math.isfinite(pose.t_mocap_s) and math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2])
-            and math.isfinite(q[0]) and math.isfinite(q[1]) and math.isfinite(q[2]) and math.isfinite(q[3]))
+    isf = math.isfinite
+    return (isf(pose.t_mocap_s) and isf(p[0]) and isf(p[1]) and isf(p[2])
+            and isf(q[0]) and isf(q[1]) and isf(q[2]) and isf(q[3]))
 
 
 def _unit(q: Quat) -> Quat:
@@ -152,28 +166,25 @@ def _unit(q: Quat) -> Quat:
 class _AttitudeRate:
     """omega_b from consecutive orientations + 3-sample median (shared by both estimators)."""
 
-    __slots__ = ("_q", "_hist")
+    __slots__ = ("_q", "_med")
 
     def __init__(self) -> None:
         self._q: Quat | None = None
-        self._hist: list[Vec3] = []
+        self._med = _Median3()
 
     def reset(self) -> None:
         self._q = None
-        self._hist = []
+        self._med = _Median3()
 
     def seed(self, q: Quat) -> None:
         self._q = q
-        self._hist = []
+        self._med = _Median3()
 
     def update(self, q: Quat, dt_s: float) -> Vec3 | None:
         prev, self._q = self._q, q
         if prev is None:
             return None
-        self._hist.append(body_rate_from_quats(prev, q, dt_s))
-        if len(self._hist) > 3:
-            del self._hist[0]
-        return _median(self._hist)
+        return self._med.push(body_rate_from_quats(prev, q, dt_s))
 
 
 class _Base:
@@ -241,21 +252,18 @@ class MedianDifferenceEstimator(_Base):
     def __init__(self, max_gap_s: float = 0.25) -> None:
         super().__init__(max_gap_s)
         self._p: Vec3 | None = None
-        self._hist: list[Vec3] = []
+        self._med = _Median3()
 
     def _reset_translation(self) -> None:
         self._p = None
-        self._hist = []
+        self._med = _Median3()
 
     def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
         prev, self._p = self._p, p
         if prev is None or dt_s is None:
             return None
         inv = 1.0 / dt_s
-        self._hist.append(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
-        if len(self._hist) > 3:
-            del self._hist[0]
-        return p, _median(self._hist)
+        return p, self._med.push(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
 
 
 class KalmanEstimator(_Base):
