@@ -294,13 +294,17 @@ class _StickAxis:
             k = round(stick * self.span_hi)
             if k <= 0:
                 return self.trim, 0.0
-            pwm = min(self.hi, self.dz_hi + k)
+            pwm = self.dz_hi + k
+            if pwm > self.hi:
+                pwm = self.hi
             x = (pwm - self.dz_hi) / self.span_hi
         elif stick < 0.0:
             k = round(stick * self.span_lo)
             if k >= 0:
                 return self.trim, 0.0
-            pwm = max(self.lo, self.dz_lo + k)
+            pwm = self.dz_lo + k
+            if pwm < self.lo:
+                pwm = self.lo
             x = (pwm - self.dz_lo) / self.span_lo
         else:
             return self.trim, 0.0
@@ -382,6 +386,7 @@ class RcOverrideBackend:
         self._gripper_pwm = RC_IGNORE
         ch = cfg.channels
         self._idx = (ch.roll - 1, ch.pitch - 1, ch.throttle - 1, ch.yaw - 1, ch.arm - 1, ch.gripper - 1)
+        self._unused = [RC_IGNORE] * N_RC_CHANNELS
 
     @property
     def acro(self) -> AcroRates:
@@ -399,19 +404,22 @@ class RcOverrideBackend:
         if not (isf(p) and isf(q) and isf(r) and isf(thrust)):
             raise CommandValueError(f"non-finite command: rates {w_flu}, thrust {thrust}")
         # Stick values before ArduCopter's expo (inverse of input_expo), then its circular limit.
-        sx, sy, sz = self._roll.stick(p), self._pitch.stick(q), self._yaw.stick(r)
-        sat = abs(p) > self._rp_full or abs(q) > self._rp_full or abs(r) > self._y_full
+        roll, pitch, yaw = self._roll, self._pitch, self._yaw
+        sx, sy, sz = roll.stick(p), pitch.stick(q), yaw.stick(r)
+        rp_full = self._rp_full
+        sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > self._y_full
         norm = math.hypot(sx, sy)
         if norm > 1.0:
             sx, sy, sat = sx / norm, sy / norm, True
-        pwm_roll, fr = self._roll.pwm_and_rate(sx)
-        pwm_pitch, fp = self._pitch.pwm_and_rate(sy)
-        pwm_yaw, fy = self._yaw.pwm_and_rate(sz)
+        pwm_roll, fr = roll.pwm_and_rate(sx)
+        pwm_pitch, fp = pitch.pwm_and_rate(sy)
+        pwm_yaw, fy = yaw.pwm_and_rate(sz)
         if self._linear_gain:
             d = thrust * self._linear_gain
         else:
             d = thrust_demand(thrust, self._cfg.thrust, self._hover)
-        d_cl = self._thr_max if d > self._thr_max else (self._thr_min if d < self._thr_min else d)
+        thr_min, thr_max = self._thr_min, self._thr_max
+        d_cl = thr_max if d > thr_max else (thr_min if d < thr_min else d)
         pwm_thr = self._throttle.pwm(d_cl)
         a = cmd.arm_angle_rad
         if a is not None:
@@ -422,7 +430,7 @@ class RcOverrideBackend:
             self._arm_pwm = self._arm_cache[1]
         if cmd.gripper_closed is not None:
             self._gripper_pwm = gripper_pwm(cmd.gripper_closed, self._cfg.gripper)
-        chans = [RC_IGNORE] * N_RC_CHANNELS
+        chans = self._unused.copy()  # RC_IGNORE on the channels not mapped
         i_r, i_p, i_t, i_y, i_a, i_g = self._idx
         chans[i_r], chans[i_p], chans[i_t], chans[i_y] = pwm_roll, pwm_pitch, pwm_thr, pwm_yaw
         chans[i_a], chans[i_g] = self._arm_pwm, self._gripper_pwm
