@@ -139,7 +139,11 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
             assert stats.passes_from_flags > 20, stats
         else:
             assert stats.fast_datagrams == stats.passes_skipped == stats.passes_from_flags == 0, stats
-        return list(p.log.raw_frames), msgs, vehicle.latest_state, vehicle.physics.data.qpos.copy()
+        # read the end state where the vehicle is certainly stopped: it has sent the next frame and waits for
+        # its ack (read right after the last ack it may still be stepping towards that frame, under load)
+        p.mocap_sock.recv(65535)
+        st, qpos = vehicle.call(lambda phys: (vehicle.latest_state, phys.data.qpos.copy()))
+        return list(p.log.raw_frames), msgs, st, qpos
     finally:
         vehicle.stop()
         assert vehicle.join(5.0), "vehicle thread did not stop"
