@@ -169,6 +169,9 @@ class Dashboard:
 
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # one update at a time: the update thread and any direct update_once caller would otherwise both create
+        # a new body's node at one scene path, and viser removes the first handle (then assigning to it raises)
+        self._update_lock = threading.Lock()
         self._updates = 0
         self._errors = 0
         self._last_seq = -1
@@ -241,28 +244,29 @@ class Dashboard:
 
     def update_once(self, k: int = 0) -> Snapshot:
         """One update: scene every call, plots and paths every ``PLOT_EVERY``-th, texts every ``TEXT_EVERY``-th."""
-        now = time.monotonic()
-        self._times.append(now)
-        snap = self.snapshots.latest()
-        self._notify_events(snap)
-        new = self.history.add(snap)
-        if new or k == 0:
-            bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
-            with self.server.atomic():
-                self.scene.update(snap, bodies)
-            self._last_seq = snap.seq
-        if k % PLOT_EVERY == 0 and snap.seq != self._plotted_seq and self.server.get_clients():
-            # nobody watching or nothing new: skip (each redraw's bytes cost the process's event loop)
-            self._plotted_seq = snap.seq
-            self._plot_times.append(now)
-            self.plots.refresh()
-            self.scene.set_paths(*self._paths(snap))
-        if k % TEXT_EVERY == 0:
-            set_text(self.status, status_html(snap))
-            for panel in (self.vehicle, self.trajectory, self.manipulator, self.controller, self.connection,
-                          self.data, self.tasks):
-                panel.refresh(snap)
-        return snap
+        with self._update_lock:
+            now = time.monotonic()
+            self._times.append(now)
+            snap = self.snapshots.latest()
+            self._notify_events(snap)
+            new = self.history.add(snap)
+            if new or k == 0:
+                bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
+                with self.server.atomic():
+                    self.scene.update(snap, bodies)
+                self._last_seq = snap.seq
+            if k % PLOT_EVERY == 0 and snap.seq != self._plotted_seq and self.server.get_clients():
+                # nobody watching or nothing new: skip (each redraw's bytes cost the process's event loop)
+                self._plotted_seq = snap.seq
+                self._plot_times.append(now)
+                self.plots.refresh()
+                self.scene.set_paths(*self._paths(snap))
+            if k % TEXT_EVERY == 0:
+                set_text(self.status, status_html(snap))
+                for panel in (self.vehicle, self.trajectory, self.manipulator, self.controller, self.connection,
+                              self.data, self.tasks):
+                    panel.refresh(snap)
+            return snap
 
     def _paths(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
         arr = self.history.array()
