@@ -385,8 +385,11 @@ def test_tasks_and_simulator_hooks(tmp_path: Path) -> None:
         assert "pick_m" not in starts[2].params and "load_body" not in starts[2].params  # empty = not given
         assert starts[2].params["max_grasp_attempts"] == 3
         assert q.commands[-3:] == [ca.PauseTask(), ca.ResumeTask(), ca.AbortTask()]
-        t.refresh(replace(flying_snapshot(), task=TaskView("pick_and_place", "running", "descend_pick", 0.4, True,
-                                                           "error too large", "", ("1.00: started",))))
+        # the loop's snapshot itself carries the task, and one dashboard update shows it (serialised with the
+        # update thread, which would otherwise refresh the panel from the old snapshot in between)
+        src.snap = replace(flying_snapshot(), task=TaskView("pick_and_place", "running", "descend_pick", 0.4, True,
+                                                            "error too large", "", ("1.00: started",)))
+        dash.update_once(0)
         assert "descend_pick" in t.status.content and "error too large" in t.status.content
         assert t.progress.value == pytest.approx(40.0) and "started" in t.events.content
         s = dash.simulator
