@@ -67,6 +67,12 @@ class Watch:
     def crashed(self) -> bool:
         return any(st.crashed for st in self.truths)
 
+    def down(self) -> bool:
+        """The vehicle ends on the ground: its contact flag, or at rest within 1 cm of its height before take-off
+        (the flag is the contact of one physics tick, and a sample may fall on a tick just off contact)."""
+        st, rest = self.truths[-1], self.truths[0]
+        return st.on_ground or (abs(st.p_enu_m[2] - rest.p_enu_m[2]) < 0.01 and math.hypot(*st.v_enu_m_s) < 0.2)
+
 
 def rig_config(tmp: Path, seed: int = 1, wall_limit_s: float = 150.0, **over: Any) -> RigConfig:
     """The rig of every fault test; ``over``: extra settings sections."""
@@ -211,7 +217,7 @@ def test_vehicle_body_lost_or_renumbered_lands(tmp_path: Path, kind: MocapFaultK
     watch, t_land, log = fly(tmp_path, script)
     first = _lost_then_landed(log)
     assert "mocap lost" in first.supervisor.failsafe_reason
-    assert watch.truths[-1].on_ground
+    assert watch.down()
     print(f"\n{kind}: down and disarmed {t_land:.2f} s after the fault")
 
 
@@ -232,7 +238,7 @@ def test_body_swap_with_a_load_on_the_floor(tmp_path: Path) -> None:
     watch, t_land, log = fly(tmp_path, script)
     assert "vehicle pose jumped" in events_text(log)  # the pose guard latched: blind landing
     first = _lost_then_landed(log)
-    assert watch.truths[-1].on_ground and math.hypot(*watch.truths[-1].p_enu_m[:2]) < 0.5
+    assert watch.down() and math.hypot(*watch.truths[-1].p_enu_m[:2]) < 0.5
     print(f"\nbody swap: down and disarmed {t_land:.2f} s after the fault (mocap lost at +"
           f"{first.t_s - (t_land and first.t_s):.2f})")
 
@@ -251,7 +257,7 @@ def test_frozen_pose(tmp_path: Path) -> None:
     watch, t_land, log = fly(tmp_path, script)
     assert "vehicle pose frozen" in events_text(log)
     _lost_then_landed(log)
-    assert watch.truths[-1].on_ground
+    assert watch.down()
     print(f"\nfrozen pose: down and disarmed {t_land:.2f} s after the fault")
 
 
@@ -313,7 +319,7 @@ def test_vehicle_reboot_mid_flight(tmp_path: Path) -> None:
     ev = events_text(log)
     assert "no vehicle heartbeat" in ev or any(x.supervisor.failsafe is Failsafe.LINK_LOST for x in log)
     assert "vehicle reports disarmed" in ev and s.supervisor.state in (S.CONNECTED, S.READY)
-    assert watch.truths[-1].on_ground and not s.link.armed
+    assert watch.down() and not s.link.armed
     fall = next(st.t_s for st in watch.truths if st.t_s > log[0].t_s and st.on_ground and st.p_enu_m[2] < 0.3
                 and st.t_s > 5.0)
     print(f"\nreboot: fell to the ground at t {fall:.2f} s; {s.supervisor.state}")
