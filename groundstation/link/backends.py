@@ -142,19 +142,25 @@ def throttle_stick_from_demand(demand: float, hover_throttle: float, guess: floa
         return 0.0
     if demand >= 1.0:
         return 1.0
-    d = demand
     ex = pilot_throttle_expo(hover_throttle)
+    return _stick_newton(demand, ex, 1.0 - ex, 3.0 * ex, guess)
+
+
+def _stick_newton(d: float, ex: float, one_m_ex: float, three_ex: float, guess: float | None) -> float:
+    """The stick s in (0, 1) with s (1 - ex) + ex s^3 = d, for 0 < d < 1: safeguarded Newton from ``guess``
+    (else d), bisection whenever a step would leave the bracket. ``one_m_ex`` = 1 - ex, ``three_ex`` = 3 ex
+    (precomputed by the per-tick caller)."""
     lo, hi = 0.0, 1.0
     s = guess if guess is not None and 0.0 < guess < 1.0 else d
     for _ in range(30):
-        f = s * (1.0 - ex) + ex * s * s * s - d
+        f = s * one_m_ex + ex * s * s * s - d
         if abs(f) < 1e-10:
             break
         if f > 0.0:
             hi = s
         else:
             lo = s
-        df = (1.0 - ex) + 3.0 * ex * s * s
+        df = one_m_ex + three_ex * s * s
         s_new = s - f / df if df > 1e-9 else 0.5 * (lo + hi)
         s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
     return s
@@ -336,22 +342,8 @@ class _ThrottleAxis:
             s = 0.0
         elif d >= 1.0:
             s = 1.0
-        else:  # ``throttle_stick_from_demand``: safeguarded Newton on the pilot curve, warm-started
-            ex, one_m_ex, three_ex = self.ex, self.one_m_ex, self.three_ex
-            g = self.stick
-            s = g if g is not None and 0.0 < g < 1.0 else d
-            lo, hi = 0.0, 1.0
-            for _ in range(30):
-                f = s * one_m_ex + ex * s * s * s - d
-                if abs(f) < 1e-10:
-                    break
-                if f > 0.0:
-                    hi = s
-                else:
-                    lo = s
-                df = one_m_ex + three_ex * s * s
-                s_new = s - f / df if df > 1e-9 else 0.5 * (lo + hi)
-                s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
+        else:  # ``throttle_stick_from_demand``, warm-started from the last stick
+            s = _stick_newton(d, self.ex, self.one_m_ex, self.three_ex, self.stick)
         self.stick = s
         # ``throttle_pwm_from_stick``
         pwm = self.min_us if s <= 0.0 else int(math.ceil(self.low + (1.0 if s > 1.0 else s) * self.span))
