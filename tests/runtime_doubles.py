@@ -113,3 +113,15 @@ class FakeMocap:
 
 def finite(x: float) -> bool:
     return math.isfinite(x)
+
+
+def poll_state(state: Callable[[], dict], pred: Callable[[dict], bool], max_s: float) -> dict:
+    """Poll ``state()`` (a REST ``/state`` body) every 20 ms until ``pred`` holds or ``max_s`` passed (wall clock);
+    asserts ``pred`` on the last one and returns it."""
+    t_end = time.monotonic() + max_s
+    s = state()
+    while not pred(s) and time.monotonic() < t_end:
+        time.sleep(0.02)
+        s = state()
+    assert pred(s), s["supervisor"]
+    return s

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, poll_state
 
 from groundstation.api import create_app, run_server
 from groundstation.app import build_runtime
@@ -26,13 +26,7 @@ class Env:
         return self.c.get("/state").json()
 
     def wait(self, pred, max_s: float = 5.0) -> dict:  # type: ignore[no-untyped-def]
-        t_end = time.monotonic() + max_s
-        s = self.state()
-        while not pred(s) and time.monotonic() < t_end:
-            time.sleep(0.02)
-            s = self.state()
-        assert pred(s), s["supervisor"]
-        return s
+        return poll_state(self.state, pred, max_s)
 
     def fly(self) -> None:
         self.wait(lambda s: s["supervisor"]["state"] == "ready")

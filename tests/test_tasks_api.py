@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, poll_state
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
@@ -55,13 +55,7 @@ class Env:
         return r.json()
 
     def wait(self, pred: Callable[[dict], bool], max_s: float = 15.0) -> dict:
-        t_end = time.monotonic() + max_s
-        s = self.state()
-        while not pred(s) and time.monotonic() < t_end:
-            time.sleep(0.02)
-            s = self.state()
-        assert pred(s), s["supervisor"]
-        return s
+        return poll_state(self.state, pred, max_s)
 
 
 @pytest.fixture()
