@@ -17,7 +17,7 @@ import pytest
 import viser
 import zstandard
 from browser.cdp import Chromium, chromium_path
-from web_fixtures import FakeQueue, Source, settings
+from web_fixtures import FakeQueue, Source, settings, wait_until
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -77,15 +77,6 @@ def dash(tmp_path: Path) -> Iterator[dashboard.Dashboard]:
         yield d
     finally:
         d.stop()
-
-
-def _wait(pred, timeout_s: float = 10.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return bool(pred())
 
 
 def test_http_through_the_proxy(dash: dashboard.Dashboard) -> None:
@@ -182,7 +173,7 @@ def test_a_real_browser_opens_the_dashboard_with_the_token(dash: dashboard.Dashb
         page = browser.first_page()
         assert page.wait_text("needs the API token", 20.0), page.text()[:300]
         page.call("Page.navigate", url=f"{dash.url}/?token={TOKEN}")
-        assert _wait(lambda: dash.stats().clients == 1, 60.0), "the page's websocket never reached viser"
+        assert wait_until(lambda: dash.stats().clients == 1, 60.0), "the page's websocket never reached viser"
         assert page.wait_text("Vehicle", 60.0), page.text()[:300]  # the dashboard's tabs rendered
         assert TOKEN not in str(page.eval("window.location.href"))
         assert page.eval("document.cookie") == ""  # HttpOnly: scripts cannot read the session

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from browser.runtime_thread import RuntimeThread
 from runtime_doubles import FakeLink, FakeMocap
-from web_fixtures import FakeQueue, Source, flying_snapshot, settings
+from web_fixtures import FakeQueue, Source, flying_snapshot, settings, wait_until
 
 from controllers import trajectory as tr
 from controllers.types import Setpoint
@@ -34,15 +34,6 @@ from web import dashboard
 from web.notify import Level
 from web.paths import ReferenceAhead
 from web.plots import COL, PLOTS, PlotHistory, plot_data, sample_row
-
-
-def _wait(pred, timeout_s: float = 10.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
 
 
 # ------------------------------------------------------------------------------------------ port
@@ -82,13 +73,13 @@ def test_update_thread_follows_the_latest_snapshot(tmp_path: Path) -> None:
     src = Source(flying_snapshot(seq=1))
     dash = dashboard.start(src, FakeQueue(), settings(str(tmp_path)))
     try:
-        assert _wait(lambda: dash.stats().last_seq == 1)
+        assert wait_until(lambda: dash.stats().last_seq == 1)
         src.snap = replace(flying_snapshot(seq=2, p=(1.0, 1.0, 1.5)),
                            supervisor=SupervisorView(SupervisorState.FLYING, "following the reference"))
-        assert _wait(lambda: tuple(dash.scene.vehicle.position) == pytest.approx((1.0, 1.0, 1.5)))
-        assert _wait(lambda: "state flying" in dash.status.content and "following the reference" in
+        assert wait_until(lambda: tuple(dash.scene.vehicle.position) == pytest.approx((1.0, 1.0, 1.5)))
+        assert wait_until(lambda: "state flying" in dash.status.content and "following the reference" in
                      dash.status.content)
-        assert _wait(lambda: "flying" in dash.vehicle.status.content)
+        assert wait_until(lambda: "flying" in dash.vehicle.status.content)
         st = dash.stats()
         assert st.updates > 0 and st.errors == 0 and st.last_seq == 2
     finally:
@@ -109,7 +100,7 @@ def test_a_broken_snapshot_source_never_kills_the_update_thread(tmp_path: Path) 
     src = Flaky()
     dash = dashboard.start(src, FakeQueue(), settings(str(tmp_path)))  # type: ignore[arg-type]
     try:
-        assert _wait(lambda: dash.stats().errors >= 3 and dash.stats().last_seq > 5)
+        assert wait_until(lambda: dash.stats().errors >= 3 and dash.stats().last_seq > 5)
     finally:
         dash.stop()
 
@@ -132,8 +123,8 @@ def test_failsafes_and_warnings_are_broadcast_once(tmp_path: Path) -> None:
         ev = (Event(1.0, EventLevel.INFO, "armed"), Event(2.0, EventLevel.WARNING, "vehicle: PreArm: gyro"))
         src.snap = replace(flying_snapshot(seq=5), events=ev,
                            supervisor=SupervisorView(SupervisorState.LANDING, "fence", Failsafe.GEOFENCE, "x > 3.3 m"))
-        assert _wait(lambda: any(n.title == "FAILSAFE: geofence" for n in dash.notifier.sent))
-        assert _wait(lambda: any(n.body == "vehicle: PreArm: gyro" for n in dash.notifier.sent))
+        assert wait_until(lambda: any(n.title == "FAILSAFE: geofence" for n in dash.notifier.sent))
+        assert wait_until(lambda: any(n.body == "vehicle: PreArm: gyro" for n in dash.notifier.sent))
         time.sleep(0.3)  # more updates of the same snapshot: nothing new
         sent = list(dash.notifier.sent)
         assert sum(n.title.startswith("FAILSAFE") for n in sent) == 1
@@ -206,7 +197,7 @@ def test_panels_drive_a_real_control_loop(tmp_path: Path) -> None:
             out = dash.vehicle.takeoff()
             assert out.ok and out.supervisor_state == "flying", out
             assert rth.wait_for(lambda sn: sn.supervisor.state is SupervisorState.FLYING, 5.0)
-            assert _wait(lambda: dash.stats().last_seq >= rth.latest().seq - 50 and dash.scene.m_reference.visible)
+            assert wait_until(lambda: dash.stats().last_seq >= rth.latest().seq - 50 and dash.scene.m_reference.visible)
             out = dash.vehicle.confirm_emergency_stop()
             assert out.ok and not link.armed
         finally:

@@ -40,14 +40,6 @@ class BodiesMocap(FakeMocap):
             on_frame(MocapFrame(self._frames, t, t, bodies))
 
 
-def _wait(pred: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
-
 
 def test_loop_bodies_reach_the_scene_and_the_path_ahead_is_the_loops(tmp_path: Path) -> None:
     s = settings(str(tmp_path), loop={"rate_hz": 100.0},

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import threading
+import time
+from collections.abc import Callable
 
 from controllers.types import ControlOutput, FlightState, Setpoint
 from groundstation.commands_api import Command, CommandOutcome, OutcomeStatus
@@ -66,3 +68,13 @@ def flying_snapshot(seq: int = 1, t_s: float = 10.0, p: tuple[float, float, floa
                     com=FlightState(com_p, (0.0, 0.0, 0.0), R), p_eef_m=(p[0], p[1], p[2] - 0.2),
                     reference=Setpoint(p_m=ref, yaw_rad=yaw), control=ctl, m_total_kg=1.73,
                     manipulator=ManipulatorView(arm_angle_rad, gripper_closed, 0.0))
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, poll_s: float = 0.02) -> bool:
+    """Poll ``pred`` every ``poll_s`` until it holds or ``timeout_s`` passed (wall clock); its last value."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())
