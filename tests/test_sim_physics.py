@@ -30,6 +30,7 @@ from groundstation.sim.physics import (
     PhysicsInputError,
     QuadArmPhysics,
     hover_inputs,
+    set_mujoco_stage_timers,
 )
 
 NO_SERVO = ServoInputs()
@@ -374,6 +375,24 @@ def test_skipping_collision_detection_in_free_flight_changes_nothing(monkeypatch
     # and the flight did go through both regimes: in the air away from everything, then touching
     assert any(not s.on_ground for s in fast) and any(s.on_ground for s in fast)
     assert max(s.p_enu_m[0] for s in fast) > 1.7  # drifted to within the table's contact margin
+
+
+def test_mujoco_stage_timers_off_changes_nothing_but_the_timers() -> None:
+    # The physics switches MuJoCo's profiling timers off (the bindings' mjcb_time: ~30 clock reads per step).
+    # A pure speed-up: the same flight (contacts, table, ground) with the timers on gives bit-identical states.
+    cfg = _cfg(initial_height_m=1.3, initial_xy_enu_m=(1.2, 0.0))
+    try:
+        assert set_mujoco_stage_timers(True)
+        timed = QuadArmPhysics(cfg, seed=2, mujoco_timers=True)
+        on = _flight_over_the_table(timed, cfg)
+        assert timed.data.timer[0].duration > 0.0  # the timers did run
+        untimed = QuadArmPhysics(cfg, seed=2)  # switches them off
+        off = _flight_over_the_table(untimed, cfg)
+        assert untimed.data.timer[0].duration == 0.0 and untimed.data.timer[0].number == timed.data.timer[0].number
+        assert off == on
+        assert any(s.on_ground for s in on) and any(not s.on_ground for s in on)
+    finally:
+        set_mujoco_stage_timers(False)
 
 
 def test_ground_contact_at_rest() -> None:

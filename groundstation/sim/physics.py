@@ -22,7 +22,10 @@ Everything runs on simulated time; the same seed and the same inputs give bit-id
 
 from __future__ import annotations
 
+import ctypes
+import glob
 import math
+import os
 import threading
 from collections.abc import Sequence
 from dataclasses import replace
@@ -42,6 +45,48 @@ VEHICLE_BODY_ID = 1
 BAR_BODY_ID = 2
 TARGET_BODY_ID0 = 10  # targets: 10, 11, ... in configuration order
 LOAD_BODY_ID0 = 20  # loads: 20, 21, ... in the order they appeared (configuration, then spawn_load)
+
+
+def set_mujoco_stage_timers(enabled: bool) -> bool:
+    """Switch MuJoCo's per-stage profiling timers (``MjData.timer``) on or off, process-wide; True if done.
+
+    The ``mujoco`` Python bindings install a default ``mjcb_time`` (a clock read through their callback module), so
+    every ``mj_step`` reads the clock ~30 times (TM_START/TM_END around each pipeline stage): ~0.9 us of a
+    ~1.6 us free-flight step on this model. The simulator never reads ``MjData.timer``; with ``mjcb_time`` NULL,
+    MuJoCo's C default, the stages only count their calls (``timer[i].number``) and ``duration`` stays 0. The
+    dynamics do not depend on it (bit-identical states: tests/test_sim_physics.py). ``enabled=True`` puts the
+    bindings' timer back. False when the symbol cannot be reached (another platform): nothing changed.
+    """
+    global _BINDINGS_TIMER
+    ptr = _mjcb_time_ptr()
+    if ptr is None:
+        return False
+    if not enabled:
+        if ptr.value is not None:
+            _BINDINGS_TIMER = ptr.value
+        ptr.value = None
+    elif _BINDINGS_TIMER is not None:
+        ptr.value = _BINDINGS_TIMER
+    return True
+
+
+_BINDINGS_TIMER: int | None = None  # the bindings' mjcb_time, kept to restore it
+_MJCB_TIME: ctypes.c_void_p | None = None
+
+
+def _mjcb_time_ptr() -> ctypes.c_void_p | None:
+    global _MJCB_TIME
+    if _MJCB_TIME is None:
+        here = os.path.dirname(mujoco.__file__)
+        for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+            found = sorted(glob.glob(os.path.join(here, pattern)))
+            if found:
+                try:
+                    _MJCB_TIME = ctypes.c_void_p.in_dll(ctypes.CDLL(found[0]), "mjcb_time")
+                except (OSError, ValueError):
+                    return None
+                break
+    return _MJCB_TIME
 
 
 class PhysicsInputError(ValueError):
@@ -108,9 +153,14 @@ def _rotate(q: Quat, v: Vec3) -> Vec3:
 class QuadArmPhysics:
     """The IRIS+ with arm/bar, loads, table and ground in MuJoCo; ArduCopter's rate loop runs inside ``step``."""
 
-    def __init__(self, config: PhysicsConfig, seed: int = 0, compiled_free_flight: bool = True) -> None:
+    def __init__(self, config: PhysicsConfig, seed: int = 0, compiled_free_flight: bool = True,
+                 mujoco_timers: bool = False) -> None:
         """``compiled_free_flight``: use ``physics_jit``'s kernel for free-flight ticks when it is available (the
-        same results: False is for A/B tests and benchmarks)."""
+        same results: False is for A/B tests and benchmarks). ``mujoco_timers``: False switches MuJoCo's stage
+        profiling timers off, process-wide (``set_mujoco_stage_timers``: ~0.9 us of each step; nothing here
+        reads them); True leaves them as they are."""
+        if not mujoco_timers:
+            set_mujoco_stage_timers(False)
         self._cfg = config
         self._ff_allowed = bool(compiled_free_flight)
         self._ff_ok = False  # the compiled free-flight path is usable (set by _ff_setup, lazily after a rebuild)
