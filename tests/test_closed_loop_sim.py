@@ -209,13 +209,17 @@ def test_mocap_cut_mid_flight_lands_safely(tmp_path: Path) -> None:
         await f.wait_sim(3.0)
         cfg = f.sim.streamer.config
 
-        def cut(_: Any) -> None:
+        def cut(ph: Any) -> float:
             f.sim.streamer.config = dataclasses.replace(cfg, body_drop_prob=0.999999)  # body untracked
+            return float(ph.time_s)  # simulated time of the cut (lockstep: time is stopped during the call)
 
-        await asyncio.to_thread(f.sim.call, cut)
-        t_cut = f.now().t_s
-        s = await f.until(lambda s: s.supervisor.failsafe is Failsafe.MOCAP_LOST, 1.0, "mocap-lost failsafe")
+        t_cut = await asyncio.to_thread(f.sim.call, cut)
+        await f.until(lambda s: s.supervisor.failsafe is Failsafe.MOCAP_LOST, 1.0, "mocap-lost failsafe")
+        # the first snapshot with the failsafe (the poll above samples the lockstep flight only every 10 ms of
+        # wall time, which may be several hundred ms of simulated time)
+        s = next(x for x in list(f.log) if x.t_s >= t_cut and x.supervisor.failsafe is Failsafe.MOCAP_LOST)
         assert s.t_s - t_cut < 0.3 and s.supervisor.state is S.LANDING
+        assert all(x.supervisor.failsafe is not Failsafe.MOCAP_LOST for x in list(f.log) if x.t_s < t_cut)
         await f.until(lambda s: not s.link.armed and s.supervisor.state in (S.CONNECTED, S.READY), 20.0,
                       "blind landing and disarm")
         return t_cut
