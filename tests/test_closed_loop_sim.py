@@ -237,7 +237,10 @@ def test_link_cut_detected_within_2_s_and_resumes_with_a_hold(tmp_path: Path) ->
         assert f.proxy is not None
         t_cut = f.now().t_s
         f.proxy.downlink_cut = True
-        s = await f.until(lambda s: s.supervisor.failsafe is Failsafe.LINK_LOST, 5.0, "link-lost failsafe")
+        await f.until(lambda s: s.supervisor.failsafe is Failsafe.LINK_LOST, 5.0, "link-lost failsafe")
+        # the first snapshot with the failsafe, not the poll's (10 ms of wall time may be far more lockstep time);
+        # t_cut is read before the cut, so this is an upper bound of the detection time
+        s = next(x for x in list(f.log) if x.t_s >= t_cut and x.supervisor.failsafe is Failsafe.LINK_LOST)
         detected = s.t_s - t_cut
         assert not s.link.connected
         await f.wait_sim(1.0)
