@@ -630,6 +630,12 @@ class ArduCopterSim:
         """
         if not self.would_skip_pass(t_s, crashed, on_ground):
             return False
+        self.skip_checked_pass(t_s)
+        return True
+
+    def skip_checked_pass(self, t_s: float) -> None:
+        """``skip_silent_pass(t_s, False, False)`` for a caller that got True from ``would_skip_pass(t_s)`` with
+        nothing but the physics run since (no message, no call here) and airborne, uncrashed flags at ``t_s``."""
         c = self._c
         self._now_s = t_s
         c.last_t_s = t_s
@@ -637,7 +643,6 @@ class ArduCopterSim:
         self._t.landed_since_s = None
         self._t.disarm_low_since_s = None
         self._state_stale = True
-        return True
 
     def would_skip_pass(self, t_s: float, crashed: bool = False, on_ground: bool = False) -> bool:
         """Whether ``skip_silent_pass(t_s, crashed, on_ground)`` would skip, changing nothing (as long as no message

@@ -150,6 +150,10 @@ class SimVehicle:
         self._mav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mav_sock.bind(config.mavlink_bind)
         self._mav_sock.setblocking(False)
+        self._poller: Any = None
+        if hasattr(select, "poll"):
+            self._poller = select.poll()
+            self._poller.register(self._mav_sock, select.POLLIN)
         self._mocap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mocap_sock.setblocking(False)
         self._parsers: dict[tuple[str, int], Any] = {}
@@ -307,8 +311,9 @@ class SimVehicle:
                 t_probe = self._time_after(n)
                 if end > nxt and ap.would_skip_pass(t_probe):
                     if self.physics.step(ap.flight, ap.servo, end - self._step, n) > n:  # type: ignore[call-arg]
-                        if not ap.skip_silent_pass(t_probe, False, False):
-                            raise RuntimeError("lockstep: the autopilot refused a pass it had said it would skip")
+                        # only the physics ran since would_skip_pass said yes, and it vouches for the flags there
+                        # (airborne, not crashed): skip_silent_pass's own check would repeat the same answer
+                        ap.skip_checked_pass(t_probe)
                         self._latest_stale = True
                         self._skipped += 1
                         nxt = end
@@ -422,7 +427,12 @@ class SimVehicle:
         while True:
             if first and timeout_s > 0:
                 t0 = time.perf_counter()
-                r, _, _ = select.select([self._mav_sock], [], [], timeout_s)
+                if self._poller is not None and until_ack_ns is not None:
+                    # the lockstep wait (poll_s): a registered poll object costs ~1 us less than select; not for the
+                    # real-time waits, poll's timeout is in whole milliseconds
+                    r = self._poller.poll(timeout_s * 1e3)
+                else:
+                    r = select.select([self._mav_sock], [], [], timeout_s)[0]
                 if until_ack_ns is not None:
                     self._blocked_s += time.perf_counter() - t0
                 if not r:
