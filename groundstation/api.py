@@ -1,4 +1,7 @@
-"""REST API (FastAPI; OpenAPI at /docs). The lifespan owns the runtime: loop task, sockets, dashboard.
+"""REST API (FastAPI; OpenAPI at /docs). The lifespan owns the runtime: the control loop's thread, sockets, dashboard.
+
+The REST server's event loop is not the control loop's: ``Runtime.start`` runs the loop on its own thread with
+its own event loop (``app.LoopThread``), so a slow handler here delays other requests, never a tick.
 
 Handlers never touch loop state: they put a typed command on the one ``CommandQueue`` and await
 its ``CommandOutcome``, or read the latest immutable ``Snapshot``. Errors leave the state unchanged:

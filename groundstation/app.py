@@ -4,6 +4,12 @@
 source from the factory, the estimator from ``settings.estimator``); tests and benchmarks may pass
 their own ``link``/``mocap``. Nothing opens a socket until ``Runtime.start()``. ``Runtime`` is what
 the FastAPI lifespan owns (groundstation.api).
+
+``Runtime.start()`` runs the control loop on its own thread (``LoopThread``, "gs-loop") with its own asyncio
+event loop: the link, the mocap source, the preflight, the command queue's consumer and every tick live
+there, so nothing the REST server's event loop runs (JSON encoding, websockets, fifty clients) can delay a
+tick (docs/runtime.md §Concurrency rule). ``start(own_thread=False)`` runs them on the caller's event loop
+instead: the lockstep harness does, so that a test's gate and its commands interleave with the frames exactly.
 """
 
 from __future__ import annotations
@@ -14,7 +20,10 @@ import gc
 import logging
 import os
 import sys
+import threading
+from collections.abc import Coroutine
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 from groundstation.commands_api import CommandQueue
 from groundstation.estimator import make_estimator
@@ -26,6 +35,8 @@ from groundstation.settings import Settings
 log = logging.getLogger(__name__)
 
 SWITCH_INTERVAL_S = 0.0005  # sys.setswitchinterval while the runtime runs (the interpreter's default: 5 ms)
+LOOP_THREAD_NAME = "gs-loop"
+_T = TypeVar("_T")
 
 
 class Preflight:
@@ -84,11 +95,11 @@ class Preflight:
 
 
 def set_realtime(priority: int) -> tuple[int, int] | None:
-    """SCHED_FIFO at ``priority`` for the calling thread (the event loop's: the control loop and the REST
-    handlers), with SCHED_RESET_ON_FORK so that every thread or process it starts afterwards (recorder writer,
-    executor, viser, the fake vehicle) is scheduled normally. Returns the (policy, priority) to restore, or None
-    when ``priority`` is 0, the platform has no SCHED_FIFO, or permission is missing (then a warning: the loop
-    runs at normal priority)."""
+    """SCHED_FIFO at ``priority`` for the calling thread (``Runtime`` calls it on the control loop's thread:
+    the REST server's thread and every other keep normal scheduling), with SCHED_RESET_ON_FORK so that every
+    thread or process it starts afterwards (recorder writer, executor) is scheduled normally. Returns the
+    (policy, priority) to restore, or None when ``priority`` is 0, the platform has no SCHED_FIFO, or permission
+    is missing (then a warning: the loop runs at normal priority)."""
     if priority <= 0:
         return None
     if not hasattr(os, "SCHED_FIFO"):
@@ -108,6 +119,81 @@ def restore_scheduling(before: tuple[int, int]) -> None:
         os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
 
 
+class LoopThread:
+    """The control loop's own thread and asyncio event loop.
+
+    ``start()`` returns once the event loop runs; ``run(coro)`` runs a coroutine there and awaits its result
+    from the caller's event loop (``run_coroutine_threadsafe`` + ``wrap_future``: cancelling the caller's await
+    cancels it there too); ``stop()`` stops the event loop, cancels what is left on it, closes it and joins
+    the thread (bounded). A daemon thread: a forced exit (third Ctrl-C) is never held up by it.
+    """
+
+    def __init__(self, name: str = LOOP_THREAD_NAME) -> None:
+        self.name = name
+        self._aloop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+        self.ident: int | None = None
+
+    @property
+    def event_loop(self) -> asyncio.AbstractEventLoop:
+        if self._aloop is None:
+            raise RuntimeError("LoopThread not started")
+        return self._aloop
+
+    def is_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, timeout_s: float = 10.0) -> asyncio.AbstractEventLoop:
+        self._thread = threading.Thread(target=self._main, name=self.name, daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s) or self._aloop is None:
+            raise RuntimeError(f"the control loop thread did not start within {timeout_s} s")
+        return self._aloop
+
+    def _main(self) -> None:
+        aloop = asyncio.new_event_loop()
+        asyncio.set_event_loop(aloop)
+        self._aloop = aloop
+        self.ident = threading.get_ident()
+        aloop.call_soon(self._ready.set)
+        try:
+            aloop.run_forever()
+        finally:
+            try:
+                pending = [t for t in asyncio.all_tasks(aloop) if not t.done()]
+                for t in pending:
+                    t.cancel()
+                if pending:
+                    aloop.run_until_complete(asyncio.wait(pending, timeout=5.0))
+                aloop.run_until_complete(aloop.shutdown_asyncgens())
+                aloop.run_until_complete(asyncio.sleep(0))  # callbacks submitted meanwhile run (and are refused)
+            except Exception:
+                log.exception("control loop thread: shutdown")
+            finally:
+                aloop.close()
+
+    async def run(self, coro: Coroutine[Any, Any, _T]) -> _T:
+        """Run ``coro`` on the loop thread; await its result on the caller's event loop."""
+        try:
+            fut = asyncio.run_coroutine_threadsafe(coro, self.event_loop)
+        except RuntimeError:  # the event loop is closed
+            coro.close()
+            raise
+        return await asyncio.wrap_future(fut)
+
+    def stop(self, timeout_s: float = 10.0) -> bool:
+        """Stop the event loop and join the thread; False when it did not end within ``timeout_s``."""
+        aloop, th = self._aloop, self._thread
+        if aloop is not None and not aloop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                aloop.call_soon_threadsafe(aloop.stop)
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout_s)
+            return not th.is_alive()
+        return True
+
+
 @dataclass
 class Runtime:
     settings: Settings
@@ -120,40 +206,88 @@ class Runtime:
     extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
     _switch_interval_s: float | None = None  # the interpreter's, restored at stop
     _sched_before: tuple[int, int] | None = None  # (policy, priority) before set_realtime, restored at stop
+    _thread: LoopThread | None = None  # the control loop's thread (None: it runs on the caller's event loop)
 
-    async def start(self) -> None:
+    @property
+    def loop_thread(self) -> LoopThread | None:
+        """The control loop's own thread while it runs (``start()``), None with ``own_thread=False``."""
+        return self._thread
+
+    @property
+    def realtime(self) -> bool:
+        """True while the control loop's thread runs SCHED_FIFO (``loop.realtime_priority`` granted)."""
+        return self._sched_before is not None
+
+    async def start(self, own_thread: bool = True) -> None:
+        """Start the control loop (link, mocap, ticks, command consumer, preflight): on its own thread with
+        its own event loop (default), or on the caller's event loop (``own_thread=False``: lockstep harness)."""
         # Everything imported and built so far lives for the whole run: move it out of the cyclic
         # collector's reach so a full collection never walks it (a multi-ms pause inside a tick).
         gc.collect()
         gc.freeze()
-        # Another Python thread (recorder writer, viser's server and scene threads) holding the GIL when a tick
-        # falls due keeps it up to the switch interval (5 ms by default): ask for it back after 0.5 ms.
+        # Another Python thread (the REST server, recorder writer, viser's server and scene threads) holding the
+        # GIL when a tick falls due keeps it up to the switch interval (5 ms by default): ask for it back sooner.
         self._switch_interval_s = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval_s, SWITCH_INTERVAL_S))
+        if not own_thread:
+            await self._start_here()
+            return
+        th = LoopThread()
+        try:
+            th.start()
+            self._thread = th
+            await th.run(self._start_here())
+        except BaseException:
+            self._thread = None
+            th.stop(5.0)
+            self._restore_switch_interval()
+            raise
+
+    async def _start_here(self) -> None:
+        """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
         self._sched_before = set_realtime(self.settings.loop.realtime_priority)
         await self.loop.start()
         self.preflight.start()
 
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
-        """Land and disarm a flying vehicle first (``land_first``), then stop everything."""
-        if land_first:
-            try:
-                ok = await self.loop.shutdown_safely(land_timeout_s)
-                if not ok:
-                    log.error("shutdown: vehicle still armed after %.0f s; releasing the link", land_timeout_s)
-            except Exception:
-                log.exception("shutdown landing failed")
-        if self.recorder.status().recording:
-            self.recorder.stop()
-        await self.preflight.stop()
-        await self.loop.stop()
-        self.recorder.wait(30.0)
+        """Land and disarm a flying vehicle first (``land_first``), then stop everything (and the loop thread)."""
+        th = self._thread
+        try:
+            if th is None:
+                await self._stop_here(land_first, land_timeout_s)
+            elif th.is_alive():
+                await th.run(self._stop_here(land_first, land_timeout_s))
+        finally:
+            if th is not None:
+                self._thread = None
+                if not th.stop(10.0):
+                    log.error("the control loop thread did not stop within 10 s")
+            self.recorder.wait(30.0)
+            self._restore_switch_interval()
+
+    async def _stop_here(self, land_first: bool, land_timeout_s: float) -> None:
+        """On the control loop's event loop: land/disarm, stop the recorder, preflight, loop; normal scheduling."""
+        try:
+            if land_first:
+                try:
+                    ok = await self.loop.shutdown_safely(land_timeout_s)
+                    if not ok:
+                        log.error("shutdown: vehicle still armed after %.0f s; releasing the link", land_timeout_s)
+                except Exception:
+                    log.exception("shutdown landing failed")
+            if self.recorder.status().recording:
+                self.recorder.stop()
+            await self.preflight.stop()
+            await self.loop.stop()
+        finally:
+            if self._sched_before is not None:
+                restore_scheduling(self._sched_before)
+                self._sched_before = None
+
+    def _restore_switch_interval(self) -> None:
         if self._switch_interval_s is not None:
             sys.setswitchinterval(self._switch_interval_s)
             self._switch_interval_s = None
-        if self._sched_before is not None:
-            restore_scheduling(self._sched_before)
-            self._sched_before = None
 
 
 def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: MocapSource | None = None) -> Runtime:

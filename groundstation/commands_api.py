@@ -1,9 +1,11 @@
 """Typed operator commands and the ONE thread-safe queue into the control loop.
 
-REST handlers (asyncio thread) and dashboard callbacks (viser's threads) never touch loop state:
-they ``submit`` a command here and may wait for its ``CommandOutcome``. The loop drains the queue on
-its own thread and replies through the future. Submitting is thread-safe
-(``loop.call_soon_threadsafe``) and never blocks; a full queue is refused at once.
+REST handlers (the server's event loop, its own thread) and dashboard callbacks (viser's threads) never
+touch loop state: they ``submit`` a command here and may wait for its ``CommandOutcome``. The control loop
+drains the queue on its own thread (its own event loop, ``app.LoopThread``) and replies through a
+``concurrent.futures.Future``. Submitting is thread-safe (``call_soon_threadsafe`` on the control loop's
+event loop) and never blocks; a full queue is refused at once. ``call`` awaits the reply on the caller's
+event loop (``asyncio.wrap_future``), ``call_blocking`` waits for it in a foreign thread.
 
 Outcomes:
 
@@ -263,6 +265,9 @@ class CommandQueue(SubmitCalls):
         pending = PendingCommand(command, fut)
 
         def put() -> None:
+            if self._queue is not q:  # closed (the loop stopped) after submit: nobody would take it
+                _resolve(fut, CommandOutcome(OutcomeStatus.REFUSED, "control loop stopped"))
+                return
             try:
                 q.put_nowait(pending)
             except asyncio.QueueFull:

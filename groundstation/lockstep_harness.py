@@ -3,7 +3,8 @@ link, MCP1 receiver, command queue, recorder) flying the fake vehicle (``SimVehi
 ArduCopter emulation, mocap stream) over loopback sockets, in lockstep (docs/architecture.md §Lockstep).
 
 Used by ``groundstation experiment`` and by the closed-loop tests. Everything runs on one asyncio loop in the
-caller's thread, except the simulator's own thread. Every wait is bounded by simulated time *and* by a
+caller's thread (``Runtime.start(own_thread=False)``: the control loop does not get its own thread here), except
+the simulator's own thread. Every wait is bounded by simulated time *and* by a
 wall-clock ceiling, so a stalled run raises instead of hanging.
 
 **Exact reproducibility.** In lockstep the simulator waits for the ground station's TIMESYNC ack after each
@@ -234,7 +235,9 @@ class LockstepRig:
         self.rt: Runtime = build_lockstep_runtime(self.settings, self.gate)
         self.gate.latest = self.rt.loop.latest
         self.rt.loop.on_tick = self._on_tick
-        await self.rt.start()
+        # the control loop on this (the caller's) event loop, not its own thread: the gate, the commands and the
+        # frames then interleave in one order, the same on any machine (bit-for-bit reproducibility)
+        await self.rt.start(own_thread=False)
         self.vehicle.start()
         if cfg.gate_preflight:
             await self._gate_preflight()

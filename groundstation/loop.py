@@ -1,4 +1,7 @@
-"""The control loop: one asyncio task that owns all vehicle state (docs/runtime.md §Concurrency).
+"""The control loop: asyncio tasks on one event loop that own all vehicle state (docs/runtime.md §Concurrency).
+
+That event loop is the control loop's alone: ``app.Runtime.start`` runs it on its own thread
+(``app.LoopThread``), apart from the REST server's, so a busy handler cannot delay a tick.
 
 The tick is: latest pose -> estimate -> CoM model -> supervisor -> reference -> controller ->
 command -> link -> snapshot (+ recorder). Everything else only talks to it through the

@@ -2,7 +2,8 @@
 
 Everything runs as in ``groundstation demo``: the fake vehicle in real time on loopback (thread),
 the full runtime (MAVLink link, UDP mocap source, estimator, supervisor, controller, recorder) and
-the REST server (uvicorn, same event loop as the control loop) with clients attached.
+the REST server (uvicorn on this process's main thread; the control loop on its own thread and event loop,
+``app.LoopThread``) with clients attached.
 
 Keys:
 
@@ -20,7 +21,7 @@ Keys:
 * ``loop_jitter_ms_p99_normal_sched`` / ``_median_normal_sched``: the same 100 Hz loop without
   ``loop.realtime_priority`` (normal scheduling: on a shared machine the other processes' load shows here).
 
-The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the event loop's thread only,
+The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the control loop's thread only,
 docs/runtime.md §Real-time priority), as a control loop is deployed; where that is refused (no
 CAP_SYS_NICE) it runs normally and ``runtime_bench_realtime`` is 0.
 
@@ -33,7 +34,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import socket
 import statistics
 import sys
@@ -169,7 +169,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
                 if not out.ok:
                     raise RuntimeError(f"bench flight: {type(cmd).__name__} {out.status}: {out.detail}")
             await asyncio.sleep(4.0)  # climb
-            realtime = os.sched_getscheduler(0) & 0xFF == os.SCHED_FIFO if hasattr(os, "SCHED_FIFO") else False
+            realtime = rt.realtime  # SCHED_FIFO granted to the control loop's thread
             rt.loop.on_tick = log.on_tick
             await asyncio.sleep(measure_s)
             rt.loop.on_tick = None

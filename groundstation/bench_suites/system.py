@@ -6,8 +6,8 @@ Keys (ms unless named otherwise):
   and 500 Hz (the real ``ControlLoop`` with its MAVLink link and mocap receiver on loopback, no vehicle: the
   tick runs the supervisor, snapshot and link path every period);
 * ``rest_state_ms_{median,p99}``: GET /state round trip with 10 concurrent httpx clients (another process)
-  against the REST server of a running ground station (uvicorn, same event loop as the control loop at
-  35 Hz); ``rest_state_rps``: the requests per second they achieved;
+  against the REST server of a running ground station (uvicorn; the control loop at 35 Hz on its own thread and
+  event loop); ``rest_state_rps``: the requests per second they achieved;
 * ``gs_lockstep_realtime_factor``: simulated seconds per wall second of the whole closed loop of
   ``groundstation experiment`` (the real runtime at 35 Hz + the fake vehicle at 100 Hz mocap, lockstep,
   hovering); ``gs_lockstep_tick_us_{median,p99}``: the loop's tick compute time during it;

@@ -1,0 +1,221 @@
+"""The control loop on its own thread (``app.LoopThread``; docs/runtime.md §Concurrency rule).
+
+The runtime's ticks, command handling, link and mocap callbacks run on the "gs-loop" thread with its own event
+loop; the caller's event loop (the REST server's) only submits commands and reads snapshots. A caller whose
+event loop is blocked (a slow handler) cannot stop the ticks; shutdown ends the thread; a command that races
+the shutdown is refused, never left waiting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from async_helpers import run, until
+from runtime_doubles import FakeLink, FakeMocap
+
+from groundstation import commands_api as ca
+from groundstation.app import LOOP_THREAD_NAME, build_runtime
+from groundstation.commands_api import CommandQueue, OutcomeStatus
+from groundstation.settings import load_settings
+from groundstation.snapshot import SupervisorState
+
+
+def _settings(tmp_path: Path, **loop: object) -> object:
+    return load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0, **loop}})
+
+
+def test_ticks_commands_and_mocap_run_on_the_loop_thread_not_the_callers(tmp_path: Path) -> None:
+    link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
+    rt = build_runtime(_settings(tmp_path), link=link, mocap=mocap)  # type: ignore[arg-type]
+    tick_threads: set[str] = set()
+    rt.loop.on_tick = lambda _s: tick_threads.add(threading.current_thread().name)
+    frame_threads: set[str] = set()
+    inner = rt.loop._on_frame  # noqa: SLF001  (wrapped to see which thread the mocap source calls back on)
+
+    def on_frame(frame):  # type: ignore[no-untyped-def]
+        frame_threads.add(threading.current_thread().name)
+        inner(frame)
+
+    rt.loop._on_frame = on_frame  # type: ignore[method-assign]  # noqa: SLF001
+    caller = threading.current_thread().name
+    out: dict[str, object] = {}
+
+    async def body() -> None:
+        await rt.start()
+        try:
+            th = rt.loop_thread
+            assert th is not None and th.is_alive() and th.name == LOOP_THREAD_NAME
+            assert th.event_loop is not asyncio.get_running_loop()
+            assert await until(lambda: rt.loop.latest().supervisor.state is SupervisorState.READY, 10.0)
+            out["arm"] = await rt.commands.call(ca.Arm())
+            seq = rt.loop.latest().seq
+            assert await until(lambda: rt.loop.latest().seq > seq + 5, 10.0)
+        finally:
+            await rt.stop(land_first=True, land_timeout_s=10.0)
+        out["alive_after"] = th.is_alive()
+
+    run(body)
+    arm = out["arm"]
+    assert isinstance(arm, ca.CommandOutcome) and arm.ok, arm
+    assert tick_threads == {LOOP_THREAD_NAME} and frame_threads == {LOOP_THREAD_NAME}, (tick_threads, frame_threads)
+    assert caller not in tick_threads
+    assert out["alive_after"] is False and rt.loop_thread is None
+    assert "arm" in link.calls and "disarm" in link.calls and not link.armed  # stop(land_first) disarmed it
+
+
+def test_a_blocked_caller_event_loop_does_not_stop_the_ticks(tmp_path: Path) -> None:
+    """A handler that blocks the server's event loop (here 0.5 s of time.sleep and 0.5 s of pure-Python work):
+    with the loop on its own thread the ticks go on meanwhile (on one shared event loop there would be none)."""
+    rt = build_runtime(_settings(tmp_path), link=FakeLink(), mocap=FakeMocap(rate_hz=100.0))  # type: ignore[arg-type]
+    counts: dict[str, int] = {}
+
+    async def body() -> None:
+        await rt.start()
+        try:
+            assert await until(lambda: rt.loop.latest().seq > 10, 10.0)
+            s0 = rt.loop.latest().loop.ticks
+            time.sleep(0.5)  # blocks this event loop (the GIL released)
+            s1 = rt.loop.latest().loop.ticks
+            t_end = time.perf_counter() + 0.5
+            x = 0
+            while time.perf_counter() < t_end:  # holds the GIL between switch intervals
+                x += 1
+            s2 = rt.loop.latest().loop.ticks
+            counts.update(sleep=s1 - s0, busy=s2 - s1)
+        finally:
+            await rt.stop(land_first=False)
+
+    run(body)
+    print(f"\nticks while the caller's event loop was blocked 0.5 s: sleeping {counts['sleep']}, "
+          f"busy {counts['busy']} (nominal 50 each)")
+    assert counts["sleep"] > 0 and counts["busy"] > 0, counts
+
+
+def test_realtime_priority_is_set_on_the_loop_thread_only(tmp_path: Path) -> None:
+    rt = build_runtime(_settings(tmp_path, realtime_priority=10), link=FakeLink(), mocap=FakeMocap())  # type: ignore[arg-type]
+    caller_before = os.sched_getscheduler(0)
+    seen: dict[str, object] = {}
+
+    async def policy_on_loop() -> int:
+        return os.sched_getscheduler(0) & 0xFF
+
+    async def body() -> None:
+        await rt.start()
+        try:
+            th = rt.loop_thread
+            assert th is not None
+            seen["loop"] = await th.run(policy_on_loop())
+            seen["caller"] = os.sched_getscheduler(0)
+            seen["realtime"] = rt.realtime
+        finally:
+            await rt.stop(land_first=False)
+
+    run(body)
+    assert seen["caller"] == caller_before and os.sched_getscheduler(0) == caller_before
+    if seen["realtime"]:
+        assert seen["loop"] == os.SCHED_FIFO
+    else:  # no CAP_SYS_NICE here: refused with a warning, the loop thread runs normally
+        assert seen["loop"] == os.SCHED_OTHER
+    assert not rt.realtime
+
+
+def test_a_command_racing_the_shutdown_is_refused_not_left_waiting() -> None:
+    """submit() scheduled its put on the control loop's event loop, then the loop closed the queue before
+    the put ran: the future resolves REFUSED (it was left in an orphan queue, unanswered, before)."""
+    q = CommandQueue()
+    aloop = asyncio.new_event_loop()
+    try:
+        aloop.run_until_complete(_bind(q))
+        fut: concurrent.futures.Future[ca.CommandOutcome] = concurrent.futures.Future()
+
+        def submit() -> None:
+            fut.set_result(q.submit(ca.Arm()))  # type: ignore[arg-type]
+
+        t = threading.Thread(target=submit)
+        t.start()
+        t.join(5.0)
+        reply = fut.result(1.0)
+        assert not reply.done()  # its put waits on the control loop's event loop
+        q.close()
+        aloop.run_until_complete(asyncio.sleep(0))  # the put runs now
+        assert reply.result(1.0).status is OutcomeStatus.REFUSED
+    finally:
+        aloop.close()
+
+
+async def _bind(q: CommandQueue) -> None:
+    q.bind(asyncio.get_running_loop())
+
+
+def test_submit_after_stop_is_refused(tmp_path: Path) -> None:
+    rt = build_runtime(_settings(tmp_path), link=FakeLink(), mocap=FakeMocap())  # type: ignore[arg-type]
+
+    async def body() -> None:
+        await rt.start()
+        await rt.stop(land_first=False)
+
+    run(body)
+    assert rt.commands.call_blocking(ca.Arm(), timeout_s=1.0).status is OutcomeStatus.REFUSED
+
+
+def test_start_failure_stops_the_loop_thread(tmp_path: Path) -> None:
+    class BadLink(FakeLink):
+        async def start(self) -> None:
+            raise OSError("port taken")
+
+    rt = build_runtime(_settings(tmp_path), link=BadLink(), mocap=FakeMocap())  # type: ignore[arg-type]
+    before = sys.getswitchinterval()
+
+    async def body() -> None:
+        with pytest.raises(OSError, match="port taken"):
+            await rt.start()
+
+    run(body)
+    assert rt.loop_thread is None and sys.getswitchinterval() == pytest.approx(before)
+    assert not any(t.name == LOOP_THREAD_NAME and t.is_alive() for t in threading.enumerate())
+
+
+def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None:
+    """run_server (REST on the main thread's event loop, the control loop on its own): take off over REST, then
+    SIGINT; the lifespan's shutdown runs the landing on the loop thread: landed, disarmed, exit code 0."""
+    import httpx
+
+    from groundstation.api import run_server
+
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 50.0}, "api": {"port": 0}})
+    link = FakeLink()
+    lines: list[str] = []
+    steps: dict[str, object] = {}
+
+    def drive(base: str) -> None:
+        try:
+            with httpx.Client(base_url=base, timeout=10.0) as c:
+                t_end = time.monotonic() + 20.0
+                while c.get("/state").json()["supervisor"]["state"] != "ready" and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                steps["arm"] = c.post("/arm").status_code
+                steps["takeoff"] = c.post("/takeoff", json={"altitude_m": 1.0}).status_code
+                steps["state"] = c.get("/state").json()["supervisor"]["state"]
+        finally:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def banner(line: str) -> None:
+        lines.append(line)
+        if line.startswith("REST:"):
+            threading.Thread(target=drive, args=(line.split()[1],), daemon=True).start()
+
+    rc = run_server(settings, lambda: build_runtime(settings, link=link, mocap=FakeMocap(rate_hz=100.0)),
+                    dashboard=False, banner=banner)
+    assert rc == 0, lines
+    assert steps == {"arm": 200, "takeoff": 200, "state": "flying"}, steps
+    assert any("landing and disarming first" in ln for ln in lines), lines
+    assert link.calls.index("arm") < link.calls.index("disarm") and not link.armed, link.calls
+    assert link.calls[-1] == "stop" and link.released >= 1
