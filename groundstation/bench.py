@@ -24,6 +24,7 @@ SUITES: list[tuple[str, str]] = [
     ("sim_physics", "groundstation.bench_suites.sim_physics"),
     ("runtime", "groundstation.bench_suites.runtime"),
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
+    ("tick_parts", "groundstation.bench_suites.tick_parts"),
     ("dashboard", "groundstation.bench_suites.dashboard"),
     ("system", "groundstation.bench_suites.system"),
     ("load", "groundstation.bench_suites.load"),
