@@ -10,9 +10,10 @@ from __future__ import annotations
 import random
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.sim.mavlink_fast import FramePacker, decode_datagram
+from groundstation.sim.mavlink_fast import FramePacker, MavFramer, decode_datagram
 
 
 class _Sink:
@@ -127,6 +128,36 @@ def test_frame_packer_writes_pymavlinks_bytes() -> None:
         ch = [rng.choice([0, 1000, 1500, 2000, 65535]) for _ in range(18)]
         seq = mav.seq
         assert rc.pack(seq, 1, 1, *ch) == _packet(mav, sink, mav.rc_channels_override_encode(1, 1, *ch))
+
+
+def test_mav_framer_writes_pymavlinks_bytes_and_counts_as_send() -> None:
+    # the vehicle's telemetry (ATTITUDE, RC_CHANNELS, SERVO_OUTPUT_RAW) framed without message objects: the same
+    # bytes as MAVLink.send, the same sequence numbers and sent counters afterwards
+    rng = random.Random(5)
+    fast, _ = _sender(1, 1)
+    ref, sink = _sender(1, 1)
+    att = MavFramer(mavlink2.MAVLink_attitude_message)
+    rcs = MavFramer(mavlink2.MAVLink_rc_channels_message)
+    srv = MavFramer(mavlink2.MAVLink_servo_output_raw_message)
+    assert MavFramer.usable(fast)
+    f = lambda: rng.choice([0.0, -0.0, rng.uniform(-4.0, 4.0), 1e-30, float("inf")])  # noqa: E731
+    u16 = lambda: rng.choice([0, 65535, 1500, rng.randrange(65536)])  # noqa: E731
+    for _ in range(300):  # wraps the sequence number
+        t = rng.choice([0, rng.randrange(2**32)])
+        a = (t, f(), f(), f(), f(), f(), f())
+        assert att.frame(fast, *a) == _packet(ref, sink, ref.attitude_encode(*a))
+        c = (t, rng.randrange(19), *[u16() for _ in range(18)], rng.choice([0, 255]))
+        assert rcs.frame(fast, *c) == _packet(ref, sink, ref.rc_channels_encode(*c))
+        s = (t, rng.randrange(256), *[u16() for _ in range(16)])
+        assert srv.frame(fast, *s) == _packet(ref, sink, ref.servo_output_raw_encode(*s))
+        z = (0,) * 7
+        assert att.frame(fast, *z) == _packet(ref, sink, ref.attitude_encode(*z))  # all-zero payload: one byte
+    assert (fast.seq, fast.total_packets_sent, fast.total_bytes_sent) == (ref.seq, ref.total_packets_sent,
+                                                                          ref.total_bytes_sent)
+    fast.signing.sign_outgoing = True  # a signed link must go through pymavlink
+    assert not MavFramer.usable(fast)
+    with pytest.raises(ValueError, match="PARAM_SET"):
+        MavFramer(mavlink2.MAVLink_param_set_message)
 
 
 def test_frame_packer_refuses_arrays_and_strings() -> None:

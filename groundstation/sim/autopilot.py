@@ -44,6 +44,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
+from groundstation.sim.mavlink_fast import MavFramer
 
 GRAVITY_M_S2 = 9.80665
 UINT16_MAX = 65535
@@ -407,6 +408,9 @@ STREAM_DEFAULT_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 4.0,
 }
 MIN_INTERVAL_S = 0.001
+# the streamed telemetry framed without pymavlink's message objects (the same bytes: tests/test_sim_mavlink_fast.py)
+_FRAMERS: dict[int, MavFramer] = {cls.id: MavFramer(cls) for cls in (
+    mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_rc_channels_message, mavlink2.MAVLink_servo_output_raw_message)}
 
 
 @dataclass(slots=True)
@@ -480,6 +484,10 @@ class ArduCopterSim:
     decoded message (in arrival order), read ``flight``/``servo`` for the physics, and send the
     packets returned by ``drain()``.
     """
+
+    # ATTITUDE, RC_CHANNELS and SERVO_OUTPUT_RAW framed by ``MavFramer`` (no message object) on an unsigned link;
+    # False: all through pymavlink. The same bytes either way (tests/test_sim_fast_paths.py)
+    fast_telemetry = True
 
     def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
                  motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False) -> None:
@@ -770,19 +778,30 @@ class ArduCopterSim:
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             r, p, y = self._euler
             g = st.gyro_frd_rad_s if st is not None else (0.0, 0.0, 0.0)
-            self._send(m.attitude_encode(self._time_boot_ms(), r, p, y, g[0], g[1], g[2]))
+            if self.fast_telemetry and MavFramer.usable(m):  # pymavlink's bytes, without the message object
+                self._out.packets.append(_FRAMERS[mid].frame(m, self._time_boot_ms(), r, p, y, g[0], g[1], g[2]))
+            else:
+                self._send(m.attitude_encode(self._time_boot_ms(), r, p, y, g[0], g[1], g[2]))
         elif mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             q = _q_ned_frd(st.q_wxyz) if st is not None else (1.0, 0.0, 0.0, 0.0)
             g = st.gyro_frd_rad_s if st is not None else (0.0, 0.0, 0.0)
             self._send(m.attitude_quaternion_encode(self._time_boot_ms(), *q, *g))
         elif mid == mavlink2.MAVLINK_MSG_ID_RC_CHANNELS:
             ch = list(self._rc) + [0] * (18 - N_RC)
-            self._send(m.rc_channels_encode(self._time_boot_ms(), N_RC if self._rc_live else 0, *ch, 255))
+            if self.fast_telemetry and MavFramer.usable(m):
+                self._out.packets.append(_FRAMERS[mid].frame(m, self._time_boot_ms(), N_RC if self._rc_live else 0,
+                                                             *ch, 255))
+            else:
+                self._send(m.rc_channels_encode(self._time_boot_ms(), N_RC if self._rc_live else 0, *ch, 255))
         elif mid == mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             motors = self._motor_pwm(st)
             servos = [*motors, self._servo_pwm[4], self._servo_out(6), self._servo_out(7), self._servo_pwm[7]]
             extra = self._servo_pwm[8:16]
-            self._send(m.servo_output_raw_encode(int(self._now_s * 1e6) & 0xFFFFFFFF, 0, *servos, *extra))
+            if self.fast_telemetry and MavFramer.usable(m):
+                self._out.packets.append(_FRAMERS[mid].frame(m, int(self._now_s * 1e6) & 0xFFFFFFFF, 0, *servos,
+                                                             *extra))
+            else:
+                self._send(m.servo_output_raw_encode(int(self._now_s * 1e6) & 0xFFFFFFFF, 0, *servos, *extra))
         elif mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                     | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET

@@ -188,3 +188,38 @@ class FramePacker:
         crc.accumulate(self._crc_extra)
         buf += _CRC.pack(crc.crc)
         return bytes(buf)
+
+
+class MavFramer:
+    """``mav.send(mav.<type>_encode(*fields))``'s bytes for one simple message type, without the message object.
+
+    ``frame(mav, *fields)`` (declaration order) returns the packet pymavlink's ``MAVLink.send`` would write for
+    ``mav`` (its system, component and next sequence number; MAVLink 2, unsigned) and advances ``mav``'s sequence
+    and sent counters as ``send`` does. Only for a link that neither signs nor has a send callback
+    (``usable(mav)``); the caller sends through pymavlink otherwise. ~1/3 of pymavlink's cost (no message object,
+    fastcrc's CRC in one call).
+    """
+
+    def __init__(self, cls: Any) -> None:
+        if not _simple(cls):
+            raise ValueError(f"{cls.msgname}: arrays/strings are not supported by MavFramer")
+        self._pack = cls.unpacker.pack
+        order = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
+        self._reorder = operator.itemgetter(*order) if len(order) > 1 else (lambda t: (t[order[0]],))
+        self._crc_extra = bytes((cls.crc_extra,))
+        self._id_lo, self._id_hi = cls.id & 0xFFFF, cls.id >> 16
+
+    @staticmethod
+    def usable(mav: Any) -> bool:
+        return _mcrf4xx is not None and not mav.signing.sign_outgoing and mav.send_callback is None
+
+    def frame(self, mav: Any, *fields: Any) -> bytes:
+        payload = self._pack(*self._reorder(fields))
+        body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trailing-zero truncation (at least one byte)
+        head = _HDR.pack(_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo, self._id_hi)
+        crc = _mcrf4xx(head[1:] + body + self._crc_extra, 0xFFFF)
+        buf = head + body + _CRC.pack(crc)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
