@@ -395,6 +395,43 @@ def test_mujoco_stage_timers_off_changes_nothing_but_the_timers() -> None:
         set_mujoco_stage_timers(False)
 
 
+def _grasp_flight(ph: QuadArmPhysics, cfg: PhysicsConfig) -> list[tuple[PhysicsState, list[object]]]:
+    """Grasp the brick on the floor, lift it, drop it, and spawn a second load onto the table."""
+    out: list[tuple[PhysicsState, list[object]]] = []
+    lift = FlightInputs(True, (0.0, 0.05, 0.0), cfg.ideal_hover_throttle(cfg.carried_mass_kg() + 0.236) + 0.08)
+    for k, (fl, grip, n) in enumerate([(FlightInputs(), 1000, 200), (FlightInputs(), 1600, 10), (lift, 1600, 1200),
+                                       (lift, 1000, 600)]):
+        for _ in range(n // 10):
+            ph.step(fl, ServoInputs(arm_pwm_us=1400 + 40 * k, gripper_pwm_us=grip), 10)
+            out.append((ph.state(), ph.mocap_bodies()))
+        if k == 2:
+            table = cfg.scene.table
+            assert table is not None
+            ph.spawn_load("box2", (table.center_enu_m[0], table.center_enu_m[1], table.height_m + 0.2))
+    return out
+
+
+def test_drawn_only_geoms_left_out_of_the_physics_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The physics compiles its model without the geoms that are only drawn (legs, propellers, booms): MuJoCo
+    # computes every geom's pose each step. Contacts (table, ground, loads), grasping and spawning loads must give
+    # bit-identical states and mocap poses with them in the model.
+    from groundstation.sim import physics as physics_mod
+    from groundstation.sim.model import compile_model
+
+    cfg = _cfg(initial_height_m=1.3, initial_xy_enu_m=(1.2, 0.0))
+    lean = QuadArmPhysics(cfg, seed=2)
+    flight = _flight_over_the_table(lean, cfg)
+    gcfg = _grasp_scene((0.0, 0.0))[1]
+    grasp = _grasp_flight(QuadArmPhysics(gcfg), gcfg)
+    monkeypatch.setattr(physics_mod, "compile_model", lambda c, loads: compile_model(c, loads, visual=True))
+    full = QuadArmPhysics(cfg, seed=2)
+    assert full.model.ngeom == lean.model.ngeom + 12  # 4 legs, 4 propellers, 4 booms
+    assert _flight_over_the_table(full, cfg) == flight
+    assert _grasp_flight(QuadArmPhysics(gcfg), gcfg) == grasp
+    assert any(s.on_ground for s in flight) and any(not s.on_ground for s in flight)
+    assert any(s.grasped_load == "brick" for s, _ in grasp) and grasp[-1][0].grasped_load is None
+
+
 def test_ground_contact_at_rest() -> None:
     cfg = _cfg()
     ph = QuadArmPhysics(cfg)

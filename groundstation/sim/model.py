@@ -77,8 +77,12 @@ def vehicle_reach_m(cfg: PhysicsConfig) -> float:
     return r + 0.02
 
 
-def build_mjcf(cfg: PhysicsConfig, loads: Sequence[LoadConfig]) -> str:
-    """The MJCF document for a configuration and the loads present."""
+def build_mjcf(cfg: PhysicsConfig, loads: Sequence[LoadConfig], visual: bool = True) -> str:
+    """The MJCF document for a configuration and the loads present.
+
+    ``visual=False`` leaves out the geoms that are only drawn (legs, propeller discs, booms: no contact, no mass,
+    the bodies' inertia is explicit): the physics compiles that model, since MuJoCo computes every geom's pose in
+    every step (~10 % of a free-flight step); the dynamics are the same (tests/test_sim_physics.py)."""
     af, mo, arm, bar, sc = cfg.airframe, cfg.motors, cfg.arm, cfg.bar, cfg.scene
     env = 'contype="1" conaffinity="0"'
     veh = 'contype="2" conaffinity="1"'
@@ -113,15 +117,18 @@ def build_mjcf(cfg: PhysicsConfig, loads: Sequence[LoadConfig]) -> str:
     gx, gy, _ = af.gear_half_span_m
     for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
         fx, fy, fz = sx * gx, sy * gy, -depth + _FOOT_R
-        lines.append(f'      <geom name="leg{i}" type="capsule" fromto="{_f(fx, fy, fz, fx, fy, 0.0)}" size="0.006" '
-                     f'{vis}/>')
+        if visual:
+            lines.append(f'      <geom name="leg{i}" type="capsule" fromto="{_f(fx, fy, fz, fx, fy, 0.0)}" '
+                         f'size="0.006" {vis}/>')
         lines.append(f'      <geom name="foot{i}" type="sphere" pos="{_f(fx, fy, fz)}" size="{_FOOT_R!r}" {veh} {fr}/>')
     for i, (p, s) in enumerate(zip(rotor_positions_flu(cfg), ROTOR_YAW_SIGNS, strict=True)):
         lines.append(f'      <site name="rotor_{i + 1}" pos="{_f(*p)}" size="0.01"/>')
-        lines.append(f'      <geom name="prop{i + 1}" type="cylinder" pos="{_f(p[0], p[1], 0.02)}" '
-                     f'size="{_f(af.rotor_diameter_m / 2, 0.004)}" {vis} '
-                     f'rgba="{"0.2 0.6 0.9 0.4" if s < 0 else "0.9 0.6 0.2 0.4"}"/>')
-        lines.append(f'      <geom name="boom{i + 1}" type="capsule" fromto="0 0 0 {_f(*p)}" size="0.008" {vis}/>')
+        if visual:
+            lines.append(f'      <geom name="prop{i + 1}" type="cylinder" pos="{_f(p[0], p[1], 0.02)}" '
+                         f'size="{_f(af.rotor_diameter_m / 2, 0.004)}" {vis} '
+                         f'rgba="{"0.2 0.6 0.9 0.4" if s < 0 else "0.9 0.6 0.2 0.4"}"/>')
+            lines.append(f'      <geom name="boom{i + 1}" type="capsule" fromto="0 0 0 {_f(*p)}" size="0.008" '
+                         f'{vis}/>')
     if cfg.arm_kind is ArmKind.ARM:
         l_, r = arm.length_m, arm.radius_m
         i_cm = arm.mass_kg * l_ * l_ / 12.0  # slender link about its CoM
@@ -210,9 +217,10 @@ class ModelIndex:
     env_geoms: frozenset[int]
 
 
-def compile_model(cfg: PhysicsConfig, loads: Sequence[LoadConfig]) -> tuple[mujoco.MjModel, ModelIndex]:
-    """Compile the MJCF and resolve every id the physics needs."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, loads))
+def compile_model(cfg: PhysicsConfig, loads: Sequence[LoadConfig],
+                  visual: bool = False) -> tuple[mujoco.MjModel, ModelIndex]:
+    """Compile the MJCF (without the drawn-only geoms unless ``visual``) and resolve every id the physics needs."""
+    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, loads, visual))
 
     def oid(kind: mujoco.mjtObj, name: str) -> int:
         return int(mujoco.mj_name2id(model, kind, name))
