@@ -309,7 +309,7 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 
 def input_expo(x: float, expo: float) -> float:
     """ArduPilot ``input_expo``: (1 − e)·x / (1 − e·|x|), identity for e >= 0.95; full stick stays 1."""
-    x = _clamp(x, -1.0, 1.0)
+    x = -1.0 if x < -1.0 else 1.0 if x > 1.0 else x  # _clamp, inlined (per-frame hot path)
     if expo < 0.95:
         return (1.0 - expo) * x / (1.0 - expo * abs(x))
     return x
@@ -325,12 +325,13 @@ def norm_input_dz(pwm_us: int, cal: RcCal) -> float:
         r = (pwm_us - dz_max) / (cal.max_us - dz_max)
     else:
         r = 0.0
-    return _clamp(r, -1.0, 1.0)
+    return -1.0 if r < -1.0 else 1.0 if r > 1.0 else r  # _clamp, inlined
 
 
 def throttle_control_in(pwm_us: int, cal: RcCal) -> float:
     """``RC_Channel::pwm_to_range_dz`` for the throttle: 0..1000 above RC3_MIN + RC3_DZ (integer maths)."""
-    r_in = int(_clamp(pwm_us, cal.min_us, cal.max_us))
+    lo, hi = cal.min_us, cal.max_us
+    r_in = int(lo if pwm_us < lo else hi if pwm_us > hi else pwm_us)  # _clamp, inlined
     low = cal.min_us + cal.dz_us
     if r_in > low and cal.max_us > low:
         return float((1000 * (r_in - low)) // (cal.max_us - low))
@@ -340,9 +341,10 @@ def throttle_control_in(pwm_us: int, cal: RcCal) -> float:
 def pilot_desired_throttle(control_in: float, thr_mid: float) -> float:
     """``Mode::get_pilot_desired_throttle``: stick 0..1000 -> throttle 0..1 with mid stick = thr_mid."""
     mid = 500.0
-    c = _clamp(control_in, 0.0, 1000.0)
+    c = 0.0 if control_in < 0.0 else 1000.0 if control_in > 1000.0 else control_in  # _clamp, inlined
     t_in = c * 0.5 / mid if c < mid else 0.5 + (c - mid) * 0.5 / (1000.0 - mid)
-    expo = _clamp(-(thr_mid - 0.5) / 0.375, -0.5, 1.0)
+    e = -(thr_mid - 0.5) / 0.375
+    expo = -0.5 if e < -0.5 else 1.0 if e > 1.0 else e
     return t_in * (1.0 - expo) + expo * t_in * t_in * t_in
 
 
