@@ -9,7 +9,7 @@ Two conditions per piece:
 
 * ``tick_part_<piece>_cpu_us_median``: **cold**, as in the runtime, where between two ticks (5 ms at 200 Hz) the
   event loop serves REST clients, the telemetry websocket, the recorder and the snapshot: before each timed call
-  an unrelated burst of Python work (a JSON encoding of 400 small dicts, ~40 kB, about a snapshot's worth)
+  an unrelated burst of Python work (a JSON encoding of 1200 small dicts, ~110 kB)
   evicts the tick's code and data from the caches. A piece costs 2-5x its tight-loop figure this way; the size
   is calibrated so that the pieces cost what they cost inside the runtime (estimator, controller, link status
   within ~20 % of in-situ timings of the running runtime).
@@ -46,7 +46,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-_POLLUTE = [{"id": i, "name": f"body{i}", "p": [0.1 * i, 0.2, 1.0], "ok": True} for i in range(400)]
+_POLLUTE = [{"id": i, "name": f"body{i}", "p": [0.1 * i, 0.2, 1.0], "ok": True} for i in range(1200)]
 
 
 def _pollute() -> None:
@@ -54,20 +54,25 @@ def _pollute() -> None:
     json.dumps(_POLLUTE)
 
 
-def _timed(step: Callable[[int], Any], n: int, cold: bool) -> float:
-    """Median CPU time of ``step(i)``, us, with the timer's own cost subtracted."""
+def _timed_all(pieces: dict[str, Callable[[int], Any]], n: int, cold: bool) -> dict[str, float]:
+    """Median CPU time of each ``step(i)``, us, with the timer's own cost subtracted. The pieces take turns
+    (one call of each per round), so that a change of the machine's load shifts them all alike."""
     tt = time.thread_time
     pol = _pollute if cold else (lambda: None)
-    samples, base = [], []
+    samples: dict[str, list[float]] = {name: [] for name in pieces}
+    base: list[float] = []
+    steps = list(pieces.items())
     for i in range(n):
-        pol()
-        c0 = tt()
-        step(i)
-        samples.append(tt() - c0)
+        for name, step in steps:
+            pol()
+            c0 = tt()
+            step(i)
+            samples[name].append(tt() - c0)
         pol()
         c0 = tt()
         base.append(tt() - c0)
-    return max(0.0, (statistics.median(samples) - statistics.median(base)) * 1e6)
+    b = statistics.median(base)
+    return {name: max(0.0, (statistics.median(v) - b) * 1e6) for name, v in samples.items()}
 
 
 def _hover(n: int, dt_s: float, seed: int = 1) -> list[tuple[float, tuple[float, float, float],
@@ -121,11 +126,13 @@ async def _bench(n: int) -> dict[str, float]:
     m = len(ests)
     out: dict[str, float] = {}
 
-    def both(name: str, step: Callable[[int], Any], fresh: Callable[[], Any] | None = None) -> None:
-        for cold, suffix in ((True, ""), (False, "_warm")):
-            if fresh is not None:
-                fresh()
-            out[f"tick_part_{name}{suffix}_cpu_us_median"] = round(_timed(step, n, cold), 2)
+    pieces: dict[str, Callable[[int], Any]] = {}
+    fresh: list[Callable[[], Any]] = []  # restart the stateful pieces (before each condition)
+
+    def both(name: str, step: Callable[[int], Any], restart: Callable[[], Any] | None = None) -> None:
+        pieces[name] = step
+        if restart is not None:
+            fresh.append(restart)
 
     guard: list[PoseGuard] = []
 
@@ -211,6 +218,11 @@ async def _bench(n: int) -> dict[str, float]:
                 drain()
 
         both("udp_sendto", sendto)
+        for cold, suffix in ((True, ""), (False, "_warm")):
+            for f in fresh:
+                f()
+            for name, us in _timed_all(pieces, n, cold).items():
+                out[f"tick_part_{name}{suffix}_cpu_us_median"] = round(us, 2)
         tx.close()
     finally:
         await link.stop()

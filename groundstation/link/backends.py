@@ -23,8 +23,10 @@ Body rates arrive FLU (docs/conventions.md): ``(p, q, r)_FLU -> (p, -q, -r)_FRD`
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 
+from controllers._fastinit import fast_constructor
 from controllers.types import Vec3
 from groundstation.interfaces import RateThrustCommand
 from groundstation.link.config import (
@@ -206,6 +208,10 @@ class RcOverride:
     thrust_saturated: bool  # demand clamped to [throttle_min, throttle_max]
 
 
+_make_rc = fast_constructor(RcOverride, 5)  # == RcOverride(pwm_us, rates, demand, rate_sat, thrust_sat), faster
+_isfinite, _hypot = math.isfinite, math.hypot
+
+
 @dataclass(frozen=True, slots=True)
 class ServoSet:
     """One MAV_CMD_DO_SET_SERVO: autopilot output ``servo`` (SERVOn, 1-based) to ``pwm_us``."""
@@ -378,7 +384,14 @@ class RcOverrideBackend:
         self._gripper_pwm = RC_IGNORE
         ch = cfg.channels
         self._idx = (ch.roll - 1, ch.pitch - 1, ch.throttle - 1, ch.yaw - 1, ch.arm - 1, ch.gripper - 1)
-        self._unused = [RC_IGNORE] * N_RC_CHANNELS
+        # channel k (0-based) takes source src[k] of (roll, pitch, throttle, yaw, arm, gripper, RC_IGNORE)
+        src = [6] * N_RC_CHANNELS  # RC_IGNORE on the channels not mapped
+        for j, k in enumerate(self._idx):
+            src[k] = j
+        self._route = operator.itemgetter(*src)
+        self._rp_expo = self._roll.expo  # (roll and pitch share ACRO_RP_EXPO; ArduPilot ignores expo >= 0.95)
+        self._y_expo = self._yaw.expo
+        self._grip_closed_us, self._grip_open_us = cfg.gripper.closed_us, cfg.gripper.open_us
 
     @property
     def acro(self) -> AcroRates:
@@ -392,15 +405,27 @@ class RcOverrideBackend:
         w_flu = cmd.rates_b_flu_rad_s
         p, q, r = w_flu[0], -w_flu[1], -w_flu[2]  # FLU -> FRD
         thrust = cmd.thrust_N
-        isf = math.isfinite
+        isf = _isfinite
         if not (isf(p) and isf(q) and isf(r) and isf(thrust)):
             raise CommandValueError(f"non-finite command: rates {w_flu}, thrust {thrust}")
-        # Stick values before ArduCopter's expo (inverse of input_expo), then its circular limit.
         roll, pitch, yaw = self._roll, self._pitch, self._yaw
-        sx, sy, sz = roll.stick(p), pitch.stick(q), yaw.stick(r)
-        rp_full = self._rp_full
-        sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > self._y_full
-        norm = math.hypot(sx, sy)
+        # Stick values before ArduCopter's expo (``_StickAxis.stick``, inlined: inverse of input_expo), then its
+        # circular limit.
+        rp_full, e = self._rp_full, self._rp_expo
+        sx = p / rp_full
+        sx = 1.0 if sx > 1.0 else (-1.0 if sx < -1.0 else sx)
+        sy = q / rp_full
+        sy = 1.0 if sy > 1.0 else (-1.0 if sy < -1.0 else sy)
+        if e != 0.0:
+            sx = sx / (1.0 - e + e * abs(sx))
+            sy = sy / (1.0 - e + e * abs(sy))
+        y_full, e = self._y_full, self._y_expo
+        sz = r / y_full
+        sz = 1.0 if sz > 1.0 else (-1.0 if sz < -1.0 else sz)
+        if e != 0.0:
+            sz = sz / (1.0 - e + e * abs(sz))
+        sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > y_full
+        norm = _hypot(sx, sy)
         if norm > 1.0:
             sx, sy, sat = sx / norm, sy / norm, True
         pwm_roll, fr = roll.pwm_and_rate(sx)
@@ -412,7 +437,8 @@ class RcOverrideBackend:
             d = thrust_demand(thrust, self._cfg.thrust, self._hover)
         thr_min, thr_max = self._thr_min, self._thr_max
         d_cl = thr_max if d > thr_max else (thr_min if d < thr_min else d)
-        pwm_thr = self._throttle.pwm(d_cl)
+        throttle = self._throttle
+        pwm_thr = throttle.last_pwm if d_cl == throttle.last_demand else throttle.pwm(d_cl)
         a = cmd.arm_angle_rad
         if a is not None:
             if a != self._arm_cache[0]:
@@ -420,19 +446,12 @@ class RcOverrideBackend:
                     raise CommandValueError(f"non-finite arm angle {a}")
                 self._arm_cache = (a, arm_pwm_from_angle(a, self._cfg.arm_servo))
             self._arm_pwm = self._arm_cache[1]
-        if cmd.gripper_closed is not None:
-            self._gripper_pwm = gripper_pwm(cmd.gripper_closed, self._cfg.gripper)
-        chans = self._unused.copy()  # RC_IGNORE on the channels not mapped
-        i_r, i_p, i_t, i_y, i_a, i_g = self._idx
-        chans[i_r], chans[i_p], chans[i_t], chans[i_y] = pwm_roll, pwm_pitch, pwm_thr, pwm_yaw
-        chans[i_a], chans[i_g] = self._arm_pwm, self._gripper_pwm
-        return RcOverride(
-            pwm_us=(chans[0], chans[1], chans[2], chans[3], chans[4], chans[5], chans[6], chans[7]),
-            rates_frd_rad_s=(fr, fp, fy),
-            thrust_demand_01=d_cl,
-            rate_saturated=sat,
-            thrust_saturated=d_cl != d,
-        )
+        g = cmd.gripper_closed
+        if g is not None:
+            self._gripper_pwm = self._grip_closed_us if g else self._grip_open_us
+        # ch1..ch8 from (roll, pitch, throttle, yaw, arm, gripper, RC_IGNORE) through the channel map
+        pwm = self._route((pwm_roll, pwm_pitch, pwm_thr, pwm_yaw, self._arm_pwm, self._gripper_pwm, RC_IGNORE))
+        return _make_rc(pwm, (fr, fp, fy), d_cl, sat, d_cl != d)
 
     def throttle_low(self) -> RcOverride:
         """Sticks centred, throttle at the bottom (for arming: ArduCopter refuses to arm above min)."""

@@ -22,6 +22,7 @@ import logging
 import math
 import os
 import socket
+import struct
 import threading
 import time
 from collections import deque
@@ -62,36 +63,93 @@ class LinkConnectError(ConnectionError):
 
 class _Framer:
     """One message type framed directly (MAVLink 2, unsigned): the per-tick path without pymavlink's generic
-    message objects (RC_CHANNELS_OVERRIDE 7 us instead of 22 us, SET_ATTITUDE_TARGET 6 us instead of 17 us
-    on the bench machine, each with the UDP send). Byte-identical to pymavlink's ``pack`` (tested): the wire
-    order, CRC_EXTRA and the CRC (``mcrf4xx``, pymavlink's C implementation from ``fastcrc``) come from
-    pymavlink itself. ``send`` takes the payload fields in wire order (``cls.ordered_fieldnames``, arrays
-    flattened); MAVLink 2 trailing-zero truncation as pymavlink does it."""
+    message objects. Byte-identical to pymavlink's ``pack`` (tested): the wire order, CRC_EXTRA and the CRC
+    (``mcrf4xx``, pymavlink's C implementation from ``fastcrc``) come from pymavlink itself. ``send`` takes the
+    payload fields in wire order (``cls.ordered_fieldnames``, arrays flattened); MAVLink 2 trailing-zero
+    truncation as pymavlink does it.
 
-    __slots__ = ("_mav", "_write", "_payload", "_crc_extra", "_msg_id", "_crc")
+    Per payload length the 256 headers (one per sequence number) and the CRC of their bytes after the magic are
+    precomputed, so a send is: pack, strip, one CRC call over payload + CRC_EXTRA continued from the header's,
+    one concatenation, one write. ``send`` returns False (nothing sent) when the connection signs its output:
+    the caller then sends through pymavlink, which signs."""
 
-    def __init__(self, conn: Any, cls: Any) -> None:
+    __slots__ = ("_mav", "_signing", "_write", "_payload", "_crc_extra", "_msg_id", "_crc", "_n", "_heads",
+                 "_head_crcs")
+
+    def __init__(self, conn: Any, cls: Any, write: Any = None) -> None:
         from pymavlink.generator import mavcrc
 
         self._mav = conn.mav
-        self._write = conn.write
+        self._signing = conn.mav.signing
+        self._write = write if write is not None else conn.write
         self._payload = cls.unpacker  # struct in wire order
         self._crc_extra = bytes([cls.crc_extra])
         self._msg_id = (cls.id & 0xFF, (cls.id >> 8) & 0xFF, cls.id >> 16)
         fast = getattr(mavcrc, "mcrf4xx", None)  # None without fastcrc: pymavlink's pure-Python CRC (~17 us)
-        self._crc: Any = fast if fast is not None else (lambda buf, crc: mavcrc.x25crc_slow(buf).crc)
+        self._crc: Any = fast if fast is not None else _slow_crc(mavcrc)
+        self._n = -1  # the payload length the tables are for
+        self._heads: list[bytes] = []
+        self._head_crcs: list[int] = []
 
-    def usable(self) -> bool:
-        return not self._mav.signing.sign_outgoing and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
+    def _tables(self, n: int) -> None:
+        mav, crc = self._mav, self._crc
+        heads = [bytes((0xFD, n, 0, 0, seq, mav.srcSystem, mav.srcComponent, *self._msg_id)) for seq in range(256)]
+        self._heads, self._head_crcs, self._n = heads, [crc(h[1:], 0xFFFF) for h in heads], n
 
-    def send(self, *fields: float) -> None:
+    def send(self, *fields: float) -> bool:
+        if self._signing.sign_outgoing:
+            return False
         mav = self._mav
         payload = self._payload.pack(*fields).rstrip(b"\0") or b"\0"
-        head = bytes((0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, *self._msg_id))
-        crc = self._crc(head[1:] + payload + self._crc_extra, 0xFFFF)
-        self._write(head + payload + bytes((crc & 0xFF, crc >> 8)))
-        mav.seq = (mav.seq + 1) % 256
+        if len(payload) != self._n:
+            self._tables(len(payload))
+        seq = mav.seq
+        crc = self._crc(payload + self._crc_extra, self._head_crcs[seq])
+        self._write(self._heads[seq] + payload + _CRC.pack(crc))
+        mav.seq = (seq + 1) % 256
         mav.total_packets_sent += 1
+        return True
+
+
+_CRC = struct.Struct("<H")
+
+
+def _slow_crc(mavcrc: Any) -> Any:
+    """``mcrf4xx(buf, crc)`` (continue a CRC-16/MCRF4XX from ``crc``) on pymavlink's pure-Python CRC."""
+    def crc(buf: bytes, start: int) -> int:
+        c = mavcrc.x25crc()
+        c.crc = start
+        c.accumulate(buf)
+        return int(c.crc)
+    return crc
+
+
+def _udp_writer(conn: Any) -> Any:
+    """For a plain ``udpout:`` connection whose destination pymavlink has resolved (after its first write): a
+    ``write`` that sends straight to that address, as ``mavudp.write`` does on that path (send errors dropped,
+    as pymavlink drops them: UDP is best effort and the next tick sends again). None otherwise (use
+    ``conn.write``)."""
+    if type(conn) is not mavutil.mavudp or conn.udp_server or conn.broadcast:
+        return None
+    dest = conn.destination_addr
+    if dest[0] != conn.resolved_destination_addr or not _is_ip(dest[0]):
+        return None  # pymavlink would still resolve it on the next write
+    sendto = conn.port.sendto
+
+    def write(buf: bytes) -> None:
+        try:
+            sendto(buf, dest)
+        except OSError:
+            pass
+    return write
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        socket.inet_aton(host)
+    except OSError:
+        return False
+    return True
 
 
 _RC_TAIL = (0,) * 10  # chan9..chan18: not overridden
@@ -126,6 +184,10 @@ class MavlinkLink:
 
     def __init__(self, cfg: LinkConfig, clock: Clock | None = None) -> None:
         self.cfg = cfg
+        # per-tick constants of the (immutable) configuration
+        self._rc_backend = cfg.backend is CommandBackendKind.RC_OVERRIDE
+        self._min_cmd_period_s = 1.0 / cfg.command_rate_max_hz if cfg.command_rate_max_hz > 0.0 else 0.0
+        self._target_sys, self._target_comp = cfg.target_system, cfg.target_component
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
         self._rc_framer: _Framer | None = None
@@ -214,8 +276,11 @@ class MavlinkLink:
     def _attach(self, conn: Any) -> None:
         assert self._loop is not None
         self._conn = conn
-        self._rc_framer = _Framer(conn, mavlink.MAVLink_rc_channels_override_message)
-        self._att_framer = _Framer(conn, mavlink.MAVLink_set_attitude_target_message)
+        self._service()  # the first heartbeat (pymavlink resolves a udpout destination on its first write)
+        if mavlink.WIRE_PROTOCOL_VERSION == "2.0":  # (always: MAVLINK20 is set above) the framers are MAVLink 2
+            write = _udp_writer(conn)
+            self._rc_framer = _Framer(conn, mavlink.MAVLink_rc_channels_override_message, write)
+            self._att_framer = _Framer(conn, mavlink.MAVLink_set_attitude_target_message, write)
         fd = getattr(conn, "fd", None)
         if isinstance(fd, int) and fd >= 0:
             self._reader_fd = fd
@@ -224,7 +289,6 @@ class MavlinkLink:
             self._stop_thread.clear()
             self._reader_thread = threading.Thread(target=self._thread_reader, name="mavlink-reader", daemon=True)
             self._reader_thread.start()
-        self._service()
 
     def _detach(self) -> None:
         if self._reader_fd is not None and self._loop is not None:
@@ -456,22 +520,26 @@ class MavlinkLink:
         if conn is None:
             return
         now = self._clock.now_s()
-        if self.cfg.command_rate_max_hz > 0.0 and now - self._last_cmd_s < 1.0 / self.cfg.command_rate_max_hz:
+        if self._min_cmd_period_s > 0.0 and now - self._last_cmd_s < self._min_cmd_period_s:
             return
-        self._service()
-        if self.cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        if now >= self._next_hb_s:
+            self._service()
+        if self._rc_backend:
             rc = self._rc.encode(cmd)
-            self._send_rc(rc.pwm_us)
+            pwm = rc.pwm_us
+            framer = self._rc_framer
+            if framer is None or not framer.send(*pwm, self._target_sys, self._target_comp, *_RC_TAIL):
+                conn.mav.rc_channels_override_send(self._target_sys, self._target_comp, *pwm)
+            self._last_pwm = pwm
             self.last_rc = rc
         else:
             att = self._att.encode(cmd, now)
             t_ms = int((now - self._t0) * 1000.0) & 0xFFFFFFFF
             rates = att.rates_frd_rad_s
             framer = self._att_framer
-            if framer is not None and framer.usable():  # wire order: time, q, rates, thrust, target, type mask
-                framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2], att.thrust_01,
-                            self.cfg.target_system, self.cfg.target_component, _ATT_IGNORE)
-            else:
+            # wire order: time, q, rates, thrust, target, type mask
+            if framer is None or not framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2],
+                                                 att.thrust_01, self._target_sys, self._target_comp, _ATT_IGNORE):
                 conn.mav.set_attitude_target_send(t_ms, self.cfg.target_system, self.cfg.target_component,
                                                   _ATT_IGNORE, (1.0, 0.0, 0.0, 0.0), *rates, att.thrust_01)
             for sv in att.servos:  # arm joint / gripper (backends.ServoCommander); the ACK is not awaited
@@ -490,11 +558,9 @@ class MavlinkLink:
         self.last_rc = rc
 
     def _send_rc(self, pwm: tuple[int, ...]) -> None:
-        framer = self._rc_framer
-        if framer is not None and framer.usable():  # wire order: chan1..8, target system, component, chan9..18
-            framer.send(*pwm, self.cfg.target_system, self.cfg.target_component, *_RC_TAIL)
-        else:
-            self._conn.mav.rc_channels_override_send(self.cfg.target_system, self.cfg.target_component, *pwm)
+        framer = self._rc_framer  # wire order: chan1..8, target system, component, chan9..18
+        if framer is None or not framer.send(*pwm, self._target_sys, self._target_comp, *_RC_TAIL):
+            self._conn.mav.rc_channels_override_send(self._target_sys, self._target_comp, *pwm)
         self._last_pwm = pwm
 
     def release(self) -> None:
