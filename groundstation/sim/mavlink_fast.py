@@ -129,6 +129,8 @@ class HotPacket:
                        for cls in (rc, ts)}
         self._rc = struct.Struct("<8HB")  # chan1_raw..chan8_raw (us), target_system
         self._ts = struct.Struct("<qq")  # tc1, ts1 (ns)
+        self.rc_fields = self._rc.unpack_from  # payload -> (chan1_raw, ..., chan8_raw, target_system)
+        self.timesync_fields = self._ts.unpack_from  # payload -> (tc1, ts1)
 
     def split(self, data: bytes) -> tuple[int, int, int, bytes] | None:
         n = len(data)

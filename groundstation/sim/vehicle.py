@@ -50,6 +50,9 @@ MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
 _HOT = HotPacket()
+_RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
+_RC_FIELDS = _HOT.rc_fields
+_TS_FIELDS = _HOT.timesync_fields
 
 
 class PhysicsModel(Protocol):
@@ -444,7 +447,7 @@ class SimVehicle:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a UDP socket
-            self._on_datagram(data, (str(addr[0]), int(addr[1])))
+            self._on_datagram(data, addr)  # AF_INET: (host str, port int), as the peers are kept
             if until_ack_ns is not None and self._acked_ns >= until_ack_ns:
                 return
 
@@ -495,11 +498,11 @@ class SimVehicle:
         self._mav_in += 1
         self._fast_in += 1
         ap = self.autopilot
-        if msg_id == HotPacket.RC_CHANNELS_OVERRIDE:
-            target, chans = _HOT.rc_override(payload)
-            ap.handle_rc_override(src_system, target, chans)
+        if msg_id == _RC_OVERRIDE_ID:
+            v = _RC_FIELDS(payload)  # HotPacket.rc_override: chan1_raw..chan8_raw, target_system
+            ap.handle_rc_override(src_system, v[8], v[:8])
         else:
-            tc1, ts1 = _HOT.timesync(payload)
+            tc1, ts1 = _TS_FIELDS(payload)  # HotPacket.timesync
             ap.handle_timesync(src_system, tc1, ts1)
             if tc1 == 0 and src_system == ap.gcs_sysid and ts1 > self._acked_ns:
                 self._acked_ns = ts1
@@ -508,7 +511,7 @@ class SimVehicle:
         self._flush()
 
     def _flush(self) -> None:
-        if not self.autopilot.has_output():
+        if not self.autopilot._out.packets:  # noqa: SLF001 - has_output() without the call (3 per lockstep frame)
             return
         pkts = self.autopilot.drain()
         dests: Iterable[tuple[str, int]] = (*self._peers, *self.config.gcs_targets)
