@@ -16,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from controllers._fastinit import fast_init
+
 Vec3 = tuple[float, float, float]
 """A 3-vector; its frame and unit are given by the field name."""
 
@@ -40,6 +42,7 @@ class OmegaStarMode(StrEnum):
     NUMERIC = "numeric"  # backward difference + 3-sample median, as the thesis did (ch. 10)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Setpoint:
     """Reference for the robot's centre of mass at one instant (world ENU).
@@ -56,6 +59,7 @@ class Setpoint:
     yaw_rate_rad_s: float = 0.0  # psi-dot*
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class FlightState:
     """Estimated state of the robot's centre of mass (after the CoM transform, [10.2.2])."""
@@ -97,6 +101,7 @@ class ControllerConfig:
     heading_enabled: bool = True
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ControlFlags:
     """Saturation / guard flags of one controller step."""
@@ -108,6 +113,7 @@ class ControlFlags:
     bounded_saturated: tuple[bool, bool, bool] = (False, False, False)  # |u_b,i| > 90 % of its bound
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
     """Result of one flight-controller step. All vectors world ENU unless named ``_b`` (body FLU)."""

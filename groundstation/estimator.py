@@ -28,6 +28,7 @@ from typing import Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from controllers._fastinit import fast_init
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
 
@@ -36,6 +37,7 @@ _NAN3: Vec3 = (math.nan, math.nan, math.nan)
 _NAN_M: Mat3 = (_NAN3, _NAN3, _NAN3)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class VehicleEstimate:
     """Estimated vehicle state at mocap time ``t_s`` (world ENU, body FLU).

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Protocol
 
+from controllers._fastinit import fast_init
 from controllers.types import Vec3
 from groundstation.messages import MocapFrame, MocapStats
 
@@ -41,6 +42,7 @@ class MocapSource(Protocol):
     def stats(self) -> MocapStats: ...
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class RateThrustCommand:
     """What the controller asks of the vehicle for one tick.
@@ -70,6 +72,7 @@ class CommandReply:
     detail: str = ""  # reason (ACK result name, STATUSTEXT text, timeout)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class LinkStatus:
     connected: bool = False  # a vehicle heartbeat arrived within the link-loss timeout

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from controllers._fastinit import fast_init
 from controllers.types import Vec3
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class MocapPose:
     """One rigid body's pose in one mocap frame (world ENU, body FLU as defined in the mocap system).
@@ -32,6 +34,7 @@ class MocapPose:
     tracked: bool = True
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class MocapFrame:
     """All bodies of one mocap frame."""

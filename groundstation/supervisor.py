@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass, replace
 from enum import StrEnum
 
+from controllers._fastinit import fast_init
 from controllers.geometry import mat_mul, mat_T_vec, so3_exp
 from controllers.trajectory import Geofence
 from controllers.types import Mat3, Vec3
@@ -58,6 +59,7 @@ class ActionKind(StrEnum):
     DISARM = "disarm"
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Action:
     kind: ActionKind
@@ -65,6 +67,7 @@ class Action:
     point_m: Vec3 | None = None
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class SupervisorInputs:
     t_s: float  # loop clock, s
@@ -78,6 +81,7 @@ class SupervisorInputs:
     fault: str = ""  # non-empty: NaN or exception in this tick (description)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Decision:
     mode: ControlMode
