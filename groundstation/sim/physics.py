@@ -468,10 +468,17 @@ class QuadArmPhysics:
             cfg = self._cfg
             qp, vq = self._qpos, self._vq
             x, y, z = qp[vq], qp[vq + 1], qp[vq + 2]
-            q: Quat = (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6])
-            off = _rotate(q, cfg.mocap.origin_body_m)
-            out = [BodyPose(VEHICLE_BODY_ID, cfg.mocap.vehicle_name, (x + off[0], y + off[1], z + off[2]),
-                            _qmul(q, cfg.mocap.axes_q_wxyz))]
+            w, qx, qy, qz = q = (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6])
+            mc = cfg.mocap
+            # _rotate(q, origin_body_m) and _qmul(q, axes_q_wxyz) inlined, the same operations in the same order
+            vx, vy, vz = mc.origin_body_m
+            tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+            bw, bx, by, bz = mc.axes_q_wxyz
+            out = [BodyPose(VEHICLE_BODY_ID, mc.vehicle_name,
+                            (x + (vx + w * tx + (qy * tz - qz * ty)), y + (vy + w * ty + (qz * tx - qx * tz)),
+                             z + (vz + w * tz + (qx * ty - qy * tx))),
+                            (w * bw - qx * bx - qy * by - qz * bz, w * bx + qx * bw + qy * bz - qz * by,
+                             w * by - qx * bz + qy * bw + qz * bx, w * bz + qx * by - qy * bx + qz * bw))]
             if cfg.arm_kind is ArmKind.BAR:
                 e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
                 out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), q))
