@@ -154,25 +154,11 @@ def com_from_vehicle(
 
     p = p_q + R c_b, v = v_q + omega x (R c_b) + R (dc_b/dgamma) gamma-dot, with ``arm_rate_rad_s`` =
     gamma-dot (0 for a position-commanded arm at rest). [10.2.2], [10.2.4], [10.2.5]
-    """
-    state = com_flight_state(p_q_m, v_q_m_s, R_wb, omega_rad_s, model, arm_rate_rad_s)
-    return state.p_m, state.v_m_s
 
-
-def com_flight_state(
-    p_q_m: Vec3,
-    v_q_m_s: Vec3,
-    R_wb: Mat3,
-    omega_rad_s: Vec3,
-    model: RobotModel,
-    arm_rate_rad_s: float = 0.0,
-) -> FlightState:
-    """The controller's input: the ``FlightState`` of the CoM (see ``com_from_vehicle``), once a tick.
-
-    The model is not re-validated here (hot path): call ``validate_model`` when it changes.
+    The model is not re-validated here (hot path, once a tick): call ``validate_model`` when it changes.
     """
     if model.oblivious or (model.arm is None and model.bar is None):
-        return _make_state(p_q_m, v_q_m_s, R_wb)
+        return p_q_m, v_q_m_s
     cx, cz, dcx, dcz = _offsets_b(model)
     (r11, _, r13), (r21, _, r23), (r31, _, r33) = R_wb
     ox, oy, oz = r11 * cx + r13 * cz, r21 * cx + r23 * cz, r31 * cx + r33 * cz  # R c_b
@@ -183,7 +169,23 @@ def com_flight_state(
     if arm_rate_rad_s != 0.0:  # + R (dc_b/dgamma) gamma-dot
         dx, dz = dcx * arm_rate_rad_s, dcz * arm_rate_rad_s
         vx, vy, vz = vx + r11 * dx + r13 * dz, vy + r21 * dx + r23 * dz, vz + r31 * dx + r33 * dz
-    return _make_state((p_q_m[0] + ox, p_q_m[1] + oy, p_q_m[2] + oz), (vx, vy, vz), R_wb)
+    return (p_q_m[0] + ox, p_q_m[1] + oy, p_q_m[2] + oz), (vx, vy, vz)
+
+
+def com_flight_state(
+    p_q_m: Vec3,
+    v_q_m_s: Vec3,
+    R_wb: Mat3,
+    omega_rad_s: Vec3,
+    model: RobotModel,
+    arm_rate_rad_s: float = 0.0,
+) -> FlightState:
+    """The controller's input: the ``FlightState`` of the CoM (``com_from_vehicle`` [10.2.2] with the attitude).
+
+    The model is not re-validated here (hot path): call ``validate_model`` when it changes.
+    """
+    p, v = com_from_vehicle(p_q_m, v_q_m_s, R_wb, omega_rad_s, model, arm_rate_rad_s)
+    return _make_state(p, v, R_wb)
 
 
 def vehicle_from_com(p_m: Vec3, R_wb: Mat3, model: RobotModel) -> Vec3:

@@ -29,7 +29,10 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+from controllers._fastinit import fast_constructor
 from controllers.types import ZERO3, Setpoint, Vec3
+
+_make_setpoint = fast_constructor(Setpoint, 7)  # == Setpoint(p, v, a, j, s, yaw, yaw_rate), positional, faster
 
 _MINJERK_PEAK_SPEED = 15.0 / 8.0  # max of s'(tau), at tau = 1/2
 _MINJERK_PEAK_ACCEL = 10.0 / math.sqrt(3.0)  # max of |s''(tau)|, at tau = 1/2 -+ sqrt(3)/6
@@ -117,7 +120,7 @@ class Hold:
         return self.hold_s
 
     def sample(self, t_s: float) -> Setpoint:
-        return Setpoint(p_m=self.p_m, yaw_rad=self.yaw_rad)
+        return _make_setpoint(self.p_m, ZERO3, ZERO3, ZERO3, ZERO3, self.yaw_rad, 0.0)
 
     def max_accel_m_s2(self) -> float:
         return 0.0
@@ -177,14 +180,14 @@ class MinJerk:
             s1 = s2 = s3 = s4 = 0.0
         d = _sub(self.end_m, self.start_m)
         dyaw = _wrap_pi(self.yaw_end_rad - self.yaw_start_rad)
-        return Setpoint(
-            p_m=_add(self.start_m, _scale(s0, d)),
-            v_m_s=_scale(s1, d),
-            a_m_s2=_scale(s2, d),
-            j_m_s3=_scale(s3, d),
-            s_m_s4=_scale(s4, d),
-            yaw_rad=_wrap_pi(self.yaw_start_rad + s0 * dyaw),
-            yaw_rate_rad_s=s1 * dyaw,
+        return _make_setpoint(  # p, v, a, jerk, snap, yaw, yaw rate
+            _add(self.start_m, _scale(s0, d)),
+            _scale(s1, d),
+            _scale(s2, d),
+            _scale(s3, d),
+            _scale(s4, d),
+            _wrap_pi(self.yaw_start_rad + s0 * dyaw),
+            s1 * dyaw,
         )
 
     def max_accel_m_s2(self) -> float:
@@ -254,15 +257,9 @@ class Circle:
             return _add(_scale(g * ck, u), _scale(g * sk, w))
 
         if not inside:
-            return Setpoint(p_m=_add(self.centre_m, deriv(0)), yaw_rad=self.yaw_rad)
-        return Setpoint(
-            p_m=_add(self.centre_m, deriv(0)),
-            v_m_s=deriv(1),
-            a_m_s2=deriv(2),
-            j_m_s3=deriv(3),
-            s_m_s4=deriv(4),
-            yaw_rad=self.yaw_rad,
-        )
+            return _make_setpoint(_add(self.centre_m, deriv(0)), ZERO3, ZERO3, ZERO3, ZERO3, self.yaw_rad, 0.0)
+        # p, v, a, jerk, snap, yaw, yaw rate
+        return _make_setpoint(_add(self.centre_m, deriv(0)), deriv(1), deriv(2), deriv(3), deriv(4), self.yaw_rad, 0.0)
 
     def max_accel_m_s2(self) -> float:
         return self.radius_m * self.omega_rad_s * self.omega_rad_s
@@ -300,9 +297,18 @@ class Sequence:
         return max(0, bisect.bisect_right(self._starts(), t_s) - 1)
 
     def sample(self, t_s: float) -> Setpoint:
-        starts = self._starts()
-        k = max(0, bisect.bisect_right(starts, t_s) - 1)
-        return self.legs[k].sample(t_s - starts[k])
+        # leg k with starts[k] <= t_s < starts[k + 1] (the first before 0, the last from its start on or for a NaN
+        # time): ``leg_index``, with the starts summed as ``_starts`` sums them, without building the list
+        legs = self.legs
+        t0 = 0.0
+        last = len(legs) - 1
+        for k in range(last):
+            leg = legs[k]
+            t1 = t0 + leg.duration_s
+            if t_s < t1:
+                return leg.sample(t_s - t0)
+            t0 = t1
+        return legs[last].sample(t_s - t0)
 
     def max_accel_m_s2(self) -> float:
         return max(leg.max_accel_m_s2() for leg in self.legs)
