@@ -28,7 +28,7 @@ from typing import Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from controllers._fastinit import fast_init
+from controllers._fastinit import fast_constructor, fast_init
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
 
@@ -55,6 +55,9 @@ class VehicleEstimate:
     omega_b_rad_s: Vec3  # body rates, FLU, rad/s
     valid: bool
 
+
+_make_estimate = fast_constructor(VehicleEstimate, 8)  # == VehicleEstimate(*all eight fields), faster
+_isfinite, _sqrt = math.isfinite, math.sqrt
 
 INVALID_ESTIMATE = VehicleEstimate(math.nan, _NAN3, _NAN3, _NAN_M, (math.nan,) * 4, _NAN3, _NAN3, False)
 
@@ -249,7 +252,10 @@ def _invalidated(e: VehicleEstimate) -> VehicleEstimate:
 
 
 class MedianDifferenceEstimator(_Base):
-    """The thesis's estimator: backward difference of position + 3-sample component-wise median."""
+    """The thesis's estimator: backward difference of position + 3-sample component-wise median.
+
+    ``update`` is ``_Base.update`` with this ``_translate`` and the attitude rate written out in one function (it
+    runs on every mocap frame); tests/test_estimator_fast.py checks it against the generic form bit for bit."""
 
     def __init__(self, max_gap_s: float = 0.25) -> None:
         super().__init__(max_gap_s)
@@ -259,6 +265,56 @@ class MedianDifferenceEstimator(_Base):
     def _reset_translation(self) -> None:
         self._p = None
         self._med = _Median3()
+
+    def update(self, pose: MocapPose) -> VehicleEstimate:
+        t, p, qm = pose.t_mocap_s, pose.p_m, pose.q_wxyz
+        isf = _isfinite
+        if not (pose.tracked and isf(t) and isf(p[0]) and isf(p[1]) and isf(p[2])  # ``_usable``
+                and isf(qm[0]) and isf(qm[1]) and isf(qm[2]) and isf(qm[3])):
+            if self._last.valid:
+                self._last = _invalidated(self._last)
+            return self._last
+        t_prev = self._t
+        dt = 0.0
+        if t_prev is not None:
+            dt = t - t_prev
+            if dt <= 0.0:
+                self.ignored += 1
+                return self._last
+            if dt > self.max_gap_s:
+                t_prev = None  # restart the differences (below)
+        self._t = t
+        # q = _unit(q_wxyz), R = quat_to_matrix(q)
+        w, x, y, z = qm
+        n = _sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        q = (w, x, y, z)
+        R = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+        att = self._att
+        if t_prev is None:  # the first sample (since a restart): no difference yet
+            self._p = p
+            self._med = _Median3()
+            att._q = q
+            att._med = _Median3()
+            last = self._last
+            self._last = _make_estimate(t, p, last.v_m_s, R, q, last.omega_rad_s, last.omega_b_rad_s, False)
+            return self._last
+        prev = self._p
+        assert prev is not None
+        self._p = p
+        inv = 1.0 / dt
+        v = self._med.push(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
+        q_prev = att._q
+        assert q_prev is not None
+        att._q = q
+        wb = att._med.push(body_rate_from_quats(q_prev, q, dt))
+        bx, by, bz = wb
+        (r11, r12, r13), (r21, r22, r23), (r31, r32, r33) = R
+        omega = (r11 * bx + r12 * by + r13 * bz, r21 * bx + r22 * by + r23 * bz, r31 * bx + r32 * by + r33 * bz)
+        self._last = _make_estimate(t, p, v, R, q, omega, wb, True)
+        return self._last
 
     def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
         prev, self._p = self._p, p

@@ -30,6 +30,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from controllers._fastinit import fast_constructor
 from groundstation.interfaces import Clock, CommandReply, CommandResult, LinkStatus, RateThrustCommand
 from groundstation.link.backends import (
     RC_RELEASE,
@@ -152,6 +153,7 @@ def _is_ip(host: str) -> bool:
     return True
 
 
+_make_status = fast_constructor(LinkStatus, 10)  # == LinkStatus(*all ten fields), faster
 _RC_TAIL = (0,) * 10  # chan9..chan18: not overridden
 
 
@@ -188,6 +190,7 @@ class MavlinkLink:
         self._rc_backend = cfg.backend is CommandBackendKind.RC_OVERRIDE
         self._min_cmd_period_s = 1.0 / cfg.command_rate_max_hz if cfg.command_rate_max_hz > 0.0 else 0.0
         self._target_sys, self._target_comp = cfg.target_system, cfg.target_component
+        self._loss_timeout_s = cfg.link_loss_timeout_s
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
         self._rc_framer: _Framer | None = None
@@ -478,19 +481,14 @@ class MavlinkLink:
     # --- status ----------------------------------------------------------------------------------
 
     def status(self) -> LinkStatus:
-        age = self._clock.now_s() - self._hb_t_s
-        return LinkStatus(
-            connected=age <= self.cfg.link_loss_timeout_s,
-            heartbeat_age_s=age,
-            armed=self._armed,
-            mode=_MODE_NAMES.get(self._custom_mode, "UNKNOWN"),
-            system_id=self.cfg.target_system if self._hb_t_s > -math.inf else 0,
-            battery_v=self._battery_v,
-            battery_remaining_pct=self._battery_pct,
-            last_pwm_us=self._last_pwm,
-            statustext=self._statustext_view(),
-            packets_bad=self._bad,
-        )
+        hb = self._hb_t_s
+        age = self._clock.now_s() - hb
+        texts = self._text_view if self._text_view_count == self._text_count else self._statustext_view()
+        # LinkStatus(connected, heartbeat_age_s, armed, mode, system_id, battery_v, battery_remaining_pct,
+        #            last_pwm_us, statustext, packets_bad), positional (twice a tick)
+        return _make_status(age <= self._loss_timeout_s, age, self._armed,
+                            _MODE_NAMES.get(self._custom_mode, "UNKNOWN"), self._target_sys if hb > -math.inf else 0,
+                            self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad)
 
     def _statustext_view(self) -> tuple[str, ...]:
         """'SEVERITY: text', most recent last; rebuilt only when a new STATUSTEXT arrived."""
