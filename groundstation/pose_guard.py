@@ -107,7 +107,9 @@ class PoseGuard:
             err = math.hypot(p_m[0] - (p0[0] + v0[0] * dt), p_m[1] - (p0[1] + v0[1] * dt),
                              p_m[2] - (p0[2] + v0[2] * dt))
             lim = cfg.gate_m + 0.5 * cfg.accel_max_m_s2 * dt * dt
-            ang = _angle_between(q_wxyz, self._q)
+            b = self._q  # ``_angle_between(q_wxyz, self._q)``, inlined
+            d = abs(q_wxyz[0] * b[0] + q_wxyz[1] * b[1] + q_wxyz[2] * b[2] + q_wxyz[3] * b[3])
+            ang = 2.0 * math.acos(d if d < 1.0 else 1.0)
             lim_ang = cfg.gate_rad + cfg.omega_max_rad_s * dt
             if err > lim or ang > lim_ang:
                 self.latched = True

@@ -232,7 +232,8 @@ class Supervisor:
             self.on_disarmed(inp.t_s, "vehicle disarmed")
             return self._decision()
 
-        self._check_link(inp)
+        if not inp.link_connected or self._view.failsafe is Failsafe.LINK_LOST:  # (nothing to do otherwise)
+            self._check_link(inp)
         if self._mode is ControlMode.BLIND:
             self._blind_step(inp, mocap_fresh)
             return self._decision()
@@ -338,20 +339,15 @@ class Supervisor:
             self._set(_S.LANDED, "blind descent finished (predicted touchdown)", inp.t_s)
             self._act(ActionKind.DISARM, "blind landing complete")
 
-    def _down_and_still(self, inp: SupervisorInputs) -> bool:
-        """CoM within 3 cm of its height at arming (or below it) and slower than 0.15 m/s (3-D)."""
-        if inp.com_p_m is None or inp.com_v_m_s is None:
-            return False
-        v = inp.com_v_m_s
-        return (inp.com_p_m[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
-                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
-
     def _check_grounded(self, inp: SupervisorInputs) -> None:
         """'flying' but standing on the ground (sank onto it, or never lifted off): shown in the view
         (``grounded`` and the reason) and as an event, after ``_GROUNDED_HOLD_S``; cleared when it moves or rises.
         Only reported: the controller keeps flying the reference, and landing or disarming stays the operator's
         (or the task's) decision."""
-        if not self._down_and_still(inp):
+        # down and still: CoM within 3 cm of its height at arming (or below it), slower than 0.15 m/s (3-D)
+        p, v = inp.com_p_m, inp.com_v_m_s
+        if not (p is not None and v is not None and p[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
+                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S):
             self._grounded_since_s = None
             if self._view.grounded:
                 self._view = replace(self._view, grounded=False)
