@@ -115,6 +115,38 @@ class _Framer:
 _CRC = struct.Struct("<H")
 
 
+class _RcFramer(_Framer):
+    """RC_CHANNELS_OVERRIDE with chan9..chan18 not overridden (0) and a non-zero target component: the payload is
+    then always chan1..8, target system, target component (18 bytes; the zeros after it truncated, MAVLink 2), so
+    the frame is two fixed-layout packs around one CRC call (``send_rc``). Anything else goes through ``send``."""
+
+    __slots__ = ("_body", "_frame", "_extra")
+
+    _BODY = struct.Struct("<8HBBB")  # chan1..8, target system, component, CRC_EXTRA: the CRC's input after the header
+    _FRAME = struct.Struct("<10s8HBBH")  # header, chan1..8, target system, component, CRC
+
+    def __init__(self, conn: Any, write: Any = None) -> None:
+        cls = mavlink.MAVLink_rc_channels_override_message
+        super().__init__(conn, cls, write)
+        self._extra = cls.crc_extra
+        self._tables(18)
+        self._body, self._frame = self._BODY.pack, self._FRAME.pack
+
+    def send_rc(self, pwm: tuple[int, ...], target_system: int, target_component: int) -> bool:
+        """Send ch1..ch8 (us); False (nothing sent) when signing (the caller then uses pymavlink)."""
+        if self._signing.sign_outgoing:
+            return False
+        if not target_component or self._n != 18:
+            return self.send(*pwm, target_system, target_component, *_RC_TAIL)
+        mav = self._mav
+        seq = mav.seq
+        crc = self._crc(self._body(*pwm, target_system, target_component, self._extra), self._head_crcs[seq])
+        self._write(self._frame(self._heads[seq], *pwm, target_system, target_component, crc))
+        mav.seq = (seq + 1) % 256
+        mav.total_packets_sent += 1
+        return True
+
+
 def _slow_crc(mavcrc: Any) -> Any:
     """``mcrf4xx(buf, crc)`` (continue a CRC-16/MCRF4XX from ``crc``) on pymavlink's pure-Python CRC."""
     def crc(buf: bytes, start: int) -> int:
@@ -193,7 +225,7 @@ class MavlinkLink:
         self._loss_timeout_s = cfg.link_loss_timeout_s
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
-        self._rc_framer: _Framer | None = None
+        self._rc_framer: _RcFramer | None = None
         self._att_framer: _Framer | None = None
         self._started = False
         self._reconnect_task: asyncio.Task[None] | None = None
@@ -282,7 +314,7 @@ class MavlinkLink:
         self._service()  # the first heartbeat (pymavlink resolves a udpout destination on its first write)
         if mavlink.WIRE_PROTOCOL_VERSION == "2.0":  # (always: MAVLINK20 is set above) the framers are MAVLink 2
             write = _udp_writer(conn)
-            self._rc_framer = _Framer(conn, mavlink.MAVLink_rc_channels_override_message, write)
+            self._rc_framer = _RcFramer(conn, write)
             self._att_framer = _Framer(conn, mavlink.MAVLink_set_attitude_target_message, write)
         fd = getattr(conn, "fd", None)
         if isinstance(fd, int) and fd >= 0:
@@ -526,7 +558,7 @@ class MavlinkLink:
             rc = self._rc.encode(cmd)
             pwm = rc.pwm_us
             framer = self._rc_framer
-            if framer is None or not framer.send(*pwm, self._target_sys, self._target_comp, *_RC_TAIL):
+            if framer is None or not framer.send_rc(pwm, self._target_sys, self._target_comp):
                 conn.mav.rc_channels_override_send(self._target_sys, self._target_comp, *pwm)
             self._last_pwm = pwm
             self.last_rc = rc
@@ -556,8 +588,8 @@ class MavlinkLink:
         self.last_rc = rc
 
     def _send_rc(self, pwm: tuple[int, ...]) -> None:
-        framer = self._rc_framer  # wire order: chan1..8, target system, component, chan9..18
-        if framer is None or not framer.send(*pwm, self._target_sys, self._target_comp, *_RC_TAIL):
+        framer = self._rc_framer
+        if framer is None or not framer.send_rc(pwm, self._target_sys, self._target_comp):
             self._conn.mav.rc_channels_override_send(self._target_sys, self._target_comp, *pwm)
         self._last_pwm = pwm
 
