@@ -8,11 +8,12 @@ own cost (an empty call timed the same way) subtracted.
 Two conditions per piece:
 
 * ``tick_part_<piece>_cpu_us_median``: **cold**, as in the runtime, where between two ticks (5 ms at 200 Hz) the
-  event loop serves REST clients, the telemetry websocket, the recorder and the snapshot: before each timed call
-  an unrelated burst of Python work (a JSON encoding of 1200 small dicts, ~110 kB)
-  evicts the tick's code and data from the caches. A piece costs 2-5x its tight-loop figure this way; the size
-  is calibrated so that the pieces cost what they cost inside the runtime (estimator, controller, link status
-  within ~20 % of in-situ timings of the running runtime).
+  event loop serves REST clients, the telemetry websocket, the recorder and the snapshot: the pieces take turns
+  (one call of each per round) and before each timed call an unrelated burst of Python work (a JSON encoding of
+  1200 small dicts, ~110 kB) evicts the tick's code and data from the caches. A piece costs 3-10x its tight-loop
+  figure this way, about what it costs inside the running runtime (in-situ timings of the estimator, the
+  controller and the link under the runtime bench's load agree within ~30 %); it is sensitive to the machine's
+  load (other processes share the caches), so compare figures of the same run, or medians of several.
 * ``tick_part_<piece>_warm_cpu_us_median``: the same call in a tight loop (caches hot): its pure compute cost.
 
 Pieces (inputs: a hover at 1 m with a small attitude wobble and noise, 200 Hz, the default settings' vehicle,
@@ -20,7 +21,7 @@ gains and link as the runtime bench flies them; the supervisor in ``flying``):
 
 * ``pose_guard``: ``PoseGuard.check`` (airborne);
 * ``estimator``: ``MedianDifferenceEstimator.update``;
-* ``link_status``: ``MavlinkLink.status`` (the tick calls it twice);
+* ``link_status``: ``MavlinkLink.status`` (once in the timed tick; the loop calls it again after the send);
 * ``com_model``: ``com_from_vehicle`` [10.2.2];
 * ``supervisor``: ``SupervisorInputs(...)`` and ``Supervisor.update``;
 * ``trajectory``: the take-off trajectory's ``sample`` in its hold (what a hover flies);
@@ -30,8 +31,8 @@ gains and link as the runtime bench flies them; the supervisor in ``flying``):
   a sleeping receiver, which the runtime's sender also pays, is not included);
 * ``send_command``: ``MavlinkLink.send_command`` (= ``rc_encode`` + ``rc_frame_send`` + checks);
 * ``udp_sendto``: the bare ``sendto`` of a datagram of that size (the floor of ``rc_frame_send``);
-* ``tick_parts_sum_cpu_us_median``: the sum of the cold medians of the pieces above (``link_status`` twice,
-  ``send_command`` standing for its parts), the compute the loop's own glue comes on top of.
+* ``tick_parts_sum_cpu_us_median``: the sum of the cold medians of the pieces of the timed tick (``send_command``
+  standing for its parts), the compute the loop's own glue comes on top of.
 """
 
 from __future__ import annotations
@@ -228,7 +229,7 @@ async def _bench(n: int) -> dict[str, float]:
         await link.stop()
         sink.close()
     parts = ("pose_guard", "estimator", "com_model", "supervisor", "trajectory", "controller", "link_status",
-             "link_status", "send_command")
+             "send_command")
     out["tick_parts_sum_cpu_us_median"] = round(sum(out[f"tick_part_{p}_cpu_us_median"] for p in parts), 2)
     return out
 
