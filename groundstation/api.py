@@ -273,6 +273,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         if start_dashboard:
             try:
                 app.state.dashboard = start_dashboard_for(rt, audit, dashboard_options or {})
+                rt.boost_other_threads()  # its threads too (loop.realtime_priority - 1; Runtime.boost_other_threads)
             except Exception as exc:
                 app.state.startup_error = exc
                 app.state.runtime = None

@@ -119,6 +119,35 @@ def restore_scheduling(before: tuple[int, int]) -> None:
         os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
 
 
+def boost_threads(priority: int, skip: set[int | None]) -> dict[int, tuple[int, int]]:
+    """SCHED_FIFO ``priority`` (| SCHED_RESET_ON_FORK) for every live Python thread of this process whose native id
+    is not in ``skip`` and that is not real-time already; returns {native id: (policy, priority) before}. A thread
+    that ended meanwhile, or a refusal (no CAP_SYS_NICE), is skipped."""
+    saved: dict[int, tuple[int, int]] = {}
+    if not hasattr(os, "SCHED_FIFO"):
+        return saved
+    for t in threading.enumerate():
+        tid = t.native_id
+        if tid is None or tid in skip or tid in saved:
+            continue
+        try:
+            before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+            if before[0] & 0xFF in (os.SCHED_FIFO, os.SCHED_RR):
+                continue
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+        except OSError:
+            continue
+        saved[tid] = before
+    return saved
+
+
+def restore_threads(saved: dict[int, tuple[int, int]]) -> None:
+    """Undo ``boost_threads`` (threads that ended meanwhile are skipped)."""
+    for tid, (policy, prio) in saved.items():
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, policy, os.sched_param(prio))
+
+
 class LoopThread:
     """The control loop's own thread and asyncio event loop.
 
@@ -134,6 +163,11 @@ class LoopThread:
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self.ident: int | None = None
+
+    @property
+    def native_id(self) -> int | None:
+        """The OS thread id (for scheduling calls), None before ``start``."""
+        return self._thread.native_id if self._thread is not None else None
 
     @property
     def event_loop(self) -> asyncio.AbstractEventLoop:
@@ -207,6 +241,7 @@ class Runtime:
     _switch_interval_s: float | None = None  # the interpreter's, restored at stop
     _sched_before: tuple[int, int] | None = None  # (policy, priority) before set_realtime, restored at stop
     _thread: LoopThread | None = None  # the control loop's thread (None: it runs on the caller's event loop)
+    _boosted: dict[int, tuple[int, int]] = field(default_factory=dict)  # native thread id -> policy before
 
     @property
     def loop_thread(self) -> LoopThread | None:
@@ -242,6 +277,25 @@ class Runtime:
             th.stop(5.0)
             self._restore_switch_interval()
             raise
+        self.boost_other_threads()
+
+    def boost_other_threads(self) -> int:
+        """With ``loop.realtime_priority = N`` (N > 1) granted to the loop thread: every other Python thread of the
+        process that runs now (the REST server's, the dashboard's, ...) gets SCHED_FIFO N-1 until ``stop``.
+
+        Why: the threads share the GIL. A thread at normal priority holding it can be preempted by the machine's
+        other processes while the loop thread waits for it (priority inversion through the GIL: measured, the
+        loop thread alone at SCHED_FIFO had a loaded p99 jitter of 4-8 ms, docs/runtime.md §Real-time priority).
+        At N-1 a holder runs on until it hands the GIL over (within the switch interval) and the loop, at N,
+        still preempts it. Called at ``start`` and by the lifespan once the dashboard's threads exist; threads
+        started later (and processes) run normally (SCHED_RESET_ON_FORK). Returns how many were changed."""
+        prio = self.settings.loop.realtime_priority
+        th = self._thread
+        if th is None or not self.realtime or prio <= 1:
+            return 0
+        got = boost_threads(prio - 1, skip={th.native_id, *self._boosted})
+        self._boosted.update(got)
+        return len(got)
 
     async def _start_here(self) -> None:
         """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
@@ -264,6 +318,8 @@ class Runtime:
                     log.error("the control loop thread did not stop within 10 s")
             self.recorder.wait(30.0)
             self._restore_switch_interval()
+            restore_threads(self._boosted)
+            self._boosted = {}
 
     async def _stop_here(self, land_first: bool, land_timeout_s: float) -> None:
         """On the control loop's event loop: land/disarm, stop the recorder, preflight, loop; normal scheduling."""

@@ -99,31 +99,63 @@ def test_a_blocked_caller_event_loop_does_not_stop_the_ticks(tmp_path: Path) -> 
     assert counts["sleep"] > 0 and counts["busy"] > 0, counts
 
 
-def test_realtime_priority_is_set_on_the_loop_thread_only(tmp_path: Path) -> None:
+def _policy() -> tuple[int, int]:
+    return os.sched_getscheduler(0) & 0xFF, os.sched_getparam(0).sched_priority
+
+
+def test_realtime_priority_loop_thread_at_n_the_other_threads_one_below(tmp_path: Path) -> None:
+    """loop.realtime_priority = 10: the loop thread SCHED_FIFO 10 (set inside it); the caller's thread (the REST
+    server's) and every other thread alive at start SCHED_FIFO 9 while the runtime runs (so a GIL holder is not
+    preempted by other processes while the loop waits for it); a thread started meanwhile runs normally
+    (SCHED_RESET_ON_FORK); all restored at stop.
+    Run in a fresh thread so that pytest's own thread keeps its policy whatever happens."""
     rt = build_runtime(_settings(tmp_path, realtime_priority=10), link=FakeLink(), mocap=FakeMocap())  # type: ignore[arg-type]
-    caller_before = os.sched_getscheduler(0)
     seen: dict[str, object] = {}
 
-    async def policy_on_loop() -> int:
-        return os.sched_getscheduler(0) & 0xFF
+    async def policy_on_loop() -> tuple[int, int]:
+        return _policy()
+
+    done = threading.Event()
+    other = threading.Thread(target=done.wait, args=(30.0,), name="other")  # e.g. a dashboard thread
+    other.start()
+
+    def policy_of(tid: int | None) -> tuple[int, int]:
+        assert tid is not None
+        return os.sched_getscheduler(tid) & 0xFF, os.sched_getparam(tid).sched_priority
 
     async def body() -> None:
+        seen["caller_before"] = _policy()
         await rt.start()
         try:
             th = rt.loop_thread
             assert th is not None
             seen["loop"] = await th.run(policy_on_loop())
-            seen["caller"] = os.sched_getscheduler(0)
+            seen["caller"] = _policy()
+            seen["other"] = policy_of(other.native_id)
+            child: list[tuple[int, int]] = []
+            t = threading.Thread(target=lambda: child.append(_policy()))
+            t.start()
+            t.join(5.0)
+            seen["child"] = child[0]
             seen["realtime"] = rt.realtime
         finally:
             await rt.stop(land_first=False)
+        seen["caller_after"] = _policy()
+        seen["other_after"] = policy_of(other.native_id)
 
-    run(body)
-    assert seen["caller"] == caller_before and os.sched_getscheduler(0) == caller_before
+    t = threading.Thread(target=run, args=(body,))
+    t.start()
+    t.join(30.0)
+    done.set()
+    other.join(5.0)
+    normal = (os.SCHED_OTHER, 0)
+    assert seen["caller_before"] == normal and seen["caller_after"] == normal and seen["child"] == normal, seen
+    assert seen["other_after"] == normal, seen
     if seen["realtime"]:
-        assert seen["loop"] == os.SCHED_FIFO
-    else:  # no CAP_SYS_NICE here: refused with a warning, the loop thread runs normally
-        assert seen["loop"] == os.SCHED_OTHER
+        assert seen["loop"] == (os.SCHED_FIFO, 10), seen
+        assert seen["caller"] == (os.SCHED_FIFO, 9) and seen["other"] == (os.SCHED_FIFO, 9), seen
+    else:  # no CAP_SYS_NICE here: refused with a warning, every thread runs normally
+        assert seen["loop"] == normal and seen["caller"] == normal and seen["other"] == normal, seen
     assert not rt.realtime
 
 
