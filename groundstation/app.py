@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 SWITCH_INTERVAL_S = 0.0005  # sys.setswitchinterval while the runtime runs (the interpreter's default: 5 ms)
 LOOP_THREAD_NAME = "gs-loop"
+THREAD_BOOST_PERIOD_S = 1.0  # Runtime.boost_other_threads re-run for threads started since, s
 _T = TypeVar("_T")
 
 
@@ -242,6 +243,8 @@ class Runtime:
     _sched_before: tuple[int, int] | None = None  # (policy, priority) before set_realtime, restored at stop
     _thread: LoopThread | None = None  # the control loop's thread (None: it runs on the caller's event loop)
     _boosted: dict[int, tuple[int, int]] = field(default_factory=dict)  # native thread id -> policy before
+    _boost_lock: threading.Lock = field(default_factory=threading.Lock)
+    _boost_task: asyncio.Task[None] | None = None
 
     @property
     def loop_thread(self) -> LoopThread | None:
@@ -287,21 +290,30 @@ class Runtime:
         other processes while the loop thread waits for it (priority inversion through the GIL: measured, the
         loop thread alone at SCHED_FIFO had a loaded p99 jitter of 4-8 ms, docs/runtime.md §Real-time priority).
         At N-1 a holder runs on until it hands the GIL over (within the switch interval) and the loop, at N,
-        still preempts it. Called at ``start`` and by the lifespan once the dashboard's threads exist; threads
-        started later (and processes) run normally (SCHED_RESET_ON_FORK). Returns how many were changed."""
+        still preempts it. Called at ``start``, by the lifespan once the dashboard's threads exist, and every
+        ``THREAD_BOOST_PERIOD_S`` on the loop thread for threads started since (recorder writer, worker threads);
+        processes started from them run normally (SCHED_RESET_ON_FORK). Returns how many were changed."""
         prio = self.settings.loop.realtime_priority
         th = self._thread
         if th is None or not self.realtime or prio <= 1:
             return 0
-        got = boost_threads(prio - 1, skip={th.native_id, *self._boosted})
-        self._boosted.update(got)
+        with self._boost_lock:
+            got = boost_threads(prio - 1, skip={th.native_id, *self._boosted})
+            self._boosted.update(got)
         return len(got)
+
+    async def _reboost(self) -> None:
+        while True:
+            await asyncio.sleep(THREAD_BOOST_PERIOD_S)
+            self.boost_other_threads()
 
     async def _start_here(self) -> None:
         """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
         self._sched_before = set_realtime(self.settings.loop.realtime_priority)
         await self.loop.start()
         self.preflight.start()
+        if self._thread is not None and self.realtime and self.settings.loop.realtime_priority > 1:
+            self._boost_task = asyncio.create_task(self._reboost(), name="gs-thread-priorities")
 
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
         """Land and disarm a flying vehicle first (``land_first``), then stop everything (and the loop thread)."""
@@ -323,6 +335,9 @@ class Runtime:
 
     async def _stop_here(self, land_first: bool, land_timeout_s: float) -> None:
         """On the control loop's event loop: land/disarm, stop the recorder, preflight, loop; normal scheduling."""
+        if self._boost_task is not None:
+            self._boost_task.cancel()
+            self._boost_task = None
         try:
             if land_first:
                 try:

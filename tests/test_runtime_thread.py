@@ -106,8 +106,8 @@ def _policy() -> tuple[int, int]:
 def test_realtime_priority_loop_thread_at_n_the_other_threads_one_below(tmp_path: Path) -> None:
     """loop.realtime_priority = 10: the loop thread SCHED_FIFO 10 (set inside it); the caller's thread (the REST
     server's) and every other thread alive at start SCHED_FIFO 9 while the runtime runs (so a GIL holder is not
-    preempted by other processes while the loop waits for it); a thread started meanwhile runs normally
-    (SCHED_RESET_ON_FORK); all restored at stop.
+    preempted by other processes while the loop waits for it); a thread started meanwhile begins normally
+    (SCHED_RESET_ON_FORK) and is moved to 9 by the periodic re-check; all restored at stop.
     Run in a fresh thread so that pytest's own thread keeps its policy whatever happens."""
     rt = build_runtime(_settings(tmp_path, realtime_priority=10), link=FakeLink(), mocap=FakeMocap())  # type: ignore[arg-type]
     seen: dict[str, object] = {}
@@ -136,7 +136,13 @@ def test_realtime_priority_loop_thread_at_n_the_other_threads_one_below(tmp_path
             t = threading.Thread(target=lambda: child.append(_policy()))
             t.start()
             t.join(5.0)
-            seen["child"] = child[0]
+            seen["child"] = child[0]  # at its start: normal (SCHED_RESET_ON_FORK)
+            late = threading.Thread(target=done.wait, args=(30.0,), name="late")  # e.g. the recorder's writer
+            late.start()
+            t_end = time.monotonic() + 10.0  # re-checked every THREAD_BOOST_PERIOD_S on the loop thread
+            while rt.realtime and policy_of(late.native_id)[0] != os.SCHED_FIFO and time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+            seen["late"] = policy_of(late.native_id)
             seen["realtime"] = rt.realtime
         finally:
             await rt.stop(land_first=False)
@@ -154,6 +160,7 @@ def test_realtime_priority_loop_thread_at_n_the_other_threads_one_below(tmp_path
     if seen["realtime"]:
         assert seen["loop"] == (os.SCHED_FIFO, 10), seen
         assert seen["caller"] == (os.SCHED_FIFO, 9) and seen["other"] == (os.SCHED_FIFO, 9), seen
+        assert seen["late"] == (os.SCHED_FIFO, 9), seen
     else:  # no CAP_SYS_NICE here: refused with a warning, every thread runs normally
         assert seen["loop"] == normal and seen["caller"] == normal and seen["other"] == normal, seen
     assert not rt.realtime
