@@ -34,7 +34,7 @@ from groundstation.settings import Settings
 
 log = logging.getLogger(__name__)
 
-SWITCH_INTERVAL_S = 0.0005  # sys.setswitchinterval while the runtime runs (the interpreter's default: 5 ms)
+SWITCH_INTERVAL_S = 0.0001  # sys.setswitchinterval while the runtime runs (the interpreter's default: 5 ms)
 LOOP_THREAD_NAME = "gs-loop"
 THREAD_BOOST_PERIOD_S = 1.0  # Runtime.boost_other_threads re-run for threads started since, s
 _T = TypeVar("_T")
