@@ -258,3 +258,45 @@ def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None
     assert any("landing and disarming first" in ln for ln in lines), lines
     assert link.calls.index("arm") < link.calls.index("disarm") and not link.armed, link.calls
     assert link.calls[-1] == "stop" and link.released >= 1
+
+
+def test_an_exception_in_a_tick_on_the_loop_thread_becomes_a_failsafe(tmp_path: Path) -> None:
+    """Flying, the controller raises in every tick (on the loop thread): each such tick is counted, sends the
+    safe command (zero rates, hover thrust) and the supervisor lands (controller_error); the loop keeps ticking."""
+    from groundstation.snapshot import Failsafe
+
+    link = FakeLink()
+    rt = build_runtime(_settings(tmp_path), link=link, mocap=FakeMocap(rate_hz=100.0))  # type: ignore[arg-type]
+    out: dict[str, object] = {}
+
+    class Broken:  # the loop's controller, failing in step() (FlightController has slots: wrapped, not patched)
+        def __init__(self, inner: object) -> None:
+            self._inner = inner
+
+        def step(self, *_a: object, **_k: object) -> object:
+            raise RuntimeError("injected controller failure")
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self._inner, name)
+
+    async def body() -> None:
+        await rt.start()
+        try:
+            assert await until(lambda: rt.loop.latest().supervisor.state is SupervisorState.READY, 10.0)
+            assert (await rt.commands.call(ca.Arm())).ok
+            assert (await rt.commands.call(ca.Takeoff(1.0, 0.5))).ok
+            rt.loop._ctrl = Broken(rt.loop._ctrl)  # type: ignore[assignment]  # noqa: SLF001
+            assert await until(lambda: rt.loop.latest().supervisor.failsafe is not Failsafe.NONE, 10.0)
+            s = rt.loop.latest()
+            seq = s.seq
+            assert await until(lambda: rt.loop.latest().seq > seq + 5, 10.0)
+            out.update(failsafe=s.supervisor.failsafe, reason=s.supervisor.failsafe_reason,
+                       errors=rt.loop.latest().loop.tick_errors, state=rt.loop.latest().supervisor.state)
+        finally:
+            await rt.stop(land_first=False)
+
+    run(body)
+    assert out["failsafe"] is Failsafe.CONTROLLER_ERROR and "injected controller failure" in str(out["reason"]), out
+    assert isinstance(out["errors"], int) and out["errors"] > 0
+    safe = [c for c in link.sent if c.rates_b_flu_rad_s == (0.0, 0.0, 0.0) and c.thrust_N > 0.0]
+    assert safe, "no safe command (zero rates, hover thrust) was sent"
