@@ -1,4 +1,4 @@
-"""``groundstation.sim._slots.slot_init``: the simulator's per-frame value classes keep their dataclass contract.
+"""``controllers._fastinit.fast_init`` on the simulator's per-frame value classes: their dataclass contract is kept.
 
 The decorated ``__init__`` must store exactly what the dataclass's own would (positional, keyword, defaults),
 keep the signature, and leave the instances frozen, comparable and hashable; classes it does not fit are
@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from groundstation.sim._slots import slot_init
+from controllers._fastinit import fast_init
 from groundstation.sim.autopilot import PassFlags
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mocap_stream import CapturedFrame
@@ -33,7 +33,7 @@ def _values(cls: type, salt: int) -> list[Any]:
 
 
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
-def test_slot_init_stores_what_the_dataclass_init_stores(cls: type) -> None:
+def test_fast_init_stores_what_the_dataclass_init_stores(cls: type) -> None:
     assert cls.__init__.__code__.co_filename == "<string>"  # the decorator applied (plain fields, slots)
     ref = _reference(cls)
     assert inspect.signature(cls.__init__) == inspect.signature(ref.__init__)
@@ -56,11 +56,10 @@ def test_slot_init_stores_what_the_dataclass_init_stores(cls: type) -> None:
             cls()
 
 
-def test_slot_init_leaves_classes_it_does_not_fit() -> None:
-    @dataclasses.dataclass(frozen=True, slots=True)
-    class WithFactory:
-        x: list[int] = dataclasses.field(default_factory=list)
+def test_fast_init_keeps_validation_and_leaves_unslotted_classes() -> None:
+    """(The general contract is tests/test_fastinit.py's; here the two cases a simulator value class could hit.)"""
 
+    @fast_init
     @dataclasses.dataclass(frozen=True, slots=True)
     class WithPostInit:
         x: int
@@ -73,8 +72,8 @@ def test_slot_init_leaves_classes_it_does_not_fit() -> None:
     class NoSlots:
         x: int
 
-    for cls in (WithFactory, WithPostInit, NoSlots):
-        init = cls.__init__
-        assert slot_init(cls) is cls and cls.__init__ is init
+    init = NoSlots.__init__
+    assert fast_init(NoSlots) is NoSlots and NoSlots.__init__ is init
+    assert WithPostInit(1).x == 1
     with pytest.raises(ValueError):
         WithPostInit(-1)

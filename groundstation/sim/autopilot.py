@@ -43,7 +43,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.sim._slots import slot_init
+from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
 
@@ -471,7 +471,7 @@ class _CtrlState:
     last_t_s: float | None = None
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PassFlags:
     """What a pass in STABILIZE/ACRO reads of the physics state (``ArduCopterSim.update_from_flags``)."""

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from groundstation.sim._slots import slot_init
+from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class FlightInputs:
     """Autopilot -> physics, held until the next change."""
@@ -26,7 +26,7 @@ class FlightInputs:
     throttle_01: float = 0.0  # collective throttle in [0, 1], before thrust linearisation (MOT_THST_EXPO)
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ServoInputs:
     """Autopilot -> physics. PWM in microseconds as received on the channel (0: no signal, hold)."""
@@ -36,7 +36,7 @@ class ServoInputs:
     arm_torque_Nm: float | None = None  # torque-driven arm mode only (None: servo mode)
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PhysicsState:
     """Ground truth, physics -> autopilot (its 'sensors') and tests."""
@@ -62,7 +62,7 @@ class PhysicsState:
     att_target_error_rad: float = 0.0  # angle between the onboard attitude target and the attitude (crash check)
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class BodyPose:
     """A mocap rigid body as the mocap system would see it (its own origin/axes definition)."""

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from groundstation.mocap import wire
-from groundstation.sim._slots import slot_init
 from groundstation.sim.interface import BodyPose
 
 MAX_RATE_HZ = 500.0
@@ -53,7 +53,7 @@ class MocapStreamConfig:
             raise ValueError(f"mocap target port {self.target[1]!r} invalid")
 
 
-@slot_init
+@fast_init
 @dataclass(frozen=True, slots=True)
 class CapturedFrame:
     """One captured frame: ``payload`` is None when the datagram is dropped."""
