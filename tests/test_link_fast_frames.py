@@ -9,7 +9,7 @@ import random
 import socket
 
 import pytest
-from async_helpers import run
+from async_helpers import run, started
 
 from groundstation.interfaces import RateThrustCommand
 from groundstation.link.config import CommandBackendKind, LinkConfig
@@ -31,8 +31,7 @@ def test_rc_frames_are_pymavlinks_over_a_sequence_wrap(target_component: int) ->
     async def body() -> None:
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{sink.getsockname()[1]}",
                                       target_component=target_component))
-        await link.start()
-        try:
+        async with started(link):
             sink.recv(512)  # the first GCS heartbeat
             mav = link._conn.mav
             for k in range(300):
@@ -45,13 +44,9 @@ def test_rc_frames_are_pymavlinks_over_a_sequence_wrap(target_component: int) ->
                 mav.seq = seq
                 mav.rc_channels_override_send(link.cfg.target_system, target_component, *pwm)
                 assert ours == sink.recv(512), (k, pwm)
-        finally:
-            await link.stop()
 
-    try:
+    with sink:
         run(body)
-    finally:
-        sink.close()
 
 
 def test_signed_link_sends_signed_rc_frames(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -61,20 +56,15 @@ def test_signed_link_sends_signed_rc_frames(tmp_path) -> None:  # type: ignore[n
 
     async def body() -> None:
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{sink.getsockname()[1]}", signing_key_file=key_file))
-        await link.start()
-        try:
+        async with started(link):
             sink.recv(512)
             link.send_command(RateThrustCommand((0.1, 0.0, 0.0), 14.0))
             frame = sink.recv(512)
             assert frame[0] == 0xFD and frame[2] & 0x01  # MAVLINK_IFLAG_SIGNED
             assert len(frame) == 10 + frame[1] + 2 + 13  # header, payload, CRC, 13-byte signature
-        finally:
-            await link.stop()
 
-    try:
+    with sink:
         run(body)
-    finally:
-        sink.close()
 
 
 def test_attitude_target_frames_are_pymavlinks() -> None:
@@ -84,8 +74,7 @@ def test_attitude_target_frames_are_pymavlinks() -> None:
     async def body() -> None:
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{sink.getsockname()[1]}",
                                       backend=CommandBackendKind.ATTITUDE_TARGET))
-        await link.start()
-        try:
+        async with started(link):
             sink.recv(512)
             framer = link._att_framer
             assert framer is not None
@@ -99,10 +88,6 @@ def test_attitude_target_frames_are_pymavlinks() -> None:
                 mav.seq = seq
                 mav.set_attitude_target_send(f[0], f[9], f[10], f[11], (1.0, 0.0, 0.0, 0.0), f[5], f[6], f[7], f[8])
                 assert ours == sink.recv(512)
-        finally:
-            await link.stop()
 
-    try:
+    with sink:
         run(body)
-    finally:
-        sink.close()
