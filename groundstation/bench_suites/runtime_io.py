@@ -25,6 +25,15 @@ from groundstation.mocap.udp import UdpMocapSource
 from groundstation.mocap.wire import WireBody, WireFrame, encode
 
 
+def drain(sock: socket.socket) -> None:
+    """Read a non-blocking socket until it is empty (the benches' datagram sinks)."""
+    try:
+        while True:
+            sock.recv(512)
+    except BlockingIOError:
+        pass
+
+
 def _stats(samples_s: list[float]) -> tuple[float, float]:
     s = sorted(samples_s)
     return 1e6 * s[len(s) // 2], 1e6 * s[min(len(s) - 1, int(0.99 * len(s)))]
@@ -56,11 +65,7 @@ async def _bench_link(n: int, backend: CommandBackendKind) -> tuple[float, float
     def step(i: int) -> None:
         link.send_command(cmds[i % 1000])
         if i % 64 == 63:  # drain the sink outside the hot path's typical cost
-            try:
-                while True:
-                    sink.recv(512)
-            except BlockingIOError:
-                pass
+            drain(sink)
 
     try:
         return _timed(step, n)

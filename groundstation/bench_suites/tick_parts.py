@@ -47,6 +47,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from groundstation.bench_suites.runtime_io import drain as drain_sink
+
 _POLLUTE = [{"id": i, "name": f"body{i}", "p": [0.1 * i, 0.2, 1.0], "ok": True} for i in range(1200)]
 
 
@@ -183,11 +185,7 @@ async def _bench(n: int) -> dict[str, float]:
     await link.start()
 
     def drain() -> None:
-        try:
-            while True:
-                sink.recv(512)
-        except BlockingIOError:
-            pass
+        drain_sink(sink)
 
     try:
         link._hb_t_s = time.monotonic()  # a live vehicle: status() reports connected
