@@ -109,7 +109,6 @@ class FlightController:
         "_n_star_last",
         "_uc_prev",
         "_ducs",
-        "_psi_cs",
     )
 
     def __init__(
@@ -139,7 +138,6 @@ class FlightController:
         self._n_star_last: Vec3 = (0.0, 0.0, 1.0)
         self._uc_prev: Vec3 | None = None
         self._ducs: list[Vec3] = []
-        self._psi_cs: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # none yet
 
     @property
     def gains(self) -> FlightGains:
@@ -291,12 +289,7 @@ class FlightController:
                 # psi = atan2(R21, R11) with (R11, R21) = cos(theta) (cos psi, sin psi), so
                 # sin(psi - psi*) = (R21 cos psi* - R11 sin psi*) / cos(theta)
                 psi_s = ref.yaw_rad
-                # (psi*, cos psi*, sin psi*) of the last step: a held heading (the same float object, so the same
-                # value bit for bit, signed zero and NaN included) is not recomputed
-                cs = self._psi_cs
-                if psi_s is not cs[0]:
-                    cs = self._psi_cs = (psi_s, _cos(psi_s), _sin(psi_s))
-                sin_err = (r21 * cs[1] - r11 * cs[2]) / c_th
+                sin_err = (r21 * _cos(psi_s) - r11 * _sin(psi_s)) / c_th
             else:
                 # gimbal lock (theta = +-90 deg): phi and psi undefined, no heading feedback
                 s_ph, c_ph, sin_err = 0.0, 1.0, 0.0

@@ -72,25 +72,3 @@ def test_com_from_vehicle_is_the_com_flight_state_and_the_formula(seed: int) -> 
                       v[2] + w[0] * rc[1] - w[1] * rc[0])
             assert pc == pytest.approx(tuple(p[i] + rc[i] for i in range(3)), abs=1e-12)
             assert vc == pytest.approx(want_v, abs=1e-12)
-
-
-@pytest.mark.parametrize("yaw", [0.0, -0.0, 0.3, -2.9, math.pi])
-def test_held_heading_memo_is_transparent(yaw: float) -> None:
-    """``FlightController.step`` keeps cos/sin of a held psi* (the same float object): bit-for-bit the step that
-    recomputes them (a fresh float object every step), over a flight with a heading change."""
-    from controllers.flight import FlightController
-    from controllers.types import FlightState
-
-    rng = random.Random(7)
-    memo, fresh = FlightController(), FlightController()
-    ref = Setpoint(p_m=(0.2, -0.1, 1.0), yaw_rad=yaw)
-    for k in range(400):
-        if k == 200:
-            ref = Setpoint(p_m=(0.2, -0.1, 1.0), yaw_rad=yaw + 0.5)
-        R = R_from_quat_wxyz((1.0, rng.gauss(0, 0.05), rng.gauss(0, 0.05), rng.gauss(0, 0.3)))
-        st = FlightState((rng.gauss(0, 0.1), rng.gauss(0, 0.1), 1.0 + rng.gauss(0, 0.1)),
-                         (rng.gauss(0, 0.2), rng.gauss(0, 0.2), rng.gauss(0, 0.2)), R)
-        copy = Setpoint(ref.p_m, ref.v_m_s, ref.a_m_s2, ref.j_m_s3, ref.s_m_s4,
-                        float.fromhex(ref.yaw_rad.hex()), ref.yaw_rate_rad_s)  # equal value, another object
-        a, b = memo.step(st, ref, 0.01, 1.442), fresh.step(st, copy, 0.01, 1.442)
-        assert repr(a) == repr(b), k
