@@ -50,9 +50,10 @@ def test_load_short(tmp_path: Path) -> None:
 def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
     """Slow REST handlers while the loop ticks at 100 Hz (real clock, fake link/mocap): the file-heavy
     ``GET /recorder`` over 300 recordings (it ran on the event loop and stalled the loop 640 ms: now in the
-    threadpool), a handler sleeping 200 ms, and one burning 200 ms of CPU (a slow dashboard callback in a
-    viser thread is the same: it only competes for the GIL). Coarse bound: ticks keep coming (at least half
-    the nominal count; the blocking /recorder gave 11 of 150); the jitter figures are printed (wall clock)."""
+    threadpool), a handler sleeping 200 ms, an ``async def`` one blocking uvicorn's event loop 200 ms, and one
+    burning 200 ms of CPU (a slow dashboard callback in a viser thread is the same: it only competes for the
+    GIL). Coarse bound: ticks keep coming (at least half the nominal count; the blocking /recorder gave 11 of
+    150); the jitter figures are printed (wall clock)."""
     import json
     import threading
     import time
@@ -79,6 +80,11 @@ def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
 
     @app.get("/test/sleep")
     def slow_sleep() -> dict[str, bool]:
+        time.sleep(0.2)
+        return {"ok": True}
+
+    @app.get("/test/blocking-async")
+    async def blocking_async() -> dict[str, bool]:  # a bug: blocks the REST event loop (not the control loop's)
         time.sleep(0.2)
         return {"ok": True}
 
@@ -112,9 +118,10 @@ def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
     with TestClient(app) as c:
         time.sleep(0.5)
         for name, path in (("idle", None), ("recorder_list_300", "/recorder"), ("sleep_200ms", "/test/sleep"),
-                           ("cpu_200ms", "/test/busy")):
+                           ("async_blocking_200ms", "/test/blocking-async"), ("cpu_200ms", "/test/busy")):
             out[name] = window(path)
     for name, (n, p99, mx) in out.items():
         print(f"\n{name}: {n} ticks in 1.5 s (nominal 150), period jitter p99 {p99:.2f} ms, max {mx:.2f} ms", end="")
-    for name in ("idle", "recorder_list_300", "sleep_200ms"):
+    # the control loop has its own thread and event loop: a handler blocking uvicorn's loop does not stall it
+    for name in ("idle", "recorder_list_300", "sleep_200ms", "async_blocking_200ms"):
         assert out[name][0] >= 75, (name, out[name])
