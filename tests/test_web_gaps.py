@@ -122,3 +122,31 @@ def test_connection_panel_reconnect_and_state_text(tmp_path: Path) -> None:
         assert "no heartbeat yet" in dash.connection.link.content
     finally:
         dash.stop()
+
+
+def test_connection_panel_switches_the_mocap_source_against_a_real_loop(tmp_path: Path) -> None:
+    """The dashboard's mocap switch goes through the loop: a bad kind is refused with the field named and the
+    source unchanged; a good one (a free UDP port, the address stripped) is taken."""
+    from groundstation.lockstep_harness import free_udp_port
+
+    s = settings(str(tmp_path))
+    with RuntimeThread(lambda: build_runtime(s, link=FakeLink(), mocap=FakeMocap())) as rth:
+        rt = rth.runtime
+        assert rt is not None
+        dash = dashboard.start(rt.loop, rt.commands, s)
+        try:
+            c = dash.connection
+            before = rt.loop.mocap_config  # an immutable model, replaced by the loop on a switch
+            c.mocap_kind.value = "vicon"  # not a MocapKind
+            out = c.switch_mocap()
+            assert out.status is ca.OutcomeStatus.INVALID and "kind" in out.detail, out
+            assert rt.loop.mocap_config is before
+            port = free_udp_port()
+            c.mocap_kind.value, c.mocap_address.value = "udp", f" 127.0.0.1:{port} "
+            out = c.switch_mocap()
+            assert out.ok, out
+            cfg = rt.loop.mocap_config  # the reply comes after the switch
+            assert cfg.kind.value == "udp" and cfg.address == f"127.0.0.1:{port}", cfg
+            assert rth.latest().mocap_source == "udp"
+        finally:
+            dash.stop()
