@@ -68,6 +68,7 @@ from groundstation.snapshot import Snapshot, SupervisorState
 
 Predicate = Callable[[Snapshot], bool]
 PREFLIGHT_WALL_S = 20.0  # longest the start-up gate waits for the link's preflight (wall clock)
+PREFLIGHT_GATE_T_S = 1.1  # simulated s: the earliest frame the preflight gate holds (see _gate_preflight)
 
 
 class LockstepStalled(TimeoutError):
@@ -283,12 +284,17 @@ class LockstepRig:
         fails after ``PREFLIGHT_WALL_S`` is released as it is (the supervisor then reports why it is not
         ready).
         """
-        await self.hold_when(lambda s: s.link.connected, max_sim_s=30.0)
+        # at a fixed simulated time, not at the linking frame itself: whether the vehicle's first heartbeat is read
+        # before or after the mocap frame that arrives with it is the order of two sockets' callbacks (a frame
+        # either way), so the linking frame may differ between two runs of one seed; the frame at PREFLIGHT_GATE_T_S
+        # does not (when the link is up by then, as it is within the sim's first heartbeats)
+        await self.hold_when(lambda s: s.link.connected and s.t_s >= PREFLIGHT_GATE_T_S - 1e-9, max_sim_s=30.0)
         t_end = time.monotonic() + PREFLIGHT_WALL_S
         while self.rt.preflight.problems() and time.monotonic() < t_end:
             self._check_wall()
             await asyncio.sleep(0.01)
-        self.release()
+        # still held: the caller's first step (hold_when, run_until, ...) continues from this frame; releasing
+        # here would let a wall-clock-dependent number of frames pass before its gate is armed
 
     # ------------------------------------------------------------------ reading
     def snap(self) -> Snapshot:
@@ -342,7 +348,7 @@ class LockstepRig:
 
     async def run_until(self, pred: Predicate, max_sim_s: float,
                         on_snapshot: Callable[[Snapshot], None] | None = None) -> bool:
-        """Run until ``pred`` holds at a frame (exactly that frame, then continue) or ``max_sim_s`` pass.
+        """Run until ``pred`` holds at a frame or ``max_sim_s`` pass, and hold there (the next step continues).
         ``on_snapshot`` is called on every tick meanwhile (besides ``self.on_snapshot``)."""
         prev = self.on_snapshot
         if on_snapshot is not None:
@@ -355,7 +361,8 @@ class LockstepRig:
             s = await self.hold_when(pred, max_sim_s)
         finally:
             self.on_snapshot = prev
-        self.release()
+        # held at that frame: the next step continues from it (a release here would let a wall-clock-dependent
+        # number of frames pass before the next gate, e.g. a wait_sim's start)
         return pred(s)
 
     async def until_ready(self, max_sim_s: float = 15.0) -> Snapshot:

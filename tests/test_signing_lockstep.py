@@ -30,26 +30,66 @@ OVERRIDES: dict[str, Any] = {
 }
 
 
+async def _quiet(wire: list[tuple[str, bytes]]) -> int:
+    """While simulated time is held: wait until the relays' threads have recorded every datagram (0.2 s quiet)."""
+    n = -1
+    while n != len(wire):
+        n = len(wire)
+        await asyncio.sleep(0.2)
+    return n
+
+
 def _flight(tmp: Path, seed: int) -> tuple[list[tuple[Any, ...]], list[tuple[str, bytes]], float]:
     wire: list[tuple[str, bytes]] = []
     cfg = RigConfig(seed=seed, physics=PhysicsConfig(arm_kind=ArmKind.NONE), mocap=MocapStreamConfig(rate_hz=100.0),
                     settings_overrides=OVERRIDES, data_dir=tmp, wall_limit_s=100.0)
 
-    async def main() -> tuple[list[tuple[Any, ...]], float]:
+    async def main() -> tuple[list[tuple[Any, ...]], float, int, int]:
         trace: list[tuple[Any, ...]] = []
         async with FaultRig(cfg, signing_key=KEY, wire=wire) as rig:
+            n_gate = await _quiet(wire)  # held at the preflight gate (a fixed frame): compare from here
             def sample(s: Any) -> None:
                 trace.append((s.t_s, s.supervisor.state, s.com, s.command))  # the CoM estimate, the command sent
 
             rig.on_snapshot = sample
             await rig.take_off(1.0)  # every command while simulated time is held: reproducible
-            s = await rig.wait_sim(1.5)
-            rig.release()
+            s = await rig.wait_sim(1.5)  # held there: what went on the wire until now is the flight's
+            n_wire = await _quiet(wire)
             assert s.link.connected and s.link.armed and s.supervisor.state is SupervisorState.FLYING, s.link
-            return trace, s.t_s
+            return trace, s.t_s, n_gate, n_wire
 
-    trace, t_end_s = asyncio.run(main())
-    return trace, wire, t_end_s
+    # the rig's exit releases the frame and stops the runtime: the datagrams meanwhile are wall-clock timing
+    trace, t_end_s, n_gate, n_wire = asyncio.run(main())
+    return trace, wire[n_gate:n_wire], t_end_s
+
+
+def _packets(wire: list[tuple[str, bytes]], direction: str) -> list[tuple[bytes, bytes, int | None]]:
+    """(header, payload + CRC, signing timestamp or None) of every MAVLink 2 packet one way, in wire order."""
+    out: list[tuple[bytes, bytes, int | None]] = []
+    for d, data in wire:
+        if d != direction:
+            continue
+        i = 0
+        while i < len(data):
+            assert data[i] == mav2.PROTOCOL_MARKER_V2, f"not MAVLink 2: {data[i:i + 10]!r}"
+            plen, flags = data[i + 1], data[i + 2]
+            end = i + 10 + plen + 2
+            ts = None
+            if flags & mav2.MAVLINK_IFLAG_SIGNED:
+                ts = int.from_bytes(data[end + 1:end + 7], "little")
+                sig_end = end + mav2.MAVLINK_SIGNATURE_BLOCK_LEN
+            else:
+                sig_end = end
+            out.append((data[i:i + 10], data[i + 10:end], ts))
+            i = sig_end
+    return out
+
+
+def _messages(wire: list[tuple[str, bytes]], direction: str) -> list[tuple[int, int, int, int, bytes]]:
+    """(flags, system, component, message id, payload) of every packet one way: the header without its sequence
+    number, the payload without the CRC (which covers the sequence number)."""
+    return [(h[2], h[5], h[6], int.from_bytes(h[7:10], "little"), body[:-2])
+            for h, body, _ in _packets(wire, direction)]
 
 
 def _signed_timestamps(wire: list[tuple[str, bytes]], direction: str) -> dict[tuple[int, int, int], list[int]]:
@@ -80,11 +120,12 @@ def _signed_timestamps(wire: list[tuple[str, bytes]], direction: str) -> dict[tu
 def test_signed_lockstep_is_bit_exact_for_a_seed(tmp_path: Path) -> None:
     trace1, wire1, t1 = _flight(tmp_path / "a", seed=3)
     trace2, wire2, t2 = _flight(tmp_path / "b", seed=3)
-    assert len(trace1) > 250 and len(wire1) > 1000
+    assert len(trace1) > 250 and len(wire1) > 800  # (the wire from the preflight gate on)
     assert trace1 == trace2 and t1 == t2  # truth, estimate, states: bit for bit
-    for direction in ("up", "down"):  # every datagram each way, signatures and timestamps included (how the
-        # two directions interleave at the relay is wall-clock timing)
-        assert [d for k, d in wire1 if k == direction] == [d for k, d in wire2 if k == direction], direction
+    for direction in ("up", "down"):  # every message each way, in order (how the two directions interleave at the
+        # relay is wall-clock timing). Not the bytes: the sequence numbers and signing timestamps count every packet
+        # since the start, and the preflight before the gate reads parameters on wall-clock retries
+        assert _messages(wire1, direction) == _messages(wire2, direction), direction
     for direction in ("up", "down"):
         streams = _signed_timestamps(wire1, direction)
         assert streams, direction
