@@ -63,25 +63,21 @@ def _flight(tmp: Path, seed: int) -> tuple[list[tuple[Any, ...]], list[tuple[str
     return trace, wire[n_gate:n_wire], t_end_s
 
 
-def _packets(wire: list[tuple[str, bytes]], direction: str) -> list[tuple[bytes, bytes, int | None]]:
-    """(header, payload + CRC, signing timestamp or None) of every MAVLink 2 packet one way, in wire order."""
-    out: list[tuple[bytes, bytes, int | None]] = []
+def _packets(wire: list[tuple[str, bytes]], direction: str) -> list[tuple[bytes, bytes, bytes | None]]:
+    """(header, payload + CRC, signature block or None) of every MAVLink 2 packet one way, in wire order."""
+    out: list[tuple[bytes, bytes, bytes | None]] = []
     for d, data in wire:
         if d != direction:
             continue
         i = 0
         while i < len(data):
             assert data[i] == mav2.PROTOCOL_MARKER_V2, f"not MAVLink 2: {data[i:i + 10]!r}"
-            plen, flags = data[i + 1], data[i + 2]
-            end = i + 10 + plen + 2
-            ts = None
-            if flags & mav2.MAVLINK_IFLAG_SIGNED:
-                ts = int.from_bytes(data[end + 1:end + 7], "little")
-                sig_end = end + mav2.MAVLINK_SIGNATURE_BLOCK_LEN
-            else:
-                sig_end = end
-            out.append((data[i:i + 10], data[i + 10:end], ts))
-            i = sig_end
+            end = i + 10 + data[i + 1] + 2
+            sig = None
+            if data[i + 2] & mav2.MAVLINK_IFLAG_SIGNED:
+                sig = data[end:end + mav2.MAVLINK_SIGNATURE_BLOCK_LEN]
+            out.append((data[i:i + 10], data[i + 10:end], sig))
+            i = end + (len(sig) if sig is not None else 0)
     return out
 
 
@@ -94,26 +90,13 @@ def _messages(wire: list[tuple[str, bytes]], direction: str) -> list[tuple[int, 
 
 def _signed_timestamps(wire: list[tuple[str, bytes]], direction: str) -> dict[tuple[int, int, int], list[int]]:
     """(link id, system, component) -> the signing timestamps of that stream, in wire order."""
-    parser = mav2.MAVLink(None)
-    parser.robust_parsing = True
     streams: dict[tuple[int, int, int], list[int]] = {}
-    for d, data in wire:
-        if d != direction:
+    for h, _, sig in _packets(wire, direction):
+        if sig is None:
+            msgid = int.from_bytes(h[7:10], "little")
+            assert msgid == mav2.MAVLINK_MSG_ID_RADIO_STATUS, f"unsigned message {msgid} on a signed link"
             continue
-        i = 0
-        while i < len(data):
-            assert data[i] == mav2.PROTOCOL_MARKER_V2, f"not MAVLink 2: {data[i:i + 10]!r}"
-            plen, flags, sysid, compid = data[i + 1], data[i + 2], data[i + 5], data[i + 6]
-            msgid = int.from_bytes(data[i + 7:i + 10], "little")
-            end = i + 10 + plen + 2
-            if flags & mav2.MAVLINK_IFLAG_SIGNED:
-                link_id = data[end]
-                ts = int.from_bytes(data[end + 1:end + 7], "little")
-                streams.setdefault((link_id, sysid, compid), []).append(ts)
-                end += mav2.MAVLINK_SIGNATURE_BLOCK_LEN
-            else:
-                assert msgid == mav2.MAVLINK_MSG_ID_RADIO_STATUS, f"unsigned message {msgid} on a signed link"
-            i = end
+        streams.setdefault((sig[0], h[5], h[6]), []).append(int.from_bytes(sig[1:7], "little"))
     return streams
 
 
