@@ -232,8 +232,7 @@ class Supervisor:
             self.on_disarmed(inp.t_s, "vehicle disarmed")
             return self._decision()
 
-        if not inp.link_connected or self._view.failsafe is Failsafe.LINK_LOST:  # (nothing to do otherwise)
-            self._check_link(inp)
+        self._check_link(inp)  # a no-op while the link is up and no link failsafe is set
         if self._mode is ControlMode.BLIND:
             self._blind_step(inp, mocap_fresh)
             return self._decision()
