@@ -34,7 +34,6 @@ from typing import Protocol
 from pydantic import ValidationError
 
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
-from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference, validate_gains
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
@@ -92,6 +91,7 @@ from groundstation.tasks import (
     TaskRunner,
     default_registry,
 )
+from groundstation.tick_jit import make_flight_controller
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +190,7 @@ class ControlLoop:
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
         self._ctrl_cfg = settings.gains.controller_config()
-        self._ctrl = FlightController(self._gains, self._ctrl_cfg)
+        self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)  # compiled when numba is available
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
@@ -876,7 +876,7 @@ class ControlLoop:
             validate_gains(gains, cfg, a_max)
         except GainError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
-        new = FlightController(gains, cfg, a_max)
+        new = make_flight_controller(gains, cfg, a_max)
         # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
         # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.
         new.reset_integral(self._ctrl.delta_hat)

@@ -1,0 +1,148 @@
+"""The compiled tick kernels (groundstation/tick_jit.py) against their pure-Python references, bit for bit.
+
+Each case runs the reference and the compiled object side by side over a sequence of steps from one random
+state (so the carried state, delta-hat and the last n*, is compared too) and asserts equal outputs, compared by
+``repr`` (so that NaN, -0.0 and the flags count), equal exceptions, and an unchanged state after an exception.
+The states reach every branch: both u_b variants and every range of Omega (|e_v| up to 4 m/s), the delta-hat box
+(small boxes, large integral gains), frozen integral, heading on/off and its guard (attitudes near cos(phi) = 0),
+and the degenerate thrust (a* near -g e3).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers.flight import ControllerInputError, FlightController
+from controllers.geometry import R_from_quat_wxyz
+from controllers.types import ControllerConfig, ControllerVariant, FlightGains, FlightState, OmegaStarMode, Setpoint
+from groundstation import tick_jit
+
+pytestmark = pytest.mark.skipif(not tick_jit.jit_available(), reason="numba not available (or GS_NO_JIT set)")
+
+
+def _vec(rng: random.Random, scale: float, z: float = 0.0) -> tuple[float, float, float]:
+    return (rng.gauss(0, scale), rng.gauss(0, scale), z + rng.gauss(0, scale))
+
+
+def _attitude(rng: random.Random) -> tuple[tuple[float, float, float], ...]:
+    kind = rng.randrange(4)
+    if kind == 0:  # near hover
+        q = (1.0, rng.gauss(0, 0.05), rng.gauss(0, 0.05), rng.gauss(0, 0.5))
+    elif kind == 1:  # anything
+        q = tuple(rng.gauss(0, 1) for _ in range(4))
+    elif kind == 2:  # roll near 90 deg: cos(phi) ~ 0 (heading guard)
+        a = math.pi / 2 + rng.gauss(0, 0.02)
+        q = (math.cos(a / 2), math.sin(a / 2), rng.gauss(0, 0.01), rng.gauss(0, 0.01))
+    else:  # pitch near 90 deg: cos(theta) ~ 0
+        a = math.pi / 2 + rng.gauss(0, 1e-6)
+        q = (math.cos(a / 2), 0.0, math.sin(a / 2), 0.0)
+    return R_from_quat_wxyz(q)  # type: ignore[arg-type]
+
+
+def _case(seed: int) -> tuple[FlightGains, ControllerConfig, list[tuple[FlightState, Setpoint, float, float, bool]]]:
+    rng = random.Random(seed)
+    small_box = rng.random() < 0.3
+    gains = FlightGains(k_i=(rng.uniform(0.1, 40), rng.uniform(0.1, 40), rng.uniform(0.1, 40)),
+                        delta_max_m_s2=(0.05, 0.5, 0.2) if small_box else (3.0, 3.0, 3.0),
+                        ky=rng.choice((0.5, 5.0)), omega_y_max_rad_s=rng.choice((0.5, 3.0)))
+    cfg = ControllerConfig(variant=rng.choice(list(ControllerVariant)), integral_enabled=rng.random() < 0.8,
+                           heading_enabled=rng.random() < 0.8)
+    steps = []
+    scale_p, scale_v = rng.choice(((0.01, 0.01), (0.3, 0.5), (2.0, 3.0), (20.0, 20.0)))
+    for _ in range(12):
+        state = FlightState(_vec(rng, scale_p, 1.0), _vec(rng, scale_v), _attitude(rng))
+        ref = Setpoint(p_m=_vec(rng, 0.5, 1.0), v_m_s=_vec(rng, 0.5), a_m_s2=_vec(rng, 1.0), j_m_s3=_vec(rng, 2.0),
+                       yaw_rad=rng.uniform(-4, 4), yaw_rate_rad_s=rng.gauss(0, 1))
+        if rng.random() < 0.15:  # on the reference with a* ~ -g e3: ||u_c|| ~ ||delta-hat||, near the threshold
+            ref = Setpoint(p_m=state.p_m, v_m_s=state.v_m_s, a_m_s2=(rng.gauss(0, 0.02), rng.gauss(0, 0.02),
+                                                                     -gains.g_m_s2 + rng.gauss(0, 0.05)),
+                           j_m_s3=ref.j_m_s3, yaw_rad=ref.yaw_rad)
+        steps.append((state, ref, rng.choice((0.005, 0.0285714, rng.uniform(1e-4, 0.1))), rng.uniform(0.5, 3.0),
+                      rng.random() < 0.2))
+    return gains, cfg, steps
+
+
+def _run(ctrl: FlightController, steps: list[tuple[FlightState, Setpoint, float, float, bool]]) -> list[str]:
+    out = []
+    for state, ref, dt, m, freeze in steps:
+        try:
+            out.append(repr(ctrl.step(state, ref, dt, m, freeze_integral=freeze)))
+        except ControllerInputError as exc:
+            out.append(f"raised {exc}")
+        out.append(repr((ctrl.delta_hat, ctrl._n_star_last)))
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_flight_kernel_is_the_reference_bit_for_bit(seed: int) -> None:
+    gains, cfg, steps = _case(seed)
+    jit, ref = tick_jit.JitFlightController(gains, cfg), FlightController(gains, cfg)
+    if seed % 3 == 0:
+        # |u_b,i| stays below ~84 % of the bound [4.2.8] that ``bounded_saturated`` is set at (90 %): a lower
+        # threshold, in both, so that the flag's branch is compared too
+        lim = 0.3 * ref._ub_limit
+        ref._ub_limit = jit._ub_limit = lim
+        jit._kargs = (*jit._kargs[:17], lim, jit._kargs[18])
+    assert _run(jit, steps) == _run(ref, steps)
+
+
+@pytest.mark.parametrize("bad", ["nan_p", "inf_v", "nan_ref", "nan_yaw", "dt0", "dt_nan", "mass_neg", "mass_inf"])
+def test_flight_kernel_refuses_bad_input_as_the_reference(bad: str) -> None:
+    """Each bad input raises ControllerInputError with the reference's message; delta-hat and n* unchanged."""
+    good_state = FlightState((0.1, 0.0, 0.9), (0.0, 0.2, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
+    good_ref = Setpoint(p_m=(0.0, 0.0, 1.0))
+    state, ref, dt, m = good_state, good_ref, 0.005, 1.5
+    nan, inf = math.nan, math.inf
+    if bad == "nan_p":
+        state = FlightState((nan, 0.0, 1.0), state.v_m_s, state.R_wb)
+    elif bad == "inf_v":
+        state = FlightState(state.p_m, (0.0, inf, 0.0), state.R_wb)
+    elif bad == "nan_ref":
+        ref = Setpoint(p_m=(0.0, 0.0, 1.0), a_m_s2=(0.0, nan, 0.0))
+    elif bad == "nan_yaw":
+        ref = Setpoint(p_m=(0.0, 0.0, 1.0), yaw_rad=nan)
+    elif bad == "dt0":
+        dt = 0.0
+    elif bad == "dt_nan":
+        dt = nan
+    elif bad == "mass_neg":
+        m = -1.0
+    else:
+        m = inf
+    results = []
+    for ctrl in (tick_jit.JitFlightController(), FlightController()):
+        ctrl.step(good_state, good_ref, 0.005, 1.5)  # some state to keep
+        before = (ctrl.delta_hat, ctrl._n_star_last)
+        with pytest.raises(ControllerInputError) as info:
+            ctrl.step(state, ref, dt, m)
+        assert (ctrl.delta_hat, ctrl._n_star_last) == before
+        results.append(str(info.value))
+    assert results[0] == results[1]
+
+
+def test_other_argument_types_run_the_reference() -> None:
+    """Lists and ints where the compiled signature has float tuples: the reference's step, same result."""
+    listed = FlightState([0.1, 0, 1], [0, 0, 0], [[1, 0, 0], [0, 1, 0], [0, 0, 1]])  # type: ignore[arg-type]
+    ref = Setpoint(p_m=(0, 0, 1))  # type: ignore[arg-type]
+    a, b = tick_jit.JitFlightController(), FlightController()
+    assert repr(a.step(listed, ref, 0.005, 1)) == repr(b.step(listed, ref, 0.005, 1))
+
+
+def test_numeric_omega_star_runs_the_reference() -> None:
+    cfg = ControllerConfig(omega_star_mode=OmegaStarMode.NUMERIC)
+    gains, _, steps = _case(7)
+    assert _run(tick_jit.JitFlightController(gains, cfg), steps) == _run(FlightController(gains, cfg), steps)
+
+
+def test_without_jit_the_factory_returns_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GS_NO_JIT", "1")
+    assert not tick_jit.jit_available()
+    assert type(tick_jit.make_flight_controller()) is FlightController
+    monkeypatch.delenv("GS_NO_JIT")
+    assert type(tick_jit.make_flight_controller()) is tick_jit.JitFlightController
