@@ -32,13 +32,23 @@ from typing import Any
 from controllers._fastinit import fast_constructor
 from controllers.flight import _NO_FLAGS, UC_DEGENERATE_M_S2, ControllerInputError, FlightController
 from controllers.types import ControlFlags, ControllerConfig, ControlOutput, FlightGains, FlightState, Setpoint
+from groundstation.interfaces import RateThrustCommand
+from groundstation.link.backends import (
+    RC_IGNORE,
+    CommandValueError,
+    RcOverride,
+    RcOverrideBackend,
+    _make_rc,
+    arm_pwm_from_angle,
+)
+from groundstation.link.config import AcroRates, LinkConfig
 
 try:  # numba is a declared dependency; the pure-Python reference is the fallback (identical results)
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     _numba = None
 
-_INF = math.inf
+_INF, _NAN, _isfinite = math.inf, math.nan, math.isfinite
 _make_output = fast_constructor(ControlOutput, 13)
 _make_flags = fast_constructor(ControlFlags, 5)
 
@@ -284,3 +294,180 @@ def make_flight_controller(gains: FlightGains | None = None, config: ControllerC
     if jit_available():
         return JitFlightController(gains, config, a_ref_max_m_s2)
     return FlightController(gains, config, a_ref_max_m_s2)
+
+
+# ----------------------------------------------------------------------------------------------- RC override encode
+def _stick_newton(d: float, ex: float, one_m_ex: float, three_ex: float, guess: float) -> float:
+    """``groundstation.link.backends._stick_newton`` (``guess`` NaN for None), operation for operation."""
+    lo, hi = 0.0, 1.0
+    s = guess if 0.0 < guess < 1.0 else d
+    for _ in range(30):
+        f = s * one_m_ex + ex * s * s * s - d
+        if abs(f) < 1e-10:
+            break
+        if f > 0.0:
+            hi = s
+        else:
+            lo = s
+        df = one_m_ex + three_ex * s * s
+        s_new = s - f / df if df > 1e-9 else 0.5 * (lo + hi)
+        s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
+    return s
+
+
+_stick_newton_jit = _njit(_stick_newton)
+
+
+def _pwm_and_rate(stick: float, full: float, expo: float, trim: int, dz_lo: int, dz_hi: int, span_lo: float,
+                  span_hi: float, lo: int, hi: int) -> tuple[int, float]:
+    """``backends._StickAxis.pwm_and_rate``, operation for operation."""
+    if stick > 0.0:
+        k = round(stick * span_hi)
+        if k <= 0:
+            return trim, 0.0
+        pwm = dz_hi + k
+        if pwm > hi:
+            pwm = hi
+        x = (pwm - dz_hi) / span_hi
+    elif stick < 0.0:
+        k = round(stick * span_lo)
+        if k >= 0:
+            return trim, 0.0
+        pwm = dz_lo + k
+        if pwm < lo:
+            pwm = lo
+        x = (pwm - dz_lo) / span_lo
+    else:
+        return trim, 0.0
+    return pwm, full * ((1.0 - expo) * x / (1.0 - expo * abs(x)) if expo != 0.0 else x)
+
+
+_pwm_and_rate_jit = _njit(_pwm_and_rate)
+
+
+def _rc_encode(w: Any, thrust: float, c: Any, ci: Any, last_demand: float, guess: float) -> Any:
+    """The numeric part of ``RcOverrideBackend.encode`` (sticks, circle, PWM, flown rates, thrust demand, throttle
+    PWM), operation for operation. ``c``/``ci``: the backend's float and integer constants (``_rc_constants``);
+    ``last_demand``, ``guess``: its throttle axis's last demand and stick (NaN for None).
+
+    Returns (status, (pwm roll, pitch, yaw, throttle), (flown rates FRD), demand clamped, rate saturated, thrust
+    saturated, throttle recomputed, its new stick): status 0 ok, 1 non-finite command (nothing computed), 2 the
+    roll/pitch stick vector at or near the unit circle (the reference's ``hypot`` decides: the caller runs it)."""
+    p, q, r = w[0], -w[1], -w[2]
+    rp_full, rp_e, y_full, y_e, sl_r, sh_r, sl_p, sh_p, sl_y, sh_y = c[0], c[1], c[2], c[3], c[4], c[5], c[6], \
+        c[7], c[8], c[9]
+    thr_min, thr_max, lin, ex, one_m_ex, three_ex, hover, hm_g, t_e, linearised = c[10], c[11], c[12], c[13], \
+        c[14], c[15], c[16], c[17], c[18], c[19]
+    fail = (1, (0, 0, 0, 0), (0.0, 0.0, 0.0), 0.0, False, False, False, 0.0)
+    if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r) and math.isfinite(thrust)):
+        return fail
+    sx = p / rp_full
+    sx = 1.0 if sx > 1.0 else (-1.0 if sx < -1.0 else sx)
+    sy = q / rp_full
+    sy = 1.0 if sy > 1.0 else (-1.0 if sy < -1.0 else sy)
+    if rp_e != 0.0:
+        sx = sx / (1.0 - rp_e + rp_e * abs(sx))
+        sy = sy / (1.0 - rp_e + rp_e * abs(sy))
+    sz = r / y_full
+    sz = 1.0 if sz > 1.0 else (-1.0 if sz < -1.0 else sz)
+    if y_e != 0.0:
+        sz = sz / (1.0 - y_e + y_e * abs(sz))
+    if sx * sx + sy * sy > 0.999999:  # hypot(sx, sy) may exceed 1: CPython's hypot, not the C library's, decides
+        return (2, fail[1], fail[2], 0.0, False, False, False, 0.0)
+    sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > y_full
+    pwm_roll, fr = _pwm_and_rate_jit(sx, rp_full, rp_e, ci[0], ci[1], ci[2], sl_r, sh_r, ci[3], ci[4])
+    pwm_pitch, fp = _pwm_and_rate_jit(sy, rp_full, rp_e, ci[5], ci[6], ci[7], sl_p, sh_p, ci[8], ci[9])
+    pwm_yaw, fy = _pwm_and_rate_jit(sz, y_full, y_e, ci[10], ci[11], ci[12], sl_y, sh_y, ci[13], ci[14])
+    if lin != 0.0:
+        d = thrust * lin
+    else:  # ``backends.thrust_demand``
+        d = thrust * hover / hm_g
+        if linearised == 0.0:
+            d = max(0.0, d)
+        if linearised == 0.0 and not abs(t_e) < 1e-6:
+            disc = (1.0 - t_e) * (1.0 - t_e) + 4.0 * t_e * d
+            d = ((t_e - 1.0) + math.sqrt(max(0.0, disc))) / (2.0 * t_e)
+    d_cl = thr_max if d > thr_max else (thr_min if d < thr_min else d)
+    pwm_thr = 0
+    s = 0.0
+    recomputed = not d_cl == last_demand
+    if recomputed:  # ``backends._ThrottleAxis.pwm``
+        if d_cl <= 0.0:
+            s = 0.0
+        elif d_cl >= 1.0:
+            s = 1.0
+        else:
+            s = _stick_newton_jit(d_cl, ex, one_m_ex, three_ex, guess)
+        pwm_thr = ci[15] if s <= 0.0 else int(math.ceil(ci[16] + (1.0 if s > 1.0 else s) * ci[17]))
+    return (0, (pwm_roll, pwm_pitch, pwm_yaw, pwm_thr), (fr, fp, fy), d_cl, sat, d_cl != d, recomputed, s)
+
+
+_rc_encode_jit = _njit(_rc_encode)
+_rc_entry: Any = None
+
+
+def _rc_kernel() -> Any:
+    global _rc_entry
+    if _rc_entry is None:
+        from numba import types as nt
+
+        f = nt.float64
+        sig = (nt.UniTuple(f, 3), f, nt.UniTuple(f, 20), nt.UniTuple(nt.int64, 18), f, f)
+        _rc_encode_jit.compile(sig)
+        _rc_entry = _rc_encode_jit.overloads[sig].entry_point
+    return _rc_entry
+
+
+class JitRcOverrideBackend(RcOverrideBackend):
+    """``RcOverrideBackend`` whose ``encode`` runs the kernel ``_rc_encode`` for the numbers (see the module doc);
+    a non-finite command (the reference's error) and a stick vector near the unit circle run the reference."""
+
+    def __init__(self, cfg: LinkConfig, acro: AcroRates, hover_throttle: float,
+                 throttle_mid: float | None = None) -> None:
+        super().__init__(cfg, acro, hover_throttle, throttle_mid)
+        th, tm = self._throttle, cfg.thrust
+        axes = (self._roll, self._pitch, self._yaw)
+        spans = (v for a in axes for v in (a.span_lo, a.span_hi))
+        self._kc = tuple(float(x) for x in (
+            self._rp_full, self._rp_expo, self._y_full, self._y_expo, *spans,
+            self._thr_min, self._thr_max, self._linear_gain, th.ex, th.one_m_ex, th.three_ex, self._hover,
+            tm.hover_mass() * tm.g_m_s2, tm.thrust_expo, 1.0 if tm.linearised_by_vehicle else 0.0))
+        self._ki = tuple(int(x) for x in (*(v for a in axes for v in (a.trim, a.dz_lo, a.dz_hi, a.lo, a.hi)),
+                                          th.min_us, th.low, th.span))
+        assert self._roll.full == self._pitch.full == self._rp_full and self._yaw.full == self._y_full
+        assert self._pitch.expo == self._rp_expo
+        self._kernel = _rc_kernel()
+
+    def encode(self, cmd: RateThrustCommand) -> RcOverride:
+        th = self._throttle
+        stick = th.stick
+        try:
+            status, pwm4, rates, d_cl, sat, thrust_sat, recomputed, s = self._kernel(
+                cmd.rates_b_flu_rad_s, cmd.thrust_N, self._kc, self._ki, th.last_demand,
+                _NAN if stick is None else stick)
+        except TypeError:  # not the compiled signature's types: the reference
+            return super().encode(cmd)
+        if status:  # non-finite (the reference raises its CommandValueError), or the stick circle's edge
+            return super().encode(cmd)
+        if recomputed:
+            th.stick, th.last_demand, th.last_pwm = s, d_cl, pwm4[3]
+        a = cmd.arm_angle_rad
+        if a is not None:
+            if a != self._arm_cache[0]:
+                if not _isfinite(a):
+                    raise CommandValueError(f"non-finite arm angle {a}")
+                self._arm_cache = (a, arm_pwm_from_angle(a, self._cfg.arm_servo))
+            self._arm_pwm = self._arm_cache[1]
+        g = cmd.gripper_closed
+        if g is not None:
+            self._gripper_pwm = self._grip_closed_us if g else self._grip_open_us
+        pwm = self._route((pwm4[0], pwm4[1], th.last_pwm, pwm4[2], self._arm_pwm, self._gripper_pwm, RC_IGNORE))
+        return _make_rc(pwm, rates, d_cl, sat, thrust_sat)
+
+
+def make_rc_backend(cfg: LinkConfig, acro: AcroRates, hover_throttle: float,
+                    throttle_mid: float | None = None) -> RcOverrideBackend:
+    """The compiled RC-override encoder when ``jit_available()``, else the reference (identical results)."""
+    if jit_available():
+        return JitRcOverrideBackend(cfg, acro, hover_throttle, throttle_mid)
+    return RcOverrideBackend(cfg, acro, hover_throttle, throttle_mid)

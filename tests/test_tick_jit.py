@@ -21,6 +21,9 @@ from controllers.flight import ControllerInputError, FlightController
 from controllers.geometry import R_from_quat_wxyz
 from controllers.types import ControllerConfig, ControllerVariant, FlightGains, FlightState, OmegaStarMode, Setpoint
 from groundstation import tick_jit
+from groundstation.interfaces import RateThrustCommand
+from groundstation.link.backends import CommandValueError, RcOverrideBackend
+from groundstation.link.config import AcroRates, LinkConfig
 
 pytestmark = pytest.mark.skipif(not tick_jit.jit_available(), reason="numba not available (or GS_NO_JIT set)")
 
@@ -146,3 +149,70 @@ def test_without_jit_the_factory_returns_the_reference(monkeypatch: pytest.Monke
     assert type(tick_jit.make_flight_controller()) is FlightController
     monkeypatch.delenv("GS_NO_JIT")
     assert type(tick_jit.make_flight_controller()) is tick_jit.JitFlightController
+
+
+# ------------------------------------------------------------------------------------------ RC override encode
+def _link_config(rng: random.Random) -> tuple[LinkConfig, AcroRates, float, float | None]:
+    chans = rng.sample(range(1, 9), 6)
+    pwm = {"min_us": rng.choice((1000, 1100)), "max_us": rng.choice((1900, 2000)),
+           "deadzone_us": rng.choice((0, 10, 30))}
+    cfg = LinkConfig(
+        roll_pwm=pwm, pitch_pwm={**pwm, "deadzone_us": rng.choice((0, 20))}, yaw_pwm={**pwm, "deadzone_us": 15},
+        throttle_pwm={"min_us": rng.choice((1000, 1100)), "max_us": 2000, "deadzone_us": rng.choice((0, 30))},
+        channels=dict(zip(("roll", "pitch", "throttle", "yaw", "arm", "gripper"), chans, strict=True)),
+        thrust={"linearised_by_vehicle": rng.random() < 0.6, "thrust_expo": rng.choice((0.0, 1e-7, 0.3, 0.65)),
+                "throttle_min": rng.choice((0.0, 0.05)), "throttle_max": rng.choice((0.8, 1.0))})
+    acro = AcroRates(rp_rate_deg_s=rng.choice((180.0, 360.0)), y_rate_deg_s=rng.choice((90.0, 202.5)),
+                     rp_expo=rng.choice((0.0, 0.3, 0.95)), y_expo=rng.choice((0.0, 0.2)))
+    return cfg, acro, rng.choice((0.2, 0.39, 0.5, 0.7)), rng.choice((None, 0.45))
+
+
+def _command(rng: random.Random, last: RateThrustCommand | None, k: int) -> RateThrustCommand:
+    if last is not None and k % 7 == 0:
+        return last  # the same command again (the held throttle and arm PWM)
+    scale = rng.choice((0.05, 1.0, 5.0, 20.0))  # small, hover-like, saturating (the circle's edge included)
+    w = (rng.gauss(0.0, scale), rng.gauss(0.0, scale), rng.gauss(0.0, scale))
+    if k % 40 == 1:
+        w = (math.nan, 0.0, 0.0) if k % 80 == 1 else (0.0, 0.0, 0.0)
+    thrust = rng.choice((0.0, -1.0, 1e3, math.inf)) if k % 50 == 0 else abs(rng.gauss(14.0, 6.0))
+    return RateThrustCommand(w, thrust, arm_angle_rad=rng.choice((None, rng.uniform(-0.5, 3.5), math.nan)),
+                             gripper_closed=rng.choice((None, True, False)))
+
+
+def _encode_all(backend: RcOverrideBackend, cmds: list[RateThrustCommand]) -> list[str]:
+    out = []
+    for cmd in cmds:
+        try:
+            out.append(repr(backend.encode(cmd)))
+        except CommandValueError as exc:
+            out.append(f"raised {exc}")
+        th = backend._throttle
+        out.append(repr((th.last_demand, th.last_pwm, th.stick, backend._arm_pwm, backend._gripper_pwm)))
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_rc_encode_kernel_is_the_reference_bit_for_bit(seed: int) -> None:
+    rng = random.Random(seed)
+    cfg, acro, hover, mid = _link_config(rng)
+    cmds: list[RateThrustCommand] = []
+    for k in range(60):
+        cmds.append(_command(rng, cmds[-1] if cmds else None, k))
+    jit = tick_jit.JitRcOverrideBackend(cfg, acro, hover, mid)
+    assert _encode_all(jit, cmds) == _encode_all(RcOverrideBackend(cfg, acro, hover, mid), cmds)
+
+
+def test_rc_encode_other_argument_types_run_the_reference() -> None:
+    cfg = LinkConfig()
+    acro = AcroRates()
+    cmd = RateThrustCommand([0.1, 0, -0.2], 12, 0.5, True)  # type: ignore[arg-type]
+    got = tick_jit.JitRcOverrideBackend(cfg, acro, 0.39).encode(cmd)
+    assert got == RcOverrideBackend(cfg, acro, 0.39).encode(cmd)
+
+
+def test_without_jit_the_rc_factory_returns_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GS_NO_JIT", "1")
+    assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is RcOverrideBackend
+    monkeypatch.delenv("GS_NO_JIT")
+    assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is tick_jit.JitRcOverrideBackend
