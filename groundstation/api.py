@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 from controllers import trajectory as tr
 from controllers.types import ControllerConfig
 from groundstation import commands_api as ca
-from groundstation.app import Runtime
+from groundstation.app import RuntimeHandle as Runtime
 from groundstation.audit import FILE_NAME as AUDIT_FILE
 from groundstation.audit import AuditedCommands, AuditLog
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
@@ -311,6 +311,10 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     async def health(request: Request) -> dict[str, Any]:
         rt = _rt(request)
         s = rt.loop.latest()
+        failure = rt.failure()
+        if failure:  # the loop's thread or process died: nothing flies the vehicle (its RC timeout will)
+            return JSONResponse({"status": "failed", "detail": failure, "ticks": s.seq,  # type: ignore[return-value]
+                                 "supervisor_state": s.supervisor.state.value}, status_code=503)
         return {"status": "ok", "ticks": s.seq, "t_s": s.t_s, "supervisor_state": s.supervisor.state.value,
                 "link_connected": s.link.connected, "mocap_frames": s.mocap.frames}
 

@@ -23,9 +23,9 @@ import sys
 import threading
 from collections.abc import Coroutine
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
-from groundstation.commands_api import CommandQueue
+from groundstation.commands_api import CommandQueue, SubmitCalls
 from groundstation.estimator import make_estimator
 from groundstation.interfaces import MocapSource, VehicleLink
 from groundstation.loop import ControlLoop, LockstepClock, MonotonicClock
@@ -229,6 +229,27 @@ class LoopThread:
         return True
 
 
+class RuntimeHandle(Protocol):
+    """What the FastAPI lifespan, REST and the dashboard hold: ``Runtime`` (the loop on a thread of this
+    process) or ``loop_process.ProcessRuntime`` (the loop in a process of its own; ``loop.process``)."""
+
+    settings: Settings
+    extras: list[object]
+
+    @property
+    def commands(self) -> SubmitCalls: ...
+    @property
+    def loop(self) -> Any: ...  # latest(), on_tick, tasks, mocap_config
+    @property
+    def recorder(self) -> Any: ...  # status(), list(), path_of(), wait()
+    @property
+    def realtime(self) -> bool: ...
+    async def start(self, own_thread: bool = True) -> None: ...
+    async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None: ...
+    def boost_other_threads(self) -> int: ...
+    def failure(self) -> str: ...
+
+
 @dataclass
 class Runtime:
     settings: Settings
@@ -245,11 +266,19 @@ class Runtime:
     _boosted: dict[int, tuple[int, int]] = field(default_factory=dict)  # native thread id -> policy before
     _boost_lock: threading.Lock = field(default_factory=threading.Lock)
     _boost_task: asyncio.Task[None] | None = None
+    _loop_tid: int | None = None  # native id of the thread the control loop runs on (its own, or the caller's)
 
     @property
     def loop_thread(self) -> LoopThread | None:
         """The control loop's own thread while it runs (``start()``), None with ``own_thread=False``."""
         return self._thread
+
+    def failure(self) -> str:
+        """"" while the control loop runs (or was never started); else why it does not (its thread died)."""
+        th = self._thread
+        if th is not None and not th.is_alive():
+            return "the control loop thread died"
+        return ""
 
     @property
     def realtime(self) -> bool:
@@ -294,11 +323,10 @@ class Runtime:
         ``THREAD_BOOST_PERIOD_S`` on the loop thread for threads started since (recorder writer, worker threads);
         processes started from them run normally (SCHED_RESET_ON_FORK). Returns how many were changed."""
         prio = self.settings.loop.realtime_priority
-        th = self._thread
-        if th is None or not self.realtime or prio <= 1:
+        if self._loop_tid is None or not self.realtime or prio <= 1:
             return 0
         with self._boost_lock:
-            got = boost_threads(prio - 1, skip={th.native_id, *self._boosted})
+            got = boost_threads(prio - 1, skip={self._loop_tid, *self._boosted})
             self._boosted.update(got)
         return len(got)
 
@@ -310,9 +338,11 @@ class Runtime:
     async def _start_here(self) -> None:
         """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
         self._sched_before = set_realtime(self.settings.loop.realtime_priority)
+        self._loop_tid = threading.get_native_id()
         await self.loop.start()
         self.preflight.start()
-        if self._thread is not None and self.realtime and self.settings.loop.realtime_priority > 1:
+        if self.realtime and self.settings.loop.realtime_priority > 1:
+            self.boost_other_threads()  # own_thread=False in a process of its own (loop_process): its recorder thread
             self._boost_task = asyncio.create_task(self._reboost(), name="gs-thread-priorities")
 
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
@@ -332,6 +362,7 @@ class Runtime:
             self._restore_switch_interval()
             restore_threads(self._boosted)
             self._boosted = {}
+            self._loop_tid = None
 
     async def _stop_here(self, land_first: bool, land_timeout_s: float) -> None:
         """On the control loop's event loop: land/disarm, stop the recorder, preflight, loop; normal scheduling."""

@@ -234,6 +234,19 @@ def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: lis
     fig.savefig(path)
 
 
+def list_recordings(data_dir: Path) -> list[Path]:
+    """The recordings (CSV files) in ``data_dir``, sorted by name."""
+    return sorted(data_dir.glob("*.csv")) if data_dir.is_dir() else []
+
+
+def recording_path(data_dir: Path, name: str) -> Path | None:
+    """The file ``name`` (csv, png or summary json) in ``data_dir``, or None (no path tricks)."""
+    if not re.match(r"^[A-Za-z0-9_.-]{1,80}$", name) or name.startswith("."):
+        return None
+    p = data_dir / name
+    return p if p.is_file() else None
+
+
 class Recorder:
     """Start/stop from the loop thread; the writer thread does all file I/O."""
 
@@ -298,14 +311,10 @@ class Recorder:
             self._thread.join(timeout_s)
 
     def list(self) -> list[Path]:
-        return sorted(self._dir.glob("*.csv")) if self._dir.is_dir() else []
+        return list_recordings(self._dir)
 
     def path_of(self, name: str) -> Path | None:
-        """The file ``name`` (csv, png or summary json) in the data directory, or None (no path tricks)."""
-        if not re.match(r"^[A-Za-z0-9_.-]{1,80}$", name) or name.startswith("."):
-            return None
-        p = self._dir / name
-        return p if p.is_file() else None
+        return recording_path(self._dir, name)
 
     # -- writer thread --------------------------------------------------------------------------
     def _writer(self, fh: object, path: Path, q: queue.Queue[Snapshot | None]) -> None:

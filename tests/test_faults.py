@@ -10,6 +10,7 @@ wall time (the rig raises ``LockstepStalled``), so nothing hangs.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -363,7 +364,8 @@ class RealTimeFlight:
         self.watch = Watch()
         self.v.start()
         self._log = open(tmp / "serve.log", "w")  # noqa: SIM115  (closed in close)
-        self.gs = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT)
+        # its own process group: the server's process and its control loop's (loop.process), killed together
+        self.gs = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
 
     @property
     def base(self) -> str:
@@ -388,10 +390,28 @@ class RealTimeFlight:
 
         return dict(httpx.get(f"{self.base}/state", timeout=5.0).json())
 
+    def loop_pid(self) -> int | None:
+        """The control loop's process (a child of ``serve``), None if there is none."""
+        import psutil
+
+        with contextlib.suppress(psutil.Error):
+            for c in psutil.Process(self.gs.pid).children():
+                return int(c.pid)
+        return None
+
+    def kill_group(self) -> None:
+        """kill -9 the whole ground station: the server's process and the control loop's."""
+        import os
+        import signal
+
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.gs.pid, signal.SIGKILL)
+
     def close(self) -> None:
         if self.gs.poll() is None:
             self.gs.kill()
             self.gs.wait(10.0)
+        self.kill_group()  # a control loop process still there
         self._log.close()
         self.v.stop()
         self.v.join(5.0)
@@ -442,10 +462,9 @@ def test_realtime_mocap_jitter_then_a_real_dropout(tmp_path: Path) -> None:
 
 
 def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Path) -> None:
-    """``groundstation serve`` (a subprocess) flies the fake vehicle (a thread here) in real time; kill -9 it at
-    1 m: no more RC overrides, the vehicle's RC failsafe (RC_OVERRIDE_TIME) lands it (LAND) and it disarms on
-    touchdown. Bounded: ~2 min of wall time in all."""
-    import signal
+    """``groundstation serve`` (a subprocess) flies the fake vehicle (a thread here) in real time; kill -9 it (both
+    of its processes: the server's and the control loop's) at 1 m: no more RC overrides, the vehicle's RC failsafe
+    (RC_OVERRIDE_TIME) lands it (LAND) and it disarms on touchdown. Bounded: ~2 min of wall time in all."""
     import time
 
     from groundstation.faults.load import TAKEOFF_RETRIES
@@ -457,7 +476,8 @@ def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Pat
         f.take_off()
         st = v.latest_state
         assert st is not None and abs(st.p_enu_m[2] - ALT_M) < 0.15 and v.autopilot.armed
-        gs.send_signal(signal.SIGKILL)
+        assert f.loop_pid() is not None  # serve runs the loop in its own process (loop.process)
+        f.kill_group()  # both of the ground station's processes
         gs.wait(10.0)
         t_kill = v.t_sim_s
         t_land_mode = t_down = None
@@ -478,3 +498,47 @@ def test_ground_station_killed_mid_flight_the_vehicle_lands_itself(tmp_path: Pat
     last = watch.truths[-1]  # LAND has no horizontal position control without GPS: it drifts (in the fence)
     print(f"\nkill -9 at 1 m: LAND after {t_land_mode - t_kill:.2f} s, down and disarmed after {t_down - t_kill:.2f} s"
           f" (sim time), drift {math.hypot(last.p_enu_m[0], last.p_enu_m[1]):.2f} m; retries {TAKEOFF_RETRIES}")
+
+
+def test_server_process_killed_mid_flight_the_loop_process_lands_and_exits(tmp_path: Path) -> None:
+    """kill -9 of ``serve``'s main process only (REST gone) at 1 m: its control loop's process (loop.process) sees
+    its socket close, lands the vehicle under control (the supervisor's landing, not the vehicle's RC failsafe:
+    the RC overrides never stop), disarms on touchdown and exits. The vehicle stays in the fence, never flips."""
+    import signal
+    import time
+
+    import psutil
+
+    from groundstation.sim.autopilot import Mode
+
+    f = RealTimeFlight(tmp_path)
+    v, gs, watch = f.v, f.gs, f.watch
+    try:
+        f.take_off()
+        loop_pid = f.loop_pid()
+        assert loop_pid is not None
+        child = psutil.Process(loop_pid)
+        gs.send_signal(signal.SIGKILL)
+        gs.wait(10.0)
+        t_kill = v.t_sim_s
+        t_down = None
+        modes = set()
+        wall_end = time.monotonic() + 40.0
+        while time.monotonic() < wall_end:
+            watch.add(v.latest_state)
+            modes.add(v.autopilot.mode)
+            if t_down is None and not v.autopilot.armed and v.latest_state is not None and v.latest_state.on_ground:
+                t_down = v.t_sim_s
+            if t_down is not None and not child.is_running():
+                break
+            time.sleep(0.01)
+        exited = not child.is_running() or child.status() == psutil.STATUS_ZOMBIE
+    finally:
+        f.close()
+    assert t_down is not None, "the vehicle did not land and disarm within 40 s"
+    assert Mode.LAND not in modes, "the vehicle's RC failsafe landed it: the loop process stopped commanding"
+    assert exited, "the control loop process did not exit after landing"
+    assert watch.outside_fence_m() <= 0.0 and watch.max_tilt_rad() < math.pi / 2 and not watch.crashed()
+    log_text = (tmp_path / "serve.log").read_text()
+    assert "main process is gone" in log_text
+    print(f"\nmain process killed at 1 m: the loop process landed it, down and disarmed after {t_down - t_kill:.2f} s")

@@ -2,8 +2,9 @@
 
 Everything runs as in ``groundstation demo``: the fake vehicle in real time on loopback (thread),
 the full runtime (MAVLink link, UDP mocap source, estimator, supervisor, controller, recorder) and
-the REST server (uvicorn on this process's main thread; the control loop on its own thread and event loop,
-``app.LoopThread``) with clients attached.
+the REST server (uvicorn on this process's main thread) with clients attached; the control loop in a process
+of its own (``loop.process``, ``groundstation.loop_process``: as ``serve`` and ``demo`` run it), its per-tick
+figures read from the snapshots it streams to the server's process (``loop.on_tick``).
 
 Keys:
 
@@ -14,10 +15,12 @@ Keys:
 * ``mocap_to_command_ms_p99`` / ``_median``: pose arrival (receiver's monotonic clock) to the
   MAVLink command sent, at 200 Hz mocap, with 10 REST clients polling ``/state`` at 20 Hz and one
   telemetry websocket at 50 Hz (the dashboard's load) attached;
-* ``loop_jitter_ms_p99``: |period - 10 ms| of the periodic 100 Hz loop;
+* ``loop_jitter_ms_p99``: |period - 10 ms| of the periodic 100 Hz loop (from the ticks' own start times,
+  ``Snapshot.t_s``, monotonic clock);
 * ``rss_mb_start`` and ``rss_mb_after_10min`` (full) or ``rss_mb_after_60s_quick`` (``--quick``):
-  process RSS after start-up and after that long flying with the clients attached and recording (the
-  bench's own per-tick log is preallocated before ``rss_mb_start``, so it does not count as growth);
+  RSS of the server's process plus the control loop's process after start-up and after that long flying with
+  the clients attached and recording (the bench's own per-tick log is preallocated before ``rss_mb_start``,
+  so it does not count as growth);
 * ``loop_jitter_ms_p99_normal_sched`` / ``_median_normal_sched``: the same 100 Hz loop without
   ``loop.realtime_priority`` (normal scheduling: on a shared machine the other processes' load shows here).
 
@@ -115,7 +118,7 @@ class _TickLog:
         if i < self._cap:
             lp = s.loop
             self.t_s[i], self.tick_us[i], self.cpu_us[i], self.lat_ms[i] = (
-                time.perf_counter(), lp.tick_us_last, lp.tick_cpu_us_last, lp.mocap_to_command_ms_last)
+                s.t_s, lp.tick_us_last, lp.tick_cpu_us_last, lp.mocap_to_command_ms_last)  # t_s: the tick's start
             self.n = i + 1
 
     def column(self, name: str) -> list[float]:
@@ -129,7 +132,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
 
     from groundstation import commands_api as ca
     from groundstation.api import create_app
-    from groundstation.app import build_runtime
+    from groundstation.loop_process import make_runtime
     from groundstation.snapshot import SupervisorState
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -137,7 +140,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
         holder: dict[str, Any] = {}
 
         def make():  # type: ignore[no-untyped-def]
-            rt = build_runtime(ses.settings)
+            rt = make_runtime(ses.settings)  # as serve/demo: the loop in its own process (loop.process)
             holder["rt"] = rt
             return rt
 
@@ -149,8 +152,12 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             await asyncio.sleep(0.05)
         rt = holder["rt"]
         log = _TickLog(int(1.5 * max(mocap_hz, rate_hz) * measure_s) + 1000)
-        proc = psutil.Process()
-        rss_start = proc.memory_info().rss / 2**20
+        procs = [psutil.Process()] + ([psutil.Process(rt.pid)] if getattr(rt, "pid", None) else [])
+
+        def rss_mb() -> float:  # the server's process and the control loop's (not the fake vehicle's)
+            return sum(p.memory_info().rss for p in procs) / 2**20
+
+        rss_start = rss_mb()
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")
@@ -173,7 +180,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             rt.loop.on_tick = log.on_tick
             await asyncio.sleep(measure_s)
             rt.loop.on_tick = None
-            rss_end = proc.memory_info().rss / 2**20
+            rss_end = rss_mb()
             sup = rt.loop.latest().supervisor
             state = sup.state
             if state is not SupervisorState.FLYING:
@@ -191,7 +198,7 @@ async def _fly_and_measure(mocap_hz: float, rate_hz: float, measure_s: float, cl
             await serve
             ses.stop()
     return {"log": log, "rss_start": rss_start, "rss_end": rss_end, "flying": state is SupervisorState.FLYING,
-            "realtime": realtime}
+            "realtime": realtime, "process": len(procs) > 1}
 
 
 def _clients_main(port: int, stop: Any) -> None:
@@ -248,6 +255,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     out["rss_mb_after_10min" if not quick else "rss_mb_after_60s_quick"] = round(res["rss_end"], 1)
     out["runtime_bench_still_flying"] = 1.0 if res["flying"] else 0.0  # 0: the figures include a landing
     out["runtime_bench_realtime"] = 1.0 if res["realtime"] else 0.0
+    out["runtime_bench_loop_process"] = 1.0 if res["process"] else 0.0  # 1: loop.process (its own process)
     for prio, suffix in ((RT_PRIORITY, ""), (0, "_normal_sched")):
         res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False,
                                            rt_priority=prio))

@@ -82,7 +82,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from groundstation.api import run_server
-    from groundstation.app import build_runtime
+    from groundstation.loop_process import make_runtime as runtime_for
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     mav_port, mocap_port = free_udp_port(), free_udp_port()
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         simulator = PipeSimulatorControl(ours)
 
         def make_runtime():  # type: ignore[no-untyped-def]
-            rt = build_runtime(settings)
+            rt = runtime_for(settings)
             if args.fly:
                 rt.extras.append(_AutoPilot(rt))
             return rt

@@ -53,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from groundstation.api import run_server
-    from groundstation.app import build_runtime
+    from groundstation.loop_process import make_runtime
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
@@ -75,5 +75,5 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"vehicle:   MAVLink {settings.link.url} ({settings.link.backend.value})")
     print(f"mocap:     {settings.mocap.kind.value} {settings.mocap.address}")
-    return run_server(settings, lambda: build_runtime(settings), dashboard=not args.no_dashboard,
+    return run_server(settings, lambda: make_runtime(settings), dashboard=not args.no_dashboard,
                       banner=lambda line: print(line, flush=True))
