@@ -255,3 +255,48 @@ def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path
             assert time.monotonic() - t0 < 2.0  # refused at once, not after a timeout
     finally:
         veh.close()
+
+
+def test_the_child_never_blocks_on_a_slow_parent_and_never_loses_a_reply() -> None:
+    """The parent stops reading: snapshots beyond the socket's room are dropped and counted (the tick goes on at
+    once), a reply is kept in order in the outbox and arrives once the parent reads again; EOF reaches the
+    child's request queue as None (the parent is gone)."""
+    from groundstation.loop_process import _ChildBridge
+
+    async def run() -> tuple[int, list[object], object, float]:
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        child.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 16384)
+        parent.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)
+        bridge = _ChildBridge(child, asyncio.get_running_loop())
+        snap = Snapshot(seq=1, events=())
+        t0 = time.perf_counter()
+        for i in range(2000):  # the parent reads nothing meanwhile
+            bridge.send_snapshot(dataclasses.replace(snap, seq=i + 1))
+        worst = time.perf_counter() - t0
+        out = ca.CommandOutcome(ca.OutcomeStatus.OK, "armed")
+        bridge.send_control(CommandReply(41, out, load_settings().mocap))
+        bridge.send_control(CommandReply(42, out, load_settings().mocap))
+        bridge.send_snapshot(snap)  # behind queued replies: dropped, the replies keep their order
+        got: list[object] = []
+        parent.setblocking(False)
+        t_end = time.monotonic() + 5.0
+        while len([m for m in got if isinstance(m, CommandReply)]) < 2 and time.monotonic() < t_end:
+            try:
+                got.append(decode(parent.recv(1 << 20)))
+            except BlockingIOError:
+                await asyncio.sleep(0.01)
+        parent.close()
+        req = await asyncio.wait_for(bridge.requests.get(), 5.0)
+        dropped = bridge.snapshots_dropped
+        bridge.close()
+        return dropped, got, req, worst
+
+    dropped, got, req, worst = asyncio.run(run())
+    snaps = [m for m in got if isinstance(m, SnapshotMsg)]
+    replies = [m.req_id for m in got if isinstance(m, CommandReply)]
+    assert replies == [41, 42]
+    assert dropped > 0 and len(snaps) + dropped == 2001  # every snapshot either delivered or counted
+    assert [m.snapshot.seq for m in snaps] == sorted(m.snapshot.seq for m in snaps)
+    assert req is None  # the parent closed its end
+    print(f"\n{len(snaps)} snapshots delivered, {dropped} dropped while the parent did not read; "
+          f"2000 sends in {worst * 1e3:.1f} ms")

@@ -18,10 +18,11 @@ nominal periods (a missing row would show as a gap).
 
 Fairness on a shared machine: the idle baseline is the periods of *both* idle windows pooled (before and after
 the load, so a change of background load during the run shows in both), and each phase records the 1-minute
-load average and the ground station process's CPU use, so a ratio can be read against what else ran. The
-clients run in ``client_procs`` worker processes (not the ground station's, nor this driver's), their share
-of each client kind spread evenly, so one client process's own event loop does not cap the load offered;
-they run at a lower priority (``client_nice``), as remote clients would not take the ground station's CPU.
+load average and the ground station's CPU use (server + control-loop processes), so a ratio can be read
+against what else ran. The clients run in ``client_procs`` worker processes (not the ground station's, nor this
+driver's), their share of each client kind spread evenly, so one client process's own event loop does not cap
+the load offered; they run at a lower priority (``client_nice``), as remote clients would not take the ground
+station's CPU.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ class LoadConfig:
     client_procs: int = 2  # worker processes the clients are spread over
     client_nice: int = 10  # their nice increment: remote clients would not use the ground station's CPU
     gs_realtime_priority: int = 0  # loop.realtime_priority of the ground station (0: normal scheduling)
+    loop_process: bool = True  # loop.process: the control loop in its own process (False: a thread of the server's)
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -148,7 +150,8 @@ def _free_tcp_port() -> int:
 class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
-    def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0) -> None:
+    def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0,
+                 loop_process: bool = True) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
@@ -157,6 +160,7 @@ class GroundStationProcess:
                "--set", f"loop.rate_hz={RATE_HZ}"]
         if realtime_priority:
             cmd += ["--set", f"loop.realtime_priority={realtime_priority}"]
+        cmd += ["--set", f"loop.process={json.dumps(loop_process)}"]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
@@ -330,8 +334,9 @@ def _cpu_s(pid: int) -> float:
     import psutil
 
     with contextlib.suppress(Exception):
-        t = psutil.Process(pid).cpu_times()
-        return float(t.user + t.system)
+        proc = psutil.Process(pid)
+        procs = [proc] + [c for c in proc.children() if c.name() == "gs-loop"]  # + its control loop's process
+        return float(sum(t.user + t.system for t in (p.cpu_times() for p in procs)))
     return math.nan
 
 
@@ -360,7 +365,7 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
 async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
-    gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority)
+    gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
@@ -444,10 +449,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--client-nice", type=int, default=10, help="the clients' nice increment (0: same priority)")
     p.add_argument("--gs-priority", type=int, default=0, help="the ground station's loop.realtime_priority "
                    "(SCHED_FIFO 1-99 for its control-loop thread; 0: normal scheduling)")
+    p.add_argument("--thread", action="store_true", help="loop.process=false: the control loop on a thread of the "
+                   "server's process (the default is a process of its own)")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
+                     loop_process=not a.thread,
                      wall_limit_s=a.duration + 2 * a.idle + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
