@@ -86,6 +86,10 @@ def make_estimator(cfg: EstimatorConfig | None = None) -> Estimator:
     cfg = cfg or EstimatorConfig()
     if cfg.kind is EstimatorKind.KALMAN:
         return KalmanEstimator(cfg.kf_accel_psd, cfg.kf_pos_std_m, cfg.max_gap_s)
+    from groundstation import tick_jit  # (imports this module)
+
+    if tick_jit.jit_available():  # the same estimates, one compiled call per frame (groundstation/tick_jit.py)
+        return tick_jit.JitMedianDifferenceEstimator(cfg.max_gap_s)
     return MedianDifferenceEstimator(cfg.max_gap_s)
 
 

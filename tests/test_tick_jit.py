@@ -21,9 +21,11 @@ from controllers.flight import ControllerInputError, FlightController
 from controllers.geometry import R_from_quat_wxyz
 from controllers.types import ControllerConfig, ControllerVariant, FlightGains, FlightState, OmegaStarMode, Setpoint
 from groundstation import tick_jit
+from groundstation.estimator import MedianDifferenceEstimator, make_estimator
 from groundstation.interfaces import RateThrustCommand
 from groundstation.link.backends import CommandValueError, RcOverrideBackend
 from groundstation.link.config import AcroRates, LinkConfig
+from groundstation.messages import MocapPose
 
 pytestmark = pytest.mark.skipif(not tick_jit.jit_available(), reason="numba not available (or GS_NO_JIT set)")
 
@@ -216,3 +218,47 @@ def test_without_jit_the_rc_factory_returns_the_reference(monkeypatch: pytest.Mo
     assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is RcOverrideBackend
     monkeypatch.delenv("GS_NO_JIT")
     assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is tick_jit.JitRcOverrideBackend
+
+
+# ------------------------------------------------------------------------------------------ estimator
+def _poses(rng: random.Random, n: int) -> list[MocapPose]:
+    """A wobbling flight sampled at a jittery rate, with duplicates, reorders, gaps, untracked and NaN poses."""
+    out, t = [], 10.0
+    for k in range(n):
+        r = rng.random()
+        t += 0.005 if r < 0.6 else (rng.uniform(0.0, 0.02) if r < 0.8 else rng.choice((0.0, -0.003, 0.3, 1e-7)))
+        p = (math.sin(t) + rng.gauss(0, 1e-3), math.cos(2 * t), 1.0 + 0.1 * math.sin(3 * t))
+        q = (math.cos(0.5 * t), 0.1 * math.sin(t), rng.gauss(0, 0.05), math.sin(0.5 * t) * rng.choice((1.0, -1.0)))
+        if rng.random() < 0.1:
+            q = tuple(-c for c in q)  # the same rotation, the other hemisphere
+        tracked = rng.random() > 0.05
+        if rng.random() < 0.03:
+            p = (math.nan, p[1], p[2]) if rng.random() < 0.5 else p
+            q = (q[0], math.inf, q[2], q[3]) if rng.random() < 0.5 else q
+        out.append(MocapPose(1, "vehicle", k, t if rng.random() > 0.01 else math.nan, t, p, q, tracked))
+    return out
+
+
+def _estimate_all(est: MedianDifferenceEstimator, poses: list[MocapPose]) -> list[str]:
+    out = []
+    for k, pose in enumerate(poses):
+        out.append(repr(est.update(pose)))
+        if k % 97 == 96:
+            est.reset()
+    out.append(repr(est.ignored))
+    return out
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_estimator_kernel_is_the_reference_bit_for_bit(seed: int) -> None:
+    poses = _poses(random.Random(seed), 300)
+    max_gap = random.Random(seed).choice((0.25, 0.01))
+    jit = tick_jit.JitMedianDifferenceEstimator(max_gap)
+    assert _estimate_all(jit, poses) == _estimate_all(MedianDifferenceEstimator(max_gap), poses)
+
+
+def test_the_runtime_estimator_is_the_compiled_one_unless_disabled(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert type(make_estimator()) is tick_jit.JitMedianDifferenceEstimator
+    monkeypatch.setenv("GS_NO_JIT", "1")
+    assert type(make_estimator()) is MedianDifferenceEstimator

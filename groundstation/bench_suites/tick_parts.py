@@ -20,13 +20,14 @@ Pieces (inputs: a hover at 1 m with a small attitude wobble and noise, 200 Hz, t
 gains and link as the runtime bench flies them; the supervisor in ``flying``):
 
 * ``pose_guard``: ``PoseGuard.check`` (airborne);
-* ``estimator``: ``MedianDifferenceEstimator.update``;
+* ``estimator``: ``MedianDifferenceEstimator.update`` (``make_estimator()``: compiled when numba is available);
 * ``link_status``: ``MavlinkLink.status`` (once in the timed tick; the loop calls it again after the send);
 * ``com_model``: ``com_from_vehicle`` [10.2.2];
 * ``supervisor``: ``SupervisorInputs(...)`` and ``Supervisor.update``;
 * ``trajectory``: the take-off trajectory's ``sample`` in its hold (what a hover flies);
-* ``controller``: ``FlightState(...)`` and ``FlightController.step``;
-* ``rc_encode``: ``RcOverrideBackend.encode`` (FLU -> FRD, ACRO sticks, throttle curve, servos);
+* ``controller``: ``FlightState(...)`` and ``FlightController.step`` (compiled when numba is available);
+* ``rc_encode``: ``RcOverrideBackend.encode`` (FLU -> FRD, ACRO sticks, throttle curve, servos; compiled when
+  numba is available);
 * ``rc_frame_send``: RC_CHANNELS_OVERRIDE framing and the UDP send (to a socket nobody waits on: the wake-up of
   a sleeping receiver, which the runtime's sender also pays, is not included);
 * ``send_command``: ``MavlinkLink.send_command`` (= ``rc_encode`` + ``rc_frame_send`` + checks);
@@ -100,7 +101,7 @@ async def _bench(n: int) -> dict[str, float]:
     from controllers.com import com_from_vehicle, total_mass
     from controllers.trajectory import takeoff
     from controllers.types import FlightState, Setpoint
-    from groundstation.estimator import MedianDifferenceEstimator
+    from groundstation.estimator import Estimator, make_estimator
     from groundstation.interfaces import RateThrustCommand
     from groundstation.link.mavlink import MavlinkLink
     from groundstation.messages import MocapPose
@@ -121,7 +122,7 @@ async def _bench(n: int) -> dict[str, float]:
     samples = _hover(n + 8, dt)
     poses = [MocapPose(1, "vehicle", k, t, t, p, q) for k, (t, p, q) in enumerate(samples)]
     # the estimates, CoM states and commands the later pieces see (computed once, outside the timing)
-    est = MedianDifferenceEstimator()
+    est = make_estimator()
     ests = [e for e in (est.update(p) for p in poses) if e.valid]
     model = s.vehicle.robot_model(s.vehicle.arm_angle_rad, 0.0)
     mass = total_mass(model)
@@ -144,9 +145,9 @@ async def _bench(n: int) -> dict[str, float]:
         guard[0].check(samples[0][0] - dt, samples[0][1], samples[0][2], True)
 
     both("pose_guard", lambda i: guard[0].check(samples[i][0], samples[i][1], samples[i][2], True), new_guard)
-    estimators: list[MedianDifferenceEstimator] = []
+    estimators: list[Estimator] = []
     both("estimator", lambda i: estimators[0].update(poses[i]),
-         lambda: estimators.__setitem__(slice(None), [MedianDifferenceEstimator()]))
+         lambda: estimators.__setitem__(slice(None), [make_estimator()]))  # as the runtime builds it
     both("com_model", lambda i: com_from_vehicle(ests[i % m].p_m, ests[i % m].v_m_s, ests[i % m].R_wb,
                                                  ests[i % m].omega_rad_s, model))
 
