@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import os
 import select
 import socket
 import threading
@@ -49,6 +50,8 @@ T = TypeVar("T")
 MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
+ACK_SPIN_S = 50e-6  # lockstep: after a datagram that is not the ack, how long to retry the socket before blocking
+_yield = getattr(os, "sched_yield", lambda: None)
 _HOT = HotPacket()
 _RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
 _RC_FIELDS = _HOT.rc_fields
@@ -159,6 +162,10 @@ class SimVehicle:
             self._poller.register(self._mav_sock, select.POLLIN)
         self._mocap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._mocap_sock.setblocking(False)
+        # the config is frozen: what the per-frame code reads of it, read once
+        self._lockstep = config.lockstep
+        self._mocap_target = config.mocap.target
+        self._signed_link = config.signing_key is not None
         self._parsers: dict[tuple[str, int], Any] = {}
         self._peers: deque[tuple[str, int]] = deque(maxlen=MAX_PEERS)
         self._stop = threading.Event()
@@ -305,7 +312,7 @@ class SimVehicle:
         n = nxt - self._step
         if n > 0:
             ap = self.autopilot
-            if nxt == next_ap and self._time_after is not None and self.config.lockstep and self.skip_silent_passes:
+            if nxt == next_ap and self._time_after is not None and self._lockstep and self.skip_silent_passes:
                 # the pass at next_ap will be skipped if the state then is airborne and not crashed: let one physics
                 # call run through it to the next event, the physics stopping there if it cannot be sure
                 end = min(next_cap, next_ap + self._ap_steps)
@@ -327,7 +334,7 @@ class SimVehicle:
             self._step = nxt
             send_due = bool(self._pending) and self._pending[0][0] == nxt or (nxt == next_cap
                                                                               and self._latency_steps == 0)
-            if not self.config.lockstep and not send_due:
+            if not self._lockstep and not send_due:
                 # pace to the wall clock; before a mocap send the spin in _send_frame does it, after the
                 # autopilot pass and the capture have been computed ahead of the deadline
                 self._wait_wall(self._step * self._dt, spin=False)
@@ -339,8 +346,11 @@ class SimVehicle:
             self._autopilot_tick()
         if self._step == next_cap:
             cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
-            self._pending.append((self._step + self._latency_steps, cf))
             self._k += 1
+            if self._latency_steps == 0 and not self._pending:
+                self._send_frame(cf)  # due now, nothing queued before it: what the queue would do, without it
+                return
+            self._pending.append((self._step + self._latency_steps, cf))
         while self._pending and self._pending[0][0] == self._step:
             _, cf = self._pending.popleft()
             self._send_frame(cf)
@@ -376,18 +386,20 @@ class SimVehicle:
         return self._latest_state
 
     def _send_frame(self, cf: CapturedFrame) -> None:
-        if cf.payload is not None:
-            if not self.config.lockstep:
-                self._wait_wall(self._step * self._dt, spin=True)
-            try:
-                self._mocap_sock.sendto(cf.payload, self.config.mocap.target)
-            except OSError:
-                pass  # nobody listening yet / buffer full: a lost datagram, as on a real network
-            self.send_times_s.append(time.perf_counter())
-            self._frames_sent += 1
-        if self.config.lockstep and cf.payload is not None:
-            # a lost frame is not waited for (the GCS never saw it); its packets are read at the next wait,
-            # never at a wall-clock-dependent moment, so runs stay deterministic
+        payload = cf.payload
+        if payload is None:
+            return  # a lost frame is not waited for in lockstep (the GCS never saw it); its packets are read at the
+            # next wait, never at a wall-clock-dependent moment, so runs stay deterministic
+        lockstep = self._lockstep
+        if not lockstep:
+            self._wait_wall(self._step * self._dt, spin=True)
+        try:
+            self._mocap_sock.sendto(payload, self._mocap_target)
+        except OSError:
+            pass  # nobody listening yet / buffer full: a lost datagram, as on a real network
+        self.send_times_s.append(time.perf_counter())
+        self._frames_sent += 1
+        if lockstep:
             self._wait_ack(cf.t_capture_us * 1000)
 
     # ------------------------------------------------------------------ real time
@@ -415,13 +427,59 @@ class SimVehicle:
     # ------------------------------------------------------------------ lockstep
     def _wait_ack(self, t_k_ns: int) -> None:
         while self._acked_ns < t_k_ns and not self._stop.is_set():
-            self._poll_mavlink(self.config.poll_s, until_ack_ns=t_k_ns)
+            if self._poller is not None:
+                self._poll_ack(t_k_ns)
+            else:
+                self._poll_mavlink(self.config.poll_s, until_ack_ns=t_k_ns)
             if self._calls:
                 self._run_calls()
         self._acks += 1
         if self.autopilot.take_inputs_changed():
             # commands that arrived before the ack act from t_k on (update is idempotent at equal time)
             self._autopilot_tick()
+
+    def _poll_ack(self, t_k_ns: int) -> None:
+        """One lockstep wait (``_poll_mavlink`` with ``until_ack_ns``, on the registered poll object): block up to
+        ``poll_s`` for the GCS, apply its datagrams in arrival order, return once the ack is in.
+
+        A GCS sends its commands and then the ack, a few microseconds apart: after a datagram that is not the ack,
+        the socket is tried again for up to ``ACK_SPIN_S`` before blocking (a second sleep and wake-up in the same
+        frame costs the simulator more than the gap). The spin is waiting for the GCS: counted in ``_blocked_s``
+        up to the call that returns the datagram.
+        """
+        pc = time.perf_counter
+        t0 = pc()
+        r = self._poller.poll(self.config.poll_s * 1e3)
+        self._blocked_s += pc() - t0
+        if not r:
+            return
+        sock = self._mav_sock
+        while True:
+            try:
+                data, addr = sock.recvfrom(RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                # nothing more yet: spin a little for the ack before blocking again
+                t0 = pc()
+                deadline = t0 + ACK_SPIN_S
+                while True:
+                    t1 = pc()
+                    try:
+                        data, addr = sock.recvfrom(RECV_BYTES)
+                        break
+                    except (BlockingIOError, InterruptedError):
+                        if t1 >= deadline:
+                            self._blocked_s += pc() - t0
+                            return
+                        _yield()  # the GCS may be waiting for this core to send the ack
+                    except OSError:
+                        self._blocked_s += pc() - t0
+                        return
+                self._blocked_s += t1 - t0
+            except OSError:
+                return  # e.g. ICMP port unreachable reported on a UDP socket
+            self._on_datagram(data, addr)
+            if self._acked_ns >= t_k_ns:
+                return
 
     # ------------------------------------------------------------------ MAVLink I/O
     def _poll_mavlink(self, timeout_s: float, until_ack_ns: int | None = None) -> None:
@@ -453,7 +511,7 @@ class SimVehicle:
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         parser = self._parsers.get(addr)
-        if parser is not None and self.fast_inbound and self.config.signing_key is None and parser.buf_len() == 0:
+        if parser is not None and self.fast_inbound and not self._signed_link and parser.buf_len() == 0:
             hot = _HOT.split(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
             if hot is not None:
                 self._on_hot(hot, len(data), parser, addr)
