@@ -558,7 +558,8 @@ class ArduCopterSim:
 
     def take_inputs_changed(self) -> bool:
         """True (once) if a message since the last call changed what ``update`` would output."""
-        c, self._changed = self._changed, False
+        c = self._changed_flag
+        self._changed_flag = False  # the ``_changed`` setter with False (it leaves _dirty alone)
         return c
 
     def has_output(self) -> bool:
@@ -868,6 +869,8 @@ class ArduCopterSim:
     def handle_timesync(self, src_system: int, tc1: int, ts1: int) -> None:
         """``handle`` of a TIMESYNC given its fields (for a decoder that builds no message object)."""
         self.counters.messages_in += 1
+        if self._gcs_timesync_is_ack and src_system == self.params.view.gcs_sysid:
+            return  # _timesync's first case, checked here: the lockstep ack of every frame
         self._timesync(src_system, tc1, ts1)
 
     def handle_rc_override(self, src_system: int, target_system: int, chan_us: tuple[int, ...]) -> None:
@@ -890,10 +893,11 @@ class ArduCopterSim:
                            msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw))
 
     def _rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...]) -> None:
-        if src_system != self.gcs_sysid or target_system not in (0, self.sysid):
+        pv = self.params.view
+        if src_system != pv.gcs_sysid or target_system not in (0, pv.sysid):
             self.counters.ignored += 1  # ArduPilot: only accept control from our GCS
             return
-        if self.params.view.rc_override_time_s == 0.0:
+        if pv.rc_override_time_s == 0.0:
             self.counters.ignored += 1  # overrides disabled
             return
         self.counters.rc_overrides += 1
@@ -906,15 +910,14 @@ class ArduCopterSim:
                 changed = True
         else:
             changed = self._rc_override_fields(vals)
-        if changed:
-            self._changed = True
-        self._t.last_override_s = self._now_s
-        self._t.overrides_seen = True
-        if not was_live:
-            self._changed = True
+        if changed or not was_live:
+            self._changed_flag = self._dirty = True  # the ``_changed`` setter with True
+        tm = self._t
+        tm.last_override_s = self._now_s
+        tm.overrides_seen = True
         self._refresh_rc()
-        if self._t.rc_failsafe:
-            self._t.rc_failsafe = False
+        if tm.rc_failsafe:
+            tm.rc_failsafe = False
             self.statustext(mavlink2.MAV_SEVERITY_INFO, "Radio Failsafe Cleared")
 
     def _rc_override_fields(self, vals: tuple[int, ...]) -> bool:
