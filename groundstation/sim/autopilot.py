@@ -1282,6 +1282,10 @@ class ArduCopterSim:
         if total > 1.0:
             r_in, p_in = r_in / total, p_in / total
         rp = pv.acro_rp_rate_dps * 100.0
+        if pv.acro_trainer == 0:  # the rates alone (what a GCS flying rates sets): no list, the same operations
+            k = math.pi / 18000.0
+            return (rp * input_expo(r_in, pv.acro_rp_expo) * k, rp * input_expo(p_in, pv.acro_rp_expo) * k,
+                    pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo) * k)
         req = [rp * input_expo(r_in, pv.acro_rp_expo), rp * input_expo(p_in, pv.acro_rp_expo),
                pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo)]  # cd/s
         if pv.acro_trainer != 0:
@@ -1317,8 +1321,7 @@ class ArduCopterSim:
             return
         thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
         thr = pilot_desired_throttle(self._thr_in, thr_mid)
-        rates = self.acro_rate_request_frd_rad_s()
-        self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
+        self.flight = FlightInputs(True, self.acro_rate_request_frd_rad_s(), thr)  # armed, rates, throttle
 
     def _angle_rates(self, roll_t: float, pitch_t: float, yaw_rate_t: float, dt: float,
                      q_target: tuple[float, float, float, float] | None = None) -> tuple[float, float, float]:

@@ -398,18 +398,21 @@ class QuadArmPhysics:
                 # clear _applied_servo) or another servo input change what applying it would
                 self._apply_servo_inputs(servo)
                 self._applied_servo = servo
-            model, data, mj_step = self._model, self._data, mujoco.mj_step
             remaining = n_steps
             if self._ff_dirty:
                 self._ff_setup()
             if self._ff_ok and not self._contacts_on and not self._torque_applied and self._free_loads == 0:
                 # compiled; hands back at a possible contact, and at the probe when crashed there
                 remaining = self._free_flight(flight, n_steps, probe)
-                self._ff_synced = remaining == 0  # else the Python ticks below move the state on
-                if remaining and self._step_count == probe:
+                if not remaining:
+                    self._ff_synced = True
+                    return n_steps
+                self._ff_synced = False  # the Python ticks below move the state on
+                if self._step_count == probe:
                     return n_steps - remaining
             else:
                 self._ff_synced = False
+            model, data, mj_step = self._model, self._data, mujoco.mj_step
             while remaining > 0:
                 if self._step_count == probe:
                     return n_steps - remaining  # reached in the Python loop: the caller's pass decides
@@ -520,6 +523,7 @@ class QuadArmPhysics:
         f[ff.F_EXPO] = self._thrust.expo
         f[ff.F_SERVO_SPEED] = self._servo_speed
         b = self._battery
+        self._ff_bat_on = b.enabled  # this battery object's (a new one comes with _ff_dirty)
         if b.enabled:
             f[ff.F_BAT_ON] = 1.0
             f[ff.F_BAT_W:ff.F_BAT_EXPO + 1] = b.constants()
@@ -558,7 +562,7 @@ class QuadArmPhysics:
             iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, \
                 self._next_tick_step
         iv[ff.I_PROBE] = probe
-        remaining = ff.free_flight(*self._ff_args, n_steps)
+        remaining: int = ff.free_flight(*self._ff_args, n_steps)
         self._step_count, self._tick_index, self._next_tick_step = iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK]
         if iv[ff.I_TICKS]:
             pwm = (int(f[ff.F_PWM]), int(f[ff.F_PWM + 1]), int(f[ff.F_PWM + 2]), int(f[ff.F_PWM + 3]))
@@ -570,7 +574,7 @@ class QuadArmPhysics:
             self._servo_target_rad = f[ff.F_SERVO_TGT]
             cr.timer_s, cr.crashed, cr.last_speed = f[ff.F_CRASH_TIMER], f[ff.F_CRASHED] != 0.0, f[ff.F_LAST_SPEED]
             cr.was_touching = False
-            if b.enabled:
+            if self._ff_bat_on:
                 b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = f[ff.F_BAT_SOC], f[ff.F_BAT_I], \
                     f[ff.F_BAT_MAH], f[ff.F_BAT_V]
                 b.thrust_scale = f[ff.F_SCALE]

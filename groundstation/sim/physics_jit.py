@@ -256,7 +256,12 @@ else:
     _free_flight = _free_flight_py
 
 
-def free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, act: np.ndarray,
-                xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
+def _free_flight_call(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
+                      act: np.ndarray, xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
+                      n_steps: int) -> int:
     """``_free_flight`` (see the module docstring); returns the steps left for the Python loop."""
     return int(_free_flight(m_addr, d_addr, qpos, qvel, ctrl, act, xfrc, s, c, f, iv, n_steps))
+
+
+# the compiled dispatcher itself when there is one (it returns a Python int: no wrapper call per physics step)
+free_flight: Any = _free_flight if FREE_FLIGHT_AVAILABLE else _free_flight_call
