@@ -21,6 +21,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from collections.abc import Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
@@ -274,10 +275,19 @@ class Runtime:
         return self._thread
 
     def failure(self) -> str:
-        """"" while the control loop runs (or was never started); else why it does not (its thread died)."""
+        """"" while the control loop runs (or was never started); else why it does not: its thread died, or (real
+        clock) it has published no snapshot for longer than ``loop_process.stall_limit_s`` (it publishes one a
+        tick, and at least every 0.1 s without mocap)."""
         th = self._thread
         if th is not None and not th.is_alive():
             return "the control loop thread died"
+        if self._loop_tid is not None and not self.settings.loop.lockstep:
+            from groundstation.loop_process import stall_limit_s
+
+            s = self.loop.latest()
+            quiet_s = time.monotonic() - s.t_s
+            if s.seq > 0 and quiet_s > stall_limit_s(self.settings):
+                return f"the control loop has published nothing for {quiet_s:.1f} s (stalled)"
         return ""
 
     @property

@@ -67,6 +67,13 @@ STOP_MARGIN_S = 20.0  # on top of the landing timeout, before the child is termi
 PROCESS_NAME = "gs-loop"
 
 
+def stall_limit_s(settings: Settings) -> float:
+    """A loop that published nothing for this long has stalled (``failure()``, ``GET /health`` 503), s: 2 s, or
+    3 tick periods at a slow configured rate."""
+    rate = settings.loop.rate_hz
+    return max(2.0, 3.0 / rate) if rate > 0 else 2.0
+
+
 # --------------------------------------------------------------------------------------- wire messages
 @dataclass(frozen=True, slots=True)
 class CommandRequest:
@@ -455,6 +462,7 @@ class ProcessRuntime:
         self._stop_reply: Stopped | None = None
         self._send_lock = threading.Lock()
         self._stopping = False
+        self._last_rx_s = time.monotonic()  # the last datagram from the child (monotonic clock), s
 
     # -- lifecycle ---------------------------------------------------------------------------------
     async def start(self, own_thread: bool = True) -> None:
@@ -547,8 +555,15 @@ class ProcessRuntime:
         return ""
 
     def failure(self) -> str:
-        """"" while healthy; the reason once the child died or stopped answering on its own."""
-        return self._failure
+        """"" while healthy; the reason once the child died, or when it has sent no snapshot for longer than
+        ``stall_limit_s(settings)`` (it publishes one a tick, and at least every 0.1 s without mocap)."""
+        if self._failure:
+            return self._failure
+        if self._started.is_set() and not self._stopping:
+            quiet_s = time.monotonic() - self._last_rx_s
+            if quiet_s > stall_limit_s(self.settings):
+                return f"the control loop process has sent nothing for {quiet_s:.1f} s (stalled)"
+        return ""
 
     # -- wire ----------------------------------------------------------------------------------------
     def send(self, data: bytes) -> None:
@@ -579,6 +594,7 @@ class ProcessRuntime:
                 if undecodable == 1 or undecodable % 1000 == 0:
                     log.exception("control loop process: %d undecodable message(s) dropped", undecodable)
                 continue
+            self._last_rx_s = time.monotonic()
             if isinstance(msg, SnapshotMsg):
                 snap = msg.snapshot
                 if snap.seq > last_seq:  # newest only (a command's snapshot can repeat a tick's)

@@ -7,7 +7,8 @@
   ready, record, arm, take off, hover; a command's effect is in ``latest()`` when its reply arrives; only tick
   snapshots reach ``on_tick``; a bad command gets its 422-kind outcome; ``stop`` lands, disarms, and the child
   exits 0 with the recording written;
-* the child killed: ``/health`` says 503 with the reason and every command is refused with it, nothing hangs.
+* the child stopped (SIGSTOP): ``/health`` says 503 "stalled", and ok again once it runs; the child killed:
+  ``/health`` says 503 with the exit code and every command is refused with it at once, nothing hangs.
 
 Parent death (kill -9 of ``serve``'s main process: the loop process lands the vehicle itself) is
 tests/test_faults.py::test_server_process_killed_mid_flight_the_loop_process_lands_and_exits.
@@ -241,6 +242,20 @@ def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path
             assert client.get("/health").json()["status"] == "ok"
             rt = holder["rt"]
             assert rt.pid is not None
+            os.kill(rt.pid, signal.SIGSTOP)  # a hung loop process: alive, silent
+            try:
+                t_end = time.monotonic() + 10.0
+                r = client.get("/health")
+                while r.status_code != 503 and time.monotonic() < t_end:
+                    time.sleep(0.1)
+                    r = client.get("/health")
+                assert r.status_code == 503 and "stalled" in r.json()["detail"], r.text
+            finally:
+                os.kill(rt.pid, signal.SIGCONT)
+            t_end = time.monotonic() + 10.0
+            while client.get("/health").status_code != 200 and time.monotonic() < t_end:
+                time.sleep(0.1)
+            assert client.get("/health").json()["status"] == "ok"  # it answers again: healthy again
             os.kill(rt.pid, signal.SIGKILL)
             t_end = time.monotonic() + 10.0
             r = client.get("/health")
