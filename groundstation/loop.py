@@ -28,7 +28,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Protocol
 
 from pydantic import ValidationError
@@ -50,7 +50,7 @@ from controllers.trajectory import (
 from controllers.types import ControlOutput, FlightState, Mat3, Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
-from groundstation.estimator import Estimator
+from groundstation.estimator import Estimator, VehicleEstimate
 from groundstation.interfaces import (
     CommandReply,
     CommandResult,
@@ -123,20 +123,6 @@ class LockstepClock:
     def advance_to(self, t_s: float) -> None:
         if t_s > self._t:
             self._t = t_s
-
-
-@dataclass(frozen=True, slots=True)
-class _Est:
-    """Estimate converted once per frame for the tick (world ENU, body FLU)."""
-
-    t_mocap_s: float
-    t_arrival_s: float
-    p_m: Vec3
-    v_m_s: Vec3
-    q_wxyz: tuple[float, float, float, float]
-    R_wb: Mat3
-    omega_b_rad_s: Vec3
-    omega_rad_s: Vec3  # world frame, omega = R omega_b [2.0.4]
 
 
 def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
@@ -216,7 +202,9 @@ class ControlLoop:
         self._other_poses: tuple[MocapPose, ...] = ()  # the latest frame's non-vehicle bodies (Snapshot.bodies)
         self._preview = PathPreview()
         self._preview_traj: Trajectory | None = None
-        self._est: _Est | None = None
+        # the latest valid estimate (world ENU, body FLU; omega = R omega_b [2.0.4]) and its pose's arrival time
+        self._est: VehicleEstimate | None = None
+        self._est_arrival_s = math.nan
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
         self._pose_guard = PoseGuard()  # jumps / frozen pose in flight (docs/reliability.md)
         self._pose_verdict = PoseVerdict.OK
@@ -363,8 +351,7 @@ class ControlLoop:
                 self._fault = f"estimator error: {exc!r}"
                 est = None
             if est is not None and est.valid:
-                self._est = _Est(est.t_s, pose.t_arrival_s, est.p_m, est.v_m_s, est.q_wxyz, est.R_wb,
-                                 est.omega_b_rad_s, est.omega_rad_s)
+                self._est, self._est_arrival_s = est, pose.t_arrival_s
                 self._last_pose_t_s = frame.t_mocap_s if self._lockstep else pose.t_arrival_s
         if self._lockstep:
             t_k = frame.t_mocap_s
@@ -455,8 +442,9 @@ class ControlLoop:
         if self._t_last_tick is not None:
             self._periods.append(now - self._t_last_tick)
         self._t_last_tick = now
-        self._link_status = self._link.status()
-        self._check_vehicle_mode()
+        ls = self._link_status = self._link.status()
+        if ls.mode != self._required_mode or self._mode_warned:  # else ``_check_vehicle_mode`` has nothing to do
+            self._check_vehicle_mode()
         try:
             est, com_p, com_v = self._com_estimate()
             decision = self._sup.update(self._supervisor_inputs(now, est, com_p, com_v))
@@ -483,10 +471,10 @@ class ControlLoop:
         if cmd is not None:  # the snapshot shows the link after this tick's command (its last_pwm_us), not before
             self._link_status = self._link.status()
         if cmd is not None and est is not None and not self._lockstep:
-            self._latency_ms = (time.monotonic() - est.t_arrival_s) * 1e3
+            self._latency_ms = (time.monotonic() - self._est_arrival_s) * 1e3  # (est is self._est)
         self._publish(now, est, com_p, com_v)
 
-    def _com_estimate(self) -> tuple[_Est | None, Vec3 | None, Vec3 | None]:
+    def _com_estimate(self) -> tuple[VehicleEstimate | None, Vec3 | None, Vec3 | None]:
         est = self._est
         if est is None:
             return None, None, None
@@ -499,7 +487,7 @@ class ControlLoop:
         ref_now = now if self._lockstep else time.monotonic()
         return max(0.0, ref_now - self._last_pose_t_s)
 
-    def _supervisor_inputs(self, now: float, est: _Est | None, com_p: Vec3 | None,
+    def _supervisor_inputs(self, now: float, est: VehicleEstimate | None, com_p: Vec3 | None,
                            com_v: Vec3 | None) -> SupervisorInputs:
         ls = self._link_status
         fault = self._fault
@@ -512,7 +500,7 @@ class ControlLoop:
             preflight_problems=self._preflight(), com_p_m=com_p, com_v_m_s=com_v,
             tilt_rad=_tilt(est.R_wb) if est is not None else math.nan, fault=fault)
 
-    def _apply_decision(self, d: Decision, now: float, est: _Est | None) -> None:
+    def _apply_decision(self, d: Decision, now: float, est: VehicleEstimate | None) -> None:
         for e in d.events:
             self._add_event(e)
         for a in d.actions:
@@ -524,7 +512,7 @@ class ControlLoop:
                 self._apply_sync_action(a.kind, a.reason, a.point_m, now, est)
 
     def _apply_sync_action(self, kind: ActionKind, reason: str, point: Vec3 | None, now: float,
-                           est: _Est | None) -> None:
+                           est: VehicleEstimate | None) -> None:
         here = self._here(now)
         if kind is ActionKind.LAND_HERE:
             self._set_traj(land(here, self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
@@ -568,7 +556,7 @@ class ControlLoop:
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
 
-    def _command(self, now: float, dt: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
+    def _command(self, now: float, dt: float, est: VehicleEstimate | None, com_p: Vec3 | None, com_v: Vec3 | None,
                  mode: ControlMode) -> tuple[RateThrustCommand | None, ControlOutput | None, Setpoint | None]:
         arm, grip = self._arm_angle, self._gripper_closed
         if mode is ControlMode.OFF:
@@ -605,7 +593,7 @@ class ControlLoop:
         return RateThrustCommand((0.0, 0.0, 0.0), self._mass * self._gains.g_m_s2)
 
     # ------------------------------------------------------------------ snapshot
-    def _publish(self, now: float, est: _Est | None, com_p: Vec3 | None, com_v: Vec3 | None,
+    def _publish(self, now: float, est: VehicleEstimate | None, com_p: Vec3 | None, com_v: Vec3 | None,
                  record: bool = True) -> None:
         self._seq += 1
         self._drain_sup_events()
@@ -618,7 +606,7 @@ class ControlLoop:
         com = None
         p_eef = None
         if est is not None:
-            vehicle = VehicleView(est.t_mocap_s, self._mocap_age(now), est.p_m, est.v_m_s, est.q_wxyz,
+            vehicle = VehicleView(est.t_s, self._mocap_age(now), est.p_m, est.v_m_s, est.q_wxyz,
                                   est.omega_b_rad_s, euler_zyx_from_R(est.R_wb))
             if com_p is not None and com_v is not None:
                 com = FlightState(com_p, com_v, est.R_wb)
@@ -1057,7 +1045,7 @@ class ControlLoop:
             return CommandOutcome(OutcomeStatus.REFUSED, why)
         return CommandOutcome(OutcomeStatus.OK, run.view().status)
 
-    def _step_task(self, now: float, est: _Est | None, com_p: Vec3 | None) -> None:
+    def _step_task(self, now: float, est: VehicleEstimate | None, com_p: Vec3 | None) -> None:
         """Step the active task (before the reference is sampled) and apply what it asks for."""
         run, sup = self._task, self._sup.view
         if sup.failsafe.value != "none":
