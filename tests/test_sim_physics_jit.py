@@ -37,7 +37,7 @@ class _TickCounter:
 
         def counted(*args: object) -> int:
             rest = orig(*args)  # type: ignore[arg-type]
-            self.ticks += int(args[10][physics_jit.I_TICKS])  # type: ignore[index]
+            self.ticks += int(args[1][physics_jit.I_TICKS])  # type: ignore[index]
             return rest
 
         monkeypatch.setattr(physics_jit, "free_flight", counted)
@@ -109,3 +109,34 @@ def test_no_jit_environment_disables_the_kernel() -> None:
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "False", "0.05"]
+
+
+def test_kernel_rebinds_to_a_rebuilt_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel works on MjData through the addresses ``physics_jit.bind`` wrote: after ``reset`` (a new MjData)
+    it flies the new one, exactly as the Python loop does."""
+    cfg = replace(PhysicsConfig(), initial_height_m=1.5)
+    counter = _TickCounter(monkeypatch)
+    runs = []
+    for compiled in (True, False):
+        ph = QuadArmPhysics(cfg, seed=4, compiled_free_flight=compiled)
+        out = []
+        for k in range(2):
+            if k:
+                ph.reset(seed=5)
+            for i in range(150):
+                ph.step(FlightInputs(armed=True, rate_sp_frd_rad_s=(0.2 * k, -0.1, 0.3), throttle_01=0.45 + 0.001 * i),
+                        ServoInputs(arm_pwm_us=1200 + 3 * i), 5)
+                out.append(ph.state())
+        runs.append(out)
+    assert counter.ticks > 400
+    assert runs[0] == runs[1]
+
+
+def test_bind_refuses_arrays_the_kernel_cannot_address() -> None:
+    iv = np.zeros(physics_jit.N_I, dtype=np.int64)
+    good = {n: np.zeros(8) for n in ("qpos", "qvel", "ctrl", "act", "xfrc", "s", "c")}
+    kept = physics_jit.bind(iv, 1, 2, **good)
+    assert len(kept) == 7 and iv[physics_jit.I_QPOS] == good["qpos"].ctypes.data and iv[physics_jit.I_QPOS + 1] == 8
+    for bad in (np.zeros(16)[::2], np.zeros(8, dtype=np.float32), np.zeros((2, 4))):
+        with pytest.raises(ValueError, match="contiguous float64"):
+            physics_jit.bind(iv, 1, 2, **{**good, "qvel": bad})

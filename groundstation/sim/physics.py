@@ -534,9 +534,10 @@ class QuadArmPhysics:
         self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
         self._ff_flight: FlightInputs | None = None  # the flight inputs written into f
         self._ff_synced = False
-        self._ff_args = (self._model._address, d._address, d.qpos, d.qvel, d.ctrl, d.act,
-                         d.xfrc_applied[idx.vehicle_body],
-                         ctl._s, ctl._c, f, iv)
+        # the kernel reads and writes these in place through the addresses in iv: kept alive here with the MjData
+        self._ff_bound = ff.bind(iv, self._model._address, d._address, qpos=d.qpos, qvel=d.qvel, ctrl=d.ctrl,
+                                 act=d.act, xfrc=d.xfrc_applied[idx.vehicle_body], s=ctl._s, c=ctl._c)
+        self._ff_args = (f, iv)
 
     def _free_flight(self, flight: FlightInputs, n_steps: int, probe: int = -1) -> int:
         """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest."""

@@ -60,7 +60,31 @@ I_TICK_NUM, I_TICK_DEN = 3, 4  # steps per tick = num / den
 I_VQ, I_VD, I_SERVO_ACT = 5, 6, 7  # qpos/qvel address of the free joint, servo actuator id
 I_TICKS = 8  # out: ticks run by the last call
 I_PROBE = 9  # in: a step at which to stop if the crash flag is set (QuadArmPhysics.step's probe), -1: none
-N_I = 10
+# the arrays the kernel works on, as (address, length) of C-contiguous float64 buffers (``free_flight``'s call
+# takes only f and iv: numba unboxes each array argument at every call, ~0.15 us apiece); set by ``bind``
+I_M, I_D = 10, 11  # MjModel*, MjData*
+I_QPOS, I_QVEL, I_CTRL, I_ACT, I_XFRC, I_S, I_C = 12, 14, 16, 18, 20, 22, 24  # address; length at +1
+N_I = 26
+_BOUND = ((I_QPOS, "qpos"), (I_QVEL, "qvel"), (I_CTRL, "ctrl"), (I_ACT, "act"), (I_XFRC, "xfrc"), (I_S, "s"),
+          (I_C, "c"))
+
+
+def bind(iv: np.ndarray, m_addr: int, d_addr: int, **arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Write the model/data addresses and the arrays' (address, length) into ``iv`` for ``free_flight``.
+
+    ``arrays``: qpos, qvel, ctrl, act, xfrc (the vehicle's row of xfrc_applied), s, c (the controller's state and
+    constants), each a C-contiguous float64 vector. Returns them: the caller keeps them (and the MjModel/MjData)
+    alive as long as it calls the kernel with this ``iv``; they are read and written in place.
+    """
+    iv[I_M], iv[I_D] = m_addr, d_addr
+    kept = []
+    for i, name in _BOUND:
+        a = arrays[name]
+        if a.dtype != np.float64 or a.ndim != 1 or not a.flags.c_contiguous:
+            raise ValueError(f"free_flight: {name} must be a contiguous float64 vector")
+        iv[i], iv[i + 1] = a.ctypes.data, a.shape[0]
+        kept.append(a)
+    return tuple(kept)
 
 
 def _libmujoco() -> str | None:
@@ -96,7 +120,23 @@ def _free_flight_py(*_args: Any) -> int:  # pragma: no cover - never called: FRE
 
 
 if FREE_FLIGHT_AVAILABLE:
+    from numba.extending import intrinsic as _intrinsic
+
     mj_step_c = _mj_step
+
+    @_intrinsic
+    def _f64_ptr(typingctx: Any, addr: Any) -> Any:
+        """An int64 address as a ``float64*`` (for ``numba.carray``)."""
+        sig = _types.CPointer(_types.float64)(_types.int64)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.inttoptr(args[0], context.get_value_type(_types.CPointer(_types.float64)))
+
+        return sig, codegen
+
+    @_jit
+    def _vec(iv: np.ndarray, i: int) -> np.ndarray:
+        return _numba.carray(_f64_ptr(iv[i]), (iv[i + 1],))
     _SOC = np.array(disturbances._SOC)
     _OCV = np.array(disturbances._OCV)
 
@@ -225,6 +265,12 @@ if FREE_FLIGHT_AVAILABLE:
         iv[I_TICKS] = ticks
         return remaining
 
+    @_jit
+    def _free_flight_bound(f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
+        """``_free_flight`` on the arrays ``bind`` wrote into ``iv``."""
+        return _free_flight(iv[I_M], iv[I_D], _vec(iv, I_QPOS), _vec(iv, I_QVEL), _vec(iv, I_CTRL), _vec(iv, I_ACT),
+                            _vec(iv, I_XFRC), _vec(iv, I_S), _vec(iv, I_C), f, iv, n_steps)
+
     def _drop_stale_cache() -> None:
         """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` inlines
         ``rate_loop_jit._kernel`` and the battery tables of ``disturbances``, so a change there would leave a stale
@@ -244,7 +290,7 @@ if FREE_FLIGHT_AVAILABLE:
             with contextlib.suppress(OSError), open(stamp) as fh:
                 if fh.read().strip() == digest:
                     return
-            for dispatcher in (_free_flight, _battery_step, _cell_ocv_v):
+            for dispatcher in (_free_flight_bound, _vec, _free_flight, _battery_step, _cell_ocv_v):
                 dispatcher._cache.flush()
             with open(stamp, "w") as fh:
                 fh.write(digest)
@@ -253,15 +299,14 @@ if FREE_FLIGHT_AVAILABLE:
 
     _drop_stale_cache()
 else:
-    _free_flight = _free_flight_py
+    _free_flight = _free_flight_bound = _free_flight_py
 
 
-def _free_flight_call(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
-                      act: np.ndarray, xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
-                      n_steps: int) -> int:
-    """``_free_flight`` (see the module docstring); returns the steps left for the Python loop."""
-    return int(_free_flight(m_addr, d_addr, qpos, qvel, ctrl, act, xfrc, s, c, f, iv, n_steps))
+def _free_flight_call(f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
+    """``free_flight(f, iv, n_steps)``: ``_free_flight`` on the arrays bound into ``iv`` (``bind``); returns the steps
+    left for the Python loop."""
+    return int(_free_flight_bound(f, iv, n_steps))
 
 
 # the compiled dispatcher itself when there is one (it returns a Python int: no wrapper call per physics step)
-free_flight: Any = _free_flight if FREE_FLIGHT_AVAILABLE else _free_flight_call
+free_flight: Any = _free_flight_bound if FREE_FLIGHT_AVAILABLE else _free_flight_call
