@@ -61,7 +61,7 @@ from groundstation.interfaces import (
 )
 from groundstation.messages import MocapFrame, MocapPose
 from groundstation.mocap.config import MocapConfig
-from groundstation.pose_guard import PoseGuard, PoseVerdict
+from groundstation.pose_guard import PoseVerdict
 from groundstation.settings import ArmSettings, BarSettings, Settings, VehicleProfile
 from groundstation.snapshot import (
     PREVIEW_REFRESH_S,
@@ -91,7 +91,7 @@ from groundstation.tasks import (
     TaskRunner,
     default_registry,
 )
-from groundstation.tick_jit import make_flight_controller
+from groundstation.tick_jit import make_flight_controller, make_pose_guard
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +206,7 @@ class ControlLoop:
         self._est: VehicleEstimate | None = None
         self._est_arrival_s = math.nan
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
-        self._pose_guard = PoseGuard()  # jumps / frozen pose in flight (docs/reliability.md)
+        self._pose_guard = make_pose_guard()  # jumps / frozen pose in flight (docs/reliability.md)
         self._pose_verdict = PoseVerdict.OK
         self._pose_old_event_t_s = -math.inf
         self._fault = ""

@@ -10,7 +10,17 @@ results (tests/test_tick_jit.py checks that over random states reaching every br
 
 * ``JitFlightController``: ``controllers.flight.FlightController`` (the reference: cited equations, mypy
   strict, tested against finite differences) with ``step`` running the kernel ``_flight_step`` for the analytic
-  omega* mode (the numeric mode, a configuration of the thesis's chapter 10, runs the reference's own step).
+  omega* mode (the numeric mode, a configuration of the thesis's chapter 10, runs the reference's own step);
+* ``JitRcOverrideBackend``: ``link.backends.RcOverrideBackend.encode``'s numbers (sticks, PWM, flown rates,
+  thrust demand, throttle curve inverse) in ``_rc_encode``;
+* ``JitMedianDifferenceEstimator``: ``estimator.MedianDifferenceEstimator.update`` for the usual pose in
+  ``_estimate``;
+* ``JitPoseGuard``: ``pose_guard.PoseGuard.check`` for the usual airborne pose in ``_pose_clearly_ok``.
+
+Each subclass runs the reference itself wherever the kernel does not cover a case (errors and their messages,
+restarts, a pose or a stick vector at a limit where CPython's ``math.hypot``, which is not the C library's,
+decides): the kernels cover the steady flight, the reference everything else. They are built by
+``make_flight_controller``, ``make_rc_backend``, ``estimator.make_estimator`` and ``make_pose_guard``.
 
 Calls: the kernels are compiled for one signature when the first object is built (``cache=True``: loaded from
 the on-disk cache in later processes; numba's import and the load ~1 s, the first compile on a machine a few
@@ -19,8 +29,8 @@ which skips the dispatcher's per-call type resolution (about half of a cold call
 other types than the signature's (a list where a tuple is expected) raise ``TypeError`` in the entry point;
 the wrapper then runs the reference.
 
-``jit_available()`` is False without numba or with ``GS_NO_JIT`` set (then ``make_flight_controller``
-returns the reference: the same results, slower).
+``jit_available()`` is False without numba or with ``GS_NO_JIT`` set (then the factories return the
+references: the same results, slower).
 """
 
 from __future__ import annotations
@@ -44,6 +54,7 @@ from groundstation.link.backends import (
 )
 from groundstation.link.config import AcroRates, LinkConfig
 from groundstation.messages import MocapPose
+from groundstation.pose_guard import PoseGuard, PoseGuardConfig, PoseVerdict, Quat, Vec3
 
 try:  # numba is a declared dependency; the pure-Python reference is the fallback (identical results)
     import numba as _numba
@@ -51,6 +62,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     _numba = None
 
 _INF, _NAN, _isfinite = math.inf, math.nan, math.isfinite
+_OK = PoseVerdict.OK
 _make_output = fast_constructor(ControlOutput, 13)
 _make_flags = fast_constructor(ControlFlags, 5)
 
@@ -582,3 +594,75 @@ class JitMedianDifferenceEstimator(MedianDifferenceEstimator):
         self._t, self._p, att._q = t, pose.p_m, q
         self._last = last = _make_estimate(t, pose.p_m, v, R, q, omega, wb, True)
         return last
+
+
+# ----------------------------------------------------------------------------------------------- pose guard
+def _pose_clearly_ok(t_s: float, p: Any, q: Any, t_last: float, p0: Any, v0: Any, q0: Any, c: Any) -> Any:
+    """``PoseGuard.check``'s gates for an airborne pose after the last accepted one (t_s > t_last), with the same
+    prediction, bound and angle arithmetic. (True, new velocity) when the pose is inside both gates by a margin
+    (the position's squared distance below (1 - 1e-9) of the squared bound: the reference's 3-argument ``hypot``
+    is CPython's own, not the C library's, so the comparison is made where no last-bit difference can change
+    it); else (False, ...): the caller runs the reference, which decides and reports."""
+    gate_m, a_max, gate_rad, w_max = c
+    dt = t_s - t_last
+    ex = p[0] - (p0[0] + v0[0] * dt)
+    ey = p[1] - (p0[1] + v0[1] * dt)
+    ez = p[2] - (p0[2] + v0[2] * dt)
+    lim = gate_m + 0.5 * a_max * dt * dt
+    d = abs(q[0] * q0[0] + q[1] * q0[1] + q[2] * q0[2] + q[3] * q0[3])
+    ang = 2.0 * math.acos(d if d < 1.0 else 1.0)
+    lim_ang = gate_rad + w_max * dt
+    if not (ex * ex + ey * ey + ez * ez < lim * lim * (1.0 - 1e-9)) or ang > lim_ang or not ang == ang:
+        return False, (0.0, 0.0, 0.0)
+    return True, ((p[0] - p0[0]) / dt, (p[1] - p0[1]) / dt, (p[2] - p0[2]) / dt)
+
+
+_pose_clearly_ok_jit = _njit(_pose_clearly_ok)
+_pose_entry: Any = None
+
+
+def _pose_kernel() -> Any:
+    global _pose_entry
+    if _pose_entry is None:
+        from numba import types as nt
+
+        f = nt.float64
+        v3, q4 = nt.UniTuple(f, 3), nt.UniTuple(f, 4)
+        sig = (f, v3, q4, f, v3, v3, q4, q4)
+        _pose_clearly_ok_jit.compile(sig)
+        _pose_entry = _pose_clearly_ok_jit.overloads[sig].entry_point
+    return _pose_entry
+
+
+class JitPoseGuard(PoseGuard):
+    """``PoseGuard`` whose usual airborne check (a new pose, after the last accepted one, clearly inside the
+    gates) is the kernel ``_pose_clearly_ok``; every other case (on the ground, latched, old, repeated, near or
+    past a gate) runs the reference."""
+
+    def __init__(self, config: PoseGuardConfig | None = None) -> None:
+        super().__init__(config)
+        c = self.cfg
+        self._kc = (float(c.gate_m), float(c.accel_max_m_s2), float(c.gate_rad), float(c.omega_max_rad_s))
+        self._kernel = _pose_kernel()
+
+    def check(self, t_s: float, p_m: Vec3, q_wxyz: Quat, airborne: bool) -> PoseVerdict:
+        t_last = self._t
+        if not airborne or self.latched or t_last is None or not t_s > t_last:
+            return super().check(t_s, p_m, q_wxyz, airborne)
+        raw = (p_m, q_wxyz)
+        if raw == self._raw:  # the frozen-pose bookkeeping: the reference
+            return super().check(t_s, p_m, q_wxyz, airborne)
+        try:
+            ok, v = self._kernel(t_s, p_m, q_wxyz, t_last, self._p, self._v, self._q, self._kc)
+        except TypeError:  # not the compiled signature's types: the reference
+            return super().check(t_s, p_m, q_wxyz, airborne)
+        if not ok:
+            return super().check(t_s, p_m, q_wxyz, airborne)
+        self._raw, self._same_since = raw, t_s
+        self._v, self._t, self._p, self._q = v, t_s, p_m, q_wxyz
+        return _OK
+
+
+def make_pose_guard(config: PoseGuardConfig | None = None) -> PoseGuard:
+    """The compiled pose guard when ``jit_available()``, else the reference (identical verdicts and state)."""
+    return JitPoseGuard(config) if jit_available() else PoseGuard(config)

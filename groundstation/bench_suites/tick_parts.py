@@ -108,7 +108,7 @@ async def _bench(n: int) -> dict[str, float]:
     from groundstation.pose_guard import PoseGuard
     from groundstation.settings import load_settings
     from groundstation.supervisor import Supervisor, SupervisorInputs
-    from groundstation.tick_jit import make_flight_controller
+    from groundstation.tick_jit import make_flight_controller, make_pose_guard
 
     dt = 0.005
     pwm = {"min_us": 1000, "max_us": 2000}
@@ -138,10 +138,10 @@ async def _bench(n: int) -> dict[str, float]:
         if restart is not None:
             fresh.append(restart)
 
-    guard: list[PoseGuard] = []
+    guard: list[PoseGuard] = []  # as the loop builds it (compiled when numba is available)
 
     def new_guard() -> None:
-        guard[:] = [PoseGuard()]
+        guard[:] = [make_pose_guard()]
         guard[0].check(samples[0][0] - dt, samples[0][1], samples[0][2], True)
 
     both("pose_guard", lambda i: guard[0].check(samples[i][0], samples[i][1], samples[i][2], True), new_guard)
