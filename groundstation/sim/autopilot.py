@@ -85,6 +85,10 @@ class Mode(IntEnum):
 SUPPORTED_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS, Mode.LAND})
 ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS})
 MANUAL_THROTTLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO})
+# the members as plain module names for the per-pass comparisons: ``Mode.ACRO`` is a ~0.25 us lookup through the
+# enum's metaclass in CPython 3.11, the global ~0.01 us (the same objects)
+_ACRO, _STABILIZE, _ALT_HOLD, _LAND, _GUIDED_NOGPS = Mode.ACRO, Mode.STABILIZE, Mode.ALT_HOLD, Mode.LAND, \
+    Mode.GUIDED_NOGPS
 
 
 # ---------------------------------------------------------------------------------------------
@@ -627,7 +631,17 @@ class ArduCopterSim:
         self._check_failsafes(state)
         self._run_mode(state, dt)
         self._land_and_disarm_checks(state)
-        arm_us, grip_us = self._servo_out(6), self._servo_out(7)
+        # _servo_out(6) and _servo_out(7), inlined: the last DO_SET_SERVO, else RC6/RC7 (0: no signal) constrained
+        sp, rc = self._servo_pwm, self._rc
+        arm_us, grip_us = sp[5], sp[6]
+        if not arm_us and rc[5]:
+            lo, hi = self.params.view.servo6_range.min_us, self.params.view.servo6_range.max_us
+            v = rc[5]
+            arm_us = lo if v < lo else hi if v > hi else v
+        if not grip_us and rc[6]:
+            lo, hi = self.params.view.servo7_range.min_us, self.params.view.servo7_range.max_us
+            v = rc[6]
+            grip_us = lo if v < lo else hi if v > hi else v
         if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
         self._send_due_streams(t)
@@ -711,7 +725,7 @@ class ArduCopterSim:
     def _steady_ok(self, crashed: bool, on_ground: bool) -> bool:
         """``_steady_pass``'s condition at ``_now_s`` (after ``_refresh_rc``)."""
         pv = self.params.view
-        return not (self._dirty or not self.armed or self.mode != Mode.ACRO or pv.acro_trainer != 0
+        return not (self._dirty or not self.armed or self.mode != _ACRO or pv.acro_trainer != 0
                     or not self._rc_live or self._thr_in <= 0.0 or crashed or on_ground
                     or self._rc_key is not self._steady_key
                     or (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
@@ -749,7 +763,7 @@ class ArduCopterSim:
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             base = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
                     | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
-            if self.mode == Mode.GUIDED_NOGPS:
+            if self.mode == _GUIDED_NOGPS:
                 base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
             if self.armed:
                 base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -1158,7 +1172,7 @@ class ArduCopterSim:
         st = self._current_state()
         if st is not None and st.crashed:
             return "Arm: Vehicle crashed"
-        if self.mode == Mode.GUIDED_NOGPS:
+        if self.mode == _GUIDED_NOGPS:
             return None  # ArduCopter skips the throttle check when armed from the GCS in guided
         if self._pilot_climb_rate_m_s() > 0.0 and self.mode not in MANUAL_THROTTLE_MODES:
             return "Arm: Throttle too high"
@@ -1230,14 +1244,14 @@ class ArduCopterSim:
             self._t.disarm_low_since_s = None
             return
         # land detector: on the ground, not moving vertically, throttle at the bottom or descending
-        low = self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == Mode.LAND
+        low = self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == _LAND
         if self._landed_now(st) and low:
             if self._t.landed_since_s is None:
                 self._t.landed_since_s = t
         else:
             self._t.landed_since_s = None
         landed = self._t.landed_since_s is not None and t - self._t.landed_since_s >= LAND_DETECT_S
-        if landed and self.mode == Mode.LAND:
+        if landed and self.mode == _LAND:
             self.disarm("Disarming: landed")
             return
         thr_low = (self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES \
@@ -1255,17 +1269,17 @@ class ArduCopterSim:
         if not self.armed:
             self.flight = FlightInputs()
             return
-        if self.mode == Mode.ACRO:
+        if self.mode == _ACRO:
             self._run_acro(dt)
-        elif self.mode == Mode.STABILIZE:
+        elif self.mode == _STABILIZE:
             self._run_stabilize(dt)
         else:  # these read the state (a failsafe may have just switched to LAND in a flags-only pass: fetch it)
             full = self._full_state(st)
-            if self.mode == Mode.ALT_HOLD:
+            if self.mode == _ALT_HOLD:
                 self._run_alt_hold(full, dt)
-            elif self.mode == Mode.LAND:
+            elif self.mode == _LAND:
                 self._run_land(full, dt)
-            elif self.mode == Mode.GUIDED_NOGPS:
+            elif self.mode == _GUIDED_NOGPS:
                 self._run_guided_nogps(full, dt)
 
     def _throttle_zero(self) -> bool:

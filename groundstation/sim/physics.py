@@ -41,6 +41,7 @@ from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Qu
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
 from groundstation.sim.rate_loop_jit import _SPOOLS, JitAcroController, make_acro_controller
 
+_BAR = ArmKind.BAR  # an enum member read through its class costs ~0.25 us in CPython 3.11 (mocap_bodies, per frame)
 VEHICLE_BODY_ID = 1
 BAR_BODY_ID = 2
 TARGET_BODY_ID0 = 10  # targets: 10, 11, ... in configuration order
@@ -470,8 +471,7 @@ class QuadArmPhysics:
         with self._lock:
             cfg = self._cfg
             qp, vq = self._qpos, self._vq
-            x, y, z = qp[vq], qp[vq + 1], qp[vq + 2]
-            w, qx, qy, qz = q = (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6])
+            x, y, z, w, qx, qy, qz = qp[vq:vq + 7]  # the free joint: position, then orientation (one slice)
             mc = cfg.mocap
             # _rotate(q, origin_body_m) and _qmul(q, axes_q_wxyz) inlined, the same operations in the same order
             vx, vy, vz = mc.origin_body_m
@@ -482,13 +482,15 @@ class QuadArmPhysics:
                              z + (vz + w * tz + (qx * ty - qy * tx))),
                             (w * bw - qx * bx - qy * by - qz * bz, w * bx + qx * bw + qy * bz - qz * by,
                              w * by - qx * bz + qy * bw + qz * bx, w * bz + qx * by - qy * bx + qz * bw))]
-            if cfg.arm_kind is ArmKind.BAR:
+            if cfg.arm_kind is _BAR:
+                q = (w, qx, qy, qz)
                 e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
                 out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), q))
             out.extend(self._target_poses)  # fixed markers: the same immutable poses every frame
-            for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
-                out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (qp[adr], qp[adr + 1], qp[adr + 2]),
-                                    (qp[adr + 3], qp[adr + 4], qp[adr + 5], qp[adr + 6])))
+            if self._loads:
+                for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
+                    out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (qp[adr], qp[adr + 1], qp[adr + 2]),
+                                        (qp[adr + 3], qp[adr + 4], qp[adr + 5], qp[adr + 6])))
             return out
 
     def gripper_tip_enu_m(self) -> Vec3:
