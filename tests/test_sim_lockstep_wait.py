@@ -2,10 +2,10 @@
 waits for the ack, applies everything that came before it, and the flight is the same bit for bit.
 
 A raw-socket GCS flies a fixed script: per mocap frame an RC override (the throttle and yaw stick change), on
-some frames a HEARTBEAT between the override and the ack, then the TIMESYNC ack after a gap: none, one inside
-the vehicle's short spin on the socket (``ACK_SPIN_S``), or one far beyond it (the vehicle blocks again). While
-the GCS holds the ack, no new frame may arrive. The mocap bytes and the vehicle's final state must not depend on
-the gaps. Wall-clock gaps only shape the arrival pattern; nothing here asserts a duration.
+some frames a HEARTBEAT between the override and the ack, then the TIMESYNC ack after a gap: none, a few
+microseconds (often while the vehicle still handles the override), or milliseconds (the vehicle blocks again).
+While the GCS holds the ack, no new frame may arrive. The mocap bytes and the vehicle's final state must not
+depend on the gaps. Wall-clock gaps only shape the arrival pattern; nothing here asserts a duration.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.sim import vehicle as vehicle_mod
 from groundstation.sim.mavlink_fast import FramePacker
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
@@ -102,10 +101,9 @@ def _fly(gaps_s: tuple[float, ...]) -> tuple[list[bytes], tuple[object, ...], ob
     return frames, (state,), stats
 
 
-def test_ack_gap_inside_and_beyond_the_spin_gives_the_same_flight() -> None:
-    spin = vehicle_mod.ACK_SPIN_S
+def test_any_gap_before_the_ack_gives_the_same_flight() -> None:
     ref_frames, ref_state, _ = _fly((0.0,))
-    frames, state, stats = _fly((0.0, 0.3 * spin, 40 * spin, 0.0, 200 * spin))
+    frames, state, stats = _fly((0.0, 5e-6, 2e-3, 0.0, 10e-3))
     assert len(frames) == len(ref_frames) == FRAMES
     assert frames == ref_frames  # every mocap datagram, bit for bit
     assert state == ref_state
@@ -116,7 +114,7 @@ def test_ack_gap_inside_and_beyond_the_spin_gives_the_same_flight() -> None:
 
 def test_ack_wait_without_poll_object_is_the_same_flight(monkeypatch: object) -> None:
     """The fallback wait (``select``, where ``select.poll`` is missing) flies the same script identically."""
-    ref_frames, ref_state, _ = _fly((0.0, 40 * vehicle_mod.ACK_SPIN_S))
+    ref_frames, ref_state, _ = _fly((0.0, 2e-3))
     orig_init = SimVehicle.__init__
 
     def no_poll(self: SimVehicle, *a: object, **k: object) -> None:
@@ -124,5 +122,5 @@ def test_ack_wait_without_poll_object_is_the_same_flight(monkeypatch: object) ->
         self._poller = None
 
     monkeypatch.setattr(SimVehicle, "__init__", no_poll)  # type: ignore[attr-defined]
-    frames, state, _ = _fly((0.0, 40 * vehicle_mod.ACK_SPIN_S))
+    frames, state, _ = _fly((0.0, 2e-3))
     assert frames == ref_frames and state == ref_state

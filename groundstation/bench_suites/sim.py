@@ -2,14 +2,16 @@
 
 * ``sim_lockstep_realtime_factor``: simulated seconds per wall second in lockstep, quadrotor + servo arm,
   1 kHz physics, 100 Hz mocap, over real loopback sockets, not counting the time the simulator is blocked
-  waiting for the GCS's ack (the GCS's compute and the IPC wake-up). The GCS is a minimal responder in its
+  waiting for the GCS's ack (the GCS's compute and the IPC wake-up: the time in ``poll``). The GCS is a minimal
+  responder in its
   own process: per mocap frame it sends one RC override (throttle from a PD that holds 1 m, a yaw stick that
   changes every frame) and the TIMESYNC ack. The vehicle is armed in ACRO and hovers in the air (checked), and
   its commanded yaw rate is non-zero at the end (checked). Target >= 100.
   ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait.
   ``sim_lockstep_cpu_realtime_factor``: simulated seconds per CPU second of the vehicle's thread (kernel time
-  of its socket calls included): what the simulator costs, nearly independent of other load on the machine
-  (wall-time figures on the shared 2-core VM swing 2-5x with the other engineers' test runs).
+  of its socket calls included): what the simulator costs, less dependent on other
+  load on the machine than wall time (on the shared 2-core VM both swing 2-3x with the other engineers' runs:
+  the same tree measures 50-130x CPU within minutes; compare medians of many interleaved runs).
 * ``sim_frame_{physics,mujoco,autopilot,mavlink_in,mocap,python}_us``: where one lockstep frame's CPU goes,
   without the sockets (``bench_breakdown``).
 * ``sim_realtime_jitter_p99_ms``: real-time mode, p99 of |period - 1/rate| of the mocap stream's send

@@ -15,6 +15,12 @@ physics' ``step(..., probe_steps=...)``: the vehicle's autopilot pass at that st
 warning) inside this ``mj_step`` would abort the process instead of raising ``mujoco.FatalError``; its step
 errors are arena overflows, which need contacts (none here: free flight).
 
+The call is ``free_flight(f, iv, n_steps)``: the arrays it works on (MjData's qpos, qvel, ctrl, act, the vehicle's
+xfrc_applied row, the controller's state and constants) are written into ``iv`` once as (address, length) by
+``bind`` and viewed in the kernel with ``numba.carray`` (numba unboxes every array argument at every call: nine
+of them cost ~1-2 us a call, the kernel's own work for a 10 ms frame is ~20). The caller keeps the arrays alive
+and rebinds after a rebuild (``QuadArmPhysics._ff_setup``).
+
 Unavailable (no numba, ``GS_SIM_NO_JIT`` set, libmujoco not found): ``FREE_FLIGHT_AVAILABLE`` is False and the
 physics uses its Python loop only.
 """

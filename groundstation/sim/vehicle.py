@@ -18,7 +18,9 @@ Time is simulated, on an integer grid of physics steps (1 kHz): the autopilot ru
   blocks until a TIMESYNC with ``tc1 = 0`` and ``ts1 >= t_k`` (ns) arrives from SYSID_MYGCS. Every
   packet that arrived before it is applied, in order, from ``t_k`` on. A dropped frame (configured
   dropouts) is not waited for: the GCS never saw it. The wait polls the socket with a short timeout
-  and checks the stop flag, so ``stop()`` always ends it.
+  and checks the stop flag, so ``stop()`` always ends it; it is counted in ``stats().lockstep_blocked_s``. The
+  GCS's commands and its ack often arrive with a gap (the vehicle then blocks twice in a frame); whatever the
+  gap, the same datagrams are applied before the ack (tests/test_sim_lockstep_wait.py).
 
 Run it in a thread (``start``/``stop``/``join``) or in the foreground (``run``), e.g. from
 ``groundstation sim``.
@@ -28,7 +30,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 import select
 import socket
 import threading
@@ -50,8 +51,6 @@ T = TypeVar("T")
 MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
-ACK_SPIN_S = 50e-6  # lockstep: after a datagram that is not the ack, how long to retry the socket before blocking
-_yield = getattr(os, "sched_yield", lambda: None)
 _HOT = HotPacket()
 _RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
 _RC_FIELDS = _HOT.rc_fields
@@ -439,14 +438,9 @@ class SimVehicle:
             self._autopilot_tick()
 
     def _poll_ack(self, t_k_ns: int) -> None:
-        """One lockstep wait (``_poll_mavlink`` with ``until_ack_ns``, on the registered poll object): block up to
-        ``poll_s`` for the GCS, apply its datagrams in arrival order, return once the ack is in.
-
-        A GCS sends its commands and then the ack, a few microseconds apart: after a datagram that is not the ack,
-        the socket is tried again for up to ``ACK_SPIN_S`` before blocking (a second sleep and wake-up in the same
-        frame costs the simulator more than the gap). The spin is waiting for the GCS: counted in ``_blocked_s``
-        up to the call that returns the datagram.
-        """
+        """One lockstep wait: ``_poll_mavlink(poll_s, until_ack_ns=t_k_ns)`` on the registered poll object, without
+        the real-time branches: block up to ``poll_s``, apply the datagrams in arrival order, return once the ack is
+        in (or nothing more is there: the caller polls again)."""
         pc = time.perf_counter
         t0 = pc()
         r = self._poller.poll(self.config.poll_s * 1e3)
@@ -458,23 +452,7 @@ class SimVehicle:
             try:
                 data, addr = sock.recvfrom(RECV_BYTES)
             except (BlockingIOError, InterruptedError):
-                # nothing more yet: spin a little for the ack before blocking again
-                t0 = pc()
-                deadline = t0 + ACK_SPIN_S
-                while True:
-                    t1 = pc()
-                    try:
-                        data, addr = sock.recvfrom(RECV_BYTES)
-                        break
-                    except (BlockingIOError, InterruptedError):
-                        if t1 >= deadline:
-                            self._blocked_s += pc() - t0
-                            return
-                        _yield()  # the GCS may be waiting for this core to send the ack
-                    except OSError:
-                        self._blocked_s += pc() - t0
-                        return
-                self._blocked_s += t1 - t0
+                return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a UDP socket
             self._on_datagram(data, addr)
