@@ -67,6 +67,20 @@ STOP_MARGIN_S = 20.0  # on top of the landing timeout, before the child is termi
 PROCESS_NAME = "gs-loop"
 
 
+def keep_off_cpus(cpus: tuple[int, ...]) -> set[int]:
+    """Every thread of this process off ``cpus`` (the control loop's, ``loop.cpus``), when other CPUs are left;
+    threads started later inherit it from their creator. Returns the CPUs now allowed (empty: unchanged)."""
+    if not cpus or not hasattr(os, "sched_setaffinity"):
+        return set()
+    allowed = set(os.sched_getaffinity(0)) - set(cpus)
+    if not allowed:
+        return set()
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(int(tid), allowed)
+    return allowed
+
+
 def stall_limit_s(settings: Settings) -> float:
     """A loop that published nothing for this long has stalled (``failure()``, ``GET /health`` 503), s: 2 s, or
     3 tick periods at a slow configured rate."""
@@ -284,6 +298,11 @@ def settings_from_portable(values: dict[str, Any]) -> Settings:
 def child_main(values: dict[str, Any], sock: socket.socket, log_level: int = logging.INFO) -> None:
     """Entry point of the control loop's process (``multiprocessing`` spawn target)."""
     settings = settings_from_portable(values)
+    if settings.loop.cpus:  # before any thread starts: every thread of this process inherits it
+        try:
+            os.sched_setaffinity(0, settings.loop.cpus)
+        except (OSError, AttributeError) as exc:
+            logging.getLogger(__name__).warning("loop.cpus=%s refused (%s); not pinned", settings.loop.cpus, exc)
     # Ctrl-C goes to the whole process group and systemd's stop to the whole cgroup: the parent orders the
     # landing (StopRequest); the child must not die before it has flown it.
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -474,6 +493,7 @@ class ProcessRuntime:
         proc.daemon = False  # it must outlive a killed parent long enough to land the vehicle
         proc.start()
         theirs.close()
+        keep_off_cpus(self.settings.loop.cpus)
         self._sock, self._proc, self.pid = ours, proc, proc.pid
         atexit.register(self._at_exit)
         self._rx = threading.Thread(target=self._receive, name="gs-loop-rx", daemon=True)

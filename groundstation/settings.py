@@ -165,6 +165,20 @@ class LoopSettings(_Frozen):
     process: bool = Field(True, description="serve/demo: run the control loop (link, mocap, estimator, supervisor, "
                           "controller, recorder) in a process of its own, so that no REST/websocket/dashboard work "
                           "shares its interpreter (docs/runtime.md §Process); false: a thread of the server's process")
+    cpus: tuple[int, ...] = Field((), description="with loop.process: the CPUs the control loop's process runs on "
+                                  "(sched_setaffinity; the server's process then keeps off them when others are "
+                                  "left); (): no pinning. docs/runtime.md §Process")
+
+    @field_validator("cpus")
+    @classmethod
+    def _cpus_exist(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        n = os.cpu_count() or 1
+        bad = [c for c in v if not 0 <= c < n]
+        if bad:
+            raise ValueError(f"loop.cpus: no CPU {bad} on this machine (0..{n - 1})")
+        if len(set(v)) != len(v):
+            raise ValueError("loop.cpus: a CPU is listed twice")
+        return tuple(sorted(v))
 
 
 class GeofenceAction(StrEnum):

@@ -17,6 +17,7 @@ tests/test_faults.py::test_server_process_killed_mid_flight_the_loop_process_lan
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import math
 import multiprocessing
@@ -179,15 +180,33 @@ async def _wait(pred: Any, timeout_s: float, what: str, rt: ProcessRuntime) -> N
         await asyncio.sleep(0.05)
 
 
+def _all_threads_affinity(cpus: set[int]) -> None:
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(int(tid), cpus)
+
+
 def test_process_runtime_flies_the_fake_vehicle_and_lands_before_it_stops(tmp_path: Path) -> None:
+    """The flight above, pinned (``loop.cpus``, on a machine with 2+ CPUs): the child (every thread of it) on the
+    last CPU, every thread of this process off it."""
+    import psutil
+
     veh = _Vehicle(tmp_path)
     ticks: list[Snapshot] = []
+    n_cpu = len(os.sched_getaffinity(0))
+    before = set(os.sched_getaffinity(0))
+    pin = (max(before),) if n_cpu >= 2 else ()
+    settings = veh.settings.model_copy(update={"loop": veh.settings.loop.model_copy(update={"cpus": pin})})
 
     async def fly() -> dict[str, Any]:
-        rt = ProcessRuntime(veh.settings)
+        rt = ProcessRuntime(settings)
         await rt.start()
         try:
             assert rt.pid is not None and rt.pid != os.getpid() and rt.failure() == ""
+            if pin:
+                assert set(psutil.Process(rt.pid).cpu_affinity()) == set(pin)  # the child and its threads
+                tids = os.listdir("/proc/self/task")
+                assert all(set(os.sched_getaffinity(int(t))) == before - set(pin) for t in tids)
             await _wait(lambda: rt.loop.latest().supervisor.state is SupervisorState.READY, 30.0, "ready", rt)
             assert (await rt.commands.call(ca.RecorderStart("proc"))).ok
             out = await rt.commands.call(ca.Arm(), timeout_s=10.0)
@@ -212,6 +231,7 @@ def test_process_runtime_flies_the_fake_vehicle_and_lands_before_it_stops(tmp_pa
         res = asyncio.run(asyncio.wait_for(fly(), 120.0))
     finally:
         veh.close()
+        _all_threads_affinity(before)  # this test process runs on
     assert res["hover"]["state"] is SupervisorState.FLYING and abs(res["hover"]["z"] - 1.0) < 0.1, res["hover"]
     assert res["exit"] == 0 and res["stop_reply"] is not None and res["stop_reply"].disarmed
     assert res["after"].status is ca.OutcomeStatus.REFUSED and "stopped" in res["after"].detail

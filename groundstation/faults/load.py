@@ -63,6 +63,7 @@ class LoadConfig:
     client_nice: int = 10  # their nice increment: remote clients would not use the ground station's CPU
     gs_realtime_priority: int = 0  # loop.realtime_priority of the ground station (0: normal scheduling)
     loop_process: bool = True  # loop.process: the control loop in its own process (False: a thread of the server's)
+    loop_cpus: tuple[int, ...] = ()  # loop.cpus: the loop's process pinned there; the clients keep off them
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -151,7 +152,7 @@ class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
     def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0,
-                 loop_process: bool = True) -> None:
+                 loop_process: bool = True, loop_cpus: tuple[int, ...] = ()) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
@@ -161,6 +162,8 @@ class GroundStationProcess:
         if realtime_priority:
             cmd += ["--set", f"loop.realtime_priority={realtime_priority}"]
         cmd += ["--set", f"loop.process={json.dumps(loop_process)}"]
+        if loop_cpus:
+            cmd += ["--set", f"loop.cpus={json.dumps(list(loop_cpus))}"]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
@@ -310,11 +313,15 @@ def _client_worker(args: tuple[str, int, int, int, int, LoadConfig, float]) -> C
     return asyncio.run(_clients(*args))
 
 
-def _client_init(nice: int) -> None:
-    """Worker start-up: lower priority (on one machine the clients share the ground station's cores; remote
-    clients would not)."""
+def _client_init(nice: int, avoid_cpus: tuple[int, ...] = ()) -> None:
+    """Worker start-up: lower priority, and off the control loop's CPUs (``--loop-cpu``) when it has some (on one
+    machine the clients share the ground station's cores; remote clients would not)."""
     with contextlib.suppress(OSError):
         os.nice(nice)
+    if avoid_cpus:
+        from groundstation.loop_process import keep_off_cpus
+
+        keep_off_cpus(avoid_cpus)
 
 
 def _warm_up() -> bool:
@@ -365,7 +372,8 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
 async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
-    gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process)
+    gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process,
+                              loop_cpus=cfg.loop_cpus)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
@@ -377,7 +385,8 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
             cs = ClientStats()
             k = max(1, cfg.client_procs)
             with concurrent.futures.ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn"),
-                                                        initializer=_client_init, initargs=(cfg.client_nice,)) as pool:
+                                                        initializer=_client_init,
+                                                        initargs=(cfg.client_nice, cfg.loop_cpus)) as pool:
                 warm = [asyncio.wrap_future(pool.submit(_warm_up)) for _ in range(k)]
                 await asyncio.wait_for(asyncio.gather(*warm), 60.0)  # processes up and imported, not measured
                 rec_load, ph_load = await _record(client, base, "load", cfg.duration_s, cfg, cs, gs.proc.pid,
@@ -451,11 +460,13 @@ def main(argv: list[str] | None = None) -> int:
                    "(SCHED_FIFO 1-99 for its control-loop thread; 0: normal scheduling)")
     p.add_argument("--thread", action="store_true", help="loop.process=false: the control loop on a thread of the "
                    "server's process (the default is a process of its own)")
+    p.add_argument("--loop-cpu", type=int, action="append", default=[], help="loop.cpus: pin the control loop's "
+                   "process to this CPU (repeatable); the server's process and the clients keep off it")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
-                     loop_process=not a.thread,
+                     loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu),
                      wall_limit_s=a.duration + 2 * a.idle + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
