@@ -56,6 +56,8 @@ def test_fixed_bodies_reuse_their_bytes_and_stay_exact() -> None:
                        for t in targets]  # the same names and ids at new poses
             fixed = targets
         bodies = vehicle + list(fixed)
+        if k % 13 == 5:
+            bodies = bodies[::-1]  # the same objects at other places (the bytes are reused by place)
         assert s.capture(k * 0.01, bodies).payload == _reference(k + 1, int(round(k * 0.01 * 1e6)), bodies), k
 
 
@@ -72,6 +74,11 @@ def test_exact_encoder_keeps_wire_errors() -> None:
     s = MocapStreamer(MocapStreamConfig(), seed=0)
     with pytest.raises(wire.WireError):
         s.capture(0.0, [BodyPose(1, "x" * 17, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))])
+    with pytest.raises(wire.WireError):  # 9 characters, 18 bytes of UTF-8
+        s.capture(0.0, [BodyPose(1, "\u00e9" * 9, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))])
+    for k in range(3):  # new pose objects under one name (its encoded name is kept after the first)
+        ok = [BodyPose(1, "\u00e9" * 8, (0.1 * k, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]
+        assert s.capture(0.0, ok).payload == _reference(s.frames_captured, 0, ok)
     with pytest.raises(wire.WireError):
         s.capture(0.0, [BodyPose(i, f"b{i}", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) for i in range(33)])
 

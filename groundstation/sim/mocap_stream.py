@@ -72,8 +72,11 @@ class MocapStreamer:
         self._frame = 0
         self.frames_captured = 0
         self.frames_dropped = 0
-        # no noise, no dropouts: every body tracked with its true pose; the previous frame's packed bodies by id()
-        self._segments: dict[int, tuple[BodyPose, bytes]] = {}
+        # no noise, no dropouts: every body tracked with its true pose; the previous frame's bodies and their packed
+        # bytes, by position in the list
+        self._prev_bodies: list[BodyPose] = []
+        self._prev_segments: list[bytes] = []
+        self._names: dict[str, bytes] = {}  # UTF-8 of the body names seen (at most 16 bytes each)
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
@@ -103,29 +106,32 @@ class MocapStreamer:
         """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py).
 
         The header and each body are packed by their precompiled structs (little-endian, no padding: the
-        concatenation is the one-call layout); a pose object that was in the previous frame too (a fixed target,
-        an immutable ``BodyPose``) reuses its packed bytes.
+        concatenation is the one-call layout); a pose object that was at the same place in the previous frame too
+        (a fixed target: an immutable ``BodyPose``, the same object every frame) reuses its packed bytes.
         """
-        if len(bodies) > wire.MAX_BODIES:
+        n_bodies = len(bodies)
+        if n_bodies > wire.MAX_BODIES:
             return self._encode_checked(t_us, bodies)  # raises wire's WireError
-        prev, segs = self._segments, {}
-        parts = [_HEADER.pack(wire.MAGIC, wire.VERSION, len(bodies), 0, self._frame & 0xFFFFFFFF, t_us, 0)]
-        for b in bodies:
-            hit = prev.get(id(b))
-            if hit is not None and hit[0] is b:
-                seg = hit[1]
-            else:
+        prev, prev_segs, names = self._prev_bodies, self._prev_segments, self._names
+        n_prev = len(prev)
+        parts = [_HEADER.pack(wire.MAGIC, wire.VERSION, n_bodies, 0, self._frame & 0xFFFFFFFF, t_us, 0)]
+        for i, b in enumerate(bodies):
+            if i < n_prev and prev[i] is b:
+                parts.append(prev_segs[i])
+                continue
+            name = names.get(b.name)
+            if name is None:
                 name = b.name.encode("utf-8")
                 if len(name) > 16:
                     return self._encode_checked(t_us, bodies)  # raises wire's WireError
-                p = b.p_enu_m
-                q = b.q_wxyz
-                n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-                seg = _BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], q[0] / n, q[1] / n, q[2] / n,
-                                 q[3] / n, 0)
-            segs[id(b)] = (b, seg)
-            parts.append(seg)
-        self._segments = segs
+                names[b.name] = name
+            p = b.p_enu_m
+            q = b.q_wxyz
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            parts.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], q[0] / n, q[1] / n,
+                                    q[2] / n, q[3] / n, 0))
+        self._prev_bodies = list(bodies)
+        self._prev_segments = parts[1:]
         payload = b"".join(parts)
         return payload + _CRC.pack(zlib.crc32(payload))
 
