@@ -17,7 +17,9 @@ Jitter is measured from the recordings (each row is one tick, ``t_s`` is the tic
 nominal periods (a missing row would show as a gap).
 
 Fairness on a shared machine: the idle baseline is the periods of *both* idle windows pooled (before and after
-the load, so a change of background load during the run shows in both), and each phase records the 1-minute
+the load, so a change of background load during the run shows in both), each half as long as the loaded one by
+default (a p99 of 350 periods, what 10 s at 35 Hz gave, is the 4th-largest value: it swung 0.09-0.6 ms between
+runs on this VM; pooled, the two p99s rest on the same number of periods), and each phase records the 1-minute
 load average and the ground station's CPU use (server + control-loop processes), so a ratio can be read
 against what else ran. The clients run in ``client_procs`` worker processes (not the ground station's, nor this
 driver's), their share of each client kind spread evenly, so one client process's own event loop does not cap
@@ -53,7 +55,7 @@ RATE_HZ = 35.0
 @dataclass(frozen=True, slots=True)
 class LoadConfig:
     duration_s: float = 60.0
-    idle_s: float = 10.0
+    idle_s: float = 30.0  # each idle window; the two pooled give as many periods as the loaded one (60 s)
     rest: int = 50
     rest_hz: float = 10.0
     ws: int = 20
@@ -450,7 +452,8 @@ _PHASES = ("idle_before", "loaded", "idle_after")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m groundstation.faults.load", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=60.0, help="loaded recording, s")
-    p.add_argument("--idle", type=float, default=10.0, help="idle recording, s")
+    p.add_argument("--idle", type=float, default=None, help="each idle recording (before, after), s; default half "
+                   "the loaded duration, so that the pooled idle p99 rests on as many periods as the loaded one")
     p.add_argument("--rest", type=int, default=50)
     p.add_argument("--ws", type=int, default=20)
     p.add_argument("--dashboards", type=int, default=5)
@@ -464,10 +467,11 @@ def main(argv: list[str] | None = None) -> int:
                    "process to this CPU (repeatable); the server's process and the clients keep off it")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
-    cfg = LoadConfig(duration_s=a.duration, idle_s=a.idle, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
+    idle_s = a.idle if a.idle is not None else a.duration / 2.0
+    cfg = LoadConfig(duration_s=a.duration, idle_s=idle_s, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
                      loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu),
-                     wall_limit_s=a.duration + 2 * a.idle + 180.0)
+                     wall_limit_s=a.duration + 2 * idle_s + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
