@@ -37,6 +37,7 @@ import asyncio
 import atexit
 import concurrent.futures
 import contextlib
+import gc
 import itertools
 import logging
 import multiprocessing
@@ -134,6 +135,7 @@ class Stopped:
 
     disarmed: bool
     snapshots_dropped: int  # snapshots the main process was too slow to take (its views only; the recording has all)
+    gc_summary: str = ""  # GcPacer: collections per generation and their longest pause
 
 
 # --------------------------------------------------------------------------------------------- codec
@@ -184,6 +186,48 @@ def _socket_pair() -> tuple[socket.socket, socket.socket]:
 
 
 # ---------------------------------------------------------------------------------------------- child
+class GcPacer:
+    """The cyclic garbage collector of the loop's process, run only right after a tick.
+
+    CPython collects when allocations pass a threshold, wherever that happens: inside a tick, or between a
+    deadline and the tick it wakes (a lockstep flight measured here: generation-0 pauses up to 6 ms, generation-1
+    1.4 ms typical and 7.5 ms max on the loaded VM). Here automatic collection is off (``gc.disable``) and
+    ``after_tick`` runs the collection CPython would have run (same thresholds, same generation choice; a full
+    collection without CPython's extra long-lived-objects condition, so at least as often) once the
+    tick's command is sent and its snapshot published: the time until the next tick is the loop's idle time.
+    Everything built at start-up is frozen already (``Runtime.start``: ``gc.freeze``), so a collection walks only
+    what was allocated since. Ticks come at least every 0.1 s (the idle housekeeping), so nothing accumulates.
+    """
+
+    def __init__(self) -> None:
+        self._thresholds = gc.get_threshold()
+        self.collections = [0, 0, 0]
+        self.max_ms = [0.0, 0.0, 0.0]
+        self._was_enabled = gc.isenabled()
+        gc.disable()
+
+    def after_tick(self) -> None:
+        c0, c1, c2 = gc.get_count()
+        t0, t1, t2 = self._thresholds
+        if t0 <= 0 or c0 <= t0:
+            return
+        gen = 2 if c2 > t2 else 1 if c1 > t1 else 0  # CPython's choice (gc_collect_generations), oldest first
+        start = time.perf_counter()
+        gc.collect(gen)
+        ms = (time.perf_counter() - start) * 1e3
+        self.collections[gen] += 1
+        if ms > self.max_ms[gen]:
+            self.max_ms[gen] = ms
+
+    def summary(self) -> str:
+        return ", ".join(f"gen{g} {n}x max {m:.2f} ms" for g, (n, m) in enumerate(zip(self.collections, self.max_ms,
+                                                                                       strict=True)))
+
+    def close(self) -> None:
+        if self._was_enabled:
+            gc.enable()
+
+
 class _ChildBridge:
     """Child side of the socket, on the child's event loop: requests in (``add_reader``), snapshots and
     replies out (``MSG_DONTWAIT``; replies that do not fit wait in ``_outbox``, flushed by ``add_writer``)."""
@@ -196,6 +240,7 @@ class _ChildBridge:
         self._writer_on = False
         self.requests: asyncio.Queue[CommandRequest | StopRequest | None] = asyncio.Queue()  # None: parent gone
         self.snapshots_dropped = 0
+        self.gc: GcPacer | None = None  # set once the runtime runs (child_main)
         self._closed = False
         aloop.add_reader(sock.fileno(), self._on_readable)
 
@@ -238,6 +283,8 @@ class _ChildBridge:
 
     def on_tick(self, s: Snapshot) -> None:
         self.send_snapshot(s, True)
+        if self.gc is not None:
+            self.gc.after_tick()
 
     def _dropped(self) -> None:
         self.snapshots_dropped += 1
@@ -330,6 +377,7 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
         await bridge.drain()
         bridge.close()
         return
+    bridge.gc = GcPacer()
     rt.loop.on_tick = bridge.on_tick
     bridge.send_control(Started(rt.realtime, rt.loop.mocap_config, os.getpid()))
     stop = StopRequest(land_first=True, land_timeout_s=60.0)
@@ -367,7 +415,10 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
             disarmed = False
         for t in list(pending):
             t.cancel()
-        bridge.send_control(Stopped(disarmed, bridge.snapshots_dropped))
+        log.info("control loop process: garbage collections after ticks: %s; snapshots not delivered: %d",
+                 bridge.gc.summary(), bridge.snapshots_dropped)
+        bridge.gc.close()
+        bridge.send_control(Stopped(disarmed, bridge.snapshots_dropped, bridge.gc.summary()))
         await bridge.drain()
         bridge.close()
 

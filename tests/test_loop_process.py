@@ -335,3 +335,50 @@ def test_the_child_never_blocks_on_a_slow_parent_and_never_loses_a_reply() -> No
     assert req is None  # the parent closed its end
     print(f"\n{len(snaps)} snapshots delivered, {dropped} dropped while the parent did not read; "
           f"2000 sends in {worst * 1e3:.1f} ms")
+
+
+def test_gc_runs_only_after_ticks_with_cpythons_thresholds_and_frees_cycles() -> None:
+    """``GcPacer``: allocations past the threshold trigger no collection by themselves; ``after_tick`` runs the one
+    CPython would have run (generation 0, then 1 every 10th, 2 every 100th at the default thresholds) and frees
+    cyclic garbage; ``close`` gives automatic collection back."""
+    import gc
+    import weakref
+
+    from groundstation.loop_process import GcPacer
+
+    class Node:
+        pass
+
+    seen: list[int] = []
+
+    def cb(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            seen.append(info["generation"])
+
+    gc.collect()
+    pacer = GcPacer()
+    gc.callbacks.append(cb)
+    try:
+        assert not gc.isenabled()
+        t0, t1, t2 = gc.get_threshold()
+        a, b = Node(), Node()
+        a.peer, b.peer = b, a  # type: ignore[attr-defined]
+        ref = weakref.ref(a)
+        del a, b
+        keep = [Node() for _ in range(5 * t0)]  # far past the generation-0 threshold
+        assert seen == [] and ref() is not None  # no collection by itself
+        pacer.after_tick()
+        assert seen == [0] and ref() is None  # one, the young generation, and the cycle is gone
+        for _ in range(3 * t1 * t2):
+            keep.append([Node() for _ in range(t0 + 1)])  # net allocations past the threshold each "tick"
+            pacer.after_tick()
+            if len(keep) > 20:
+                del keep[:10]
+        n0, n1, n2 = (seen.count(g) for g in (0, 1, 2))
+        assert n0 > n1 > n2 >= 1 and n1 >= t2  # older generations at CPython's cadence (about 1 in 10)
+        assert pacer.collections[0] + pacer.collections[1] + pacer.collections[2] == len(seen)
+        assert "gen0" in pacer.summary()
+    finally:
+        gc.callbacks.remove(cb)
+        pacer.close()
+    assert gc.isenabled()
