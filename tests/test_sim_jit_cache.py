@@ -55,7 +55,8 @@ class _FakeCache:
 
 
 def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    caches = {name: _FakeCache(tmp_path) for name in ("_free_flight", "_battery_step", "_cell_ocv_v")}
+    caches = {name: _FakeCache(tmp_path) for name in ("_free_flight_bound", "_vec", "_free_flight", "_battery_step",
+                                                       "_cell_ocv_v")}
     for name, cache in caches.items():
         monkeypatch.setattr(getattr(physics_jit, name), "_cache", cache)
     stamp = tmp_path / "physics_jit.callees.sha256"

@@ -278,8 +278,9 @@ if FREE_FLIGHT_AVAILABLE:
                             _vec(iv, I_XFRC), _vec(iv, I_S), _vec(iv, I_C), f, iv, n_steps)
 
     def _drop_stale_cache() -> None:
-        """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` inlines
-        ``rate_loop_jit._kernel`` and the battery tables of ``disturbances``, so a change there would leave a stale
+        """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` (and ``_free_flight_bound``,
+        compiled with it) inlines ``rate_loop_jit._kernel`` and the battery tables of ``disturbances``, so a change
+        there would leave a stale
         compiled kernel (old gains law, old limits). Their source hash is kept beside the cache; a change flushes
         this module's cached kernels (recompiled once, ~5 s)."""
         import hashlib
