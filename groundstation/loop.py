@@ -33,6 +33,7 @@ from typing import Protocol
 
 from pydantic import ValidationError
 
+from controllers._fastinit import fast_constructor
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
 from controllers.gains import GainError, check_reference, validate_gains
 from controllers.geometry import euler_zyx_from_R
@@ -47,7 +48,7 @@ from controllers.trajectory import (
     land,
     takeoff,
 )
-from controllers.types import ControlOutput, FlightState, Mat3, Setpoint, Vec3
+from controllers.types import ControlOutput, FlightState, Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
 from groundstation.estimator import Estimator, VehicleEstimate
@@ -135,17 +136,14 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
 
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
 _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
-_isfinite = math.isfinite
+_isfinite, _acos, _monotonic = math.isfinite, math.acos, time.monotonic
+_make_sup_inputs = fast_constructor(SupervisorInputs, 9)
 
 
 async def _settle(iterations: int = 3) -> None:
     """Let the event loop run the callbacks a ``stop()`` scheduled (transport close, socket release)."""
     for _ in range(iterations):
         await asyncio.sleep(0)
-
-
-def _tilt(R: Mat3) -> float:
-    return math.acos(max(-1.0, min(1.0, R[2][2])))
 
 
 # ---------------------------------------------------------------------------------------- the loop
@@ -495,10 +493,22 @@ class ControlLoop:
                 _isfinite(com_p[0]) and _isfinite(com_p[1]) and _isfinite(com_p[2])
                 and (com_v is None or (_isfinite(com_v[0]) and _isfinite(com_v[1]) and _isfinite(com_v[2])))):
             fault = "non-finite estimate"
-        return SupervisorInputs(
-            t_s=now, link_connected=ls.connected, vehicle_armed=ls.armed, mocap_age_s=self._mocap_age(now),
-            preflight_problems=self._preflight(), com_p_m=com_p, com_v_m_s=com_v,
-            tilt_rad=_tilt(est.R_wb) if est is not None else math.nan, fault=fault)
+        # ``_mocap_age(now)`` and ``_tilt(R)``, written out (once a tick)
+        t_pose = self._last_pose_t_s
+        if _isfinite(t_pose):
+            age = (now if self._lockstep else _monotonic()) - t_pose
+            age = age if age > 0.0 else 0.0  # max(0.0, age)
+        else:
+            age = math.inf
+        if est is not None:
+            c = est.R_wb[2][2]
+            c = c if c < 1.0 else 1.0  # max(-1.0, min(1.0, c)), NaN included
+            tilt = _acos(c if c > -1.0 else -1.0)
+        else:
+            tilt = math.nan
+        # SupervisorInputs(t_s, link_connected, vehicle_armed, mocap_age_s, preflight_problems, com_p_m, com_v_m_s,
+        #                  tilt_rad, fault), positional
+        return _make_sup_inputs(now, ls.connected, ls.armed, age, self._preflight(), com_p, com_v, tilt, fault)
 
     def _apply_decision(self, d: Decision, now: float, est: VehicleEstimate | None) -> None:
         for e in d.events:
