@@ -73,6 +73,10 @@ class _Pair:
     def rc(self, roll: int, pitch: int, thr: int, yaw: int, ch6: int = UINT16) -> None:
         self.send(self.gcs.rc_channels_override_encode(1, 1, roll, pitch, thr, yaw, UINT16, ch6, UINT16, UINT16))
 
+    def rc8(self, *chans: int) -> None:
+        """All eight channels given (no 65535 field), as the project's GCS and the lockstep bench send them."""
+        self.send(self.gcs.rc_channels_override_encode(1, 1, *chans))
+
     def hb(self) -> None:
         self.send(self.gcs.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
 
@@ -174,3 +178,41 @@ def test_land_detector_timers_restart_after_a_skipped_lift_off() -> None:
     _fly(p, 0.5, lambda i: (1500, 1500, 1100, 1500))
     _fly(p, 12.0, lambda i: (1500, 1500, 1000, 1500))  # disarms during this, at the same pass for both
     assert not p.fast.armed
+
+
+def test_new_sticks_every_frame_give_the_full_passes_outputs() -> None:
+    """A GCS flying rates sends new sticks every frame (all eight channels, the override's one-comparison path):
+    the passes between the overrides take the shortcut, with the same outputs as full passes, through a parameter
+    change, a servo taken back from DO_SET_SERVO, a mode change, a throttle cut and the GCS failsafe."""
+    p = _Pair()
+    _fly(p, 0.2, lambda i: (1500, 1500, 1000, 1500))
+    p.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.ACRO)
+    p.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    p.state = _state(p_enu_m=(0.0, 0.0, 1.0), on_ground=False)
+
+    def frames(n: int, thr: int = 1600, ch6: int = 1500, k0: int = 0) -> None:
+        for i in range(n):
+            k = k0 + i
+            if i % 2 == 0:  # every 10 ms: roll, pitch, throttle, yaw and the arm servo all move
+                p.rc8(1500 + (k * 37) % 200 - 100, 1500 - (k * 13) % 90, thr + (k % 5), 1460 + (k * 7) % 80, 0,
+                      ch6 + (k * 11) % 60, 1000 + 600 * ((k // 40) % 2), 0)
+            if i % 200 == 0:
+                p.hb()
+            p.tick()
+
+    steady0, passes0 = p.steady, p.passes
+    frames(800)
+    assert p.steady - steady0 > 0.4 * (p.passes - passes0)  # the pass after each override is full, the next not
+    p.send(p.gcs.param_set_encode(1, 1, b"ACRO_Y_RATE", 90.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+    frames(100, k0=800)
+    p.command(mavlink2.MAV_CMD_DO_SET_SERVO, 6, 1250)
+    frames(60, ch6=0, k0=900)  # RC6 0: the DO_SET_SERVO holds
+    frames(60, k0=960)  # RC6 back: takes the servo back
+    p.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.STABILIZE)
+    frames(100, k0=1020)
+    p.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.ACRO)
+    frames(100, k0=1120)
+    frames(700, thr=1000, k0=1220)  # throttle cut in the air: rates follow the sticks until the 3 s hold ends
+    frames(200, k0=1920)
+    _fly(p, 6.0, lambda i: (1500, 1500, 1600, 1500), hb=False)  # the GCS failsafe: LAND
+    assert p.fast.mode == Mode.LAND
