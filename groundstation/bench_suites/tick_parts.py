@@ -15,6 +15,14 @@ Two conditions per piece:
   controller and the link under the runtime bench's load agree within ~30 %); it is sensitive to the machine's
   load (other processes share the caches), so compare figures of the same run, or medians of several.
 * ``tick_part_<piece>_warm_cpu_us_median``: the same call in a tight loop (caches hot): its pure compute cost.
+* ``tick_part_<piece>_idle_cpu_us_median``: each call after a 5 ms sleep (``IDLE_S``, the loop thread's wait
+  between two frames at 200 Hz; a quarter of the calls). On this shared 2-core VM this is the condition that
+  predicts the runtime (tests of session 4: a controller step costs 2-10 us warm, 22-40 us after the JSON burst,
+  55-60 us after a 5 ms sleep, whether compiled or pure Python; a call that does nothing ~6 us; spinning for the
+  5 ms instead of sleeping did not help): while the thread waits, other threads and processes evict its code
+  and data from every cache level, and the refill, not the interpretation, is most of a tick's cost. (Each piece
+  pays the whole refill here; in a tick the pieces share part of it, the interpreter's own code and data, so
+  the idle sum overstates a tick.)
 
 Pieces (inputs: a hover at 1 m with a small attitude wobble and noise, 200 Hz, the default settings' vehicle,
 gains and link as the runtime bench flies them; the supervisor in ``flying``):
@@ -32,8 +40,9 @@ gains and link as the runtime bench flies them; the supervisor in ``flying``):
   a sleeping receiver, which the runtime's sender also pays, is not included);
 * ``send_command``: ``MavlinkLink.send_command`` (= ``rc_encode`` + ``rc_frame_send`` + checks);
 * ``udp_sendto``: the bare ``sendto`` of a datagram of that size (the floor of ``rc_frame_send``);
-* ``tick_parts_sum_cpu_us_median``: the sum of the cold medians of the pieces of the timed tick (``send_command``
-  standing for its parts), the compute the loop's own glue comes on top of.
+* ``tick_parts_sum_cpu_us_median`` (``_warm_``, ``_idle_``: the other conditions): the sum of the medians of the
+  pieces of the timed tick (``send_command`` standing for its parts), the compute the loop's own glue comes on top
+  of.
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ from typing import Any
 
 from groundstation.bench_suites.runtime_io import drain as drain_sink
 
+IDLE_S = 0.005  # the time between two mocap frames at 200 Hz
 _POLLUTE = [{"id": i, "name": f"body{i}", "p": [0.1 * i, 0.2, 1.0], "ok": True} for i in range(1200)]
 
 
@@ -58,11 +68,17 @@ def _pollute() -> None:
     json.dumps(_POLLUTE)
 
 
-def _timed_all(pieces: dict[str, Callable[[int], Any]], n: int, cold: bool) -> dict[str, float]:
+def _idle() -> None:
+    """What the loop thread does between two frames at 200 Hz: nothing, for 5 ms (others run meanwhile)."""
+    time.sleep(IDLE_S)
+
+
+def _timed_all(pieces: dict[str, Callable[[int], Any]], n: int, cold: bool | str) -> dict[str, float]:
     """Median CPU time of each ``step(i)``, us, with the timer's own cost subtracted. The pieces take turns
-    (one call of each per round), so that a change of the machine's load shifts them all alike."""
+    (one call of each per round), so that a change of the machine's load shifts them all alike. ``cold``: True
+    (the JSON burst before each call), False (nothing: warm), "idle" (a 5 ms sleep before each call)."""
     tt = time.thread_time
-    pol = _pollute if cold else (lambda: None)
+    pol = _idle if cold == "idle" else (_pollute if cold else (lambda: None))
     samples: dict[str, list[float]] = {name: [] for name in pieces}
     base: list[float] = []
     steps = list(pieces.items())
@@ -218,10 +234,12 @@ async def _bench(n: int) -> dict[str, float]:
                 drain()
 
         both("udp_sendto", sendto)
-        for cold, suffix in ((True, ""), (False, "_warm")):
+        conditions: tuple[tuple[bool | str, str, int], ...] = (
+            (True, "", n), (False, "_warm", n), ("idle", "_idle", max(100, n // 4)))
+        for cold, suffix, n_cond in conditions:
             for f in fresh:
                 f()
-            for name, us in _timed_all(pieces, n, cold).items():
+            for name, us in _timed_all(pieces, n_cond, cold).items():
                 out[f"tick_part_{name}{suffix}_cpu_us_median"] = round(us, 2)
         tx.close()
     finally:
@@ -229,7 +247,9 @@ async def _bench(n: int) -> dict[str, float]:
         sink.close()
     parts = ("pose_guard", "estimator", "com_model", "supervisor", "trajectory", "controller", "link_status",
              "send_command")
-    out["tick_parts_sum_cpu_us_median"] = round(sum(out[f"tick_part_{p}_cpu_us_median"] for p in parts), 2)
+    for suffix in ("", "_warm", "_idle"):
+        out[f"tick_parts_sum{suffix}_cpu_us_median"] = round(
+            sum(out[f"tick_part_{p}{suffix}_cpu_us_median"] for p in parts), 2)
     return out
 
 
