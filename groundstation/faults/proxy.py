@@ -337,7 +337,10 @@ class MavlinkFaultProxy:
         self._v_sock.bind(("127.0.0.1", 0))
         self.gcs: tuple[str, int] | None = None
         self._lock = threading.Lock()
-        self._faults: list[tuple[LinkFault, float, random.Random]] = []
+        # each active fault: (fault, start time, (uplink rng, downlink rng)): one stream per direction, so that in
+        # lockstep the downlink's corruption depends only on the downlink's packets (the uplink carries
+        # wall-clock traffic too: the GCS heartbeat, the preflight's retries)
+        self._faults: list[tuple[LinkFault, float, tuple[random.Random, random.Random]]] = []
         self._pending: list[LinkFault] = []
         self._n = dict.fromkeys(LinkProxyStats.__slots__, 0)
         from pymavlink.dialects.v20 import ardupilotmega as mav2
@@ -394,7 +397,7 @@ class MavlinkFaultProxy:
         self._v_sock.close()
 
     # ------------------------------------------------------------------ the clock and the faults
-    def _current(self, at_frame: bool = False) -> list[tuple[LinkFault, random.Random]]:
+    def _current(self, at_frame: bool = False) -> list[tuple[LinkFault, tuple[random.Random, random.Random]]]:
         """The active faults. In lockstep an injected fault starts only at a frame boundary (``at_frame``):
         the GCS's ack of the previous frame has then passed, and every later frame is acked by someone."""
         t = self.clock()
@@ -402,12 +405,13 @@ class MavlinkFaultProxy:
             return []
         with self._lock:
             if at_frame or not self.lockstep:
-                self._faults.extend((f, t, random.Random(f.seed)) for f in self._pending)
+                self._faults.extend((f, t, (random.Random(f"{f.seed}/uplink"), random.Random(f.seed)))
+                                    for f in self._pending)
                 self._pending.clear()
             self._faults = [(f, t0, r) for (f, t0, r) in self._faults if t < t0 + f.duration_s]
             return [(f, r) for (f, _t0, r) in self._faults]
 
-    def _uplink_cut(self, cur: list[tuple[LinkFault, random.Random]]) -> bool:
+    def _uplink_cut(self, cur: list[tuple[LinkFault, tuple[random.Random, random.Random]]]) -> bool:
         return any(f.kind in (LinkFaultKind.CUT, LinkFaultKind.CUT_UPLINK) for f, _ in cur)
 
     def on_frame(self, t_s: float) -> None:
@@ -448,12 +452,12 @@ class MavlinkFaultProxy:
             b = bytearray(x for x in b if x not in _STX) or bytearray(b"\x00")
         return bytes(b)
 
-    def _up(self, data: bytes, cur: list[tuple[LinkFault, random.Random]]) -> None:
+    def _up(self, data: bytes, cur: list[tuple[LinkFault, tuple[random.Random, random.Random]]]) -> None:
         if self._uplink_cut(cur):
             with self._lock:
                 self._n["up_dropped"] += 1
             return
-        for f, rng in cur:
+        for f, (rng, _) in cur:
             if f.kind is LinkFaultKind.GARBAGE:
                 if rng.random() < f.garbage_per_packet:
                     self._sendto(self._v_sock, self._junk(rng, True), self.vehicle, "garbage_sent")
@@ -463,13 +467,13 @@ class MavlinkFaultProxy:
                         self._n["corrupted"] += 1
         self._sendto(self._v_sock, data, self.vehicle, "up")
 
-    def _down(self, data: bytes, cur: list[tuple[LinkFault, random.Random]]) -> None:
+    def _down(self, data: bytes, cur: list[tuple[LinkFault, tuple[random.Random, random.Random]]]) -> None:
         assert self.gcs is not None
         if any(f.kind in (LinkFaultKind.CUT, LinkFaultKind.CUT_DOWNLINK) for f, _ in cur):
             with self._lock:
                 self._n["down_dropped"] += 1
             return
-        for f, rng in cur:
+        for f, (_, rng) in cur:
             if f.kind is LinkFaultKind.GARBAGE:
                 if rng.random() < f.garbage_per_packet:
                     self._sendto(self._gs_sock, self._junk(rng, False), self.gcs, "garbage_sent")
