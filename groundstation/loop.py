@@ -170,6 +170,7 @@ class ControlLoop:
         self._mocap_cfg: MocapConfig = settings.mocap  # the source in use (immutable; swapped by SetMocapSource)
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
+        self._spin_s = min(settings.loop.spin_us * 1e-6, 0.2 * self._period_s)  # the deadline's last stretch, s
         self._sup = Supervisor(settings.safety)
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
@@ -386,17 +387,23 @@ class ControlLoop:
         aloop = asyncio.get_running_loop()
         period = self._period_s
         # The selector's timeout has 1 ms resolution (and wakes up to 1 ms late): await to ~1.5 ms before the
-        # deadline, then sleep the rest with time.sleep (clock_nanosleep: ~50 us timer slack, the GIL released,
-        # no busy-wait; other callbacks wait at most that long) so the period jitter stays well below 1 ms.
-        final_s = min(0.0015, 0.2 * period)
+        # deadline, then sleep with time.sleep (clock_nanosleep, the GIL released; other callbacks wait at most
+        # that long) to ``loop.spin_us`` before it, and spin the rest on the clock. Why the spin: a CPU that
+        # sleeps until the deadline wakes late (on this VM a halted vCPU's timer wake-up: ~0.15 ms typical, p99
+        # 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms, docs/runtime.md §Process); it costs spin_us of CPU a tick.
+        spin_s = self._spin_s
+        final_s = max(min(0.0015, 0.2 * period), spin_s)
         next_t = aloop.time() + period
+        monotonic = time.monotonic  # the event loop's clock (aloop.time)
         while self._running:
             delay = next_t - aloop.time() - final_s
             if delay > 0:
                 await asyncio.sleep(delay)
-            rest = next_t - aloop.time()
+            rest = next_t - monotonic() - spin_s
             if rest > 0.0:
                 time.sleep(rest)
+            while monotonic() < next_t:
+                pass
             self._tick(self._clock.now_s())
             next_t += period
             now = aloop.time()

@@ -162,6 +162,9 @@ class LoopSettings(_Frozen):
     realtime_priority: int = Field(0, ge=0, le=99, description="0: normal scheduling; 1-99: SCHED_FIFO priority of "
                                    "the control loop's thread while the runtime runs (Linux, CAP_SYS_NICE; threads "
                                    "and processes it starts stay normal); docs/runtime.md §Real-time priority")
+    spin_us: float = Field(500.0, ge=0.0, le=5000.0, description="periodic loop: the last stretch before each "
+                           "deadline is spent spinning on the clock, not sleeping, us (at most 20 % of the period; "
+                           "0: sleep to the deadline). A sleeping CPU wakes late: docs/runtime.md §The tick")
     process: bool = Field(True, description="serve/demo: run the control loop (link, mocap, estimator, supervisor, "
                           "controller, recorder) in a process of its own, so that no REST/websocket/dashboard work "
                           "shares its interpreter (docs/runtime.md §Process); false: a thread of the server's process")

@@ -1,0 +1,69 @@
+"""The periodic loop's wait (``ControlLoop._periodic_task``; docs/runtime.md §The tick): await, sleep, then spin the
+last ``loop.spin_us`` on the clock. Real clock, fake link and mocap. Timing is wall clock, so what is asserted is
+what holds on any machine: a tick never starts before its deadline (the grid t0 + k * period, absent skips),
+the spin is bounded by 20 % of the period, and 0 turns it off. The lateness figures are printed, not asserted."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import pytest
+from runtime_doubles import FakeLink, FakeMocap
+
+from groundstation.app import build_runtime
+from groundstation.settings import load_settings
+
+RATE_HZ = 100.0
+
+
+def _fly(tmp: Path, spin_us: float) -> tuple[list[float], float, float]:
+    settings = load_settings(None, {"data_dir": str(tmp), "loop": {"rate_hz": RATE_HZ, "spin_us": spin_us}})
+    rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap(rate_hz=100.0))
+    ticks: list[float] = []
+
+    async def run() -> float:
+        await rt.start(own_thread=False)
+        try:
+            await asyncio.sleep(0.3)
+            rt.loop.on_tick = lambda s: ticks.append(s.t_s)
+            c0 = time.process_time()
+            await asyncio.sleep(2.0)
+            rt.loop.on_tick = None
+            return time.process_time() - c0
+        finally:
+            await rt.stop(land_first=False)
+
+    cpu_s = asyncio.run(run())
+    return ticks, cpu_s, rt.loop._spin_s
+
+
+@pytest.mark.parametrize("spin_us", [500.0, 0.0])
+def test_ticks_never_start_before_their_deadline(tmp_path: Path, spin_us: float) -> None:
+    ticks, cpu_s, spin_s = _fly(tmp_path, spin_us)
+    period = 1.0 / RATE_HZ
+    assert spin_s == pytest.approx(spin_us * 1e-6)
+    assert len(ticks) > 0.8 * 2.0 * RATE_HZ
+    # the deadlines are t_first + k * period (absolute, not drifting): each tick at or after its own
+    base = ticks[0]
+    lateness = []
+    k = 0
+    for t in ticks:
+        k_t = round((t - base) / period)
+        assert k_t >= k  # (a skip after a long stall moves the grid; not in 2 s idle)
+        k = k_t + 1
+        lateness.append(t - (base + k_t * period))
+    early = [x for x in lateness if x < -1e-4]  # 0.1 ms: the first tick itself may have been late
+    assert not early, early[:5]
+    lat = sorted(abs(x) for x in lateness)
+    print(f"\nspin {spin_us:.0f} us: lateness vs the first tick's grid p50 {lat[len(lat) // 2] * 1e3:.3f} ms, "
+          f"p99 {lat[int(0.99 * len(lat))] * 1e3:.3f} ms; CPU {cpu_s / 2.0 * 100:.1f} % of a core")
+
+
+def test_spin_is_bounded_by_a_fifth_of_the_period(tmp_path: Path) -> None:
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 500.0, "spin_us": 5000.0}})
+    rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap())
+    assert rt.loop._spin_s == pytest.approx(0.2 / 500.0)
+    with pytest.raises(ValueError, match="spin_us"):
+        load_settings(None, {"loop": {"spin_us": -1.0}})
