@@ -162,6 +162,10 @@ class LoopSettings(_Frozen):
     realtime_priority: int = Field(0, ge=0, le=99, description="0: normal scheduling; 1-99: SCHED_FIFO priority of "
                                    "the control loop's thread while the runtime runs (Linux, CAP_SYS_NICE; threads "
                                    "and processes it starts stay normal); docs/runtime.md §Real-time priority")
+    cpu_latency_us: int | None = Field(None, ge=0, le=100000, description="while the runtime runs, ask Linux (PM QoS, "
+                                       "/dev/cpu_dma_latency, root) to keep every CPU out of idle states slower "
+                                       "than this to wake, us; 0: no deep idle at all (the real-time setting, as "
+                                       "cyclictest does); None: the system's idle policy. docs/runtime.md §The tick")
     spin_us: float = Field(500.0, ge=0.0, le=5000.0, description="periodic loop: the last stretch before each "
                            "deadline is spent spinning on the clock, not sleeping, us (at most 20 % of the period; "
                            "0: sleep to the deadline). A sleeping CPU wakes late: docs/runtime.md §The tick")

@@ -67,3 +67,28 @@ def test_spin_is_bounded_by_a_fifth_of_the_period(tmp_path: Path) -> None:
     assert rt.loop._spin_s == pytest.approx(0.2 / 500.0)
     with pytest.raises(ValueError, match="spin_us"):
         load_settings(None, {"loop": {"spin_us": -1.0}})
+
+
+def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                       caplog: pytest.LogCaptureFixture) -> None:
+    """``loop.cpu_latency_us``: None asks nothing; a device that cannot be opened gives a warning and no request
+    (the loop runs on); as root on Linux the request is the device's value while its file is open."""
+    import os
+
+    from groundstation import app
+
+    assert app.request_cpu_latency(None) is None
+    monkeypatch.setattr(app, "CPU_LATENCY_DEVICE", str(tmp_path / "no_such_device"))
+    assert app.request_cpu_latency(0) is None
+    assert "cpu_latency_us=0 refused" in caplog.text
+    monkeypatch.undo()
+    if not (os.path.exists(app.CPU_LATENCY_DEVICE) and os.access(app.CPU_LATENCY_DEVICE, os.W_OK)):
+        pytest.skip("no writable /dev/cpu_dma_latency here")
+    fd = app.request_cpu_latency(7)
+    assert fd is not None
+    try:
+        with open(app.CPU_LATENCY_DEVICE, "rb") as f:
+            now = int.from_bytes(f.read(4), "little", signed=True)
+        assert now <= 7  # the effective limit is the strictest request alive
+    finally:
+        os.close(fd)

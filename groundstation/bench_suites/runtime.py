@@ -24,9 +24,10 @@ Keys:
 * ``loop_jitter_ms_p99_normal_sched`` / ``_median_normal_sched``: the same 100 Hz loop without
   ``loop.realtime_priority`` (normal scheduling: on a shared machine the other processes' load shows here).
 
-The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the control loop's thread only,
-docs/runtime.md §Real-time priority), as a control loop is deployed; where that is refused (no
-CAP_SYS_NICE) it runs normally and ``runtime_bench_realtime`` is 0.
+The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the control loop, docs/runtime.md
+§Real-time priority) and ``loop.cpu_latency_us = 0`` (no deep CPU idle while it runs, §The tick), as a control
+loop is deployed; where that is refused (no CAP_SYS_NICE, not root) it runs normally and
+``runtime_bench_realtime`` is 0. The ``_normal_sched`` run has neither.
 
 * ``runtime_bench_still_flying``: 1 when the vehicle was still hovering at the end (the mocap timeout is
   0.5 s here so that a loaded machine's stalls do not land it: timing is measured, not the failsafe).
@@ -48,6 +49,7 @@ from typing import Any
 
 N_CLIENTS = 10
 RT_PRIORITY = 10  # loop.realtime_priority of the measured ground station
+CPU_LATENCY_US = 0  # loop.cpu_latency_us with it (no deep CPU idle while it runs), as a real-time loop is deployed
 
 
 def _set_event(ev: Any, proc: Any) -> None:
@@ -92,7 +94,8 @@ class _Session:
             "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
                      "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},
             "mocap": {"kind": "udp", "address": f"127.0.0.1:{mport}"},
-            "loop": {"rate_hz": rate_hz, "realtime_priority": rt_priority}, "api": {"port": self.api_port},
+            "loop": {"rate_hz": rate_hz, "realtime_priority": rt_priority,
+                     "cpu_latency_us": CPU_LATENCY_US if rt_priority else None}, "api": {"port": self.api_port},
             "data_dir": data_dir,
             # timing is measured here, not the failsafe: a loaded shared machine must not end the hover
             "safety": {"mocap_timeout_s": 0.5}})

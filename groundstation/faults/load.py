@@ -66,6 +66,7 @@ class LoadConfig:
     gs_realtime_priority: int = 0  # loop.realtime_priority of the ground station (0: normal scheduling)
     loop_process: bool = True  # loop.process: the control loop in its own process (False: a thread of the server's)
     loop_cpus: tuple[int, ...] = ()  # loop.cpus: the loop's process pinned there; the clients keep off them
+    cpu_latency_us: int | None = None  # loop.cpu_latency_us of the ground station (None: the system's idle policy)
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -154,7 +155,7 @@ class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
     def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0,
-                 loop_process: bool = True, loop_cpus: tuple[int, ...] = ()) -> None:
+                 loop_process: bool = True, loop_cpus: tuple[int, ...] = (), cpu_latency_us: int | None = None) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
@@ -166,6 +167,8 @@ class GroundStationProcess:
         cmd += ["--set", f"loop.process={json.dumps(loop_process)}"]
         if loop_cpus:
             cmd += ["--set", f"loop.cpus={json.dumps(list(loop_cpus))}"]
+        if cpu_latency_us is not None:
+            cmd += ["--set", f"loop.cpu_latency_us={cpu_latency_us}"]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
@@ -375,7 +378,7 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
     gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process,
-                              loop_cpus=cfg.loop_cpus)
+                              loop_cpus=cfg.loop_cpus, cpu_latency_us=cfg.cpu_latency_us)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
@@ -465,12 +468,14 @@ def main(argv: list[str] | None = None) -> int:
                    "server's process (the default is a process of its own)")
     p.add_argument("--loop-cpu", type=int, action="append", default=[], help="loop.cpus: pin the control loop's "
                    "process to this CPU (repeatable); the server's process and the clients keep off it")
+    p.add_argument("--cpu-latency-us", type=int, default=None, help="loop.cpu_latency_us of the ground station "
+                   "(0: no deep CPU idle while it runs; needs root)")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     idle_s = a.idle if a.idle is not None else a.duration / 2.0
     cfg = LoadConfig(duration_s=a.duration, idle_s=idle_s, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
-                     loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu),
+                     loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu), cpu_latency_us=a.cpu_latency_us,
                      wall_limit_s=a.duration + 2 * idle_s + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
