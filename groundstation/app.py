@@ -116,6 +116,13 @@ def set_realtime(priority: int) -> tuple[int, int] | None:
     return before
 
 
+def stall_limit_s(settings: Settings) -> float:
+    """A loop that published nothing for this long has stalled (``failure()``, ``GET /health`` 503), s: 2 s, or
+    3 tick periods at a slow configured rate."""
+    rate = settings.loop.rate_hz
+    return max(2.0, 3.0 / rate) if rate > 0 else 2.0
+
+
 CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 
 
@@ -302,14 +309,12 @@ class Runtime:
 
     def failure(self) -> str:
         """"" while the control loop runs (or was never started); else why it does not: its thread died, or (real
-        clock) it has published no snapshot for longer than ``loop_process.stall_limit_s`` (it publishes one a
+        clock) it has published no snapshot for longer than ``stall_limit_s`` (it publishes one a
         tick, and at least every 0.1 s without mocap)."""
         th = self._thread
         if th is not None and not th.is_alive():
             return "the control loop thread died"
         if self._loop_tid is not None and not self.settings.loop.lockstep:
-            from groundstation.loop_process import stall_limit_s
-
             s = self.loop.latest()
             quiet_s = time.monotonic() - s.t_s
             if s.seq > 0 and quiet_s > stall_limit_s(self.settings):

@@ -53,6 +53,7 @@ from typing import Any
 
 import msgspec
 
+from groundstation.app import stall_limit_s
 from groundstation.commands_api import Command, CommandOutcome, OutcomeStatus, SubmitCalls
 from groundstation.mocap.config import MocapConfig
 from groundstation.recorder import list_recordings, recording_path
@@ -80,13 +81,6 @@ def keep_off_cpus(cpus: tuple[int, ...]) -> set[int]:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(int(tid), allowed)
     return allowed
-
-
-def stall_limit_s(settings: Settings) -> float:
-    """A loop that published nothing for this long has stalled (``failure()``, ``GET /health`` 503), s: 2 s, or
-    3 tick periods at a slow configured rate."""
-    rate = settings.loop.rate_hz
-    return max(2.0, 3.0 / rate) if rate > 0 else 2.0
 
 
 # --------------------------------------------------------------------------------------- wire messages
