@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
 from groundstation.commands_api import CommandQueue, SubmitCalls
+from groundstation.cpu_latency import release_cpu_latency, request_cpu_latency
 from groundstation.estimator import make_estimator
 from groundstation.interfaces import MocapSource, VehicleLink
 from groundstation.loop import ControlLoop, LockstepClock, MonotonicClock
@@ -121,31 +122,6 @@ def stall_limit_s(settings: Settings) -> float:
     3 tick periods at a slow configured rate."""
     rate = settings.loop.rate_hz
     return max(2.0, 3.0 / rate) if rate > 0 else 2.0
-
-
-CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
-
-
-def request_cpu_latency(us: int | None) -> int | None:
-    """Linux PM QoS: ask that no CPU sleeps in an idle state whose wake-up takes longer than ``us`` µs, while the
-    returned file descriptor stays open (``Runtime`` closes it at stop). None (the default) asks nothing; a
-    refusal (not root, no such device) logs a warning and returns None. Why: a CPU that halts between ticks wakes
-    late and cache-cold (docs/runtime.md §The tick; measured here: period jitter p99 1.3 ms -> 0.003 ms)."""
-    if us is None:
-        return None
-    try:
-        fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY)
-    except OSError as exc:
-        log.warning("loop.cpu_latency_us=%d refused (%s: %s); CPUs idle as the system decides", us,
-                    CPU_LATENCY_DEVICE, exc.strerror or exc)
-        return None
-    try:
-        os.write(fd, int(us).to_bytes(4, sys.byteorder, signed=True))
-    except OSError as exc:
-        os.close(fd)
-        log.warning("loop.cpu_latency_us=%d refused (%s)", us, exc.strerror or exc)
-        return None
-    return fd
 
 
 def restore_scheduling(before: tuple[int, int]) -> None:
@@ -427,10 +403,8 @@ class Runtime:
             if self._sched_before is not None:
                 restore_scheduling(self._sched_before)
                 self._sched_before = None
-            if self._dma_fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(self._dma_fd)  # the PM QoS request ends with its file
-                self._dma_fd = None
+            release_cpu_latency(self._dma_fd)  # the PM QoS request ends with its file
+            self._dma_fd = None
 
     def _restore_switch_interval(self) -> None:
         if self._switch_interval_s is not None:

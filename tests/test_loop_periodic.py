@@ -73,20 +73,20 @@ def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: 
     import logging
     import os
 
-    from groundstation import app
+    from groundstation import cpu_latency
 
-    caplog.set_level(logging.WARNING, logger="groundstation.app")
-    assert app.request_cpu_latency(None) is None
-    monkeypatch.setattr(app, "CPU_LATENCY_DEVICE", str(tmp_path / "no_such_device"))
-    assert app.request_cpu_latency(0) is None
+    caplog.set_level(logging.WARNING, logger="groundstation.cpu_latency")
+    assert cpu_latency.request_cpu_latency(None) is None
+    monkeypatch.setattr(cpu_latency, "CPU_LATENCY_DEVICE", str(tmp_path / "no_such_device"))
+    assert cpu_latency.request_cpu_latency(0) is None
     assert "cpu_latency_us=0 refused" in caplog.text
     monkeypatch.undo()
-    if not (os.path.exists(app.CPU_LATENCY_DEVICE) and os.access(app.CPU_LATENCY_DEVICE, os.W_OK)):
+    if not (os.path.exists(cpu_latency.CPU_LATENCY_DEVICE) and os.access(cpu_latency.CPU_LATENCY_DEVICE, os.W_OK)):
         pytest.skip("no writable /dev/cpu_dma_latency here")
-    fd = app.request_cpu_latency(7)
+    fd = cpu_latency.request_cpu_latency(7)
     assert fd is not None
     try:
-        with open(app.CPU_LATENCY_DEVICE, "rb") as f:
+        with open(cpu_latency.CPU_LATENCY_DEVICE, "rb") as f:
             now = int.from_bytes(f.read(4), "little", signed=True)
         assert now <= 7  # the effective limit is the strictest request alive
     finally:

@@ -7,7 +7,11 @@
   own process: per mocap frame it sends one RC override (throttle from a PD that holds 1 m, a yaw stick that
   changes every frame) and the TIMESYNC ack. The vehicle is armed in ACRO and hovers in the air (checked), and
   its commanded yaw rate is non-zero at the end (checked). Target >= 100.
-  ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait.
+  ``sim_lockstep_realtime_factor_e2e`` is the same run including the wait. The vehicle runs with
+  ``cpu_latency_us = 0`` (a PM QoS request while it runs: no CPU halts while it waits for its GCS,
+  groundstation/cpu_latency.py, docs/simulator.md §Speed), as a fast lockstep test is run
+  (``groundstation sim --lockstep --cpu-latency-us 0``); ``sim_lockstep_cpu_latency_held`` is 0 where that was
+  refused (not root). The ``*_default_idle`` keys are the same run with the system's idle policy (no request).
   ``sim_lockstep_cpu_realtime_factor``: simulated seconds per CPU second of the vehicle's thread (kernel time
   of its socket calls included): what the simulator costs, less dependent on other
   load on the machine than wall time (on the shared 2-core VM both swing 2-3x with the other engineers' runs:
@@ -15,7 +19,7 @@
 * ``sim_frame_{physics,mujoco,autopilot,mavlink_in,mocap,python}_us``: where one lockstep frame's CPU goes,
   without the sockets (``bench_breakdown``).
 * ``sim_realtime_jitter_p99_ms``: real-time mode, p99 of |period - 1/rate| of the mocap stream's send
-  times (perf_counter at each sendto), 100 Hz over 10 s (quick: 3 s). Target <= 2 ms.
+  times (perf_counter at each sendto), 100 Hz over 10 s (quick: 3 s), with the same PM QoS request. Target <= 2 ms.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ import time
 from typing import Any
 
 RESPONDER_TIMEOUT_S = 20.0
+# SimVehicleConfig.cpu_latency_us of the measured vehicle (PM QoS: no CPU idles while it runs), as a fast lockstep
+# test runs it (``groundstation sim --cpu-latency-us 0``); the ``_default_idle`` keys are the same run without it
+CPU_LATENCY_US = 0
 HOVER_RATE_HZ = 100.0  # the bench's mocap rate (frame period for the responder's climb-rate estimate)
 HOVER_Z_M = 1.0  # the responder holds this height (vehicle mocap z, ENU)
 HOVER_KP_US_M = 100.0  # throttle PWM per metre of height error
@@ -125,7 +132,8 @@ def _responder(port_q: Any, addr_q: Any, stop_ev: Any) -> None:
         n += 1
 
 
-def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]:
+def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S, cpu_latency_us: int | None = CPU_LATENCY_US,
+                   suffix: str = "") -> dict[str, float]:
     from groundstation.sim.mocap_stream import MocapStreamConfig
     from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -135,7 +143,7 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
     proc.start()
     try:
         port = port_q.get(timeout=RESPONDER_TIMEOUT_S)
-        cfg = SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True,
+        cfg = SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, cpu_latency_us=cpu_latency_us,
                                mocap=MocapStreamConfig(rate_hz=100.0, target=("127.0.0.1", port)))
         vehicle = SimVehicle(cfg)
         addr_q.put(vehicle.mavlink_address)
@@ -152,6 +160,7 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
         t0 = time.perf_counter()
         runner.run(warmup_s + sim_s)
         wall = time.perf_counter() - t0
+        held = runner.cpu_latency_held
         blocked = vehicle.stats().lockstep_blocked_s - blocked0
         z_end = vehicle.physics.state().p_enu_m[2]
         yaw_cmd = vehicle.autopilot.flight.rate_sp_frd_rad_s[2]
@@ -159,13 +168,16 @@ def bench_lockstep(sim_s: float, warmup_s: float = WARMUP_S) -> dict[str, float]
         if abs(z_end - HOVER_Z_M) > 0.3 or yaw_cmd == 0.0:  # still flying, and flying the changing yaw stick
             raise RuntimeError(f"bench vehicle not flying the responder's commands: z = {z_end:.2f} m, "
                                f"yaw rate command {yaw_cmd!r}")
-        return {
+        out = {
             # the simulator's own cost: wall time minus the time blocked waiting for the GCS's ack
             "sim_lockstep_realtime_factor": round(sim_s / max(wall - blocked, 1e-9), 2),
             "sim_lockstep_realtime_factor_e2e": round(sim_s / wall, 2),  # including the GCS and the round trips
             "sim_lockstep_blocked_per_frame_us": round(blocked / (sim_s * 100.0) * 1e6, 1),
             "sim_lockstep_cpu_realtime_factor": round(sim_s / max(runner.cpu_s, 1e-9), 2),
         }
+        if not suffix:
+            out["sim_lockstep_cpu_latency_held"] = 1.0 if held else 0.0  # 0: refused here (not root), no PM QoS
+        return {k + suffix: v for k, v in out.items()}
     finally:
         stop_ev.set()
         proc.join(5.0)
@@ -179,6 +191,7 @@ class _Bounded:
     def __init__(self, vehicle: Any) -> None:
         self.v = vehicle
         self.cpu_s = 0.0  # CPU time of the vehicle's thread in the last run
+        self.cpu_latency_held = False  # the vehicle held its PM QoS request during the last run
 
     def run(self, until_s: float) -> None:
         import threading
@@ -190,6 +203,7 @@ class _Bounded:
             except BaseException as exc:
                 self.v.error = exc
             self.cpu_s = time.thread_time() - c0
+            self.cpu_latency_held = self.v.cpu_latency_held
 
         th = threading.Thread(target=target, daemon=True)
         th.start()
@@ -209,7 +223,7 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     try:
-        cfg = SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=False,
+        cfg = SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=False, cpu_latency_us=CPU_LATENCY_US,
                                mocap=MocapStreamConfig(rate_hz=100.0, target=sink.getsockname()))
         vehicle = SimVehicle(cfg)
         vehicle.run(until_s=sim_s)
@@ -336,6 +350,7 @@ def bench_breakdown(frames: int) -> dict[str, float]:
 def run_bench(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     out.update(bench_lockstep(5.0 if quick else 30.0))
+    out.update(bench_lockstep(5.0 if quick else 30.0, cpu_latency_us=None, suffix="_default_idle"))
     out.update(bench_breakdown(200 if quick else 1000))
     out.update(bench_jitter(3.0 if quick else 10.0))
     return out

@@ -71,6 +71,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="boot parameter value (ArduPilot units), repeatable")
     p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
+    p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
+                   help="while running, ask Linux (PM QoS, /dev/cpu_dma_latency, root) to keep every CPU out of idle "
+                        "states slower to wake than this (0: no idle state at all); for fast lockstep runs on a "
+                        "machine whose CPUs halt while the vehicle waits for its GCS; machine-wide, costs power")
 
 
 def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
@@ -90,7 +94,8 @@ def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     phys = dataclasses.replace(base, arm_kind=ArmKind(args.arm), disturbances=dist, rate_loop=rate_loop)
     gcs = () if args.no_gcs_out else tuple(args.gcs or [("127.0.0.1", 14550)])
     cfg = SimVehicleConfig(mavlink_bind=(args.mavlink_host, args.mavlink_port), gcs_targets=gcs,
-                           mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param))
+                           mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param),
+                           cpu_latency_us=args.cpu_latency_us)
     return SimVehicle(cfg, physics_config=phys)
 
 
@@ -112,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"mocap:   MCP1 to udp {th}:{tp} at {args.mocap_rate:g} Hz")
         mode = "lockstep (waits for TIMESYNC acks)" if args.lockstep else "real time"
         print(f"time:    {mode}; Ctrl-C to stop", flush=True)
+        if args.cpu_latency_us is not None:  # held by run(); a refusal has logged why
+            print(f"cpu:     PM QoS latency <= {args.cpu_latency_us} us requested while running", flush=True)
         vehicle.run(until_s=args.duration)
     except KeyboardInterrupt:
         print("\nstopping", file=sys.stderr)

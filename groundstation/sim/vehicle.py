@@ -41,6 +41,7 @@ from typing import Any, Generic, Protocol, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.cpu_latency import MAX_CPU_LATENCY_US, CpuLatencyHold
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
@@ -79,6 +80,11 @@ class SimVehicleConfig:
     poll_s: float = 0.05  # lockstep wait poll period (stop-flag latency)
     max_lag_s: float = 0.2  # real time: re-base the schedule when this far behind
     signing_key: bytes | None = None  # MAVLink 2 signing (32 bytes): sign all output, refuse unsigned input
+    # while ``run`` runs: a Linux PM QoS request (groundstation/cpu_latency.py) that no CPU idles in a state slower
+    # to wake than this, us; None (default) asks nothing. A lockstep vehicle waits on its GCS's ack every frame, and
+    # a CPU that halts in that wait comes back late and cache-cold (docs/simulator.md §Speed): opt-in, root only,
+    # machine-wide while held, costs power
+    cpu_latency_us: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,6 +135,8 @@ class SimVehicle:
     def __init__(self, config: SimVehicleConfig, physics: PhysicsModel | None = None,
                  physics_config: PhysicsConfig | None = None) -> None:
         self.config = config
+        if config.cpu_latency_us is not None and not 0 <= config.cpu_latency_us <= MAX_CPU_LATENCY_US:
+            raise ValueError(f"cpu_latency_us {config.cpu_latency_us} is outside 0..{MAX_CPU_LATENCY_US} us")
         if physics_config is None:
             physics_config = getattr(physics, "config", None)
         if physics is None:
@@ -192,6 +200,7 @@ class SimVehicle:
         if self._pass_flags is not None:
             self.autopilot.state_source = physics.state
         self._calls: deque[_Call[Any]] = deque()
+        self.cpu_latency_held = False  # the current or last ``run`` holds the config's PM QoS request (kernel took it)
 
     # ------------------------------------------------------------------ addresses, stats
     @property
@@ -289,12 +298,14 @@ class SimVehicle:
     def run(self, until_s: float | None = None) -> None:
         """Run the loop in this thread until ``stop()`` (or simulated time ``until_s``)."""
         end_step = None if until_s is None else int(round(until_s / self._dt))
-        if self._step == 0 and self._k == 0:
-            self._autopilot_tick()
-        while not self._stop.is_set():
-            if end_step is not None and self._step >= end_step:
-                break
-            self._advance_one_event()
+        with CpuLatencyHold(self.config.cpu_latency_us, "SimVehicleConfig.cpu_latency_us") as hold:
+            self.cpu_latency_held = hold.held
+            if self._step == 0 and self._k == 0:
+                self._autopilot_tick()
+            while not self._stop.is_set():
+                if end_step is not None and self._step >= end_step:
+                    break
+                self._advance_one_event()
 
     # ------------------------------------------------------------------ the loop
     def _next_capture_step(self) -> int:
