@@ -116,10 +116,13 @@ HEADER = tuple(name for name, _ in COLUMNS)
 
 
 def format_row(s: Snapshot) -> list[str]:
+    """One CSV row. Floats are written as ``repr`` (the shortest text that reads back as the same double): a
+    fixed count of significant digits would lose precision on large values, e.g. ``t_s`` on the monotonic
+    clock, whose resolution at 10 digits was 10 us after a few hours' uptime and 100 us after a day."""
     out: list[str] = []
     for _, get in COLUMNS:
         v = get(s)
-        out.append(f"{v:.10g}" if isinstance(v, float) else str(v))
+        out.append(repr(v) if isinstance(v, float) else str(v))
     return out
 
 

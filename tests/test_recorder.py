@@ -175,3 +175,25 @@ def test_error_accumulator_matches_the_direct_formula() -> None:
     assert s.norm.max_m == pytest.approx(max(norms), rel=1e-12)
     acc.add((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert math.isnan(acc.summary(51, 1.0).x.max_m)  # a NaN error is not hidden by max()
+
+
+def test_floats_read_back_exactly_even_on_a_long_uptime_clock(tmp_path: Path) -> None:
+    """``t_s`` is the monotonic clock: after a day's uptime a fixed 10 significant digits kept only 100 us of it
+    (and 10 us after a few hours), so 100 Hz tick periods read back quantized. Every float must read back as the
+    same double; NaN stays NaN."""
+    from dataclasses import replace
+
+    rec = Recorder(tmp_path)
+    path = Path(rec.start("uptime"))
+    t0 = 86_400.0 + 1.0 / 3.0  # a day of uptime, and a value no decimal writes exactly
+    stamps = [t0 + k * 0.0100007 for k in range(50)]
+    for k, t in enumerate(stamps):
+        rec.push(replace(snap(k, 1e-7 * k), t_s=t))
+    rec.stop()
+    rec.wait()
+    with open(path) as fh:
+        rows = list(csv.reader(fh))[1:]
+    col = {n: i for i, n in enumerate(HEADER)}
+    assert [float(r[col["t_s"]]) for r in rows] == stamps  # exact, not approx
+    assert [float(r[col["p_com_z_m"]]) for r in rows] == [1.0 + 1e-7 * k for k in range(50)]
+    assert all(math.isnan(float(r[col["p_eef_x_m"]])) for r in rows)  # no end effector in these snapshots
