@@ -171,6 +171,8 @@ class ControlLoop:
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
         self._spin_s = min(settings.loop.spin_us * 1e-6, 0.2 * self._period_s)  # the deadline's last stretch, s
+        # the stretch before each deadline with no callbacks served (loop.guard_us), s: at least the spin
+        self._guard_s = max(min(settings.loop.guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
         self._sup = Supervisor(settings.safety)
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
@@ -386,13 +388,18 @@ class ControlLoop:
     async def _periodic_task(self) -> None:
         aloop = asyncio.get_running_loop()
         period = self._period_s
-        # The selector's timeout has 1 ms resolution (and wakes up to 1 ms late): await to ~1.5 ms before the
-        # deadline, then sleep with time.sleep (clock_nanosleep, the GIL released; other callbacks wait at most
-        # that long) to ``loop.spin_us`` before it, and spin the rest on the clock. Why the spin: a CPU that
-        # sleeps until the deadline wakes late (on this VM a halted vCPU's timer wake-up: ~0.15 ms typical, p99
-        # 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms, docs/runtime.md §Process); it costs spin_us of CPU a tick.
+        # Await to ``loop.guard_us`` (3 ms) before the deadline, then sleep with time.sleep (clock_nanosleep, the
+        # GIL released) to ``loop.spin_us`` before it, and spin the rest on the clock. Why the guard: the selector
+        # wakes up to 1 ms late (its timeout has 1 ms resolution), and an I/O callback that became ready in the same
+        # wake-up runs first: a mocap frame that lands just before the awaited time delays the tick by its handling
+        # (cold, ~1 ms on the measurement VM). With 100 Hz mocap and a 35 Hz loop the two phase-lock (every 7th
+        # tick, 200 ms), so whether ticks were late depended on the phase a run started with: with a 1.5 ms guard,
+        # runs measured tick-period jitter p99 0.01 ms or 0.2-0.7 ms (docs/runtime.md §The tick). Callbacks
+        # that become ready inside the guard run right after the tick; a frame landing there reaches the next
+        # tick. Why the spin: a CPU that sleeps until the deadline wakes late (on this VM a halted vCPU's timer
+        # wake-up: ~0.15 ms typical, p99 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms); it costs spin_us of CPU a tick.
         spin_s = self._spin_s
-        final_s = max(min(0.0015, 0.2 * period), spin_s)
+        final_s = self._guard_s
         next_t = aloop.time() + period
         monotonic = time.monotonic  # the event loop's clock (aloop.time)
         while self._running:

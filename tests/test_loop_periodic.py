@@ -91,3 +91,54 @@ def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: 
         assert now <= 7  # the effective limit is the strictest request alive
     finally:
         os.close(fd)
+
+
+def _probe_order(tmp: Path, guard_us: float, rate_hz: float = 20.0, n_probes: int = 20) -> list[bool]:
+    """After each tick, a callback (standing for a mocap frame's handling) is set for 0.8 ms before the next
+    deadline; returns, per probe, whether it ran after that next tick had started."""
+    settings = load_settings(None, {"data_dir": str(tmp), "loop": {"rate_hz": rate_hz, "guard_us": guard_us}})
+    rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap(rate_hz=1.0))
+    period = 1.0 / rate_hz
+    ticks: list[float] = []
+    after: list[bool] = []
+
+    async def run() -> None:
+        aloop = asyncio.get_running_loop()
+        await rt.start(own_thread=False)
+        try:
+            await asyncio.sleep(0.2)
+
+            def on_tick(s: object) -> None:
+                ticks.append(s.t_s)  # type: ignore[attr-defined]
+                if len(ticks) <= n_probes:
+                    k = len(ticks)
+                    aloop.call_at(s.t_s + period - 0.0008,  # type: ignore[attr-defined]
+                                  lambda k=k: after.append(len(ticks) > k))
+
+            rt.loop.on_tick = on_tick
+            while len(after) < n_probes:
+                await asyncio.sleep(0.05)
+            rt.loop.on_tick = None
+        finally:
+            await rt.stop(land_first=False)
+
+    asyncio.run(asyncio.wait_for(run(), 30.0))
+    return after
+
+
+def test_callbacks_due_inside_the_guard_run_after_the_tick(tmp_path: Path) -> None:
+    """``loop.guard_us``: a callback that becomes due in the last stretch before a deadline (a mocap frame, a MAVLink
+    message) waits until the tick has started, instead of delaying it; with the guard no longer than the spin it
+    runs before the tick (what made ticks late when mocap frames phase-locked to the deadlines)."""
+    settings = load_settings(None, {"loop": {"rate_hz": 20.0}})
+    rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap())
+    assert rt.loop._guard_s == pytest.approx(0.003)
+    rt500 = build_runtime(load_settings(None, {"loop": {"rate_hz": 500.0}}), link=FakeLink(), mocap=FakeMocap())
+    assert rt500.loop._guard_s == pytest.approx(0.3 / 500.0)  # at most 30 % of the period
+    guarded = _probe_order(tmp_path / "g", 3000.0)
+    unguarded = _probe_order(tmp_path / "u", 0.0)  # the guard is then the 0.5 ms spin: 0.8 ms is outside it
+    print(f"\nafter the tick: guard 3 ms {sum(guarded)}/{len(guarded)}, guard = spin {sum(unguarded)}/{len(unguarded)}")
+    assert sum(guarded) >= 0.8 * len(guarded)
+    assert sum(unguarded) <= 0.2 * len(unguarded)
+    with pytest.raises(ValueError, match="guard_us"):
+        load_settings(None, {"loop": {"guard_us": -1.0}})
