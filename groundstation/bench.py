@@ -28,6 +28,7 @@ SUITES: list[tuple[str, str]] = [
     ("dashboard", "groundstation.bench_suites.dashboard"),
     ("system", "groundstation.bench_suites.system"),
     ("load", "groundstation.bench_suites.load"),
+    ("platform", "groundstation.bench_suites.platform"),
 ]
 
 

@@ -92,7 +92,6 @@ from groundstation.tasks import (
     TaskRunner,
     default_registry,
 )
-from groundstation.tick_jit import make_flight_controller, make_pose_guard
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +176,11 @@ class ControlLoop:
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
         self._ctrl_cfg = settings.gains.controller_config()
-        self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)  # compiled when numba is available
+        # compiled when numba is available; imported here, so that a process that only imports this module (the
+        # server's, with the loop in a process of its own) does not load numba (~80 MB)
+        from groundstation.tick_jit import make_flight_controller, make_pose_guard
+
+        self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
@@ -888,6 +891,8 @@ class ControlLoop:
             validate_gains(gains, cfg, a_max)
         except GainError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
+        from groundstation.tick_jit import make_flight_controller
+
         new = make_flight_controller(gains, cfg, a_max)
         # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
         # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.

@@ -26,3 +26,20 @@ def test_bench_json_is_one_object_with_the_controller_keys() -> None:
     assert data["machine"]["cpus"] >= 1
     for key in ("controller_step_us_median", "controller_step_us_p99", "manipulator_step_us_median"):
         assert data[key] > 0.0
+
+
+def test_platform_suite_measures_every_gap() -> None:
+    """``--only platform``: every gap's sendto and Python figure is a positive CPU time (what they are relative to
+    each other is the machine's, printed, not asserted)."""
+    from groundstation.bench_suites import platform
+
+    data = platform.run_bench(quick=True)
+    gaps = ("back_to_back", "after_1ms_spin", "after_2ms_spin", "after_5ms_spin", "after_5ms_sleep",
+            "after_5ms_kept_warm")
+    for gap in gaps:
+        assert data[f"platform_udp_sendto_us_{gap}"] > 0.0
+    for gap in ("back_to_back", "after_5ms_spin"):
+        assert data[f"platform_python_us_{gap}"] > 0.0
+    assert data["platform_udp_sendto_cold_ratio"] == round(
+        data["platform_udp_sendto_us_after_5ms_spin"] / data["platform_udp_sendto_us_back_to_back"], 2)
+    print({k: v for k, v in data.items()})

@@ -40,7 +40,6 @@ from groundstation.link.backends import (
 )
 from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
 from groundstation.link.params import PreflightReport, check_params, preflight_param_names
-from groundstation.tick_jit import make_rc_backend
 
 os.environ["MAVLINK20"] = "1"  # MAVLink 2 framing (must be set before the dialect is chosen)
 from pymavlink import mavutil  # noqa: E402
@@ -256,6 +255,8 @@ class MavlinkLink:
         self._param_event = asyncio.Event()
         self._preflight: PreflightReport | None = None
         acro = cfg.acro if cfg.acro is not None else AcroRates()
+        from groundstation.tick_jit import make_rc_backend  # (numba: only where a link is built, docs/runtime.md)
+
         self._rc = make_rc_backend(cfg, acro, cfg.thrust.hover_throttle)  # compiled when numba is available
         self._att = AttitudeTargetBackend(cfg, cfg.thrust.hover_throttle)
         self.last_rc: RcOverride | None = None
@@ -740,6 +741,8 @@ class MavlinkLink:
         if cfg.thrust_params_from_vehicle:
             update["thrust"] = cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})
         cfg = cfg.model_copy(update=update)
+        from groundstation.tick_jit import make_rc_backend
+
         self._rc = make_rc_backend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
 
