@@ -382,3 +382,15 @@ def test_gc_runs_only_after_ticks_with_cpythons_thresholds_and_frees_cycles() ->
         gc.callbacks.remove(cb)
         pacer.close()
     assert gc.isenabled()
+
+
+def test_the_servers_modules_do_not_load_numba() -> None:
+    """With the loop in a process of its own, the server's process imports the API, the runtime, the loop's module
+    and the dashboard but builds no loop or link: numba (~80 MB of RSS) stays out of it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, groundstation.api, groundstation.app, groundstation.loop, groundstation.loop_process, "
+            "groundstation.link.mavlink, web.dashboard; print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "False", out.stdout + out.stderr
