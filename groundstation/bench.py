@@ -18,6 +18,8 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from groundstation.procstat import StealMeter
+
 SUITES: list[tuple[str, str]] = [
     ("controllers", "groundstation.bench_suites.controllers"),
     ("sim", "groundstation.bench_suites.sim"),
@@ -69,6 +71,7 @@ def collect(quick: bool, only: list[str]) -> dict[str, Any]:
         if only and name not in only:
             continue
         t0 = time.perf_counter()
+        steal = StealMeter()
         try:
             mod = importlib.import_module(module_name)
             out.update(mod.run_bench(quick))
@@ -78,6 +81,9 @@ def collect(quick: bool, only: list[str]) -> dict[str, Any]:
         except Exception as exc:  # a broken suite must not hide the others
             out[f"{name}_error"] = repr(exc)
         out[f"{name}_bench_wall_s"] = round(time.perf_counter() - t0, 3)
+        share = steal.share()  # the hypervisor's share of the CPUs during the suite: read its figures against it
+        if share is not None:
+            out[f"{name}_bench_steal_pct"] = round(100.0 * share, 2)
     return out
 
 

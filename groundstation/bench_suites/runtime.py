@@ -29,6 +29,9 @@ The ground station runs with ``loop.realtime_priority = 10`` (SCHED_FIFO for the
 loop is deployed; where that is refused (no CAP_SYS_NICE, not root) it runs normally and
 ``runtime_bench_realtime`` is 0. The ``_normal_sched`` run has neither.
 
+* ``runtime_bench_steal_pct``, ``loop_jitter_steal_pct``, ``loop_jitter_steal_pct_normal_sched``: the share of
+  all CPUs' time the hypervisor gave to other tenants during each run (groundstation/procstat.py): a vCPU taken
+  away at a deadline makes that tick late by as long as the host keeps it, so read a run's figures against it.
 * ``runtime_bench_still_flying``: 1 when the vehicle was still hovering at the end (the mocap timeout is
   0.5 s here so that a loaded machine's stalls do not land it: timing is measured, not the failsafe).
 """
@@ -46,6 +49,8 @@ import threading
 import time
 from array import array
 from typing import Any
+
+from groundstation.procstat import StealMeter
 
 N_CLIENTS = 10
 RT_PRIORITY = 10  # loop.realtime_priority of the measured ground station
@@ -242,7 +247,10 @@ def _ws_client(port: int, stop: Any) -> None:
 def run_bench(quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     long_s = 60.0 if quick else 600.0
+    steal = StealMeter()
     res = asyncio.run(_fly_and_measure(200.0, 0.0, long_s, clients=True, record=True))
+    share = steal.share()
+    out["runtime_bench_steal_pct"] = round(100.0 * share, 2) if share is not None else math.nan
     log = res["log"]
     ticks = [t for t in log.column("tick_us") if t > 0]
     cpu = [t for t in log.column("cpu_us") if t > 0]
@@ -260,8 +268,11 @@ def run_bench(quick: bool) -> dict[str, float]:
     out["runtime_bench_realtime"] = 1.0 if res["realtime"] else 0.0
     out["runtime_bench_loop_process"] = 1.0 if res["process"] else 0.0  # 1: loop.process (its own process)
     for prio, suffix in ((RT_PRIORITY, ""), (0, "_normal_sched")):
+        steal = StealMeter()
         res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False,
                                            rt_priority=prio))
+        share = steal.share()  # the host took this share of the CPUs: a stolen vCPU's tick is late by that long
+        out[f"loop_jitter_steal_pct{suffix}"] = round(100.0 * share, 2) if share is not None else math.nan
         stamps = res["log"].column("t_s")
         periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
         jit = [abs(p - 0.01) * 1e3 for p in periods]

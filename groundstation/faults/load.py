@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from groundstation.procstat import StealMeter
 from groundstation.recording_reader import read_recording
 
 RATE_HZ = 35.0
@@ -92,6 +93,7 @@ class PhaseLoad:
 
     loadavg_1min: float  # os.getloadavg()[0] at the end of the phase
     gs_cpu_share: float  # ground-station process CPU seconds per wall second (1.0 = one core)
+    steal_pct: float = math.nan  # CPU time the hypervisor gave other tenants, % of all CPUs (NaN: unknown)
 
 
 @dataclass(frozen=True, slots=True)
@@ -358,6 +360,7 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
     r = await client.post(f"{base}/recorder/start", json={"name": name})
     assert r.status_code == 200, r.text
     cpu0, wall0 = _cpu_s(gs_pid), time.monotonic()
+    steal = StealMeter()
     if cfg is not None and pool is not None:
         k = max(1, cfg.client_procs)
         jobs = [(base, dash_port, a, b, c, cfg, seconds)
@@ -367,7 +370,9 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
             cs.merge(part)
     else:
         await asyncio.sleep(seconds)
-    phase = PhaseLoad(os.getloadavg()[0], (_cpu_s(gs_pid) - cpu0) / max(1e-9, time.monotonic() - wall0))
+    share = steal.share()
+    phase = PhaseLoad(os.getloadavg()[0], (_cpu_s(gs_pid) - cpu0) / max(1e-9, time.monotonic() - wall0),
+                      math.nan if share is None else 100.0 * share)
     r = await client.post(f"{base}/recorder/stop", json={})  # the recording covers the span (+ the clients' exit)
     assert r.status_code == 200, r.text
     await asyncio.sleep(1.5)  # the writer finishes the file
@@ -446,6 +451,7 @@ def summary(r: LoadResult) -> dict[str, float]:
         "load_idle_after_jitter_ms_p99": r.idle_after.jitter_ms_p99 if r.idle_after else math.nan,
         **{f"load_{name}_loadavg": ph.loadavg_1min for name, ph in zip(_PHASES, r.phases, strict=False)},
         **{f"load_{name}_gs_cpu_share": ph.gs_cpu_share for name, ph in zip(_PHASES, r.phases, strict=False)},
+        **{f"load_{name}_steal_pct": ph.steal_pct for name, ph in zip(_PHASES, r.phases, strict=False)},
     }
 
 
