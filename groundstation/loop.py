@@ -94,6 +94,8 @@ from groundstation.tasks import (
 )
 
 log = logging.getLogger(__name__)
+GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
+GUARD_US_POLLING = 3000.0  # ... and when loop.cpu_latency_us keeps the CPUs from halting
 
 RESET_INTEGRAL_MAX_M_S2 = 0.5  # ResetIntegral in flight only while every |delta-hat| component is below this
 
@@ -170,8 +172,13 @@ class ControlLoop:
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
         self._spin_s = min(settings.loop.spin_us * 1e-6, 0.2 * self._period_s)  # the deadline's last stretch, s
-        # the stretch before each deadline with no callbacks served (loop.guard_us), s: at least the spin
-        self._guard_s = max(min(settings.loop.guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
+        # the stretch before each deadline with no callbacks served (loop.guard_us), s: at least the spin. Its sleep
+        # (to the spin) oversleeps by 0.2-0.8 ms p90 where CPUs may halt, ~0.08 ms where PM QoS keeps them polling
+        # (measured here): the long guard only with loop.cpu_latency_us
+        guard_us = settings.loop.guard_us
+        if guard_us is None:
+            guard_us = GUARD_US_POLLING if settings.loop.cpu_latency_us is not None else GUARD_US_DEFAULT
+        self._guard_s = max(min(guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
         self._sup = Supervisor(settings.safety)
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
@@ -391,13 +398,15 @@ class ControlLoop:
     async def _periodic_task(self) -> None:
         aloop = asyncio.get_running_loop()
         period = self._period_s
-        # Await to ``loop.guard_us`` (3 ms) before the deadline, then sleep with time.sleep (clock_nanosleep, the
-        # GIL released) to ``loop.spin_us`` before it, and spin the rest on the clock. Why the guard: the selector
+        # Await to ``loop.guard_us`` (1.5 ms; 3 ms with loop.cpu_latency_us) before the deadline, then sleep with
+        # time.sleep (clock_nanosleep, the GIL released) to ``loop.spin_us`` before it, and spin the rest on the
+        # clock. Why the guard: the selector
         # wakes up to 1 ms late (its timeout has 1 ms resolution), and an I/O callback that became ready in the same
         # wake-up runs first: a mocap frame that lands just before the awaited time delays the tick by its handling
         # (cold, ~1 ms on the measurement VM). With 100 Hz mocap and a 35 Hz loop the two phase-lock (every 7th
         # tick, 200 ms), so whether ticks were late depended on the phase a run started with: with a 1.5 ms guard,
-        # runs measured tick-period jitter p99 0.01 ms or 0.2-0.7 ms (docs/runtime.md §The tick). Callbacks
+        # runs measured tick-period jitter p99 0.01 ms or 0.2-0.7 ms, with 3 ms 0.003-0.05 ms (docs/runtime.md
+        # §The tick). The guard is longer only where the sleep to the spin is precise (PM QoS). Callbacks
         # that become ready inside the guard run right after the tick; a frame landing there reaches the next
         # tick. Why the spin: a CPU that sleeps until the deadline wakes late (on this VM a halted vCPU's timer
         # wake-up: ~0.15 ms typical, p99 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms); it costs spin_us of CPU a tick.

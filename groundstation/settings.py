@@ -169,10 +169,12 @@ class LoopSettings(_Frozen):
     spin_us: float = Field(500.0, ge=0.0, le=5000.0, description="periodic loop: the last stretch before each "
                            "deadline is spent spinning on the clock, not sleeping, us (at most 20 % of the period; "
                            "0: sleep to the deadline). A sleeping CPU wakes late: docs/runtime.md §The tick")
-    guard_us: float = Field(3000.0, ge=0.0, le=20000.0, description="periodic loop: the stretch before each deadline "
-                            "in which the loop serves no mocap, MAVLink or command callback (they wait for the tick "
-                            "to pass), us (at most 30 % of the period, at least spin_us). A mocap frame whose handling "
-                            "began just before the deadline made that tick late: docs/runtime.md §The tick")
+    guard_us: float | None = Field(None, ge=0.0, le=20000.0, description="periodic loop: the stretch before each "
+                                   "deadline in which the loop serves no mocap, MAVLink or command callback (they wait "
+                                   "for the tick to pass), us (at most 30 % of the period, at least spin_us). None: "
+                                   "3000 with cpu_latency_us set, else 1500 (a CPU that may halt oversleeps the "
+                                   "guard's sleep). A frame handled just before the deadline made that tick late: "
+                                   "docs/runtime.md §The tick")
     process: bool = Field(True, description="serve/demo: run the control loop (link, mocap, estimator, supervisor, "
                           "controller, recorder) in a process of its own, so that no REST/websocket/dashboard work "
                           "shares its interpreter (docs/runtime.md §Process); false: a thread of the server's process")

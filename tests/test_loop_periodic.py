@@ -130,11 +130,14 @@ def test_callbacks_due_inside_the_guard_run_after_the_tick(tmp_path: Path) -> No
     """``loop.guard_us``: a callback that becomes due in the last stretch before a deadline (a mocap frame, a MAVLink
     message) waits until the tick has started, instead of delaying it; with the guard no longer than the spin it
     runs before the tick (what made ticks late when mocap frames phase-locked to the deadlines)."""
-    settings = load_settings(None, {"loop": {"rate_hz": 20.0}})
-    rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap())
-    assert rt.loop._guard_s == pytest.approx(0.003)
-    rt500 = build_runtime(load_settings(None, {"loop": {"rate_hz": 500.0}}), link=FakeLink(), mocap=FakeMocap())
-    assert rt500.loop._guard_s == pytest.approx(0.3 / 500.0)  # at most 30 % of the period
+    def guard_s(loop: dict[str, object]) -> float:
+        return build_runtime(load_settings(None, {"loop": loop}), link=FakeLink(), mocap=FakeMocap()).loop._guard_s
+
+    assert guard_s({"rate_hz": 20.0}) == pytest.approx(0.0015)  # CPUs may halt: a short sleep to the spin
+    assert guard_s({"rate_hz": 20.0, "cpu_latency_us": 0}) == pytest.approx(0.003)  # PM QoS: the sleep is precise
+    assert guard_s({"rate_hz": 20.0, "guard_us": 2000.0}) == pytest.approx(0.002)
+    assert guard_s({"rate_hz": 500.0, "guard_us": 3000.0}) == pytest.approx(0.3 / 500.0)  # <= 30 % of the period
+    assert guard_s({"rate_hz": 20.0, "guard_us": 0.0}) == pytest.approx(0.0005)  # >= the spin
     guarded = _probe_order(tmp_path / "g", 3000.0)
     unguarded = _probe_order(tmp_path / "u", 0.0)  # the guard is then the 0.5 ms spin: 0.8 ms is outside it
     print(f"\nafter the tick: guard 3 ms {sum(guarded)}/{len(guarded)}, guard = spin {sum(unguarded)}/{len(unguarded)}")
