@@ -11,6 +11,7 @@ after. The tick jitter is a wall-clock figure: measured and printed here, judged
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 
 from groundstation.faults.load import LoadConfig, _shares, period_stats, run_load
@@ -125,3 +126,23 @@ def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
     # the control loop has its own thread and event loop: a handler blocking uvicorn's loop does not stall it
     for name in ("idle", "recorder_list_300", "sleep_200ms", "async_blocking_200ms"):
         assert out[name][0] >= 75, (name, out[name])
+
+
+def test_verdict_names_each_failure_and_steal_is_flagged_per_phase() -> None:
+    from groundstation.faults.load import LoadConfig, LoadResult, PeriodStats, PhaseLoad, steal_warnings, verdict
+
+    def result(idle_p99: float, loaded_p99: float, dropped: int = 0, gaps: int = 0,
+               failsafes: tuple[str, ...] = (), steal: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> LoadResult:
+        return LoadResult(idle=PeriodStats(100, 0.001, idle_p99, 0.1, 0), loaded=PeriodStats(100, 0.001, loaded_p99,
+                          0.1, gaps), dropped_rows_idle=0, dropped_rows_loaded=dropped, rest_requests=1, rest_errors=0,
+                          rest_latency_ms_p50=1.0, rest_latency_ms_p99=2.0, ws_messages=1, ws_errors=0,
+                          dash_messages=1, dash_errors=0, landed_after_s=5.0, config=LoadConfig(), failsafes=failsafes,
+                          phases=tuple(PhaseLoad(0.5, 0.2, s) for s in steal))
+
+    assert verdict(result(0.010, 0.019)) == []
+    assert steal_warnings(result(0.010, 0.019)) == []
+    bad = verdict(result(0.010, 0.021, dropped=3, gaps=2, failsafes=("12.0 mocap lost",)))
+    assert len(bad) == 4
+    assert "2.10x" in bad[0] and "3 rows dropped" in bad[1] and "2 tick periods" in bad[2] and "mocap lost" in bad[3]
+    warn = steal_warnings(result(0.010, 0.019, steal=(0.2, 12.5, math.nan)))
+    assert len(warn) == 1 and "loaded" in warn[0] and "12.5 %" in warn[0]  # NaN (unknown) warns of nothing

@@ -487,9 +487,37 @@ def main(argv: list[str] | None = None) -> int:
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
     print(json.dumps({**out, "failsafes": r.failsafes, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
-    ok = r.jitter_ratio <= 2.0 and r.dropped_rows_loaded == 0 and r.loaded.gaps == 0 and not r.failsafes
-    print("PASS" if ok else "FAIL: jitter ratio > 2, or rows dropped", file=sys.stderr)
-    return 0 if ok else 1
+    failures = verdict(r)
+    for line in steal_warnings(r):
+        print(line, file=sys.stderr)
+    print("PASS" if not failures else "FAIL: " + "; ".join(failures), file=sys.stderr)
+    return 0 if not failures else 1
+
+
+STEAL_WARN_PCT = 1.0  # a phase whose CPUs lost more than this to the hypervisor: its jitter is the host's too
+
+
+def verdict(r: LoadResult) -> list[str]:
+    """What failed, one reason each (empty: the load test passed)."""
+    out = []
+    if not r.jitter_ratio <= 2.0:
+        out.append(f"loaded jitter p99 {r.loaded.jitter_ms_p99:.4f} ms is {r.jitter_ratio:.2f}x the idle "
+                   f"{r.idle.jitter_ms_p99:.4f} ms (limit 2x)")
+    if r.dropped_rows_loaded:
+        out.append(f"{r.dropped_rows_loaded} rows dropped from the loaded recording")
+    if r.loaded.gaps:
+        out.append(f"{r.loaded.gaps} tick periods longer than 1.5 nominal in the loaded recording")
+    if r.failsafes:
+        out.append(f"failsafes: {', '.join(r.failsafes)}")
+    return out
+
+
+def steal_warnings(r: LoadResult) -> list[str]:
+    """A line for each phase in which the hypervisor took more than ``STEAL_WARN_PCT`` of the CPUs."""
+    return [f"warning: {name}: the hypervisor took {ph.steal_pct:.1f} % of the CPUs (steal time); a vCPU taken "
+            f"away at a deadline makes that tick late by as long, so this phase's jitter is the host's as much "
+            f"as the ground station's" for name, ph in zip(_PHASES, r.phases, strict=False)
+            if ph.steal_pct > STEAL_WARN_PCT]
 
 
 if __name__ == "__main__":
