@@ -399,17 +399,16 @@ class ControlLoop:
         aloop = asyncio.get_running_loop()
         period = self._period_s
         # Await to ``loop.guard_us`` (1.5 ms; 3 ms with loop.cpu_latency_us) before the deadline, then sleep with
-        # time.sleep (clock_nanosleep, the GIL released) to ``loop.spin_us`` before it, and spin the rest on the
-        # clock. Why the guard: the selector
-        # wakes up to 1 ms late (its timeout has 1 ms resolution), and an I/O callback that became ready in the same
-        # wake-up runs first: a mocap frame that lands just before the awaited time delays the tick by its handling
-        # (cold, ~1 ms on the measurement VM). With 100 Hz mocap and a 35 Hz loop the two phase-lock (every 7th
-        # tick, 200 ms), so whether ticks were late depended on the phase a run started with: with a 1.5 ms guard,
-        # runs measured tick-period jitter p99 0.01 ms or 0.2-0.7 ms, with 3 ms 0.003-0.05 ms (docs/runtime.md
-        # §The tick). The guard is longer only where the sleep to the spin is precise (PM QoS). Callbacks
-        # that become ready inside the guard run right after the tick; a frame landing there reaches the next
-        # tick. Why the spin: a CPU that sleeps until the deadline wakes late (on this VM a halted vCPU's timer
-        # wake-up: ~0.15 ms typical, p99 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms); it costs spin_us of CPU a tick.
+        # time.sleep (clock_nanosleep, the GIL released) to ``loop.spin_us`` before it, and spin the rest on the clock.
+        # Why the guard: the selector wakes up to 1 ms late (its timeout has 1 ms resolution), and an I/O callback that
+        # became ready in the same wake-up runs first: a mocap frame that lands just before the awaited time delays the
+        # tick by its handling (cold, ~1 ms on the measurement VM). With 100 Hz mocap and a 35 Hz loop the two phase-
+        # lock (every 7th tick, 200 ms), so whether ticks were late depended on the phase a run started with: with a 1.5
+        # ms guard, runs measured tick-period jitter p99 0.01 ms or 0.2-0.7 ms, with 3 ms 0.003-0.05 ms (docs/runtime.md
+        # §The tick). The guard is longer only where the sleep to the spin is precise (PM QoS). Callbacks that become
+        # ready inside the guard run right after the tick; a frame landing there reaches the next tick. Why the spin: a
+        # CPU that sleeps until the deadline wakes late (on this VM a halted vCPU's timer wake-up: ~0.15 ms typical, p99
+        # 0.2-1 ms; 0.5 ms of spin gave p99 0.01 ms); it costs spin_us of CPU a tick.
         spin_s = self._spin_s
         final_s = self._guard_s
         next_t = aloop.time() + period
