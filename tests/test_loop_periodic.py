@@ -138,10 +138,17 @@ def test_callbacks_due_inside_the_guard_run_after_the_tick(tmp_path: Path) -> No
     assert guard_s({"rate_hz": 20.0, "guard_us": 2000.0}) == pytest.approx(0.002)
     assert guard_s({"rate_hz": 500.0, "guard_us": 3000.0}) == pytest.approx(0.3 / 500.0)  # <= 30 % of the period
     assert guard_s({"rate_hz": 20.0, "guard_us": 0.0}) == pytest.approx(0.0005)  # >= the spin
-    guarded = _probe_order(tmp_path / "g", 3000.0)
-    unguarded = _probe_order(tmp_path / "u", 0.0)  # the guard is then the 0.5 ms spin: 0.8 ms is outside it
-    print(f"\nafter the tick: guard 3 ms {sum(guarded)}/{len(guarded)}, guard = spin {sum(unguarded)}/{len(unguarded)}")
-    assert sum(guarded) >= 0.8 * len(guarded)
-    assert sum(unguarded) <= 0.2 * len(unguarded)
     with pytest.raises(ValueError, match="guard_us"):
         load_settings(None, {"loop": {"guard_us": -1.0}})
+    from groundstation.procstat import StealMeter
+
+    steal = StealMeter()
+    guarded = _probe_order(tmp_path / "g", 3000.0)
+    share = steal.share()
+    unguarded = _probe_order(tmp_path / "u", 0.0)  # the guard is then the 0.5 ms spin: 0.8 ms is outside it
+    print(f"\nafter the tick: guard 3 ms {sum(guarded)}/{len(guarded)}, guard = spin {sum(unguarded)}/{len(unguarded)}"
+          f"; steal {share}")
+    assert sum(unguarded) <= 0.2 * len(unguarded)  # holds even on a contended host (the probe is due first)
+    if share is not None and share > 0.02:  # a vCPU taken away for ms lets the probe's timer come due with the wake-up
+        pytest.skip(f"the hypervisor took {100 * share:.0f} % of the CPUs during the guarded run: ordering untestable")
+    assert sum(guarded) >= 0.8 * len(guarded)
