@@ -447,9 +447,11 @@ class ControlLoop:
             level = EventLevel.INFO if outcome.ok else EventLevel.WARNING
             self._event(level, f"{type(pending.command).__name__}: {outcome.status}"
                         + (f" ({outcome.detail})" if outcome.detail else ""))
-            if self._t_last_tick is not None:  # readers see the command's effect at once, not a tick later
-                _, com_p, com_v = self._com_estimate()
-                self._publish(self._t_last_tick, self._est, com_p, com_v, record=False)
+            # readers see the command's effect at once, not a tick later (before the first tick too: at start-up,
+            # or while the loop's thread waits for a CPU, a command's reply must not outrun its snapshot)
+            t_snap = self._t_last_tick if self._t_last_tick is not None else self._clock.now_s()
+            _, com_p, com_v = self._com_estimate()
+            self._publish(t_snap, self._est, com_p, com_v, record=False)
             if not pending.reply.done():
                 pending.reply.set_result(replace(outcome, supervisor_state=self._sup.state.value))
 

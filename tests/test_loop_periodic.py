@@ -152,3 +152,31 @@ def test_callbacks_due_inside_the_guard_run_after_the_tick(tmp_path: Path) -> No
     if share is not None and share > 0.02:  # a vCPU taken away for ms lets the probe's timer come due with the wake-up
         pytest.skip(f"the hypervisor took {100 * share:.0f} % of the CPUs during the guarded run: ordering untestable")
     assert sum(guarded) >= 0.8 * len(guarded)
+
+
+def test_a_command_before_the_first_tick_is_in_the_snapshot_its_reply_follows(tmp_path: Path) -> None:
+    """Readers see a command's effect when its reply arrives, also before the loop has ticked (lockstep with no
+    mocap frame yet: no tick at all), so a client that commands at start-up never reads the old state after the
+    reply."""
+    from groundstation import commands_api as ca
+
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 35.0, "lockstep": True}})
+    mocap = FakeMocap(rate_hz=1.0)
+    mocap.enabled = False  # no frame: in lockstep, no tick
+    rt = build_runtime(settings, link=FakeLink(), mocap=mocap)
+
+    async def run() -> tuple[int, int, float, bool]:
+        await rt.start(own_thread=False)
+        try:
+            seq0 = rt.loop.latest().seq
+            out = await rt.commands.call(ca.SetManipulator(arm_angle_rad=1.2, gripper_closed=True), timeout_s=5.0)
+            assert out.ok, out
+            s = rt.loop.latest()
+            return seq0, s.seq, s.manipulator.arm_angle_rad, s.manipulator.gripper_closed
+        finally:
+            await rt.stop(land_first=False)
+
+    seq0, seq, angle, closed = asyncio.run(asyncio.wait_for(run(), 30.0))
+    assert rt.loop._ticks == 0  # nothing ticked: the snapshot came from the command
+    assert seq > seq0
+    assert angle == pytest.approx(1.2) and closed is True
