@@ -20,15 +20,20 @@
   without the sockets (``bench_breakdown``).
 * ``sim_realtime_jitter_p99_ms``: real-time mode, p99 of |period - 1/rate| of the mocap stream's send
   times (perf_counter at each sendto), 100 Hz over 10 s (quick: 3 s), with the same PM QoS request. Target <= 2 ms.
+  ``sim_realtime_jitter_steal_pct``: the hypervisor's share of the CPUs during that window (a frame due while the
+  host holds the vCPU is late by as long; 3 s at 0.1 % steal is ~6 ms taken away).
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import socket
 import statistics
 import time
 from typing import Any
+
+from groundstation.procstat import StealMeter
 
 RESPONDER_TIMEOUT_S = 20.0
 # SimVehicleConfig.cpu_latency_us of the measured vehicle (PM QoS: no CPU idles while it runs), as a fast lockstep
@@ -226,7 +231,9 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
         cfg = SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=False, cpu_latency_us=CPU_LATENCY_US,
                                mocap=MocapStreamConfig(rate_hz=100.0, target=sink.getsockname()))
         vehicle = SimVehicle(cfg)
+        steal = StealMeter()
         vehicle.run(until_s=sim_s)
+        share = steal.share()  # a vCPU the host takes away while a frame is due makes that frame late by as long
         vehicle.close()
     finally:
         sink.close()
@@ -237,7 +244,8 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
     p99 = jit[min(len(jit) - 1, int(0.99 * len(jit)))]
     return {"sim_realtime_jitter_p99_ms": round(p99, 4),
             "sim_realtime_jitter_median_ms": round(statistics.median(jit), 4),
-            "sim_realtime_overruns": float(vehicle.stats().overruns)}
+            "sim_realtime_overruns": float(vehicle.stats().overruns),
+            "sim_realtime_jitter_steal_pct": round(100.0 * share, 3) if share is not None else math.nan}
 
 
 def bench_breakdown(frames: int) -> dict[str, float]:
