@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import importlib
 import json
+import math
 import os
 import platform
 import sys
@@ -81,9 +82,9 @@ def collect(quick: bool, only: list[str]) -> dict[str, Any]:
         except Exception as exc:  # a broken suite must not hide the others
             out[f"{name}_error"] = repr(exc)
         out[f"{name}_bench_wall_s"] = round(time.perf_counter() - t0, 3)
-        share = steal.share()  # the hypervisor's share of the CPUs during the suite: read its figures against it
-        if share is not None:
-            out[f"{name}_bench_steal_pct"] = round(100.0 * share, 2)
+        pct = steal.pct()  # the hypervisor's share of the CPUs during the suite: read its figures against it
+        if not math.isnan(pct):
+            out[f"{name}_bench_steal_pct"] = pct
     return out
 
 

@@ -9,6 +9,7 @@ the second. Every benchmark figure is therefore printed with the steal share of 
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Callable
@@ -47,3 +48,8 @@ class StealMeter:
             return None
         wall = max(self._mono() - self._t0, 1e-9)
         return (s1 - self._s0) / wall / max(os.cpu_count() or 1, 1)
+
+    def pct(self, ndigits: int = 2) -> float:
+        """``share()`` in percent, rounded; NaN where steal time is unknown (the benchmarks' figure)."""
+        share = self.share()
+        return round(100.0 * share, ndigits) if share is not None else math.nan

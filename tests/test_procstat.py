@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -25,6 +26,7 @@ def test_unreadable_or_short_lines_are_unknown(tmp_path: Path, monkeypatch: pyte
     monkeypatch.setattr(procstat, "PROC_STAT", str(f))
     assert procstat.steal_s() is None
     assert procstat.StealMeter().share() is None
+    assert math.isnan(procstat.StealMeter().pct())
     monkeypatch.setattr(procstat, "PROC_STAT", str(tmp_path / "missing"))
     assert procstat.steal_s() is None
 

@@ -249,8 +249,7 @@ def run_bench(quick: bool) -> dict[str, float]:
     long_s = 60.0 if quick else 600.0
     steal = StealMeter()
     res = asyncio.run(_fly_and_measure(200.0, 0.0, long_s, clients=True, record=True))
-    share = steal.share()
-    out["runtime_bench_steal_pct"] = round(100.0 * share, 2) if share is not None else math.nan
+    out["runtime_bench_steal_pct"] = steal.pct()
     log = res["log"]
     ticks = [t for t in log.column("tick_us") if t > 0]
     cpu = [t for t in log.column("cpu_us") if t > 0]
@@ -271,8 +270,8 @@ def run_bench(quick: bool) -> dict[str, float]:
         steal = StealMeter()
         res = asyncio.run(_fly_and_measure(100.0, 100.0, 10.0 if quick else 60.0, clients=False, record=False,
                                            rt_priority=prio))
-        share = steal.share()  # the host took this share of the CPUs: a stolen vCPU's tick is late by that long
-        out[f"loop_jitter_steal_pct{suffix}"] = round(100.0 * share, 2) if share is not None else math.nan
+        # the host took this share of the CPUs: a stolen vCPU's tick is late by that long
+        out[f"loop_jitter_steal_pct{suffix}"] = steal.pct()
         stamps = res["log"].column("t_s")
         periods = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
         jit = [abs(p - 0.01) * 1e3 for p in periods]

@@ -26,7 +26,6 @@
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import socket
 import statistics
@@ -233,7 +232,7 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
         vehicle = SimVehicle(cfg)
         steal = StealMeter()
         vehicle.run(until_s=sim_s)
-        share = steal.share()  # a vCPU the host takes away while a frame is due makes that frame late by as long
+        steal_pct = steal.pct(3)  # a vCPU the host takes away while a frame is due makes that frame late by as long
         vehicle.close()
     finally:
         sink.close()
@@ -245,7 +244,7 @@ def bench_jitter(sim_s: float) -> dict[str, float]:
     return {"sim_realtime_jitter_p99_ms": round(p99, 4),
             "sim_realtime_jitter_median_ms": round(statistics.median(jit), 4),
             "sim_realtime_overruns": float(vehicle.stats().overruns),
-            "sim_realtime_jitter_steal_pct": round(100.0 * share, 3) if share is not None else math.nan}
+            "sim_realtime_jitter_steal_pct": steal_pct}
 
 
 def bench_breakdown(frames: int) -> dict[str, float]:

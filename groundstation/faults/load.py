@@ -370,9 +370,8 @@ async def _record(client: Any, base: str, name: str, seconds: float, cfg: LoadCo
             cs.merge(part)
     else:
         await asyncio.sleep(seconds)
-    share = steal.share()
     phase = PhaseLoad(os.getloadavg()[0], (_cpu_s(gs_pid) - cpu0) / max(1e-9, time.monotonic() - wall0),
-                      math.nan if share is None else 100.0 * share)
+                      steal.pct(3))
     r = await client.post(f"{base}/recorder/stop", json={})  # the recording covers the span (+ the clients' exit)
     assert r.status_code == 200, r.text
     await asyncio.sleep(1.5)  # the writer finishes the file
