@@ -138,7 +138,7 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
 _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 _isfinite, _acos, _monotonic = math.isfinite, math.acos, time.monotonic
-_make_sup_inputs = fast_constructor(SupervisorInputs, 9)
+_make_sup_inputs = fast_constructor(SupervisorInputs, 11)
 
 
 async def _settle(iterations: int = 3) -> None:
@@ -533,9 +533,14 @@ class ControlLoop:
             tilt = _acos(c if c > -1.0 else -1.0)
         else:
             tilt = math.nan
+        # the previous tick's reference and thrust (the land detector's "pulled down, thrust low, not moving")
+        ref, out = self._last_ref, self._last_out
+        below = com_p[2] - ref.p_m[2] if ref is not None and com_p is not None else math.nan
+        thrust = out.thrust_acc_m_s2 if out is not None else math.nan
         # SupervisorInputs(t_s, link_connected, vehicle_armed, mocap_age_s, preflight_problems, com_p_m, com_v_m_s,
-        #                  tilt_rad, fault), positional
-        return _make_sup_inputs(now, ls.connected, ls.armed, age, self._preflight(), com_p, com_v, tilt, fault)
+        #                  tilt_rad, fault, ref_below_m, thrust_acc_m_s2), positional
+        return _make_sup_inputs(now, ls.connected, ls.armed, age, self._preflight(), com_p, com_v, tilt, fault,
+                                below, thrust)
 
     def _apply_decision(self, d: Decision, now: float, est: VehicleEstimate | None) -> None:
         for e in d.events:

@@ -214,6 +214,11 @@ class SafetySettings(_Frozen):
     ground_z_m: float = Field(0.0, description="floor height, ENU z, m")
     touchdown_height_m: float = Field(0.12, gt=0.0, description="CoM within this of its height at arming = down, m")
     touchdown_hold_s: float = Field(0.5, gt=0.0, description="down and still this long = landed, s")
+    touchdown_thrust_ratio: float = Field(
+        0.85, gt=0.0, lt=1.0,
+        description="a touchdown above the take-off height (a table, a platform) needs the commanded thrust below "
+                    "this fraction of the hover thrust learned in flight, the vehicle still and its reference more "
+                    "than touchdown_height_m below it, for touchdown_hold_s")
     disarm_on_landed: bool = True
     max_speed_m_s: float = Field(2.0, gt=0.0, description="goto/approach speed limit accepted, m/s")
 

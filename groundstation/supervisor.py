@@ -39,6 +39,7 @@ _GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as gro
 _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
 # band: a vehicle hovering a few cm up in ground effect, e.g. after a bounce, is not on the ground)
 _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
+_HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
 _S = SupervisorState
 _ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))
 
@@ -79,6 +80,8 @@ class SupervisorInputs:
     com_v_m_s: Vec3 | None = None
     tilt_rad: float = 0.0  # angle between thrust axis and world z (NaN: unknown)
     fault: str = ""  # non-empty: NaN or exception in this tick (description)
+    ref_below_m: float = math.nan  # CoM z minus the previous tick's reference z, m (> 0: pulled down; NaN: none)
+    thrust_acc_m_s2: float = math.nan  # previous tick's commanded collective thrust / mass [5.1.1], m/s^2 (NaN: none)
 
 
 @fast_init
@@ -106,6 +109,10 @@ class Supervisor:
         self._armed_at_s = -math.inf
         self._z_ground_m = safety.ground_z_m  # CoM height at arming (on the ground)
         self._down_since_s: float | None = None
+        # the commanded thrust per unit mass while flying, low-passed (its hover value: what holds the vehicle up,
+        # with what the integral learned), m/s^2; NaN until flown; frozen outside 'flying' (see _supported)
+        self._hover_acc_m_s2 = math.nan
+        self._t_hover_s = math.nan
         self._grounded_since_s: float | None = None  # 'flying', down and still since (None: not)
         self._fault_since_s: float | None = None
         self._blind_end_s = math.inf
@@ -143,6 +150,7 @@ class Supervisor:
         self._armed_at_s = t_s
         if com_p_m is not None:
             self._z_ground_m = com_p_m[2]
+        self._hover_acc_m_s2 = self._t_hover_s = math.nan
         self._set(_S.ARMED, "armed, throttle held low", t_s)
         self._mode = ControlMode.GROUND
 
@@ -255,6 +263,7 @@ class Supervisor:
         self._fault_since_s = None
 
         if st is _S.FLYING:
+            self._learn_hover(inp)
             self._check_fence(inp)
             self._check_grounded(inp)
         if st is _S.LANDING:
@@ -338,15 +347,45 @@ class Supervisor:
             self._set(_S.LANDED, "blind descent finished (predicted touchdown)", inp.t_s)
             self._act(ActionKind.DISARM, "blind landing complete")
 
+    def _learn_hover(self, inp: SupervisorInputs) -> None:
+        """Low-pass the commanded thrust per unit mass while flying clear of the ground and near the reference
+        (time constant ``_HOVER_TAU_S``): the hover thrust, with the thrust-model error and the battery sag the
+        integral learned [5.1.1]. Not learned on the ground or while pressed onto something (reference well
+        below), so a vehicle resting on a table does not teach it a low value."""
+        a, p = inp.thrust_acc_m_s2, inp.com_p_m
+        if not (a > 0.0 and math.isfinite(a) and p is not None
+                and p[2] - self._z_ground_m > self._cfg.touchdown_height_m
+                and not inp.ref_below_m > self._cfg.touchdown_height_m):  # NaN (no reference): learned
+            return
+        h, t0 = self._hover_acc_m_s2, self._t_hover_s
+        if not math.isfinite(h):
+            self._hover_acc_m_s2, self._t_hover_s = a, inp.t_s
+            return
+        dt = inp.t_s - t0
+        k = dt / (_HOVER_TAU_S + dt) if dt > 0.0 else 0.0
+        self._hover_acc_m_s2, self._t_hover_s = h + k * (a - h), inp.t_s
+
+    def _supported(self, inp: SupervisorInputs) -> bool:
+        """Resting on something at any height (a table, a platform, the floor after mocap drift): still, its
+        reference more than ``touchdown_height_m`` below it, and the commanded thrust below
+        ``touchdown_thrust_ratio`` of the hover thrust learned in flight. In free air that thrust would
+        accelerate it down at (1 - ratio) g or more, about 1.5 m/s^2, so it would not stay still (0.15 m/s
+        within ~0.1 s); only a support holds it there. False until a hover thrust was learned."""
+        v, h = inp.com_v_m_s, self._hover_acc_m_s2
+        return (v is not None and h > 0.0 and inp.ref_below_m > self._cfg.touchdown_height_m
+                and inp.thrust_acc_m_s2 < self._cfg.touchdown_thrust_ratio * h
+                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
+
     def _check_grounded(self, inp: SupervisorInputs) -> None:
-        """'flying' but standing on the ground (sank onto it, or never lifted off): shown in the view
-        (``grounded`` and the reason) and as an event, after ``_GROUNDED_HOLD_S``; cleared when it moves or rises.
-        Only reported: the controller keeps flying the reference, and landing or disarming stays the operator's
-        (or the task's) decision."""
+        """'flying' but standing on the ground (sank onto it, or never lifted off) or resting on something
+        (``_supported``: a table): shown in the view (``grounded`` and the reason) and as an event, after
+        ``_GROUNDED_HOLD_S``; cleared when it moves or rises. Only reported: the controller keeps flying the
+        reference, and landing or disarming stays the operator's (or the task's) decision."""
         # down and still: CoM within 3 cm of its height at arming (or below it), slower than 0.15 m/s (3-D)
         p, v = inp.com_p_m, inp.com_v_m_s
-        if not (p is not None and v is not None and p[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
-                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S):
+        on_ground = (p is not None and v is not None and p[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
+                     and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
+        if not (on_ground or self._supported(inp)):
             self._grounded_since_s = None
             if self._view.grounded:
                 self._view = replace(self._view, grounded=False)
@@ -358,24 +397,32 @@ class Supervisor:
         if not self._view.grounded and inp.t_s - self._grounded_since_s >= _GROUNDED_HOLD_S:
             assert inp.com_p_m is not None
             h = inp.com_p_m[2] - self._z_ground_m
-            why = (f"on the ground while flying: CoM {h:+.2f} m from its height at arming, still for "
+            where = "on the ground" if on_ground else "resting on a surface"
+            why = (f"{where} while flying: CoM {h:+.2f} m from its height at arming, still for "
                    f"{_GROUNDED_HOLD_S:g} s (land or disarm)")
             self._view = replace(self._view, grounded=True)
             self._set(_S.FLYING, why, inp.t_s)
             self._event(EventLevel.WARNING, why)
 
     def _check_touchdown(self, inp: SupervisorInputs) -> None:
+        """Landed after ``touchdown_hold_s`` either near the take-off height (CoM within ``touchdown_height_m``
+        of it, vertical speed < 0.15 m/s) or on a support at any height (``_supported``)."""
         if inp.com_p_m is None or inp.com_v_m_s is None:
             return
         near = inp.com_p_m[2] - self._z_ground_m < self._cfg.touchdown_height_m
         still = abs(inp.com_v_m_s[2]) < 0.15
-        if near and still:
+        on_floor = near and still
+        if on_floor or self._supported(inp):
             if self._down_since_s is None:
                 self._down_since_s = inp.t_s
             elif inp.t_s - self._down_since_s >= self._cfg.touchdown_hold_s:
                 self._down_since_s = None
                 self._mode = ControlMode.GROUND
-                self._set(_S.LANDED, "touched down", inp.t_s)
+                h = inp.com_p_m[2] - self._z_ground_m
+                why = "touched down" if on_floor else (
+                    f"touched down on a surface {h:+.2f} m from the take-off height (still, commanded thrust "
+                    f"{inp.thrust_acc_m_s2 / self._hover_acc_m_s2:.0%} of hover)")
+                self._set(_S.LANDED, why, inp.t_s)
                 if self._cfg.disarm_on_landed:
                     self._act(ActionKind.DISARM, "landed")
         else:

@@ -1,21 +1,28 @@
 """``ControlLoop._supervisor_inputs`` (the mocap age and the tilt written out, positional construction) against
 the form it replaced: ``SupervisorInputs(...)`` by keyword with ``max(0, now - t_pose)`` (inf before a pose) and
-``acos(max(-1, min(1, R33)))`` (NaN without an estimate; a NaN R33 clamps to 1, tilt 0, as before)."""
+``acos(max(-1, min(1, R33)))`` (NaN without an estimate; a NaN R33 clamps to 1, tilt 0, as before); the land
+detector's inputs are the previous tick's reference and thrust (NaN without them)."""
 
 from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 
 import pytest
 from runtime_doubles import FakeLink, FakeMocap
 
 from controllers.geometry import R_from_quat_wxyz
+from controllers.types import ControlOutput, Setpoint
 from groundstation.commands_api import CommandQueue
 from groundstation.estimator import VehicleEstimate, make_estimator
 from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.settings import load_settings
 from groundstation.supervisor import SupervisorInputs
+
+
+_Z3 = (0.0, 0.0, 0.0)
+_OUT = ControlOutput(9.8, 14.1, (0.0, 0.0, 1.0), (0.0, 0.0, 9.8), _Z3, _Z3, _Z3, _Z3, 0.0, 0.0, _Z3, _Z3)
 
 
 def _old_form(loop: ControlLoop, now: float, est: VehicleEstimate | None, com_p: tuple[float, float, float] | None,
@@ -32,7 +39,11 @@ def _old_form(loop: ControlLoop, now: float, est: VehicleEstimate | None, com_p:
     return SupervisorInputs(t_s=now, link_connected=ls.connected, vehicle_armed=ls.armed, mocap_age_s=age,
                             preflight_problems=loop._preflight(), com_p_m=com_p, com_v_m_s=com_v,
                             tilt_rad=math.acos(max(-1.0, min(1.0, est.R_wb[2][2]))) if est is not None else math.nan,
-                            fault=fault)
+                            fault=fault,
+                            ref_below_m=(com_p[2] - loop._last_ref.p_m[2]
+                                         if loop._last_ref is not None and com_p is not None else math.nan),
+                            thrust_acc_m_s2=(loop._last_out.thrust_acc_m_s2 if loop._last_out is not None
+                                             else math.nan))
 
 
 @pytest.mark.parametrize("lockstep", [True, False])
@@ -56,5 +67,7 @@ def test_supervisor_inputs_are_the_keyword_form(lockstep: bool, monkeypatch: pyt
                                                        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
         com_p = None if est is None else rng.choice(((0.1, 0.2, 1.0), (math.nan, 0.0, 1.0)))
         com_v = None if com_p is None else rng.choice(((0.0, 0.1, 0.0), (0.0, math.inf, 0.0)))
+        loop._last_ref = rng.choice((None, Setpoint(p_m=(0.0, 0.0, rng.uniform(-1.0, 2.0)))))
+        loop._last_out = None if k % 5 == 0 else replace(_OUT, thrust_acc_m_s2=rng.uniform(0.0, 20.0))
         got = loop._supervisor_inputs(now, est, com_p, com_v)
         assert repr(got) == repr(_old_form(loop, now, est, com_p, com_v, t_mono)), k

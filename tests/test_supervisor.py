@@ -238,3 +238,82 @@ def test_slow_lift_off_reports_grounded_until_it_rises() -> None:
     assert sup.view.grounded
     sup.update(inputs(t + 80 * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.5), com_v_m_s=(0.0, 0.0, 0.5)))
     assert not sup.view.grounded and sup.state is S.FLYING
+
+
+def _fly_and_learn_hover(sup: Supervisor, t: float, hover: float = 9.6, seconds: float = 6.0) -> float:
+    """Fly at 1 m on the reference with the commanded thrust at ``hover`` (what the supervisor learns)."""
+    for _ in range(int(seconds / DT)):
+        t += DT
+        sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.9, 0.0, 1.0), ref_below_m=0.0, thrust_acc_m_s2=hover))
+    return t
+
+
+def _rest_on_table(sup: Supervisor, t: float, seconds: float, **kw: object) -> tuple[float, list[ActionKind]]:
+    """The vehicle sits on a table (CoM 0.45 m above its height at arming), its landing reference below it."""
+    base: dict[str, object] = dict(vehicle_armed=True, com_p_m=(0.9, 0.0, 0.55), com_v_m_s=(0.0, 0.0, 0.0),
+                                   ref_below_m=0.45, thrust_acc_m_s2=7.5)
+    base.update(kw)
+    actions: list[ActionKind] = []
+    for _ in range(int(seconds / DT)):
+        t += DT
+        actions += [a.kind for a in sup.update(inputs(t, **base)).actions]
+    return t, actions
+
+
+def test_landing_on_a_table_above_the_take_off_height_touches_down_and_disarms() -> None:
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup))
+    sup.on_land(t)
+    t, actions = _rest_on_table(sup, t, 0.4)  # 7.5 / 9.6 = 78 % of hover < 85 %, but not yet 0.5 s
+    assert sup.state is S.LANDING and actions == []
+    t, actions = _rest_on_table(sup, t, 0.3)
+    assert sup.state is S.LANDED and sup.mode is ControlMode.GROUND
+    assert actions == [ActionKind.DISARM]
+    assert "surface +0.45 m" in sup.view.reason and "78% of hover" in sup.view.reason, sup.view.reason
+
+
+@pytest.mark.parametrize("why, kw", [
+    ("thrust near hover (held up by its rotors)", dict(thrust_acc_m_s2=9.0)),
+    ("reference at the CoM (not pulled down)", dict(ref_below_m=0.05)),
+    ("moving", dict(com_v_m_s=(0.2, 0.0, 0.0))),
+    ("no reference", dict(ref_below_m=math.nan)),
+    ("no thrust", dict(thrust_acc_m_s2=math.nan)),
+])
+def test_no_touchdown_above_the_take_off_height_without_every_sign_of_support(why: str, kw: dict[str, object]) -> None:
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup))
+    sup.on_land(t)
+    t, actions = _rest_on_table(sup, t, 5.0, **kw)
+    assert sup.state is S.LANDING and actions == [], why
+
+
+def test_no_touchdown_above_the_take_off_height_before_a_hover_thrust_was_learned() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)  # one tick in the air, without a thrust: nothing learned
+    sup.on_land(t)
+    t, actions = _rest_on_table(sup, t, 5.0)
+    assert sup.state is S.LANDING and actions == []
+
+
+def test_hover_thrust_is_not_learned_while_pressed_onto_a_surface() -> None:
+    """'flying' onto the table (a goto into it): reported grounded, and the low thrust there does not become
+    the hover value (were it learned, 8.0 would be 100 % of hover and the landing from there would never end)."""
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    t, _ = _rest_on_table(sup, t, 20.0, thrust_acc_m_s2=8.0)
+    assert sup.state is S.FLYING and sup.view.grounded and "resting on a surface" in sup.view.reason
+    sup.on_land(t)
+    t, actions = _rest_on_table(sup, t, 1.0, thrust_acc_m_s2=8.0)  # 83 % of the 9.6 learned in flight
+    assert sup.state is S.LANDED and actions == [ActionKind.DISARM]
+
+
+def test_hover_thrust_follows_a_slow_change_in_flight() -> None:
+    """The battery sags: the hover thrust the integral asks for rises; the learned value follows it (2 s)."""
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.0, seconds=10.0)
+    t = _fly_and_learn_hover(sup, t, hover=11.0, seconds=10.0)
+    sup.on_land(t)
+    t, actions = _rest_on_table(sup, t, 2.0, thrust_acc_m_s2=9.6)  # 87 % of 11: held up, not landed
+    assert sup.state is S.LANDING
+    t, actions = _rest_on_table(sup, t, 1.0, thrust_acc_m_s2=9.0)  # 82 %
+    assert sup.state is S.LANDED

@@ -1,7 +1,10 @@
 """'flying' but on the ground, end to end: the real runtime flying the fake vehicle in lockstep
 (groundstation/lockstep_harness.py, the lab) is sent down to a reference 5 cm below its take-off height (the
 operator's mistake, or a task's): it settles on the ground while the supervisor still says flying. The snapshot
-reports it (``SupervisorView.grounded``, the reason, a warning event) and clears it when the vehicle climbs back."""
+reports it (``SupervisorView.grounded``, the reason, a warning event) and clears it when the vehicle climbs back.
+
+A landing over the lab's table (0.40 m high) ends on it, not on the floor: the supervisor must see the touchdown
+there too (still, pulled down, thrust well below hover) and disarm, not stay 'landing' with the rotors spinning."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import asyncio
 
 from controllers.trajectory import GotoSpec
 from groundstation import commands_api as ca
-from groundstation.lockstep_harness import LockstepRig, lab_rig_config
+from groundstation.lockstep_harness import TABLE_H_M, TABLE_XY_M, LockstepRig, lab_rig_config
 from groundstation.snapshot import SupervisorState
 
 
@@ -42,5 +45,31 @@ def test_vehicle_sunk_onto_the_ground_mid_flight_is_reported_grounded() -> None:
             assert s.supervisor.state is SupervisorState.FLYING and not s.supervisor.grounded
             truth = rig.truth()
             assert truth is not None and not truth.on_ground
+
+    asyncio.run(asyncio.wait_for(body(), 90.0))
+
+
+def test_a_landing_over_the_table_touches_down_on_it_and_disarms() -> None:
+    async def body() -> None:
+        async with LockstepRig(lab_rig_config(7, with_load=False, wall_limit_s=60.0)) as rig:
+            await rig.arm()
+            assert (await rig.call(ca.Takeoff(1.0, 0.5))).ok
+            assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
+            out = await rig.call(ca.FlyTrajectory(GotoSpec((TABLE_XY_M[0], TABLE_XY_M[1], 1.0), speed_m_s=0.4)))
+            assert out.ok, out
+            assert await rig.run_until(lambda s: s.trajectory.t_s > s.trajectory.duration_s + 1.0, 15.0)
+            assert (await rig.call(ca.Land())).ok
+            t_land = rig.snap().t_s
+            assert await rig.run_until(lambda s: s.supervisor.state is not SupervisorState.LANDING, 20.0), \
+                rig.snap().supervisor
+            s = rig.snap()
+            assert "touched down on a surface" in s.supervisor.reason or not s.link.armed, s.supervisor
+            assert any("touched down on a surface" in e.text for e in s.events), s.events[-6:]
+            assert await rig.run_until(lambda s: not s.link.armed, 5.0)  # the vehicle confirmed the disarm
+            truth = rig.truth()
+            assert truth is not None and truth.on_ground and not truth.crashed
+            assert s.com is not None and abs(s.com.p_m[0] - TABLE_XY_M[0]) < 0.1
+            assert s.com.p_m[2] > TABLE_H_M  # on the table, not beside it on the floor
+            assert s.t_s - t_land < 12.0  # 0.9 m down at 0.3 m/s, then the detector's hold
 
     asyncio.run(asyncio.wait_for(body(), 90.0))
