@@ -356,6 +356,7 @@ class Runtime:
         """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
         self._sched_before = set_realtime(self.settings.loop.realtime_priority)
         self._dma_fd = request_cpu_latency(self.settings.loop.cpu_latency_us)
+        self.loop.set_cpu_latency_held(self._dma_fd is not None)
         self._loop_tid = threading.get_native_id()
         await self.loop.start()
         self.preflight.start()

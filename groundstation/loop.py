@@ -175,10 +175,8 @@ class ControlLoop:
         # the stretch before each deadline with no callbacks served (loop.guard_us), s: at least the spin. Its sleep
         # (to the spin) oversleeps by 0.2-0.8 ms p90 where CPUs may halt, ~0.08 ms where PM QoS keeps them polling
         # (measured here): the long guard only with loop.cpu_latency_us
-        guard_us = settings.loop.guard_us
-        if guard_us is None:
-            guard_us = GUARD_US_POLLING if settings.loop.cpu_latency_us is not None else GUARD_US_DEFAULT
-        self._guard_s = max(min(guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
+        # (the runtime corrects the default with ``set_cpu_latency_held`` once it knows whether the request was held)
+        self._guard_s = self._guard_for(settings.loop.cpu_latency_us is not None)
         self._sup = Supervisor(settings.safety)
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
@@ -332,6 +330,20 @@ class ControlLoop:
                 await self._apply_action(ActionKind.DISARM, "shutdown", None)
             await asyncio.sleep(0.05)
         return False
+
+    def _guard_for(self, cpus_polling: bool) -> float:
+        """``loop.guard_us`` (its default by whether PM QoS keeps the CPUs polling), bounded: <= 30 % of the period,
+        >= the spin (s)."""
+        guard_us = self._s.loop.guard_us
+        if guard_us is None:
+            guard_us = GUARD_US_POLLING if cpus_polling else GUARD_US_DEFAULT
+        return max(min(guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
+
+    def set_cpu_latency_held(self, held: bool) -> None:
+        """Before ``start`` (on the loop's thread): whether the ``loop.cpu_latency_us`` request is actually held. A
+        refused request (not root, no device) leaves the CPUs free to halt, where the long default guard's sleep
+        oversleeps: the default guard is then the short one. An explicit ``loop.guard_us`` is kept."""
+        self._guard_s = self._guard_for(held)
 
     # ------------------------------------------------------------------ mocap
     def _on_frame(self, frame: MocapFrame) -> None:

@@ -66,6 +66,32 @@ def test_spin_is_bounded_by_a_fifth_of_the_period(tmp_path: Path) -> None:
         load_settings(None, {"loop": {"spin_us": -1.0}})
 
 
+@pytest.mark.parametrize("held, guard_us, want_s",
+                         [(True, None, 0.003), (False, None, 0.0015), (False, 2500.0, 0.0025)])
+def test_the_default_guard_follows_whether_the_cpu_latency_request_was_held(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, held: bool, guard_us: float | None, want_s: float) -> None:
+    """``loop.cpu_latency_us`` asked for but refused (not root): the CPUs may halt, so the default guard is the short
+    one (the long one's sleep would oversleep there); an explicit ``loop.guard_us`` stays."""
+    from groundstation import app
+
+    monkeypatch.setattr(app, "request_cpu_latency", lambda us: 12345 if held else None)
+    monkeypatch.setattr(app, "release_cpu_latency", lambda fd: None)
+    loop_cfg: dict[str, object] = {"rate_hz": 20.0, "cpu_latency_us": 0}
+    if guard_us is not None:
+        loop_cfg["guard_us"] = guard_us
+    rt = build_runtime(load_settings(None, {"data_dir": str(tmp_path), "loop": loop_cfg}), link=FakeLink(),
+                       mocap=FakeMocap())
+
+    async def body() -> float:
+        await rt.start(own_thread=False)
+        try:
+            return rt.loop._guard_s
+        finally:
+            await rt.stop(land_first=False)
+
+    assert asyncio.run(body()) == pytest.approx(want_s)
+
+
 def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                        caplog: pytest.LogCaptureFixture) -> None:
     """``loop.cpu_latency_us``: None asks nothing; a device that cannot be opened gives a warning and no request

@@ -20,7 +20,6 @@ from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.settings import load_settings
 from groundstation.supervisor import SupervisorInputs
 
-
 _Z3 = (0.0, 0.0, 0.0)
 _OUT = ControlOutput(9.8, 14.1, (0.0, 0.0, 1.0), (0.0, 0.0, 9.8), _Z3, _Z3, _Z3, _Z3, 0.0, 0.0, _Z3, _Z3)
 
