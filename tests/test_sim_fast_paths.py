@@ -68,8 +68,11 @@ def test_hot_packet_fields_are_pymavlinks() -> None:
                 target, chans = HOT.rc_override(payload)
                 assert target == ref.target_system
                 assert chans == tuple(getattr(ref, f"chan{i}_raw") for i in range(1, 9))
+                values = HOT.rc_fields(payload)
             else:
                 assert HOT.timesync(payload) == (ref.tc1, ref.ts1)
+                values = HOT.timesync_fields(payload)
+            assert HOT.fields(data) == (msg_id, sysid, values)  # the vehicle's one-call form, fields in place
 
 
 def test_hot_packet_leaves_everything_else_to_pymavlink() -> None:
@@ -85,15 +88,17 @@ def test_hot_packet_leaves_everything_else_to_pymavlink() -> None:
     assert HOT.split(b"") is None and HOT.split(bytes(40)) is None
     hb = _packet(mav, sink, mav.heartbeat_encode(6, 8, 0, 0, 0))
     assert HOT.split(hb) is None  # not a hot type
+    for data in (bad_crc, flipped, good[:-3], good + b"\x00", good + good, b"", bytes(40), hb):
+        assert HOT.fields(data) is None
     v1 = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190, use_native=False)
     v1.WIRE_PROTOCOL_VERSION = "1.0"
     sink.buf = b""
     v1.send(v1.timesync_encode(0, 5), force_mavlink1=True)
-    assert sink.buf[0] == 0xFE and HOT.split(sink.buf) is None  # MAVLink 1
+    assert sink.buf[0] == 0xFE and HOT.split(sink.buf) is None and HOT.fields(sink.buf) is None  # MAVLink 1
     signer = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
     sign_mavlink(signer, bytes(range(32)))
     signed = _packet(signer, sink, signer.timesync_encode(0, 5))
-    assert signed[2] & 0x01 and HOT.split(signed) is None  # signed: the parser checks the signature
+    assert signed[2] & 0x01 and HOT.split(signed) is None and HOT.fields(signed) is None  # signed: the parser checks
 
 
 def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, bytes]], Any, Any]:

@@ -131,6 +131,10 @@ class HotPacket:
         self._ts = struct.Struct("<qq")  # tc1, ts1 (ns)
         self.rc_fields = self._rc.unpack_from  # payload -> (chan1_raw, ..., chan8_raw, target_system)
         self.timesync_fields = self._ts.unpack_from  # payload -> (tc1, ts1)
+        # fields(): per type the wire size, CRC_EXTRA, the padding, the fields' struct and its size
+        self._hot = {cls.id: (size, extra, zeros, st.unpack_from, st.size) for (cls, st) in ((rc, self._rc),
+                                                                                          (ts, self._ts))
+                     for size, extra, zeros in (self._types[cls.id],)}
 
     def split(self, data: bytes) -> tuple[int, int, int, bytes] | None:
         n = len(data)
@@ -148,6 +152,28 @@ class HotPacket:
         mlen = n - 12
         body = data[10 : 10 + size] if mlen >= size else data[10 : 10 + mlen] + zeros[size - mlen]
         return msg_id, data[5], data[6], body
+
+    def fields(self, data: bytes) -> tuple[int, int, tuple[int, ...]] | None:
+        """``(msg_id, src_system, values)`` for the datagrams ``split`` accepts (None for the others), the values
+        read straight from the datagram: ``rc_fields(payload)`` (chan1_raw..chan8_raw, target_system) or
+        ``timesync_fields(payload)`` (tc1, ts1) of split's payload, without building the payload where the packet
+        holds the fields whole (one call per datagram on the vehicle's lockstep path)."""
+        n = len(data)
+        if n < 12 or data[0] != _V2 or data[2] != 0 or n != data[1] + 12:
+            return None
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        t = self._hot.get(msg_id)
+        if t is None:
+            return None
+        size, extra, zeros, unpack, fsize = t
+        crc = _mcrf4xx(data[1 : n - 2] + extra, 0xFFFF) if _mcrf4xx is not None else _crc16(
+            bytearray(data[1 : n - 2] + extra))
+        if data[n - 2] | (data[n - 1] << 8) != crc:
+            return None  # pymavlink reports it (BAD_DATA)
+        mlen = n - 12
+        if mlen >= fsize:  # the fields are all on the wire: read them in place
+            return msg_id, data[5], unpack(data, 10)
+        return msg_id, data[5], unpack(data[10 : 10 + mlen] + zeros[size - mlen])
 
     def rc_override(self, payload: bytes) -> tuple[int, tuple[int, ...]]:
         """(target_system, (chan1_raw .. chan8_raw)) of an RC_CHANNELS_OVERRIDE payload from ``split``."""

@@ -54,8 +54,7 @@ RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
 _HOT = HotPacket()
 _RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
-_RC_FIELDS = _HOT.rc_fields
-_TS_FIELDS = _HOT.timesync_fields
+_HOT_FIELDS = _HOT.fields
 
 
 class PhysicsModel(Protocol):
@@ -171,6 +170,7 @@ class SimVehicle:
         self._mocap_sock.setblocking(False)
         # the config is frozen: what the per-frame code reads of it, read once
         self._lockstep = config.lockstep
+        self._poll_ms = config.poll_s * 1e3  # the lockstep wait's poll timeout
         self._mocap_target = config.mocap.target
         self._signed_link = config.signing_key is not None
         self._parsers: dict[tuple[str, int], Any] = {}
@@ -314,36 +314,57 @@ class SimVehicle:
     def _advance_one_event(self) -> None:
         if self._calls:
             self._run_calls()
-        next_ap = (self._step // self._ap_steps + 1) * self._ap_steps
-        next_cap = self._next_capture_step()
-        nxt = min(next_ap, next_cap)
-        if self._pending:
-            nxt = min(nxt, self._pending[0][0])
-        n = nxt - self._step
+        step, ap_steps = self._step, self._ap_steps
+        next_ap = (step // ap_steps + 1) * ap_steps
+        next_cap = int(round(self._k * self._frame_steps))  # _next_capture_step, inlined
+        nxt = next_ap if next_ap < next_cap else next_cap
+        pending = self._pending
+        if pending and pending[0][0] < nxt:
+            nxt = pending[0][0]
+        n = nxt - step
         if n > 0:
             ap = self.autopilot
-            if nxt == next_ap and self._time_after is not None and self._lockstep and self.skip_silent_passes:
+            time_after = self._time_after
+            if nxt == next_ap and time_after is not None and self._lockstep and self.skip_silent_passes:
                 # the pass at next_ap will be skipped if the state then is airborne and not crashed: let one physics
                 # call run through it to the next event, the physics stopping there if it cannot be sure
-                end = min(next_cap, next_ap + self._ap_steps)
-                if self._pending:
-                    end = min(end, self._pending[0][0])
-                t_probe = self._time_after(n)
-                if end > nxt and ap.would_skip_pass(t_probe):
-                    if self.physics.step(ap.flight, ap.servo, end - self._step, n) > n:  # type: ignore[call-arg]
-                        # only the physics ran since would_skip_pass said yes, and it vouches for the flags there
-                        # (airborne, not crashed): skip_silent_pass's own check would repeat the same answer
-                        ap.skip_checked_pass(t_probe)
-                        self._latest_stale = True
-                        self._skipped += 1
-                        nxt = end
-                    self._step = nxt
-                    self._after_step(next_cap, True)
-                    return
+                end = next_ap + ap_steps
+                if next_cap < end:
+                    end = next_cap
+                if pending and pending[0][0] < end:
+                    end = pending[0][0]
+                if end > nxt:
+                    t_probe = time_after(n)
+                    # the pass at `end` too, when it would be skipped as well: that implies the one at t_probe (the
+                    # same state, an earlier time: the RC timeout, the GCS failsafe and the stream schedule only come
+                    # due later), so one check covers both; it is skipped below if the flags at `end` allow it
+                    t_end = time_after(end - step) if end % ap_steps == 0 else -1.0
+                    both = t_end >= 0.0 and ap.would_skip_pass(t_end)
+                    if both or ap.would_skip_pass(t_probe):
+                        if self.physics.step(ap.flight, ap.servo, end - step, n) > n:  # type: ignore[call-arg]
+                            # only the physics ran since would_skip_pass said yes, and it vouches for the flags at
+                            # t_probe (airborne, not crashed): skip_silent_pass's own check would repeat the answer
+                            ap.skip_checked_pass(t_probe)
+                            self._latest_stale = True
+                            self._skipped += 1
+                            self._step = end
+                            if both:
+                                flags = self._pass_flags
+                                assert flags is not None  # _time_after is set only with pass_flags
+                                _, crashed, on_ground = flags()
+                                if not crashed and not on_ground:
+                                    # _autopilot_tick at `end`: skip_silent_pass(t_end, False, False), checked above
+                                    ap.skip_checked_pass(t_end)
+                                    self._skipped += 1
+                                    self._after_step(next_cap, False)
+                                    return
+                        else:
+                            self._step = nxt
+                        self._after_step(next_cap, True)
+                        return
             self.physics.step(ap.flight, ap.servo, n)
             self._step = nxt
-            send_due = bool(self._pending) and self._pending[0][0] == nxt or (nxt == next_cap
-                                                                              and self._latency_steps == 0)
+            send_due = bool(pending) and pending[0][0] == nxt or (nxt == next_cap and self._latency_steps == 0)
             if not self._lockstep and not send_due:
                 # pace to the wall clock; before a mocap send the spin in _send_frame does it, after the
                 # autopilot pass and the capture have been computed ahead of the deadline
@@ -451,22 +472,30 @@ class SimVehicle:
     def _poll_ack(self, t_k_ns: int) -> None:
         """One lockstep wait: ``_poll_mavlink(poll_s, until_ack_ns=t_k_ns)`` on the registered poll object, without
         the real-time branches: block up to ``poll_s``, apply the datagrams in arrival order, return once the ack is
-        in (or nothing more is there: the caller polls again)."""
+        in (or nothing more is there: the caller polls again). A hot datagram from a known peer goes straight to
+        ``_on_hot`` (what ``_on_datagram`` does with it, without its own call and checks)."""
         pc = time.perf_counter
         t0 = pc()
-        r = self._poller.poll(self.config.poll_s * 1e3)
+        r = self._poller.poll(self._poll_ms)
         self._blocked_s += pc() - t0
         if not r:
             return
-        sock = self._mav_sock
+        recvfrom = self._mav_sock.recvfrom
+        parsers = self._parsers
+        fast = self.fast_inbound and not self._signed_link
         while True:
             try:
-                data, addr = sock.recvfrom(RECV_BYTES)
+                data, addr = recvfrom(RECV_BYTES)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a UDP socket
-            self._on_datagram(data, addr)
+            parser = parsers.get(addr)
+            hot = _HOT_FIELDS(data) if fast and parser is not None and parser.buf_len() == 0 else None
+            if hot is None:
+                self._on_datagram(data, addr, True)
+            else:
+                self._on_hot(hot, len(data), parser, addr)
             if self._acked_ns >= t_k_ns:
                 return
 
@@ -498,10 +527,12 @@ class SimVehicle:
             if until_ack_ns is not None and self._acked_ns >= until_ack_ns:
                 return
 
-    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _on_datagram(self, data: bytes, addr: tuple[str, int], not_hot: bool = False) -> None:
+        """Apply one datagram; ``not_hot``: the caller found it is not one for ``_on_hot`` (``_poll_ack``)."""
         parser = self._parsers.get(addr)
-        if parser is not None and self.fast_inbound and not self._signed_link and parser.buf_len() == 0:
-            hot = _HOT.split(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
+        if not not_hot and parser is not None and self.fast_inbound and not self._signed_link \
+                and parser.buf_len() == 0:
+            hot = _HOT_FIELDS(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
             if hot is not None:
                 self._on_hot(hot, len(data), parser, addr)
                 return
@@ -537,25 +568,25 @@ class SimVehicle:
             self._peers.append(addr)
         self._flush()
 
-    def _on_hot(self, hot: tuple[int, int, int, bytes], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
+    def _on_hot(self, hot: tuple[int, int, tuple[int, ...]], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
         """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers."""
-        msg_id, src_system, _src_component, payload = hot
+        msg_id, src_system, v = hot  # HotPacket.fields
         parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
         parser.total_packets_received += 1
         self._mav_in += 1
         self._fast_in += 1
         ap = self.autopilot
-        if msg_id == _RC_OVERRIDE_ID:
-            v = _RC_FIELDS(payload)  # HotPacket.rc_override: chan1_raw..chan8_raw, target_system
+        if msg_id == _RC_OVERRIDE_ID:  # v: chan1_raw..chan8_raw, target_system
             ap.handle_rc_override(src_system, v[8], v[:8])
         else:
-            tc1, ts1 = _TS_FIELDS(payload)  # HotPacket.timesync
+            tc1, ts1 = v
             ap.handle_timesync(src_system, tc1, ts1)
-            if tc1 == 0 and src_system == ap.gcs_sysid and ts1 > self._acked_ns:
+            if tc1 == 0 and src_system == ap.params.view.gcs_sysid and ts1 > self._acked_ns:  # ap.gcs_sysid
                 self._acked_ns = ts1
         if addr not in self._peers:
             self._peers.append(addr)
-        self._flush()
+        if ap._out.packets:  # noqa: SLF001 - _flush's own test, without the call
+            self._flush()
 
     def _flush(self) -> None:
         if not self.autopilot._out.packets:  # noqa: SLF001 - has_output() without the call (3 per lockstep frame)
