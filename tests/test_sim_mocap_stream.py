@@ -97,3 +97,41 @@ def test_config_swapped_mid_run_takes_effect() -> None:
     assert not any(b.tracked for b in wire.decode(s.capture(0.01, bodies).payload or b"").bodies)
     s.config = exact
     assert s.capture(0.02, bodies).payload == _reference(3, 20_000, bodies)
+
+
+def test_capture_split_is_capture() -> None:
+    """``capture_split(t, id, name, p, q, rest)`` (the vehicle's path: QuadArmPhysics.mocap_split) gives the frame
+    ``capture(t, [BodyPose(id, name, p, q), *rest])`` gives, interleaved with it on one streamer and against a
+    twin streamer (the frame counters, the noise generator's draws): fixed ``rest`` tuples (reused bytes), new
+    ones, an empty one, a config with noise and dropouts swapped in and out, names too long, too many bodies."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(9)
+    a, b = MocapStreamer(MocapStreamConfig(), seed=2), MocapStreamer(MocapStreamConfig(), seed=2)
+    fixed = tuple(_bodies(rng, 4)[1:])
+    noisy = replace(a.config, pos_noise_m=0.01, rot_noise_rad=0.02, body_drop_prob=0.2, frame_drop_prob=0.1)
+    for k in range(200):
+        v = _bodies(rng, 1)[0]
+        rest = fixed if k % 5 else tuple(_bodies(rng, int(rng.integers(0, 4))))
+        if k % 17 == 3:
+            rest = ()
+        if k in (50, 120):
+            a.config = b.config = noisy
+        if k in (80, 150):
+            a.config = b.config = MocapStreamConfig()
+        t = k * 0.01
+        if k % 3 == 0:
+            got = a.capture(t, [v, *rest])  # the plain path in between: its caches and the split path's coexist
+        else:
+            got = a.capture_split(t, v.body_id, v.name, v.p_enu_m, v.q_wxyz, rest)
+        want = b.capture(t, [v, *rest])
+        assert got == want, k
+    assert (a.frames_captured, a.frames_dropped) == (b.frames_captured, b.frames_dropped)
+    with pytest.raises(wire.WireError):
+        a.capture_split(0.0, 1, "x" * 17, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), fixed)
+    with pytest.raises(wire.WireError):
+        a.capture_split(0.0, 1, "v", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0),
+                        (BodyPose(2, "y" * 17, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)),))
+    with pytest.raises(wire.WireError):
+        a.capture_split(0.0, 1, "v", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0),
+                        tuple(BodyPose(i + 2, f"b{i}", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) for i in range(32)))

@@ -24,6 +24,9 @@ MAX_RATE_HZ = 500.0
 _CRC = struct.Struct("<I")  # MCP1 trailer: zlib.crc32 of the preceding bytes
 _HEADER = struct.Struct(wire.HEADER_FORMAT)
 _BODY = struct.Struct(wire.BODY_FORMAT)
+_HEADER_BODY = struct.Struct(wire.HEADER_FORMAT + wire.BODY_FORMAT.lstrip("<"))  # the header and the first body
+if _HEADER_BODY.size != _HEADER.size + _BODY.size or not wire.HEADER_FORMAT.startswith("<"):
+    raise RuntimeError("MCP1 layouts: the header and a body no longer concatenate")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +80,8 @@ class MocapStreamer:
         self._prev_bodies: list[BodyPose] = []
         self._prev_segments: list[bytes] = []
         self._names: dict[str, bytes] = {}  # UTF-8 of the body names seen (at most 16 bytes each)
+        self._split_rest: tuple[BodyPose, ...] | None = None  # capture_split: the other bodies last packed
+        self._split_tail = b""  # ... and their bytes
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
@@ -101,6 +106,56 @@ class MocapStreamer:
             self.frames_dropped += 1
             return CapturedFrame(self._frame, t_us, None)
         return CapturedFrame(self._frame, t_us, wire.encode(wire.WireFrame(self._frame, t_us, tuple(out))))
+
+    def capture_split(self, t_capture_s: float, body_id: int, name: str, p_enu_m: tuple[float, float, float],
+                      q_wxyz: tuple[float, float, float, float], rest: tuple[BodyPose, ...]) -> CapturedFrame:
+        """``capture(t_capture_s, [BodyPose(body_id, name, p_enu_m, q_wxyz), *rest])``: the same frame, the same
+        bytes (``QuadArmPhysics.mocap_split`` gives the arguments). Without noise and dropouts the header and the
+        first body are packed by one struct, and ``rest``, when it is the tuple of the previous call (immutable
+        poses: the fixed targets), reuses its packed bytes; anything else goes through ``capture``."""
+        cfg = self.config
+        name_b = self._names.get(name)
+        if not (cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0
+                and cfg.rot_noise_rad == 0.0) or name_b is None or rest is not self._split_rest:
+            if not self._split_setup(name, rest):  # noise or dropouts, too many bodies, a name too long
+                return self.capture(t_capture_s, [BodyPose(body_id, name, p_enu_m, q_wxyz), *rest])
+            name_b = self._names[name]
+        self._frame += 1
+        self.frames_captured += 1
+        t_us = int(round(t_capture_s * 1e6))
+        q = q_wxyz
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        head = _HEADER_BODY.pack(wire.MAGIC, wire.VERSION, len(rest) + 1, 0, self._frame & 0xFFFFFFFF, t_us, 0,
+                                 body_id, wire.FLAG_TRACKED, name_b, p_enu_m[0], p_enu_m[1], p_enu_m[2], q[0] / n,
+                                 q[1] / n, q[2] / n, q[3] / n, 0)
+        tail = self._split_tail
+        return CapturedFrame(self._frame, t_us,
+                             b"".join((head, tail, _CRC.pack(zlib.crc32(tail, zlib.crc32(head))))))
+
+    def _split_setup(self, name: str, rest: tuple[BodyPose, ...]) -> bool:
+        """capture_split's packed ``rest`` and first name, when its one-struct path applies (else False)."""
+        cfg = self.config
+        if not (cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0
+                and cfg.rot_noise_rad == 0.0) or len(rest) + 1 > wire.MAX_BODIES:
+            return False
+        names = self._names
+        segs = []
+        for b in (None, *rest):
+            nm = name if b is None else b.name
+            nb = names.get(nm)
+            if nb is None:
+                nb = nm.encode("utf-8")
+                if len(nb) > 16:
+                    return False  # capture raises wire's WireError
+                names[nm] = nb
+            if b is not None:
+                p, q = b.p_enu_m, b.q_wxyz
+                n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+                segs.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, nb, p[0], p[1], p[2], q[0] / n, q[1] / n,
+                                       q[2] / n, q[3] / n, 0))
+        self._split_rest = rest
+        self._split_tail = b"".join(segs)
+        return True
 
     def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
         """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py).

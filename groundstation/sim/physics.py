@@ -26,6 +26,7 @@ import ctypes
 import glob
 import math
 import os
+import struct
 import threading
 from collections.abc import Sequence
 from dataclasses import replace
@@ -41,6 +42,21 @@ from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Qu
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
 from groundstation.sim.rate_loop_jit import _SPOOLS, JitAcroController, make_acro_controller
 
+# _free_flight's views of the kernel's vectors (physics_jit's layout): runs of neighbouring float64 / int64 entries
+_FF_D1, _FF_D2 = struct.Struct("=d"), struct.Struct("=2d")
+_FF_FLIGHT, _FF_FLIGHT_AT = struct.Struct("=5d"), 8 * ff.F_ARMED  # F_ARMED, F_R0, F_R1, F_R2, F_THR
+_FF_SERVO_ON_AT, _FF_SERVO_TGT_AT, _FF_SCALE_AT = 8 * ff.F_SERVO_ON, 8 * ff.F_SERVO_TGT, 8 * ff.F_SCALE
+_FF_BAT, _FF_BAT_AT = struct.Struct("=4d"), 8 * ff.F_BAT_SOC  # F_BAT_SOC, F_BAT_I, F_BAT_MAH, F_BAT_V
+_FF_CRASH_IN, _FF_CRASH_AT = struct.Struct("=3d"), 8 * ff.F_CRASH_TIMER  # F_CRASH_TIMER, F_CRASHED, F_LAST_SPEED
+_FF_OUT = struct.Struct("=9d")  # F_CRASH_TIMER, F_CRASHED, F_LAST_SPEED, F_ATT_ERR, F_PWM..F_PWM + 3, F_SPOOL
+_FF_I1, _FF_I3, _FF_PROBE_AT = struct.Struct("=q"), struct.Struct("=3q"), 8 * ff.I_PROBE
+_FF_IOUT = struct.Struct("=9q")  # I_STEP, I_TICK, I_NEXT_TICK, ..., I_TICKS
+if not (ff.F_R0 == ff.F_ARMED + 1 and ff.F_THR == ff.F_ARMED + 4 and ff.F_SERVO_CMD == ff.F_SERVO_TGT + 1
+        and ff.F_BAT_V == ff.F_BAT_SOC + 3 and ff.F_CRASHED == ff.F_CRASH_TIMER + 1
+        and ff.F_LAST_SPEED == ff.F_CRASH_TIMER + 2 and ff.F_ATT_ERR == ff.F_CRASH_TIMER + 3
+        and ff.F_PWM == ff.F_CRASH_TIMER + 4 and ff.F_SPOOL == ff.F_CRASH_TIMER + 8
+        and (ff.I_STEP, ff.I_TICK, ff.I_NEXT_TICK, ff.I_TICKS) == (0, 1, 2, 8)):
+    raise RuntimeError("physics_jit's vector layout changed: update _free_flight's structs")
 _BAR = ArmKind.BAR  # an enum member read through its class costs ~0.25 us in CPython 3.11 (mocap_bodies, per frame)
 VEHICLE_BODY_ID = 1
 BAR_BODY_ID = 2
@@ -468,6 +484,14 @@ class QuadArmPhysics:
 
     def mocap_bodies(self) -> list[BodyPose]:
         """What the mocap sees: the vehicle rigid body (its own origin/axes), the bar, the targets, the loads."""
+        body_id, name, p, q, rest = self.mocap_split()
+        return [BodyPose(body_id, name, p, q), *rest]
+
+    def mocap_split(self) -> tuple[int, str, Vec3, Quat, tuple[BodyPose, ...]]:
+        """``mocap_bodies()`` as the vehicle rigid body's ``(body_id, name, p_enu_m, q_wxyz)`` and the other bodies
+        (the same values, one read of the state), without building the vehicle's ``BodyPose``: what
+        ``MocapStreamer.capture_split`` takes. While the others are only the fixed targets (no bar, no loads) their
+        tuple is the same object every call."""
         with self._lock:
             cfg = self._cfg
             qp, vq = self._qpos, self._vq
@@ -477,21 +501,23 @@ class QuadArmPhysics:
             vx, vy, vz = mc.origin_body_m
             tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
             bw, bx, by, bz = mc.axes_q_wxyz
-            out = [BodyPose(VEHICLE_BODY_ID, mc.vehicle_name,
-                            (x + (vx + w * tx + (qy * tz - qz * ty)), y + (vy + w * ty + (qz * tx - qx * tz)),
-                             z + (vz + w * tz + (qx * ty - qy * tx))),
-                            (w * bw - qx * bx - qy * by - qz * bz, w * bx + qx * bw + qy * bz - qz * by,
-                             w * by - qx * bz + qy * bw + qz * bx, w * bz + qx * by - qy * bx + qz * bw))]
-            if cfg.arm_kind is _BAR:
-                q = (w, qx, qy, qz)
-                e = _rotate(q, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
-                out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), q))
-            out.extend(self._target_poses)  # fixed markers: the same immutable poses every frame
-            if self._loads:
+            p = (x + (vx + w * tx + (qy * tz - qz * ty)), y + (vy + w * ty + (qz * tx - qx * tz)),
+                 z + (vz + w * tz + (qx * ty - qy * tx)))
+            q = (w * bw - qx * bx - qy * by - qz * bz, w * bx + qx * bw + qy * bz - qz * by,
+                 w * by - qx * bz + qy * bw + qz * bx, w * bz + qx * by - qy * bx + qz * bw)
+            rest = self._target_poses  # fixed markers: the same immutable poses every frame
+            if cfg.arm_kind is _BAR or self._loads:
+                out = []
+                if cfg.arm_kind is _BAR:
+                    qv = (w, qx, qy, qz)
+                    e = _rotate(qv, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
+                    out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), qv))
+                out.extend(rest)
                 for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
                     out.append(BodyPose(LOAD_BODY_ID0 + i, ld.name, (qp[adr], qp[adr + 1], qp[adr + 2]),
                                         (qp[adr + 3], qp[adr + 4], qp[adr + 5], qp[adr + 6])))
-            return out
+                rest = tuple(out)
+            return VEHICLE_BODY_ID, mc.vehicle_name, p, q, rest
 
     def gripper_tip_enu_m(self) -> Vec3:
         """World position of the gripper tip site (ARM only), from the current state."""
@@ -534,6 +560,7 @@ class QuadArmPhysics:
         iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
         iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
         self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
+        self._ff_fb, self._ff_ib = f, iv  # their bytes, for the _FF_* structs
         self._ff_flight: FlightInputs | None = None  # the flight inputs written into f
         self._ff_synced = False
         # the kernel reads and writes these in place through the addresses in iv: kept alive here with the MjData
@@ -542,45 +569,44 @@ class QuadArmPhysics:
         self._ff_args = (f, iv)
 
     def _free_flight(self, flight: FlightInputs, n_steps: int, probe: int = -1) -> int:
-        """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest."""
-        f, iv, cr = self._ff_fv, self._ff_iv, self._crash
+        """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest.
+
+        The vectors are read and written through their bytes, runs of neighbouring entries by one precompiled
+        struct (``_FF_*``: the same float64/int64 values as element by element)."""
+        fb, ib, cr = self._ff_fb, self._ff_ib, self._crash
         if flight is not self._ff_flight:  # the kernel only reads these: written once per new inputs object
             r = flight.rate_sp_frd_rad_s
-            f[ff.F_ARMED] = 1.0 if flight.armed else 0.0
-            f[ff.F_R0], f[ff.F_R1], f[ff.F_R2] = float(r[0]), float(r[1]), float(r[2])
-            f[ff.F_THR] = float(flight.throttle_01)
+            _FF_FLIGHT.pack_into(fb, _FF_FLIGHT_AT, 1.0 if flight.armed else 0.0, float(r[0]), float(r[1]),
+                                 float(r[2]), float(flight.throttle_01))  # F_ARMED, F_R0..F_R2, F_THR
             self._ff_flight = flight
         b = self._battery
-        f[ff.F_SERVO_ON] = 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0
-        f[ff.F_SERVO_TGT], f[ff.F_SERVO_CMD] = self._servo_target_rad, self._servo_cmd_rad
+        _FF_D1.pack_into(fb, _FF_SERVO_ON_AT, 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0)
+        _FF_D2.pack_into(fb, _FF_SERVO_TGT_AT, self._servo_target_rad, self._servo_cmd_rad)  # F_SERVO_TGT, _CMD
         if not self._ff_synced:
             # the state the kernel carries (step/tick counters, battery, crash check) moved on in Python since the
             # kernel's last call (or the arrays are new): copy it in. Synced, f/iv already hold exactly these values.
-            f[ff.F_SCALE] = b.thrust_scale
+            _FF_D1.pack_into(fb, _FF_SCALE_AT, b.thrust_scale)
             if b.enabled:
-                f[ff.F_BAT_SOC], f[ff.F_BAT_I], f[ff.F_BAT_MAH], f[ff.F_BAT_V] = b.soc_01, b.current_A, \
-                    b.consumed_mAh, b.voltage_v
-            f[ff.F_CRASH_TIMER], f[ff.F_CRASHED], f[ff.F_LAST_SPEED] = cr.timer_s, 1.0 if cr.crashed else 0.0, \
-                cr.last_speed
-            iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK] = self._step_count, self._tick_index, \
-                self._next_tick_step
-        iv[ff.I_PROBE] = probe
+                _FF_BAT.pack_into(fb, _FF_BAT_AT, b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v)
+            _FF_CRASH_IN.pack_into(fb, _FF_CRASH_AT, cr.timer_s, 1.0 if cr.crashed else 0.0, cr.last_speed)
+            _FF_I3.pack_into(ib, 0, self._step_count, self._tick_index, self._next_tick_step)  # I_STEP.. I_NEXT_TICK
+        _FF_I1.pack_into(ib, _FF_PROBE_AT, probe)
         remaining: int = ff.free_flight(*self._ff_args, n_steps)
-        self._step_count, self._tick_index, self._next_tick_step = iv[ff.I_STEP], iv[ff.I_TICK], iv[ff.I_NEXT_TICK]
-        if iv[ff.I_TICKS]:
-            pwm = (int(f[ff.F_PWM]), int(f[ff.F_PWM + 1]), int(f[ff.F_PWM + 2]), int(f[ff.F_PWM + 3]))
+        self._step_count, self._tick_index, self._next_tick_step, _, _, _, _, _, ticks = _FF_IOUT.unpack_from(ib)
+        if ticks:  # I_TICKS
+            timer, crashed, last_speed, att, p0, p1, p2, p3, spool = _FF_OUT.unpack_from(fb, _FF_CRASH_AT)
+            pwm = (int(p0), int(p1), int(p2), int(p3))  # F_PWM..F_PWM + 3
             ctl = self._controller
             ctl.pwm_us = self._pwm = pwm  # type: ignore[assignment]
-            ctl.spool = _SPOOLS[int(f[ff.F_SPOOL])]
-            ctl.att_error_rad = self._att_error_rad = f[ff.F_ATT_ERR]
+            ctl.spool = _SPOOLS[int(spool)]
+            ctl.att_error_rad = self._att_error_rad = att
             self._on_ground = False
-            self._servo_target_rad = f[ff.F_SERVO_TGT]
-            cr.timer_s, cr.crashed, cr.last_speed = f[ff.F_CRASH_TIMER], f[ff.F_CRASHED] != 0.0, f[ff.F_LAST_SPEED]
+            self._servo_target_rad = _FF_D1.unpack_from(fb, _FF_SERVO_TGT_AT)[0]
+            cr.timer_s, cr.crashed, cr.last_speed = timer, crashed != 0.0, last_speed
             cr.was_touching = False
             if self._ff_bat_on:
-                b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = f[ff.F_BAT_SOC], f[ff.F_BAT_I], \
-                    f[ff.F_BAT_MAH], f[ff.F_BAT_V]
-                b.thrust_scale = f[ff.F_SCALE]
+                b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = _FF_BAT.unpack_from(fb, _FF_BAT_AT)
+                b.thrust_scale = _FF_D1.unpack_from(fb, _FF_SCALE_AT)[0]
         return remaining
 
     # ------------------------------------------------------------------ servo and gripper

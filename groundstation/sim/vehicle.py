@@ -199,6 +199,10 @@ class SimVehicle:
             if self._pass_flags is not None and probe_ok else None
         if self._pass_flags is not None:
             self.autopilot.state_source = physics.state
+        # mocap frames from the vehicle's pose and the other bodies (QuadArmPhysics.mocap_split), else mocap_bodies;
+        # only a class of its own (a wrapper that forwards other attributes may change mocap_bodies)
+        self._mocap_split: Callable[[], tuple[int, str, Any, Any, tuple[BodyPose, ...]]] | None = \
+            physics.mocap_split if hasattr(type(physics), "mocap_split") else None  # type: ignore[attr-defined]
         self._calls: deque[_Call[Any]] = deque()
         self.cpu_latency_held = False  # the current or last ``run`` holds the config's PM QoS request (kernel took it)
 
@@ -376,7 +380,11 @@ class SimVehicle:
         if stepped and self._step % self._ap_steps == 0:
             self._autopilot_tick()
         if self._step == next_cap:
-            cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
+            split = self._mocap_split
+            if split is not None:
+                cf = self.streamer.capture_split(self._step * self._dt, *split())
+            else:
+                cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
             self._k += 1
             if self._latency_steps == 0 and not self._pending:
                 self._send_frame(cf)  # due now, nothing queued before it: what the queue would do, without it
