@@ -411,11 +411,14 @@ class TakeoffSpec:
 
 @dataclass(frozen=True, slots=True)
 class LandSpec:
-    """Descend vertically to ``ground_z_m - below_m`` at peak speed ``speed_m_s`` (below: ensures contact)."""
+    """Descend vertically to ``ground_z_m - below_m`` at peak speed ``speed_m_s`` (below: ensures contact), then
+    on to ``min(floor_z_m, ground_z_m - press_m) - below_m`` when lower (``land``)."""
 
     ground_z_m: float = 0.0
     speed_m_s: float = 0.3
     below_m: float = 0.05
+    floor_z_m: float | None = None  # world z of the lowest surface (None: no floor bound), m
+    press_m: float = 0.0  # the reference ends at least this far below ground_z_m, m
 
 
 @dataclass(frozen=True, slots=True)
@@ -476,7 +479,7 @@ def build(spec: TrajectorySpec, start: Setpoint) -> Trajectory:
     if isinstance(spec, TakeoffSpec):
         return takeoff(start, spec.altitude_m, spec.speed_m_s, spec.leg_s)
     if isinstance(spec, LandSpec):
-        return land(start, spec.ground_z_m, spec.speed_m_s, spec.below_m)
+        return land(start, spec.ground_z_m, spec.speed_m_s, spec.below_m, spec.floor_z_m, spec.press_m)
     if isinstance(spec, ThesisSequenceSpec):
         return thesis_sequence(start, spec.leg_s, spec.smooth, spec.move_s)
     if isinstance(spec, SequenceSpec):
@@ -514,12 +517,29 @@ def takeoff(start: Setpoint, altitude_m: float, speed_m_s: float = 0.5, leg_s: f
     return Sequence((climb, Hold(top, start.yaw_rad, max(0.0, leg_s - climb.duration_s))))
 
 
-def land(start: Setpoint, ground_z_m: float = 0.0, speed_m_s: float = 0.3, below_m: float = 0.05) -> Trajectory:
-    """Vertical minimum-jerk descent to ``ground_z_m - below_m`` (m), then hold (pressing lightly on the ground)."""
+def land(start: Setpoint, ground_z_m: float = 0.0, speed_m_s: float = 0.3, below_m: float = 0.05,
+         floor_z_m: float | None = None, press_m: float = 0.0) -> Trajectory:
+    """Vertical minimum-jerk descent to ``ground_z_m - below_m`` (m), then hold (pressing lightly on the ground).
+
+    A second minimum-jerk descent at the same peak speed follows, to ``min(floor_z_m, ground_z_m - press_m) -
+    below_m``, when that is lower (``floor_z_m`` None: no floor bound). ``floor_z_m`` (world z of the lowest
+    surface, e.g. ``safety.ground_z_m``) brings down a vehicle that took off from a raised surface (a table) and
+    lands beside it; ``press_m`` (m) puts the reference that far below the take-off height, so that a vehicle at
+    rest there is clearly pressed down rather than following its reference (the land detector's sign that it
+    stands on something). The first leg's soft arrival is kept: the second starts from rest at its end.
+    """
     z = _finite("ground height", ground_z_m) - _finite("land depth", below_m, nonneg=True)
+    yaw = start.yaw_rad
     bottom = (start.p_m[0], start.p_m[1], z)
-    down = MinJerk.with_speed(start.p_m, bottom, speed_m_s, yaw_start_rad=start.yaw_rad, yaw_end_rad=start.yaw_rad)
-    return Sequence((down, Hold(bottom, start.yaw_rad)))
+    legs: list[Trajectory] = [MinJerk.with_speed(start.p_m, bottom, speed_m_s, yaw_start_rad=yaw, yaw_end_rad=yaw)]
+    lowest = ground_z_m - _finite("press depth", press_m, nonneg=True)
+    if floor_z_m is not None:
+        lowest = min(lowest, _finite("floor height", floor_z_m))
+    if lowest - below_m < z:
+        deep = (bottom[0], bottom[1], lowest - below_m)
+        legs.append(MinJerk.with_speed(bottom, deep, speed_m_s, yaw_start_rad=yaw, yaw_end_rad=yaw))
+        bottom = deep
+    return Sequence((*legs, Hold(bottom, yaw)))
 
 
 THESIS_POINTS_M: tuple[Vec3, ...] = ((0.0, 0.0, 2.0), (0.0, 1.0, 2.0), (1.0, -1.0, 2.0))

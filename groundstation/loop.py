@@ -45,7 +45,6 @@ from controllers.trajectory import (
     TrajectoryError,
     build,
     check_trajectory,
-    land,
     takeoff,
 )
 from controllers.types import ControlOutput, FlightState, Setpoint, Vec3
@@ -94,6 +93,9 @@ from groundstation.tasks import (
 )
 
 log = logging.getLogger(__name__)
+# the landing reference ends this far below the take-off height (or at the floor): at rest on the ground the vehicle
+# is then pressed, its reference > touchdown_height_m below it, which the land detector requires (m)
+LAND_PRESS_M = 0.2
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
 GUARD_US_POLLING = 3000.0  # ... and when loop.cpu_latency_us keeps the CPUs from halting
 
@@ -569,7 +571,7 @@ class ControlLoop:
                            est: VehicleEstimate | None) -> None:
         here = self._here(now)
         if kind is ActionKind.LAND_HERE:
-            self._set_traj(land(here, self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+            self._set_traj(self._landing(here), "land", now)
         elif kind is ActionKind.HOLD_HERE:
             self._set_traj(Hold(here.p_m, here.yaw_rad), "hold", now)
         elif kind is ActionKind.HOLD_AT and point is not None:
@@ -594,6 +596,15 @@ class ControlLoop:
                 self._event(EventLevel.ERROR, f"disarm ({reason}) not accepted: {rep.result} {rep.detail}")
         elif kind is ActionKind.LAND_HERE:
             self._apply_sync_action(kind, reason, point, self._clock.now_s(), self._est)
+
+    def _landing(self, here: Setpoint, speed_m_s: float | None = None) -> Trajectory:
+        """The landing from ``here``: down to the take-off height (the CoM's at arming), then on to ``LAND_PRESS_M``
+        below it, or to the floor (``safety.ground_z_m``) if that is lower; the supervisor's land detector ends it
+        where it touches down (docs/runtime.md §Supervisor). ``speed_m_s``: peak descent speed (None: the
+        settings'); a bad one raises ``TrajectoryError``."""
+        sf = self._s.safety
+        speed = sf.land_speed_m_s if speed_m_s is None else speed_m_s
+        return build(LandSpec(self._sup.ground_z_m, speed, floor_z_m=sf.ground_z_m, press_m=LAND_PRESS_M), here)
 
     def _here(self, now: float) -> Setpoint:
         """Rest setpoint at the current reference point (or the CoM estimate when there is none)."""
@@ -630,10 +641,13 @@ class ControlLoop:
             raise RuntimeError("tracking without an estimate or a reference")
         t_traj = now - self._traj_t0
         if self._land_after_move and t_traj >= self._traj.duration_s:
-            self._set_traj(land(self._here(now), self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+            self._set_traj(self._landing(self._here(now)), "land", now)
             t_traj = 0.0
         ref = self._traj.sample(t_traj)
-        on_ground = com_p[2] - self._sup.ground_z_m < 0.05 and ref.p_m[2] - self._sup.ground_z_m < 0.1
+        # the integral is frozen while standing at the take-off height with the reference near it (before lift-off,
+        # at touchdown), not anywhere below it: after a take-off from a table, flying lower than the table top
+        gz = self._sup.ground_z_m
+        on_ground = -0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
@@ -886,7 +900,7 @@ class ControlLoop:
             return CommandOutcome(OutcomeStatus.REFUSED, why)
         here = self._here(now)
         try:
-            traj = build(LandSpec(self._sup.ground_z_m, cmd.speed_m_s), here)
+            traj = self._landing(here, cmd.speed_m_s)
         except TrajectoryError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), "speed_m_s")
         self._set_traj(traj, "land", now)
@@ -1157,7 +1171,7 @@ class ControlLoop:
             why = self._sup.request_land()
             if why is not None:
                 raise ValueError(f"landing refused: {why}")
-            self._set_traj(land(self._here(now), self._sup.ground_z_m, self._s.safety.land_speed_m_s), "land", now)
+            self._set_traj(self._landing(self._here(now)), "land", now)
             self._sup.on_land(now)
 
     def _drain_task_events(self) -> None:

@@ -406,16 +406,20 @@ class Supervisor:
 
     def _check_touchdown(self, inp: SupervisorInputs) -> None:
         """Landed after ``touchdown_hold_s`` either near the take-off height (CoM within ``touchdown_height_m``
-        of it, vertical speed < 0.15 m/s) or on a support at any height (``_supported``)."""
+        of it or below, vertical speed < 0.15 m/s, the reference more than ``touchdown_height_m`` below the CoM)
+        or on a support at any height (``_supported``)."""
         if inp.com_p_m is None or inp.com_v_m_s is None:
             return
-        near = inp.com_p_m[2] - self._z_ground_m < self._cfg.touchdown_height_m
-        still = abs(inp.com_v_m_s[2]) < 0.15
-        on_floor = near and still
+        # near the take-off height (or below it), not moving vertically, and its reference well below it: pressed
+        # down, not following the reference (a vehicle slowing to a stop in the air at that height, beside the table
+        # it took off from, has its reference at it)
+        cfg = self._cfg
+        near = inp.com_p_m[2] - self._z_ground_m < cfg.touchdown_height_m
+        on_floor = near and abs(inp.com_v_m_s[2]) < 0.15 and inp.ref_below_m > cfg.touchdown_height_m
         if on_floor or self._supported(inp):
             if self._down_since_s is None:
                 self._down_since_s = inp.t_s
-            elif inp.t_s - self._down_since_s >= self._cfg.touchdown_hold_s:
+            elif inp.t_s - self._down_since_s >= cfg.touchdown_hold_s:
                 self._down_since_s = None
                 self._mode = ControlMode.GROUND
                 h = inp.com_p_m[2] - self._z_ground_m
@@ -423,7 +427,7 @@ class Supervisor:
                     f"touched down on a surface {h:+.2f} m from the take-off height (still, commanded thrust "
                     f"{inp.thrust_acc_m_s2 / self._hover_acc_m_s2:.0%} of hover)")
                 self._set(_S.LANDED, why, inp.t_s)
-                if self._cfg.disarm_on_landed:
+                if cfg.disarm_on_landed:
                     self._act(ActionKind.DISARM, "landed")
         else:
             self._down_since_s = None

@@ -58,8 +58,8 @@ def test_takeoff_land_touchdown_disarm() -> None:
     sup.on_land(t)
     assert sup.state is S.LANDING and sup.request_land() == "already landing"
     actions = []
-    for k in range(100):
-        d = sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.12)))
+    for k in range(100):  # on the ground, the landing reference pressing 0.25 m below the CoM
+        d = sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.12), ref_below_m=0.25))
         actions += d.actions
     assert sup.state is S.LANDED and sup.mode is ControlMode.GROUND
     assert [a.kind for a in actions] == [ActionKind.DISARM]
@@ -68,12 +68,27 @@ def test_takeoff_land_touchdown_disarm() -> None:
     assert sup.state is S.READY
 
 
+def test_no_touchdown_when_stopped_in_the_air_at_the_take_off_height() -> None:
+    """Took off from a table, flown beside it and landing: slowing down in the air at the table's height (the
+    landing's first leg ends there) is not a touchdown: the reference is at the CoM, not pressing below it. The
+    old detector (height and vertical speed only) disarmed here, 0.4 m above the floor."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.on_land(t)
+    actions = []
+    for k in range(100):
+        d = sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1), ref_below_m=0.01))
+        actions += d.actions
+    assert sup.state is S.LANDING and actions == []
+
+
 def test_no_touchdown_while_still_moving_down() -> None:
     sup = Supervisor(SafetySettings())
     t = flying(sup)
     sup.on_land(t)
     for k in range(100):
-        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.15), com_v_m_s=(0.0, 0.0, -0.3)))
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.15), com_v_m_s=(0.0, 0.0, -0.3),
+                          ref_below_m=0.25))
     assert sup.state is S.LANDING
 
 

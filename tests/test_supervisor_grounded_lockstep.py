@@ -9,6 +9,7 @@ there too (still, pulled down, thrust well below hover) and disarm, not stay 'la
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 
 from controllers.trajectory import GotoSpec
 from groundstation import commands_api as ca
@@ -71,5 +72,39 @@ def test_a_landing_over_the_table_touches_down_on_it_and_disarms() -> None:
             assert s.com is not None and abs(s.com.p_m[0] - TABLE_XY_M[0]) < 0.1
             assert s.com.p_m[2] > TABLE_H_M  # on the table, not beside it on the floor
             assert s.t_s - t_land < 12.0  # 0.9 m down at 0.3 m/s, then the detector's hold
+
+    asyncio.run(asyncio.wait_for(body(), 90.0))
+
+
+def test_a_vehicle_that_took_off_from_the_table_lands_on_the_floor_beside_it() -> None:
+    """Armed on the table (the take-off height is the table's), flown off it and landed: the landing continues past
+    the take-off height down to the floor (``safety.ground_z_m``). Before, its reference stopped 5 cm below the
+    take-off height and the vehicle hovered there, 'landing', for ever."""
+    async def body() -> None:
+        cfg = lab_rig_config(7, with_load=False, wall_limit_s=60.0)
+        # the CoM on the floor rests ~0.1 m up: start it just above the table's top, it settles on the table
+        cfg = replace(cfg, physics=replace(cfg.physics, initial_xy_enu_m=TABLE_XY_M, initial_height_m=TABLE_H_M + 0.15))
+        async with LockstepRig(cfg) as rig:
+            assert await rig.run_until(lambda s: s.supervisor.state is SupervisorState.READY, 10.0)
+            await rig.run_until(lambda s: False, 1.0)  # settle on the table
+            truth = rig.truth()
+            assert truth is not None and truth.on_ground and truth.p_enu_m[2] > TABLE_H_M
+            await rig.arm()
+            assert rig.rt.loop._sup.ground_z_m > TABLE_H_M  # noqa: SLF001  (the take-off height: the table's)
+            assert (await rig.call(ca.Takeoff(1.2, 0.5))).ok
+            assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
+            out = await rig.call(ca.FlyTrajectory(GotoSpec((0.0, 0.0, 1.2), speed_m_s=0.4)))  # off the table
+            assert out.ok, out
+            assert await rig.run_until(lambda s: s.trajectory.t_s > s.trajectory.duration_s + 1.0, 15.0)
+            assert (await rig.call(ca.Land())).ok
+            assert await rig.run_until(lambda s: s.supervisor.state is not SupervisorState.LANDING, 20.0), \
+                (rig.snap().supervisor, rig.snap().com)
+            # the touchdown is declared at the floor (CoM at rest 0.154 m), not in the air at the table's height
+            truth = rig.truth()
+            assert truth is not None and truth.p_enu_m[2] < 0.18, (truth, rig.snap().supervisor)
+            assert await rig.run_until(lambda s: not s.link.armed, 5.0)
+            s, truth = rig.snap(), rig.truth()
+            assert truth is not None and truth.on_ground and not truth.crashed
+            assert s.com is not None and s.com.p_m[2] < 0.2 and abs(s.com.p_m[0]) < 0.1  # on the floor, not the table
 
     asyncio.run(asyncio.wait_for(body(), 90.0))

@@ -25,6 +25,7 @@ from controllers.trajectory import (
     TrajectoryError,
     build,
     check_trajectory,
+    land,
     parse_planner,
     thesis_sequence,
 )
@@ -42,6 +43,7 @@ def _cases() -> list[tuple[str, Trajectory]]:
         ("circle_spec", build(CircleSpec((0.6, -0.3, 2.0), 1.0, 0.5, 10.0), Setpoint(p_m=(1.0, -1.0, 2.0)))),
         ("takeoff", build(TakeoffSpec(2.0, 0.5), START)),
         ("land", build(LandSpec(0.0, 0.3), Setpoint(p_m=(0.0, 0.0, 1.0)))),
+        ("land_to_floor", build(LandSpec(0.55, 0.3, floor_z_m=0.0, press_m=0.2), Setpoint(p_m=(0.0, 0.0, 1.2)))),
         ("thesis", thesis_sequence(START, leg_s=12.0, smooth=True, move_s=4.0)),
     ]
 
@@ -201,3 +203,20 @@ def test_hold_is_constant() -> None:
     h = Hold((1.0, 2.0, 3.0), 0.5)
     assert h.sample(123.0) == Setpoint(p_m=(1.0, 2.0, 3.0), yaw_rad=0.5)
     assert h.max_accel_m_s2() == 0.0 and math.isinf(h.duration_s)
+
+
+def test_land_goes_on_below_the_take_off_height_to_the_floor_or_the_press_depth() -> None:
+    """The second leg: to min(floor, take-off height - press) - below, from rest at the first leg's end."""
+    from_table = land(Setpoint(p_m=(0.1, 0.2, 1.2)), ground_z_m=0.55, floor_z_m=0.0, press_m=0.2)
+    assert isinstance(from_table, Sequence) and len(from_table.legs) == 3
+    first = from_table.legs[0]
+    assert first.sample(first.duration_s).p_m == pytest.approx((0.1, 0.2, 0.50))
+    assert first.sample(first.duration_s).v_m_s == pytest.approx((0.0, 0.0, 0.0))
+    assert from_table.sample(1e4).p_m == pytest.approx((0.1, 0.2, -0.05))  # the floor, 5 cm below
+    from_floor = land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1, floor_z_m=0.0, press_m=0.2)
+    assert from_floor.sample(1e4).p_m[2] == pytest.approx(-0.15)  # the press depth is lower than the floor here
+    assert land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1).sample(1e4).p_m[2] == pytest.approx(0.05)
+    with pytest.raises(TrajectoryError):
+        land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1, floor_z_m=math.nan)
+    with pytest.raises(TrajectoryError):
+        land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1, press_m=-0.1)
