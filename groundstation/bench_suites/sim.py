@@ -254,7 +254,9 @@ def bench_breakdown(frames: int) -> dict[str, float]:
     override whose yaw stick changes every frame and the TIMESYNC ack): ``physics`` the frame's ``step`` calls,
     ``mujoco`` the bare ``mj_step`` x 10 of the same model (part of ``physics``), ``autopilot`` the passes at
     t + 5 and t + 10 ms and the one after the ack, ``mavlink_in`` the two datagrams (decode + handlers),
-    ``mocap`` the capture and MCP1 encode. The loop's socket calls and its cache misses after each wake-up are
+    ``mocap`` the capture and MCP1 encode (``mocap_split`` + ``capture_split``), the datagrams through
+    ``_on_datagram`` (its ``HotPacket.fields`` path, as ``_poll_ack``). The loop's socket calls and its cache misses
+    after each wake-up are
     the rest of ``1e4 / sim_lockstep_cpu_realtime_factor``.
     """
     import mujoco
@@ -297,23 +299,29 @@ def bench_breakdown(frames: int) -> dict[str, float]:
                     rows.append({n: c / frames * 1e6 for n, c in cpu.items()})
                 cpu = dict.fromkeys(cpu, 0.0)
             # as SimVehicle._advance_one_event in lockstep: one physics call through the pass at t + 5 ms when the
-            # autopilot will skip it and the physics is sure of the state there, else two calls and that pass
+            # autopilot will skip it and the physics is sure of the state there, else two calls and that pass; the
+            # pass at t + 10 ms is skipped in the same check when it would be too
             c0 = clock()
-            t_probe = ph.time_after_s(5)
-            merged = ap.would_skip_pass(t_probe) and ph.step(ap.flight, ap.servo, 10, 5) == 10
+            t_probe, t_end = ph.time_after_s(5), ph.time_after_s(10)
+            both = ap.would_skip_pass(t_end)
+            merged = (both or ap.would_skip_pass(t_probe)) and ph.step(ap.flight, ap.servo, 10, 5) == 10
             c1 = clock()
             if merged:
-                ap.skip_silent_pass(t_probe, False, False)
+                ap.skip_checked_pass(t_probe)
             else:
                 v._autopilot_tick()  # noqa: SLF001
             c2 = clock()
             if not merged:
                 ph.step(ap.flight, ap.servo, 5)
             c3 = clock()
-            v._autopilot_tick()  # noqa: SLF001
+            _, crashed, on_ground = ph.pass_flags()
+            if merged and both and not crashed and not on_ground:
+                ap.skip_checked_pass(t_end)
+            else:
+                v._autopilot_tick()  # noqa: SLF001
             c4 = clock()
             t_us += 10_000
-            v.streamer.capture(t_us * 1e-6, ph.mocap_bodies())
+            v.streamer.capture_split(t_us * 1e-6, *ph.mocap_split())
             c5 = clock()
             st = ph.state()
             thr = int(min(max(1515.0 + HOVER_KP_US_M * (HOVER_Z_M - st.p_enu_m[2])
