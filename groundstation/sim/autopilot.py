@@ -622,8 +622,10 @@ class ArduCopterSim:
 
     def _pass(self, state: PhysicsState | PassFlags) -> None:
         self._now_s = t = state.t_s
-        dt = 0.0 if self._c.last_t_s is None else max(0.0, t - self._c.last_t_s)
-        self._c.last_t_s = t
+        c = self._c
+        last = c.last_t_s
+        dt = 0.0 if last is None else max(0.0, t - last)
+        c.last_t_s = t
         self._refresh_rc()
         if self._steady_pass(state):
             self._send_due_streams(t)
@@ -1243,20 +1245,20 @@ class ArduCopterSim:
             self._t.landed_since_s = None
             self._t.disarm_low_since_s = None
             return
-        # land detector: on the ground, not moving vertically, throttle at the bottom or descending
-        low = self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == _LAND
-        if self._landed_now(st) and low:
-            if self._t.landed_since_s is None:
-                self._t.landed_since_s = t
+        # land detector: on the ground, not moving vertically, throttle at the bottom or descending (the throttle
+        # tests, side-effect free, are evaluated only where they decide: in the air every pass skips them)
+        tm = self._t
+        if self._landed_now(st) and (self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == _LAND):
+            if tm.landed_since_s is None:
+                tm.landed_since_s = t
         else:
-            self._t.landed_since_s = None
-        landed = self._t.landed_since_s is not None and t - self._t.landed_since_s >= LAND_DETECT_S
+            tm.landed_since_s = None
+        landed = tm.landed_since_s is not None and t - tm.landed_since_s >= LAND_DETECT_S
         if landed and self.mode == _LAND:
             self.disarm("Disarming: landed")
             return
-        thr_low = (self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES \
-            else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_live
-        if landed and thr_low and pv.disarm_delay_s > 0:
+        if landed and ((self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES
+                       else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_live) and pv.disarm_delay_s > 0:
             if self._t.disarm_low_since_s is None:
                 self._t.disarm_low_since_s = t
             elif t - self._t.disarm_low_since_s >= pv.disarm_delay_s:
