@@ -24,6 +24,7 @@ MAX_RATE_HZ = 500.0
 _CRC = struct.Struct("<I")  # MCP1 trailer: zlib.crc32 of the preceding bytes
 _HEADER = struct.Struct(wire.HEADER_FORMAT)
 _BODY = struct.Struct(wire.BODY_FORMAT)
+_MAGIC, _VERSION, _TRACKED = wire.MAGIC, wire.VERSION, wire.FLAG_TRACKED
 _HEADER_BODY = struct.Struct(wire.HEADER_FORMAT + wire.BODY_FORMAT.lstrip("<"))  # the header and the first body
 if _HEADER_BODY.size != _HEADER.size + _BODY.size or not wire.HEADER_FORMAT.startswith("<"):
     raise RuntimeError("MCP1 layouts: the header and a body no longer concatenate")
@@ -82,6 +83,7 @@ class MocapStreamer:
         self._names: dict[str, bytes] = {}  # UTF-8 of the body names seen (at most 16 bytes each)
         self._split_rest: tuple[BodyPose, ...] | None = None  # capture_split: the other bodies last packed
         self._split_tail = b""  # ... and their bytes
+        self._split_cfg: MocapStreamConfig | None = None  # ... under this config (no noise, no dropouts)
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
@@ -113,10 +115,8 @@ class MocapStreamer:
         bytes (``QuadArmPhysics.mocap_split`` gives the arguments). Without noise and dropouts the header and the
         first body are packed by one struct, and ``rest``, when it is the tuple of the previous call (immutable
         poses: the fixed targets), reuses its packed bytes; anything else goes through ``capture``."""
-        cfg = self.config
         name_b = self._names.get(name)
-        if not (cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0
-                and cfg.rot_noise_rad == 0.0) or name_b is None or rest is not self._split_rest:
+        if self.config is not self._split_cfg or name_b is None or rest is not self._split_rest:
             if not self._split_setup(name, rest):  # noise or dropouts, too many bodies, a name too long
                 return self.capture(t_capture_s, [BodyPose(body_id, name, p_enu_m, q_wxyz), *rest])
             name_b = self._names[name]
@@ -125,9 +125,9 @@ class MocapStreamer:
         t_us = int(round(t_capture_s * 1e6))
         q = q_wxyz
         n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        head = _HEADER_BODY.pack(wire.MAGIC, wire.VERSION, len(rest) + 1, 0, self._frame & 0xFFFFFFFF, t_us, 0,
-                                 body_id, wire.FLAG_TRACKED, name_b, p_enu_m[0], p_enu_m[1], p_enu_m[2], q[0] / n,
-                                 q[1] / n, q[2] / n, q[3] / n, 0)
+        head = _HEADER_BODY.pack(_MAGIC, _VERSION, len(rest) + 1, 0, self._frame & 0xFFFFFFFF, t_us, 0, body_id,
+                                 _TRACKED, name_b, p_enu_m[0], p_enu_m[1], p_enu_m[2], q[0] / n, q[1] / n, q[2] / n,
+                                 q[3] / n, 0)
         tail = self._split_tail
         return CapturedFrame(self._frame, t_us,
                              b"".join((head, tail, _CRC.pack(zlib.crc32(tail, zlib.crc32(head))))))
@@ -155,6 +155,7 @@ class MocapStreamer:
                                        q[2] / n, q[3] / n, 0))
         self._split_rest = rest
         self._split_tail = b"".join(segs)
+        self._split_cfg = cfg  # exact (frozen): the fast path holds while the streamer keeps this config
         return True
 
     def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:

@@ -199,6 +199,7 @@ class SimVehicle:
             if self._pass_flags is not None and probe_ok else None
         if self._pass_flags is not None:
             self.autopilot.state_source = physics.state
+        self._one_call = self._lockstep and self._time_after is not None  # the lockstep frame's one physics call
         # mocap frames from the vehicle's pose and the other bodies (QuadArmPhysics.mocap_split), else mocap_bodies;
         # only a class of its own (a wrapper that forwards other attributes may change mocap_bodies)
         self._mocap_split: Callable[[], tuple[int, str, Any, Any, tuple[BodyPose, ...]]] | None = \
@@ -328,8 +329,9 @@ class SimVehicle:
         n = nxt - step
         if n > 0:
             ap = self.autopilot
-            time_after = self._time_after
-            if nxt == next_ap and time_after is not None and self._lockstep and self.skip_silent_passes:
+            if nxt == next_ap and self._one_call and self.skip_silent_passes:
+                time_after = self._time_after
+                assert time_after is not None  # _one_call
                 # the pass at next_ap will be skipped if the state then is airborne and not crashed: let one physics
                 # call run through it to the next event, the physics stopping there if it cannot be sure
                 end = next_ap + ap_steps
