@@ -381,10 +381,13 @@ class Supervisor:
         (``_supported``: a table): shown in the view (``grounded`` and the reason) and as an event, after
         ``_GROUNDED_HOLD_S``; cleared when it moves or rises. Only reported: the controller keeps flying the
         reference, and landing or disarming stays the operator's (or the task's) decision."""
-        # down and still: CoM within 3 cm of its height at arming (or below it), slower than 0.15 m/s (3-D)
+        # down and still: CoM within 3 cm of its height at arming (or below it), slower than 0.15 m/s (3-D), and not
+        # holding its reference there (within 3 cm of it: hovering at the take-off height beside the table it took
+        # off from; unknown reference: not known to hold it)
         p, v = inp.com_p_m, inp.com_v_m_s
         on_ground = (p is not None and v is not None and p[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
-                     and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
+                     and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S
+                     and not abs(inp.ref_below_m) < _GROUNDED_HEIGHT_M)
         if not (on_ground or self._supported(inp)):
             self._grounded_since_s = None
             if self._view.grounded:

@@ -255,6 +255,20 @@ def test_slow_lift_off_reports_grounded_until_it_rises() -> None:
     assert not sup.view.grounded and sup.state is S.FLYING
 
 
+def test_hovering_on_its_reference_at_the_take_off_height_is_not_grounded() -> None:
+    """Took off from a table and hovering beside it at the table's height: still, at the take-off height, but on
+    its reference (in the air): not reported as on the ground. The same with the reference 5 cm below: grounded."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    for k in range(1, 100):
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1), ref_below_m=0.004))
+    assert not sup.view.grounded and sup.state is S.FLYING
+    t += 100 * DT
+    for k in range(1, 100):
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1), ref_below_m=0.05))
+    assert sup.view.grounded
+
+
 def _fly_and_learn_hover(sup: Supervisor, t: float, hover: float = 9.6, seconds: float = 6.0) -> float:
     """Fly at 1 m on the reference with the commanded thrust at ``hover`` (what the supervisor learns)."""
     for _ in range(int(seconds / DT)):
