@@ -330,7 +330,10 @@ class Supervisor:
         self._mode = ControlMode.BLIND
         height = 2.0
         if inp.com_p_m is not None:
-            height = max(0.0, inp.com_p_m[2] - self._z_ground_m)
+            # above the lower of the take-off height and the floor: after a take-off from a table, flying beside it
+            # at the table's height, the descent to the floor must not be predicted over at once (a disarm in the
+            # air); on the floor this over-counts the CoM's height at rest (~0.1 m), a longer descent: the safe side
+            height = max(0.0, inp.com_p_m[2] - min(self._z_ground_m, self._cfg.ground_z_m))
         # Predicted touchdown: hold, then descent at blind speed, plus a margin (s).
         self._blind_end_s = inp.t_s + self._cfg.mocap_hold_s + height / self._cfg.blind_descent_m_s + 2.0
         self._act(ActionKind.START_BLIND, why)

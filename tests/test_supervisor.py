@@ -102,7 +102,7 @@ def test_mocap_loss_goes_blind_then_lands_and_disarms() -> None:
     assert sup.state is S.LANDING and d.mode is ControlMode.BLIND
     assert sup.view.failsafe is Failsafe.MOCAP_LOST and "120 ms" in sup.view.failsafe_reason
     assert [a.kind for a in d.actions] == [ActionKind.START_BLIND]
-    # predicted: hold 1 s + 1.0 m / 0.5 m/s + 2 s margin = 5 s
+    # predicted: hold 1 s + 1.1 m (above the floor, z 0, lower than the take-off height 0.1) / 0.5 m/s + 2 s = 5.2 s
     kinds = []
     k = 2
     while sup.state is S.LANDING and k < 1000:
@@ -110,7 +110,31 @@ def test_mocap_loss_goes_blind_then_lands_and_disarms() -> None:
                                                mocap_age_s=0.12 + k * DT)).actions]
         k += 1
     assert sup.state is S.LANDED and kinds == [ActionKind.DISARM]
-    assert 4.9 <= (k - 1) * DT <= 5.1
+    assert 5.1 <= (k - 1) * DT <= 5.3
+
+
+def test_blind_descent_after_a_take_off_from_a_table_is_predicted_down_to_the_floor() -> None:
+    """Armed on a 0.45 m table, flying beside it at 0.6 m when mocap is lost: the predicted descent is 0.6 m (to the
+    floor), not 0.05 m (to the take-off height): 1 s hold + 0.6 / 0.5 + 2 s margin = 4.2 s before the disarm."""
+    sup = Supervisor(SafetySettings(mocap_timeout_s=0.1, mocap_hold_s=1.0, blind_descent_m_s=0.5))
+    sup.update(inputs(0.0, com_p_m=(0.9, 0.0, 0.55)))
+    assert sup.request_arm() is None
+    sup.on_armed(0.0, (0.9, 0.0, 0.55))
+    sup.on_takeoff(0.0)
+    t = 0.0
+    for _ in range(100):
+        t += DT
+        sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.6)))
+    assert sup.state is S.FLYING
+    t0 = t + DT
+    sup.update(inputs(t0, vehicle_armed=True, mocap_age_s=0.12, com_p_m=(0.0, 0.0, 0.6)))
+    assert sup.mode is ControlMode.BLIND
+    k = 1
+    while sup.state is S.LANDING and k < 1000:
+        sup.update(inputs(t0 + k * DT, vehicle_armed=True, mocap_age_s=0.12 + k * DT))
+        k += 1
+    assert sup.state is S.LANDED
+    assert 4.1 <= (k - 1) * DT <= 4.3
 
 
 def test_mocap_back_during_blind_lands_closed_loop() -> None:
