@@ -610,7 +610,39 @@ class ArduCopterSim:
                 or t_s + 1e-9 >= self._next_stream_due_s:
             return False
         self._state_stale = True
+        if self.mode is _ACRO and self.armed and not crashed and not on_ground and self._acro_flags_pass(t_s):
+            return True
         self._pass(PassFlags(t_s, crashed, on_ground))
+        return True
+
+    def _acro_flags_pass(self, t: float) -> bool:
+        """``_pass(PassFlags(t, False, False))`` in armed ACRO, airborne, uncrashed, no telemetry due, with the calls
+        that then decide nothing left out (``_check_failsafes`` finding none due, ``_run_mode``'s dispatch,
+        ``_land_and_disarm_checks`` off the ground, ``_send_due_streams`` with nothing due): the same state changes
+        in the same order. False, with nothing changed that ``_pass`` would not set the same way (the clock and the
+        idempotent RC refresh), where a failsafe is due: the caller runs ``_pass`` (tests/test_sim_fast_paths.py,
+        tests/test_sim_autopilot_steady.py fly both against each other)."""
+        self._now_s = t
+        self._refresh_rc()
+        tm = self._t
+        if self._steady_ok(False, False):  # _steady_pass
+            self._c.last_t_s = t
+            tm.last_nonzero_thr_s = t
+            tm.landed_since_s = None
+            tm.disarm_low_since_s = None
+            return True
+        pv = self.params.view
+        if (tm.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not tm.rc_failsafe) or (
+                tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
+                and t - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s):
+            return False  # _check_failsafes acts: the full pass
+        self._c.last_t_s = t  # (ACRO's pass does not use dt)
+        self._steady_key = self._rc_key  # _steady_pass: a full pass records its RC key
+        self._dirty = False
+        self._run_acro(0.0)
+        tm.landed_since_s = None  # _land_and_disarm_checks, armed and off the ground
+        tm.disarm_low_since_s = None
+        self._servo_outputs()
         return True
 
     def _full_state(self, st: PhysicsState | PassFlags) -> PhysicsState:
@@ -633,7 +665,11 @@ class ArduCopterSim:
         self._check_failsafes(state)
         self._run_mode(state, dt)
         self._land_and_disarm_checks(state)
-        # _servo_out(6) and _servo_out(7), inlined: the last DO_SET_SERVO, else RC6/RC7 (0: no signal) constrained
+        self._servo_outputs()
+        self._send_due_streams(t)
+
+    def _servo_outputs(self) -> None:
+        """_servo_out(6) and _servo_out(7), inlined: the last DO_SET_SERVO, else RC6/RC7 (0: no signal) constrained."""
         sp, rc = self._servo_pwm, self._rc
         arm_us, grip_us = sp[5], sp[6]
         if not arm_us and rc[5]:
@@ -646,7 +682,6 @@ class ArduCopterSim:
             grip_us = lo if v < lo else hi if v > hi else v
         if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
-        self._send_due_streams(t)
 
     def skip_silent_pass(self, t_s: float, crashed: bool, on_ground: bool) -> bool:
         """The pass at ``t_s`` without a ``PhysicsState``, when it would be a steady pass that sends nothing.
