@@ -511,6 +511,7 @@ class ArduCopterSim:
         self.counters = AutopilotCounters()
         self.flight = FlightInputs()
         self.servo = ServoInputs()
+        self._servo_key: tuple[Any, ...] = ()  # _servo_outputs: its inputs and servo object after its last call
         self._rc = [0] * N_RC  # override values in us, 0 = released / none
         self._servo_pwm = [0] * 16  # last DO_SET_SERVO per output (0: none)
         self._t = _Timers()
@@ -669,9 +670,15 @@ class ArduCopterSim:
         self._send_due_streams(t)
 
     def _servo_outputs(self) -> None:
-        """_servo_out(6) and _servo_out(7), inlined: the last DO_SET_SERVO, else RC6/RC7 (0: no signal) constrained."""
+        """_servo_out(6) and _servo_out(7), inlined: the last DO_SET_SERVO, else RC6/RC7 (0: no signal) constrained.
+
+        The same inputs (those four values, the parameter view) and the same ``servo`` object as after the last call
+        give the same outputs: nothing to do."""
         sp, rc = self._servo_pwm, self._rc
         arm_us, grip_us = sp[5], sp[6]
+        key = (arm_us, grip_us, rc[5], rc[6], self.params.view, self.servo)
+        if key == self._servo_key:
+            return
         if not arm_us and rc[5]:
             lo, hi = self.params.view.servo6_range.min_us, self.params.view.servo6_range.max_us
             v = rc[5]
@@ -682,6 +689,7 @@ class ArduCopterSim:
             grip_us = lo if v < lo else hi if v > hi else v
         if arm_us != self.servo.arm_pwm_us or grip_us != self.servo.gripper_pwm_us:  # a new value object only on change
             self.servo = ServoInputs(arm_pwm_us=arm_us, gripper_pwm_us=grip_us, arm_torque_Nm=self.servo.arm_torque_Nm)
+        self._servo_key = (*key[:5], self.servo)
 
     def skip_silent_pass(self, t_s: float, crashed: bool, on_ground: bool) -> bool:
         """The pass at ``t_s`` without a ``PhysicsState``, when it would be a steady pass that sends nothing.
