@@ -585,7 +585,8 @@ class ControlLoop:
             sf = self._s.safety
             # hover thrust per unit mass is g - delta-hat_z [5.1.1]: keep what the integral learned (battery sag)
             g_eff = self._gains.g_m_s2 - self._ctrl.delta_hat[2]
-            self._blind = BlindLander(R, self._mass, g_eff, sf.mocap_hold_s, sf.blind_descent_m_s)
+            self._blind = BlindLander(R, self._mass, g_eff, sf.mocap_hold_s, sf.blind_descent_m_s,
+                                      settle_after_s=self._sup.blind_contact_after_s)
 
     async def _apply_action(self, kind: ActionKind, reason: str, point: Vec3 | None) -> None:
         if kind is ActionKind.DISARM:

@@ -39,6 +39,7 @@ _GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as gro
 _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
 # band: a vehicle hovering a few cm up in ground effect, e.g. after a bounce, is not on the ground)
 _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
+BLIND_MARGIN_S = 2.0  # blind landing: from the predicted contact to the disarm, s (BlindLander presses down in it)
 _HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
 _S = SupervisorState
 _ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))
@@ -116,6 +117,7 @@ class Supervisor:
         self._grounded_since_s: float | None = None  # 'flying', down and still since (None: not)
         self._fault_since_s: float | None = None
         self._blind_end_s = math.inf
+        self._blind_contact_s = math.inf  # predicted contact, from the start of the blind landing (s)
         self._fence_latched = False
         self._pending: list[Action] = []
         self._events: list[Event] = []
@@ -133,6 +135,12 @@ class Supervisor:
     @property
     def mode(self) -> ControlMode:
         return self._mode
+
+    @property
+    def blind_contact_after_s(self) -> float:
+        """The blind landing's predicted contact, s after its start (its hold and descent to the lower of the
+        take-off height and the floor); ``BlindLander`` lowers its thrust from there. inf before one started."""
+        return self._blind_contact_s
 
     @property
     def ground_z_m(self) -> float:
@@ -334,8 +342,10 @@ class Supervisor:
             # at the table's height, the descent to the floor must not be predicted over at once (a disarm in the
             # air); on the floor this over-counts the CoM's height at rest (~0.1 m), a longer descent: the safe side
             height = max(0.0, inp.com_p_m[2] - min(self._z_ground_m, self._cfg.ground_z_m))
-        # Predicted touchdown: hold, then descent at blind speed, plus a margin (s).
-        self._blind_end_s = inp.t_s + self._cfg.mocap_hold_s + height / self._cfg.blind_descent_m_s + 2.0
+        # Predicted touchdown: hold, then descent at blind speed (the contact, ``blind_contact_after_s``), plus a
+        # margin in which the lander lowers its thrust to press the vehicle down (s)
+        self._blind_contact_s = self._cfg.mocap_hold_s + height / self._cfg.blind_descent_m_s
+        self._blind_end_s = inp.t_s + self._blind_contact_s + BLIND_MARGIN_S
         self._act(ActionKind.START_BLIND, why)
 
     def _blind_step(self, inp: SupervisorInputs, mocap_fresh: bool) -> None:
@@ -491,11 +501,18 @@ class BlindLander:
     vehicle's rate loop tracks. Thrust: hover thrust m g / n_z during ``hold_s``, then a descent
     entry at -a_d until the descent speed, then hover thrust (constant speed). ``g_m_s2`` is the hover
     thrust per unit mass: pass g - delta-hat_z so that what the integral action learned (a sagging
-    battery, a wrong thrust model) still holds without mocap.
+    battery, a wrong thrust model) still holds without mocap. From ``settle_after_s`` (the predicted contact,
+    ``Supervisor.blind_contact_after_s``) the thrust falls linearly over ``settle_ramp_s`` to ``settle_fraction``
+    of hover and stays there until the disarm: a vehicle standing on the ground at hover thrust floats (in ground
+    effect it rose a few cm in the fake vehicle and was disarmed there); pressed down it stays put.
     """
 
     def __init__(self, R_wb: Mat3, mass_kg: float, g_m_s2: float, hold_s: float, descent_m_s: float,
-                 k_level_1_s: float = 2.0, a_entry_m_s2: float = 1.0) -> None:
+                 k_level_1_s: float = 2.0, a_entry_m_s2: float = 1.0, settle_after_s: float = math.inf,
+                 settle_ramp_s: float = 1.0, settle_fraction: float = 0.5) -> None:
+        self._settle_s = settle_after_s
+        self._settle_ramp_s = settle_ramp_s
+        self._settle_fraction = settle_fraction
         self._R = R_wb
         self._m = mass_kg
         self._g = g_m_s2
@@ -516,6 +533,10 @@ class BlindLander:
         acc = -self._ad if 0.0 <= t_desc < self._vd / self._ad else 0.0
         nz = max(n[2], 0.5)
         thrust = self._m * (self._g + acc) / nz
+        t_settle = self._t - self._settle_s
+        if t_settle > 0.0:  # past the predicted contact: press down
+            f = min(1.0, t_settle / self._settle_ramp_s)
+            thrust *= 1.0 - f * (1.0 - self._settle_fraction)
         self._t += dt_s
         return w_b, thrust
 

@@ -370,3 +370,15 @@ def test_hover_thrust_follows_a_slow_change_in_flight() -> None:
     assert sup.state is S.LANDING
     t, actions = _rest_on_table(sup, t, 1.0, thrust_acc_m_s2=9.0)  # 82 %
     assert sup.state is S.LANDED
+
+
+def test_blind_lander_presses_down_after_the_predicted_contact() -> None:
+    """Hover thrust until ``settle_after_s``, then a linear fall over ``settle_ramp_s`` to half of it, kept."""
+    level = R_from_euler_zyx(0.0, 0.0, 0.0)
+    bl = BlindLander(level, 1.5, 9.81, hold_s=1.0, descent_m_s=0.4, settle_after_s=3.0)
+    hover = 1.5 * 9.81
+    thrusts = [bl.step(0.01)[1] for _ in range(600)]  # t = 0 .. 5.99 s
+    assert thrusts[250] == pytest.approx(hover)  # t 2.5 s: descending at constant speed
+    assert thrusts[350] == pytest.approx(hover * 0.75, rel=0.02)  # half-way down the 1 s ramp
+    assert thrusts[450] == pytest.approx(hover * 0.5) and thrusts[599] == pytest.approx(hover * 0.5)
+    assert all(b <= a + 1e-9 for a, b in zip(thrusts[300:], thrusts[301:], strict=False))
