@@ -85,6 +85,7 @@ class Mode(IntEnum):
 SUPPORTED_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS, Mode.LAND})
 ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS})
 MANUAL_THROTTLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO})
+_RC_MEMO_MAX = 4096  # _refresh_rc's decoded PWM values kept (all channels) before they are dropped
 # the members as plain module names for the per-pass comparisons: ``Mode.ACRO`` is a ~0.25 us lookup through the
 # enum's metaclass in CPython 3.11, the global ~0.01 us (the same objects)
 _ACRO, _STABILIZE, _ALT_HOLD, _LAND, _GUIDED_NOGPS = Mode.ACRO, Mode.STABILIZE, Mode.ALT_HOLD, Mode.LAND, \
@@ -511,6 +512,9 @@ class ArduCopterSim:
         self.counters = AutopilotCounters()
         self.flight = FlightInputs()
         self.servo = ServoInputs()
+        # _refresh_rc: per parameter view, the decoded roll, pitch, yaw stick and throttle by PWM value
+        self._rc_memo: tuple[Any, dict[int, float], dict[int, float], dict[int, float], dict[int, float]] = (
+            None, {}, {}, {}, {})
         self._servo_key: tuple[Any, ...] = ()  # _servo_outputs: its inputs and servo object after its last call
         self._rc = [0] * N_RC  # override values in us, 0 = released / none
         self._servo_pwm = [0] * 16  # last DO_SET_SERVO per output (0: none)
@@ -1149,9 +1153,14 @@ class ArduCopterSim:
         return pv.rc_override_time_s < 0 or self._now_s - self._t.last_override_s < pv.rc_override_time_s
 
     def _refresh_rc(self) -> None:
-        """Decode the RC inputs once (per loop pass and per override): live flag, sticks, throttle."""
+        """Decode the RC inputs once (per loop pass and per override): live flag, sticks, throttle.
+
+        ``_rc_present`` inlined; each channel's decode (``norm_input_dz``, ``throttle_control_in``: functions of the
+        PWM and the calibration) is kept per PWM value for the current parameter view (a GCS flying rates moves one
+        or two sticks a frame)."""
         pv = self.params.view
-        live = self._rc_present()
+        rot, tm = pv.rc_override_time_s, self._t
+        live = False if rot == 0.0 or not tm.overrides_seen else (rot < 0 or self._now_s - tm.last_override_s < rot)
         rc = self._rc
         self._rc_live = live
         key = (live, tuple(rc), pv)  # the view is rebuilt on every PARAM_SET, so identity covers the calibration
@@ -1162,11 +1171,26 @@ class ArduCopterSim:
             self._sticks = (0.0, 0.0, 0.0)
             self._thr_in = 0.0
             return
+        memo = self._rc_memo
+        if memo[0] is not pv or len(memo[1]) + len(memo[2]) + len(memo[3]) + len(memo[4]) > _RC_MEMO_MAX:
+            memo = self._rc_memo = (pv, {}, {}, {}, {})
         cal = pv.rc
-        r, p, y = rc[0], rc[1], rc[3]
-        self._sticks = (0.0 if r == 0 else norm_input_dz(r, cal[0]), 0.0 if p == 0 else norm_input_dz(p, cal[1]),
-                        0.0 if y == 0 else norm_input_dz(y, cal[3]))  # roll, pitch, yaw in [-1, 1]
-        self._thr_in = 0.0 if rc[2] == 0 else throttle_control_in(rc[2], cal[2])  # 0..1000
+        _, m_r, m_p, m_y, m_t = memo
+        r, p, y, t = rc[0], rc[1], rc[3], rc[2]
+        s_r = m_r.get(r)
+        if s_r is None:
+            s_r = m_r[r] = 0.0 if r == 0 else norm_input_dz(r, cal[0])
+        s_p = m_p.get(p)
+        if s_p is None:
+            s_p = m_p[p] = 0.0 if p == 0 else norm_input_dz(p, cal[1])
+        s_y = m_y.get(y)
+        if s_y is None:
+            s_y = m_y[y] = 0.0 if y == 0 else norm_input_dz(y, cal[3])
+        self._sticks = (s_r, s_p, s_y)  # roll, pitch, yaw in [-1, 1]
+        thr = m_t.get(t)
+        if thr is None:
+            thr = m_t[t] = 0.0 if t == 0 else throttle_control_in(t, cal[2])  # 0..1000
+        self._thr_in = thr
 
     def _pilot_climb_rate_m_s(self) -> float:
         """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""
