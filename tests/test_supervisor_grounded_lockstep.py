@@ -17,12 +17,17 @@ from groundstation.lockstep_harness import TABLE_H_M, TABLE_XY_M, LockstepRig, l
 from groundstation.snapshot import SupervisorState
 
 
+async def _airborne(rig: LockstepRig, altitude_m: float) -> None:
+    """Arm, take off to ``altitude_m`` at 0.5 m/s, and fly until 4 s into the climb."""
+    await rig.arm()
+    assert (await rig.call(ca.Takeoff(altitude_m, 0.5))).ok
+    assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
+
+
 def test_vehicle_sunk_onto_the_ground_mid_flight_is_reported_grounded() -> None:
     async def body() -> None:
         async with LockstepRig(lab_rig_config(7, with_load=False, wall_limit_s=60.0)) as rig:
-            await rig.arm()
-            assert (await rig.call(ca.Takeoff(0.8, 0.5))).ok
-            assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
+            await _airborne(rig, 0.8)
             s = rig.snap()
             assert s.supervisor.state is SupervisorState.FLYING and not s.supervisor.grounded
             assert s.com is not None
@@ -53,9 +58,7 @@ def test_vehicle_sunk_onto_the_ground_mid_flight_is_reported_grounded() -> None:
 def test_a_landing_over_the_table_touches_down_on_it_and_disarms() -> None:
     async def body() -> None:
         async with LockstepRig(lab_rig_config(7, with_load=False, wall_limit_s=60.0)) as rig:
-            await rig.arm()
-            assert (await rig.call(ca.Takeoff(1.0, 0.5))).ok
-            assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
+            await _airborne(rig, 1.0)
             out = await rig.call(ca.FlyTrajectory(GotoSpec((TABLE_XY_M[0], TABLE_XY_M[1], 1.0), speed_m_s=0.4)))
             assert out.ok, out
             assert await rig.run_until(lambda s: s.trajectory.t_s > s.trajectory.duration_s + 1.0, 15.0)
@@ -89,10 +92,8 @@ def test_a_vehicle_that_took_off_from_the_table_lands_on_the_floor_beside_it() -
             await rig.run_until(lambda s: False, 1.0)  # settle on the table
             truth = rig.truth()
             assert truth is not None and truth.on_ground and truth.p_enu_m[2] > TABLE_H_M
-            await rig.arm()
+            await _airborne(rig, 1.2)
             assert rig.rt.loop._sup.ground_z_m > TABLE_H_M  # noqa: SLF001  (the take-off height: the table's)
-            assert (await rig.call(ca.Takeoff(1.2, 0.5))).ok
-            assert await rig.run_until(lambda s: s.trajectory.t_s > 4.0, 10.0)
             out = await rig.call(ca.FlyTrajectory(GotoSpec((0.0, 0.0, 1.2), speed_m_s=0.4)))  # off the table
             assert out.ok, out
             assert await rig.run_until(lambda s: s.trajectory.t_s > s.trajectory.duration_s + 1.0, 15.0)
