@@ -1367,8 +1367,16 @@ class ArduCopterSim:
         rp = pv.acro_rp_rate_dps * 100.0
         if pv.acro_trainer == 0:  # the rates alone (what a GCS flying rates sets): no list, the same operations
             k = math.pi / 18000.0
-            return (rp * input_expo(r_in, pv.acro_rp_expo) * k, rp * input_expo(p_in, pv.acro_rp_expo) * k,
-                    pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo) * k)
+            # input_expo(r_in, ACRO_RP_EXPO), input_expo(p_in, ...), input_expo(y_in, ACRO_Y_EXPO), inlined
+            e = pv.acro_rp_expo
+            x = -1.0 if r_in < -1.0 else 1.0 if r_in > 1.0 else r_in
+            er = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
+            x = -1.0 if p_in < -1.0 else 1.0 if p_in > 1.0 else p_in
+            ep = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
+            e = pv.acro_y_expo
+            x = -1.0 if y_in < -1.0 else 1.0 if y_in > 1.0 else y_in
+            ey = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
+            return (rp * er * k, rp * ep * k, pv.acro_y_rate_dps * 100.0 * ey * k)
         req = [rp * input_expo(r_in, pv.acro_rp_expo), rp * input_expo(p_in, pv.acro_rp_expo),
                pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo)]  # cd/s
         if pv.acro_trainer != 0:
@@ -1399,11 +1407,19 @@ class ArduCopterSim:
 
     def _run_acro(self, dt: float) -> None:
         pv = self.params.view
-        if self._throttle_zero():
+        c = self._thr_in
+        if c > 0.0:  # _throttle_zero(), inlined: False, and the throttle-up time refreshed
+            self._t.last_nonzero_thr_s = self._now_s
+        elif self._now_s - self._t.last_nonzero_thr_s > THROTTLE_ZERO_HOLD_S or not self._rc_live:
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
             return
         thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
-        thr = pilot_desired_throttle(self._thr_in, thr_mid)
+        # pilot_desired_throttle(c, thr_mid), inlined (mid stick 500)
+        c = 0.0 if c < 0.0 else 1000.0 if c > 1000.0 else c
+        t_in = c * 0.5 / 500.0 if c < 500.0 else 0.5 + (c - 500.0) * 0.5 / 500.0
+        e = -(thr_mid - 0.5) / 0.375
+        expo = -0.5 if e < -0.5 else 1.0 if e > 1.0 else e
+        thr = t_in * (1.0 - expo) + expo * t_in * t_in * t_in
         self.flight = FlightInputs(True, self.acro_rate_request_frd_rad_s(), thr)  # armed, rates, throttle
 
     def _angle_rates(self, roll_t: float, pitch_t: float, yaw_rate_t: float, dt: float,
