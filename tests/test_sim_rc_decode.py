@@ -35,3 +35,43 @@ def test_rc_decode_memo_is_the_decode(monkeypatch: object) -> None:
             ap._refresh_rc()  # noqa: SLF001 - as the next pass would
         sticks, thr = _expected(ap)
         assert ap._sticks == sticks and ap._thr_in == thr, k  # noqa: SLF001
+
+
+def test_acro_output_is_the_helpers() -> None:
+    """ACRO's pass (the throttle-zero hold, ``pilot_desired_throttle`` and the trainer-less rates' ``input_expo``,
+    inlined) gives what the module's helpers give, on random sticks, throttles and expo / rate / mid-throttle values."""
+    import math
+
+    from groundstation.sim.autopilot import THROTTLE_ZERO_HOLD_S, input_expo, pilot_desired_throttle
+
+    rng = random.Random(5)
+    ap = ArduCopterSim((("ACRO_TRAINER", 0),))
+    for k in range(2000):
+        if k % 50 == 0:
+            ranges = (("ACRO_RP_EXPO", -0.5, 0.95), ("ACRO_Y_EXPO", -0.5, 0.95),  # 0.95: expo off
+                      ("ACRO_RP_RATE", 1.0, 1080.0), ("ACRO_Y_RATE", 1.0, 1080.0), ("ACRO_THR_MID", 0.0, 1.0))
+            for name, lo, hi in ranges:
+                ap.params.set(name, rng.choice([lo, hi, 0.0 if lo <= 0.0 else lo, rng.uniform(lo, hi)]))
+        pv = ap.params.view
+        ap._sticks = tuple(rng.choice([0.0, 1.0, -1.0, rng.uniform(-1.2, 1.2)]) for _ in range(3))  # noqa: SLF001
+        ap._thr_in = rng.choice([0.0, 1000.0, rng.uniform(-5.0, 1005.0)])  # noqa: SLF001
+        ap._rc_live = rng.random() < 0.9  # noqa: SLF001
+        ap._now_s = k * 0.01  # noqa: SLF001
+        ap._t.last_nonzero_thr_s = ap._now_s - rng.choice([0.0, THROTTLE_ZERO_HOLD_S * 2])  # noqa: SLF001
+        last = ap._t.last_nonzero_thr_s  # noqa: SLF001
+        ap._run_acro(0.0)  # noqa: SLF001
+        c = ap._thr_in  # noqa: SLF001
+        if not c > 0.0 and (ap._now_s - last > THROTTLE_ZERO_HOLD_S or not ap._rc_live):  # noqa: SLF001
+            assert ap.flight.throttle_01 == 0.0 and ap.flight.rate_sp_frd_rad_s == (0.0, 0.0, 0.0)
+            continue
+        r_in, p_in, y_in = ap._sticks  # noqa: SLF001
+        total = math.hypot(r_in, p_in)
+        if total > 1.0:
+            r_in, p_in = r_in / total, p_in / total
+        rp, kk = pv.acro_rp_rate_dps * 100.0, math.pi / 18000.0
+        want = (rp * input_expo(r_in, pv.acro_rp_expo) * kk, rp * input_expo(p_in, pv.acro_rp_expo) * kk,
+                pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo) * kk)
+        thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
+        assert ap.flight.rate_sp_frd_rad_s == want, k
+        assert ap.flight.throttle_01 == pilot_desired_throttle(c, thr_mid), k
+        assert ap._t.last_nonzero_thr_s == (ap._now_s if c > 0.0 else last)  # noqa: SLF001
