@@ -709,6 +709,14 @@ class ArduCopterSim:
         self.skip_checked_pass(t_s)
         return True
 
+    def pass_from_flags(self, t_s: float, crashed: bool, on_ground: bool) -> int:
+        """``skip_silent_pass`` (1 when it skipped), else ``update_from_flags`` (2 when it ran), else 0 (nothing done:
+        run ``update``), in one call (the vehicle's pass between physics calls). The same outputs as the two."""
+        if not self._dirty and self.would_skip_pass(t_s, crashed, on_ground):  # (dirty: it would say no)
+            self.skip_checked_pass(t_s)
+            return 1
+        return 2 if self.update_from_flags(t_s, crashed, on_ground) else 0
+
     def skip_checked_pass(self, t_s: float) -> None:
         """``skip_silent_pass(t_s, False, False)`` for a caller that got True from ``would_skip_pass(t_s)`` with
         nothing but the physics run since (no message, no call here) and airborne, uncrashed flags at ``t_s``."""

@@ -400,14 +400,16 @@ class SimVehicle:
         flags = self._pass_flags
         if flags is not None and self.skip_silent_passes:
             t_s, crashed, on_ground = flags()
-            if self.autopilot.skip_silent_pass(t_s, crashed, on_ground):
+            done = self.autopilot.pass_from_flags(t_s, crashed, on_ground)  # skip_silent_pass, else update_from_flags
+            if done == 1:
                 self._latest_stale = True  # a steady pass that sends nothing: no PhysicsState built
                 self._skipped += 1
                 return
-            if self.autopilot.update_from_flags(t_s, crashed, on_ground):
+            if done:
                 self._latest_stale = True  # a full STABILIZE/ACRO pass, no telemetry due: no PhysicsState either
                 self._flag_passes += 1
-                self._flush()
+                if self.autopilot._out.packets:  # noqa: SLF001 - _flush's own test, without the call
+                    self._flush()
                 return
         st = self.physics.state()
         self._latest_state = st
