@@ -734,9 +734,13 @@ class ArduCopterSim:
         if self._dirty or crashed or on_ground or self._c.last_t_s is None or self.state_source is None \
                 or t_s + 1e-9 >= self._next_stream_due_s:
             return False
+        rot, tm = self.params.view.rc_override_time_s, self._t
+        present = False if rot == 0.0 or not tm.overrides_seen else (rot < 0 or t_s - tm.last_override_s < rot)
+        if present != self._rc_live:  # _rc_present() at t_s, inlined: the RC key would change
+            return False
         now = self._now_s
         self._now_s = t_s
-        ok = self._rc_present() == self._rc_live and self._steady_ok(False, False)
+        ok = self._steady_ok(False, False)
         self._now_s = now  # update() decides otherwise (the RC key changes, or a full pass is due)
         return ok
 
