@@ -269,6 +269,7 @@ class ControlLoop:
         }
         self._running = False
         self._link_status = LinkStatus()
+        self._status_after_send = False  # _link_status was read after the last tick's send (the next tick reuses it)
         self._mode_warned = ""  # vehicle mode last warned about (not the backend's), "" when none
         self._required_mode = settings.link.required_mode()  # the mode the command backend flies in
         self._seen_statustext = 0
@@ -481,7 +482,10 @@ class ControlLoop:
         if self._t_last_tick is not None:
             self._periods.append(now - self._t_last_tick)
         self._t_last_tick = now
-        ls = self._link_status = self._link.status()
+        # the link as the previous tick left it after its send (<= one period old: heartbeats, mode and arming reach
+        # the supervisor a tick later, against a link-loss timeout of seconds), else read now
+        ls = self._link_status if self._status_after_send else self._link.status()
+        self._link_status, self._status_after_send = ls, False
         if ls.mode != self._required_mode or self._mode_warned:  # else ``_check_vehicle_mode`` has nothing to do
             self._check_vehicle_mode()
         try:
@@ -508,7 +512,7 @@ class ControlLoop:
         self._tick_us.append((time.perf_counter() - t0) * 1e6)
         self._tick_cpu_us = (time.thread_time() - c0) * 1e6
         if cmd is not None:  # the snapshot shows the link after this tick's command (its last_pwm_us), not before
-            self._link_status = self._link.status()
+            self._link_status, self._status_after_send = self._link.status(), True
         if cmd is not None and est is not None and not self._lockstep:
             self._latency_ms = (time.monotonic() - self._est_arrival_s) * 1e3  # (est is self._est)
         self._publish(now, est, com_p, com_v)

@@ -5,19 +5,24 @@ detector's inputs are the previous tick's reference and thrust (NaN without them
 
 from __future__ import annotations
 
+import asyncio
 import math
 import random
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 from runtime_doubles import FakeLink, FakeMocap
 
 from controllers.geometry import R_from_quat_wxyz
 from controllers.types import ControlOutput, Setpoint
+from groundstation.app import build_runtime
 from groundstation.commands_api import CommandQueue
 from groundstation.estimator import VehicleEstimate, make_estimator
+from groundstation.interfaces import LinkStatus
 from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.settings import load_settings
+from groundstation.snapshot import SupervisorState
 from groundstation.supervisor import SupervisorInputs
 
 _Z3 = (0.0, 0.0, 0.0)
@@ -70,3 +75,44 @@ def test_supervisor_inputs_are_the_keyword_form(lockstep: bool, monkeypatch: pyt
         loop._last_out = None if k % 5 == 0 else replace(_OUT, thrust_acc_m_s2=rng.uniform(0.0, 20.0))
         got = loop._supervisor_inputs(now, est, com_p, com_v)
         assert repr(got) == repr(_old_form(loop, now, est, com_p, com_v, t_mono)), k
+
+
+class _CountingLink(FakeLink):
+    def __init__(self) -> None:
+        super().__init__()
+        self.status_calls = 0
+
+    def status(self) -> LinkStatus:
+        self.status_calls += 1
+        return super().status()
+
+
+def test_a_tick_reads_the_link_once_and_sees_a_change_a_tick_later(tmp_path: Path) -> None:
+    """The status read after a tick's send is the next tick's input (one ``status()`` a tick, not two); a link that
+    drops reaches the supervisor within two ticks, and with nothing sent each tick reads the link itself."""
+    link = _CountingLink()
+    rt = build_runtime(load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 50.0}}), link=link,
+                       mocap=FakeMocap(rate_hz=100.0))
+
+    async def body() -> None:
+        await rt.start(own_thread=False)
+        try:
+            while rt.loop.latest().seq < 20:
+                await asyncio.sleep(0.01)
+            calls0, ticks0 = link.status_calls, rt.loop._ticks
+            await asyncio.sleep(0.5)
+            calls, ticks = link.status_calls - calls0, rt.loop._ticks - ticks0
+            assert ticks >= 10
+            assert calls <= ticks + 2, (calls, ticks)  # one per tick (+ a command's or the preflight's)
+            link.connected = False
+            t_drop = rt.loop._ticks
+            while rt.loop.latest().supervisor.state is not SupervisorState.DISCONNECTED:
+                await asyncio.sleep(0.002)
+                assert rt.loop._ticks - t_drop <= 3, "the supervisor did not see the link drop within two ticks"
+            calls0, ticks0 = link.status_calls, rt.loop._ticks
+            await asyncio.sleep(0.3)
+            assert link.status_calls - calls0 >= rt.loop._ticks - ticks0 >= 5  # nothing sent: read at each tick
+        finally:
+            await rt.stop(land_first=False)
+
+    asyncio.run(body())
