@@ -365,10 +365,9 @@ class Supervisor:
         (time constant ``_HOVER_TAU_S``): the hover thrust, with the thrust-model error and the battery sag the
         integral learned [5.1.1]. Not learned on the ground or while pressed onto something (reference well
         below), so a vehicle resting on a table does not teach it a low value."""
-        a, p = inp.thrust_acc_m_s2, inp.com_p_m
-        if not (a > 0.0 and math.isfinite(a) and p is not None
-                and p[2] - self._z_ground_m > self._cfg.touchdown_height_m
-                and not inp.ref_below_m > self._cfg.touchdown_height_m):  # NaN (no reference): learned
+        a, p, band = inp.thrust_acc_m_s2, inp.com_p_m, self._cfg.touchdown_height_m
+        if not (0.0 < a < math.inf and p is not None and p[2] - self._z_ground_m > band
+                and not inp.ref_below_m > band):  # NaN thrust: not learned; NaN reference (none): learned
             return
         h, t0 = self._hover_acc_m_s2, self._t_hover_s
         if not math.isfinite(h):
@@ -401,7 +400,7 @@ class Supervisor:
         on_ground = (p is not None and v is not None and p[2] - self._z_ground_m < _GROUNDED_HEIGHT_M
                      and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S
                      and not abs(inp.ref_below_m) < _GROUNDED_HEIGHT_M)
-        if not (on_ground or self._supported(inp)):
+        if not (on_ground or inp.ref_below_m > self._cfg.touchdown_height_m and self._supported(inp)):
             self._grounded_since_s = None
             if self._view.grounded:
                 self._view = replace(self._view, grounded=False)
