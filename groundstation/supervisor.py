@@ -39,6 +39,8 @@ _GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as gro
 _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
 # band: a vehicle hovering a few cm up in ground effect, e.g. after a bounce, is not on the ground)
 _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
+_HANGING_WARN_S = 3.0  # landing but holding still on its reference this long: warned (see _check_hanging)
+_HANGING_VZ_M_S = 0.03  # "holding": vertical speed below this, m/s (a slow landing, 0.1 m/s, descends faster)
 BLIND_MARGIN_S = 2.0  # blind landing: from the predicted contact to the disarm, s (BlindLander presses down in it)
 _HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
 _S = SupervisorState
@@ -110,6 +112,8 @@ class Supervisor:
         self._armed_at_s = -math.inf
         self._z_ground_m = safety.ground_z_m  # CoM height at arming (on the ground)
         self._down_since_s: float | None = None
+        self._hanging_since_s: float | None = None  # landing, still on its reference in the air, since (None: not)
+        self._hanging_warned = False
         # the commanded thrust per unit mass while flying, low-passed (its hover value: what holds the vehicle up,
         # with what the integral learned), m/s^2; NaN until flown; frozen outside 'flying' (see _supported)
         self._hover_acc_m_s2 = math.nan
@@ -190,6 +194,7 @@ class Supervisor:
     def on_land(self, t_s: float, reason: str = "landing (operator)") -> None:
         self._set(_S.LANDING, reason, t_s)
         self._mode = ControlMode.TRACK
+        self._hanging_since_s, self._hanging_warned = None, False
 
     def request_disarm(self, force: bool) -> str | None:
         if force:
@@ -446,6 +451,25 @@ class Supervisor:
                     self._act(ActionKind.DISARM, "landed")
         else:
             self._down_since_s = None
+            self._check_hanging(inp)
+
+    def _check_hanging(self, inp: SupervisorInputs) -> None:
+        """Landing, but holding still on its reference in the air (the reference at its lowest: the floor setting
+        ``safety.ground_z_m`` above the real floor, after a take-off from a raised surface) for
+        ``_HANGING_WARN_S``: one warning event a landing (the vehicle keeps holding there; the operator decides)."""
+        v = inp.com_v_m_s
+        if v is not None and abs(inp.ref_below_m) < _GROUNDED_HEIGHT_M and abs(v[2]) < _HANGING_VZ_M_S:
+            if self._hanging_since_s is None:
+                self._hanging_since_s = inp.t_s
+            elif not self._hanging_warned and inp.t_s - self._hanging_since_s >= _HANGING_WARN_S:
+                self._hanging_warned = True
+                assert inp.com_p_m is not None
+                self._event(EventLevel.WARNING, (
+                    f"landing: holding still on its reference at z {inp.com_p_m[2]:.2f} m for {_HANGING_WARN_S:g} s, "
+                    f"not touching down (floor setting safety.ground_z_m = {self._cfg.ground_z_m:g} m; land again "
+                    "lower or disarm on the ground)"))
+        else:
+            self._hanging_since_s = None
 
     def _set(self, state: SupervisorState, reason: str, t_s: float) -> None:
         v = self._view

@@ -382,3 +382,29 @@ def test_blind_lander_presses_down_after_the_predicted_contact() -> None:
     assert thrusts[350] == pytest.approx(hover * 0.75, rel=0.02)  # half-way down the 1 s ramp
     assert thrusts[450] == pytest.approx(hover * 0.5) and thrusts[599] == pytest.approx(hover * 0.5)
     assert all(b <= a + 1e-9 for a, b in zip(thrusts[300:], thrusts[301:], strict=False))
+
+
+def test_a_landing_holding_in_the_air_on_its_reference_is_warned_once() -> None:
+    """The landing reference at its lowest but the vehicle in the air on it (the floor setting above the real
+    floor): after 3 s still there, one warning naming the setting; no touchdown, no disarm."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.on_land(t)
+    texts: list[str] = []
+    actions = []
+    for k in range(1, 400):  # 8 s holding at 0.35 m on the reference
+        d = sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.35), ref_below_m=0.002))
+        texts += [e.text for e in d.events]
+        actions += d.actions
+    warned = [x for x in texts if "holding still on its reference" in x]
+    assert len(warned) == 1 and "safety.ground_z_m" in warned[0], texts
+    assert sup.state is S.LANDING and actions == []
+    # a slow landing (0.05 m/s) descending on its reference: never warned
+    sup2 = Supervisor(SafetySettings())
+    t = flying(sup2)
+    sup2.on_land(t)
+    for k in range(1, 400):
+        d = sup2.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 1.0 - 0.001 * k),
+                               com_v_m_s=(0.0, 0.0, -0.05), ref_below_m=0.01))
+        assert not any("holding still" in e.text for e in d.events)
+    assert sup2.state is S.LANDING

@@ -75,6 +75,7 @@ def test_a_landing_over_the_table_touches_down_on_it_and_disarms() -> None:
             assert s.com is not None and abs(s.com.p_m[0] - TABLE_XY_M[0]) < 0.1
             assert s.com.p_m[2] > TABLE_H_M  # on the table, not beside it on the floor
             assert s.t_s - t_land < 12.0  # 0.9 m down at 0.3 m/s, then the detector's hold
+            assert not any("holding still on its reference" in e.text for e in s.events)  # a normal landing
 
     asyncio.run(asyncio.wait_for(body(), 90.0))
 
@@ -107,5 +108,6 @@ def test_a_vehicle_that_took_off_from_the_table_lands_on_the_floor_beside_it() -
             s, truth = rig.snap(), rig.truth()
             assert truth is not None and truth.on_ground and not truth.crashed
             assert s.com is not None and s.com.p_m[2] < 0.2 and abs(s.com.p_m[0]) < 0.1  # on the floor, not the table
+            assert not any("holding still on its reference" in e.text for e in s.events)  # (the legs' joint included)
 
     asyncio.run(asyncio.wait_for(body(), 90.0))
