@@ -453,6 +453,7 @@ class ControlLoop:
     async def _command_task(self) -> None:
         while self._running:
             pending = await self._commands.get()
+            self._status_after_send = False  # a command may change the link (arm, mode): the next tick reads it
             try:
                 outcome = await self._handle(pending.command)
             except Exception as exc:

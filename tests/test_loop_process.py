@@ -220,7 +220,9 @@ def test_process_runtime_flies_the_fake_vehicle_and_lands_before_it_stops(tmp_pa
             rt.loop.on_tick = None
             s = rt.loop.latest()
             hover = {"state": s.supervisor.state, "z": s.com.p_m[2] if s.com else math.nan,
-                     "tick_us": s.loop.tick_us_last}
+                     "tick_us": s.loop.tick_us_last,
+                     # the arm's mode change reached the take-off's first ticks (no stale link status: no warning)
+                     "mode_warnings": [e.text for e in s.events if "vehicle switched" in e.text]}
         finally:
             await rt.stop(land_first=True, land_timeout_s=30.0)
         after = await rt.commands.call(ca.Arm())
@@ -233,6 +235,7 @@ def test_process_runtime_flies_the_fake_vehicle_and_lands_before_it_stops(tmp_pa
         veh.close()
         _all_threads_affinity(before)  # this test process runs on
     assert res["hover"]["state"] is SupervisorState.FLYING and abs(res["hover"]["z"] - 1.0) < 0.1, res["hover"]
+    assert res["hover"]["mode_warnings"] == [], res["hover"]
     assert res["exit"] == 0 and res["stop_reply"] is not None and res["stop_reply"].disarmed
     assert res["after"].status is ca.OutcomeStatus.REFUSED and "stopped" in res["after"].detail
     seqs = [s.seq for s in ticks]
