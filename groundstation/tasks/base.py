@@ -260,6 +260,7 @@ class TaskRunner:
                 return NOTHING
             if not self._land_sent and inp.t_s - self._abort_t0 >= self.abort_hold_s:
                 self._land_sent = True
+                self._need_hold = False  # the landing supersedes a hold not yet sent (an abort again at once)
                 self._log(inp.t_s, "abort: landing")
                 return TaskOutputs(land=True)
             if inp.state is SupervisorState.ARMED and not self._land_sent:  # aborted before take-off
