@@ -75,7 +75,7 @@ class CommandReply:
 @fast_init
 @dataclass(frozen=True, slots=True)
 class LinkStatus:
-    connected: bool = False  # a vehicle heartbeat arrived within the link-loss timeout
+    connected: bool = False  # a valid autopilot message within the link-loss timeout, its heartbeat within 3x
     heartbeat_age_s: float = float("inf")
     armed: bool = False
     mode: str = "UNKNOWN"  # ArduCopter mode name, e.g. "ACRO", "LAND"

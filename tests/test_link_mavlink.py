@@ -45,6 +45,7 @@ class FakeAutopilot:
         self.port = port
         self.params = dict(params or {})
         self.heartbeats = True
+        self.telemetry_alone = False  # with heartbeats off: SYS_STATUS still streams (heartbeats lost on the wire)
         self.armed = False
         self.custom_mode = 0
         self.refuse_arm_text: str | None = None
@@ -97,6 +98,9 @@ class FakeAutopilot:
                 self.send(lambda m, b=base: m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
                                                               mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, b,
                                                               self.custom_mode, mavlink.MAV_STATE_STANDBY))
+                self.send(lambda m: m.sys_status_send(0, 0, 0, 500, 12150, -1, 87, 0, 0, 0, 0, 0, 0))
+            elif self.telemetry_alone and not self.silent and now >= next_hb:
+                next_hb = now + 0.1
                 self.send(lambda m: m.sys_status_send(0, 0, 0, 500, 12150, -1, 87, 0, 0, 0, 0, 0, 0))
             with self._lock:
                 try:
@@ -281,6 +285,42 @@ def test_link_loss_detected_within_2s_on_the_injected_clock() -> None:
                 assert not st.connected and 1.5 < st.heartbeat_age_s <= 2.0
                 ap.heartbeats = True
                 assert await until(lambda: link.status().connected)  # resumes
+
+    run(body)
+
+
+def test_liveness_counts_any_valid_autopilot_message_heartbeat_bounded() -> None:
+    """Heartbeats lost on the wire while telemetry still arrives (a 1 Hz heartbeat corrupted twice in a row):
+    connected, up to 3 link-loss timeouts without a heartbeat; another component's messages keep nothing alive."""
+    port = free_udp_port()
+    clock = ManualClock(0.0)
+    other = mavlink.MAVLink(None, srcSystem=1, srcComponent=154)  # a gimbal on the same vehicle
+
+    async def body() -> None:
+        with FakeAutopilot(port) as ap:
+            link = make_link(port, clock)
+            async with started(link):
+                assert await until(lambda: link.status().connected)
+                ap.heartbeats, ap.telemetry_alone = False, True
+                await asyncio.sleep(0.3)
+                for _ in range(4):  # 4.4 s without a heartbeat, telemetry arriving throughout
+                    clock.t += 1.1
+                    await asyncio.sleep(0.25)
+                    st = link.status()
+                    assert st.connected and st.heartbeat_age_s > clock.t - 0.5 - 1e-9, st
+                clock.t += 0.3  # heartbeat 4.7 s old > 3 x 1.5 s: lost, however much telemetry arrives
+                await asyncio.sleep(0.25)
+                assert not link.status().connected
+                ap.heartbeats = True
+                assert await until(lambda: link.status().connected)
+                ap.heartbeats, ap.telemetry_alone = False, False
+                await asyncio.sleep(0.3)
+                for _ in range(8):  # only the gimbal talks
+                    ap.write_raw(other.sys_status_encode(0, 0, 0, 500, 12150, -1, 87, 0, 0, 0, 0, 0, 0).pack(other))
+                    await asyncio.sleep(0.02)
+                clock.t += 1.6
+                st = link.status()
+                assert not st.connected, st
 
     run(body)
 

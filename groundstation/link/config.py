@@ -192,7 +192,8 @@ class LinkConfig(_Frozen):
     gripper: GripperServo = GripperServo()
     servo_outputs: ServoOutputs = ServoOutputs()
     heartbeat_period_s: float = Field(1.0, gt=0.0, le=5.0)
-    link_loss_timeout_s: float = Field(1.5, gt=0.0, le=10.0, description="no vehicle heartbeat for this long = lost")
+    link_loss_timeout_s: float = Field(
+        1.5, gt=0.0, le=10.0, description="no valid autopilot message for this long (or no heartbeat for 3x) = lost")
     ack_timeout_s: float = Field(1.5, gt=0.0, le=30.0, description="COMMAND_ACK wait per attempt")
     command_retries: int = Field(2, ge=0, le=10)
     param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="total time to read the preflight params")

@@ -237,7 +237,9 @@ class MavlinkLink:
         self._next_hb_s = -math.inf
         self._last_cmd_s = -math.inf
         # vehicle state (written only by the reader, on the loop thread)
-        self._hb_t_s = -math.inf
+        self._hb_t_s = -math.inf  # the autopilot's last HEARTBEAT (clock s)
+        self._rx_t_s = -math.inf  # the autopilot's last valid message of any kind (clock s): the liveness
+        self._ap_comp = cfg.target_component or -1  # the autopilot's component (from its heartbeat when 0)
         self._armed = False
         self._custom_mode = -1
         self._battery_v = math.nan
@@ -481,13 +483,16 @@ class MavlinkLink:
         self._received += 1
         if msg.get_srcSystem() != self.cfg.target_system:
             return
+        if mtype != "HEARTBEAT" and msg.get_srcComponent() == self._ap_comp:
+            self._rx_t_s = self._clock.now_s()  # its telemetry passed the CRC (and signature): the link is alive
         if mtype == "HEARTBEAT":
             # the autopilot's own heartbeat only (not a GCS, gimbal, companion computer, ...)
             if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 return
             if self.cfg.target_component and msg.get_srcComponent() != self.cfg.target_component:
                 return
-            self._hb_t_s = self._clock.now_s()
+            self._hb_t_s = self._rx_t_s = self._clock.now_s()
+            self._ap_comp = msg.get_srcComponent()
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self._custom_mode = int(msg.custom_mode)
         elif mtype == "COMMAND_ACK":
@@ -515,11 +520,15 @@ class MavlinkLink:
 
     def status(self) -> LinkStatus:
         hb = self._hb_t_s
-        age = self._clock.now_s() - hb
+        now = self._clock.now_s()
+        age = now - hb
+        # alive: any valid autopilot message within the timeout (a 1 Hz heartbeat alone would be lost for good
+        # after two corrupted in a row), and its heartbeat (armed state, mode) no older than 3 timeouts
+        alive = now - self._rx_t_s <= self._loss_timeout_s and age <= 3.0 * self._loss_timeout_s
         texts = self._text_view if self._text_view_count == self._text_count else self._statustext_view()
         # LinkStatus(connected, heartbeat_age_s, armed, mode, system_id, battery_v, battery_remaining_pct,
         #            last_pwm_us, statustext, packets_bad), positional (twice a tick)
-        return _make_status(age <= self._loss_timeout_s, age, self._armed,
+        return _make_status(alive, age, self._armed,
                             _MODE_NAMES.get(self._custom_mode, "UNKNOWN"), self._target_sys if hb > -math.inf else 0,
                             self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad)
 
