@@ -1143,8 +1143,11 @@ class ControlLoop:
             self._apply_task_outputs(out, now)
         except (TrajectoryError, GainError, ValueError) as exc:
             run.cancel(now, f"task request refused: {exc}")
-            self._event(EventLevel.ERROR, f"task ended: {exc}; holding")
-            self._set_traj(Hold(self._here(now).p_m, self._here(now).yaw_rad), "hold", now)
+            if self._sup.state is SupervisorState.FLYING:
+                self._event(EventLevel.ERROR, f"task ended: {exc}; holding")
+                self._set_traj(Hold(self._here(now).p_m, self._here(now).yaw_rad), "hold", now)
+            else:  # landing (or on the ground): a hold here would stop the landing in the air
+                self._event(EventLevel.ERROR, f"task ended: {exc}; {self._sup.state.value} continues")
         self._drain_task_events()
 
     def _apply_task_outputs(self, out: TaskOutputs, now: float) -> None:
@@ -1169,6 +1172,8 @@ class ControlLoop:
             self._set_traj(traj, "takeoff", now)
             self._sup.on_takeoff(now)
         if out.trajectory is not None:
+            if self._sup.state is not SupervisorState.FLYING:  # a landing's reference is the landing's
+                raise ValueError(f"trajectory refused: the vehicle is {self._sup.state.value}, not flying")
             req = out.trajectory
             traj = req if hasattr(req, "sample") else build(req, self._here(now))  # type: ignore[arg-type]
             self._check(traj)  # type: ignore[arg-type]
