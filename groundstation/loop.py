@@ -1172,8 +1172,9 @@ class ControlLoop:
             self._set_traj(traj, "takeoff", now)
             self._sup.on_takeoff(now)
         if out.trajectory is not None:
-            if self._sup.state is not SupervisorState.FLYING:  # a landing's reference is the landing's
-                raise ValueError(f"trajectory refused: the vehicle is {self._sup.state.value}, not flying")
+            why = self._sup.request_trajectory()  # the operator's rule: flying (a landing's reference is its own)
+            if why is not None:
+                raise ValueError(f"trajectory refused: {why}")
             req = out.trajectory
             traj = req if hasattr(req, "sample") else build(req, self._here(now))  # type: ignore[arg-type]
             self._check(traj)  # type: ignore[arg-type]
