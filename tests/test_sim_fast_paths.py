@@ -2,10 +2,10 @@
 
 * ``HotPacket`` (groundstation.sim.mavlink_fast): the fields of RC_CHANNELS_OVERRIDE and TIMESYNC datagrams,
   against pymavlink's own decode; anything else (another type, a bad CRC, MAVLink 1, signed) is left to pymavlink.
-* ``SimVehicle.fast_inbound``, ``SimVehicle.skip_silent_passes`` and ``ArduCopterSim.fast_telemetry``: a
-  scripted flight over the real sockets (ACRO take-off, stick moves, telemetry at 25 Hz, PARAM_SET,
-  DO_SET_SERVO, RC6/RC7 passthrough, a mode change after skipped passes, the RC failsafe and LAND) sends the
-  same mocap bytes and MAVLink bytes, bit for bit, and ends in the same state, with them on and off.
+* ``SimVehicle.fast_inbound``, ``SimVehicle.skip_silent_passes``, ``SimVehicle.compiled_mocap`` and
+  ``ArduCopterSim.fast_telemetry``: a scripted flight over the real sockets (ACRO take-off, stick moves, telemetry
+  at 25 Hz, PARAM_SET, DO_SET_SERVO, RC6/RC7 passthrough, a mode change after skipped passes, the RC failsafe and
+  LAND) sends the same mocap bytes and MAVLink bytes, bit for bit, and ends in the same state, with them on and off.
 * SERVO6/7 pass RC6/RC7 through constrained to SERVOn_MIN/MAX, as ArduPilot's output stage does.
 """
 
@@ -19,6 +19,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.sim import physics_jit
 from groundstation.sim.autopilot import STREAM_DEFAULT_HZ, ArduCopterSim, Mode
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import PhysicsState
@@ -107,6 +108,7 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
                                           mocap=MocapStreamConfig(target=pilot.mocap_address),
                                           params=(("ACRO_TRAINER", 0),)))
     vehicle.fast_inbound = vehicle.skip_silent_passes = vehicle.autopilot.fast_telemetry = fast
+    vehicle.compiled_mocap = fast
     pilot.connect(vehicle.mavlink_address)
     vehicle.start()
     p = pilot
@@ -334,7 +336,8 @@ def test_physics_step_through_a_probe_is_two_steps_or_stops_there() -> None:
             two.step(fl, servo, 5)
         assert one.state() == two.state(), k
     assert (one.data.qpos == two.data.qpos).all() and (one.data.qvel == two.data.qvel).all()
-    assert merged > 300 and not one.state().on_ground
+    # merged only through the free-flight kernel (GS_SIM_NO_JIT: never certain, always two calls)
+    assert (merged > 300 if physics_jit.FREE_FLIGHT_AVAILABLE else merged == 0) and not one.state().on_ground
     py = QuadArmPhysics(cfg, seed=2, compiled_free_flight=False)  # no kernel: never certain, always stops
     py.step(climb, servo, 1500)
     assert not py.state().on_ground and py.step(hover, servo, 10, 5) == 5

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.sim import disturbances, physics, physics_jit, rate_loop_jit
+from groundstation.sim import disturbances, jit_ptr, physics, physics_jit, rate_loop_jit
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
@@ -64,7 +64,7 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
     physics_jit._drop_stale_cache()
     assert all(c.flushes == 1 for c in caches.values())
     h = hashlib.sha256()
-    for mod in (rate_loop_jit, disturbances):
+    for mod in (rate_loop_jit, disturbances, jit_ptr):
         h.update(Path(str(mod.__file__)).read_bytes())
     assert stamp.read_text() == h.hexdigest()
     physics_jit._drop_stale_cache()  # unchanged sources: the cache is kept

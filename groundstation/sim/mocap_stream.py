@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,14 +84,14 @@ class MocapStreamer:
         self._split_rest: tuple[BodyPose, ...] | None = None  # capture_split: the other bodies last packed
         self._split_tail = b""  # ... and their bytes
         self._split_cfg: MocapStreamConfig | None = None  # ... under this config (no noise, no dropouts)
+        self._exact_cfg: MocapStreamConfig | None = None  # capture_encoded: the last config found exact
 
     def capture(self, t_capture_s: float, bodies: Sequence[BodyPose]) -> CapturedFrame:
         cfg = self.config
         self._frame += 1
         self.frames_captured += 1
         t_us = int(round(t_capture_s * 1e6))
-        if cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
-                and cfg.rot_noise_rad == 0.0:  # checked each frame: the config may be swapped during a run
+        if _exact(cfg):  # checked each frame: the config may be swapped during a run
             return CapturedFrame(self._frame, t_us, self._encode_exact(t_us, bodies))
         dropped = cfg.frame_drop_prob > 0.0 and self._rng.random() < cfg.frame_drop_prob
         out = []
@@ -132,11 +132,26 @@ class MocapStreamer:
         return CapturedFrame(self._frame, t_us,
                              b"".join((head, tail, _CRC.pack(zlib.crc32(tail, zlib.crc32(head))))))
 
+    def capture_encoded(self, t_capture_s: float, encode: Callable[[int, int], bytes | None]) -> CapturedFrame | None:
+        """``capture_split``'s frame with its datagram from ``encode(frame, t_us)`` (``QuadArmPhysics.mocap_frame``:
+        the same bytes, compiled) when the stream is exact (no noise, no dropouts); None, with nothing counted, where
+        it is not or ``encode`` declines (None): the caller then runs ``capture_split``."""
+        cfg = self.config
+        if cfg is not self._exact_cfg:
+            if not _exact(cfg):
+                return None
+            self._exact_cfg = cfg  # frozen: exact as long as the streamer keeps this config
+        t_us = int(round(t_capture_s * 1e6))
+        payload = encode(self._frame + 1, t_us)
+        if payload is None:
+            return None
+        self._frame += 1
+        self.frames_captured += 1
+        return CapturedFrame(self._frame, t_us, payload)
+
     def _split_setup(self, name: str, rest: tuple[BodyPose, ...]) -> bool:
         """capture_split's packed ``rest`` and first name, when its one-struct path applies (else False)."""
-        cfg = self.config
-        if not (cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0
-                and cfg.rot_noise_rad == 0.0) or len(rest) + 1 > wire.MAX_BODIES:
+        if not _exact(self.config) or len(rest) + 1 > wire.MAX_BODIES:
             return False
         names = self._names
         segs = []
@@ -155,7 +170,7 @@ class MocapStreamer:
                                        q[2] / n, q[3] / n, 0))
         self._split_rest = rest
         self._split_tail = b"".join(segs)
-        self._split_cfg = cfg  # exact (frozen): the fast path holds while the streamer keeps this config
+        self._split_cfg = self.config  # exact (frozen): the fast path holds while the streamer keeps this config
         return True
 
     def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
@@ -194,6 +209,12 @@ class MocapStreamer:
     def _encode_checked(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
         return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
             wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in bodies)))
+
+
+def _exact(cfg: MocapStreamConfig) -> bool:
+    """No noise and no dropouts: every body tracked with its true pose."""
+    return cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
+        and cfg.rot_noise_rad == 0.0
 
 
 def _unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

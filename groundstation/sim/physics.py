@@ -35,10 +35,12 @@ from fractions import Fraction
 import mujoco
 import numpy as np
 
+from groundstation.mocap.wire import WireError
 from groundstation.sim import physics_jit as ff
 from groundstation.sim.config import G_M_S2, ArmKind, CrashConfig, DisturbanceConfig, LoadConfig, PhysicsConfig
 from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
+from groundstation.sim.mocap_jit import MOCAP_JIT_AVAILABLE, Mcp1VehicleFrame
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
 from groundstation.sim.rate_loop_jit import _SPOOLS, JitAcroController, make_acro_controller
 
@@ -280,6 +282,8 @@ class QuadArmPhysics:
         self._ff_synced = False  # the kernel's state vectors hold the Python-side state (see _free_flight)
         self._checked_flight: FlightInputs | None = None
         self._applied_servo: ServoInputs | None = None  # re-applied after every rebuild/reset
+        self._mcp1: Mcp1VehicleFrame | None = None  # mocap_frame's compiled datagram, set up on its next call
+        self._mcp1_stale = True
 
     def _make_disturbances(self, dcfg: DisturbanceConfig) -> None:
         cfg = self._cfg
@@ -518,6 +522,35 @@ class QuadArmPhysics:
                                         (qp[adr + 3], qp[adr + 4], qp[adr + 5], qp[adr + 6])))
                 rest = tuple(out)
             return VEHICLE_BODY_ID, mc.vehicle_name, p, q, rest
+
+    def mocap_frame(self, frame: int, t_us: int) -> bytes | None:
+        """``MocapStreamer.capture_split(t, *mocap_split())``'s datagram for frame number ``frame`` at ``t_us`` (the
+        streamer's exact stream: no noise, no dropouts), by one compiled call (``mocap_jit``), where the other bodies
+        are the fixed targets only (no bar, no loads); None elsewhere (or without numba): use ``mocap_split``."""
+        with self._lock:
+            if self._mcp1_stale:
+                self._mcp1_setup()
+            enc = self._mcp1
+            if enc is None or self._loads:
+                return None
+            return enc.encode(frame, t_us)
+
+    def _mcp1_setup(self) -> None:
+        """mocap_frame's datagram for the current body set, bound to this MjData's qpos (None where it does not
+        apply); after every rebuild/reset (``_bind_views``)."""
+        self._mcp1_stale = False
+        self._mcp1 = None
+        cfg = self._cfg
+        if not MOCAP_JIT_AVAILABLE or cfg.arm_kind is _BAR or self._loads:
+            return
+        mc = cfg.mocap
+        try:
+            enc = Mcp1VehicleFrame(VEHICLE_BODY_ID, mc.vehicle_name, self._target_poses, mc.origin_body_m,
+                                   mc.axes_q_wxyz)
+        except WireError:
+            return  # too many bodies, a name too long: mocap_split and the streamer's checks report it
+        enc.bind(self._data.qpos, self._vq)
+        self._mcp1 = enc
 
     def gripper_tip_enu_m(self) -> Vec3:
         """World position of the gripper tip site (ARM only), from the current state."""

@@ -126,23 +126,13 @@ def _free_flight_py(*_args: Any) -> int:  # pragma: no cover - never called: FRE
 
 
 if FREE_FLIGHT_AVAILABLE:
-    from numba.extending import intrinsic as _intrinsic
+    from groundstation.sim.jit_ptr import f64_ptr
 
     mj_step_c = _mj_step
 
-    @_intrinsic
-    def _f64_ptr(typingctx: Any, addr: Any) -> Any:
-        """An int64 address as a ``float64*`` (for ``numba.carray``)."""
-        sig = _types.CPointer(_types.float64)(_types.int64)
-
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            return builder.inttoptr(args[0], context.get_value_type(_types.CPointer(_types.float64)))
-
-        return sig, codegen
-
     @_jit
     def _vec(iv: np.ndarray, i: int) -> np.ndarray:
-        return _numba.carray(_f64_ptr(iv[i]), (iv[i + 1],))
+        return _numba.carray(f64_ptr(iv[i]), (iv[i + 1],))
     _SOC = np.array(disturbances._SOC)
     _OCV = np.array(disturbances._OCV)
 
@@ -279,16 +269,17 @@ if FREE_FLIGHT_AVAILABLE:
 
     def _drop_stale_cache() -> None:
         """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` (and ``_free_flight_bound``,
-        compiled with it) inlines ``rate_loop_jit._kernel`` and the battery tables of ``disturbances``, so a change
+        compiled with it) inlines ``rate_loop_jit._kernel``, the battery tables of ``disturbances`` and
+        ``jit_ptr``'s pointer intrinsic, so a change
         there would leave a stale
         compiled kernel (old gains law, old limits). Their source hash is kept beside the cache; a change flushes
         this module's cached kernels (recompiled once, ~5 s)."""
         import hashlib
 
-        from groundstation.sim import rate_loop_jit
+        from groundstation.sim import jit_ptr, rate_loop_jit
 
         h = hashlib.sha256()
-        for mod in (rate_loop_jit, disturbances):
+        for mod in (rate_loop_jit, disturbances, jit_ptr):
             with open(str(mod.__file__), "rb") as fh:
                 h.update(fh.read())
         digest = h.hexdigest()

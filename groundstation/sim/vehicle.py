@@ -118,6 +118,8 @@ class SimVehicle:
 
     ``fast_inbound`` (default True): RC_CHANNELS_OVERRIDE and TIMESYNC datagrams from a known peer skip
     pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink.
+    ``compiled_mocap`` (default True): the mocap datagram from the physics' compiled encoder
+    (``QuadArmPhysics.mocap_frame``) where it applies, else ``mocap_split`` + ``MocapStreamer.capture_split``.
     ``skip_silent_passes`` (default True): an autopilot pass that would be steady and send nothing
     (``ArduCopterSim.skip_silent_pass``), or a STABILIZE/ACRO pass with no telemetry due
     (``ArduCopterSim.update_from_flags``), runs without a ``PhysicsState``. On or off, the same results (A/B
@@ -130,6 +132,7 @@ class SimVehicle:
 
     fast_inbound = True
     skip_silent_passes = True
+    compiled_mocap = True
 
     def __init__(self, config: SimVehicleConfig, physics: PhysicsModel | None = None,
                  physics_config: PhysicsConfig | None = None) -> None:
@@ -204,6 +207,9 @@ class SimVehicle:
         # only a class of its own (a wrapper that forwards other attributes may change mocap_bodies)
         self._mocap_split: Callable[[], tuple[int, str, Any, Any, tuple[BodyPose, ...]]] | None = \
             physics.mocap_split if hasattr(type(physics), "mocap_split") else None  # type: ignore[attr-defined]
+        # ... and, where the physics compiles the datagram itself (QuadArmPhysics.mocap_frame, numba), from that
+        self._mocap_frame: Callable[[int, int], bytes | None] | None = \
+            physics.mocap_frame if hasattr(type(physics), "mocap_frame") else None  # type: ignore[attr-defined]
         self._calls: deque[_Call[Any]] = deque()
         self.cpu_latency_held = False  # the current or last ``run`` holds the config's PM QoS request (kernel took it)
 
@@ -382,11 +388,15 @@ class SimVehicle:
         if stepped and self._step % self._ap_steps == 0:
             self._autopilot_tick()
         if self._step == next_cap:
-            split = self._mocap_split
-            if split is not None:
-                cf = self.streamer.capture_split(self._step * self._dt, *split())
-            else:
-                cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
+            encode = self._mocap_frame
+            cf = self.streamer.capture_encoded(self._step * self._dt, encode) \
+                if encode is not None and self.compiled_mocap else None
+            if cf is None:
+                split = self._mocap_split
+                if split is not None:
+                    cf = self.streamer.capture_split(self._step * self._dt, *split())
+                else:
+                    cf = self.streamer.capture(self._step * self._dt, self.physics.mocap_bodies())
             self._k += 1
             if self._latency_steps == 0 and not self._pending:
                 self._send_frame(cf)  # due now, nothing queued before it: what the queue would do, without it
