@@ -70,6 +70,8 @@ for _mid, _cls in mavlink2.mavlink_map.items():
     if _simple(_cls):
         _FAST_TYPES[_mid] = _Decoder(_cls)
 _new_header = mavlink2.MAVLink_header
+NOT_HOT = -1  # HotPacket.flat_fields' msg_id for a datagram that is not a hot packet
+_NOT_HOT_FLAT = (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 def decode_datagram(parser: Any, data: bytes) -> list[Any]:
@@ -174,6 +176,16 @@ class HotPacket:
         if mlen >= fsize:  # the fields are all on the wire: read them in place
             return msg_id, data[5], unpack(data, 10)
         return msg_id, data[5], unpack(data[10 : 10 + mlen] + zeros[size - mlen])
+
+    def flat_fields(self, data: bytes) -> tuple[int, ...]:
+        """``fields(data)`` as one flat 11-tuple ``(msg_id, src_system, v0, ..., v8)``, the values zero-filled (an RC
+        override's nine, a TIMESYNC's two), and ``msg_id`` ``NOT_HOT`` (the rest zeros) where ``fields`` gives None:
+        the result of the compiled ``mavlink_jit.hot_fields``."""
+        hot = self.fields(data)
+        if hot is None:
+            return _NOT_HOT_FLAT
+        msg_id, src, v = hot
+        return (msg_id, src, *v, *(0,) * (9 - len(v)))
 
     def rc_override(self, payload: bytes) -> tuple[int, tuple[int, ...]]:
         """(target_system, (chan1_raw .. chan8_raw)) of an RC_CHANNELS_OVERRIDE payload from ``split``."""

@@ -45,7 +45,8 @@ from groundstation.cpu_latency import MAX_CPU_LATENCY_US, CpuLatencyHold
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
-from groundstation.sim.mavlink_fast import HotPacket, decode_datagram
+from groundstation.sim.mavlink_fast import NOT_HOT, HotPacket, decode_datagram
+from groundstation.sim.mavlink_jit import MAVLINK_JIT_AVAILABLE, hot_fields
 from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
 
 T = TypeVar("T")
@@ -54,7 +55,8 @@ RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
 _HOT = HotPacket()
 _RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
-_HOT_FIELDS = _HOT.fields
+# a datagram's hot fields, flat (HotPacket.flat_fields): compiled where numba is (mavlink_jit), the same tuples
+_HOT_FIELDS: Callable[[bytes], tuple[int, ...]] = hot_fields if MAVLINK_JIT_AVAILABLE else _HOT.flat_fields
 
 
 class PhysicsModel(Protocol):
@@ -513,11 +515,14 @@ class SimVehicle:
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a UDP socket
             parser = parsers.get(addr)
-            hot = _HOT_FIELDS(data) if fast and parser is not None and parser.buf_len() == 0 else None
-            if hot is None:
-                self._on_datagram(data, addr, True)
-            else:
-                self._on_hot(hot, len(data), parser, addr)
+            if fast and parser is not None and parser.buf_len() == 0:
+                hot = _HOT_FIELDS(data)
+                if hot[0] != NOT_HOT:
+                    self._on_hot(hot, len(data), parser, addr)
+                    if self._acked_ns >= t_k_ns:
+                        return
+                    continue
+            self._on_datagram(data, addr, True)
             if self._acked_ns >= t_k_ns:
                 return
 
@@ -555,7 +560,7 @@ class SimVehicle:
         if not not_hot and parser is not None and self.fast_inbound and not self._signed_link \
                 and parser.buf_len() == 0:
             hot = _HOT_FIELDS(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
-            if hot is not None:
+            if hot[0] != NOT_HOT:
                 self._on_hot(hot, len(data), parser, addr)
                 return
         if parser is None:
@@ -590,18 +595,19 @@ class SimVehicle:
             self._peers.append(addr)
         self._flush()
 
-    def _on_hot(self, hot: tuple[int, int, tuple[int, ...]], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
-        """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers."""
-        msg_id, src_system, v = hot  # HotPacket.fields
+    def _on_hot(self, hot: tuple[int, ...], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
+        """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers
+        (``hot``: ``HotPacket.flat_fields``' tuple)."""
+        msg_id, src_system = hot[0], hot[1]
         parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
         parser.total_packets_received += 1
         self._mav_in += 1
         self._fast_in += 1
         ap = self.autopilot
-        if msg_id == _RC_OVERRIDE_ID:  # v: chan1_raw..chan8_raw, target_system
-            ap.handle_rc_override(src_system, v[8], v[:8])
+        if msg_id == _RC_OVERRIDE_ID:  # chan1_raw..chan8_raw, target_system
+            ap.handle_rc_override(src_system, hot[10], hot[2:10])
         else:
-            tc1, ts1 = v
+            tc1, ts1 = hot[2], hot[3]
             ap.handle_timesync(src_system, tc1, ts1)
             if tc1 == 0 and src_system == ap.params.view.gcs_sysid and ts1 > self._acked_ns:  # ap.gcs_sysid
                 self._acked_ns = ts1
