@@ -2,10 +2,11 @@
 
 * ``HotPacket`` (groundstation.sim.mavlink_fast): the fields of RC_CHANNELS_OVERRIDE and TIMESYNC datagrams,
   against pymavlink's own decode; anything else (another type, a bad CRC, MAVLink 1, signed) is left to pymavlink.
-* ``SimVehicle.fast_inbound``, ``SimVehicle.skip_silent_passes``, ``SimVehicle.compiled_mocap`` and
-  ``ArduCopterSim.fast_telemetry``: a scripted flight over the real sockets (ACRO take-off, stick moves, telemetry
-  at 25 Hz, PARAM_SET, DO_SET_SERVO, RC6/RC7 passthrough, a mode change after skipped passes, the RC failsafe and
-  LAND) sends the same mocap bytes and MAVLink bytes, bit for bit, and ends in the same state, with them on and off.
+* ``SimVehicle.fast_inbound``, ``SimVehicle.skip_silent_passes``, ``SimVehicle.compiled_mocap``,
+  ``ArduCopterSim.fast_telemetry`` and ``ArduCopterSim.compiled_acro``: a scripted flight over the real sockets
+  (ACRO take-off, stick moves, telemetry at 25 Hz, PARAM_SET, DO_SET_SERVO, RC6/RC7 passthrough, a mode change
+  after skipped passes, the RC failsafe and LAND) sends the same mocap bytes and MAVLink bytes, bit for bit, and
+  ends in the same state, with them on and off.
 * SERVO6/7 pass RC6/RC7 through constrained to SERVOn_MIN/MAX, as ArduPilot's output stage does.
 """
 
@@ -108,7 +109,7 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
                                           mocap=MocapStreamConfig(target=pilot.mocap_address),
                                           params=(("ACRO_TRAINER", 0),)))
     vehicle.fast_inbound = vehicle.skip_silent_passes = vehicle.autopilot.fast_telemetry = fast
-    vehicle.compiled_mocap = fast
+    vehicle.compiled_mocap = vehicle.autopilot.compiled_acro = fast
     pilot.connect(vehicle.mavlink_address)
     vehicle.start()
     p = pilot

@@ -1,11 +1,13 @@
 """The autopilot's RC decode (``ArduCopterSim._refresh_rc``) keeps each channel's decoded value per PWM for the current
 parameter view: the sticks and throttle it holds are always ``norm_input_dz`` / ``throttle_control_in`` of the
 channels under the calibration in force, across random overrides, calibration changes (PARAM_SET rebuilds the view)
-and the cache's size limit."""
+and the cache's size limit. ACRO's trainer-less output, in Python and compiled (``autopilot_jit``), is the helpers'."""
 
 from __future__ import annotations
 
 import random
+
+import pytest
 
 from groundstation.sim import autopilot as ap_mod
 from groundstation.sim.autopilot import ArduCopterSim, norm_input_dz, throttle_control_in
@@ -37,19 +39,26 @@ def test_rc_decode_memo_is_the_decode(monkeypatch: object) -> None:
         assert ap._sticks == sticks and ap._thr_in == thr, k  # noqa: SLF001
 
 
-def test_acro_output_is_the_helpers() -> None:
+@pytest.mark.parametrize("compiled", [False, True])
+def test_acro_output_is_the_helpers(compiled: bool) -> None:
     """ACRO's pass (the throttle-zero hold, ``pilot_desired_throttle`` and the trainer-less rates' ``input_expo``,
-    inlined) gives what the module's helpers give, on random sticks, throttles and expo / rate / mid-throttle values."""
+    inlined in Python, or ``autopilot_jit.acro_output``) gives what the module's helpers give, on random sticks,
+    throttles and expo / rate / mid-throttle / hover-throttle values."""
     import math
 
     from groundstation.sim.autopilot import THROTTLE_ZERO_HOLD_S, input_expo, pilot_desired_throttle
+    from groundstation.sim.autopilot_jit import ACRO_JIT_AVAILABLE
 
+    if compiled and not ACRO_JIT_AVAILABLE:
+        pytest.skip("numba unavailable or GS_SIM_NO_JIT set")
     rng = random.Random(5)
     ap = ArduCopterSim((("ACRO_TRAINER", 0),))
-    for k in range(2000):
+    ap.compiled_acro = compiled
+    for k in range(4000):
         if k % 50 == 0:
             ranges = (("ACRO_RP_EXPO", -0.5, 0.95), ("ACRO_Y_EXPO", -0.5, 0.95),  # 0.95: expo off
-                      ("ACRO_RP_RATE", 1.0, 1080.0), ("ACRO_Y_RATE", 1.0, 1080.0), ("ACRO_THR_MID", 0.0, 1.0))
+                      ("ACRO_RP_RATE", 1.0, 1080.0), ("ACRO_Y_RATE", 1.0, 1080.0), ("ACRO_THR_MID", 0.0, 1.0),
+                      ("MOT_THST_HOVER", 0.125, 0.6875))
             for name, lo, hi in ranges:
                 ap.params.set(name, rng.choice([lo, hi, 0.0 if lo <= 0.0 else lo, rng.uniform(lo, hi)]))
         pv = ap.params.view

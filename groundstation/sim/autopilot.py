@@ -44,6 +44,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
+from groundstation.sim.autopilot_jit import ACRO_JIT_AVAILABLE, acro_constants, acro_output
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
 
@@ -497,6 +498,9 @@ class ArduCopterSim:
     # ATTITUDE, RC_CHANNELS and SERVO_OUTPUT_RAW framed by ``MavFramer`` (no message object) on an unsigned link;
     # False: all through pymavlink. The same bytes either way (tests/test_sim_fast_paths.py)
     fast_telemetry = True
+    # ACRO without the trainer by one compiled call (autopilot_jit.acro_output) where numba is; False: in Python. The
+    # same outputs (tests/test_sim_rc_decode.py, tests/test_sim_fast_paths.py)
+    compiled_acro = ACRO_JIT_AVAILABLE
 
     def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
                  motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False) -> None:
@@ -516,6 +520,9 @@ class ArduCopterSim:
         self._rc_memo: tuple[Any, dict[int, float], dict[int, float], dict[int, float], dict[int, float]] = (
             None, {}, {}, {}, {})
         self._servo_key: tuple[Any, ...] = ()  # _servo_outputs: its inputs and servo object after its last call
+        self._acro_k: tuple[Any, Any] = (None, None)  # _run_acro: the parameter view and its acro_constants
+        if self.compiled_acro:  # load (or compile) the kernel now, not at the first ACRO pass of a flight
+            acro_output(acro_constants(1.0, 1.0, 0.0, 0.0, 0.5), 0.0, 0.0, 0.0, 1.0, 0.0)
         self._rc = [0] * N_RC  # override values in us, 0 = released / none
         self._servo_pwm = [0] * 16  # last DO_SET_SERVO per output (0: none)
         self._t = _Timers()
@@ -1426,6 +1433,15 @@ class ArduCopterSim:
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
             return
         thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
+        if pv.acro_trainer == 0 and self.compiled_acro:  # the rest of this pass, compiled
+            k = self._acro_k
+            if k[0] is not pv:
+                k = self._acro_k = (pv, acro_constants(pv.acro_rp_rate_dps, pv.acro_y_rate_dps, pv.acro_rp_expo,
+                                                       pv.acro_y_expo, thr_mid))
+            s_r, s_p, s_y = self._sticks
+            r0, r1, r2, thr = acro_output(k[1], s_r, s_p, s_y, c, math.hypot(s_r, s_p))
+            self.flight = FlightInputs(True, (r0, r1, r2), thr)  # armed, rates, throttle
+            return
         # pilot_desired_throttle(c, thr_mid), inlined (mid stick 500)
         c = 0.0 if c < 0.0 else 1000.0 if c > 1000.0 else c
         t_in = c * 0.5 / 500.0 if c < 500.0 else 0.5 + (c - 500.0) * 0.5 / 500.0

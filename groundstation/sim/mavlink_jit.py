@@ -40,35 +40,9 @@ MAVLINK_JIT_AVAILABLE = jit_available() and _LAYOUTS_OK
 
 
 @_jit
-def _x25(crc: int, b: int) -> int:
-    """One byte of pymavlink's ``x25crc.accumulate`` (CRC-16/MCRF4XX)."""
-    tmp = b ^ (crc & 0xFF)
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-
-
-@_jit
-def _byte(data: Any, mlen: int, i: int) -> int:
-    """Payload byte ``i``: on the wire, or a truncated trailing zero."""
-    return int(data[10 + i]) if i < mlen else 0
-
-
-@_jit
-def _u16(data: Any, mlen: int, i: int) -> int:
-    return _byte(data, mlen, i) | (_byte(data, mlen, i + 1) << 8)
-
-
-@_jit
-def _i64(data: Any, mlen: int, i: int) -> int:
-    v = np.int64(0)
-    for k in range(7, -1, -1):
-        v = (v << np.int64(8)) | np.int64(_byte(data, mlen, i + k))  # two's complement: the top byte's sign bit
-    return int(v)
-
-
-@_jit
 def hot_fields(data: Any) -> tuple[int, int, int, int, int, int, int, int, int, int, int]:
-    """``HotPacket.flat_fields(data)`` (see the module docstring)."""
+    """``HotPacket.flat_fields(data)`` (see the module docstring). One function, no helpers: numba specialises a
+    helper per literal argument, and each specialisation is one more cache entry to load per process."""
     n = len(data)
     if n < 12 or data[0] != 0xFD or data[2] != 0 or n != data[1] + 12:
         return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -80,15 +54,23 @@ def hot_fields(data: Any) -> tuple[int, int, int, int, int, int, int, int, int, 
     else:
         return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     crc = 0xFFFF
-    for i in range(1, n - 2):
-        crc = _x25(crc, int(data[i]))
-    crc = _x25(crc, extra)
+    for i in range(1, n - 1):  # pymavlink's x25crc over the bytes after the magic, then CRC_EXTRA
+        tmp = (int(data[i]) if i < n - 2 else extra) ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     if (int(data[n - 2]) | (int(data[n - 1]) << 8)) != crc:
         return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)  # pymavlink reports it (BAD_DATA)
+    p = np.zeros(17, dtype=np.int64)  # the fields' bytes; MAVLink 2's truncated trailing zeros stay zero
     mlen = n - 12
+    for i in range(min(mlen, 17 if msg_id == RC_ID else 16)):
+        p[i] = data[10 + i]
     src = int(data[5])
-    if msg_id == RC_ID:
-        return (msg_id, src, _u16(data, mlen, 0), _u16(data, mlen, 2), _u16(data, mlen, 4), _u16(data, mlen, 6),
-                _u16(data, mlen, 8), _u16(data, mlen, 10), _u16(data, mlen, 12), _u16(data, mlen, 14),
-                _byte(data, mlen, 16))
-    return (msg_id, src, _i64(data, mlen, 0), _i64(data, mlen, 8), 0, 0, 0, 0, 0, 0, 0)
+    if msg_id == RC_ID:  # <8HB: chan1_raw..chan8_raw, target_system
+        return (msg_id, src, p[0] | (p[1] << 8), p[2] | (p[3] << 8), p[4] | (p[5] << 8), p[6] | (p[7] << 8),
+                p[8] | (p[9] << 8), p[10] | (p[11] << 8), p[12] | (p[13] << 8), p[14] | (p[15] << 8), p[16])
+    tc1 = 0  # <qq: tc1, ts1, two's complement (the top byte's sign bit shifted into place)
+    ts1 = 0
+    for k in range(7, -1, -1):
+        tc1 = (tc1 << 8) | p[k]
+        ts1 = (ts1 << 8) | p[8 + k]
+    return (msg_id, src, tc1, ts1, 0, 0, 0, 0, 0, 0, 0)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import struct
 import sys
 import zlib
-from typing import Any
 
 import numpy as np
 
@@ -70,7 +69,7 @@ def _crc32(buf: np.ndarray, n: int) -> int:
     return int(c ^ np.uint32(0xFFFFFFFF))
 
 
-def _define_encode() -> Any:
+if MOCAP_JIT_AVAILABLE:
     from groundstation.sim.jit_ptr import f64_ptr, u8_ptr
 
     @_jit
@@ -108,10 +107,8 @@ def _define_encode() -> Any:
         for i in range(4):
             buf[m + i] = (crc >> np.uint32(8 * i)) & np.uint32(0xFF)
 
-    return _encode
-
-
-_encode: Any = _define_encode() if MOCAP_JIT_AVAILABLE else None
+else:
+    _encode = None
 
 
 class Mcp1VehicleFrame:

@@ -206,7 +206,7 @@ class QuadArmPhysics:
         self._ff_warm_up()
 
     def _ff_warm_up(self) -> None:
-        """Load (or compile) the free-flight kernel now, not at the first take-off.
+        """Load (or compile) the free-flight kernel (and mocap_frame's) now, not at the first take-off.
 
         numba compiles/loads a kernel on its first call; done lazily that is a multi-second stall of a real-time
         vehicle right as it leaves the ground (the ground station then sees mocap lost). A call with 0 steps
@@ -217,6 +217,9 @@ class QuadArmPhysics:
         if self._ff_ok:
             ff.free_flight(*self._ff_args, 0)
         self._ff_dirty = True
+        self._mcp1_setup()  # the same for mocap_frame's kernel (it writes only its own buffer)
+        if self._mcp1 is not None:
+            self._mcp1.encode(0, 0)
 
     # ------------------------------------------------------------------ construction
     def _init_world(self, seed: int) -> None:

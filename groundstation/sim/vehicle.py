@@ -213,6 +213,7 @@ class SimVehicle:
         self._mocap_frame: Callable[[int, int], bytes | None] | None = \
             physics.mocap_frame if hasattr(type(physics), "mocap_frame") else None  # type: ignore[attr-defined]
         self._calls: deque[_Call[Any]] = deque()
+        _HOT_FIELDS(b"")  # load (or compile) the decode kernel now, not at the first datagram of a real-time run
         self.cpu_latency_held = False  # the current or last ``run`` holds the config's PM QoS request (kernel took it)
 
     # ------------------------------------------------------------------ addresses, stats
