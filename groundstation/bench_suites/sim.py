@@ -254,7 +254,8 @@ def bench_breakdown(frames: int) -> dict[str, float]:
     override whose yaw stick changes every frame and the TIMESYNC ack): ``physics`` the frame's ``step`` calls,
     ``mujoco`` the bare ``mj_step`` x 10 of the same model (part of ``physics``), ``autopilot`` the passes at
     t + 5 and t + 10 ms and the one after the ack, ``mavlink_in`` the two datagrams (decode + handlers),
-    ``mocap`` the capture and MCP1 encode (``mocap_split`` + ``capture_split``), the datagrams through
+    ``mocap`` the capture and MCP1 encode (``QuadArmPhysics.mocap_frame`` compiled, else ``mocap_split`` +
+    ``capture_split``), the datagrams through
     ``_on_datagram`` (its ``HotPacket.fields`` path, as ``_poll_ack``). The loop's socket calls and its cache misses
     after each wake-up are
     the rest of ``1e4 / sim_lockstep_cpu_realtime_factor``.
@@ -321,7 +322,10 @@ def bench_breakdown(frames: int) -> dict[str, float]:
                 v._autopilot_tick()  # noqa: SLF001
             c4 = clock()
             t_us += 10_000
-            v.streamer.capture_split(t_us * 1e-6, *ph.mocap_split())
+            # as SimVehicle._after_step: the compiled datagram (QuadArmPhysics.mocap_frame), else capture_split
+            encode = v._mocap_frame  # noqa: SLF001
+            if encode is None or v.streamer.capture_encoded(t_us * 1e-6, encode) is None:
+                v.streamer.capture_split(t_us * 1e-6, *ph.mocap_split())
             c5 = clock()
             st = ph.state()
             thr = int(min(max(1515.0 + HOVER_KP_US_M * (HOVER_Z_M - st.p_enu_m[2])
