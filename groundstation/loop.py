@@ -553,9 +553,10 @@ class ControlLoop:
         else:
             tilt = math.nan
         # the previous tick's reference and thrust (the land detector's "pulled down, thrust low, not moving")
-        ref, out = self._last_ref, self._last_out
+        ref, cmd = self._last_ref, self._last_cmd
         below = com_p[2] - ref.p_m[2] if ref is not None and com_p is not None else math.nan
-        thrust = out.thrust_acc_m_s2 if out is not None else math.nan
+        # the thrust commanded (after the spool-down cap), per unit mass; NaN when the controller did not run
+        thrust = cmd.thrust_N / self._mass if cmd is not None and self._last_out is not None else math.nan
         # SupervisorInputs(t_s, link_connected, vehicle_armed, mocap_age_s, preflight_problems, com_p_m, com_v_m_s,
         #                  tilt_rad, fault, ref_below_m, thrust_acc_m_s2), positional
         return _make_sup_inputs(now, ls.connected, ls.armed, age, self._preflight(), com_p, com_v, tilt, fault,
@@ -650,14 +651,20 @@ class ControlLoop:
             self._set_traj(self._landing(self._here(now)), "land", now)
             t_traj = 0.0
         ref = self._traj.sample(t_traj)
-        # the integral is frozen while standing at the take-off height with the reference near it (before lift-off,
-        # at touchdown), not anywhere below it: after a take-off from a table, flying lower than the table top
+        # the integral is frozen while standing at the take-off height with the reference near it (before lift-off),
+        # not anywhere below it (after a take-off from a table, flying lower than the table top), and not while
+        # landing: pressed onto the ground it winds the thrust down with the spool-down cap (floating in ground
+        # effect, it settles slower: 0.30 against 0.60 m/s at contact, seed 6 of tests/test_landing_spool_lockstep)
         gz = self._sup.ground_z_m
-        on_ground = -0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
+        on_ground = (-0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
+                     and self._sup.state is not SupervisorState.LANDING)
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
             raise FloatingPointError("controller output is not finite")
+        cap_N = self._sup.thrust_cap_acc_m_s2 * self._mass  # inf but in a landing's spool-down on the ground
+        if thrust > cap_N:
+            thrust = cap_N
         return RateThrustCommand(w, thrust if thrust > 0.0 else 0.0, arm, grip), out, ref
 
     def _safe_command(self) -> RateThrustCommand | None:

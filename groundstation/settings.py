@@ -218,7 +218,13 @@ class SafetySettings(_Frozen):
         0.85, gt=0.0, lt=1.0,
         description="a touchdown above the take-off height (a table, a platform) needs the commanded thrust below "
                     "this fraction of the hover thrust learned in flight, the vehicle still and its reference more "
-                    "than touchdown_height_m below it, for touchdown_hold_s")
+                    "than touchdown_height_m below it, for touchdown_hold_s; so does one at the take-off height, "
+                    "once a hover thrust was learned")
+    touchdown_spool_s: float = Field(
+        1.5, gt=0.0, le=10.0,
+        description="landing, at the take-off height, still and pressed down: the commanded thrust is capped by a "
+                    "ramp from the hover thrust to zero over this time (the motors spool down on the ground instead "
+                    "of being cut; a vehicle floating in ground effect settles), s")
     disarm_on_landed: bool = True
     max_speed_m_s: float = Field(2.0, gt=0.0, description="goto/approach speed limit accepted, m/s")
 

@@ -112,6 +112,7 @@ class Supervisor:
         self._armed_at_s = -math.inf
         self._z_ground_m = safety.ground_z_m  # CoM height at arming (on the ground)
         self._down_since_s: float | None = None
+        self._contact_t0_s: float | None = None  # landing: ground contact at the take-off height since (spool-down)
         self._hanging_since_s: float | None = None  # landing, still on its reference in the air, since (None: not)
         self._hanging_warned = False
         # the commanded thrust per unit mass while flying, low-passed (its hover value: what holds the vehicle up,
@@ -433,9 +434,20 @@ class Supervisor:
         # near the take-off height (or below it), not moving vertically, and its reference well below it: pressed
         # down, not following the reference (a vehicle slowing to a stop in the air at that height, beside the table
         # it took off from, has its reference at it)
-        cfg = self._cfg
+        # and, once a hover thrust was learned, its commanded thrust below touchdown_thrust_ratio of it: in ground
+        # effect and turbulence a vehicle can hover still ~10 cm up at near-hover thrust, and cutting the motors
+        # there dropped it (1.2 m/s at impact in 2 of 8 seeded lab landings). From the first such contact the thrust
+        # is capped by a ramp to zero (``thrust_cap_acc_m_s2``): on the ground the thrust falls below the ratio
+        # within ~0.2 s; floating, the vehicle settles onto the ground as the cap falls.
+        cfg, h = self._cfg, self._hover_acc_m_s2
         near = inp.com_p_m[2] - self._z_ground_m < cfg.touchdown_height_m
-        on_floor = near and abs(inp.com_v_m_s[2]) < 0.15 and inp.ref_below_m > cfg.touchdown_height_m
+        contact = near and abs(inp.com_v_m_s[2]) < 0.15 and inp.ref_below_m > cfg.touchdown_height_m
+        if not near:
+            self._contact_t0_s = None  # rose away (or not down yet): no cap
+        elif contact and h > 0.0 and self._contact_t0_s is None:
+            self._contact_t0_s = inp.t_s
+            self._event(EventLevel.INFO, f"ground contact: thrust ramping down over {cfg.touchdown_spool_s:.1f} s")
+        on_floor = contact and (not h > 0.0 or inp.thrust_acc_m_s2 < cfg.touchdown_thrust_ratio * h)  # NaN: unknown
         if on_floor or self._supported(inp):
             if self._down_since_s is None:
                 self._down_since_s = inp.t_s
@@ -452,6 +464,17 @@ class Supervisor:
         else:
             self._down_since_s = None
             self._check_hanging(inp)
+
+    @property
+    def thrust_cap_acc_m_s2(self) -> float:
+        """The most thrust per unit mass the loop may command now, m/s^2: ``inf`` but while landing after ground
+        contact at the take-off height, where it falls linearly from the learned hover thrust to 0 over
+        ``safety.touchdown_spool_s`` (then held at 0 until ``landed``)."""
+        t0 = self._contact_t0_s
+        if t0 is None or self._view.state is not _S.LANDING:
+            return math.inf
+        r = 1.0 - (self._t - t0) / self._cfg.touchdown_spool_s
+        return self._hover_acc_m_s2 * r if r > 0.0 else 0.0
 
     def _check_hanging(self, inp: SupervisorInputs) -> None:
         """Landing, but holding still on its reference in the air (the reference at its lowest: the floor setting
@@ -477,6 +500,7 @@ class Supervisor:
             return
         if v.state is not state:
             self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}")
+            self._contact_t0_s = None  # a spool-down belongs to one landing
             self._view = replace(v, state=state, reason=reason, since_s=t_s, grounded=False)
             self._grounded_since_s = None
         else:

@@ -19,7 +19,7 @@ from controllers.types import ControlOutput, Setpoint
 from groundstation.app import build_runtime
 from groundstation.commands_api import CommandQueue
 from groundstation.estimator import VehicleEstimate, make_estimator
-from groundstation.interfaces import LinkStatus
+from groundstation.interfaces import LinkStatus, RateThrustCommand
 from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.settings import load_settings
 from groundstation.snapshot import SupervisorState
@@ -46,7 +46,8 @@ def _old_form(loop: ControlLoop, now: float, est: VehicleEstimate | None, com_p:
                             fault=fault,
                             ref_below_m=(com_p[2] - loop._last_ref.p_m[2]
                                          if loop._last_ref is not None and com_p is not None else math.nan),
-                            thrust_acc_m_s2=(loop._last_out.thrust_acc_m_s2 if loop._last_out is not None
+                            thrust_acc_m_s2=(loop._last_cmd.thrust_N / loop._mass  # commanded, after the cap
+                                             if loop._last_out is not None and loop._last_cmd is not None
                                              else math.nan))
 
 
@@ -73,6 +74,7 @@ def test_supervisor_inputs_are_the_keyword_form(lockstep: bool, monkeypatch: pyt
         com_v = None if com_p is None else rng.choice(((0.0, 0.1, 0.0), (0.0, math.inf, 0.0)))
         loop._last_ref = rng.choice((None, Setpoint(p_m=(0.0, 0.0, rng.uniform(-1.0, 2.0)))))
         loop._last_out = None if k % 5 == 0 else replace(_OUT, thrust_acc_m_s2=rng.uniform(0.0, 20.0))
+        loop._last_cmd = None if k % 7 == 0 else RateThrustCommand((0.0, 0.0, 0.0), rng.uniform(0.0, 30.0))
         got = loop._supervisor_inputs(now, est, com_p, com_v)
         assert repr(got) == repr(_old_form(loop, now, est, com_p, com_v, t_mono)), k
 

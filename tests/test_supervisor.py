@@ -372,6 +372,82 @@ def test_hover_thrust_follows_a_slow_change_in_flight() -> None:
     assert sup.state is S.LANDED
 
 
+def _on_the_floor_with_the_loop(sup: Supervisor, t: float, seconds: float, z_m: float = 0.12,
+                                thrust_wanted: float = 9.5, texts: list[str] | None = None
+                                ) -> tuple[float, list[ActionKind], list[float]]:
+    """Landing, CoM at ``z_m`` (at the take-off height: 0.1) and still, the reference 0.25 m below it; the
+    controller asks ``thrust_wanted`` and the loop commands the least of it and the supervisor's cap."""
+    actions: list[ActionKind] = []
+    caps: list[float] = []
+    thrust = thrust_wanted
+    for _ in range(int(seconds / DT)):
+        t += DT
+        d = sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.0, 0.0, z_m), ref_below_m=0.25,
+                              thrust_acc_m_s2=thrust))
+        actions += [a.kind for a in d.actions]
+        if texts is not None:
+            texts += [e.text for e in d.events]
+        caps.append(sup.thrust_cap_acc_m_s2)
+        thrust = min(thrust_wanted, caps[-1])
+    return t, actions, caps
+
+
+def test_touchdown_at_the_take_off_height_spools_the_thrust_down_before_landed() -> None:
+    """A landing at the take-off height after a hover thrust was learned: from the first still, pressed-down
+    contact the thrust is capped by a ramp from hover to 0 over touchdown_spool_s; ``landed`` (and the disarm)
+    follow once the commanded thrust has been below 85 % of hover for touchdown_hold_s, not before."""
+    cfg = SafetySettings()
+    sup = Supervisor(cfg)
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    assert sup.thrust_cap_acc_m_s2 == math.inf  # flying: no cap
+    sup.on_land(t)
+    assert sup.thrust_cap_acc_m_s2 == math.inf  # landing, not yet down: no cap
+    texts: list[str] = []
+    t, actions, caps = _on_the_floor_with_the_loop(sup, t, 3.0, texts=texts)
+    assert actions == [ActionKind.DISARM] and sup.state is S.LANDED
+    assert sup.thrust_cap_acc_m_s2 == math.inf  # landed: the cap belongs to the landing
+    ramp = [c for c in caps if c < math.inf]
+    assert ramp[0] == pytest.approx(9.6, rel=0.01) and all(b <= a for a, b in zip(ramp, ramp[1:], strict=False))
+    # the cap falls 9.6 / 1.5 s per second: below 85 % of hover after 0.225 s, + the 0.5 s hold (DT steps)
+    n_landed = len(ramp)
+    assert (0.225 + cfg.touchdown_hold_s) / DT <= n_landed <= (0.225 + cfg.touchdown_hold_s) / DT + 3
+    assert sum("ground contact" in x for x in texts) == 1, texts
+
+
+def test_held_up_at_near_hover_thrust_at_the_take_off_height_is_not_a_touchdown() -> None:
+    """Floating still in ground effect 10 cm up at 97 % of hover, the reference below: not landed (cutting the
+    motors there dropped the vehicle 10 cm). Only once the commanded thrust falls (the loop's cap) is it."""
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    sup.on_land(t)
+    actions: list[ActionKind] = []
+    for _ in range(int(5.0 / DT)):  # the controller's thrust, ignoring the cap
+        t += DT
+        actions += [a.kind for a in sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.2),
+                                                      ref_below_m=0.25, thrust_acc_m_s2=9.3)).actions]
+    assert sup.state is S.LANDING and actions == []
+    assert sup.thrust_cap_acc_m_s2 == 0.0  # the cap has run down meanwhile: the loop would have settled it
+
+
+def test_the_spool_down_cap_is_released_when_the_vehicle_rises_away() -> None:
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    sup.on_land(t)
+    t, _, caps = _on_the_floor_with_the_loop(sup, t, 0.2, thrust_wanted=9.6)
+    assert caps[-1] < 9.6
+    sup.update(inputs(t + DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.5), ref_below_m=0.25, thrust_acc_m_s2=9.6))
+    assert sup.thrust_cap_acc_m_s2 == math.inf and sup.state is S.LANDING
+
+
+def test_no_spool_down_before_a_hover_thrust_was_learned() -> None:
+    """Nothing learned (one tick in the air): no cap, and the touchdown needs no thrust condition."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.on_land(t)
+    t, actions, caps = _on_the_floor_with_the_loop(sup, t, 1.0)
+    assert all(c == math.inf for c in caps[:-1]) and actions == [ActionKind.DISARM]
+
+
 def test_blind_lander_presses_down_after_the_predicted_contact() -> None:
     """Hover thrust until ``settle_after_s``, then a linear fall over ``settle_ramp_s`` to half of it, kept."""
     level = R_from_euler_zyx(0.0, 0.0, 0.0)
