@@ -61,6 +61,7 @@ def test_cli_arguments_and_explicit_flags_win() -> None:
     ({"safety": {"fence_lower_m": [0, 0, 0], "fence_upper_m": [1, -1, 1]}}, "fence_lower_m[y]"),
     ({"safety": {"mocap_timeout_s": 0}}, "mocap_timeout_s"),
     ({"safety": {"touchdown_thrust_ratio": 1.0}}, "touchdown_thrust_ratio"),  # 1: any hover would be "supported"
+    ({"safety": {"touchdown_spool_s": 0}}, "touchdown_spool_s"),  # 0: the motors cut at the first contact
     ({"vehicle": {"m_vehicle_kg": -1}}, "m_vehicle_kg"),
     ({"loop": {"rate": 5}}, "rate"),  # unknown key: a typo is an error, not ignored
 ])
