@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.sim import disturbances, jit_ptr, physics, physics_jit, rate_loop_jit
+from groundstation.sim import disturbances, jit_ptr, mocap_jit, physics, physics_jit, rate_loop_jit
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
@@ -68,4 +68,19 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
         h.update(Path(str(mod.__file__)).read_bytes())
     assert stamp.read_text() == h.hexdigest()
     physics_jit._drop_stale_cache()  # unchanged sources: the cache is kept
+    assert all(c.flushes == 1 for c in caches.values())
+
+
+@pytest.mark.skipif(not mocap_jit.MOCAP_JIT_AVAILABLE, reason="numba unavailable or GS_SIM_NO_JIT set")
+def test_mocap_kernel_cache_follows_the_pointer_intrinsics(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``mocap_jit._encode`` inlines ``jit_ptr``'s intrinsics: a change of ``jit_ptr`` flushes its cache once."""
+    caches = {name: _FakeCache(tmp_path) for name in ("_encode", "_crc32")}
+    for name, cache in caches.items():
+        monkeypatch.setattr(getattr(mocap_jit, name), "_cache", cache)
+    stamp = tmp_path / "mocap_jit.callees.sha256"
+    stamp.write_text("0" * 64)
+    jit_ptr.flush_if_callees_changed((mocap_jit._encode, mocap_jit._crc32), (jit_ptr,), "mocap_jit.callees.sha256")
+    assert all(c.flushes == 1 for c in caches.values())
+    assert stamp.read_text() == hashlib.sha256(Path(str(jit_ptr.__file__)).read_bytes()).hexdigest()
+    jit_ptr.flush_if_callees_changed((mocap_jit._encode, mocap_jit._crc32), (jit_ptr,), "mocap_jit.callees.sha256")
     assert all(c.flushes == 1 for c in caches.values())

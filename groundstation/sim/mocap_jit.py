@@ -107,6 +107,10 @@ if MOCAP_JIT_AVAILABLE:
         for i in range(4):
             buf[m + i] = (crc >> np.uint32(8 * i)) & np.uint32(0xFF)
 
+    from groundstation.sim import jit_ptr
+
+    # the kernel inlines jit_ptr's intrinsics, which numba's disk cache does not track
+    jit_ptr.flush_if_callees_changed((_encode, _crc32), (jit_ptr,), "mocap_jit.callees.sha256")
 else:
     _encode = None
 

@@ -27,7 +27,6 @@ physics uses its Python loop only.
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import math
 import os
@@ -268,32 +267,14 @@ if FREE_FLIGHT_AVAILABLE:
                             _vec(iv, I_XFRC), _vec(iv, I_S), _vec(iv, I_C), f, iv, n_steps)
 
     def _drop_stale_cache() -> None:
-        """numba's disk cache keys a kernel on its own file's stamp only: ``_free_flight`` (and ``_free_flight_bound``,
-        compiled with it) inlines ``rate_loop_jit._kernel``, the battery tables of ``disturbances`` and
-        ``jit_ptr``'s pointer intrinsic, so a change
-        there would leave a stale
-        compiled kernel (old gains law, old limits). Their source hash is kept beside the cache; a change flushes
-        this module's cached kernels (recompiled once, ~5 s)."""
-        import hashlib
-
+        """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop_jit._kernel``, the
+        battery tables of ``disturbances`` and ``jit_ptr``'s pointer intrinsic, which numba's disk cache does not
+        track: a change there would leave a stale compiled kernel (old gains law, old limits). Their source hash is
+        kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
         from groundstation.sim import jit_ptr, rate_loop_jit
 
-        h = hashlib.sha256()
-        for mod in (rate_loop_jit, disturbances, jit_ptr):
-            with open(str(mod.__file__), "rb") as fh:
-                h.update(fh.read())
-        digest = h.hexdigest()
-        try:
-            stamp = os.path.join(_free_flight._cache._cache_path, "physics_jit.callees.sha256")
-            with contextlib.suppress(OSError), open(stamp) as fh:
-                if fh.read().strip() == digest:
-                    return
-            for dispatcher in (_free_flight_bound, _vec, _free_flight, _battery_step, _cell_ocv_v):
-                dispatcher._cache.flush()
-            with open(stamp, "w") as fh:
-                fh.write(digest)
-        except (AttributeError, OSError):  # no disk cache (or read-only): nothing stale to load
-            pass
+        jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec, _battery_step, _cell_ocv_v),
+                                         (rate_loop_jit, disturbances, jit_ptr), "physics_jit.callees.sha256")
 
     _drop_stale_cache()
 else:
