@@ -17,6 +17,8 @@ from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
 from groundstation.sim.rate_loop import AcroController
 
+needs_kernel = pytest.mark.skipif(not physics_jit.FREE_FLIGHT_AVAILABLE, reason="no free-flight kernel (GS_SIM_NO_JIT)")
+
 
 def _yaw_step_flight(compiled: bool) -> tuple[list[PhysicsState], int]:
     """Take-off, hover, a 1.5 rad/s yaw-rate demand for 1 s, hover (the default ACRO tune, attitude target on)."""
@@ -33,6 +35,7 @@ def _yaw_step_flight(compiled: bool) -> tuple[list[PhysicsState], int]:
     return out, i
 
 
+@needs_kernel
 def test_compiled_path_flies_the_current_tune_like_pure_python(monkeypatch: pytest.MonkeyPatch) -> None:
     assert physics_jit.FREE_FLIGHT_AVAILABLE  # numba is a dependency: the compiled path exists here
     fast, _ = _yaw_step_flight(True)
@@ -54,6 +57,7 @@ class _FakeCache:
         self.flushes += 1
 
 
+@needs_kernel
 def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     caches = {name: _FakeCache(tmp_path) for name in ("_free_flight_bound", "_vec", "_free_flight", "_battery_step",
                                                        "_cell_ocv_v")}

@@ -22,6 +22,9 @@ from groundstation.sim.config import ArmKind, BatteryConfig, DisturbanceConfig, 
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
 
+# the kernel itself (not there with GS_SIM_NO_JIT set: test_kernel_available allows that run)
+needs_kernel = pytest.mark.skipif(not physics_jit.FREE_FLIGHT_AVAILABLE, reason="no free-flight kernel (GS_SIM_NO_JIT)")
+
 
 def test_kernel_available() -> None:
     """numba is a dependency and libmujoco ships with the mujoco wheel: the fast path exists here."""
@@ -65,6 +68,7 @@ def _fly(cfg: PhysicsConfig, compiled: bool, sim_s: float, seed: int = 3) -> tup
 
 @pytest.mark.parametrize(("kind", "battery"), [(ArmKind.ARM, False), (ArmKind.BAR, False), (ArmKind.NONE, False),
                                                (ArmKind.ARM, True)])
+@needs_kernel
 def test_free_flight_kernel_is_bit_identical(kind: ArmKind, battery: bool, monkeypatch: pytest.MonkeyPatch) -> None:
     # a small pack so that the sag is large within the run
     dist = DisturbanceConfig(battery=BatteryConfig(enabled=True, capacity_mAh=60.0)) if battery else DisturbanceConfig()
@@ -111,6 +115,7 @@ def test_no_jit_environment_disables_the_kernel() -> None:
     assert out.stdout.split() == ["False", "False", "0.05"]
 
 
+@needs_kernel
 def test_kernel_rebinds_to_a_rebuilt_model(monkeypatch: pytest.MonkeyPatch) -> None:
     """The kernel works on MjData through the addresses ``physics_jit.bind`` wrote: after ``reset`` (a new MjData)
     it flies the new one, exactly as the Python loop does."""

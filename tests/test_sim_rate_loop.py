@@ -397,6 +397,7 @@ def test_rate_loop_factor_tables_are_arducopter_quad_x() -> None:
     assert YAW_FACTORS == (0.5, 0.5, -0.5, -0.5)
 
 
+@pytest.mark.skipif(not jit_available(), reason="GS_SIM_NO_JIT set: no compiled controller to select")
 def test_physics_uses_the_compiled_controller_and_the_fallback_on_request(monkeypatch: pytest.MonkeyPatch) -> None:
     loop, motors = RateLoopConfig(), MotorConfig()
     assert jit_available()  # numba is a dependency (pyproject.toml)
