@@ -1191,11 +1191,24 @@ class ArduCopterSim:
             self._thr_in = 0.0
             return
         memo = self._rc_memo
-        if memo[0] is not pv or len(memo[1]) + len(memo[2]) + len(memo[3]) + len(memo[4]) > _RC_MEMO_MAX:
+        if memo[0] is not pv:
             memo = self._rc_memo = (pv, {}, {}, {}, {})
-        cal = pv.rc
         _, m_r, m_p, m_y, m_t = memo
         r, p, y, t = rc[0], rc[1], rc[3], rc[2]
+        s_r, s_p, s_y, thr = m_r.get(r), m_p.get(p), m_y.get(y), m_t.get(t)
+        if s_r is None or s_p is None or s_y is None or thr is None:
+            s_r, s_p, s_y, thr = self._rc_decode_fill(r, p, y, t)
+        self._sticks = (s_r, s_p, s_y)  # roll, pitch, yaw in [-1, 1]
+        self._thr_in = thr  # 0..1000
+
+    def _rc_decode_fill(self, r: int, p: int, y: int, t: int) -> tuple[float, float, float, float]:
+        """_refresh_rc's decode of the PWM values its memo lacks (roll, pitch, yaw stick, throttle), kept there; the
+        memo starts afresh past ``_RC_MEMO_MAX`` entries."""
+        memo = self._rc_memo
+        if len(memo[1]) + len(memo[2]) + len(memo[3]) + len(memo[4]) >= _RC_MEMO_MAX:
+            memo = self._rc_memo = (memo[0], {}, {}, {}, {})
+        _, m_r, m_p, m_y, m_t = memo
+        cal = memo[0].rc
         s_r = m_r.get(r)
         if s_r is None:
             s_r = m_r[r] = 0.0 if r == 0 else norm_input_dz(r, cal[0])
@@ -1205,11 +1218,10 @@ class ArduCopterSim:
         s_y = m_y.get(y)
         if s_y is None:
             s_y = m_y[y] = 0.0 if y == 0 else norm_input_dz(y, cal[3])
-        self._sticks = (s_r, s_p, s_y)  # roll, pitch, yaw in [-1, 1]
         thr = m_t.get(t)
         if thr is None:
-            thr = m_t[t] = 0.0 if t == 0 else throttle_control_in(t, cal[2])  # 0..1000
-        self._thr_in = thr
+            thr = m_t[t] = 0.0 if t == 0 else throttle_control_in(t, cal[2])
+        return s_r, s_p, s_y, thr
 
     def _pilot_climb_rate_m_s(self) -> float:
         """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""

@@ -283,6 +283,7 @@ class QuadArmPhysics:
         self._free_loads = len(self._loads) - (0 if self._grasped is None else 1)
         self._ff_dirty = True  # the free-flight kernel's constants and arrays are re-read before its next use
         self._ff_synced = False  # the kernel's state vectors hold the Python-side state (see _free_flight)
+        self._ff_servo_stale = True  # ... and the servo's command, mode and target (see _free_flight)
         self._checked_flight: FlightInputs | None = None
         self._applied_servo: ServoInputs | None = None  # re-applied after every rebuild/reset
         self._mcp1: Mcp1VehicleFrame | None = None  # mocap_frame's compiled datagram, set up on its next call
@@ -422,6 +423,7 @@ class QuadArmPhysics:
                 # clear _applied_servo) or another servo input change what applying it would
                 self._apply_servo_inputs(servo)
                 self._applied_servo = servo
+                self._ff_servo_stale = True  # the kernel's copy of the servo's command and mode
             remaining = n_steps
             if self._ff_dirty:
                 self._ff_setup()
@@ -616,8 +618,12 @@ class QuadArmPhysics:
                                  float(r[2]), float(flight.throttle_01))  # F_ARMED, F_R0..F_R2, F_THR
             self._ff_flight = flight
         b = self._battery
-        _FF_D1.pack_into(fb, _FF_SERVO_ON_AT, 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0)
-        _FF_D2.pack_into(fb, _FF_SERVO_TGT_AT, self._servo_target_rad, self._servo_cmd_rad)  # F_SERVO_TGT, _CMD
+        if not self._ff_synced or self._ff_servo_stale:
+            # the servo's state: set by the servo inputs (and a rebuild), else moved only by the ticks (the kernel's,
+            # read back below, or Python's, which leave the kernel unsynced)
+            _FF_D1.pack_into(fb, _FF_SERVO_ON_AT, 1.0 if self._servo_act >= 0 and not self._torque_mode else 0.0)
+            _FF_D2.pack_into(fb, _FF_SERVO_TGT_AT, self._servo_target_rad, self._servo_cmd_rad)  # F_SERVO_TGT, _CMD
+            self._ff_servo_stale = False
         if not self._ff_synced:
             # the state the kernel carries (step/tick counters, battery, crash check) moved on in Python since the
             # kernel's last call (or the arrays are new): copy it in. Synced, f/iv already hold exactly these values.

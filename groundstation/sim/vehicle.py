@@ -186,7 +186,7 @@ class SimVehicle:
         self._k = 0  # next capture index
         self._pending: deque[tuple[int, CapturedFrame]] = deque()
         self._acked_ns = -1
-        self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0
+        self._mav_in = self._mav_bad = self._mav_out = self._acks = self._overruns = 0  # _mav_in: through pymavlink
         self._fast_in = self._skipped = self._flag_passes = 0
         self._frames_sent = 0
         self._blocked_s = 0.0
@@ -235,8 +235,8 @@ class SimVehicle:
         return self._step * self._dt
 
     def stats(self) -> SimStats:
-        return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in, self._mav_bad,
-                        self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers),
+        return SimStats(self.t_sim_s, self._frames_sent, self.streamer.frames_dropped, self._mav_in + self._fast_in,
+                        self._mav_bad, self._mav_out, self._acks, self._blocked_s, self._overruns, tuple(self._peers),
                         self._fast_in, self._skipped, self._flag_passes)
 
     # ------------------------------------------------------------------ lifecycle
@@ -602,8 +602,7 @@ class SimVehicle:
         msg_id, src_system = hot[0], hot[1]
         parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
         parser.total_packets_received += 1
-        self._mav_in += 1
-        self._fast_in += 1
+        self._fast_in += 1  # (stats' mavlink_in counts them too: _mav_in + _fast_in)
         ap = self.autopilot
         if msg_id == _RC_OVERRIDE_ID:  # chan1_raw..chan8_raw, target_system
             ap.handle_rc_override(src_system, hot[10], hot[2:10])
