@@ -83,8 +83,9 @@ class LinkStatus:
     battery_v: float = float("nan")  # NaN: not reported yet
     battery_remaining_pct: float = float("nan")
     last_pwm_us: tuple[int, ...] = ()  # last RC override sent (ch1..ch8), 0 = released
-    statustext: tuple[str, ...] = field(default_factory=tuple)  # most recent last, bounded
+    statustext: tuple[str, ...] = field(default_factory=tuple)  # "SEVERITY: text", most recent last, bounded
     packets_bad: int = 0
+    statustext_total: int = 0  # STATUSTEXTs received since the link started (``statustext`` keeps the last ones)
 
 
 class VehicleLink(Protocol):

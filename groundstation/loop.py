@@ -139,6 +139,9 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
 
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
 _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
+# a vehicle STATUSTEXT's severity (the link's "SEVERITY: text" prefix, MAV_SEVERITY names) -> the event's level
+_STATUSTEXT_LEVELS = {"EMERGENCY": EventLevel.ERROR, "ALERT": EventLevel.ERROR, "CRITICAL": EventLevel.ERROR,
+                      "ERROR": EventLevel.ERROR, "WARNING": EventLevel.WARNING}
 _isfinite, _acos, _monotonic = math.isfinite, math.acos, time.monotonic
 _make_sup_inputs = fast_constructor(SupervisorInputs, 11)
 
@@ -674,15 +677,29 @@ class ControlLoop:
         return RateThrustCommand((0.0, 0.0, 0.0), self._mass * self._gains.g_m_s2)
 
     # ------------------------------------------------------------------ snapshot
+    def _vehicle_texts(self, ls: LinkStatus) -> None:
+        """The vehicle's new STATUSTEXTs as events, at their severity (EMERGENCY..ERROR: error, WARNING: warning,
+        else info), in order. More new ones than the link keeps (``link.statustext_max``) since the last snapshot:
+        one warning says how many were not shown. A link that restarted its count shows what it keeps."""
+        texts, total = ls.statustext, ls.statustext_total
+        new = total - self._seen_statustext
+        if new < 0:
+            new = total
+        if new > len(texts):
+            self._event(EventLevel.WARNING, f"vehicle: {new - len(texts)} earlier messages not shown (more than "
+                                            f"{len(texts)} arrived at once)")
+            new = len(texts)
+        for txt in texts[len(texts) - new:]:
+            self._event(_STATUSTEXT_LEVELS.get(txt.partition(":")[0], EventLevel.INFO), f"vehicle: {txt}")
+        self._seen_statustext = total
+
     def _publish(self, now: float, est: VehicleEstimate | None, com_p: Vec3 | None, com_v: Vec3 | None,
                  record: bool = True) -> None:
         self._seq += 1
         self._drain_sup_events()
         ls = self._link_status
-        if len(ls.statustext) != self._seen_statustext:
-            for txt in ls.statustext[self._seen_statustext:] if len(ls.statustext) > self._seen_statustext else ():
-                self._event(EventLevel.WARNING, f"vehicle: {txt}")
-            self._seen_statustext = len(ls.statustext)
+        if ls.statustext_total != self._seen_statustext:
+            self._vehicle_texts(ls)
         vehicle = None
         com = None
         p_eef = None

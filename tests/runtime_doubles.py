@@ -26,6 +26,7 @@ class FakeLink:
         self.armed = False
         self.deny_arm = False
         self.mode = "ACRO"
+        self.texts: list[str] = []  # every STATUSTEXT "received" ("SEVERITY: text"); status() keeps the last 50
         self.sent: list[RateThrustCommand] = []
         self.acks: list[float] = []
         self.released = 0
@@ -39,7 +40,8 @@ class FakeLink:
 
     def status(self) -> LinkStatus:
         return LinkStatus(connected=self.connected, heartbeat_age_s=0.1 if self.connected else 5.0, armed=self.armed,
-                          mode=self.mode, system_id=1)
+                          mode=self.mode, system_id=1, statustext=tuple(self.texts[-50:]),
+                          statustext_total=len(self.texts))
 
     def send_command(self, cmd: RateThrustCommand) -> None:
         self.sent.append(cmd)

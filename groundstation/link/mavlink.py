@@ -184,7 +184,7 @@ def _is_ip(host: str) -> bool:
     return True
 
 
-_make_status = fast_constructor(LinkStatus, 10)  # == LinkStatus(*all ten fields), faster
+_make_status = fast_constructor(LinkStatus, 11)  # == LinkStatus(*all eleven fields), faster
 _RC_TAIL = (0,) * 10  # chan9..chan18: not overridden
 
 
@@ -527,10 +527,10 @@ class MavlinkLink:
         alive = now - self._rx_t_s <= self._loss_timeout_s and age <= 3.0 * self._loss_timeout_s
         texts = self._text_view if self._text_view_count == self._text_count else self._statustext_view()
         # LinkStatus(connected, heartbeat_age_s, armed, mode, system_id, battery_v, battery_remaining_pct,
-        #            last_pwm_us, statustext, packets_bad), positional (twice a tick)
+        #            last_pwm_us, statustext, packets_bad, statustext_total), positional (twice a tick)
         return _make_status(alive, age, self._armed,
                             _MODE_NAMES.get(self._custom_mode, "UNKNOWN"), self._target_sys if hb > -math.inf else 0,
-                            self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad)
+                            self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad, self._text_count)
 
     def _statustext_view(self) -> tuple[str, ...]:
         """'SEVERITY: text', most recent last; rebuilt only when a new STATUSTEXT arrived."""
