@@ -618,14 +618,7 @@ class ArduCopterSim:
         where that does not hold: run ``update``. The same outputs and packets as ``update``
         (tests/test_sim_fast_paths.py).
         """
-        if self.state_source is None or self.mode not in MANUAL_THROTTLE_MODES \
-                or t_s + 1e-9 >= self._next_stream_due_s:
-            return False
-        self._state_stale = True
-        if self.mode is _ACRO and self.armed and not crashed and not on_ground and self._acro_flags_pass(t_s):
-            return True
-        self._pass(PassFlags(t_s, crashed, on_ground))
-        return True
+        return self.pass_from_flags(t_s, crashed, on_ground, False) == 2
 
     def _acro_flags_pass(self, t: float) -> bool:
         """``_pass(PassFlags(t, False, False))`` in armed ACRO, airborne, uncrashed, no telemetry due, with the calls
@@ -636,14 +629,13 @@ class ArduCopterSim:
         tests/test_sim_autopilot_steady.py fly both against each other)."""
         self._now_s = t
         self._refresh_rc()
-        tm = self._t
-        if self._steady_ok(False, False):  # _steady_pass
+        pv, tm = self.params.view, self._t
+        if not self._dirty and self._steady_at(t, pv, tm):  # _steady_pass (_steady_ok(False, False))
             self._c.last_t_s = t
             tm.last_nonzero_thr_s = t
             tm.landed_since_s = None
             tm.disarm_low_since_s = None
             return True
-        pv = self.params.view
         if (tm.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not tm.rc_failsafe) or (
                 tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                 and t - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s):
@@ -716,13 +708,21 @@ class ArduCopterSim:
         self.skip_checked_pass(t_s)
         return True
 
-    def pass_from_flags(self, t_s: float, crashed: bool, on_ground: bool) -> int:
-        """``skip_silent_pass`` (1 when it skipped), else ``update_from_flags`` (2 when it ran), else 0 (nothing done:
-        run ``update``), in one call (the vehicle's pass between physics calls). The same outputs as the two."""
-        if not self._dirty and self.would_skip_pass(t_s, crashed, on_ground):  # (dirty: it would say no)
+    def pass_from_flags(self, t_s: float, crashed: bool, on_ground: bool, may_skip: bool = True) -> int:
+        """``skip_silent_pass`` (1 when it skipped; not tried without ``may_skip``), else ``update_from_flags`` (2 when
+        it ran), else 0 (nothing done: run ``update``), in one call (the vehicle's pass between physics calls). The
+        same outputs as the two (``update_from_flags`` is this call without ``may_skip``)."""
+        if may_skip and not self._dirty and self.would_skip_pass(t_s, crashed, on_ground):  # (dirty: it'd say no)
             self.skip_checked_pass(t_s)
             return 1
-        return 2 if self.update_from_flags(t_s, crashed, on_ground) else 0
+        if self.state_source is None or self.mode not in MANUAL_THROTTLE_MODES \
+                or t_s + 1e-9 >= self._next_stream_due_s:
+            return 0
+        self._state_stale = True
+        if self.mode is _ACRO and self.armed and not crashed and not on_ground and self._acro_flags_pass(t_s):
+            return 2
+        self._pass(PassFlags(t_s, crashed, on_ground))
+        return 2
 
     def skip_checked_pass(self, t_s: float) -> None:
         """``skip_silent_pass(t_s, False, False)`` for a caller that got True from ``would_skip_pass(t_s)`` with
@@ -741,15 +741,12 @@ class ArduCopterSim:
         if self._dirty or crashed or on_ground or self._c.last_t_s is None or self.state_source is None \
                 or t_s + 1e-9 >= self._next_stream_due_s:
             return False
-        rot, tm = self.params.view.rc_override_time_s, self._t
+        pv, tm = self.params.view, self._t
+        rot = pv.rc_override_time_s
         present = False if rot == 0.0 or not tm.overrides_seen else (rot < 0 or t_s - tm.last_override_s < rot)
         if present != self._rc_live:  # _rc_present() at t_s, inlined: the RC key would change
             return False
-        now = self._now_s
-        self._now_s = t_s
-        ok = self._steady_ok(False, False)
-        self._now_s = now  # update() decides otherwise (the RC key changes, or a full pass is due)
-        return ok
+        return self._steady_at(t_s, pv, tm)  # else update() decides otherwise (the RC key changes, or a full pass)
 
     def _current_state(self) -> PhysicsState | None:
         """The state at the current time (fetched after skipped passes)."""
@@ -792,12 +789,15 @@ class ArduCopterSim:
 
     def _steady_ok(self, crashed: bool, on_ground: bool) -> bool:
         """``_steady_pass``'s condition at ``_now_s`` (after ``_refresh_rc``)."""
-        pv = self.params.view
-        return not (self._dirty or not self.armed or self.mode != _ACRO or pv.acro_trainer != 0
-                    or not self._rc_live or self._thr_in <= 0.0 or crashed or on_ground
-                    or self._rc_key is not self._steady_key
-                    or (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
-                        and self._now_s - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
+        return not (self._dirty or crashed or on_ground) and self._steady_at(self._now_s, self.params.view, self._t)
+
+    def _steady_at(self, t_s: float, pv: CopterParams, tm: _Timers) -> bool:
+        """``_steady_ok(False, False)`` at time ``t_s`` with ``_dirty`` clear, given ``params.view`` and ``_t``: armed
+        trainer-less ACRO, RC live, throttle up, the RC key of the last full pass, no GCS failsafe due at ``t_s``."""
+        return not (not self.armed or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
+                    or self._thr_in <= 0.0 or self._rc_key is not self._steady_key
+                    or (tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
+                        and t_s - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
 
     # ----------------------------------------------------------------------------- sending
     def _send(self, msg: Any) -> None:
@@ -955,10 +955,6 @@ class ArduCopterSim:
             return  # _timesync's first case, checked here: the lockstep ack of every frame
         self._timesync(src_system, tc1, ts1)
 
-    def handle_rc_override(self, src_system: int, target_system: int, chan_us: tuple[int, ...]) -> None:
-        """``handle`` of an RC_CHANNELS_OVERRIDE given its fields (chan_us: chan1_raw..chan8_raw, us)."""
-        self.counters.messages_in += 1
-        self._rc_override(src_system, target_system, chan_us)
 
     def _on_timesync(self, msg: Any) -> None:
         self._timesync(msg.get_srcSystem(), msg.tc1, msg.ts1)
@@ -970,11 +966,16 @@ class ArduCopterSim:
             self._send(self._mav.timesync_encode(int(self._now_s * 1e9), ts1))
 
     def _on_rc_override(self, msg: Any) -> None:
-        self._rc_override(msg.get_srcSystem(), msg.target_system,
-                          (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
-                           msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw))
+        self.handle_rc_override(msg.get_srcSystem(), msg.target_system,
+                                (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
+                                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw), True)
 
-    def _rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...]) -> None:
+    def handle_rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...],
+                           counted: bool = False) -> None:
+        """``handle`` of an RC_CHANNELS_OVERRIDE given its fields (``vals``: chan1_raw..chan8_raw, us), for a decoder
+        that builds no message object; ``counted``: ``handle`` already counted the message (``_on_rc_override``)."""
+        if not counted:
+            self.counters.messages_in += 1
         pv = self.params.view
         if src_system != pv.gcs_sysid or target_system not in (0, pv.sysid):
             self.counters.ignored += 1  # ArduPilot: only accept control from our GCS

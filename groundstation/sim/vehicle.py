@@ -179,6 +179,9 @@ class SimVehicle:
         self._mocap_target = config.mocap.target
         self._signed_link = config.signing_key is not None
         self._parsers: dict[tuple[str, int], Any] = {}
+        # the peers whose parser holds no partial packet after its last datagram (pymavlink's buf_len() == 0: only
+        # _on_datagram feeds the parsers): those whose hot datagrams skip pymavlink (what _on_hot takes)
+        self._hot_parsers: dict[tuple[str, int], Any] = {}
         self._peers: deque[tuple[str, int]] = deque(maxlen=MAX_PEERS)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -359,20 +362,22 @@ class SimVehicle:
                         if self.physics.step(ap.flight, ap.servo, end - step, n) > n:  # type: ignore[call-arg]
                             # only the physics ran since would_skip_pass said yes, and it vouches for the flags at
                             # t_probe (airborne, not crashed): skip_silent_pass's own check would repeat the answer
-                            ap.skip_checked_pass(t_probe)
                             self._latest_stale = True
-                            self._skipped += 1
                             self._step = end
                             if both:
                                 flags = self._pass_flags
                                 assert flags is not None  # _time_after is set only with pass_flags
                                 _, crashed, on_ground = flags()
                                 if not crashed and not on_ground:
-                                    # _autopilot_tick at `end`: skip_silent_pass(t_end, False, False), checked above
+                                    # the pass at t_probe and _autopilot_tick at `end` (skip_silent_pass(t_end, False,
+                                    # False), checked above): skip_checked_pass(t_probe) then (t_end) in one call, the
+                                    # second sets every field the first does, to the later time
                                     ap.skip_checked_pass(t_end)
-                                    self._skipped += 1
+                                    self._skipped += 2
                                     self._after_step(next_cap, False)
                                     return
+                            ap.skip_checked_pass(t_probe)
+                            self._skipped += 1
                         else:
                             self._step = nxt
                         self._after_step(next_cap, True)
@@ -490,7 +495,9 @@ class SimVehicle:
             if self._calls:
                 self._run_calls()
         self._acks += 1
-        if self.autopilot.take_inputs_changed():
+        ap = self.autopilot
+        if ap._changed_flag:  # noqa: SLF001 - take_inputs_changed(), without the call
+            ap._changed_flag = False  # noqa: SLF001
             # commands that arrived before the ack act from t_k on (update is idempotent at equal time)
             self._autopilot_tick()
 
@@ -506,8 +513,7 @@ class SimVehicle:
         if not r:
             return
         recvfrom = self._mav_sock.recvfrom
-        parsers = self._parsers
-        fast = self.fast_inbound and not self._signed_link
+        hot_parsers = self._hot_parsers if self.fast_inbound and not self._signed_link else {}
         while True:
             try:
                 data, addr = recvfrom(RECV_BYTES)
@@ -515,8 +521,8 @@ class SimVehicle:
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on a UDP socket
-            parser = parsers.get(addr)
-            if fast and parser is not None and parser.buf_len() == 0:
+            parser = hot_parsers.get(addr)
+            if parser is not None:
                 hot = _HOT_FIELDS(data)
                 if hot[0] != NOT_HOT:
                     self._on_hot(hot, len(data), parser, addr)
@@ -557,16 +563,18 @@ class SimVehicle:
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int], not_hot: bool = False) -> None:
         """Apply one datagram; ``not_hot``: the caller found it is not one for ``_on_hot`` (``_poll_ack``)."""
+        if not not_hot and self.fast_inbound and not self._signed_link:
+            parser = self._hot_parsers.get(addr)
+            if parser is not None:
+                hot = _HOT_FIELDS(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
+                if hot[0] != NOT_HOT:
+                    self._on_hot(hot, len(data), parser, addr)
+                    return
         parser = self._parsers.get(addr)
-        if not not_hot and parser is not None and self.fast_inbound and not self._signed_link \
-                and parser.buf_len() == 0:
-            hot = _HOT_FIELDS(data)  # the per-frame RC override / TIMESYNC: fields only, no message object
-            if hot[0] != NOT_HOT:
-                self._on_hot(hot, len(data), parser, addr)
-                return
         if parser is None:
             if len(self._parsers) >= 4 * MAX_PEERS:
                 self._parsers.clear()
+                self._hot_parsers.clear()
             parser = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
             parser.robust_parsing = True
             if self.config.signing_key is not None:
@@ -576,6 +584,12 @@ class SimVehicle:
         try:
             msgs = decode_datagram(parser, data)  # parse_buffer's result; one-packet datagrams fast
         except Exception:  # pymavlink raises MAVError (and others) on malformed input
+            msgs = None
+        if parser.buf_len() == 0:
+            self._hot_parsers[addr] = parser
+        else:
+            self._hot_parsers.pop(addr, None)  # a partial packet: this peer's next datagrams go through pymavlink
+        if msgs is None:
             self._mav_bad += 1
             return
         good = False
@@ -605,7 +619,7 @@ class SimVehicle:
         self._fast_in += 1  # (stats' mavlink_in counts them too: _mav_in + _fast_in)
         ap = self.autopilot
         if msg_id == _RC_OVERRIDE_ID:  # chan1_raw..chan8_raw, target_system
-            ap.handle_rc_override(src_system, hot[10], hot[2:10])
+            ap.handle_rc_override(src_system, hot[10], hot[2:10])  # (counts the message in the autopilot)
         else:
             tc1, ts1 = hot[2], hot[3]
             ap.handle_timesync(src_system, tc1, ts1)
