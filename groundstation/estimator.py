@@ -15,8 +15,11 @@ and ``omega = R_k omega_b`` (world, [2.0.4]; exact for a constant rate over the 
 3-sample median on ``omega_b``.
 
 Safe handling: an untracked or non-finite pose gives ``valid=False`` (last values held); a sample
-with ``dt <= 0`` (duplicate or reordered) is ignored; a gap longer than ``max_gap_s`` restarts the
-differences (the first sample after it is ``valid=False``).
+with ``-max_gap_s <= dt <= 0`` (duplicate or reordered) is ignored; a gap longer than ``max_gap_s``, or the
+capture clock going back by more than that (QTM starting a new measurement, a restarted sender), restarts the
+differences from that sample (the first sample after it is ``valid=False``). Before, a clock that went back was
+ignored sample after sample and the last estimate, marked valid, stood for as long as the new clock stayed
+behind the old one (tests/test_mocap_clock_restart.py).
 """
 
 from __future__ import annotations
@@ -202,7 +205,7 @@ class _Base:
         self._last = INVALID_ESTIMATE
         self._t: float | None = None
         self._att = _AttitudeRate()
-        self.ignored = 0  # samples dropped (dt <= 0)
+        self.ignored = 0  # samples dropped (-max_gap_s <= dt <= 0)
 
     def reset(self) -> None:
         self._t = None
@@ -225,10 +228,10 @@ class _Base:
         dt: float | None = None
         if self._t is not None:
             dt = t - self._t
-            if dt <= 0.0:
+            if -self.max_gap_s <= dt <= 0.0:  # a repeated or reordered sample: ignored (the last estimate stands)
                 self.ignored += 1
                 return self._last
-            if dt > self.max_gap_s:
+            if not -self.max_gap_s <= dt <= self.max_gap_s:  # a gap, or the capture clock went back: a restart
                 self._t = None
                 self._att.reset()
                 self._reset_translation()
@@ -282,11 +285,11 @@ class MedianDifferenceEstimator(_Base):
         dt = 0.0
         if t_prev is not None:
             dt = t - t_prev
-            if dt <= 0.0:
+            if -self.max_gap_s <= dt <= 0.0:  # a repeated or reordered sample: ignored (the last estimate stands)
                 self.ignored += 1
                 return self._last
-            if dt > self.max_gap_s:
-                t_prev = None  # restart the differences (below)
+            if not -self.max_gap_s <= dt <= self.max_gap_s:  # a gap, or the capture clock went back (QTM's new
+                t_prev = None  # measurement, a restarted sender): restart the differences from this pose (below)
         self._t = t
         # q = _unit(q_wxyz), R = quat_to_matrix(q)
         w, x, y, z = qm

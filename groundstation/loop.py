@@ -379,7 +379,9 @@ class ControlLoop:
                 log.exception("estimator failed")
                 self._fault = f"estimator error: {exc!r}"
                 est = None
-            if est is not None and est.valid:
+            # this pose's estimate: an estimator that ignores a sample (a repeat, a reordered one) hands back its
+            # previous estimate object, which must not refresh the mocap age (a sender stuck on one time stamp)
+            if est is not None and est.valid and est is not self._est and est.t_s == pose.t_mocap_s:
                 self._est, self._est_arrival_s = est, pose.t_arrival_s
                 self._last_pose_t_s = frame.t_mocap_s if self._lockstep else pose.t_arrival_s
         if self._lockstep:
