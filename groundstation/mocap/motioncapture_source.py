@@ -4,6 +4,14 @@ The binding is blocking (``waitForNextFrame`` has no timeout) and exposes no cap
 
 * one daemon thread connects and waits for frames, and hands each to the loop with
   ``call_soon_threadsafe`` (``on_frame`` always runs on the loop thread);
+* every ``start`` gets its own stop ``Event`` and connection, handed to its own thread: ``stop`` sets that
+  event, and a thread still blocked in ``waitForNextFrame`` (the binding cannot be interrupted) sees it when
+  the call returns, even if a later ``start`` has begun a new thread meanwhile. Its frames are dropped twice:
+  the thread checks its event before handing a frame over, and the hand-over itself (on the loop thread)
+  checks it again, so nothing it read after ``stop`` returned reaches ``on_frame``. ``stop`` then waits (in a
+  worker thread, at most ``STOP_JOIN_S``) for the old thread to end, so its connection is normally closed
+  before a new one opens; a stream that has gone silent leaves it blocked, harmless (a daemon, its frames
+  dropped);
 * the frame's time is the receiver's monotonic clock **taken in that thread right after
   ``waitForNextFrame`` returns** (the closest to capture this library allows). This is the one
   source whose ``t_mocap_s`` is an arrival time; ``latency_ms`` is then NaN.
@@ -32,6 +40,8 @@ from groundstation.mocap.convert import NAN3, NAN4, Quat, to_enu
 log = logging.getLogger(__name__)
 
 Connector = Callable[[str, dict[str, str]], Any]  # motioncapture.connect(type, {"hostname": ...})
+
+STOP_JOIN_S = 0.25  # how long stop() waits for the reader to leave waitForNextFrame (a few frames at 100 Hz)
 
 
 def parse_address(address: str) -> tuple[str, dict[str, str]]:
@@ -77,10 +87,8 @@ class MotionCaptureSource:
         # capture time = arrival time here: clocks are trivially comparable, latency is not measurable
         self.checker = FrameChecker(cfg.stale_timeout_s, clocks_comparable=False)
         self._on_frame: Callable[[MocapFrame], None] | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._ready: asyncio.Future[None] | None = None
+        self._stop: threading.Event | None = None  # the running reader's own stop flag (a new one per start)
         self._extra_ids: dict[str, int] = {}
         self._frame_counter = 0
         self.error: str | None = None
@@ -92,52 +100,87 @@ class MotionCaptureSource:
             import motioncapture  # lazy: a C++ binding, only this source needs it
 
             connect = motioncapture.connect
+        if self._stop is not None:  # started twice without a stop: end the running reader first
+            await self.stop()
         self._on_frame = on_frame
-        self._loop = asyncio.get_running_loop()
-        self._ready = self._loop.create_future()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, args=(connect, kind, options), name="motioncapture",
-                                        daemon=True)
+        loop = asyncio.get_running_loop()
+        ready: asyncio.Future[None] = loop.create_future()
+        # this start's own flag: a reader of an earlier start keeps its own (set) flag and so always ends
+        stop = threading.Event()
+        self._stop = stop
+        self._thread = threading.Thread(target=self._run, args=(connect, kind, options, loop, ready, stop),
+                                        name="motioncapture", daemon=True)
         self._thread.start()
         try:
-            await asyncio.wait_for(asyncio.shield(self._ready), 10.0)
+            await asyncio.wait_for(asyncio.shield(ready), 10.0)
         except TimeoutError as exc:
-            self._stop.set()
+            await self.stop()
             raise ConnectionError(f"motioncapture {kind} {options}: no connection within 10 s") from exc
+        except BaseException:  # connect failed (or cancelled): the reader has ended or will on its flag
+            await self.stop()
+            raise
 
-    def _run(self, connect: Connector, kind: str, options: dict[str, str]) -> None:
-        loop = self._loop
-        assert loop is not None and self._ready is not None
-        ready = self._ready
+    def _run(self, connect: Connector, kind: str, options: dict[str, str], loop: asyncio.AbstractEventLoop,
+             ready: asyncio.Future[None], stop: threading.Event) -> None:
+        """Reader thread of one ``start``: reads only its own ``stop`` (never ``self._stop``, which a later
+        ``start`` replaces), and its connection ``mc`` is local, closed when the thread ends."""
         try:
             mc = connect(kind, options)
         except Exception as exc:
             loop.call_soon_threadsafe(_resolve, ready, ConnectionError(f"motioncapture {kind} {options}: {exc!r}"))
             return
-        loop.call_soon_threadsafe(_resolve, ready, None)
-        while not self._stop.is_set():
+        try:
+            loop.call_soon_threadsafe(_resolve, ready, None)
+        except RuntimeError:  # loop closed
+            return
+        while not stop.is_set():
             try:
                 mc.waitForNextFrame()
+                if stop.is_set():
+                    break
                 t = self._clock()
                 raw = [(name, rb.position, rb.rotation) for name, rb in mc.rigidBodies.items()]
                 converted = [(str(name), *pose_from_rigid_body(pos, rot, self.cfg.up_axis)) for name, pos, rot in raw]
             except Exception as exc:
+                if stop.is_set():
+                    break
                 self.error = repr(exc)
                 log.warning("motioncapture frame failed: %r", exc)
-                loop.call_soon_threadsafe(self.checker.bad_packet)
+                try:
+                    loop.call_soon_threadsafe(self._bad_packet, stop)
+                except RuntimeError:  # loop closed
+                    break
                 time.sleep(0.01)
                 continue
-            if self._stop.is_set():
+            if stop.is_set():  # stopped while converting: this reader delivers nothing more
                 break
             try:
-                loop.call_soon_threadsafe(self.handle_bodies, t, converted)
+                loop.call_soon_threadsafe(self._deliver, stop, t, converted)
             except RuntimeError:  # loop closed
                 break
 
+    def _deliver(self, stop: threading.Event, t_s: float,
+                 bodies: list[tuple[str, bool, tuple[float, float, float], Quat]]) -> None:
+        """Loop thread: a frame scheduled by a reader that has since been stopped is dropped here (``stop``
+        runs on this thread too, so after it returns none of that reader's frames gets through)."""
+        if not stop.is_set():
+            self.handle_bodies(t_s, bodies)
+
+    def _bad_packet(self, stop: threading.Event) -> None:
+        if not stop.is_set():
+            self.checker.bad_packet()
+
     async def stop(self) -> None:
-        self._stop.set()  # the thread ends after its current waitForNextFrame (daemon: never blocks exit)
+        stop, thread = self._stop, self._thread
+        self._stop = None
         self._thread = None
         self._on_frame = None
+        if stop is None:
+            return
+        stop.set()  # that reader ends after its current waitForNextFrame, delivering nothing more
+        if thread is not None and thread.is_alive() and thread is not threading.current_thread():
+            # bounded, off the loop: waitForNextFrame has no timeout, a silent stream keeps the (daemon) thread
+            await asyncio.to_thread(thread.join, STOP_JOIN_S)
 
     def stats(self) -> MocapStats:
         return self.checker.stats(self._clock())
