@@ -37,7 +37,7 @@ import viser
 from groundstation.messages import MocapPose
 from groundstation.security import check_dashboard_bind
 from groundstation.settings import Settings
-from groundstation.snapshot import EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
+from groundstation.snapshot import Event, EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
 from web.auth_proxy import AuthProxy
 from web.notify import Level, Notifier
 from web.panels import CommandSink, PanelContext, fmt, set_text
@@ -60,6 +60,31 @@ PLOT_EVERY = 3  # updates per plot redraw (10 Hz at 30 Hz)
 TEXT_EVERY = 6  # updates per status/panel text refresh (5 Hz)
 FLOWN_PATH_S = 20.0  # flown path shown, s
 AHEAD_S = 10.0  # reference path ahead, s
+
+
+def new_events(prev: Sequence[Event], cur: Sequence[Event]) -> Sequence[Event]:
+    """The events of ``cur`` that were not in ``prev``, for two snapshots' ``events`` in order.
+
+    A snapshot's events are the last ``loop.snapshot_events_max`` of an append-only log: from one snapshot to
+    the next, old events leave at the front and new ones arrive at the back. So the events both share are a
+    suffix of ``prev`` that is a prefix of ``cur``, and what follows it in ``cur`` is new. We take the longest
+    such overlap (compared by value: snapshots may be copies, e.g. from another process), so an event still in
+    the window is never reported twice, whatever the window's size (a remembered set of keys of a fixed size
+    re-reported every event beyond it, at every update). Byte-identical events (same time, level and text) can
+    be taken for the overlap and not reported: the same text at the same instant, already shown once.
+    Unchanged events (the loop hands out the same tuple until one is added) cost one identity check; otherwise
+    a candidate overlap length is rejected on its last element before any slice is compared.
+    """
+    if cur is prev:
+        return ()
+    n = min(len(prev), len(cur))
+    if n == 0:
+        return cur
+    last = prev[-1]
+    for k in range(n, 0, -1):
+        if (cur[k - 1] is last or cur[k - 1] == last) and tuple(cur[:k]) == tuple(prev[len(prev) - k:]):
+            return cur[k:]
+    return cur  # nothing in common: the window moved past everything we had (or the loop restarted)
 
 
 class DashboardPortError(RuntimeError):
@@ -179,10 +204,8 @@ class Dashboard:
         self._times: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
         self._plot_times: deque[float] = deque(maxlen=max(2, int(2 * update_hz / PLOT_EVERY)))
         self._durations: deque[float] = deque(maxlen=max(2, int(2 * update_hz)))
-        self._seen_events: deque[tuple[float, str]] = deque(maxlen=500)
-        self._last_failsafe = Failsafe.NONE
         first = snapshots.latest()
-        self._seen_events.extend((e.t_s, e.text) for e in first.events)  # history before we started: not news
+        self._last_events: tuple[Event, ...] = first.events  # history before we started: not news
         self._last_failsafe = first.supervisor.failsafe
 
     # ------------------------------------------------------------------------------------------ lifecycle
@@ -289,11 +312,10 @@ class Dashboard:
             else:
                 self.notifier.broadcast("failsafe cleared", sup.reason, Level.INFO)
             self._last_failsafe = sup.failsafe
-        for e in snap.events:
-            key = (e.t_s, e.text)
-            if key in self._seen_events:
-                continue
-            self._seen_events.append(key)
+        events = snap.events
+        fresh = new_events(self._last_events, events)
+        self._last_events = events
+        for e in fresh:
             if e.level is EventLevel.ERROR:
                 self.notifier.broadcast("error", e.text, Level.ERROR)
             elif e.level is EventLevel.WARNING:
