@@ -214,19 +214,30 @@ class SubmitCalls:
         raise NotImplementedError
 
     async def call(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        """Submit and await the outcome (from a coroutine on any event loop)."""
+        """Submit and await the outcome (from a coroutine on any event loop). On the timeout the command is
+        withdrawn (its future cancelled: the loop drops a command it has not started, so nothing runs after its
+        caller was told there was no reply); one already running finishes and shows in the snapshots."""
         fut = self.submit(command)
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
         except TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+            return _no_reply(fut, timeout_s)
 
     def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
-        """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread)."""
+        """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread); the
+        timeout withdraws the command as ``call`` does."""
+        fut = self.submit(command)
         try:
-            return self.submit(command).result(timeout_s)
+            return fut.result(timeout_s)
         except concurrent.futures.TimeoutError:
-            return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s")
+            return _no_reply(fut, timeout_s)
+
+
+def _no_reply(fut: concurrent.futures.Future[CommandOutcome], timeout_s: float) -> CommandOutcome:
+    """The outcome of a call that timed out: its command withdrawn (``fut`` cancelled) if not started."""
+    withdrawn = fut.cancel() or fut.cancelled()  # wrap_future's cancellation may have cancelled it already
+    what = "the command was withdrawn" if withdrawn else "the command is still running: see /state and the events"
+    return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s; {what}")
 
 
 class CommandQueue(SubmitCalls):

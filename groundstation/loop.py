@@ -458,6 +458,13 @@ class ControlLoop:
     async def _command_task(self) -> None:
         while self._running:
             pending = await self._commands.get()
+            try:
+                start = pending.reply.set_running_or_notify_cancel()  # False: its caller timed out and withdrew it
+            except RuntimeError:  # already answered (never expected): nothing to run for it
+                continue
+            if not start:
+                self.note_withdrawn(pending.command)
+                continue
             self._status_after_send = False  # a command may change the link (arm, mode): the next tick reads it
             try:
                 outcome = await self._handle(pending.command)
@@ -475,6 +482,10 @@ class ControlLoop:
             self._publish(t_snap, self._est, com_p, com_v, record=False)
             if not pending.reply.done():
                 pending.reply.set_result(replace(outcome, supervisor_state=self._sup.state.value))
+
+    def note_withdrawn(self, command: object) -> None:
+        """A command whose caller timed out before it ran, not run: one warning event (loop thread)."""
+        self._event(EventLevel.WARNING, f"{type(command).__name__}: dropped, its caller stopped waiting before it ran")
 
     # ------------------------------------------------------------------ the tick
     def _tick(self, now: float) -> None:

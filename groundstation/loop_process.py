@@ -93,6 +93,14 @@ class CommandRequest:
 
 
 @dataclass(frozen=True, slots=True)
+class CancelRequest:
+    """Parent -> child: the caller of ``req_id`` stopped waiting (its REST call timed out): drop the command if
+    the loop has not started it (``ControlLoop`` skips a command whose reply future was cancelled)."""
+
+    req_id: int
+
+
+@dataclass(frozen=True, slots=True)
 class StopRequest:
     """Parent -> child: land and disarm first when ``land_first`` (waiting up to ``land_timeout_s``, s), stop."""
 
@@ -233,6 +241,7 @@ class _ChildBridge:
         self._outbox: list[bytes] = []
         self._writer_on = False
         self.requests: asyncio.Queue[CommandRequest | StopRequest | None] = asyncio.Queue()  # None: parent gone
+        self.on_cancel: Any = None  # called with each CancelRequest's req_id (on the child's event loop)
         self.snapshots_dropped = 0
         self.gc: GcPacer | None = None  # set once the runtime runs (child_main)
         self._closed = False
@@ -257,6 +266,9 @@ class _ChildBridge:
                 continue
             if isinstance(msg, CommandRequest | StopRequest):
                 self.requests.put_nowait(msg)
+            elif isinstance(msg, CancelRequest):
+                if self.on_cancel is not None:
+                    self.on_cancel(msg.req_id)
             else:
                 log.error("control loop process: unexpected request %r dropped", type(msg).__name__)
 
@@ -376,10 +388,39 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
     bridge.send_control(Started(rt.realtime, rt.loop.mocap_config, os.getpid()))
     stop = StopRequest(land_first=True, land_timeout_s=60.0)
     pending: set[asyncio.Task[None]] = set()
+    replies: dict[int, concurrent.futures.Future[CommandOutcome]] = {}  # req_id -> the child loop's reply future
+    # withdrawn before their run_command submitted them (a CancelRequest follows its CommandRequest on the
+    # ordered socket, so each entry is consumed by its run_command)
+    withdrawn: set[int] = set()
+
+    def cancel(req_id: int) -> None:
+        fut = replies.get(req_id)
+        if fut is None:
+            withdrawn.add(req_id)
+        else:
+            fut.cancel()  # refused once the loop has started it (then its reply comes as usual)
+
+    bridge.on_cancel = cancel
 
     async def run_command(req: CommandRequest) -> None:
+        if req.req_id in withdrawn:
+            withdrawn.discard(req.req_id)
+            rt.loop.note_withdrawn(req.command)
+            bridge.send_control(CommandReply(req.req_id, CommandOutcome(
+                OutcomeStatus.FAILED, "dropped: the caller stopped waiting before it ran"), rt.loop.mocap_config))
+            return
         try:
-            outcome = await rt.commands.call(req.command, timeout_s=3600.0)  # the loop answers every command
+            fut = rt.commands.submit(req.command)
+            replies[req.req_id] = fut
+            try:
+                outcome = await asyncio.wrap_future(fut)  # the loop answers every command it runs
+            except asyncio.CancelledError:
+                task = asyncio.current_task()
+                if task is not None and task.cancelling():  # this task is being cancelled (shutdown)
+                    raise
+                outcome = CommandOutcome(OutcomeStatus.FAILED, "dropped: the caller stopped waiting before it ran")
+            finally:
+                replies.pop(req.req_id, None)
         except Exception as exc:  # a command that cannot even be queued: the parent gets the reason
             outcome = CommandOutcome(OutcomeStatus.FAILED, f"internal error: {exc!r}")
         bridge.send_snapshot(rt.loop.latest(), False)  # the command's effect, before its reply (as in one process)
@@ -437,6 +478,9 @@ class RemoteCommands(SubmitCalls):
         with self._lock:
             req_id = next(self._ids)
             self._pending[req_id] = fut
+        # a caller that stops waiting (its timeout) cancels ``fut``: the child then drops the command if its loop
+        # has not started it (a take-off must not run minutes after its REST call answered 502)
+        fut.add_done_callback(lambda f: self._cancelled(req_id) if f.cancelled() else None)
         try:
             self._owner.send(encode_control(CommandRequest(req_id, command)))
         except (BlockingIOError, InterruptedError):
@@ -445,6 +489,14 @@ class RemoteCommands(SubmitCalls):
         except Exception as exc:
             self._resolve(req_id, CommandOutcome(OutcomeStatus.REFUSED, f"control loop process unreachable: {exc}"))
         return fut
+
+    def _cancelled(self, req_id: int) -> None:
+        with self._lock:
+            self._pending.pop(req_id, None)
+        try:
+            self._owner.send(encode_control(CancelRequest(req_id)))
+        except Exception:  # the child is gone or not reading: nothing will run it either way
+            log.warning("could not withdraw command %d from the control loop process", req_id)
 
     def _resolve(self, req_id: int, outcome: CommandOutcome) -> None:
         with self._lock:
@@ -704,6 +756,6 @@ def make_runtime(settings: Settings) -> Any:
     return build_runtime(settings)
 
 
-__all__ = ["CommandReply", "CommandRequest", "ProcessRuntime", "RemoteCommands", "RemoteLoop", "RemoteRecorder",
-           "StartFailed", "Started", "StopRequest", "Stopped", "child_main", "decode", "encode_control",
-           "encode_snapshot", "make_runtime"]
+__all__ = ["CancelRequest", "CommandReply", "CommandRequest", "ProcessRuntime", "RemoteCommands", "RemoteLoop",
+           "RemoteRecorder", "StartFailed", "Started", "StopRequest", "Stopped", "child_main", "decode",
+           "encode_control", "encode_snapshot", "make_runtime"]
