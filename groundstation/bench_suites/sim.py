@@ -307,9 +307,7 @@ def bench_breakdown(frames: int) -> dict[str, float]:
             both = ap.would_skip_pass(t_end)
             merged = (both or ap.would_skip_pass(t_probe)) and ph.step(ap.flight, ap.servo, 10, 5) == 10
             c1 = clock()
-            if merged:
-                ap.skip_checked_pass(t_probe)
-            else:
+            if not merged:
                 v._autopilot_tick()  # noqa: SLF001
             c2 = clock()
             if not merged:
@@ -317,8 +315,10 @@ def bench_breakdown(frames: int) -> dict[str, float]:
             c3 = clock()
             _, crashed, on_ground = ph.pass_flags()
             if merged and both and not crashed and not on_ground:
-                ap.skip_checked_pass(t_end)
+                ap.skip_checked_pass(t_end)  # both skipped passes in one call, as the vehicle does
             else:
+                if merged:
+                    ap.skip_checked_pass(t_probe)
                 v._autopilot_tick()  # noqa: SLF001
             c4 = clock()
             t_us += 10_000

@@ -504,8 +504,9 @@ class SimVehicle:
     def _poll_ack(self, t_k_ns: int) -> None:
         """One lockstep wait: ``_poll_mavlink(poll_s, until_ack_ns=t_k_ns)`` on the registered poll object, without
         the real-time branches: block up to ``poll_s``, apply the datagrams in arrival order, return once the ack is
-        in (or nothing more is there: the caller polls again). A hot datagram from a known peer goes straight to
-        ``_on_hot`` (what ``_on_datagram`` does with it, without its own call and checks)."""
+        in (or nothing more is there: the caller polls again). A hot datagram from a known peer whose parser holds no
+        partial packet (``_hot_parsers``) goes straight to ``_on_hot`` (what ``_on_datagram`` does with it, without
+        its own call and checks)."""
         pc = time.perf_counter
         t0 = pc()
         r = self._poller.poll(self._poll_ms)
