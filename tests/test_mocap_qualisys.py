@@ -44,8 +44,9 @@ def data_packet(t_us: int, frame: int, bodies: list[tuple[tuple[float, float, fl
 
 
 class FakeQtm:
-    def __init__(self, frames: list[bytes]) -> None:
+    def __init__(self, frames: list[bytes], mute: bool = False) -> None:
         self.frames = frames
+        self.mute = mute  # answers the version handshake, then nothing (a hung QTM)
         self.commands: list[str] = []
         self.server: asyncio.AbstractServer | None = None
         self.port = 0
@@ -69,6 +70,8 @@ class FakeQtm:
                 self.commands.append(cmd)
                 if cmd.startswith("version"):
                     writer.write(packet(CMD, b"Version set to 1.20\0"))
+                elif self.mute:
+                    pass
                 elif cmd == "getparameters 6d":
                     writer.write(packet(XML, XML_6D + b"\0"))
                 elif cmd.startswith("streamframes allframes"):
@@ -126,6 +129,20 @@ def test_stream_from_fake_qtm_server() -> None:
                 assert missing is not None and not missing.tracked
                 assert qtm.commands[:3] == ["version 1.20", "getparameters 6d", "streamframes allframes 6d"]
             assert await until(lambda: "streamframes stop" in qtm.commands)
+
+    run(body)
+
+
+def test_a_qtm_that_stops_answering_after_the_handshake_is_a_typed_error_not_a_hang() -> None:
+    """qtm_rt bounds each request by the connection's timeout: the source's start, and with it the loop's command
+    queue that runs ``SetMocapSource``, does not wait for ever on a hung QTM."""
+    async def body() -> None:
+        async with FakeQtm([], mute=True) as qtm:
+            src = QualisysSource(MocapConfig(kind=MocapKind.QUALISYS, address=f"127.0.0.1:{qtm.port}"),
+                                 connect_timeout_s=0.5)
+            with pytest.raises(MocapConnectError):
+                await asyncio.wait_for(src.start(lambda f: None), 5.0)  # TimeoutError here would be the hang
+            assert qtm.commands[:2] == ["version 1.20", "getparameters 6d"] and not src.connected
 
     run(body)
 
