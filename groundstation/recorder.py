@@ -4,7 +4,9 @@ The loop hands every published ``Snapshot`` to ``push`` (a reference to an immut
 copy, never blocks: a bounded queue, rows are counted as dropped when it is full). A background
 thread formats and writes the rows, flushes (and fsyncs) at least every second, so a crash loses at
 most ~1 s. Disk errors (disk full, ...) stop the recording with ``status().error`` set; the flight is
-not affected.
+not affected. ``start`` and ``stop`` never wait for a writer either: each recording has its own queue, stop
+event and thread, so a stopped recording's writer drains its queue and writes its summary and plot while the
+next recording may already run (``Recorder`` docstring).
 
 Format: a CSV whose header names every column with its unit suffix (``_m``, ``_m_s``, ``_rad``,
 ``_N``, ``_us``, ...; text/flag columns have none). It holds everything the thesis's 33-column file
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import os
 import queue
@@ -40,6 +43,8 @@ _NAN = float("nan")
 _NAN3 = (_NAN, _NAN, _NAN)
 _FLUSH_S = 1.0
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+log = logging.getLogger(__name__)
 
 
 def _v3(prefix: str, unit: str, get: Callable[[Snapshot], tuple[float, float, float] | None]
@@ -250,17 +255,39 @@ def recording_path(data_dir: Path, name: str) -> Path | None:
     return p if p.is_file() else None
 
 
+class _Session:
+    """One recording: its file, its bounded queue, its stop event and its writer thread. A recording that was
+    stopped keeps its own queue and thread until the writer has drained every queued row and written the
+    summary and plot, while the next recording (a new ``_Session``) may already be running."""
+
+    __slots__ = ("path", "fh", "q", "stop", "thread", "active", "dropped")
+
+    def __init__(self, path: Path, fh: object, queue_size: int) -> None:
+        self.path = path
+        self.fh = fh
+        self.q: queue.Queue[Snapshot | None] = queue.Queue(maxsize=queue_size)
+        self.stop = threading.Event()  # set by Recorder.stop: the writer drains what is queued, then finishes
+        self.thread: threading.Thread | None = None
+        self.active = True  # rows are accepted (False after stop or a disk error)
+        self.dropped = 0  # rows refused because the queue was full
+
+
 class Recorder:
-    """Start/stop from the loop thread; the writer thread does all file I/O."""
+    """Start/stop from the loop thread; each recording's writer thread does all its file I/O.
+
+    No method the loop calls (``push``, ``start``, ``stop``, ``status``) waits for a writer: ``stop`` sets the
+    recording's stop event (and queues a wake-up only if there is room), ``start`` never joins the previous
+    writer, which may still be draining its queue or writing its summary and plot: several finishing writers
+    can coexist, each with its own queue, so every row queued before ``stop`` is written. ``wait`` (tests,
+    shutdown) joins them all."""
 
     def __init__(self, data_dir: Path, queue_size: int = 4096) -> None:
         self._dir = Path(data_dir)
-        self._q: queue.Queue[Snapshot | None] = queue.Queue(maxsize=queue_size)
+        self._queue_size = queue_size
         self._lock = threading.Lock()
         self._status = RecorderStatus()
-        self._thread: threading.Thread | None = None
-        self._active = False
-        self._dropped = 0
+        self._current: _Session | None = None  # the latest recording (running or stopped)
+        self._writers: list[threading.Thread] = []  # writer threads not known to have ended
 
     # -- loop side ------------------------------------------------------------------------------
     def status(self) -> RecorderStatus:
@@ -268,50 +295,83 @@ class Recorder:
             return self._status
 
     def push(self, snap: Snapshot) -> None:
-        if not self._active:
+        s = self._current
+        if s is None or not s.active:
             return
         try:
-            self._q.put_nowait(snap)
+            s.q.put_nowait(snap)
         except queue.Full:
-            self._dropped += 1
+            s.dropped += 1
 
     def start(self, name: str | None = None) -> str:
-        """Open ``<data_dir>/<name>.csv`` (``ValueError`` for a bad name, ``OSError`` if it cannot)."""
-        if self._active:
+        """Open ``<data_dir>/<name>.csv`` (``ValueError`` for a bad name, ``OSError`` if it cannot).
+
+        Without a name: ``flight_<date>_<time>``, with ``_2``, ``_3``, ... when that file exists (two recordings
+        started in the same second). Never waits for a previous recording's writer."""
+        cur = self._current
+        if cur is not None and cur.active:
             raise ValueError("already recording")
-        if self._thread is not None:
-            self._thread.join(timeout=30.0)  # the previous recording's summary/plots
-        stem = name or time.strftime("flight_%Y%m%d_%H%M%S")
-        if not _NAME_RE.match(stem):
-            raise ValueError(f"recording name must match {_NAME_RE.pattern}, got {stem!r}")
+        if name and not _NAME_RE.match(name):
+            raise ValueError(f"recording name must match {_NAME_RE.pattern}, got {name!r}")
         self._dir.mkdir(parents=True, exist_ok=True)
-        path = self._dir / f"{stem}.csv"
-        if path.exists():
-            raise ValueError(f"recording {path.name} already exists")
-        fh = open(path, "w", newline="")  # noqa: SIM115 - owned by the writer thread
-        self._dropped = 0
+        path, fh = self._open(name)
+        s = _Session(path, fh, self._queue_size)
         with self._lock:
             self._status = RecorderStatus(recording=True, path=str(path))
-        self._q = queue.Queue(maxsize=self._q.maxsize)
-        self._active = True
-        self._thread = threading.Thread(target=self._writer, args=(fh, path, self._q), name="gs-recorder",
+            self._current = s
+            self._writers = [t for t in self._writers if t.is_alive()]
+            s.thread = threading.Thread(target=self._writer, args=(s,), name=f"gs-recorder-{path.stem}",
                                         daemon=True)
-        self._thread.start()
+            self._writers.append(s.thread)
+        s.thread.start()
         return str(path)
 
+    def _open(self, name: str | None) -> tuple[Path, object]:
+        """Create the CSV exclusively (a file that exists is never truncated, even one a finishing writer of an
+        earlier recording still writes)."""
+        if name:
+            path = self._dir / f"{name}.csv"
+            try:
+                return path, open(path, "x", newline="")  # noqa: SIM115 - owned by the writer thread
+            except FileExistsError:
+                raise ValueError(f"recording {path.name} already exists") from None
+        base = time.strftime("flight_%Y%m%d_%H%M%S")
+        for k in range(1, 1000):
+            path = self._dir / (f"{base}.csv" if k == 1 else f"{base}_{k}.csv")
+            try:
+                return path, open(path, "x", newline="")  # noqa: SIM115 - owned by the writer thread
+            except FileExistsError:
+                continue
+        raise OSError(f"no free default recording name for {base} in {self._dir}")
+
     def stop(self) -> str:
-        """Stop; the summary and plot are written by the thread. Returns the CSV path."""
-        self._active = False
+        """Stop; the writer drains every row queued so far, then writes the summary and plot. Returns the CSV
+        path. Never blocks: the stop event is what the writer waits on; the ``None`` put (only when the queue
+        has room) merely wakes it sooner."""
+        s = self._current
+        if s is None:
+            return self.status().path
+        with self._lock:  # the writer's progress updates read ``active`` under the lock: no 'recording' after this
+            s.active = False
+            st = self._status
+            if self._current is s and st.recording:
+                self._status = RecorderStatus(False, st.path, st.rows, s.dropped, st.error)
+        s.stop.set()
         try:
-            self._q.put(None, timeout=1.0)
+            s.q.put_nowait(None)
         except queue.Full:
-            pass
-        return self.status().path
+            pass  # the writer sees the event after its next get
+        return str(s.path)
 
     def wait(self, timeout_s: float = 30.0) -> None:
-        """Wait for the writer (tests, shutdown)."""
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        """Wait for every writer, the finishing ones included (tests, shutdown); ``timeout_s`` in all."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            writers = list(self._writers)
+        for t in writers:
+            t.join(max(0.0, deadline - time.monotonic()))
+        with self._lock:
+            self._writers = [t for t in self._writers if t.is_alive()]
 
     def list(self) -> list[Path]:
         return list_recordings(self._dir)
@@ -320,9 +380,21 @@ class Recorder:
         return recording_path(self._dir, name)
 
     # -- writer thread --------------------------------------------------------------------------
-    def _writer(self, fh: object, path: Path, q: queue.Queue[Snapshot | None]) -> None:
+    def _set_status(self, s: _Session, st: RecorderStatus) -> None:
+        """The status shows the latest recording only: an earlier one still finishing does not overwrite it."""
+        with self._lock:
+            if self._current is s:
+                self._status = st
+
+    def _progress(self, s: _Session, rows: int) -> None:
+        with self._lock:
+            if self._current is s:
+                self._status = RecorderStatus(s.active, str(s.path), rows, s.dropped)
+
+    def _writer(self, s: _Session) -> None:
         import io
 
+        fh, path, q = s.fh, s.path, s.q
         assert isinstance(fh, io.TextIOWrapper)
         w = csv.writer(fh)
         rows = 0
@@ -334,11 +406,13 @@ class Recorder:
         try:
             w.writerow(HEADER)
             while True:
-                try:
-                    snap: Snapshot | None = q.get(timeout=0.2)
+                try:  # once stopped: take what is left without waiting, then finish
+                    snap: Snapshot | None = q.get_nowait() if s.stop.is_set() else q.get(timeout=0.2)
                 except queue.Empty:
+                    if s.stop.is_set():
+                        break
                     snap = _EMPTY
-                if snap is None:
+                if snap is None:  # the wake-up of stop: nothing was queued after it
                     break
                 if snap is not _EMPTY:
                     w.writerow(format_row(snap))
@@ -350,8 +424,7 @@ class Recorder:
                         errors.add(snap.com.p_m, snap.reference.p_m)
                         trace.add(snap.t_s, snap.com.p_m, snap.reference.p_m)
                     if rows % 64 == 0:
-                        with self._lock:
-                            self._status = RecorderStatus(True, str(path), rows, self._dropped)
+                        self._progress(s, rows)
                 if time.monotonic() - last_flush >= _FLUSH_S:  # durability: lose at most ~1 s
                     fh.flush()
                     os.fsync(fh.fileno())
@@ -359,15 +432,16 @@ class Recorder:
             fh.flush()
         except OSError as exc:  # disk full, removed medium...: stop recording, flight continues
             error = f"recording stopped: {exc.strerror or exc}"
-            self._active = False
+            s.active = False
         finally:
+            s.fh = None
             try:
                 fh.close()
             except OSError as exc:
                 error = error or f"recording stopped: {exc.strerror or exc}"
-        with self._lock:
-            self._status = RecorderStatus(False, str(path), rows, self._dropped, error)
+        self._set_status(s, RecorderStatus(False, str(path), rows, s.dropped, error))
         if error:
+            log.error("%s: %s (%d rows written)", path.name, error, rows)
             return
         try:
             summ = errors.summary(rows, (t_last - t_first) if rows > 1 else 0.0)
@@ -377,8 +451,8 @@ class Recorder:
                 t_plot, p_plot, r_plot = trace.series()
                 plot(Path(f"{stem}.png"), [t - t_plot[0] for t in t_plot], p_plot, r_plot, path.name)
         except Exception as exc:  # summary/plot failure must not hide the CSV
-            with self._lock:
-                self._status = RecorderStatus(False, str(path), rows, self._dropped, f"summary failed: {exc!r}")
+            log.error("%s: summary failed: %r", path.name, exc)
+            self._set_status(s, RecorderStatus(False, str(path), rows, s.dropped, f"summary failed: {exc!r}"))
 
 
 _EMPTY: Snapshot = Snapshot(seq=-1)  # 'no row this time' marker of the writer loop
