@@ -50,6 +50,7 @@ _FF_FLIGHT, _FF_FLIGHT_AT = struct.Struct("=5d"), 8 * ff.F_ARMED  # F_ARMED, F_R
 _FF_SERVO_ON_AT, _FF_SERVO_TGT_AT, _FF_SCALE_AT = 8 * ff.F_SERVO_ON, 8 * ff.F_SERVO_TGT, 8 * ff.F_SCALE
 _FF_BAT, _FF_BAT_AT = struct.Struct("=4d"), 8 * ff.F_BAT_SOC  # F_BAT_SOC, F_BAT_I, F_BAT_MAH, F_BAT_V
 _FF_CRASH_IN, _FF_CRASH_AT = struct.Struct("=3d"), 8 * ff.F_CRASH_TIMER  # F_CRASH_TIMER, F_CRASHED, F_LAST_SPEED
+_FF_CRASHED_AT = 8 * ff.F_CRASHED
 _FF_OUT = struct.Struct("=9d")  # F_CRASH_TIMER, F_CRASHED, F_LAST_SPEED, F_ATT_ERR, F_PWM..F_PWM + 3, F_SPOOL
 _FF_I1, _FF_I3, _FF_PROBE_AT = struct.Struct("=q"), struct.Struct("=3q"), 8 * ff.I_PROBE
 _FF_IOUT = struct.Struct("=9q")  # I_STEP, I_TICK, I_NEXT_TICK, ..., I_TICKS
@@ -202,6 +203,8 @@ class QuadArmPhysics:
         self._servo_speed = config.arm.servo_speed_rad_s
         self._torque_applied = False
         self._grasped: int | None = None
+        # the free-flight kernel's last outputs are in its vectors, not yet in the Python-side state (_ff_pull)
+        self._ff_out_pending = False
         self._init_world(self._seed)
         self._ff_warm_up()
 
@@ -270,6 +273,8 @@ class QuadArmPhysics:
 
         They alias MjData's own buffers (valid as long as this MjData, rebound on every rebuild).
         """
+        if self._ff_out_pending:
+            self._ff_pull()  # (the kernel is un-synced below: its outputs first)
         d, idx = self._data, self._idx
         self._qpos = memoryview(d.qpos)
         self._qvel = memoryview(d.qvel)
@@ -290,6 +295,8 @@ class QuadArmPhysics:
         self._mcp1_stale = True
 
     def _make_disturbances(self, dcfg: DisturbanceConfig) -> None:
+        if self._ff_out_pending:
+            self._ff_pull()  # (the kernel is un-synced below: its outputs first)
         cfg = self._cfg
         self._wind = Wind(dcfg.wind, self._rng_wind)
         self._ground = GroundEffect(dcfg.ground_effect, self._rng_ground, cfg.airframe.rotor_diameter_m)
@@ -347,6 +354,8 @@ class QuadArmPhysics:
     def set_disturbances(self, cfg: DisturbanceConfig) -> None:
         """Swap the disturbance configuration mid-run. Random streams continue; the battery keeps its charge."""
         with self._lock:
+            if self._ff_out_pending:
+                self._ff_pull()  # the battery's charge, as the kernel left it
             old = self._battery
             w = hover_weight_N(self._cfg.airframe.mass_kg)
             self._battery = Battery(cfg.battery, w, self._cfg.motors.mot_thst_expo)
@@ -421,6 +430,8 @@ class QuadArmPhysics:
             if servo is not self._applied_servo:
                 # the same object again changes nothing: its values were applied, and only reset/rebuild (which
                 # clear _applied_servo) or another servo input change what applying it would
+                if self._ff_out_pending:
+                    self._ff_pull()  # the servo target, as the kernel left it
                 self._apply_servo_inputs(servo)
                 self._applied_servo = servo
                 self._ff_servo_stale = True  # the kernel's copy of the servo's command and mode
@@ -433,11 +444,11 @@ class QuadArmPhysics:
                 if not remaining:
                     self._ff_synced = True
                     return n_steps
-                self._ff_synced = False  # the Python ticks below move the state on
-                if self._step_count == probe:
-                    return n_steps - remaining
-            else:
-                self._ff_synced = False
+            if self._ff_out_pending:
+                self._ff_pull()  # the Python ticks below read and move the state on
+            self._ff_synced = False
+            if self._step_count == probe:
+                return n_steps - remaining
             model, data, mj_step = self._model, self._data, mujoco.mj_step
             while remaining > 0:
                 if self._step_count == probe:
@@ -463,6 +474,8 @@ class QuadArmPhysics:
         with self._lock:
             if self._state_cache is not None:
                 return self._state_cache
+            if self._ff_out_pending:
+                self._ff_pull()
             qp, qv, vq, vd, idx, act = self._qpos, self._qvel, self._vq, self._vd, self._idx, self._act
             b = self._battery
             self._state_cache = PhysicsState(
@@ -569,6 +582,8 @@ class QuadArmPhysics:
     # ------------------------------------------------------------------ the compiled free-flight path
     def _ff_setup(self) -> None:
         """(Re)bind the free-flight kernel to this MjData and load its constants (physics_jit's layout)."""
+        if self._ff_out_pending:
+            self._ff_pull()  # from the vectors about to be replaced
         self._ff_dirty = False
         ctl = self._controller
         self._ff_ok = (self._ff_allowed and ff.FREE_FLIGHT_AVAILABLE and isinstance(ctl, JitAcroController)
@@ -635,21 +650,32 @@ class QuadArmPhysics:
         _FF_I1.pack_into(ib, _FF_PROBE_AT, probe)
         remaining: int = ff.free_flight(*self._ff_args, n_steps)
         self._step_count, self._tick_index, self._next_tick_step, _, _, _, _, _, ticks = _FF_IOUT.unpack_from(ib)
-        if ticks:  # I_TICKS
-            timer, crashed, last_speed, att, p0, p1, p2, p3, spool = _FF_OUT.unpack_from(fb, _FF_CRASH_AT)
-            pwm = (int(p0), int(p1), int(p2), int(p3))  # F_PWM..F_PWM + 3
-            ctl = self._controller
-            ctl.pwm_us = self._pwm = pwm  # type: ignore[assignment]
-            ctl.spool = _SPOOLS[int(spool)]
-            ctl.att_error_rad = self._att_error_rad = att
+        if ticks:  # I_TICKS: the crash and ground flags now (pass_flags reads them every frame), the rest when read
+            cr.crashed = _FF_D1.unpack_from(fb, _FF_CRASHED_AT)[0] != 0.0
             self._on_ground = False
-            self._servo_target_rad = _FF_D1.unpack_from(fb, _FF_SERVO_TGT_AT)[0]
-            cr.timer_s, cr.crashed, cr.last_speed = timer, crashed != 0.0, last_speed
-            cr.was_touching = False
-            if self._ff_bat_on:
-                b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = _FF_BAT.unpack_from(fb, _FF_BAT_AT)
-                b.thrust_scale = _FF_D1.unpack_from(fb, _FF_SCALE_AT)[0]
+            self._ff_out_pending = True
         return remaining
+
+    def _ff_pull(self) -> None:
+        """The free-flight kernel's outputs of its last call with ticks into the Python-side state: PWM, spool and
+        attitude error (here and on the controller), the servo target, the crash check's timer, speed and contact,
+        the battery. They stay in the kernel's vectors until Python reads them or un-syncs the kernel (``state``, a
+        Python tick, new servo inputs, new disturbances, a rebuild, the kernel's rebind: each calls this first while
+        ``_ff_out_pending``); in free flight the kernel reads its own copy, so the frames between cost nothing."""
+        self._ff_out_pending = False
+        fb, cr, b = self._ff_fb, self._crash, self._battery
+        timer, crashed, last_speed, att, p0, p1, p2, p3, spool = _FF_OUT.unpack_from(fb, _FF_CRASH_AT)
+        pwm = (int(p0), int(p1), int(p2), int(p3))  # F_PWM..F_PWM + 3
+        ctl = self._controller
+        ctl.pwm_us = self._pwm = pwm  # type: ignore[assignment]
+        ctl.spool = _SPOOLS[int(spool)]
+        ctl.att_error_rad = self._att_error_rad = att
+        self._servo_target_rad = _FF_D1.unpack_from(fb, _FF_SERVO_TGT_AT)[0]
+        cr.timer_s, cr.crashed, cr.last_speed = timer, crashed != 0.0, last_speed
+        cr.was_touching = False
+        if self._ff_bat_on:
+            b.soc_01, b.current_A, b.consumed_mAh, b.voltage_v = _FF_BAT.unpack_from(fb, _FF_BAT_AT)
+            b.thrust_scale = _FF_D1.unpack_from(fb, _FF_SCALE_AT)[0]
 
     # ------------------------------------------------------------------ servo and gripper
     def _apply_servo_inputs(self, servo: ServoInputs) -> None:
