@@ -622,7 +622,8 @@ class QuadArmPhysics:
         self._ff_args = (f, iv)
 
     def _free_flight(self, flight: FlightInputs, n_steps: int, probe: int = -1) -> int:
-        """Run ``n_steps`` in the compiled kernel as far as it goes; sync the Python-side state; return the rest.
+        """Run ``n_steps`` in the compiled kernel as far as it goes; return the rest. The step counters and the crash
+        and ground flags are synced now, the kernel's other outputs when read (``_ff_pull``).
 
         The vectors are read and written through their bytes, runs of neighbouring entries by one precompiled
         struct (``_FF_*``: the same float64/int64 values as element by element)."""
