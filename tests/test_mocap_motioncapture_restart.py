@@ -89,15 +89,21 @@ def _connection_of(f: MocapFrame) -> int:
     return int(b.p_m[0])
 
 
+async def _started(n_frames: int) -> tuple[GatedBackend, MotionCaptureSource, list[MocapFrame], Any]:
+    """A started source on a gated backend whose first connection has delivered ``n_frames`` frames."""
+    backend = GatedBackend()
+    src = _source(backend)
+    first: list[MocapFrame] = []
+    await src.start(first.append)
+    old = backend.connections[0]
+    old.release(n_frames)
+    assert await until(lambda: len(first) == n_frames)
+    return backend, src, first, old
+
+
 def test_stop_then_start_leaves_one_reader() -> None:
     async def body() -> None:
-        backend = GatedBackend()
-        src = _source(backend)
-        first: list[MocapFrame] = []
-        await src.start(first.append)
-        old = backend.connections[0]
-        old.release(3)
-        assert await until(lambda: len(first) == 3)
+        backend, src, first, old = await _started(3)
         assert await until(old.waiting.is_set)  # the reader is blocked in waitForNextFrame, as in the field
         await src.stop()
         second: list[MocapFrame] = []
@@ -127,13 +133,7 @@ def test_a_frame_queued_before_stop_is_not_delivered_after_it() -> None:
     """The reader handed a frame to the loop just before ``stop``; the restarted source must not receive it."""
 
     async def body() -> None:
-        backend = GatedBackend()
-        src = _source(backend)
-        first: list[MocapFrame] = []
-        await src.start(first.append)
-        old = backend.connections[0]
-        old.release()
-        assert await until(lambda: len(first) == 1)
+        backend, src, first, old = await _started(1)
         old.read.clear()
         old.release()
         # hold the loop thread (synchronously) while the reader reads the frame and queues its hand-over

@@ -100,19 +100,24 @@ def test_restart_while_the_previous_writer_plots_returns_at_once(tmp_path: Path,
     assert rec.status() == recmod.RecorderStatus(False, str(b), 100, 0, "")
 
 
-def test_stop_with_a_full_queue_returns_at_once_and_the_writer_writes_every_queued_row(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    gate = threading.Event()  # the disk stalls on the first row until the test opens the gate
-    first = threading.Event()
+def _stall_first_row(monkeypatch: pytest.MonkeyPatch) -> tuple[threading.Event, threading.Event]:
+    """The writer stalls on the first row it formats (of seq 0) until ``gate`` is set; ``first``: it got there."""
+    gate, first = threading.Event(), threading.Event()
     real = recmod.format_row
 
     def stalled(s: Any) -> list[str]:
-        if not first.is_set():
+        if s.seq == 0 and not first.is_set():
             first.set()
             gate.wait(30.0)
         return real(s)
 
     monkeypatch.setattr(recmod, "format_row", stalled)
+    return gate, first
+
+
+def test_stop_with_a_full_queue_returns_at_once_and_the_writer_writes_every_queued_row(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gate, first = _stall_first_row(monkeypatch)  # the disk stalls on the first row until the test opens the gate
     rec = Recorder(tmp_path, queue_size=16)
     path = Path(rec.start("stall"))
     rec.push(snap(0))
@@ -141,17 +146,7 @@ def test_stop_with_a_full_queue_returns_at_once_and_the_writer_writes_every_queu
 
 def test_start_while_the_previous_writer_drains_is_allowed_and_loses_nothing(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    gate = threading.Event()
-    first = threading.Event()
-    real = recmod.format_row
-
-    def stalled(s: Any) -> list[str]:
-        if s.seq == 0 and not first.is_set():
-            first.set()
-            gate.wait(30.0)
-        return real(s)
-
-    monkeypatch.setattr(recmod, "format_row", stalled)
+    gate, first = _stall_first_row(monkeypatch)
     rec = Recorder(tmp_path, queue_size=16)
     a = Path(rec.start("drain_a"))
     for k in range(10):
