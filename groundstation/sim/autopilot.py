@@ -399,6 +399,14 @@ def euler_rate_to_body_rate(roll: float, pitch: float, er: tuple[float, float, f
     return (er[0] - sp * er[2], cr * er[1] + sr * cp * er[2], -sr * er[1] + cp * cr * er[2])
 
 
+def _memo_decode(memo: dict[int, float], pwm_us: int, decode: Any, cal: Any) -> float:
+    """``memo[pwm_us]``, decoded by ``decode(pwm_us, cal)`` and kept on a miss (0 us, released: 0.0)."""
+    v = memo.get(pwm_us)
+    if v is None:
+        v = memo[pwm_us] = 0.0 if pwm_us == 0 else decode(pwm_us, cal)
+    return v
+
+
 def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -1210,19 +1218,8 @@ class ArduCopterSim:
             memo = self._rc_memo = (memo[0], {}, {}, {}, {})
         _, m_r, m_p, m_y, m_t = memo
         cal = memo[0].rc
-        s_r = m_r.get(r)
-        if s_r is None:
-            s_r = m_r[r] = 0.0 if r == 0 else norm_input_dz(r, cal[0])
-        s_p = m_p.get(p)
-        if s_p is None:
-            s_p = m_p[p] = 0.0 if p == 0 else norm_input_dz(p, cal[1])
-        s_y = m_y.get(y)
-        if s_y is None:
-            s_y = m_y[y] = 0.0 if y == 0 else norm_input_dz(y, cal[3])
-        thr = m_t.get(t)
-        if thr is None:
-            thr = m_t[t] = 0.0 if t == 0 else throttle_control_in(t, cal[2])
-        return s_r, s_p, s_y, thr
+        return (_memo_decode(m_r, r, norm_input_dz, cal[0]), _memo_decode(m_p, p, norm_input_dz, cal[1]),
+                _memo_decode(m_y, y, norm_input_dz, cal[3]), _memo_decode(m_t, t, throttle_control_in, cal[2]))
 
     def _pilot_climb_rate_m_s(self) -> float:
         """``get_pilot_desired_climb_rate``: 0 without RC or in radio failsafe."""
