@@ -210,6 +210,10 @@ class PendingCommand:
 class SubmitCalls:
     """``call``/``call_blocking`` on top of a ``submit(command) -> Future`` (CommandQueue and its wrappers)."""
 
+    # a cancelled reply future proves the command will not run (the loop takes it in this process); False where
+    # the cancel only asks (the loop's own process: its loop may have started the command before the request came)
+    withdraw_is_certain = True
+
     def submit(self, command: Command) -> concurrent.futures.Future[CommandOutcome]:
         raise NotImplementedError
 
@@ -221,7 +225,7 @@ class SubmitCalls:
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), timeout_s)
         except TimeoutError:
-            return _no_reply(fut, timeout_s)
+            return _no_reply(fut, timeout_s, self.withdraw_is_certain)
 
     def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
         """Submit and wait (from a foreign thread, e.g. a viser callback; never from the loop thread); the
@@ -230,13 +234,18 @@ class SubmitCalls:
         try:
             return fut.result(timeout_s)
         except concurrent.futures.TimeoutError:
-            return _no_reply(fut, timeout_s)
+            return _no_reply(fut, timeout_s, self.withdraw_is_certain)
 
 
-def _no_reply(fut: concurrent.futures.Future[CommandOutcome], timeout_s: float) -> CommandOutcome:
+def _no_reply(fut: concurrent.futures.Future[CommandOutcome], timeout_s: float, certain: bool) -> CommandOutcome:
     """The outcome of a call that timed out: its command withdrawn (``fut`` cancelled) if not started."""
     withdrawn = fut.cancel() or fut.cancelled()  # wrap_future's cancellation may have cancelled it already
-    what = "the command was withdrawn" if withdrawn else "the command is still running: see /state and the events"
+    if not withdrawn:
+        what = "the command is still running: see /state and the events"
+    elif certain:
+        what = "the command was withdrawn"
+    else:
+        what = "the command is withdrawn unless the control loop had started it (then the event 'dropped' is missing)"
     return CommandOutcome(OutcomeStatus.FAILED, f"no reply from the control loop within {timeout_s} s; {what}")
 
 

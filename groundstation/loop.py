@@ -463,7 +463,7 @@ class ControlLoop:
             except RuntimeError:  # already answered (never expected): nothing to run for it
                 continue
             if not start:
-                self.note_withdrawn(pending.command)
+                self._note_withdrawn(pending.command)
                 continue
             self._status_after_send = False  # a command may change the link (arm, mode): the next tick reads it
             try:
@@ -483,7 +483,7 @@ class ControlLoop:
             if not pending.reply.done():
                 pending.reply.set_result(replace(outcome, supervisor_state=self._sup.state.value))
 
-    def note_withdrawn(self, command: object) -> None:
+    def _note_withdrawn(self, command: object) -> None:
         """A command whose caller timed out before it ran, not run: one warning event (loop thread)."""
         self._event(EventLevel.WARNING, f"{type(command).__name__}: dropped, its caller stopped waiting before it ran")
 

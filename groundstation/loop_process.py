@@ -403,15 +403,12 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
     bridge.on_cancel = cancel
 
     async def run_command(req: CommandRequest) -> None:
-        if req.req_id in withdrawn:
-            withdrawn.discard(req.req_id)
-            rt.loop.note_withdrawn(req.command)
-            bridge.send_control(CommandReply(req.req_id, CommandOutcome(
-                OutcomeStatus.FAILED, "dropped: the caller stopped waiting before it ran"), rt.loop.mocap_config))
-            return
         try:
             fut = rt.commands.submit(req.command)
             replies[req.req_id] = fut
+            if req.req_id in withdrawn:  # its CancelRequest came first: the loop drops it like any withdrawn one
+                withdrawn.discard(req.req_id)
+                fut.cancel()
             try:
                 outcome = await asyncio.wrap_future(fut)  # the loop answers every command it runs
             except asyncio.CancelledError:
@@ -462,6 +459,8 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
 class RemoteCommands(SubmitCalls):
     """``submit`` from any thread of the parent: one ``CommandRequest`` datagram; the future resolves with
     the child's ``CommandReply`` (or with a refusal when the child is not running / not reading)."""
+
+    withdraw_is_certain = False  # a CancelRequest may reach the child after its loop started the command
 
     def __init__(self, owner: ProcessRuntime) -> None:
         self._owner = owner

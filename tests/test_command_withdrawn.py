@@ -8,6 +8,7 @@ process or in the loop's own process, drops a command it has not started, with a
 from __future__ import annotations
 
 import asyncio
+import socket
 import threading
 import time
 from pathlib import Path
@@ -70,22 +71,33 @@ def test_a_timed_out_command_is_dropped_not_run_later(tmp_path: Path) -> None:
 
 
 def test_the_loop_process_drops_a_command_its_caller_withdrew(tmp_path: Path) -> None:
-    """Across the process boundary: a CancelRequest follows the CommandRequest; the child drops it (here the
-    caller gives up at once, before the child can have run it)."""
+    """Across the process boundary: a CancelRequest follows the CommandRequest; the child drops the command if
+    its loop has not started it. The child's queue is held by a mocap switch to a QTM that accepts the
+    connection and never answers (5 s connect timeout), so the take-off behind it is still waiting when the
+    cancel arrives."""
     veh = _Vehicle(tmp_path)
+    silent = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(4)  # the kernel completes the connection; nobody ever writes the QTM greeting
 
     async def fly() -> None:
         rt = ProcessRuntime(veh.settings)
         await rt.start()
         try:
             await _wait(lambda: rt.loop.latest().supervisor.state is SupervisorState.READY, 30.0, "ready", rt)
-            assert (await rt.commands.call(ca.Arm(), timeout_s=10.0)).ok
-            out = await rt.commands.call(ca.Takeoff(1.0, 0.5), timeout_s=0.0)
+            switch = asyncio.ensure_future(rt.commands.call(
+                ca.SetMocapSource("qualisys", f"127.0.0.1:{silent.getsockname()[1]}"), timeout_s=20.0))
+            await asyncio.sleep(0.3)  # the child's loop is now waiting for the QTM
+            out = await rt.commands.call(ca.Takeoff(1.0, 0.5), timeout_s=0.5)
             assert out.status is ca.OutcomeStatus.FAILED and "withdrawn" in out.detail, out
+            refused = await switch
+            assert refused.status is ca.OutcomeStatus.REFUSED, refused  # back on the UDP mocap
             await _wait(lambda: any("Takeoff: dropped" in e.text for e in rt.loop.latest().events), 5.0,
                         "the dropped event", rt)
+            await _wait(lambda: rt.loop.latest().supervisor.state is SupervisorState.READY, 10.0, "ready again", rt)
+            assert (await rt.commands.call(ca.Arm(), timeout_s=10.0)).ok  # the queue works on
             await asyncio.sleep(1.0)
-            assert rt.loop.latest().supervisor.state is SupervisorState.ARMED  # it never took off
+            assert rt.loop.latest().supervisor.state is SupervisorState.ARMED  # the take-off never ran
             assert (await rt.commands.call(ca.Disarm(), timeout_s=10.0)).ok
         finally:
             await rt.stop(land_first=True, land_timeout_s=30.0)
@@ -93,4 +105,5 @@ def test_the_loop_process_drops_a_command_its_caller_withdrew(tmp_path: Path) ->
     try:
         asyncio.run(asyncio.wait_for(fly(), 90.0))
     finally:
+        silent.close()
         veh.close()
