@@ -315,8 +315,10 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         if failure:  # the loop's thread or process died: nothing flies the vehicle (its RC timeout will)
             return JSONResponse({"status": "failed", "detail": failure, "ticks": s.seq,  # type: ignore[return-value]
                                  "supervisor_state": s.supervisor.state.value}, status_code=503)
+        grant = getattr(rt, "scheduling", None)  # what the OS granted the loop, what it refused and how to allow it
         return {"status": "ok", "ticks": s.seq, "t_s": s.t_s, "supervisor_state": s.supervisor.state.value,
-                "link_connected": s.link.connected, "mocap_frames": s.mocap.frames}
+                "link_connected": s.link.connected, "mocap_frames": s.mocap.frames,
+                "scheduling": grant.as_dict() if grant is not None else None}
 
     @app.get("/state", summary="latest snapshot (SI units, ENU/FLU; null = not available)",
              responses={200: {"content": {"application/json": {"schema": _SNAPSHOT.json_schema()}}}})

@@ -27,11 +27,19 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
 from groundstation.commands_api import CommandQueue, SubmitCalls
-from groundstation.cpu_latency import release_cpu_latency, request_cpu_latency
+from groundstation.cpu_latency import release_cpu_latency
 from groundstation.estimator import make_estimator
 from groundstation.interfaces import MocapSource, VehicleLink
 from groundstation.loop import ControlLoop, LockstepClock, MonotonicClock
 from groundstation.recorder import Recorder
+from groundstation.sched import (
+    LinuxSched,
+    RunawayGuard,
+    SchedGrant,
+    SchedOS,
+    apply_scheduling,
+    request_from_settings,
+)
 from groundstation.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -127,28 +135,6 @@ def stall_limit_s(settings: Settings) -> float:
 def restore_scheduling(before: tuple[int, int]) -> None:
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
-
-
-def boost_threads(priority: int, skip: set[int | None]) -> dict[int, tuple[int, int]]:
-    """SCHED_FIFO ``priority`` (| SCHED_RESET_ON_FORK) for every live Python thread of this process whose native id
-    is not in ``skip`` and that is not real-time already; returns {native id: (policy, priority) before}. A thread
-    that ended meanwhile, or a refusal (no CAP_SYS_NICE), is skipped."""
-    saved: dict[int, tuple[int, int]] = {}
-    if not hasattr(os, "SCHED_FIFO"):
-        return saved
-    for t in threading.enumerate():
-        tid = t.native_id
-        if tid is None or tid in skip or tid in saved:
-            continue
-        try:
-            before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-            if before[0] & 0xFF in (os.SCHED_FIFO, os.SCHED_RR):
-                continue
-            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-        except OSError:
-            continue
-        saved[tid] = before
-    return saved
 
 
 def restore_threads(saved: dict[int, tuple[int, int]]) -> None:
@@ -253,6 +239,8 @@ class RuntimeHandle(Protocol):
     def recorder(self) -> Any: ...  # status(), list(), path_of(), wait()
     @property
     def realtime(self) -> bool: ...
+    @property
+    def scheduling(self) -> SchedGrant | None: ...  # what the OS granted the loop (None: not started)
     async def start(self, own_thread: bool = True) -> None: ...
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None: ...
     def boost_other_threads(self) -> int: ...
@@ -277,6 +265,11 @@ class Runtime:
     _boost_task: asyncio.Task[None] | None = None
     _loop_tid: int | None = None  # native id of the thread the control loop runs on (its own, or the caller's)
     _dma_fd: int | None = None  # the open /dev/cpu_dma_latency request (loop.cpu_latency_us), None without one
+    own_process: bool = False  # the loop's own process (loop_process.child_main): "auto" scheduling asks for real time
+    sched_os: SchedOS = field(default_factory=LinuxSched)  # the OS calls of the scheduling set-up (a fake in tests)
+    on_scheduling: Any = None  # called with the new SchedGrant when the runaway guard revokes real time
+    _grant: SchedGrant | None = None  # what the OS granted at start (None: not started)
+    _runaway: RunawayGuard | None = None
 
     @property
     def loop_thread(self) -> LoopThread | None:
@@ -300,7 +293,13 @@ class Runtime:
     @property
     def realtime(self) -> bool:
         """True while the control loop's thread runs SCHED_FIFO (``loop.realtime_priority`` granted)."""
-        return self._sched_before is not None
+        return self._grant is not None and self._grant.realtime
+
+    @property
+    def scheduling(self) -> SchedGrant | None:
+        """What the OS granted the loop at start (policy, priority, nice, CPUs, PM QoS; what was refused and how
+        to allow it); None before ``start``."""
+        return self._grant
 
     async def start(self, own_thread: bool = True) -> None:
         """Start the control loop (link, mocap, ticks, command consumer, preflight): on its own thread with
@@ -339,11 +338,11 @@ class Runtime:
         still preempts it. Called at ``start``, by the lifespan once the dashboard's threads exist, and every
         ``THREAD_BOOST_PERIOD_S`` on the loop thread for threads started since (recorder writer, worker threads);
         processes started from them run normally (SCHED_RESET_ON_FORK). Returns how many were changed."""
-        prio = self.settings.loop.realtime_priority
+        prio = self._grant.priority if self._grant is not None else 0
         if self._loop_tid is None or not self.realtime or prio <= 1:
             return 0
         with self._boost_lock:
-            got = boost_threads(prio - 1, skip={self._loop_tid, *self._boosted})
+            got = self.sched_os.boost_threads(prio - 1, skip={self._loop_tid, *self._boosted})
             self._boosted.update(got)
         return len(got)
 
@@ -354,15 +353,36 @@ class Runtime:
 
     async def _start_here(self) -> None:
         """On the control loop's event loop (its thread): real-time priority for this thread only, then start."""
-        self._sched_before = set_realtime(self.settings.loop.realtime_priority)
-        self._dma_fd = request_cpu_latency(self.settings.loop.cpu_latency_us)
-        self.loop.set_cpu_latency_held(self._dma_fd is not None)
+        os_ = self.sched_os
+        req = request_from_settings(self.settings.loop, self.own_process, os_.allowed_cpus())
+        if req.priority > 0 and hasattr(os, "sched_getscheduler"):
+            with contextlib.suppress(OSError):
+                self._sched_before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        grant, self._dma_fd = apply_scheduling(req, os_)
+        if not grant.realtime:
+            self._sched_before = None
+        self._grant = grant
+        (log.warning if grant.refused else log.info)("%s", grant.summary())
+        if grant.realtime and self.own_process:
+            self._runaway = RunawayGuard(nice=min(0, req.nice), on_revoked=self._revoked)
+            os_.install_runaway_guard(self._runaway)
+        self.loop.set_scheduling(grant.cpu_latency_us is not None)
         self._loop_tid = threading.get_native_id()
         await self.loop.start()
         self.preflight.start()
-        if self.realtime and self.settings.loop.realtime_priority > 1:
+        if self.realtime and grant.priority > 1:
             self.boost_other_threads()  # own_thread=False in a process of its own (loop_process): its recorder thread
             self._boost_task = asyncio.create_task(self._reboost(), name="gs-thread-priorities")
+
+    def _revoked(self, why: str) -> None:
+        """``RunawayGuard``: the process is back at normal scheduling (the loop's thread, signal handler)."""
+        if self._grant is not None:
+            nice = self._runaway.nice if self._runaway is not None else self._grant.nice
+            self._grant = SchedGrant("other", 0, nice, self._grant.cpus, self._grant.cpu_latency_us,
+                                     self._grant.refused, why)
+            self._sched_before = None
+            if self.on_scheduling is not None:
+                self.on_scheduling(self._grant)
 
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
         """Land and disarm a flying vehicle first (``land_first``), then stop everything (and the loop thread)."""

@@ -97,7 +97,9 @@ log = logging.getLogger(__name__)
 # is then pressed, its reference > touchdown_height_m below it, which the land detector requires (m)
 LAND_PRESS_M = 0.2
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
-GUARD_US_POLLING = 3000.0  # ... and when loop.cpu_latency_us keeps the CPUs from halting
+GUARD_US_POLLING = 3000.0  # ... and while a PM QoS request (loop.cpu_latency_us) is held: the CPUs do not halt
+SPIN_US_POLLING = 500.0  # loop.spin_us when unset, while a PM QoS request is held (us)
+SPIN_US_DEFAULT = 1000.0  # ... and without one: a halted CPU's wake-up is later (us)
 
 RESET_INTEGRAL_MAX_M_S2 = 0.5  # ResetIntegral in flight only while every |delta-hat| component is below this
 
@@ -176,12 +178,11 @@ class ControlLoop:
         self._mocap_cfg: MocapConfig = settings.mocap  # the source in use (immutable; swapped by SetMocapSource)
         self._rate_hz = settings.loop.rate_hz
         self._period_s = 1.0 / self._rate_hz if self._rate_hz > 0 else 0.0
-        self._spin_s = min(settings.loop.spin_us * 1e-6, 0.2 * self._period_s)  # the deadline's last stretch, s
-        # the stretch before each deadline with no callbacks served (loop.guard_us), s: at least the spin. Its sleep
-        # (to the spin) oversleeps by 0.2-0.8 ms p90 where CPUs may halt, ~0.08 ms where PM QoS keeps them polling
-        # (measured here): the long guard only with loop.cpu_latency_us
-        # (the runtime corrects the default with ``set_cpu_latency_held`` once it knows whether the request was held)
-        self._guard_s = self._guard_for(settings.loop.cpu_latency_us is not None)
+        # the deadline's last stretch (loop.spin_us) and the stretch before it with no callbacks served
+        # (loop.guard_us), s. Their defaults follow what the OS granted (``set_scheduling``, called by the runtime
+        # before the loop starts): the guard's sleep (to the spin) oversleeps by 0.2-0.8 ms p90 where CPUs may
+        # halt, ~0.08 ms where a PM QoS request keeps them polling (measured here). Until told: no request held.
+        self._spin_s, self._guard_s = self._timing_for(False)
         self._sup = Supervisor(settings.safety)
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
@@ -337,19 +338,23 @@ class ControlLoop:
             await asyncio.sleep(0.05)
         return False
 
-    def _guard_for(self, cpus_polling: bool) -> float:
-        """``loop.guard_us`` (its default by whether PM QoS keeps the CPUs polling), bounded: <= 30 % of the period,
-        >= the spin (s)."""
-        guard_us = self._s.loop.guard_us
-        if guard_us is None:
-            guard_us = GUARD_US_POLLING if cpus_polling else GUARD_US_DEFAULT
-        return max(min(guard_us * 1e-6, 0.3 * self._period_s), self._spin_s)
+    def _timing_for(self, cpus_polling: bool) -> tuple[float, float]:
+        """(spin, guard), s: ``loop.spin_us`` and ``loop.guard_us``, their defaults by whether a PM QoS request keeps
+        the CPUs polling; bounded: the spin <= 20 % of the period, the guard <= 30 % of it and >= the spin."""
+        lp = self._s.loop
+        spin_us = lp.spin_us if lp.spin_us is not None else (SPIN_US_POLLING if cpus_polling else SPIN_US_DEFAULT)
+        guard_us = lp.guard_us if lp.guard_us is not None else (GUARD_US_POLLING if cpus_polling
+                                                                 else GUARD_US_DEFAULT)
+        spin_s = min(spin_us * 1e-6, 0.2 * self._period_s)
+        return spin_s, max(min(guard_us * 1e-6, 0.3 * self._period_s), spin_s)
 
-    def set_cpu_latency_held(self, held: bool) -> None:
-        """Before ``start`` (on the loop's thread): whether the ``loop.cpu_latency_us`` request is actually held. A
-        refused request (not root, no device) leaves the CPUs free to halt, where the long default guard's sleep
-        oversleeps: the default guard is then the short one. An explicit ``loop.guard_us`` is kept."""
-        self._guard_s = self._guard_for(held)
+    def set_scheduling(self, cpu_latency_held: bool) -> None:
+        """Before ``start``: what the OS granted the loop (``sched.SchedGrant``). The default spin and guard follow
+        whether a PM QoS request is actually held (a refused ``loop.cpu_latency_us`` counts as none: the CPUs may
+        halt, where the long guard's sleep oversleeps); explicit ``loop.spin_us``/``guard_us`` are kept."""
+        self._spin_s, self._guard_s = self._timing_for(cpu_latency_held)
+
+    set_cpu_latency_held = set_scheduling  # the earlier name
 
     # ------------------------------------------------------------------ mocap
     def _on_frame(self, frame: MocapFrame) -> None:
@@ -418,8 +423,9 @@ class ControlLoop:
     async def _periodic_task(self) -> None:
         aloop = asyncio.get_running_loop()
         period = self._period_s
-        # Await to ``loop.guard_us`` (1.5 ms; 3 ms with loop.cpu_latency_us) before the deadline, then sleep with
-        # time.sleep (clock_nanosleep, the GIL released) to ``loop.spin_us`` before it, and spin the rest on the clock.
+        # Await to ``loop.guard_us`` (1.5 ms; 3 ms while a PM QoS request is held) before the deadline, then sleep
+        # with time.sleep (clock_nanosleep, the GIL released) to ``loop.spin_us`` (1 ms; 0.5 ms with PM QoS) before it,
+        # and spin the rest on the clock.
         # Why the guard: the selector wakes up to 1 ms late (its timeout has 1 ms resolution), and an I/O callback that
         # became ready in the same wake-up runs first: a mocap frame that lands just before the awaited time delays the
         # tick by its handling (cold, ~1 ms on the measurement VM). With 100 Hz mocap and a 35 Hz loop the two phase-

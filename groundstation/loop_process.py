@@ -57,6 +57,7 @@ from groundstation.app import stall_limit_s
 from groundstation.commands_api import Command, CommandOutcome, OutcomeStatus, SubmitCalls
 from groundstation.mocap.config import MocapConfig
 from groundstation.recorder import list_recordings, recording_path
+from groundstation.sched import SchedGrant
 from groundstation.settings import Settings
 from groundstation.snapshot import RecorderStatus, Snapshot
 
@@ -69,18 +70,33 @@ STOP_MARGIN_S = 20.0  # on top of the landing timeout, before the child is termi
 PROCESS_NAME = "gs-loop"
 
 
-def keep_off_cpus(cpus: tuple[int, ...]) -> set[int]:
-    """Every thread of this process off ``cpus`` (the control loop's, ``loop.cpus``), when other CPUs are left;
-    threads started later inherit it from their creator. Returns the CPUs now allowed (empty: unchanged)."""
+def keep_off_cpus(cpus: tuple[int, ...]) -> dict[int, set[int]]:
+    """Every thread of this process off ``cpus`` (the control loop's), when other CPUs are left; threads started
+    later inherit it from their creator. Returns {thread id: its CPUs before} for ``restore_affinity`` (empty:
+    unchanged)."""
     if not cpus or not hasattr(os, "sched_setaffinity"):
-        return set()
+        return {}
     allowed = set(os.sched_getaffinity(0)) - set(cpus)
     if not allowed:
-        return set()
+        return {}
+    before: dict[int, set[int]] = {}
     for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]:
         with contextlib.suppress(OSError):
-            os.sched_setaffinity(int(tid), allowed)
-    return allowed
+            was = set(os.sched_getaffinity(int(tid)))
+            os.sched_setaffinity(int(tid), allowed & was or allowed)
+            before[int(tid)] = was
+    return before
+
+
+def restore_affinity(before: dict[int, set[int]]) -> None:
+    """Undo ``keep_off_cpus`` for the threads still alive (threads started since get the main thread's CPUs)."""
+    main = before.get(threading.main_thread().native_id or -1)
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if before and os.path.isdir("/proc/self/task") else []
+    for tid in tids:
+        cpus = before.get(tid, main)
+        if cpus:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(tid, cpus)
 
 
 # --------------------------------------------------------------------------------------- wire messages
@@ -110,11 +126,20 @@ class StopRequest:
 
 @dataclass(frozen=True, slots=True)
 class Started:
-    """Child -> parent: the runtime runs. ``realtime``: SCHED_FIFO granted to the child's loop."""
+    """Child -> parent: the runtime runs. ``realtime``: SCHED_FIFO granted to the child's loop; ``scheduling``:
+    everything granted (and refused)."""
 
     realtime: bool
     mocap_config: MocapConfig
     pid: int
+    scheduling: SchedGrant | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulingChanged:
+    """Child -> parent: the runaway guard took real time back (``sched.RunawayGuard``)."""
+
+    scheduling: SchedGrant
 
 
 @dataclass(frozen=True, slots=True)
@@ -351,11 +376,6 @@ def settings_from_portable(values: dict[str, Any]) -> Settings:
 def child_main(values: dict[str, Any], sock: socket.socket, log_level: int = logging.INFO) -> None:
     """Entry point of the control loop's process (``multiprocessing`` spawn target)."""
     settings = settings_from_portable(values)
-    if settings.loop.cpus:  # before any thread starts: every thread of this process inherits it
-        try:
-            os.sched_setaffinity(0, settings.loop.cpus)
-        except (OSError, AttributeError) as exc:
-            logging.getLogger(__name__).warning("loop.cpus=%s refused (%s); not pinned", settings.loop.cpus, exc)
     # Ctrl-C goes to the whole process group and systemd's stop to the whole cgroup: the parent orders the
     # landing (StopRequest); the child must not die before it has flown it.
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -376,6 +396,8 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
     bridge = _ChildBridge(sock, aloop)
     try:
         rt = build_runtime(settings)
+        rt.own_process = True  # "auto" scheduling: this process is the loop's (sched.request_from_settings)
+        rt.on_scheduling = lambda g: bridge.send_control(SchedulingChanged(g))
         await rt.start(own_thread=False)
     except Exception as exc:
         log.exception("control loop process: start failed")
@@ -385,7 +407,7 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
         return
     bridge.gc = GcPacer()
     rt.loop.on_tick = bridge.on_tick
-    bridge.send_control(Started(rt.realtime, rt.loop.mocap_config, os.getpid()))
+    bridge.send_control(Started(rt.realtime, rt.loop.mocap_config, os.getpid(), rt.scheduling))
     stop = StopRequest(land_first=True, land_timeout_s=60.0)
     pending: set[asyncio.Task[None]] = set()
     replies: dict[int, concurrent.futures.Future[CommandOutcome]] = {}  # req_id -> the child loop's reply future
@@ -559,6 +581,7 @@ class ProcessRuntime:
     settings: Settings
     extras: list[object] = field(default_factory=list)
     realtime: bool = False  # SCHED_FIFO granted to the child's loop
+    scheduling: SchedGrant | None = None  # everything the OS granted the child's loop (from its Started)
     loop_thread: None = None  # no loop thread in this process
     exit_code: int | None = None
     pid: int | None = None
@@ -578,6 +601,7 @@ class ProcessRuntime:
         self._send_lock = threading.Lock()
         self._stopping = False
         self._last_rx_s = time.monotonic()  # the last datagram from the child (monotonic clock), s
+        self._affinity_before: dict[int, set[int]] = {}  # this process's threads moved off the loop's CPUs
 
     # -- lifecycle ---------------------------------------------------------------------------------
     async def start(self, own_thread: bool = True) -> None:
@@ -589,7 +613,6 @@ class ProcessRuntime:
         proc.daemon = False  # it must outlive a killed parent long enough to land the vehicle
         proc.start()
         theirs.close()
-        keep_off_cpus(self.settings.loop.cpus)
         self._sock, self._proc, self.pid = ours, proc, proc.pid
         atexit.register(self._at_exit)
         self._rx = threading.Thread(target=self._receive, name="gs-loop-rx", daemon=True)
@@ -602,6 +625,8 @@ class ProcessRuntime:
                 await self._reap(5.0)
                 raise RuntimeError(f"the control loop process failed to start: {why}")
             await asyncio.sleep(0.02)
+        if self.scheduling is not None and self.scheduling.cpus:  # the web side off the loop's CPUs
+            self._affinity_before = keep_off_cpus(self.scheduling.cpus)
 
     async def stop(self, land_first: bool = True, land_timeout_s: float = 60.0) -> None:
         """Land and disarm first (``land_first``), stop the child's runtime, join it (terminated if it hangs)."""
@@ -654,6 +679,8 @@ class ProcessRuntime:
             self._sock = None
         self.commands.fail_all("control loop process stopped")
         atexit.unregister(self._at_exit)
+        restore_affinity(self._affinity_before)
+        self._affinity_before = {}
 
     def boost_other_threads(self) -> int:
         """Nothing to do: no thread of this process shares an interpreter with the loop (``Runtime``'s reason)."""
@@ -727,8 +754,11 @@ class ProcessRuntime:
                 loop._mocap_cfg = msg.mocap_config
                 self.commands._resolve(msg.req_id, msg.outcome)
             elif isinstance(msg, Started):
-                self.realtime, loop._mocap_cfg = msg.realtime, msg.mocap_config
+                self.realtime, loop._mocap_cfg, self.scheduling = msg.realtime, msg.mocap_config, msg.scheduling
                 self._started.set()
+            elif isinstance(msg, SchedulingChanged):
+                self.realtime, self.scheduling = msg.scheduling.realtime, msg.scheduling
+                log.error("%s", msg.scheduling.summary())
             elif isinstance(msg, StartFailed):
                 self._start_error = msg.error
             elif isinstance(msg, Stopped):
@@ -756,5 +786,5 @@ def make_runtime(settings: Settings) -> Any:
 
 
 __all__ = ["CancelRequest", "CommandReply", "CommandRequest", "ProcessRuntime", "RemoteCommands", "RemoteLoop",
-           "RemoteRecorder", "StartFailed", "Started", "StopRequest", "Stopped", "child_main", "decode",
-           "encode_control", "encode_snapshot", "make_runtime"]
+           "RemoteRecorder", "SchedulingChanged", "StartFailed", "Started", "StopRequest", "Stopped", "child_main",
+           "decode", "encode_control", "encode_snapshot", "make_runtime"]

@@ -16,7 +16,7 @@ import math
 import os
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
@@ -159,32 +159,56 @@ class LoopSettings(_Frozen):
     lockstep: bool = Field(False, description="drive the clock from mocap timestamps and ack each frame "
                            "(fake vehicle in lockstep, docs/architecture.md §Lockstep)")
     snapshot_events_max: int = Field(50, ge=1, le=1000)
-    realtime_priority: int = Field(0, ge=0, le=99, description="0: normal scheduling; 1-99: SCHED_FIFO priority of "
-                                   "the control loop's thread while the runtime runs (Linux, CAP_SYS_NICE; threads "
-                                   "and processes it starts stay normal); docs/runtime.md §Real-time priority")
-    cpu_latency_us: int | None = Field(None, ge=0, le=100000, description="while the runtime runs, ask Linux (PM QoS, "
-                                       "/dev/cpu_dma_latency, root) to keep every CPU out of idle states slower "
-                                       "than this to wake, us; 0: no deep idle at all (the real-time setting, as "
-                                       "cyclictest does); None: the system's idle policy. docs/runtime.md §The tick")
-    spin_us: float = Field(500.0, ge=0.0, le=5000.0, description="periodic loop: the last stretch before each "
-                           "deadline is spent spinning on the clock, not sleeping, us (at most 20 % of the period; "
-                           "0: sleep to the deadline). A sleeping CPU wakes late: docs/runtime.md §The tick")
+    realtime_priority: int | Literal["auto"] = Field(
+        "auto", description="\"auto\": the loop's own process (loop.process) asks for SCHED_FIFO 10 for the "
+        "loop and, where refused, runs at loop.nice (a thread of the server's process: normal scheduling); 0: "
+        "normal scheduling; 1-99: SCHED_FIFO priority of the control loop's thread (on a thread of the server's "
+        "process every other thread of it gets N-1). Needs CAP_SYS_NICE or an rtprio limit; what was granted is "
+        "in GET /health. docs/runtime.md §Scheduling")
+    nice: int = Field(-10, ge=-20, le=0, description="the loop's own process: its nice when SCHED_FIFO is not "
+                      "granted (where CAP_SYS_NICE or RLIMIT_NICE allows it; 0: unchanged)")
+    cpu_latency_us: int | Literal["auto"] | None = Field(
+        "auto", description="while the loop runs, ask Linux (PM QoS, /dev/cpu_dma_latency, root) to keep every "
+        "CPU out of idle states slower than this to wake, us (0..100000); 0: no deep idle at all (the real-time "
+        "setting, as cyclictest does); \"auto\": 0 in the loop's own process, none on a thread of another; "
+        "None: the system's idle policy. docs/runtime.md §Scheduling")
+    spin_us: float | None = Field(None, ge=0.0, le=5000.0, description="periodic loop: the last stretch before "
+                                  "each deadline is spent spinning on the clock, not sleeping, us (at most 20 % of "
+                                  "the period; 0: sleep to the deadline). None: 500 while a PM QoS request is held, "
+                                  "else 1000 (a CPU that may halt wakes later). docs/runtime.md §The tick")
     guard_us: float | None = Field(None, ge=0.0, le=20000.0, description="periodic loop: the stretch before each "
                                    "deadline in which the loop serves no mocap, MAVLink or command callback (they wait "
                                    "for the tick to pass), us (at most 30 % of the period, at least spin_us). None: "
-                                   "3000 with cpu_latency_us set, else 1500 (a CPU that may halt oversleeps the "
-                                   "guard's sleep). A frame handled just before the deadline made that tick late: "
-                                   "docs/runtime.md §The tick")
+                                   "3000 while a PM QoS request is held, else 1500 (a CPU that may halt oversleeps "
+                                   "the guard's sleep; a refused request counts as none). A frame handled just "
+                                   "before the deadline made that tick late: docs/runtime.md §The tick")
     process: bool = Field(True, description="serve/demo: run the control loop (link, mocap, estimator, supervisor, "
                           "controller, recorder) in a process of its own, so that no REST/websocket/dashboard work "
                           "shares its interpreter (docs/runtime.md §Process); false: a thread of the server's process")
-    cpus: tuple[int, ...] = Field((), description="with loop.process: the CPUs the control loop's process runs on "
-                                  "(sched_setaffinity; the server's process then keeps off them when others are "
-                                  "left); (): no pinning. docs/runtime.md §Process")
+    cpus: tuple[int, ...] | Literal["auto"] = Field(
+        "auto", description="with loop.process: the CPUs the control loop's process runs on (sched_setaffinity; "
+        "the server's process then keeps off them when others are left); \"auto\": the last CPU when there are 2 "
+        "or more, else none; (): no pinning. docs/runtime.md §Scheduling")
+
+    @field_validator("cpu_latency_us")
+    @classmethod
+    def _latency_range(cls, v: int | str | None) -> int | str | None:
+        if isinstance(v, int) and not 0 <= v <= 100000:
+            raise ValueError(f"loop.cpu_latency_us: {v} us is outside 0..100000")
+        return v
+
+    @field_validator("realtime_priority")
+    @classmethod
+    def _priority_range(cls, v: int | str) -> int | str:
+        if isinstance(v, int) and not 0 <= v <= 99:
+            raise ValueError(f"loop.realtime_priority: {v} is outside 0..99 (0: normal scheduling)")
+        return v
 
     @field_validator("cpus")
     @classmethod
-    def _cpus_exist(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+    def _cpus_exist(cls, v: tuple[int, ...] | str) -> tuple[int, ...] | str:
+        if isinstance(v, str):
+            return v
         n = os.cpu_count() or 1
         bad = [c for c in v if not 0 <= c < n]
         if bad:

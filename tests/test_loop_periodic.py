@@ -69,18 +69,17 @@ def test_spin_is_bounded_by_a_fifth_of_the_period(tmp_path: Path) -> None:
 @pytest.mark.parametrize("held, guard_us, want_s",
                          [(True, None, 0.003), (False, None, 0.0015), (False, 2500.0, 0.0025)])
 def test_the_default_guard_follows_whether_the_cpu_latency_request_was_held(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, held: bool, guard_us: float | None, want_s: float) -> None:
+        tmp_path: Path, held: bool, guard_us: float | None, want_s: float) -> None:
     """``loop.cpu_latency_us`` asked for but refused (not root): the CPUs may halt, so the default guard is the short
     one (the long one's sleep would oversleep there); an explicit ``loop.guard_us`` stays."""
-    from groundstation import app
+    from sched_doubles import FakeSchedOS
 
-    monkeypatch.setattr(app, "request_cpu_latency", lambda us: 12345 if held else None)
-    monkeypatch.setattr(app, "release_cpu_latency", lambda fd: None)
     loop_cfg: dict[str, object] = {"rate_hz": 20.0, "cpu_latency_us": 0}
     if guard_us is not None:
         loop_cfg["guard_us"] = guard_us
     rt = build_runtime(load_settings(None, {"data_dir": str(tmp_path), "loop": loop_cfg}), link=FakeLink(),
                        mocap=FakeMocap())
+    rt.sched_os = FakeSchedOS(pm_qos_error=None if held else PermissionError(13, "Permission denied"))
 
     async def body() -> float:
         await rt.start(own_thread=False)
@@ -90,6 +89,7 @@ def test_the_default_guard_follows_whether_the_cpu_latency_request_was_held(
             await rt.stop(land_first=False)
 
     assert asyncio.run(body()) == pytest.approx(want_s)
+    assert rt.scheduling is not None and (rt.scheduling.cpu_latency_us == 0) is held
 
 
 def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -122,7 +122,8 @@ def test_cpu_latency_request_is_held_while_open_and_refusals_are_safe(tmp_path: 
 def _probe_order(tmp: Path, guard_us: float, rate_hz: float = 20.0, n_probes: int = 20) -> list[bool]:
     """After each tick, a callback (standing for a mocap frame's handling) is set for 0.8 ms before the next
     deadline; returns, per probe, whether it ran after that next tick had started."""
-    settings = load_settings(None, {"data_dir": str(tmp), "loop": {"rate_hz": rate_hz, "guard_us": guard_us}})
+    settings = load_settings(None, {"data_dir": str(tmp), "loop": {"rate_hz": rate_hz, "guard_us": guard_us,
+                                                                   "spin_us": 500.0}})
     rt = build_runtime(settings, link=FakeLink(), mocap=FakeMocap(rate_hz=1.0))
     period = 1.0 / rate_hz
     ticks: list[float] = []
@@ -159,11 +160,14 @@ def test_callbacks_due_inside_the_guard_run_after_the_tick(tmp_path: Path) -> No
     def guard_s(loop: dict[str, object]) -> float:
         return build_runtime(load_settings(None, {"loop": loop}), link=FakeLink(), mocap=FakeMocap()).loop._guard_s
 
+    # until the runtime says what the OS granted (set_scheduling), no PM QoS request is assumed: the short guard,
+    # whatever loop.cpu_latency_us asks (a request may be refused)
     assert guard_s({"rate_hz": 20.0}) == pytest.approx(0.0015)  # CPUs may halt: a short sleep to the spin
-    assert guard_s({"rate_hz": 20.0, "cpu_latency_us": 0}) == pytest.approx(0.003)  # PM QoS: the sleep is precise
+    assert guard_s({"rate_hz": 20.0, "cpu_latency_us": 0}) == pytest.approx(0.0015)
     assert guard_s({"rate_hz": 20.0, "guard_us": 2000.0}) == pytest.approx(0.002)
     assert guard_s({"rate_hz": 500.0, "guard_us": 3000.0}) == pytest.approx(0.3 / 500.0)  # <= 30 % of the period
-    assert guard_s({"rate_hz": 20.0, "guard_us": 0.0}) == pytest.approx(0.0005)  # >= the spin
+    assert guard_s({"rate_hz": 20.0, "guard_us": 0.0}) == pytest.approx(0.001)  # >= the spin (1 ms without PM QoS)
+    assert guard_s({"rate_hz": 20.0, "guard_us": 0.0, "spin_us": 500.0}) == pytest.approx(0.0005)
     with pytest.raises(ValueError, match="guard_us"):
         load_settings(None, {"loop": {"guard_us": -1.0}})
     from groundstation.procstat import StealMeter

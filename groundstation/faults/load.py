@@ -64,10 +64,11 @@ class LoadConfig:
     dashboards: int = 5
     client_procs: int = 2  # worker processes the clients are spread over
     client_nice: int = 10  # their nice increment: remote clients would not use the ground station's CPU
-    gs_realtime_priority: int = 0  # loop.realtime_priority of the ground station (0: normal scheduling)
+    gs_realtime_priority: int | None = None  # loop.realtime_priority of the ground station (None: its default)
     loop_process: bool = True  # loop.process: the control loop in its own process (False: a thread of the server's)
     loop_cpus: tuple[int, ...] = ()  # loop.cpus: the loop's process pinned there; the clients keep off them
-    cpu_latency_us: int | None = None  # loop.cpu_latency_us of the ground station (None: the system's idle policy)
+    cpu_latency_us: int | None = -1  # loop.cpu_latency_us of the ground station (-1: its default; None: none)
+    unprivileged: bool = False  # run the ground station as user nobody (when root): the OS's real refusals
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -125,6 +126,7 @@ class LoadResult:
     idle_before: PeriodStats | None = None  # the two idle windows alone (``idle`` pools them)
     idle_after: PeriodStats | None = None
     phases: tuple[PhaseLoad, ...] = ()  # idle before, loaded, idle after
+    scheduling: dict[str, Any] = field(default_factory=dict)  # GET /health's "scheduling": what the loop was granted
 
     @property
     def jitter_ratio(self) -> float:
@@ -156,27 +158,31 @@ def _free_tcp_port() -> int:
 class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
-    def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int = 0,
-                 loop_process: bool = True, loop_cpus: tuple[int, ...] = (), cpu_latency_us: int | None = None) -> None:
+    def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int | None = None,
+                 loop_process: bool = True, loop_cpus: tuple[int, ...] = (), cpu_latency_us: int | None = -1,
+                 unprivileged: bool = False) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
         cmd = [sys.executable, "-m", "groundstation.cli", "demo", "--port", str(self.port),
                "--set", f"api.dashboard_port={self.dash_port}", "--set", f"data_dir={json.dumps(str(data_dir))}",
                "--set", f"loop.rate_hz={RATE_HZ}"]
-        if realtime_priority:
+        if realtime_priority is not None:
             cmd += ["--set", f"loop.realtime_priority={realtime_priority}"]
         cmd += ["--set", f"loop.process={json.dumps(loop_process)}"]
         if loop_cpus:
             cmd += ["--set", f"loop.cpus={json.dumps(list(loop_cpus))}"]
-        if cpu_latency_us is not None:
-            cmd += ["--set", f"loop.cpu_latency_us={cpu_latency_us}"]
+        if cpu_latency_us != -1:
+            cmd += ["--set", f"loop.cpu_latency_us={json.dumps(cpu_latency_us)}"]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
         data_dir.mkdir(parents=True, exist_ok=True)
+        env = None
+        if unprivileged:
+            cmd, env = unprivileged_command(cmd, data_dir)
         self._log = open(self.log_path, "w")  # noqa: SIM115  (closed in stop)
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
     @property
     def base(self) -> str:
@@ -200,6 +206,26 @@ class GroundStationProcess:
             os.killpg(self.proc.pid, signal.SIGKILL)  # the fake vehicle child, if still there
         self._log.close()
         return self.proc.returncode
+
+
+def unprivileged_command(cmd: list[str], data_dir: Path) -> tuple[list[str], dict[str, str] | None]:
+    """``cmd`` as user nobody when this process is root (``setpriv``): the OS then refuses SCHED_FIFO, a negative
+    nice and the PM QoS device for real. Only CAP_DAC_READ_SEARCH is kept (ambient), so that nobody can reach an
+    interpreter installed under /root; it changes nothing the scheduling needs. Not root: ``cmd`` as it is."""
+    if os.geteuid() != 0:
+        return cmd, None
+    import shutil
+
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        raise RuntimeError("--unprivileged as root needs setpriv (util-linux)")
+    home = data_dir / "home"
+    home.mkdir(parents=True, exist_ok=True)
+    for d in (data_dir, home):
+        d.chmod(0o1777)
+    env = {**os.environ, "HOME": str(home), "NUMBA_CACHE_DIR": str(home / "numba")}
+    return [setpriv, "--reuid=nobody", "--regid=nogroup", "--clear-groups", "--inh-caps=+dac_read_search",
+            "--ambient-caps=+dac_read_search", *cmd], env
 
 
 async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
@@ -382,12 +408,15 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
     import httpx
 
     gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process,
-                              loop_cpus=cfg.loop_cpus, cpu_latency_us=cfg.cpu_latency_us)
+                              loop_cpus=cfg.loop_cpus, cpu_latency_us=cfg.cpu_latency_us,
+                              unprivileged=cfg.unprivileged)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
             base = gs.base
             await wait_state(client, base, lambda s: True, 60.0, "the REST server")
+            health = (await client.get(f"{base}/health", timeout=5.0)).json()
+            scheduling = health.get("scheduling") or {}
             await take_off(client, base)
             rec_idle, ph_idle = await _record(client, base, "idle", cfg.idle_s, None, ClientStats(), gs.proc.pid,
                                               gs.dash_port)
@@ -421,7 +450,8 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
         rest_latency_ms_p50=_pct(cs.rest_latency_ms, 0.5), rest_latency_ms_p99=_pct(cs.rest_latency_ms, 0.99),
         ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
         dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded),
-        idle_before=period_stats(t_idle), idle_after=period_stats(t_after), phases=(ph_idle, ph_load, ph_after))
+        idle_before=period_stats(t_idle), idle_after=period_stats(t_after), phases=(ph_idle, ph_load, ph_after),
+        scheduling=scheduling)
 
 
 def _failsafes(rec: Any) -> tuple[str, ...]:
@@ -435,8 +465,19 @@ def _failsafes(rec: Any) -> tuple[str, ...]:
     return tuple(out)
 
 
-def summary(r: LoadResult) -> dict[str, float]:
+def scheduling_line(sched: dict[str, Any]) -> str:
+    """What the loop was granted, from ``/health`` (one line)."""
+    return str(sched.get("summary", "scheduling: not reported"))
+
+
+def summary(r: LoadResult) -> dict[str, Any]:
+    sched = r.scheduling
     return {
+        "load_sched": scheduling_line(sched),
+        "load_sched_fifo_priority": float(sched.get("priority", 0) if sched.get("policy") == "fifo" else 0),
+        "load_sched_nice": float(sched.get("nice", math.nan)),
+        "load_sched_cpus": ",".join(map(str, sched.get("cpus", []))) or "none",
+        "load_sched_cpu_latency_held": 0.0 if sched.get("cpu_latency_us") is None else 1.0,
         "load_idle_jitter_ms_p99": r.idle.jitter_ms_p99, "load_loaded_jitter_ms_p99": r.loaded.jitter_ms_p99,
         "load_jitter_ratio": r.jitter_ratio, "load_idle_jitter_ms_max": r.idle.jitter_ms_max,
         "load_loaded_jitter_ms_max": r.loaded.jitter_ms_max, "load_rows_loaded": float(r.loaded.rows),
@@ -467,24 +508,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dashboards", type=int, default=5)
     p.add_argument("--client-procs", type=int, default=2, help="worker processes for the clients")
     p.add_argument("--client-nice", type=int, default=10, help="the clients' nice increment (0: same priority)")
-    p.add_argument("--gs-priority", type=int, default=0, help="the ground station's loop.realtime_priority "
-                   "(SCHED_FIFO 1-99 for its control-loop thread; 0: normal scheduling)")
+    p.add_argument("--gs-priority", type=int, default=None, help="the ground station's loop.realtime_priority "
+                   "(SCHED_FIFO 1-99 for its control loop; 0: normal scheduling; default: its default, auto)")
+    p.add_argument("--unprivileged", action="store_true", help="run the ground station as user nobody (when "
+                   "root): SCHED_FIFO, a negative nice and PM QoS refused by the OS")
     p.add_argument("--thread", action="store_true", help="loop.process=false: the control loop on a thread of the "
                    "server's process (the default is a process of its own)")
     p.add_argument("--loop-cpu", type=int, action="append", default=[], help="loop.cpus: pin the control loop's "
                    "process to this CPU (repeatable); the server's process and the clients keep off it")
-    p.add_argument("--cpu-latency-us", type=int, default=None, help="loop.cpu_latency_us of the ground station "
-                   "(0: no deep CPU idle while it runs; needs root)")
+    p.add_argument("--cpu-latency-us", type=int, default=-1, help="loop.cpu_latency_us of the ground station "
+                   "(0: no deep CPU idle while it runs; needs root; -1: its default, auto)")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     idle_s = a.idle if a.idle is not None else a.duration / 2.0
     cfg = LoadConfig(duration_s=a.duration, idle_s=idle_s, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
                      loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu), cpu_latency_us=a.cpu_latency_us,
+                     unprivileged=a.unprivileged,
                      wall_limit_s=a.duration + 2 * idle_s + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
+    print(scheduling_line(r.scheduling), file=sys.stderr)
     print(json.dumps({**out, "failsafes": r.failsafes, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
     failures = verdict(r)
     for line in steal_warnings(r):
