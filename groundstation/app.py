@@ -293,7 +293,7 @@ class Runtime:
     @property
     def realtime(self) -> bool:
         """True while the control loop's thread runs SCHED_FIFO (``loop.realtime_priority`` granted)."""
-        return self._grant is not None and self._grant.realtime
+        return self._grant is not None and self._grant.realtime and self._loop_tid is not None
 
     @property
     def scheduling(self) -> SchedGrant | None:

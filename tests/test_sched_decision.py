@@ -16,18 +16,19 @@ from groundstation.sched import SchedGrant, SchedRequest, apply_scheduling, requ
 from groundstation.settings import load_settings
 
 
-def _request(own_process: bool = True, cpus: tuple[int, ...] = (0, 1), **loop: object) -> SchedRequest:
-    return request_from_settings(load_settings(None, {"loop": loop}).loop, own_process, cpus)
+def _request(own_process: bool = True, allowed: tuple[int, ...] = (0, 1), **loop: object) -> SchedRequest:
+    return request_from_settings(load_settings(None, {"loop": loop}).loop, own_process, allowed)
 
 
 def test_the_defaults_ask_for_real_time_in_the_loops_own_process_and_nothing_on_a_thread() -> None:
     assert _request() == SchedRequest(priority=10, nice=-10, cpus=(1,), cpu_latency_us=0)
-    assert _request(cpus=(0, 1, 2, 3)).cpus == (3,)  # the last CPU; the server's process keeps off it
-    assert _request(cpus=(0,)).cpus == ()  # one CPU: nothing to spare, not pinned
+    assert _request(allowed=(0, 1, 2, 3)).cpus == (3,)  # the last CPU; the server's process keeps off it
+    assert _request(allowed=(0,)).cpus == ()  # one CPU: nothing to spare, not pinned
     # on a thread of another process (tests, the lockstep harness, loop.process=false): nothing at all
     assert _request(own_process=False) == SchedRequest(priority=0, nice=0, cpus=(), cpu_latency_us=None)
     explicit = _request(own_process=False, realtime_priority=7, cpu_latency_us=5, cpus=[0])
-    assert explicit == SchedRequest(priority=7, nice=0, cpus=(), cpu_latency_us=5)
+    assert explicit == SchedRequest(priority=7, nice=0, cpus=(), cpu_latency_us=5)  # CPUs: the own process only
+    assert _request(cpus=[0]).cpus == (0,)
     off = _request(realtime_priority=0, cpu_latency_us=None, cpus=[], nice=0)
     assert off == SchedRequest(priority=0, nice=0, cpus=(), cpu_latency_us=None)
     os_ = FakeSchedOS(cap=True)
@@ -114,7 +115,7 @@ def test_the_guard_and_spin_follow_what_was_granted(tmp_path: Path, os_: FakeSch
             await rt.stop(land_first=False)
 
     rt_guard, rt_spin, grant = asyncio.run(body())
-    assert (rt_guard, rt_spin) == (pytest.approx(guard_s), pytest.approx(spin_s))
+    assert rt_guard == pytest.approx(guard_s) and rt_spin == pytest.approx(spin_s)
     assert grant is not None and grant.cpus == (1,)
     # real time granted: the runaway guard installed and the loop process's other threads one priority below
     assert [c[0] for c in os_.calls if c[0] in ("runaway_guard", "boost")] == (

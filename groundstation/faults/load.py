@@ -69,6 +69,7 @@ class LoadConfig:
     loop_cpus: tuple[int, ...] = ()  # loop.cpus: the loop's process pinned there; the clients keep off them
     cpu_latency_us: int | None = -1  # loop.cpu_latency_us of the ground station (-1: its default; None: none)
     unprivileged: bool = False  # run the ground station as user nobody (when root): the OS's real refusals
+    settings: tuple[str, ...] = ()  # more ``--set section.key=value`` for the ground station
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -160,7 +161,7 @@ class GroundStationProcess:
 
     def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int | None = None,
                  loop_process: bool = True, loop_cpus: tuple[int, ...] = (), cpu_latency_us: int | None = -1,
-                 unprivileged: bool = False) -> None:
+                 unprivileged: bool = False, settings: tuple[str, ...] = ()) -> None:
         self.port = _free_tcp_port()
         self.dash_port = _free_tcp_port()
         self.data_dir = data_dir
@@ -174,6 +175,8 @@ class GroundStationProcess:
             cmd += ["--set", f"loop.cpus={json.dumps(list(loop_cpus))}"]
         if cpu_latency_us != -1:
             cmd += ["--set", f"loop.cpu_latency_us={json.dumps(cpu_latency_us)}"]
+        for item in settings:
+            cmd += ["--set", item]
         if not dashboard:
             cmd.append("--no-dashboard")
         self.log_path = data_dir / "groundstation.log"
@@ -223,9 +226,33 @@ def unprivileged_command(cmd: list[str], data_dir: Path) -> tuple[list[str], dic
     home.mkdir(parents=True, exist_ok=True)
     for d in (data_dir, home):
         d.chmod(0o1777)
-    env = {**os.environ, "HOME": str(home), "NUMBA_CACHE_DIR": str(home / "numba")}
+    numba_dir = home / "numba"
+    _copy_numba_cache(numba_dir)
+    env = {**os.environ, "HOME": str(home), "NUMBA_CACHE_DIR": str(numba_dir)}
     return [setpriv, "--reuid=nobody", "--regid=nogroup", "--clear-groups", "--inh-caps=+dac_read_search",
             "--ambient-caps=+dac_read_search", *cmd], env
+
+
+def _copy_numba_cache(target: Path) -> None:
+    """numba's compiled kernels (in-tree ``__pycache__``, which nobody cannot write) copied where numba looks with
+    ``NUMBA_CACHE_DIR`` (``<dir name>_<sha1 of the dir>``), readable by all: a cold compile as nobody takes about
+    a minute, beyond the loop process's start-up limit."""
+    import hashlib
+    import shutil
+
+    root = Path(__file__).resolve().parents[2]
+    for pkg in ("groundstation", "controllers"):
+        for cache in (root / pkg).rglob("__pycache__"):
+            files = [f for f in cache.iterdir() if f.suffix in (".nbi", ".nbc")]
+            if not files:
+                continue
+            src_dir = str(cache.parent.resolve())
+            dst = target / f"{cache.parent.name}_{hashlib.sha1(src_dir.encode()).hexdigest()}"
+            dst.mkdir(parents=True, exist_ok=True)
+            for f in files:
+                shutil.copy2(f, dst / f.name)
+    for d in [target, *[p for p in target.rglob("*") if p.is_dir()]] if target.exists() else []:
+        d.chmod(0o1777)
 
 
 async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
@@ -409,7 +436,7 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
 
     gs = GroundStationProcess(data_dir, realtime_priority=cfg.gs_realtime_priority, loop_process=cfg.loop_process,
                               loop_cpus=cfg.loop_cpus, cpu_latency_us=cfg.cpu_latency_us,
-                              unprivileged=cfg.unprivileged)
+                              unprivileged=cfg.unprivileged, settings=cfg.settings)
     t_wall0 = time.monotonic()
     try:
         async with httpx.AsyncClient() as client:
@@ -518,13 +545,15 @@ def main(argv: list[str] | None = None) -> int:
                    "process to this CPU (repeatable); the server's process and the clients keep off it")
     p.add_argument("--cpu-latency-us", type=int, default=-1, help="loop.cpu_latency_us of the ground station "
                    "(0: no deep CPU idle while it runs; needs root; -1: its default, auto)")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="another setting for the ground station (repeatable), e.g. --set 'loop.cpus=[]'")
     p.add_argument("--data-dir", type=Path, default=None)
     a = p.parse_args(argv)
     idle_s = a.idle if a.idle is not None else a.duration / 2.0
     cfg = LoadConfig(duration_s=a.duration, idle_s=idle_s, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
                      loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu), cpu_latency_us=a.cpu_latency_us,
-                     unprivileged=a.unprivileged,
+                     unprivileged=a.unprivileged, settings=tuple(a.settings),
                      wall_limit_s=a.duration + 2 * idle_s + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
