@@ -14,6 +14,8 @@ import asyncio
 import math
 from pathlib import Path
 
+import pytest
+
 from groundstation.faults.load import LoadConfig, _shares, period_stats, run_load
 
 
@@ -140,9 +142,42 @@ def test_verdict_names_each_failure_and_steal_is_flagged_per_phase() -> None:
                           phases=tuple(PhaseLoad(0.5, 0.2, s) for s in steal))
 
     assert verdict(result(0.010, 0.019)) == []
+    assert verdict(result(0.010, 0.150)) == []  # 15x of 10 us: the idle baseline is taken as at least 0.1 ms
     assert steal_warnings(result(0.010, 0.019)) == []
-    bad = verdict(result(0.010, 0.021, dropped=3, gaps=2, failsafes=("12.0 mocap lost",)))
+    bad = verdict(result(0.200, 0.410, dropped=3, gaps=2, failsafes=("12.0 mocap lost",)))
     assert len(bad) == 4
-    assert "2.10x" in bad[0] and "3 rows dropped" in bad[1] and "2 tick periods" in bad[2] and "mocap lost" in bad[3]
+    assert "2.05x" in bad[0] and "3 rows dropped" in bad[1] and "2 tick periods" in bad[2] and "mocap lost" in bad[3]
+    over = verdict(result(0.9, 1.2))  # within 2x, but above the 1 ms limit
+    assert len(over) == 1 and "above 1 ms" in over[0]
     warn = steal_warnings(result(0.010, 0.019, steal=(0.2, 12.5, math.nan)))
     assert len(warn) == 1 and "loaded" in warn[0] and "12.5 %" in warn[0]  # NaN (unknown) warns of nothing
+
+
+def test_the_scheduling_granted_is_reported_and_an_unprivileged_run_drops_root(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``groundstation bench --only load`` prints what the loop was granted (``GET /health``'s ``scheduling``), and
+    ``--unprivileged`` runs the ground station as nobody when root (the OS's real refusals)."""
+    import os
+
+    from groundstation.faults import load
+    from groundstation.faults.load import LoadResult, PeriodStats, summary, unprivileged_command
+
+    st = PeriodStats(10, 0.001, 0.002, 0.003, 0)
+    sched = {"policy": "fifo", "priority": 10, "nice": 0, "cpus": [1], "cpu_latency_us": 0,
+             "summary": "control loop: SCHED_FIFO 10, pinned to CPU 1, PM QoS cpu latency <= 0 us"}
+    r = LoadResult(idle=st, loaded=st, dropped_rows_idle=0, dropped_rows_loaded=0, rest_requests=1, rest_errors=0,
+                   rest_latency_ms_p50=1.0, rest_latency_ms_p99=2.0, ws_messages=1, ws_errors=0, dash_messages=1,
+                   dash_errors=0, landed_after_s=5.0, config=LoadConfig(), scheduling=sched)
+    out = summary(r)
+    assert out["load_sched"] == sched["summary"] and out["load_sched_fifo_priority"] == 10.0
+    assert out["load_sched_cpus"] == "1" and out["load_sched_cpu_latency_held"] == 1.0
+    monkeypatch.setattr(load.os, "geteuid", lambda: 1000)
+    assert unprivileged_command(["python", "-m", "x"], tmp_path) == (["python", "-m", "x"], None)
+    monkeypatch.setattr(load.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(load, "_copy_numba_cache", lambda target: None)
+    cmd, env = unprivileged_command(["python", "-m", "x"], tmp_path)
+    monkeypatch.undo()
+    assert cmd[0].endswith("setpriv") and "--reuid=nobody" in cmd and cmd[-3:] == ["python", "-m", "x"]
+    assert "--inh-caps=+dac_read_search" in cmd  # the only capability kept (to reach the interpreter)
+    assert env is not None and env["HOME"] == str(tmp_path / "home") and "NUMBA_CACHE_DIR" in env
+    assert os.stat(tmp_path).st_mode & 0o1777 == 0o1777  # nobody writes the recordings there

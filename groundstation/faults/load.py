@@ -570,12 +570,19 @@ def main(argv: list[str] | None = None) -> int:
 STEAL_WARN_PCT = 1.0  # a phase whose CPUs lost more than this to the hypervisor: its jitter is the host's too
 
 
+LOADED_P99_MAX_MS = 1.0  # issue 19: the loaded tick-period jitter p99, at most
+IDLE_FLOOR_MS = 0.1  # the 2x-idle criterion's baseline is at least this (2x a few microseconds is the VM's noise)
+
+
 def verdict(r: LoadResult) -> list[str]:
-    """What failed, one reason each (empty: the load test passed)."""
+    """What failed, one reason each (empty: the load test passed): loaded p99 <= 1 ms and <= 2x the idle p99 (the
+    idle p99 taken as at least 0.1 ms), nothing dropped, no gap, no failsafe."""
     out = []
-    if not r.jitter_ratio <= 2.0:
+    if not r.loaded.jitter_ms_p99 <= LOADED_P99_MAX_MS:
+        out.append(f"loaded jitter p99 {r.loaded.jitter_ms_p99:.4f} ms is above {LOADED_P99_MAX_MS:g} ms")
+    if not r.loaded.jitter_ms_p99 <= 2.0 * max(r.idle.jitter_ms_p99, IDLE_FLOOR_MS):
         out.append(f"loaded jitter p99 {r.loaded.jitter_ms_p99:.4f} ms is {r.jitter_ratio:.2f}x the idle "
-                   f"{r.idle.jitter_ms_p99:.4f} ms (limit 2x)")
+                   f"{r.idle.jitter_ms_p99:.4f} ms (limit 2x, the idle taken as at least {IDLE_FLOOR_MS:g} ms)")
     if r.dropped_rows_loaded:
         out.append(f"{r.dropped_rows_loaded} rows dropped from the loaded recording")
     if r.loaded.gaps:
