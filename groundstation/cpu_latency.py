@@ -3,8 +3,9 @@
 While the file descriptor a request returns stays open, no CPU enters an idle state whose wake-up takes longer
 than the requested number of microseconds; closing it ends the request (the kernel drops it with the file, so a
 process that dies ends its request too). The request is machine-wide, it needs root (or write access to the
-device), and it costs power: it is opt-in everywhere (``loop.cpu_latency_us``, ``SimVehicleConfig.cpu_latency_us``,
-``groundstation sim --cpu-latency-us``).
+device), and it costs power. The control loop's own process asks for 0 µs by default (``loop.cpu_latency_us``
+"auto", through ``groundstation.sched``, which reports a refusal and how to allow it); elsewhere it is opt-in
+(``SimVehicleConfig.cpu_latency_us``, ``groundstation sim --cpu-latency-us``).
 
 Why it matters here (docs/runtime.md §The tick, docs/simulator.md §Speed): on the 2-vCPU VM this project is
 measured on, a CPU that halts between a wait's start and its wake-up comes back late and cache-cold. Measured:
