@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
-from groundstation.cpu_latency import CPU_LATENCY_DEVICE, release_cpu_latency
+from groundstation.cpu_latency import CPU_LATENCY_DEVICE
 
 log = logging.getLogger(__name__)
 
@@ -319,14 +319,6 @@ def _why(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
-def undo_scheduling(grant: SchedGrant, fd: int | None) -> None:
-    """At stop (the calling thread): normal scheduling again, and the PM QoS request ended. Never raises."""
-    release_cpu_latency(fd)
-    if grant.realtime and hasattr(os, "sched_setscheduler"):
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
 @dataclass
 class RunawayGuard:
     """A SCHED_FIFO loop that never sleeps starves its CPU (real-time throttling is off on this kernel). With
@@ -377,5 +369,5 @@ class RunawayGuard:
 
 
 __all__ = ["DEFAULT_CPU_LATENCY_US", "DEFAULT_NICE", "DEFAULT_RT_PRIORITY", "LinuxSched", "RunawayGuard",
-           "SchedGrant", "SchedOS", "SchedRequest", "apply_scheduling", "auto_cpus", "request_from_settings",
-           "undo_scheduling"]
+           "SchedGrant", "SchedOS", "SchedRequest", "apply_scheduling", "auto_cpus", "boost_threads",
+           "request_from_settings"]

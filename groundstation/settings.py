@@ -35,6 +35,7 @@ from controllers.types import (
 from groundstation.estimator import EstimatorConfig
 from groundstation.link.config import LinkConfig
 from groundstation.mocap.config import MocapConfig
+from groundstation.sched import DEFAULT_NICE
 from groundstation.security import SecuritySettings
 
 
@@ -165,7 +166,7 @@ class LoopSettings(_Frozen):
         "normal scheduling; 1-99: SCHED_FIFO priority of the control loop's thread (on a thread of the server's "
         "process every other thread of it gets N-1). Needs CAP_SYS_NICE or an rtprio limit; what was granted is "
         "in GET /health. docs/runtime.md §Scheduling")
-    nice: int = Field(-10, ge=-20, le=0, description="the loop's own process: its nice when SCHED_FIFO is not "
+    nice: int = Field(DEFAULT_NICE, ge=-20, le=0, description="the loop's own process: its nice when SCHED_FIFO is not "
                       "granted (where CAP_SYS_NICE or RLIMIT_NICE allows it; 0: unchanged)")
     cpu_latency_us: int | Literal["auto"] | None = Field(
         "auto", description="while the loop runs, ask Linux (PM QoS, /dev/cpu_dma_latency, root) to keep every "
