@@ -28,7 +28,7 @@ def _one(quick: bool, unprivileged: bool) -> dict[str, Any]:
     result = asyncio.run(run_load(cfg, Path(tempfile.mkdtemp(prefix="gs-bench-load-"))))
     out = summary(result)
     who = "unprivileged" if unprivileged else "defaults"
-    print(f"load bench ({who}): {out['load_sched']}", file=sys.stderr, flush=True)
+    print(f"load bench ({who}): {out['load_sched']}; {out['load_vehicle_sched']}", file=sys.stderr, flush=True)
     return out
 
 

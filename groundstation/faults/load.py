@@ -70,6 +70,10 @@ class LoadConfig:
     cpu_latency_us: int | None = -1  # loop.cpu_latency_us of the ground station (-1: its default; None: none)
     unprivileged: bool = False  # run the ground station as user nobody (when root): the OS's real refusals
     settings: tuple[str, ...] = ()  # more ``--set section.key=value`` for the ground station
+    # SCHED_FIFO priority for the fake vehicle's process (when this driver may set it; 0: normal scheduling). The
+    # vehicle and its mocap stream stand for other machines: starved by this machine's other load, its mocap came
+    # 110 ms late under a load average of 27 (a mocap_lost failsafe the ground station did not cause)
+    vehicle_priority: int = 5
     wall_limit_s: float = 240.0  # the whole run, s
 
 
@@ -128,6 +132,7 @@ class LoadResult:
     idle_after: PeriodStats | None = None
     phases: tuple[PhaseLoad, ...] = ()  # idle before, loaded, idle after
     scheduling: dict[str, Any] = field(default_factory=dict)  # GET /health's "scheduling": what the loop was granted
+    vehicle_sched: str = ""  # how the fake vehicle's process was scheduled
 
     @property
     def jitter_ratio(self) -> float:
@@ -253,6 +258,25 @@ def _copy_numba_cache(target: Path) -> None:
                 shutil.copy2(f, dst / f.name)
     for d in [target, *[p for p in target.rglob("*") if p.is_dir()]] if target.exists() else []:
         d.chmod(0o1777)
+
+
+def prioritise_vehicle(log_path: Path, priority: int) -> str:
+    """SCHED_FIFO ``priority`` for every thread of the demo's fake vehicle (its pid from the demo's banner in
+    ``log_path``); returns what it runs at. The vehicle and its mocap stand for machines of their own."""
+    import re
+
+    if priority <= 0:
+        return "fake vehicle: normal scheduling"
+    m = re.search(r"fake vehicle: pid (\d+)", log_path.read_text(errors="replace"))
+    if m is None:
+        return "fake vehicle: not found (normal scheduling)"
+    pid = int(m.group(1))
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except OSError as exc:
+        return f"fake vehicle: SCHED_FIFO {priority} refused ({exc.strerror or exc}): normal scheduling"
+    return f"fake vehicle: SCHED_FIFO {priority}"
 
 
 async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
@@ -444,6 +468,7 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
             await wait_state(client, base, lambda s: True, 60.0, "the REST server")
             health = (await client.get(f"{base}/health", timeout=5.0)).json()
             scheduling = health.get("scheduling") or {}
+            vehicle_sched = prioritise_vehicle(gs.log_path, cfg.vehicle_priority)
             await take_off(client, base)
             rec_idle, ph_idle = await _record(client, base, "idle", cfg.idle_s, None, ClientStats(), gs.proc.pid,
                                               gs.dash_port)
@@ -478,7 +503,7 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
         ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
         dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded),
         idle_before=period_stats(t_idle), idle_after=period_stats(t_after), phases=(ph_idle, ph_load, ph_after),
-        scheduling=scheduling)
+        scheduling=scheduling, vehicle_sched=vehicle_sched)
 
 
 def _failsafes(rec: Any) -> tuple[str, ...]:
@@ -501,6 +526,7 @@ def summary(r: LoadResult) -> dict[str, Any]:
     sched = r.scheduling
     return {
         "load_sched": scheduling_line(sched),
+        "load_vehicle_sched": r.vehicle_sched,
         "load_sched_fifo_priority": float(sched.get("priority", 0) if sched.get("policy") == "fifo" else 0),
         "load_sched_nice": float(sched.get("nice", math.nan)),
         "load_sched_cpus": ",".join(map(str, sched.get("cpus", []))) or "none",
@@ -545,6 +571,8 @@ def main(argv: list[str] | None = None) -> int:
                    "process to this CPU (repeatable); the server's process and the clients keep off it")
     p.add_argument("--cpu-latency-us", type=int, default=-1, help="loop.cpu_latency_us of the ground station "
                    "(0: no deep CPU idle while it runs; needs root; -1: its default, auto)")
+    p.add_argument("--vehicle-priority", type=int, default=5, help="SCHED_FIFO priority of the fake vehicle's "
+                   "process (it stands for other machines; 0: normal scheduling)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="another setting for the ground station (repeatable), e.g. --set 'loop.cpus=[]'")
     p.add_argument("--data-dir", type=Path, default=None)
@@ -553,12 +581,12 @@ def main(argv: list[str] | None = None) -> int:
     cfg = LoadConfig(duration_s=a.duration, idle_s=idle_s, rest=a.rest, ws=a.ws, dashboards=a.dashboards,
                      client_procs=a.client_procs, client_nice=a.client_nice, gs_realtime_priority=a.gs_priority,
                      loop_process=not a.thread, loop_cpus=tuple(a.loop_cpu), cpu_latency_us=a.cpu_latency_us,
-                     unprivileged=a.unprivileged, settings=tuple(a.settings),
+                     unprivileged=a.unprivileged, settings=tuple(a.settings), vehicle_priority=a.vehicle_priority,
                      wall_limit_s=a.duration + 2 * idle_s + 180.0)
     data_dir = a.data_dir or Path(tempfile.mkdtemp(prefix="gs-load-"))
     r = asyncio.run(run_load(cfg, data_dir))
     out = summary(r)
-    print(scheduling_line(r.scheduling), file=sys.stderr)
+    print(f"{scheduling_line(r.scheduling)}; {r.vehicle_sched}", file=sys.stderr)
     print(json.dumps({**out, "failsafes": r.failsafes, "config": asdict(cfg), "data_dir": str(data_dir)}, indent=2))
     failures = verdict(r)
     for line in steal_warnings(r):
