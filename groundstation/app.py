@@ -377,7 +377,10 @@ class Runtime:
     def _revoked(self, why: str) -> None:
         """``RunawayGuard``: the process is back at normal scheduling (the loop's thread, signal handler)."""
         if self._grant is not None:
-            nice = self._runaway.nice if self._runaway is not None else self._grant.nice
+            try:
+                nice = self.sched_os.get_nice()  # what the guard could set
+            except OSError:
+                nice = self._grant.nice
             self._grant = SchedGrant("other", 0, nice, self._grant.cpus, self._grant.cpu_latency_us,
                                      self._grant.refused, why)
             self._sched_before = None

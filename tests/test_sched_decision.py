@@ -120,3 +120,30 @@ def test_the_guard_and_spin_follow_what_was_granted(tmp_path: Path, os_: FakeSch
     # real time granted: the runaway guard installed and the loop process's other threads one priority below
     assert [c[0] for c in os_.calls if c[0] in ("runaway_guard", "boost")] == (
         ["runaway_guard", "boost"] if grant.realtime else [])
+
+
+def test_a_revoked_grant_is_what_the_runtime_reports_and_no_thread_is_boosted_after(tmp_path: Path) -> None:
+    """``RunawayGuard`` took real time back (its SIGXCPU handler calls ``Runtime._revoked``; the real signal is in
+    tests/test_runtime_sched.py): ``scheduling`` says so and why, ``realtime`` is False, the owner is told (the loop
+    process sends it to the server's, for /health), and the periodic re-boost of other threads stops."""
+    os_ = FakeSchedOS(cap=True)
+    rt = build_runtime(load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 20.0}}), link=FakeLink(),
+                       mocap=FakeMocap())
+    rt.own_process, rt.sched_os = True, os_
+    told: list[SchedGrant] = []
+    rt.on_scheduling = told.append
+
+    async def body() -> tuple[bool, bool, int, SchedGrant | None]:
+        await rt.start(own_thread=False)
+        try:
+            before = rt.realtime
+            os_.nice_now = -10  # what the guard set
+            rt._revoked("ran 1 s without sleeping")
+            return before, rt.realtime, rt.boost_other_threads(), rt.scheduling
+        finally:
+            await rt.stop(land_first=False)
+
+    before, after, boosted, grant = asyncio.run(body())
+    assert before and not after and boosted == 0
+    assert grant is not None and (grant.policy, grant.nice, grant.revoked) == ("other", -10, "ran 1 s without sleeping")
+    assert told == [grant] and "REVOKED: ran 1 s without sleeping" in grant.summary()
