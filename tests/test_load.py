@@ -149,6 +149,10 @@ def test_verdict_names_each_failure_and_steal_is_flagged_per_phase() -> None:
     assert "2.05x" in bad[0] and "3 rows dropped" in bad[1] and "2 tick periods" in bad[2] and "mocap lost" in bad[3]
     over = verdict(result(0.9, 1.2))  # within 2x, but above the 1 ms limit
     assert len(over) == 1 and "above 1 ms" in over[0]
+    import dataclasses
+
+    down = verdict(dataclasses.replace(result(0.010, 0.019), not_flying_rows=2153))  # landed between recordings
+    assert len(down) == 1 and "not flying in 2153" in down[0]
     warn = steal_warnings(result(0.010, 0.019, steal=(0.2, 12.5, math.nan)))
     assert len(warn) == 1 and "loaded" in warn[0] and "12.5 %" in warn[0]  # NaN (unknown) warns of nothing
 

@@ -127,12 +127,13 @@ class LoadResult:
     dash_errors: int
     landed_after_s: float
     config: LoadConfig
-    failsafes: tuple[str, ...] = ()  # failsafes seen in the loaded recording ("t_s reason"), () = none
+    failsafes: tuple[str, ...] = ()  # failsafes seen in the recordings ("phase t_s: reason"), () = none
     idle_before: PeriodStats | None = None  # the two idle windows alone (``idle`` pools them)
     idle_after: PeriodStats | None = None
     phases: tuple[PhaseLoad, ...] = ()  # idle before, loaded, idle after
     scheduling: dict[str, Any] = field(default_factory=dict)  # GET /health's "scheduling": what the loop was granted
     vehicle_sched: str = ""  # how the fake vehicle's process was scheduled
+    not_flying_rows: int = 0  # rows of the three recordings with the vehicle not flying (it must hover throughout)
 
     @property
     def jitter_ratio(self) -> float:
@@ -501,20 +502,30 @@ async def run_load(cfg: LoadConfig, data_dir: Path) -> LoadResult:
         rest_requests=cs.rest_requests, rest_errors=cs.rest_errors,
         rest_latency_ms_p50=_pct(cs.rest_latency_ms, 0.5), rest_latency_ms_p99=_pct(cs.rest_latency_ms, 0.99),
         ws_messages=cs.ws_messages, ws_errors=cs.ws_errors, dash_messages=cs.dash_messages,
-        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg, failsafes=_failsafes(loaded),
+        dash_errors=cs.dash_errors, landed_after_s=landed_s, config=cfg,
+        failsafes=_failsafes(idle, "idle_before") + _failsafes(loaded, "loaded") + _failsafes(after, "idle_after"),
+        not_flying_rows=sum(_not_flying(rec) for rec in (idle, loaded, after)),
         idle_before=period_stats(t_idle), idle_after=period_stats(t_after), phases=(ph_idle, ph_load, ph_after),
         scheduling=scheduling, vehicle_sched=vehicle_sched)
 
 
-def _failsafes(rec: Any) -> tuple[str, ...]:
+def _failsafes(rec: Any, phase: str = "loaded") -> tuple[str, ...]:
+    """The failsafes that start in one recording ("<phase> <t> s: <reason>", t from its first row)."""
     i, j = rec.header.index("failsafe"), rec.header.index("t_s")
     out: list[str] = []
     prev = "none"
     for row in rec.rows:
         if row[i] != prev and row[i] != "none":
-            out.append(f"{float(row[j]) - float(rec.rows[0][j]):.2f} s: {row[i]}")
+            out.append(f"{phase} {float(row[j]) - float(rec.rows[0][j]):.2f} s: {row[i]}")
         prev = row[i]
     return tuple(out)
+
+
+def _not_flying(rec: Any) -> int:
+    """Rows of a recording with the supervisor not in ``flying``: a failsafe between two recordings (no row shows
+    it) landed the vehicle, and the rest of the run measured it on the ground."""
+    i = rec.header.index("supervisor_state")
+    return sum(1 for row in rec.rows if row[i] != "flying")
 
 
 def scheduling_line(sched: dict[str, Any]) -> str:
@@ -540,6 +551,7 @@ def summary(r: LoadResult) -> dict[str, Any]:
         "load_ws_messages": float(r.ws_messages), "load_ws_errors": float(r.ws_errors),
         "load_dashboard_messages": float(r.dash_messages), "load_dashboard_errors": float(r.dash_errors),
         "load_landed_after_s": r.landed_after_s, "load_failsafes": float(len(r.failsafes)),
+        "load_not_flying_rows": float(r.not_flying_rows),
         "load_idle_before_jitter_ms_p99": r.idle_before.jitter_ms_p99 if r.idle_before else math.nan,
         "load_idle_after_jitter_ms_p99": r.idle_after.jitter_ms_p99 if r.idle_after else math.nan,
         **{f"load_{name}_loadavg": ph.loadavg_1min for name, ph in zip(_PHASES, r.phases, strict=False)},
@@ -617,6 +629,9 @@ def verdict(r: LoadResult) -> list[str]:
         out.append(f"{r.loaded.gaps} tick periods longer than 1.5 nominal in the loaded recording")
     if r.failsafes:
         out.append(f"failsafes: {', '.join(r.failsafes)}")
+    if r.not_flying_rows:
+        out.append(f"the vehicle was not flying in {r.not_flying_rows} recorded ticks (landed by a failsafe between "
+                   f"recordings?)")
     return out
 
 
