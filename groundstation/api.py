@@ -11,6 +11,12 @@ its ``CommandOutcome``, or read the latest immutable ``Snapshot``. Errors leave 
 * 409: valid, but unsafe or impossible now (e.g. arming when not ready, or the vehicle said no); the
   message gives the reason;
 * 502: the vehicle did not answer.
+
+Before any handler (``security.RequestGuard``, always installed): 403 for a foreign Host on loopback or a
+cross-site state change, 415 for a state change that is not ``application/json``, 413 for a body over 1 MiB,
+422 for a non-finite number anywhere in a body. A validation error never echoes a non-finite number or a long
+input back (``validation_error_body``: JSON-safe and bounded). ``GET /state`` answers 503 with the last snapshot
+once the control loop is gone (its thread or process died, or stalled): never a stale "flying, armed" as 200.
 """
 
 from __future__ import annotations
@@ -20,12 +26,15 @@ import contextlib
 import json
 import logging
 import math
+import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
@@ -34,9 +43,16 @@ from controllers.types import ControllerConfig
 from groundstation import commands_api as ca
 from groundstation.app import RuntimeHandle as Runtime
 from groundstation.audit import FILE_NAME as AUDIT_FILE
-from groundstation.audit import AuditedCommands, AuditLog
+from groundstation.audit import AuditedCommands, AuditLog, clip, refusal_record
 from groundstation.commands_api import CommandOutcome, OutcomeStatus
-from groundstation.security import SecurityError, SecuritySettings, check_dashboard_bind, install
+from groundstation.security import (
+    SCOPE_COMMAND_AUDITED,
+    Scope,
+    SecurityError,
+    SecuritySettings,
+    check_dashboard_bind,
+    install,
+)
 from groundstation.settings import GainRequest, GainSettings, Settings
 from groundstation.snapshot import Snapshot
 
@@ -212,10 +228,62 @@ def _reply(runtime: Runtime, out: CommandOutcome) -> JSONResponse:
 _CMD_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"model": Outcome},
     400: {"description": "the body is not valid JSON; state unchanged"},
+    401: {"description": "the API token is needed (Authorization: Bearer <token>); state unchanged"},
+    403: {"description": "cross-site request, or a Host not allowed (DNS rebinding); state unchanged"},
     409: {"description": "unsafe or impossible now (or the vehicle refused); state unchanged"},
-    422: {"description": "invalid: names the field and bound; state unchanged"},
+    413: {"description": "request body over 1 MiB; state unchanged"},
+    415: {"description": "not Content-Type: application/json; state unchanged"},
+    422: {"description": "invalid (names the field and bound), or a non-finite number; state unchanged"},
     502: {"description": "the vehicle did not answer"},
 }
+
+
+def _safe(x: Any, depth: int = 0) -> Any:
+    """JSON-safe and bounded: non-finite floats as text, long strings and inputs clipped, objects as text."""
+    if depth > 6:
+        return "..."
+    if isinstance(x, dict):
+        return {str(k): _safe(v, depth + 1) for k, v in list(x.items())[:20]}
+    if isinstance(x, list | tuple):
+        return [_safe(v, depth + 1) for v in list(x)[:20]]
+    if isinstance(x, float):
+        return x if math.isfinite(x) else repr(x).replace("inf", "Infinity").replace("nan", "NaN")
+    if isinstance(x, bool) or x is None:
+        return x
+    if isinstance(x, int):
+        return x if abs(x) < 1 << 63 else clip(str(x), 40)
+    return clip(x if isinstance(x, str) else str(x))
+
+
+def _wire_schema(x: Any) -> Any:
+    """The snapshot's JSON schema as its JSON is sent: a float NaN/Infinity (not available) goes out as null, so
+    every number may be null, and a non-finite default is null (a schema with NaN in it is not JSON at all)."""
+    if isinstance(x, dict):
+        out = {k: _wire_schema(v) for k, v in x.items()}
+        if out.get("type") == "number":
+            out["type"] = ["number", "null"]
+        return out
+    if isinstance(x, list):
+        return [_wire_schema(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def validation_error_body(errors: Any) -> dict[str, Any]:
+    """FastAPI's 422 body (``{"detail": [{"loc", "msg", "type", "input", "ctx"}...]}``), JSON-safe and bounded:
+    the default handler JSON-encodes the bad input itself, and NaN/Infinity there made it a 500 (issue 16)."""
+    out = []
+    for e in list(errors)[:20]:
+        d = dict(e) if isinstance(e, dict) else {"msg": str(e)}
+        if "input" in d:
+            d["input"] = _safe(d["input"])
+        if "ctx" in d:
+            d["ctx"] = {str(k): _safe(v if isinstance(v, int | float | str | bool) or v is None else str(v))
+                        for k, v in dict(d["ctx"]).items()}
+        d.pop("url", None)
+        out.append({str(k): _safe(v) if k not in ("input", "ctx") else v for k, v in d.items()})
+    return {"detail": out}
 
 
 def _rt(request: Request) -> Runtime:
@@ -297,12 +365,46 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
     app = FastAPI(title="Aerial-manipulator ground station", version="0.1.0", lifespan=lifespan,
                   description="Control, telemetry and recording. All units SI; frames world ENU / body FLU.")
 
-    if security is not None:
-        install(app, security, host)
+    def on_refusal(scope: Scope, status: int, reason: str) -> None:
+        audit: AuditLog | None = getattr(app.state, "audit", None)
+        if audit is None:
+            return
+        hdrs = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        client = scope.get("client") or ("?", 0)
+        what = str(scope.get("method", "WS")) if scope["type"] == "http" else "WS"
+        audit.record_refusal(refusal_record(time.time(), f"rest {client[0]} {what} {scope.get('path', '')}",
+                                            status, reason, hdrs.get("origin"), hdrs.get("user-agent"),
+                                            hdrs.get("host")))
+
+    # the guard (Host, cross-site, JSON only, body size, non-finite numbers, refusal audit) is always installed
+    install(app, security if security is not None else SecuritySettings(), host, on_refusal=on_refusal)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(validation_error_body(exc.errors()), status_code=422)
+
+    def openapi() -> dict[str, Any]:
+        """The schema, with the snapshot's models under components/schemas (where its $refs point)."""
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        snap = _wire_schema(_SNAPSHOT.json_schema(ref_template="#/components/schemas/{model}"))
+        defs = snap.pop("$defs", {})
+        comps = schema.setdefault("components", {}).setdefault("schemas", {})
+        for name, d in defs.items():
+            comps.setdefault(name, d)
+        comps.setdefault("Snapshot", snap)
+        content = schema["paths"]["/state"]["get"]["responses"]["200"]["content"]["application/json"]
+        content["schema"] = {"$ref": "#/components/schemas/Snapshot"}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
     async def run(request: Request, cmd: ca.Command) -> JSONResponse:
         rt = _rt(request)
         client = request.client.host if request.client else "?"
+        request.scope[SCOPE_COMMAND_AUDITED] = True  # the command record covers this request, refused or not
         audited = AuditedCommands(rt.commands, request.app.state.audit,
                                   f"rest {client} {request.method} {request.url.path}")
         return _reply(rt, await audited.call(cmd, timeout_s=10.0))
@@ -319,9 +421,18 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
                 "link_connected": s.link.connected, "mocap_frames": s.mocap.frames}
 
     @app.get("/state", summary="latest snapshot (SI units, ENU/FLU; null = not available)",
-             responses={200: {"content": {"application/json": {"schema": _SNAPSHOT.json_schema()}}}})
+             responses={200: {"content": {"application/json": {"schema": {}}}},  # Snapshot: see openapi()
+                        503: {"description": "the control loop is gone (died or stalled): 'detail' says why, "
+                                             "'last_snapshot' is what it published last (stale: the vehicle "
+                                             "may have landed since)"}})
     async def state(request: Request) -> Response:
-        return Response(_snapshot_json(_rt(request).loop.latest()), media_type="application/json")
+        rt = _rt(request)
+        failure = rt.failure()
+        if failure:  # never a stale "flying, armed" as if it were now (issue 16)
+            last = _snapshot_json(rt.loop.latest()).decode()
+            body = f'{{"status":"stale","detail":{json.dumps(failure)},"last_snapshot":{last}}}'
+            return Response(body, status_code=503, media_type="application/json")
+        return Response(_snapshot_json(rt.loop.latest()), media_type="application/json")
 
     @app.websocket("/telemetry")
     async def telemetry(ws: WebSocket, rate_hz: float = 10.0) -> None:
@@ -336,6 +447,11 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
         try:
             while True:
                 s = rt.loop.latest()
+                failure = rt.failure()
+                if failure:  # the loop is gone: say so and close, never stream its last snapshot as current
+                    await ws.send_text(json.dumps({"status": "stale", "detail": failure}))
+                    await ws.close(code=1011, reason="control loop gone")
+                    return
                 if s.seq != last_seq:
                     await ws.send_text(_snapshot_json(s).decode())
                     last_seq = s.seq
@@ -468,7 +584,7 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
              responses={404: {"description": "no such file in the data directory"}})
     def recorder_download(request: Request, name: str) -> FileResponse:
         p = _rt(request).recorder.path_of(name)
-        if p is None:
+        if p is None or p.name == AUDIT_FILE or p.name.startswith("audit."):  # the audit log is not served
             raise HTTPException(404, f"no recording file named {name!r}")
         media = {".csv": "text/csv", ".png": "image/png", ".json": "application/json"}.get(p.suffix,
                                                                                             "application/octet-stream")

@@ -13,6 +13,10 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
+from typing import Any
+from urllib.parse import urljoin
+
+from fastapi.testclient import TestClient
 
 from groundstation.interfaces import CommandReply, CommandResult, LinkStatus, RateThrustCommand
 from groundstation.messages import MocapFrame, MocapPose, MocapStats
@@ -127,3 +131,18 @@ def poll_state(state: Callable[[], dict], pred: Callable[[dict], bool], max_s: f
         s = state()
     assert pred(s), s["supervisor"]
     return s
+
+
+
+class _LoopbackClient(TestClient):
+    def websocket_connect(self, url: str, *args: Any, **kwargs: Any) -> Any:
+        """starlette joins a relative URL to ``ws://testserver`` whatever the base URL is: use the loopback host."""
+        return super().websocket_connect(urljoin("ws://127.0.0.1", url), *args, **kwargs)
+
+
+def api_client(app: Any, headers: dict[str, str] | None = None, **kwargs: Any) -> TestClient:
+    """A ``TestClient`` as a well-behaved local client talks to the REST API: a loopback ``Host`` (the request
+    guard refuses other names on a loopback bind: DNS rebinding) and ``Content-Type: application/json`` on every
+    request (state changes without it get 415), body or not (groundstation/security.py ``RequestGuard``)."""
+    return _LoopbackClient(app, base_url="http://127.0.0.1", headers={"content-type": "application/json", **(headers or {})},
+                      **kwargs)

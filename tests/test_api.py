@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
@@ -67,7 +67,7 @@ def env(tmp_path: Path) -> Iterator[Env]:
                                                "mocap_timeout_s": 0.5}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
-    with TestClient(app) as client:
+    with api_client(app) as client:
         yield Env(client, link, mocap)
     assert "stop" in link.calls  # the lifespan stopped the runtime
 
@@ -297,7 +297,7 @@ def test_shutdown_lands_and_disarms_a_flying_vehicle(tmp_path: Path) -> None:
                                     "safety": {"mocap_timeout_s": 0.5}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
-    with TestClient(app) as client:
+    with api_client(app) as client:
         env = Env(client, link, mocap)
         env.fly()
         assert link.armed and "disarm" not in link.calls

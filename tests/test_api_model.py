@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap, poll_state
+from runtime_doubles import FakeLink, FakeMocap, api_client, poll_state
 
 from groundstation.api import create_app, run_server
 from groundstation.app import build_runtime
@@ -46,7 +46,7 @@ def _settings(tmp_path: Path, **more: object):  # type: ignore[no-untyped-def]
 def env(tmp_path: Path) -> Iterator[Env]:
     settings = _settings(tmp_path)
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
-    with TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
+    with api_client(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
         yield Env(client, link)
 
 
@@ -118,7 +118,7 @@ class _CheckedLink(FakeLink):
 def test_link_reconnect_runs_the_preflight_again(tmp_path: Path) -> None:
     link, mocap = _CheckedLink(), FakeMocap(rate_hz=100.0)
     settings = _settings(tmp_path)
-    with TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
+    with api_client(create_app(lambda: build_runtime(settings, link=link, mocap=mocap))) as client:
         env = Env(client, link)
         env.wait(lambda s: s["supervisor"]["state"] == "ready")
         assert link.preflights == 1
@@ -221,7 +221,7 @@ def test_lifespan_fails_when_the_dashboard_cannot_start(tmp_path: Path) -> None:
         settings = _settings(tmp_path, api={"dashboard_port": held.getsockname()[1]})
         link = FakeLink()
         app = create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap()), start_dashboard=True)
-        with pytest.raises(DashboardPortError), TestClient(app):
+        with pytest.raises(DashboardPortError), api_client(app):
             pass
     assert "stop" in link.calls and isinstance(app.state.startup_error, DashboardPortError)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
@@ -32,7 +32,7 @@ def _client(tmp_path: Path, link: FakeLink, backend: str = "rc_override") -> Tes
                                     "link": {"backend": backend},
                                     "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5],
                                                "mocap_timeout_s": 0.5}})
-    return TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap(rate_hz=100.0))))
+    return api_client(create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap(rate_hz=100.0))))
 
 
 def _wait(c: TestClient, pred, max_s: float = 5.0) -> dict:  # type: ignore[no-untyped-def]

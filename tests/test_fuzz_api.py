@@ -16,9 +16,8 @@ from pathlib import Path
 import pytest
 import schemathesis
 import schemathesis.specs.openapi.checks as checks
-from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
@@ -33,7 +32,7 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 @pytest.fixture(scope="module", autouse=True)
 def running_runtime() -> Iterator[None]:
     """Run the app's lifespan (the runtime) for the whole module; schemathesis's requests share the app."""
-    with TestClient(APP):
+    with api_client(APP):
         yield
 
 

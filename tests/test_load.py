@@ -59,8 +59,7 @@ def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
     import threading
     import time
 
-    from fastapi.testclient import TestClient
-    from runtime_doubles import FakeLink, FakeMocap
+    from runtime_doubles import FakeLink, FakeMocap, api_client
 
     from groundstation.api import create_app
     from groundstation.app import build_runtime
@@ -116,7 +115,7 @@ def test_slow_handlers_do_not_stall_the_loop(tmp_path: Path) -> None:
         return len(ts), jit[int(0.99 * (len(jit) - 1))], jit[-1]
 
     out = {}
-    with TestClient(app) as c:
+    with api_client(app) as c:
         time.sleep(0.5)
         for name, path in (("idle", None), ("recorder_list_300", "/recorder"), ("sleep_200ms", "/test/sleep"),
                            ("async_blocking_200ms", "/test/blocking-async"), ("cpu_200ms", "/test/busy")):

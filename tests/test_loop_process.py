@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import json
 import math
 import multiprocessing
 import os
@@ -249,7 +250,7 @@ def test_process_runtime_flies_the_fake_vehicle_and_lands_before_it_stops(tmp_pa
 
 
 def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path) -> None:
-    from fastapi.testclient import TestClient
+    from runtime_doubles import api_client
 
     from groundstation.api import create_app
 
@@ -261,7 +262,7 @@ def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path
         return holder["rt"]
 
     try:
-        with TestClient(create_app(make)) as client:
+        with api_client(create_app(make)) as client:
             assert client.get("/health").json()["status"] == "ok"
             rt = holder["rt"]
             assert rt.pid is not None
@@ -273,6 +274,9 @@ def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path
                     time.sleep(0.1)
                     r = client.get("/health")
                 assert r.status_code == 503 and "stalled" in r.json()["detail"], r.text
+                st = client.get("/state")  # never the last snapshot as if it were now (issue 16)
+                assert st.status_code == 503 and st.json()["status"] == "stale", st.text
+                assert "stalled" in st.json()["detail"] and "supervisor" in st.json()["last_snapshot"]
             finally:
                 os.kill(rt.pid, signal.SIGCONT)
             t_end = time.monotonic() + 10.0
@@ -287,6 +291,10 @@ def test_a_dead_loop_process_is_reported_and_commands_are_refused(tmp_path: Path
                 r = client.get("/health")
             assert r.status_code == 503, r.text
             assert "exited unexpectedly" in r.json()["detail"] and "-9" in r.json()["detail"]
+            st = client.get("/state")  # was 200 with the dead loop's "flying, armed" (issue 16)
+            assert st.status_code == 503 and "exited unexpectedly" in st.json()["detail"], st.text
+            with client.websocket_connect("/telemetry?rate_hz=20") as ws:  # /telemetry says so too, and closes
+                assert json.loads(ws.receive_text())["status"] == "stale"
             t0 = time.monotonic()
             r = client.post("/arm", json={})
             assert r.status_code == 409 and "exited unexpectedly" in r.json()["detail"]

@@ -16,8 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 from test_api import Env
 from test_recorder import snap
 
@@ -207,7 +206,7 @@ def test_in_flight_restart_keeps_the_loop_ticking(tmp_path: Path, monkeypatch: p
     safety = threading.Timer(5.0, slow.release.set)  # the old code joined the writer: let it go eventually
     safety.daemon = True
     try:
-        with TestClient(create_app(make)) as c:
+        with api_client(create_app(make)) as c:
             env = Env(c, link, mocap)
             env.fly()
             ticks: list[float] = []

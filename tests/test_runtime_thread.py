@@ -240,7 +240,7 @@ def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None
                 t_end = time.monotonic() + 20.0
                 while c.get("/state").json()["supervisor"]["state"] != "ready" and time.monotonic() < t_end:
                     time.sleep(0.05)
-                steps["arm"] = c.post("/arm").status_code
+                steps["arm"] = c.post("/arm", json={}).status_code
                 steps["takeoff"] = c.post("/takeoff", json={"altitude_m": 1.0}).status_code
                 steps["state"] = c.get("/state").json()["supervisor"]["state"]
         finally:

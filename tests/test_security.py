@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 from starlette.websockets import WebSocketDisconnect
 
 from groundstation.api import create_app, run_server
@@ -91,7 +91,7 @@ def _app(tmp_path: Path, security: SecuritySettings | None, host: str = "127.0.0
     settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0}})
     app = create_app(lambda: build_runtime(settings, link=FakeLink(), mocap=FakeMocap()), security=security,
                      host=host)
-    return TestClient(app)
+    return api_client(app)
 
 
 @pytest.fixture()
@@ -152,11 +152,12 @@ def test_every_command_is_audited_with_time_source_and_result(tmp_path: Path) ->
         assert c.put("/manipulator", json={"arm_angle_rad": 9.0}).status_code == 422  # never reaches the loop
         c.app.state.audit.flush()  # type: ignore[attr-defined]
     lines = [json.loads(x) for x in (tmp_path / FILE_NAME).read_text().splitlines()]
-    assert [x["command"] for x in lines] == ["Arm", "Takeoff", "SetManipulator"]
+    assert [x["command"] for x in lines] == ["Arm", "Takeoff", "SetManipulator", None]  # None: a refused request
+    assert lines[3]["http_status"] == 422 and "arm_angle_rad" in lines[3]["detail"]
     takeoff = lines[1]
     assert takeoff["status"] == "refused" and takeoff["detail"] and takeoff["source"].startswith("rest ")
     assert takeoff["source"].endswith("POST /takeoff") and takeoff["args"]["altitude_m"] == 1.0
-    assert all(t0 - 1 <= x["t_unix_s"] <= time.time() + 1 and x["latency_ms"] >= 0 for x in lines)
+    assert all(t0 - 1 <= x["t_unix_s"] <= time.time() + 1 and x.get("latency_ms", 0) >= 0 for x in lines)
     assert lines[2]["status"] == "ok" and lines[2]["args"]["arm_angle_rad"] == 1.0
 
 

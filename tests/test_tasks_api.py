@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from runtime_doubles import FakeLink, FakeMocap, poll_state
+from runtime_doubles import FakeLink, FakeMocap, api_client, poll_state
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
@@ -65,7 +65,7 @@ def env(tmp_path: Path) -> Iterator[Env]:
                                     "safety": {"fence_lower_m": [-1, -1.5, -0.5], "fence_upper_m": [2, 1.5, 2.5]}})
     link = FakeLink()
     app = create_app(lambda: build_runtime(settings, link=link, mocap=SceneMocap()))  # type: ignore[arg-type]
-    with TestClient(app) as client:
+    with api_client(app) as client:
         yield Env(client, link)
 
 
