@@ -275,12 +275,15 @@ def validation_error_body(errors: Any) -> dict[str, Any]:
     the default handler JSON-encodes the bad input itself, and NaN/Infinity there made it a 500 (issue 16)."""
     out = []
     for e in list(errors)[:20]:
-        d = dict(e) if isinstance(e, dict) else {"msg": str(e)}
+        d: dict[str, Any] = dict(e) if isinstance(e, dict) else {"msg": str(e)}
         if "input" in d:
             d["input"] = _safe(d["input"])
-        if "ctx" in d:
+        ctx = d.get("ctx")
+        if isinstance(ctx, dict):  # values may be exceptions (a validator's ValueError): as text
             d["ctx"] = {str(k): _safe(v if isinstance(v, int | float | str | bool) or v is None else str(v))
-                        for k, v in dict(d["ctx"]).items()}
+                        for k, v in ctx.items()}
+        elif ctx is not None:
+            d["ctx"] = _safe(str(ctx))
         d.pop("url", None)
         out.append({str(k): _safe(v) if k not in ("input", "ctx") else v for k, v in d.items()})
     return {"detail": out}

@@ -40,7 +40,6 @@ import json
 import logging
 import math
 import sys
-import time
 from collections.abc import Awaitable, Callable, Iterable, MutableMapping
 from pathlib import Path
 from typing import Any

@@ -144,5 +144,5 @@ def api_client(app: Any, headers: dict[str, str] | None = None, **kwargs: Any) -
     """A ``TestClient`` as a well-behaved local client talks to the REST API: a loopback ``Host`` (the request
     guard refuses other names on a loopback bind: DNS rebinding) and ``Content-Type: application/json`` on every
     request (state changes without it get 415), body or not (groundstation/security.py ``RequestGuard``)."""
-    return _LoopbackClient(app, base_url="http://127.0.0.1", headers={"content-type": "application/json", **(headers or {})},
-                      **kwargs)
+    return _LoopbackClient(app, base_url="http://127.0.0.1",
+                           headers={"content-type": "application/json", **(headers or {})}, **kwargs)
