@@ -18,12 +18,12 @@ import viser
 import zstandard
 from browser.cdp import Chromium, chromium_path
 from web_fixtures import FakeQueue, Source, settings, wait_until
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from groundstation.security import InsecureBindError, SecuritySettings, check_dashboard_bind, dashboard_needs_proxy
 from web import dashboard
-from web.auth_proxy import COOKIE_NAME, AuthProxy, Verdict, decide, session_value
+from web.auth_proxy import COOKIE_NAME, AuthProxy, SessionStore, Verdict, decide
 
 TOKEN = "dashboard-token-0123456789abcdef"
 PROTOCOL = f"viser-v{viser.__version__}"
@@ -34,7 +34,7 @@ def test_when_the_dashboard_needs_the_proxy_and_a_token() -> None:
     plain, strict, with_token = (SecuritySettings(), SecuritySettings(require_token=True),
                                  SecuritySettings(token=TOKEN))
     assert not dashboard_needs_proxy("127.0.0.1", plain) and check_dashboard_bind("127.0.0.1", plain) is None
-    assert check_dashboard_bind("127.0.0.1", with_token) is None  # loopback: viser directly, as before
+    assert check_dashboard_bind("127.0.0.1", with_token) is None  # loopback: no token needed (Host/Origin checked)
     assert dashboard_needs_proxy("0.0.0.0", plain) and dashboard_needs_proxy("127.0.0.1", strict)
     assert check_dashboard_bind("0.0.0.0", with_token) == TOKEN
     assert check_dashboard_bind("192.168.1.10", with_token) == TOKEN
@@ -48,7 +48,10 @@ def test_when_the_dashboard_needs_the_proxy_and_a_token() -> None:
 def test_decide_each_credential() -> None:
     page = {"host": "gs:8080"}
     ws = {"host": "gs:8080", "upgrade": "websocket", "connection": "Upgrade"}
-    assert decide("/", page, TOKEN).verdict is Verdict.UNAUTHORISED
+    sessions = SessionStore()
+    sid = sessions.new()
+    ok = sessions.valid
+    assert decide("/", page, TOKEN, session_ok=ok).verdict is Verdict.UNAUTHORISED
     assert "?token=" in decide("/", page, TOKEN).message
     assert decide("/", {**page, "authorization": f"Bearer {TOKEN}"}, TOKEN).verdict is Verdict.FORWARD
     assert decide("/", {**page, "authorization": "Bearer nope"}, TOKEN).verdict is Verdict.FORBIDDEN
@@ -56,16 +59,49 @@ def test_decide_each_credential() -> None:
     assert d.verdict is Verdict.SET_COOKIE and d.location == "/?darkMode="
     assert decide(f"/?token={TOKEN}", page, TOKEN).location == "/"
     assert decide("/?token=wrong", page, TOKEN).verdict is Verdict.FORBIDDEN
-    good = f"theme=dark; {COOKIE_NAME}={session_value(TOKEN)}"
-    assert decide("/assets/x.js", {**page, "cookie": good}, TOKEN).verdict is Verdict.FORWARD
-    assert decide("/", {**page, "cookie": f"{COOKIE_NAME}={session_value('another-token-0123456')}"},
-                  TOKEN).verdict is Verdict.FORBIDDEN
-    assert decide("/", {**page, "cookie": f"{COOKIE_NAME}={TOKEN}"}, TOKEN).verdict is Verdict.FORBIDDEN
-    assert decide("/", {**ws, "cookie": good, "origin": "http://gs:8080"}, TOKEN).verdict is Verdict.FORWARD
+    good = f"theme=dark; {COOKIE_NAME}={sid}"
+    assert decide("/assets/x.js", {**page, "cookie": good}, TOKEN, session_ok=ok).verdict is Verdict.FORWARD
+    assert decide("/", {**page, "cookie": f"{COOKIE_NAME}={SessionStore().new()}"}, TOKEN,  # another proxy's
+                  session_ok=ok).verdict is Verdict.FORBIDDEN
+    assert decide("/", {**page, "cookie": f"{COOKIE_NAME}={TOKEN}"}, TOKEN, session_ok=ok).verdict is Verdict.FORBIDDEN
+    assert decide("/", {**ws, "cookie": good, "origin": "http://gs:8080"}, TOKEN, session_ok=ok
+                  ).verdict is Verdict.FORWARD
     assert decide(f"/?token={TOKEN}", ws, TOKEN).verdict is Verdict.FORWARD  # no redirect for a websocket
-    evil = decide("/", {**ws, "cookie": good, "origin": "http://evil.example"}, TOKEN)
+    evil = decide("/", {**ws, "cookie": good, "origin": "http://evil.example"}, TOKEN, session_ok=ok)
     assert evil.verdict is Verdict.FORBIDDEN and "cross-origin" in evil.message
     assert decide("/", ws, TOKEN).verdict is Verdict.UNAUTHORISED
+
+
+def test_session_ids_are_random_and_expire() -> None:
+    """The cookie was HMAC(token, fixed label): the same value for ever, on every station with that token."""
+    now = [0.0]
+    store = SessionStore(max_age_s=60.0, max_sessions=3, clock=lambda: now[0])
+    a, b = store.new(), store.new()
+    assert a != b and len(a) >= 40 and TOKEN not in a
+    assert store.valid(a) and store.valid(b) and not store.valid("forged")
+    now[0] = 59.9
+    assert store.valid(a)
+    now[0] = 60.0
+    assert not store.valid(a) and not store.valid(b)  # expired
+    c = store.new()
+    for _ in range(3):
+        store.new()
+    assert not store.valid(c) and len(store) == 3  # bounded: the oldest is forgotten
+
+
+def test_loopback_without_a_token_still_checks_host_and_origin() -> None:
+    """Plain loopback (no token): the proxy forwards, except a foreign Host (DNS rebinding) or a foreign Origin
+    on a websocket (before: viser was served directly, with neither checked)."""
+    ws = {"host": "127.0.0.1:8080", "upgrade": "websocket"}
+    assert decide("/", {"host": "127.0.0.1:8080"}, None, check_host=True).verdict is Verdict.FORWARD
+    assert decide("/", {"host": "localhost:8080"}, None, check_host=True).verdict is Verdict.FORWARD
+    assert decide("/", {**ws, "origin": "http://127.0.0.1:8080"}, None, check_host=True).verdict is Verdict.FORWARD
+    rebound = decide("/", {"host": "evil.example:8080"}, None, check_host=True)
+    assert rebound.verdict is Verdict.FORBIDDEN and "DNS rebinding" in rebound.message
+    assert decide("/", {"host": "lab-gs:8080"}, None, check_host=True,
+                  allowed_hosts=("lab-gs",)).verdict is Verdict.FORWARD
+    hijack = decide("/", {**ws, "origin": "http://evil.example"}, None, check_host=True)
+    assert hijack.verdict is Verdict.FORBIDDEN and "cross-origin" in hijack.message
 
 
 # ------------------------------------------------------------------------------------------ end to end
@@ -106,7 +142,10 @@ def test_http_through_the_proxy(dash: dashboard.Dashboard) -> None:
 
 def test_websocket_through_the_proxy(dash: dashboard.Dashboard) -> None:
     url = dash.url.replace("http://", "ws://")
-    cookie = f"{COOKIE_NAME}={session_value(TOKEN)}"
+    with httpx.Client(timeout=10.0, follow_redirects=False) as c:  # a session, as a browser gets one
+        set_cookie = c.get(dash.url + f"/?token={TOKEN}").headers["set-cookie"]
+    assert "Max-Age=43200" in set_cookie
+    cookie = set_cookie.split(";")[0]
     for headers, origin, status in (({}, None, 401), ({"cookie": f"{COOKIE_NAME}=forged"}, None, 403),
                                     ({"cookie": cookie}, "http://evil.example", 403)):
         with pytest.raises(InvalidStatus) as err:
@@ -120,6 +159,12 @@ def test_websocket_through_the_proxy(dash: dashboard.Dashboard) -> None:
     with connect(f"{url}/?token={TOKEN}", subprotocols=[PROTOCOL], open_timeout=10.0,  # type: ignore[list-item]
                  max_size=None) as ws:
         assert b"Vehicle" in _received(ws, b"Vehicle")
+    # viser's own port (127.0.0.1, ephemeral) refuses a websocket that did not come through the proxy
+    direct = f"ws://127.0.0.1:{dash.server.get_port()}"
+    with connect(direct, subprotocols=[PROTOCOL], open_timeout=10.0, max_size=None) as ws:  # type: ignore[list-item]
+        with pytest.raises(ConnectionClosed) as closed:
+            _received(ws, b"Vehicle", timeout_s=5.0)  # closed before it was sent anything of the GUI
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
     # (viser counts a client only after its first camera message: the browser test checks that direction)
 
 

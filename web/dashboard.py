@@ -22,7 +22,9 @@ raises ``DashboardPortError`` with a clear message. Port 0 means "any free port"
 from __future__ import annotations
 
 import contextlib
+import hmac
 import logging
+import secrets
 import socket
 import threading
 import time
@@ -30,15 +32,16 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
 
 from groundstation.messages import MocapPose
-from groundstation.security import check_dashboard_bind
+from groundstation.security import check_dashboard_bind, is_loopback
 from groundstation.settings import Settings
 from groundstation.snapshot import Event, EventLevel, Failsafe, Snapshot, SnapshotSource, SupervisorState
-from web.auth_proxy import AuthProxy
+from web.auth_proxy import PROXY_HEADER, AuthProxy
 from web.notify import Level, Notifier
 from web.panels import CommandSink, PanelContext, fmt, set_text
 from web.panels.connection import ConnectionPanel
@@ -328,38 +331,56 @@ def _rate(times: deque[float]) -> float:
     return (len(times) - 1) / (times[-1] - times[0])
 
 
+def _refuse_unproxied(server: viser.ViserServer, secret: str) -> None:
+    """Close, before it is served, every viser websocket whose upgrade lacks the proxy's ``X-GS-Proxy: <secret>``:
+    a page that finds viser's own port on 127.0.0.1 (a port scan from the operator's browser) gets nothing.
+
+    A connection callback of viser's websocket layer (``_websock_server.on_client_connect``: it runs before the
+    connection's message loop starts, so nothing the peer sends is handled)."""
+    infra = server._websock_server
+
+    async def check(conn: Any) -> None:
+        live = infra._live_connections.get(conn.client_id)
+        got = live.request.headers.get(PROXY_HEADER, "") if live is not None and live.request is not None else ""
+        if not hmac.compare_digest(got.encode(), secret.encode()):
+            log.warning("dashboard: a websocket that did not come through the proxy was refused")
+            if live is not None:
+                await live.close(1008, "connect through the dashboard's address")
+
+    infra.on_client_connect(check)
+
+
 def start(snapshots: SnapshotSource, commands: CommandSink, settings: Settings, *, port: int | None = None,
           host: str | None = None, tasks: TaskCatalogue | None = None, simulator: SimulatorControl | None = None,
           recordings: RecordingStore | None = None, mocap_bodies: Callable[[], Sequence[MocapPose]] | None = None,
           update_hz: float = UPDATE_HZ) -> Dashboard:
     """Open the dashboard on ``host:port`` (default ``settings.api.dashboard_bind_host()`` / ``dashboard_port``).
 
-    When it must be protected (beyond loopback, or ``api.security.require_token``:
-    ``security.dashboard_needs_proxy``), viser listens on 127.0.0.1 on a free port and ``web.auth_proxy``
-    on ``host:port`` requires the token. Raises ``InsecureBindError`` for that without a token,
+    viser always listens on 127.0.0.1 on a free port, behind ``web.auth_proxy`` on ``host:port``: the proxy
+    checks the Host (loopback: DNS rebinding) and a websocket's Origin always, and requires the token where the
+    dashboard must be protected (beyond loopback, or ``api.security.require_token``:
+    ``security.dashboard_needs_proxy``). viser's own websocket refuses any connection that did not come through
+    the proxy (``_refuse_unproxied``). Raises ``InsecureBindError`` for a protected dashboard without a token,
     ``DashboardPortError`` if the port is taken. The URL is logged and is ``Dashboard.url``.
     """
     host = settings.api.dashboard_bind_host() if host is None else host
     port = settings.api.dashboard_port if port is None else port
     token = check_dashboard_bind(host, settings.api.security)
     ensure_port_free(host, port)
-    viser_host, viser_port = ("127.0.0.1", 0) if token is not None else (host, port)
-    server = viser.ViserServer(host=viser_host, port=viser_port, label="Aerial manipulator ground station",
-                               verbose=False)
+    viser_host = "127.0.0.1"
+    server = viser.ViserServer(host=viser_host, port=0, label="Aerial manipulator ground station", verbose=False)
     bound = server.get_port()
-    if viser_port != 0 and bound != viser_port:
-        server.stop()
-        raise DashboardPortError(f"dashboard port {port} on {host} was taken while starting (viser bound {bound}); "
-                                 "choose another port (--set api.dashboard_port=N)")
+    secret = secrets.token_urlsafe(24)
+    _refuse_unproxied(server, secret)
     proxy: AuthProxy | None = None
     try:
-        if token is not None:
-            proxy = AuthProxy(host, port, viser_host, bound, token, what="dashboard")
-            try:
-                proxy.start()
-            except OSError as exc:
-                raise DashboardPortError(f"dashboard port {port} on {host}: {exc.strerror or exc}; choose another "
-                                         "port (--set api.dashboard_port=N)") from exc
+        proxy = AuthProxy(host, port, viser_host, bound, token, what="dashboard", check_host=is_loopback(host),
+                          allowed_hosts=settings.api.security.allowed_hosts, upstream_secret=secret)
+        try:
+            proxy.start()
+        except OSError as exc:
+            raise DashboardPortError(f"dashboard port {port} on {host}: {exc.strerror or exc}; choose another "
+                                     "port (--set api.dashboard_port=N)") from exc
         dash = Dashboard(server, snapshots, commands, settings, tasks=tasks, simulator=simulator,
                          recordings=recordings, mocap_bodies=mocap_bodies, update_hz=update_hz, proxy=proxy)
     except Exception:
@@ -368,7 +389,7 @@ def start(snapshots: SnapshotSource, commands: CommandSink, settings: Settings, 
         server.stop()
         raise
     dash.start_updates()
-    log.info("dashboard: %s%s", dash.url, " (token required: open it once with ?token=<token>)" if proxy else "")
+    log.info("dashboard: %s%s", dash.url, " (token required: open it once with ?token=<token>)" if token else "")
     return dash
 
 
