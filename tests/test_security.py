@@ -194,3 +194,121 @@ def test_put_controller_is_strict_but_settings_sources_stay_lax(client: TestClie
     monkeypatch.setenv("GS_GAINS__KB", "0.45")
     lax = load_settings()
     assert lax.gains.integral_enabled is False and lax.gains.kb == 0.45
+
+
+# ------------------------------------------------------------------------------------------ issue 16
+def test_a_token_file_others_can_read_is_refused_beyond_loopback(tmp_path: Path) -> None:
+    """Before: a warning only, and the server went on with a token anyone on the machine could read."""
+    f = tmp_path / "token"
+    f.write_text(TOKEN + "\n")
+    f.chmod(0o644)
+    cfg = SecuritySettings(token_file=f)
+    assert resolve_token(cfg) == TOKEN  # loopback: a warning (the station is only reachable from here anyway)
+    with pytest.raises(SecurityError, match="mode 644.*chmod 600"):
+        resolve_token(cfg, beyond_loopback=True)
+    with pytest.raises(SecurityError, match="chmod 600"):
+        check_dashboard_bind("0.0.0.0", cfg)
+    settings = load_settings(None, {"data_dir": str(tmp_path), "api": {"host": "0.0.0.0", "port": 0,
+                                                                       "security": {"token_file": str(f)}}})
+    said: list[str] = []
+    assert run_server(settings, lambda: None, dashboard=False, banner=said.append) == 2  # type: ignore[arg-type]
+    assert "chmod 600" in said[0]
+    f.chmod(0o600)
+    assert resolve_token(cfg, beyond_loopback=True) == TOKEN
+
+
+def test_refusals_are_audited_with_origin_and_user_agent(tmp_path: Path) -> None:
+    """401 (no token), 403 (cross-site), 413, 415, 422: one line each, with who sent it (before: nothing)."""
+    with _app(tmp_path, SecuritySettings(token=TOKEN)) as c:
+        ua = {"user-agent": "attack-suite/1.0"}
+        assert c.post("/arm", json={}, headers=ua).status_code == 401
+        assert c.post("/arm", json={}, headers={**ua, "origin": "http://evil.example"}).status_code == 403
+        assert c.post("/arm", content=b"x" * (1 << 21), headers=ua).status_code == 413
+        assert c.post("/arm", content=b"", headers={**ua, "content-type": "text/plain"}).status_code == 415
+        auth = {**ua, "authorization": f"Bearer {TOKEN}"}
+        assert c.post("/takeoff", json={"altitude_m": 99.0}, headers=auth).status_code == 422
+        assert c.get("/state", headers={**ua, "host": "evil.example"}).status_code == 403
+        c.app.state.audit.flush()  # type: ignore[attr-defined]
+    lines = [json.loads(x) for x in (tmp_path / FILE_NAME).read_text().splitlines()]
+    assert [x["http_status"] for x in lines] == [401, 403, 413, 415, 422, 403]
+    assert all(x["command"] is None and x["user_agent"] == "attack-suite/1.0" for x in lines)
+    assert lines[1]["origin"] == "http://evil.example" and "cross-site" in lines[1]["detail"]
+    assert "token" in lines[0]["detail"] and "altitude_m" in lines[4]["detail"]
+    assert lines[5]["host"] == "evil.example" and lines[5]["source"].endswith("GET /state")
+
+
+def test_a_refusal_flood_is_rate_limited_in_the_audit(tmp_path: Path) -> None:
+    from groundstation.audit import REFUSAL_BURST, refusal_record
+
+    log = AuditLog(tmp_path / FILE_NAME)
+    n = int(REFUSAL_BURST) + 400
+    kept = sum(log.record_refusal(refusal_record(0.0, "rest x", 401, "no", None, None, None)) for _ in range(n))
+    assert kept < REFUSAL_BURST + 20 and log.refusals_suppressed == n - kept  # a burst, then ~20/s
+    time.sleep(0.1)
+    assert log.record_refusal(refusal_record(0.0, "rest x", 401, "no", None, None, None))
+    log.flush()
+    log.close()
+    last = json.loads((tmp_path / FILE_NAME).read_text().splitlines()[-1])
+    assert last["suppressed"] == n - kept  # the next line written says how many were left out
+
+
+def test_audit_arguments_are_truncated_and_the_file_is_private(tmp_path: Path) -> None:
+    """Before: a 1 MB planner text or task parameter went whole into each line (audit.jsonl reached 57 MB),
+    the file was 0644 and ``GET /recorder/audit.jsonl`` served it."""
+    (tmp_path / FILE_NAME).write_text("")
+    (tmp_path / FILE_NAME).chmod(0o644)  # an older log: closed to others on the next start
+    with _app(tmp_path, None) as c:
+        big = {"text": "0: hold\n" * 100_000, "points": list(range(5000)), "nested": [[[[[[[[1]]]]]]]]}
+        r = c.post("/tasks/pick_and_place/start", json=big)
+        assert r.status_code in (409, 422), r.text
+        r = c.post("/trajectory", json={"kind": "planner", "text": "1: goto 0 0 1\n" * 1400})
+        assert r.status_code in (409, 422), r.text
+        assert c.get("/recorder/audit.jsonl").status_code == 404
+        assert c.get("/recorder").status_code == 200
+        c.app.state.audit.flush()  # type: ignore[attr-defined]
+    path = tmp_path / FILE_NAME
+    assert path.stat().st_mode & 0o777 == 0o600
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2 and all(len(x) < 4000 for x in lines), [len(x) for x in lines]
+    task = json.loads(lines[0])
+    assert task["command"] == "StartTask" and "chars)" in json.dumps(task["args"])
+
+
+def test_validation_error_bodies_are_json_safe() -> None:
+    """What FastAPI's default handler JSON-encoded (input NaN -> ValueError -> 500) now goes out as text."""
+    from groundstation.api import validation_error_body
+
+    errors = [{"type": "greater_than", "loc": ("body", "kb"), "msg": "Input should be greater than 0",
+               "input": float("nan"), "ctx": {"gt": 0.0, "error": ValueError("boom")}},
+              {"type": "x", "loc": ("body",), "msg": "m", "input": {"a": [float("inf")] * 50, "s": "y" * 10_000}}]
+    text = json.dumps(validation_error_body(errors), allow_nan=False)  # raises if anything is non-finite
+    assert '"NaN"' in text and '"Infinity"' in text and "boom" in text and len(text) < 2000
+
+
+def test_the_openapi_schema_is_valid_and_every_ref_resolves(tmp_path: Path) -> None:
+    """Before: /state's 200 schema pointed at #/$defs/... which is not in the document."""
+    from openapi_spec_validator import validate
+
+    with _app(tmp_path, None) as c:
+        schema = c.get("/openapi.json").json()
+    validate(schema)
+    refs: list[str] = []
+
+    def walk(x: object) -> None:
+        if isinstance(x, dict):
+            if isinstance(x.get("$ref"), str):
+                refs.append(x["$ref"])
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    walk(schema)
+    for ref in refs:
+        node: object = schema
+        for part in ref.lstrip("#/").split("/"):
+            assert isinstance(node, dict) and part in node, ref
+            node = node[part]
+    state = schema["paths"]["/state"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert state == {"$ref": "#/components/schemas/Snapshot"} and len(refs) > 20
