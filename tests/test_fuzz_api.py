@@ -21,11 +21,15 @@ from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime
+from groundstation.security import SecuritySettings
 from groundstation.settings import load_settings
 
 _DATA = Path(tempfile.mkdtemp(prefix="gs-fuzz-api-"))
 _SETTINGS = load_settings(None, {"data_dir": str(_DATA), "loop": {"rate_hz": 50.0}})
-APP = create_app(lambda: build_runtime(_SETTINGS, link=FakeLink(), mocap=FakeMocap()))
+# schemathesis's ASGI client sends ``Host: testserver``: listed, as a lab lists its station's name (the request
+# guard refuses other names on loopback); its requests carry JSON content type, as the API requires of clients
+APP = create_app(lambda: build_runtime(_SETTINGS, link=FakeLink(), mocap=FakeMocap()),
+                 security=SecuritySettings(allowed_hosts=("testserver",)))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 
 
@@ -46,4 +50,4 @@ EXCLUDED = [checks.positive_data_acceptance, checks.unsupported_method, checks.a
 @schema.parametrize()
 @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
 def test_openapi_conformance(case: schemathesis.Case) -> None:
-    case.call_and_validate(excluded_checks=EXCLUDED)
+    case.call_and_validate(excluded_checks=EXCLUDED, headers={"content-type": "application/json"})
