@@ -34,6 +34,7 @@ Pure policy plus two ASGI middlewares; no global state. ``api.create_app(..., se
 
 from __future__ import annotations
 
+import functools
 import hmac
 import ipaddress
 import json
@@ -257,6 +258,11 @@ def host_allowed(host_header: str, allowed: Iterable[str] = ()) -> bool:
     return name == "localhost" or name.endswith(".localhost") or is_loopback(name)
 
 
+@functools.lru_cache(maxsize=256)
+def _host_allowed_cached(host_header: str, allowed: tuple[str, ...]) -> bool:
+    return host_allowed(host_header, allowed)
+
+
 def _origin_key(scheme: str, netloc: str) -> str:
     netloc = netloc.strip().lower()
     host, sep, port = netloc.rpartition(":")
@@ -346,7 +352,7 @@ class RequestGuard:
 
     def _host_reason(self, headers: dict[str, str]) -> str:
         host = headers.get("host", "")
-        if self.check_host and not host_allowed(host, self.allowed_hosts):
+        if self.check_host and not _host_allowed_cached(host, self.allowed_hosts):
             return (f"Host {host[:100]!r} is not allowed (DNS rebinding?): use http://127.0.0.1:<port> or "
                     "http://localhost:<port>, or list the name in api.security.allowed_hosts")
         if not self.check_host and self.allowed_hosts and not host_allowed(host, self.allowed_hosts):
