@@ -30,6 +30,7 @@ SUITES: list[tuple[str, str]] = [
     ("tick_parts", "groundstation.bench_suites.tick_parts"),
     ("dashboard", "groundstation.bench_suites.dashboard"),
     ("system", "groundstation.bench_suites.system"),
+    ("rest_guard", "groundstation.bench_suites.rest_guard"),
     ("load", "groundstation.bench_suites.load"),
     ("platform", "groundstation.bench_suites.platform"),
 ]
