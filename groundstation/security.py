@@ -21,7 +21,8 @@
     ``cors_origins``), or whose ``Sec-Fetch-Site`` is ``cross-site``/``same-site``, gets 403; a websocket
     whose ``Origin`` is foreign is closed before it is accepted (403 on the handshake).
   - *JSON only*: a state change without ``Content-Type: application/json`` gets 415 (a browser cannot send
-    that cross-site without a CORS preflight, which is refused: the "simple" text/plain POST is not).
+    that cross-site without a CORS preflight, which is refused: the "simple" text/plain POST is not). One
+    exception: no Content-Type and no body from the server's own page (the OpenAPI page's "Try it out").
   - *Body size*: over ``MAX_BODY_BYTES`` (1 MiB) gets 413, by ``Content-Length`` before anything is read,
     and for a chunked body as soon as the bytes read pass the limit (the rest is never read).
   - *Non-finite numbers* (``NaN``, ``Infinity``, ``-Infinity``, ``1e999``, an integer beyond the float range)
@@ -327,6 +328,20 @@ def _parse_json_lenient(body: bytes) -> Any:
     return json.loads(body, parse_constant=float)
 
 
+def _own_page_without_body(headers: dict[str, str]) -> bool:
+    """A bodyless state change with no Content-Type at all from a page the browser says is this server's own
+    (``Origin`` is this server, or ``Sec-Fetch-Site: same-origin``): the OpenAPI page's "Try it out" of a route
+    without a body sends no Content-Type. A script (no Origin) must send ``application/json``; a cross-site page
+    was refused before this (its Origin); a text/plain or form body never passes."""
+    if "content-type" in headers or headers.get("content-length", "0").strip() not in ("", "0") \
+            or "transfer-encoding" in headers:
+        return False
+    origin = headers.get("origin")
+    if origin is not None:
+        return same_origin(origin, headers.get("host", ""))
+    return headers.get("sec-fetch-site", "").strip().lower() == "same-origin"
+
+
 async def _json_reply(send: Send, status: int, payload: Any, extra: list[tuple[bytes, bytes]] | None = None) -> None:
     body = json.dumps(payload, allow_nan=False).encode()
     headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
@@ -393,7 +408,7 @@ class RequestGuard:
             if reason:
                 await self._refuse(scope, send, 403, reason)
                 return
-            if not is_json_media(headers.get("content-type")):
+            if not is_json_media(headers.get("content-type")) and not _own_page_without_body(headers):
                 got = headers.get("content-type")
                 await self._refuse(scope, send, 415, "state changes need 'Content-Type: application/json' (got "
                                    f"{got[:60]!r})" if got else "state changes need 'Content-Type: "

@@ -311,3 +311,23 @@ def test_validation_errors_stay_json_whatever_the_input(client: TestClient) -> N
     assert r.status_code in (400, 422)
     r = client.post("/takeoff", content=b'{"altitude_m": ' + b"9" * 5000 + b"}")  # beyond int-str digits
     assert r.status_code in (400, 422)
+
+
+def test_the_openapi_page_can_still_post_a_bodyless_command(client: TestClient) -> None:
+    """/docs "Try it out" on a route without a body sends no Content-Type, from this server's own origin: it
+    passes; the same from a script (no Origin) or another site does not."""
+    bare = {"content-type": ""}
+    own = client.build_request("POST", "/tasks/pause", headers={"origin": "http://127.0.0.1"})
+    del own.headers["content-type"]
+    assert client.send(own).status_code == 409  # reached the loop: no task to pause
+    own = client.build_request("POST", "/tasks/pause", headers={"sec-fetch-site": "same-origin"})
+    del own.headers["content-type"]
+    assert client.send(own).status_code == 409
+    script = client.build_request("POST", "/tasks/pause")
+    del script.headers["content-type"]
+    assert client.send(script).status_code == 415
+    evil = client.build_request("POST", "/arm", headers={"origin": EVIL})
+    del evil.headers["content-type"]
+    assert client.send(evil).status_code == 403
+    assert client.post("/arm", headers={**bare, "origin": "http://127.0.0.1"}, content=b"x").status_code == 415
+    assert _state(client) == "ready"
