@@ -86,6 +86,9 @@ class LinkStatus:
     statustext: tuple[str, ...] = field(default_factory=tuple)  # "SEVERITY: text", most recent last, bounded
     packets_bad: int = 0
     statustext_total: int = 0  # STATUSTEXTs received since the link started (``statustext`` keeps the last ones)
+    peer: str = ""  # the autopilot the link is pinned to ("host:port"; "" before one is, or not UDP)
+    packets_foreign: int = 0  # datagrams from any other sender: dropped unparsed (docs/reliability.md §Threat model)
+    disarmed_heartbeats: int = 0  # the autopilot's heartbeats saying disarmed since the last one saying armed
 
 
 class VehicleLink(Protocol):

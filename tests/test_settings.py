@@ -33,9 +33,9 @@ def test_defaults_are_the_thesis() -> None:
 def test_precedence_toml_env_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     f = tmp_path / "gs.toml"
     f.write_text('data_dir = "/tmp/x"\n[loop]\nrate_hz = 50\n[gains]\nkb = 0.4\n'
-                 '[link]\nurl = "udpout:10.0.0.1:14550"\n')
+                 '[link]\nurl = "udpout:127.0.0.2:14550"\n')
     s = load_settings(f)
-    assert s.loop.rate_hz == 50.0 and s.gains.kb == 0.4 and s.link.url == "udpout:10.0.0.1:14550"
+    assert s.loop.rate_hz == 50.0 and s.gains.kb == 0.4 and s.link.url == "udpout:127.0.0.2:14550"
     monkeypatch.setenv("GS_LOOP__RATE_HZ", "70")
     s = load_settings(f)
     assert s.loop.rate_hz == 70.0 and s.gains.kb == 0.4  # env beats the file, the rest stays

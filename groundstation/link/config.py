@@ -15,6 +15,37 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 DEFAULT_HOVER_MASS_KG = 1.442  # the thesis's IRIS+ with battery (m_q), for a LinkConfig without a vehicle profile
 
 
+def split_host_port(address: str) -> tuple[str, int | None]:
+    """'host:port' -> (host, port); 'host' -> (host, None). ValueError for an empty host or a bad port."""
+    host, sep, port = address.strip().rpartition(":")
+    if not sep:
+        host, port = port, ""
+    host = host.strip("[]")
+    if not host:
+        raise ValueError(f"peer {address!r}: expected 'host' or 'host:port'")
+    if not port:
+        return host, None
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"peer {address!r}: the port must be 1..65535")
+    return host, int(port)
+
+
+def exposure(url: str, peer: str | None = None) -> str | None:
+    """Where a MAVLink connection string reaches beyond loopback ("udpin bind '0.0.0.0:14550'", ...); None when it
+    does not (a loopback bind and peer, or a serial device: a radio is not a network socket, see the threat model)."""
+    from groundstation.security import is_loopback
+
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme.startswith(("udp", "tcp", "mcast", "ws")):
+        host = rest.rpartition(":")[0] if ":" in rest else rest
+        if scheme in ("udpbcast", "mcast") or not is_loopback(host):
+            role = "bind" if scheme in ("udpin", "udp", "tcpin") else "peer"
+            return f"{scheme} {role} {rest!r}"
+    if peer is not None and not is_loopback(split_host_port(peer)[0]):
+        return f"peer {peer!r}"
+    return None
+
+
 class CommandBackendKind(StrEnum):
     RC_OVERRIDE = "rc_override"  # RC_CHANNELS_OVERRIDE in ACRO (the thesis's way)
     ATTITUDE_TARGET = "attitude_target"  # SET_ATTITUDE_TARGET body rates + thrust (GUIDED_NOGPS / PX4 offboard)
@@ -163,8 +194,17 @@ class ServoOutputs(_Frozen):
 class LinkConfig(_Frozen):
     """The MAVLink link to the vehicle (issue 4 §MAVLink link)."""
 
-    url: str = Field("udpin:0.0.0.0:14550", description="pymavlink connection string: udpin:/udpout:/tcp:/tcpin:"
-                     "host:port, or a serial device '/dev/ttyUSB0,57600'")
+    url: str = Field("udpin:127.0.0.1:14550", description="pymavlink connection string: udpin:/udpout:/tcp:/tcpin:"
+                     "host:port, or a serial device '/dev/ttyUSB0,57600'. Beyond loopback (a non-loopback bind such as "
+                     "0.0.0.0, or a non-loopback peer) it needs signing_key_file (docs/reliability.md §Threat model)")
+    peer: str | None = Field(None, min_length=1, max_length=255, description="UDP: the autopilot's address, "
+                             "'host:port' (pinned from the start; udpin sends there at once) or 'host' (the first "
+                             "valid autopilot from that host, any port). None: the first valid autopilot's address "
+                             "(CRC and signature good, target_system/target_component, an autopilot heartbeat). "
+                             "Datagrams from any other sender are dropped and counted (LinkStatus.packets_foreign)")
+    repin_after_s: float | None = Field(5.0, gt=0.0, le=600.0, description="UDP, no 'host:port' peer configured: the "
+                                        "pinned autopilot sent no valid message for this long -> the next valid "
+                                        "autopilot may take the pin (a rebooted vehicle on a new port); None: never")
     source_system: int = Field(255, ge=1, le=255)
     source_component: int = Field(190, ge=0, le=255, description="MAV_COMP_ID_MISSIONPLANNER")
     target_system: int = Field(1, ge=1, le=255)
@@ -202,6 +242,21 @@ class LinkConfig(_Frozen):
     statustext_max: int = Field(50, ge=1, le=1000)
     signing_key_file: Path | None = Field(None, description="MAVLink 2 signing: file with the 32-byte key as 64 hex "
                                           "characters (groundstation/link/signing.py); None: unsigned")
+
+    @model_validator(mode="after")
+    def _signed_beyond_loopback(self) -> LinkConfig:
+        """MAVLink beyond loopback needs signing, as REST beyond loopback needs a token (groundstation/security.py):
+        anyone on the network could otherwise forge the autopilot (a disarmed heartbeat, a text) or command it."""
+        where = exposure(self.url, self.peer)
+        if where is not None and self.signing_key_file is None:
+            raise ValueError(
+                f"refusing MAVLink on {where}: beyond loopback anyone on the network could forge the autopilot's "
+                "messages or fly the vehicle. Set link.signing_key_file (a 32-byte key as 64 hex characters, mode "
+                "0600; the same key on the vehicle: groundstation/link/signing.py), or use a loopback address "
+                "(udpin:127.0.0.1:14550) or a serial device.")
+        if self.peer is not None:
+            split_host_port(self.peer)  # a ValueError names the problem
+        return self
 
     def required_mode(self) -> str:
         """The flight mode the command backend needs (thesis: ACRO, throttle low, arm, take off)."""

@@ -12,12 +12,19 @@
 * Parameters the preflight needs are read with PARAM_REQUEST_READ (retried until the deadline);
   ``groundstation.link.params`` checks them; fixes are PARAM_SET only when ``fix_params`` is set.
 * Bytes that are not MAVLink are counted (``LinkStatus.packets_bad``), never raised.
+* **One autopilot** (UDP; docs/reliability.md §Threat model): the link is pinned to one sender's address, the
+  configured ``peer`` or the first valid autopilot (CRC and signature good, ``target_system`` /
+  ``target_component``, an autopilot's HEARTBEAT). Datagrams from any other address are dropped before parsing
+  and counted (``LinkStatus.packets_foreign``); there is no client list (pymavlink's ``udpin`` adds every sender
+  as a permanent client and sends it the command stream): commands go to the pinned peer only, and the cost of a
+  datagram does not depend on how many senders there are.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import logging
 import math
 import os
@@ -38,7 +45,7 @@ from groundstation.link.backends import (
     AttitudeTargetBackend,
     RcOverride,
 )
-from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
+from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig, split_host_port
 from groundstation.link.params import PreflightReport, check_params, preflight_param_names
 
 os.environ["MAVLINK20"] = "1"  # MAVLink 2 framing (must be set before the dialect is chosen)
@@ -55,6 +62,7 @@ _FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: bypass pre-arm / 
 _READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop responsive)
 _RECONNECT_S = 1.0  # TCP reconnect period, s
 _ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
+_UDP_MAX = 65535  # largest datagram read
 
 
 class LinkConnectError(ConnectionError):
@@ -156,12 +164,49 @@ def _slow_crc(mavcrc: Any) -> Any:
     return crc
 
 
+class _PinnedUdp(mavutil.mavudp):  # type: ignore[misc]
+    """pymavlink's UDP connection talking to one peer. ``udpin``: no client list (pymavlink's grows by every
+    sender, for good with ``udp_timeout`` 0, and ``write`` sends to each): ``write`` sends to ``peer`` only, and
+    nothing before one is pinned. ``udpout``: to the destination, as pymavlink. ``recv`` (pymavlink's read path,
+    unused by ``MavlinkLink``, which reads datagrams itself) returns the peer's datagrams only."""
+
+    def __init__(self, device: str, input: bool, source_system: int, source_component: int) -> None:  # noqa: A002
+        super().__init__(device, input=input, source_system=source_system, source_component=source_component)
+        self.peer: tuple[str, int] | None = None
+
+    def recv(self, n: int | None = None) -> bytes:
+        while True:
+            try:
+                data, addr = self.port.recvfrom(_UDP_MAX)
+            except OSError:
+                return b""
+            if addr == self.peer:
+                return bytes(data)
+
+    def write(self, buf: bytes) -> None:
+        if not self.udp_server:
+            super().write(buf)
+        elif self.peer is not None:
+            try:
+                self.port.sendto(buf, self.peer)
+            except OSError:
+                pass  # best effort, as pymavlink: the next tick sends again
+
+
+def _reset_parser(mav: Any) -> None:
+    """Empty pymavlink's parse buffer: bytes of one sender never join the next sender's datagram."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
 def _udp_writer(conn: Any) -> Any:
     """For a plain ``udpout:`` connection whose destination pymavlink has resolved (after its first write): a
     ``write`` that sends straight to that address, as ``mavudp.write`` does on that path (send errors dropped,
     as pymavlink drops them: UDP is best effort and the next tick sends again). None otherwise (use
     ``conn.write``)."""
-    if type(conn) is not mavutil.mavudp or conn.udp_server or conn.broadcast:
+    if not isinstance(conn, mavutil.mavudp) or conn.udp_server or conn.broadcast:
         return None
     dest = conn.destination_addr
     if dest[0] != conn.resolved_destination_addr or not _is_ip(dest[0]):
@@ -184,7 +229,7 @@ def _is_ip(host: str) -> bool:
     return True
 
 
-_make_status = fast_constructor(LinkStatus, 11)  # == LinkStatus(*all eleven fields), faster
+_make_status = fast_constructor(LinkStatus, 14)  # == LinkStatus(*all fourteen fields), faster
 _RC_TAIL = (0,) * 10  # chan9..chan18: not overridden
 
 
@@ -242,6 +287,14 @@ class MavlinkLink:
         self._ap_comp = cfg.target_component or -1  # the autopilot's component (from its heartbeat when 0)
         self._armed = False
         self._custom_mode = -1
+        self._disarmed_hb = 0  # its heartbeats saying disarmed since the last saying armed
+        # UDP: the autopilot's address (the pin) and what a pin may be (configured host and/or port)
+        peer_host, peer_port = split_host_port(cfg.peer) if cfg.peer is not None else (None, None)
+        self._peer_host_cfg, self._peer_port_cfg = peer_host, peer_port
+        self._peer_ip_cfg: str | None = None  # peer_host_cfg resolved (at open)
+        self._peer: tuple[str, int] | None = None
+        self._peer_text = ""
+        self._foreign = 0
         self._battery_v = math.nan
         self._battery_pct = math.nan
         self._bad = 0
@@ -272,6 +325,8 @@ class MavlinkLink:
         self._loop = asyncio.get_running_loop()
         self._param_event = asyncio.Event()
         self._params.clear()  # a (re)start may reach a rebooted or another vehicle: read its parameters anew
+        self._set_peer(None)  # ... and pin it anew
+        self._disarmed_hb = 0
         self._param_types.clear()
         self._started = True
         try:
@@ -302,6 +357,16 @@ class MavlinkLink:
         elif self._stream:
             conn = mavutil.mavlink_connection(self.cfg.url, retries=0, reconnect_delay=0.1, autoreconnect=False,
                                               **kw)
+        elif self.cfg.url.startswith(("udpin:", "udpout:", "udp:")):
+            scheme, _, device = self.cfg.url.partition(":")
+            conn = _PinnedUdp(device, input=scheme != "udpout", source_system=self.cfg.source_system,
+                              source_component=self.cfg.source_component)
+            if self._peer_host_cfg is not None:
+                self._peer_ip_cfg = socket.gethostbyname(self._peer_host_cfg)
+                if self._peer_port_cfg is not None:  # pinned from the start
+                    self._peer = (self._peer_ip_cfg, self._peer_port_cfg)
+                    self._peer_text = f"{self._peer[0]}:{self._peer[1]}"
+            conn.peer = self._peer
         else:
             conn = mavutil.mavlink_connection(self.cfg.url, **kw)
         conn.mav.robust_parsing = True
@@ -409,6 +474,9 @@ class MavlinkLink:
         conn = self._conn
         if conn is None:
             return
+        if isinstance(conn, _PinnedUdp):
+            self._read_udp(conn)
+            return
         port = getattr(conn, "port", None) if self._stream or self._tcp_server else None
         if port is not None:  # pymavlink's TCP recv hides EOF (returns b""): look first, or we would spin
             try:
@@ -441,6 +509,84 @@ class MavlinkLink:
                 break
             self._handle(msg)
         self._swap_reader(conn)
+
+    def _read_udp(self, conn: _PinnedUdp) -> None:
+        """Up to ``_READ_BURST`` datagrams: the pinned peer's are parsed and handled; any other sender's are dropped
+        unparsed and counted (one ``recvfrom`` and one comparison each, whatever the number of senders), except
+        while no peer is pinned (or the pin may move, ``repin_after_s``): then ``_probe`` looks for the autopilot."""
+        recvfrom = conn.port.recvfrom
+        mav = conn.mav
+        for _ in range(_READ_BURST):
+            try:
+                data, addr = recvfrom(_UDP_MAX)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. ECONNREFUSED after an ICMP port unreachable (udpout): nothing to read
+                if exc.errno != errno.ECONNREFUSED:
+                    self._bad += 1
+                    log.warning("mavlink read error: %r", exc)
+                return
+            if addr == self._peer:
+                try:
+                    msgs = mav.parse_buffer(data)
+                except Exception as exc:  # robust parsing returns BAD_DATA; anything else: counted, never raised
+                    self._bad += 1
+                    log.warning("mavlink parse error: %r", exc)
+                    _reset_parser(mav)
+                    continue
+            else:
+                msgs = self._probe(mav, data, addr) if self._may_pin(addr) else None
+                if msgs is None:
+                    self._foreign += 1
+                    continue
+            if msgs:
+                for m in msgs:
+                    self._handle(m)
+                    if self._conn is not conn:  # stopped by a handler
+                        return
+
+    def _may_pin(self, addr: tuple[str, int]) -> bool:
+        """May ``addr`` take the pin: none is pinned, or the pinned peer has been silent ``repin_after_s`` (and no
+        'host:port' peer is configured); and it matches the configured peer host / port, if any."""
+        if self._peer is not None:
+            after = self.cfg.repin_after_s
+            if after is None or self._peer_port_cfg is not None and self._peer_host_cfg is not None:
+                return False
+            if self._clock.now_s() - self._rx_t_s <= after:
+                return False
+        ip, port = self._peer_ip_cfg, self._peer_port_cfg
+        return (ip is None or addr[0] == ip) and (port is None or addr[1] == port)
+
+    def _probe(self, mav: Any, data: bytes, addr: tuple[str, int]) -> list[Any] | None:
+        """A datagram from a sender that may take the pin, parsed on its own (the parse buffer emptied before and
+        after): its messages if it carries a valid autopilot HEARTBEAT (``addr`` is pinned then), else None."""
+        _reset_parser(mav)
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:
+            msgs = []
+        _reset_parser(mav)
+        if not any(self._autopilot_heartbeat(m) for m in msgs):
+            return None
+        if self._peer is not None:
+            log.warning("mavlink: the autopilot at %s was silent %.1f s; %s:%d takes the pin", self._peer_text,
+                        self._clock.now_s() - self._rx_t_s, addr[0], addr[1])
+        else:
+            log.info("mavlink: pinned to the autopilot at %s:%d", addr[0], addr[1])
+        self._set_peer(addr)
+        return msgs
+
+    def _autopilot_heartbeat(self, msg: Any) -> bool:
+        """A HEARTBEAT of the autopilot this link flies (not of a GCS, a gimbal, a companion computer, ...)."""
+        return bool(msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.cfg.target_system
+                    and msg.type != mavlink.MAV_TYPE_GCS and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+                    and (not self.cfg.target_component or msg.get_srcComponent() == self.cfg.target_component))
+
+    def _set_peer(self, addr: tuple[str, int] | None) -> None:
+        self._peer = addr
+        self._peer_text = "" if addr is None else f"{addr[0]}:{addr[1]}"
+        if isinstance(self._conn, _PinnedUdp):
+            self._conn.peer = addr
 
     def _swap_reader(self, conn: Any) -> None:
         """tcpin: pymavlink replaces the listening fd by the accepted client's (and back)."""
@@ -486,14 +632,12 @@ class MavlinkLink:
         if mtype != "HEARTBEAT" and msg.get_srcComponent() == self._ap_comp:
             self._rx_t_s = self._clock.now_s()  # its telemetry passed the CRC (and signature): the link is alive
         if mtype == "HEARTBEAT":
-            # the autopilot's own heartbeat only (not a GCS, gimbal, companion computer, ...)
-            if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-                return
-            if self.cfg.target_component and msg.get_srcComponent() != self.cfg.target_component:
+            if not self._autopilot_heartbeat(msg):
                 return
             self._hb_t_s = self._rx_t_s = self._clock.now_s()
             self._ap_comp = msg.get_srcComponent()
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._disarmed_hb = 0 if self._armed else self._disarmed_hb + 1
             self._custom_mode = int(msg.custom_mode)
         elif mtype == "COMMAND_ACK":
             tgt = getattr(msg, "target_system", 0)
@@ -503,7 +647,10 @@ class MavlinkLink:
                 if not f.done():
                     f.set_result((int(msg.command), int(msg.result)))
         elif mtype == "STATUSTEXT":
-            self._statustext.append(StatusText(self._clock.now_s(), int(msg.severity), str(msg.text)))
+            if msg.get_srcComponent() != self._ap_comp:  # the autopilot's texts only (not another component's)
+                return
+            text = "".join(c if c.isprintable() else "?" for c in str(msg.text))
+            self._statustext.append(StatusText(self._clock.now_s(), int(msg.severity), text))
             self._text_count += 1
         elif mtype == "PARAM_VALUE":
             name = str(msg.param_id)
@@ -527,10 +674,12 @@ class MavlinkLink:
         alive = now - self._rx_t_s <= self._loss_timeout_s and age <= 3.0 * self._loss_timeout_s
         texts = self._text_view if self._text_view_count == self._text_count else self._statustext_view()
         # LinkStatus(connected, heartbeat_age_s, armed, mode, system_id, battery_v, battery_remaining_pct,
-        #            last_pwm_us, statustext, packets_bad, statustext_total), positional (twice a tick)
+        #            last_pwm_us, statustext, packets_bad, statustext_total, peer, packets_foreign,
+        #            disarmed_heartbeats), positional (twice a tick)
         return _make_status(alive, age, self._armed,
                             _MODE_NAMES.get(self._custom_mode, "UNKNOWN"), self._target_sys if hb > -math.inf else 0,
-                            self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad, self._text_count)
+                            self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad, self._text_count,
+                            self._peer_text, self._foreign, self._disarmed_hb)
 
     def _statustext_view(self) -> tuple[str, ...]:
         """'SEVERITY: text', most recent last; rebuilt only when a new STATUSTEXT arrived."""

@@ -114,8 +114,32 @@ def apply_signing(mav: Any, key: bytes, link_id: int = 0, clock: Any = None) -> 
     s.sign_outgoing = True
     s.allow_unsigned_callback = allow_unsigned
     mav.signing = s
+    keep_streams_on_bad_signatures(mav)
     if simulated:
         ignore_peer_timestamps(mav)
+
+
+def keep_streams_on_bad_signatures(mav: Any) -> None:
+    """A packet whose signature fails leaves the stream's replay state as it was. pymavlink's ``check_signature``
+    stores the packet's timestamp for its (link id, system, component) *before* checking the signature, so one
+    forged packet (any bytes, the signed flag, the autopilot's ids and a timestamp near 2^48) made every later
+    genuine packet of that stream "old": the link went silent and stayed so (found by tests/test_attack_mavlink.py).
+    """
+    check = mav.check_signature
+    streams = mav.signing.stream_timestamps
+
+    def check_restoring(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = bool(check(msgbuf, src_system, src_component))
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    mav.check_signature = check_restoring
 
 
 def ignore_peer_timestamps(mav: Any) -> None:
