@@ -89,6 +89,7 @@ class LinkStatus:
     peer: str = ""  # the autopilot the link is pinned to ("host:port"; "" before one is, or not UDP)
     packets_foreign: int = 0  # datagrams from any other sender: dropped unparsed (docs/reliability.md §Threat model)
     disarmed_heartbeats: int = 0  # the autopilot's heartbeats saying disarmed since the last one saying armed
+    disarmed_for_s: float = 0.0  # since the first of them (0: its last heartbeat said armed), link clock s
 
 
 class VehicleLink(Protocol):

@@ -143,7 +143,7 @@ _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 _STATUSTEXT_LEVELS = {"EMERGENCY": EventLevel.ERROR, "ALERT": EventLevel.ERROR, "CRITICAL": EventLevel.ERROR,
                       "ERROR": EventLevel.ERROR, "WARNING": EventLevel.WARNING}
 _isfinite, _acos, _monotonic = math.isfinite, math.acos, time.monotonic
-_make_sup_inputs = fast_constructor(SupervisorInputs, 11)
+_make_sup_inputs = fast_constructor(SupervisorInputs, 13)
 
 
 async def _settle(iterations: int = 3) -> None:
@@ -574,9 +574,9 @@ class ControlLoop:
         # the thrust commanded (after the spool-down cap), per unit mass; NaN when the controller did not run
         thrust = cmd.thrust_N / self._mass if cmd is not None and self._last_out is not None else math.nan
         # SupervisorInputs(t_s, link_connected, vehicle_armed, mocap_age_s, preflight_problems, com_p_m, com_v_m_s,
-        #                  tilt_rad, fault, ref_below_m, thrust_acc_m_s2), positional
+        #                  tilt_rad, fault, ref_below_m, thrust_acc_m_s2, disarmed_reports, disarmed_for_s), positional
         return _make_sup_inputs(now, ls.connected, ls.armed, age, self._preflight(), com_p, com_v, tilt, fault,
-                                below, thrust)
+                                below, thrust, ls.disarmed_heartbeats, ls.disarmed_for_s)
 
     def _apply_decision(self, d: Decision, now: float, est: VehicleEstimate | None) -> None:
         for e in d.events:

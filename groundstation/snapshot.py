@@ -39,6 +39,7 @@ class Failsafe(StrEnum):
     GEOFENCE = "geofence"  # estimated CoM outside the fence box
     CONTROLLER_ERROR = "controller_error"  # NaN / exception in a tick
     OPERATOR = "operator"  # shutdown / Ctrl-C landing
+    VEHICLE_STATE = "vehicle_state"  # the autopilot's confirmed reports contradict the flight (disarmed in the air)
 
 
 class EventLevel(StrEnum):

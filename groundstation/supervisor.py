@@ -18,6 +18,11 @@ Failsafes (each with its reason recorded in the view and as an event):
 * link lost: shown; commands keep being computed fresh each tick (never replayed); on return, hold here;
 * geofence breach: hold (or land) at the nearest point inside the fence;
 * NaN / controller error / tilt > max: closed-loop landing; if faults persist, blind descent.
+* the vehicle reports disarmed while armed here: believed only when confirmed (``_disarm_confirmed``: at least
+  ``DISARM_CONFIRM_HEARTBEATS`` of the pinned autopilot's heartbeats saying disarmed, none saying armed between,
+  over ``DISARM_CONFIRM_S``); then on the ground (armed, landed, or in the air by state but down and still on the
+  mocap) it is taken as a disarm; in the air, where the mocap contradicts it, the answer is a closed-loop landing,
+  never the throttle low of a disarmed vehicle (one forged heartbeat dropped a hovering vehicle, issue 16).
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from groundstation.settings import GeofenceAction, SafetySettings
 from groundstation.snapshot import Event, EventLevel, Failsafe, SupervisorState, SupervisorView
 
 _ARM_GRACE_S = 3.0  # vehicle may report 'disarmed' for this long after an accepted arm (heartbeat lag)
+DISARM_CONFIRM_HEARTBEATS = 3  # heartbeats saying disarmed (none saying armed between) before it is believed
+DISARM_CONFIRM_S = 2.0  # ... reported for at least this long (ArduCopter: 1 Hz heartbeats, so 3 take >= 2 s)
 _FAULT_PERSIST_S = 0.5  # controller faults persisting this long during a landing: go blind
 _GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as grounded
 _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
@@ -85,6 +92,8 @@ class SupervisorInputs:
     fault: str = ""  # non-empty: NaN or exception in this tick (description)
     ref_below_m: float = math.nan  # CoM z minus the previous tick's reference z, m (> 0: pulled down; NaN: none)
     thrust_acc_m_s2: float = math.nan  # previous tick's commanded collective thrust / mass [5.1.1], m/s^2 (NaN: none)
+    disarmed_reports: int = 0  # the autopilot's heartbeats saying disarmed since its last saying armed (the link's)
+    disarmed_for_s: float = 0.0  # since the first of those heartbeats, s (the link's: it sees every heartbeat)
 
 
 @fast_init
@@ -127,6 +136,8 @@ class Supervisor:
         self._pending: list[Action] = []
         self._events: list[Event] = []
         self._last: SupervisorInputs | None = None
+        self._disarmed_since_s: float | None = None  # armed here, the vehicle saying disarmed since (None: not)
+        self._disarm_contradiction = False  # warned (and, once confirmed in the air, landing) for this report
 
     # ------------------------------------------------------------------ views
     @property
@@ -164,6 +175,7 @@ class Supervisor:
         if com_p_m is not None:
             self._z_ground_m = com_p_m[2]
         self._hover_acc_m_s2 = self._t_hover_s = math.nan
+        self._disarmed_since_s, self._disarm_contradiction = None, False
         self._set(_S.ARMED, "armed, throttle held low", t_s)
         self._mode = ControlMode.GROUND
 
@@ -209,6 +221,7 @@ class Supervisor:
     def on_disarmed(self, t_s: float, reason: str = "disarmed") -> None:
         self._mode = ControlMode.OFF
         self._armed_at_s = -math.inf
+        self._disarmed_since_s, self._disarm_contradiction = None, False
         self._view = replace(self._view, failsafe=Failsafe.NONE, failsafe_reason="")
         self._set(_S.CONNECTED, reason, t_s)  # the next update settles connected/ready
 
@@ -247,12 +260,13 @@ class Supervisor:
                                      preflight_problems=inp.preflight_problems)
             return self._decision()
 
-        # The vehicle disarmed itself (or confirmed our disarm).
+        # The vehicle disarmed itself (or confirmed our disarm): believed once confirmed, and on the ground only.
         if inp.link_connected and not inp.vehicle_armed and inp.t_s - self._armed_at_s > _ARM_GRACE_S:
-            self._event(EventLevel.WARNING if st in (_S.FLYING, _S.LANDING) else EventLevel.INFO,
-                        f"vehicle reports disarmed (was '{st}')")
-            self.on_disarmed(inp.t_s, "vehicle disarmed")
-            return self._decision()
+            if self._vehicle_disarmed(inp, st, mocap_fresh):
+                return self._decision()
+        elif self._disarmed_since_s is not None and inp.vehicle_armed:
+            self._disarmed_since_s, self._disarm_contradiction = None, False
+            self._event(EventLevel.INFO, "vehicle reports armed again")
 
         self._check_link(inp)  # a no-op while the link is up and no link failsafe is set
         if self._mode is ControlMode.BLIND:
@@ -285,6 +299,41 @@ class Supervisor:
         return self._decision()
 
     # ------------------------------------------------------------------ internals
+    def _vehicle_disarmed(self, inp: SupervisorInputs, st: SupervisorState, mocap_fresh: bool) -> bool:
+        """The vehicle says disarmed while armed here. True when taken as a disarm, or when it starts a landing (the
+        caller returns); else the tick goes on. See the module doc: confirmed reports only, a disarm on the ground
+        only."""
+        if self._disarmed_since_s is None:
+            self._disarmed_since_s = inp.t_s
+        # both counted by the link, which sees every heartbeat: a genuine 'armed' one between resets them, even when
+        # forged ones follow it before the next tick (a tick sees only the last)
+        since = inp.disarmed_for_s
+        confirmed = inp.disarmed_reports >= DISARM_CONFIRM_HEARTBEATS and since >= DISARM_CONFIRM_S
+        airborne = st in (_S.FLYING, _S.LANDING)
+        p, v = inp.com_p_m, inp.com_v_m_s
+        down = (mocap_fresh and p is not None and v is not None
+                and p[2] - self._z_ground_m < self._cfg.touchdown_height_m
+                and math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < _STILL_M_S)
+        if confirmed and (not airborne or down):
+            self._event(EventLevel.WARNING if airborne else EventLevel.INFO,
+                        f"vehicle reports disarmed (was '{st}'; {inp.disarmed_reports} heartbeats over {since:.1f} s"
+                        f"{', down and still' if airborne else ''})")
+            self.on_disarmed(inp.t_s, "vehicle disarmed")
+            return True
+        if not airborne:
+            return False  # on the ground, throttle held low: wait for the confirmation
+        if not self._disarm_contradiction:
+            self._disarm_contradiction = True
+            self._event(EventLevel.WARNING, f"vehicle reports disarmed while '{st}': not believed until "
+                        f"{DISARM_CONFIRM_HEARTBEATS} heartbeats over {DISARM_CONFIRM_S:g} s say so; flying on")
+        if confirmed and st is _S.FLYING:  # (landing already: it goes on, and ends on the ground)
+            self._failsafe(Failsafe.VEHICLE_STATE, f"vehicle reports disarmed in the air ({inp.disarmed_reports} "
+                           f"heartbeats over {since:.1f} s; the mocap shows it flying): landing")
+            self.on_land(inp.t_s, "vehicle reports disarmed in the air: landing")
+            self._act(ActionKind.LAND_HERE, "vehicle reports disarmed in the air")
+            return True
+        return False
+
     def _check_link(self, inp: SupervisorInputs) -> None:
         lost = self._view.failsafe is Failsafe.LINK_LOST
         if not inp.link_connected and not lost and self._view.failsafe is Failsafe.NONE:

@@ -9,7 +9,7 @@ import pytest
 from controllers.geometry import R_from_euler_zyx
 from groundstation.settings import GeofenceAction, SafetySettings
 from groundstation.snapshot import Failsafe, SupervisorState
-from groundstation.supervisor import ActionKind, BlindLander, ControlMode, Supervisor, SupervisorInputs
+from groundstation.supervisor import ActionKind, BlindLander, ControlMode, Decision, Supervisor, SupervisorInputs
 
 S = SupervisorState
 DT = 0.02
@@ -159,12 +159,73 @@ def test_link_loss_shown_and_resume_holds_here() -> None:
 
 
 def test_vehicle_disarming_itself_is_noticed() -> None:
+    """Down and still on the mocap (it fell, or landed), its heartbeats confirming: taken as a disarm."""
     sup = Supervisor(SafetySettings())
     t = flying(sup)
-    sup.update(inputs(t + 1.0, vehicle_armed=False))  # within the heartbeat grace after arming
+    sup.update(inputs(t + 1.0, vehicle_armed=False, disarmed_reports=1))  # within the heartbeat grace after arming
     assert sup.state is S.FLYING
-    sup.update(inputs(t + 5.0, vehicle_armed=False))
+    sup.update(inputs(t + 5.0, vehicle_armed=False, disarmed_reports=1))
+    assert sup.state is S.FLYING and sup.mode is ControlMode.TRACK  # one heartbeat: not believed yet
+    sup.update(inputs(t + 6.0, vehicle_armed=False, disarmed_reports=2, disarmed_for_s=1.0))
+    assert sup.state is S.FLYING
+    sup.update(inputs(t + 6.5, vehicle_armed=False, disarmed_reports=8, disarmed_for_s=1.5))  # many, too soon
+    assert sup.state is S.FLYING
+    sup.update(inputs(t + 7.0, vehicle_armed=False, disarmed_reports=3, disarmed_for_s=2.0))  # 3 over 2 s, down
     assert sup.state in (S.CONNECTED, S.READY) and sup.mode is ControlMode.OFF
+
+
+def _disarmed_reports(sup: Supervisor, t0: float, n: int, z_m: float, armed_every: int = 0) -> list[Decision]:
+    """``n`` ticks 0.5 s apart (one heartbeat a second), the vehicle at ``z_m``: the link's count of disarmed
+    heartbeats (reset by an armed one every ``armed_every`` ticks, 0: never)."""
+    out, count, t_first = [], 0, 0.0
+    for i in range(n):
+        t = t0 + 0.5 * i
+        armed = armed_every > 0 and i % armed_every == armed_every - 1
+        if armed:
+            count = 0
+        elif i % 2 == 0:
+            t_first = t if count == 0 else t_first
+            count += 1
+        out.append(sup.update(inputs(t, vehicle_armed=armed, disarmed_reports=count,
+                                     disarmed_for_s=t - t_first if count else 0.0, com_p_m=(0.0, 0.0, z_m))))
+    return out
+
+
+def test_one_disarmed_heartbeat_in_flight_changes_nothing() -> None:
+    """Issue 16: one (forged) heartbeat saying disarmed set throttle low at once, and the vehicle fell."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup) + 5.0
+    d = sup.update(inputs(t, vehicle_armed=False, disarmed_reports=1, com_p_m=(0.0, 0.0, 1.0)))
+    assert sup.state is S.FLYING and d.mode is ControlMode.TRACK and not d.actions
+    assert any("not believed" in e.text for e in d.events)
+    d = sup.update(inputs(t + 0.02, vehicle_armed=True, com_p_m=(0.0, 0.0, 1.0)))  # the genuine stream goes on
+    assert sup.state is S.FLYING and sup.view.failsafe is Failsafe.NONE
+    # many disarmed heartbeats, fast, but a genuine armed one each second between (the link resets its counts)
+    ds = [sup.update(inputs(t + 1.0 + 0.1 * i, vehicle_armed=False, disarmed_reports=1 + i % 10,
+                            disarmed_for_s=0.1 * (i % 10), com_p_m=(0.0, 0.0, 1.0))) for i in range(60)]
+    assert sup.state is S.FLYING and all(d.mode is ControlMode.TRACK and not d.actions for d in ds)
+
+
+def test_confirmed_disarmed_reports_in_the_air_land_never_throttle_low() -> None:
+    sup = Supervisor(SafetySettings())
+    t = flying(sup) + 5.0
+    ds = _disarmed_reports(sup, t, 10, 1.0)
+    acts = [a.kind for d in ds for a in d.actions]
+    assert acts == [ActionKind.LAND_HERE] and sup.state is S.LANDING
+    assert all(d.mode is ControlMode.TRACK for d in ds)  # never OFF / GROUND (throttle low) in the air
+    assert sup.view.failsafe is Failsafe.VEHICLE_STATE
+    first = next(i for i, d in enumerate(ds) if d.actions)
+    assert 0.5 * first >= 2.0  # not before 3 heartbeats over 2 s
+
+
+def test_confirmed_disarmed_reports_on_the_ground_disarm() -> None:
+    sup = Supervisor(SafetySettings())
+    t = 0.0
+    sup.update(inputs(t))
+    sup.on_armed(t, (0.0, 0.0, 0.1))
+    ds = _disarmed_reports(sup, t + 4.0, 6, 0.1)  # after the arming grace; heartbeats at 4, 5, 6 s
+    assert all(d.mode is ControlMode.GROUND for d in ds[:4])  # throttle held low until confirmed
+    assert ds[4].mode is ControlMode.OFF and sup.state in (S.CONNECTED, S.READY)
 
 
 @pytest.mark.parametrize("action", [GeofenceAction.HOLD, GeofenceAction.LAND])

@@ -483,6 +483,18 @@ class MavlinkFaultProxy:
                         self._n["corrupted"] += 1
         self._sendto(self._gs_sock, data, self.gcs, "down")
 
+    def send_to_gcs(self, data: bytes) -> bool:
+        """One datagram to the GCS from the vehicle side's address: a forger spoofing the (pinned) vehicle's
+        address (tests/test_attack_mavlink.py). False (nothing sent) before the GCS has sent anything."""
+        gcs = self.gcs
+        if gcs is None:
+            return False
+        try:
+            self._gs_sock.sendto(data, gcs)
+        except OSError:
+            return False
+        return True
+
     def _sendto(self, sock: socket.socket, data: bytes, dest: tuple[str, int], counter: str) -> None:
         try:
             sock.sendto(data, dest)

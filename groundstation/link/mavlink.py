@@ -229,7 +229,7 @@ def _is_ip(host: str) -> bool:
     return True
 
 
-_make_status = fast_constructor(LinkStatus, 14)  # == LinkStatus(*all fourteen fields), faster
+_make_status = fast_constructor(LinkStatus, 15)  # == LinkStatus(*all fifteen fields), faster
 _RC_TAIL = (0,) * 10  # chan9..chan18: not overridden
 
 
@@ -288,6 +288,7 @@ class MavlinkLink:
         self._armed = False
         self._custom_mode = -1
         self._disarmed_hb = 0  # its heartbeats saying disarmed since the last saying armed
+        self._disarmed_t0_s = math.inf  # the first of them (clock s; inf: none)
         # UDP: the autopilot's address (the pin) and what a pin may be (configured host and/or port)
         peer_host, peer_port = split_host_port(cfg.peer) if cfg.peer is not None else (None, None)
         self._peer_host_cfg, self._peer_port_cfg = peer_host, peer_port
@@ -326,7 +327,7 @@ class MavlinkLink:
         self._param_event = asyncio.Event()
         self._params.clear()  # a (re)start may reach a rebooted or another vehicle: read its parameters anew
         self._set_peer(None)  # ... and pin it anew
-        self._disarmed_hb = 0
+        self._disarmed_hb, self._disarmed_t0_s = 0, math.inf
         self._param_types.clear()
         self._started = True
         try:
@@ -637,7 +638,12 @@ class MavlinkLink:
             self._hb_t_s = self._rx_t_s = self._clock.now_s()
             self._ap_comp = msg.get_srcComponent()
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self._disarmed_hb = 0 if self._armed else self._disarmed_hb + 1
+            if self._armed:
+                self._disarmed_hb, self._disarmed_t0_s = 0, math.inf
+            else:
+                if not self._disarmed_hb:
+                    self._disarmed_t0_s = self._hb_t_s
+                self._disarmed_hb += 1
             self._custom_mode = int(msg.custom_mode)
         elif mtype == "COMMAND_ACK":
             tgt = getattr(msg, "target_system", 0)
@@ -675,11 +681,12 @@ class MavlinkLink:
         texts = self._text_view if self._text_view_count == self._text_count else self._statustext_view()
         # LinkStatus(connected, heartbeat_age_s, armed, mode, system_id, battery_v, battery_remaining_pct,
         #            last_pwm_us, statustext, packets_bad, statustext_total, peer, packets_foreign,
-        #            disarmed_heartbeats), positional (twice a tick)
+        #            disarmed_heartbeats, disarmed_for_s), positional (twice a tick)
         return _make_status(alive, age, self._armed,
                             _MODE_NAMES.get(self._custom_mode, "UNKNOWN"), self._target_sys if hb > -math.inf else 0,
                             self._battery_v, self._battery_pct, self._last_pwm, texts, self._bad, self._text_count,
-                            self._peer_text, self._foreign, self._disarmed_hb)
+                            self._peer_text, self._foreign, self._disarmed_hb,
+                            now - self._disarmed_t0_s if self._disarmed_hb else 0.0)
 
     def _statustext_view(self) -> tuple[str, ...]:
         """'SEVERITY: text', most recent last; rebuilt only when a new STATUSTEXT arrived."""
@@ -687,6 +694,15 @@ class MavlinkLink:
             self._text_view = tuple(f"{_severity_name(s.severity)}: {s.text}" for s in self._statustext)
             self._text_view_count = self._text_count
         return self._text_view
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The (host, port) of the link's own UDP socket (where the autopilot, or a forger, sends); None otherwise."""
+        conn = self._conn
+        if not isinstance(conn, _PinnedUdp):
+            return None
+        host, port = conn.port.getsockname()[:2]
+        return str(host), int(port)
 
     def statustexts(self) -> tuple[StatusText, ...]:
         return tuple(self._statustext)
