@@ -27,6 +27,7 @@ SUITES: list[tuple[str, str]] = [
     ("sim_physics", "groundstation.bench_suites.sim_physics"),
     ("runtime", "groundstation.bench_suites.runtime"),
     ("runtime_io", "groundstation.bench_suites.runtime_io"),
+    ("mavlink_attack", "groundstation.bench_suites.mavlink_attack"),
     ("tick_parts", "groundstation.bench_suites.tick_parts"),
     ("dashboard", "groundstation.bench_suites.dashboard"),
     ("system", "groundstation.bench_suites.system"),

@@ -165,9 +165,11 @@ def test_forged_disarmed_heartbeat_from_another_address_changes_nothing(tmp_path
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as atk:
             atk.bind(("127.0.0.1", 0))
             atk.setblocking(False)
+            atk.sendto(heartbeat(False), gcs_address(rig))  # alone: the attack
+            await hover_steady(rig, 3.0)
             for data in forged_mix():
                 atk.sendto(data, gcs_address(rig))
-            s = await hover_steady(rig, 3.0)
+            s = await hover_steady(rig, 2.0)
             got = 0
             while True:
                 try:
@@ -180,7 +182,7 @@ def test_forged_disarmed_heartbeat_from_another_address_changes_nothing(tmp_path
     watch, (s, t0, got, peer), log = fly(tmp_path, script)
     _no_disarm_or_landing(log, t0)
     assert s.link.armed and s.link.mode == "ACRO" and s.link.connected
-    assert s.link.packets_foreign >= len(forged_mix()) and s.link.peer == peer
+    assert s.link.packets_foreign >= 1 + len(forged_mix()) and s.link.peer == peer
     assert got == 0  # the forger got nothing (no command stream)
     assert _holds(watch, t0) < 0.1
 
