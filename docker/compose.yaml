@@ -2,6 +2,8 @@
 # vehicle: MAVLink over UDP, mocap MCP1 over UDP). Run from the repository root:
 #   docker compose -f docker/compose.yaml up --build
 #   (with a REST token: GS_TOKEN=$(openssl rand -hex 24) docker compose -f docker/compose.yaml up --build)
+#   MAVLink between two containers is beyond loopback, so it is signed (docs/reliability.md §Threat model): create
+#   the shared key once, (umask 077; openssl rand -hex 32 > docker/mavlink-signing.key)
 # REST: http://localhost:8000/docs (state changes: Authorization: Bearer $GS_TOKEN)
 # Against a real vehicle: see docker/README.md (drop the `vehicle` service, change the `command`).
 name: groundstation
@@ -15,7 +17,9 @@ services:
       dockerfile: docker/Dockerfile
     depends_on: [groundstation]  # its name must resolve before the simulator pushes telemetry to it
     command: ["sim", "--mavlink-host", "0.0.0.0", "--mavlink-port", "14555", "--gcs", "groundstation:14550",
-              "--mocap-target", "groundstation:5005", "--mocap-rate", "100", "--arm", "arm"]
+              "--mocap-target", "groundstation:5005", "--mocap-rate", "100", "--arm", "arm",
+              "--signing-key-file", "/run/secrets/mavlink_signing_key"]
+    secrets: [mavlink_signing_key]
     healthcheck:
       disable: true  # the simulator serves no REST API
     restart: "no"
@@ -25,7 +29,8 @@ services:
     # the dashboard (viser) cannot check a token, so it is never served beyond loopback (groundstation/security.py):
     # inside a container that means not at all; run the ground station on the host for the dashboard
     command: ["serve", "--mavlink", "udpin:0.0.0.0:14550", "--mocap", "udp:0.0.0.0:5005", "--host", "0.0.0.0",
-              "--no-dashboard"]
+              "--no-dashboard", "--set", "link.signing_key_file=/run/secrets/mavlink_signing_key"]
+    secrets: [mavlink_signing_key]
     environment:
       GS_API__PORT: "8000"
       GS_LOOP__RATE_HZ: "35"
@@ -39,3 +44,7 @@ services:
 
 volumes:
   gs-data:
+
+secrets:
+  mavlink_signing_key:
+    file: ./mavlink-signing.key

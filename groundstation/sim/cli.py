@@ -17,6 +17,7 @@ import dataclasses
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from groundstation.sim.mocap_stream import MocapStreamConfig
 
@@ -51,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mavlink-port", type=int, default=14555, help="MAVLink UDP port (0: any free port)")
     p.add_argument("--gcs", type=_hostport, action="append", default=[], metavar="HOST:PORT",
                    help="also send telemetry to this address (udpout), repeatable; default 127.0.0.1:14550, "
-                        "where the ground station's link listens (udpin:0.0.0.0:14550)")
+                        "where the ground station's link listens (udpin:127.0.0.1:14550)")
     p.add_argument("--no-gcs-out", action="store_true", help="only reply to addresses that send to the vehicle")
     p.add_argument("--mocap-target", type=_hostport, default=("127.0.0.1", 5005), metavar="HOST:PORT",
                    help="where MCP1 mocap datagrams go")
@@ -70,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "attitude loop, ArduCopter's own ACRO attitude target is off")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="boot parameter value (ArduPilot units), repeatable")
+    p.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
+                   help="MAVLink 2 signing with this key file (64 hex characters; the ground station's "
+                        "link.signing_key_file, which it needs beyond loopback)")
     p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
     p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
                    help="while running, ask Linux (PM QoS, /dev/cpu_dma_latency, root) to keep every CPU out of idle "
@@ -95,8 +99,14 @@ def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     gcs = () if args.no_gcs_out else tuple(args.gcs or [("127.0.0.1", 14550)])
     cfg = SimVehicleConfig(mavlink_bind=(args.mavlink_host, args.mavlink_port), gcs_targets=gcs,
                            mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param),
-                           cpu_latency_us=args.cpu_latency_us)
+                           cpu_latency_us=args.cpu_latency_us, signing_key=_key(args.signing_key_file))
     return SimVehicle(cfg, physics_config=phys)
+
+
+def _key(path: Path | None) -> bytes | None:
+    from groundstation.link.signing import load_key
+
+    return None if path is None else load_key(path)  # SigningKeyError (a ValueError) names the problem
 
 
 def run(args: argparse.Namespace) -> int:
