@@ -133,28 +133,32 @@ def test_configured_peer_only() -> None:
 
 def test_the_pin_moves_only_after_the_peer_was_silent() -> None:
     """A rebooted autopilot may come back on another port: after ``repin_after_s`` of silence the next valid
-    autopilot takes the pin; before that, it is a forger."""
+    autopilot takes the pin; before that, it is a forger. Unsigned, never while the last heartbeat said armed."""
     port, clock = free_udp_port(), ManualClock(10.0)
     dest = ("127.0.0.1", port)
-    a, b = _sock(), _sock()
+    a, b, c = _sock(), _sock(), _sock()
 
     async def body() -> None:
         link = _link(port, clock, repin_after_s=5.0)
         async with started(link):
-            a.sendto(heartbeat(True), dest)
+            a.sendto(heartbeat(False), dest)
             assert await until(lambda: link.status().peer == _addr(a))
             clock.t += 4.0
-            b.sendto(heartbeat(False), dest)
+            b.sendto(heartbeat(True), dest)
             assert await until(lambda: link.status().packets_foreign == 1)
-            assert link.status().peer == _addr(a) and link.status().armed
+            assert link.status().peer == _addr(a) and not link.status().armed
             clock.t += 1.5  # a silent 5.5 s
-            b.sendto(heartbeat(False), dest)
+            b.sendto(heartbeat(True), dest)
             assert await until(lambda: link.status().peer == _addr(b))
-            assert not link.status().armed
+            assert link.status().armed
+            clock.t += 60.0  # b, armed, silent for a minute: unsigned, c cannot take the pin
+            c.sendto(heartbeat(False), dest)
+            assert await until(lambda: link.status().packets_foreign == 2)
+            assert link.status().peer == _addr(b)
 
     run(body)
-    a.close()
-    b.close()
+    for s in (a, b, c):
+        s.close()
 
 
 def test_statustext_only_from_the_autopilot_component_and_printable() -> None:

@@ -547,13 +547,14 @@ class MavlinkLink:
                         return
 
     def _may_pin(self, addr: tuple[str, int]) -> bool:
-        """May ``addr`` take the pin: none is pinned, or the pinned peer has been silent ``repin_after_s`` (and no
-        'host:port' peer is configured); and it matches the configured peer host / port, if any."""
+        """May ``addr`` take the pin: none is pinned, or the pinned peer has been silent ``repin_after_s`` (no
+        'host:port' peer configured) and, unsigned, its last heartbeat said disarmed (a vehicle that may be flying
+        is not handed to whoever speaks next without a key); and it matches the configured peer host / port."""
         if self._peer is not None:
             after = self.cfg.repin_after_s
             if after is None or self._peer_port_cfg is not None and self._peer_host_cfg is not None:
                 return False
-            if self._clock.now_s() - self._rx_t_s <= after:
+            if self._clock.now_s() - self._rx_t_s <= after or self._armed and self.cfg.signing_key_file is None:
                 return False
         ip, port = self._peer_ip_cfg, self._peer_port_cfg
         return (ip is None or addr[0] == ip) and (port is None or addr[1] == port)
