@@ -250,6 +250,7 @@ def test_flood_of_10000_forged_datagrams_in_1s(tmp_path: Path, n_addresses: int)
     """10 000 forged datagrams (heartbeats disarmed / LAND, EMERGENCY texts, ACKs, junk) in 1 s of wall time while
     hovering, from one address or from 1000: nothing changes for the vehicle and the forgers receive nothing."""
     ticks_us: list[float] = []
+    cpu_us: list[float] = []
 
     async def script(rig: FaultRig, watch: Watch) -> tuple[Snapshot, float, Flood, list[float]]:
         s0 = await take_off(rig)
@@ -261,10 +262,12 @@ def test_flood_of_10000_forged_datagrams_in_1s(tmp_path: Path, n_addresses: int)
             if base is not None:
                 base(s)
             ticks_us.append(s.loop.tick_us_last)
+            cpu_us.append(s.loop.tick_cpu_us_last)
         rig.on_snapshot = sample
         await hover_steady(rig, 1.0)
         quiet.extend(ticks_us)
         ticks_us.clear()
+        cpu_us.clear()
         flood = Flood(gcs_address(rig), 10_000, n_addresses).start()
         while flood.alive:
             await rig.wait_sim(0.05)
@@ -282,9 +285,11 @@ def test_flood_of_10000_forged_datagrams_in_1s(tmp_path: Path, n_addresses: int)
     assert _holds(watch, t0) < 0.1
     p99 = statistics.quantiles(ticks_us, n=100)[98]
     q99 = statistics.quantiles(quiet, n=100)[98]
+    c99 = statistics.quantiles(cpu_us, n=100)[98]
     print(f"\nflood from {n_addresses} address(es): {flood.sent} datagrams in {flood.wall_s:.2f} s wall; link dropped "
-          f"{s.link.packets_foreign} as foreign; tick p99 {p99:.0f} us during ({len(ticks_us)} ticks), {q99:.0f} us "
-          f"before; max |z - {ALT_M}| {_holds(watch, t0) * 100:.1f} cm")
+          f"{s.link.packets_foreign} as foreign; tick p99 {p99:.0f} us during ({len(ticks_us)} ticks; CPU time "
+          f"{c99:.0f} us), {q99:.0f} us before; lockstep on a shared machine: the real-time figures are `groundstation "
+          f"bench --only mavlink_attack`; max |z - {ALT_M}| {_holds(watch, t0) * 100:.1f} cm")
 
 
 # ------------------------------------------------------------------------------------------- udpin, real time

@@ -59,7 +59,8 @@ class ConnectionPanel:
             "DISCONNECTED: no heartbeat yet, listening" if ln.heartbeat_age_s == float("inf")
             else "DISCONNECTED: heartbeat lost, reconnecting by itself (or press Reconnect link)")
         set_text(self.link, (f"link **{state}** · sysid {ln.system_id} · "
-                             f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}"))
+                             f"heartbeat {fmt(ln.heartbeat_age_s, 1, 's')} ago · bad packets {ln.packets_bad}"
+                             f"{f' · from other senders {ln.packets_foreign}' if ln.packets_foreign else ''}"))
         set_text(self.mocap, (f"mocap **{snap.mocap_source or '—'}** · {fmt(m.rate_hz, 0, 'Hz')} · latency "
                               f"{fmt(m.latency_ms, 1, 'ms')} · frames {m.frames} · "
                               f"vehicle body {snap.vehicle_body_id}"))
