@@ -29,7 +29,7 @@ from groundstation.bench_suites.runtime import _pct, _Session, _TickLog
 
 
 def _forged_mix() -> list[bytes]:
-    from pymavlink.dialects.v20 import ardupilotmega as mav2
+    from groundstation.link.mavlink import mavlink as mav2  # (pymavlink through the MAVLink module only)
 
     enc = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
     custom = mav2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
