@@ -18,7 +18,7 @@ Failsafes (each with its reason recorded in the view and as an event):
 * link lost: shown; commands keep being computed fresh each tick (never replayed); on return, hold here;
 * geofence breach: hold (or land) at the nearest point inside the fence;
 * NaN / controller error / tilt > max: closed-loop landing; if faults persist, blind descent.
-* the vehicle reports disarmed while armed here: believed only when confirmed (``_disarm_confirmed``: at least
+* the vehicle reports disarmed while armed here: believed only when confirmed (``_vehicle_disarmed``: at least
   ``DISARM_CONFIRM_HEARTBEATS`` of the pinned autopilot's heartbeats saying disarmed, none saying armed between,
   over ``DISARM_CONFIRM_S``); then on the ground (armed, landed, or in the air by state but down and still on the
   mocap) it is taken as a disarm; in the air, where the mocap contradicts it, the answer is a closed-loop landing,
@@ -41,6 +41,7 @@ from groundstation.snapshot import Event, EventLevel, Failsafe, SupervisorState,
 _ARM_GRACE_S = 3.0  # vehicle may report 'disarmed' for this long after an accepted arm (heartbeat lag)
 DISARM_CONFIRM_HEARTBEATS = 3  # heartbeats saying disarmed (none saying armed between) before it is believed
 DISARM_CONFIRM_S = 2.0  # ... reported for at least this long (ArduCopter: 1 Hz heartbeats, so 3 take >= 2 s)
+_DISARM_WARN_S = 10.0  # at most one "not believed" warning this often
 _FAULT_PERSIST_S = 0.5  # controller faults persisting this long during a landing: go blind
 _GROUNDED_HOLD_S = 1.0  # 'flying' but down and still this long: reported as grounded
 _GROUNDED_HEIGHT_M = 0.03  # "down" for it: CoM within this of its height at arming, m (tighter than the touchdown
@@ -137,7 +138,7 @@ class Supervisor:
         self._events: list[Event] = []
         self._last: SupervisorInputs | None = None
         self._disarmed_since_s: float | None = None  # armed here, the vehicle saying disarmed since (None: not)
-        self._disarm_contradiction = False  # warned (and, once confirmed in the air, landing) for this report
+        self._disarm_warned_s = -math.inf  # the last "not believed" warning (at most one per _DISARM_WARN_S)
 
     # ------------------------------------------------------------------ views
     @property
@@ -175,7 +176,7 @@ class Supervisor:
         if com_p_m is not None:
             self._z_ground_m = com_p_m[2]
         self._hover_acc_m_s2 = self._t_hover_s = math.nan
-        self._disarmed_since_s, self._disarm_contradiction = None, False
+        self._disarmed_since_s, self._disarm_warned_s = None, -math.inf
         self._set(_S.ARMED, "armed, throttle held low", t_s)
         self._mode = ControlMode.GROUND
 
@@ -221,7 +222,7 @@ class Supervisor:
     def on_disarmed(self, t_s: float, reason: str = "disarmed") -> None:
         self._mode = ControlMode.OFF
         self._armed_at_s = -math.inf
-        self._disarmed_since_s, self._disarm_contradiction = None, False
+        self._disarmed_since_s, self._disarm_warned_s = None, -math.inf
         self._view = replace(self._view, failsafe=Failsafe.NONE, failsafe_reason="")
         self._set(_S.CONNECTED, reason, t_s)  # the next update settles connected/ready
 
@@ -265,8 +266,7 @@ class Supervisor:
             if self._vehicle_disarmed(inp, st, mocap_fresh):
                 return self._decision()
         elif self._disarmed_since_s is not None and inp.vehicle_armed:
-            self._disarmed_since_s, self._disarm_contradiction = None, False
-            self._event(EventLevel.INFO, "vehicle reports armed again")
+            self._disarmed_since_s = None
 
         self._check_link(inp)  # a no-op while the link is up and no link failsafe is set
         if self._mode is ControlMode.BLIND:
@@ -322,8 +322,8 @@ class Supervisor:
             return True
         if not airborne:
             return False  # on the ground, throttle held low: wait for the confirmation
-        if not self._disarm_contradiction:
-            self._disarm_contradiction = True
+        if inp.t_s - self._disarm_warned_s >= _DISARM_WARN_S:  # (a forger's stream: not an event per heartbeat)
+            self._disarm_warned_s = inp.t_s
             self._event(EventLevel.WARNING, f"vehicle reports disarmed while '{st}': not believed until "
                         f"{DISARM_CONFIRM_HEARTBEATS} heartbeats over {DISARM_CONFIRM_S:g} s say so; flying on")
         if confirmed and st is _S.FLYING:  # (landing already: it goes on, and ends on the ground)

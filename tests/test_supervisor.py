@@ -204,6 +204,7 @@ def test_one_disarmed_heartbeat_in_flight_changes_nothing() -> None:
     ds = [sup.update(inputs(t + 1.0 + 0.1 * i, vehicle_armed=False, disarmed_reports=1 + i % 10,
                             disarmed_for_s=0.1 * (i % 10), com_p_m=(0.0, 0.0, 1.0))) for i in range(60)]
     assert sup.state is S.FLYING and all(d.mode is ControlMode.TRACK and not d.actions for d in ds)
+    assert sum("not believed" in e.text for d in ds for e in d.events) <= 1  # not an event per forged heartbeat
 
 
 def test_confirmed_disarmed_reports_in_the_air_land_never_throttle_low() -> None:
