@@ -87,7 +87,8 @@ class LinkStatus:
     packets_bad: int = 0
     statustext_total: int = 0  # STATUSTEXTs received since the link started (``statustext`` keeps the last ones)
     peer: str = ""  # the autopilot the link is pinned to ("host:port"; "" before one is, or not UDP)
-    packets_foreign: int = 0  # datagrams from any other sender: dropped unparsed (docs/reliability.md §Threat model)
+    packets_foreign: int = 0  # datagrams from any other sender: dropped unparsed (docs/reliability.md §Threat model);
+    #                           before the pin, also each datagram without a valid autopilot heartbeat
     disarmed_heartbeats: int = 0  # the autopilot's heartbeats saying disarmed since the last one saying armed
     disarmed_for_s: float = 0.0  # since the first of them (0: its last heartbeat said armed), link clock s
 
