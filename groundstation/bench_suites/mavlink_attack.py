@@ -43,8 +43,10 @@ def _forged_mix() -> list[bytes]:
     return [hb(custom, 1), hb(custom | mav2.MAV_MODE_FLAG_SAFETY_ARMED, 9), text, ack, b"\xfd", b"\x00" * 40]
 
 
-def _flood(target: tuple[str, int], n: int, socks: list[socket.socket], duration_s: float) -> tuple[int, float]:
-    """Send ``n`` datagrams of the forged mix round-robin from ``socks`` over ``duration_s``: (sent, wall s)."""
+def _flood(target: tuple[str, int], n: int, socks: list[socket.socket], duration_s: float
+           ) -> tuple[int, float, float]:
+    """Send ``n`` datagrams of the forged mix round-robin from ``socks`` over ``duration_s``: (sent, start, end) on
+    the monotonic clock."""
     mix, sent, t0, batch = _forged_mix(), 0, time.monotonic(), 100
     for i in range(0, n, batch):
         for j in range(i, min(i + batch, n)):
@@ -56,7 +58,7 @@ def _flood(target: tuple[str, int], n: int, socks: list[socket.socket], duration
         lag = t0 + duration_s * (i + batch) / n - time.monotonic()
         if lag > 0:
             time.sleep(lag)
-    return sent, time.monotonic() - t0
+    return sent, t0, time.monotonic()
 
 
 def _link_port(pid: int, mocap_port: int) -> int:
@@ -114,14 +116,14 @@ async def _run() -> dict[str, float]:
             windows.append(("quiet", t0, time.monotonic(), 0))
             for name, senders in (("one_address", socks[:1]), ("1000_addresses", socks)):
                 t0 = time.monotonic()
-                box: dict[str, tuple[int, float]] = {}
+                box: dict[str, tuple[int, float, float]] = {}
                 th = threading.Thread(target=lambda b=box, s=senders: b.update(r=_flood(target, 10_000, s, 1.0)))
                 th.start()
                 while th.is_alive():
                     await asyncio.sleep(0.05)
-                sent, flood_s = box.get("r", (0, math.nan))
-                windows.append((name, t0, time.monotonic(), sent))
-                out[f"mavlink_{name}_flood_s"] = round(flood_s, 3)
+                sent, f0, f1 = box.get("r", (0, t0, time.monotonic()))
+                windows.append((name, f0, f1 + 0.02, sent))  # the flood's span (and the tick after it)
+                out[f"mavlink_{name}_flood_s"] = round(f1 - f0, 3)
             await asyncio.sleep(1.0)
             rt.loop.on_tick = None
             snap = rt.loop.latest()

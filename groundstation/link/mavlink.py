@@ -63,6 +63,8 @@ _READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop
 _RECONNECT_S = 1.0  # TCP reconnect period, s
 _ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
 _UDP_MAX = 65535  # largest datagram read
+_UDP_BURST = 64  # datagrams read per wake-up at most: a flood delays a tick by one burst, ~0.25 ms (the bench's
+# mavlink_attack: 256 gave a period jitter p99 of 0.7-1.0 ms under 10 000 datagrams/s)
 
 
 class LinkConnectError(ConnectionError):
@@ -512,12 +514,12 @@ class MavlinkLink:
         self._swap_reader(conn)
 
     def _read_udp(self, conn: _PinnedUdp) -> None:
-        """Up to ``_READ_BURST`` datagrams: the pinned peer's are parsed and handled; any other sender's are dropped
+        """Up to ``_UDP_BURST`` datagrams: the pinned peer's are parsed and handled; any other sender's are dropped
         unparsed and counted (one ``recvfrom`` and one comparison each, whatever the number of senders), except
         while no peer is pinned (or the pin may move, ``repin_after_s``): then ``_probe`` looks for the autopilot."""
         recvfrom = conn.port.recvfrom
         mav = conn.mav
-        for _ in range(_READ_BURST):
+        for _ in range(_UDP_BURST):
             try:
                 data, addr = recvfrom(_UDP_MAX)
             except (BlockingIOError, InterruptedError):
