@@ -27,11 +27,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from controllers._fastinit import fast_constructor, fast_init
+from controllers.jit import Kernel, jitable
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
 
@@ -60,7 +61,6 @@ class VehicleEstimate:
 
 
 _make_estimate = fast_constructor(VehicleEstimate, 8)  # == VehicleEstimate(*all eight fields), faster
-_isfinite, _sqrt = math.isfinite, math.sqrt
 
 INVALID_ESTIMATE = VehicleEstimate(math.nan, _NAN3, _NAN3, _NAN_M, (math.nan,) * 4, _NAN3, _NAN3, False)
 
@@ -86,19 +86,15 @@ class Estimator(Protocol):
 
 
 def make_estimator(cfg: EstimatorConfig | None = None) -> Estimator:
+    """The configured estimator (the median one runs its compiled kernel where numba is, ``_estimate``)."""
     cfg = cfg or EstimatorConfig()
     if cfg.kind is EstimatorKind.KALMAN:
         return KalmanEstimator(cfg.kf_accel_psd, cfg.kf_pos_std_m, cfg.max_gap_s)
-    from groundstation import tick_jit  # (imports this module)
-
-    if tick_jit.jit_available():  # the same estimates, one compiled call per frame (groundstation/tick_jit.py)
-        return tick_jit.JitMedianDifferenceEstimator(cfg.max_gap_s)
     return MedianDifferenceEstimator(cfg.max_gap_s)
 
 
-# --- small quaternion helpers (tuples: fast in CPython) -------------------------------------------
-
-
+# --- the equations, once: plain functions on tuples (fast in CPython), compiled into ``_estimate`` by numba -----
+@jitable
 def quat_to_matrix(q: Quat) -> Mat3:
     w, x, y, z = q
     return (
@@ -108,6 +104,7 @@ def quat_to_matrix(q: Quat) -> Mat3:
     )
 
 
+@jitable
 def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
     """omega_b = log(R_prev^T R_now) / dt via q_rel = q_prev^* q_now (shortest way round)."""
     aw, ax, ay, az = q_prev[0], -q_prev[1], -q_prev[2], -q_prev[3]
@@ -123,12 +120,14 @@ def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
     return (x * k, y * k, z * k)
 
 
+@jitable
 def _mat_vec(R: Mat3, v: Vec3) -> Vec3:
     return (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
             R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
             R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])
 
 
+@jitable
 def _med3(a: float, b: float, c: float) -> float:
     if a > b:
         a, b = b, a
@@ -137,46 +136,109 @@ def _med3(a: float, b: float, c: float) -> float:
     return b if c >= b else c
 
 
+@jitable
+def median3_push(a: Vec3, b: Vec3, n: int, c: Vec3) -> tuple[Vec3, Vec3, Vec3, int]:
+    """The thesis's 3-sample component-wise median filter, one step: ``c`` pushed onto the memory (a, b, n) (the
+    vector before the previous one, the previous one, vectors seen capped at 2). Returns (the median of the last 3;
+    the mean of 2; ``c`` alone at first, the new a, b, n)."""
+    if n >= 2:
+        return (_med3(a[0], b[0], c[0]), _med3(a[1], b[1], c[1]), _med3(a[2], b[2], c[2])), b, c, n
+    if n == 1:
+        return (0.5 * (b[0] + c[0]), 0.5 * (b[1] + c[1]), 0.5 * (b[2] + c[2])), b, c, 2
+    return c, b, c, 1
+
+
+@jitable
+def _pose_usable(tracked: bool, t: float, p: Vec3, q: Quat) -> bool:
+    isf = math.isfinite
+    return (tracked and isf(t) and isf(p[0]) and isf(p[1]) and isf(p[2])
+            and isf(q[0]) and isf(q[1]) and isf(q[2]) and isf(q[3]))
+
+
+DT_SEED, DT_IGNORE, DT_STEP = 0, 1, 2
+
+
+@jitable
+def _dt_kind(has_prev: bool, t: float, t_prev: float, max_gap_s: float) -> int:
+    """``DT_SEED``: no previous sample, a gap longer than ``max_gap_s`` or the capture clock back by more (QTM's new
+    measurement, a restarted sender): the differences restart from this sample; ``DT_IGNORE``: a repeated or
+    reordered sample (``-max_gap_s <= dt <= 0``); ``DT_STEP``: a difference over ``0 < dt <= max_gap_s``."""
+    if not has_prev:
+        return DT_SEED
+    dt = t - t_prev
+    if -max_gap_s <= dt <= 0.0:
+        return DT_IGNORE
+    if not -max_gap_s <= dt <= max_gap_s:
+        return DT_SEED
+    return DT_STEP
+
+
+@jitable
+def _unit(q: Quat) -> Quat:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+EST_VALID, EST_UNUSABLE, EST_IGNORED, EST_SEEDED = 0, 1, 2, 3
+_Z3: Vec3 = (0.0, 0.0, 0.0)
+
+
+def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev: float, max_gap_s: float,
+              p_prev: Vec3, va: Vec3, vb: Vec3, vn: int, q_prev: Quat, wa: Vec3, wb: Vec3, wn: int) -> Any:
+    """One step of the median-difference estimator on its memory (previous time, position, unit quaternion, and
+    the two medians' (a, b, n)); ``MedianDifferenceEstimator`` owns the memory, numba compiles this function.
+
+    Returns (status, q, R, v, omega, omega_b, va, vb, vn, wa, wb, wn). Status ``EST_VALID``: a new estimate and
+    memory; ``EST_UNUSABLE`` (untracked or non-finite pose) and ``EST_IGNORED`` (repeated or reordered sample):
+    nothing computed, memory unchanged; ``EST_SEEDED``: the first sample since a restart: q and R of the pose, the
+    medians emptied, no velocity yet."""
+    z3 = (0.0, 0.0, 0.0)
+    zm = (z3, z3, z3)
+    if not _pose_usable(tracked, t, p, qm):
+        return (EST_UNUSABLE, (1.0, 0.0, 0.0, 0.0), zm, z3, z3, z3, va, vb, vn, wa, wb, wn)
+    kind = _dt_kind(has_prev, t, t_prev, max_gap_s)
+    if kind == DT_IGNORE:
+        return (EST_IGNORED, (1.0, 0.0, 0.0, 0.0), zm, z3, z3, z3, va, vb, vn, wa, wb, wn)
+    q = _unit(qm)
+    R = quat_to_matrix(q)
+    if kind == DT_SEED:
+        return (EST_SEEDED, q, R, z3, z3, z3, z3, z3, 0, z3, z3, 0)
+    dt = t - t_prev
+    inv = 1.0 / dt
+    v, va, vb, vn = median3_push(va, vb, vn, ((p[0] - p_prev[0]) * inv, (p[1] - p_prev[1]) * inv,
+                                              (p[2] - p_prev[2]) * inv))
+    rate, wa, wb, wn = median3_push(wa, wb, wn, body_rate_from_quats(q_prev, q, dt))
+    return (EST_VALID, q, R, v, _mat_vec(R, rate), rate, va, vb, vn, wa, wb, wn)
+
+
+def _estimate_signature(nt: Any) -> tuple[Any, ...]:
+    f, i, b = nt.float64, nt.int64, nt.boolean
+    v3, q4 = nt.UniTuple(f, 3), nt.UniTuple(f, 4)
+    return (b, f, v3, q4, b, f, f, v3, v3, v3, i, q4, v3, v3, i)
+
+
+ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature)
+
+
 class _Median3:
-    """Component-wise median of the last 3 vectors pushed (mean of 2; the first alone): the thesis's 3-sample
-    median filter, with the two previous vectors in slots instead of a list (oldest first)."""
+    """The memory of one 3-sample median (``median3_push``)."""
 
     __slots__ = ("_a", "_b", "_n")
 
     def __init__(self) -> None:
-        self._a: Vec3 = (0.0, 0.0, 0.0)  # the vector before the previous one
-        self._b: Vec3 = (0.0, 0.0, 0.0)  # the previous one
-        self._n = 0  # vectors seen (capped at 2)
+        self._a: Vec3 = _Z3
+        self._b: Vec3 = _Z3
+        self._n = 0
 
     def push(self, c: Vec3) -> Vec3:
         """Add ``c``; the component-wise median of the last 3 (mean of 2, ``c`` alone at first)."""
-        a, b = self._a, self._b
-        self._a, self._b = b, c
-        n = self._n
-        if n >= 2:
-            return (_med3(a[0], b[0], c[0]), _med3(a[1], b[1], c[1]), _med3(a[2], b[2], c[2]))
-        self._n = n + 1
-        if n == 1:
-            return (0.5 * (b[0] + c[0]), 0.5 * (b[1] + c[1]), 0.5 * (b[2] + c[2]))
-        return c
-
-
-def _usable(pose: MocapPose) -> bool:
-    if not pose.tracked:
-        return False
-    p, q = pose.p_m, pose.q_wxyz
-    isf = math.isfinite
-    return (isf(pose.t_mocap_s) and isf(p[0]) and isf(p[1]) and isf(p[2])
-            and isf(q[0]) and isf(q[1]) and isf(q[2]) and isf(q[3]))
-
-
-def _unit(q: Quat) -> Quat:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        m, self._a, self._b, self._n = median3_push(self._a, self._b, self._n, c)
+        return m
 
 
 class _AttitudeRate:
-    """omega_b from consecutive orientations + 3-sample median (shared by both estimators)."""
+    """omega_b from consecutive orientations + 3-sample median (the Kalman estimator's)."""
 
     __slots__ = ("_q", "_med")
 
@@ -200,6 +262,8 @@ class _AttitudeRate:
 
 
 class _Base:
+    """The generic update (gating, restart, attitude rate) around a ``_translate``: the Kalman estimator's."""
+
     def __init__(self, max_gap_s: float) -> None:
         self.max_gap_s = max_gap_s
         self._last = INVALID_ESTIMATE
@@ -220,22 +284,23 @@ class _Base:
         raise NotImplementedError
 
     def update(self, pose: MocapPose) -> VehicleEstimate:
-        if not _usable(pose):
+        if not _pose_usable(pose.tracked, pose.t_mocap_s, pose.p_m, pose.q_wxyz):
             if self._last.valid:
                 self._last = _invalidated(self._last)
             return self._last
         t = pose.t_mocap_s
+        kind = _dt_kind(self._t is not None, t, math.nan if self._t is None else self._t, self.max_gap_s)
+        if kind == DT_IGNORE:  # a repeated or reordered sample: ignored (the last estimate stands)
+            self.ignored += 1
+            return self._last
         dt: float | None = None
-        if self._t is not None:
+        if kind == DT_STEP:
+            assert self._t is not None
             dt = t - self._t
-            if -self.max_gap_s <= dt <= 0.0:  # a repeated or reordered sample: ignored (the last estimate stands)
-                self.ignored += 1
-                return self._last
-            if not -self.max_gap_s <= dt <= self.max_gap_s:  # a gap, or the capture clock went back: a restart
-                self._t = None
-                self._att.reset()
-                self._reset_translation()
-                dt = None
+        elif self._t is not None:  # a gap, or the capture clock went back: a restart
+            self._t = None
+            self._att.reset()
+            self._reset_translation()
         self._t = t
         q = _unit(pose.q_wxyz)
         R = quat_to_matrix(q)
@@ -258,77 +323,54 @@ def _invalidated(e: VehicleEstimate) -> VehicleEstimate:
     return VehicleEstimate(e.t_s, e.p_m, e.v_m_s, e.R_wb, e.q_wxyz, e.omega_rad_s, e.omega_b_rad_s, False)
 
 
-class MedianDifferenceEstimator(_Base):
+class MedianDifferenceEstimator:
     """The thesis's estimator: backward difference of position + 3-sample component-wise median.
 
-    ``update`` is ``_Base.update`` with this ``_translate`` and the attitude rate written out in one function (it
-    runs on every mocap frame); tests/test_estimator_fast.py checks it against the generic form bit for bit."""
+    A thin wrapper owning the memory of ``_estimate`` (the equations, compiled where numba is: ``GS_NO_JIT`` or no
+    numba runs the same function in CPython); tests/test_estimator_fast.py checks it against the generic form
+    (``_Base.update`` with the same differences) bit for bit."""
+
+    __slots__ = ("max_gap_s", "ignored", "_step", "_has", "_t", "_p", "_q", "_va", "_vb", "_vn", "_wa", "_wb",
+                 "_wn", "_last")
 
     def __init__(self, max_gap_s: float = 0.25) -> None:
-        super().__init__(max_gap_s)
-        self._p: Vec3 | None = None
-        self._med = _Median3()
+        self.max_gap_s = float(max_gap_s)
+        self.ignored = 0  # samples dropped (-max_gap_s <= dt <= 0)
+        self._step = ESTIMATE_KERNEL.entry()
+        self.reset()
 
-    def _reset_translation(self) -> None:
-        self._p = None
-        self._med = _Median3()
+    def reset(self) -> None:
+        self._has = False
+        self._t = math.nan
+        self._p: Vec3 = _Z3
+        self._q: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._va = self._vb = self._wa = self._wb = _Z3
+        self._vn = self._wn = 0
+        self._last = INVALID_ESTIMATE
 
     def update(self, pose: MocapPose) -> VehicleEstimate:
-        t, p, qm = pose.t_mocap_s, pose.p_m, pose.q_wxyz
-        isf = _isfinite
-        if not (pose.tracked and isf(t) and isf(p[0]) and isf(p[1]) and isf(p[2])  # ``_usable``
-                and isf(qm[0]) and isf(qm[1]) and isf(qm[2]) and isf(qm[3])):
-            if self._last.valid:
-                self._last = _invalidated(self._last)
-            return self._last
-        t_prev = self._t
-        dt = 0.0
-        if t_prev is not None:
-            dt = t - t_prev
-            if -self.max_gap_s <= dt <= 0.0:  # a repeated or reordered sample: ignored (the last estimate stands)
-                self.ignored += 1
-                return self._last
-            if not -self.max_gap_s <= dt <= self.max_gap_s:  # a gap, or the capture clock went back (QTM's new
-                t_prev = None  # measurement, a restarted sender): restart the differences from this pose (below)
-        self._t = t
-        # q = _unit(q_wxyz), R = quat_to_matrix(q)
-        w, x, y, z = qm
-        n = _sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w / n, x / n, y / n, z / n
-        q = (w, x, y, z)
-        R = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-        att = self._att
-        if t_prev is None:  # the first sample (since a restart): no difference yet
-            self._p = p
-            self._med = _Median3()
-            att._q = q
-            att._med = _Median3()
-            last = self._last
-            self._last = _make_estimate(t, p, last.v_m_s, R, q, last.omega_rad_s, last.omega_b_rad_s, False)
-            return self._last
-        prev = self._p
-        assert prev is not None
-        self._p = p
-        inv = 1.0 / dt
-        v = self._med.push(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
-        q_prev = att._q
-        assert q_prev is not None
-        att._q = q
-        wb = att._med.push(body_rate_from_quats(q_prev, q, dt))
-        bx, by, bz = wb
-        (r11, r12, r13), (r21, r22, r23), (r31, r32, r33) = R
-        omega = (r11 * bx + r12 * by + r13 * bz, r21 * bx + r22 * by + r23 * bz, r31 * bx + r32 * by + r33 * bz)
-        self._last = _make_estimate(t, p, v, R, q, omega, wb, True)
-        return self._last
-
-    def _translate(self, p: Vec3, dt_s: float | None) -> tuple[Vec3, Vec3] | None:
-        prev, self._p = self._p, p
-        if prev is None or dt_s is None:
-            return None
-        inv = 1.0 / dt_s
-        return p, self._med.push(((p[0] - prev[0]) * inv, (p[1] - prev[1]) * inv, (p[2] - prev[2]) * inv))
+        args = (pose.tracked, pose.t_mocap_s, pose.p_m, pose.q_wxyz, self._has, self._t, self.max_gap_s, self._p,
+                self._va, self._vb, self._vn, self._q, self._wa, self._wb, self._wn)
+        try:
+            r = self._step(*args)
+        except TypeError:  # not the compiled signature's types (a list for a tuple, an int): the same in CPython
+            r = _estimate(*args)
+        status, q, R, v, omega, wb, va, vb, vn, wa, wbm, wn = r
+        last = self._last
+        if status == EST_VALID:
+            self._t, self._p, self._q = pose.t_mocap_s, pose.p_m, q
+            self._va, self._vb, self._vn, self._wa, self._wb, self._wn = va, vb, vn, wa, wbm, wn
+            self._last = last = _make_estimate(pose.t_mocap_s, pose.p_m, v, R, q, omega, wb, True)
+        elif status == EST_SEEDED:
+            self._has, self._t, self._p, self._q = True, pose.t_mocap_s, pose.p_m, q
+            self._va, self._vb, self._vn, self._wa, self._wb, self._wn = va, vb, vn, wa, wbm, wn
+            self._last = last = _make_estimate(pose.t_mocap_s, pose.p_m, last.v_m_s, R, q, last.omega_rad_s,
+                                               last.omega_b_rad_s, False)
+        elif status == EST_IGNORED:
+            self.ignored += 1
+        elif last.valid:
+            self._last = last = _invalidated(last)
+        return last
 
 
 class KalmanEstimator(_Base):

@@ -61,7 +61,7 @@ from groundstation.interfaces import (
 )
 from groundstation.messages import MocapFrame, MocapPose
 from groundstation.mocap.config import MocapConfig
-from groundstation.pose_guard import PoseVerdict
+from groundstation.pose_guard import PoseGuard, PoseVerdict
 from groundstation.settings import ArmSettings, BarSettings, Settings, VehicleProfile
 from groundstation.snapshot import (
     PREVIEW_REFRESH_S,
@@ -188,7 +188,7 @@ class ControlLoop:
         self._ctrl_cfg = settings.gains.controller_config()
         # compiled when numba is available; imported here, so that a process that only imports this module (the
         # server's, with the loop in a process of its own) does not load numba (~80 MB)
-        from groundstation.tick_jit import make_flight_controller, make_pose_guard
+        from groundstation.tick_jit import make_flight_controller
 
         self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)
         self._arm_angle = settings.vehicle.arm_angle_rad
@@ -220,7 +220,7 @@ class ControlLoop:
         self._est: VehicleEstimate | None = None
         self._est_arrival_s = math.nan
         self._last_pose_t_s = -math.inf  # clock time (arrival or mocap) of the last tracked vehicle pose
-        self._pose_guard = make_pose_guard()  # jumps / frozen pose in flight (docs/reliability.md)
+        self._pose_guard = PoseGuard()  # outliers, jumps, frozen pose in flight (docs/reliability.md)
         self._pose_verdict = PoseVerdict.OK
         self._pose_old_event_t_s = -math.inf
         self._fault = ""
@@ -403,7 +403,8 @@ class ControlLoop:
         """``PoseGuard`` (groundstation/pose_guard.py) in flight; an event when a rejection starts."""
         airborne = self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING)
         verdict = self._pose_guard.check(t_s, p_m, q_wxyz, airborne)
-        if verdict is PoseVerdict.OLD:  # interleaved with good frames: at most one event a second
+        if verdict is PoseVerdict.OLD or verdict is PoseVerdict.OUTLIER:  # interleaved with good frames (a glitch,
+            # forged frames): at most one event a second
             if not t_s - self._pose_old_event_t_s < 1.0:
                 self._pose_old_event_t_s = t_s
                 self._event(EventLevel.WARNING, self._pose_guard.last_reason)

@@ -22,6 +22,7 @@ from groundstation.estimator import (
     make_estimator,
 )
 from groundstation.messages import MocapPose
+from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 Vec = tuple[float, float, float]
 Q0 = (1.0, 0.0, 0.0, 0.0)

@@ -13,6 +13,7 @@ import pytest
 from controllers.types import Vec3
 from groundstation.estimator import MedianDifferenceEstimator, VehicleEstimate, _Base, _Median3
 from groundstation.messages import MocapPose
+from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 
 class ReferenceMedianEstimator(_Base):

@@ -121,10 +121,10 @@ async def _bench(n: int) -> dict[str, float]:
     from groundstation.interfaces import RateThrustCommand
     from groundstation.link.mavlink import MavlinkLink
     from groundstation.messages import MocapPose
-    from groundstation.pose_guard import PoseGuard
+    from groundstation.pose_guard import PoseGuard, make_pose_guard
     from groundstation.settings import load_settings
     from groundstation.supervisor import Supervisor, SupervisorInputs
-    from groundstation.tick_jit import make_flight_controller, make_pose_guard
+    from groundstation.tick_jit import make_flight_controller
 
     dt = 0.005
     pwm = {"min_us": 1000, "max_us": 2000}
