@@ -66,3 +66,5 @@ class MocapStats:
     # valid even when the clocks are not comparable (their offset cancels). NaN: no frame yet.
     latency_excess_ms: float = float("nan")
     age_s: float = float("inf")  # arrival-clock time since the latest accepted frame (inf: none yet)
+    future: int = 0  # capture time leading the arrival clock's prediction by more than the bound (udp: max_lead_s)
+    foreign: int = 0  # datagrams from a sender other than the pinned one (udp: source)

@@ -295,6 +295,19 @@ class Settings(BaseSettings):
         thrust = link.thrust.model_copy(update={"hover_mass_kg": vehicle.carried_mass_kg()})
         return {**data, "link": link.model_copy(update={"thrust": thrust})}
 
+    @model_validator(mode="after")
+    def _lockstep_capture_clock(self) -> Settings:
+        """In lockstep the capture clock is the simulation's, which runs at any rate against this host's clock:
+        the UDP receiver's bound on how fast the stream's clock offset may rise (``mocap.capture_rate_max``) is
+        lifted; the lead bound (``mocap.max_lead_s``) still drops a frame far ahead of the stream."""
+        if self.loop.lockstep and self.mocap.capture_rate_max < LOCKSTEP_CAPTURE_RATE_MAX:
+            object.__setattr__(self, "mocap", self.mocap.model_copy(
+                update={"capture_rate_max": LOCKSTEP_CAPTURE_RATE_MAX}))
+        return self
+
+
+LOCKSTEP_CAPTURE_RATE_MAX = 1000.0
+
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``section.key=value`` -> (["section", "key"], value); the value is JSON if it parses, else a string."""

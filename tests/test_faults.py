@@ -263,7 +263,9 @@ def test_frozen_pose(tmp_path: Path) -> None:
 
 
 def test_stale_frames_older_than_a_second(tmp_path: Path) -> None:
-    """Frames from 1.5 s ago replayed after each frame (beyond the receiver's restart threshold)."""
+    """Frames from 1.5 s ago replayed after each frame (before: beyond the receiver's restart threshold, each taken
+    for a mocap restart and left to the pose guard; now the receiver drops them: a replayed timeline, however
+    consistent, does not displace a stream that goes on)."""
 
     async def script(rig: FaultRig, watch: Watch) -> Snapshot:
         s0 = await take_off(rig)
@@ -275,7 +277,7 @@ def test_stale_frames_older_than_a_second(tmp_path: Path) -> None:
         return s
 
     watch, s, log = fly(tmp_path, script)
-    assert rig_stats_ok(s) and "older than the last one" in events_text(log)  # the pose guard dropped them
+    assert rig_stats_ok(s) and s.mocap.out_of_order > 150 and s.mocap.future == 0  # the receiver dropped them
     assert abs(watch.truths[-1].p_enu_m[2] - ALT_M) < 0.1
 
 
@@ -332,7 +334,7 @@ class RealTimeFlight:
     optionally with the mocap stream through a ``MocapFaultProxy`` in real-time mode (datagrams really
     withheld / delayed)."""
 
-    def __init__(self, tmp: Path, mocap_proxy: bool = False) -> None:
+    def __init__(self, tmp: Path, mocap_proxy: bool = False, extra_set: tuple[str, ...] = ()) -> None:
         import dataclasses
         import json
         import socket
@@ -360,7 +362,7 @@ class RealTimeFlight:
                "--port", str(self.rest_port), "--no-dashboard", "--set", "link.fix_params=true",
                "--set", f"link.roll_pwm={pwm}", "--set", f"link.pitch_pwm={pwm}", "--set", f"link.yaw_pwm={pwm}",
                "--set", f"link.throttle_pwm={pwm}", "--set", "gains.ky=1.0",
-               "--set", f"data_dir={json.dumps(str(tmp))}"]
+               "--set", f"data_dir={json.dumps(str(tmp))}", *(a for kv in extra_set for a in ("--set", kv))]
         self.watch = Watch()
         self.v.start()
         self._log = open(tmp / "serve.log", "w")  # noqa: SIM115  (closed in close)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import socket
+from collections.abc import Callable
 
 import pytest
 from async_helpers import run, until
@@ -164,3 +165,113 @@ def test_bodies_matched_by_id_then_by_name() -> None:
     assert [(b.body_id, b.name) for b in out.bodies] == [(1, "vehicle"), (7, "box"), (9, "goal"), (77, "stray")]
     box = out.body(7)
     assert box is not None and box.p_m == (1.0, 0.0, 0.0)
+
+
+# ------------------------------------------------------------------------------ forged frames (issue 16, item 5)
+GENUINE = ("127.0.0.1", 40000)
+FORGER = ("127.0.0.1", 40001)
+
+
+def _stream(src: UdpMocapSource, clock: ManualClock, got: list[MocapFrame], k0: int, n: int,
+            forge: Callable[[int, float], list[bytes]] | None = None, rate_hz: float = 100.0) -> int:
+    """``n`` genuine frames from k0 (capture 0.01 k s, arriving 1000 s + capture + 2 ms on the receiver's clock);
+    ``forge(k, t)``: datagrams the forger sends just after frame k. Returns the genuine frames delivered."""
+    delivered = 0
+    for k in range(k0, k0 + n):
+        t = k / rate_hz
+        clock.t = 1000.0 + t + 0.002
+        if src.handle_datagram(frame(k, t), GENUINE) is not None:
+            delivered += 1
+        for j, data in enumerate(forge(k, t) if forge else ()):
+            clock.t = 1000.0 + t + 0.002 + 1e-5 * (j + 1)
+            out = src.handle_datagram(data, FORGER)
+            if out is not None:
+                got.append(out)
+    return delivered
+
+
+def test_a_future_capture_time_does_not_hold_the_genuine_frames_back() -> None:
+    """One datagram with no bodies and a capture time 0.9 s ahead (before: the next 90 genuine frames were dropped as
+    out of order; in the attack on the running station 126, then mocap_lost and a landing), and one every 0.9 s."""
+    clock, got = ManualClock(), []
+    src = UdpMocapSource(cfg(), clock)
+    assert _stream(src, clock, got, 0, 50) == 50
+    every = lambda k, t: [frame(10**6 + k, t + 0.9, ())] if k % 90 == 0 else []  # noqa: E731
+    assert _stream(src, clock, got, 50, 400, every) == 400  # every genuine frame delivered
+    assert got == [] and src.stats().future == 4 and src.stats().out_of_order == 0
+
+
+def test_a_frame_inside_the_lead_bound_holds_back_at_most_the_frame_in_flight() -> None:
+    clock, got = ManualClock(), []
+    src = UdpMocapSource(cfg(max_lead_s=0.05), clock)
+    _stream(src, clock, got, 0, 50)
+    # forged frames 40 ms ahead (inside the bound) after every genuine frame: delivered, but the watermark moves to
+    # the prediction of now, not to their capture time, so the genuine stream goes on
+    assert _stream(src, clock, got, 50, 200, lambda k, t: [frame(10**6 + k, t + 0.04, ())]) == 200
+    assert len(got) == 200
+
+
+def test_a_forged_timeline_never_displaces_a_stream_that_goes_on() -> None:
+    """Ten forged frames after every genuine one, consistent with each other on a clock 0.9 s ahead (or 0.4 s
+    behind): every genuine frame delivered, no restart."""
+    for shift in (0.9, -0.4):
+        clock, got = ManualClock(), []
+        src = UdpMocapSource(cfg(), clock)
+        _stream(src, clock, got, 0, 50)
+        forged = lambda k, t: [frame(10**6 + 10 * k + j, t + shift + 0.001 * j, ()) for j in range(10)]  # noqa: B023, E731
+        assert _stream(src, clock, got, 50, 300, forged) == 300
+        assert got == [] and src.checker.restarts == 0
+
+
+def test_a_restarted_capture_clock_is_taken_by_agreement() -> None:
+    """The mocap restarted (capture time 1000 s back): after the old timeline is silent and 3 frames agree on
+    the new one, the stream goes on (a few frames lost, well inside the mocap timeout)."""
+    clock, got = ManualClock(), []
+    src = UdpMocapSource(cfg(), clock)
+    _stream(src, clock, got, 100_000, 50)  # capture 1000 s on
+    out = []
+    for k in range(20):  # restarted at capture 0, arriving right after the old stream's last frame
+        clock.t = 1000.0 + 1000.5 + 0.01 * k
+        out.append(src.handle_datagram(frame(k, 0.01 * k), GENUINE) is not None)
+    assert src.checker.restarts == 1
+    assert out.index(True) <= 4 and all(out[out.index(True):])
+
+
+def test_a_forged_first_frame_is_replaced_by_the_stream() -> None:
+    clock = ManualClock()
+    src = UdpMocapSource(cfg(), clock)
+    clock.t = 999.0
+    assert src.handle_datagram(frame(0, 50.0, ()), FORGER) is not None  # forged, first: anchors
+    delivered = [src.handle_datagram(frame(k, 0.01 * k), GENUINE) is not None
+                 for k in range(1, 30) if not setattr(clock, "t", 1000.0 + 0.01 * k)]
+    assert delivered.index(True) <= 4 and all(delivered[delivered.index(True):])
+
+
+def test_source_pinning() -> None:
+    clock = ManualClock(1000.0)
+    pinned = UdpMocapSource(cfg(source="127.0.0.1:40000"), clock)
+    assert pinned.handle_datagram(frame(1, 0.0), FORGER) is None
+    assert pinned.handle_datagram(frame(1, 0.0), GENUINE) is not None
+    assert pinned.stats().foreign == 1 and pinned.stats().bad_packets == 0  # dropped before decoding
+    host_only = UdpMocapSource(cfg(source="127.0.0.1"), clock)
+    assert host_only.handle_datagram(frame(1, 0.0), FORGER) is not None  # any port of that host
+    assert host_only.handle_datagram(frame(2, 0.01), ("10.0.0.9", 40000)) is None
+    first = UdpMocapSource(cfg(source="first"), clock)
+    assert first.handle_datagram(b"junk", FORGER) is None  # junk does not pin
+    assert first.pinned_sender is None
+    assert first.handle_datagram(frame(1, 0.0), GENUINE) is not None
+    assert first.pinned_sender == GENUINE
+    assert first.handle_datagram(frame(2, 0.01), FORGER) is None and first.stats().foreign == 1
+
+
+@pytest.mark.parametrize("address", ["0", "", "foo:5005", "1.2.3.4:70000", "127.0.0.1:x", "[::1"])
+def test_unusable_mocap_addresses_are_refused_clearly(address: str) -> None:
+    """Issue 16: a mocap address of "0" was accepted and the mocap silently disappeared."""
+    with pytest.raises(ValueError, match="mocap.address"):
+        MocapConfig(address=address)
+    for good in ("0.0.0.0:5005", "127.0.0.1:0", ":5005", "[::1]:5005", "localhost:6000"):
+        MocapConfig(address=good)
+    with pytest.raises(ValueError, match="mocap.address"):
+        MocapConfig(kind=MocapKind.QUALISYS, address="0")
+    with pytest.raises(ValueError, match="mocap.source"):
+        MocapConfig(source="somewhere")

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import ipaddress
 from enum import StrEnum
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+SOURCE_ANY = ""
+SOURCE_FIRST = "first"
 
 
 class MocapKind(StrEnum):
@@ -47,6 +51,17 @@ class MocapConfig(_Frozen):
     up_axis: UpAxis = UpAxis.Z
     clocks_comparable: bool = Field(False, description="capture time is on this host's monotonic clock (or synced): "
                                     "report absolute latency; else only the latency above the best seen")
+    max_lead_s: float = Field(0.05, gt=0.0, le=1.0, description="udp: a frame's capture time may lead the arrival "
+                              "clock's prediction (the stream's clock offset) by at most this, s; a frame further "
+                              "ahead is dropped (MocapStats.future). Above the network's jitter, below the mocap "
+                              "timeout (docs/reliability.md §Threat model)")
+    capture_rate_max: float = Field(1.001, ge=1.0, le=1000.0, description="udp: how much faster than this host's "
+                                    "clock the capture clock may run (the anchored offset follows it no faster): "
+                                    "1.001 for real clocks; a lockstep simulation runs faster than real time")
+    source: str = Field(SOURCE_ANY, description="udp: the sender accepted: '' any; 'first' the first sender of a "
+                        "valid frame (host and port, until the receiver restarts); 'host' (an IP address, any "
+                        "port) or 'host:port' ('[v6]:port'). Others' datagrams are dropped undecoded "
+                        "(MocapStats.foreign)")
 
     @model_validator(mode="after")
     def _unique(self) -> MocapConfig:
@@ -56,8 +71,87 @@ class MocapConfig(_Frozen):
             raise ValueError(f"body ids and names must be unique, got ids {ids} names {names}")
         return self
 
+    @model_validator(mode="after")
+    def _addresses(self) -> MocapConfig:
+        if self.kind is MocapKind.UDP:
+            check_host_port(self.address, "mocap.address", allow_empty_host=True)
+        elif self.kind is MocapKind.QUALISYS:
+            check_host_port(self.address, "mocap.address", allow_names=True)
+        if self.source not in (SOURCE_ANY, SOURCE_FIRST):
+            if self.kind is not MocapKind.UDP:
+                raise ValueError(f"mocap.source {self.source!r}: pinning a sender is for kind 'udp' (the others "
+                                 "connect to the configured host themselves)")
+            parse_source(self.source)
+        return self
+
     def vehicle_body(self) -> BodyConfig | None:
         for b in self.bodies:
             if b.role is BodyRole.VEHICLE:
                 return b
         return None
+
+
+def _split_host_port(address: str) -> tuple[str, str | None]:
+    """'host:port', 'host', ':port', '[v6]:port', '[v6]' -> (host, port text or None)."""
+    if address.startswith("["):
+        end = address.find("]")
+        if end < 0:
+            raise ValueError(f"{address!r}: unclosed '['")
+        rest = address[end + 1:]
+        if rest and not rest.startswith(":"):
+            raise ValueError(f"{address!r}: expected '[v6]:port'")
+        return address[1:end], rest[1:] if rest else None
+    if address.count(":") > 1:  # a bare IPv6 address
+        return address, None
+    host, sep, port = address.rpartition(":")
+    return (host, port) if sep else (address, None)
+
+
+def _check_port(text: str, what: str, address: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) <= 65535:
+        raise ValueError(f"{what} {address!r}: port {text!r} is not a number 0..65535")
+    return int(text)
+
+
+def check_host_port(address: str, what: str, *, allow_empty_host: bool = False, allow_names: bool = False) -> None:
+    """A clear error for an address the receiver cannot use (issue 16: a mocap address of "0" was accepted and the
+    mocap silently disappeared): the host an IP address ('localhost' too; with ``allow_names`` any DNS name that
+    is not all digits and dots), the port 0..65535."""
+    try:
+        host, port = _split_host_port(address.strip())
+    except ValueError as exc:
+        raise ValueError(f"{what} {exc}") from None
+    if port is not None:
+        _check_port(port, what, address)
+    if not host:
+        if allow_empty_host and port is not None:
+            return  # ':port': every interface
+        raise ValueError(f"{what} {address!r}: no host (expected host:port, e.g. '0.0.0.0:5005')")
+    if host == "localhost":
+        return
+    try:
+        ipaddress.ip_address(host)
+        return
+    except ValueError:
+        pass
+    if allow_names and not all(c.isdigit() or c == "." for c in host) and all(
+            c.isalnum() or c in "-." for c in host):
+        return
+    example = "QTM's host[:port], e.g. '192.168.1.10'" if allow_names else \
+        "host:port, e.g. '0.0.0.0:5005' to listen on every interface"
+    raise ValueError(f"{what} {address!r}: {host!r} is not an IP address" + (" or a host name" if allow_names else "")
+                     + f" (expected {example})")
+
+
+def parse_source(source: str) -> tuple[str, int | None] | None:
+    """``MocapConfig.source`` -> (IP address, port or None for any), None for any sender (``SOURCE_FIRST``: None,
+    the receiver pins it itself). ValueError with the reason otherwise."""
+    if source in (SOURCE_ANY, SOURCE_FIRST):
+        return None
+    host, port = _split_host_port(source.strip())
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        raise ValueError(f"mocap.source {source!r}: {host!r} is not an IP address (expected '', 'first', 'host' or "
+                         "'host:port')") from None
+    return ip.compressed, None if port is None else _check_port(port, "mocap.source", source)
