@@ -12,6 +12,7 @@ from collections.abc import Callable
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 from groundstation.estimator import (
     EstimatorConfig,
@@ -22,7 +23,6 @@ from groundstation.estimator import (
     make_estimator,
 )
 from groundstation.messages import MocapPose
-from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 Vec = tuple[float, float, float]
 Q0 = (1.0, 0.0, 0.0, 0.0)

@@ -9,11 +9,11 @@ import math
 import random
 
 import pytest
+from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 from controllers.types import Vec3
 from groundstation.estimator import MedianDifferenceEstimator, VehicleEstimate, _Base, _Median3
 from groundstation.messages import MocapPose
-from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 
 class ReferenceMedianEstimator(_Base):

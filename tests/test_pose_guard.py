@@ -8,9 +8,9 @@ from __future__ import annotations
 import math
 
 import pytest
+from jit_modes import jit_mode  # noqa: F401  (every test both ways)
 
 from groundstation.pose_guard import PoseGuard, PoseGuardConfig, PoseVerdict
-from jit_modes import jit_mode  # noqa: F401  (every test both ways)
 
 Q0 = (1.0, 0.0, 0.0, 0.0)
 
