@@ -262,6 +262,32 @@ def test_frozen_pose(tmp_path: Path) -> None:
     print(f"\nfrozen pose: down and disarmed {t_land:.2f} s after the fault")
 
 
+def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Path) -> None:
+    """Issue 14 (1): a mocap that repeats the identical pose while the vehicle sits (here: rounded to 0.1 mm and
+    1e-4, as a rounded or filtered SDK stream; SITL) for 8 s, then a take-off. Before: the first airborne frame was
+    "frozen for 8 s", mocap_lost fired just after take-off and a blind landing followed."""
+
+    async def script(rig: FaultRig, watch: Watch) -> list[Snapshot]:
+        s = await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
+        rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 60.0, quantum_m=1e-4))
+        rig.release()
+        await rig.wait_sim(8.0)
+        rig.release()
+        assert (await rig.call(ca.Arm())).ok
+        assert (await rig.call(ca.Takeoff(ALT_M, 0.5))).ok
+        ok = await rig.run_until(lambda s: s.com is not None and abs(s.com.p_m[2] - ALT_M) < 0.05
+                                 and s.trajectory.t_s > 4.0, max_sim_s=15.0)
+        assert ok, rig.snap().supervisor
+        await rig.wait_sim(2.0)
+        rig.release()
+        return rig.log
+
+    watch, log, _ = fly(tmp_path, script)
+    assert not [x for x in log if x.supervisor.failsafe is not Failsafe.NONE], events_text(log)
+    assert "frozen" not in events_text(log)
+    assert log[-1].supervisor.state is S.FLYING and abs(watch.truths[-1].p_enu_m[2] - ALT_M) < 0.1
+
+
 def test_stale_frames_older_than_a_second(tmp_path: Path) -> None:
     """Frames from 1.5 s ago replayed after each frame (before: beyond the receiver's restart threshold, each taken
     for a mocap restart and left to the pose guard; now the receiver drops them: a replayed timeline, however
@@ -348,6 +374,7 @@ class RealTimeFlight:
         base = PhysicsConfig(arm_kind=ArmKind.NONE)
         phys = dataclasses.replace(base, rate_loop=dataclasses.replace(base.rate_loop, rate_loop_only=True))
         gs_mocap_port = free_udp_port()
+        self.gs_mocap_port = gs_mocap_port
         self.proxy = MocapFaultProxy(("127.0.0.1", gs_mocap_port), lockstep=False) if mocap_proxy else None
         target = self.proxy.address if self.proxy else ("127.0.0.1", gs_mocap_port)
         self.v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(

@@ -48,6 +48,8 @@ class MocapFaultKind(StrEnum):
     DUPLICATE = "duplicate"  # every datagram sent twice
     STALE = "stale"  # after each frame, the frame from delay_s ago is sent again
     FROZEN = "frozen"  # the vehicle's pose at the fault's start repeated (fresh timestamps)
+    ROUNDED = "rounded"  # the vehicle's pose rounded (position to quantum_m, quaternion to 1e-4): a rounded or
+    #                      filtered SDK stream, which repeats the pose bit for bit while the vehicle sits
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +60,7 @@ class MocapFault:
     other_body_id: int = 2  # BODY_SWAP partner / BODY_ID_CHANGED new id
     delay_s: float = 0.0  # JITTER: max delay (wall); STALE: age of the resent frame (mocap time), s
     seed: int = 0
+    quantum_m: float = 0.001  # ROUNDED: position step, m
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
@@ -213,7 +216,7 @@ class MocapFaultProxy:
                     self._n["withheld"] += 1
                 break
             if k in (MocapFaultKind.BODY_LOST, MocapFaultKind.BODY_SWAP, MocapFaultKind.BODY_ID_CHANGED,
-                     MocapFaultKind.FROZEN):
+                     MocapFaultKind.FROZEN, MocapFaultKind.ROUNDED):
                 wf = _alter(wf, a)
                 out = [encode(wf)]
                 self._n["altered"] += 1
@@ -273,6 +276,11 @@ def _alter(wf: WireFrame, a: _Active) -> WireFrame:
         if a.frozen is not None:
             frozen = a.frozen
             bodies = [frozen if b.body_id == f.body_id else b for b in bodies]
+    elif k is MocapFaultKind.ROUNDED:
+        qm = f.quantum_m
+        bodies = [replace(b, p_m=tuple(round(c / qm) * qm for c in b.p_m),  # type: ignore[arg-type]
+                          q_wxyz=tuple(round(c, 4) for c in b.q_wxyz))  # type: ignore[arg-type]
+                  if b.body_id == f.body_id and b.tracked else b for b in bodies]
     return WireFrame(wf.frame, wf.t_capture_us, tuple(bodies))
 
 
