@@ -268,7 +268,7 @@ def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Pa
     "frozen for 8 s", mocap_lost fired just after take-off and a blind landing followed."""
 
     async def script(rig: FaultRig, watch: Watch) -> list[Snapshot]:
-        s = await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
+        await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
         rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 60.0, quantum_m=1e-4))
         rig.release()
         await rig.wait_sim(8.0)
