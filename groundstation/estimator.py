@@ -349,23 +349,24 @@ class MedianDifferenceEstimator:
         self._last = INVALID_ESTIMATE
 
     def update(self, pose: MocapPose) -> VehicleEstimate:
-        args = (pose.tracked, pose.t_mocap_s, pose.p_m, pose.q_wxyz, self._has, self._t, self.max_gap_s, self._p,
-                self._va, self._vb, self._vn, self._q, self._wa, self._wb, self._wn)
+        t, p = pose.t_mocap_s, pose.p_m
         try:
-            r = self._step(*args)
+            status, q, R, v, omega, wb, va, vb, vn, wa, wbm, wn = self._step(
+                pose.tracked, t, p, pose.q_wxyz, self._has, self._t, self.max_gap_s, self._p, self._va, self._vb,
+                self._vn, self._q, self._wa, self._wb, self._wn)
         except TypeError:  # not the compiled signature's types (a list for a tuple, an int): the same in CPython
-            r = _estimate(*args)
-        status, q, R, v, omega, wb, va, vb, vn, wa, wbm, wn = r
+            status, q, R, v, omega, wb, va, vb, vn, wa, wbm, wn = _estimate(
+                pose.tracked, t, p, pose.q_wxyz, self._has, self._t, self.max_gap_s, self._p, self._va, self._vb,
+                self._vn, self._q, self._wa, self._wb, self._wn)
         last = self._last
-        if status == EST_VALID:
-            self._t, self._p, self._q = pose.t_mocap_s, pose.p_m, q
+        if status == 0:  # EST_VALID
+            self._t, self._p, self._q = t, p, q
             self._va, self._vb, self._vn, self._wa, self._wb, self._wn = va, vb, vn, wa, wbm, wn
-            self._last = last = _make_estimate(pose.t_mocap_s, pose.p_m, v, R, q, omega, wb, True)
+            self._last = last = _make_estimate(t, p, v, R, q, omega, wb, True)
         elif status == EST_SEEDED:
-            self._has, self._t, self._p, self._q = True, pose.t_mocap_s, pose.p_m, q
+            self._has, self._t, self._p, self._q = True, t, p, q
             self._va, self._vb, self._vn, self._wa, self._wb, self._wn = va, vb, vn, wa, wbm, wn
-            self._last = last = _make_estimate(pose.t_mocap_s, pose.p_m, last.v_m_s, R, q, last.omega_rad_s,
-                                               last.omega_b_rad_s, False)
+            self._last = last = _make_estimate(t, p, last.v_m_s, R, q, last.omega_rad_s, last.omega_b_rad_s, False)
         elif status == EST_IGNORED:
             self.ignored += 1
         elif last.valid:

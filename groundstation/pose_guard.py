@@ -94,6 +94,7 @@ def _gate_signature(nt: Any) -> tuple[Any, ...]:
 
 
 GATE_KERNEL = Kernel(_gate, _gate_signature)
+_OK = PoseVerdict.OK
 _Z3: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -136,6 +137,25 @@ class PoseGuard:
 
     def check(self, t_s: float, p_m: Vec3, q_wxyz: Quat, airborne: bool) -> PoseVerdict:
         """Classify one tracked pose (mocap time ``t_s``); ``airborne``: armed and off the ground."""
+        t_last = self._t
+        if airborne and t_last is not None and t_s > t_last and not self.latched:
+            raw = (p_m, q_wxyz)
+            if raw != self._raw:  # the usual airborne pose: a new value, after the last accepted one
+                try:
+                    inside, err, ang, dt, v = self._gate(t_s, p_m, q_wxyz, t_last, self._p, self._v, self._q,
+                                                         self._kc)
+                except TypeError:  # not the compiled signature's types (a list, an int): the same in CPython
+                    inside, err, ang, dt, v = _gate(t_s, p_m, q_wxyz, t_last, self._p, self._v, self._q, self._kc)
+                self._raw, self._same_since, self._moved_in_air = raw, t_s, True
+                if inside:
+                    self._n_out = 0
+                    self._v, self._t, self._p, self._q = v, t_s, p_m, q_wxyz
+                    return _OK
+                return self._outlier(t_s, p_m, q_wxyz, err, ang, dt)
+        return self._check_other(t_s, p_m, q_wxyz, airborne)
+
+    def _check_other(self, t_s: float, p_m: Vec3, q_wxyz: Quat, airborne: bool) -> PoseVerdict:
+        """``check`` on the ground, latched, for an old or a repeated pose, and for the first one."""
         raw = (p_m, q_wxyz)
         if not airborne:
             self.latched = False
@@ -143,7 +163,7 @@ class PoseGuard:
             self._moved_in_air = False
             self._raw, self._same_since = raw, t_s  # time on the ground does not count as frozen
             self._accept(t_s, p_m, q_wxyz)
-            return PoseVerdict.OK
+            return _OK
         if self.latched:
             self.rejected += 1
             return PoseVerdict.LATCHED
@@ -159,18 +179,16 @@ class PoseGuard:
                 self.rejected += 1
                 self.last_reason = f"vehicle pose frozen for {t_s - self._same_since:.2f} s in the air"
                 return PoseVerdict.FROZEN
-        else:
-            if self._raw is not None:
-                self._moved_in_air = True
+        else:  # the first pose ever, in the air
             self._raw, self._same_since = raw, t_s
         if t_last is None:
             self._accept(t_s, p_m, q_wxyz)
-            return PoseVerdict.OK
+            return _OK
         inside, err, ang, dt, v = self._gates(t_s, p_m, q_wxyz, t_last, self._p, self._v, self._q)
         if inside:
             self._n_out = 0
             self._v, self._t, self._p, self._q = v, t_s, p_m, q_wxyz
-            return PoseVerdict.OK
+            return _OK
         return self._outlier(t_s, p_m, q_wxyz, err, ang, dt)
 
     def _outlier(self, t_s: float, p_m: Vec3, q_wxyz: Quat, err: float, ang: float, dt: float) -> PoseVerdict:
