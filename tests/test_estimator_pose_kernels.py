@@ -162,3 +162,16 @@ def test_the_pose_guard_compiles_unless_disabled(monkeypatch: pytest.MonkeyPatch
     assert PoseGuard()._gate is GATE_KERNEL.entry() is not _gate
     monkeypatch.setenv(NO_JIT_ENV, "1")
     assert PoseGuard()._gate is _gate
+
+
+def test_no_import_circle_and_the_mocap_receiver_does_not_import_the_tick() -> None:
+    """Issue 17: estimator <-> tick_jit was a circle; nothing in mocap/ or controllers/ may import the tick; and
+    importing the estimator, the pose guard or a mocap source loads no numba (the server's process)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, groundstation.estimator, groundstation.pose_guard, groundstation.mocap.udp, "
+            "groundstation.mocap.factory, groundstation.mocap.checks, controllers.jit, controllers.flight; "
+            "print(sorted(m for m in ('groundstation.tick_jit', 'numba') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -14,6 +14,7 @@ from groundstation.link.mavlink import MavlinkLink
 from groundstation.messages import MocapFrame
 from groundstation.mocap.config import MocapConfig
 from groundstation.mocap.udp import UdpMocapSource
+from groundstation.settings import LOCKSTEP_CAPTURE_RATE_MAX
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
@@ -97,7 +98,8 @@ def _fly_lockstep(heartbeat_period_s: float, sim_seconds: float) -> tuple[tuple[
                 link_box[0].send_throttle_low()
                 link_box[0].lockstep_ack(f.t_mocap_s)
 
-        mocap = UdpMocapSource(MocapConfig(address="127.0.0.1:0"))
+        # lockstep: the capture clock is simulated time (as Settings sets it for loop.lockstep)
+        mocap = UdpMocapSource(MocapConfig(address="127.0.0.1:0", capture_rate_max=LOCKSTEP_CAPTURE_RATE_MAX))
         await mocap.start(on_frame)
         addr = mocap.bound_address
         assert addr is not None
