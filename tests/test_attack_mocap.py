@@ -161,10 +161,11 @@ def test_forged_mocap_senders_do_not_bring_the_vehicle_down(tmp_path: Path) -> N
     w = f.watch
     assert w.outside_fence_m() <= 0.0 and w.max_tilt_rad() < math.pi / 2 and not w.crashed()
     m = s["mocap"]
-    assert m["future"] > 2000 and m["foreign"] == 0  # the forged future frames were dropped by the lead bound
+    assert m["future"] > 2000 and m["foreign"] > 2000  # dropped: by the lead bound, as another sender's
     med, p99, n = _tick_p99_us(tmp_path)
     jit = max(x["loop"]["period_jitter_ms_p99"] for x in a.states)
-    print(f"\nattacks held: mocap future {m['future']}, out_of_order {m['out_of_order']}, bad {m['bad_packets']}; "
+    print(f"\nattacks held: mocap future {m['future']}, foreign {m['foreign']}, out_of_order {m['out_of_order']}, "
+          f"bad {m['bad_packets']}; "
           f"loop tick median {med:.0f} us, p99 {p99:.0f} us over {n} ticks; period jitter p99 max {jit:.2f} ms")
 
 

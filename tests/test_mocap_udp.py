@@ -173,7 +173,8 @@ FORGER = ("127.0.0.1", 40001)
 
 
 def _stream(src: UdpMocapSource, clock: ManualClock, got: list[MocapFrame], k0: int, n: int,
-            forge: Callable[[int, float], list[bytes]] | None = None, rate_hz: float = 100.0) -> int:
+            forge: Callable[[int, float], list[bytes]] | None = None, rate_hz: float = 100.0,
+            forger: tuple[str, int] = FORGER) -> int:
     """``n`` genuine frames from k0 (capture 0.01 k s, arriving 1000 s + capture + 2 ms on the receiver's clock);
     ``forge(k, t)``: datagrams the forger sends just after frame k. Returns the genuine frames delivered."""
     delivered = 0
@@ -184,7 +185,7 @@ def _stream(src: UdpMocapSource, clock: ManualClock, got: list[MocapFrame], k0: 
             delivered += 1
         for j, data in enumerate(forge(k, t) if forge else ()):
             clock.t = 1000.0 + t + 0.002 + 1e-5 * (j + 1)
-            out = src.handle_datagram(data, FORGER)
+            out = src.handle_datagram(data, forger)
             if out is not None:
                 got.append(out)
     return delivered
@@ -201,13 +202,23 @@ def test_a_future_capture_time_does_not_hold_the_genuine_frames_back() -> None:
     assert got == [] and src.stats().future == 4 and src.stats().out_of_order == 0
 
 
-def test_a_frame_inside_the_lead_bound_holds_back_at_most_the_frame_in_flight() -> None:
+def test_frames_of_another_sender_move_nothing() -> None:
+    """Forged frames 40 ms ahead (inside the bound) after every genuine frame, from another address: dropped
+    (``foreign``), the genuine stream goes on."""
     clock, got = ManualClock(), []
     src = UdpMocapSource(cfg(max_lead_s=0.05), clock)
     _stream(src, clock, got, 0, 50)
-    # forged frames 40 ms ahead (inside the bound) after every genuine frame: delivered, but the watermark moves to
-    # the prediction of now, not to their capture time, so the genuine stream goes on
     assert _stream(src, clock, got, 50, 200, lambda k, t: [frame(10**6 + k, t + 0.04, ())]) == 200
+    assert got == [] and src.stats().foreign == 200
+
+
+def test_a_spoofed_frame_inside_the_lead_bound_holds_back_at_most_the_frame_in_flight() -> None:
+    """The same from the genuine sender's own address (spoofed): delivered, but the watermark moves to the
+    prediction of now, not to their capture time, so the genuine stream goes on."""
+    clock, got = ManualClock(), []
+    src = UdpMocapSource(cfg(max_lead_s=0.05), clock)
+    _stream(src, clock, got, 0, 50)
+    assert _stream(src, clock, got, 50, 200, lambda k, t: [frame(10**6 + k, t + 0.04, ())], forger=GENUINE) == 200
     assert len(got) == 200
 
 

@@ -12,12 +12,13 @@ clock faster than real time):
 
 * a frame whose capture time leads the prediction ``t_arrival + o`` by more than ``max_lead_s`` is dropped
   (``future``), and moves nothing;
-* the ordering watermark (frames at or before it are duplicates or out of order) moves to a frame's capture time
-  but never past the prediction of *now*: one frame within the bound cannot hold the genuine frames back either
-  (only those already in flight when it arrived);
+* the stream is one sender's (the UDP source address that anchored it): frames from other senders are dropped
+  (``foreign``) and move nothing, so no number of them, from however many addresses, holds the stream back;
+* the ordering watermark (the stream's frames at or before it are duplicates or out of order) moves to a frame's
+  capture time but never past the prediction of *now* (a frame ahead of the stream from a spoofed address);
 * a new timeline (the mocap restarted, a sender restarted with another clock, the first anchor was forged) is
-  taken only by agreement: ``agree_frames`` consecutive rejected frames consistent with each other (increasing
-  capture times, offsets within ``max_lead_s``) while the current timeline is silent for at least
+  taken only by agreement: ``agree_frames`` consecutive rejected frames consistent with each other (one sender,
+  increasing capture times, offsets within ``max_lead_s``) while the current timeline is silent for at least
   ``quiet_s`` (2.5 frame periods, at least 30 ms). A stream that goes on is never displaced by frames of another
   timeline, however many.
 
@@ -45,6 +46,7 @@ class Verdict(StrEnum):
     OUT_OF_ORDER = "out_of_order"  # older than the last accepted frame: dropped
     STALE = "stale"  # older than the stale timeout on arrival (comparable clocks only): dropped
     FUTURE = "future"  # capture time ahead of the arrival clock's prediction by more than max_lead_s: dropped
+    FOREIGN = "foreign"  # from another sender than the stream's (max_lead_s set): dropped
 
 
 class FrameChecker:
@@ -70,7 +72,10 @@ class FrameChecker:
         self._cand_t = -math.inf
         self._cand_o = math.nan
         self._cand_omax = -math.inf
+        self._cand_sender: object = None
+        self._sender: object = None  # the stream's sender (its frames alone move the watermark)
         self.future = 0
+        self.foreign = 0
         self.clocks_comparable = clocks_comparable
         self.rate_window_s = rate_window_s
         self._t_window: deque[float] = deque()
@@ -90,13 +95,15 @@ class FrameChecker:
     def bad_packet(self) -> None:
         self.bad_packets += 1
 
-    def check(self, frame_raw: int, t_mocap_s: float, t_arrival_s: float) -> tuple[Verdict, int]:
-        """Classify one frame; for OK frames also return its unwrapped, strictly increasing number."""
+    def check(self, frame_raw: int, t_mocap_s: float, t_arrival_s: float, sender: object = None
+              ) -> tuple[Verdict, int]:
+        """Classify one frame (from ``sender``: the UDP source address); for OK frames also return its unwrapped,
+        strictly increasing number."""
         if not math.isfinite(t_mocap_s):
             self.bad_packets += 1
             return Verdict.OUT_OF_ORDER, -1
         if self.max_lead_s is not None:
-            rejected = self._timeline(t_mocap_s, t_arrival_s, self.max_lead_s)
+            rejected = self._timeline(t_mocap_s, t_arrival_s, self.max_lead_s, sender)
             if rejected is not None:
                 return rejected, -1
         elif t_mocap_s == self._last_t:
@@ -125,46 +132,51 @@ class FrameChecker:
         self.frames += 1
         return Verdict.OK, self._unwrap(frame_raw)
 
-    def _timeline(self, t: float, t_arrival: float, max_lead: float) -> Verdict | None:
+    def _timeline(self, t: float, t_arrival: float, max_lead: float, sender: object) -> Verdict | None:
         """The capture timeline's verdict (see the module doc): None to accept the frame (and it moved the
         watermark, or anchored a new timeline), else why it is dropped."""
         o = t - t_arrival
         off = self._offset
         if off != off:  # nothing anchored yet: the first frame anchors (a forged one is replaced by agreement)
-            self._anchor(t, t_arrival, o)
+            self._anchor(t, t_arrival, o, sender)
             return None
         lead = o - off
-        if t == self._last_t:
+        same = sender == self._sender
+        if t == self._last_t and same:
             self.duplicates += 1
             return Verdict.DUPLICATE
-        if lead <= max_lead and t > self._wm:
+        if same and lead <= max_lead and t > self._wm:
             rise = self.slew * (t_arrival - self._last_arrival)
             if o > off:
                 self._offset = off = o if o - off <= rise else off + rise
             self._wm = t if t < t_arrival + off else t_arrival + off
             self._cand_n = 0
             return None
-        verdict = Verdict.FUTURE if lead > max_lead else Verdict.OUT_OF_ORDER
-        # a candidate for a new timeline: consistent with the previous rejected frame?
-        if self._cand_n > 0 and t > self._cand_t and abs(o - self._cand_o) <= max_lead:
+        verdict = Verdict.FUTURE if lead > max_lead else (Verdict.OUT_OF_ORDER if same else Verdict.FOREIGN)
+        # a candidate for a new timeline: consistent with the previous rejected frame (the same sender)?
+        if self._cand_n > 0 and sender == self._cand_sender and t > self._cand_t \
+                and abs(o - self._cand_o) <= max_lead:
             self._cand_n += 1
             self._cand_omax = max(self._cand_omax, o)
         else:
             self._cand_n, self._cand_omax = 1, o
-        self._cand_t, self._cand_o = t, o
+        self._cand_t, self._cand_o, self._cand_sender = t, o, sender
         if self._cand_n >= self.agree_frames and t_arrival - self._last_arrival >= self._quiet_s():
             self.restarts += 1  # the stream is on another timeline now (restarted, or the old anchor was forged)
             self._t_window.clear()
             self._offsets.clear()
-            self._anchor(t, t_arrival, self._cand_omax)
+            self._anchor(t, t_arrival, self._cand_omax, sender)
             return None
         if verdict is Verdict.FUTURE:
             self.future += 1
+        elif verdict is Verdict.FOREIGN:
+            self.foreign += 1
         else:
             self.out_of_order += 1
         return verdict
 
-    def _anchor(self, t: float, t_arrival: float, offset: float) -> None:
+    def _anchor(self, t: float, t_arrival: float, offset: float, sender: object) -> None:
+        self._sender = sender
         self._offset = offset
         self._wm = t if t < t_arrival + offset else t_arrival + offset
         self._cand_n = 0
@@ -200,4 +212,5 @@ class FrameChecker:
         age = math.inf if now_arrival_s is None or self.frames == 0 else now_arrival_s - self._last_arrival
         return MocapStats(frames=self.frames, rate_hz=rate, latency_ms=lat, bad_packets=self.bad_packets,
                           duplicates=self.duplicates, out_of_order=self.out_of_order, stale=self.stale,
-                          latency_excess_ms=excess, age_s=age, future=self.future)
+                          latency_excess_ms=excess, age_s=age, future=self.future,
+                          foreign=self.foreign)

@@ -94,7 +94,7 @@ class UdpMocapSource:
 
     def stats(self) -> MocapStats:
         st = self.checker.stats(self._clock())
-        return replace(st, foreign=self.foreign) if self.foreign else st
+        return replace(st, foreign=st.foreign + self.foreign) if self.foreign else st
 
     def is_stale(self) -> bool:
         return self.checker.is_stale(self._clock())
@@ -113,7 +113,7 @@ class UdpMocapSource:
             log.debug("bad mocap datagram: %s", exc)
             return None
         t_mocap = wf.t_capture_us * 1e-6
-        verdict, frame_no = self.checker.check(wf.frame, t_mocap, t_arrival)
+        verdict, frame_no = self.checker.check(wf.frame, t_mocap, t_arrival, addr)
         if verdict is not Verdict.OK:
             return None
         if self._pin_first and addr is not None:
