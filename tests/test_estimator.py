@@ -12,6 +12,7 @@ from collections.abc import Callable
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from jit_modes import jit_mode  # noqa: F401  (every test both ways: compiled and CPython)
 
 from groundstation.estimator import (
     EstimatorConfig,
