@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 
+from controllers.jit import jitable
+
 _sqrt = math.sqrt
 
 OMEGA_M = 1.5
@@ -114,10 +116,12 @@ def bounded_law(p: float, v: float, kb: float, k: float, c: float) -> tuple[floa
     return bounded_axis(p, v, kb, k * c, k * c * c * c, c)
 
 
+@jitable
 def bounded_axis(
     p: float, v: float, kb: float, kc: float, kc3: float, c: float
 ) -> tuple[float, float, float, float, float]:
-    """``bounded_law`` with the gain products kc = k~ c~ and kc3 = k~ c~^3 precomputed (the hot path)."""
+    """``bounded_law`` with the gain products kc = k~ c~ and kc3 = k~ c~^3 precomputed (the hot path: compiled into
+    ``controllers.flight.flight_step`` where numba is installed, see ``controllers.jit``)."""
     c2 = c * c
     # sigma, sigma', sigma'' at p (one sqrt) [4.3.1]
     qp = c2 + p * p

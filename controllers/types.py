@@ -87,7 +87,7 @@ class FlightGains:
     k1: float = 1.0  # PD variant: k_P = 2 k1 k2, k_D = k1 + k2 [3.2.3]
     k2: float = 1.0
     delta_max_m_s2: Vec3 = (3.0, 3.0, 3.0)  # per-axis box on the disturbance estimate, m/s^2
-    omega_y_max_rad_s: float = 3.0  # guard on the heading rate near cos(phi) = 0, rad/s
+    omega_y_max_rad_s: float = 3.0  # yaw-rate limit |omega_y| <= this [6.1.2]-[6.2.1], rad/s (controllers.flight)
     g_m_s2: float = 9.81
 
 
@@ -108,7 +108,7 @@ class ControlFlags:
 
     integral_clipped: tuple[bool, bool, bool] = (False, False, False)  # delta-hat_i at its box
     integral_frozen: bool = False  # freeze input was set (disarmed, on the ground, ...)
-    heading_guard: bool = False  # |cos(phi)| small: omega_y limited
+    yaw_rate_limited: bool = False  # |omega_y| at omega_y_max_rad_s (the yaw-rate limit, [6.2.1])
     uc_degenerate: bool = False  # ||u_c|| ~ 0: n* undefined, held at the last valid value
     bounded_saturated: tuple[bool, bool, bool] = (False, False, False)  # |u_b,i| > 90 % of its bound
 

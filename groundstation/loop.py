@@ -35,6 +35,7 @@ from pydantic import ValidationError
 
 from controllers._fastinit import fast_constructor
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
+from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference, validate_gains
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
@@ -188,9 +189,9 @@ class ControlLoop:
         self._ctrl_cfg = settings.gains.controller_config()
         # compiled when numba is available; imported here, so that a process that only imports this module (the
         # server's, with the loop in a process of its own) does not load numba (~80 MB)
-        from groundstation.tick_jit import make_flight_controller, make_pose_guard
+        from groundstation.tick_jit import make_pose_guard
 
-        self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)
+        self._ctrl = FlightController(self._gains, self._ctrl_cfg)  # its step compiled where numba is installed
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
@@ -975,9 +976,7 @@ class ControlLoop:
             validate_gains(gains, cfg, a_max)
         except GainError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
-        from groundstation.tick_jit import make_flight_controller
-
-        new = make_flight_controller(gains, cfg, a_max)
+        new = FlightController(gains, cfg, a_max)
         # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
         # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.
         new.reset_integral(self._ctrl.delta_hat)

@@ -136,7 +136,7 @@ def test_heading_follows_nu_while_rolled() -> None:
         e_analytic = 2.0 * math.atan(math.tan(e0 / 2.0) * math.exp(-gains.ky * t))
         worst = max(worst, abs(e - e_analytic))
         out = ctrl.step(plant.states()[0], ref, dt, 1.442)
-        assert not out.flags.heading_guard
+        assert not out.flags.yaw_rate_limited
         phi = math.atan2(plant.R[0, 2, 1], plant.R[0, 2, 2])
         max_roll = max(max_roll, abs(phi))
         q_sinphi = max(q_sinphi, abs(out.omega_b_rad_s[1] * math.sin(phi)))

@@ -220,13 +220,13 @@ def test_heading_guard_near_cos_phi_zero() -> None:
         omega_y = geo.dot(out.omega_rad_s, n)
         assert abs(omega_y) <= GAINS.omega_y_max_rad_s + 1e-12
         if abs(phi_deg) > 89.0 and abs(phi_deg) < 91.0:
-            assert out.flags.heading_guard
+            assert out.flags.yaw_rate_limited
         assert all(math.isfinite(x) for x in out.omega_rad_s)
     # level and small yaw error: no guard
     out = ctrl.step(
         FlightState((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), geo.rot_z(0.1)), Setpoint(p_m=(0.0, 0.0, 2.0)), 0.02, MASS
     )
-    assert not out.flags.heading_guard
+    assert not out.flags.yaw_rate_limited
 
 
 def test_integral_box_and_anti_windup() -> None:

@@ -115,6 +115,7 @@ def _hover(n: int, dt_s: float, seed: int = 1) -> list[tuple[float, tuple[float,
 
 async def _bench(n: int) -> dict[str, float]:
     from controllers.com import com_from_vehicle, total_mass
+    from controllers.flight import FlightController
     from controllers.trajectory import takeoff
     from controllers.types import FlightState, Setpoint
     from groundstation.estimator import Estimator, make_estimator
@@ -124,7 +125,7 @@ async def _bench(n: int) -> dict[str, float]:
     from groundstation.pose_guard import PoseGuard
     from groundstation.settings import load_settings
     from groundstation.supervisor import Supervisor, SupervisorInputs
-    from groundstation.tick_jit import make_flight_controller, make_pose_guard
+    from groundstation.tick_jit import make_pose_guard
 
     dt = 0.005
     pwm = {"min_us": 1000, "max_us": 2000}
@@ -183,7 +184,7 @@ async def _bench(n: int) -> dict[str, float]:
     traj = takeoff(Setpoint(p_m=(0.0, 0.0, 0.1), yaw_rad=0.1), 1.0, 0.5)
     both("trajectory", lambda i: traj.sample(10.0 + i * dt))
     ref = traj.sample(10.0)
-    ctrl = make_flight_controller(s.gains.flight_gains(), s.gains.controller_config())  # as the loop builds it
+    ctrl = FlightController(s.gains.flight_gains(), s.gains.controller_config())  # as the loop builds it
 
     def ctrl_step(i: int) -> None:
         k = i % m

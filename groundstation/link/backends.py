@@ -25,8 +25,10 @@ from __future__ import annotations
 import math
 import operator
 from dataclasses import dataclass
+from typing import Any
 
 from controllers._fastinit import fast_constructor
+from controllers.jit import Kernel, jitable
 from controllers.types import Vec3
 from groundstation.interfaces import RateThrustCommand
 from groundstation.link.config import (
@@ -113,10 +115,17 @@ def thrust_demand(thrust_N: float, model: ThrustModel, hover_throttle: float) ->
     linearises the motors with MOT_THST_EXPO. If the vehicle does not linearise, the GCS inverts
     the thrust curve T/T_max = (1-e) u + e u^2 itself: u = ((e-1) + sqrt((1-e)^2 + 4 e f)) / (2 e).
     """
-    f = thrust_N * hover_throttle / (model.hover_mass() * model.g_m_s2)
-    if model.linearised_by_vehicle:
+    return _thrust_demand(thrust_N, hover_throttle, model.hover_mass() * model.g_m_s2, model.thrust_expo,
+                          model.linearised_by_vehicle)
+
+
+@jitable
+def _thrust_demand(thrust_N: float, hover_throttle: float, hover_weight_N: float, e: float,
+                   linearised: bool) -> float:
+    """``thrust_demand`` on the model's numbers (``hover_weight_N`` = m_hover g, ``e`` = MOT_THST_EXPO)."""
+    f = thrust_N * hover_throttle / hover_weight_N
+    if linearised:
         return f
-    e = model.thrust_expo
     f = max(0.0, f)
     if abs(e) < 1e-6:
         return f
@@ -145,15 +154,16 @@ def throttle_stick_from_demand(demand: float, hover_throttle: float, guess: floa
     if demand >= 1.0:
         return 1.0
     ex = pilot_throttle_expo(hover_throttle)
-    return _stick_newton(demand, ex, 1.0 - ex, 3.0 * ex, guess)
+    return _stick_newton(demand, ex, 1.0 - ex, 3.0 * ex, math.nan if guess is None else guess)
 
 
-def _stick_newton(d: float, ex: float, one_m_ex: float, three_ex: float, guess: float | None) -> float:
+@jitable
+def _stick_newton(d: float, ex: float, one_m_ex: float, three_ex: float, guess: float) -> float:
     """The stick s in (0, 1) with s (1 - ex) + ex s^3 = d, for 0 < d < 1: safeguarded Newton from ``guess``
-    (else d), bisection whenever a step would leave the bracket. ``one_m_ex`` = 1 - ex, ``three_ex`` = 3 ex
-    (precomputed by the per-tick caller)."""
+    (else d: NaN for none), bisection whenever a step would leave the bracket. ``one_m_ex`` = 1 - ex,
+    ``three_ex`` = 3 ex (precomputed by the per-tick caller)."""
     lo, hi = 0.0, 1.0
-    s = guess if guess is not None and 0.0 < guess < 1.0 else d
+    s = guess if 0.0 < guess < 1.0 else d
     for _ in range(30):
         f = s * one_m_ex + ex * s * s * s - d
         if abs(f) < 1e-10:
@@ -209,7 +219,7 @@ class RcOverride:
 
 
 _make_rc = fast_constructor(RcOverride, 5)  # == RcOverride(pwm_us, rates, demand, rate_sat, thrust_sat), faster
-_isfinite, _hypot = math.isfinite, math.hypot
+_isfinite = math.isfinite
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,7 +288,7 @@ def _check_finite(cmd: RateThrustCommand) -> None:
 
 
 class _StickAxis:
-    """One rate stick with its constants precomputed (the per-tick path stays a few float ops)."""
+    """One rate stick's constants, precomputed (``_pwm_and_rate``, ``rc_encode``)."""
 
     __slots__ = ("full", "expo", "trim", "dz_lo", "dz_hi", "span_lo", "span_hi", "lo", "hi")
 
@@ -292,41 +302,37 @@ class _StickAxis:
         self.span_hi = float(rng.max_us - self.dz_hi)
         self.lo, self.hi = rng.min_us, rng.max_us
 
-    def stick(self, rate: float) -> float:
-        """Rate (rad/s, FRD) -> stick in [-1, 1] before ArduCopter's expo (``inverse_acro_expo``)."""
-        y = rate / self.full
-        y = 1.0 if y > 1.0 else (-1.0 if y < -1.0 else y)
-        e = self.expo
-        return y / (1.0 - e + e * abs(y)) if e != 0.0 else y
 
-    def pwm_and_rate(self, stick: float) -> tuple[int, float]:
-        """``pwm_from_stick`` and the rate ArduCopter will fly from that (integer) PWM."""
-        # nearest microsecond past the dead zone (see ``pwm_from_stick``); under half a step: centred, rate 0
-        if stick > 0.0:
-            k = round(stick * self.span_hi)
-            if k <= 0:
-                return self.trim, 0.0
-            pwm = self.dz_hi + k
-            if pwm > self.hi:
-                pwm = self.hi
-            x = (pwm - self.dz_hi) / self.span_hi
-        elif stick < 0.0:
-            k = round(stick * self.span_lo)
-            if k >= 0:
-                return self.trim, 0.0
-            pwm = self.dz_lo + k
-            if pwm < self.lo:
-                pwm = self.lo
-            x = (pwm - self.dz_lo) / self.span_lo
-        else:
-            return self.trim, 0.0
-        e = self.expo
-        return pwm, self.full * ((1.0 - e) * x / (1.0 - e * abs(x)) if e != 0.0 else x)
+@jitable
+def _pwm_and_rate(stick: float, full: float, expo: float, trim: int, dz_lo: int, dz_hi: int, span_lo: float,
+                  span_hi: float, lo: int, hi: int) -> tuple[int, float]:
+    """``pwm_from_stick`` on one axis's constants (``_StickAxis``) and the rate ArduCopter will fly from that
+    (integer) PWM: nearest microsecond past the dead zone (see ``pwm_from_stick``); under half a step: centred,
+    rate 0."""
+    if stick > 0.0:
+        k = round(stick * span_hi)
+        if k <= 0:
+            return trim, 0.0
+        pwm = dz_hi + k
+        if pwm > hi:
+            pwm = hi
+        x = (pwm - dz_hi) / span_hi
+    elif stick < 0.0:
+        k = round(stick * span_lo)
+        if k >= 0:
+            return trim, 0.0
+        pwm = dz_lo + k
+        if pwm < lo:
+            pwm = lo
+        x = (pwm - dz_lo) / span_lo
+    else:
+        return trim, 0.0
+    return pwm, full * ((1.0 - expo) * x / (1.0 - expo * abs(x)) if expo != 0.0 else x)
 
 
 class _ThrottleAxis:
-    """The throttle stick with its constants precomputed: demand -> PWM as ``throttle_stick_from_demand`` then
-    ``throttle_pwm_from_stick`` (the same arithmetic, step for step), recomputed only when the demand changes."""
+    """The throttle stick's constants and memory: demand -> PWM as ``throttle_stick_from_demand`` then
+    ``throttle_pwm_from_stick`` (``rc_encode``), recomputed only when the demand changes."""
 
     __slots__ = ("ex", "one_m_ex", "three_ex", "min_us", "low", "span", "last_demand", "last_pwm", "stick")
 
@@ -339,22 +345,6 @@ class _ThrottleAxis:
         self.last_demand = math.nan
         self.last_pwm = rng.min_us
         self.stick: float | None = None  # the last stick (the next Newton start)
-
-    def pwm(self, d: float) -> int:
-        """Clamped demand in [0, 1] -> throttle PWM (us)."""
-        if d == self.last_demand:
-            return self.last_pwm
-        if d <= 0.0:
-            s = 0.0
-        elif d >= 1.0:
-            s = 1.0
-        else:  # ``throttle_stick_from_demand``, warm-started from the last stick
-            s = _stick_newton(d, self.ex, self.one_m_ex, self.three_ex, self.stick)
-        self.stick = s
-        # ``throttle_pwm_from_stick``
-        pwm = self.min_us if s <= 0.0 else int(math.ceil(self.low + (1.0 if s > 1.0 else s) * self.span))
-        self.last_demand, self.last_pwm = d, pwm
-        return pwm
 
 
 class RcOverrideBackend:
@@ -392,6 +382,17 @@ class RcOverrideBackend:
         self._rp_expo = self._roll.expo  # (roll and pitch share ACRO_RP_EXPO; ArduPilot ignores expo >= 0.95)
         self._y_expo = self._yaw.expo
         self._grip_closed_us, self._grip_open_us = cfg.gripper.closed_us, cfg.gripper.open_us
+        thr = self._throttle
+        axes = (self._roll, self._pitch, self._yaw)
+        # ``rc_encode``'s constants (the compiled signature's types: 20 floats, 18 ints)
+        self._kc = tuple(float(x) for x in (
+            self._rp_full, self._rp_expo, self._y_full, self._y_expo,
+            *(v for a in axes for v in (a.span_lo, a.span_hi)), self._thr_min, self._thr_max, self._linear_gain,
+            thr.ex, thr.one_m_ex, thr.three_ex, self._hover, th.hover_mass() * th.g_m_s2, th.thrust_expo,
+            1.0 if th.linearised_by_vehicle else 0.0))
+        self._ki = tuple(int(x) for x in (*(v for a in axes for v in (a.trim, a.dz_lo, a.dz_hi, a.lo, a.hi)),
+                                          thr.min_us, thr.low, thr.span))
+        self._kernel = RC_KERNEL.entry()  # compiled (or loaded from numba's cache) here, not at the first command
 
     @property
     def acro(self) -> AcroRates:
@@ -402,47 +403,24 @@ class RcOverrideBackend:
         return self._hover
 
     def encode(self, cmd: RateThrustCommand) -> RcOverride:
-        w_flu = cmd.rates_b_flu_rad_s
-        p, q, r = w_flu[0], -w_flu[1], -w_flu[2]  # FLU -> FRD
-        thrust = cmd.thrust_N
-        isf = _isfinite
-        if not (isf(p) and isf(q) and isf(r) and isf(thrust)):
-            raise CommandValueError(f"non-finite command: rates {w_flu}, thrust {thrust}")
-        roll, pitch, yaw = self._roll, self._pitch, self._yaw
-        # Stick values before ArduCopter's expo (``_StickAxis.stick``, inlined: inverse of input_expo), then its
-        # circular limit.
-        rp_full, e = self._rp_full, self._rp_expo
-        sx = p / rp_full
-        sx = 1.0 if sx > 1.0 else (-1.0 if sx < -1.0 else sx)
-        sy = q / rp_full
-        sy = 1.0 if sy > 1.0 else (-1.0 if sy < -1.0 else sy)
-        if e != 0.0:
-            sx = sx / (1.0 - e + e * abs(sx))
-            sy = sy / (1.0 - e + e * abs(sy))
-        y_full, e = self._y_full, self._y_expo
-        sz = r / y_full
-        sz = 1.0 if sz > 1.0 else (-1.0 if sz < -1.0 else sz)
-        if e != 0.0:
-            sz = sz / (1.0 - e + e * abs(sz))
-        sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > y_full
-        norm = _hypot(sx, sy)
-        if norm > 1.0:
-            sx, sy, sat = sx / norm, sy / norm, True
-        pwm_roll, fr = roll.pwm_and_rate(sx)
-        pwm_pitch, fp = pitch.pwm_and_rate(sy)
-        pwm_yaw, fy = yaw.pwm_and_rate(sz)
-        if self._linear_gain:
-            d = thrust * self._linear_gain
-        else:
-            d = thrust_demand(thrust, self._cfg.thrust, self._hover)
-        thr_min, thr_max = self._thr_min, self._thr_max
-        d_cl = thr_max if d > thr_max else (thr_min if d < thr_min else d)
-        throttle = self._throttle
-        pwm_thr = throttle.last_pwm if d_cl == throttle.last_demand else throttle.pwm(d_cl)
+        """The sticks, PWMs, flown rates and throttle of ``cmd`` (``rc_encode``), the servos, the channel map."""
+        th = self._throttle
+        stick = th.stick
+        guess = math.nan if stick is None else stick
+        try:
+            status, pwm4, rates, d_cl, sat, thrust_sat, recomputed, s = self._kernel(
+                cmd.rates_b_flu_rad_s, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
+        except TypeError:  # not the compiled signature's types (a list for a tuple, an int...): run it in Python
+            status, pwm4, rates, d_cl, sat, thrust_sat, recomputed, s = rc_encode(
+                cmd.rates_b_flu_rad_s, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
+        if status:
+            raise CommandValueError(f"non-finite command: rates {cmd.rates_b_flu_rad_s}, thrust {cmd.thrust_N}")
+        if recomputed:
+            th.stick, th.last_demand, th.last_pwm = s, d_cl, pwm4[3]
         a = cmd.arm_angle_rad
         if a is not None:
             if a != self._arm_cache[0]:
-                if not isf(a):
+                if not _isfinite(a):
                     raise CommandValueError(f"non-finite arm angle {a}")
                 self._arm_cache = (a, arm_pwm_from_angle(a, self._cfg.arm_servo))
             self._arm_pwm = self._arm_cache[1]
@@ -450,8 +428,8 @@ class RcOverrideBackend:
         if g is not None:
             self._gripper_pwm = self._grip_closed_us if g else self._grip_open_us
         # ch1..ch8 from (roll, pitch, throttle, yaw, arm, gripper, RC_IGNORE) through the channel map
-        pwm = self._route((pwm_roll, pwm_pitch, pwm_thr, pwm_yaw, self._arm_pwm, self._gripper_pwm, RC_IGNORE))
-        return _make_rc(pwm, (fr, fp, fy), d_cl, sat, d_cl != d)
+        pwm = self._route((pwm4[0], pwm4[1], th.last_pwm, pwm4[2], self._arm_pwm, self._gripper_pwm, RC_IGNORE))
+        return _make_rc(pwm, rates, d_cl, sat, thrust_sat)
 
     def throttle_low(self) -> RcOverride:
         """Sticks centred, throttle at the bottom (for arming: ArduCopter refuses to arm above min)."""
@@ -468,6 +446,70 @@ class RcOverrideBackend:
             rate_saturated=False,
             thrust_saturated=False,
         )
+
+
+@jitable
+def rc_encode(w: Vec3, thrust: float, c: tuple[float, ...], ci: tuple[int, ...], last_demand: float,
+              guess: float) -> tuple[int, tuple[int, int, int, int], Vec3, float, bool, bool, bool, float]:
+    """The numbers of ``RcOverrideBackend.encode``: FLU rates ``w`` (rad/s) and ``thrust`` (N) -> sticks (the
+    inverse of ArduCopter's expo, then its circular roll/pitch limit), PWMs, the rates flown from those PWMs, the
+    thrust demand (``thrust_demand``) clamped, and the throttle PWM (``throttle_stick_from_demand``, warm-started
+    from ``guess``, then ``throttle_pwm_from_stick``; only when the clamped demand differs from ``last_demand``).
+    ``c``/``ci``: the backend's float and integer constants (``RcOverrideBackend._kc``/``_ki``); ``guess`` NaN for
+    none. A plain function: numba compiles it where it is installed (``controllers.jit``), CPython runs it where
+    not.
+
+    Returns (status, (pwm roll, pitch, yaw, throttle), flown rates FRD, demand clamped, rate saturated, thrust
+    saturated, throttle recomputed, its new stick): status 0 ok, 1 a non-finite command (nothing computed)."""
+    p, q, r = w[0], -w[1], -w[2]  # FLU -> FRD
+    rp_full, rp_e, y_full, y_e, sl_r, sh_r, sl_p, sh_p, sl_y, sh_y = c[0], c[1], c[2], c[3], c[4], c[5], c[6], \
+        c[7], c[8], c[9]
+    thr_min, thr_max, lin, ex, one_m_ex, three_ex, hover, hm_g, t_e, linearised = c[10], c[11], c[12], c[13], \
+        c[14], c[15], c[16], c[17], c[18], c[19]
+    if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r) and math.isfinite(thrust)):
+        return (1, (0, 0, 0, 0), (0.0, 0.0, 0.0), 0.0, False, False, False, 0.0)
+    # sticks before ArduCopter's expo (inverse of input_expo), then its circular limit
+    sx = p / rp_full
+    sx = 1.0 if sx > 1.0 else (-1.0 if sx < -1.0 else sx)
+    sy = q / rp_full
+    sy = 1.0 if sy > 1.0 else (-1.0 if sy < -1.0 else sy)
+    if rp_e != 0.0:
+        sx = sx / (1.0 - rp_e + rp_e * abs(sx))
+        sy = sy / (1.0 - rp_e + rp_e * abs(sy))
+    sz = r / y_full
+    sz = 1.0 if sz > 1.0 else (-1.0 if sz < -1.0 else sz)
+    if y_e != 0.0:
+        sz = sz / (1.0 - y_e + y_e * abs(sz))
+    sat = abs(p) > rp_full or abs(q) > rp_full or abs(r) > y_full
+    norm = math.sqrt(sx * sx + sy * sy)  # |sx|, |sy| <= 1: no overflow (IEEE sqrt, the same both ways)
+    if norm > 1.0:
+        sx, sy, sat = sx / norm, sy / norm, True
+    pwm_roll, fr = _pwm_and_rate(sx, rp_full, rp_e, ci[0], ci[1], ci[2], sl_r, sh_r, ci[3], ci[4])
+    pwm_pitch, fp = _pwm_and_rate(sy, rp_full, rp_e, ci[5], ci[6], ci[7], sl_p, sh_p, ci[8], ci[9])
+    pwm_yaw, fy = _pwm_and_rate(sz, y_full, y_e, ci[10], ci[11], ci[12], sl_y, sh_y, ci[13], ci[14])
+    d = thrust * lin if lin != 0.0 else _thrust_demand(thrust, hover, hm_g, t_e, linearised != 0.0)
+    d_cl = thr_max if d > thr_max else (thr_min if d < thr_min else d)
+    pwm_thr = 0
+    s = 0.0
+    recomputed = not d_cl == last_demand
+    if recomputed:
+        if d_cl <= 0.0:
+            s = 0.0
+        elif d_cl >= 1.0:
+            s = 1.0
+        else:
+            s = _stick_newton(d_cl, ex, one_m_ex, three_ex, guess)
+        pwm_thr = ci[15] if s <= 0.0 else int(math.ceil(ci[16] + (1.0 if s > 1.0 else s) * ci[17]))
+    return (0, (pwm_roll, pwm_pitch, pwm_yaw, pwm_thr), (fr, fp, fy), d_cl, sat, d_cl != d, recomputed, s)
+
+
+def _rc_signature(nt: Any) -> tuple[Any, ...]:
+    f = nt.float64
+    return (nt.UniTuple(f, 3), f, nt.UniTuple(f, 20), nt.UniTuple(nt.int64, 18), f, f)
+
+
+RC_KERNEL = Kernel(rc_encode, _rc_signature)
+"""``rc_encode`` compiled for the tuples ``RcOverrideBackend`` passes (``controllers.jit``)."""
 
 
 class AttitudeTargetBackend:

@@ -37,6 +37,7 @@ from groundstation.link.backends import (
     AttitudeTarget,
     AttitudeTargetBackend,
     RcOverride,
+    RcOverrideBackend,
 )
 from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
 from groundstation.link.params import PreflightReport, check_params, preflight_param_names
@@ -257,9 +258,8 @@ class MavlinkLink:
         self._param_event = asyncio.Event()
         self._preflight: PreflightReport | None = None
         acro = cfg.acro if cfg.acro is not None else AcroRates()
-        from groundstation.tick_jit import make_rc_backend  # (numba: only where a link is built, docs/runtime.md)
-
-        self._rc = make_rc_backend(cfg, acro, cfg.thrust.hover_throttle)  # compiled when numba is available
+        # its encode compiled where numba is installed (numba loaded only where a link is built, docs/runtime.md)
+        self._rc = RcOverrideBackend(cfg, acro, cfg.thrust.hover_throttle)
         self._att = AttitudeTargetBackend(cfg, cfg.thrust.hover_throttle)
         self.last_rc: RcOverride | None = None
         self.last_attitude_target: AttitudeTarget | None = None
@@ -750,9 +750,7 @@ class MavlinkLink:
         if cfg.thrust_params_from_vehicle:
             update["thrust"] = cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})
         cfg = cfg.model_copy(update=update)
-        from groundstation.tick_jit import make_rc_backend
-
-        self._rc = make_rc_backend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
+        self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
 
     def preflight_report(self) -> PreflightReport | None:
