@@ -52,7 +52,9 @@ def jitable(fn: F) -> F:
     return fn
 
 
-def _load_numba() -> Any:
+def load_numba() -> Any:
+    """Import numba and register the ``jitable`` functions with it (for modules that compile kernels of their own
+    calling them); returns the module."""
     global _numba
     if _numba is None:
         import numba
@@ -90,7 +92,7 @@ def flush_if_callees_changed(dispatchers: Iterable[Any], callees: Iterable[Modul
 
 def njit(fn: Callable[..., Any]) -> Any:
     """``fn`` as a numba dispatcher (lazy, cached; see the module doc); requires numba."""
-    return _load_numba().njit(cache=True, fastmath=False, error_model="python")(fn)
+    return load_numba().njit(cache=True, fastmath=False, error_model="python")(fn)
 
 
 class Kernel:
@@ -114,7 +116,7 @@ class Kernel:
             dispatcher = njit(self.fn)
             if self._callees:
                 flush_if_callees_changed((dispatcher,), self._callees, f"{self.fn.__name__}.callees.sha256")
-            sig = self._signature(_load_numba().types)
+            sig = self._signature(load_numba().types)
             dispatcher.compile(sig)
             self._entry = dispatcher.overloads[sig].entry_point
         return self._entry

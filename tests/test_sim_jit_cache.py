@@ -1,7 +1,7 @@
-"""A stale compiled kernel cannot fly: ``physics_jit._free_flight`` inlines ``rate_loop_jit._kernel``, which numba's
+"""A stale compiled kernel cannot fly: ``physics_jit._free_flight`` inlines ``rate_loop.acro_update``, which numba's
 disk cache does not track, so (a) a change of the callees' source flushes the cached kernels, and (b) the compiled
 path (free-flight kernel + compiled rate loop) flies the current default tune exactly as the pure-Python path
-(``rate_loop.AcroController`` + the Python tick loop) on a short ACRO flight with a yaw-rate step."""
+(``rate_loop.acro_update`` run by CPython + the Python tick loop) on a short ACRO flight with a yaw-rate step."""
 
 from __future__ import annotations
 
@@ -11,11 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.sim import disturbances, jit_ptr, mocap_jit, physics, physics_jit, rate_loop_jit
+from groundstation.sim import disturbances, jit_ptr, mocap_jit, physics_jit, rate_loop
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
-from groundstation.sim.rate_loop import AcroController
 
 needs_kernel = pytest.mark.skipif(not physics_jit.FREE_FLIGHT_AVAILABLE, reason="no free-flight kernel (GS_SIM_NO_JIT)")
 
@@ -39,8 +38,9 @@ def _yaw_step_flight(compiled: bool) -> tuple[list[PhysicsState], int]:
 def test_compiled_path_flies_the_current_tune_like_pure_python(monkeypatch: pytest.MonkeyPatch) -> None:
     assert physics_jit.FREE_FLIGHT_AVAILABLE  # numba is a dependency: the compiled path exists here
     fast, _ = _yaw_step_flight(True)
-    assert isinstance(QuadArmPhysics(PhysicsConfig())._controller, rate_loop_jit.JitAcroController)
-    monkeypatch.setattr(physics, "make_acro_controller", lambda loop, motors: AcroController(loop, motors))
+    assert QuadArmPhysics(PhysicsConfig())._controller.compiled
+    monkeypatch.setenv("GS_SIM_NO_JIT", "1")  # the controller built next runs acro_update in CPython
+    assert not QuadArmPhysics(PhysicsConfig())._controller.compiled
     slow, _ = _yaw_step_flight(False)
     assert max(abs(s.gyro_frd_rad_s[2]) for s in fast) > 1.0  # the yaw loop was exercised
     assert max(s.p_enu_m[2] for s in fast) > 0.5  # airborne
@@ -64,11 +64,11 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
     for name, cache in caches.items():
         monkeypatch.setattr(getattr(physics_jit, name), "_cache", cache)
     stamp = tmp_path / "physics_jit.callees.sha256"
-    stamp.write_text("0" * 64)  # the hash of an older rate_loop_jit.py
+    stamp.write_text("0" * 64)  # the hash of an older rate_loop.py
     physics_jit._drop_stale_cache()
     assert all(c.flushes == 1 for c in caches.values())
     h = hashlib.sha256()
-    for mod in (rate_loop_jit, disturbances, jit_ptr):
+    for mod in (rate_loop, disturbances, jit_ptr):
         h.update(Path(str(mod.__file__)).read_bytes())
     assert stamp.read_text() == h.hexdigest()
     physics_jit._drop_stale_cache()  # unchanged sources: the cache is kept

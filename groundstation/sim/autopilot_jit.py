@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from groundstation.sim.rate_loop_jit import _jit, jit_available
+from groundstation.sim.jit_ptr import _jit, jit_available
 
 ACRO_JIT_AVAILABLE = jit_available()
 # acro_constants' layout (float64)

@@ -1,25 +1,42 @@
-"""Raw-address views for the sim's numba kernels, and the disk cache's staleness check for what a kernel inlines.
+"""The simulator's numba helpers: the ``GS_SIM_NO_JIT`` switch, the decorator of its kernels, raw-address views.
 
-The kernels take the arrays they work on as (address, length) entries of one int64 vector instead of as array
-arguments: numba unboxes every array argument at every call (~0.15-0.2 us apiece), a kernel called once per frame
-pays that for each. ``f64_ptr`` / ``u8_ptr`` turn such an address back into a ``float64*`` / ``uint8*`` inside a
-kernel; the caller keeps the buffers alive as long as it passes their addresses. Only defined with numba
-(``rate_loop_jit._numba``).
-
-``flush_if_callees_changed``: numba's disk cache keys a kernel on its own file's stamp only, so a kernel that inlines
-code of other modules (a callee, a table, these intrinsics) would load stale from the cache after those change.
+* ``jit_available()``: numba imports and ``GS_SIM_NO_JIT`` is not set (the simulator's switch, apart from the
+  ground station's ``GS_NO_JIT``, so that either side can be A/B-tested alone).
+* ``_jit``: numba ``njit`` (no fastmath, ``error_model="python"``, cached on disk; compiled lazily on the first
+  call); the identity without numba.
+* The kernels take the arrays they work on as (address, length) entries of one int64 vector instead of as array
+  arguments: numba unboxes every array argument at every call (~0.15-0.2 us apiece), a kernel called once per frame
+  pays that for each. ``f64_ptr`` / ``u8_ptr`` turn such an address back into a ``float64*`` / ``uint8*`` inside a
+  kernel; the caller keeps the buffers alive as long as it passes their addresses. Only defined with numba.
+* ``flush_if_callees_changed`` (``controllers.jit``): numba's disk cache keys a kernel on its own file's stamp only,
+  so a kernel that inlines code of other modules (a callee, a table, these intrinsics) would load stale from the
+  cache after those change.
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import os
-from collections.abc import Iterable
-from types import ModuleType
 from typing import Any
 
-from groundstation.sim.rate_loop_jit import _numba
+from controllers.jit import flush_if_callees_changed, load_numba, numba_installed
+
+# numba is a declared dependency; the sim's Python paths are the fallback. Loaded through controllers.jit: the
+# ``jitable`` functions (``rate_loop.acro_update``...) are then callable from the kernels compiled here.
+_numba: Any = load_numba() if numba_installed() else None
+
+__all__ = ["flush_if_callees_changed", "jit_available"]
+
+
+def jit_available() -> bool:
+    """numba imports and ``GS_SIM_NO_JIT`` is not set."""
+    return _numba is not None and not os.environ.get("GS_SIM_NO_JIT")
+
+
+def _jit(fn: Any) -> Any:
+    """numba.njit, compiled lazily on the first call and cached on disk; identity without numba."""
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, fastmath=False, error_model="python")(fn)
 
 
 def _pointer_intrinsic(element: Any) -> Any:
@@ -39,29 +56,6 @@ def _pointer_intrinsic(element: Any) -> Any:
 
     _ptr.__name__ = f"{element}_ptr"
     return intrinsic(_ptr)
-
-
-def flush_if_callees_changed(dispatchers: Iterable[Any], callees: Iterable[ModuleType], stamp_name: str) -> None:
-    """Flush the cached compilations of ``dispatchers`` (numba ``njit`` dispatchers of one module) when the source
-    of ``callees`` changed since the hash kept beside the cache in ``stamp_name`` (then recompiled once, on the next
-    call). No disk cache, or a read-only one: nothing stale to load, nothing done."""
-    dispatchers = list(dispatchers)
-    h = hashlib.sha256()
-    for mod in callees:
-        with open(str(mod.__file__), "rb") as fh:
-            h.update(fh.read())
-    digest = h.hexdigest()
-    try:
-        stamp = os.path.join(dispatchers[0]._cache._cache_path, stamp_name)
-        with contextlib.suppress(OSError), open(stamp) as fh:
-            if fh.read().strip() == digest:
-                return
-        for dispatcher in dispatchers:
-            dispatcher._cache.flush()
-        with open(stamp, "w") as fh:
-            fh.write(digest)
-    except (AttributeError, OSError):
-        pass
 
 
 if _numba is not None:

@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.sim.jit_ptr import _jit, jit_available
 from groundstation.sim.mavlink_fast import NOT_HOT
-from groundstation.sim.rate_loop_jit import _jit, jit_available
 
 # (id, CRC_EXTRA, wire size, wire format) of the two hot types, as compiled into the kernel
 RC_ID, RC_EXTRA, RC_SIZE = 70, 124, 38

@@ -26,8 +26,8 @@ import numpy as np
 
 from groundstation.mocap import wire
 from groundstation.sim.interface import BodyPose, Quat, Vec3
+from groundstation.sim.jit_ptr import _jit, _numba, jit_available
 from groundstation.sim.mocap_stream import _unit
-from groundstation.sim.rate_loop_jit import _jit, _numba, jit_available
 
 MOCAP_JIT_AVAILABLE = jit_available() and sys.byteorder == "little"  # the kernel writes the doubles' own bytes
 

@@ -42,7 +42,8 @@ from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, W
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
 from groundstation.sim.mocap_jit import MOCAP_JIT_AVAILABLE, Mcp1VehicleFrame
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
-from groundstation.sim.rate_loop_jit import _SPOOLS, JitAcroController, make_acro_controller
+from groundstation.sim.rate_loop import SPOOLS as _SPOOLS
+from groundstation.sim.rate_loop import AcroController
 
 # _free_flight's views of the kernel's vectors (physics_jit's layout): runs of neighbouring float64 / int64 entries
 _FF_D1, _FF_D2 = struct.Struct("=d"), struct.Struct("=2d")
@@ -242,7 +243,7 @@ class QuadArmPhysics:
         self._step_count = 0
         self._tick_index = 0
         self._next_tick_step = 0
-        self._controller = make_acro_controller(cfg.rate_loop, cfg.motors)  # compiled if numba is there
+        self._controller = AcroController(cfg.rate_loop, cfg.motors)  # compiled if numba is there
         self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4  # type: ignore[assignment]
         self._att_error_rad = 0.0
         self._on_ground = True
@@ -586,7 +587,7 @@ class QuadArmPhysics:
             self._ff_pull()  # from the vectors about to be replaced
         self._ff_dirty = False
         ctl = self._controller
-        self._ff_ok = (self._ff_allowed and ff.FREE_FLIGHT_AVAILABLE and isinstance(ctl, JitAcroController)
+        self._ff_ok = (self._ff_allowed and ff.FREE_FLIGHT_AVAILABLE and ctl.compiled
                        and not self._ge_active and self._wind_const is not None)
         if not self._ff_ok:
             return

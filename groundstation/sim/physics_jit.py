@@ -4,8 +4,8 @@ In free flight (no contact possible, no free load, no gusts, no ground effect: t
 closed-loop flight's situation, battery sag or not) ``QuadArmPhysics._tick`` is plain arithmetic on a handful of
 MjData entries between ``mj_step`` calls, yet costs ~15 us of CPython per 400 Hz tick, three MuJoCo steps' worth.
 ``free_flight`` runs, in one numba ``njit`` call, exactly what the Python loop of ``QuadArmPhysics.step`` does
-for such ticks: the contact-possibility check, ArduCopter's controller (``rate_loop_jit._kernel``, the same
-compiled function the Python tick calls), the battery, the rotor thrust and drag, the servo target and the
+for such ticks: the contact-possibility check, ArduCopter's controller (``rate_loop.acro_update``, the same
+function the Python tick calls), the battery, the rotor thrust and drag, the servo target and the
 crash check, then ``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same
 ``MjModel`` and ``MjData``), with the same floating-point operations in the same order (no fastmath) as the
 Python tick. It hands back to Python, untouched, at the first tick that needs anything else (a possible
@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from groundstation.sim import disturbances
-from groundstation.sim.rate_loop_jit import _jit, _kernel, _numba, jit_available
+from groundstation.sim.jit_ptr import _jit, _numba, jit_available
+from groundstation.sim.rate_loop import acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
 F_DT = 0  # physics step, s
@@ -205,7 +206,7 @@ if FREE_FLIGHT_AVAILABLE:
                 iv[I_TICK] = k + 1
                 iv[I_NEXT_TICK] = nxt
                 qw, qx, qy, qz = qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6]
-                a0, a1, a2, a3, p0, p1, p2, p3, spool, err = _kernel(
+                a0, a1, a2, a3, p0, p1, p2, p3, spool, err = acro_update(
                     s, c, armed, r0, r1, r2, thr, qw, qx, qy, qz, qvel[vd + 3], -qvel[vd + 4], -qvel[vd + 5],
                     False, dt)
                 f[F_PWM], f[F_PWM + 1], f[F_PWM + 2], f[F_PWM + 3] = p0, p1, p2, p3
@@ -267,14 +268,14 @@ if FREE_FLIGHT_AVAILABLE:
                             _vec(iv, I_XFRC), _vec(iv, I_S), _vec(iv, I_C), f, iv, n_steps)
 
     def _drop_stale_cache() -> None:
-        """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop_jit._kernel``, the
+        """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop.acro_update``, the
         battery tables of ``disturbances`` and ``jit_ptr``'s pointer intrinsic, which numba's disk cache does not
         track: a change there would leave a stale compiled kernel (old gains law, old limits). Their source hash is
         kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
-        from groundstation.sim import jit_ptr, rate_loop_jit
+        from groundstation.sim import jit_ptr, rate_loop
 
         jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec, _battery_step, _cell_ocv_v),
-                                         (rate_loop_jit, disturbances, jit_ptr), "physics_jit.callees.sha256")
+                                         (rate_loop, disturbances, jit_ptr), "physics_jit.callees.sha256")
 
     _drop_stale_cache()
 else:

@@ -1,7 +1,8 @@
 """ArduCopter's onboard controller as it runs in ACRO, for the fake vehicle: rate shaping, attitude target,
 rate PIDs, the X mixer and the thrust linearisation. Pure Python floats (it runs at 400 Hz inside the
-physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks. The physics normally runs
-its numba-compiled twin (``groundstation.sim.rate_loop_jit``, bit-identical); this one is the fallback.
+physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks. One formulation,
+``acro_update``: numba compiles it where it is installed (also into the physics' free-flight kernel), CPython runs
+it where not (``GS_SIM_NO_JIT=1``); ``AcroController`` owns its memory.
 
 What it reproduces (ArduCopter 4.x, AC_AttitudeControl_Multi / AP_MotorsMatrix / AC_PID):
 
@@ -30,7 +31,11 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import Any
 
+import numpy as np
+
+from controllers.jit import Kernel, jitable
 from groundstation.sim.config import MotorConfig, RateLoopConfig
 from groundstation.sim.interface import Quat, Vec3
 
@@ -54,6 +59,7 @@ class SpoolState(IntEnum):
     THROTTLE_UNLIMITED = 2  # flying
 
 
+@jitable
 def _lp_alpha(cutoff_hz: float, dt: float) -> float:
     """First-order low-pass coefficient (AP's calc_lowpass_alpha_dt); 1 when the filter is off."""
     if cutoff_hz <= 0.0 or dt <= 0.0:
@@ -62,6 +68,7 @@ def _lp_alpha(cutoff_hz: float, dt: float) -> float:
     return dt / (dt + rc)
 
 
+@jitable
 def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
     """AP_Math ``sqrt_controller``: linear near zero, square-root beyond, never overshooting in one step."""
     if second_ord_lim <= 0.0:
@@ -95,344 +102,344 @@ def actuator_to_thrust(actuator_01: float, expo: float) -> float:
     return (1.0 - expo) * a + expo * a * a
 
 
-class _DtConsts:
-    """Everything of one update that depends only on the tick period (2 or 3 ms at 400 Hz / 1 kHz)."""
+@jitable
+def _clamp01(a: float) -> float:
+    return 0.0 if a < 0.0 else (1.0 if a > 1.0 else a)
 
-    __slots__ = ("k_tc", "st0", "st1", "st2", "alphas")
 
-    def __init__(self, loop: RateLoopConfig, dt: float) -> None:
-        tc = loop.input_tc_s
-        self.k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
-        acc = loop.accel_max_rad_s2
-        # acceleration limit per tick, rad/s; inf: no limit (t +- inf never clamps a finite target)
-        self.st0 = acc[0] * dt if acc[0] > 0.0 else math.inf
-        self.st1 = acc[1] * dt if acc[1] > 0.0 else math.inf
-        self.st2 = acc[2] * dt if acc[2] > 0.0 else math.inf
-        # AC_PID target / error / derivative filter coefficients, roll, pitch, yaw
-        self.alphas = tuple(
-            (_lp_alpha(c.fltt_hz, dt), _lp_alpha(c.flte_hz, dt), _lp_alpha(c.fltd_hz, dt))
-            for c in (loop.roll, loop.pitch, loop.yaw)
-        )
+# state vector layout (float64)
+_TGT = 0  # 0..2 shaped FRD rate target, rad/s
+_ATT = 3  # 3..6 attitude target q_wxyz, FLU -> ENU
+_PT, _PE, _PD, _PI = 7, 10, 13, 16  # AC_PID filtered target, error, derivative, integrator (roll, pitch, yaw)
+_RESET, _LIM_RP, _LIM_Y, _ATT_ERR, _SPOOL = 19, 20, 21, 22, 23
+_N_STATE = 24
+# constant vector layout (float64)
+_C_TC, _C_ACC, _C_ALIM, _C_LD, _C_AP, _C_RMAX = 0, 1, 4, 7, 10, 13
+_C_ONLY, _C_EXPO, _C_T2A, _C_PWM_OFF, _C_PWM_GAIN, _C_YAW_HR = 16, 17, 18, 22, 23, 24
+_C_PWM_IDLE, _C_PWM_MIN, _C_HOVER, _C_MIX_MAN, _C_MIX_MIN = 25, 26, 27, 28, 29
+_C_PID = 30  # 30..44: (p, i, d, ff, imax) roll, pitch, yaw
+_C_FLT = 45  # 45..53: (fltt, flte, fltd) Hz roll, pitch, yaw
+_N_CONST = 54
+
+
+
+
+def acro_constants(loop: RateLoopConfig, motors: MotorConfig) -> list[float]:
+    """``acro_update``'s constants (the layout ``_C_*``) from the configuration."""
+    c = [0.0] * _N_CONST
+    c[_C_TC] = loop.input_tc_s
+    c[_C_ACC:_C_ACC + 3] = loop.accel_max_rad_s2
+    for i, acc in enumerate(loop.accel_max_rad_s2):
+        lo, hi = (_ACCEL_RP_CTRL_MIN, _ACCEL_RP_CTRL_MAX) if i < 2 else (_ACCEL_Y_CTRL_MIN, _ACCEL_Y_CTRL_MAX)
+        lm = min(max(acc / 2.0, lo), hi) if acc > 0.0 else 0.0  # sqrt_controller's second-order limit
+        c[_C_ALIM + i] = lm
+        p = loop.angle_p[i]
+        # sqrt_controller's linear region: |e| <= lim / p^2 (there it is e p; p dt < 1, no overshoot clamp needed)
+        c[_C_LD + i] = (lm / (p * p) if p > 0.0 else 0.0) if lm > 0.0 else math.inf
+    c[_C_AP:_C_AP + 3] = loop.angle_p
+    c[_C_RMAX:_C_RMAX + 3] = loop.rate_max_rad_s
+    c[_C_ONLY] = 1.0 if loop.rate_loop_only else 0.0
+    expo = motors.mot_thst_expo
+    c[_C_EXPO] = expo
+    # thrust_to_actuator unrolled: a = c1 + sqrt(c2 + c3 t) * c4  (expo != 0)
+    if expo != 0.0:
+        c[_C_T2A:_C_T2A + 4] = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo))
+    m = motors
+    c[_C_PWM_OFF] = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
+    c[_C_PWM_GAIN] = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
+    c[_C_YAW_HR] = m.mot_yaw_headroom * 0.001
+    # MOT_SPIN_ARM (0.10) when idling on the ground
+    c[_C_PWM_IDLE] = int(round(m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * 0.10))
+    c[_C_PWM_MIN] = m.mot_pwm_min_us
+    c[_C_HOVER] = m.mot_thst_hover
+    c[_C_MIX_MAN] = loop.thr_mix_man
+    c[_C_MIX_MIN] = loop.thr_mix_min
+    for j, pid in enumerate((loop.roll, loop.pitch, loop.yaw)):
+        c[_C_PID + 5 * j:_C_PID + 5 * j + 5] = (pid.p, pid.i, pid.d, pid.ff, pid.imax)
+        c[_C_FLT + 3 * j:_C_FLT + 3 * j + 3] = (pid.fltt_hz, pid.flte_hz, pid.fltd_hz)
+    return [float(x) for x in c]
+
+
+@jitable
+def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
+            throttle_01: float, bw: float, bx: float, by: float, bz: float, g0: float, g1: float, g2: float,
+            on_ground: bool, dt: float) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """One tick of ArduCopter's ACRO controller and mixer (see the module doc) on the state vector ``s`` (updated in
+    place) with the constants ``c`` (``acro_constants``), the FRD rate target ``r0..r2``, the throttle, the body
+    attitude ``bw..bz`` (FLU -> ENU), the FRD gyro ``g0..g2``: (a0..a3, pwm0..3, spool, att_error).
+
+    The one formulation of the controller: numba compiles it where it is installed (``controllers.jit``, with the
+    physics' free-flight kernel, ``physics_jit``), CPython runs it where not (``GS_SIM_NO_JIT=1``; ``s`` and ``c``
+    are then lists). ``AcroController`` owns the memory."""
+    if not armed:
+        s[_RESET] = 1.0
+        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
+        s[_ATT_ERR] = 0.0
+        s[_SPOOL] = 0.0  # SHUT_DOWN
+        p = c[_C_PWM_MIN]
+        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 0.0, 0.0)
+    throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
+    if throttle <= 0.0 and on_ground:
+        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
+        s[_ATT_ERR] = 0.0
+        s[_SPOOL] = 1.0  # GROUND_IDLE
+        p = c[_C_PWM_IDLE]
+        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 1.0, 0.0)
+    s[_SPOOL] = 2.0  # THROTTLE_UNLIMITED
+
+    # --- input shaping: acceleration-limited rate target ---
+    tc = c[_C_TC]
+    k_tc = (dt / tc if dt < tc else 1.0) if tc > 0.0 else 1.0
+    t0, t1, t2 = s[_TGT], s[_TGT + 1], s[_TGT + 2]
+    d0 = t0 + (r0 - t0) * k_tc
+    d1 = t1 + (r1 - t1) * k_tc
+    d2 = t2 + (r2 - t2) * k_tc
+    acc = c[_C_ACC]
+    st = acc * dt if acc > 0.0 else math.inf
+    d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
+    acc = c[_C_ACC + 1]
+    st = acc * dt if acc > 0.0 else math.inf
+    d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
+    acc = c[_C_ACC + 2]
+    st = acc * dt if acc > 0.0 else math.inf
+    d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
+    s[_TGT], s[_TGT + 1], s[_TGT + 2] = d0, d1, d2
+
+    if c[_C_ONLY] != 0.0:
+        rt0, rt1, rt2 = d0, d1, d2
+        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+        s[_ATT_ERR] = 0.0
+    else:
+        vx, vy, vz = d0, -d1, -d2
+        ang = math.sqrt(vx * vx + vy * vy + vz * vz) * dt
+        aw, ax, ay, az = s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3]
+        if ang > 1e-12:
+            sh = math.sin(0.5 * ang) / ang * dt
+            cw, cx, cy, cz = math.cos(0.5 * ang), vx * sh, vy * sh, vz * sh
+            aw, ax, ay, az = (aw * cw - ax * cx - ay * cy - az * cz, aw * cx + ax * cw + ay * cz - az * cy,
+                              aw * cy - ax * cz + ay * cw + az * cx, aw * cz + ax * cy - ay * cx + az * cw)
+            n = 1.0 / math.sqrt(aw * aw + ax * ax + ay * ay + az * az)
+            aw, ax, ay, az = aw * n, ax * n, ay * n, az * n
+            s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = aw, ax, ay, az
+        ew = bw * aw + bx * ax + by * ay + bz * az
+        ex = bw * ax - bx * aw - by * az + bz * ay
+        ey = bw * ay + bx * az - by * aw - bz * ax
+        ez = bw * az - bx * ay + by * ax - bz * aw
+        if ew < 0.0:
+            ew, ex, ey, ez = -ew, -ex, -ey, -ez
+        sn = math.sqrt(ex * ex + ey * ey + ez * ez)
+        angle = 2.0 * math.atan2(sn, ew)
+        kk = angle / sn if sn > 1e-12 else 2.0
+        s[_ATT_ERR] = angle
+        e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
+        ylim = _ACCEL_Y_CTRL_MAX / c[_C_AP + 2] if c[_C_AP + 2] > 0.0 else math.inf
+        if e2 > ylim or e2 < -ylim:
+            # thrust_heading_rotation_angles: the heading error is limited to ACCEL_Y_CONTROLLER_MAX / ANG_YAW_P
+            # and the target moved there (body * q_err), so it cannot run away while yaw saturates
+            e2 = ylim if e2 > 0.0 else -ylim
+            th = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            sh = math.sin(0.5 * th) / th
+            ew, ex, ey, ez = math.cos(0.5 * th), e0 * sh, -e1 * sh, -e2 * sh
+            s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = (
+                bw * ew - bx * ex - by * ey - bz * ez, bw * ex + bx * ew + by * ez - bz * ey,
+                bw * ey - bx * ez + by * ew + bz * ex, bw * ez + bx * ey - by * ex + bz * ew)
+        ap, ld = c[_C_AP], c[_C_LD]
+        c0 = e0 * ap if -ld <= e0 <= ld else sqrt_controller(e0, ap, c[_C_ALIM], dt)
+        ap, ld = c[_C_AP + 1], c[_C_LD + 1]
+        c1 = e1 * ap if -ld <= e1 <= ld else sqrt_controller(e1, ap, c[_C_ALIM + 1], dt)
+        ap, ld = c[_C_AP + 2], c[_C_LD + 2]
+        c2 = e2 * ap if -ld <= e2 <= ld else sqrt_controller(e2, ap, c[_C_ALIM + 2], dt)
+        tx = 2.0 * (ey * vz - ez * vy)
+        ty = 2.0 * (ez * vx - ex * vz)
+        tz = 2.0 * (ex * vy - ey * vx)
+        rt0 = c0 + vx + ew * tx + (ey * tz - ez * ty)
+        rt1 = c1 - (vy + ew * ty + (ez * tx - ex * tz))
+        rt2 = c2 - (vz + ew * tz + (ex * ty - ey * tx))
+    rmax = c[_C_RMAX]
+    if rmax > 0.0:
+        rt0 = min(max(rt0, -rmax), rmax)
+    rmax = c[_C_RMAX + 1]
+    if rmax > 0.0:
+        rt1 = min(max(rt1, -rmax), rmax)
+    rmax = c[_C_RMAX + 2]
+    if rmax > 0.0:
+        rt2 = min(max(rt2, -rmax), rmax)
+
+    # --- rate PIDs (AC_PID::update_all) ---
+    if s[_RESET] != 0.0:
+        s[_RESET] = 0.0
+        s[_PT], s[_PT + 1], s[_PT + 2] = rt0, rt1, rt2
+        s[_PE], s[_PE + 1], s[_PE + 2] = rt0 - g0, rt1 - g1, rt2 - g2
+        s[_PD] = s[_PD + 1] = s[_PD + 2] = 0.0
+    else:
+        for j in range(3):
+            rt = rt0 if j == 0 else (rt1 if j == 1 else rt2)
+            g = g0 if j == 0 else (g1 if j == 1 else g2)
+            a_t = _lp_alpha(c[_C_FLT + 3 * j], dt)
+            a_e = _lp_alpha(c[_C_FLT + 3 * j + 1], dt)
+            a_d = _lp_alpha(c[_C_FLT + 3 * j + 2], dt)
+            el = s[_PE + j]
+            ft = s[_PT + j] + a_t * (rt - s[_PT + j])
+            s[_PT + j] = ft
+            fe = el + a_e * ((ft - g) - el)
+            s[_PE + j] = fe
+            if dt > 0.0:
+                s[_PD + j] = s[_PD + j] + a_d * ((fe - el) / dt - s[_PD + j])
+    roll = pitch = yaw = 0.0
+    for j in range(3):
+        kp, ki, kd, kff, imax = (c[_C_PID + 5 * j], c[_C_PID + 5 * j + 1], c[_C_PID + 5 * j + 2],
+                                 c[_C_PID + 5 * j + 3], c[_C_PID + 5 * j + 4])
+        err = s[_PE + j]
+        if ki > 0.0 and dt > 0.0:
+            i = s[_PI + j]
+            limit = s[_LIM_Y] != 0.0 if j == 2 else s[_LIM_RP] != 0.0
+            if not limit or (i > 0.0 and err < 0.0) or (i < 0.0 and err > 0.0):
+                i += err * ki * dt
+                s[_PI + j] = imax if i > imax else (-imax if i < -imax else i)
+        else:
+            s[_PI + j] = 0.0
+        o = err * kp + s[_PI + j] + s[_PD + j] * kd + s[_PT + j] * kff
+        if j == 0:
+            roll = o
+        elif j == 1:
+            pitch = o
+        else:
+            yaw = o
+
+    # --- mixer: AP_MotorsMatrix::output_armed_stabilizing ---
+    mix = c[_C_MIX_MIN] if on_ground else c[_C_MIX_MAN]
+    avg_max = throttle * (1.0 - mix) + c[_C_HOVER] * mix
+    avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
+    best_rpy = 0.5 if avg_max > 0.5 else avg_max
+    hr, hp = roll * 0.5, pitch * 0.5
+    o0 = -hr + hp
+    o1 = hr + -hp
+    o2 = hr + hp
+    o3 = -hr + -hp
+    rp_low = min(o0, o1, o2, o3)
+    rp_high = max(o0, o1, o2, o3)
+    limit_rp = rp_high - rp_low > 1.0 or avg_max < -rp_low
+    limit_yaw = False
+    yaw_allowed = min(best_rpy + rp_low, 1.0 - (best_rpy + rp_high))
+    if yaw_allowed < c[_C_YAW_HR]:
+        yaw_allowed = c[_C_YAW_HR]
+    if yaw > yaw_allowed:
+        yaw, limit_yaw = yaw_allowed, True
+    elif yaw < -yaw_allowed:
+        yaw, limit_yaw = -yaw_allowed, True
+    hy = yaw * 0.5
+    o0 += hy
+    o1 += hy
+    o2 += -hy
+    o3 += -hy
+    rpy_low = min(o0, o1, o2, o3)
+    rpy_high = max(o0, o1, o2, o3)
+    rpy_scale = 1.0
+    if rpy_high - rpy_low > 1.0:
+        rpy_scale = 1.0 / (rpy_high - rpy_low)
+    if avg_max + rpy_low < 0.0:
+        rpy_scale = min(rpy_scale, -avg_max / rpy_low)
+    rpy_high *= rpy_scale
+    rpy_low *= rpy_scale
+    best_rpy = -rpy_low
+    thr_adj = throttle - best_rpy
+    if rpy_scale < 1.0:
+        limit_rp = limit_yaw = True
+        thr_adj = 0.0
+    elif thr_adj < 0.0:
+        thr_adj = 0.0
+    elif thr_adj > 1.0 - (best_rpy + rpy_high):
+        thr_adj = 1.0 - (best_rpy + rpy_high)
+    base = best_rpy + thr_adj
+    s[_LIM_RP] = 1.0 if limit_rp else 0.0
+    s[_LIM_Y] = 1.0 if limit_yaw else 0.0
+    t0_ = base + rpy_scale * o0
+    t1_ = base + rpy_scale * o1
+    t2_ = base + rpy_scale * o2
+    t3_ = base + rpy_scale * o3
+    if c[_C_EXPO] == 0.0:
+        a0, a1, a2, a3 = t0_, t1_, t2_, t3_
+    else:
+        k1, k2, k3, k4 = c[_C_T2A], c[_C_T2A + 1], c[_C_T2A + 2], c[_C_T2A + 3]
+        a0 = k1 + math.sqrt(k2 + k3 * (t0_ if t0_ > 0.0 else 0.0)) * k4
+        a1 = k1 + math.sqrt(k2 + k3 * (t1_ if t1_ > 0.0 else 0.0)) * k4
+        a2 = k1 + math.sqrt(k2 + k3 * (t2_ if t2_ > 0.0 else 0.0)) * k4
+        a3 = k1 + math.sqrt(k2 + k3 * (t3_ if t3_ > 0.0 else 0.0)) * k4
+    a0, a1, a2, a3 = _clamp01(a0), _clamp01(a1), _clamp01(a2), _clamp01(a3)
+    off, gain = c[_C_PWM_OFF], c[_C_PWM_GAIN]
+    # ESC PWM = int(x + 0.5): x > 0 here, so truncation = floor
+    return (a0, a1, a2, a3, math.floor(off + gain * a0 + 0.5), math.floor(off + gain * a1 + 0.5),
+            math.floor(off + gain * a2 + 0.5), math.floor(off + gain * a3 + 0.5), 2.0, s[_ATT_ERR])
+
+
+def _acro_signature(nt: Any) -> tuple[Any, ...]:
+    f, b, a = nt.float64, nt.boolean, nt.float64[::1]
+    return (a, a, b, f, f, f, f, f, f, f, f, f, f, f, b, f)
+
+
+ACRO_KERNEL = Kernel(acro_update, _acro_signature, env="GS_SIM_NO_JIT")
+"""``acro_update`` compiled for ``AcroController``'s float64 vectors (``controllers.jit``; ``GS_SIM_NO_JIT``)."""
+SPOOLS = (SpoolState.SHUT_DOWN, SpoolState.GROUND_IDLE, SpoolState.THROTTLE_UNLIMITED)
 
 
 class AcroController:
-    """ArduCopter's attitude + rate controller and motor mixer in ACRO (see the module docstring).
+    """ArduCopter's attitude + rate controller and motor mixer in ACRO (see the module docstring): the memory of
+    ``acro_update``.
 
     ``update`` takes the pilot's FRD body-rate target (after ACRO_RP_RATE/expo, done by the autopilot), the
     throttle in [0, 1] (normalised thrust, before MOT_THST_EXPO), the FLU->ENU attitude and the FRD gyro, and
     returns the four ESC actuator values (thrust-curve input in [0, 1], MOT_1..4). The ESC PWMs, the spool
     state and the attitude error of that tick are then in ``pwm_us``, ``spool`` and ``att_error_rad``.
 
-    This runs 400 times per simulated second inside the physics, so it is written for CPython's speed: one
-    method, plain floats, the three AC_PIDs (AC_PID::update_all, I anti-windup from the mixer's saturation
-    flags) inlined on flat attributes, and everything that depends only on the configuration or on the tick
-    period precomputed. The floating-point operations and their order are those of the straightforward
-    formulation (``tests/test_sim_rate_loop.py`` checks bit-equality against one on random inputs).
+    ``compiled``: ``acro_update`` runs compiled (numba installed, ``GS_SIM_NO_JIT`` unset; then the state and the
+    constants are float64 vectors, which the physics' free-flight kernel also works on), else in CPython (lists).
+    The compilation (or its load from numba's disk cache, ~0.5 s) happens here, not on the first tick of a run.
     """
 
-    __slots__ = (
-        "_loop", "_motors", "_dts", "_pid_reset", "_pt", "_pe", "_pd", "_pi", "_pidc",
-        "_limit_rp", "_limit_yaw", "_tgt_r", "_tgt_p", "_tgt_y", "_att_target", "_att_accel_lim", "_lin_dist",
-        "_ap", "_yaw_err_lim", "_rmax", "_only", "_expo", "_t2a", "_pwm_off", "_pwm_gain", "_yaw_headroom", "_pwm_idle",
-        "_pwm_min", "_hover", "_mix_man", "_mix_min", "spool", "pwm_us", "att_error_rad",
-    )
+    __slots__ = ("_kernel", "_s", "_c", "compiled", "spool", "pwm_us", "att_error_rad")
 
     def __init__(self, loop: RateLoopConfig, motors: MotorConfig) -> None:
-        self._loop = loop
-        self._motors = motors
-        self._dts: dict[float, _DtConsts] = {}
-        # AC_PID state per FRD axis (roll, pitch, yaw): filtered target, error, derivative; integrator
-        self._pid_reset = True
-        self._pt: Vec3 = (0.0, 0.0, 0.0)
-        self._pe: Vec3 = (0.0, 0.0, 0.0)
-        self._pd: Vec3 = (0.0, 0.0, 0.0)
-        self._pi: Vec3 = (0.0, 0.0, 0.0)
-        r, p, y = loop.roll, loop.pitch, loop.yaw
-        self._pidc = ((r.p, r.i, r.d, r.ff, r.imax), (p.p, p.i, p.d, p.ff, p.imax), (y.p, y.i, y.d, y.ff, y.imax))
-        self._limit_rp = False
-        self._limit_yaw = False
-        self._tgt_r = self._tgt_p = self._tgt_y = 0.0  # shaped FRD rate target, rad/s
-        self._att_target: Quat = (1.0, 0.0, 0.0, 0.0)  # FLU -> ENU
-        lims = []
-        for i, acc in enumerate(loop.accel_max_rad_s2):
-            lo, hi = (_ACCEL_RP_CTRL_MIN, _ACCEL_RP_CTRL_MAX) if i < 2 else (_ACCEL_Y_CTRL_MIN, _ACCEL_Y_CTRL_MAX)
-            lims.append(min(max(acc / 2.0, lo), hi) if acc > 0.0 else 0.0)
-        self._att_accel_lim = (lims[0], lims[1], lims[2])
-        # sqrt_controller's linear region per axis: |e| <= lim / p^2
-        self._lin_dist = tuple(
-            (lm / (p * p) if p > 0.0 else 0.0) if lm > 0.0 else math.inf
-            for lm, p in zip(lims, loop.angle_p, strict=True)
-        )
-        self._ap = loop.angle_p
-        # AC_AttitudeControl: |heading error| <= AC_ATTITUDE_ACCEL_Y_CONTROLLER_MAX_RADSS / ATC_ANG_YAW_P (0.47 rad)
-        self._yaw_err_lim = _ACCEL_Y_CTRL_MAX / loop.angle_p[2] if loop.angle_p[2] > 0.0 else math.inf
-        self._rmax = loop.rate_max_rad_s
-        self._only = loop.rate_loop_only
-        expo = motors.mot_thst_expo
-        # thrust_to_actuator unrolled: a = c1 + sqrt(c2 + c3 t) * c4  (expo != 0)
-        self._expo = expo
-        self._t2a = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo)) \
-            if expo != 0.0 else (0.0, 0.0, 0.0, 0.0)
-        m = motors
-        self._pwm_off = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
-        self._pwm_gain = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
-        self._yaw_headroom = m.mot_yaw_headroom * 0.001
-        # MOT_SPIN_ARM (0.10) when idling on the ground
-        self._pwm_idle = int(round(m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * 0.10))
-        self._pwm_min = m.mot_pwm_min_us
-        self._hover = m.mot_thst_hover
-        self._mix_man = loop.thr_mix_man
-        self._mix_min = loop.thr_mix_min
+        self._kernel = ACRO_KERNEL.entry()
+        self.compiled = self._kernel is not acro_update
+        c = acro_constants(loop, motors)
+        s = [0.0] * _N_STATE
+        s[_ATT] = 1.0
+        s[_RESET] = 1.0
+        self._c: Any = np.array(c) if self.compiled else c
+        self._s: Any = np.array(s) if self.compiled else s
         self.spool = SpoolState.SHUT_DOWN
-        self.pwm_us: tuple[int, int, int, int] = (m.mot_pwm_min_us,) * 4  # type: ignore[assignment]
+        m = motors.mot_pwm_min_us
+        self.pwm_us: tuple[int, int, int, int] = (m, m, m, m)
         self.att_error_rad = 0.0
 
     @property
     def attitude_target_q_wxyz(self) -> Quat:
-        return self._att_target
+        s = self._s
+        return (float(s[_ATT]), float(s[_ATT + 1]), float(s[_ATT + 2]), float(s[_ATT + 3]))
 
     @property
     def rate_target_frd_rad_s(self) -> Vec3:
-        return (self._tgt_r, self._tgt_p, self._tgt_y)
+        s = self._s
+        return (float(s[_TGT]), float(s[_TGT + 1]), float(s[_TGT + 2]))
 
     def integrators(self) -> Vec3:
         """The three rate PIDs' I terms (roll, pitch, yaw; normalised thrust units)."""
-        return self._pi
+        s = self._s
+        return (float(s[_PI]), float(s[_PI + 1]), float(s[_PI + 2]))
 
-    def _relax(self, q_body: Quat) -> None:
-        self._att_target = q_body
-        self._tgt_r = self._tgt_p = self._tgt_y = 0.0
-        self.att_error_rad = 0.0
-
-    def _consts(self, dt: float) -> _DtConsts:
-        c = self._dts.get(dt)
-        if c is None:
-            if len(self._dts) > 16:  # only a few periods ever occur; never grow without bound
-                self._dts.clear()
-            c = self._dts[dt] = _DtConsts(self._loop, dt)
-        return c
-
-    def update(
-        self,
-        armed: bool,
-        rate_sp_frd: Vec3,
-        throttle_01: float,
-        q_body: Quat,
-        gyro_frd: Vec3,
-        on_ground: bool,
-        dt: float,
-    ) -> tuple[float, float, float, float]:
-        if not armed:
-            self._pid_reset = True
-            self._pi = (0.0, 0.0, 0.0)
-            self._relax(q_body)
-            self.spool = SpoolState.SHUT_DOWN
-            pwm0 = self._pwm_min
-            self.pwm_us = (pwm0, pwm0, pwm0, pwm0)
-            return (0.0, 0.0, 0.0, 0.0)
-        throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
-        if throttle <= 0.0 and on_ground:
-            # ArduCopter ACRO, spool GROUND_IDLE: reset yaw target and I terms, hold the attitude target
-            self._pi = (0.0, 0.0, 0.0)
-            self._relax(q_body)
-            self.spool = SpoolState.GROUND_IDLE
-            p = self._pwm_idle
-            self.pwm_us = (p, p, p, p)
-            return (0.0, 0.0, 0.0, 0.0)
-        self.spool = SpoolState.THROTTLE_UNLIMITED
-        k = self._dts.get(dt)
-        if k is None:
-            k = self._consts(dt)
-
-        # --- input shaping: acceleration-limited rate target (input_shaping_ang_vel) ---
-        k_tc = k.k_tc
-        t0, t1, t2 = self._tgt_r, self._tgt_p, self._tgt_y
-        d0 = t0 + (rate_sp_frd[0] - t0) * k_tc
-        d1 = t1 + (rate_sp_frd[1] - t1) * k_tc
-        d2 = t2 + (rate_sp_frd[2] - t2) * k_tc
-        st = k.st0
-        d0 = t0 + st if d0 > t0 + st else (t0 - st if d0 < t0 - st else d0)
-        st = k.st1
-        d1 = t1 + st if d1 > t1 + st else (t1 - st if d1 < t1 - st else d1)
-        st = k.st2
-        d2 = t2 + st if d2 > t2 + st else (t2 - st if d2 < t2 - st else d2)
-        self._tgt_r, self._tgt_p, self._tgt_y = d0, d1, d2
-
-        if self._only:
-            rt0, rt1, rt2 = d0, d1, d2
-            self._att_target = q_body
-            self.att_error_rad = 0.0
-        else:
-            # --- integrate the attitude target by the FLU body rate (p, -q, -r) ---
-            vx, vy, vz = d0, -d1, -d2
-            ang = math.sqrt(vx * vx + vy * vy + vz * vz) * dt
-            aw, ax, ay, az = self._att_target
-            if ang > 1e-12:
-                sh = math.sin(0.5 * ang) / ang * dt
-                cw, cx, cy, cz = math.cos(0.5 * ang), vx * sh, vy * sh, vz * sh
-                aw, ax, ay, az = (aw * cw - ax * cx - ay * cy - az * cz, aw * cx + ax * cw + ay * cz - az * cy,
-                                  aw * cy - ax * cz + ay * cw + az * cx, aw * cz + ax * cy - ay * cx + az * cw)
-                n = 1.0 / math.sqrt(aw * aw + ax * ax + ay * ay + az * az)
-                aw, ax, ay, az = aw * n, ax * n, ay * n, az * n
-                self._att_target = (aw, ax, ay, az)
-            # --- attitude error: q_err = conj(q_body) * q_target, rotation vector (FLU, then FRD) ---
-            bw, bx, by, bz = q_body
-            ew = bw * aw + bx * ax + by * ay + bz * az
-            ex = bw * ax - bx * aw - by * az + bz * ay
-            ey = bw * ay + bx * az - by * aw - bz * ax
-            ez = bw * az - bx * ay + by * ax - bz * aw
-            if ew < 0.0:
-                ew, ex, ey, ez = -ew, -ex, -ey, -ez
-            sn = math.sqrt(ex * ex + ey * ey + ez * ez)
-            angle = 2.0 * math.atan2(sn, ew)
-            kk = angle / sn if sn > 1e-12 else 2.0
-            self.att_error_rad = angle
-            ap0, ap1, ap2 = self._ap
-            ld0, ld1, ld2 = self._lin_dist
-            e0, e1, e2 = ex * kk, -ey * kk, -ez * kk
-            if e2 > self._yaw_err_lim or e2 < -self._yaw_err_lim:
-                # thrust_heading_rotation_angles: the heading error is limited to ACCEL_Y_CONTROLLER_MAX / ANG_YAW_P
-                # and the target moved there (body * q_err), so it cannot run away while yaw saturates
-                e2 = self._yaw_err_lim if e2 > 0.0 else -self._yaw_err_lim
-                th = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-                sh = math.sin(0.5 * th) / th
-                ew, ex, ey, ez = math.cos(0.5 * th), e0 * sh, -e1 * sh, -e2 * sh
-                self._att_target = (bw * ew - bx * ex - by * ey - bz * ez, bw * ex + bx * ew + by * ez - bz * ey,
-                                    bw * ey - bx * ez + by * ew + bz * ex, bw * ez + bx * ey - by * ex + bz * ew)
-            # sqrt_controller, its linear region inline (p dt < 1 there, so no overshoot clamp is needed)
-            c0 = e0 * ap0 if -ld0 <= e0 <= ld0 else sqrt_controller(e0, ap0, self._att_accel_lim[0], dt)
-            c1 = e1 * ap1 if -ld1 <= e1 <= ld1 else sqrt_controller(e1, ap1, self._att_accel_lim[1], dt)
-            c2 = e2 * ap2 if -ld2 <= e2 <= ld2 else sqrt_controller(e2, ap2, self._att_accel_lim[2], dt)
-            # feed-forward: the target rate rotated into the body frame, v_b = q_err v_t q_err^-1 (FLU)
-            tx = 2.0 * (ey * vz - ez * vy)
-            ty = 2.0 * (ez * vx - ex * vz)
-            tz = 2.0 * (ex * vy - ey * vx)
-            rt0 = c0 + vx + ew * tx + (ey * tz - ez * ty)
-            rt1 = c1 - (vy + ew * ty + (ez * tx - ex * tz))
-            rt2 = c2 - (vz + ew * tz + (ex * ty - ey * tx))
-        rmax0, rmax1, rmax2 = self._rmax
-        if rmax0 > 0.0:
-            rt0 = min(max(rt0, -rmax0), rmax0)
-        if rmax1 > 0.0:
-            rt1 = min(max(rt1, -rmax1), rmax1)
-        if rmax2 > 0.0:
-            rt2 = min(max(rt2, -rmax2), rmax2)
-
-        # --- rate PIDs (FRD), AC_PID::update_all inlined: roll, pitch (limit_rp), yaw (limit_yaw) ---
-        g0, g1, g2 = gyro_frd
-        if self._pid_reset:
-            self._pid_reset = False
-            ft0, ft1, ft2 = rt0, rt1, rt2
-            fe0, fe1, fe2 = rt0 - g0, rt1 - g1, rt2 - g2
-            fd0 = fd1 = fd2 = 0.0
-        else:
-            (at0, ae0, ad0), (at1, ae1, ad1), (at2, ae2, ad2) = k.alphas
-            ft0, ft1, ft2 = self._pt
-            el0, el1, el2 = self._pe
-            fd0, fd1, fd2 = self._pd
-            ft0 += at0 * (rt0 - ft0)
-            ft1 += at1 * (rt1 - ft1)
-            ft2 += at2 * (rt2 - ft2)
-            fe0 = el0 + ae0 * ((ft0 - g0) - el0)
-            fe1 = el1 + ae1 * ((ft1 - g1) - el1)
-            fe2 = el2 + ae2 * ((ft2 - g2) - el2)
-            if dt > 0.0:
-                fd0 += ad0 * ((fe0 - el0) / dt - fd0)
-                fd1 += ad1 * ((fe1 - el1) / dt - fd1)
-                fd2 += ad2 * ((fe2 - el2) / dt - fd2)
-        self._pt = (ft0, ft1, ft2)
-        self._pe = (fe0, fe1, fe2)
-        self._pd = (fd0, fd1, fd2)
-        i0, i1, i2 = self._pi
-        (kp0, ki0, kd0, kff0, imax0), (kp1, ki1, kd1, kff1, imax1), (kp2, ki2, kd2, kff2, imax2) = self._pidc
-        if dt > 0.0:
-            lim = self._limit_rp
-            if ki0 > 0.0 and (not lim or (i0 > 0.0 and fe0 < 0.0) or (i0 < 0.0 and fe0 > 0.0)):
-                i0 += fe0 * ki0 * dt
-                i0 = imax0 if i0 > imax0 else (-imax0 if i0 < -imax0 else i0)
-            if ki1 > 0.0 and (not lim or (i1 > 0.0 and fe1 < 0.0) or (i1 < 0.0 and fe1 > 0.0)):
-                i1 += fe1 * ki1 * dt
-                i1 = imax1 if i1 > imax1 else (-imax1 if i1 < -imax1 else i1)
-            if ki2 > 0.0 and (not self._limit_yaw or (i2 > 0.0 and fe2 < 0.0) or (i2 < 0.0 and fe2 > 0.0)):
-                i2 += fe2 * ki2 * dt
-                i2 = imax2 if i2 > imax2 else (-imax2 if i2 < -imax2 else i2)
-        if ki0 <= 0.0 or dt <= 0.0:
-            i0 = 0.0
-        if ki1 <= 0.0 or dt <= 0.0:
-            i1 = 0.0
-        if ki2 <= 0.0 or dt <= 0.0:
-            i2 = 0.0
-        self._pi = (i0, i1, i2)
-        roll = fe0 * kp0 + i0 + fd0 * kd0 + ft0 * kff0
-        pitch = fe1 * kp1 + i1 + fd1 * kd1 + ft1 * kff1
-        yaw = fe2 * kp2 + i2 + fd2 * kd2 + ft2 * kff2
-
-        # --- mixer: AP_MotorsMatrix::output_armed_stabilizing, compensation gain 1 ---
-        mix = self._mix_min if on_ground else self._mix_man
-        avg_max = throttle * (1.0 - mix) + self._hover * mix
-        avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
-        best_rpy = 0.5 if avg_max > 0.5 else avg_max
-        # QUAD X factors (ROLL_FACTORS, PITCH_FACTORS): +-0.5, so each product is an exact half
-        hr, hp = roll * 0.5, pitch * 0.5
-        o0 = -hr + hp
-        o1 = hr + -hp
-        o2 = hr + hp
-        o3 = -hr + -hp
-        rp_low = min(o0, o1, o2, o3)
-        rp_high = max(o0, o1, o2, o3)
-        limit_rp = rp_high - rp_low > 1.0 or avg_max < -rp_low
-        limit_yaw = False
-        yaw_allowed = min(best_rpy + rp_low, 1.0 - (best_rpy + rp_high))
-        if yaw_allowed < self._yaw_headroom:
-            yaw_allowed = self._yaw_headroom
-        if yaw > yaw_allowed:
-            yaw, limit_yaw = yaw_allowed, True
-        elif yaw < -yaw_allowed:
-            yaw, limit_yaw = -yaw_allowed, True
-        hy = yaw * 0.5  # YAW_FACTORS: +0.5 (MOT_1, MOT_2 CCW), -0.5 (MOT_3, MOT_4 CW)
-        o0 += hy
-        o1 += hy
-        o2 += -hy
-        o3 += -hy
-        rpy_low = min(o0, o1, o2, o3)
-        rpy_high = max(o0, o1, o2, o3)
-        rpy_scale = 1.0
-        if rpy_high - rpy_low > 1.0:
-            rpy_scale = 1.0 / (rpy_high - rpy_low)
-        if avg_max + rpy_low < 0.0:
-            rpy_scale = min(rpy_scale, -avg_max / rpy_low)
-        rpy_high *= rpy_scale
-        rpy_low *= rpy_scale
-        best_rpy = -rpy_low
-        thr_adj = throttle - best_rpy
-        if rpy_scale < 1.0:
-            limit_rp = limit_yaw = True
-            thr_adj = 0.0
-        elif thr_adj < 0.0:
-            thr_adj = 0.0
-        elif thr_adj > 1.0 - (best_rpy + rpy_high):
-            thr_adj = 1.0 - (best_rpy + rpy_high)
-        base = best_rpy + thr_adj
-        self._limit_rp = limit_rp
-        self._limit_yaw = limit_yaw
-
-        t0_ = base + rpy_scale * o0
-        t1_ = base + rpy_scale * o1
-        t2_ = base + rpy_scale * o2
-        t3_ = base + rpy_scale * o3
-        if self._expo == 0.0:
-            a0, a1, a2, a3 = t0_, t1_, t2_, t3_
-        else:
-            c1_, c2_, c3_, c4_ = self._t2a
-            a0 = c1_ + math.sqrt(c2_ + c3_ * (t0_ if t0_ > 0.0 else 0.0)) * c4_
-            a1 = c1_ + math.sqrt(c2_ + c3_ * (t1_ if t1_ > 0.0 else 0.0)) * c4_
-            a2 = c1_ + math.sqrt(c2_ + c3_ * (t2_ if t2_ > 0.0 else 0.0)) * c4_
-            a3 = c1_ + math.sqrt(c2_ + c3_ * (t3_ if t3_ > 0.0 else 0.0)) * c4_
-        a0 = 0.0 if a0 < 0.0 else (1.0 if a0 > 1.0 else a0)
-        a1 = 0.0 if a1 < 0.0 else (1.0 if a1 > 1.0 else a1)
-        a2 = 0.0 if a2 < 0.0 else (1.0 if a2 > 1.0 else a2)
-        a3 = 0.0 if a3 < 0.0 else (1.0 if a3 > 1.0 else a3)
-        off, gain = self._pwm_off, self._pwm_gain
-        self.pwm_us = (int(off + gain * a0 + 0.5), int(off + gain * a1 + 0.5), int(off + gain * a2 + 0.5),
-                       int(off + gain * a3 + 0.5))
+    def update(self, armed: bool, rate_sp_frd: Vec3, throttle_01: float, q_body: Quat, gyro_frd: Vec3,
+               on_ground: bool, dt: float) -> tuple[float, float, float, float]:
+        # float()/bool() on the commands: the compiled signature's types whatever number types the caller used (the
+        # attitude, gyro and dt come from the physics as floats)
+        a0, a1, a2, a3, p0, p1, p2, p3, spool, err = self._kernel(
+            self._s, self._c, bool(armed), float(rate_sp_frd[0]), float(rate_sp_frd[1]), float(rate_sp_frd[2]),
+            float(throttle_01), q_body[0], q_body[1], q_body[2], q_body[3], gyro_frd[0], gyro_frd[1], gyro_frd[2],
+            bool(on_ground), dt)
+        self.pwm_us = (int(p0), int(p1), int(p2), int(p3))
+        self.spool = SPOOLS[int(spool)]
+        self.att_error_rad = err
         return (a0, a1, a2, a3)
