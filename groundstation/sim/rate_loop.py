@@ -161,6 +161,19 @@ def acro_constants(loop: RateLoopConfig, motors: MotorConfig) -> list[float]:
 
 
 @jitable
+def _relax(s: Any, bw: float, bx: float, by: float, bz: float, spool: float,
+           pwm: float) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """Motors stopped or idling (``spool`` 0 SHUT_DOWN, 1 GROUND_IDLE, all at ``pwm``): I terms and the rate target
+    zero, the attitude target at the body's, no attitude error."""
+    s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
+    s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
+    s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
+    s[_ATT_ERR] = 0.0
+    s[_SPOOL] = spool
+    return (0.0, 0.0, 0.0, 0.0, pwm, pwm, pwm, pwm, spool, 0.0)
+
+
+@jitable
 def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
             throttle_01: float, bw: float, bx: float, by: float, bz: float, g0: float, g1: float, g2: float,
             on_ground: bool, dt: float) -> tuple[float, float, float, float, float, float, float, float, float, float]:
@@ -172,23 +185,12 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
     physics' free-flight kernel, ``physics_jit``), CPython runs it where not (``GS_SIM_NO_JIT=1``; ``s`` and ``c``
     are then lists). ``AcroController`` owns the memory."""
     if not armed:
-        s[_RESET] = 1.0
-        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
-        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
-        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
-        s[_ATT_ERR] = 0.0
-        s[_SPOOL] = 0.0  # SHUT_DOWN
-        p = c[_C_PWM_MIN]
-        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 0.0, 0.0)
+        s[_RESET] = 1.0  # SHUT_DOWN: PIDs reset
+        return _relax(s, bw, bx, by, bz, 0.0, c[_C_PWM_MIN])
     throttle = 0.0 if throttle_01 < 0.0 else (1.0 if throttle_01 > 1.0 else throttle_01)
     if throttle <= 0.0 and on_ground:
-        s[_PI] = s[_PI + 1] = s[_PI + 2] = 0.0
-        s[_ATT], s[_ATT + 1], s[_ATT + 2], s[_ATT + 3] = bw, bx, by, bz
-        s[_TGT] = s[_TGT + 1] = s[_TGT + 2] = 0.0
-        s[_ATT_ERR] = 0.0
-        s[_SPOOL] = 1.0  # GROUND_IDLE
-        p = c[_C_PWM_IDLE]
-        return (0.0, 0.0, 0.0, 0.0, p, p, p, p, 1.0, 0.0)
+        # ArduCopter ACRO, spool GROUND_IDLE: reset yaw target and I terms, hold the attitude target
+        return _relax(s, bw, bx, by, bz, 1.0, c[_C_PWM_IDLE])
     s[_SPOOL] = 2.0  # THROTTLE_UNLIMITED
 
     # --- input shaping: acceleration-limited rate target ---
