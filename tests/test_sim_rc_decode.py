@@ -1,7 +1,7 @@
 """The autopilot's RC decode (``ArduCopterSim._refresh_rc``) keeps each channel's decoded value per PWM for the current
 parameter view: the sticks and throttle it holds are always ``norm_input_dz`` / ``throttle_control_in`` of the
 channels under the calibration in force, across random overrides, calibration changes (PARAM_SET rebuilds the view)
-and the cache's size limit. ACRO's trainer-less output, in Python and compiled (``autopilot_jit``), is the helpers'."""
+and the cache's size limit. ACRO's trainer-less output (``acro_output``), run by CPython and compiled, is the helpers'."""
 
 from __future__ import annotations
 
@@ -41,15 +41,15 @@ def test_rc_decode_memo_is_the_decode(monkeypatch: object) -> None:
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_acro_output_is_the_helpers(compiled: bool) -> None:
-    """ACRO's pass (the throttle-zero hold, ``pilot_desired_throttle`` and the trainer-less rates' ``input_expo``,
-    inlined in Python, or ``autopilot_jit.acro_output``) gives what the module's helpers give, on random sticks,
+    """ACRO's pass (the throttle-zero hold, then ``acro_output`` run by CPython or compiled) gives what the module's
+    helpers (``pilot_desired_throttle``, ``input_expo``, the circular limit) give, on random sticks,
     throttles and expo / rate / mid-throttle / hover-throttle values."""
     import math
 
     from groundstation.sim.autopilot import THROTTLE_ZERO_HOLD_S, input_expo, pilot_desired_throttle
-    from groundstation.sim.autopilot_jit import ACRO_JIT_AVAILABLE
+    from controllers.jit import jit_enabled
 
-    if compiled and not ACRO_JIT_AVAILABLE:
+    if compiled and not jit_enabled("GS_SIM_NO_JIT"):
         pytest.skip("numba unavailable or GS_SIM_NO_JIT set")
     rng = random.Random(5)
     ap = ArduCopterSim((("ACRO_TRAINER", 0),))

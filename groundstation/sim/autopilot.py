@@ -44,7 +44,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
-from groundstation.sim.autopilot_jit import ACRO_JIT_AVAILABLE, acro_constants, acro_output
+from controllers.jit import Kernel, jit_enabled, jitable
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
 
@@ -314,6 +314,7 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+@jitable
 def input_expo(x: float, expo: float) -> float:
     """ArduPilot ``input_expo``: (1 − e)·x / (1 − e·|x|), identity for e >= 0.95; full stick stays 1."""
     x = -1.0 if x < -1.0 else 1.0 if x > 1.0 else x  # _clamp, inlined (per-frame hot path)
@@ -353,6 +354,53 @@ def pilot_desired_throttle(control_in: float, thr_mid: float) -> float:
     e = -(thr_mid - 0.5) / 0.375
     expo = -0.5 if e < -0.5 else 1.0 if e > 1.0 else e
     return t_in * (1.0 - expo) + expo * t_in * t_in * t_in
+
+
+AcroConstants = tuple[float, float, float, float, float]
+
+
+def acro_constants(acro_rp_rate_dps: float, acro_y_rate_dps: float, acro_rp_expo: float, acro_y_expo: float,
+                   thr_mid: float) -> AcroConstants:
+    """``acro_output``'s constants from the parameters (ACRO_THR_MID, or MOT_THST_HOVER where it is 0: ``thr_mid``):
+    full-stick roll/pitch and yaw rates (centidegrees/s), ACRO_RP_EXPO, ACRO_Y_EXPO, and the throttle curve's expo
+    of ``get_pilot_desired_throttle`` for that mid stick."""
+    e = -(thr_mid - 0.5) / 0.375
+    expo = -0.5 if e < -0.5 else 1.0 if e > 1.0 else e
+    return (float(acro_rp_rate_dps) * 100.0, float(acro_y_rate_dps) * 100.0, float(acro_rp_expo),
+            float(acro_y_expo), float(expo))
+
+
+@jitable
+def acro_output(k: AcroConstants, r_in: float, p_in: float, y_in: float, thr_in: float,
+                rp_norm: float) -> tuple[float, float, float, float]:
+    """ACRO with ACRO_TRAINER 0 (what a GCS flying rates sets): (roll, pitch, yaw rate FRD rad/s, throttle 0..1) for
+    the sticks in [-1, 1], the throttle stick ``thr_in`` (0..1000) and ``rp_norm`` = ``math.hypot(r_in, p_in)``
+    (CPython's, passed in: a C library's ``hypot`` need not round as CPython's does).
+
+    ``ModeAcro::get_pilot_desired_angle_rates`` (the circular roll/pitch limit, ACRO_RP_RATE / ACRO_Y_RATE x
+    ``input_expo``) and ``get_pilot_desired_throttle`` (``pilot_desired_throttle``) on ``acro_constants``. One
+    function: numba compiles it where it is installed (``ArduCopterSim.compiled_acro``; ``GS_SIM_NO_JIT``), CPython
+    runs it where not."""
+    if rp_norm > 1.0:
+        r_in, p_in = r_in / rp_norm, p_in / rp_norm
+    rp = k[0]
+    cd_to_rad = math.pi / 18000.0
+    er = input_expo(r_in, k[2])
+    ep = input_expo(p_in, k[2])
+    ey = input_expo(y_in, k[3])
+    c = 0.0 if thr_in < 0.0 else 1000.0 if thr_in > 1000.0 else thr_in
+    t_in = c * 0.5 / 500.0 if c < 500.0 else 0.5 + (c - 500.0) * 0.5 / 500.0
+    expo = k[4]
+    thr = t_in * (1.0 - expo) + expo * t_in * t_in * t_in
+    return (rp * er * cd_to_rad, rp * ep * cd_to_rad, k[1] * ey * cd_to_rad, thr)
+
+
+def _acro_signature(nt: Any) -> tuple[Any, ...]:
+    f = nt.float64
+    return (nt.UniTuple(f, 5), f, f, f, f, f)
+
+
+ACRO_KERNEL = Kernel(acro_output, _acro_signature, env="GS_SIM_NO_JIT")
 
 
 def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
@@ -506,9 +554,9 @@ class ArduCopterSim:
     # ATTITUDE, RC_CHANNELS and SERVO_OUTPUT_RAW framed by ``MavFramer`` (no message object) on an unsigned link;
     # False: all through pymavlink. The same bytes either way (tests/test_sim_fast_paths.py)
     fast_telemetry = True
-    # ACRO without the trainer by one compiled call (autopilot_jit.acro_output) where numba is; False: in Python. The
-    # same outputs (tests/test_sim_rc_decode.py, tests/test_sim_fast_paths.py)
-    compiled_acro = ACRO_JIT_AVAILABLE
+    # ACRO without the trainer (acro_output) compiled where numba is; False: CPython runs it. The same outputs
+    # (tests/test_sim_rc_decode.py, tests/test_sim_fast_paths.py)
+    compiled_acro = jit_enabled("GS_SIM_NO_JIT")
 
     def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
                  motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False) -> None:
@@ -529,8 +577,8 @@ class ArduCopterSim:
             None, {}, {}, {}, {})
         self._servo_key: tuple[Any, ...] = ()  # _servo_outputs: its inputs and servo object after its last call
         self._acro_k: tuple[Any, Any] = (None, None)  # _run_acro: the parameter view and its acro_constants
-        if self.compiled_acro:  # load (or compile) the kernel now, not at the first ACRO pass of a flight
-            acro_output(acro_constants(1.0, 1.0, 0.0, 0.0, 0.5), 0.0, 0.0, 0.0, 1.0, 0.0)
+        # compiled (or loaded from numba's cache) now, not at the first ACRO pass of a flight
+        self._acro_compiled = ACRO_KERNEL.entry() if self.compiled_acro else acro_output
         self._rc = [0] * N_RC  # override values in us, 0 = released / none
         self._servo_pwm = [0] * 16  # last DO_SET_SERVO per output (0: none)
         self._t = _Timers()
@@ -1394,18 +1442,9 @@ class ArduCopterSim:
         if total > 1.0:
             r_in, p_in = r_in / total, p_in / total
         rp = pv.acro_rp_rate_dps * 100.0
-        if pv.acro_trainer == 0:  # the rates alone (what a GCS flying rates sets): no list, the same operations
-            k = math.pi / 18000.0
-            # input_expo(r_in, ACRO_RP_EXPO), input_expo(p_in, ...), input_expo(y_in, ACRO_Y_EXPO), inlined
-            e = pv.acro_rp_expo
-            x = -1.0 if r_in < -1.0 else 1.0 if r_in > 1.0 else r_in
-            er = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
-            x = -1.0 if p_in < -1.0 else 1.0 if p_in > 1.0 else p_in
-            ep = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
-            e = pv.acro_y_expo
-            x = -1.0 if y_in < -1.0 else 1.0 if y_in > 1.0 else y_in
-            ey = (1.0 - e) * x / (1.0 - e * abs(x)) if e < 0.95 else x
-            return (rp * er * k, rp * ep * k, pv.acro_y_rate_dps * 100.0 * ey * k)
+        if pv.acro_trainer == 0:  # the rates alone (what a GCS flying rates sets)
+            r0, r1, r2, _ = acro_output(self._acro_constants(pv), r_in, p_in, y_in, 0.0, 1.0)
+            return (r0, r1, r2)
         req = [rp * input_expo(r_in, pv.acro_rp_expo), rp * input_expo(p_in, pv.acro_rp_expo),
                pv.acro_y_rate_dps * 100.0 * input_expo(y_in, pv.acro_y_expo)]  # cd/s
         if pv.acro_trainer != 0:
@@ -1442,16 +1481,13 @@ class ArduCopterSim:
         elif self._now_s - self._t.last_nonzero_thr_s > THROTTLE_ZERO_HOLD_S or not self._rc_live:
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=(0.0, 0.0, 0.0), throttle_01=0.0)
             return
-        thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
-        if pv.acro_trainer == 0 and self.compiled_acro:  # the rest of this pass, compiled
-            k = self._acro_k
-            if k[0] is not pv:
-                k = self._acro_k = (pv, acro_constants(pv.acro_rp_rate_dps, pv.acro_y_rate_dps, pv.acro_rp_expo,
-                                                       pv.acro_y_expo, thr_mid))
+        if pv.acro_trainer == 0:  # the rest of this pass: acro_output (compiled where numba is)
             s_r, s_p, s_y = self._sticks
-            r0, r1, r2, thr = acro_output(k[1], s_r, s_p, s_y, c, math.hypot(s_r, s_p))
+            fn = self._acro_compiled if self.compiled_acro else acro_output
+            r0, r1, r2, thr = fn(self._acro_constants(pv), s_r, s_p, s_y, c, math.hypot(s_r, s_p))
             self.flight = FlightInputs(True, (r0, r1, r2), thr)  # armed, rates, throttle
             return
+        thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
         # pilot_desired_throttle(c, thr_mid), inlined (mid stick 500)
         c = 0.0 if c < 0.0 else 1000.0 if c > 1000.0 else c
         t_in = c * 0.5 / 500.0 if c < 500.0 else 0.5 + (c - 500.0) * 0.5 / 500.0
@@ -1459,6 +1495,15 @@ class ArduCopterSim:
         expo = -0.5 if e < -0.5 else 1.0 if e > 1.0 else e
         thr = t_in * (1.0 - expo) + expo * t_in * t_in * t_in
         self.flight = FlightInputs(True, self.acro_rate_request_frd_rad_s(), thr)  # armed, rates, throttle
+
+    def _acro_constants(self, pv: Any) -> AcroConstants:
+        """``acro_constants`` of the parameter view ``pv`` (kept per view)."""
+        k = self._acro_k
+        if k[0] is not pv:
+            thr_mid = pv.acro_thr_mid if pv.acro_thr_mid > 0.0 else pv.mot_thst_hover
+            k = self._acro_k = (pv, acro_constants(pv.acro_rp_rate_dps, pv.acro_y_rate_dps, pv.acro_rp_expo,
+                                                   pv.acro_y_expo, thr_mid))
+        return k[1]  # type: ignore[no-any-return]
 
     def _angle_rates(self, roll_t: float, pitch_t: float, yaw_rate_t: float, dt: float,
                      q_target: tuple[float, float, float, float] | None = None) -> tuple[float, float, float]:
