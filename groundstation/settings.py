@@ -94,7 +94,7 @@ class GainSettings(_Frozen):
     k1: float = Field(1.0, description="PD variant k1 [3.2.3], 1/s")
     k2: float = Field(1.0, description="PD variant k2 [3.2.3], 1/s")
     delta_max_m_s2: tuple[float, float, float] = Field((3.0, 3.0, 3.0), description="box on delta-hat, m/s^2")
-    omega_y_max_rad_s: float = Field(3.0, description="heading-rate guard, rad/s")
+    omega_y_max_rad_s: float = Field(3.0, description="yaw-rate limit |omega_y| (controllers.flight), rad/s")
     variant: ControllerVariant = ControllerVariant.BOUNDED
     integral_enabled: bool = True
     omega_star_mode: OmegaStarMode = OmegaStarMode.ANALYTIC

@@ -12,4 +12,11 @@ if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 &
 fi
 .venv/bin/ruff check .
 .venv/bin/mypy
+if [ $# -eq 0 ]; then
+  # Each compiled equation is one plain function (controllers/jit.py): the default run below checks it compiled;
+  # its finite-difference, property and closed-loop tests run here on it in CPython too (docs/runtime.md).
+  GS_NO_JIT=1 GS_SIM_NO_JIT=1 .venv/bin/python -m pytest -q -p no:cacheprovider tests/test_flight_controller.py \
+    tests/test_saturation.py tests/test_properties.py tests/test_closed_loop_ideal.py tests/test_link_backends.py \
+    tests/test_backends_fast_encode.py tests/test_sim_rate_loop.py tests/test_sim_rc_decode.py tests/test_sim_control.py
+fi
 exec .venv/bin/python -m pytest -q "$@"

@@ -208,7 +208,7 @@ def test_heading_rate_definition() -> None:
         assert psi_dot == pytest.approx(nu, abs=1e-9 * (1 + abs(nu)) / abs(math.cos(phi)))
 
 
-def test_heading_guard_near_cos_phi_zero() -> None:
+def test_yaw_rate_limit_near_cos_phi_zero() -> None:
     """At 90 deg of roll omega_y = (...)/cos(phi) is unbounded: it is limited and flagged, never inf."""
     ctrl = FlightController()
     for phi_deg in (89.9999, 90.0, -90.0, 120.0):
@@ -222,11 +222,32 @@ def test_heading_guard_near_cos_phi_zero() -> None:
         if abs(phi_deg) > 89.0 and abs(phi_deg) < 91.0:
             assert out.flags.yaw_rate_limited
         assert all(math.isfinite(x) for x in out.omega_rad_s)
-    # level and small yaw error: no guard
+    # level and small yaw error: not limited
     out = ctrl.step(
         FlightState((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), geo.rot_z(0.1)), Setpoint(p_m=(0.0, 0.0, 2.0)), 0.02, MASS
     )
     assert not out.flags.yaw_rate_limited
+
+
+@pytest.mark.parametrize("limit", [3.0, 5.0])
+def test_yaw_rate_limit_at_level_hover_is_the_gain(limit: float) -> None:
+    """At level hover omega_y = -ky sin(psi - psi*) [6.1.3]-[6.2.1]: with ky = 5 the default 3 rad/s limit engages
+    beyond asin(3/5) = 36.87 deg of yaw error (not only near cos(phi) = 0); the bound is the gain
+    ``omega_y_max_rad_s`` (5 rad/s: no limit below 90 deg), the flag ``yaw_rate_limited``."""
+    gains = FlightGains(omega_y_max_rad_s=limit)
+    onset_deg = math.degrees(math.asin(min(1.0, limit / gains.ky)))
+    for err_deg in (10.0, 36.0, 38.0, 60.0, 89.0):
+        ctrl = FlightController(gains)
+        R = geo.rot_z(math.radians(err_deg))
+        out = ctrl.step(FlightState((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), R), Setpoint(p_m=(0.0, 0.0, 2.0)), 0.02, MASS)
+        omega_y = geo.dot(out.omega_rad_s, geo.thrust_axis(R))
+        unlimited = -gains.ky * math.sin(math.radians(err_deg))
+        if err_deg > onset_deg:
+            assert out.flags.yaw_rate_limited, err_deg
+            assert omega_y == pytest.approx(-limit, abs=1e-12)
+        else:
+            assert not out.flags.yaw_rate_limited, err_deg
+            assert omega_y == pytest.approx(unlimited, abs=1e-9)
 
 
 def test_integral_box_and_anti_windup() -> None:

@@ -5,12 +5,15 @@ included), the Lyapunov decrease of V_b along the double integrator, and the bou
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
+from controllers.jit import njit, numba_installed
 from controllers.saturation import (
     OMEGA_M,
+    bounded_axis,
     bounded_law,
     bounded_law_bound,
     omega,
@@ -41,6 +44,21 @@ def _points(rng: np.random.Generator, n: int = N_POINTS, scale: float = 4.0) -> 
 
 def _fd(f, x: float, h: float = H) -> float:  # type: ignore[no-untyped-def]
     return (f(x + h) - f(x - h)) / (2.0 * h)
+
+
+Law = Callable[[float, float, float, float, float], tuple[float, float, float, float, float]]
+
+
+@pytest.fixture(params=["cpython", "compiled"])
+def law(request: pytest.FixtureRequest) -> Law:
+    """``bounded_law`` both ways: ``bounded_axis`` (the one function) run by CPython, and compiled by numba as the
+    flight controller's step compiles it."""
+    if request.param == "cpython":
+        return bounded_law
+    if not numba_installed():
+        pytest.skip("numba not installed")
+    compiled = njit(bounded_axis)
+    return lambda p, v, kb, k, c: compiled(p, v, kb, k * c, k * c * c * c, c)  # type: ignore[no-any-return]
 
 
 def test_sigma_known_values_and_bounds() -> None:
@@ -104,7 +122,7 @@ def test_omega_m_bounds_v_over_omega_prime() -> None:
     assert ratio == pytest.approx((1 + math.sqrt(3)) / 2, abs=1e-4)
 
 
-def test_bounded_law_partials_match_finite_differences() -> None:
+def test_bounded_law_partials_match_finite_differences(law: Law) -> None:
     """du_b/dp, du_b/dv, dV_b/dv against central differences of u_b and V_b ([4.2.32]-[4.2.33] corrected)."""
     rng = np.random.default_rng(3)
     ps = rng.uniform(-6, 6, N_POINTS)
@@ -112,13 +130,13 @@ def test_bounded_law_partials_match_finite_differences() -> None:
     worst = [0.0, 0.0, 0.0, 0.0]
     for i, v in enumerate(vs):
         p = float(ps[i % len(ps)])
-        u, dup, duv, dVv, V = bounded_law(p, v, KB, K, C)
-        fd_p = (bounded_law(p + H, v, KB, K, C)[0] - bounded_law(p - H, v, KB, K, C)[0]) / (2 * H)
-        fd_v = (bounded_law(p, v + H, KB, K, C)[0] - bounded_law(p, v - H, KB, K, C)[0]) / (2 * H)
-        fd_Vv = (bounded_law(p, v + H, KB, K, C)[4] - bounded_law(p, v - H, KB, K, C)[4]) / (2 * H)
+        u, dup, duv, dVv, V = law(p, v, KB, K, C)
+        fd_p = (law(p + H, v, KB, K, C)[0] - law(p - H, v, KB, K, C)[0]) / (2 * H)
+        fd_v = (law(p, v + H, KB, K, C)[0] - law(p, v - H, KB, K, C)[0]) / (2 * H)
+        fd_Vv = (law(p, v + H, KB, K, C)[4] - law(p, v - H, KB, K, C)[4]) / (2 * H)
         # dV_b/dp = kb sigma + (Omega + sigma) sigma' [4.2.14]
         s0, s1, _ = sigma_all(p, K, C)
-        fd_Vp = (bounded_law(p + H, v, KB, K, C)[4] - bounded_law(p - H, v, KB, K, C)[4]) / (2 * H)
+        fd_Vp = (law(p + H, v, KB, K, C)[4] - law(p - H, v, KB, K, C)[4]) / (2 * H)
         dVp = KB * s0 + (omega(v) + s0) * s1
         scale = 1.0 + abs(v)
         worst[0] = max(worst[0], abs(fd_p - dup) / scale)
@@ -140,17 +158,17 @@ def test_bounded_law_reduces_to_the_formula() -> None:
         assert abs(bounded_law(p, v, KB, K, C)[0] - u_ref) <= 1e-12 * (1.0 + abs(u_ref))
 
 
-def test_lyapunov_decreases_along_the_double_integrator() -> None:
+def test_lyapunov_decreases_along_the_double_integrator(law: Law) -> None:
     """V_b-dot = dV/dp v + dV/dv u_b <= 0 on a grid, and equals -kb sigma^2 - s rho(s) Omega' [4.2.23]."""
     grid = np.linspace(-8, 8, 161)
     for p in grid:
         for v in grid:
             p_, v_ = float(p), float(v)
-            u, _, _, dVv, _ = bounded_law(p_, v_, KB, K, C)
+            u, _, _, dVv, _ = law(p_, v_, KB, K, C)
             # derivative of V_b along the flow (p-dot = v, v-dot = u) by a central difference of V itself
             h = 1e-6
-            Vp = bounded_law(p_ + h * v_, v_ + h * u, KB, K, C)[4]
-            Vm = bounded_law(p_ - h * v_, v_ - h * u, KB, K, C)[4]
+            Vp = law(p_ + h * v_, v_ + h * u, KB, K, C)[4]
+            Vm = law(p_ - h * v_, v_ - h * u, KB, K, C)[4]
             vdot_fd = (Vp - Vm) / (2 * h)
             s = omega(v_) + sigma(p_, K, C)
             vdot = -KB * sigma(p_, K, C) ** 2 - s * sigma(s, K, C) * omega_d(v_)
@@ -161,14 +179,14 @@ def test_lyapunov_decreases_along_the_double_integrator() -> None:
                 assert vdot < 0.0
 
 
-def test_bounded_law_never_exceeds_its_bound() -> None:
+def test_bounded_law_never_exceeds_its_bound(law: Law) -> None:
     bound = bounded_law_bound(KB, K, C)
     assert bound == pytest.approx(K * C + KB * K * C + OMEGA_M * K)
     rng = np.random.default_rng(5)
     pts = np.concatenate([rng.uniform(-10, 10, (20_000, 2)), rng.uniform(-1e5, 1e5, (2000, 2))])
     worst = 0.0
     for p, v in pts:
-        worst = max(worst, abs(bounded_law(float(p), float(v), KB, K, C)[0]))
+        worst = max(worst, abs(law(float(p), float(v), KB, K, C)[0]))
     assert worst < bound
     # and the bound is nearly reached (it is not vacuous): sigma' v/Omega' peaks near |v| = sqrt(3)
     assert worst > 0.6 * bound

@@ -38,7 +38,7 @@ SCALAR_GAINS: tuple[tuple[str, str, str], ...] = (
     ("c_tilde", "c~ [4.3.1]", "> 0; σ~ = k~ c~ ≤ 1 (Note 4.2.1)"),
     ("k1", "k1 PD [3.2.3] (1/s)", "> 0 (PD variant)"),
     ("k2", "k2 PD [3.2.3] (1/s)", "> 0 (PD variant)"),
-    ("omega_y_max_rad_s", "ω_y max (rad/s)", "> 0 when heading control is on"),
+    ("omega_y_max_rad_s", "yaw-rate limit ω_y max (rad/s)", "> 0 when heading control is on"),
 )
 VECTOR_GAINS: tuple[tuple[str, str, str], ...] = (
     ("k_i", "k_I x,y,z [5.1.10]", "each > 0 when the integral is on"),
