@@ -482,7 +482,9 @@ def create_app(make_runtime: Callable[[], Runtime], start_dashboard: bool = Fals
 
     @app.get("/tasks/status", summary="the active (or last) task: name, status, phase, progress, pause, events")
     async def tasks_status(request: Request) -> dict[str, Any]:
-        return json.loads(TypeAdapter(type(_rt(request).loop.latest().task)).dump_json(_rt(request).loop.latest().task))
+        out: dict[str, Any] = json.loads(TypeAdapter(type(_rt(request).loop.latest().task)).dump_json(
+            _rt(request).loop.latest().task))
+        return out
 
     @app.post("/tasks/pause", responses=_CMD_RESPONSES, summary="pause the task: hold position")
     async def tasks_pause(request: Request) -> JSONResponse:

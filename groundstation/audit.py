@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from groundstation.commands_api import Command, CommandOutcome, CommandQueue, OutcomeStatus, SubmitCalls
+from groundstation.commands_api import Command, CommandOutcome, OutcomeStatus, SubmitCalls
 
 log = logging.getLogger(__name__)
 FILE_NAME = "audit.jsonl"
@@ -139,7 +139,7 @@ class AuditLog:
 class AuditedCommands(SubmitCalls):
     """The ``CommandQueue`` interface (submit / call / call_blocking), recording every outcome in ``log``."""
 
-    def __init__(self, inner: CommandQueue, audit: AuditLog, source: str) -> None:
+    def __init__(self, inner: SubmitCalls, audit: AuditLog, source: str) -> None:
         self._inner = inner
         self._audit = audit
         self.source = source

@@ -44,7 +44,8 @@ def rodrigues(w: FloatArray) -> FloatArray:
     S[:, 0, 1], S[:, 0, 2] = -w[:, 2], w[:, 1]
     S[:, 1, 0], S[:, 1, 2] = w[:, 2], -w[:, 0]
     S[:, 2, 0], S[:, 2, 1] = -w[:, 1], w[:, 0]
-    return np.eye(3)[None] + a[:, None, None] * S + b[:, None, None] * (S @ S)
+    out: np.ndarray = np.eye(3)[None] + a[:, None, None] * S + b[:, None, None] * (S @ S)
+    return out
 
 
 @dataclass
@@ -79,7 +80,7 @@ class IdealPlant:
         """The controllers' inputs (plain float tuples)."""
         P, V, R = self.p.tolist(), self.v.tolist(), self.R.tolist()
         return [
-            FlightState(tuple(p), tuple(v), (tuple(r[0]), tuple(r[1]), tuple(r[2])))  # type: ignore[arg-type]
+            FlightState(tuple(p), tuple(v), (tuple(r[0]), tuple(r[1]), tuple(r[2])))
             for p, v, r in zip(P, V, R, strict=True)
         ]
 

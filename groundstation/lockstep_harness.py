@@ -417,16 +417,16 @@ def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
     """
     if not settings.loop.lockstep:
         raise ValueError("build_lockstep_runtime needs settings.loop.lockstep = true")
-    clock = link.inner._clock  # noqa: SLF001  (the clock the link was built with)
+    clock = link.inner._clock  # type: ignore[attr-defined]  # noqa: SLF001  (the clock the link was built with)
     if not isinstance(clock, LockstepClock):
         raise TypeError("the link must be built on a LockstepClock")
     mocap = make_mocap_source(settings.mocap)
     commands = CommandQueue()
     recorder = Recorder(settings.data_dir)
-    preflight = Preflight(link)  # type: ignore[arg-type]
-    loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands,  # type: ignore[arg-type]
+    preflight = Preflight(link)
+    loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands,
                        recorder, clock, preflight.problems)
-    return Runtime(settings, commands, loop, recorder, link, mocap, preflight)  # type: ignore[arg-type]
+    return Runtime(settings, commands, loop, recorder, link, mocap, preflight)
 
 
 # ------------------------------------------------------------------------------------------ the §11.2 lab

@@ -29,7 +29,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Protocol
+from typing import Protocol, cast
 
 from pydantic import ValidationError
 
@@ -1212,9 +1212,9 @@ class ControlLoop:
             if why is not None:
                 raise ValueError(f"trajectory refused: {why}")
             req = out.trajectory
-            traj = req if hasattr(req, "sample") else build(req, self._here(now))  # type: ignore[arg-type]
-            self._check(traj)  # type: ignore[arg-type]
-            self._set_traj(traj, f"task:{self._task.view().name}", now)  # type: ignore[arg-type]
+            traj = cast(Trajectory, req) if hasattr(req, "sample") else build(req, self._here(now))
+            self._check(traj)
+            self._set_traj(traj, f"task:{self._task.view().name}", now)
         if out.land:
             why = self._sup.request_land()
             if why is not None:

@@ -12,8 +12,12 @@ import threading
 from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import viser
+
+if TYPE_CHECKING:
+    from viser._gui_api import LiteralColor  # viser's colour names (a type alias only)
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +29,8 @@ class Level(StrEnum):
     ERROR = "error"
 
 
-_COLOUR = {Level.INFO: "blue", Level.SUCCESS: "green", Level.WARNING: "yellow", Level.ERROR: "red"}
+_COLOUR: dict[Level, LiteralColor] = {Level.INFO: "blue", Level.SUCCESS: "green", Level.WARNING: "yellow",
+                                      Level.ERROR: "red"}
 _AUTO_CLOSE_S = {Level.INFO: 4.0, Level.SUCCESS: 3.0, Level.WARNING: 10.0, Level.ERROR: None}
 
 

@@ -216,9 +216,9 @@ class Scene:
         # mocap bodies: loads (boxes) and targets (discs) of settings.mocap.bodies are created here; any other
         # body the snapshot reports (Snapshot.bodies) gets a small grey marker the first time it is seen
         self._bodies: dict[int, viser.SceneNodeHandle] = {}
-        for b in settings.mocap.bodies:
-            if b.role.value != "vehicle":
-                self._add_body(b.id, b.name, b.role.value)
+        for body in settings.mocap.bodies:
+            if body.role.value != "vehicle":
+                self._add_body(body.id, body.name, body.role.value)
         self.body_markers = tuple(BodyMarker(b.id, b.name, b.role.value) for b in settings.mocap.bodies
                                   if b.role.value != "vehicle")
 
@@ -236,6 +236,7 @@ class Scene:
     def _add_body(self, body_id: int, name: str, role: str) -> viser.SceneNodeHandle:
         sc = self._server.scene
         path = f"/bodies/{body_id}_{''.join(c if c.isalnum() else '_' for c in name)}"
+        node: viser.SceneNodeHandle
         if role == "load":
             node = sc.add_box(path, color=COLOUR_LOAD, dimensions=(0.06, 0.06, 0.06), visible=False)
         elif role == "target":

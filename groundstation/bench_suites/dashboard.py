@@ -27,6 +27,7 @@ from dataclasses import replace
 import numpy as np
 
 from controllers.types import ControlOutput, FlightState, Setpoint
+from groundstation.commands_api import Command, CommandOutcome
 from groundstation.settings import load_settings
 from groundstation.snapshot import Snapshot, VehicleView
 
@@ -82,10 +83,11 @@ class _Client:
         import msgspec
         import viser
         from websockets.sync.client import connect
+        from websockets.typing import Subprotocol
 
         self.bytes = 0
         self._stop = threading.Event()
-        self._ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
+        self._ws = connect(url.replace("http://", "ws://"), subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
                            open_timeout=10.0, max_size=None)
         # viser counts a client once it reports its camera (as a browser does on load)
         self._ws.send(msgspec.msgpack.encode({
@@ -169,7 +171,7 @@ def run_bench(quick: bool) -> dict[str, float]:
 
 
 class _NoCommands:
-    def call_blocking(self, command: object, timeout_s: float = 5.0) -> object:
+    def call_blocking(self, command: Command, timeout_s: float = 5.0) -> CommandOutcome:
         raise RuntimeError("the benchmark sends no commands")
 
 

@@ -266,6 +266,7 @@ def bench_breakdown(frames: int) -> dict[str, float]:
     from groundstation.sim.autopilot import Mode
     from groundstation.sim.mavlink_fast import FramePacker
     from groundstation.sim.mocap_stream import MocapStreamConfig
+    from groundstation.sim.physics import QuadArmPhysics
     from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
     v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, params=(("ACRO_TRAINER", 0),),
@@ -284,6 +285,7 @@ def bench_breakdown(frames: int) -> dict[str, float]:
             return pack(rc, 1, 1, 1500, 1500, thr, yaw, 0, 1500, 1000, 0, *(0,) * 10)
 
         ph, ap = v.physics, v.autopilot
+        assert isinstance(ph, QuadArmPhysics)  # built by SimVehicle (no physics given)
         v._autopilot_tick()  # noqa: SLF001
         v._on_datagram(rc_bytes(1000, 1500), peer)  # noqa: SLF001
         ap.set_mode(int(Mode.ACRO))

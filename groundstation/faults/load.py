@@ -209,9 +209,10 @@ async def wait_state(client: Any, base: str, pred: Any, timeout_s: float, what: 
         with contextlib.suppress(Exception):
             r = await client.get(f"{base}/state", timeout=2.0)
             if r.status_code == 200:
-                last = r.json()
-                if pred(last):
-                    return last
+                got: dict[str, Any] = r.json()
+                last = got
+                if pred(got):
+                    return got
         await asyncio.sleep(0.1)
     raise TimeoutError(f"timed out waiting for {what}; last supervisor {last.get('supervisor')}")
 

@@ -576,9 +576,9 @@ class MavlinkLink:
             att = self._att.encode(cmd, now)
             t_ms = int((now - self._t0) * 1000.0) & 0xFFFFFFFF
             rates = att.rates_frd_rad_s
-            framer = self._att_framer
+            att_framer = self._att_framer
             # wire order: time, q, rates, thrust, target, type mask
-            if framer is None or not framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2],
+            if att_framer is None or not att_framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2],
                                                  att.thrust_01, self._target_sys, self._target_comp, _ATT_IGNORE):
                 conn.mav.set_attitude_target_send(t_ms, self.cfg.target_system, self.cfg.target_component,
                                                   _ATT_IGNORE, (1.0, 0.0, 0.0, 0.0), *rates, att.thrust_01)

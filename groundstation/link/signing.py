@@ -87,7 +87,7 @@ class ClockedSigning(mav2.MAVLinkSigning):  # type: ignore[misc]
         self._last = 0
         super().__init__()
 
-    @property  # type: ignore[override]
+    @property
     def timestamp(self) -> int:
         return max(self._last, self._epoch_10us + int(self._clock_s() * TICKS_PER_S))
 

@@ -257,8 +257,9 @@ class MavFramer:
         payload = self._pack(*self._reorder(fields))
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trailing-zero truncation (at least one byte)
         head = _HDR.pack(_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo, self._id_hi)
-        crc = _mcrf4xx(head[1:] + body + self._crc_extra, 0xFFFF)
-        buf = head + body + _CRC.pack(crc)
+        data = head[1:] + body + self._crc_extra
+        crc = _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else _crc16(bytearray(data))  # (no fastcrc: pymavlink's)
+        buf: bytes = head + body + _CRC.pack(crc)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)

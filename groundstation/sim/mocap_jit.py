@@ -144,7 +144,7 @@ class Mcp1VehicleFrame:
         self._iv = np.zeros(N_I, dtype=np.int64)
         self._iv[I_BUF], self._iv[I_LEN] = self._buf.ctypes.data, self._buf.shape[0]
         self._iv[I_CONST], self._iv[I_POSE] = self._k.ctypes.data, self._pose.ctypes.data
-        self._mv = memoryview(self._buf)
+        self._mv = self._buf.data
         self._bound: np.ndarray | None = None
 
     def bind(self, qpos: np.ndarray, vq: int) -> None:

@@ -244,7 +244,7 @@ class QuadArmPhysics:
         self._tick_index = 0
         self._next_tick_step = 0
         self._controller = AcroController(cfg.rate_loop, cfg.motors)  # compiled if numba is there
-        self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4  # type: ignore[assignment]
+        self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4
         self._att_error_rad = 0.0
         self._on_ground = True
         self._crash = CrashCheck(cfg.crash)
@@ -277,11 +277,12 @@ class QuadArmPhysics:
         if self._ff_out_pending:
             self._ff_pull()  # (the kernel is un-synced below: its outputs first)
         d, idx = self._data, self._idx
-        self._qpos = memoryview(d.qpos)
-        self._qvel = memoryview(d.qvel)
-        self._ctrl = memoryview(d.ctrl)
-        self._act = memoryview(d.act)
-        self._xfrc = memoryview(d.xfrc_applied[idx.vehicle_body])
+        # float64 views (typed memoryview[float]: 'd' by way of bytes)
+        self._qpos = memoryview(d.qpos).cast("B").cast("d")
+        self._qvel = memoryview(d.qvel).cast("B").cast("d")
+        self._ctrl = memoryview(d.ctrl).cast("B").cast("d")
+        self._act = memoryview(d.act).cast("B").cast("d")
+        self._xfrc = memoryview(d.xfrc_applied[idx.vehicle_body]).cast("B").cast("d")
         self._vq = idx.vehicle_qpos
         self._vd = idx.vehicle_dof
         self._servo_act = idx.servo_act
@@ -613,14 +614,15 @@ class QuadArmPhysics:
             cfg.crash.time_s
         iv[ff.I_TICK_NUM], iv[ff.I_TICK_DEN] = self._tick_num, self._tick_den
         iv[ff.I_VQ], iv[ff.I_VD], iv[ff.I_SERVO_ACT] = self._vq, self._vd, self._servo_act
-        self._ff_fv, self._ff_iv = memoryview(f), memoryview(iv)  # cheap element access from Python
-        self._ff_fb, self._ff_ib = f, iv  # their bytes, for the _FF_* structs
+        # cheap element access from Python (typed views: float64 'd', int64 'q')
+        self._ff_fv, self._ff_iv = f.data.cast("B").cast("d"), iv.data.cast("B").cast("q")
+        self._ff_fb, self._ff_ib = f.data, iv.data  # their bytes, for the _FF_* structs
         self._ff_flight: FlightInputs | None = None  # the flight inputs written into f
         self._ff_synced = False
         # the kernel reads and writes these in place through the addresses in iv: kept alive here with the MjData
         self._ff_bound = ff.bind(iv, self._model._address, d._address, qpos=d.qpos, qvel=d.qvel, ctrl=d.ctrl,
                                  act=d.act, xfrc=d.xfrc_applied[idx.vehicle_body], s=ctl._s, c=ctl._c)
-        self._ff_args = (f, iv)
+        self._ff_args: tuple[np.ndarray, np.ndarray] = (f, iv)
 
     def _free_flight(self, flight: FlightInputs, n_steps: int, probe: int = -1) -> int:
         """Run ``n_steps`` in the compiled kernel as far as it goes; return the rest. The step counters and the crash
@@ -669,7 +671,7 @@ class QuadArmPhysics:
         timer, crashed, last_speed, att, p0, p1, p2, p3, spool = _FF_OUT.unpack_from(fb, _FF_CRASH_AT)
         pwm = (int(p0), int(p1), int(p2), int(p3))  # F_PWM..F_PWM + 3
         ctl = self._controller
-        ctl.pwm_us = self._pwm = pwm  # type: ignore[assignment]
+        ctl.pwm_us = self._pwm = pwm
         ctl.spool = _SPOOLS[int(spool)]
         ctl.att_error_rad = self._att_error_rad = att
         self._servo_target_rad = _FF_D1.unpack_from(fb, _FF_SERVO_TGT_AT)[0]

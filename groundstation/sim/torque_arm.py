@@ -127,7 +127,7 @@ class TorqueArmPhysics:
         ox, _, oz = arm_com_offset_b(arm, st.arm_angle_rad)
         d = math.hypot(ox, oz)
         prm = ManipulatorParams(self.config.airframe.mass_kg, arm.m_arm_kg, d, d)  # lever = d (see module doc)
-        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm)  # type: ignore[arg-type]
+        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm)
         s = self.stats
         if s.recording:
             e = math.sqrt(sum(c * c for c in out.e_r))

@@ -64,7 +64,7 @@ class PhysicsModel(Protocol):
 
     dt_s: float
 
-    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None: ...
+    def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> int | None: ...
     def state(self) -> PhysicsState: ...
     def mocap_bodies(self) -> list[BodyPose]: ...
 
@@ -359,7 +359,7 @@ class SimVehicle:
                     t_end = time_after(end - step) if end % ap_steps == 0 else -1.0
                     both = t_end >= 0.0 and ap.would_skip_pass(t_end)
                     if both or ap.would_skip_pass(t_probe):
-                        if self.physics.step(ap.flight, ap.servo, end - step, n) > n:  # type: ignore[call-arg]
+                        if self.physics.step(ap.flight, ap.servo, end - step, n) > n:  # type: ignore[call-arg, operator]
                             # only the physics ran since would_skip_pass said yes, and it vouches for the flags at
                             # t_probe (airborne, not crashed): skip_silent_pass's own check would repeat the answer
                             self._latest_stale = True
@@ -679,7 +679,8 @@ def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
     """
     hover = min(max(cfg.ideal_hover_throttle(cfg.carried_mass_kg()), 0.125), 0.6875)
     rl, mo, arm = cfg.rate_loop, cfg.motors, cfg.arm
-    cd = lambda rad: math.degrees(rad) * 100.0  # rad -> centidegrees
+    def cd(rad: float) -> float:  # rad -> centidegrees
+        return math.degrees(rad) * 100.0
     return (
         ("MOT_THST_HOVER", round(hover, 4)), ("MOT_THST_EXPO", mo.mot_thst_expo), ("MOT_SPIN_MIN", mo.mot_spin_min),
         ("MOT_PWM_MIN", float(mo.mot_pwm_min_us)), ("MOT_PWM_MAX", float(mo.mot_pwm_max_us)),

@@ -83,8 +83,10 @@ class ControllerPanel:
         self.apply_button.on_click(lambda e: self.apply(client_of(e)))
         self.reset_button.on_click(lambda e: self.reset_integral(client_of(e)))
         self.load_button.on_click(lambda _e: self.load_from(self.ctx.snapshots.latest()))
-        for h in (*self.scalars.values(), *self.vectors.values()):
+        for h in self.scalars.values():
             h.on_update(lambda _e: self._update_bounds())
+        for hv in self.vectors.values():
+            hv.on_update(lambda _e: self._update_bounds())
 
     # ----------------------------------------------------------------------------- form
     def form(self) -> GainSettings:

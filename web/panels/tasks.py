@@ -60,7 +60,7 @@ def param_fields(schema: dict[str, Any]) -> tuple[ParamField, ...]:
     for name, prop in schema.get("properties", {}).items():
         variants = prop.get("anyOf", [prop])
         optional = any(v.get("type") == "null" for v in variants)
-        main = next((v for v in variants if v.get("type") != "null"), {})
+        main: dict[str, Any] = next((v for v in variants if v.get("type") != "null"), {})
         t = main.get("type")
         if t == "array" and main.get("minItems") == 3 and main.get("maxItems") == 3:
             kind = "vec3"
