@@ -1,7 +1,8 @@
 """The autopilot's RC decode (``ArduCopterSim._refresh_rc``) keeps each channel's decoded value per PWM for the current
 parameter view: the sticks and throttle it holds are always ``norm_input_dz`` / ``throttle_control_in`` of the
 channels under the calibration in force, across random overrides, calibration changes (PARAM_SET rebuilds the view)
-and the cache's size limit. ACRO's trainer-less output (``acro_output``), run by CPython and compiled, is the helpers'."""
+and the cache's size limit. ACRO's trainer-less output (``acro_output``), run by CPython and compiled, is the
+helpers'."""
 
 from __future__ import annotations
 
@@ -46,8 +47,8 @@ def test_acro_output_is_the_helpers(compiled: bool) -> None:
     throttles and expo / rate / mid-throttle / hover-throttle values."""
     import math
 
-    from groundstation.sim.autopilot import THROTTLE_ZERO_HOLD_S, input_expo, pilot_desired_throttle
     from controllers.jit import jit_enabled
+    from groundstation.sim.autopilot import THROTTLE_ZERO_HOLD_S, input_expo, pilot_desired_throttle
 
     if compiled and not jit_enabled("GS_SIM_NO_JIT"):
         pytest.skip("numba unavailable or GS_SIM_NO_JIT set")
