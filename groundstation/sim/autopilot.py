@@ -47,6 +47,7 @@ from controllers._fastinit import fast_init  # a dataclass utility (no controlle
 from controllers.jit import Kernel, jit_enabled, jitable
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
+from groundstation.sim.rate_loop import sqrt_controller  # AP_Math's, one copy for the sim
 
 GRAVITY_M_S2 = 9.80665
 UINT16_MAX = 65535
@@ -401,24 +402,6 @@ def _acro_signature(nt: Any) -> tuple[Any, ...]:
 
 
 ACRO_KERNEL = Kernel(acro_output, _acro_signature, env="GS_SIM_NO_JIT")
-
-
-def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
-    """AP_Math ``sqrt_controller``: P near zero, sqrt (constant deceleration) far away."""
-    if second_ord_lim <= 0.0:
-        rate = error * p
-    elif p == 0.0:
-        rate = math.copysign(math.sqrt(2.0 * second_ord_lim * abs(error)), error)
-    else:
-        linear = second_ord_lim / (p * p)
-        if abs(error) > linear:
-            rate = math.copysign(math.sqrt(2.0 * second_ord_lim * (abs(error) - 0.5 * linear)), error)
-        else:
-            rate = error * p
-    if dt > 0.0:
-        lim = abs(error) / dt
-        rate = _clamp(rate, -lim, lim)
-    return rate
 
 
 def euler_ned_from_q_enu_flu(q_wxyz: tuple[float, float, float, float]) -> tuple[float, float, float]:
