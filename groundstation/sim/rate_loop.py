@@ -1,6 +1,6 @@
 """ArduCopter's onboard controller as it runs in ACRO, for the fake vehicle: rate shaping, attitude target,
-rate PIDs, the X mixer and the thrust linearisation. Pure Python floats (it runs at 400 Hz inside the
-physics loop, where numpy's per-call cost would dominate); no MuJoCo, no clocks. One formulation,
+rate PIDs, the X mixer and the thrust linearisation, on a flat state vector (it runs at 400 Hz inside the
+physics loop); no MuJoCo, no clocks. One formulation,
 ``acro_update``: numba compiles it where it is installed (also into the physics' free-flight kernel), CPython runs
 it where not (``GS_SIM_NO_JIT=1``); ``AcroController`` owns its memory.
 
