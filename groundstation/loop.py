@@ -29,12 +29,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Protocol
+from typing import Protocol, cast
 
 from pydantic import ValidationError
 
 from controllers._fastinit import fast_constructor
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
+from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference, validate_gains
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
@@ -187,11 +188,7 @@ class ControlLoop:
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
         self._ctrl_cfg = settings.gains.controller_config()
-        # compiled when numba is available; imported here, so that a process that only imports this module (the
-        # server's, with the loop in a process of its own) does not load numba (~80 MB)
-        from groundstation.tick_jit import make_flight_controller
-
-        self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)
+        self._ctrl = FlightController(self._gains, self._ctrl_cfg)  # its step compiled where numba is installed
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
@@ -982,9 +979,7 @@ class ControlLoop:
             validate_gains(gains, cfg, a_max)
         except GainError as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
-        from groundstation.tick_jit import make_flight_controller
-
-        new = make_flight_controller(gains, cfg, a_max)
+        new = FlightController(gains, cfg, a_max)
         # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
         # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.
         new.reset_integral(self._ctrl.delta_hat)
@@ -1220,9 +1215,9 @@ class ControlLoop:
             if why is not None:
                 raise ValueError(f"trajectory refused: {why}")
             req = out.trajectory
-            traj = req if hasattr(req, "sample") else build(req, self._here(now))  # type: ignore[arg-type]
-            self._check(traj)  # type: ignore[arg-type]
-            self._set_traj(traj, f"task:{self._task.view().name}", now)  # type: ignore[arg-type]
+            traj = cast(Trajectory, req) if hasattr(req, "sample") else build(req, self._here(now))
+            self._check(traj)
+            self._set_traj(traj, f"task:{self._task.view().name}", now)
         if out.land:
             why = self._sup.request_land()
             if why is not None:

@@ -38,7 +38,7 @@ SCALAR_GAINS: tuple[tuple[str, str, str], ...] = (
     ("c_tilde", "c~ [4.3.1]", "> 0; σ~ = k~ c~ ≤ 1 (Note 4.2.1)"),
     ("k1", "k1 PD [3.2.3] (1/s)", "> 0 (PD variant)"),
     ("k2", "k2 PD [3.2.3] (1/s)", "> 0 (PD variant)"),
-    ("omega_y_max_rad_s", "ω_y max (rad/s)", "> 0 when heading control is on"),
+    ("omega_y_max_rad_s", "yaw-rate limit ω_y max (rad/s)", "> 0 when heading control is on"),
 )
 VECTOR_GAINS: tuple[tuple[str, str, str], ...] = (
     ("k_i", "k_I x,y,z [5.1.10]", "each > 0 when the integral is on"),
@@ -83,8 +83,10 @@ class ControllerPanel:
         self.apply_button.on_click(lambda e: self.apply(client_of(e)))
         self.reset_button.on_click(lambda e: self.reset_integral(client_of(e)))
         self.load_button.on_click(lambda _e: self.load_from(self.ctx.snapshots.latest()))
-        for h in (*self.scalars.values(), *self.vectors.values()):
+        for h in self.scalars.values():
             h.on_update(lambda _e: self._update_bounds())
+        for hv in self.vectors.values():
+            hv.on_update(lambda _e: self._update_bounds())
 
     # ----------------------------------------------------------------------------- form
     def form(self) -> GainSettings:

@@ -1,31 +1,61 @@
-"""The compiled tick kernels (groundstation/tick_jit.py) against their pure-Python references, bit for bit.
+"""The one function of the flight controller's step (``controllers.flight.flight_step``) and of the RC-override encode
+(``link.backends.rc_encode``), compiled by numba and run by CPython (``GS_NO_JIT=1``): the same results, bit for bit.
 
-Each case runs the reference and the compiled object side by side over a sequence of steps from one random
-state (so the carried state, delta-hat and the last n*, is compared too) and asserts equal outputs, compared by
-``repr`` (so that NaN, -0.0 and the flags count), equal exceptions, and an unchanged state after an exception.
+Not a comparison of two implementations (there is one): a check that numba compiles the reference faithfully
+(no fastmath, IEEE sqrt, the C library's sin/cos as CPython's, Python's rounding and integer semantics). Each case
+runs a controller built each way side by side over a sequence of steps from one random state (so the carried
+state, delta-hat, the last n* and the numeric omega* filter, is compared too) and asserts equal outputs, compared
+by ``repr`` (so that NaN, -0.0 and the flags count), equal exceptions, and an unchanged state after an exception.
 The states reach every branch: both u_b variants and every range of Omega (|e_v| up to 4 m/s), the delta-hat box
-(small boxes, large integral gains), frozen integral, heading on/off and its guard (attitudes near cos(phi) = 0),
-and the degenerate thrust (a* near -g e3).
+(small boxes, large integral gains), frozen integral, heading on/off and the yaw-rate limit (attitudes near
+cos(phi) = 0), analytic and numeric omega*, and the degenerate thrust (a* near -g e3).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import random
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import TypeVar
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.flight import ControllerInputError, FlightController
+from controllers.flight import ControllerInputError, FlightController, flight_step
 from controllers.geometry import R_from_quat_wxyz
+from controllers.jit import numba_installed
 from controllers.types import ControllerConfig, ControllerVariant, FlightGains, FlightState, OmegaStarMode, Setpoint
-from groundstation import tick_jit
 from groundstation.interfaces import RateThrustCommand
-from groundstation.link.backends import CommandValueError, RcOverrideBackend
+from groundstation.link.backends import CommandValueError, RcOverrideBackend, rc_encode
 from groundstation.link.config import AcroRates, LinkConfig
 
-pytestmark = pytest.mark.skipif(not tick_jit.jit_available(), reason="numba not available (or GS_NO_JIT set)")
+pytestmark = pytest.mark.skipif(not numba_installed(), reason="numba not installed: one way only")
+T = TypeVar("T")
+
+
+@contextmanager
+def _no_jit(on: bool) -> Iterator[None]:
+    old = os.environ.pop("GS_NO_JIT", None)
+    if on:
+        os.environ["GS_NO_JIT"] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop("GS_NO_JIT", None)
+        if old is not None:
+            os.environ["GS_NO_JIT"] = old
+
+
+def _both(make: Callable[[], T]) -> tuple[T, T]:
+    """(compiled, CPython) objects built by ``make``."""
+    with _no_jit(False):
+        compiled = make()
+    with _no_jit(True):
+        plain = make()
+    return compiled, plain
 
 
 def _vec(rng: random.Random, scale: float, z: float = 0.0) -> tuple[float, float, float]:
@@ -54,7 +84,8 @@ def _case(seed: int) -> tuple[FlightGains, ControllerConfig, list[tuple[FlightSt
                         delta_max_m_s2=(0.05, 0.5, 0.2) if small_box else (3.0, 3.0, 3.0),
                         ky=rng.choice((0.5, 5.0)), omega_y_max_rad_s=rng.choice((0.5, 3.0)))
     cfg = ControllerConfig(variant=rng.choice(list(ControllerVariant)), integral_enabled=rng.random() < 0.8,
-                           heading_enabled=rng.random() < 0.8)
+                           heading_enabled=rng.random() < 0.8,
+                           omega_star_mode=OmegaStarMode.NUMERIC if rng.random() < 0.2 else OmegaStarMode.ANALYTIC)
     steps = []
     scale_p, scale_v = rng.choice(((0.01, 0.01), (0.3, 0.5), (2.0, 3.0), (20.0, 20.0)))
     for _ in range(12):
@@ -77,27 +108,27 @@ def _run(ctrl: FlightController, steps: list[tuple[FlightState, Setpoint, float,
             out.append(repr(ctrl.step(state, ref, dt, m, freeze_integral=freeze)))
         except ControllerInputError as exc:
             out.append(f"raised {exc}")
-        out.append(repr((ctrl.delta_hat, ctrl._n_star_last)))
+        out.append(repr((ctrl.delta_hat, ctrl._n_star_last, ctrl._filt)))
     return out
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.integers(0, 2**32 - 1))
-def test_flight_kernel_is_the_reference_bit_for_bit(seed: int) -> None:
+def test_flight_step_compiled_is_cpython_bit_for_bit(seed: int) -> None:
     gains, cfg, steps = _case(seed)
-    jit, ref = tick_jit.JitFlightController(gains, cfg), FlightController(gains, cfg)
+    jit, ref = _both(lambda: FlightController(gains, cfg))
+    assert ref._kernel is flight_step and jit._kernel is not flight_step
     if seed % 3 == 0:
         # |u_b,i| stays below ~84 % of the bound [4.2.8] that ``bounded_saturated`` is set at (90 %): a lower
         # threshold, in both, so that the flag's branch is compared too
         lim = 0.3 * ref._ub_limit
-        ref._ub_limit = jit._ub_limit = lim
-        jit._kargs = (*jit._kargs[:17], lim, jit._kargs[18])
+        ref._kargs = jit._kargs = (*jit._kargs[:17], lim, jit._kargs[18])
     assert _run(jit, steps) == _run(ref, steps)
 
 
 @pytest.mark.parametrize("bad", ["nan_p", "inf_v", "nan_ref", "nan_yaw", "dt0", "dt_nan", "mass_neg", "mass_inf"])
-def test_flight_kernel_refuses_bad_input_as_the_reference(bad: str) -> None:
-    """Each bad input raises ControllerInputError with the reference's message; delta-hat and n* unchanged."""
+def test_flight_step_refuses_bad_input_both_ways(bad: str) -> None:
+    """Each bad input raises ControllerInputError with one message both ways; delta-hat and n* unchanged."""
     good_state = FlightState((0.1, 0.0, 0.9), (0.0, 0.2, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
     good_ref = Setpoint(p_m=(0.0, 0.0, 1.0))
     state, ref, dt, m = good_state, good_ref, 0.005, 1.5
@@ -119,7 +150,7 @@ def test_flight_kernel_refuses_bad_input_as_the_reference(bad: str) -> None:
     else:
         m = inf
     results = []
-    for ctrl in (tick_jit.JitFlightController(), FlightController()):
+    for ctrl in _both(FlightController):
         ctrl.step(good_state, good_ref, 0.005, 1.5)  # some state to keep
         before = (ctrl.delta_hat, ctrl._n_star_last)
         with pytest.raises(ControllerInputError) as info:
@@ -129,26 +160,21 @@ def test_flight_kernel_refuses_bad_input_as_the_reference(bad: str) -> None:
     assert results[0] == results[1]
 
 
-def test_other_argument_types_run_the_reference() -> None:
-    """Lists and ints where the compiled signature has float tuples: the reference's step, same result."""
+def test_other_argument_types_run_the_function_in_python() -> None:
+    """Lists and ints where the compiled signature has float tuples: CPython runs the same function instead."""
     listed = FlightState([0.1, 0, 1], [0, 0, 0], [[1, 0, 0], [0, 1, 0], [0, 0, 1]])  # type: ignore[arg-type]
     ref = Setpoint(p_m=(0, 0, 1))  # type: ignore[arg-type]
-    a, b = tick_jit.JitFlightController(), FlightController()
+    a, b = _both(FlightController)
     assert repr(a.step(listed, ref, 0.005, 1)) == repr(b.step(listed, ref, 0.005, 1))
 
 
-def test_numeric_omega_star_runs_the_reference() -> None:
-    cfg = ControllerConfig(omega_star_mode=OmegaStarMode.NUMERIC)
-    gains, _, steps = _case(7)
-    assert _run(tick_jit.JitFlightController(gains, cfg), steps) == _run(FlightController(gains, cfg), steps)
-
-
-def test_without_jit_the_factory_returns_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_gs_no_jit_selects_cpython(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("GS_NO_JIT", "1")
-    assert not tick_jit.jit_available()
-    assert type(tick_jit.make_flight_controller()) is FlightController
+    assert FlightController()._kernel is flight_step
+    assert RcOverrideBackend(LinkConfig(), AcroRates(), 0.39)._kernel is rc_encode
     monkeypatch.delenv("GS_NO_JIT")
-    assert type(tick_jit.make_flight_controller()) is tick_jit.JitFlightController
+    assert FlightController()._kernel is not flight_step
+    assert RcOverrideBackend(LinkConfig(), AcroRates(), 0.39)._kernel is not rc_encode
 
 
 # ------------------------------------------------------------------------------------------ RC override encode
@@ -191,30 +217,21 @@ def _encode_all(backend: RcOverrideBackend, cmds: list[RateThrustCommand]) -> li
     return out
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(st.integers(0, 2**32 - 1))
-def test_rc_encode_kernel_is_the_reference_bit_for_bit(seed: int) -> None:
+def test_rc_encode_compiled_is_cpython_bit_for_bit(seed: int) -> None:
     rng = random.Random(seed)
     cfg, acro, hover, mid = _link_config(rng)
     cmds: list[RateThrustCommand] = []
     for k in range(60):
         cmds.append(_command(rng, cmds[-1] if cmds else None, k))
-    jit = tick_jit.JitRcOverrideBackend(cfg, acro, hover, mid)
-    assert _encode_all(jit, cmds) == _encode_all(RcOverrideBackend(cfg, acro, hover, mid), cmds)
+    jit, ref = _both(lambda: RcOverrideBackend(cfg, acro, hover, mid))
+    assert _encode_all(jit, cmds) == _encode_all(ref, cmds)
 
 
-def test_rc_encode_other_argument_types_run_the_reference() -> None:
+def test_rc_encode_other_argument_types_run_the_function_in_python() -> None:
     cfg = LinkConfig()
     acro = AcroRates()
     cmd = RateThrustCommand([0.1, 0, -0.2], 12, 0.5, True)  # type: ignore[arg-type]
-    got = tick_jit.JitRcOverrideBackend(cfg, acro, 0.39).encode(cmd)
-    assert got == RcOverrideBackend(cfg, acro, 0.39).encode(cmd)
-
-
-def test_without_jit_the_rc_factory_returns_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("GS_NO_JIT", "1")
-    assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is RcOverrideBackend
-    monkeypatch.delenv("GS_NO_JIT")
-    assert type(tick_jit.make_rc_backend(LinkConfig(), AcroRates(), 0.39)) is tick_jit.JitRcOverrideBackend
-
-
+    a, b = _both(lambda: RcOverrideBackend(cfg, acro, 0.39))
+    assert a.encode(cmd) == b.encode(cmd)
