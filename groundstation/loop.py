@@ -35,7 +35,7 @@ from pydantic import ValidationError
 
 from controllers._fastinit import fast_constructor
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
-from controllers.gains import GainError, check_reference, validate_gains
+from controllers.gains import GainError, check_reference
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
     GotoSpec,
@@ -47,10 +47,11 @@ from controllers.trajectory import (
     check_trajectory,
     takeoff,
 )
-from controllers.types import ControlOutput, FlightState, Setpoint, Vec3
+from controllers.types import ControllerConfig, ControlOutput, FlightGains, FlightState, Setpoint, Vec3
 from groundstation import commands_api as ca
 from groundstation.commands_api import CommandOutcome, CommandQueue, OutcomeStatus
 from groundstation.estimator import Estimator, VehicleEstimate
+from groundstation.gain_change import GainGovernor, GainSwitch, Verdict
 from groundstation.interfaces import (
     CommandReply,
     CommandResult,
@@ -142,7 +143,7 @@ _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 # a vehicle STATUSTEXT's severity (the link's "SEVERITY: text" prefix, MAV_SEVERITY names) -> the event's level
 _STATUSTEXT_LEVELS = {"EMERGENCY": EventLevel.ERROR, "ALERT": EventLevel.ERROR, "CRITICAL": EventLevel.ERROR,
                       "ERROR": EventLevel.ERROR, "WARNING": EventLevel.WARNING}
-_isfinite, _acos, _monotonic = math.isfinite, math.acos, time.monotonic
+_isfinite, _acos, _monotonic, _sqrt = math.isfinite, math.acos, time.monotonic, math.sqrt
 _make_sup_inputs = fast_constructor(SupervisorInputs, 11)
 
 
@@ -191,6 +192,8 @@ class ControlLoop:
         from groundstation.tick_jit import make_flight_controller, make_pose_guard
 
         self._ctrl = make_flight_controller(self._gains, self._ctrl_cfg)
+        # in-flight gain changes: bounds, ramp, watchdog, the fence hold's gains (groundstation/gain_change.py)
+        self._governor = GainGovernor(settings.gain_change, self._gains, self._ctrl_cfg)
         self._arm_angle = settings.vehicle.arm_angle_rad
         self._gripper_closed = False
         self._m_load = 0.0
@@ -513,6 +516,10 @@ class ControlLoop:
             if self._task.active:
                 self._step_task(now, est, com_p)
             cmd, out, ref = self._command(now, dt, est, com_p, com_v, decision.mode)
+            if out is not None or self._governor.changing:  # ramp steps, the watchdog (gain_change.py)
+                e = out.e_p_m if out is not None else None
+                self._gain_switch(self._governor.tick(now, None if e is None else
+                                                      _sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])))
         except Exception as exc:  # never a silent stop: log, count, failsafe, safe command
             log.exception("tick failed")
             self._tick_errors += 1
@@ -597,8 +604,10 @@ class ControlLoop:
         elif kind is ActionKind.HOLD_HERE:
             self._set_traj(Hold(here.p_m, here.yaw_rad), "hold", now)
         elif kind is ActionKind.HOLD_AT and point is not None:
+            self._gain_switch(self._governor.fence_hold())  # not the gains that may have caused the breach
             self._set_traj(build(GotoSpec(point, speed_m_s=0.3), here), "hold-at-fence", now)
         elif kind is ActionKind.LAND_AT and point is not None:
+            self._gain_switch(self._governor.fence_hold())
             to = build(GotoSpec(point, speed_m_s=0.3), here)
             self._set_traj(to, "fence-land", now)  # the land follows when the move ends (see _command)
             self._land_after_move = True
@@ -968,23 +977,41 @@ class ControlLoop:
                               f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
 
     def _on_set_controller(self, cmd: ca.SetGains | ca.SetControllerConfig, now: float) -> CommandOutcome:
+        """Bounds and conditions (422); in the air: no part switched off, the margin (409), then a ramp and the
+        watchdog (groundstation/gain_change.py)."""
         gains = cmd.gains if isinstance(cmd, ca.SetGains) else self._gains
         cfg = cmd.config if cmd.config is not None else self._ctrl_cfg
         a_max = self._traj.max_accel_m_s2() if self._traj is not None else 0.0
-        try:
-            validate_gains(gains, cfg, a_max)
-        except GainError as exc:
-            return CommandOutcome(OutcomeStatus.INVALID, str(exc), exc.condition)
+        d = self._governor.request(gains, cfg, self._sup.state in _AIRBORNE, a_max, now)
+        if d.verdict is Verdict.INVALID:
+            return CommandOutcome(OutcomeStatus.INVALID, d.message, d.field or "gains")
+        if d.verdict is Verdict.REFUSED:
+            return CommandOutcome(OutcomeStatus.REFUSED, d.message)
+        dh = self._ctrl.delta_hat
+        if d.verdict is Verdict.APPLY:
+            self._fly_gains(self._governor.gains, self._governor.config)
+            dh = self._ctrl.delta_hat
+        return CommandOutcome(OutcomeStatus.OK, f"{d.message} (delta-hat kept: {dh[0]:.3f}, {dh[1]:.3f}, "
+                              f"{dh[2]:.3f} m/s^2)")
+
+    def _fly_gains(self, gains: FlightGains, cfg: ControllerConfig) -> None:
+        """Fly ``gains``/``cfg`` from the next tick. In flight the integral carries the hover correction (battery
+        sag, thrust model, load): the new controller starts from the old delta-hat [5.1.10], clipped to the new
+        box, so nothing jumps."""
+        if (gains, cfg) == (self._gains, self._ctrl_cfg):
+            return
         from groundstation.tick_jit import make_flight_controller
 
-        new = make_flight_controller(gains, cfg, a_max)
-        # In flight the integral carries the hover correction (battery sag, thrust model, load): the new
-        # controller starts from the old delta-hat [5.1.10], clipped to the new box, so nothing jumps.
+        new = make_flight_controller(gains, cfg)
         new.reset_integral(self._ctrl.delta_hat)
-        dh = new.delta_hat
         self._gains, self._ctrl_cfg, self._ctrl = gains, cfg, new
-        return CommandOutcome(OutcomeStatus.OK, f"controller updated (delta-hat kept: {dh[0]:.3f}, {dh[1]:.3f}, "
-                              f"{dh[2]:.3f} m/s^2)")
+
+    def _gain_switch(self, sw: GainSwitch | None) -> None:
+        if sw is None:
+            return
+        self._fly_gains(sw.gains, sw.config)
+        if sw.event is not None:
+            self._event(EventLevel.WARNING if sw.warning else EventLevel.INFO, sw.event)
 
     def _on_reset_integral(self, cmd: ca.ResetIntegral, now: float) -> CommandOutcome:
         dh = self._ctrl.delta_hat
@@ -1231,6 +1258,9 @@ class ControlLoop:
         """Geofence and (4.2.36) refusals (TrajectoryError / GainError)."""
         check_trajectory(traj, self._fence, math.inf)
         check_reference(self._gains, self._ctrl_cfg, traj.max_accel_m_s2())
+        target = self._governor.target  # a gain ramp in progress: its end must allow the trajectory too
+        if target is not None:
+            check_reference(target[0], target[1], traj.max_accel_m_s2())
 
 
 __all__ = ["ControlLoop", "LockstepClock", "MonotonicClock", "RecorderLike"]

@@ -21,7 +21,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
-from controllers.gains import GainError, validate_gains
+from controllers.gains import GainError, check_gain_bounds, validate_gains
 from controllers.trajectory import Geofence
 from controllers.types import (
     ArmGeometry,
@@ -82,7 +82,9 @@ class VehicleProfile(_Frozen):
 
 
 class GainSettings(_Frozen):
-    """Flight-controller gains (spec §11.1 defaults) and structure; validated by ``controllers.gains``."""
+    """Flight-controller gains (spec §11.1 defaults) and structure; validated by ``controllers.gains``: every
+    gain finite and inside ``GAIN_BOUNDS`` (docs/runtime.md §Gains), then sigma~ <= 1, [4.2.36] and the
+    delta-hat box condition (end of ch. 5)."""
 
     kb: float = Field(0.5, description="bounded-law gain kb [4.2.26], 1/s")
     ks: float = Field(0.15, description="attitude gain ks [3.2.6]")
@@ -112,6 +114,7 @@ class GainSettings(_Frozen):
     def _valid(self) -> GainSettings:
         try:
             validate_gains(self.flight_gains(), self.controller_config())
+            check_gain_bounds(self.flight_gains())
         except GainError as exc:
             raise ValueError(str(exc)) from exc
         return self
@@ -194,6 +197,22 @@ class LoopSettings(_Frozen):
         return tuple(sorted(v))
 
 
+class GainChangeSettings(_Frozen):
+    """How ``PUT /controller`` changes gains in flight (groundstation/gain_change.py, docs/runtime.md §Gains)."""
+
+    ramp_s: float = Field(2.0, ge=0.1, le=30.0, description="in flight, new gains are reached by a ramp this long, s")
+    ramp_steps: int = Field(20, ge=1, le=1000, description="the ramp's steps (each a controller with gains part "
+                            "of the way; every step is checked against [4.2.36], the box and the margin)")
+    margin_m_s2: float = Field(0.5, ge=0.0, le=5.0, description="in flight, g - ||a*||max - sup ||u_b - delta-hat|| "
+                               "must be at least this for the new gains (and every ramp step), m/s^2")
+    watch_s: float = Field(5.0, ge=0.0, le=120.0, description="after the ramp, the watchdog watches the tracking "
+                           "error this long before the new gains count as accepted, s")
+    watch_error_m: float = Field(0.25, gt=0.0, le=5.0, description="the watchdog reverts the change when ||p - p*|| "
+                                 "exceeds its largest value in the second before the change by this, m")
+    baseline_s: float = Field(1.0, gt=0.0, le=10.0, description="the window before a change whose largest tracking "
+                              "error is the watchdog's baseline, s")
+
+
 class GeofenceAction(StrEnum):
     HOLD = "hold"  # hold at the nearest point inside the fence
     LAND = "land"  # land at the nearest point inside the fence
@@ -269,6 +288,7 @@ class Settings(BaseSettings):
 
     vehicle: VehicleProfile = VehicleProfile()
     gains: GainSettings = GainSettings()
+    gain_change: GainChangeSettings = GainChangeSettings()
     link: LinkConfig = LinkConfig()
     mocap: MocapConfig = MocapConfig()
     estimator: EstimatorConfig = EstimatorConfig()

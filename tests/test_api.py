@@ -64,7 +64,10 @@ def env(tmp_path: Path) -> Iterator[Env]:
     # tests are about the API (the mocap failsafe itself is tested in test_supervisor / test_closed_loop_sim)
     settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0},
                                     "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5],
-                                               "mocap_timeout_s": 0.5}})
+                                               "mocap_timeout_s": 0.5},
+                                    # the fake mocap does not move: the tracking error grows through a take-off,
+                                    # which the gain watchdog would take for the gain change's doing
+                                    "gain_change": {"watch_error_m": 5.0}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
     with TestClient(app) as client:
@@ -187,11 +190,16 @@ def test_controller_get_put(env: Env) -> None:
     assert r.status_code == 422 and "4.2.36" in json.dumps(r.json())
     env.wait_ticks()
     assert _key_state(env.state()) == before
-    r = env.c.put("/controller", json={**g, "kb": 0.45})  # a valid one applies in flight (delta-hat carried over)
-    assert r.status_code == 200 and "delta-hat kept" in r.json()["detail"]
-    env.wait_ticks()
+    r = env.c.put("/controller", json={**g, "kb": 0.45})  # bounded: the law cannot be switched in flight (409)
+    assert r.status_code == 409 and "land first" in r.json()["detail"]
+    # a valid one is ramped to in flight (delta-hat carried over; docs/runtime.md §Gains)
+    r = env.c.put("/controller", json={**g, "k1": 1.2, "variant": "pd"})
+    assert r.status_code == 200 and "ramping" in r.json()["detail"] and "delta-hat kept" in r.json()["detail"]
+    t_end = time.monotonic() + 10.0
+    while env.state()["gains"]["k1"] != 1.2 and time.monotonic() < t_end:
+        time.sleep(0.05)
     s = env.state()
-    assert s["gains"]["kb"] == 0.45 and s["supervisor"]["state"] == "flying", s["supervisor"]
+    assert s["gains"]["k1"] == 1.2 and s["supervisor"]["state"] == "flying", s["supervisor"]
 
 
 def test_trajectory_endpoint(env: Env) -> None:

@@ -397,7 +397,12 @@ def test_constructor_validates_gains() -> None:
         FlightController(FlightGains(kb=5.0))
     with pytest.raises(GainError, match="4.2.36"):
         FlightController(a_ref_max_m_s2=6.0)
-    FlightController(a_ref_max_m_s2=5.0)
+    # [4.2.36] alone allows ||a*|| < 5.31 m/s^2; with the default delta-hat box of 3 m/s^2 the end of ch. 5 asks
+    # sqrt(3) (1.5 + 3) = 7.79 < g - ||a*||max, so ||a*||max < 2.016 m/s^2 (issue 17 (c))
+    with pytest.raises(GainError, match="5.1-box"):
+        FlightController(a_ref_max_m_s2=5.0)
+    FlightController(a_ref_max_m_s2=2.0)
+    FlightController(FlightGains(delta_max_m_s2=(1.0, 1.0, 1.0)), a_ref_max_m_s2=5.0)  # a smaller box allows it
     # PD does not use the bounded-law conditions, but needs k1, k2 > 0
     FlightController(FlightGains(kb=5.0), ControllerConfig(variant=ControllerVariant.PD))
     with pytest.raises(GainError, match="k2"):

@@ -37,20 +37,23 @@ def test_gain_and_variant_change_in_flight_keeps_hovering() -> None:
             bad = await rig.call(ca.SetGains(replace(s0.gains, kb=5.0)))
             assert bad.status is ca.OutcomeStatus.INVALID and "4.2.36" in bad.detail
             assert rig.snap().gains == s0.gains
-            # a valid change of gains and of the variant, in flight
+            # the law cannot be switched in flight (409: land first; docs/runtime.md §Gains)
             new_gains = replace(s0.gains, kb=1.2, k_i=(2.0, 2.0, 2.5))
             out = await rig.call(ca.SetGains(new_gains, replace(s0.controller, variant=ControllerVariant.PD)))
-            assert out.ok, out
-            s1 = rig.snap()
-            assert s1.gains.kb == 1.2 and s1.controller.variant is ControllerVariant.PD
+            assert out.status is ca.OutcomeStatus.REFUSED and "land first" in out.detail, out
+            # a valid change of gains, in flight: ramped to (gain_change.ramp_s = 2 s), then watched
+            out = await rig.call(ca.SetGains(new_gains, s0.controller))
+            assert out.ok and "ramping" in out.detail, out
             errs.clear()
             await rig.run_until(lambda s: False, 0.1)
             s2 = rig.snap()
             assert s2.control is not None
+            assert s0.gains.kb < s2.gains.kb < 1.2, s2.gains.kb  # part of the way
             # delta-hat carried over (one tick of integration later), not restarted from zero
             assert math.dist(s2.control.delta_hat_m_s2, dh0) < 0.05, (s2.control.delta_hat_m_s2, dh0)
             await rig.run_until(lambda s: False, 6.0, on_snapshot=track)
             s3 = rig.snap()
+            assert s3.gains == new_gains
             assert s3.supervisor.state is SupervisorState.FLYING and s3.supervisor.failsafe.value == "none"
             assert errs and max(errs) < 0.10, max(errs)  # still hovering at the reference (no drop, no drift)
             assert s3.com is not None and abs(s3.com.p_m[2] - ALT_M) < 0.06
@@ -58,7 +61,8 @@ def test_gain_and_variant_change_in_flight_keeps_hovering() -> None:
             small = replace(s0.gains, delta_max_m_s2=(0.02, 0.02, 0.02))
             out = await rig.call(ca.SetGains(small, s0.controller))
             assert out.ok, out
-            await rig.run_until(lambda s: False, 0.05)
+            await rig.run_until(lambda s: False, 2.5)  # the ramp's end
+            assert rig.snap().gains == small
             dh = rig.snap().control.delta_hat_m_s2  # type: ignore[union-attr]
             assert all(abs(c) <= 0.02 + 1e-12 for c in dh), dh
 

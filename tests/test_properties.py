@@ -173,14 +173,18 @@ def test_gains_outside_their_bounds_are_refused(
     gains = FlightGains(kb=kb, k_tilde=k_tilde, c_tilde=c_tilde, ks=ks, kn=kn, k1=k1, k2=k2)
     config = ControllerConfig(variant=variant)
     used = [ks, kn] + ([k1, k2] if variant is ControllerVariant.PD else [kb, k_tilde, c_tilde])
-    valid = all(math.isfinite(x) and x > 0 for x in used)
+    # every field finite (used or not: nothing non-finite is stored), the used ones positive
+    valid = all(math.isfinite(x) for x in (kb, k_tilde, c_tilde, ks, kn, k1, k2)) and all(x > 0 for x in used)
     if valid and variant is ControllerVariant.BOUNDED:
         valid = k_tilde * c_tilde <= OMEGA_B and 3 * bounded_law_bound(kb, k_tilde, c_tilde) < 9.81 - a_max
+    if valid:  # the delta-hat box counted too (end of ch. 5): sup ||u_b - delta-hat|| < g - ||a*||max
+        ub = bounded_law_bound(kb, k_tilde, c_tilde) if variant is ControllerVariant.BOUNDED else 0.0
+        valid = math.sqrt(3.0) * (ub + 3.0) < 9.81 - a_max
     try:
         validate_gains(gains, config, a_max)
     except GainError as exc:
         assert not valid
-        assert exc.condition in {"finite", "positive", "sigma_tilde<=1", "4.2.36"}
+        assert exc.condition in {"finite", "positive", "sigma_tilde<=1", "4.2.36", "5.1-box"}
         assert exc.values  # the numbers are carried
         if exc.condition == "4.2.36":
             assert math.isclose(exc.values["lhs"], 3 * bounded_law_bound(kb, k_tilde, c_tilde))

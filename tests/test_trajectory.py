@@ -147,11 +147,12 @@ def test_geofence_refusal_names_axis_and_numbers() -> None:
 def test_4_2_36_refusal() -> None:
     gains = FlightGains()
     limit = max_reference_acceleration(gains)
-    assert limit == pytest.approx(9.81 - 3 * (0.5 + 0.5 * 0.5 + 1.5 * 0.5))
+    # the tighter of [4.2.36] (3 ub~ = 4.5) and the delta-hat box (sqrt(3) (ub~ + 3) = 7.79), end of ch. 5
+    assert limit == pytest.approx(9.81 - math.sqrt(3.0) * (0.5 + 0.5 * 0.5 + 1.5 * 0.5 + 3.0))
     fast = Circle((0.0, 0.0, 1.5), 1.0, math.sqrt(limit) * 1.01, 10.0)  # r w^2 just above the limit
     with pytest.raises(TrajectoryError, match=r"\(4\.2\.36\)"):
         check_trajectory(fast, Geofence((-3.0, -3.0, 0.0), (3.0, 3.0, 3.0)), limit)
-    with pytest.raises(GainError, match="4.2.36"):
+    with pytest.raises(GainError, match="5.1-box"):
         check_reference(gains, ControllerConfig(), fast.max_accel_m_s2())
     slow = Circle((0.0, 0.0, 1.5), 1.0, math.sqrt(limit) * 0.99, 10.0)
     check_trajectory(slow, Geofence((-3.0, -3.0, 0.0), (3.0, 3.0, 3.0)), limit)
