@@ -141,6 +141,8 @@ class ArmGeometry:
     length_m: float = 0.140  # l, joint to gripper tip
     delta_l_m: float = 0.055  # joint to arm CoM (0.055 closed, 0.050 open)
     delta_b_m: float = 0.01  # joint offset below the vehicle CoM, o = -delta_b e3
+    i_cm_kg_m2: float = 0.290 * 0.140**2 / 12.0  # I_cm: inertia about its own CoM, about the joint axis (body y);
+    # a slender link of m_l and l (4.74e-4 kg m^2, the simulator's link; spec "Manipulator controller")
 
 
 @dataclass(frozen=True, slots=True)

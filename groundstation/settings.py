@@ -49,6 +49,8 @@ class ArmSettings(_Frozen):
     length_m: float = Field(0.140, gt=0.0, description="joint to gripper tip l, m")
     delta_l_m: float = Field(0.055, gt=0.0, description="joint to arm CoM delta_l, m")
     delta_b_m: float = Field(0.01, ge=0.0, description="joint below the vehicle CoM delta_b, m")
+    i_cm_kg_m2: float = Field(0.290 * 0.140**2 / 12.0, ge=0.0, le=1.0, description="the link's inertia about its own "
+                              "CoM, about the joint axis, kg m^2 (the manipulator law, [7.1.16] exact form)")
 
 
 class BarSettings(_Frozen):
@@ -76,7 +78,7 @@ class VehicleProfile(_Frozen):
 
     def robot_model(self, arm_angle_rad: float, m_load_kg: float) -> RobotModel:
         arm = None if self.arm is None else ArmGeometry(self.arm.m_arm_kg, self.arm.length_m, self.arm.delta_l_m,
-                                                        self.arm.delta_b_m)
+                                                        self.arm.delta_b_m, self.arm.i_cm_kg_m2)
         bar = None if self.bar is None else FixedBar(self.bar.m_bar_kg, self.bar.length_m, self.bar.delta_b_m)
         return RobotModel(self.m_vehicle_kg, arm, bar, arm_angle_rad, m_load_kg, self.oblivious)
 

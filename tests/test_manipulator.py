@@ -41,8 +41,10 @@ def _rotated_away(rng: np.random.Generator, r_star: geo.Vec3, angle: float) -> g
 def _arm_model_rhs(
     r: geo.Vec3, w: geo.Vec3, tau: geo.Vec3, T: float, n: geo.Vec3, p: ManipulatorParams
 ) -> tuple[geo.Vec3, geo.Vec3]:
-    """[7.1.15]: r-dot = S(omega_l) r, omega_l-dot = (m_q + m_l)/(l d m_q m_l) (l m_l T S(r) n - tau)."""
-    k = (p.m_vehicle_kg + p.m_arm_kg) / (p.lever_m * p.d_m * p.m_vehicle_kg * p.m_arm_kg)
+    """[7.1.15] for a link with inertia: r-dot = S(omega_l) r, omega_l-dot = (l m_l T S(r) n - tau)/(mu l^2 + I_cm)
+    (the thesis's point mass: l = d, I_cm = 0, coefficient (m_q + m_l)/(d^2 m_q m_l))."""
+    mu = p.m_vehicle_kg * p.m_arm_kg / (p.m_vehicle_kg + p.m_arm_kg)
+    k = 1.0 / (mu * p.lever_m**2 + p.i_cm_kg_m2)
     drive = geo.sub(geo.scale(p.lever_m * p.m_arm_kg * T, geo.cross(r, n)), tau)
     return geo.cross(w, r), geo.scale(k, drive)
 
@@ -166,15 +168,16 @@ def _point_mass_arm_accel(r: geo.Vec3, T: float, n: geo.Vec3, tau_on_arm: geo.Ve
 
 def test_tau_on_the_physical_two_body_arm_gives_alpha_with_lever_d() -> None:
     """[7.1.16] on the physical model: the joint applies -tau (tau is the torque on the vehicle) and the arm's
-    angular acceleration is the actuated part of alpha, exactly, only with the lever l = d that
-    ``from_model`` uses. With l = the arm length (0.14 m, the former ``from_model``) the same check fails: the
-    thrust term over-compensates the pseudo-gravity torque by l/d ~ 2.5 (groundstation.sim.torque_arm)."""
+    angular acceleration is the actuated part of alpha, exactly, only with the lever l = d (the point mass's
+    special case of the exact law). With l = the arm length (0.14 m, a former ``from_model``) the same check fails:
+    the thrust term over-compensates the pseudo-gravity torque by l/d ~ 2.5 (groundstation.sim.torque_arm)."""
     rng = np.random.default_rng(5)
     for gamma in (0.0, 0.4, math.pi / 2, 2.5, math.pi):
         model = RobotModel(arm=ARM, arm_angle_rad=gamma)
-        p = ManipulatorParams.from_model(model)
         d = math.hypot(ARM.delta_l_m * math.cos(gamma), ARM.delta_b_m + ARM.delta_l_m * math.sin(gamma))
-        assert p.d_m == pytest.approx(d) and p.lever_m == pytest.approx(d)
+        real = ManipulatorParams.from_model(model)  # the real link: lever delta_l, I_cm (tests/test_manipulator_link)
+        assert real.d_m == pytest.approx(d) and real.lever_m == ARM.delta_l_m and real.i_cm_kg_m2 == ARM.i_cm_kg_m2
+        p = ManipulatorParams(model.m_vehicle_kg, ARM.m_arm_kg, d, d)  # the point mass at d: lever d, I_cm = 0
         wrong = ManipulatorParams(p.m_vehicle_kg, p.m_arm_kg, p.d_m, ARM.length_m)
         for _ in range(50):
             r, rs, n = _unit(rng), _unit(rng), _unit(rng)
@@ -191,10 +194,10 @@ def test_tau_on_the_physical_two_body_arm_gives_alpha_with_lever_d() -> None:
             wdot_bad = _point_mass_arm_accel(r, T, n, geo.scale(-1.0, bad.tau_Nm), wrong)
             b = bad.alpha_rad_s2
             b_perp = geo.sub(b, geo.scale(geo.dot(b, r), r))
-            # the wrong lever l: omega_l-dot - alpha = (1 - l/d) (m T/(m_q d) S(r) n - alpha_perp), the pseudo-gravity
-            # torque over-compensated and alpha scaled by l/d
+            # the wrong lever l: omega_l-dot - alpha = (1 - l/d) m T/(m_q d) S(r) n + (l^2/d^2 - 1) alpha_perp, the
+            # pseudo-gravity torque over-compensated and alpha scaled by l^2/d^2
             k = 1.0 - ARM.length_m / d
-            miss = geo.scale(k, geo.sub(geo.scale((p.m_vehicle_kg + p.m_arm_kg) * T / (p.m_vehicle_kg * d),
-                                                  geo.cross(r, n)), b_perp))
+            miss = geo.add(geo.scale(k * (p.m_vehicle_kg + p.m_arm_kg) * T / (p.m_vehicle_kg * d), geo.cross(r, n)),
+                           geo.scale((ARM.length_m / d) ** 2 - 1.0, b_perp))
             np.testing.assert_allclose(geo.sub(wdot_bad, b_perp), miss, atol=1e-9)
             assert k < -1.0 and geo.norm(miss) > 1.0  # far from alpha: l = arm length is not a physical lever

@@ -203,6 +203,11 @@ class ArmConfig:
     gripper_threshold_us: float = 1300.0
     grasp_tolerance_m: float = 0.04  # tip-site to load-centre distance below which closing grasps it
 
+    @property
+    def i_cm_kg_m2(self) -> float:
+        """The link's inertia about its CoM, about the joint axis: a slender rod of mass_kg and length_m, kg m^2."""
+        return self.mass_kg * self.length_m * self.length_m / 12.0
+
     def __post_init__(self) -> None:
         _positive("arm.mass_kg", self.mass_kg)
         _positive("arm.length_m", self.length_m)

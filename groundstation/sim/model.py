@@ -131,7 +131,7 @@ def build_mjcf(cfg: PhysicsConfig, loads: Sequence[LoadConfig], visual: bool = T
                          f'{vis}/>')
     if cfg.arm_kind is ArmKind.ARM:
         l_, r = arm.length_m, arm.radius_m
-        i_cm = arm.mass_kg * l_ * l_ / 12.0  # slender link about its CoM
+        i_cm = arm.i_cm_kg_m2  # slender link about its CoM
         lines += [
             f'      <body name="{ARM}" pos="{_f(0, 0, -arm.joint_offset_m)}">',
             f'        <joint name="{ARM_JOINT}" type="hinge" axis="0 1 0" range="0 {math.pi!r}" '

@@ -14,12 +14,13 @@ the MG995 position servo, ``TorqueArmPhysics`` turns that set-point into the ref
   ([8.2.3]-[8.2.6], [7.1.16]) and applies y_bᵀτ as ``ServoInputs.arm_torque_Nm`` (the physics' torque
   mode; clamped at the stall torque there). The gripper (RC7) passes through unchanged.
 
-Two readings of [7.1.16] this needs (checked in simulation: with the other readings the joint diverges):
-τ = l m_l T S(r̄) n − (l d m_q m_l/(m_q + m_l)) α is the torque the link exerts *on the vehicle* (the α term
-has the sign of a reaction: the link accelerates as α under −τ), so the joint applies −y_bᵀτ to the link;
-and l is the joint-to-link-CoM distance, i.e. d here (the α coefficient is then μ d², the inertia of a
-point mass at d with the reduced mass μ; with l = the 0.14 m arm length the thrust term over-compensates
-the pseudo-gravity torque m_l T d S(r̄) n by 2.5 times and the arm falls over like an inverted pendulum).
+The exact law for the simulator's link (``controllers.manipulator``, issue 17 (a), (b)): τ = δl m_l T S(j) n −
+(μ δl² + I_cm) α is the torque the link exerts *on the vehicle* (the α term has the sign of a reaction: the link
+accelerates as α under −τ), so the joint applies −y_bᵀτ to the link; δl is the joint-to-link-CoM distance (the
+gripper's state sets it), I_cm the link's own inertia, j the direction from the link's CoM to the joint, and a
+grasped load is part of the link (its mass, centre and inertia: ``ManipulatorParams.from_arm``). With l = the
+0.14 m arm length the thrust term over-compensates the pseudo-gravity torque by 2.5 times and the arm falls over
+like an inverted pendulum; with the point mass at d (μ d², lever d) the joint got ~56 % of α.
 
 It wraps a ``QuadArmPhysics`` and is given to ``SimVehicle(physics=...)``; ``stats`` records |e_r|.
 """
@@ -32,7 +33,13 @@ from typing import Any
 
 from controllers.com import arm_com_offset_b
 from controllers.geometry import R_from_quat_wxyz
-from controllers.manipulator import ManipulatorGains, ManipulatorParams, manipulator_step
+from controllers.manipulator import (
+    ManipulatorGains,
+    ManipulatorParams,
+    joint_direction,
+    link_with_load,
+    manipulator_step,
+)
 from controllers.types import ArmGeometry, Mat3, Vec3
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
@@ -72,8 +79,8 @@ class TorqueArmPhysics:
         self.wn = ref_bandwidth_rad_s
         self.n_ctrl = ctrl_period_steps
         a = cfg.arm
-        self._arm_closed = ArmGeometry(a.mass_kg, a.length_m, a.com_closed_m, a.joint_offset_m)
-        self._arm_open = ArmGeometry(a.mass_kg, a.length_m, a.com_open_m, a.joint_offset_m)
+        self._arm_closed = ArmGeometry(a.mass_kg, a.length_m, a.com_closed_m, a.joint_offset_m, a.i_cm_kg_m2)
+        self._arm_open = ArmGeometry(a.mass_kg, a.length_m, a.com_open_m, a.joint_offset_m, a.i_cm_kg_m2)
         st = inner.state()
         self._g_ref = st.arm_angle_rad  # gamma_r, its rate and acceleration (the shaped reference)
         self._gd_ref = 0.0
@@ -115,19 +122,21 @@ class TorqueArmPhysics:
         p, q, r = st.gyro_frd_rad_s
         omega = _mv(R, (p, -q, -r))  # world angular velocity of the vehicle, from the FRD gyro
         y_b = (R[0][1], R[1][1], R[2][1])
-        arm = self._arm_closed if st.gripper_closed else self._arm_open
+        m_load = self._load_mass.get(st.grasped_load or "", 0.0)
+        # the link with a grasped load (its mass, centre and inertia), issue 17 (b)
+        arm = link_with_load(self._arm_closed if st.gripper_closed else self._arm_open, m_load)
         r_bar = self._r_bar(R, arm, st.arm_angle_rad)
         r_star = self._r_bar(R, arm, self._g_ref)
         w_l = tuple(omega[i] + st.arm_rate_rad_s * y_b[i] for i in range(3))
         w_star = tuple(omega[i] + self._gd_ref * y_b[i] for i in range(3))
         wd_star = tuple(self._gdd_ref * y_b[i] for i in range(3))
-        m_load = self._load_mass.get(st.grasped_load or "", 0.0)
         m_total = self.config.carried_mass_kg() + m_load
         T = sum(st.motor_thrust_N) / m_total  # thrust acceleration, m/s^2
         ox, _, oz = arm_com_offset_b(arm, st.arm_angle_rad)
-        d = math.hypot(ox, oz)
-        prm = ManipulatorParams(self.config.airframe.mass_kg, arm.m_arm_kg, d, d)  # lever = d (see module doc)
-        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm)  # type: ignore[arg-type]
+        prm = ManipulatorParams(self.config.airframe.mass_kg, arm.m_arm_kg, math.hypot(ox, oz), arm.delta_l_m,
+                                arm.i_cm_kg_m2)  # the exact law (module doc)
+        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm,  # type: ignore[arg-type]
+                               joint_direction(R, st.arm_angle_rad))
         s = self.stats
         if s.recording:
             e = math.sqrt(sum(c * c for c in out.e_r))
