@@ -110,7 +110,8 @@ def ub_axis_bound(gains: FlightGains, config: ControllerConfig) -> float:
 def ub_minus_delta_sup(gains: FlightGains, config: ControllerConfig) -> float:
     """sup ||u_b - delta-hat|| = sqrt(sum_i (ub~ + delta_max_i)^2), m/s^2 (module doc, end of ch. 5)."""
     ub = ub_axis_bound(gains, config)
-    return math.sqrt(sum((ub + d) ** 2 for d in gains.delta_max_m_s2))
+    dx, dy, dz = gains.delta_max_m_s2
+    return math.hypot(ub + dx, ub + dy, ub + dz)  # no overflow (inf) for huge gains
 
 
 def bounded_condition_margin(gains: FlightGains, a_ref_max_m_s2: float) -> float:

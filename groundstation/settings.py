@@ -156,6 +156,13 @@ class GainRequest(GainSettings):
             want = {bool: "a JSON boolean (true/false)", float: "a JSON number"}.get(kind, "a string")
         if not ok:
             raise ValueError(f"{name} must be {want}, got {value!r}")
+        # a non-finite number (JSON's NaN / Infinity extensions) is refused by the float validation with the
+        # input shown as text: an error echoing the NaN itself could not be sent as JSON (a 500, issue 16 item 6)
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{value!r} (not a finite number)"
+        if isinstance(value, list | tuple) and any(isinstance(v, float) and not math.isfinite(v) for v in value):
+            return [f"{v!r} (not a finite number)" if isinstance(v, float) and not math.isfinite(v) else v
+                    for v in value]
         return value
 
 

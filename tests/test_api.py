@@ -202,6 +202,20 @@ def test_controller_get_put(env: Env) -> None:
     assert s["gains"]["k1"] == 1.2 and s["supervisor"]["state"] == "flying", s["supervisor"]
 
 
+def test_controller_non_finite_and_huge_gains_get_422_and_nothing_is_stored(env: Env) -> None:
+    """Issue 16 item 3: NaN, Infinity and 1e308 were accepted and stored on the ground (k1 = NaN: 200)."""
+    env.wait_state("ready")
+    g = env.c.get("/controller").json()
+    for key, val in (("kb", math.nan), ("k1", math.nan), ("kn", math.inf), ("ky", -math.inf), ("kn", 1e308),
+                     ("ks", 1e308), ("k_i", [1.5, math.nan, 2.0]), ("delta_max_m_s2", [3.0, 3.0, math.inf])):
+        body = json.dumps({**g, key: val})  # JSON's NaN / Infinity extensions, as a hostile client sends them
+        r = env.c.put("/controller", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 422, (key, val, r.status_code, r.text)
+        assert key in json.dumps(r.json()), r.text  # the error names the gain
+    env.wait_ticks()
+    assert env.c.get("/controller").json() == g
+
+
 def test_trajectory_endpoint(env: Env) -> None:
     env.wait_state("ready")
     r = env.c.post("/trajectory", json={"kind": "goto", "target_m": [0.5, 0.0, 1.0]})
