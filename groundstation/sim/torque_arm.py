@@ -135,7 +135,7 @@ class TorqueArmPhysics:
         ox, _, oz = arm_com_offset_b(arm, st.arm_angle_rad)
         prm = ManipulatorParams(self.config.airframe.mass_kg, arm.m_arm_kg, math.hypot(ox, oz), arm.delta_l_m,
                                 arm.i_cm_kg_m2)  # the exact law (module doc)
-        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm,  # type: ignore[arg-type]
+        out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm,
                                joint_direction(R, st.arm_angle_rad))
         s = self.stats
         if s.recording:

@@ -144,8 +144,8 @@ class ControllerPanel:
         except (ValidationError, ValueError) as exc:
             return f"⚠ {_first_error(exc)}"
         fg: FlightGains = gs.flight_gains()
-        return (f"σ~ = k~ c~ = {fg.k_tilde * fg.c_tilde:.3f} (≤ 1) · largest ||a*|| allowed by [4.2.36]: "
-                f"{max_reference_acceleration(fg):.2f} m/s²")
+        return (f"σ~ = k~ c~ = {fg.k_tilde * fg.c_tilde:.3f} (≤ 1) · largest ||a*|| allowed by [4.2.36] and the "
+                f"δ̂ box: {max_reference_acceleration(fg, gs.controller_config()):.2f} m/s²")
 
     def _update_bounds(self) -> None:
         set_text(self.bounds, self._bounds_text())

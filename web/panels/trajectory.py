@@ -145,7 +145,7 @@ class TrajectoryPanel:
         # an endless trajectory (a sequence ending in a hold) is drawn over PREVIEW_MAX_S
         horizon = min(traj.duration_s, PREVIEW_MAX_S) if math.isfinite(traj.duration_s) else PREVIEW_MAX_S
         pts = sample_path(traj, 0.0, horizon, n=1200)
-        a_lim = max_reference_acceleration(snap.gains)
+        a_lim = max_reference_acceleration(snap.gains, snap.controller)
         problems = ""
         try:
             tr.check_trajectory(traj, self.ctx.settings.safety.geofence(), a_lim)
