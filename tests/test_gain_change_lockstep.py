@@ -1,7 +1,8 @@
 """Gains and variant changed in flight (docs/runtime.md §Supervisor): the real runtime flying the fake vehicle in
 lockstep (groundstation/lockstep_harness.py, the lab) with the lab disturbances (battery sag, thrust-model
-mismatch, wind), so the integral delta-hat [5.1.10] carries a real hover correction. The new controller starts
-from the old delta-hat (clipped to its box): the vehicle keeps hovering across the change, with no altitude drop."""
+mismatch, wind), so the integral delta-hat [5.1.10] carries a real hover correction. The gains are ramped to
+(docs/runtime.md §Gains) and every step's controller starts from the old delta-hat (clipped to its box): the vehicle
+keeps hovering across the change, with no altitude drop. The law itself (bounded <-> PD) is not switched in flight."""
 
 from __future__ import annotations
 
