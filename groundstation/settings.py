@@ -21,7 +21,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
 
-from controllers.gains import GainError, validate_gains
+from controllers.gains import GainError, check_gain_bounds, validate_gains
 from controllers.trajectory import Geofence
 from controllers.types import (
     ArmGeometry,
@@ -50,6 +50,8 @@ class ArmSettings(_Frozen):
     length_m: float = Field(0.140, gt=0.0, description="joint to gripper tip l, m")
     delta_l_m: float = Field(0.055, gt=0.0, description="joint to arm CoM delta_l, m")
     delta_b_m: float = Field(0.01, ge=0.0, description="joint below the vehicle CoM delta_b, m")
+    i_cm_kg_m2: float = Field(0.290 * 0.140**2 / 12.0, ge=0.0, le=1.0, description="the link's inertia about its own "
+                              "CoM, about the joint axis, kg m^2 (the manipulator law, [7.1.16] exact form)")
 
 
 class BarSettings(_Frozen):
@@ -77,13 +79,15 @@ class VehicleProfile(_Frozen):
 
     def robot_model(self, arm_angle_rad: float, m_load_kg: float) -> RobotModel:
         arm = None if self.arm is None else ArmGeometry(self.arm.m_arm_kg, self.arm.length_m, self.arm.delta_l_m,
-                                                        self.arm.delta_b_m)
+                                                        self.arm.delta_b_m, self.arm.i_cm_kg_m2)
         bar = None if self.bar is None else FixedBar(self.bar.m_bar_kg, self.bar.length_m, self.bar.delta_b_m)
         return RobotModel(self.m_vehicle_kg, arm, bar, arm_angle_rad, m_load_kg, self.oblivious)
 
 
 class GainSettings(_Frozen):
-    """Flight-controller gains (spec §11.1 defaults) and structure; validated by ``controllers.gains``."""
+    """Flight-controller gains (spec §11.1 defaults) and structure; validated by ``controllers.gains``: every
+    gain finite and inside ``GAIN_BOUNDS`` (docs/runtime.md §Gains), then sigma~ <= 1, [4.2.36] and the
+    delta-hat box condition (end of ch. 5)."""
 
     kb: float = Field(0.5, description="bounded-law gain kb [4.2.26], 1/s")
     ks: float = Field(0.15, description="attitude gain ks [3.2.6]")
@@ -113,6 +117,7 @@ class GainSettings(_Frozen):
     def _valid(self) -> GainSettings:
         try:
             validate_gains(self.flight_gains(), self.controller_config())
+            check_gain_bounds(self.flight_gains())
         except GainError as exc:
             raise ValueError(str(exc)) from exc
         return self
@@ -152,6 +157,13 @@ class GainRequest(GainSettings):
             want = {bool: "a JSON boolean (true/false)", float: "a JSON number"}.get(kind, "a string")
         if not ok:
             raise ValueError(f"{name} must be {want}, got {value!r}")
+        # a non-finite number (JSON's NaN / Infinity extensions) is refused by the float validation with the
+        # input shown as text: an error echoing the NaN itself could not be sent as JSON (a 500, issue 16 item 6)
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{value!r} (not a finite number)"
+        if isinstance(value, list | tuple) and any(isinstance(v, float) and not math.isfinite(v) for v in value):
+            return [f"{v!r} (not a finite number)" if isinstance(v, float) and not math.isfinite(v) else v
+                    for v in value]
         return value
 
 
@@ -217,6 +229,22 @@ class LoopSettings(_Frozen):
         if len(set(v)) != len(v):
             raise ValueError("loop.cpus: a CPU is listed twice")
         return tuple(sorted(v))
+
+
+class GainChangeSettings(_Frozen):
+    """How ``PUT /controller`` changes gains in flight (groundstation/gain_change.py, docs/runtime.md §Gains)."""
+
+    ramp_s: float = Field(2.0, ge=0.1, le=30.0, description="in flight, new gains are reached by a ramp this long, s")
+    ramp_steps: int = Field(20, ge=1, le=1000, description="the ramp's steps (each a controller with gains part "
+                            "of the way; every step is checked against [4.2.36], the box and the margin)")
+    margin_m_s2: float = Field(0.5, ge=0.0, le=5.0, description="in flight, g - ||a*||max - sup ||u_b - delta-hat|| "
+                               "must be at least this for the new gains (and every ramp step), m/s^2")
+    watch_s: float = Field(5.0, ge=0.0, le=120.0, description="after the ramp, the watchdog watches the tracking "
+                           "error this long before the new gains count as accepted, s")
+    watch_error_m: float = Field(0.25, gt=0.0, le=5.0, description="the watchdog reverts the change when ||p - p*|| "
+                                 "exceeds its largest value in the second before the change by this, m")
+    baseline_s: float = Field(1.0, gt=0.0, le=10.0, description="the window before a change whose largest tracking "
+                              "error is the watchdog's baseline, s")
 
 
 class GeofenceAction(StrEnum):
@@ -294,6 +322,7 @@ class Settings(BaseSettings):
 
     vehicle: VehicleProfile = VehicleProfile()
     gains: GainSettings = GainSettings()
+    gain_change: GainChangeSettings = GainChangeSettings()
     link: LinkConfig = LinkConfig()
     mocap: MocapConfig = MocapConfig()
     estimator: EstimatorConfig = EstimatorConfig()

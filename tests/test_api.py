@@ -64,7 +64,10 @@ def env(tmp_path: Path) -> Iterator[Env]:
     # tests are about the API (the mocap failsafe itself is tested in test_supervisor / test_closed_loop_sim)
     settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 100.0},
                                     "safety": {"fence_lower_m": [-2, -2, -0.5], "fence_upper_m": [2, 2, 2.5],
-                                               "mocap_timeout_s": 0.5}})
+                                               "mocap_timeout_s": 0.5},
+                                    # the fake mocap does not move: the tracking error grows through a take-off,
+                                    # which the gain watchdog would take for the gain change's doing
+                                    "gain_change": {"watch_error_m": 5.0}})
     link, mocap = FakeLink(), FakeMocap(rate_hz=100.0)
     app = create_app(lambda: build_runtime(settings, link=link, mocap=mocap))
     with api_client(app) as client:
@@ -187,11 +190,30 @@ def test_controller_get_put(env: Env) -> None:
     assert r.status_code == 422 and "4.2.36" in json.dumps(r.json())
     env.wait_ticks()
     assert _key_state(env.state()) == before
-    r = env.c.put("/controller", json={**g, "kb": 0.45})  # a valid one applies in flight (delta-hat carried over)
-    assert r.status_code == 200 and "delta-hat kept" in r.json()["detail"]
-    env.wait_ticks()
+    r = env.c.put("/controller", json={**g, "kb": 0.45})  # bounded: the law cannot be switched in flight (409)
+    assert r.status_code == 409 and "land first" in r.json()["detail"]
+    # a valid one is ramped to in flight (delta-hat carried over; docs/runtime.md §Gains)
+    r = env.c.put("/controller", json={**g, "k1": 1.2, "variant": "pd"})
+    assert r.status_code == 200 and "ramping" in r.json()["detail"] and "delta-hat kept" in r.json()["detail"]
+    t_end = time.monotonic() + 10.0
+    while env.state()["gains"]["k1"] != 1.2 and time.monotonic() < t_end:
+        time.sleep(0.05)
     s = env.state()
-    assert s["gains"]["kb"] == 0.45 and s["supervisor"]["state"] == "flying", s["supervisor"]
+    assert s["gains"]["k1"] == 1.2 and s["supervisor"]["state"] == "flying", s["supervisor"]
+
+
+def test_controller_non_finite_and_huge_gains_get_422_and_nothing_is_stored(env: Env) -> None:
+    """Issue 16 item 3: NaN, Infinity and 1e308 were accepted and stored on the ground (k1 = NaN: 200)."""
+    env.wait_state("ready")
+    g = env.c.get("/controller").json()
+    for key, val in (("kb", math.nan), ("k1", math.nan), ("kn", math.inf), ("ky", -math.inf), ("kn", 1e308),
+                     ("ks", 1e308), ("k_i", [1.5, math.nan, 2.0]), ("delta_max_m_s2", [3.0, 3.0, math.inf])):
+        body = json.dumps({**g, key: val})  # JSON's NaN / Infinity extensions, as a hostile client sends them
+        r = env.c.put("/controller", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 422, (key, val, r.status_code, r.text)
+        assert key in json.dumps(r.json()), r.text  # the error names the gain
+    env.wait_ticks()
+    assert env.c.get("/controller").json() == g
 
 
 def test_trajectory_endpoint(env: Env) -> None:
