@@ -175,9 +175,9 @@ def test_the_scheduling_granted_is_reported_and_an_unprivileged_run_drops_root(
     out = summary(r)
     assert out["load_sched"] == sched["summary"] and out["load_sched_fifo_priority"] == 10.0
     assert out["load_sched_cpus"] == "1" and out["load_sched_cpu_latency_held"] == 1.0
-    monkeypatch.setattr(load.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
     assert unprivileged_command(["python", "-m", "x"], tmp_path) == (["python", "-m", "x"], None)
-    monkeypatch.setattr(load.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(os, "geteuid", lambda: 0)
     monkeypatch.setattr(load, "_copy_numba_cache", lambda target: None)
     cmd, env = unprivileged_command(["python", "-m", "x"], tmp_path)
     monkeypatch.undo()
