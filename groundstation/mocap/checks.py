@@ -26,7 +26,8 @@ class Verdict(StrEnum):
 class FrameChecker:
     """Classifies each incoming frame and keeps the statistics of ``MocapStats``.
 
-    * rate: accepted frames over the last ``rate_window_s`` of **mocap** time;
+    * rate: accepted frames over the last ``rate_window_s`` of **mocap** time; 0 once no frame has arrived for a
+      whole window (arrival clock), so a dead stream never shows the rate it had before it stopped;
     * latency: mean (arrival - capture) over the last 100 frames when the clocks are comparable;
       otherwise ``latency_excess_ms``: the latest (arrival - capture) above the smallest seen in the
       window (network / processing delay on top of the best case; the clock offset cancels);
@@ -102,6 +103,8 @@ class FrameChecker:
     def stats(self, now_arrival_s: float | None = None) -> MocapStats:
         w = self._t_window
         rate = (len(w) - 1) / (w[-1] - w[0]) if len(w) >= 2 and w[-1] > w[0] else 0.0
+        if now_arrival_s is not None and now_arrival_s - self._last_arrival > self.rate_window_s:
+            rate = 0.0  # nothing arrived for a whole window: the window's old rate is not the stream's rate now
         lat = math.nan
         excess = math.nan
         if self._offsets:

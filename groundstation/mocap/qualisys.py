@@ -5,11 +5,20 @@
 rotation is nine floats column by column (body -> world), untracked bodies are NaN; the QTM world
 is z-up (its L-frame calibration) and taken as ENU per ``MocapConfig.up_axis``. Capture times are
 QTM's ``timestamp`` (microseconds on the QTM clock), never the arrival time.
+
+Reconnection: after the first connection (``start``, which raises ``MocapConnectError`` if QTM cannot be reached),
+a supervising task keeps the stream alive. When QTM closes the connection (a QTM restart, a new measurement) or
+goes silent for ``silence_timeout_s`` with the TCP connection still open (a hung QTM), the source drops the
+connection and reconnects with exponential backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``),
+fetches the 6DOF body names again (they may have changed) and resumes streaming. ``stats()`` meanwhile shows the
+outage: ``age_s`` grows and ``rate_hz`` falls to 0 (``FrameChecker.stats``); ``reconnects`` counts the
+connections made after the first, ``connected`` says whether one is up now.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import time
@@ -79,10 +88,18 @@ class QualisysSource:
     name = "qualisys"
 
     def __init__(self, cfg: MocapConfig, arrival_clock: Callable[[], float] = time.monotonic,
-                 connect_timeout_s: float = 5.0) -> None:
+                 connect_timeout_s: float = 5.0, backoff_initial_s: float = 0.5, backoff_max_s: float = 10.0,
+                 silence_timeout_s: float = 3.0) -> None:
         self.cfg = cfg
         self._clock = arrival_clock
         self._timeout = connect_timeout_s
+        self._backoff0 = backoff_initial_s
+        self._backoff_max = max(backoff_initial_s, backoff_max_s)
+        self._silence_s = silence_timeout_s
+        self._supervisor: asyncio.Task[None] | None = None
+        self._last_packet_s = -math.inf  # arrival clock of the latest packet of any kind, s
+        self.reconnects = 0  # connections made after the first (QTM restarts, network outages)
+        self.last_error = ""  # why the latest connection attempt or connection failed ("" : none)
         self._bodies = BodyTable(cfg)
         self.checker = FrameChecker(cfg.stale_timeout_s, cfg.clocks_comparable)
         self._conn: Any = None
@@ -92,10 +109,15 @@ class QualisysSource:
         self.connected = False
 
     async def start(self, on_frame: Callable[[MocapFrame], None]) -> None:
+        self._on_frame = on_frame
+        await self._connect()
+        self._supervisor = asyncio.get_running_loop().create_task(self._keep_alive(), name="qtm-reconnect")
+
+    async def _connect(self) -> None:
+        """One connection: connect, read the 6DOF body names, start streaming (``MocapConnectError`` if any fails)."""
         import qtm_rt  # lazy: only this source needs it
 
         host, port = parse_host_port(self.cfg.address, QTM_PORT)
-        self._on_frame = on_frame
         try:
             conn = await asyncio.wait_for(
                 qtm_rt.connect(host, port=port, version=QTM_PROTOCOL_VERSION, timeout=self._timeout,
@@ -116,17 +138,62 @@ class QualisysSource:
             missing = [b.name for b in self.cfg.bodies if b.name not in self._names]
             if missing:
                 log.warning("QTM has no 6DOF body named %s (it has %s)", missing, self._names)
+            self._last_packet_s = self._clock()  # the silence watchdog counts from the start of the stream
             await conn.stream_frames(frames="allframes", components=["6d"], on_packet=self.handle_packet)
         except Exception as exc:
             conn.disconnect()
             self.connected = False
+            self._conn = None
             raise MocapConnectError(f"QTM at {host}:{port}: {exc!r}") from exc
+
+    async def _keep_alive(self) -> None:
+        """Watch the connection; reconnect with exponential backoff when QTM closed it or went silent."""
+        backoff = self._backoff0
+        while True:
+            await asyncio.sleep(min(0.2, self._backoff0))
+            if self.connected and self._clock() - self._last_packet_s > self._silence_s:
+                self.last_error = f"no data from QTM for {self._clock() - self._last_packet_s:.1f} s"
+                log.warning("QTM: %s: dropping the connection, reconnecting in %.1f s", self.last_error, backoff)
+                self._drop()
+                await asyncio.sleep(backoff)  # a QTM that accepts but never streams is not retried in a tight loop
+                backoff = min(2.0 * backoff, self._backoff_max)
+            if self.connected:
+                if self.checker.frames and self._clock() - self._last_packet_s < self._silence_s:
+                    backoff = self._backoff0  # streaming again
+                continue
+            self._drop()
+            try:
+                await self._connect()
+            except MocapConnectError as exc:
+                self.last_error = str(exc)
+                log.warning("QTM reconnect failed (next try in %.1f s): %s", backoff, exc)
+                await asyncio.sleep(backoff)
+                backoff = min(2.0 * backoff, self._backoff_max)
+                continue
+            self.reconnects += 1
+            self.last_error = ""
+            log.warning("QTM reconnected (reconnect %d)", self.reconnects)
+
+    def _drop(self) -> None:
+        conn, self._conn = self._conn, None
+        self.connected = False
+        if conn is not None:
+            try:
+                conn.disconnect()
+            except Exception as exc:
+                log.debug("QTM disconnect: %r", exc)
 
     def _on_disconnect(self, exc: Exception | None) -> None:
         self.connected = False
+        self.last_error = f"QTM disconnected: {exc!r}"
         log.warning("QTM disconnected: %r", exc)
 
     async def stop(self) -> None:
+        task, self._supervisor = self._supervisor, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
         if self._conn is not None:
             try:
                 if self.connected:
@@ -147,6 +214,7 @@ class QualisysSource:
     def handle_packet(self, packet: Any) -> MocapFrame | None:
         """One QTM data packet (``qtm_rt.QRTPacket``) -> checked ``MocapFrame`` delivered to ``on_frame``."""
         t_arrival = self._clock()
+        self._last_packet_s = t_arrival
         try:
             t_mocap = packet.timestamp * 1e-6  # QTM timestamp: microseconds
             frame_raw = int(packet.framenumber)
