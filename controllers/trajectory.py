@@ -583,6 +583,19 @@ def thesis_sequence(start: Setpoint, leg_s: float = 30.0, smooth: bool = True, m
     return Sequence(tuple(legs))
 
 
+def motion_s(traj: Trajectory) -> float:
+    """How long ``traj`` moves before it only holds for ever: its duration when finite; for a sequence ending in
+    an endless hold (``thesis_sequence``, a takeoff, a planner), the legs before that hold; inf for a trajectory
+    that never settles (an endless circle)."""
+    if math.isfinite(traj.duration_s):
+        return traj.duration_s
+    if isinstance(traj, Hold):
+        return 0.0
+    if isinstance(traj, Sequence):
+        return sum(leg.duration_s for leg in traj.legs[:-1]) + motion_s(traj.legs[-1])
+    return math.inf
+
+
 def parse_planner(text: str) -> tuple[LegSpec, ...]:
     """Parse the old GUI planner: one ``time: command`` per line (``#`` comments, blank lines ignored).
 
@@ -666,5 +679,5 @@ __all__ = [
     "ZERO3", "Circle", "CircleSpec", "Geofence", "GotoSpec", "Hold", "HoldSpec", "LandSpec", "LegSpec",
     "MinJerk", "PlannerTextSpec", "Sequence", "SequenceSpec", "TakeoffSpec", "ThesisSequenceSpec",
     "Trajectory", "TrajectoryError", "TrajectorySpec", "build", "check_trajectory", "end_of", "land",
-    "parse_planner", "takeoff", "thesis_sequence",
+    "motion_s", "parse_planner", "takeoff", "thesis_sequence",
 ]

@@ -33,6 +33,7 @@ from typing import Protocol
 
 from pydantic import ValidationError
 
+from controllers import trajectory as tr
 from controllers._fastinit import fast_constructor
 from controllers.com import com_from_vehicle, end_effector_from_vehicle, total_mass, validate_model
 from controllers.gains import GainError, check_reference, validate_gains
@@ -45,6 +46,7 @@ from controllers.trajectory import (
     TrajectoryError,
     build,
     check_trajectory,
+    motion_s,
     takeoff,
 )
 from controllers.types import ControlOutput, FlightState, Setpoint, Vec3
@@ -137,6 +139,29 @@ def _vehicle_refusal(rep: CommandReply) -> CommandOutcome:
     return CommandOutcome(status, f"vehicle: {rep.result} {rep.detail}".strip())
 
 
+# ArduCopter's flight-mode names (pymavlink's mode_mapping_acm, which only the MAVLink module imports;
+# tests/test_api.py checks the two agree): a name outside them is an invalid request, not an unsafe one.
+ARDUCOPTER_MODE_NAMES = frozenset((
+    "ACRO", "ALT_HOLD", "AUTO", "AUTOROTATE", "AUTOTUNE", "AUTO_RTL", "AVOID_ADSB", "BRAKE", "CIRCLE", "DRIFT", "FLIP",
+    "FLOWHOLD", "FOLLOW", "GUIDED", "GUIDED_NOGPS", "LAND", "LOITER", "OF_LOITER", "POSHOLD", "POSITION", "RATE_ACRO",
+    "RTL", "SMART_RTL", "SPORT", "STABILIZE", "SYSTEMID", "THROW", "TURTLE", "ZIGZAG"))
+# a trajectory spec's name in the snapshot and replies: the REST ``kind`` that requests it (was the class name
+# lower-cased: "thesissequence", "plannertext")
+_SPEC_KINDS: dict[type, str] = {
+    tr.HoldSpec: "hold", tr.GotoSpec: "goto", tr.CircleSpec: "circle", tr.TakeoffSpec: "takeoff",
+    tr.LandSpec: "land", tr.ThesisSequenceSpec: "thesis_sequence", tr.SequenceSpec: "sequence",
+    tr.PlannerTextSpec: "planner"}
+
+
+def length_text(traj: Trajectory) -> str:
+    """The trajectory's length for an operator: "156.0 s", "156.0 s, then holds" (ends in an endless hold),
+    "endless" (never settles); never "inf s"."""
+    d, m = traj.duration_s, motion_s(traj)
+    if math.isfinite(d):
+        return f"{d:.1f} s"
+    return f"{m:.1f} s, then holds" if math.isfinite(m) else "endless"
+
+
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
 _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 # a vehicle STATUSTEXT's severity (the link's "SEVERITY: text" prefix, MAV_SEVERITY names) -> the event's level
@@ -203,6 +228,7 @@ class ControlLoop:
         self._traj: Trajectory | None = None
         self._traj_name = "none"
         self._traj_t0 = 0.0
+        self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
         self._traj_amax = 0.0  # self._traj.max_accel_m_s2(), m/s^2
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
         self._blind: BlindLander | None = None
@@ -641,6 +667,7 @@ class ControlLoop:
 
     def _set_traj(self, traj: Trajectory, name: str, now: float) -> None:
         self._traj, self._traj_name, self._traj_t0 = traj, name, now
+        self._traj_motion_s = motion_s(traj)
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
 
@@ -726,7 +753,7 @@ class ControlLoop:
                     p_eef = end_effector_from_vehicle(est.p_m, est.v_m_s, est.R_wb, est.omega_rad_s, self._model)[0]
         traj = self._traj
         tv = (TrajectoryView(self._traj_name, now - self._traj_t0, traj.duration_s, self._traj_amax,
-                             self._path_preview(traj, now - self._traj_t0))
+                             self._path_preview(traj, now - self._traj_t0), self._traj_motion_s)
               if traj is not None else TrajectoryView())
         snap = Snapshot(
             seq=self._seq, t_s=now, supervisor=self._sup.view, vehicle=vehicle, com=com, p_eef_m=p_eef,
@@ -810,7 +837,13 @@ class ControlLoop:
         (log.warning if level is not EventLevel.INFO else log.info)("%s", text)
 
     def _add_event(self, e: Event) -> None:
-        self._events.append(e)
+        """The log is append-only (readers, e.g. the dashboard's ``new_events``, rely on it) and in time order: an
+        event stamped earlier than the newest (a supervisor event stamped with its tick's start, drained after an
+        event the loop logged later in that tick) takes the newest's time: the difference is within one tick."""
+        ev = self._events
+        if ev and e.t_s < ev[-1].t_s:
+            e = Event(ev[-1].t_s, e.level, e.text)
+        ev.append(e)
         self._events_view = None  # the snapshot's tuple is rebuilt at the next publish
 
     def _events_tuple(self) -> tuple[Event, ...]:
@@ -906,6 +939,9 @@ class ControlLoop:
         if not mode.isidentifier():
             return CommandOutcome(OutcomeStatus.INVALID, f"mode must be an ArduCopter mode name, got {cmd.mode!r}",
                                   "mode")
+        if mode not in ARDUCOPTER_MODE_NAMES:  # invalid wherever the vehicle is (422), checked before "unsafe" (409)
+            return CommandOutcome(OutcomeStatus.INVALID, f"unknown ArduCopter mode {cmd.mode!r}; known: "
+                                  f"{', '.join(sorted(ARDUCOPTER_MODE_NAMES))}", "mode")
         if self._sup.state in (SupervisorState.FLYING, SupervisorState.LANDING) and mode != "ACRO" \
                 and self._s.link.backend.value == "rc_override":
             return CommandOutcome(OutcomeStatus.REFUSED,
@@ -961,10 +997,10 @@ class ControlLoop:
             self._check(traj)
         except (TrajectoryError, GainError) as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), "trajectory")
-        self._set_traj(traj, type(cmd.spec).__name__.removesuffix("Spec").lower(), now)
+        self._set_traj(traj, _SPEC_KINDS.get(type(cmd.spec), type(cmd.spec).__name__), now)
         self._task.cancel(now, "operator trajectory")  # the operator took over from the task
         self._drain_task_events()
-        return CommandOutcome(OutcomeStatus.OK, f"{self._traj_name}: {traj.duration_s:.1f} s, "
+        return CommandOutcome(OutcomeStatus.OK, f"{self._traj_name}: {length_text(traj)}, "
                               f"max |a*| {traj.max_accel_m_s2():.2f} m/s^2")
 
     def _on_set_controller(self, cmd: ca.SetGains | ca.SetControllerConfig, now: float) -> CommandOutcome:

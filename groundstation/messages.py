@@ -57,7 +57,9 @@ class MocapStats:
 
     frames: int = 0
     rate_hz: float = 0.0  # from mocap timestamps, over the last ~1 s
-    latency_ms: float = float("nan")  # arrival - capture, when the clocks are comparable (NaN: unknown)
+    # arrival - capture, mean of the last 100 frames; only when ``clocks_comparable`` (otherwise NaN, served as
+    # null: the capture clock is the mocap system's own, so arrival - capture holds an unknown clock offset)
+    latency_ms: float = float("nan")
     bad_packets: int = 0  # malformed / wrong magic / bad CRC
     duplicates: int = 0
     out_of_order: int = 0
@@ -66,3 +68,5 @@ class MocapStats:
     # valid even when the clocks are not comparable (their offset cancels). NaN: no frame yet.
     latency_excess_ms: float = float("nan")
     age_s: float = float("inf")  # arrival-clock time since the latest accepted frame (inf: none yet)
+    clocks_comparable: bool = False  # capture times are on this host's clock (mocap.clocks_comparable): latency_ms
+    #                                  is measured; False: only latency_excess_ms is (why latency_ms is null)

@@ -62,7 +62,8 @@ class SupervisorView:
     reason: str = "no vehicle heartbeat yet"  # why the supervisor is in this state
     failsafe: Failsafe = Failsafe.NONE
     failsafe_reason: str = ""
-    since_s: float = 0.0  # loop clock when the state was entered, s
+    entered_t_s: float = 0.0  # loop clock (the snapshot's t_s clock) when the state was entered, s; the time in
+    #                           the state is ``Snapshot.t_s - entered_t_s`` (was ``since_s``, a time stamp)
     preflight_ok: bool = False
     preflight_problems: tuple[str, ...] = ()
     grounded: bool = False  # 'flying' but standing on the ground (e.g. sank onto it): see Supervisor._check_grounded
@@ -121,6 +122,8 @@ class TrajectoryView:
     duration_s: float = 0.0  # inf: endless
     max_accel_m_s2: float = 0.0
     preview: PathPreview = field(default_factory=PathPreview)  # the reference path ahead
+    motion_s: float = 0.0  # time it moves before it only holds (= duration_s when finite; thesis_sequence: its
+    #                        legs before the final endless hold; inf: never settles), s
 
 
 class BodyRoleView(StrEnum):

@@ -499,9 +499,9 @@ class Supervisor:
         if v.state is state and v.reason == reason:
             return
         if v.state is not state:
-            self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}")
+            self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}", t_s)
             self._contact_t0_s = None  # a spool-down belongs to one landing
-            self._view = replace(v, state=state, reason=reason, since_s=t_s, grounded=False)
+            self._view = replace(v, state=state, reason=reason, entered_t_s=t_s, grounded=False)
             self._grounded_since_s = None
         else:
             self._view = replace(v, reason=reason)
@@ -518,8 +518,9 @@ class Supervisor:
     def _act(self, kind: ActionKind, reason: str, point_m: Vec3 | None = None) -> None:
         self._pending.append(Action(kind, reason, point_m))
 
-    def _event(self, level: EventLevel, text: str) -> None:
-        self._events.append(Event(self._t, level, text))
+    def _event(self, level: EventLevel, text: str, t_s: float | None = None) -> None:
+        """``t_s``: when it happened (a command handler's time, later than the last tick's); default the tick's."""
+        self._events.append(Event(self._t if t_s is None else max(self._t, t_s), level, text))
 
     def _decision(self) -> Decision:
         if not self._pending and not self._events:  # the usual tick: nothing happened

@@ -154,11 +154,22 @@ def test_mode(env: Env) -> None:
     env.wait_state("ready")
     assert env.c.post("/mode", json={"mode": "STABILIZE"}).status_code == 200 and env.link.mode == "STABILIZE"
     assert env.c.post("/mode", json={"mode": ""}).status_code == 422
-    assert env.c.post("/mode", json={"mode": "NOPE"}).status_code == 409  # the fake vehicle denies it
+    r = env.c.post("/mode", json={"mode": "NOPE"})  # not an ArduCopter mode: invalid (422), never sent
+    assert r.status_code == 422 and "unknown ArduCopter mode" in r.text and "mode NOPE" not in env.link.calls
     assert env.c.post("/mode", json={"mode": "ACRO"}).status_code == 200
     env.fly()
     r = env.c.post("/mode", json={"mode": "STABILIZE"})
     assert r.status_code == 409 and "ACRO" in r.json()["detail"] and env.link.mode == "ACRO"
+    r = env.c.post("/mode", json={"mode": "NOPE"})  # issue 18: in the air an unknown mode was 409 "unsafe"
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["body", "mode"] and "unknown ArduCopter mode" in r.text
+
+
+def test_loop_mode_names_are_the_mavlink_modules() -> None:
+    from groundstation.link.mavlink import ARDUCOPTER_MODES
+    from groundstation.loop import ARDUCOPTER_MODE_NAMES
+
+    assert frozenset(ARDUCOPTER_MODES) == ARDUCOPTER_MODE_NAMES
 
 
 def test_controller_get_put(env: Env) -> None:
@@ -230,7 +241,11 @@ def test_trajectory_endpoint(env: Env) -> None:
         assert r.status_code == 200, (body, r.text)
         env.wait_ticks()
     s = env.state()
-    assert s["trajectory"]["name"] == "thesissequence" and math.isfinite(s["reference"]["p_m"][2])
+    # issue 18: the name was "thesissequence" (the spec's class name) and the reply said "inf s"
+    assert s["trajectory"]["name"] == "thesis_sequence" and math.isfinite(s["reference"]["p_m"][2])
+    assert s["trajectory"]["duration_s"] is None  # endless (inf -> null): it holds at the end for ever
+    assert s["trajectory"]["motion_s"] == pytest.approx(5 * 30.0)  # 4 legs of 30 s and the return move of 30 s
+    assert r.json()["detail"].startswith("thesis_sequence: 150.0 s, then holds") and "inf" not in r.json()["detail"]
     r = env.c.post("/trajectory", json={"kind": "land"})
     assert r.status_code == 200
 
@@ -305,3 +320,23 @@ def test_shutdown_lands_and_disarms_a_flying_vehicle(tmp_path: Path) -> None:
     assert not link.armed
     assert link.calls.index("disarm") < link.calls.index("stop")
     assert link.released >= 1
+
+
+def test_events_in_time_order_state_entry_time_and_latency_basis(env: Env) -> None:
+    """Issue 18: events came out of time order (a supervisor event of the last tick drained after a command's
+    event), ``since_s`` was a time stamp under a duration's name; ``clocks_comparable`` says why ``latency_ms`` may
+    be null (tests/test_mocap_qualisys_reconnect.py has the FrameChecker's side)."""
+    env.fly()
+    for body in ({"kind": "goto", "target_m": [0.5, 0.0, 1.5], "speed_m_s": 0.5}, {"kind": "hold"},
+                 {"kind": "land"}):
+        assert env.c.post("/trajectory", json=body).status_code == 200
+        assert env.c.post("/arm").status_code == 409  # refusals are events too
+    env.wait_ticks(5)
+    s = env.state()
+    ts = [e["t_s"] for e in s["events"]]
+    assert len(ts) >= 5 and ts == sorted(ts), s["events"]
+    sup = s["supervisor"]
+    assert "since_s" not in sup and sup["entered_t_s"] <= s["t_s"]
+    entered = [e for e in s["events"] if f"-> {sup['state']}" in e["text"]]
+    assert entered and entered[-1]["t_s"] == pytest.approx(sup["entered_t_s"])
+    assert env.c.get("/mocap").json()["stats"]["clocks_comparable"] is False

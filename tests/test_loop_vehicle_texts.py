@@ -63,3 +63,22 @@ def test_a_burst_larger_than_the_buffer_says_how_many_were_not_shown() -> None:
     assert texts[1:] == [f"vehicle: INFO: boot {k}" for k in range(30, 80)]
     _publish(loop, link, 0.02)  # nothing new: nothing again
     assert len([t for _, t in seen if t.startswith("vehicle: ")]) == 51
+
+
+def test_events_stay_in_time_order_when_a_tick_event_is_drained_after_a_later_one() -> None:
+    """Issue 18: events came out of time order. The supervisor stamps its events with the tick's start; the loop
+    stamps its own (a vehicle text, a command's outcome) when it logs them, later in the tick, and drained the
+    supervisor's after them. The log stays append-only (the dashboard's ``new_events`` relies on that)."""
+    link = FakeLink()
+    loop, _ = _loop(link)
+    t_tick = loop._clock.now_s()
+    link.texts += ["WARNING: later in the tick"]
+    _publish(loop, link, t_tick)  # the vehicle text is logged at now_s() > t_tick
+    loop._sup._t = t_tick
+    loop._sup._event(EventLevel.WARNING, "failsafe stamped at the tick's start")
+    loop._drain_sup_events()
+    _publish(loop, link, t_tick)
+    ev = loop.latest().events
+    assert [e.text for e in ev[-2:]] == ["vehicle: WARNING: later in the tick", "failsafe stamped at the tick's start"]
+    ts = [e.t_s for e in ev]
+    assert ts == sorted(ts), ev

@@ -106,3 +106,15 @@ def test_rate_is_zero_once_nothing_arrived_for_a_whole_window() -> None:
     assert c.stats(100.995).rate_hz == __import__("pytest").approx(100.0)
     st = c.stats(145.0)  # 44 s later
     assert st.rate_hz == 0.0 and st.age_s > 44.0
+
+
+def test_latency_ms_is_null_only_with_a_reason_beside_it() -> None:
+    """Issue 18: ``latency_ms`` was null next to a numeric ``latency_excess_ms`` with nothing saying why."""
+    own = FrameChecker(stale_timeout_s=0.5, clocks_comparable=False)
+    same = FrameChecker(stale_timeout_s=0.5, clocks_comparable=True)
+    for k in range(10):
+        own.check(k, 0.01 * k, 500.0 + 0.01 * k + 0.002)
+        same.check(k, 0.01 * k, 0.01 * k + 0.002)
+    a, b = own.stats(500.1), same.stats(0.1)
+    assert not a.clocks_comparable and a.latency_ms != a.latency_ms and a.latency_excess_ms == 0.0
+    assert b.clocks_comparable and abs(b.latency_ms - 2.0) < 1e-6

@@ -68,8 +68,8 @@ def test_operator_flies_the_fake_vehicle_from_the_browser(tmp_path: Path) -> Non
                 assert page.wait_click("Preview")
                 assert page.wait_text("preview thesis_sequence", 10.0), page.text()[:3000]
                 assert page.wait_click("Send trajectory")
-                assert page.wait_text("active: thesissequence", 10.0), _why(page, rth, dash)
-                assert rth.latest().trajectory.name == "thesissequence"
+                assert page.wait_text("active: thesis_sequence", 10.0), _why(page, rth, dash)
+                assert rth.latest().trajectory.name == "thesis_sequence"
                 # climbing towards the first §11.1 point (0, 0, 2)
                 assert rth.wait_for(lambda s: s.com is not None and s.com.p_m[2] > 1.2, 20.0), rth.latest().com
                 page.screenshot(ARTIFACTS / "dashboard_trajectory.png")

@@ -114,4 +114,4 @@ class FrameChecker:
         age = math.inf if now_arrival_s is None or self.frames == 0 else now_arrival_s - self._last_arrival
         return MocapStats(frames=self.frames, rate_hz=rate, latency_ms=lat, bad_packets=self.bad_packets,
                           duplicates=self.duplicates, out_of_order=self.out_of_order, stale=self.stale,
-                          latency_excess_ms=excess, age_s=age)
+                          latency_excess_ms=excess, age_s=age, clocks_comparable=self.clocks_comparable)

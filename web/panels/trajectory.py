@@ -151,7 +151,7 @@ class TrajectoryPanel:
             tr.check_trajectory(traj, self.ctx.settings.safety.geofence(), a_lim)
         except (tr.TrajectoryError, ValueError) as exc:
             problems = f"  \n⚠ would be refused: {exc}"
-        dur = f"{traj.duration_s:.1f} s" if math.isfinite(traj.duration_s) else "endless"
+        dur = _length(traj.duration_s, tr.motion_s(traj))
         return traj, pts, (f"preview **{self.kind.value}**: {dur}, max ||a*|| {traj.max_accel_m_s2():.2f} m/s² "
                            f"(limit {a_lim:.2f}){problems}")
 
@@ -212,5 +212,12 @@ class TrajectoryPanel:
 
     def refresh(self, snap: Snapshot) -> None:
         t = snap.trajectory
-        dur = f"{t.duration_s:.1f} s" if math.isfinite(t.duration_s) else "endless"
+        dur = _length(t.duration_s, t.motion_s)
         set_text(self.status, f"active: **{t.name}** · {t.t_s:.1f} s of {dur} · max ||a*|| {t.max_accel_m_s2:.2f} m/s²")
+
+
+def _length(duration_s: float, motion_s: float) -> str:
+    """"156.0 s", "156.0 s, then holds" (a sequence ending in an endless hold, e.g. the §11.1 preset), "endless"."""
+    if math.isfinite(duration_s):
+        return f"{duration_s:.1f} s"
+    return f"{motion_s:.1f} s, then holds" if math.isfinite(motion_s) else "endless"
