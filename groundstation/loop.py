@@ -162,6 +162,22 @@ def length_text(traj: Trajectory) -> str:
     return f"{m:.1f} s, then holds" if math.isfinite(m) else "endless"
 
 
+def _activity(name: str, traj: Trajectory, settled: bool) -> str:
+    """What a flying vehicle is doing, for the status line and refusals (it said "taking off" all flight)."""
+    m = motion_s(traj)
+    if not math.isfinite(m):
+        return f"flying {name} (endless)"
+    end = traj.sample(m).p_m
+    at = f"({end[0]:.2f}, {end[1]:.2f}, {end[2]:.2f}) m"
+    if name == "takeoff":
+        return f"hovering at {end[2]:.2f} m (take-off done)" if settled else f"taking off to {end[2]:.2f} m"
+    if name in ("hold", "hold-at-fence"):
+        return f"holding at {at}" if settled or not math.isfinite(traj.duration_s) else f"moving to {at}"
+    if settled:
+        return f"holding at {at} ({name} done)"
+    return f"flying {name} ({length_text(traj)})"
+
+
 _AIRBORNE = frozenset((SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING))
 _ARMED_STATES = _AIRBORNE | {SupervisorState.LANDED}
 # a vehicle STATUSTEXT's severity (the link's "SEVERITY: text" prefix, MAV_SEVERITY names) -> the event's level
@@ -229,6 +245,7 @@ class ControlLoop:
         self._traj_name = "none"
         self._traj_t0 = 0.0
         self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
+        self._traj_settled = False  # the status line says the trajectory's motion is over
         self._traj_amax = 0.0  # self._traj.max_accel_m_s2(), m/s^2
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
         self._blind: BlindLander | None = None
@@ -670,6 +687,8 @@ class ControlLoop:
         self._traj_motion_s = motion_s(traj)
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
+        self._traj_settled = False
+        self._sup.set_activity(_activity(name, traj, settled=False), now)  # the status line (flying only)
 
     def _command(self, now: float, dt: float, est: VehicleEstimate | None, com_p: Vec3 | None, com_v: Vec3 | None,
                  mode: ControlMode) -> tuple[RateThrustCommand | None, ControlOutput | None, Setpoint | None]:
@@ -693,6 +712,9 @@ class ControlLoop:
         if self._land_after_move and t_traj >= self._traj.duration_s:
             self._set_traj(self._landing(self._here(now)), "land", now)
             t_traj = 0.0
+        if not self._traj_settled and t_traj >= self._traj_motion_s:  # it only holds from now on: say so
+            self._traj_settled = True
+            self._sup.set_activity(_activity(self._traj_name, self._traj, settled=True), now)
         ref = self._traj.sample(t_traj)
         # the integral is frozen while standing at the take-off height with the reference near it (before lift-off),
         # not anywhere below it (after a take-off from a table, flying lower than the table top), and not while

@@ -178,6 +178,13 @@ class Supervisor:
         self._set(_S.FLYING, "taking off", t_s)
         self._mode = ControlMode.TRACK
 
+    def set_activity(self, reason: str, t_s: float) -> None:
+        """While flying, the reason says what the vehicle does ("flying thesis_sequence (150.0 s, then holds)",
+        "hovering at 2.00 m"): the status line and the refusals said "taking off" for the whole flight. Only the
+        reason changes (no event, no state change); ignored in any other state."""
+        if self._view.state is _S.FLYING and not self._view.grounded:
+            self._set(_S.FLYING, reason, t_s)
+
     def request_trajectory(self) -> str | None:
         if self.state is not _S.FLYING:
             return f"trajectories need state 'flying', now '{self.state}'"

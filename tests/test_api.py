@@ -340,3 +340,28 @@ def test_events_in_time_order_state_entry_time_and_latency_basis(env: Env) -> No
     entered = [e for e in s["events"] if f"-> {sup['state']}" in e["text"]]
     assert entered and entered[-1]["t_s"] == pytest.approx(sup["entered_t_s"])
     assert env.c.get("/mocap").json()["stats"]["clocks_comparable"] is False
+
+
+def test_status_says_what_the_vehicle_does_not_taking_off_all_flight(env: Env) -> None:
+    """Issue 18: the status line (the supervisor's reason, shown by the dashboard) and refusals said "taking off"
+    for the whole flight."""
+    env.fly()
+    assert env.state()["supervisor"]["reason"].startswith("taking off")
+    x, y, z = env.state()["reference"]["p_m"]
+    r = env.c.post("/trajectory", json={"kind": "goto", "target_m": [x + 0.1, y, z], "duration_s": 1.0})
+    assert r.status_code == 200, r.text
+    env.wait_ticks()
+    sup = env.state()["supervisor"]
+    assert sup["state"] == "flying" and sup["reason"] == "flying goto (1.0 s)", sup
+    r = env.c.post("/arm")
+    assert r.status_code == 409 and "flying goto" in r.json()["detail"] and "taking off" not in r.json()["detail"]
+    t_end = time.monotonic() + 5.0
+    while "goto done" not in env.state()["supervisor"]["reason"] and time.monotonic() < t_end:
+        time.sleep(0.02)
+    assert env.state()["supervisor"]["reason"] == f"holding at ({x + 0.1:.2f}, {y:.2f}, {z:.2f}) m (goto done)"
+    assert env.c.post("/trajectory", json={"kind": "thesis_sequence", "leg_s": 30}).status_code == 200
+    env.wait_ticks()
+    assert env.state()["supervisor"]["reason"] == "flying thesis_sequence (150.0 s, then holds)"
+    assert env.c.post("/land").status_code == 200
+    env.wait_ticks()
+    assert env.state()["supervisor"]["state"] == "landing"
