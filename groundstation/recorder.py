@@ -36,7 +36,9 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+from groundstation.plot_scale import display_scale
 from groundstation.snapshot import RecorderStatus, Snapshot
 
 _NAN = float("nan")
@@ -222,8 +224,8 @@ class PlotTrace:
 
 
 def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: list[tuple[float, float, float]],
-         title: str) -> None:
-    """Position vs reference per axis (thesis Fig. 11.1 style), PNG via Agg."""
+         title: str) -> Any:
+    """Position vs reference per axis (thesis Fig. 11.1 style), PNG via Agg; returns the matplotlib Figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -232,14 +234,18 @@ def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: lis
     fig = Figure(figsize=(9, 7), dpi=100)
     axes = fig.subplots(3, 1, sharex=True)
     for i, ax in enumerate(axes):
-        ax.plot(t, [q[i] for q in p], label=f"{'xyz'[i]} (CoM)", lw=1.2)
-        ax.plot(t, [q[i] for q in r], "--", label=f"{'xyz'[i]}* (reference)", lw=1.0)
-        ax.set_ylabel(f"{'xyz'[i]} [m]")
+        pi, ri = [q[i] for q in p], [q[i] for q in r]
+        sc = display_scale(pi + ri, "m", "xyz"[i])  # small ranges: an offset and mm/um, said in the label
+        ax.plot(t, [sc.apply(v) for v in pi], label=f"{'xyz'[i]} (CoM)", lw=1.2)
+        ax.plot(t, [sc.apply(v) for v in ri], "--", label=f"{'xyz'[i]}* (reference)", lw=1.0)
+        ax.yaxis.get_major_formatter().set_useOffset(False)  # the offset is ours, in the label
+        ax.set_ylabel(sc.note if sc.note else f"{'xyz'[i]} [m]", fontsize=9 if sc.note else None)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title)
     fig.savefig(path)
+    return fig
 
 
 def list_recordings(data_dir: Path) -> list[Path]:

@@ -22,6 +22,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from groundstation.plot_scale import display_scale
 from groundstation.snapshot import Snapshot
 
 NAN = math.nan
@@ -155,6 +156,21 @@ def plot_data(history: PlotHistory, spec: PlotSpec, arr: np.ndarray | None = Non
     return (t.astype(np.float32), *[arr[:, COL[c]].astype(np.float32) for c in spec.columns])
 
 
+def plot_data_scaled(history: PlotHistory, spec: PlotSpec, arr: np.ndarray | None = None,
+                     max_points: int = MAX_POINTS) -> tuple[tuple[np.ndarray, ...], str]:
+    """``plot_data`` made readable on a small range (``groundstation.plot_scale``): the series shifted by an
+    offset and scaled to mm/um..., with the title saying so (the browser's tick labels, at most 3 decimals,
+    read "0 0 0 0" on a range of micrometres)."""
+    data = plot_data(history, spec, arr, max_points)
+    ys = np.concatenate([np.asarray(d, np.float64) for d in data[1:]])
+    sc = display_scale(ys[np.isfinite(ys)].tolist(), spec.unit, spec.title.split(":")[0] if ":" in spec.title
+                       else "values")
+    if not sc.note:
+        return data, spec.title
+    shifted = tuple(((np.asarray(d, np.float64) - sc.offset) * sc.factor).astype(np.float32) for d in data[1:])
+    return (data[0], *shifted), f"{spec.title} · shown: {sc.note}"
+
+
 class LivePlots:
     """The uPlot widgets in a GUI folder; ``refresh`` redraws every plot from the history."""
 
@@ -174,4 +190,7 @@ class LivePlots:
     def refresh(self) -> None:
         arr = self.history.array()
         for spec, h in zip(PLOTS, self.handles, strict=True):
-            h.data = plot_data(self.history, spec, arr)
+            data, title = plot_data_scaled(self.history, spec, arr)
+            h.data = data
+            if h.title != title:  # only when it changes (each assignment is a message to every browser)
+                h.title = title
