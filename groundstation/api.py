@@ -564,14 +564,29 @@ def run_server(settings: Settings, make_runtime: Callable[[], Runtime], dashboar
 
     def on_signal() -> None:
         hits["n"] += 1
-        if hits["n"] == 1:
-            say("stopping: landing and disarming first (Ctrl-C twice more to force)")
-            server.should_exit = True
+        if hits["n"] == 1:  # land with REST and the dashboard still up, then stop (groundstation/shutdown.py)
+            asyncio.get_running_loop().create_task(_land_then_exit(), name="gs-land-before-exit")
         elif hits["n"] >= 3:
             say("forced exit")
             server.force_exit = True
             for task in asyncio.all_tasks():
                 task.cancel()
+
+    async def _land_then_exit() -> None:
+        from groundstation.shutdown import land_before_exit, needs_landing
+
+        rt = getattr(app.state, "runtime", None)
+        try:
+            if rt is not None and needs_landing(rt.loop.latest()):
+                say("stopping: landing and disarming first; the dashboard and REST stay up until the vehicle is "
+                    "disarmed (Ctrl-C twice more to force)")
+                cmds = AuditedCommands(rt.commands, app.state.audit, "shutdown (Ctrl-C)")
+                if await land_before_exit(rt.loop.latest, cmds, say=say):
+                    say("vehicle disarmed: stopping")
+            else:
+                say("stopping (the vehicle is disarmed)")
+        finally:
+            server.should_exit = True
 
     async def main() -> None:
         aloop = asyncio.get_running_loop()

@@ -233,6 +233,7 @@ def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None
     link = FakeLink()
     lines: list[str] = []
     steps: dict[str, object] = {}
+    after: list[str] = []  # the states REST served after the Ctrl-C
 
     def drive(base: str) -> None:
         try:
@@ -243,8 +244,18 @@ def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None
                 steps["arm"] = c.post("/arm").status_code
                 steps["takeoff"] = c.post("/takeoff", json={"altitude_m": 1.0}).status_code
                 steps["state"] = c.get("/state").json()["supervisor"]["state"]
-        finally:
+                os.kill(os.getpid(), signal.SIGINT)
+                # REST stays up while the vehicle lands (issue 18: it closed at once, the dashboard before landing)
+                t_end = time.monotonic() + 30.0
+                while time.monotonic() < t_end:
+                    try:
+                        after.append(c.get("/state").json()["supervisor"]["state"])
+                    except httpx.HTTPError:
+                        break
+                    time.sleep(0.05)
+        except BaseException:
             os.kill(os.getpid(), signal.SIGINT)
+            raise
 
     def banner(line: str) -> None:
         lines.append(line)
@@ -258,6 +269,30 @@ def test_ctrl_c_lands_and_disarms_a_flying_vehicle_first(tmp_path: Path) -> None
     assert any("landing and disarming first" in ln for ln in lines), lines
     assert link.calls.index("arm") < link.calls.index("disarm") and not link.armed, link.calls
     assert link.calls[-1] == "stop" and link.released >= 1
+    assert "landing" in after, after  # REST was watched during the landing
+    # and the server stopped only once the vehicle was disarmed (the landed -> disarmed steps take < 1 poll)
+    assert any("vehicle disarmed: stopping" in ln for ln in lines), lines
+
+
+def test_ctrl_c_on_the_ground_disarmed_does_not_claim_a_landing(tmp_path: Path) -> None:
+    """Issue 18: "landing and disarming first" was printed even with the vehicle disarmed on the ground."""
+    from groundstation.api import run_server
+
+    settings = load_settings(None, {"data_dir": str(tmp_path), "loop": {"rate_hz": 50.0}, "api": {"port": 0}})
+    link = FakeLink()
+    lines: list[str] = []
+
+    def banner(line: str) -> None:
+        lines.append(line)
+        if line.startswith("REST:"):
+            threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+
+    rc = run_server(settings, lambda: build_runtime(settings, link=link, mocap=FakeMocap(rate_hz=100.0)),
+                    dashboard=False, banner=banner)
+    assert rc == 0, lines
+    assert not any("landing" in ln for ln in lines), lines
+    assert any("stopping (the vehicle is disarmed)" in ln for ln in lines), lines
+    assert "arm" not in link.calls and "disarm" not in link.calls
 
 
 def test_an_exception_in_a_tick_on_the_loop_thread_becomes_a_failsafe(tmp_path: Path) -> None:
