@@ -223,7 +223,8 @@ class ControlLoop:
         # (measured here): the long guard only with loop.cpu_latency_us
         # (the runtime corrects the default with ``set_cpu_latency_held`` once it knows whether the request was held)
         self._guard_s = self._guard_for(settings.loop.cpu_latency_us is not None)
-        self._sup = Supervisor(settings.safety)
+        self._sup = Supervisor(settings.safety, f"no vehicle heartbeat: waiting for the {settings.link.vehicle_name} "
+                                                f"({settings.link.url})")
         self._fence = settings.safety.geofence()
         self._gains = settings.gains.flight_gains()
         self._ctrl_cfg = settings.gains.controller_config()

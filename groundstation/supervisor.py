@@ -98,15 +98,17 @@ class Decision:
 class Supervisor:
     """The state machine (memory: state, failsafe latch, timers)."""
 
-    def __init__(self, safety: SafetySettings) -> None:
+    def __init__(self, safety: SafetySettings, no_heartbeat_reason: str = "no vehicle heartbeat") -> None:
+        """``no_heartbeat_reason``: the 'disconnected' reason (the loop names the vehicle and its address)."""
         self._cfg = safety
+        self._no_heartbeat = no_heartbeat_reason
         self._fence = Geofence(safety.fence_lower_m, safety.fence_upper_m)
         # the box with the margin, precomputed (``Geofence.contains(p, margin)``: lower - margin <= p <= upper + margin)
         m = safety.fence_margin_m
         self._outer_lo_m: Vec3 = (self._fence.lower_m[0] - m, self._fence.lower_m[1] - m, self._fence.lower_m[2] - m)
         self._outer_hi_m: Vec3 = (self._fence.upper_m[0] + m, self._fence.upper_m[1] + m, self._fence.upper_m[2] + m)
         self._quiet: dict[ControlMode, Decision] = {}  # the action- and event-free Decision per mode (frozen: shared)
-        self._view = SupervisorView()
+        self._view = SupervisorView(reason=no_heartbeat_reason)
         self._mode = ControlMode.OFF
         self._t = 0.0
         self._armed_at_s = -math.inf
@@ -240,7 +242,7 @@ class Supervisor:
         if st not in _ARMED_STATES:
             self._mode = ControlMode.OFF
             if not inp.link_connected:
-                self._set(_S.DISCONNECTED, "no vehicle heartbeat", inp.t_s)
+                self._set(_S.DISCONNECTED, self._no_heartbeat, inp.t_s)
             elif not mocap_fresh:
                 age = "never" if math.isinf(inp.mocap_age_s) else f"{inp.mocap_age_s * 1e3:.0f} ms old"
                 self._set(_S.CONNECTED, f"mocap not fresh ({age})", inp.t_s)

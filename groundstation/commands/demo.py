@@ -73,6 +73,81 @@ def run_fake_vehicle(mavlink_port: int, mocap_port: int, mocap_rate_hz: float, s
         vehicle.close()
 
 
+def startup_t0() -> float:
+    """Wall-clock time the start-up began: ``scripts/run.sh``'s start (``GS_STARTUP_T0``, epoch s), else now."""
+    import os
+
+    try:
+        t0 = float(os.environ.get("GS_STARTUP_T0", ""))
+    except ValueError:
+        return time.time()
+    return t0 if 0.0 < t0 <= time.time() else time.time()
+
+
+class StartupSteps:
+    """The start-up's steps on the console, each with the time since ``t0`` ("[ 12.3 s] ..."); ``say`` prints."""
+
+    def __init__(self, t0: float, say: Any = None) -> None:
+        self.t0 = t0
+        self._say = say or (lambda line: print(line, flush=True))
+
+    def __call__(self, text: str) -> None:
+        self._say(f"[{time.time() - self.t0:6.1f} s] {text}")
+
+
+def waiting_text(snap: Any) -> tuple[str, bool]:
+    """(what the start-up is waiting for, ready) from a snapshot: the vehicle's heartbeat, then mocap and the
+    estimator, then the preflight; ready once the supervisor says so."""
+    from groundstation.snapshot import SupervisorState
+
+    sup = snap.supervisor
+    st = sup.state
+    if snap.seq == 0:
+        return "waiting for the control loop's first tick (its process is starting)", False
+    if st is SupervisorState.READY:
+        return "ready: the vehicle can be armed", True
+    if st is SupervisorState.DISCONNECTED:
+        return f"waiting for the simulated vehicle's heartbeat ({sup.reason})", False
+    if st is SupervisorState.CONNECTED:
+        if sup.reason.startswith("mocap"):
+            what = "no mocap frame yet" if snap.mocap.frames == 0 else sup.reason
+            return f"heartbeat received; waiting for mocap and the estimator ({what})", False
+        return f"heartbeat and mocap received; waiting for the preflight ({sup.reason})", False
+    return f"{st.value}: {sup.reason}", st in (SupervisorState.ARMED, SupervisorState.FLYING)
+
+
+class _StartupReporter:
+    """Prints each step from REST up to a ready vehicle, a reminder every ``remind_s`` while one takes long, and
+    the total time once ready (``groundstation demo``; scripts/run.sh starts the clock)."""
+
+    def __init__(self, rt: Any, steps: StartupSteps, remind_s: float = 10.0) -> None:
+        import asyncio
+
+        self._rt, self._steps, self._remind_s = rt, steps, remind_s
+        self._task = asyncio.get_event_loop().create_task(self._run())
+
+    async def _run(self) -> None:
+        import asyncio
+
+        last, since = "", time.monotonic()
+        while True:
+            text, ready = waiting_text(self._rt.loop.latest())
+            if text != last:
+                self._steps(text)
+                last, since = text, time.monotonic()
+            elif time.monotonic() - since >= self._remind_s:
+                self._steps(f"still {text[0].lower()}{text[1:]}" if not text.startswith("still") else text)
+                since = time.monotonic()
+            if ready:
+                self._steps(f"start-up done in {time.time() - self._steps.t0:.1f} s: arm from the dashboard or "
+                            "POST /arm")
+                return
+            await asyncio.sleep(0.1)
+
+    def stop(self) -> None:
+        self._task.cancel()
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None, help="REST port (default settings.api.port = 8000)")
     p.add_argument("--no-dashboard", action="store_true", help="REST only")
@@ -85,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.loop_process import make_runtime as runtime_for
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    step = StartupSteps(startup_t0())
     mav_port, mocap_port = free_udp_port(), free_udp_port()
     extra: dict[str, Any] = {"link": {"url": f"udpout:127.0.0.1:{mav_port}"},
                              "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}"},
@@ -96,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     # connect); the arm procedure selects ACRO; the thesis's gains (ky = 5 1/s) unless --set gains.* says otherwise.
     pwm = {"min_us": 1000, "max_us": 2000}
     for key, value in (("fix_params", True), ("roll_pwm", pwm), ("pitch_pwm", pwm), ("yaw_pwm", pwm),
-                       ("throttle_pwm", pwm)):
+                       ("throttle_pwm", pwm), ("vehicle_name", "simulated vehicle")):
         if key not in given.get("link", {}):
             extra["link"][key] = value
     try:
@@ -112,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
     sim = ctx.Process(target=run_fake_vehicle, name="fake-vehicle", daemon=True,
                       args=(mav_port, mocap_port, settings.sim.mocap_rate_hz, settings.sim.seed,
                             _vehicle_fitting(settings), stop, theirs))
+    step("starting the simulated vehicle (a child process: MuJoCo physics, ArduCopter-like autopilot; its first "
+         "start on a machine compiles its kernels with numba, cached for the next starts)")
     sim.start()
     try:
         time.sleep(1.0)
@@ -127,14 +205,18 @@ def run(args: argparse.Namespace) -> int:
 
         simulator = PipeSimulatorControl(ours)
 
+        step("starting the ground station (the control loop's process, REST" +
+             ("" if args.no_dashboard else ", dashboard") + ")")
+
         def make_runtime():  # type: ignore[no-untyped-def]
             rt = runtime_for(settings)
+            rt.extras.append(_StartupReporter(rt, step))
             if args.fly:
                 rt.extras.append(_AutoPilot(rt))
             return rt
 
         return run_server(settings, make_runtime, dashboard=not args.no_dashboard,
-                          banner=lambda line: print(line, flush=True), dashboard_options={"simulator": simulator})
+                          banner=step, dashboard_options={"simulator": simulator})
     finally:
         stop.set()
         sim.join(5.0)

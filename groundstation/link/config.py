@@ -165,6 +165,9 @@ class LinkConfig(_Frozen):
 
     url: str = Field("udpin:0.0.0.0:14550", description="pymavlink connection string: udpin:/udpout:/tcp:/tcpin:"
                      "host:port, or a serial device '/dev/ttyUSB0,57600'")
+    vehicle_name: str = Field("vehicle", min_length=1, max_length=64, description="what the vehicle is, in the "
+                              "messages while it is awaited, e.g. 'no vehicle heartbeat: waiting for the simulated "
+                              "vehicle (udpout:...)' (groundstation demo sets 'simulated vehicle')")
     source_system: int = Field(255, ge=1, le=255)
     source_component: int = Field(190, ge=0, le=255, description="MAV_COMP_ID_MISSIONPLANNER")
     target_system: int = Field(1, ge=1, le=255)
