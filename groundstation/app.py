@@ -31,7 +31,7 @@ from groundstation.cpu_latency import release_cpu_latency, request_cpu_latency
 from groundstation.estimator import make_estimator
 from groundstation.interfaces import MocapSource, VehicleLink
 from groundstation.loop import ControlLoop, LockstepClock, MonotonicClock
-from groundstation.recorder import Recorder
+from groundstation.recorder import Recorder, connect_traffic
 from groundstation.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -425,6 +425,7 @@ def build_runtime(settings: Settings, link: VehicleLink | None = None, mocap: Mo
         mocap = make_mocap_source(settings.mocap)
     commands = CommandQueue()
     recorder = Recorder(settings.data_dir)
+    connect_traffic(link, recorder)  # the MAVLink traffic goes to each recording's .tlog (groundstation/logs/tlog.py)
     preflight = Preflight(link)
     loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands, recorder, clock,
                        preflight.problems, preflight.restart, make_mocap_source)

@@ -49,7 +49,7 @@ from groundstation.interfaces import CommandReply, LinkStatus, RateThrustCommand
 from groundstation.link.mavlink import MavlinkLink
 from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.mocap.factory import make_mocap_source
-from groundstation.recorder import Recorder
+from groundstation.recorder import Recorder, connect_traffic
 from groundstation.settings import Settings, load_settings
 from groundstation.sim.config import (
     DisturbanceConfig,
@@ -423,6 +423,7 @@ def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
     mocap = make_mocap_source(settings.mocap)
     commands = CommandQueue()
     recorder = Recorder(settings.data_dir)
+    connect_traffic(link, recorder)  # the .tlog beside each recording, as app.build_runtime does
     preflight = Preflight(link)  # type: ignore[arg-type]
     loop = ControlLoop(settings, link, mocap, make_estimator(settings.estimator), commands,  # type: ignore[arg-type]
                        recorder, clock, preflight.problems)

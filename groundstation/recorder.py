@@ -34,10 +34,12 @@ import threading
 import time
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from groundstation.logs.mcap_writer import McapRecording, column_kinds
+from groundstation.logs.tlog import TlogWriter
 from groundstation.plot_scale import display_scale
 from groundstation.snapshot import RecorderStatus, Snapshot
 
@@ -122,15 +124,24 @@ COLUMNS = _columns()
 HEADER = tuple(name for name, _ in COLUMNS)
 
 
+def row_values(s: Snapshot) -> list[object]:
+    """One row's values (float, int or str), column by column: the CSV's and the MCAP's ``/row``."""
+    return [get(s) for _, get in COLUMNS]
+
+
+def format_values(values: list[object]) -> list[str]:
+    """A row's values as CSV text. Floats are written as ``repr`` (the shortest text that reads back as the same
+    double): a fixed count of significant digits would lose precision on large values, e.g. ``t_s`` on the
+    monotonic clock, whose resolution at 10 digits was 10 us after a few hours' uptime and 100 us after a day."""
+    return [repr(v) if isinstance(v, float) else str(v) for v in values]
+
+
+_KINDS = column_kinds(row_values(Snapshot()))  # the JSON schema types of the columns (MCAP /row)
+
+
 def format_row(s: Snapshot) -> list[str]:
-    """One CSV row. Floats are written as ``repr`` (the shortest text that reads back as the same double): a
-    fixed count of significant digits would lose precision on large values, e.g. ``t_s`` on the monotonic
-    clock, whose resolution at 10 digits was 10 us after a few hours' uptime and 100 us after a day."""
-    out: list[str] = []
-    for _, get in COLUMNS:
-        v = get(s)
-        out.append(repr(v) if isinstance(v, float) else str(v))
-    return out
+    """One CSV row (``format_values(row_values(s))``)."""
+    return format_values(row_values(s))
 
 
 @dataclass(frozen=True, slots=True)
@@ -248,6 +259,17 @@ def plot(path: Path, t: list[float], p: list[tuple[float, float, float]], r: lis
     return fig
 
 
+def connect_traffic(link: object, recorder: Recorder) -> bool:
+    """Feed the link's MAVLink traffic to the recorder's ``.tlog`` (``set_traffic_sink``; through a wrapper's
+    ``inner`` link, e.g. the lockstep harness's ``GatedLink``). False when the link has no traffic (a test double)."""
+    for candidate in (link, getattr(link, "inner", None)):
+        tap = getattr(candidate, "set_traffic_sink", None)
+        if callable(tap):
+            tap(recorder.mavlink_tap)
+            return True
+    return False
+
+
 def list_recordings(data_dir: Path) -> list[Path]:
     """The recordings (CSV files) in ``data_dir``, sorted by name."""
     return sorted(data_dir.glob("*.csv")) if data_dir.is_dir() else []
@@ -266,11 +288,12 @@ class _Session:
     stopped keeps its own queue and thread until the writer has drained every queued row and written the
     summary and plot, while the next recording (a new ``_Session``) may already be running."""
 
-    __slots__ = ("path", "fh", "q", "stop", "thread", "active", "dropped")
+    __slots__ = ("path", "fh", "q", "stop", "thread", "active", "dropped", "tlog")
 
-    def __init__(self, path: Path, fh: object, queue_size: int) -> None:
+    def __init__(self, path: Path, fh: object, queue_size: int, tlog: TlogWriter | None = None) -> None:
         self.path = path
         self.fh = fh
+        self.tlog = tlog  # the MAVLink traffic beside the CSV (its own writer thread)
         self.q: queue.Queue[Snapshot | None] = queue.Queue(maxsize=queue_size)
         self.stop = threading.Event()  # set by Recorder.stop: the writer drains what is queued, then finishes
         self.thread: threading.Thread | None = None
@@ -287,8 +310,10 @@ class Recorder:
     can coexist, each with its own queue, so every row queued before ``stop`` is written. ``wait`` (tests,
     shutdown) joins them all."""
 
-    def __init__(self, data_dir: Path, queue_size: int = 4096) -> None:
+    def __init__(self, data_dir: Path, queue_size: int = 4096, formats: bool = True) -> None:
+        """``formats``: also write the ``.tlog`` (MAVLink traffic, fed by ``mavlink_tap``) and the ``.mcap``."""
         self._dir = Path(data_dir)
+        self._formats = formats
         self._queue_size = queue_size
         self._lock = threading.Lock()
         self._status = RecorderStatus()
@@ -309,6 +334,13 @@ class Recorder:
         except queue.Full:
             s.dropped += 1
 
+    def mavlink_tap(self, outgoing: bool, frame: bytes) -> None:
+        """The link's traffic tap (loop thread): each MAVLink frame sent or received goes to the current
+        recording's ``.tlog`` queue (never blocks); dropped when nothing records."""
+        s = self._current
+        if s is not None and s.active and s.tlog is not None:
+            s.tlog.put(outgoing, frame)
+
     def start(self, name: str | None = None) -> str:
         """Open ``<data_dir>/<name>.csv`` (``ValueError`` for a bad name, ``OSError`` if it cannot).
 
@@ -321,7 +353,13 @@ class Recorder:
             raise ValueError(f"recording name must match {_NAME_RE.pattern}, got {name!r}")
         self._dir.mkdir(parents=True, exist_ok=True)
         path, fh = self._open(name)
-        s = _Session(path, fh, self._queue_size)
+        tlog = None
+        if self._formats:
+            try:
+                tlog = TlogWriter(path.with_suffix(".tlog"))
+            except OSError as exc:  # the CSV records anyway; the status says why there is no tlog
+                log.error("%s: no tlog: %s", path.name, exc)
+        s = _Session(path, fh, self._queue_size, tlog)
         with self._lock:
             self._status = RecorderStatus(recording=True, path=str(path))
             self._current = s
@@ -361,8 +399,10 @@ class Recorder:
             s.active = False
             st = self._status
             if self._current is s and st.recording:
-                self._status = RecorderStatus(False, st.path, st.rows, s.dropped, st.error)
+                self._status = replace(st, recording=False, dropped_rows=s.dropped)
         s.stop.set()
+        if s.tlog is not None:
+            s.tlog.close()  # its thread writes what is queued, then closes the file
         try:
             s.q.put_nowait(None)
         except queue.Full:
@@ -392,10 +432,14 @@ class Recorder:
             if self._current is s:
                 self._status = st
 
-    def _progress(self, s: _Session, rows: int) -> None:
+    def _progress(self, s: _Session, rows: int, mcap_rows: int = 0, logs_error: str = "", error: str = "",
+                  active: bool | None = None) -> None:
+        tl = s.tlog
         with self._lock:
             if self._current is s:
-                self._status = RecorderStatus(s.active, str(s.path), rows, s.dropped)
+                err = logs_error or (tl.error if tl is not None else "")
+                self._status = RecorderStatus(s.active if active is None else active, str(s.path), rows, s.dropped,
+                                              error, tl.frames if tl else 0, tl.dropped if tl else 0, mcap_rows, err)
 
     def _writer(self, s: _Session) -> None:
         import io
@@ -409,6 +453,15 @@ class Recorder:
         t_first = t_last = _NAN
         last_flush = time.monotonic()
         error = ""
+        mc: McapRecording | None = None
+        mcap_error = ""
+        mcap_rows = 0
+        if self._formats:
+            try:
+                mc = McapRecording(path.with_suffix(".mcap"), HEADER, _KINDS)
+            except Exception as exc:  # no MCAP (e.g. the disk, the package): the CSV records anyway
+                mcap_error = f"mcap not written: {exc}"
+                log.error("%s: %s", path.name, mcap_error)
         try:
             w.writerow(HEADER)
             while True:
@@ -421,8 +474,18 @@ class Recorder:
                 if snap is None:  # the wake-up of stop: nothing was queued after it
                     break
                 if snap is not _EMPTY:
-                    w.writerow(format_row(snap))
+                    values = row_values(snap)
+                    w.writerow(format_values(values))
                     rows += 1
+                    if mc is not None:
+                        try:
+                            mc.write(snap, values)
+                            mcap_rows = mc.rows
+                        except Exception as exc:  # disk full...: the MCAP stops, the CSV goes on
+                            mcap_error = f"mcap stopped: {exc}"
+                            log.error("%s: %s (%d rows in it)", path.name, mcap_error, mc.rows)
+                            _close_quietly(mc)
+                            mc = None
                     if rows == 1:
                         t_first = snap.t_s
                     t_last = snap.t_s
@@ -430,7 +493,7 @@ class Recorder:
                         errors.add(snap.com.p_m, snap.reference.p_m)
                         trace.add(snap.t_s, snap.com.p_m, snap.reference.p_m)
                     if rows % 64 == 0:
-                        self._progress(s, rows)
+                        self._progress(s, rows, mcap_rows, mcap_error)
                 if time.monotonic() - last_flush >= _FLUSH_S:  # durability: lose at most ~1 s
                     fh.flush()
                     os.fsync(fh.fileno())
@@ -439,13 +502,23 @@ class Recorder:
         except OSError as exc:  # disk full, removed medium...: stop recording, flight continues
             error = f"recording stopped: {exc.strerror or exc}"
             s.active = False
+            if s.tlog is not None:
+                s.tlog.close()
         finally:
             s.fh = None
             try:
                 fh.close()
             except OSError as exc:
                 error = error or f"recording stopped: {exc.strerror or exc}"
-        self._set_status(s, RecorderStatus(False, str(path), rows, s.dropped, error))
+        if mc is not None:
+            try:
+                mc.close()
+            except Exception as exc:
+                mcap_error = f"mcap not finished: {exc}"
+                log.error("%s: %s", path.name, mcap_error)
+        if s.tlog is not None:
+            s.tlog.join(30.0)  # this thread, not the loop's: the tlog's frames are all written before the status
+        self._progress(s, rows, mcap_rows, mcap_error, error, active=False)
         if error:
             log.error("%s: %s (%d rows written)", path.name, error, rows)
             return
@@ -458,7 +531,14 @@ class Recorder:
                 plot(Path(f"{stem}.png"), [t - t_plot[0] for t in t_plot], p_plot, r_plot, path.name)
         except Exception as exc:  # summary/plot failure must not hide the CSV
             log.error("%s: summary failed: %r", path.name, exc)
-            self._set_status(s, RecorderStatus(False, str(path), rows, s.dropped, f"summary failed: {exc!r}"))
+            self._progress(s, rows, mcap_rows, mcap_error, f"summary failed: {exc!r}", active=False)
+
+
+def _close_quietly(mc: McapRecording) -> None:
+    try:
+        mc.close()
+    except Exception as exc:
+        log.debug("mcap close after an error: %r", exc)
 
 
 _EMPTY: Snapshot = Snapshot(seq=-1)  # 'no row this time' marker of the writer loop

@@ -167,6 +167,10 @@ class RecorderStatus:
     rows: int = 0
     dropped_rows: int = 0  # rows lost because the writer fell behind (bounded queue full)
     error: str = ""  # e.g. disk full: recording stopped, flight continues
+    tlog_frames: int = 0  # MAVLink frames written to the recording's .tlog (both directions)
+    tlog_dropped: int = 0  # frames lost (the tlog writer's bounded queue was full)
+    mcap_rows: int = 0  # rows written to the recording's .mcap (the CSV's rows)
+    logs_error: str = ""  # the .tlog / .mcap writer stopped (e.g. disk full); the CSV goes on
 
 
 @dataclass(frozen=True, slots=True)

@@ -104,16 +104,16 @@ def test_disk_error_stops_recording_with_error(tmp_path: Path, monkeypatch: pyte
 
     rec = Recorder(tmp_path)
     rec.start("full")
-    real = recmod.format_row
+    real = recmod.format_values
     calls = {"n": 0}
 
-    def failing(s: Snapshot) -> list[str]:
+    def failing(values: list[object]) -> list[str]:
         calls["n"] += 1
         if calls["n"] > 10:
             raise OSError(28, "No space left on device")
-        return real(s)
+        return real(values)
 
-    monkeypatch.setattr(recmod, "format_row", failing)
+    monkeypatch.setattr(recmod, "format_values", failing)
     for k in range(50):
         rec.push(snap(k))
     deadline = time.monotonic() + 10.0

@@ -97,21 +97,21 @@ def test_restart_while_the_previous_writer_plots_returns_at_once(tmp_path: Path,
     assert json.loads((tmp_path / "a.summary.json").read_text())["rows"] == 300
     assert json.loads((tmp_path / "b.summary.json").read_text())["rows"] == 100
     assert (tmp_path / "a.png").is_file() and (tmp_path / "b.png").is_file()
-    assert rec.status() == recmod.RecorderStatus(False, str(b), 100, 0, "")
+    assert rec.status() == recmod.RecorderStatus(False, str(b), 100, 0, "", mcap_rows=100)
 
 
 def _stall_first_row(monkeypatch: pytest.MonkeyPatch) -> tuple[threading.Event, threading.Event]:
     """The writer stalls on the first row it formats (of seq 0) until ``gate`` is set; ``first``: it got there."""
     gate, first = threading.Event(), threading.Event()
-    real = recmod.format_row
+    real = recmod.row_values
 
-    def stalled(s: Any) -> list[str]:
+    def stalled(s: Any) -> list[object]:
         if s.seq == 0 and not first.is_set():
             first.set()
             gate.wait(30.0)
         return real(s)
 
-    monkeypatch.setattr(recmod, "format_row", stalled)
+    monkeypatch.setattr(recmod, "row_values", stalled)
     return gate, first
 
 

@@ -26,7 +26,7 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -224,6 +224,7 @@ class MavlinkLink:
         self._loss_timeout_s = cfg.link_loss_timeout_s
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
+        self._sink: Callable[[bool, bytes], None] | None = None  # traffic tap (set_traffic_sink)
         self._rc_framer: _RcFramer | None = None
         self._att_framer: _Framer | None = None
         self._started = False
@@ -314,9 +315,11 @@ class MavlinkLink:
     def _attach(self, conn: Any) -> None:
         assert self._loop is not None
         self._conn = conn
+        conn.write = self._tapped(conn.write)  # traffic tap: pymavlink's own sends (set_traffic_sink)
         self._service()  # the first heartbeat (pymavlink resolves a udpout destination on its first write)
         if mavlink.WIRE_PROTOCOL_VERSION == "2.0":  # (always: MAVLINK20 is set above) the framers are MAVLink 2
             write = _udp_writer(conn)
+            write = self._tapped(write) if write is not None else None  # traffic tap: the framers' direct sends
             self._rc_framer = _RcFramer(conn, write)
             self._att_framer = _Framer(conn, mavlink.MAVLink_set_attitude_target_message, write)
         fd = getattr(conn, "fd", None)
@@ -403,6 +406,32 @@ class MavlinkLink:
             self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                           mavlink.MAV_STATE_ACTIVE)
 
+    # --- traffic tap (issue 18: the MAVLink traffic as a .tlog beside each recording) ---------------------
+    def set_traffic_sink(self, sink: Callable[[bool, bytes], None] | None) -> None:
+        """``sink(outgoing, frame)`` receives every MAVLink frame as it goes over the wire, sent (``True``) and
+        received (``False``), on the thread that sends / reads (the loop's). It must not block: the recorder's
+        ``mavlink_tap`` only queues the frame for the ``.tlog`` writer's thread. None: no tap (the default)."""
+        self._sink = sink
+
+    def _tapped(self, write: Callable[[bytes], Any]) -> Callable[[bytes], Any]:
+        def tapped_write(buf: bytes) -> Any:
+            sink = self._sink
+            if sink is not None:
+                try:
+                    sink(True, buf)
+                except Exception as exc:  # a tap never stops a send
+                    log.debug("traffic tap: %r", exc)
+            return write(buf)
+        return tapped_write
+
+    def _tap_in(self, msg: Any) -> None:
+        sink = self._sink
+        try:
+            if sink is not None and msg.get_type() != "BAD_DATA":
+                sink(False, msg.get_msgbuf())
+        except Exception as exc:  # a tap never stops a read
+            log.debug("traffic tap: %r", exc)
+
     # --- receive ---------------------------------------------------------------------------------
 
     def _on_readable(self) -> None:
@@ -469,6 +498,8 @@ class MavlinkLink:
         self._bad += 1
 
     def _handle(self, msg: Any) -> None:
+        if self._sink is not None:  # traffic tap (set_traffic_sink)
+            self._tap_in(msg)
         try:
             self._dispatch(msg)
         except Exception as exc:  # a message with unexpected content: count it, never crash the reader
