@@ -32,6 +32,7 @@ SUITES: list[tuple[str, str]] = [
     ("system", "groundstation.bench_suites.system"),
     ("load", "groundstation.bench_suites.load"),
     ("platform", "groundstation.bench_suites.platform"),
+    ("replay", "groundstation.bench_suites.replay"),
 ]
 
 

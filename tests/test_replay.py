@@ -1,0 +1,61 @@
+"""Replay of a recording (groundstation/replay.py): the state at a scrubbed time is the recorded row's."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from controllers.types import FlightState, Setpoint
+from groundstation.recorder import Recorder
+from groundstation.replay import Replay
+from groundstation.snapshot import Snapshot, SupervisorState, SupervisorView, TrajectoryView, VehicleView
+
+
+def _record(tmp_path: Path, n: int = 300) -> Path:
+    rec = Recorder(tmp_path, formats=False)
+    path = Path(rec.start("r"))
+    for k in range(n):
+        t = 0.02 * k
+        p = (math.cos(t), math.sin(t), 1.0 + 0.1 * t)
+        state = SupervisorState.ARMED if k < 50 else SupervisorState.FLYING if k < 250 else SupervisorState.LANDING
+        rec.push(Snapshot(seq=k, t_s=500.0 + t, supervisor=SupervisorView(state=state),
+                          vehicle=VehicleView(t, 0.001, p, (0.1, 0.0, 0.0),
+                                              (math.cos(t / 2), 0.0, 0.0, math.sin(t / 2)), (0.0, 0.0, 1.0),
+                                              (0.0, 0.0, t)),
+                          com=FlightState((p[0], p[1], p[2] - 0.05), (0.1, 0.0, 0.0),
+                                          ((1, 0, 0), (0, 1, 0), (0, 0, 1))),  # type: ignore[arg-type]
+                          reference=Setpoint(p_m=(p[0], p[1], 1.0), yaw_rad=0.3),
+                          trajectory=TrajectoryView("goto" if k >= 100 else "takeoff", t)))
+    rec.stop()
+    rec.wait(30.0)
+    return path
+
+
+def test_scrubbed_state_is_the_recorded_row(tmp_path: Path) -> None:
+    rp = Replay.open(_record(tmp_path))
+    assert rp.rows == 300 and rp.t0_s == pytest.approx(500.0) and rp.duration_s == pytest.approx(0.02 * 299)
+    for t in (0.0, 1.0, 2.345, 5.0, 100.0, -3.0):
+        s = rp.snapshot_at(t)
+        k = min(299, max(0, math.floor(t / 0.02 + 1e-9)))
+        tt = 0.02 * k
+        assert s.seq == k and s.t_s == pytest.approx(500.0 + tt)
+        assert s.vehicle is not None and s.vehicle.p_m == pytest.approx((math.cos(tt), math.sin(tt), 1.0 + 0.1 * tt))
+        assert s.vehicle.q_wxyz == pytest.approx((math.cos(tt / 2), 0.0, 0.0, math.sin(tt / 2)))
+        assert s.com is not None and s.com.p_m[2] == pytest.approx(1.0 + 0.1 * tt - 0.05)
+        assert s.reference is not None and s.reference.p_m[2] == 1.0 and s.reference.yaw_rad == pytest.approx(0.3)
+    assert rp.snapshot_at(1.5).supervisor.state is SupervisorState.FLYING
+    texts = [(round(e.t_rel_s, 2), e.text) for e in rp.events]
+    assert texts == [(1.0, "state: armed -> flying"), (2.0, "trajectory: takeoff -> goto"),
+                     (5.0, "state: flying -> landing")]
+    t, v = rp.series("p_com_z_m", 3.0, 1.0)
+    assert t[0] == pytest.approx(2.0) and t[-1] == pytest.approx(3.0) and v[-1] == pytest.approx(1.0 + 0.3 - 0.05)
+
+
+def test_a_recording_cut_by_a_crash_opens(tmp_path: Path) -> None:
+    path = _record(tmp_path, 50)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) - 40])  # the last row cut in the middle
+    rp = Replay.open(path)
+    assert rp.partial_tail and rp.rows == 49
