@@ -13,6 +13,7 @@ Benchmark: ``groundstation bench --only replay --json`` (open time of a 10-minut
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,41 @@ class Replay:
 
     @classmethod
     def open(cls, path: Path) -> Replay:
+        """Read ``path``: numpy's C parser on the columns (fast path), else the csv module (quoted cells, and the
+        clear error of ``read_recording`` for a damaged row)."""
+        try:
+            return cls._open_fast(Path(path))
+        except (ValueError, IndexError):
+            return cls._open_csv(Path(path))
+
+    @classmethod
+    def _open_fast(cls, path: Path) -> Replay:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+        partial = bool(text) and not text.endswith("\n")
+        if partial:
+            text = text[: text.rfind("\n") + 1]
+        nl = text.find("\n")
+        if nl < 0 or '"' in text:
+            raise ValueError("no header, or quoted cells")
+        header = tuple(text[:nl].rstrip("\r").split(","))
+        body = text[nl + 1:]
+        text_idx = [i for i, h in enumerate(header) if h in TEXT_COLUMNS]
+        num_idx = [i for i, h in enumerate(header) if h not in TEXT_COLUMNS]
+        if not body:
+            num_arr = np.zeros((0, len(num_idx)))
+            txt_arr = np.zeros((0, len(text_idx)), dtype=str)
+        else:
+            num_arr = np.loadtxt(io.StringIO(body), delimiter=",", usecols=num_idx, dtype=np.float64, ndmin=2)
+            txt_arr = np.loadtxt(io.StringIO(body), delimiter=",", usecols=text_idx, dtype=str, ndmin=2,
+                                 comments=None)
+        num = {header[i]: np.ascontiguousarray(num_arr[:, k]) for k, i in enumerate(num_idx)}
+        txt = {header[i]: txt_arr[:, k].tolist() for k, i in enumerate(text_idx)}
+        if "t_s" not in num:
+            raise ValueError("no t_s column")
+        return cls(path.stem, header, num, txt, partial)
+
+    @classmethod
+    def _open_csv(cls, path: Path) -> Replay:
         rec = read_recording(Path(path))
         cols = list(zip(*rec.rows, strict=True)) if rec.rows else [() for _ in rec.header]
         num: dict[str, np.ndarray] = {}

@@ -59,3 +59,14 @@ def test_a_recording_cut_by_a_crash_opens(tmp_path: Path) -> None:
     path.write_bytes(data[: len(data) - 40])  # the last row cut in the middle
     rp = Replay.open(path)
     assert rp.partial_tail and rp.rows == 49
+
+
+def test_the_fast_parser_reads_what_the_csv_module_reads(tmp_path: Path) -> None:
+    path = _record(tmp_path, 120)
+    a, b = Replay._open_fast(path), Replay._open_csv(path)
+    assert a.header == b.header and a.rows == b.rows == 120
+    for h in a.header:
+        if h in ("supervisor_state", "failsafe", "vehicle_mode", "trajectory"):
+            assert a._text[h] == b._text[h]
+        else:
+            assert a.column(h).tobytes() == b.column(h).tobytes(), h  # bit for bit, NaN included

@@ -45,6 +45,7 @@ from web.panels.connection import ConnectionPanel
 from web.panels.controller import ControllerPanel
 from web.panels.data import DataPanel, DirectoryStore, RecordingStore
 from web.panels.manipulator import ManipulatorPanel
+from web.panels.replay import ReplayPanel
 from web.panels.simulator import SimulatorControl, SimulatorPanel
 from web.panels.tasks import TaskCatalogue, TasksPanel
 from web.panels.trajectory import TrajectoryPanel
@@ -186,6 +187,10 @@ class Dashboard:
         with tabs.add_tab("Data", viser.Icon.DATABASE):
             store = recordings if recordings is not None else DirectoryStore(Path(settings.data_dir))
             self.data = DataPanel(ctx, store)
+        with tabs.add_tab("Replay", viser.Icon.PLAYER_PLAY):
+            self.replay = ReplayPanel(ctx, store)
+        self._compare_node = server.scene.add_frame("/replay/compare", axes_length=0.25, axes_radius=0.012,
+                                                    visible=False)
         self.simulator: SimulatorPanel | None = None
         if simulator is not None:
             with tabs.add_tab("Simulator", viser.Icon.CUBE):
@@ -273,6 +278,9 @@ class Dashboard:
             snap = self.snapshots.latest()
             self._notify_events(snap)
             new = self.history.add(snap)
+            if self.replay.active:  # a recording is open: draw the replayed instant, not the live one
+                return self._replay_update(k, now, snap)
+            self._compare_node.visible = False
             if new or k == 0:
                 bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
                 with self.server.atomic():
@@ -290,6 +298,36 @@ class Dashboard:
                               self.data, self.tasks):
                     panel.refresh(snap)
             return snap
+
+    def _replay_update(self, k: int, now: float, live: Snapshot) -> Snapshot:
+        """One update in replay (``web/panels/replay.py``): scene, status and plots at the cursor."""
+        rp = self.replay
+        rp.advance()
+        snap, other = rp.current()
+        with self.server.atomic():
+            self.scene.update(snap, ())
+            node = self._compare_node
+            if other is not None and other.vehicle is not None:
+                node.position = other.vehicle.p_m
+                node.wxyz = other.vehicle.q_wxyz
+                node.visible = True
+            else:
+                node.visible = False
+        self._last_seq = live.seq
+        if k % PLOT_EVERY == 0 and self.server.get_clients():
+            self._plot_times.append(now)
+            for h, data in zip(self.plots.handles, rp.plot_data(), strict=True):
+                h.data = data
+            r = rp.replay
+            if r is not None:  # the path flown over the plots' window, up to the cursor
+                xyz = [r.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] for a in "xyz"]
+                flown = np.stack(xyz, axis=1) if len(xyz[0]) else np.zeros((0, 3))
+                self.scene.set_paths(flown[np.isfinite(flown).all(axis=1)], np.zeros((0, 3)))
+        if k % TEXT_EVERY == 0:
+            set_text(self.status, '<div style="color:#b35c00;font-weight:bold">REPLAY (the live vehicle is not '
+                     'shown: Replay tab, Back to live)</div>' + status_html(snap))
+            rp.refresh_list()
+        return snap
 
     def _paths(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
         arr = self.history.array()
