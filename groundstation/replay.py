@@ -138,7 +138,10 @@ class Replay:
         """The recorded state at ``t_rel_s`` (the row at or before it) as a ``Snapshot``."""
         i = self.index_at(t_rel_s)
         n, tx = self._num, self._text
-        f = lambda c: float(n[c][i])  # noqa: E731
+
+        def f(c: str) -> float:
+            return float(n[c][i])
+
         vehicle = com = None
         p = self._v3("p_vehicle", "m", i)
         if p is not None:

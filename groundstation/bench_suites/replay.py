@@ -39,7 +39,7 @@ def write_recording(path_dir: Path, minutes: float, rate_hz: float) -> Path:
         rec.push(Snapshot(seq=k, t_s=1000.0 + t,
                           vehicle=VehicleView(t, 0.001, p, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                               (0.0, 0.0, 0.1 * t)),
-                          com=FlightState(p, (0.0, 0.0, 0.0), ((1, 0, 0), (0, 1, 0), (0, 0, 1))),  # type: ignore[arg-type]
+                          com=FlightState(p, (0.0, 0.0, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))),
                           reference=Setpoint(p_m=p)))
     rec.stop()
     rec.wait(600.0)
