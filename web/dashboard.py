@@ -51,7 +51,7 @@ from web.panels.tasks import TaskCatalogue, TasksPanel
 from web.panels.trajectory import TrajectoryPanel
 from web.panels.vehicle import VehiclePanel
 from web.paths import ReferenceAhead
-from web.plots import COL, LivePlots, PlotHistory
+from web.plots import COL, PLOTS, LivePlots, PlotHistory
 from web.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -316,8 +316,10 @@ class Dashboard:
         self._last_seq = live.seq
         if k % PLOT_EVERY == 0 and self.server.get_clients():
             self._plot_times.append(now)
-            for h, data in zip(self.plots.handles, rp.plot_data(), strict=True):
-                h.data = data
+            for h, spec, data in zip(self.plots.handles, PLOTS, rp.plot_data(), strict=True):
+                h.data = data  # as recorded: no small-range offset (the live title's note would not apply)
+                if h.title != spec.title:
+                    h.title = spec.title
             r = rp.replay
             if r is not None:  # the path flown over the plots' window, up to the cursor
                 xyz = [r.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] for a in "xyz"]
