@@ -34,6 +34,7 @@ SUITES: list[tuple[str, str]] = [
     ("rest_guard", "groundstation.bench_suites.rest_guard"),
     ("load", "groundstation.bench_suites.load"),
     ("platform", "groundstation.bench_suites.platform"),
+    ("replay", "groundstation.bench_suites.replay"),
 ]
 
 

@@ -63,7 +63,8 @@ class SupervisorView:
     reason: str = "no vehicle heartbeat yet"  # why the supervisor is in this state
     failsafe: Failsafe = Failsafe.NONE
     failsafe_reason: str = ""
-    since_s: float = 0.0  # loop clock when the state was entered, s
+    entered_t_s: float = 0.0  # loop clock (the snapshot's t_s clock) when the state was entered, s; the time in
+    #                           the state is ``Snapshot.t_s - entered_t_s`` (was ``since_s``, a time stamp)
     preflight_ok: bool = False
     preflight_problems: tuple[str, ...] = ()
     grounded: bool = False  # 'flying' but standing on the ground (e.g. sank onto it): see Supervisor._check_grounded
@@ -122,6 +123,8 @@ class TrajectoryView:
     duration_s: float = 0.0  # inf: endless
     max_accel_m_s2: float = 0.0
     preview: PathPreview = field(default_factory=PathPreview)  # the reference path ahead
+    motion_s: float = 0.0  # time it moves before it only holds (= duration_s when finite; thesis_sequence: its
+    #                        legs before the final endless hold; inf: never settles), s
 
 
 class BodyRoleView(StrEnum):
@@ -165,6 +168,10 @@ class RecorderStatus:
     rows: int = 0
     dropped_rows: int = 0  # rows lost because the writer fell behind (bounded queue full)
     error: str = ""  # e.g. disk full: recording stopped, flight continues
+    tlog_frames: int = 0  # MAVLink frames written to the recording's .tlog (both directions)
+    tlog_dropped: int = 0  # frames lost (the tlog writer's bounded queue was full)
+    mcap_rows: int = 0  # rows written to the recording's .mcap (the CSV's rows)
+    logs_error: str = ""  # the .tlog / .mcap writer stopped (e.g. disk full); the CSV goes on
 
 
 @dataclass(frozen=True, slots=True)

@@ -108,15 +108,17 @@ class Decision:
 class Supervisor:
     """The state machine (memory: state, failsafe latch, timers)."""
 
-    def __init__(self, safety: SafetySettings) -> None:
+    def __init__(self, safety: SafetySettings, no_heartbeat_reason: str = "no vehicle heartbeat") -> None:
+        """``no_heartbeat_reason``: the 'disconnected' reason (the loop names the vehicle and its address)."""
         self._cfg = safety
+        self._no_heartbeat = no_heartbeat_reason
         self._fence = Geofence(safety.fence_lower_m, safety.fence_upper_m)
         # the box with the margin, precomputed (``Geofence.contains(p, margin)``: lower - margin <= p <= upper + margin)
         m = safety.fence_margin_m
         self._outer_lo_m: Vec3 = (self._fence.lower_m[0] - m, self._fence.lower_m[1] - m, self._fence.lower_m[2] - m)
         self._outer_hi_m: Vec3 = (self._fence.upper_m[0] + m, self._fence.upper_m[1] + m, self._fence.upper_m[2] + m)
         self._quiet: dict[ControlMode, Decision] = {}  # the action- and event-free Decision per mode (frozen: shared)
-        self._view = SupervisorView()
+        self._view = SupervisorView(reason=no_heartbeat_reason)
         self._mode = ControlMode.OFF
         self._t = 0.0
         self._armed_at_s = -math.inf
@@ -191,6 +193,13 @@ class Supervisor:
         self._set(_S.FLYING, "taking off", t_s)
         self._mode = ControlMode.TRACK
 
+    def set_activity(self, reason: str, t_s: float) -> None:
+        """While flying, the reason says what the vehicle does ("flying thesis_sequence (150.0 s, then holds)",
+        "hovering at 2.00 m"): the status line and the refusals said "taking off" for the whole flight. Only the
+        reason changes (no event, no state change); ignored in any other state."""
+        if self._view.state is _S.FLYING and not self._view.grounded:
+            self._set(_S.FLYING, reason, t_s)
+
     def request_trajectory(self) -> str | None:
         if self.state is not _S.FLYING:
             return f"trajectories need state 'flying', now '{self.state}'"
@@ -247,7 +256,7 @@ class Supervisor:
         if st not in _ARMED_STATES:
             self._mode = ControlMode.OFF
             if not inp.link_connected:
-                self._set(_S.DISCONNECTED, "no vehicle heartbeat", inp.t_s)
+                self._set(_S.DISCONNECTED, self._no_heartbeat, inp.t_s)
             elif not mocap_fresh:
                 age = "never" if math.isinf(inp.mocap_age_s) else f"{inp.mocap_age_s * 1e3:.0f} ms old"
                 self._set(_S.CONNECTED, f"mocap not fresh ({age})", inp.t_s)
@@ -548,9 +557,9 @@ class Supervisor:
         if v.state is state and v.reason == reason:
             return
         if v.state is not state:
-            self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}")
+            self._event(EventLevel.INFO, f"{v.state} -> {state}: {reason}", t_s)
             self._contact_t0_s = None  # a spool-down belongs to one landing
-            self._view = replace(v, state=state, reason=reason, since_s=t_s, grounded=False)
+            self._view = replace(v, state=state, reason=reason, entered_t_s=t_s, grounded=False)
             self._grounded_since_s = None
         else:
             self._view = replace(v, reason=reason)
@@ -567,8 +576,9 @@ class Supervisor:
     def _act(self, kind: ActionKind, reason: str, point_m: Vec3 | None = None) -> None:
         self._pending.append(Action(kind, reason, point_m))
 
-    def _event(self, level: EventLevel, text: str) -> None:
-        self._events.append(Event(self._t, level, text))
+    def _event(self, level: EventLevel, text: str, t_s: float | None = None) -> None:
+        """``t_s``: when it happened (a command handler's time, later than the last tick's); default the tick's."""
+        self._events.append(Event(self._t if t_s is None else max(self._t, t_s), level, text))
 
     def _decision(self) -> Decision:
         if not self._pending and not self._events:  # the usual tick: nothing happened

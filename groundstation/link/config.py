@@ -205,6 +205,9 @@ class LinkConfig(_Frozen):
     repin_after_s: float | None = Field(5.0, gt=0.0, le=600.0, description="UDP, no 'host:port' peer configured: the "
                                         "pinned autopilot sent no valid message for this long -> the next valid "
                                         "autopilot may take the pin (a rebooted vehicle on a new port); None: never")
+    vehicle_name: str = Field("vehicle", min_length=1, max_length=64, description="what the vehicle is, in the "
+                              "messages while it is awaited, e.g. 'no vehicle heartbeat: waiting for the simulated "
+                              "vehicle (udpout:...)' (groundstation demo sets 'simulated vehicle')")
     source_system: int = Field(255, ge=1, le=255)
     source_component: int = Field(190, ge=0, le=255, description="MAV_COMP_ID_MISSIONPLANNER")
     target_system: int = Field(1, ge=1, le=255)
