@@ -51,6 +51,32 @@ from groundstation.sim.mavlink_fast import MavFramer
 GRAVITY_M_S2 = 9.80665
 UINT16_MAX = 65535
 FORCE_ARM_MAGIC = 21196.0  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the checks
+# SYS_STATUS onboard_control_sensors_{present,enabled,health} as ArduCopter 4.7 SITL sends them on the ground
+# before its pre-arm checks pass (read off ../shared/sitl, docs/simulator.md): the geofence (bit 20) present and
+# healthy but not enabled (a peer that finds it present and unhealthy reports a fence breach: MAVProxy does), the
+# pre-arm check (bit 28) present and enabled, healthy once the checks pass; the RC receiver bit (16) is kept only
+# while RC input is live.
+SYS_STATUS_PRESENT = 0x5371FC0F
+SYS_STATUS_ENABLED = 0x52419C0F
+SYS_STATUS_HEALTH = 0x47519C0F
+# The parameters (0-based) each COMMAND_LONG/COMMAND_INT reads: a NaN there is refused; elsewhere it means
+# "unused / current value" (MAVLink's convention: MAVSDK's land() sends NaN latitude, longitude, altitude, yaw)
+_COMMAND_PARAMS_USED: dict[int, tuple[int, ...]] = {
+    mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: (0,),
+    mavlink2.MAV_CMD_DO_SET_MODE: (0, 1),
+    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1),
+    mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: (0,),
+    mavlink2.MAV_CMD_REQUEST_MESSAGE: (0,),
+    mavlink2.MAV_CMD_DO_SET_SERVO: (0, 1),
+    mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: (0,),
+    mavlink2.MAV_CMD_NAV_LAND: (),
+}
+# MAVFTP (FILE_TRANSFER_PROTOCOL payload): the fake has no file system; it NAKs every request at once, so that a
+# peer falls back to the parameter protocol without waiting for its FTP timeout (MAVProxy: 12 s)
+FTP_OPCODE_NAK = 129
+FTP_OPEN_OPCODES = frozenset({4, 6, 11})  # OpenFileRO, CreateFile, OpenFileWO
+FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_ERR_FILE_NOT_FOUND = 10
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
 THROTTLE_ZERO_HOLD_S = 3.0  # ArduCopter: throttle_zero after 3 s at zero stick
 ACRO_LEVEL_MAX_ANGLE_CD = 3000.0
@@ -423,7 +449,15 @@ STREAM_DEFAULT_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
     mavlink2.MAVLINK_MSG_ID_RC_CHANNELS: 4.0,
     mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 4.0,
+    # what MAVSDK's telemetry (in_air, landed_state, position) and MAVProxy's HUD read; ArduCopter streams them
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 4.0,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0,
+    mavlink2.MAVLINK_MSG_ID_VFR_HUD: 4.0,
 }
+# the origin the fake reports GLOBAL_POSITION_INT from (ENU metres on a local tangent plane): SITL's test home
+HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 59.35, 18.07, 20.0
+_EARTH_RADIUS_M = 6378137.0
 MIN_INTERVAL_S = 0.001
 # the streamed telemetry framed without pymavlink's message objects (the same bytes: tests/test_sim_mavlink_fast.py)
 _FRAMERS: dict[int, MavFramer] = {cls.id: MavFramer(cls) for cls in (
@@ -475,6 +509,9 @@ class _Timers:
     last_nonzero_thr_s: float = 0.0
     landed_since_s: float | None = None
     disarm_low_since_s: float | None = None
+    # ArduCopter's ap.land_complete: set while disarmed and by the land detector; cleared once the throttle output
+    # exceeds the non-takeoff throttle (MOT_THST_HOVER / 2). A GCS disarm without force needs it.
+    land_complete: bool = True
 
 
 @dataclass(slots=True)
@@ -558,7 +595,11 @@ class ArduCopterSim:
             "PARAM_REQUEST_LIST": self._on_param_list, "PARAM_REQUEST_READ": self._on_param_read,
             "PARAM_SET": self._on_param_set, "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "TIMESYNC": self._on_timesync, "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
+        # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN accepted: the vehicle (which owns the physics) reboots us after the ACK
+        self.reboot_requested = False
+        self._boot_s = 0.0  # simulated time of the last boot (time_boot_ms counts from it)
 
     # ----------------------------------------------------------------------------- public API
     @property
@@ -812,7 +853,7 @@ class ArduCopterSim:
         self._mav.send(msg)
 
     def _time_boot_ms(self) -> int:
-        return int(self._now_s * 1000.0) & 0xFFFFFFFF
+        return int((self._now_s - self._boot_s) * 1000.0) & 0xFFFFFFFF
 
     def statustext(self, severity: int, text: str) -> None:
         self._send(self._mav.statustext_encode(severity, text[:STATUSTEXT_LEN].encode("ascii", "replace")))
@@ -849,21 +890,26 @@ class ArduCopterSim:
             self._send(m.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                           base, int(self.mode), status))
         elif mid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            sensors = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                       | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-                       | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                       | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                       | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
-                       | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
-            health = sensors
+            health = SYS_STATUS_HEALTH | mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
             if not self._rc_live:
                 health &= ~mavlink2.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-            if self._prearm_failure() is not None:
-                health &= ~mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            if self._prearm_failure() is None:
+                health |= mavlink2.MAV_SYS_STATUS_PREARM_CHECK
             v = st.battery_v if st is not None else 0.0
             rem = int(round(100 * st.battery_remaining_01)) if st is not None else -1
-            self._send(m.sys_status_encode(sensors, sensors, health, 0, int(v * 1000) & 0xFFFF, -1, rem,
-                                           0, 0, 0, 0, 0, 0))
+            self._send(m.sys_status_encode(SYS_STATUS_PRESENT, SYS_STATUS_ENABLED, health, 0, int(v * 1000) & 0xFFFF,
+                                           -1, rem, 0, 0, 0, 0, 0, 0))
+        elif mid == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if self._t.land_complete or not self.armed:
+                landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
+            elif self.mode == _LAND:
+                landed = mavlink2.MAV_LANDED_STATE_LANDING
+            else:
+                landed = mavlink2.MAV_LANDED_STATE_IN_AIR
+            self._send(m.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_MC, landed))
+        elif mid in (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                     mavlink2.MAVLINK_MSG_ID_VFR_HUD):
+            self._send_position(mid, st)
         elif mid == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
             v = st.battery_v if st is not None else 0.0
             rem = int(round(100 * st.battery_remaining_01)) if st is not None else -1
@@ -907,6 +953,29 @@ class ArduCopterSim:
         else:
             return False
         return True
+
+    def _send_position(self, mid: int, st: PhysicsState | None) -> None:
+        """LOCAL_POSITION_NED, GLOBAL_POSITION_INT and VFR_HUD from the true state (the fake has no EKF: its
+        estimate is the truth, as SITL's is nearly), NED about the world origin, the origin at ``HOME_*``."""
+        m = self._mav
+        p = st.p_enu_m if st is not None else (0.0, 0.0, 0.0)
+        v = st.v_enu_m_s if st is not None else (0.0, 0.0, 0.0)
+        n, e, d = p[1], p[0], -p[2]
+        vn, ve, vd = v[1], v[0], -v[2]
+        yaw = self._euler[2]
+        hdg_deg = math.degrees(yaw) % 360.0
+        if mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self._send(m.local_position_ned_encode(self._time_boot_ms(), n, e, d, vn, ve, vd))
+        elif mid == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat = HOME_LAT_DEG + math.degrees(n / _EARTH_RADIUS_M)
+            lon = HOME_LON_DEG + math.degrees(e / (_EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
+            self._send(m.global_position_int_encode(
+                self._time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)),
+                int(round((HOME_ALT_M - d) * 1000)), int(round(-d * 1000)), int(round(vn * 100)),
+                int(round(ve * 100)), int(round(vd * 100)), int(round(hdg_deg * 100)) % 36000))
+        else:
+            thr = int(round(100 * self.flight.throttle_01)) if self.armed else 0
+            self._send(m.vfr_hud_encode(0.0, math.hypot(vn, ve), int(round(hdg_deg)) % 360, thr, -d, -vd))
 
     def _motor_pwm(self, st: PhysicsState | None) -> list[int]:
         pmin = int(self.params.get("MOT_PWM_MIN"))
@@ -1044,15 +1113,30 @@ class ArduCopterSim:
         p = (msg.param1, msg.param2, msg.param3, msg.param4)
         ok, bad, fail, unsup = (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_DENIED, mavlink2.MAV_RESULT_FAILED,
                                 mavlink2.MAV_RESULT_UNSUPPORTED)
-        if any(not math.isfinite(x) for x in p):
-            self._ack(c, bad, msg)
+        if any(not math.isfinite(p[i]) for i in _COMMAND_PARAMS_USED.get(c, range(4))):
+            self._ack(c, bad, msg)  # a NaN where the command reads a value (elsewhere NaN: unused)
         elif c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - FORCE_ARM_MAGIC) < 0.5
+            force = abs(p[1] - FORCE_ARM_MAGIC) < 0.5  # (False for NaN)
             if p[0] >= 0.5:
                 self._ack(c, ok if self.arm(force) else fail, msg)
+            elif self.armed and not force and not self._t.land_complete:
+                # ArduCopter refuses a GCS disarm until its land detector has fired (ap.land_complete): FAILED,
+                # no text, still armed (SITL: a disarm in the air); param2 21196 forces it
+                self._ack(c, fail, msg)
             else:
                 self.disarm("Disarming")
                 self._ack(c, ok, msg)
+        elif c == mavlink2.MAV_CMD_NAV_LAND:
+            self._enter(Mode.LAND)  # ArduCopter switches to LAND, armed or not (the position params: unused)
+            self._ack(c, ok, msg)
+        elif c == mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            if int(round(p[0])) != 1:
+                self._ack(c, unsup, msg)  # shutdown / bootloader: not on this vehicle
+            elif self.armed:
+                self._ack(c, fail, msg)  # ArduPilot refuses to reboot armed
+            else:
+                self._ack(c, ok, msg)
+                self.reboot_requested = True
         elif c == mavlink2.MAV_CMD_DO_SET_MODE:
             self._ack(c, ok if self.set_mode(int(p[1])) else fail, msg)
         elif c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -1132,6 +1216,45 @@ class ArduCopterSim:
             climb = (th - 0.5) * 2.0 * (up if th > 0.5 else dn)
             self._guided = _GuidedTarget(self._now_s, q, rates, None, climb)
             self._changed = True
+
+    def _on_ftp(self, msg: Any) -> None:
+        """MAVFTP: a NAK at once for every request (no file system), so the peer falls back to the parameter
+        protocol (``FTP_*`` above). The reply: seq + 1, the session, NAK, size 1, the request's opcode, the error."""
+        if not self._for_us(msg) or msg.target_component not in (0, self.compid):
+            self.counters.ignored += 1
+            return
+        pl = bytes(msg.payload)
+        if len(pl) < 12:
+            self.counters.ignored += 1
+            return
+        seq = (pl[0] | pl[1] << 8) + 1 & 0xFFFF
+        req = pl[3]
+        err = FTP_ERR_FILE_NOT_FOUND if req in FTP_OPEN_OPCODES else FTP_ERR_UNKNOWN_COMMAND
+        reply = bytes([seq & 0xFF, seq >> 8, pl[2], FTP_OPCODE_NAK, 1, req, 0, 0, 0, 0, 0, 0, err])
+        self._send(self._mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                           list(reply.ljust(251, b"\0"))))
+
+    def reboot(self) -> None:
+        """The autopilot's state after a reboot (the parameters stay, as in its EEPROM): disarmed, STABILIZE, no RC,
+        no failsafes, default telemetry, time_boot_ms from zero. The vehicle calls it after the ACK went out."""
+        self.reboot_requested = False
+        self.armed = False
+        self.mode = Mode.STABILIZE
+        self.flight = FlightInputs()
+        self._rc = [0] * N_RC
+        self._servo_pwm = [0] * 16
+        self._t = _Timers()
+        self._c = _CtrlState()
+        self._guided = None
+        self._rc_live = False
+        self._rc_key = None
+        self._steady_key = None
+        self._boot_s = self._now_s
+        self._streams = {mid: _Stream(1.0 / hz if hz > 0 else 0.0, self._now_s)
+                         for mid, hz in STREAM_DEFAULT_HZ.items()}
+        self._next_stream_due_s = self._now_s
+        self._changed = True
+        self._refresh_rc()
 
     def _on_param_list(self, msg: Any) -> None:
         if not self._for_us(msg):
@@ -1340,16 +1463,25 @@ class ArduCopterSim:
         if not self.armed:
             self._t.landed_since_s = None
             self._t.disarm_low_since_s = None
+            self._t.land_complete = True
             return
         # land detector: on the ground, not moving vertically, throttle at the bottom or descending (the throttle
-        # tests, side-effect free, are evaluated only where they decide: in the air every pass skips them)
+        # tests, side-effect free, are evaluated only where they decide: in the air every pass skips them). In
+        # GUIDED_NOGPS with direct thrust ArduCopter's detector never fires (its throttle mix never goes to minimum:
+        # SITL), so only LAND or a forced disarm ends such a flight.
         tm = self._t
-        if self._landed_now(st) and (self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover or self.mode == _LAND):
+        if tm.land_complete and self.flight.throttle_01 > 0.5 * pv.mot_thst_hover:
+            tm.land_complete = False  # ArduCopter: throttle above the non-takeoff throttle
+        detector = not (self.mode == _GUIDED_NOGPS and self._guided is not None and self._guided.thrust_01 is not None)
+        if detector and self._landed_now(st) and (self.flight.throttle_01 <= 0.5 * pv.mot_thst_hover
+                                                  or self.mode == _LAND):
             if tm.landed_since_s is None:
                 tm.landed_since_s = t
         else:
             tm.landed_since_s = None
         landed = tm.landed_since_s is not None and t - tm.landed_since_s >= LAND_DETECT_S
+        if landed:
+            tm.land_complete = True
         if landed and self.mode == _LAND:
             self.disarm("Disarming: landed")
             return

@@ -351,6 +351,15 @@ class QuadArmPhysics:
                 self._seed = int(seed)
             self._init_world(self._seed)
 
+    def clear_crash(self) -> None:
+        """Clear the latched crash flag, as the autopilot's reboot does (ArduCopter's crash check lives in the
+        autopilot; the vehicle stays where it lies). The kernel takes the fresh check at its next call."""
+        with self._lock:
+            if self._ff_out_pending:
+                self._ff_pull()
+            self._crash = CrashCheck(self._cfg.crash)
+            self._ff_synced = False
+
     def set_disturbances(self, cfg: DisturbanceConfig) -> None:
         """Swap the disturbance configuration mid-run. Random streams continue; the battery keeps its charge."""
         with self._lock:

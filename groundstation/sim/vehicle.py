@@ -35,7 +35,7 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
@@ -67,6 +67,7 @@ class PhysicsModel(Protocol):
     def step(self, flight: FlightInputs, servo: ServoInputs, n_steps: int = 1) -> None: ...
     def state(self) -> PhysicsState: ...
     def mocap_bodies(self) -> list[BodyPose]: ...
+    def clear_crash(self) -> None: ...  # the autopilot rebooted (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
 
 
 @dataclass(frozen=True, slots=True)
@@ -183,6 +184,11 @@ class SimVehicle:
         # _on_datagram feeds the parsers): those whose hot datagrams skip pymavlink (what _on_hot takes)
         self._hot_parsers: dict[tuple[str, int], Any] = {}
         self._peers: deque[tuple[str, int]] = deque(maxlen=MAX_PEERS)
+        # where the autopilot's packets go: the peers, then the udpout targets that are not already a peer, each
+        # address once (a GCS that listens on a --gcs port and also talks from it is both: it got every packet
+        # twice). The targets are resolved once, so "localhost:14550" and the peer 127.0.0.1:14550 are one address.
+        self._gcs_targets = tuple(_resolve_udp(h, p) for h, p in config.gcs_targets)
+        self._dests: tuple[tuple[str, int], ...] = tuple(dict.fromkeys(self._gcs_targets))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._step = 0
@@ -608,8 +614,12 @@ class SimVehicle:
         if bad or not msgs and data:
             self._mav_bad += 1
         if good and addr not in self._peers:
-            self._peers.append(addr)
+            self._add_peer(addr)
         self._flush()
+        if self.autopilot.reboot_requested:  # after its ACK went out
+            self.physics.clear_crash()
+            self.autopilot.reboot()
+            self._flush()
 
     def _on_hot(self, hot: tuple[int, ...], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
         """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers
@@ -627,15 +637,19 @@ class SimVehicle:
             if tc1 == 0 and src_system == ap.params.view.gcs_sysid and ts1 > self._acked_ns:  # ap.gcs_sysid
                 self._acked_ns = ts1
         if addr not in self._peers:
-            self._peers.append(addr)
+            self._add_peer(addr)
         if ap._out.packets:  # noqa: SLF001 - _flush's own test, without the call
             self._flush()
+
+    def _add_peer(self, addr: tuple[str, int]) -> None:
+        self._peers.append(addr)  # (bounded: the oldest peer goes first)
+        self._dests = tuple(dict.fromkeys((*self._peers, *self._gcs_targets)))
 
     def _flush(self) -> None:
         if not self.autopilot._out.packets:  # noqa: SLF001 - has_output() without the call (3 per lockstep frame)
             return
         pkts = self.autopilot.drain()
-        dests: Iterable[tuple[str, int]] = (*self._peers, *self.config.gcs_targets)
+        dests = self._dests
         if not dests:
             return  # nobody to talk to yet (like a serial port with nothing attached)
         for p in pkts:
@@ -645,6 +659,14 @@ class SimVehicle:
                 except OSError:
                     pass  # unreachable peer: UDP semantics
             self._mav_out += 1
+
+
+def _resolve_udp(host: str, port: int) -> tuple[str, int]:
+    """An IPv4 UDP address as ``recvfrom`` reports it (a name resolved once; an unresolvable one kept as given)."""
+    try:
+        return socket.gethostbyname(host), int(port)
+    except OSError:
+        return host, int(port)
 
 
 def _unsigned_ok(_mav: Any, msg_id: int) -> bool:
