@@ -70,6 +70,7 @@ _COMMAND_PARAMS_USED: dict[int, tuple[int, ...]] = {
     mavlink2.MAV_CMD_DO_SET_SERVO: (0, 1),
     mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: (0,),
     mavlink2.MAV_CMD_NAV_LAND: (),
+    mavlink2.MAV_CMD_NAV_TAKEOFF: (),
 }
 # MAVFTP (FILE_TRANSFER_PROTOCOL payload): the fake has no file system; it NAKs every request at once, so that a
 # peer falls back to the parameter protocol without waiting for its FTP timeout (MAVProxy: 12 s)
@@ -1126,6 +1127,10 @@ class ArduCopterSim:
             else:
                 self.disarm("Disarming")
                 self._ack(c, ok, msg)
+        elif c == mavlink2.MAV_CMD_NAV_TAKEOFF:
+            # ArduCopter's do_user_takeoff: only in a mode with a user take-off that navigates (GUIDED, AUTO...),
+            # none of which flies here without a position estimate; ACRO, STABILIZE, ALT_HOLD, LAND: FAILED
+            self._ack(c, fail, msg)
         elif c == mavlink2.MAV_CMD_NAV_LAND:
             self._enter(Mode.LAND)  # ArduCopter switches to LAND, armed or not (the position params: unused)
             self._ack(c, ok, msg)
