@@ -34,7 +34,8 @@ def test_arm_disarm_the_fake_vehicle_over_real_sockets() -> None:
         await mocap.start(frames.append)
         addr = mocap.bound_address
         assert addr is not None
-        vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=addr)))
+        vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=addr),
+                                              params=(("SIM_RC_FAIL", 1),)))  # no receiver: overrides are the RC
         vehicle.start()
         host, port = vehicle.mavlink_address
         link = MavlinkLink(LinkConfig(url=f"udpout:{host}:{port}", fix_params=True, ack_timeout_s=2.0))

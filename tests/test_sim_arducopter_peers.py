@@ -218,3 +218,33 @@ def test_reboot_over_the_link_lets_a_crashed_vehicle_arm_again() -> None:
         v.stop()
         assert v.join(5.0)
         gcs.close()
+
+
+# ------------------------------------------------------------------------------ the RC receiver (SIM_RC_FAIL)
+def test_with_a_receiver_stopped_overrides_hand_the_sticks_back_and_the_throttle_falls() -> None:
+    """SITL's default (SIM_RC_FAIL 0): the last override is flown for RC_OVERRIDE_TIME, then the channels are the
+    receiver's at rest (throttle low): no radio failsafe, no LAND, the motors drop to idle."""
+    h = Harness(params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 0)))
+    assert h.mode(Mode.ACRO) == ACCEPTED
+    assert h.arm() == ACCEPTED, "a receiver is present: RC found without overrides"
+    h.rc(1500, 1500, 1800, 1500)
+    h.tick(5)
+    h.state = flying()
+    h.tick(int(2.9 / DT))
+    assert h.ap.flight.throttle_01 > 0.3, "the last override is flown for RC_OVERRIDE_TIME"
+    h.tick(int(0.2 / DT))
+    assert h.ap.rc_pwm_us()[:4] == (1500, 1500, 1000, 1500)
+    assert h.ap.mode == Mode.ACRO and h.ap.armed and not any("Radio Failsafe" in t for t in h.texts())
+    assert h.ap.flight.throttle_01 == 0.0
+
+
+def test_without_a_receiver_stopped_overrides_are_a_radio_failsafe_that_lands() -> None:
+    h = Harness(params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 1)))
+    assert h.mode(Mode.ACRO) == ACCEPTED
+    h.rc(1500, 1500, 1000, 1500)
+    assert h.arm() == ACCEPTED
+    h.rc(1500, 1500, 1800, 1500)
+    h.tick(5)
+    h.state = flying()
+    h.tick(int(3.1 / DT))
+    assert "Radio Failsafe" in h.texts() and h.ap.mode == Mode.LAND and h.ap.armed

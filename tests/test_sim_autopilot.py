@@ -38,6 +38,10 @@ class Harness:
     """Feeds an ArduCopterSim messages 'from' a GCS and a fixed or scripted physics state."""
 
     def __init__(self, params: tuple[tuple[str, float], ...] = (("ACRO_TRAINER", 0),)) -> None:
+        if not any(name == "SIM_RC_FAIL" for name, _ in params):
+            # no RC receiver unless a test says so (SIM_RC_FAIL 1, the indoor lab's set-up): the GCS's overrides are
+            # the only RC input, and stopping them is the radio failsafe
+            params = (*params, ("SIM_RC_FAIL", 1))
         self.ap = ArduCopterSim(params)
         self.sink = _Sink()
         self.gcs = mavlink2.MAVLink(self.sink, srcSystem=GCS, srcComponent=190)

@@ -13,6 +13,7 @@ import math
 from dataclasses import replace
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.autopilot import ArduCopterSim, Mode
@@ -34,8 +35,8 @@ def _state(**kw: Any) -> PhysicsState:
 class _Pair:
     """The same inputs to an autopilot with the shortcut and one that always runs the full pass."""
 
-    def __init__(self) -> None:
-        params = (("ACRO_TRAINER", 0.0), ("FS_GCS_ENABLE", 1.0))
+    def __init__(self, rc_fail: int = 1) -> None:
+        params = (("ACRO_TRAINER", 0.0), ("FS_GCS_ENABLE", 1.0), ("SIM_RC_FAIL", float(rc_fail)))
         self.fast = ArduCopterSim(params)
         self.ref = ArduCopterSim(params)
         self.ref._steady_pass = lambda st: False  # type: ignore[method-assign]
@@ -109,8 +110,9 @@ def _fly(p: _Pair, seconds: float, sticks: Any, hb: bool = True, rc: bool = True
         p.tick()
 
 
-def test_steady_passes_give_the_full_passes_outputs() -> None:
-    p = _Pair()
+@pytest.mark.parametrize("rc_fail", [1, 0], ids=["no_receiver", "receiver"])
+def test_steady_passes_give_the_full_passes_outputs(rc_fail: int) -> None:
+    p = _Pair(rc_fail)
     _fly(p, 0.5, lambda i: (1500, 1500, 1000, 1500))  # disarmed, on the ground
     p.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.ACRO)
     p.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -138,9 +140,9 @@ def test_steady_passes_give_the_full_passes_outputs() -> None:
     _fly(p, 2.5, lambda i: (1700, 1500, 1000, 1500))
     assert p.fast.flight.rate_sp_frd_rad_s == (0.0, 0.0, 0.0)
     _fly(p, 1.0, lambda i: (1500, 1500, 1600, 1500))
-    # overrides stop: radio failsafe after RC_OVERRIDE_TIME
+    # overrides stop: radio failsafe after RC_OVERRIDE_TIME (no receiver), or the receiver's sticks at rest
     _fly(p, 4.0, lambda i: (1500, 1500, 1600, 1500), rc=False)
-    assert p.fast.mode == Mode.LAND
+    assert p.fast.mode == (Mode.LAND if rc_fail else Mode.ACRO)
     p.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, Mode.ACRO)
     _fly(p, 1.0, lambda i: (1500, 1500, 1600, 1500))
     # a crash disarms on the next pass, skipped or not

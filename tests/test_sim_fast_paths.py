@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim import physics_jit
@@ -103,11 +104,11 @@ def test_hot_packet_leaves_everything_else_to_pymavlink() -> None:
     assert signed[2] & 0x01 and HOT.split(signed) is None and HOT.fields(signed) is None  # signed: the parser checks
 
 
-def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, bytes]], Any, Any]:
+def _scripted_flight(fast: bool, rc_fail: int = 1) -> tuple[list[bytes], list[tuple[float, str, bytes]], Any, Any]:
     pilot = SimPilot()
     vehicle = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=5,
                                           mocap=MocapStreamConfig(target=pilot.mocap_address),
-                                          params=(("ACRO_TRAINER", 0),)))
+                                          params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", rc_fail))))
     vehicle.fast_inbound = vehicle.skip_silent_passes = vehicle.autopilot.fast_telemetry = fast
     vehicle.compiled_mocap = vehicle.autopilot.compiled_acro = fast
     pilot.connect(vehicle.mavlink_address)
@@ -136,9 +137,9 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
         p.run_for(0.8)
         assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
         p.run_for(0.4)
-        p.overriding = False  # RC failsafe after RC_OVERRIDE_TIME: LAND
+        p.overriding = False  # after RC_OVERRIDE_TIME: RC failsafe, LAND (no receiver), or the receiver's sticks
         p.run_for(3.4)
-        assert vehicle.autopilot.mode == Mode.LAND
+        assert vehicle.autopilot.mode == (Mode.LAND if rc_fail else Mode.ACRO)
         msgs = sorted(((t, typ, bytes(m.get_msgbuf())) for typ, lst in p.log.by_type.items() for t, m in lst),
                       key=lambda e: e[0])
         stats = vehicle.stats()
@@ -159,9 +160,10 @@ def _scripted_flight(fast: bool) -> tuple[list[bytes], list[tuple[float, str, by
         assert vehicle.error is None, vehicle.error
 
 
-def test_fast_paths_fly_bit_for_bit_like_the_plain_paths() -> None:
-    frames_f, msgs_f, st_f, qpos_f = _scripted_flight(fast=True)
-    frames_p, msgs_p, st_p, qpos_p = _scripted_flight(fast=False)
+@pytest.mark.parametrize("rc_fail", [1, 0], ids=["no_receiver", "receiver"])
+def test_fast_paths_fly_bit_for_bit_like_the_plain_paths(rc_fail: int) -> None:
+    frames_f, msgs_f, st_f, qpos_f = _scripted_flight(fast=True, rc_fail=rc_fail)
+    frames_p, msgs_p, st_p, qpos_p = _scripted_flight(fast=False, rc_fail=rc_fail)
     assert len(frames_f) > 800 and len(msgs_f) > 200
     assert frames_f == frames_p  # every mocap datagram
     # every MAVLink packet the pilot received, in order (per type the arrival order is the send order)
@@ -169,8 +171,8 @@ def test_fast_paths_fly_bit_for_bit_like_the_plain_paths() -> None:
     by_type_p = sorted(msgs_p, key=lambda e: e[1])
     assert by_type_f == by_type_p
     assert st_f == st_p and (qpos_f == qpos_p).all()
-    assert {typ for _, typ, _ in msgs_f} >= {"ATTITUDE", "HEARTBEAT", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT",
-                                             "SERVO_OUTPUT_RAW", "RC_CHANNELS"}
+    assert {typ for _, typ, _ in msgs_f} >= {"ATTITUDE", "HEARTBEAT", "COMMAND_ACK", "PARAM_VALUE",
+                                             "SERVO_OUTPUT_RAW", "RC_CHANNELS", *(["STATUSTEXT"] if rc_fail else [])}
 
 
 def _state(t: float) -> PhysicsState:

@@ -141,7 +141,7 @@ def _texts_at(p: SimPilot, text: str) -> list[float]:
 
 
 def test_rc_failsafe_lands_after_override_time_and_land_disarms() -> None:
-    with sim() as (p, v):
+    with sim(params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 1))) as (p, v):  # no receiver: the radio failsafe
         takeoff(p, climb_s=0.8)
         p.run_for(0.5)
         p.overriding = False  # the pilot goes quiet (the lockstep ack continues)

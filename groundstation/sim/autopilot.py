@@ -193,6 +193,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("PSC_VELZ_I", 1.0, 0.0, 10.0),
     ParamDef("GUID_OPTIONS", 8, 0, 255, P_INT32),  # bit 3: SET_ATTITUDE_TARGET thrust is thrust
     ParamDef("GUID_TIMEOUT", 3.0, 0.1, 5.0),
+    # SITL's own: 0 (its default) a receiver is present with its sticks at rest (throttle low), so overrides that
+    # stop (RC_OVERRIDE_TIME) hand the channels back to it; 1 no receiver (the usual indoor lab): the channels then
+    # have no signal and the radio failsafe acts
+    ParamDef("SIM_RC_FAIL", 0, 0, 1, P_INT8),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
     # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
@@ -261,6 +265,7 @@ class CopterParams:
     guid_options: int
     guid_timeout_s: float
     rc: tuple[RcCal, ...]  # RC1..RC8
+    receiver_rc: tuple[int, ...] | None  # a receiver's channels at rest (SIM_RC_FAIL 0), us; None: no receiver
     servo6_range: ServoRange  # the arm joint's output
     servo7_range: ServoRange  # the gripper's output
 
@@ -285,6 +290,8 @@ class CopterParams:
             accel_max_rpy_cdss=(v["ATC_ACCEL_R_MAX"], v["ATC_ACCEL_P_MAX"], v["ATC_ACCEL_Y_MAX"]),
             angle_boost=bool(v["ATC_ANGLE_BOOST"]), posz_p=v["PSC_POSZ_P"], velz_p=v["PSC_VELZ_P"],
             velz_i=v["PSC_VELZ_I"], guid_options=int(v["GUID_OPTIONS"]), guid_timeout_s=v["GUID_TIMEOUT"], rc=rc,
+            receiver_rc=(tuple(rc[2].min_us if c == 2 else 1500 for c in range(N_RC))
+                         if int(v["SIM_RC_FAIL"]) == 0 else None),
             servo6_range=ServoRange(int(v["SERVO6_MIN"]), int(v["SERVO6_MAX"])),
             servo7_range=ServoRange(int(v["SERVO7_MIN"]), int(v["SERVO7_MAX"])),
         )
@@ -601,6 +608,7 @@ class ArduCopterSim:
         # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN accepted: the vehicle (which owns the physics) reboots us after the ACK
         self.reboot_requested = False
         self._boot_s = 0.0  # simulated time of the last boot (time_boot_ms counts from it)
+        self._refresh_rc()  # a receiver's channels (SIM_RC_FAIL 0) are there from boot
 
     # ----------------------------------------------------------------------------- public API
     @property
@@ -794,6 +802,10 @@ class ArduCopterSim:
         pv, tm = self.params.view, self._t
         rot = pv.rc_override_time_s
         present = False if rot == 0.0 or not tm.overrides_seen else (rot < 0 or t_s - tm.last_override_s < rot)
+        if not present and pv.receiver_rc is not None:
+            if tuple(self._rc) != pv.receiver_rc:
+                return False  # the channels go back to the receiver in this pass
+            present = True
         if present != self._rc_live:  # _rc_present() at t_s, inlined: the RC key would change
             return False
         return self._steady_at(t_s, pv, tm)  # else update() decides otherwise (the RC key changes, or a full pass)
@@ -1304,6 +1316,8 @@ class ArduCopterSim:
     # ----------------------------------------------------------------------------- modes, arming
     def _rc_present(self) -> bool:
         pv = self.params.view
+        if pv.receiver_rc is not None:
+            return True  # a receiver: overrides, else its own channels
         if pv.rc_override_time_s == 0.0 or not self._t.overrides_seen:
             return False
         return pv.rc_override_time_s < 0 or self._now_s - self._t.last_override_s < pv.rc_override_time_s
@@ -1318,6 +1332,13 @@ class ArduCopterSim:
         rot, tm = pv.rc_override_time_s, self._t
         live = False if rot == 0.0 or not tm.overrides_seen else (rot < 0 or self._now_s - tm.last_override_s < rot)
         rc = self._rc
+        rest = pv.receiver_rc
+        if rest is not None and not live:  # the overrides stopped (or never came): the receiver's channels
+            live = True
+            if tuple(rc) != rest:
+                rc[:] = rest
+                self._servo_pwm[5] = self._servo_pwm[6] = 0  # RC6/RC7 passthrough takes the servos back
+                self._changed = True
         self._rc_live = live
         key = (live, tuple(rc), pv)  # the view is rebuilt on every PARAM_SET, so identity covers the calibration
         if key == self._rc_key:
@@ -1366,7 +1387,7 @@ class ArduCopterSim:
         pv = self.params.view
         if pv.arming_check == 0:
             return None
-        if pv.fs_thr_enable != 0 and not self._t.overrides_seen:
+        if pv.fs_thr_enable != 0 and not self._t.overrides_seen and pv.receiver_rc is None:
             return "PreArm: RC not found"
         if pv.fs_thr_enable != 0 and not self._rc_live:
             return "PreArm: Radio failsafe on"  # overrides stopped (RC_OVERRIDE_TIME)
