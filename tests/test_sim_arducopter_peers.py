@@ -248,3 +248,24 @@ def test_without_a_receiver_stopped_overrides_are_a_radio_failsafe_that_lands() 
     h.state = flying()
     h.tick(int(3.1 / DT))
     assert "Radio Failsafe" in h.texts() and h.ap.mode == Mode.LAND and h.ap.armed
+
+
+def test_the_pre_arm_checks_pass_only_after_the_boot_delay_and_again_after_a_reboot() -> None:
+    """SITL's pre-arm checks pass ~22 s after boot (``groundstation sim`` boots with that delay); the SYS_STATUS
+    pre-arm bit and the arm refusal say so until then."""
+    from groundstation.sim.autopilot import PREARM_SETTLING_TEXT, ArduCopterSim
+
+    h = Harness()
+    h.ap = ArduCopterSim((("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 0)), prearm_delay_s=5.0)
+    assert h.mode(Mode.ACRO) == ACCEPTED
+    h.tick(int(4.0 / DT))
+    prearm = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+    assert not h.of("SYS_STATUS")[-1].onboard_control_sensors_health & prearm
+    assert h.arm() == FAILED and h.texts()[-1] == PREARM_SETTLING_TEXT
+    h.tick(int(2.5 / DT))
+    assert h.of("SYS_STATUS")[-1].onboard_control_sensors_health & prearm
+    assert h.command(mavlink2.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == ACCEPTED
+    h.ap.reboot()
+    assert h.arm() == FAILED and h.texts()[-1] == PREARM_SETTLING_TEXT
+    h.tick(int(5.5 / DT))
+    assert h.mode(Mode.ACRO) == ACCEPTED and h.arm() == ACCEPTED

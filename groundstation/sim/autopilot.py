@@ -79,6 +79,10 @@ FTP_OPEN_OPCODES = frozenset({4, 6, 11})  # OpenFileRO, CreateFile, OpenFileWO
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+# ArduCopter SITL's pre-arm checks pass 22.5 s after boot (measured on ../shared/sitl; before that "PreArm: EKF
+# attitude is bad", "Gyros inconsistent", "Accels inconsistent")
+PREARM_DELAY_SITL_S = 22.0
+PREARM_SETTLING_TEXT = "PreArm: EKF attitude is bad"
 THROTTLE_ZERO_HOLD_S = 3.0  # ArduCopter: throttle_zero after 3 s at zero stick
 ACRO_LEVEL_MAX_ANGLE_CD = 3000.0
 ACRO_LEVEL_MAX_OVERSHOOT_CD = 1000.0
@@ -556,7 +560,11 @@ class ArduCopterSim:
     compiled_acro = ACRO_JIT_AVAILABLE
 
     def __init__(self, params: Iterable[tuple[str, float]] = (), compid: int = 1,
-                 motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False) -> None:
+                 motor_max_thrust_N: float = 8.0, gcs_timesync_is_ack: bool = False,
+                 prearm_delay_s: float = 0.0) -> None:
+        if not (math.isfinite(prearm_delay_s) and prearm_delay_s >= 0.0):
+            raise ValueError(f"prearm_delay_s must be finite and >= 0, got {prearm_delay_s!r}")
+        self._prearm_delay_s = prearm_delay_s
         self.params = ParamTable(params)
         self.compid = compid
         self._motor_max_thrust_N = motor_max_thrust_N
@@ -1387,6 +1395,8 @@ class ArduCopterSim:
         pv = self.params.view
         if pv.arming_check == 0:
             return None
+        if self._now_s - self._boot_s < self._prearm_delay_s:
+            return PREARM_SETTLING_TEXT  # the EKF and the IMUs still settling after boot
         if pv.fs_thr_enable != 0 and not self._t.overrides_seen and pv.receiver_rc is None:
             return "PreArm: RC not found"
         if pv.fs_thr_enable != 0 and not self._rc_live:

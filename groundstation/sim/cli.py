@@ -18,6 +18,7 @@ import signal
 import sys
 import threading
 
+from groundstation.sim.autopilot import PREARM_DELAY_SITL_S
 from groundstation.sim.mocap_stream import MocapStreamConfig
 
 
@@ -71,6 +72,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="boot parameter value (ArduPilot units), repeatable")
     p.add_argument("--duration", type=float, default=None, help="stop after this much simulated time, s")
+    p.add_argument("--prearm-delay", type=float, default=PREARM_DELAY_SITL_S, metavar="S",
+                   help="simulated seconds after boot before the pre-arm checks pass (default: what ArduCopter SITL "
+                        f"takes, {PREARM_DELAY_SITL_S:g} s; 0: a vehicle powered up long ago)")
     p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
                    help="while running, ask Linux (PM QoS, /dev/cpu_dma_latency, root) to keep every CPU out of idle "
                         "states slower to wake than this (0: no idle state at all); for fast lockstep runs on a "
@@ -95,7 +99,7 @@ def build(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     gcs = () if args.no_gcs_out else tuple(args.gcs or [("127.0.0.1", 14550)])
     cfg = SimVehicleConfig(mavlink_bind=(args.mavlink_host, args.mavlink_port), gcs_targets=gcs,
                            mocap=mocap, lockstep=args.lockstep, seed=args.seed, params=tuple(args.param),
-                           cpu_latency_us=args.cpu_latency_us)
+                           cpu_latency_us=args.cpu_latency_us, prearm_delay_s=args.prearm_delay)
     return SimVehicle(cfg, physics_config=phys)
 
 

@@ -87,6 +87,10 @@ class SimVehicleConfig:
     # a CPU that halts in that wait comes back late and cache-cold (docs/simulator.md §Speed): opt-in, root only,
     # machine-wide while held, costs power
     cpu_latency_us: int | None = None
+    # simulated seconds after boot before ArduCopter's pre-arm checks pass (SITL: ~22 s, its EKF and IMUs settling;
+    # ``autopilot.PREARM_DELAY_SITL_S``, what ``groundstation sim`` boots with). 0: a vehicle powered up long ago,
+    # what the test harnesses fly; a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) starts the delay again
+    prearm_delay_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,7 +165,7 @@ class SimVehicle:
         boot = boot_params(physics_config) if isinstance(physics_config, PhysicsConfig) else ()
         max_thrust = physics_config.motors.max_thrust_N if isinstance(physics_config, PhysicsConfig) else 10.0
         self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust,
-                                       gcs_timesync_is_ack=config.lockstep)
+                                       gcs_timesync_is_ack=config.lockstep, prearm_delay_s=config.prearm_delay_s)
         if config.signing_key is not None:
             sign_mavlink(self.autopilot._mav, config.signing_key, sim_clock_s=self.signing_clock())  # noqa: SLF001
         self.streamer = MocapStreamer(config.mocap, seed=config.seed)
