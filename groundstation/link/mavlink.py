@@ -37,6 +37,7 @@ from groundstation.link.backends import (
     AttitudeTarget,
     AttitudeTargetBackend,
     RcOverride,
+    RcOverrideBackend,
 )
 from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig
 from groundstation.link.params import PreflightReport, check_params, preflight_param_names
@@ -257,9 +258,8 @@ class MavlinkLink:
         self._param_event = asyncio.Event()
         self._preflight: PreflightReport | None = None
         acro = cfg.acro if cfg.acro is not None else AcroRates()
-        from groundstation.tick_jit import make_rc_backend  # (numba: only where a link is built, docs/runtime.md)
-
-        self._rc = make_rc_backend(cfg, acro, cfg.thrust.hover_throttle)  # compiled when numba is available
+        # its encode compiled where numba is installed (numba loaded only where a link is built, docs/runtime.md)
+        self._rc = RcOverrideBackend(cfg, acro, cfg.thrust.hover_throttle)
         self._att = AttitudeTargetBackend(cfg, cfg.thrust.hover_throttle)
         self.last_rc: RcOverride | None = None
         self.last_attitude_target: AttitudeTarget | None = None
@@ -576,9 +576,9 @@ class MavlinkLink:
             att = self._att.encode(cmd, now)
             t_ms = int((now - self._t0) * 1000.0) & 0xFFFFFFFF
             rates = att.rates_frd_rad_s
-            framer = self._att_framer
+            att_framer = self._att_framer
             # wire order: time, q, rates, thrust, target, type mask
-            if framer is None or not framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2],
+            if att_framer is None or not att_framer.send(t_ms, 1.0, 0.0, 0.0, 0.0, rates[0], rates[1], rates[2],
                                                  att.thrust_01, self._target_sys, self._target_comp, _ATT_IGNORE):
                 conn.mav.set_attitude_target_send(t_ms, self.cfg.target_system, self.cfg.target_component,
                                                   _ATT_IGNORE, (1.0, 0.0, 0.0, 0.0), *rates, att.thrust_01)
@@ -750,9 +750,7 @@ class MavlinkLink:
         if cfg.thrust_params_from_vehicle:
             update["thrust"] = cfg.thrust.model_copy(update={"thrust_expo": report.thrust_expo})
         cfg = cfg.model_copy(update=update)
-        from groundstation.tick_jit import make_rc_backend
-
-        self._rc = make_rc_backend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
+        self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
 
     def preflight_report(self) -> PreflightReport | None:
