@@ -215,3 +215,18 @@ def wait_real(pred: Callable[[], bool], timeout_s: float) -> bool:
             return True
         time.sleep(0.01)
     return pred()
+
+
+def loopback_vehicle(**config: Any) -> Any:
+    """A started real-time ``SimVehicle`` on a free loopback MAVLink port, its mocap to a closed port (for the
+    tests that talk MAVLink to it as a third-party GCS would); ``config``: more ``SimVehicleConfig`` fields."""
+    from groundstation.sim.mocap_stream import MocapStreamConfig
+    from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=sink.getsockname()),
+                                    **config))
+    sink.close()
+    v.start()
+    return v

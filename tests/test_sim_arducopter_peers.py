@@ -11,17 +11,14 @@ against ``SimVehicle`` on loopback, as MAVProxy and MAVSDK would (their own runs
 from __future__ import annotations
 
 import math
-import socket
 import time
 from collections import Counter
-from typing import Any
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.autopilot import SYS_STATUS_PRESENT, Mode
-from groundstation.sim.mocap_stream import MocapStreamConfig
-from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+from tests.sim_pilot import loopback_vehicle
 from tests.test_sim_autopilot import DT, Harness, flying, state
 
 ARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
@@ -154,20 +151,10 @@ def test_ftp_is_refused_at_once_with_the_request_echoed() -> None:
 
 
 # ------------------------------------------------------------------------------ over sockets (pymavlink)
-def _vehicle(**kw: Any) -> SimVehicle:
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=sink.getsockname()),
-                                    **kw))
-    v.start()
-    sink.close()
-    return v
-
-
 def test_a_gcs_that_listens_on_the_gcs_port_and_talks_from_it_gets_each_packet_once() -> None:
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
     port = gcs.port.getsockname()[1]
-    v = _vehicle(gcs_targets=(("localhost", port),))  # the README's pair: sim --gcs + serve --mavlink udpin
+    v = loopback_vehicle(gcs_targets=(("localhost", port),))  # the README's pair: sim --gcs + serve --mavlink udpin
     try:
         hb = gcs.wait_heartbeat(timeout=15)
         assert hb is not None
@@ -187,7 +174,7 @@ def test_a_gcs_that_listens_on_the_gcs_port_and_talks_from_it_gets_each_packet_o
 
 
 def test_reboot_over_the_link_lets_a_crashed_vehicle_arm_again() -> None:
-    v = _vehicle()
+    v = loopback_vehicle()
     host, port = v.mavlink_address
     gcs = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=255, source_component=190)
     try:

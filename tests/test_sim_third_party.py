@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import queue
-import socket
 import subprocess
 import sys
 import threading
@@ -24,26 +23,16 @@ from typing import Any
 import pytest
 
 from groundstation.sim.autopilot import ParamTable
-from groundstation.sim.mocap_stream import MocapStreamConfig
-from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
+from groundstation.sim.vehicle import SimVehicle
+from tests.sim_pilot import loopback_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 PEERS_PY = Path(os.environ.get("GS_PEERS_PYTHON", ROOT / ".venv-peers" / "bin" / "python"))
 
 
-def _vehicle(**kw: Any) -> SimVehicle:
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=sink.getsockname()),
-                                    **kw))
-    sink.close()
-    v.start()
-    return v
-
-
 @pytest.fixture
 def vehicle() -> Iterator[SimVehicle]:
-    v = _vehicle()
+    v = loopback_vehicle()
     yield v
     v.stop()
     assert v.join(5.0)
@@ -136,7 +125,7 @@ def test_mavsdk_sees_the_vehicle_its_telemetry_and_flies_arm_takeoff_land() -> N
     from mavsdk.plugins.action import Action, ActionError
     from mavsdk.plugins.telemetry import LandedState, Telemetry
 
-    v = _vehicle(params=(("FS_THR_ENABLE", 0.0),))  # no RC in MAVSDK's hands: no radio pre-arm check
+    v = loopback_vehicle(params=(("FS_THR_ENABLE", 0.0),))  # no RC in MAVSDK's hands: no radio pre-arm check
     host, port = v.mavlink_address
     m = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
     try:
