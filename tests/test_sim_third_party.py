@@ -10,6 +10,7 @@ arm/disarm, land, and the telemetry MAVSDK's API exposes.
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import subprocess
@@ -144,6 +145,7 @@ def test_mavsdk_sees_the_vehicle_its_telemetry_and_flies_arm_takeoff_land() -> N
 
         until(lambda: tel.landed_state() == LandedState.ON_GROUND, "landed_state never arrived")
         assert tel.in_air() is False
+        until(lambda: math.isfinite(tel.position().latitude_deg), "position never arrived")
         pos = tel.position()
         assert abs(pos.latitude_deg - 59.35) < 1e-3 and abs(pos.relative_altitude_m) < 0.5
         act.arm()
