@@ -33,7 +33,7 @@ PEERS_PY = Path(os.environ.get("GS_PEERS_PYTHON", ROOT / ".venv-peers" / "bin" /
 
 @pytest.fixture
 def vehicle() -> Iterator[SimVehicle]:
-    v = loopback_vehicle()
+    v = loopback_vehicle(params=(("SIM_RC_FAIL", 1),))  # no receiver: the GCS's overrides are the RC
     yield v
     v.stop()
     assert v.join(5.0)
