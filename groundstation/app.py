@@ -22,7 +22,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
@@ -42,6 +42,10 @@ THREAD_BOOST_PERIOD_S = 1.0  # Runtime.boost_other_threads re-run for threads st
 _T = TypeVar("_T")
 
 
+PREARM_WAIT = ("waiting for autopilot pre-arm checks (the vehicle reports them failing in SYS_STATUS; its "
+               "STATUSTEXTs say which)",)
+
+
 class Preflight:
     """Reads and checks the vehicle's parameters once the link is up (the link's ``preflight``).
 
@@ -53,11 +57,19 @@ class Preflight:
         self._link = link
         self._problems: tuple[str, ...] = ("vehicle parameters not read yet",)
         self._task: asyncio.Task[None] | None = None
+        self._prearm: Callable[[], bool | None] | None = getattr(link, "prearm_ok", None)
         if not hasattr(link, "preflight"):
             self._problems = ()
 
     def problems(self) -> tuple[str, ...]:
-        return self._problems
+        """The parameter check's errors; once it passed, the autopilot's own pre-arm state (SYS_STATUS): while
+        its checks fail, arming would only be refused (ArduCopter: ~24 s after boot)."""
+        if self._problems:
+            return self._problems
+        prearm = self._prearm
+        if prearm is not None and prearm() is False:
+            return PREARM_WAIT
+        return ()
 
     def start(self) -> None:
         if hasattr(self._link, "preflight"):

@@ -32,7 +32,9 @@ SUITES: list[tuple[str, str]] = [
     ("system", "groundstation.bench_suites.system"),
     ("load", "groundstation.bench_suites.load"),
     ("platform", "groundstation.bench_suites.platform"),
+    ("sitl", "groundstation.bench_suites.sitl"),
 ]
+OPT_IN = frozenset({"sitl"})  # run only when named (--only sitl): real-time flights on ArduCopter SITL, minutes
 
 
 def _cpu_model() -> str:
@@ -69,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def collect(quick: bool, only: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {"machine": machine_info()}
     for name, module_name in SUITES:
-        if only and name not in only:
+        if (only and name not in only) or (not only and name in OPT_IN):
             continue
         t0 = time.perf_counter()
         steal = StealMeter()

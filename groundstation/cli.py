@@ -5,6 +5,7 @@ Subcommands (each module exposes ``add_arguments(parser)`` and ``run(args) -> in
 * ``demo``        fake vehicle + ground station + REST + dashboard on loopback (groundstation.app)
 * ``serve``       ground station against a real (or any) vehicle (groundstation.app)
 * ``sim``         the fake vehicle alone (groundstation.sim.cli)
+* ``sitl``        ArduCopter SITL + mocap bridge + serve, in a network namespace (groundstation.sitl.cli)
 * ``bench``       benchmark suite, ``--json`` for one JSON object (groundstation.bench)
 * ``experiment``  thesis experiments (groundstation.experiments)
 * ``ideal``       fly the controllers on the ideal model and print the tracking error
@@ -23,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("groundstation.commands.demo", "fly the simulated vehicle with the dashboard (loopback)"),
     "serve": ("groundstation.commands.serve", "run the ground station against a vehicle"),
     "sim": ("groundstation.sim.cli", "run the fake vehicle alone and print its addresses"),
+    "sitl": ("groundstation.sitl.cli", "fly ArduCopter SITL (the real autopilot) in a loopback-only namespace"),
     "bench": ("groundstation.bench", "run the benchmark suite"),
     "experiment": ("groundstation.experiments", "reproduce the thesis's experiments"),
     "ideal": ("groundstation.ideal", "fly the controllers on the ideal model, print tracking errors"),

@@ -119,7 +119,9 @@ class RigConfig:
 def rig_settings(mocap_port: int, mavlink: tuple[str, int], config: RigConfig) -> Settings:
     """Ground-station settings for the loopback rig: udpout to the vehicle, MCP1 in, lockstep clock."""
     base: dict[str, Any] = {
-        "link": {"url": f"udpout:{mavlink[0]}:{mavlink[1]}", "ack_timeout_s": 2.0},
+        # lockstep: the fake's clock stops with the station, so its station-death failsafes cannot fire (SITL tests
+        # them: tests/test_sitl_flights.py)
+        "link": {"url": f"udpout:{mavlink[0]}:{mavlink[1]}", "ack_timeout_s": 2.0, "station_failsafe_required": False},
         "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}"},
         "loop": {"lockstep": True},
         "data_dir": str(config.data_dir),

@@ -96,6 +96,11 @@ log = logging.getLogger(__name__)
 # the landing reference ends this far below the take-off height (or at the floor): at rest on the ground the vehicle
 # is then pressed, its reference > touchdown_height_m below it, which the land detector requires (m)
 LAND_PRESS_M = 0.2
+LIFTOFF_M = 0.02  # take-off: the CoM this far above its height at arming = lifted off, m
+LIFTOFF_LAG_M = 0.1  # ... with the reference more than this above it: it left late, the climb is re-planned, m
+LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
+DISARM_ATTEMPTS = 3  # rounds of the on-ground disarm policy (``ControlLoop._disarm_on_ground``)
+DISARM_RETRY_S = 1.0  # between them, s
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
 GUARD_US_POLLING = 3000.0  # ... and when loop.cpu_latency_us keeps the CPUs from halting
 
@@ -202,6 +207,8 @@ class ControlLoop:
         self._body_id = vehicle_body.id if vehicle_body is not None else 1
         self._traj: Trajectory | None = None
         self._traj_name = "none"
+        # a take-off waiting for its lift-off (altitude m, peak speed m/s, yaw rad), None: none (see _check_liftoff)
+        self._liftoff: tuple[float, float, float] | None = None
         self._traj_t0 = 0.0
         self._traj_amax = 0.0  # self._traj.max_accel_m_s2(), m/s^2
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
@@ -248,6 +255,7 @@ class ControlLoop:
                                   manipulator=self._manip_view)
         self._tasks: list[asyncio.Task[None]] = []
         self._background: set[asyncio.Task[None]] = set()  # supervisor-requested disarms in flight
+        self._disarming = False  # _disarm_on_ground running (one at a time)
         self._handlers: dict[type, Callable[..., object]] = {
             ca.Arm: self._on_arm,
             ca.Disarm: self._on_disarm,
@@ -322,19 +330,30 @@ class ControlLoop:
             await self._link.stop()
 
     async def shutdown_safely(self, timeout_s: float = 60.0) -> bool:
-        """Land a flying vehicle and disarm (Ctrl-C). True when the vehicle ends disarmed (or never armed)."""
-        for a in self._sup.request_shutdown(self._clock.now_s()):
-            await self._apply_action(a.kind, a.reason, a.point_m)
+        """Land a flying vehicle and disarm (Ctrl-C). True when the vehicle ends disarmed (or never armed).
+
+        The disarm is ``_disarm_on_ground``'s bounded policy (plain, forced on mocap-confirmed ground contact, else
+        LAND), tried once the vehicle is down; never a retry loop. False, with the reason logged, when the vehicle
+        is still armed at ``timeout_s``."""
+        actions = self._sup.request_shutdown(self._clock.now_s())
+        for a in actions:
+            if a.kind is not ActionKind.DISARM:
+                await self._apply_action(a.kind, a.reason, a.point_m)
         self._drain_sup_events()
         t_end = time.monotonic() + timeout_s
+        tried = False
         while time.monotonic() < t_end:
             st = self._sup.state
-            if st not in (SupervisorState.ARMED, SupervisorState.FLYING, SupervisorState.LANDING,
-                          SupervisorState.LANDED):
+            if st not in _ARMED_STATES:
                 return True
-            if st in (SupervisorState.ARMED, SupervisorState.LANDED):
-                await self._apply_action(ActionKind.DISARM, "shutdown", None)
+            if st in (SupervisorState.ARMED, SupervisorState.LANDED) and not tried:
+                tried = True  # (a supervisor-started disarm in progress is waited for inside)
+                if await self._disarm_on_ground("shutdown"):
+                    return True
             await asyncio.sleep(0.05)
+        log.error("shutdown: the vehicle is still armed (state '%s': %s); %s", self._sup.state,
+                  self._sup.view.reason, "the disarm was refused (events above)" if tried else
+                  f"it did not land within {timeout_s:g} s")
         return False
 
     def _guard_for(self, cpus_polling: bool) -> float:
@@ -612,13 +631,66 @@ class ControlLoop:
 
     async def _apply_action(self, kind: ActionKind, reason: str, point: Vec3 | None) -> None:
         if kind is ActionKind.DISARM:
-            rep = await self._link.disarm(force=False)
-            if rep.result is CommandResult.ACCEPTED:
-                self._sup.on_disarmed(self._clock.now_s(), f"disarmed ({reason})")
-            else:
-                self._event(EventLevel.ERROR, f"disarm ({reason}) not accepted: {rep.result} {rep.detail}")
+            await self._disarm_on_ground(reason)
         elif kind is ActionKind.LAND_HERE:
             self._apply_sync_action(kind, reason, point, self._clock.now_s(), self._est)
+
+    async def _disarm_on_ground(self, reason: str, attempts: int = DISARM_ATTEMPTS) -> bool:
+        """End a flight on the ground (issue 14 problems 2, 3): a plain disarm first. ArduCopter refuses it until
+        its own land detector fires (ACRO: 9-13 s after touchdown; GUIDED_NOGPS with direct thrust: never), so a
+        refusal is followed, when the mocap confirms the vehicle stands still on the ground with its thrust spooled
+        down (``Supervisor.ground_contact_confirmed``), by a forced disarm; without that confirmation (a blind
+        landing, mocap lost) by a switch to LAND, whose land detector disarms the vehicle itself. At most
+        ``attempts`` rounds, ``DISARM_RETRY_S`` apart; never more. One at a time (a second call waits for the
+        first's outcome). True when disarmed."""
+        if self._disarming:
+            while self._disarming:
+                await asyncio.sleep(0.05)
+            return self._sup.state not in _ARMED_STATES
+        self._disarming = True
+        try:
+            return await self._disarm_rounds(reason, attempts)
+        finally:
+            self._disarming = False
+
+    async def _disarm_rounds(self, reason: str, attempts: int) -> bool:
+        link, sup = self._link, self._sup
+        asked_land = False
+        for i in range(attempts):
+            if sup.state not in _ARMED_STATES:
+                return True
+            if i:
+                await asyncio.sleep(DISARM_RETRY_S)
+                if sup.state not in _ARMED_STATES:
+                    return True  # the vehicle disarmed itself meanwhile (its heartbeat)
+            rep = await link.disarm(force=False)
+            if rep.result is CommandResult.ACCEPTED:
+                sup.on_disarmed(self._clock.now_s(), f"disarmed ({reason})")
+                return True
+            why_not = sup.ground_contact_confirmed()
+            if why_not is not None and why_not.startswith("landed "):  # just landed: the motors spool down first
+                await asyncio.sleep(0.35)
+                why_not = sup.ground_contact_confirmed()
+            if why_not is None:
+                rep2 = await link.disarm(force=True)
+                if rep2.result is CommandResult.ACCEPTED:
+                    self._event(EventLevel.INFO, f"disarm ({reason}) refused by the autopilot ({rep.detail}); "
+                                "forced: the mocap shows the vehicle still on the ground, thrust spooled down")
+                    sup.on_disarmed(self._clock.now_s(), f"disarmed ({reason}, forced on the ground)")
+                    return True
+                why_not = f"forced disarm not accepted: {rep2.result} {rep2.detail}"
+            sup.note_disarm_pending(self._clock.now_s(), f"disarm refused: {rep.detail or rep.result}")
+            if not asked_land and self._link_status.mode != "LAND":
+                asked_land = True
+                rep3 = await link.set_mode("LAND")
+                self._event(EventLevel.WARNING, f"disarm ({reason}) refused: {rep.result} {rep.detail}; not forced "
+                            f"({why_not}): asked the autopilot to LAND (its land detector disarms): "
+                            f"{rep3.result} {rep3.detail}")
+        if sup.state in _ARMED_STATES:
+            self._event(EventLevel.ERROR, f"vehicle still armed after {attempts} disarm attempts ({reason}); "
+                        "the autopilot's LAND mode or the operator must disarm it")
+            return False
+        return True
 
     def _landing(self, here: Setpoint, speed_m_s: float | None = None) -> Trajectory:
         """The landing from ``here``: down to the take-off height (the CoM's at arming), then on to ``LAND_PRESS_M``
@@ -641,6 +713,8 @@ class ControlLoop:
 
     def _set_traj(self, traj: Trajectory, name: str, now: float) -> None:
         self._traj, self._traj_name, self._traj_t0 = traj, name, now
+        if name != "takeoff":
+            self._liftoff = None  # another reference replaced the take-off: no lift-off re-plan
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
 
@@ -667,6 +741,11 @@ class ControlLoop:
             self._set_traj(self._landing(self._here(now)), "land", now)
             t_traj = 0.0
         ref = self._traj.sample(t_traj)
+        if self._liftoff is not None and com_p[2] - self._sup.ground_z_m > LIFTOFF_M:
+            if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M:  # left the ground late, the reference far ahead: re-plan
+                ref = self._traj.sample(self._on_liftoff(now, com_p))
+            else:
+                self._liftoff = None  # lifted off on time (the fake vehicle): the take-off goes on as planned
         # the integral is frozen while standing at the take-off height with the reference near it (before lift-off),
         # not anywhere below it (after a take-off from a table, flying lower than the table top), and not while
         # landing: pressed onto the ground it winds the thrust down with the spool-down cap (floating in ground
@@ -682,6 +761,33 @@ class ControlLoop:
         if thrust > cap_N:
             thrust = cap_N
         return RateThrustCommand(w, thrust if thrust > 0.0 else 0.0, arm, grip), out, ref
+
+    def _start_takeoff(self, traj: Trajectory, altitude_m: float, speed_m_s: float, yaw_rad: float,
+                       now: float) -> None:
+        self._set_traj(traj, "takeoff", now)
+        self._liftoff = (altitude_m, speed_m_s, yaw_rad)
+
+    def _on_liftoff(self, now: float, com_p: Vec3) -> float:
+        """The vehicle left the ground (CoM ``LIFTOFF_M`` above its height at arming) during a take-off (issue 14
+        problem 5). A real autopilot leaves the ground late: ArduCopter needs ~1.25x its hover demand and ~1.8 s
+        (spool-up, the motor model), while the reference climbs on and the integral winds up (delta-hat z to -1.3
+        m/s^2, the reference 0.48 m ahead: 0.7-0.9 m overshoot of a 1 m take-off). So here, at lift-off, the
+        integral's z (wound up on the ground) is reset and the climb is planned again from where the vehicle is, at
+        no more than ``LIFTOFF_CLIMB_M_S`` peak: the thrust model's error in the air (SITL: MOT_THST_HOVER 0.39
+        against a real 0.356, +1 m/s^2) is learned by the integral on the way up, not above the target.
+        Returns the new trajectory time (0)."""
+        assert self._liftoff is not None
+        altitude_m, speed_m_s, yaw = self._liftoff
+        self._liftoff = None
+        late_s = now - self._traj_t0
+        dh = self._ctrl.delta_hat
+        self._ctrl.reset_integral((dh[0], dh[1], 0.0))
+        if altitude_m - com_p[2] > 0.05:  # slower: the integral learns the airborne hover thrust on the way up
+            climb = takeoff(Setpoint(p_m=com_p, yaw_rad=yaw), altitude_m, min(speed_m_s, LIFTOFF_CLIMB_M_S))
+            self._set_traj(climb, "takeoff", now)
+        self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started: climb planned again "
+                    f"from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the ground) reset")
+        return 0.0
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""
@@ -928,12 +1034,13 @@ class ControlLoop:
                                   f"({com_p[2]:.2f} m)", "altitude_m")
         start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
         try:
-            traj = takeoff(start, cmd.altitude_m, min(cmd.speed_m_s, self._s.safety.max_speed_m_s))
+            speed = min(cmd.speed_m_s, self._s.safety.max_speed_m_s)
+            traj = takeoff(start, cmd.altitude_m, speed)
             self._check(traj)
         except (TrajectoryError, GainError) as exc:
             return CommandOutcome(OutcomeStatus.INVALID, str(exc), "altitude_m")
         self._ctrl.reset()
-        self._set_traj(traj, "takeoff", now)
+        self._start_takeoff(traj, cmd.altitude_m, speed, start.yaw_rad, now)
         self._sup.on_takeoff(now)
         return CommandOutcome(OutcomeStatus.OK, f"taking off to {cmd.altitude_m:.2f} m")
 
@@ -1203,10 +1310,11 @@ class ControlLoop:
             if why is not None or est is None or com_p is None:
                 raise ValueError(f"take-off refused: {why or 'no estimate'}")
             start = Setpoint(p_m=com_p, yaw_rad=euler_zyx_from_R(est.R_wb)[2])
-            traj = takeoff(start, out.takeoff_altitude_m, min(0.5, self._s.safety.max_speed_m_s))
+            speed = min(0.5, self._s.safety.max_speed_m_s)
+            traj = takeoff(start, out.takeoff_altitude_m, speed)
             self._check(traj)
             self._ctrl.reset()
-            self._set_traj(traj, "takeoff", now)
+            self._start_takeoff(traj, out.takeoff_altitude_m, speed, start.yaw_rad, now)
             self._sup.on_takeoff(now)
         if out.trajectory is not None:
             why = self._sup.request_trajectory()  # the operator's rule: flying (a landing's reference is its own)

@@ -42,6 +42,7 @@ _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
 _HANGING_WARN_S = 3.0  # landing but holding still on its reference this long: warned (see _check_hanging)
 _HANGING_VZ_M_S = 0.03  # "holding": vertical speed below this, m/s (a slow landing, 0.1 m/s, descends faster)
 BLIND_MARGIN_S = 2.0  # blind landing: from the predicted contact to the disarm, s (BlindLander presses down in it)
+_FORCE_AFTER_LANDED_S = 0.3  # landed (thrust 0 commanded) this long before a forced disarm, s
 _HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
 _S = SupervisorState
 _ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))
@@ -211,6 +212,35 @@ class Supervisor:
         self._armed_at_s = -math.inf
         self._view = replace(self._view, failsafe=Failsafe.NONE, failsafe_reason="")
         self._set(_S.CONNECTED, reason, t_s)  # the next update settles connected/ready
+
+    def ground_contact_confirmed(self) -> str | None:
+        """None when the mocap confirms the vehicle stands on the ground with its thrust spooled down, so that a
+        forced disarm is safe: 'landed' by the touchdown detector (not a blind landing's prediction), for
+        ``_FORCE_AFTER_LANDED_S`` (thrust commanded 0 since), fresh mocap, CoM within ``touchdown_height_m`` of its
+        height at arming (or below), still. Else why not (the caller then asks the autopilot to land itself)."""
+        v, inp = self._view, self._last
+        if v.state is not _S.LANDED or self._mode is not ControlMode.GROUND:
+            return f"state '{v.state}', not landed"
+        if v.reason.startswith("blind"):
+            return "blind landing: the touchdown is predicted, not seen"
+        if inp is None or not inp.mocap_age_s <= self._cfg.mocap_timeout_s or inp.com_p_m is None \
+                or inp.com_v_m_s is None:
+            return "no fresh mocap to confirm the vehicle is on the ground"
+        if inp.t_s - v.since_s < _FORCE_AFTER_LANDED_S:
+            return f"landed {inp.t_s - v.since_s:.2f} s ago: motors still spooling down"
+        h = inp.com_p_m[2] - self._z_ground_m
+        if h > self._cfg.touchdown_height_m:
+            return f"CoM {h:+.2f} m above its height at arming"
+        w = inp.com_v_m_s
+        speed = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if not speed < _STILL_M_S:
+            return f"moving at {speed:.2f} m/s"
+        return None
+
+    def note_disarm_pending(self, t_s: float, why: str) -> None:
+        """Landed, but the autopilot has not disarmed yet: shown in the state's reason."""
+        if self._view.state is _S.LANDED:
+            self._set(_S.LANDED, f"landed, waiting for autopilot disarm ({why})", t_s)
 
     def request_shutdown(self, t_s: float) -> tuple[Action, ...]:
         """Ctrl-C / lifespan end: land a flying vehicle, disarm one on the ground."""

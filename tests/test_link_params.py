@@ -12,6 +12,7 @@ GOOD = {
     "RC2_MIN": 1100, "RC2_MAX": 1900, "RC2_TRIM": 1500, "RC2_DZ": 20,
     "RC4_MIN": 1100, "RC4_MAX": 1900, "RC4_TRIM": 1500, "RC4_DZ": 20,
     "RC3_MIN": 1100, "RC3_MAX": 1900, "RC3_DZ": 30,
+    "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0,
 }
 
 
@@ -46,8 +47,10 @@ def test_rc_override_time() -> None:
     assert not check_params({**GOOD, "RC_OVERRIDE_TIME": 0.0}, LinkConfig()).ok
     r = check_params({**GOOD, "RC_OVERRIDE_TIME": -1.0}, LinkConfig())
     assert not r.ok and r.fixes() == (("RC_OVERRIDE_TIME", 1.0),)
-    r = check_params({**GOOD, "RC_OVERRIDE_TIME": 10.0}, LinkConfig())
-    assert r.ok and names(r) == {"RC_OVERRIDE_TIME"}
+    # longer than 1 s: a dead station's last sticks are flown that long, then a receiver's throttle-low ones
+    # (ArduCopter SITL, issue 14: 3 s flew 1.9 m of stale rates, then dropped at 4.2 m/s): an error now
+    r = check_params({**GOOD, "RC_OVERRIDE_TIME": 3.0}, LinkConfig())
+    assert not r.ok and names(r) == {"RC_OVERRIDE_TIME"} and r.fixes() == (("RC_OVERRIDE_TIME", 1.0),)
 
 
 def test_override_mismatch_is_an_error() -> None:
@@ -88,3 +91,48 @@ def test_attitude_target_needs_thrust_as_thrust() -> None:
     r = check_params({**base, "GUID_OPTIONS": 0.0}, cfg)
     assert not r.ok and r.fixes() == (("GUID_OPTIONS", 8.0),)
     assert check_params({**base, "GUID_OPTIONS": 8.0}, cfg).ok
+
+
+def test_attitude_target_backend_neither_reads_nor_checks_acro() -> None:
+    """Issue 14 problem 4: GUIDED_NOGPS never uses ACRO, so ACRO_TRAINER 2 (ArduCopter's default) is no error and
+    fix_params does not rewrite ACRO parameters."""
+    cfg = LinkConfig(backend=CommandBackendKind.ATTITUDE_TARGET, fix_params=True)
+    assert not any(n.startswith("ACRO_") for n in preflight_param_names(cfg))
+    r = check_params({**GOOD, "ACRO_TRAINER": 2.0, "ACRO_RP_EXPO": 0.3, "GUID_OPTIONS": 8.0}, cfg)
+    assert r.ok and r.issues == () and r.fixes() == ()
+    r = check_params({**GOOD, "ACRO_TRAINER": 2.0}, LinkConfig(fix_params=True))  # the RC backend still needs 0
+    assert not r.ok and ("ACRO_TRAINER", 0.0) in r.fixes()
+
+
+def test_refusal_says_how_to_fix_it() -> None:
+    r = check_params({**GOOD, "ACRO_TRAINER": 2.0}, LinkConfig())
+    (issue,) = r.issues
+    assert "link.fix_params=true" in issue.message and "ACRO_TRAINER=0" in issue.message
+    r = check_params({**GOOD, "ACRO_TRAINER": 2.0}, LinkConfig(fix_params=True))  # fixing: it will be written
+    assert "link.fix_params" not in r.issues[0].message
+
+
+def test_station_death_failsafes_are_required() -> None:
+    """Issue 14 problem 6: a station that dies must leave a vehicle that lands by itself."""
+    for backend in CommandBackendKind:
+        cfg = LinkConfig(backend=backend)
+        assert {"FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE"} <= set(preflight_param_names(cfg))
+    # ArduCopter's defaults: GCS failsafe off, 5 s, continue in ACRO on GCS failsafe (16), radio failsafe RTL
+    defaults = {**GOOD, "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_OPTIONS": 16.0, "FS_THR_ENABLE": 1.0}
+    r = check_params(defaults, LinkConfig())
+    assert not r.ok
+    assert dict(r.fixes()) == {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0}
+    assert {i.name for i in r.issues if i.severity is Severity.ERROR} == {"FS_GCS_ENABLE", "FS_GCS_TIMEOUT",
+                                                                          "FS_OPTIONS"}
+    assert check_params({**GOOD, "FS_OPTIONS": 17.0}, LinkConfig()).fixes() == (("FS_OPTIONS", 1.0),)
+    assert not check_params({**GOOD, "FS_THR_ENABLE": 0.0}, LinkConfig()).ok
+    assert check_params({**GOOD, "FS_THR_ENABLE": 1.0}, LinkConfig()).ok  # RTL fails indoors, then lands: a warning
+
+
+def test_gcs_failsafe_must_end_before_the_overrides() -> None:
+    import pytest
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="gcs_failsafe_timeout_s"):
+        LinkConfig(gcs_failsafe_timeout_s=0.8, rc_override_time_s=1.0)
+    LinkConfig(backend=CommandBackendKind.ATTITUDE_TARGET, gcs_failsafe_timeout_s=0.8)  # no overrides: any order

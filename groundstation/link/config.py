@@ -12,6 +12,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+GCS_FAILSAFE_CHECK_S = 0.35  # ArduCopter runs failsafe_gcs_check in its 3.3 Hz loop: up to this late, s
 DEFAULT_HOVER_MASS_KG = 1.442  # the thesis's IRIS+ with battery (m_q), for a LinkConfig without a vehicle profile
 
 
@@ -198,10 +199,30 @@ class LinkConfig(_Frozen):
     command_retries: int = Field(2, ge=0, le=10)
     param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="total time to read the preflight params")
     fix_params: bool = Field(False, description="opt-in: PARAM_SET the preflight fixes (ACRO_TRAINER=0, ...)")
-    rc_override_time_s: float = Field(1.0, gt=0.0, le=10.0, description="value RC_OVERRIDE_TIME is set to when fixing")
+    rc_override_time_s: float = Field(1.0, gt=0.0, le=1.0, description="RC_OVERRIDE_TIME the preflight requires at "
+                                      "most (and sets when fixing), s: a dead station's last sticks are flown that "
+                                      "long (with a receiver: then its throttle-low sticks)")
+    gcs_failsafe_timeout_s: float = Field(0.5, gt=0.0, le=5.0, description="FS_GCS_TIMEOUT the preflight requires "
+                                          "at most (and sets when fixing), s; with the RC backend it must end before "
+                                          "RC_OVERRIDE_TIME (ArduCopter checks it at 3 Hz): its LAND then clears the "
+                                          "overrides before a receiver's low throttle could take over (docs/"
+                                          "reliability.md §Station death)")
+    station_failsafe_required: bool = Field(True, description="preflight: require the vehicle's failsafes that "
+                                            "land it when the station dies (FS_GCS_*, FS_OPTIONS, FS_THR_ENABLE, "
+                                            "docs/reliability.md §Station death); False only for the lockstep fake "
+                                            "vehicle, whose clock stops with the station")
     statustext_max: int = Field(50, ge=1, le=1000)
     signing_key_file: Path | None = Field(None, description="MAVLink 2 signing: file with the 32-byte key as 64 hex "
                                           "characters (groundstation/link/signing.py); None: unsigned")
+
+    @model_validator(mode="after")
+    def _failsafe_order(self) -> LinkConfig:
+        if self.backend is CommandBackendKind.RC_OVERRIDE and not (
+                self.gcs_failsafe_timeout_s + GCS_FAILSAFE_CHECK_S <= self.rc_override_time_s + 1e-9):
+            raise ValueError(f"gcs_failsafe_timeout_s {self.gcs_failsafe_timeout_s:g} + {GCS_FAILSAFE_CHECK_S:g} s "
+                             f"(ArduCopter's 3 Hz check) must not exceed rc_override_time_s "
+                             f"{self.rc_override_time_s:g}: the overrides would time out before the GCS failsafe")
+        return self
 
     def required_mode(self) -> str:
         """The flight mode the command backend needs (thesis: ACRO, throttle low, arm, take off)."""

@@ -54,6 +54,7 @@ _MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
 _FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: bypass pre-arm / in-flight checks
 _READ_BURST = 256  # messages handled per reader wake-up at most (keeps the loop responsive)
 _RECONNECT_S = 1.0  # TCP reconnect period, s
+_PREARM_WAIT_S = 5.0  # no SYS_STATUS this long after the first heartbeat: the vehicle does not report pre-arm
 _ATT_IGNORE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: fly the body rates and thrust
 
 
@@ -222,6 +223,10 @@ class MavlinkLink:
         self._min_cmd_period_s = 1.0 / cfg.command_rate_max_hz if cfg.command_rate_max_hz > 0.0 else 0.0
         self._target_sys, self._target_comp = cfg.target_system, cfg.target_component
         self._loss_timeout_s = cfg.link_loss_timeout_s
+        # ArduCopter's GCS failsafe counts the GCS's RC overrides and heartbeats: without overrides (attitude
+        # target) the heartbeat must come well within FS_GCS_TIMEOUT (link.gcs_failsafe_timeout_s, 0.5 s)
+        self._hb_period_s = cfg.heartbeat_period_s if self._rc_backend else min(
+            cfg.heartbeat_period_s, cfg.gcs_failsafe_timeout_s / 4.0)
         self._clock: Clock = clock if clock is not None else _MonotonicClock()
         self._conn: Any = None
         self._rc_framer: _RcFramer | None = None
@@ -244,6 +249,9 @@ class MavlinkLink:
         self._custom_mode = -1
         self._battery_v = math.nan
         self._battery_pct = math.nan
+        self._prearm_ok: bool | None = None  # SYS_STATUS pre-arm bit (None: the vehicle does not report it)
+        self._sys_status_t_s = -math.inf  # the last SYS_STATUS (clock s): asked for while it does not come
+        self._first_hb_t_s = -math.inf  # the autopilot's first HEARTBEAT on this link (clock s)
         self._bad = 0
         self._received = 0
         self._statustext: deque[StatusText] = deque(maxlen=cfg.statustext_max)
@@ -273,6 +281,7 @@ class MavlinkLink:
         self._param_event = asyncio.Event()
         self._params.clear()  # a (re)start may reach a rebooted or another vehicle: read its parameters anew
         self._param_types.clear()
+        self._prearm_ok, self._sys_status_t_s, self._first_hb_t_s = None, -math.inf, -math.inf  # (its pre-arm too)
         self._started = True
         try:
             conn = await asyncio.to_thread(self._open)
@@ -397,11 +406,17 @@ class MavlinkLink:
             return
         now = self._clock.now_s()
         if now >= self._next_hb_s:
-            period = self.cfg.heartbeat_period_s
+            period = self._hb_period_s
             # keep a 1/period cadence; after a gap (or the first time) restart from now
             self._next_hb_s = now + period if now - self._next_hb_s > period else self._next_hb_s + period
             self._conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                           mavlink.MAV_STATE_ACTIVE)
+            if now - self._sys_status_t_s > 3.0 and now - self._hb_t_s < 3.0:
+                # no SYS_STATUS (pre-arm state, battery) although the vehicle is there: its stream rate on this
+                # port may be 0 (ArduCopter's SRn_EXT_STAT); ask for 2 Hz (fire and forget, asked again)
+                self._conn.mav.command_long_send(self._target_sys, self._target_comp,
+                                                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                 mavlink.MAVLINK_MSG_ID_SYS_STATUS, 500000, 0, 0, 0, 0, 0)
 
     # --- receive ---------------------------------------------------------------------------------
 
@@ -492,6 +507,8 @@ class MavlinkLink:
             if self.cfg.target_component and msg.get_srcComponent() != self.cfg.target_component:
                 return
             self._hb_t_s = self._rx_t_s = self._clock.now_s()
+            if self._first_hb_t_s == -math.inf:
+                self._first_hb_t_s = self._hb_t_s
             self._ap_comp = msg.get_srcComponent()
             self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self._custom_mode = int(msg.custom_mode)
@@ -511,6 +528,9 @@ class MavlinkLink:
             self._param_types[name] = int(msg.param_type)
             self._param_event.set()
         elif mtype == "SYS_STATUS":
+            self._sys_status_t_s = self._clock.now_s()
+            if msg.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK:
+                self._prearm_ok = bool(msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
             if msg.voltage_battery != 65535:
                 self._battery_v = msg.voltage_battery / 1000.0
             if msg.battery_remaining >= 0:
@@ -538,6 +558,14 @@ class MavlinkLink:
             self._text_view = tuple(f"{_severity_name(s.severity)}: {s.text}" for s in self._statustext)
             self._text_view_count = self._text_count
         return self._text_view
+
+    def prearm_ok(self) -> bool | None:
+        """The autopilot's own pre-arm checks (SYS_STATUS): True passed, False failing (or no SYS_STATUS yet, for
+        up to ``_PREARM_WAIT_S`` after the link came up: asked for, it comes within ~1 s), None not reported."""
+        if self._prearm_ok is not None or self._sys_status_t_s > -math.inf:
+            return self._prearm_ok
+        hb0 = self._first_hb_t_s
+        return False if hb0 > -math.inf and self._clock.now_s() - hb0 < _PREARM_WAIT_S else None
 
     def statustexts(self) -> tuple[StatusText, ...]:
         return tuple(self._statustext)

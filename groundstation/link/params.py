@@ -7,8 +7,8 @@ effective ACRO rates / thrust model the backends must use.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from groundstation.link.config import AcroRates, CommandBackendKind, LinkConfig, PwmRange, ThrottlePwm
@@ -55,12 +55,21 @@ class PreflightReport:
         return "; ".join(f"{i.severity.value.upper()} {i.name}: {i.message}" for i in self.issues)
 
 
+FS_GCS_LAND = 5.0  # FS_GCS_ENABLE: Land
+FS_THR_LAND = 3.0  # FS_THR_ENABLE: always Land
+FS_OPTIONS_CONTINUE_GUIDED_RC = 1 << 2  # FS_OPTIONS bit 2: continue in Guided on RC failsafe
+FS_OPTIONS_CONTINUE_PILOT_GCS = 1 << 4  # bit 4 (default 16): continue in pilot modes (ACRO) on GCS failsafe
+_FS_OPTIONS_BAD = FS_OPTIONS_CONTINUE_GUIDED_RC | FS_OPTIONS_CONTINUE_PILOT_GCS
+STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE")
+
+
 def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
-    """The parameters read on connect for this configuration."""
-    names = ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "MOT_THST_HOVER",
-             "MOT_THST_EXPO"]
+    """The parameters read on connect for this configuration (backend-specific: the attitude-target backend
+    never uses ACRO, so its parameters are neither read nor checked)."""
+    names = ["MOT_THST_HOVER", "MOT_THST_EXPO", *(STATION_FAILSAFE_PARAMS if cfg.station_failsafe_required else ())]
     if cfg.backend is CommandBackendKind.RC_OVERRIDE:
-        names += ["RC_OVERRIDE_TIME", "ACRO_THR_MID"]
+        names += ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "RC_OVERRIDE_TIME",
+                  "ACRO_THR_MID"]
         ch = cfg.channels
         for n in (ch.roll, ch.pitch, ch.yaw):
             names += [f"RC{n}_MIN", f"RC{n}_MAX", f"RC{n}_TRIM", f"RC{n}_DZ"]
@@ -79,10 +88,13 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
             issues.append(ParamIssue(name, None, Severity.WARNING, "not read from the vehicle; using the settings"))
         return v
 
-    # ACRO rates and expo: the vehicle's values unless the settings override them.
-    read = {n: get(n) for n in ("ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO")}
+    rc = cfg.backend is CommandBackendKind.RC_OVERRIDE
+    # ACRO rates and expo (the RC backend only): the vehicle's values unless the settings override them.
+    read = {n: get(n) if rc else None for n in ("ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO")}
     default = AcroRates()
-    if cfg.acro is None:
+    if not rc:
+        acro = cfg.acro if cfg.acro is not None else default
+    elif cfg.acro is None:
         rp = read["ACRO_RP_RATE"] if read["ACRO_RP_RATE"] is not None else default.rp_rate_deg_s
         yr = read["ACRO_Y_RATE"] if read["ACRO_Y_RATE"] is not None else default.y_rate_deg_s
         rpe = read["ACRO_RP_EXPO"] if read["ACRO_RP_EXPO"] is not None else default.rp_expo
@@ -108,17 +120,18 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
             if got is not None and abs(got - w) > 1e-3 * max(1.0, abs(w)):
                 issues.append(ParamIssue(name, got, Severity.ERROR, f"vehicle has {got:g}, settings override {w:g}: "
                                          "the stick scaling would be wrong", fix=w))
-    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+    if rc:
         res = acro.rp_rate_deg_s / 400.0  # deg/s per microsecond of stick travel (~400 us per half stick)
         if res > 1.5:
             issues.append(ParamIssue("ACRO_RP_RATE", acro.rp_rate_deg_s, Severity.WARNING,
                                      f"coarse: about {res:.1f} deg/s per PWM microsecond"))
-
-    trainer = get("ACRO_TRAINER")
-    if trainer is not None and trainer != 0.0:
-        issues.append(ParamIssue("ACRO_TRAINER", trainer, Severity.ERROR,
-                                 f"{trainer:g}: the trainer levels/limits the attitude; the controller needs pure "
-                                 "rate control (0)", fix=0.0))
+        trainer = get("ACRO_TRAINER")
+        if trainer is not None and trainer != 0.0:
+            issues.append(ParamIssue("ACRO_TRAINER", trainer, Severity.ERROR,
+                                     f"{trainer:g}: the trainer levels/limits the attitude; the controller needs "
+                                     "pure rate control (0)", fix=0.0))
+    if cfg.station_failsafe_required:
+        _station_failsafe(issues, get, cfg)
 
     hover = cfg.thrust.hover_throttle
     expo = cfg.thrust.thrust_expo
@@ -143,9 +156,14 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
                 issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.ERROR, f"{t:g}: overrides never time out, "
                                          "a dead ground station would keep the last command",
                                          fix=cfg.rc_override_time_s))
-            elif t > 3.0:
+            elif t > 3.0 and not cfg.station_failsafe_required:
                 issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.WARNING, f"{t:g} s: a lost link keeps the "
                                          "last command that long", fix=cfg.rc_override_time_s))
+            elif t > cfg.rc_override_time_s + 1e-6 and cfg.station_failsafe_required:
+                issues.append(ParamIssue("RC_OVERRIDE_TIME", t, Severity.ERROR, f"{t:g} s: a dead station's last "
+                                         f"sticks are flown that long, then a receiver's (throttle low: the vehicle "
+                                         f"drops); at most {cfg.rc_override_time_s:g} s (link.rc_override_time_s)",
+                                         fix=cfg.rc_override_time_s))
         ch = cfg.channels
         rc_ranges = [_rc_range(issues, values, n, rng, axis, cfg.rc_calibration_from_vehicle)
                      for n, rng, axis in ((ch.roll, cfg.roll_pwm, "roll"), (ch.pitch, cfg.pitch_pwm, "pitch"),
@@ -162,9 +180,43 @@ def check_params(values: Mapping[str, float], cfg: LinkConfig) -> PreflightRepor
             issues.append(ParamIssue("GUID_OPTIONS", g, Severity.ERROR, "bit 3 (thrust as thrust) is clear: "
                                      "ArduCopter would read the thrust as a climb rate",
                                      fix=float(int(g) | GUID_OPTIONS_THRUST_AS_THRUST)))
+    if not cfg.fix_params:  # say how to fix it: the station writes every fix when allowed to
+        issues = [replace(i, message=f"{i.message} (link.fix_params=true sets {i.name}={i.fix:g})")
+                  if i.fix is not None and i.severity is Severity.ERROR else i for i in issues]
     return PreflightReport(issues=tuple(issues), acro=acro, hover_throttle=hover, thrust_expo=expo,
                            throttle_mid=throttle_mid, roll_pwm=roll_pwm, pitch_pwm=pitch_pwm, yaw_pwm=yaw_pwm,
                            throttle_pwm=throttle_pwm)
+
+
+def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | None], cfg: LinkConfig) -> None:
+    """A station that dies (killed, crashed, its computer off) must leave a vehicle that lands by itself
+    (docs/reliability.md §Station death): ArduCopter's GCS failsafe set to LAND, soon (``FS_GCS_TIMEOUT`` at most
+    ``link.gcs_failsafe_timeout_s``; with the RC backend it fires before RC_OVERRIDE_TIME ends and clears the
+    overrides, so a receiver's throttle-low sticks never fly), not continued in ACRO (FS_OPTIONS bit 4, set by
+    default) nor in Guided; and the radio failsafe (no receiver: ~1 s after the overrides stop) lands too."""
+    v = get("FS_GCS_ENABLE")
+    if v is not None and v != FS_GCS_LAND:
+        issues.append(ParamIssue("FS_GCS_ENABLE", v, Severity.ERROR, f"{v:g}: a dead station must leave a vehicle "
+                                 "that lands by itself (5: Land; RTL needs a position the vehicle does not have "
+                                 "indoors)", fix=FS_GCS_LAND))
+    v = get("FS_GCS_TIMEOUT")
+    if v is not None and not 0.0 < v <= cfg.gcs_failsafe_timeout_s + 1e-6:
+        issues.append(ParamIssue("FS_GCS_TIMEOUT", v, Severity.ERROR, f"{v:g} s: the last command is flown that "
+                                 f"long after the station died; at most {cfg.gcs_failsafe_timeout_s:g} s "
+                                 "(link.gcs_failsafe_timeout_s)", fix=cfg.gcs_failsafe_timeout_s))
+    v = get("FS_OPTIONS")
+    if v is not None and int(v) & _FS_OPTIONS_BAD:
+        issues.append(ParamIssue("FS_OPTIONS", v, Severity.ERROR, f"{int(v)}: bit 4 (continue in pilot modes such "
+                                 "as ACRO on GCS failsafe) or bit 2 (continue in Guided on RC failsafe) keeps a "
+                                 "dead station's vehicle flying", fix=float(int(v) & ~_FS_OPTIONS_BAD)))
+    v = get("FS_THR_ENABLE")
+    if v is not None and v == 0.0:
+        issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.ERROR, "0: no radio failsafe (without a receiver "
+                                 "it is what lands the vehicle when the overrides stop)", fix=FS_THR_LAND))
+    elif v is not None and v != FS_THR_LAND:
+        issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.WARNING, f"{v:g}: the radio failsafe tries RTL "
+                                 "(or SmartRTL) first, which fails without a position, then lands; 3 lands at once",
+                                 fix=FS_THR_LAND))
 
 
 def _rc_range(issues: list[ParamIssue], values: Mapping[str, float], n: int, rng: PwmRange, axis: str,

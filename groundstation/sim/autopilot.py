@@ -150,7 +150,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("FS_THR_ENABLE", 1, 0, 7, P_INT8),
     ParamDef("FS_THR_VALUE", 975, 910, 1100, P_INT16),
     ParamDef("FS_GCS_ENABLE", 0, 0, 7, P_INT8),
-    ParamDef("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0),
+    ParamDef("FS_GCS_TIMEOUT", 5.0, 0.1, 120.0),  # ArduCopter documents 2..120 but takes less (SITL: 0.5 works)
     ParamDef("FS_CRASH_CHECK", 1, 0, 2, P_INT8),
     ParamDef("DISARM_DELAY", 10, 0, 127, P_INT8),
     ParamDef("ARMING_CHECK", 1, 0, 1048575, P_INT32),
@@ -992,6 +992,8 @@ class ArduCopterSim:
             self.counters.ignored += 1  # overrides disabled
             return
         self.counters.rc_overrides += 1
+        tm = self._t
+        tm.last_gcs_hb_s, tm.gcs_seen = self._now_s, True  # ArduCopter: the GCS's overrides count as seeing it
         was_live = self._rc_live
         rc, changed = self._rc, False
         sp = self._servo_pwm

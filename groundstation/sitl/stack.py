@@ -1,0 +1,168 @@
+"""SITL + mocap bridge + ``groundstation serve``: one process tree, run inside a loopback-only network namespace.
+
+``SitlStack`` starts, in a fresh directory: ArduCopter SITL (``-I instance``: its ports are 5760 + 10 N ...),
+the ``MocapBridge`` on SITL's SERIAL1 (SIM_STATE -> MCP1 to the station's mocap port) and the ground station
+through its real ``serve`` path (``python -m groundstation serve``, its own session, so that a test can Ctrl-C
+or kill it as a whole) on SITL's SERIAL0. It refuses to start outside an isolated namespace
+(``groundstation.sitl.netns``) unless told the network is safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from groundstation.sitl import netns
+from groundstation.sitl.binary import defaults_file, find_binary, missing_reason
+from groundstation.sitl.bridge import BridgeConfig, MocapBridge
+
+_PROJECT_ROOT = Path(__file__).resolve().parents[2]
+HOME = "59.35,18.07,20,0"  # lat, lon, alt (m AMSL), heading (deg)
+
+
+class SitlError(RuntimeError):
+    """The stack could not start (no binary, not isolated, a port that never opened, ...)."""
+
+
+@dataclass
+class StackConfig:
+    workdir: Path
+    instance: int = 0
+    backend: str = "rc_override"  # link.backend
+    receiver: bool = True  # False: SIM_RC_FAIL 1 (no RC receiver: the usual indoor lab)
+    mocap_noise_m: float = 0.0003
+    seed: int = 0
+    binary: str | None = None  # None: groundstation.sitl.binary.find_binary()
+    api_port: int = 8000
+    mocap_port: int = 5005
+    fix_params: bool = True
+    sitl_params: dict[str, float] = field(default_factory=dict)  # extra SITL defaults (name -> value)
+    serve_sets: tuple[str, ...] = ()  # extra `--set key=value` for serve
+    dashboard: bool = False
+    require_isolated: bool = True
+    serve_log: bool = True
+
+
+def tcp_port(instance: int, serial: int) -> int:
+    """SITL's TCP port of SERIALn for ``-I instance`` (SERIAL0 5760, SERIAL1 5762, SERIAL2 5763; + 10 N)."""
+    return {0: 5760, 1: 5762, 2: 5763}[serial] + 10 * instance
+
+
+def wait_port(port: int, timeout_s: float, proc: subprocess.Popen[bytes] | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise SitlError(f"process exited ({proc.returncode}) before port {port} opened")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return
+        time.sleep(0.1)
+    raise SitlError(f"port {port} did not open within {timeout_s:g} s")
+
+
+class SitlStack:
+    def __init__(self, cfg: StackConfig) -> None:
+        self.cfg = cfg
+        self.sitl: subprocess.Popen[bytes] | None = None
+        self.serve: subprocess.Popen[bytes] | None = None
+        self.bridge: MocapBridge | None = None
+        self.t_serve_start = float("nan")
+
+    @property
+    def api_url(self) -> str:
+        return f"http://127.0.0.1:{self.cfg.api_port}"
+
+    def start_sitl(self) -> None:
+        cfg = self.cfg
+        if cfg.require_isolated and not netns.isolated():
+            raise SitlError("refusing to start SITL outside a loopback-only network namespace (it binds 0.0.0.0 "
+                            "and takes RC input from any UDP sender): run it under groundstation.sitl.netns.wrap")
+        binary = find_binary(cfg.binary)
+        if binary is None:
+            raise SitlError(missing_reason(cfg.binary))
+        cfg.workdir.mkdir(parents=True, exist_ok=True)
+        sitl_dir = cfg.workdir / "sitl"
+        sitl_dir.mkdir()  # fresh: a stale eeprom.bin would change the run
+        params = dict(cfg.sitl_params)
+        params.setdefault("SIM_RC_FAIL", 0.0 if cfg.receiver else 1.0)
+        # an indoor lab: no GPS (with one, SITL stalls its output ~0.4 s when the EKF starts using it, on a loaded
+        # machine: a mocap gap the station rightly lands blind for)
+        params.setdefault("GPS1_TYPE", 0.0)
+        extra = sitl_dir / "extra.parm"
+        extra.write_text("".join(f"{k} {v:g}\n" for k, v in params.items()))
+        defaults = [str(p) for p in (defaults_file(binary), extra) if p is not None]
+        argv = [str(binary), "--model", "quad", "--speedup", "1", "--defaults", ",".join(defaults),
+                f"-I{cfg.instance}", "--home", HOME]
+        self.sitl = subprocess.Popen(argv, cwd=sitl_dir, stdout=open(sitl_dir / "sitl.log", "wb"),
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+        wait_port(tcp_port(cfg.instance, 0), 30.0, self.sitl)
+
+    def start_serve(self) -> None:
+        cfg = self.cfg
+        argv = [sys.executable, "-m", "groundstation", "serve",
+                "--mavlink", f"tcp:127.0.0.1:{tcp_port(cfg.instance, 0)}",
+                "--mocap", f"udp:127.0.0.1:{cfg.mocap_port}", "--host", "127.0.0.1", "--port", str(cfg.api_port),
+                "--set", f"link.backend=\"{cfg.backend}\"",
+                "--set", f"link.fix_params={'true' if cfg.fix_params else 'false'}",
+                "--set", f"data_dir=\"{cfg.workdir / 'data'}\""]
+        if not cfg.dashboard:
+            argv.append("--no-dashboard")
+        for s in cfg.serve_sets:
+            argv += ["--set", s]
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(_PROJECT_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        out = open(cfg.workdir / "serve.log", "ab") if cfg.serve_log else subprocess.DEVNULL
+        self.t_serve_start = time.monotonic()
+        self.serve = subprocess.Popen(argv, cwd=cfg.workdir, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+
+    def start_bridge(self) -> None:
+        cfg = self.cfg
+        self.bridge = MocapBridge(BridgeConfig(url=f"tcp:127.0.0.1:{tcp_port(cfg.instance, 1)}",
+                                               mocap_target=("127.0.0.1", cfg.mocap_port),
+                                               noise_m=cfg.mocap_noise_m, seed=cfg.seed))
+        self.bridge.start()
+
+    def start(self) -> None:
+        self.start_sitl()
+        self.start_serve()  # SERIAL0: the autopilot boots once a client is there
+        self.start_bridge()
+
+    # --- the station ------------------------------------------------------------------------------
+    def signal_station(self, sig: int) -> None:
+        """``sig`` to the whole ground station (its process group: the server and the loop's process)."""
+        if self.serve is not None and self.serve.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.serve.pid, sig)
+
+    def kill_server_only(self) -> None:
+        """SIGKILL the server process alone (the loop's own process lives on)."""
+        if self.serve is not None and self.serve.poll() is None:
+            os.kill(self.serve.pid, signal.SIGKILL)
+
+    def stop(self) -> None:
+        if self.serve is not None and self.serve.poll() is None:
+            self.signal_station(signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.serve.wait(5.0)
+        if self.serve is not None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.serve.pid, signal.SIGKILL)  # a loop process left behind by a killed server
+        if self.bridge is not None:
+            self.bridge.stop()
+        if self.sitl is not None and self.sitl.poll() is None:
+            self.sitl.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.sitl.wait(5.0)
+
+    def __enter__(self) -> SitlStack:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
