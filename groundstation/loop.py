@@ -96,8 +96,10 @@ log = logging.getLogger(__name__)
 # the landing reference ends this far below the take-off height (or at the floor): at rest on the ground the vehicle
 # is then pressed, its reference > touchdown_height_m below it, which the land detector requires (m)
 LAND_PRESS_M = 0.2
-LIFTOFF_M = 0.02  # take-off: the CoM this far above its height at arming = lifted off, m
-LIFTOFF_LAG_M = 0.1  # ... with the reference more than this above it: it left late, the climb is re-planned, m
+LIFTOFF_LAG_M = 0.15  # take-off, CoM still in the ground band: the reference leads it by this at most, m
+LIFTOFF_CREEP_M = 0.01  # ... CoM this far up the band and rising faster than LIFTOFF_CREEP_M_S: creeping, m
+LIFTOFF_CREEP_M_S = 0.02
+LIFTOFF_WOUND_M_S2 = 0.3  # ... lifted off with delta-hat z below minus this: wound up on the ground, reset, m/s^2
 LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
 DISARM_ATTEMPTS = 3  # rounds of the on-ground disarm policy (``ControlLoop._disarm_on_ground``)
 DISARM_RETRY_S = 1.0  # between them, s
@@ -209,6 +211,7 @@ class ControlLoop:
         self._traj_name = "none"
         # a take-off waiting for its lift-off (altitude m, peak speed m/s, yaw rad), None: none (see _check_liftoff)
         self._liftoff: tuple[float, float, float] | None = None
+        self._liftoff_creep = False  # this tick: rising through the ground band before lift-off (integral frozen)
         self._traj_t0 = 0.0
         self._traj_amax = 0.0  # self._traj.max_accel_m_s2(), m/s^2
         self._land_after_move = False  # fence landing: land when the move to the fence point ends
@@ -741,18 +744,16 @@ class ControlLoop:
             self._set_traj(self._landing(self._here(now)), "land", now)
             t_traj = 0.0
         ref = self._traj.sample(t_traj)
-        if self._liftoff is not None and com_p[2] - self._sup.ground_z_m > LIFTOFF_M:
-            if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M:  # left the ground late, the reference far ahead: re-plan
-                ref = self._traj.sample(self._on_liftoff(now, com_p))
-            else:
-                self._liftoff = None  # lifted off on time (the fake vehicle): the take-off goes on as planned
+        self._liftoff_creep = False
+        if self._liftoff is not None:
+            ref = self._check_liftoff(now, dt, com_p, com_v, ref)
         # the integral is frozen while standing at the take-off height with the reference near it (before lift-off),
         # not anywhere below it (after a take-off from a table, flying lower than the table top), and not while
         # landing: pressed onto the ground it winds the thrust down with the spool-down cap (floating in ground
         # effect, it settles slower: 0.30 against 0.60 m/s at contact, seed 6 of tests/test_landing_spool_lockstep)
         gz = self._sup.ground_z_m
         on_ground = (-0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
-                     and self._sup.state is not SupervisorState.LANDING)
+                     and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
@@ -767,14 +768,38 @@ class ControlLoop:
         self._set_traj(traj, "takeoff", now)
         self._liftoff = (altitude_m, speed_m_s, yaw_rad)
 
+    def _check_liftoff(self, now: float, dt: float, com_p: Vec3, com_v: Vec3, ref: Setpoint) -> Setpoint:
+        """A take-off before its lift-off: the CoM still within ``safety.touchdown_height_m`` of its height at
+        arming (ArduCopter SITL creeps up through that band on its landing gear for ~1-2 s before it flies). There
+        the reference may lead the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). Once above it:
+        ``_on_liftoff`` when the reference ran ahead or the integral wound up on the ground, else nothing (a vehicle
+        that lifted off at once, as the fake does)."""
+        h = com_p[2] - self._sup.ground_z_m
+        if h <= self._s.safety.touchdown_height_m:
+            if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M and dt > 0.0:
+                self._traj_t0 += dt  # hold the climb's clock: no running ahead while it cannot follow
+                ref = self._traj.sample(now - self._traj_t0)
+            if h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_CREEP_M_S:
+                # rising through the band (SITL: on its landing gear): what it has lifts it, so no more winding up
+                # (the thrust it would fly off with once clear of the ground); back to 0 what the spool-up wound
+                self._liftoff_creep = True
+                if self._ctrl.delta_hat[2] < 0.0:
+                    dh = self._ctrl.delta_hat
+                    self._ctrl.reset_integral((dh[0], dh[1], 0.0))
+            return ref
+        if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2:
+            return self._traj.sample(self._on_liftoff(now, com_p))
+        self._liftoff = None
+        return ref
+
     def _on_liftoff(self, now: float, com_p: Vec3) -> float:
-        """The vehicle left the ground (CoM ``LIFTOFF_M`` above its height at arming) during a take-off (issue 14
-        problem 5). A real autopilot leaves the ground late: ArduCopter needs ~1.25x its hover demand and ~1.8 s
-        (spool-up, the motor model), while the reference climbs on and the integral winds up (delta-hat z to -1.3
-        m/s^2, the reference 0.48 m ahead: 0.7-0.9 m overshoot of a 1 m take-off). So here, at lift-off, the
-        integral's z (wound up on the ground) is reset and the climb is planned again from where the vehicle is, at
-        no more than ``LIFTOFF_CLIMB_M_S`` peak: the thrust model's error in the air (SITL: MOT_THST_HOVER 0.39
-        against a real 0.356, +1 m/s^2) is learned by the integral on the way up, not above the target.
+        """The vehicle left the ground (``_check_liftoff``) during a take-off (issue 14 problem 5). A real autopilot
+        leaves it late: ArduCopter SITL needs ~1.25x its hover demand and ~1.8 s (spool-up, the motor model, its
+        landing gear), while the reference climbed on and the integral wound up (delta-hat z to -1.3 m/s^2, the
+        reference 0.48 m ahead: 0.7-0.9 m overshoot of a 1 m take-off; once clear of the ground the wound-up thrust
+        threw it up at 1.3 m/s). So here the integral's z is reset and the climb planned again from where the
+        vehicle is, at no more than ``LIFTOFF_CLIMB_M_S`` peak: the thrust model's error in the air (SITL:
+        MOT_THST_HOVER 0.39 against a real 0.356) is learned by the integral on the way up, not above the target.
         Returns the new trajectory time (0)."""
         assert self._liftoff is not None
         altitude_m, speed_m_s, yaw = self._liftoff

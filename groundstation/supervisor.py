@@ -42,7 +42,8 @@ _STILL_M_S = 0.15  # "still": CoM speed below this, m/s
 _HANGING_WARN_S = 3.0  # landing but holding still on its reference this long: warned (see _check_hanging)
 _HANGING_VZ_M_S = 0.03  # "holding": vertical speed below this, m/s (a slow landing, 0.1 m/s, descends faster)
 BLIND_MARGIN_S = 2.0  # blind landing: from the predicted contact to the disarm, s (BlindLander presses down in it)
-_FORCE_AFTER_LANDED_S = 0.3  # landed (thrust 0 commanded) this long before a forced disarm, s
+_FORCE_AFTER_LANDED_S = 0.0  # landed this long before a forced disarm, s ('landed' already needs the thrust
+# below touchdown_thrust_ratio of hover for touchdown_hold_s after the spool-down ramp; GROUND commands 0 since)
 _HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
 _S = SupervisorState
 _ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))

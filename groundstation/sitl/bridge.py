@@ -95,7 +95,7 @@ def q_enu_flu(q_ned_frd: tuple[float, float, float, float]) -> tuple[float, floa
 
 @dataclass(frozen=True, slots=True)
 class TruthSample:
-    t_s: float  # time.monotonic() at arrival
+    t_s: float  # capture time: time.monotonic() at arrival, on a regular grid (MocapBridge._capture_time)
     p_enu_m: tuple[float, float, float]  # fused, noise-free (what the mocap shows, before noise)
     v_enu_m_s: tuple[float, float, float]  # exact (SIM_STATE)
     q_wxyz: tuple[float, float, float, float]  # body FLU -> world ENU
@@ -136,6 +136,7 @@ class MocapBridge:
         self._mode = -1
         self._frame = 0
         self._t_prev = math.nan
+        self._t_cap = math.nan  # the last capture time given (see _capture_time)
         self.on_sample: Callable[[TruthSample], None] | None = None
         self.error: str = ""
 
@@ -217,6 +218,22 @@ class MocapBridge:
             self.error = repr(exc)
             log.exception("sitl bridge stopped")
 
+    def _capture_time(self, t_rx: float) -> float:
+        """A capture time on a regular grid: SIM_STATE carries no time, and TCP delivers it in bursts (three frames
+        within 0.1 ms, then 30 ms of nothing, on a loaded machine), which would give the station's velocity
+        estimate (pose differences over capture-time differences) spikes of metres per second and its pose guard
+        false jumps. So one period of the requested rate per message, pulled slowly toward the arrival time (a real
+        mocap's clock is as regular); restarted after a gap of more than 0.2 s."""
+        period = 1.0 / self.cfg.rate_hz
+        t_est = self._t_cap + period
+        if not math.isfinite(self._t_cap) or abs(t_rx - t_est) > 0.2:
+            t_est = t_rx
+        else:
+            t_est += 0.02 * (t_rx - t_est)
+            t_est = max(t_est, self._t_cap + 0.5 * period)  # strictly increasing, at least half a period apart
+        self._t_cap = t_est
+        return t_est
+
     def _on_state(self, msg: object, t: float) -> None:
         lat, lon, alt = int(msg.lat_int), int(msg.lon_int), float(msg.alt)  # type: ignore[attr-defined]
         if self._origin is None:
@@ -226,6 +243,7 @@ class MocapBridge:
         east = (lon - lon0) * LOCATION_SCALING_M * math.cos(math.radians(lat0 * 1e-7))
         p_q = (east, north, alt - alt0)
         v = (float(msg.ve), float(msg.vn), -float(msg.vd))  # type: ignore[attr-defined]
+        t = self._capture_time(t)
         dt = t - self._t_prev if math.isfinite(self._t_prev) else -1.0
         self._t_prev = t
         p = self._fuser.update(dt, p_q, v)
@@ -247,3 +265,123 @@ class MocapBridge:
             self._sock.sendto(data, self.cfg.mocap_target)
         except OSError:
             pass  # the ground station is not listening (yet, or any more): mocap is best effort
+
+
+# --- as its own process (the flights run it so: it keeps real time beside a busy driver) ---------------------------
+TRUTH_HEADER = "t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,qw,qx,qy,qz,armed,mode\n"
+
+
+def truth_line(s: TruthSample) -> str:
+    p, v, q = s.p_enu_m, s.v_enu_m_s, s.q_wxyz
+    return (f"{s.t_s:.4f},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{v[0]:.5f},{v[1]:.5f},{v[2]:.5f},"
+            f"{q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{q[3]:.6f},{int(s.armed)},{s.mode}\n")
+
+
+def parse_truth_line(line: str) -> TruthSample | None:
+    f = line.rstrip("\n").split(",")
+    if len(f) != 13 or f[0] == "t_s":
+        return None
+    try:
+        x = [float(a) for a in f[:11]]
+        return TruthSample(x[0], (x[1], x[2], x[3]), (x[4], x[5], x[6]), (x[7], x[8], x[9], x[10]),
+                           f[11] == "1", int(f[12]))
+    except ValueError:
+        return None
+
+
+class TruthReader:
+    """The ground truth a bridge process appends to its CSV file, read incrementally."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self._path = path
+        self._pos = 0
+        self._partial = ""
+        self._samples: list[TruthSample] = []
+        self.texts: list[str] = []
+
+    def _poll(self) -> None:
+        try:
+            with open(self._path, encoding="utf-8") as f:
+                f.seek(self._pos)
+                data = f.read()
+                self._pos = f.tell()
+        except OSError:
+            return
+        data = self._partial + data
+        lines = data.split("\n")
+        self._partial = lines.pop()
+        for line in lines:
+            s = parse_truth_line(line)
+            if s is not None:
+                self._samples.append(s)
+
+    def truth(self) -> list[TruthSample]:
+        self._poll()
+        return list(self._samples)
+
+    def latest(self) -> TruthSample | None:
+        self._poll()
+        return self._samples[-1] if self._samples else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import signal
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m groundstation.sitl.bridge", description="SIM_STATE -> MCP1 mocap")
+    p.add_argument("--url", required=True)
+    p.add_argument("--target", required=True, help="host:port of the station's mocap receiver")
+    p.add_argument("--noise-m", type=float, default=0.0003)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--truth", required=True, help="CSV file the ground truth is appended to")
+    p.add_argument("--control", default=None, help="file: 'off' in it silences the mocap (a mocap loss)")
+    a = p.parse_args(argv)
+    host, _, port = a.target.rpartition(":")
+    bridge = MocapBridge(BridgeConfig(url=a.url, mocap_target=(host, int(port)), noise_m=a.noise_m, seed=a.seed))
+    out = open(a.truth, "w", encoding="utf-8", buffering=1 << 16)
+    out.write(TRUTH_HEADER)
+    pending: list[str] = []
+    lock = threading.Lock()
+
+    def on_sample(s: TruthSample) -> None:
+        with lock:
+            pending.append(truth_line(s))
+
+    bridge.on_sample = on_sample
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        bridge.start()
+    except ConnectionError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    n_texts = 0
+    while not stop.is_set():
+        stop.wait(0.05)
+        texts = bridge.cfg.texts
+        while n_texts < len(texts):
+            print(texts[n_texts], flush=True)
+            n_texts += 1
+        with lock:
+            chunk, pending[:] = "".join(pending), []
+        if chunk:
+            out.write(chunk)
+            out.flush()
+        if a.control is not None:
+            try:
+                with open(a.control, encoding="utf-8") as c:
+                    bridge.set_sending(c.read().strip() != "off")
+            except OSError:
+                pass
+        if bridge.error:
+            print(f"bridge: {bridge.error}", file=sys.stderr)
+            break
+    bridge.stop()
+    out.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -86,7 +86,7 @@ class Flight:
             return None
 
     def watch(self, seconds: float, until: Callable[[dict[str, Any]], bool] | None = None,
-              period_s: float = 0.04) -> dict[str, Any] | None:
+              period_s: float = 0.1) -> dict[str, Any] | None:
         """Poll /state for ``seconds`` (or until ``until(snapshot)``), recording the snapshots."""
         end = time.monotonic() + seconds
         last: dict[str, Any] | None = None
@@ -299,7 +299,7 @@ def scenario_ctrl_c(f: Flight) -> None:
     _score_landing(f, t, "")
 
 
-def _hover_then(f: Flight, hover_s: float = 8.0) -> tuple[float, tuple[float, float, float]]:
+def _hover_then(f: Flight, hover_s: float = 15.0) -> tuple[float, tuple[float, float, float]]:
     f.wait_ready()
     f.arm()
     f.takeoff(HOVER_Z_M, hover_s)
@@ -393,7 +393,8 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
     result: dict[str, Any] = {"scenario": scenario, "backend": backend, "receiver": receiver, "instance": instance,
                               "workdir": str(workdir), "loadavg_start": _loadavg()}
     cfg = StackConfig(workdir=workdir, instance=instance, backend=backend, receiver=receiver, mocap_noise_m=noise_m,
-                      seed=seed, sitl_params=dict(sitl_params or {}))
+                      seed=seed, sitl_params=dict(sitl_params or {}),
+                      serve_sets=("loop.realtime_priority=10",))  # as a lab runs it (root here): keeps its rate
     stack = SitlStack(cfg)
     f = Flight(stack, result)
     try:
@@ -404,9 +405,9 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
         result["traceback"] = traceback.format_exc()
     finally:
         result["events"] = f.events()
+        _write_snaps(workdir / "snapshots.csv", f.snaps)
         if stack.bridge is not None:
-            _write_truth(workdir / "truth.csv", stack.bridge.truth())
-            result["vehicle_texts"] = stack.bridge.cfg.texts[-60:]
+            result["vehicle_texts"] = stack.bridge.texts[-60:]
             result["bridge_error"] = stack.bridge.error
         stack.stop()
         result["loadavg_end"] = _loadavg()
@@ -414,16 +415,19 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
     return result
 
 
-def _write_truth(path: Path, samples: list[TruthSample]) -> None:
-    """The ground truth as CSV (t_s monotonic, position, velocity, armed, mode) beside the flight's logs."""
+def _write_snaps(path: Path, snaps: list[tuple[float, dict[str, Any]]]) -> None:
+    """What the station showed at each poll (reference, estimate, thrust, integral) beside the ground truth."""
     try:
-        with open(path, "w", encoding="utf-8") as f:
-            f.write("t_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s,armed,mode\n")
-            for s in samples:
-                p, v = s.p_enu_m, s.v_enu_m_s
-                f.write(f"{s.t_s:.4f},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
-                        f"{int(s.armed)},{s.mode}\n")
-    except OSError:
+        with open(path, "w", encoding="utf-8") as out:
+            out.write("t_s,state,ref_z_m,com_z_m,thrust_acc_m_s2,delta_hat_z_m_s2,uc_z_m_s2,pwm3_us\n")
+            for t, s in snaps:
+                ref, com, c = s.get("reference"), s.get("com"), s.get("control")
+                pwm = (s.get("link") or {}).get("last_pwm_us") or []
+                out.write(f"{t:.3f},{s['supervisor']['state']},{ref['p_m'][2] if ref else ''},"
+                          f"{com['p_m'][2] if com else ''},{c['thrust_acc_m_s2'] if c else ''},"
+                          f"{c['delta_hat_m_s2'][2] if c else ''},{c['u_c_m_s2'][2] if c else ''},"
+                          f"{pwm[2] if len(pwm) > 2 else ''}\n")
+    except (OSError, KeyError, TypeError):
         pass
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from groundstation.sitl import netns
 from groundstation.sitl.binary import defaults_file, find_binary, missing_reason
-from groundstation.sitl.bridge import BridgeConfig, MocapBridge
+from groundstation.sitl.bridge import TruthReader, TruthSample
 
 _PROJECT_ROOT = Path(__file__).resolve().parents[2]
 HOME = "59.35,18.07,20,0"  # lat, lon, alt (m AMSL), heading (deg)
@@ -50,6 +50,12 @@ class StackConfig:
     serve_log: bool = True
 
 
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(_PROJECT_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
 def tcp_port(instance: int, serial: int) -> int:
     """SITL's TCP port of SERIALn for ``-I instance`` (SERIAL0 5760, SERIAL1 5762, SERIAL2 5763; + 10 N)."""
     return {0: 5760, 1: 5762, 2: 5763}[serial] + 10 * instance
@@ -66,12 +72,67 @@ def wait_port(port: int, timeout_s: float, proc: subprocess.Popen[bytes] | None 
     raise SitlError(f"port {port} did not open within {timeout_s:g} s")
 
 
+class BridgeProcess:
+    """The mocap bridge in its own process (``python -m groundstation.sitl.bridge``): it keeps real time beside a
+    busy flight script. The ground truth comes back through its CSV file; ``set_sending(False)`` silences it."""
+
+    def __init__(self, url: str, target: tuple[str, int], noise_m: float, seed: int, workdir: Path,
+                 env: dict[str, str]) -> None:
+        self.truth_path = workdir / "truth.csv"
+        self.control_path = workdir / "bridge.control"
+        self.log_path = workdir / "bridge.log"
+        self.control_path.write_text("on")
+        argv = [sys.executable, "-m", "groundstation.sitl.bridge", "--url", url, "--target", f"{target[0]}:{target[1]}",
+                "--noise-m", repr(noise_m), "--seed", str(seed), "--truth", str(self.truth_path),
+                "--control", str(self.control_path)]
+        self.proc = subprocess.Popen(argv, env=env, stdout=open(self.log_path, "wb"), stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+        _boost(self.proc.pid)
+        self._reader = TruthReader(self.truth_path)
+
+    def truth(self) -> list[TruthSample]:
+        return self._reader.truth()
+
+    def latest(self) -> TruthSample | None:
+        return self._reader.latest()
+
+    def set_sending(self, on: bool) -> None:
+        self.control_path.write_text("on" if on else "off")
+
+    @property
+    def texts(self) -> list[str]:
+        try:
+            return self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return []
+
+    @property
+    def error(self) -> str:
+        rc = self.proc.poll()
+        return "" if rc in (None, 0, -15) else f"bridge exited {rc}: " + " | ".join(self.texts[-3:])
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(3.0)
+        if self.proc.poll() is None:
+            self.proc.kill()
+
+
+def _boost(pid: int) -> None:
+    """Nice -5 for SITL and the bridge when allowed (root): they are the simulated world, and keep real time first
+    on a loaded machine (the station is what is tested, and has loop.realtime_priority for itself)."""
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, pid, -5)
+
+
 class SitlStack:
     def __init__(self, cfg: StackConfig) -> None:
         self.cfg = cfg
         self.sitl: subprocess.Popen[bytes] | None = None
         self.serve: subprocess.Popen[bytes] | None = None
-        self.bridge: MocapBridge | None = None
+        self.bridge: BridgeProcess | None = None
         self.t_serve_start = float("nan")
 
     @property
@@ -101,6 +162,7 @@ class SitlStack:
                 f"-I{cfg.instance}", "--home", HOME]
         self.sitl = subprocess.Popen(argv, cwd=sitl_dir, stdout=open(sitl_dir / "sitl.log", "wb"),
                                      stderr=subprocess.STDOUT, start_new_session=True)
+        _boost(self.sitl.pid)
         wait_port(tcp_port(cfg.instance, 0), 30.0, self.sitl)
 
     def start_serve(self) -> None:
@@ -115,8 +177,7 @@ class SitlStack:
             argv.append("--no-dashboard")
         for s in cfg.serve_sets:
             argv += ["--set", s]
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(_PROJECT_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env = _env()
         out = open(cfg.workdir / "serve.log", "ab") if cfg.serve_log else subprocess.DEVNULL
         self.t_serve_start = time.monotonic()
         self.serve = subprocess.Popen(argv, cwd=cfg.workdir, env=env, stdout=out, stderr=subprocess.STDOUT,
@@ -124,10 +185,8 @@ class SitlStack:
 
     def start_bridge(self) -> None:
         cfg = self.cfg
-        self.bridge = MocapBridge(BridgeConfig(url=f"tcp:127.0.0.1:{tcp_port(cfg.instance, 1)}",
-                                               mocap_target=("127.0.0.1", cfg.mocap_port),
-                                               noise_m=cfg.mocap_noise_m, seed=cfg.seed))
-        self.bridge.start()
+        self.bridge = BridgeProcess(f"tcp:127.0.0.1:{tcp_port(cfg.instance, 1)}", ("127.0.0.1", cfg.mocap_port),
+                                    cfg.mocap_noise_m, cfg.seed, cfg.workdir, _env())
 
     def start(self) -> None:
         self.start_sitl()
