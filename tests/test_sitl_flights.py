@@ -4,8 +4,8 @@ Each flight runs in its own loopback-only network namespace (``unshare -n``), wi
 a fresh directory: SITL, the SIM_STATE -> MCP1 mocap bridge and ``groundstation serve`` (the real path) as one
 process tree, driven through the REST API (``groundstation.sitl.flights``). SITL runs in real time, so all flights
 start at the first test that needs one (``flights`` fixture, ``PARALLEL`` at a time) and each test waits for its
-own; the whole module adds about 4 minutes of wall time. Skipped, saying why, where the SITL binary (``$ARDUCOPTER_SITL``,
-``../shared/sitl/arducopter``) or a network namespace is not available.
+own; the whole module adds about 4 minutes of wall time. Skipped, saying why, where the SITL binary
+(``$ARDUCOPTER_SITL``, ``../shared/sitl/arducopter``) or a network namespace is not available.
 
 No wall-clock assertion: every figure is of the vehicle (ground truth), not of the machine.
 """
