@@ -11,7 +11,9 @@ Figures (``<backend>``: ``rc`` for RC override in ACRO, ``att`` for attitude tar
 * ``sitl_<backend>_circle_rms_m``: the same over one lap of a 0.5 m circle at 0.25 m/s;
 * ``sitl_<backend>_touchdown_to_disarmed_s``: ground contact (truth within 2 cm of its height at arming) to the
   vehicle's heartbeat saying disarmed;
-* ``sitl_rc_thesis_11_1_rms_m``: the §11.1 sequence (2 m, five 30 s legs), RC backend;
+* ``sitl_rc_thesis_11_1_rms_m``: the §11.1 sequence (2 m, five 30 s legs), RC backend, while it was flown
+  (``sitl_rc_thesis_11_1_flown_s``: how long; less than 150 s when a failsafe, e.g. a mocap gap on a loaded
+  machine, ended it);
 * ``sitl_station_killed_touchdown_m_s`` / ``sitl_station_killed_drift_m`` with ``_receiver`` / ``_no_receiver``:
   the whole station killed (SIGKILL) in a 1 m hover, RC backend: impact speed, horizontal distance from the kill
   to the touchdown;
@@ -68,6 +70,7 @@ def run_bench(quick: bool) -> dict[str, Any]:
         out[f"sitl_station_killed_drift_m_{suffix}"] = _num(r, "drift_m")
     if not quick:
         out["sitl_rc_thesis_11_1_rms_m"] = _num(results[4], "thesis_11_1_rms_m")
+        out["sitl_rc_thesis_11_1_flown_s"] = _num(results[4], "thesis_11_1_flown_s")  # 150: all of it
     try:
         out["sitl_loadavg"] = float(Path("/proc/loadavg").read_text().split()[0])
     except (OSError, ValueError, IndexError):

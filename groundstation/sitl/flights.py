@@ -197,12 +197,15 @@ class Flight:
         return (a.p_enu_m[0] + f * (b.p_enu_m[0] - a.p_enu_m[0]), a.p_enu_m[1] + f * (b.p_enu_m[1] - a.p_enu_m[1]),
                 a.p_enu_m[2] + f * (b.p_enu_m[2] - a.p_enu_m[2]))
 
-    def tracking_rms(self, t_from: float, t_to: float) -> float:
-        """RMS 3-D distance between the ground truth and the station's reference, over snapshots in [from, to]."""
+    def tracking_rms(self, t_from: float, t_to: float, trajectory: str | None = None) -> float:
+        """RMS 3-D distance between the ground truth and the station's reference, over snapshots in [from, to]
+        (and, given ``trajectory``, only while the station flew the trajectory of that name: not a failsafe's)."""
         samples = self.truth()
         times = [s.t_s for s in samples]
         sq: list[float] = []
         for t, s in self.snaps:
+            if trajectory is not None and (s.get("trajectory") or {}).get("name") != trajectory:
+                continue
             if t_from <= t <= t_to and s.get("reference") is not None:
                 ref = s["reference"]["p_m"]
                 p = self.truth_at(samples, times, t)
@@ -370,9 +373,14 @@ def scenario_thesis_11_1(f: Flight) -> None:
     if code != 200:
         raise FlightError(f"§11.1 refused: {body}")
     f.watch(5 * 30.0 + 4.0)
-    f.metrics["thesis_11_1_rms_m"] = f.tracking_rms(t, time.monotonic())
-    f.land()
-    f.metrics["land_to_disarmed_s"] = f.wait_disarmed(30.0)
+    name = next((s["trajectory"]["name"] for _, s in reversed(f.snaps) if s.get("trajectory")
+                 and s["trajectory"]["name"].startswith("thesis")), "thesissequence")
+    f.metrics["thesis_11_1_rms_m"] = f.tracking_rms(t, time.monotonic(), name)
+    flown = [tt for tt, s in f.snaps if (s.get("trajectory") or {}).get("name") == name]
+    f.metrics["thesis_11_1_flown_s"] = (flown[-1] - flown[0]) if flown else 0.0  # < 150 s: a failsafe ended it
+    code, _ = f.post("/land")
+    if code == 200:
+        f.metrics["land_to_disarmed_s"] = f.wait_disarmed(30.0)
 
 
 _RUN: dict[str, Callable[[Flight], None]] = {
