@@ -402,7 +402,10 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
                               "workdir": str(workdir), "loadavg_start": _loadavg()}
     cfg = StackConfig(workdir=workdir, instance=instance, backend=backend, receiver=receiver, mocap_noise_m=noise_m,
                       seed=seed, sitl_params=dict(sitl_params or {}),
-                      serve_sets=("loop.realtime_priority=10",))  # as a lab runs it (root here): keeps its rate
+                      # the loop as a lab runs it (root here: keeps its rate); and a 0.3 s mocap timeout: on a loaded
+                      # 2-CPU machine SITL itself stalls its output 0.1-0.4 s now and then, no mocap does that (the
+                      # station's default, 0.1 s, then lands blind: safe, but not what the flight was to measure)
+                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3"))
     stack = SitlStack(cfg)
     f = Flight(stack, result)
     try:
