@@ -837,11 +837,14 @@ class ControlLoop:
         the reference may lead the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). Once above it:
         ``_on_liftoff`` when the reference ran ahead or the integral wound up on the ground, else nothing (a vehicle
         that lifted off at once, as the fake does)."""
+        traj = self._traj
+        if traj is None:
+            return ref
         h = com_p[2] - self._sup.ground_z_m
         if h <= self._s.safety.touchdown_height_m:
             if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M and dt > 0.0:
                 self._traj_t0 += dt  # hold the climb's clock: no running ahead while it cannot follow
-                ref = self._traj.sample(now - self._traj_t0)
+                ref = traj.sample(now - self._traj_t0)
             if h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_CREEP_M_S:
                 # rising through the band (SITL: on its landing gear): what it has lifts it, so no more winding up
                 # (the thrust it would fly off with once clear of the ground); back to 0 what the spool-up wound
@@ -851,7 +854,7 @@ class ControlLoop:
                     self._ctrl.reset_integral((dh[0], dh[1], 0.0))
             return ref
         if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2:
-            return self._traj.sample(self._on_liftoff(now, com_p))
+            return traj.sample(self._on_liftoff(now, com_p))
         self._liftoff = None
         return ref
 

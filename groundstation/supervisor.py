@@ -250,8 +250,8 @@ class Supervisor:
         if inp is None or not inp.mocap_age_s <= self._cfg.mocap_timeout_s or inp.com_p_m is None \
                 or inp.com_v_m_s is None:
             return "no fresh mocap to confirm the vehicle is on the ground"
-        if inp.t_s - v.since_s < _FORCE_AFTER_LANDED_S:
-            return f"landed {inp.t_s - v.since_s:.2f} s ago: motors still spooling down"
+        if inp.t_s - v.entered_t_s < _FORCE_AFTER_LANDED_S:
+            return f"landed {inp.t_s - v.entered_t_s:.2f} s ago: motors still spooling down"
         h = inp.com_p_m[2] - self._z_ground_m
         if h > self._cfg.touchdown_height_m:
             return f"CoM {h:+.2f} m above its height at arming"

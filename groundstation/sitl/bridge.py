@@ -84,7 +84,10 @@ _B = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 def _mm(a: tuple[tuple[float, ...], ...], b: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, float, float], ...]:
-    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)) for i in range(3))  # type: ignore[return-value]
+    def row(i: int) -> tuple[float, float, float]:
+        c0, c1, c2 = (float(sum(a[i][k] * b[k][j] for k in range(3))) for j in range(3))
+        return (c0, c1, c2)
+    return (row(0), row(1), row(2))
 
 
 def q_enu_flu(q_ned_frd: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
