@@ -40,13 +40,12 @@ def test_the_waiting_steps_name_what_is_awaited() -> None:
 
 
 def test_state_and_arm_refusal_say_what_vehicle_is_awaited(tmp_path: Path) -> None:
-    from fastapi.testclient import TestClient
 
     settings = load_settings(None, {"data_dir": str(tmp_path), "link": {"vehicle_name": "simulated vehicle",
                                                                          "url": "udpout:127.0.0.1:40001"}})
     link = FakeLink()
     link.connected = False
-    with TestClient(create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap()))) as c:
+    with api_client(create_app(lambda: build_runtime(settings, link=link, mocap=FakeMocap()))) as c:
         t_end = time.monotonic() + 5.0
         while c.get("/state").json()["seq"] < 3 and time.monotonic() < t_end:
             time.sleep(0.02)

@@ -95,7 +95,6 @@ def test_the_loop_process_with_default_settings_gets_what_the_os_allows(tmp_path
     name how to allow them. Either way the loop blocks every tick (it never hogs its CPU)."""
     import time
 
-    from fastapi.testclient import TestClient
 
     from groundstation.api import create_app
     from groundstation.loop_process import ProcessRuntime
@@ -114,7 +113,7 @@ def test_the_loop_process_with_default_settings_gets_what_the_os_allows(tmp_path
         holder["rt"] = ProcessRuntime(settings)
         return holder["rt"]
 
-    with TestClient(create_app(make)) as client:
+    with api_client(create_app(make)) as client:
         body = client.get("/health").json()
         rt = holder["rt"]
         assert rt.pid is not None
