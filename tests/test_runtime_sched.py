@@ -95,7 +95,6 @@ def test_the_loop_process_with_default_settings_gets_what_the_os_allows(tmp_path
     name how to allow them. Either way the loop blocks every tick (it never hogs its CPU)."""
     import time
 
-
     from groundstation.api import create_app
     from groundstation.loop_process import ProcessRuntime
     from groundstation.sched import LinuxSched
