@@ -13,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.api import create_app
 from groundstation.app import build_runtime

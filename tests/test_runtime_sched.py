@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 from async_helpers import run
-from runtime_doubles import FakeLink, FakeMocap
+from runtime_doubles import FakeLink, FakeMocap, api_client
 
 from groundstation.app import SWITCH_INTERVAL_S, build_runtime, restore_scheduling, set_realtime
 from groundstation.settings import load_settings
