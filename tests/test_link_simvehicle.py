@@ -106,8 +106,10 @@ def _fly_lockstep(heartbeat_period_s: float, sim_seconds: float) -> tuple[tuple[
             params=(("FS_GCS_ENABLE", 1.0), ("FS_GCS_TIMEOUT", 2.0), ("DISARM_DELAY", 0.0),
                     ("ACRO_TRAINER", 0.0))))
         host, port = vehicle.mavlink_address
+        # (this vehicle's own GCS failsafe, 2 s, is the subject: not the station-death settings the preflight
+        # requires, which would also set the heartbeat to 1/4 of link.gcs_failsafe_timeout_s)
         link = MavlinkLink(LinkConfig(url=f"udpout:{host}:{port}", heartbeat_period_s=heartbeat_period_s,
-                                      ack_timeout_s=2.0), clock)
+                                      ack_timeout_s=2.0, station_failsafe_required=False), clock)
         await link.start()
         link_box.append(link)
         link.lockstep_ack(0.0)

@@ -173,6 +173,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("SERVO6_MIN", 1100, 500, 2200, P_INT16), ParamDef("SERVO6_MAX", 1900, 800, 2200, P_INT16),
     ParamDef("SERVO7_MIN", 1100, 500, 2200, P_INT16), ParamDef("SERVO7_MAX", 1900, 800, 2200, P_INT16),
     *_rc_defs(),
+    # ArduCopter's failsafe options, default 16 (bit 4: continue in pilot modes on GCS failsafe): stored and read by
+    # the station's preflight; the fake's failsafes do not act on it. Without it, the preflight's read waited its
+    # whole timeout (3 s wall: 30 s of lockstep time) for a parameter every ArduCopter has
+    ParamDef("FS_OPTIONS", 16, 0, 65535, P_INT32),
 ])
 _DEF_BY_NAME = {d.name: d for d in PARAM_DEFS}
 
@@ -992,8 +996,6 @@ class ArduCopterSim:
             self.counters.ignored += 1  # overrides disabled
             return
         self.counters.rc_overrides += 1
-        tm = self._t
-        tm.last_gcs_hb_s, tm.gcs_seen = self._now_s, True  # ArduCopter: the GCS's overrides count as seeing it
         was_live = self._rc_live
         rc, changed = self._rc, False
         sp = self._servo_pwm
