@@ -119,7 +119,7 @@ def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[di
     r = result(flights, f"station_killed_{receiver}")
     assert m(r, "touchdown_speed_m_s") <= 0.7
     assert m(r, "disarmed_after_s") < 40.0
-    # target 0.5 m, not met: measured 0.56-1.05 m without a receiver, 0.34-1.99 m with one. The velocity picked up
+    # target 0.5 m, not met: measured 0.56-1.35 m without a receiver, 0.34-1.99 m with one. The velocity picked up
     # while the stale rates were flown (0.5-0.85 s; up to 0.37 m/s, depending on the last command) is not braked:
     # LAND has no horizontal hold without a position (docs/reliability.md §Station death). Gate: inside the fence
     assert m(r, "drift_m") <= 2.5
