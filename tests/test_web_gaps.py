@@ -107,7 +107,11 @@ def test_controller_model_form_against_a_real_loop(tmp_path: Path) -> None:
             assert out.status is ca.OutcomeStatus.REFUSED and "ground" in out.detail
             assert rth.latest().model.m_vehicle_kg == pytest.approx(1.442) and rth.latest().gains.kb == 0.4
             c.m_vehicle.value = 1.442  # the model as in use: only the gains go, and apply in flight
-            assert c.apply().ok and rth.latest().gains.kb == 0.45
+            assert c.apply().ok  # in flight a change ramps in over gain_change.ramp_s (2 s)
+            t_end = time.monotonic() + 15.0
+            while rth.latest().gains.kb != 0.45 and time.monotonic() < t_end:
+                time.sleep(0.05)
+            assert rth.latest().gains.kb == 0.45
         finally:
             dash.stop()
 
