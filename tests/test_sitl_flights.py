@@ -125,8 +125,6 @@ def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[di
     assert m(r, "drift_m") <= 2.5
 
 
-@pytest.mark.xfail(strict=False, reason="issue 14 problem 1 (frozen-pose check counts time on the ground) is fixed "
-                   "by another branch; the lead removes this mark after merging it")
 def test_mocap_repeating_poses_at_rest_does_not_trip_the_frozen_check(
         flights: dict[str, Future[dict[str, Any]]]) -> None:
     r = result(flights, "frozen_rc")
