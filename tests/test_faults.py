@@ -265,11 +265,14 @@ def test_frozen_pose(tmp_path: Path) -> None:
 def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Path) -> None:
     """Issue 14 (1): a mocap that repeats the identical pose while the vehicle sits (here: rounded to 0.1 mm and
     1e-4, as a rounded or filtered SDK stream; SITL) for 8 s, then a take-off. Before: the first airborne frame was
-    "frozen for 8 s", mocap_lost fired just after take-off and a blind landing followed."""
+    "frozen for 8 s", mocap_lost fired just after take-off and a blind landing followed. The rounding lasts through
+    the lift-off (11 s from the start of the fault), not through the hover: the noise-free simulated hover can hold
+    still within 0.1 mm long enough to repeat a rounded pose for 0.1 s in the air, which no flying vehicle does, and
+    there the frozen check rightly flags it."""
 
     async def script(rig: FaultRig, watch: Watch) -> list[Snapshot]:
         await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
-        rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 60.0, quantum_m=1e-4))
+        rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 11.0, quantum_m=1e-4))
         rig.release()
         await rig.wait_sim(8.0)
         rig.release()
