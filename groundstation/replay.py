@@ -122,6 +122,24 @@ class Replay:
     def column(self, name: str) -> np.ndarray:
         return self._num[name]
 
+    def has(self, name: str) -> bool:
+        """Whether the recording has the numeric column ``name`` (an older recorder may lack one)."""
+        return name in self._num
+
+    def values_at(self, column: str, t_rel_s: np.ndarray) -> np.ndarray:
+        """``column`` at each of the times ``t_rel_s`` (the row at or before each, as ``snapshot_at`` takes it),
+        NaN before the first row, after the last and where the recording has no such column: another
+        recording's plot drawn on this one's time axis (a recording compared with it) shows gaps, not held
+        values, where this one has no data."""
+        t = np.asarray(t_rel_s, dtype=np.float64)
+        out = np.full(t.shape, np.nan)
+        if self.rows == 0 or column not in self._num:
+            return out
+        idx = np.searchsorted(self.t_rel_s, t, side="right") - 1
+        ok = (idx >= 0) & (t <= self.duration_s)
+        out[ok] = self._num[column][idx[ok]]
+        return out
+
     def index_at(self, t_rel_s: float) -> int:
         """The row at or before ``t_rel_s`` (clamped to the recording)."""
         if self.rows == 0:

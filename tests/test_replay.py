@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from controllers.types import FlightState, Setpoint
@@ -13,12 +14,14 @@ from groundstation.replay import Replay
 from groundstation.snapshot import Snapshot, SupervisorState, SupervisorView, TrajectoryView, VehicleView
 
 
-def _record(tmp_path: Path, n: int = 300) -> Path:
+def _record(tmp_path: Path, n: int = 300, name: str = "r", dz_m: float = 0.0) -> Path:
+    """``name``.csv: ``n`` rows at 50 Hz, p = (cos t, sin t, 1 + 0.1 t + dz_m), the CoM 5 cm below; armed, flying
+    from row 50 (1 s), landing from row 250 (5 s); trajectory takeoff, goto from row 100 (2 s)."""
     rec = Recorder(tmp_path, formats=False)
-    path = Path(rec.start("r"))
+    path = Path(rec.start(name))
     for k in range(n):
         t = 0.02 * k
-        p = (math.cos(t), math.sin(t), 1.0 + 0.1 * t)
+        p = (math.cos(t), math.sin(t), 1.0 + 0.1 * t + dz_m)
         state = SupervisorState.ARMED if k < 50 else SupervisorState.FLYING if k < 250 else SupervisorState.LANDING
         rec.push(Snapshot(seq=k, t_s=500.0 + t, supervisor=SupervisorView(state=state),
                           vehicle=VehicleView(t, 0.001, p, (0.1, 0.0, 0.0),
@@ -26,7 +29,7 @@ def _record(tmp_path: Path, n: int = 300) -> Path:
                                               (0.0, 0.0, t)),
                           com=FlightState((p[0], p[1], p[2] - 0.05), (0.1, 0.0, 0.0),
                                           ((1, 0, 0), (0, 1, 0), (0, 0, 1))),  # type: ignore[arg-type]
-                          reference=Setpoint(p_m=(p[0], p[1], 1.0), yaw_rad=0.3),
+                          reference=Setpoint(p_m=(p[0], p[1], 1.0 + dz_m), yaw_rad=0.3),
                           trajectory=TrajectoryView("goto" if k >= 100 else "takeoff", t)))
     rec.stop()
     rec.wait(30.0)
@@ -70,3 +73,13 @@ def test_the_fast_parser_reads_what_the_csv_module_reads(tmp_path: Path) -> None
             assert a._text[h] == b._text[h]
         else:
             assert a.column(h).tobytes() == b.column(h).tobytes(), h  # bit for bit, NaN included
+
+
+def test_values_at_other_times_are_the_rows_at_or_before_and_nan_outside(tmp_path: Path) -> None:
+    rp = Replay.open(_record(tmp_path, 100))  # 0 .. 1.98 s
+    t = np.array([-0.5, 0.0, 0.011, 0.505, 1.97, 1.99, 3.0])
+    v = rp.values_at("p_com_z_m", t)
+    want = [math.nan, 0.95, 0.95, 0.95 + 0.1 * 0.5, 0.95 + 0.196, math.nan, math.nan]
+    assert np.isnan(v[0]) and np.isnan(v[5]) and np.isnan(v[6])
+    assert v[1:5] == pytest.approx(want[1:5], abs=1e-9)
+    assert np.isnan(rp.values_at("no_such_column", t)).all() and not rp.has("no_such_column")
