@@ -54,7 +54,7 @@ from web.panels.tasks import TaskCatalogue, TasksPanel
 from web.panels.trajectory import TrajectoryPanel
 from web.panels.vehicle import VehiclePanel
 from web.paths import ReferenceAhead
-from web.plots import COL, PLOTS, LivePlots, PlotHistory
+from web.plots import COL, LivePlots, PlotHistory
 from web.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -183,6 +183,9 @@ class Dashboard:
             self.controller = ControllerPanel(ctx)
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(server, self.history)
+            self._plots_note = gui.add_markdown("**Replay**: the plots at the cursor (and the compared recording's) "
+                                                "are in the Replay tab, under the time slider; the live plots "
+                                                "return with Back to live.", visible=False)
         with tabs.add_tab("Link", viser.Icon.PLUG):
             self.connection = ConnectionPanel(ctx)
         with tabs.add_tab("Tasks", viser.Icon.LIST_CHECK):
@@ -283,7 +286,10 @@ class Dashboard:
             new = self.history.add(snap)
             if self.replay.active:  # a recording is open: draw the replayed instant, not the live one
                 return self._replay_update(k, now, snap)
-            self._compare_node.visible = False
+            if self._compare_node.visible or not self.plots.folder.visible:  # just back from a replay
+                self._compare_node.visible = False
+                self.plots.folder.visible = True
+                self._plots_note.visible = False
             if new or k == 0:
                 bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
                 with self.server.atomic():
@@ -317,12 +323,12 @@ class Dashboard:
             else:
                 node.visible = False
         self._last_seq = live.seq
+        if self.plots.folder.visible:  # one set of plots is sent: the replay's, beside its time slider
+            self.plots.folder.visible = False
+            self._plots_note.visible = True
         if k % PLOT_EVERY == 0 and self.server.get_clients():
             self._plot_times.append(now)
-            for h, spec, data in zip(self.plots.handles, PLOTS, rp.plot_data(), strict=True):
-                h.data = data  # as recorded: no small-range offset (the live title's note would not apply)
-                if h.title != spec.title:
-                    h.title = spec.title
+            rp.refresh_plots()
             r = rp.replay
             if r is not None:  # the path flown over the plots' window, up to the cursor
                 xyz = [r.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] for a in "xyz"]

@@ -177,7 +177,8 @@ class LivePlots:
     def __init__(self, server: viser.ViserServer, history: PlotHistory, order: float | None = None) -> None:
         self.history = history
         self.handles: list[viser.GuiUplotHandle] = []
-        with server.gui.add_folder("Live plots", order=order, expand_by_default=True):
+        self.folder = server.gui.add_folder("Live plots", order=order, expand_by_default=True)
+        with self.folder:
             for spec in PLOTS:
                 series = (uplot.Series(label="t (s)"),
                           *[uplot.Series(label=lab, stroke=col, width=1.5) for lab, col in
