@@ -315,6 +315,40 @@ def test_recordings_are_listed_and_downloaded(fresh) -> None:
     assert dash.notifier.sent[-1].level is Level.WARNING
 
 
+def test_the_tlog_and_mcap_beside_each_csv_are_listed_and_downloaded(fresh) -> None:
+    from groundstation.recorder import Recorder
+    from groundstation.snapshot import RecorderStatus
+
+    dash, _, src, data_dir = fresh
+    rec = Recorder(data_dir)  # the real recorder: CSV, .tlog (the MAVLink tap), .mcap, plot, summary
+    rec.start("flight_t")
+    for k in range(20):
+        rec.push(flying_snapshot(seq=k, t_s=10.0 + 0.02 * k))
+        rec.mavlink_tap(k % 2 == 0, bytes([0xFD, 1, 0, 0, k, 1, 1, 0, 0, 0, 0, 0]))
+    rec.stop()
+    rec.wait(30.0)
+    tlog, mcap = data_dir / "flight_t.tlog", data_dir / "flight_t.mcap"
+    assert tlog.stat().st_size > 0 and mcap.stat().st_size > 0
+    (data_dir / "flight_u.csv").write_text("t_s,x\n0,1\n")  # a CSV alone (an older recorder): its row says so
+    d = dash.data
+    d.refresh_list()
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in str(d.table.content).splitlines() if line.startswith("| flight_")}
+    assert rows["flight_t"][1] != "—" and rows["flight_t"][2] != "—"  # tlog, mcap: their sizes
+    assert rows["flight_t"][1].endswith(("B", "kB", "MB")) and rows["flight_u"][1:3] == ["—", "—"]
+    d.files.value = "flight_t.csv"
+    assert d.download(".tlog", None) == tlog.read_bytes()
+    assert d.download(".mcap", None) == mcap.read_bytes()
+    d.files.value = "flight_u.csv"
+    assert d.download(".mcap", None) is None and dash.notifier.sent[-1].level is Level.WARNING
+    # the table follows the recorder: a recording that ends (status change) is listed without Refresh
+    (data_dir / "flight_v.csv").write_text("t_s,x\n0,1\n")
+    d.refresh(replace(src.snap, recorder=RecorderStatus(recording=True, path=str(data_dir / "flight_v.csv"))))
+    d.refresh(replace(src.snap, recorder=RecorderStatus(recording=False, path=str(data_dir / "flight_v.csv"),
+                                                       rows=1)))
+    assert "| flight_v |" in str(d.table.content)
+
+
 # ------------------------------------------------------------------------------------------ tasks / simulator
 def test_tasks_panel_without_registry_is_disabled(fresh) -> None:
     dash, _, _, _ = fresh
