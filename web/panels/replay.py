@@ -173,8 +173,7 @@ class ReplayPanel:
         self.compare = gui.add_dropdown("compare with", ("(none)", *names), initial_value="(none)")
         self.open_btn = gui.add_button("Open", icon=viser.Icon.PLAYER_PLAY)
         self.live_btn = gui.add_button("Back to live", icon=viser.Icon.ARROW_BACK, disabled=True)
-        self.time = gui.add_slider("t (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True,
-                                   hint="the marks are the recording's events (state, failsafe, trajectory)")
+        self.time = gui.add_slider("t (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True)
         self.prev_btn = gui.add_button("◀ previous event", disabled=True)
         self.next_btn = gui.add_button("next event ▶", disabled=True)
         self.jump = gui.add_dropdown("jump to", (JUMP_NONE,), initial_value=JUMP_NONE, disabled=True)
@@ -238,10 +237,10 @@ class ReplayPanel:
             h.disabled = False
         self.play.value = False
         marks = [f"- {e.t_rel_s:7.2f} s · {e.text}" for e in rp.events[:40]]
-        more = f"  \n… {len(rp.events) - 40} more (jump list)" if len(rp.events) > 40 else ""
+        more = f"\n\n… {len(rp.events) - 40} more (the jump list)" if len(rp.events) > 40 else ""
         cmp = ""
         if other is not None:
-            cmp = (f"  \n**compared with {other.name}** (B, dashed; {other.duration_s:.1f} s, {len(other.events)} "
+            cmp = (f"\n\n**compared with {other.name}** (B, dashed; {other.duration_s:.1f} s, {len(other.events)} "
                    f"events; at the same time since its start)")
         set_text(self.timeline, "**events** (the marks on the slider)  \n"
                  + ("  \n".join(marks) if marks else "(none)") + more + cmp)
