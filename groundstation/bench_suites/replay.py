@@ -7,6 +7,9 @@ rate, the default 35 Hz gives 21 000) is written with the recorder itself, then:
 * ``replay_scrub_fps``: scrub frames per second: for random times, ``snapshot_at`` plus the plots' windows
   (9 columns, 20 s each) and the CSV's row index, i.e. what the dashboard computes per scrubbed frame (without
   the browser's drawing);
+* ``replay_scrub_compare_fps``: the same with a compared recording (B: the recording again) as the Replay tab
+  draws a frame: both snapshots, and every replay plot's data (``web.panels.replay.compare_plot_data``: A's
+  window and B at A's sample times, all 9 plots of ``web.plots.PLOTS``, with the small-range scaling);
 * ``..._cpu``: the same in this process's CPU time (the wall figures include the time other jobs held the CPUs);
 * ``replay_rows``, ``replay_csv_MB``.
 """
@@ -68,8 +71,23 @@ def run_bench(quick: bool) -> dict[str, float]:
                 rp.series(c, t, 20.0)
         scrub = frames / (time.perf_counter() - t0)
         scrub_cpu = frames / max(1e-9, time.process_time() - c0)
+        from web.panels.replay import compare_plot_data, scaled
+        from web.plots import PLOTS
+
+        other = Replay.open(csv)
+        cframes = frames // 4
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(cframes):
+            t = rnd.uniform(0.0, rp.duration_s)
+            rp.snapshot_at(t)
+            other.snapshot_at(t)
+            for spec in PLOTS:
+                scaled(compare_plot_data(rp, other, t, spec.columns), spec)
+        cmp_fps = cframes / (time.perf_counter() - t0)
+        cmp_fps_cpu = cframes / max(1e-9, time.process_time() - c0)
         size = csv.stat().st_size / 1e6
     return {f"replay_open_s_{minutes:g}min_100hz": statistics.median(opens),
             f"replay_open_cpu_s_{minutes:g}min_100hz": statistics.median(opens_cpu), "replay_scrub_fps": scrub,
-            "replay_scrub_fps_cpu": scrub_cpu,
+            "replay_scrub_fps_cpu": scrub_cpu, "replay_scrub_compare_fps": cmp_fps,
+            "replay_scrub_compare_fps_cpu": cmp_fps_cpu,
             "replay_rows": float(rp.rows), "replay_csv_MB": size}
