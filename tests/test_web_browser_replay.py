@@ -4,8 +4,9 @@ dragging the time slider with the mouse (trusted input events: ``Input.dispatchM
 its thumb, a time typed into the number box beside it, and the "next event" button. After each move the page's
 slider value is the server's cursor, the page shows the instant ("t = ... s", the recorded state), the
 dashboard's scene vehicle is where the CSV (read here with the csv module) has it at that time, the compared
-recording's ghost is where ITS CSV has it, and the replay plots' cursor (their right edge, t = 0) holds both
-recordings' values at that time. The events are marks on the slider (their labels are read from the page).
+recording's ghost (and the end of its flown path) is where ITS CSV has it, and the replay plots' cursor (their
+right edge, t = 0) holds both recordings' values at that time. The events are marks on the slider (their labels
+are read from the page).
 Screenshots: ``artifacts/replay_{dragged,typed,compare_plots}.png``. Skipped only when chromium is absent and
 ``CI`` is unset."""
 
@@ -183,6 +184,15 @@ def test_open_a_recording_and_scrub_it_from_the_browser(tmp_path: Path) -> None:
         assert t3 == pytest.approx(2.5, abs=1e-9)
         _check_instant(dash, page, 2.5, a_rows, b_rows)
         assert page.wait_text("state flying", 10.0) and page.wait_text("B r2: state flying", 10.0)
+        bx, by, bz = _at(b_rows, 2.5)
+        want_b = (bx, by, bz - 0.05)  # B's flown path (its CoM) ends at B's CoM at the cursor
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not (
+                dash._compare_path.visible
+                and tuple(np.asarray(dash._compare_path.points)[-1, 1]) == pytest.approx(want_b, abs=1e-5)):
+            time.sleep(0.05)
+        assert dash._compare_path.visible
+        assert tuple(np.asarray(dash._compare_path.points)[-1, 1]) == pytest.approx(want_b, abs=1e-5)
         page.screenshot(ARTIFACTS / "replay_typed.png")
 
         # 4. the "next event" button: the cursor goes to the landing's row (5 s); B has ended (3 s)

@@ -55,7 +55,7 @@ from web.panels.trajectory import TrajectoryPanel
 from web.panels.vehicle import VehiclePanel
 from web.paths import ReferenceAhead
 from web.plots import COL, LivePlots, PlotHistory
-from web.scene import Scene
+from web.scene import Scene, path_segments
 
 log = logging.getLogger(__name__)
 
@@ -197,6 +197,10 @@ class Dashboard:
             self.replay = ReplayPanel(ctx, store)
         self._compare_node = server.scene.add_frame("/replay/compare", axes_length=0.25, axes_radius=0.012,
                                                     visible=False)
+        # the compared recording's flown path (the 20 s up to the cursor, as A's), grey
+        self._compare_path = server.scene.add_line_segments("/replay/compare_path", path_segments(np.zeros((0, 3))),
+                                                            colors=(120, 120, 120), thickness=2.0,
+                                                            thickness_units="screen", visible=False)
         self.simulator: SimulatorPanel | None = None
         if simulator is not None:
             with tabs.add_tab("Simulator", viser.Icon.CUBE):
@@ -288,6 +292,7 @@ class Dashboard:
                 return self._replay_update(k, now, snap)
             if self._compare_node.visible or not self.plots.folder.visible:  # just back from a replay
                 self._compare_node.visible = False
+                self._compare_path.visible = False
                 self.plots.folder.visible = True
                 self._plots_note.visible = False
             if new or k == 0:
@@ -334,6 +339,15 @@ class Dashboard:
                 xyz = [r.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] for a in "xyz"]
                 flown = np.stack(xyz, axis=1) if len(xyz[0]) else np.zeros((0, 3))
                 self.scene.set_paths(flown[np.isfinite(flown).all(axis=1)], np.zeros((0, 3)))
+            b = rp.other
+            if b is not None:  # B's path over the same window (up to its end once it has ended)
+                xyz = [b.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] if b.has(f"p_com_{a}_m")
+                       else np.zeros(0) for a in "xyz"]
+                pts = np.stack(xyz, axis=1) if len(xyz[0]) and all(len(c) == len(xyz[0]) for c in xyz) \
+                    else np.zeros((0, 3))
+                self._compare_path.points = path_segments(pts)
+            if self._compare_path.visible != (b is not None):
+                self._compare_path.visible = b is not None
         if k % TEXT_EVERY == 0:
             set_text(self.status, '<div style="color:#b35c00;font-weight:bold">REPLAY (the live vehicle is not '
                      'shown: Replay tab, Back to live)</div>' + status_html(snap))
