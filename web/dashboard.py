@@ -54,8 +54,8 @@ from web.panels.tasks import TaskCatalogue, TasksPanel
 from web.panels.trajectory import TrajectoryPanel
 from web.panels.vehicle import VehiclePanel
 from web.paths import ReferenceAhead
-from web.plots import COL, PLOTS, LivePlots, PlotHistory
-from web.scene import Scene
+from web.plots import COL, LivePlots, PlotHistory
+from web.scene import Scene, path_segments
 
 log = logging.getLogger(__name__)
 
@@ -183,6 +183,9 @@ class Dashboard:
             self.controller = ControllerPanel(ctx)
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = LivePlots(server, self.history)
+            self._plots_note = gui.add_markdown("**Replay**: the plots at the cursor (and the compared recording's) "
+                                                "are in the Replay tab, under the time slider; the live plots "
+                                                "return with Back to live.", visible=False)
         with tabs.add_tab("Link", viser.Icon.PLUG):
             self.connection = ConnectionPanel(ctx)
         with tabs.add_tab("Tasks", viser.Icon.LIST_CHECK):
@@ -194,6 +197,10 @@ class Dashboard:
             self.replay = ReplayPanel(ctx, store)
         self._compare_node = server.scene.add_frame("/replay/compare", axes_length=0.25, axes_radius=0.012,
                                                     visible=False)
+        # the compared recording's flown path (the 20 s up to the cursor, as A's), grey
+        self._compare_path = server.scene.add_line_segments("/replay/compare_path", path_segments(np.zeros((0, 3))),
+                                                            colors=(120, 120, 120), thickness=2.0,
+                                                            thickness_units="screen", visible=False)
         self.simulator: SimulatorPanel | None = None
         if simulator is not None:
             with tabs.add_tab("Simulator", viser.Icon.CUBE):
@@ -283,7 +290,11 @@ class Dashboard:
             new = self.history.add(snap)
             if self.replay.active:  # a recording is open: draw the replayed instant, not the live one
                 return self._replay_update(k, now, snap)
-            self._compare_node.visible = False
+            if self._compare_node.visible or not self.plots.folder.visible:  # just back from a replay
+                self._compare_node.visible = False
+                self._compare_path.visible = False
+                self.plots.folder.visible = True
+                self._plots_note.visible = False
             if new or k == 0:
                 bodies = self._mocap_bodies() if self._mocap_bodies is not None else ()
                 with self.server.atomic():
@@ -317,17 +328,26 @@ class Dashboard:
             else:
                 node.visible = False
         self._last_seq = live.seq
+        if self.plots.folder.visible:  # one set of plots is sent: the replay's, beside its time slider
+            self.plots.folder.visible = False
+            self._plots_note.visible = True
         if k % PLOT_EVERY == 0 and self.server.get_clients():
             self._plot_times.append(now)
-            for h, spec, data in zip(self.plots.handles, PLOTS, rp.plot_data(), strict=True):
-                h.data = data  # as recorded: no small-range offset (the live title's note would not apply)
-                if h.title != spec.title:
-                    h.title = spec.title
+            rp.refresh_plots()
             r = rp.replay
             if r is not None:  # the path flown over the plots' window, up to the cursor
                 xyz = [r.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] for a in "xyz"]
                 flown = np.stack(xyz, axis=1) if len(xyz[0]) else np.zeros((0, 3))
                 self.scene.set_paths(flown[np.isfinite(flown).all(axis=1)], np.zeros((0, 3)))
+            b = rp.other
+            if b is not None:  # B's path over the same window (up to its end once it has ended)
+                xyz = [b.series(f"p_com_{a}_m", rp.cursor_s, FLOWN_PATH_S)[1] if b.has(f"p_com_{a}_m")
+                       else np.zeros(0) for a in "xyz"]
+                pts = np.stack(xyz, axis=1) if len(xyz[0]) and all(len(c) == len(xyz[0]) for c in xyz) \
+                    else np.zeros((0, 3))
+                self._compare_path.points = path_segments(pts)
+            if self._compare_path.visible != (b is not None):
+                self._compare_path.visible = b is not None
         if k % TEXT_EVERY == 0:
             set_text(self.status, '<div style="color:#b35c00;font-weight:bold">REPLAY (the live vehicle is not '
                      'shown: Replay tab, Back to live)</div>' + status_html(snap))
