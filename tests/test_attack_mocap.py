@@ -162,6 +162,8 @@ def test_forged_mocap_senders_do_not_bring_the_vehicle_down(tmp_path: Path) -> N
     assert w.outside_fence_m() <= 0.0 and w.max_tilt_rad() < math.pi / 2 and not w.crashed()
     m = s["mocap"]
     assert m["future"] > 2000 and m["foreign"] > 2000  # dropped: by the lead bound, as another sender's
+    rec = s["recorder"]  # nothing lost from the recording while the floods went on
+    assert rec["rows"] > 0 and rec["dropped_rows"] == 0 and rec["tlog_dropped"] == 0 and not rec["error"], rec
     med, p99, n = _tick_p99_us(tmp_path)
     jit = max(x["loop"]["period_jitter_ms_p99"] for x in a.states)
     print(f"\nattacks held: mocap future {m['future']}, foreign {m['foreign']}, out_of_order {m['out_of_order']}, "
