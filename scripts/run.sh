@@ -12,7 +12,7 @@ if [ ! -x .venv/bin/python ]; then
     step "creating the virtual environment .venv ($("$PY" --version 2>&1))"
     "$PY" -m venv .venv
 fi
-if .venv/bin/python -c 'import groundstation' 2>/dev/null; then
+if .venv/bin/python -m pip show -q groundstation >/dev/null 2>&1; then  # (not 'import': the checkout is on sys.path)
     step "checking the installation (pip install -e .)"
 else
     step "installing the ground station and its dependencies into .venv (pip install -e .; the first time takes a few minutes)"
