@@ -849,7 +849,7 @@ class ArduCopterSim:
             if tuple(self._rc) != pv.receiver_rc:
                 return False  # the channels go back to the receiver in this pass
             present = True
-        if present != self._rc_live:  # _rc_present() at t_s, inlined: the RC key would change
+        if present != self._rc_live:  # _refresh_rc's live flag at t_s: the RC key would change
             return False
         return self._steady_at(t_s, pv, tm)  # else update() decides otherwise (the RC key changes, or a full pass)
 
@@ -1357,18 +1357,11 @@ class ArduCopterSim:
                                                 len(self.params), i))
 
     # ----------------------------------------------------------------------------- modes, arming
-    def _rc_present(self) -> bool:
-        pv = self.params.view
-        if pv.receiver_rc is not None:
-            return True  # a receiver: overrides, else its own channels
-        if pv.rc_override_time_s == 0.0 or not self._t.overrides_seen:
-            return False
-        return pv.rc_override_time_s < 0 or self._now_s - self._t.last_override_s < pv.rc_override_time_s
-
     def _refresh_rc(self) -> None:
         """Decode the RC inputs once (per loop pass and per override): live flag, sticks, throttle.
 
-        ``_rc_present`` inlined; each channel's decode (``norm_input_dz``, ``throttle_control_in``: functions of the
+        Whether RC is live (fresh overrides, else a receiver's channels); each channel's decode
+        (``norm_input_dz``, ``throttle_control_in``: functions of the
         PWM and the calibration) is kept per PWM value for the current parameter view (a GCS flying rates moves one
         or two sticks a frame)."""
         pv = self.params.view
