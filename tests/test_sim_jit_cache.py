@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.sim import disturbances, jit_ptr, mocap_jit, physics_jit, rate_loop
+from groundstation.sim import disturbances, equations, jit_ptr, mocap_jit, physics_jit, rate_loop
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import QuadArmPhysics
@@ -59,8 +59,7 @@ class _FakeCache:
 
 @needs_kernel
 def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    caches = {name: _FakeCache(tmp_path) for name in ("_free_flight_bound", "_vec", "_free_flight", "_battery_step",
-                                                       "_cell_ocv_v")}
+    caches = {name: _FakeCache(tmp_path) for name in ("_free_flight_bound", "_vec", "_free_flight")}
     for name, cache in caches.items():
         monkeypatch.setattr(getattr(physics_jit, name), "_cache", cache)
     stamp = tmp_path / "physics_jit.callees.sha256"
@@ -68,7 +67,7 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
     physics_jit._drop_stale_cache()
     assert all(c.flushes == 1 for c in caches.values())
     h = hashlib.sha256()
-    for mod in (rate_loop, disturbances, jit_ptr):
+    for mod in (rate_loop, disturbances, equations, jit_ptr):
         h.update(Path(str(mod.__file__)).read_bytes())
     assert stamp.read_text() == h.hexdigest()
     physics_jit._drop_stale_cache()  # unchanged sources: the cache is kept

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from controllers.jit import jitable
 from groundstation.sim.config import (
     G_M_S2,
     BatteryConfig,
@@ -28,20 +29,61 @@ _OCV = (3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 4.00, 4.08, 4.20)
 CELL_FULL_V = _OCV[-1]
 
 
+@jitable
 def cell_ocv_v(soc_01: float) -> float:
     """Open-circuit cell voltage at a state of charge (piecewise linear in the table above)."""
-    s = min(max(soc_01, 0.0), 1.0)
+    s = soc_01 if not (0.0 > soc_01) else 0.0  # min(max(soc, 0), 1) as CPython evaluates it (NaN, -0.0)
+    s = s if not (1.0 < s) else 1.0
     for i in range(1, len(_SOC)):
         if s <= _SOC[i]:
             f = (s - _SOC[i - 1]) / (_SOC[i] - _SOC[i - 1])
             return _OCV[i - 1] + f * (_OCV[i] - _OCV[i - 1])
-    return _OCV[-1]
+    return _OCV[len(_OCV) - 1]
 
 
+@jitable
+def thrust_curve(actuator_01: float, expo: float) -> float:
+    """Normalised thrust of a normalised actuator value (or lift at a voltage ratio): (1 - e) a + e a^2
+    (ArduCopter's MOT_THST_EXPO model)."""
+    return (1.0 - expo) * actuator_01 + expo * actuator_01 * actuator_01
+
+
+@jitable
 def lift_scale(voltage_ratio: float, expo: float) -> float:
     """Thrust at a voltage relative to full, same actuator: (1 - e) v + e v^2 (ArduCopter's lift_max model)."""
-    v = max(voltage_ratio, 0.0)
-    return (1.0 - expo) * v + expo * v * v
+    return thrust_curve(voltage_ratio if not (0.0 > voltage_ratio) else 0.0, expo)
+
+
+@jitable
+def rotor_thrusts_N(max_thrust_N: tuple[float, float, float, float], actuator_01: tuple[float, float, float, float],
+                    expo: float, scale: float) -> tuple[float, float, float, float]:
+    """Each rotor's thrust T_max,i ((1 - e) a_i + e a_i^2) x ``scale`` (the battery's lift scale), N."""
+    return (max_thrust_N[0] * thrust_curve(actuator_01[0], expo) * scale,
+            max_thrust_N[1] * thrust_curve(actuator_01[1], expo) * scale,
+            max_thrust_N[2] * thrust_curve(actuator_01[2], expo) * scale,
+            max_thrust_N[3] * thrust_curve(actuator_01[3], expo) * scale)
+
+
+@jitable
+def battery_step(soc_01: float, consumed_mAh: float, total_thrust_N: float, dt: float, hover_weight_N: float,
+                 hover_power_W: float, cells: float, r_ohm: float, capacity_mAh: float, v_full: float,
+                 expo: float) -> tuple[float, float, float, float, float]:
+    """One step of the pack drained by the rotor power P = P_hover (T / m_q g)^1.5, V = n OCV(soc) - I R:
+    (soc_01, current_A, consumed_mAh, voltage_v, thrust_scale) after it."""
+    t = (total_thrust_N if not (0.0 > total_thrust_N) else 0.0) / hover_weight_N
+    power_w = hover_power_W * t * math.sqrt(t)
+    v_oc = cells * cell_ocv_v(soc_01)
+    # current from P = V I with V = V_oc - I R (the smaller root); collapse to V_oc / 2R beyond the maximum
+    if r_ohm > 0.0:
+        disc = v_oc * v_oc - 4.0 * r_ohm * power_w
+        i = (v_oc - math.sqrt(disc)) / (2.0 * r_ohm) if disc > 0.0 else v_oc / (2.0 * r_ohm)
+    else:
+        i = power_w / v_oc if v_oc > 0.0 else 0.0
+    used_mAh = i * dt / 3.6
+    soc = soc_01 - used_mAh / capacity_mAh
+    v = v_oc - i * r_ohm
+    v = v if not (0.0 > v) else 0.0
+    return (soc if not (0.0 > soc) else 0.0), i, consumed_mAh + used_mAh, v, lift_scale(v / v_full, expo)
 
 
 class Battery:
@@ -66,31 +108,20 @@ class Battery:
         return self._cfg.enabled
 
     def constants(self) -> tuple[float, float, float, float, float, float, float]:
-        """(hover weight N, hover power W, cells, R ohm, capacity mAh, full voltage V, expo): for a compiled step."""
+        """``battery_step``'s constants: (hover weight N, hover power W, cells, R ohm, capacity mAh, full voltage V,
+        expo), for a compiled step."""
         c = self._cfg
         return (self._w_hover, c.hover_power_W, float(c.cells), c.internal_resistance_ohm, c.capacity_mAh,
                 self._v_full, self._expo)
 
     def step(self, total_thrust_N: float, dt: float) -> None:
+        """Drain the pack for ``dt`` at the rotors' total thrust (``battery_step``); nothing when disabled."""
         cfg = self._cfg
         if not cfg.enabled:
             return
-        t = max(total_thrust_N, 0.0) / self._w_hover
-        power_w = cfg.hover_power_W * t * math.sqrt(t)
-        v_oc = cfg.cells * cell_ocv_v(self.soc_01)
-        # current from P = V I with V = V_oc - I R (the smaller root); collapse to V_oc / 2R beyond the maximum
-        r = cfg.internal_resistance_ohm
-        if r > 0.0:
-            disc = v_oc * v_oc - 4.0 * r * power_w
-            i = (v_oc - math.sqrt(disc)) / (2.0 * r) if disc > 0.0 else v_oc / (2.0 * r)
-        else:
-            i = power_w / v_oc if v_oc > 0.0 else 0.0
-        self.current_A = i
-        used_mAh = i * dt / 3.6
-        self.consumed_mAh += used_mAh
-        self.soc_01 = max(self.soc_01 - used_mAh / cfg.capacity_mAh, 0.0)
-        self.voltage_v = max(v_oc - i * r, 0.0)
-        self.thrust_scale = lift_scale(self.voltage_v / self._v_full, self._expo)
+        self.soc_01, self.current_A, self.consumed_mAh, self.voltage_v, self.thrust_scale = battery_step(
+            self.soc_01, self.consumed_mAh, total_thrust_N, dt, self._w_hover, cfg.hover_power_W, float(cfg.cells),
+            cfg.internal_resistance_ohm, cfg.capacity_mAh, self._v_full, self._expo)
 
 
 class GaussMarkov3:
@@ -149,6 +180,7 @@ class Wind:
         return (mx + s * g.x[0], my + s * g.x[1], mz + s * g.x[2])
 
 
+@jitable
 def drag_force_enu(v_enu: Vec3, wind_enu: Vec3, k_lin: float, k_quad: float) -> Vec3:
     """Airframe drag against the air velocity: F = (k_lin + k_quad |w - v|)(w - v), N."""
     rx, ry, rz = wind_enu[0] - v_enu[0], wind_enu[1] - v_enu[1], wind_enu[2] - v_enu[2]
@@ -209,8 +241,7 @@ class ThrustModel:
         )
 
     def thrust_N(self, motor: int, actuator_01: float) -> float:
-        a = actuator_01
-        return self.max_thrust_N[motor] * ((1.0 - self.expo) * a + self.expo * a * a)
+        return self.max_thrust_N[motor] * thrust_curve(actuator_01, self.expo)
 
 
 def hover_weight_N(mass_kg: float) -> float:

@@ -38,7 +38,25 @@ import numpy as np
 from groundstation.mocap.wire import WireError
 from groundstation.sim import physics_jit as ff
 from groundstation.sim.config import G_M_S2, ArmKind, CrashConfig, DisturbanceConfig, LoadConfig, PhysicsConfig
-from groundstation.sim.disturbances import Battery, GroundEffect, ThrustModel, Wind, hover_weight_N
+from groundstation.sim.disturbances import (
+    Battery,
+    GroundEffect,
+    ThrustModel,
+    Wind,
+    drag_force_enu,
+    hover_weight_N,
+    rotor_thrusts_N,
+)
+from groundstation.sim.equations import (
+    NO_TABLE,
+    contact_possible,
+    cos_tilt,
+    crash_step,
+    rigid_body_pose,
+    rotate,
+    servo_slew,
+    tick_schedule,
+)
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, Quat, ServoInputs, Vec3
 from groundstation.sim.mocap_jit import MOCAP_JIT_AVAILABLE, Mcp1VehicleFrame
 from groundstation.sim.model import compile_model, rotor_positions_flu, vehicle_reach_m
@@ -134,41 +152,13 @@ class CrashCheck:
 
     def update(self, flying: bool, touching: bool, cos_lean: float, att_error_rad: float, speed_m_s: float,
                dt: float) -> bool:
-        if not self.crashed:
-            if touching and not self.was_touching and max(speed_m_s, self.last_speed) > self._impact:
-                self.crashed = True
-            if touching and cos_lean < 0.0:
-                self.crashed = True
-            if flying and not touching and cos_lean < self.cos_lim and att_error_rad > self.lim_rad:
-                self.timer_s += dt
-                if self.timer_s >= self._time_s - 1e-9:
-                    self.crashed = True
-            else:
-                self.timer_s = 0.0
+        """One step (``equations.crash_step``); returns the latched flag."""
+        self.crashed, self.timer_s = crash_step(self.crashed, self.timer_s, self.was_touching, self.last_speed, flying,
+                                                touching, cos_lean, att_error_rad, speed_m_s, dt, self.cos_lim,
+                                                self.lim_rad, self._time_s, self._impact)
         self.was_touching = touching
         self.last_speed = speed_m_s
         return self.crashed
-
-
-def _qmul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _rotate(q: Quat, v: Vec3) -> Vec3:
-    """R(q) v for a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
 
 
 class QuadArmPhysics:
@@ -196,7 +186,7 @@ class QuadArmPhysics:
         self._reach_m = vehicle_reach_m(config)
         t = config.scene.table
         # the table as the contact check sees it: centre, half-extents grown by the vehicle's reach + 5 cm, top
-        self._table_box = None if t is None else (
+        self._table_box = NO_TABLE if t is None else (
             t.center_enu_m[0], t.center_enu_m[1], t.size_m[0] / 2 + self._reach_m + 0.05,
             t.size_m[1] / 2 + self._reach_m + 0.05, t.height_m)
         self._drag_lin = config.airframe.drag_linear_N_s_m
@@ -530,20 +520,13 @@ class QuadArmPhysics:
             qp, vq = self._qpos, self._vq
             x, y, z, w, qx, qy, qz = qp[vq:vq + 7]  # the free joint: position, then orientation (one slice)
             mc = cfg.mocap
-            # _rotate(q, origin_body_m) and _qmul(q, axes_q_wxyz) inlined, the same operations in the same order
-            vx, vy, vz = mc.origin_body_m
-            tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
-            bw, bx, by, bz = mc.axes_q_wxyz
-            p = (x + (vx + w * tx + (qy * tz - qz * ty)), y + (vy + w * ty + (qz * tx - qx * tz)),
-                 z + (vz + w * tz + (qx * ty - qy * tx)))
-            q = (w * bw - qx * bx - qy * by - qz * bz, w * bx + qx * bw + qy * bz - qz * by,
-                 w * by - qx * bz + qy * bw + qz * bx, w * bz + qx * by - qy * bx + qz * bw)
+            p, q = rigid_body_pose((x, y, z), (w, qx, qy, qz), mc.origin_body_m, mc.axes_q_wxyz)
             rest = self._target_poses  # fixed markers: the same immutable poses every frame
             if cfg.arm_kind is _BAR or self._loads:
                 out = []
                 if cfg.arm_kind is _BAR:
                     qv = (w, qx, qy, qz)
-                    e = _rotate(qv, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
+                    e = rotate(qv, (0.0, 0.0, -(cfg.arm.joint_offset_m + cfg.bar.length_m)))
                     out.append(BodyPose(BAR_BODY_ID, "bar", (x + e[0], y + e[1], z + e[2]), qv))
                 out.extend(rest)
                 for i, (ld, adr) in enumerate(zip(self._loads, self._idx.load_qpos, strict=True)):
@@ -606,9 +589,7 @@ class QuadArmPhysics:
         iv = np.zeros(ff.N_I, dtype=np.int64)
         f[ff.F_DT] = self.dt_s
         f[ff.F_REACH] = self._reach_m
-        if self._table_box is not None:
-            f[ff.F_HAS_TABLE] = 1.0
-            f[ff.F_TB_X:ff.F_TB_TOP + 1] = self._table_box
+        f[ff.F_TB_X:ff.F_TB_TOP + 1] = self._table_box
         f[ff.F_DRAG_LIN], f[ff.F_DRAG_QUAD] = self._drag_lin, self._drag_quad
         f[ff.F_WIND:ff.F_WIND + 3] = self._wind_const
         f[ff.F_TM:ff.F_TM + 4] = self._thrust.max_thrust_N
@@ -779,10 +760,11 @@ class QuadArmPhysics:
                 opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
     def _tick(self, flight: FlightInputs) -> None:
-        k = self._tick_index
-        nxt = -((-(k + 1) * self._tick_num) // self._tick_den)  # ceil((k + 1) * steps_per_tick)
-        dt = (nxt - self._next_tick_step) * self.dt_s  # this tick's period (2 or 3 ms at 400 Hz / 1 kHz)
-        self._tick_index = k + 1
+        """One onboard tick: the equations of ``equations`` and ``disturbances`` (the free-flight kernel,
+        ``physics_jit``, compiles the same functions) on this object's state, plus what the kernel leaves to
+        Python (contacts, ground effect, gusts, the torque-driven arm)."""
+        nxt, dt = tick_schedule(self._tick_index, self._next_tick_step, self._tick_num, self._tick_den, self.dt_s)
+        self._tick_index += 1
         self._next_tick_step = nxt
 
         vq, vd = self._vq, self._vd
@@ -791,13 +773,7 @@ class QuadArmPhysics:
         q: Quat = (qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6])
         vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
         gyro: Vec3 = (qvel[vd + 3], -qvel[vd + 4], -qvel[vd + 5])
-        # may any vehicle part touch the ground or the table within the next tick (with margin)? Every vehicle
-        # geom is within reach_m of the CoM; the table counts only when the vehicle is over or beside it.
-        top = 0.0
-        tb = self._table_box
-        if tb is not None and abs(px - tb[0]) <= tb[2] + 0.01 * abs(vx) and abs(py - tb[1]) <= tb[3] + 0.01 * abs(vy):
-            top = tb[4]
-        low = z - self._reach_m - 0.05 - 0.01 * abs(vz) <= top
+        low = contact_possible(px, py, z, vx, vy, vz, self._reach_m, self._table_box)
         touching = low and self._contacts_on and self._vehicle_touching()
         self._on_ground = touching
         contacts = low or self._free_loads > 0
@@ -805,8 +781,7 @@ class QuadArmPhysics:
             self._set_contacts(contacts)
 
         ctl = self._controller
-        a0, a1, a2, a3 = ctl.update(flight.armed, flight.rate_sp_frd_rad_s, flight.throttle_01, q, gyro, touching,
-                                    dt)
+        a = ctl.update(flight.armed, flight.rate_sp_frd_rad_s, flight.throttle_01, q, gyro, touching, dt)
         self._pwm = ctl.pwm_us
         self._att_error_rad = ctl.att_error_rad
 
@@ -815,12 +790,9 @@ class QuadArmPhysics:
         if b.enabled:
             act = self._act
             b.step(act[0] + act[1] + act[2] + act[3], dt)
-        scale = b.thrust_scale
 
         # rotor thrust = true curve x battery x ground effect; MuJoCo lags it (filterexact) and adds c_tau T
-        tm = self._thrust.max_thrust_N
-        e = self._thrust.expo
-        e1 = 1.0 - e
+        t0, t1, t2, t3 = rotor_thrusts_N(self._thrust.max_thrust_N, a, self._thrust.expo, b.thrust_scale)
         ctrl = self._ctrl
         fx = fy = fz = tx = ty = tz = 0.0
         if self._ge_active:
@@ -829,31 +801,23 @@ class QuadArmPhysics:
             g = [1.0, 1.0, 1.0, 1.0]
             if h < ge.influence_height_m:
                 w, qx, qy, qz = q
-                r31, r32, r33 = 2.0 * (qx * qz - w * qy), 2.0 * (qy * qz + w * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+                r31, r32, r33 = 2.0 * (qx * qz - w * qy), 2.0 * (qy * qz + w * qx), cos_tilt(qx, qy)
                 for i, p in enumerate(self._rotors):
                     g[i] = ge.thrust_gain(h + r31 * p[0] + r32 * p[1] + r33 * p[2])
             (fx, fy, fz), t_body = ge.turbulence(h, dt)
             if t_body[0] or t_body[1] or t_body[2]:
-                tx, ty, tz = _rotate(q, t_body)
-            ctrl[0] = tm[0] * (e1 * a0 + e * a0 * a0) * scale * g[0]
-            ctrl[1] = tm[1] * (e1 * a1 + e * a1 * a1) * scale * g[1]
-            ctrl[2] = tm[2] * (e1 * a2 + e * a2 * a2) * scale * g[2]
-            ctrl[3] = tm[3] * (e1 * a3 + e * a3 * a3) * scale * g[3]
-        else:
-            ctrl[0] = tm[0] * (e1 * a0 + e * a0 * a0) * scale
-            ctrl[1] = tm[1] * (e1 * a1 + e * a1 * a1) * scale
-            ctrl[2] = tm[2] * (e1 * a2 + e * a2 * a2) * scale
-            ctrl[3] = tm[3] * (e1 * a3 + e * a3 * a3) * scale
+                tx, ty, tz = rotate(q, t_body)
+            t0, t1, t2, t3 = t0 * g[0], t1 * g[1], t2 * g[2], t3 * g[3]
+        ctrl[0], ctrl[1], ctrl[2], ctrl[3] = t0, t1, t2, t3
 
         # airframe drag against the air (wind + gusts), plus the turbulence
         air = self._wind_const
-        wx, wy, wz = self._wind.step(dt) if air is None else air
-        rx, ry, rz = wx - vx, wy - vy, wz - vz
-        kd = self._drag_lin + self._drag_quad * math.sqrt(rx * rx + ry * ry + rz * rz)
+        dx, dy, dz = drag_force_enu((vx, vy, vz), self._wind.step(dt) if air is None else air, self._drag_lin,
+                                    self._drag_quad)
         xf = self._xfrc
-        xf[0] = kd * rx + fx
-        xf[1] = kd * ry + fy
-        xf[2] = kd * rz + fz
+        xf[0] = dx + fx
+        xf[1] = dy + fy
+        xf[2] = dz + fz
         if tx or ty or tz or self._torque_applied:
             xf[3] = tx
             xf[4] = ty
@@ -862,14 +826,11 @@ class QuadArmPhysics:
 
         # arm servo: the target moves towards the command at the servo's speed
         if self._servo_act >= 0 and not self._torque_mode:
-            err = self._servo_cmd_rad - self._servo_target_rad
-            lim = self._servo_speed * dt
-            self._servo_target_rad += lim if err > lim else (-lim if err < -lim else err)
+            self._servo_target_rad = servo_slew(self._servo_target_rad, self._servo_cmd_rad, self._servo_speed, dt)
             ctrl[self._servo_act] = self._servo_target_rad
 
-        # crash check: R33 = cos(roll) cos(pitch); speed of the CoM
-        x_, y_ = q[1], q[2]
-        self._crash.update(flight.armed and flight.throttle_01 > 0.0, touching, 1.0 - 2.0 * (x_ * x_ + y_ * y_),
+        # crash check: the lean's cosine (R33); speed of the CoM
+        self._crash.update(flight.armed and flight.throttle_01 > 0.0, touching, cos_tilt(q[1], q[2]),
                            self._att_error_rad, math.sqrt(vx * vx + vy * vy + vz * vz), dt)
 
 

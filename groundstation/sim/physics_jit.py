@@ -3,15 +3,17 @@
 In free flight (no contact possible, no free load, no gusts, no ground effect: the bench's and most of a
 closed-loop flight's situation, battery sag or not) ``QuadArmPhysics._tick`` is plain arithmetic on a handful of
 MjData entries between ``mj_step`` calls, yet costs ~15 us of CPython per 400 Hz tick, three MuJoCo steps' worth.
-``free_flight`` runs, in one numba ``njit`` call, exactly what the Python loop of ``QuadArmPhysics.step`` does
-for such ticks: the contact-possibility check, ArduCopter's controller (``rate_loop.acro_update``, the same
-function the Python tick calls), the battery, the rotor thrust and drag, the servo target and the
-crash check, then ``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same
-``MjModel`` and ``MjData``), with the same floating-point operations in the same order (no fastmath) as the
-Python tick. It hands back to Python, untouched, at the first tick that needs anything else (a possible
-contact): the Python tick then runs it; and at ``iv[I_PROBE]`` if the crash flag is set there (the
-physics' ``step(..., probe_steps=...)``: the vehicle's autopilot pass at that step must then run).
-``tests/test_sim_physics_jit.py`` checks bit-identical trajectories with and without it. A MuJoCo *error* (not a
+``free_flight`` runs, in one numba ``njit`` call, what the Python loop of ``QuadArmPhysics.step`` does for such
+ticks, by calling the same functions the Python tick calls (one source each, compiled in here): the
+contact-possibility check, the tick schedule, the servo slew and the crash check (``equations``), ArduCopter's
+controller (``rate_loop.acro_update``), the battery, the rotor thrust and the drag (``disturbances``); then
+``mj_step`` of libmujoco itself (called through its C symbol on the addresses of the same ``MjModel`` and
+``MjData``). What is its own is the orchestration: the loop, the hand-backs and the state it carries in ``f``/``iv``.
+It hands back to Python, untouched, at the first tick that needs anything else (a possible contact): the Python
+tick then runs it; and at ``iv[I_PROBE]`` if the crash flag is set there (the physics' ``step(...,
+probe_steps=...)``: the vehicle's autopilot pass at that step must then run). ``tests/test_sim_physics_jit.py``
+checks that this orchestration flies the trajectories of the Python loop bit for bit (take-off, flight, hand-backs,
+rebuilds); ``tests/test_sim_equations.py`` checks each equation compiled against CPython. A MuJoCo *error* (not a
 warning) inside this ``mj_step`` would abort the process instead of raising ``mujoco.FatalError``; its step
 errors are arena overflows, which need contacts (none here: free flight).
 
@@ -34,14 +36,16 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.sim import disturbances
+from groundstation.sim import disturbances, equations
+from groundstation.sim.disturbances import battery_step, drag_force_enu, rotor_thrusts_N
+from groundstation.sim.equations import contact_possible, cos_tilt, crash_step, servo_slew, tick_schedule
 from groundstation.sim.jit_ptr import _jit, _numba, jit_available
 from groundstation.sim.rate_loop import acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
 F_DT = 0  # physics step, s
 F_REACH = 1  # vehicle reach, m
-F_HAS_TABLE, F_TB_X, F_TB_Y, F_TB_HX, F_TB_HY, F_TB_TOP = 2, 3, 4, 5, 6, 7
+F_TB_X, F_TB_Y, F_TB_HX, F_TB_HY, F_TB_TOP = 3, 4, 5, 6, 7  # equations.contact_possible's table box (2: unused)
 F_DRAG_LIN, F_DRAG_QUAD = 8, 9
 F_WIND = 10  # 10..12 constant wind ENU, m/s
 F_TM = 13  # 13..16 per-rotor max thrust, N
@@ -133,43 +137,6 @@ if FREE_FLIGHT_AVAILABLE:
     @_jit
     def _vec(iv: np.ndarray, i: int) -> np.ndarray:
         return _numba.carray(f64_ptr(iv[i]), (iv[i + 1],))
-    _SOC = np.array(disturbances._SOC)
-    _OCV = np.array(disturbances._OCV)
-
-    @_jit
-    def _cell_ocv_v(soc_01: float) -> float:
-        """``disturbances.cell_ocv_v`` (min/max written as CPython's, for signed zeros and NaN)."""
-        s = soc_01 if not (0.0 > soc_01) else 0.0
-        s = s if not (1.0 < s) else 1.0
-        for i in range(1, _SOC.shape[0]):
-            if s <= _SOC[i]:
-                f = (s - _SOC[i - 1]) / (_SOC[i] - _SOC[i - 1])
-                return _OCV[i - 1] + f * (_OCV[i] - _OCV[i - 1])
-        return _OCV[_OCV.shape[0] - 1]
-
-    @_jit
-    def _battery_step(f: np.ndarray, total_thrust_N: float, dt: float) -> None:
-        """``disturbances.Battery.step`` on the F_BAT_* entries, the same operations in the same order."""
-        t = (total_thrust_N if not (0.0 > total_thrust_N) else 0.0) / f[F_BAT_W]
-        power_w = f[F_BAT_P] * t * math.sqrt(t)
-        v_oc = f[F_BAT_CELLS] * _cell_ocv_v(f[F_BAT_SOC])
-        r = f[F_BAT_R]
-        if r > 0.0:
-            disc = v_oc * v_oc - 4.0 * r * power_w
-            i = (v_oc - math.sqrt(disc)) / (2.0 * r) if disc > 0.0 else v_oc / (2.0 * r)
-        else:
-            i = power_w / v_oc if v_oc > 0.0 else 0.0
-        f[F_BAT_I] = i
-        used_mAh = i * dt / 3.6
-        f[F_BAT_MAH] += used_mAh
-        soc = f[F_BAT_SOC] - used_mAh / f[F_BAT_CAP]
-        f[F_BAT_SOC] = soc if not (0.0 > soc) else 0.0
-        v = v_oc - i * r
-        f[F_BAT_V] = v if not (0.0 > v) else 0.0
-        ratio = f[F_BAT_V] / f[F_BAT_VFULL]
-        ratio = ratio if not (0.0 > ratio) else 0.0
-        e = f[F_BAT_EXPO]
-        f[F_SCALE] = (1.0 - e) * ratio + e * ratio * ratio
 
     @_jit
     def _free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
@@ -194,16 +161,11 @@ if FREE_FLIGHT_AVAILABLE:
             if step == iv[I_NEXT_TICK]:
                 px, py, z = qpos[vq], qpos[vq + 1], qpos[vq + 2]
                 vx, vy, vz = qvel[vd], qvel[vd + 1], qvel[vd + 2]
-                top = 0.0
-                if f[F_HAS_TABLE] != 0.0 and abs(px - f[F_TB_X]) <= f[F_TB_HX] + 0.01 * abs(vx) and \
-                        abs(py - f[F_TB_Y]) <= f[F_TB_HY] + 0.01 * abs(vy):
-                    top = f[F_TB_TOP]
-                if z - f[F_REACH] - 0.05 - 0.01 * abs(vz) <= top:
+                if contact_possible(px, py, z, vx, vy, vz, f[F_REACH],
+                                    (f[F_TB_X], f[F_TB_Y], f[F_TB_HX], f[F_TB_HY], f[F_TB_TOP])):
                     break  # a contact is possible: the Python tick decides
-                k = iv[I_TICK]
-                nxt = -((-(k + 1) * iv[I_TICK_NUM]) // iv[I_TICK_DEN])
-                dt = (nxt - iv[I_NEXT_TICK]) * dt_s
-                iv[I_TICK] = k + 1
+                nxt, dt = tick_schedule(iv[I_TICK], iv[I_NEXT_TICK], iv[I_TICK_NUM], iv[I_TICK_DEN], dt_s)
+                iv[I_TICK] += 1
                 iv[I_NEXT_TICK] = nxt
                 qw, qx, qy, qz = qpos[vq + 3], qpos[vq + 4], qpos[vq + 5], qpos[vq + 6]
                 a0, a1, a2, a3, p0, p1, p2, p3, spool, err = acro_update(
@@ -214,39 +176,28 @@ if FREE_FLIGHT_AVAILABLE:
                 f[F_ATT_ERR] = err
                 # battery: drained by the thrust actually produced (the lagged actuator state)
                 if f[F_BAT_ON] != 0.0:
-                    _battery_step(f, act[0] + act[1] + act[2] + act[3], dt)
-                # rotor thrust: true curve x battery scale (QuadArmPhysics._tick without ground effect)
-                e = f[F_EXPO]
-                e1 = 1.0 - e
-                scale = f[F_SCALE]
-                ctrl[0] = f[F_TM] * (e1 * a0 + e * a0 * a0) * scale
-                ctrl[1] = f[F_TM + 1] * (e1 * a1 + e * a1 * a1) * scale
-                ctrl[2] = f[F_TM + 2] * (e1 * a2 + e * a2 * a2) * scale
-                ctrl[3] = f[F_TM + 3] * (e1 * a3 + e * a3 * a3) * scale
+                    f[F_BAT_SOC], f[F_BAT_I], f[F_BAT_MAH], f[F_BAT_V], f[F_SCALE] = battery_step(
+                        f[F_BAT_SOC], f[F_BAT_MAH], act[0] + act[1] + act[2] + act[3], dt, f[F_BAT_W], f[F_BAT_P],
+                        f[F_BAT_CELLS], f[F_BAT_R], f[F_BAT_CAP], f[F_BAT_VFULL], f[F_BAT_EXPO])
+                # rotor thrust: true curve x battery scale (no ground effect here)
+                ctrl[0], ctrl[1], ctrl[2], ctrl[3] = rotor_thrusts_N(
+                    (f[F_TM], f[F_TM + 1], f[F_TM + 2], f[F_TM + 3]), (a0, a1, a2, a3), f[F_EXPO], f[F_SCALE])
                 # airframe drag against the constant wind (no turbulence: + 0.0 as the Python tick adds it)
-                rx, ry, rz = f[F_WIND] - vx, f[F_WIND + 1] - vy, f[F_WIND + 2] - vz
-                kd = f[F_DRAG_LIN] + f[F_DRAG_QUAD] * math.sqrt(rx * rx + ry * ry + rz * rz)
-                xfrc[0] = kd * rx + 0.0
-                xfrc[1] = kd * ry + 0.0
-                xfrc[2] = kd * rz + 0.0
+                dx, dy, dz = drag_force_enu((vx, vy, vz), (f[F_WIND], f[F_WIND + 1], f[F_WIND + 2]), f[F_DRAG_LIN],
+                                            f[F_DRAG_QUAD])
+                xfrc[0] = dx + 0.0
+                xfrc[1] = dy + 0.0
+                xfrc[2] = dz + 0.0
                 # arm servo target, speed limited
                 if f[F_SERVO_ON] != 0.0:
-                    tgt = f[F_SERVO_TGT]
-                    serr = f[F_SERVO_CMD] - tgt
-                    lim = f[F_SERVO_SPEED] * dt
-                    tgt += lim if serr > lim else (-lim if serr < -lim else serr)
-                    f[F_SERVO_TGT] = tgt
-                    ctrl[iv[I_SERVO_ACT]] = tgt
-                # crash check (CrashCheck.update with touching False)
+                    f[F_SERVO_TGT] = servo_slew(f[F_SERVO_TGT], f[F_SERVO_CMD], f[F_SERVO_SPEED], dt)
+                    ctrl[iv[I_SERVO_ACT]] = f[F_SERVO_TGT]
+                # crash check (not touching: the kernel runs only where no contact is possible)
                 speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-                if f[F_CRASHED] == 0.0:
-                    cos_lean = 1.0 - 2.0 * (qx * qx + qy * qy)
-                    if armed and thr > 0.0 and cos_lean < f[F_COS_LIM] and err > f[F_LIM_RAD]:
-                        f[F_CRASH_TIMER] += dt
-                        if f[F_CRASH_TIMER] >= f[F_CRASH_T] - 1e-9:
-                            f[F_CRASHED] = 1.0
-                    else:
-                        f[F_CRASH_TIMER] = 0.0
+                crashed, f[F_CRASH_TIMER] = crash_step(
+                    f[F_CRASHED] != 0.0, f[F_CRASH_TIMER], False, f[F_LAST_SPEED], armed and thr > 0.0, False,
+                    cos_tilt(qx, qy), err, speed, dt, f[F_COS_LIM], f[F_LIM_RAD], f[F_CRASH_T], 0.0)
+                f[F_CRASHED] = 1.0 if crashed else 0.0
                 f[F_LAST_SPEED] = speed
                 ticks += 1
             kk = iv[I_NEXT_TICK] - step
@@ -269,13 +220,13 @@ if FREE_FLIGHT_AVAILABLE:
 
     def _drop_stale_cache() -> None:
         """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop.acro_update``, the
-        battery tables of ``disturbances`` and ``jit_ptr``'s pointer intrinsic, which numba's disk cache does not
-        track: a change there would leave a stale compiled kernel (old gains law, old limits). Their source hash is
-        kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
+        equations of ``disturbances`` and ``equations`` and ``jit_ptr``'s pointer intrinsic, which numba's disk
+        cache does not track: a change there would leave a stale compiled kernel (old gains law, old limits). Their
+        source hash is kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
         from groundstation.sim import jit_ptr, rate_loop
 
-        jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec, _battery_step, _cell_ocv_v),
-                                         (rate_loop, disturbances, jit_ptr), "physics_jit.callees.sha256")
+        jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec),
+                                         (rate_loop, disturbances, equations, jit_ptr), "physics_jit.callees.sha256")
 
     _drop_stale_cache()
 else:
