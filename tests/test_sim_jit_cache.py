@@ -76,14 +76,18 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
 
 @pytest.mark.skipif(not mocap_jit.MOCAP_JIT_AVAILABLE, reason="numba unavailable or GS_SIM_NO_JIT set")
 def test_mocap_kernel_cache_follows_the_pointer_intrinsics(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """``mocap_jit._encode`` inlines ``jit_ptr``'s intrinsics: a change of ``jit_ptr`` flushes its cache once."""
-    caches = {name: _FakeCache(tmp_path) for name in ("_encode", "_crc32")}
+    """``mocap_jit._encode`` inlines ``jit_ptr``'s intrinsics and ``equations``' functions: a change of either flushes
+    its cache once."""
+    caches = {name: _FakeCache(tmp_path) for name in ("_encode",)}
     for name, cache in caches.items():
         monkeypatch.setattr(getattr(mocap_jit, name), "_cache", cache)
     stamp = tmp_path / "mocap_jit.callees.sha256"
     stamp.write_text("0" * 64)
-    jit_ptr.flush_if_callees_changed((mocap_jit._encode, mocap_jit._crc32), (jit_ptr,), "mocap_jit.callees.sha256")
+    jit_ptr.flush_if_callees_changed((mocap_jit._encode,), (jit_ptr, equations), "mocap_jit.callees.sha256")
     assert all(c.flushes == 1 for c in caches.values())
-    assert stamp.read_text() == hashlib.sha256(Path(str(jit_ptr.__file__)).read_bytes()).hexdigest()
-    jit_ptr.flush_if_callees_changed((mocap_jit._encode, mocap_jit._crc32), (jit_ptr,), "mocap_jit.callees.sha256")
+    h = hashlib.sha256()
+    for mod in (jit_ptr, equations):
+        h.update(Path(str(mod.__file__)).read_bytes())
+    assert stamp.read_text() == h.hexdigest()
+    jit_ptr.flush_if_callees_changed((mocap_jit._encode,), (jit_ptr, equations), "mocap_jit.callees.sha256")
     assert all(c.flushes == 1 for c in caches.values())

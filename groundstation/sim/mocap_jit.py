@@ -5,31 +5,33 @@ joint's pose through the rigid body's origin and axes; ``MocapStreamer.capture_s
 the header and the vehicle's body packed, the CRC). When the other bodies are only the fixed targets (no bar, no
 loads) and the stream is exact (no noise, no dropouts), everything in the datagram but the frame number, the
 capture time and the vehicle's pose is the same every frame. ``Mcp1VehicleFrame`` keeps that datagram in a buffer
-and ``_encode`` (numba ``njit``) rewrites the variable parts from ``qpos`` in place: the same floating-point
-operations in the same order as ``mocap_split`` and ``capture_split`` (no fastmath: no reassociation, no fused
-multiply-add; ``sqrt`` is IEEE), the doubles' bytes as ``struct`` packs them (little-endian IEEE 754), and
-``zlib.crc32``'s CRC-32 over the same bytes. ``tests/test_sim_mocap_jit.py`` compares its datagrams with
-``capture_split``'s byte for byte on random poses, rigid-body definitions and target sets.
+and ``_encode`` (numba ``njit``) rewrites the variable parts from ``qpos`` in place: the pose by the functions
+``mocap_split`` and ``capture_split`` call (``equations.rigid_body_pose``, ``equations.unit_quat``: one source,
+compiled in here), the doubles' bytes as ``struct`` packs them (little-endian IEEE 754), and the CRC by zlib's own
+C ``crc32`` (the function ``zlib.crc32`` calls), bound as an external function. ``tests/test_sim_mocap_jit.py``
+compares its datagrams with ``capture_split``'s byte for byte on random poses, rigid-body definitions and target
+sets (the byte layout is the kernel's own: the offsets below, checked against wire's formats at import).
 
 The kernel takes one int64 vector (``I_*``: the buffer's, the constants' and qpos's addresses) and two integers:
-numba unboxes each array argument at every call. Unavailable (no numba, ``GS_SIM_NO_JIT`` set):
+numba unboxes each array argument at every call. Unavailable (no numba, ``GS_SIM_NO_JIT`` set, no libz to bind):
 ``MOCAP_JIT_AVAILABLE`` is False and the vehicle keeps ``capture_split``.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import struct
 import sys
 import zlib
+from typing import Any
 
 import numpy as np
 
 from groundstation.mocap import wire
+from groundstation.sim.equations import rigid_body_pose, unit_quat
 from groundstation.sim.interface import BodyPose, Quat, Vec3
 from groundstation.sim.jit_ptr import _jit, _numba, jit_available
-from groundstation.sim.mocap_stream import _unit
-
-MOCAP_JIT_AVAILABLE = jit_available() and sys.byteorder == "little"  # the kernel writes the doubles' own bytes
 
 _HEADER = struct.Struct(wire.HEADER_FORMAT)
 # byte offsets in the datagram of what changes from frame to frame (wire's header, then the first body)
@@ -44,33 +46,35 @@ I_BUF, I_LEN, I_CONST, I_POSE, I_QPOS, I_VQ = 0, 1, 2, 3, 4, 5
 N_I = 6
 
 
-def _crc_table() -> np.ndarray:
-    """The reflected CRC-32 (0xEDB88320) byte table of zlib's ``crc32``."""
-    table = np.zeros(256, dtype=np.uint32)
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = (c >> 1) ^ 0xEDB88320 if c & 1 else c >> 1
-        table[i] = c
-    return table
-
-
-_CRC_TABLE = _crc_table()
 if zlib.crc32(b"123456789") != 0xCBF43926:  # pragma: no cover - the standard check value
-    raise RuntimeError("zlib.crc32 is not the CRC-32 mocap_jit implements")
+    raise RuntimeError("zlib.crc32 is not the CRC-32 of MCP1")
 
 
-@_jit
-def _crc32(buf: np.ndarray, n: int) -> int:
-    """``zlib.crc32(bytes(buf[:n]))``."""
-    c = np.uint32(0xFFFFFFFF)
-    for i in range(n):
-        c = _CRC_TABLE[(c ^ buf[i]) & np.uint32(0xFF)] ^ (c >> np.uint32(8))
-    return int(c ^ np.uint32(0xFFFFFFFF))
+def _zlib_crc32() -> Any:
+    """zlib's own ``crc32(crc, buf, len)`` (the C function ``zlib.crc32`` calls: CPython's zlib module links the
+    same libz) as a numba external function; None where libz cannot be found or bound."""
+    path = ctypes.util.find_library("z")
+    if path is None:
+        return None
+    try:
+        import llvmlite.binding as llvm
+        from numba import types
 
+        llvm.load_library_permanently(path)
+        # uLong crc32(uLong crc, const Bytef *buf, uInt len): LP64 (uLong 64-bit), the pointer as intp
+        return types.ExternalFunction("crc32", types.uint64(types.uint64, types.intp, types.uint32))
+    except Exception:  # pragma: no cover - a platform where the symbol cannot be bound: Python encoder only
+        return None
+
+
+_crc32_c = _zlib_crc32() if (jit_available() and sys.byteorder == "little" and ctypes.sizeof(ctypes.c_ulong) == 8) \
+    else None
+MOCAP_JIT_AVAILABLE = _crc32_c is not None  # the kernel writes the doubles' own bytes (little-endian)
 
 if MOCAP_JIT_AVAILABLE:
     from groundstation.sim.jit_ptr import f64_ptr, u8_ptr
+
+    zlib_crc32 = _crc32_c
 
     @_jit
     def _encode(iv: np.ndarray, frame_u32: int, t_us: int) -> None:
@@ -80,21 +84,12 @@ if MOCAP_JIT_AVAILABLE:
         pose = _numba.carray(f64_ptr(iv[I_POSE]), (7,))
         qp = _numba.carray(f64_ptr(iv[I_QPOS]), (iv[I_VQ] + 7,))
         vq = iv[I_VQ]
-        x, y, z, w, qx, qy, qz = qp[vq], qp[vq + 1], qp[vq + 2], qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6]
-        # QuadArmPhysics.mocap_split: _rotate(q, origin_body_m) and _qmul(q, axes_q_wxyz), the same operations
-        vx, vy, vz = k[0], k[1], k[2]
-        tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
-        bw, bx, by, bz = k[3], k[4], k[5], k[6]
-        pose[0] = x + (vx + w * tx + (qy * tz - qz * ty))
-        pose[1] = y + (vy + w * ty + (qz * tx - qx * tz))
-        pose[2] = z + (vz + w * tz + (qx * ty - qy * tx))
-        q0 = w * bw - qx * bx - qy * by - qz * bz
-        q1 = w * bx + qx * bw + qy * bz - qz * by
-        q2 = w * by - qx * bz + qy * bw + qz * bx
-        q3 = w * bz + qx * by - qy * bx + qz * bw
-        # MocapStreamer.capture_split: the quaternion over its norm
-        n = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        pose[3], pose[4], pose[5], pose[6] = q0 / n, q1 / n, q2 / n, q3 / n
+        # QuadArmPhysics.mocap_split's pose and MocapStreamer.capture_split's unit quaternion: the same functions
+        p, q = rigid_body_pose((qp[vq], qp[vq + 1], qp[vq + 2]), (qp[vq + 3], qp[vq + 4], qp[vq + 5], qp[vq + 6]),
+                               (k[0], k[1], k[2]), (k[3], k[4], k[5], k[6]))
+        u = unit_quat(q)
+        pose[0], pose[1], pose[2] = p
+        pose[3], pose[4], pose[5], pose[6] = u
         pb = pose.view(np.uint8)  # the doubles' little-endian bytes, as struct's "<d"
         for i in range(56):
             buf[POSE_AT + i] = pb[i]
@@ -103,14 +98,14 @@ if MOCAP_JIT_AVAILABLE:
         for i in range(8):
             buf[T_US_AT + i] = (t_us >> (8 * i)) & 0xFF
         m = iv[I_LEN] - 4
-        crc = _crc32(buf, m)
+        crc = zlib_crc32(0, iv[I_BUF], m)  # zlib.crc32 of the bytes before the trailer: zlib's C function itself
         for i in range(4):
-            buf[m + i] = (crc >> np.uint32(8 * i)) & np.uint32(0xFF)
+            buf[m + i] = (crc >> (8 * i)) & 0xFF
 
-    from groundstation.sim import jit_ptr
+    from groundstation.sim import equations, jit_ptr
 
-    # the kernel inlines jit_ptr's intrinsics, which numba's disk cache does not track
-    jit_ptr.flush_if_callees_changed((_encode, _crc32), (jit_ptr,), "mocap_jit.callees.sha256")
+    # the kernel inlines jit_ptr's intrinsics and equations' functions, which numba's disk cache does not track
+    jit_ptr.flush_if_callees_changed((_encode,), (jit_ptr, equations), "mocap_jit.callees.sha256")
 else:
     _encode = None
 
@@ -134,7 +129,7 @@ class Mcp1VehicleFrame:
         # the datagram by the one codec (capture's normalised quaternions); the kernel rewrites the variable parts
         template = wire.encode(wire.WireFrame(0, 0, (
             wire.WireBody(body_id, name, True, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)),
-            *(wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in rest))))
+            *(wire.WireBody(b.body_id, b.name, True, b.p_enu_m, unit_quat(b.q_wxyz)) for b in rest))))
         self.rest = rest
         self.origin_body_m = origin_body_m
         self.axes_q_wxyz = axes_q_wxyz

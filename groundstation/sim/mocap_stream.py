@@ -18,6 +18,7 @@ import numpy as np
 
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from groundstation.mocap import wire
+from groundstation.sim.equations import unit_quat
 from groundstation.sim.interface import BodyPose
 
 MAX_RATE_HZ = 500.0
@@ -103,7 +104,7 @@ class MocapStreamer:
                 p = (p[0] + float(n[0]), p[1] + float(n[1]), p[2] + float(n[2]))
             if cfg.rot_noise_rad > 0.0:
                 q = _perturb(q, self._rng.normal(0.0, cfg.rot_noise_rad, 3))
-            out.append(wire.WireBody(b.body_id, b.name, tracked, p, _unit(q)))
+            out.append(wire.WireBody(b.body_id, b.name, tracked, p, unit_quat(q)))
         if dropped:
             self.frames_dropped += 1
             return CapturedFrame(self._frame, t_us, None)
@@ -123,11 +124,9 @@ class MocapStreamer:
         self._frame += 1
         self.frames_captured += 1
         t_us = int(round(t_capture_s * 1e6))
-        q = q_wxyz
-        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        u0, u1, u2, u3 = unit_quat(q_wxyz)
         head = _HEADER_BODY.pack(_MAGIC, _VERSION, len(rest) + 1, 0, self._frame & 0xFFFFFFFF, t_us, 0, body_id,
-                                 _TRACKED, name_b, p_enu_m[0], p_enu_m[1], p_enu_m[2], q[0] / n, q[1] / n, q[2] / n,
-                                 q[3] / n, 0)
+                                 _TRACKED, name_b, p_enu_m[0], p_enu_m[1], p_enu_m[2], u0, u1, u2, u3, 0)
         tail = self._split_tail
         return CapturedFrame(self._frame, t_us,
                              b"".join((head, tail, _CRC.pack(zlib.crc32(tail, zlib.crc32(head))))))
@@ -164,10 +163,8 @@ class MocapStreamer:
                     return False  # capture raises wire's WireError
                 names[nm] = nb
             if b is not None:
-                p, q = b.p_enu_m, b.q_wxyz
-                n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-                segs.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, nb, p[0], p[1], p[2], q[0] / n, q[1] / n,
-                                       q[2] / n, q[3] / n, 0))
+                p = b.p_enu_m
+                segs.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, nb, p[0], p[1], p[2], *unit_quat(b.q_wxyz), 0))
         self._split_rest = rest
         self._split_tail = b"".join(segs)
         self._split_cfg = self.config  # exact (frozen): the fast path holds while the streamer keeps this config
@@ -197,10 +194,7 @@ class MocapStreamer:
                     return self._encode_checked(t_us, bodies)  # raises wire's WireError
                 names[b.name] = name
             p = b.p_enu_m
-            q = b.q_wxyz
-            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-            parts.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], q[0] / n, q[1] / n,
-                                    q[2] / n, q[3] / n, 0))
+            parts.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], *unit_quat(b.q_wxyz), 0))
         self._prev_bodies = list(bodies)
         self._prev_segments = parts[1:]
         payload = b"".join(parts)
@@ -208,18 +202,13 @@ class MocapStreamer:
 
     def _encode_checked(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
         return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
-            wire.WireBody(b.body_id, b.name, True, b.p_enu_m, _unit(b.q_wxyz)) for b in bodies)))
+            wire.WireBody(b.body_id, b.name, True, b.p_enu_m, unit_quat(b.q_wxyz)) for b in bodies)))
 
 
 def _exact(cfg: MocapStreamConfig) -> bool:
     """No noise and no dropouts: every body tracked with its true pose."""
     return cfg.frame_drop_prob == 0.0 and cfg.body_drop_prob == 0.0 and cfg.pos_noise_m == 0.0 \
         and cfg.rot_noise_rad == 0.0
-
-
-def _unit(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def _perturb(q: tuple[float, float, float, float], rv: np.ndarray) -> tuple[float, float, float, float]:
