@@ -1,7 +1,8 @@
 """The fake vehicle's lockstep fast paths give exactly what the plain paths give, and SERVO6/7 are constrained.
 
-* ``HotPacket`` (groundstation.sim.mavlink_fast): the fields of RC_CHANNELS_OVERRIDE and TIMESYNC datagrams,
-  against pymavlink's own decode; anything else (another type, a bad CRC, MAVLink 1, signed) is left to pymavlink.
+* ``hot_fields`` (groundstation.sim.mavlink_fast, in CPython here; compiled too in tests/test_sim_mavlink_jit.py):
+  the fields of RC_CHANNELS_OVERRIDE and TIMESYNC datagrams, against pymavlink's own decode; anything else
+  (another type, a bad CRC, MAVLink 1, signed) is left to pymavlink.
 * ``SimVehicle.fast_inbound``, ``SimVehicle.skip_silent_passes``, ``SimVehicle.compiled_mocap``,
   ``ArduCopterSim.fast_telemetry`` and ``ArduCopterSim.compiled_acro``: a scripted flight over the real sockets
   (ACRO take-off, stick moves, telemetry at 25 Hz, PARAM_SET, DO_SET_SERVO, RC6/RC7 passthrough, a mode change
@@ -25,14 +26,12 @@ from groundstation.sim import physics_jit
 from groundstation.sim.autopilot import STREAM_DEFAULT_HZ, ArduCopterSim, Mode
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import PhysicsState
-from groundstation.sim.mavlink_fast import HotPacket
+from groundstation.sim.mavlink_fast import NOT_HOT, RC_OVERRIDE_ID, hot_fields
 from groundstation.sim.mocap_stream import MocapStreamConfig
-from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params, sign_mavlink
+from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig, boot_params
 
 sys.path.insert(0, str(Path(__file__).parent))
 from sim_pilot import SimPilot  # noqa: E402
-
-HOT = HotPacket()
 
 
 class _Sink:
@@ -49,7 +48,7 @@ def _packet(mav: Any, sink: _Sink, msg: Any) -> bytes:
     return sink.buf
 
 
-def test_hot_packet_fields_are_pymavlinks() -> None:
+def test_hot_fields_are_pymavlinks() -> None:
     rng = random.Random(3)
     sink = _Sink()
     mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
@@ -63,45 +62,30 @@ def test_hot_packet_fields_are_pymavlinks() -> None:
         for msg in (rc, ts, short):
             data = _packet(mav, sink, msg)
             (ref,) = parser.parse_buffer(data)
-            hot = HOT.split(data)
-            assert hot is not None
-            msg_id, sysid, compid, payload = hot
-            assert (msg_id, sysid, compid) == (ref.get_msgId(), ref.get_srcSystem(), ref.get_srcComponent())
-            if msg_id == HotPacket.RC_CHANNELS_OVERRIDE:
-                target, chans = HOT.rc_override(payload)
-                assert target == ref.target_system
-                assert chans == tuple(getattr(ref, f"chan{i}_raw") for i in range(1, 9))
-                values = HOT.rc_fields(payload)
+            msg_id, sysid, *values = hot_fields(data)
+            assert (msg_id, sysid) == (ref.get_msgId(), ref.get_srcSystem())
+            if msg_id == RC_OVERRIDE_ID:
+                assert values == [*(getattr(ref, f"chan{i}_raw") for i in range(1, 9)), ref.target_system]
             else:
-                assert HOT.timesync(payload) == (ref.tc1, ref.ts1)
-                values = HOT.timesync_fields(payload)
-            assert HOT.fields(data) == (msg_id, sysid, values)  # the vehicle's one-call form, fields in place
+                assert values == [ref.tc1, ref.ts1, *(0,) * 7]
 
 
-def test_hot_packet_leaves_everything_else_to_pymavlink() -> None:
+def test_hot_fields_leave_everything_else_to_pymavlink() -> None:
     sink = _Sink()
     mav = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
     good = _packet(mav, sink, mav.rc_channels_override_encode(1, 1, 1500, 1500, 1000, 1500, 0, 0, 0, 0))
-    assert HOT.split(good) is not None
+    assert hot_fields(good)[0] == RC_OVERRIDE_ID
     bad_crc = good[:-1] + bytes([good[-1] ^ 0x01])
     flipped = good[:12] + bytes([good[12] ^ 0x40]) + good[13:]  # a payload bit: the CRC no longer matches
-    assert HOT.split(bad_crc) is None and HOT.split(flipped) is None
-    assert HOT.split(good[:-3]) is None and HOT.split(good + b"\x00") is None  # length != header's
-    assert HOT.split(good + good) is None  # two packets in one datagram
-    assert HOT.split(b"") is None and HOT.split(bytes(40)) is None
-    hb = _packet(mav, sink, mav.heartbeat_encode(6, 8, 0, 0, 0))
-    assert HOT.split(hb) is None  # not a hot type
-    for data in (bad_crc, flipped, good[:-3], good + b"\x00", good + good, b"", bytes(40), hb):
-        assert HOT.fields(data) is None
+    hb = _packet(mav, sink, mav.heartbeat_encode(6, 8, 0, 0, 0))  # not a hot type
     v1 = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190, use_native=False)
     v1.WIRE_PROTOCOL_VERSION = "1.0"
     sink.buf = b""
     v1.send(v1.timesync_encode(0, 5), force_mavlink1=True)
-    assert sink.buf[0] == 0xFE and HOT.split(sink.buf) is None and HOT.fields(sink.buf) is None  # MAVLink 1
-    signer = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
-    sign_mavlink(signer, bytes(range(32)))
-    signed = _packet(signer, sink, signer.timesync_encode(0, 5))
-    assert signed[2] & 0x01 and HOT.split(signed) is None and HOT.fields(signed) is None  # signed: the parser checks
+    assert sink.buf[0] == 0xFE  # MAVLink 1
+    # a bad CRC, a length other than the header's, two packets in one datagram, garbage, another type, MAVLink 1
+    for data in (bad_crc, flipped, good[:-3], good + b"\x00", good + good, b"", bytes(40), hb, sink.buf):
+        assert hot_fields(data) == (NOT_HOT,) + (0,) * 10
 
 
 def _scripted_flight(fast: bool, rc_fail: int = 1) -> tuple[list[bytes], list[tuple[float, str, bytes]], Any, Any]:

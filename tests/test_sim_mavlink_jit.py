@@ -1,10 +1,10 @@
-"""The compiled hot-packet decode (``groundstation.sim.mavlink_jit.hot_fields``) is ``HotPacket.flat_fields``.
+"""The hot-packet decode (``groundstation.sim.mavlink_fast.hot_fields``): one function, compiled by numba (the
+vehicle's, ``mavlink_jit.HOT_FIELDS``) and run by CPython (``GS_SIM_NO_JIT``), each way pymavlink's own decode.
 
-``flat_fields`` is ``HotPacket.fields`` (itself checked against pymavlink in tests/test_sim_fast_paths.py) as one
-flat tuple; the kernel must give the same tuple for RC_CHANNELS_OVERRIDE and TIMESYNC packets with random values
-(MAVLink 2's truncated trailing zeros included, every field zero up to all at their maximum), for other message
-types, flipped bits (bad CRC, a wrong length, a wrong magic), MAVLink 1, signed packets, short and random bytes.
-With ``GS_SIM_NO_JIT=1`` there is no kernel and the vehicle decodes through ``flat_fields``.
+RC_CHANNELS_OVERRIDE and TIMESYNC packets with random values (MAVLink 2's truncated trailing zeros included, every
+field zero up to all at their maximum) give pymavlink's fields and source system; other message types, flipped bits
+(bad CRC, a wrong length, a wrong magic), MAVLink 1, signed packets, short and random bytes give ``NOT_HOT`` (the
+vehicle hands them to pymavlink) both ways. With ``GS_SIM_NO_JIT=1`` the vehicle runs the function in CPython.
 """
 
 from __future__ import annotations
@@ -18,12 +18,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.sim import mavlink_jit
-from groundstation.sim.mavlink_fast import NOT_HOT, FramePacker, HotPacket
+from controllers.jit import njit, numba_installed
+from groundstation.sim.mavlink_fast import NOT_HOT, RC_OVERRIDE_ID, TIMESYNC_ID, FramePacker, hot_fields
 from groundstation.sim.vehicle import sign_mavlink
 
-HOT = HotPacket()
-needs_jit = pytest.mark.skipif(not mavlink_jit.MAVLINK_JIT_AVAILABLE, reason="numba unavailable or GS_SIM_NO_JIT set")
+needs_numba = pytest.mark.skipif(not numba_installed(), reason="numba not installed: one way only")
+_PARSER = mavlink2.MAVLink(None)
+_PARSER.robust_parsing = True
 RC = FramePacker(mavlink2.MAVLink_rc_channels_override_message, 255, 190)
 TS = FramePacker(mavlink2.MAVLink_timesync_message, 255, 190)
 
@@ -105,47 +106,81 @@ def _other_packets() -> list[bytes]:
     return out
 
 
-def test_flat_fields_is_fields_flattened() -> None:
-    rng = random.Random(1)
-    for k in range(300):
-        data = _rc_packet(rng, k) if k % 2 else _ts_packet(rng, k)
-        hot = HOT.fields(data)
-        assert hot is not None
-        msg_id, src, v = hot
-        assert HOT.flat_fields(data) == (msg_id, src, *v, *(0,) * (9 - len(v)))
-    for data in _other_packets():
-        assert HOT.fields(data) is None and HOT.flat_fields(data) == (NOT_HOT,) + (0,) * 10
+def _pymavlink(data: bytes) -> tuple[int, ...]:
+    """What ``hot_fields`` must give, from pymavlink's decode: one hot message, unsigned MAVLink 2, whole datagram."""
+    _PARSER.buf = bytearray()  # (a fresh parse: nothing held from the last datagram)
+    _PARSER.buf_index = 0
+    _PARSER.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    try:
+        msgs = _PARSER.parse_buffer(data) or []
+    except mavlink2.MAVError:
+        msgs = []
+    if len(msgs) != 1 or _PARSER.buf_len() != 0:
+        return (NOT_HOT,) + (0,) * 10
+    m = msgs[0]
+    if m.get_type() == "BAD_DATA" or m._signed or m.get_msgId() not in (RC_OVERRIDE_ID, TIMESYNC_ID) \
+            or data[0] != 0xFD or len(data) != data[1] + 12:
+        return (NOT_HOT,) + (0,) * 10
+    if m.get_msgId() == RC_OVERRIDE_ID:
+        return (RC_OVERRIDE_ID, m.get_srcSystem(), *(getattr(m, f"chan{i}_raw") for i in range(1, 9)), m.target_system)
+    return (TIMESYNC_ID, m.get_srcSystem(), m.tc1, m.ts1, *(0,) * 7)
 
 
-@needs_jit
+_COMPILED: list[object] = []
+
+
+def _ways() -> list[object]:
+    """hot_fields in CPython and, where numba is installed, compiled."""
+    if numba_installed() and not _COMPILED:
+        _COMPILED.append(njit(hot_fields))
+    return [hot_fields, *_COMPILED]
+
+
 @pytest.mark.parametrize("seed", range(4))
-def test_kernel_is_flat_fields_on_random_packets(seed: int) -> None:
+def test_hot_fields_are_pymavlinks_on_random_packets(seed: int) -> None:
     rng = random.Random(seed)
     hot = short = 0
-    for k in range(3000):
+    ways = _ways()
+    for k in range(1500):
         data = _rc_packet(rng, k & 0xFF) if rng.random() < 0.5 else _ts_packet(rng, k & 0xFF)
         if rng.random() < 0.3:
             data = _mutated(rng, data)
-        ref = HOT.flat_fields(data)
-        assert mavlink_jit.hot_fields(data) == ref, data.hex()
+        ref = _pymavlink(data)
+        for way in ways:
+            assert way(data) == ref, (way, data.hex())  # type: ignore[operator]
         hot += ref[0] != NOT_HOT
-        short += ref[0] != NOT_HOT and len(data) - 12 < (17 if ref[0] == HOT.RC_CHANNELS_OVERRIDE else 16)
-    assert 1500 < hot < 2900 and short > 100  # both outcomes, and payloads cut inside the fields, exercised
+        short += ref[0] != NOT_HOT and len(data) - 12 < (17 if ref[0] == RC_OVERRIDE_ID else 16)
+    assert 700 < hot < 1450 and short > 50  # both outcomes, and payloads cut inside the fields, exercised
 
 
-@needs_jit
-def test_kernel_leaves_everything_else_to_pymavlink() -> None:
+def test_everything_else_is_left_to_pymavlink() -> None:
     rng = random.Random(7)
     samples = [*_other_packets(), b"", b"\xfd", bytes(11), bytes(12), bytes(rng.randrange(256) for _ in range(40))]
     samples += [bytes(rng.randrange(256) for _ in range(rng.randrange(60))) for _ in range(2000)]
-    for data in samples:
-        assert mavlink_jit.hot_fields(data) == HOT.flat_fields(data) == (NOT_HOT,) + (0,) * 10, data.hex()
+    for way in _ways():
+        for data in samples:
+            assert way(data) == (NOT_HOT,) + (0,) * 10, (way, data.hex())  # type: ignore[operator]
 
 
-def test_without_jit_the_vehicle_decodes_through_flat_fields() -> None:
-    code = ("from groundstation.sim import mavlink_jit, vehicle; from groundstation.sim.mavlink_fast import HotPacket; "
-            "print(mavlink_jit.MAVLINK_JIT_AVAILABLE, vehicle._HOT_FIELDS.__func__ is HotPacket.flat_fields)")
-    env = {**os.environ, "GS_SIM_NO_JIT": "1"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False", "True"]
+@needs_numba
+def test_compiled_is_cpython_on_random_bytes_near_hot_packets() -> None:
+    """Random mutations around valid headers (every length, id and flag byte) both ways, result for result."""
+    rng = random.Random(9)
+    compiled = _ways()[1]
+    for k in range(5000):
+        data = bytearray(_rc_packet(rng, k & 0xFF) if k % 2 else _ts_packet(rng, k & 0xFF))
+        for _ in range(rng.randrange(4)):
+            data[rng.randrange(len(data))] = rng.randrange(256)
+        assert compiled(bytes(data)) == hot_fields(bytes(data)), data.hex()  # type: ignore[operator]
+
+
+def test_the_vehicle_decodes_with_the_compiled_function_unless_disabled() -> None:
+    code = ("from groundstation.sim import mavlink_jit, vehicle; "
+            "from groundstation.sim.mavlink_fast import hot_fields; "
+            "print(mavlink_jit.MAVLINK_JIT_AVAILABLE, vehicle._HOT_FIELDS is hot_fields)")
+    for env_extra, expect in (({"GS_SIM_NO_JIT": "1"}, ["False", "True"]),
+                              ({}, ["True", "False"] if numba_installed() else ["False", "True"])):
+        env = {k: v for k, v in os.environ.items() if k != "GS_SIM_NO_JIT"} | env_extra
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.split() == expect

@@ -256,9 +256,8 @@ def bench_breakdown(frames: int) -> dict[str, float]:
     t + 5 and t + 10 ms and the one after the ack, ``mavlink_in`` the two datagrams (decode + handlers),
     ``mocap`` the capture and MCP1 encode (``QuadArmPhysics.mocap_frame`` compiled, else ``mocap_split`` +
     ``capture_split``), the datagrams through
-    ``_on_datagram`` (its ``HotPacket.fields`` path, as ``_poll_ack``). The loop's socket calls and its cache misses
-    after each wake-up are
-    the rest of ``1e4 / sim_lockstep_cpu_realtime_factor``.
+    ``_on_datagram`` (its ``mavlink_fast.hot_fields`` path, as ``_poll_ack``). The loop's socket calls and its cache
+    misses after each wake-up are the rest of ``1e4 / sim_lockstep_cpu_realtime_factor``.
     """
     import mujoco
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2

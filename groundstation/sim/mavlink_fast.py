@@ -12,11 +12,12 @@ datagram from a GCS is normally exactly one unsigned MAVLink 2 packet, so:
 * ``FramePacker`` packs one message type from its field values as ``MAVLink.send`` would (payload in wire
   order, trailing zeros stripped, header, CRC), for a sender that owns its sequence counter.
 
-* ``HotPacket`` splits the per-frame RC_CHANNELS_OVERRIDE and TIMESYNC into their fields with no message object
+* ``hot_fields`` splits the per-frame RC_CHANNELS_OVERRIDE and TIMESYNC into their fields with no message object
   at all, for the vehicle's lockstep hot path (the autopilot takes them through ``handle_rc_override`` and
-  ``handle_timesync``, the same code ``handle`` runs).
+  ``handle_timesync``, the same code ``handle`` runs); one plain function, compiled by numba where it is installed.
 
-``tests/test_sim_mavlink_fast.py`` checks all three against pymavlink on random messages and on bad input.
+``tests/test_sim_mavlink_fast.py`` and ``tests/test_sim_mavlink_jit.py`` check them against pymavlink on random
+messages and on bad input (``hot_fields`` compiled and in CPython).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import struct
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from controllers.jit import jitable
 
 _V2 = 0xFD
 _HDR = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid low 16, high 8
@@ -70,8 +73,7 @@ for _mid, _cls in mavlink2.mavlink_map.items():
     if _simple(_cls):
         _FAST_TYPES[_mid] = _Decoder(_cls)
 _new_header = mavlink2.MAVLink_header
-NOT_HOT = -1  # HotPacket.flat_fields' msg_id for a datagram that is not a hot packet
-_NOT_HOT_FLAT = (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+NOT_HOT = -1  # hot_fields' msg_id for a datagram that is not a hot packet
 
 
 def decode_datagram(parser: Any, data: bytes) -> list[Any]:
@@ -105,97 +107,100 @@ def decode_datagram(parser: Any, data: bytes) -> list[Any]:
     return parser.parse_buffer(data) or []
 
 
-class HotPacket:
+# the two hot types' wire layouts, as ``hot_fields`` reads them: (id, CRC_EXTRA, full wire size) and the fields'
+# order and formats; checked against pymavlink's dialect here (a changed dialect fails at import, not with silently
+# wrong fields)
+RC_OVERRIDE_ID, RC_EXTRA, RC_SIZE = 70, 124, 38
+TIMESYNC_ID, TS_EXTRA, TS_SIZE = 111, 34, 16
+_RC_CLS, _TS_CLS = mavlink2.MAVLink_rc_channels_override_message, mavlink2.MAVLink_timesync_message
+if ((_RC_CLS.id, _RC_CLS.crc_extra, _RC_CLS.unpacker.size, _RC_CLS.unpacker.format[:11],
+     _RC_CLS.ordered_fieldnames[:10]) != (RC_OVERRIDE_ID, RC_EXTRA, RC_SIZE, "<HHHHHHHHBB",
+                                          [f"chan{i}_raw" for i in range(1, 9)] + ["target_system",
+                                                                                  "target_component"])
+        or (_TS_CLS.id, _TS_CLS.crc_extra, _TS_CLS.unpacker.size, _TS_CLS.unpacker.format[:3],
+            _TS_CLS.ordered_fieldnames[:2]) != (TIMESYNC_ID, TS_EXTRA, TS_SIZE, "<qq", ["tc1", "ts1"])):
+    raise RuntimeError("pymavlink's RC_CHANNELS_OVERRIDE/TIMESYNC layouts changed: update mavlink_fast.hot_fields")
+
+
+def _mcrf4xx_table() -> tuple[int, ...]:
+    """CRC-16/MCRF4XX (reflected 0x8408, pymavlink's ``x25crc``) one byte at a time: crc' = (crc >> 8) ^ T[(crc ^ b)
+    & 0xFF]."""
+    table = []
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
+        table.append(c)
+    return tuple(table)
+
+
+_MCRF4XX = _mcrf4xx_table()
+if _crc16(bytearray(b"123456789")) != 0x6F91:  # pragma: no cover - the standard check value of CRC-16/MCRF4XX
+    raise RuntimeError("pymavlink's x25crc is not CRC-16/MCRF4XX")
+
+
+@jitable
+def hot_fields(data: bytes) -> tuple[int, int, int, int, int, int, int, int, int, int, int]:
     """The per-frame inbound messages of a lockstep flight, decoded to their fields without a message object.
 
-    ``split(data)`` returns ``(msg_id, src_system, src_component, payload)`` when the datagram is exactly one
-    unsigned MAVLink 2 packet (incompat flags 0) of a hot type, RC_CHANNELS_OVERRIDE or TIMESYNC, with a good
-    CRC (CRC_EXTRA included), the payload zero-padded to the type's full wire size as MAVLink 2 trailing-zero
-    truncation requires; else None, and the caller hands the datagram to pymavlink (``decode_datagram``).
-    ``rc_override(payload)`` and ``timesync(payload)`` give the fields the autopilot uses (each ~0.3 us, where
-    a pymavlink message object costs ~9 us and ``parse_buffer`` ~20 us).
+    ``(msg_id, src_system, v0, ..., v8)`` when ``data`` is exactly one unsigned MAVLink 2 packet (incompat flags 0)
+    of a hot type with a good CRC (CRC_EXTRA included): RC_CHANNELS_OVERRIDE gives chan1_raw..chan8_raw,
+    target_system; TIMESYNC gives tc1, ts1, then zeros; MAVLink 2's truncated trailing zeros read as zeros. Any other
+    datagram (another type, a bad CRC, MAVLink 1, signed, several packets, garbage) gives ``msg_id`` ``NOT_HOT`` and
+    zeros: the caller hands it to pymavlink (``decode_datagram``), which reports it.
+
+    One function (``controllers.jit``): numba compiles it for the vehicle where it is installed (``mavlink_jit``),
+    CPython runs it where not (``GS_SIM_NO_JIT``); integer arithmetic only (the CRC by ``_MCRF4XX``, the fields'
+    little-endian bytes as ``struct``'s ``<8HB`` and ``<qq``). ``+ 0`` makes a byte an int64 when compiled.
     """
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0 or n != data[1] + 12:
+        return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    msg_id = data[7] + 256 * data[8] + 65536 * data[9]  # (sums, not shifts: int64 compiled, as the tuple's others)
+    if msg_id == RC_OVERRIDE_ID:
+        extra = RC_EXTRA
+    elif msg_id == TIMESYNC_ID:
+        extra = TS_EXTRA
+    else:
+        return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    crc = 0xFFFF
+    for i in range(1, n - 2):  # over the bytes after the magic, then CRC_EXTRA
+        crc = (crc >> 8) ^ _MCRF4XX[(crc ^ data[i]) & 0xFF]
+    crc = (crc >> 8) ^ _MCRF4XX[(crc ^ extra) & 0xFF]
+    if data[n - 2] + 256 * data[n - 1] != crc:
+        return (NOT_HOT, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    src = data[5] + 0
+    end = n - 2  # the payload is data[10:end]; past it, MAVLink 2's truncated zeros (_u8)
+    if msg_id == RC_OVERRIDE_ID:  # <8HB: chan1_raw..chan8_raw, target_system
+        return (msg_id, src, _u16(data, 10, end), _u16(data, 12, end), _u16(data, 14, end), _u16(data, 16, end),
+                _u16(data, 18, end), _u16(data, 20, end), _u16(data, 22, end), _u16(data, 24, end),
+                _u8(data, 26, end))
+    return (msg_id, src, _i64(data, 10, end), _i64(data, 18, end), 0, 0, 0, 0, 0, 0, 0)  # <qq: tc1, ts1
 
-    RC_CHANNELS_OVERRIDE = mavlink2.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE
-    TIMESYNC = mavlink2.MAVLINK_MSG_ID_TIMESYNC
 
-    def __init__(self) -> None:
-        rc, ts = mavlink2.MAVLink_rc_channels_override_message, mavlink2.MAVLink_timesync_message
-        # the wire layouts this relies on (pymavlink's dialect): fail at import, not with silently wrong fields
-        if rc.ordered_fieldnames[:10] != [f"chan{i}_raw" for i in range(1, 9)] + ["target_system", "target_component"]:
-            raise RuntimeError("RC_CHANNELS_OVERRIDE wire order changed")
-        if ts.ordered_fieldnames[:2] != ["tc1", "ts1"]:
-            raise RuntimeError("TIMESYNC wire order changed")
-        self._types = {cls.id: (cls.unpacker.size, bytes((cls.crc_extra,)), [bytes(k) for k in
-                                                                               range(cls.unpacker.size + 1)])
-                       for cls in (rc, ts)}
-        self._rc = struct.Struct("<8HB")  # chan1_raw..chan8_raw (us), target_system
-        self._ts = struct.Struct("<qq")  # tc1, ts1 (ns)
-        self.rc_fields = self._rc.unpack_from  # payload -> (chan1_raw, ..., chan8_raw, target_system)
-        self.timesync_fields = self._ts.unpack_from  # payload -> (tc1, ts1)
-        # fields(): per type the wire size, CRC_EXTRA, the padding, the fields' struct and its size
-        self._hot = {cls.id: (size, extra, zeros, st.unpack_from, st.size) for (cls, st) in ((rc, self._rc),
-                                                                                          (ts, self._ts))
-                     for size, extra, zeros in (self._types[cls.id],)}
+@jitable
+def _u8(data: bytes, i: int, end: int) -> int:
+    """``data[i]``, or 0 at or past ``end`` (MAVLink 2's truncated trailing zeros); ``+ 0``: an int64 compiled."""
+    return data[i] + 0 if i < end else 0
 
-    def split(self, data: bytes) -> tuple[int, int, int, bytes] | None:
-        n = len(data)
-        if n < 12 or data[0] != _V2 or data[2] != 0 or n != data[1] + 12:
-            return None
-        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-        t = self._types.get(msg_id)
-        if t is None:
-            return None
-        size, extra, zeros = t
-        crc = _mcrf4xx(data[1 : n - 2] + extra, 0xFFFF) if _mcrf4xx is not None else _crc16(
-            bytearray(data[1 : n - 2] + extra))
-        if data[n - 2] | (data[n - 1] << 8) != crc:
-            return None  # pymavlink reports it (BAD_DATA)
-        mlen = n - 12
-        body = data[10 : 10 + size] if mlen >= size else data[10 : 10 + mlen] + zeros[size - mlen]
-        return msg_id, data[5], data[6], body
 
-    def fields(self, data: bytes) -> tuple[int, int, tuple[int, ...]] | None:
-        """``(msg_id, src_system, values)`` for the datagrams ``split`` accepts (None for the others), the values
-        read straight from the datagram: ``rc_fields(payload)`` (chan1_raw..chan8_raw, target_system) or
-        ``timesync_fields(payload)`` (tc1, ts1) of split's payload, without building the payload where the packet
-        holds the fields whole (one call per datagram on the vehicle's lockstep path)."""
-        n = len(data)
-        if n < 12 or data[0] != _V2 or data[2] != 0 or n != data[1] + 12:
-            return None
-        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-        t = self._hot.get(msg_id)
-        if t is None:
-            return None
-        size, extra, zeros, unpack, fsize = t
-        crc = _mcrf4xx(data[1 : n - 2] + extra, 0xFFFF) if _mcrf4xx is not None else _crc16(
-            bytearray(data[1 : n - 2] + extra))
-        if data[n - 2] | (data[n - 1] << 8) != crc:
-            return None  # pymavlink reports it (BAD_DATA)
-        mlen = n - 12
-        if mlen >= fsize:  # the fields are all on the wire: read them in place
-            return msg_id, data[5], unpack(data, 10)
-        return msg_id, data[5], unpack(data[10 : 10 + mlen] + zeros[size - mlen])
+@jitable
+def _u16(data: bytes, i: int, end: int) -> int:
+    """The little-endian uint16 at ``data[i]`` (zeros past ``end``, as ``_u8``)."""
+    if i + 1 < end:
+        return data[i] + 256 * data[i + 1]
+    return data[i] + 0 if i < end else 0
 
-    def flat_fields(self, data: bytes) -> tuple[int, ...]:
-        """``fields(data)`` as one flat 11-tuple ``(msg_id, src_system, v0, ..., v8)``, the values zero-filled (an RC
-        override's nine, a TIMESYNC's two), and ``msg_id`` ``NOT_HOT`` (the rest zeros) where ``fields`` gives None:
-        the result of the compiled ``mavlink_jit.hot_fields``."""
-        hot = self.fields(data)
-        if hot is None:
-            return _NOT_HOT_FLAT
-        msg_id, src, v = hot
-        return (msg_id, src, *v, *(0,) * (9 - len(v)))
 
-    def rc_override(self, payload: bytes) -> tuple[int, tuple[int, ...]]:
-        """(target_system, (chan1_raw .. chan8_raw)) of an RC_CHANNELS_OVERRIDE payload from ``split``."""
-        v = self._rc.unpack_from(payload)
-        return v[8], v[:8]
-
-    def timesync(self, payload: bytes) -> tuple[int, int]:
-        """(tc1, ts1) of a TIMESYNC payload from ``split``."""
-        tc1, ts1 = self._ts.unpack_from(payload)
-        return tc1, ts1
+@jitable
+def _i64(data: bytes, i: int, end: int) -> int:
+    """The little-endian two's-complement int64 at ``data[i]`` (``_u8``'s zeros past ``end``): the top byte signed."""
+    v = _u8(data, i + 7, end)
+    v = v - 256 if v > 127 else v
+    whole = i + 7 < end  # (then no byte is past it: read them in place)
+    for k in range(6, -1, -1):
+        v = v * 256 + (data[i + k] if whole else _u8(data, i + k, end))
+    return v
 
 
 class FramePacker:

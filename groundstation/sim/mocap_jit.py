@@ -74,7 +74,7 @@ MOCAP_JIT_AVAILABLE = _crc32_c is not None  # the kernel writes the doubles' own
 if MOCAP_JIT_AVAILABLE:
     from groundstation.sim.jit_ptr import f64_ptr, u8_ptr
 
-    zlib_crc32 = _crc32_c
+    zlib_crc32: Any = _crc32_c
 
     @_jit
     def _encode(iv: np.ndarray, frame_u32: int, t_us: int) -> None:

@@ -45,18 +45,17 @@ from groundstation.cpu_latency import MAX_CPU_LATENCY_US, CpuLatencyHold
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
-from groundstation.sim.mavlink_fast import NOT_HOT, HotPacket, decode_datagram
-from groundstation.sim.mavlink_jit import MAVLINK_JIT_AVAILABLE, hot_fields
+from groundstation.sim.mavlink_fast import NOT_HOT, RC_OVERRIDE_ID, decode_datagram
+from groundstation.sim.mavlink_jit import HOT_FIELDS
 from groundstation.sim.mocap_stream import CapturedFrame, MocapStreamConfig, MocapStreamer
 
 T = TypeVar("T")
 MAX_PEERS = 8
 RECV_BYTES = 65535
 SPIN_S = 0.0015  # final busy-wait before a mocap deadline
-_HOT = HotPacket()
-_RC_OVERRIDE_ID = HotPacket.RC_CHANNELS_OVERRIDE
-# a datagram's hot fields, flat (HotPacket.flat_fields): compiled where numba is (mavlink_jit), the same tuples
-_HOT_FIELDS: Callable[[bytes], tuple[int, ...]] = hot_fields if MAVLINK_JIT_AVAILABLE else _HOT.flat_fields
+_RC_OVERRIDE_ID = RC_OVERRIDE_ID
+# a datagram's hot fields, flat (mavlink_fast.hot_fields): compiled where numba is (mavlink_jit), else in CPython
+_HOT_FIELDS: Callable[[bytes], tuple[int, ...]] = HOT_FIELDS
 
 
 class PhysicsModel(Protocol):
@@ -105,7 +104,7 @@ class SimStats:
     lockstep_blocked_s: float  # wall time blocked waiting for the GCS (its compute + the IPC round trip)
     overruns: int
     peers: tuple[tuple[str, int], ...]
-    fast_datagrams: int = 0  # inbound datagrams decoded by HotPacket (no pymavlink message object)
+    fast_datagrams: int = 0  # inbound datagrams decoded by mavlink_fast.hot_fields (no pymavlink message object)
     passes_skipped: int = 0  # silent steady autopilot passes run without a PhysicsState
     passes_from_flags: int = 0  # full STABILIZE/ACRO passes run on the state's flags only
 
@@ -124,7 +123,7 @@ class SimVehicle:
     """The fake vehicle. ``physics`` defaults to ``QuadArmPhysics(physics_config or PhysicsConfig(), seed)``.
 
     ``fast_inbound`` (default True): RC_CHANNELS_OVERRIDE and TIMESYNC datagrams from a known peer skip
-    pymavlink's message objects (``mavlink_fast.HotPacket``); False sends everything through pymavlink.
+    pymavlink's message objects (``mavlink_fast.hot_fields``); False sends everything through pymavlink.
     ``compiled_mocap`` (default True): the mocap datagram from the physics' compiled encoder
     (``QuadArmPhysics.mocap_frame``) where it applies, else ``mocap_split`` + ``MocapStreamer.capture_split``.
     ``skip_silent_passes`` (default True): an autopilot pass that would be steady and send nothing
@@ -626,8 +625,8 @@ class SimVehicle:
             self._flush()
 
     def _on_hot(self, hot: tuple[int, ...], n_bytes: int, parser: Any, addr: tuple[str, int]) -> None:
-        """What ``_on_datagram`` does for one of ``HotPacket``'s messages, through the autopilot's field handlers
-        (``hot``: ``HotPacket.flat_fields``' tuple)."""
+        """What ``_on_datagram`` does for one of the hot messages, through the autopilot's field handlers
+        (``hot``: ``mavlink_fast.hot_fields``' tuple)."""
         msg_id, src_system = hot[0], hot[1]
         parser.total_bytes_received += n_bytes  # the counters pymavlink's parser would have kept
         parser.total_packets_received += 1
