@@ -203,38 +203,6 @@ def _i64(data: bytes, i: int, end: int) -> int:
     return v
 
 
-class FramePacker:
-    """Packs one MAVLink 2 message type from its field values (declaration order), unsigned.
-
-    ``pack(seq, *fields)`` returns the bytes ``MAVLink.send`` would write for the same message, system,
-    component and sequence number.
-    """
-
-    def __init__(self, cls: Any, src_system: int, src_component: int) -> None:
-        if not _simple(cls):
-            raise ValueError(f"{cls.msgname}: arrays/strings are not supported by FramePacker")
-        self._struct = cls.unpacker  # the wire layout (pymavlink packs with the same Struct)
-        # declaration order -> wire order (fields sorted by size on the wire)
-        self._wire_index = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
-        self._crc_extra = bytes((cls.crc_extra,))
-        self._id = cls.id
-        self._sys = src_system
-        self._comp = src_component
-
-    def pack(self, seq: int, *fields: Any) -> bytes:
-        payload = self._struct.pack(*[fields[i] for i in self._wire_index])
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        buf = bytearray(_HDR.pack(_V2, plen, 0, 0, seq & 0xFF, self._sys, self._comp, self._id & 0xFFFF,
-                                  self._id >> 16))
-        buf += payload[:plen]
-        crc = _x25(buf[1:])
-        crc.accumulate(self._crc_extra)
-        buf += _CRC.pack(crc.crc)
-        return bytes(buf)
-
-
 class MavFramer:
     """``mav.send(mav.<type>_encode(*fields))``'s bytes for one simple message type, without the message object.
 
@@ -247,7 +215,7 @@ class MavFramer:
 
     def __init__(self, cls: Any) -> None:
         if not _simple(cls):
-            raise ValueError(f"{cls.msgname}: arrays/strings are not supported by MavFramer")
+            raise ValueError(f"{cls.msgname}: arrays/strings are not supported by MavFramer/FramePacker")
         self._pack = cls.unpacker.pack
         order = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
         self._reorder = operator.itemgetter(*order) if len(order) > 1 else (lambda t: (t[order[0]],))
@@ -258,14 +226,35 @@ class MavFramer:
     def usable(mav: Any) -> bool:
         return _mcrf4xx is not None and not mav.signing.sign_outgoing and mav.send_callback is None
 
-    def frame(self, mav: Any, *fields: Any) -> bytes:
+    def packet(self, seq: int, src_system: int, src_component: int, *fields: Any) -> bytes:
+        """The unsigned MAVLink 2 packet of these field values (declaration order) from this system and component
+        with sequence number ``seq`` (0..255), as ``MAVLink.send`` writes it."""
         payload = self._pack(*self._reorder(fields))
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trailing-zero truncation (at least one byte)
-        head = _HDR.pack(_V2, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo, self._id_hi)
+        head = _HDR.pack(_V2, len(body), 0, 0, seq, src_system, src_component, self._id_lo, self._id_hi)
         data = head[1:] + body + self._crc_extra
         crc = _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else _crc16(bytearray(data))  # (no fastcrc: pymavlink's)
-        buf: bytes = head + body + _CRC.pack(crc)
+        return head + body + _CRC.pack(crc)
+
+    def frame(self, mav: Any, *fields: Any) -> bytes:
+        buf = self.packet(mav.seq, mav.srcSystem, mav.srcComponent, *fields)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
         return buf
+
+
+class FramePacker:
+    """Packs one MAVLink 2 message type from its field values (declaration order), unsigned.
+
+    ``pack(seq, *fields)`` returns the bytes ``MAVLink.send`` would write for the same message, system,
+    component and sequence number (``MavFramer.packet``: for a sender that owns its sequence counter).
+    """
+
+    def __init__(self, cls: Any, src_system: int, src_component: int) -> None:
+        self._framer = MavFramer(cls)
+        self._sys = src_system
+        self._comp = src_component
+
+    def pack(self, seq: int, *fields: Any) -> bytes:
+        return self._framer.packet(seq & 0xFF, self._sys, self._comp, *fields)

@@ -23,9 +23,7 @@ Everything runs on simulated time; the same seed and the same inputs give bit-id
 from __future__ import annotations
 
 import ctypes
-import glob
 import math
-import os
 import struct
 import threading
 from collections.abc import Sequence
@@ -116,15 +114,12 @@ _MJCB_TIME: ctypes.c_void_p | None = None
 def _mjcb_time_ptr() -> ctypes.c_void_p | None:
     global _MJCB_TIME
     if _MJCB_TIME is None:
-        here = os.path.dirname(mujoco.__file__)
-        for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
-            found = sorted(glob.glob(os.path.join(here, pattern)))
-            if found:
-                try:
-                    _MJCB_TIME = ctypes.c_void_p.in_dll(ctypes.CDLL(found[0]), "mjcb_time")
-                except (OSError, ValueError):
-                    return None
-                break
+        lib = ff.libmujoco_path()
+        if lib is not None:
+            try:
+                _MJCB_TIME = ctypes.c_void_p.in_dll(ctypes.CDLL(lib), "mjcb_time")
+            except (OSError, ValueError):
+                return None
     return _MJCB_TIME
 
 

@@ -97,7 +97,8 @@ def bind(iv: np.ndarray, m_addr: int, d_addr: int, **arrays: np.ndarray) -> tupl
     return tuple(kept)
 
 
-def _libmujoco() -> str | None:
+def libmujoco_path() -> str | None:
+    """The libmujoco the ``mujoco`` bindings load (the same process image: its symbols are theirs), or None."""
     import mujoco
 
     here = os.path.dirname(mujoco.__file__)
@@ -110,7 +111,7 @@ def _libmujoco() -> str | None:
 
 _mj_step: Any = None
 if _numba is not None and jit_available():
-    _lib = _libmujoco()
+    _lib = libmujoco_path()
     if _lib is not None:
         try:
             import llvmlite.binding as _llvm
@@ -125,8 +126,8 @@ if _numba is not None and jit_available():
 FREE_FLIGHT_AVAILABLE = _mj_step is not None
 
 
-def _free_flight_py(*_args: Any) -> int:  # pragma: no cover - never called: FREE_FLIGHT_AVAILABLE is False
-    raise RuntimeError("free-flight kernel unavailable")
+def _unavailable(*_args: Any) -> int:
+    raise RuntimeError("free-flight kernel unavailable (FREE_FLIGHT_AVAILABLE is False)")
 
 
 if FREE_FLIGHT_AVAILABLE:
@@ -230,14 +231,8 @@ if FREE_FLIGHT_AVAILABLE:
 
     _drop_stale_cache()
 else:
-    _free_flight = _free_flight_bound = _free_flight_py
+    _free_flight = _free_flight_bound = _unavailable
 
-
-def _free_flight_call(f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
-    """``free_flight(f, iv, n_steps)``: ``_free_flight`` on the arrays bound into ``iv`` (``bind``); returns the steps
-    left for the Python loop."""
-    return int(_free_flight_bound(f, iv, n_steps))
-
-
-# the compiled dispatcher itself when there is one (it returns a Python int: no wrapper call per physics step)
-free_flight: Any = _free_flight_bound if FREE_FLIGHT_AVAILABLE else _free_flight_call
+# ``free_flight(f, iv, n_steps)``: ``_free_flight`` on the arrays bound into ``iv`` (``bind``); returns the steps left
+# for the Python loop. The compiled dispatcher itself (it returns a Python int: no wrapper call per physics step).
+free_flight: Any = _free_flight_bound
