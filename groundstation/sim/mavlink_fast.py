@@ -234,7 +234,8 @@ class MavFramer:
         head = _HDR.pack(_V2, len(body), 0, 0, seq, src_system, src_component, self._id_lo, self._id_hi)
         data = head[1:] + body + self._crc_extra
         crc = _mcrf4xx(data, 0xFFFF) if _mcrf4xx is not None else _crc16(bytearray(data))  # (no fastcrc: pymavlink's)
-        return head + body + _CRC.pack(crc)
+        buf: bytes = head + body + _CRC.pack(crc)
+        return buf
 
     def frame(self, mav: Any, *fields: Any) -> bytes:
         buf = self.packet(mav.seq, mav.srcSystem, mav.srcComponent, *fields)
