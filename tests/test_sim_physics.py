@@ -21,7 +21,7 @@ from groundstation.sim.config import (
     PhysicsConfig,
     RateLoopConfig,
 )
-from groundstation.sim.disturbances import Battery, hover_weight_N
+from groundstation.sim.disturbances import Battery, compensation_ratio, hover_weight_N, lift_scale
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import (
     LOAD_BODY_ID0,
@@ -32,6 +32,7 @@ from groundstation.sim.physics import (
     hover_inputs,
     set_mujoco_stage_timers,
 )
+from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
 
 NO_SERVO = ServoInputs()
 ACRO_RP_RATE = math.radians(360.0)  # ArduCopter default, deg/s -> rad/s
@@ -132,7 +133,11 @@ def test_motor_lag_is_first_order() -> None:
     ph.step(hover_inputs(cfg, thr0), NO_SERVO, 200)  # 200 steps: a multiple of the 2.5 ms tick grid
     t0 = ph.state().motor_thrust_N[0]
     thr1 = thr0 + 0.2
-    t_final = cfg.motors.max_thrust_N * thr1  # MOT_THST_EXPO matches the true curve: thrust = throttle x T_max
+    # MOT_THST_EXPO matches the true curve: thrust = T_max x the demand, through the voltage compensation's
+    # actuator a = inv_curve(t) / v at the ideal 12.6 V supply (v = 12.6 / MOT_BAT_VOLT_MAX)
+    v = compensation_ratio(cfg.motors, 12.6)
+    e = cfg.motors.mot_thst_expo
+    t_final = cfg.motors.max_thrust_N * actuator_to_thrust(thrust_to_actuator(thr1, e) / v, e)
     tau = cfg.motors.time_constant_s
     n_tau = int(round(tau / cfg.dt_s))
     ph.step(hover_inputs(cfg, thr1), NO_SERVO, n_tau)
@@ -303,20 +308,54 @@ def test_wind_pushes_the_vehicle_downwind() -> None:
     assert s.v_enu_m_s[1] > 0.5 and abs(s.v_enu_m_s[0]) < 0.05
 
 
-def test_battery_sag_lowers_thrust_over_time() -> None:
-    small = BatteryConfig(enabled=True, capacity_mAh=150.0)  # drains in ~40 s of hover
-    cfg = _cfg(arm_kind=ArmKind.NONE, initial_height_m=20.0, disturbances=DisturbanceConfig(battery=small))
+def _drain(cfg: PhysicsConfig) -> tuple[PhysicsState, PhysicsState]:
+    """The state after 1 s and after 10 s at the same throttle, on a small pack that drains in ~40 s of hover."""
     ph = QuadArmPhysics(cfg)
-    flight = hover_inputs(cfg)
+    flight = hover_inputs(cfg, _hover_thr(cfg))  # the ideal full supply's hover, with or without compensation
     ph.step(flight, NO_SERVO, 1000)
     s1 = ph.state()
     ph.step(flight, NO_SERVO, 9000)
-    s2 = ph.state()
+    return s1, ph.state()
+
+
+_SMALL_PACK = BatteryConfig(enabled=True, capacity_mAh=150.0)
+
+
+def test_battery_sag_lowers_thrust_without_voltage_compensation() -> None:
+    """MOT_BAT_VOLT_MAX 0 (ArduCopter's default): the same throttle makes less thrust as the pack sags."""
+    cfg = _cfg(arm_kind=ArmKind.NONE, initial_height_m=20.0, disturbances=DisturbanceConfig(battery=_SMALL_PACK),
+               motors=replace(MotorConfig(), mot_bat_volt_max=0.0, mot_bat_volt_min=0.0))
+    s1, s2 = _drain(cfg)
     assert s2.battery_v < s1.battery_v - 0.3
     assert s2.battery_remaining_01 < s1.battery_remaining_01 - 0.15
     assert sum(s2.motor_thrust_N) < 0.97 * sum(s1.motor_thrust_N)
     assert s2.v_enu_m_s[2] < -0.2  # same throttle, less thrust: it sinks
     assert s2.battery_current_A > 5.0 and s2.battery_consumed_mAh > 20.0
+
+
+def _compensated_thrust_N(cfg: PhysicsConfig, s: PhysicsState, throttle: float) -> float:
+    """ArduCopter's compensation on this physics: a = inv_curve(t) / v, v = the resting voltage (V + I R) /
+    MOT_BAT_VOLT_MAX; the rotors make T_max curve(a) lift_scale(V / 12.6 V)."""
+    mo, b = cfg.motors, cfg.disturbances.battery
+    e = mo.mot_thst_expo
+    v = compensation_ratio(mo, s.battery_v + s.battery_current_A * b.internal_resistance_ohm)
+    a = thrust_to_actuator(throttle, e) / v
+    return 4.0 * mo.max_thrust_N * actuator_to_thrust(a, e) * lift_scale(s.battery_v / 12.6, e)
+
+
+def test_voltage_compensation_holds_the_thrust_as_the_battery_sags() -> None:
+    """MOT_BAT_VOLT_MAX/MIN 12.8/9.6 (SITL's copter.parm, the default here): the same throttle gives the same thrust
+    while the pack drains (its open-circuit voltage is compensated; the I R sag, which ArduPilot's resting-voltage
+    estimate removes, is not), as ArduCopter's model says; the uncompensated vehicle loses > 3 %."""
+    cfg = _cfg(arm_kind=ArmKind.NONE, initial_height_m=20.0, disturbances=DisturbanceConfig(battery=_SMALL_PACK))
+    assert cfg.motors.mot_bat_volt_max == 12.8 and cfg.motors.mot_bat_volt_min == 9.6
+    s1, s2 = _drain(cfg)
+    assert s2.battery_v < s1.battery_v - 0.3  # the same drain as without compensation
+    t1, t2 = sum(s1.motor_thrust_N), sum(s2.motor_thrust_N)
+    assert abs(t2 - t1) < 0.01 * t1, (t1, t2)
+    thr = _hover_thr(cfg)
+    for s, t in ((s1, t1), (s2, t2)):  # what the compensation gives, settled (the voltage moves slowly here)
+        assert abs(t - _compensated_thrust_N(cfg, s, thr)) < 0.003 * t, (t, _compensated_thrust_N(cfg, s, thr))
 
 
 def test_battery_flight_time_is_iris_class() -> None:

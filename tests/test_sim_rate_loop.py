@@ -24,6 +24,8 @@ from groundstation.sim.rate_loop import (
     AcroController,
     SpoolState,
     acro_update,
+    actuator_to_thrust,
+    thrust_to_actuator,
 )
 
 needs_numba = pytest.mark.skipif(not numba_installed(), reason="numba not installed: one way only")
@@ -65,7 +67,7 @@ def _configs() -> list[tuple[RateLoopConfig, MotorConfig]]:
 
 def _state(c: AcroController) -> tuple[object, ...]:
     return (c.pwm_us, int(c.spool), c.att_error_rad, c.integrators(), c.attitude_target_q_wxyz,
-            c.rate_target_frd_rad_s)
+            c.rate_target_frd_rad_s, c.lift_max, c.batt_voltage_ratio)
 
 
 @needs_numba
@@ -86,6 +88,10 @@ def test_rate_loop_compiled_is_cpython_bit_for_bit(case: int) -> None:
         gyro: Vec3 = (rng.gauss(0.0, 2.0), rng.gauss(0.0, 2.0), rng.gauss(0.0, 1.0))
         on_ground = segment == 5 and rng.random() < 0.5
         dt = rng.choice([0.002, 0.003, 0.0025, 0.001])
+        if k % 97 == 0:  # the battery monitor's reading: none, in range, below MIN, above MAX, implausible
+            v = rng.choice([0.0, 12.6, 11.1, 9.0, 13.5, 2.0])
+            jit.set_battery_voltage(v)
+            ref.set_battery_voltage(v)
         out_j = jit.update(armed, rate, thr, q, gyro, on_ground, dt)
         out_r = ref.update(armed, rate, thr, q, gyro, on_ground, dt)
         assert out_j == out_r, k  # same operations, same order, same bits
@@ -143,3 +149,50 @@ def test_compiled_controller_takes_integer_commands_like_the_python_one() -> Non
         assert jit.update(True, (1, 0, -1), 1, q, (0.0, 0.0, 0.0), False, 0.0025) == ref.update(
             True, (1, 0, -1), 1, q, (0.0, 0.0, 0.0), False, 0.0025)
         assert _state(jit) == _state(ref)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_voltage_compensation_is_arducopters(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """AP_Motors_Thrust_Linearization: the resting voltage constrained to [MOT_BAT_VOLT_MIN, MAX], low-passed at
+    0.5 Hz, v = V / MAX, lift_max = (1 - e) v + e v^2; a level, still vehicle's four motors then get
+    a = inv_curve(lift_max t / lift_max) / v = inv_curve(t) / v. No reading (or below MIN / 4): no compensation."""
+    if compiled and not numba_installed():
+        pytest.skip("numba not installed")
+    if not compiled:
+        monkeypatch.setenv("GS_SIM_NO_JIT", "1")
+    loop, motors = replace(RateLoopConfig(), rate_loop_only=True), MotorConfig()
+    assert (motors.mot_bat_volt_max, motors.mot_bat_volt_min) == (12.8, 9.6)  # SITL's copter.parm
+    e, thr, dt = motors.mot_thst_expo, 0.4, 1.0 / loop.loop_hz
+    c = AcroController(loop, motors)
+    assert c.compiled is compiled
+
+    def run(n: int) -> tuple[float, float, float, float]:
+        out = (0.0, 0.0, 0.0, 0.0)
+        for _ in range(n):
+            out = c.update(True, (0.0, 0.0, 0.0), thr, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False, dt)
+        return out
+
+    c.set_battery_voltage(12.8, settle=True)
+    a = run(4)
+    assert c.batt_voltage_ratio == 1.0 and c.lift_max == 1.0
+    assert a == pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)  # full voltage: the plain curve
+    c.set_battery_voltage(11.52)  # v = 0.9: the 0.5 Hz filter moves 63 % in 1 / (2 pi 0.5) s
+    run(round(1.0 / (2.0 * math.pi * 0.5) / dt))
+    assert c.batt_voltage_ratio == pytest.approx(1.0 - 0.1 * (1.0 - math.exp(-1.0)), abs=2e-3)
+    a = run(round(6.0 / dt))  # settled
+    assert c.batt_voltage_ratio == pytest.approx(0.9, abs=1e-4)
+    assert c.lift_max == pytest.approx(0.35 * 0.9 + 0.65 * 0.81, abs=1e-4)
+    assert a == pytest.approx((thrust_to_actuator(thr, e) / 0.9,) * 4, abs=1e-4)
+    # the true thrust T_max curve(a v) (ArduCopter's model of a motor on a lower voltage) is the demand again
+    assert actuator_to_thrust(a[0] * 0.9, e) == pytest.approx(thr, abs=1e-4)
+    c.set_battery_voltage(8.0)  # below MOT_BAT_VOLT_MIN: constrained to 9.6 V
+    run(round(6.0 / dt))
+    assert c.batt_voltage_ratio == pytest.approx(9.6 / 12.8, abs=1e-4)
+    c.set_battery_voltage(0.0)  # no reading: no compensation at once
+    a = run(1)
+    assert c.batt_voltage_ratio == 1.0 and c.lift_max == 1.0
+    assert a == pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)
+    off = AcroController(loop, replace(motors, mot_bat_volt_max=0.0))  # MOT_BAT_VOLT_MAX 0: off
+    off.set_battery_voltage(11.0, settle=True)
+    assert off.update(True, (0.0, 0.0, 0.0), thr, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False, dt) == \
+        pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)

@@ -179,6 +179,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("MOT_SPIN_MIN", 0.15, 0.0, 0.3),
     ParamDef("MOT_PWM_MIN", 1000, 0, 2000, P_INT16),
     ParamDef("MOT_PWM_MAX", 2000, 0, 2000, P_INT16),
+    # the thrust's battery-voltage compensation (ArduCopter's default 0: off); the vehicle's param file (boot_params)
+    # carries what its physics flies (MotorConfig: SITL's copter.parm 12.8 / 9.6)
+    ParamDef("MOT_BAT_VOLT_MAX", 0.0, 0.0, 60.0),
+    ParamDef("MOT_BAT_VOLT_MIN", 0.0, 0.0, 60.0),
     ParamDef("FS_THR_ENABLE", 1, 0, 7, P_INT8),
     ParamDef("FS_THR_VALUE", 975, 910, 1100, P_INT16),
     ParamDef("FS_GCS_ENABLE", 0, 0, 7, P_INT8),

@@ -95,8 +95,14 @@ class MotorConfig:
     time_constant_s: float = 0.02  # first-order lag; gazebo up 0.0125 s / down 0.025 s -> one symmetric value
     drag_torque_coeff_m: float = 0.06  # c_tau of [2.0.1]: yaw torque = c_tau * thrust (gazebo momentConstant)
     mot_thst_expo: float = 0.65  # ardu MOT_THST_EXPO: thrust = (1-e) a + e a^2 of the actuator a
-    # ardu MOT_THST_HOVER (learned value): m_q g / (4 T_max) = 1.442 x 9.80665 / 41.36 for the vehicle alone
-    mot_thst_hover: float = 0.3419
+    # ardu MOT_THST_HOVER (learned value) for the vehicle alone on the ideal full 12.6 V supply: m_q g / (4 T_max)
+    # = 1.442 x 9.80665 / 41.36 = 0.3419 of T_max at 12.6 V, which the voltage compensation (12.6 / MOT_BAT_VOLT_MAX
+    # 12.8) reaches with a demand of 0.3340 (PhysicsConfig.ideal_hover_throttle)
+    mot_thst_hover: float = 0.3340
+    # ardu MOT_BAT_VOLT_MAX / MOT_BAT_VOLT_MIN (V): the voltage compensation of the thrust, as SITL's copter.parm
+    # sets them (ArduCopter's own default is 0: off); 0 switches it off
+    mot_bat_volt_max: float = 12.8
+    mot_bat_volt_min: float = 9.6
     mot_spin_min: float = 0.15  # ardu MOT_SPIN_MIN (actuator 0 maps here)
     mot_spin_max: float = 0.95  # ardu MOT_SPIN_MAX
     mot_pwm_min_us: int = 1000  # ardu MOT_PWM_MIN (RC3_MIN)
@@ -114,6 +120,8 @@ class MotorConfig:
         if self.mot_pwm_max_us <= self.mot_pwm_min_us:
             raise ValueError("motors.mot_pwm_max_us must exceed mot_pwm_min_us")
         _in_range("motors.mot_yaw_headroom", self.mot_yaw_headroom, 0, 500)
+        _in_range("motors.mot_bat_volt_max", self.mot_bat_volt_max, 0.0, 60.0)
+        _in_range("motors.mot_bat_volt_min", self.mot_bat_volt_min, 0.0, 60.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -476,6 +484,10 @@ class PhysicsConfig:
         return self.airframe.mass_kg + extra
 
     def ideal_hover_throttle(self, mass_kg: float | None = None) -> float:
-        """Throttle (normalised thrust, before MOT_THST_EXPO) that balances ``mass_kg`` (default: m_q alone)."""
+        """Throttle (ArduCopter's normalised thrust demand, before MOT_THST_EXPO) that balances ``mass_kg`` (default:
+        m_q alone) on the ideal full supply (``cells`` x 4.2 V, no sag), with the voltage compensation of
+        ``motors`` settled (``disturbances.hover_demand``). Without compensation: m g / (4 T_max)."""
+        from groundstation.sim.disturbances import hover_demand  # (disturbances imports this module)
+
         m = self.airframe.mass_kg if mass_kg is None else mass_kg
-        return m * G_M_S2 / (4.0 * self.motors.max_thrust_N)
+        return hover_demand(self.motors, m * G_M_S2, None, None, self.disturbances.battery.cells)

@@ -17,6 +17,7 @@ from groundstation.sim.config import (
     BatteryConfig,
     GroundEffectConfig,
     MotorConfig,
+    PhysicsConfig,
     ThrustMismatchConfig,
     WindConfig,
 )
@@ -36,6 +37,56 @@ def cell_ocv_v(soc_01: float) -> float:
             f = (s - _SOC[i - 1]) / (_SOC[i] - _SOC[i - 1])
             return _OCV[i - 1] + f * (_OCV[i] - _OCV[i - 1])
     return _OCV[-1]
+
+
+def compensation_ratio(motors: MotorConfig, resting_v: float) -> float:
+    """ArduCopter's settled voltage ratio v = constrain(V, MIN', MAX) / MOT_BAT_VOLT_MAX (``rate_loop``'s filter at
+    rest; MIN' = max(MOT_BAT_VOLT_MIN, 0.6 MAX)); 1 when the compensation is off or has no reading."""
+    vmax = motors.mot_bat_volt_max
+    vmin = max(motors.mot_bat_volt_min, 0.6 * vmax)
+    if vmax <= 0.0 or vmin >= vmax or resting_v < 0.25 * vmin:
+        return 1.0
+    return min(max(resting_v, vmin), vmax) / vmax
+
+
+def hover_demand(motors: MotorConfig, weight_N: float, resting_v: float | None, loaded_v: float | None,
+                 cells: int = 3) -> float:
+    """The steady thrust demand t (ArduCopter's normalised throttle) that holds ``weight_N`` up: the compensation
+    gives the actuator a = inv_curve(t) / v (v = ``compensation_ratio`` of the resting voltage), the rotors make
+    4 T_max curve(a) ``lift_scale``(loaded V / full V); so t = curve(v inv_curve(W / (4 T_max lift_scale))).
+    ``resting_v`` / ``loaded_v`` None: the ideal full supply (``cells`` x 4.2 V, no sag)."""
+    from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
+
+    full = cells * CELL_FULL_V
+    v_rest = full if resting_v is None else resting_v
+    v_load = full if loaded_v is None else loaded_v
+    e = motors.mot_thst_expo
+    a = thrust_to_actuator(weight_N / (4.0 * motors.max_thrust_N * lift_scale(v_load / full, e)), e)
+    return actuator_to_thrust(a * compensation_ratio(motors, v_rest), e)
+
+
+def loaded_voltage_v(cfg: BatteryConfig, v_oc: float, power_W: float) -> float:
+    """The pack's terminal voltage delivering ``power_W`` at open-circuit ``v_oc`` (``Battery.step``'s current)."""
+    r = cfg.internal_resistance_ohm
+    if r <= 0.0:
+        return v_oc
+    disc = v_oc * v_oc - 4.0 * r * power_W
+    i = (v_oc - math.sqrt(disc)) / (2.0 * r) if disc > 0.0 else v_oc / (2.0 * r)
+    return max(v_oc - i * r, 0.0)
+
+
+def learned_hover_demand(cfg: PhysicsConfig, mass_kg: float) -> float:
+    """What MOT_HOVER_LEARN converges to for ``mass_kg`` on this vehicle: ``hover_demand`` on the configured battery
+    at its initial charge, loaded by the hover power of that weight (P_hover (m / m_q)^1.5, as ``Battery``), or on
+    the ideal supply when the battery model is off. The compensation takes out the open-circuit voltage; the I R
+    sag under load remains in it (ArduPilot compensates for the resting voltage)."""
+    b = cfg.disturbances.battery
+    w = mass_kg * G_M_S2
+    if not b.enabled:
+        return hover_demand(cfg.motors, w, None, None, b.cells)
+    v_oc = b.cells * cell_ocv_v(b.initial_remaining_01)
+    t = w / hover_weight_N(cfg.airframe.mass_kg)
+    return hover_demand(cfg.motors, w, v_oc, loaded_voltage_v(b, v_oc, b.hover_power_W * t * math.sqrt(t)), b.cells)
 
 
 def lift_scale(voltage_ratio: float, expo: float) -> float:
@@ -70,6 +121,14 @@ class Battery:
         c = self._cfg
         return (self._w_hover, c.hover_power_W, float(c.cells), c.internal_resistance_ohm, c.capacity_mAh,
                 self._v_full, self._expo)
+
+    def resting_voltage_v(self) -> float:
+        """What ArduPilot's battery monitor estimates as the resting voltage (``voltage_resting_estimate``: the
+        voltage with the sag I R removed; its resistance estimate taken as converged to the pack's R): the input of
+        ArduCopter's voltage compensation. The ideal supply (disabled): its full voltage."""
+        if not self._cfg.enabled:
+            return self._v_full
+        return self.voltage_v + self.current_A * self._cfg.internal_resistance_ohm
 
     def step(self, total_thrust_N: float, dt: float) -> None:
         cfg = self._cfg

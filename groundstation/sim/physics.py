@@ -260,6 +260,9 @@ class QuadArmPhysics:
         self._dist_cfg = cfg.disturbances
         self._battery = Battery(cfg.disturbances.battery, hover_weight_N(cfg.airframe.mass_kg),
                                 cfg.motors.mot_thst_expo)
+        # the battery monitor's resting voltage for ArduCopter's voltage compensation, its 0.5 Hz filter settled (the
+        # autopilot has been running since boot)
+        self._controller.set_battery_voltage(self._battery.resting_voltage_v(), settle=True)
         self._make_disturbances(cfg.disturbances)
         self._apply_model_overrides()
         mujoco.mj_forward(self._model, self._data)
@@ -374,6 +377,7 @@ class QuadArmPhysics:
                 b = self._battery
                 b.soc_01, b.consumed_mAh, b.voltage_v, b.thrust_scale = (
                     old.soc_01, old.consumed_mAh, old.voltage_v, old.thrust_scale)
+            self._controller.set_battery_voltage(self._battery.resting_voltage_v())  # what the monitor reads now
             self._dist_cfg = cfg
             self._make_disturbances(cfg)
             self._state_cache = None
@@ -815,6 +819,7 @@ class QuadArmPhysics:
         if b.enabled:
             act = self._act
             b.step(act[0] + act[1] + act[2] + act[3], dt)
+            ctl.set_battery_voltage(b.resting_voltage_v())  # the next tick's voltage compensation reads it
         scale = b.thrust_scale
 
         # rotor thrust = true curve x battery x ground effect; MuJoCo lags it (filterexact) and adds c_tau T

@@ -36,7 +36,7 @@ import numpy as np
 
 from groundstation.sim import disturbances
 from groundstation.sim.jit_ptr import _jit, _numba, jit_available
-from groundstation.sim.rate_loop import acro_update
+from groundstation.sim.rate_loop import S_BATT_V, acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
 F_DT = 0  # physics step, s
@@ -215,6 +215,8 @@ if FREE_FLIGHT_AVAILABLE:
                 # battery: drained by the thrust actually produced (the lagged actuator state)
                 if f[F_BAT_ON] != 0.0:
                     _battery_step(f, act[0] + act[1] + act[2] + act[3], dt)
+                    # Battery.resting_voltage_v: the next tick's voltage compensation reads it (rate_loop.S_BATT_V)
+                    s[S_BATT_V] = f[F_BAT_V] + f[F_BAT_I] * f[F_BAT_R]
                 # rotor thrust: true curve x battery scale (QuadArmPhysics._tick without ground effect)
                 e = f[F_EXPO]
                 e1 = 1.0 - e

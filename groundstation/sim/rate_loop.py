@@ -15,8 +15,15 @@ What it reproduces (ArduCopter 4.x, AC_AttitudeControl_Multi / AP_MotorsMatrix /
   mixer's saturation flags.
 * ``output_armed_stabilizing`` of AP_MotorsMatrix: normalised X factors (+-0.5), throttle_avg_max from the
   throttle/hover mix, yaw headroom, rpy scaling and throttle adjustment.
-* ``apply_thrust_curve_and_volt_scaling`` without battery compensation (MOT_BAT_VOLT_MAX = 0, its default):
-  normalised thrust t -> actuator a with thrust = (1 - e) a + e a^2, then a in [MOT_SPIN_MIN, MOT_SPIN_MAX].
+* ``update_lift_max_from_batt_voltage`` and ``apply_thrust_curve_and_volt_scaling`` (AP_Motors_Thrust_Linearization):
+  the battery's resting-voltage estimate (``S_BATT_V``, written by the physics; 0: no reading), constrained to
+  [MOT_BAT_VOLT_MIN (at least 0.6 x MAX), MOT_BAT_VOLT_MAX] and low-passed at 0.5 Hz (one step per 1/loop_hz), is
+  v = V / MOT_BAT_VOLT_MAX; lift_max = (1 - e) v + e v^2. The mixer works on roll, pitch, yaw, throttle and the
+  throttle/hover mix times the compensation gain 1 / lift_max, and the thrust curve maps each motor's thrust t to
+  the actuator a = inv_curve(lift_max t) / v (inv_curve the inverse of thrust = (1 - e) a + e a^2), then a in
+  [MOT_SPIN_MIN, MOT_SPIN_MAX]. So a motor whose thrust is T_max curve(a v) (ArduCopter's model of the voltage)
+  gives T_max t at any voltage. MOT_BAT_VOLT_MAX 0 (ArduCopter's default; SITL's copter.parm sets 12.8/9.6):
+  v = lift_max = 1, no compensation. No air-density compensation (the fake flies at one altitude).
 
 The mixer is the inverse of the thesis's [2.0.1] with each axis normalised to a unit command: motor i gets
 throttle + roll_i * roll + pitch_i * pitch + yaw_i * yaw, the factors' signs being those of the rotor's
@@ -112,14 +119,18 @@ _TGT = 0  # 0..2 shaped FRD rate target, rad/s
 _ATT = 3  # 3..6 attitude target q_wxyz, FLU -> ENU
 _PT, _PE, _PD, _PI = 7, 10, 13, 16  # AC_PID filtered target, error, derivative, integrator (roll, pitch, yaw)
 _RESET, _LIM_RP, _LIM_Y, _ATT_ERR, _SPOOL = 19, 20, 21, 22, 23
-_N_STATE = 24
+S_BATT_V = 24  # in: the battery monitor's resting-voltage estimate, V (written by the physics; 0: no reading)
+_BV_FILT, _LIFT = 25, 26  # the 0.5 Hz filtered voltage ratio V / MOT_BAT_VOLT_MAX, lift_max (AP_Motors' memory)
+_N_STATE = 27
 # constant vector layout (float64)
 _C_TC, _C_ACC, _C_ALIM, _C_LD, _C_AP, _C_RMAX = 0, 1, 4, 7, 10, 13
 _C_ONLY, _C_EXPO, _C_T2A, _C_PWM_OFF, _C_PWM_GAIN, _C_YAW_HR = 16, 17, 18, 22, 23, 24
 _C_PWM_IDLE, _C_PWM_MIN, _C_HOVER, _C_MIX_MAN, _C_MIX_MIN = 25, 26, 27, 28, 29
 _C_PID = 30  # 30..44: (p, i, d, ff, imax) roll, pitch, yaw
 _C_FLT = 45  # 45..53: (fltt, flte, fltd) Hz roll, pitch, yaw
-_N_CONST = 54
+_C_BV_MAX, _C_BV_MIN, _C_BV_ALPHA = 54, 55, 56  # MOT_BAT_VOLT_MAX, the effective MIN, the 0.5 Hz filter's alpha
+_N_CONST = 57
+BATT_VOLT_FILT_HZ = 0.5  # AP_MOTORS_BATT_VOLT_FILT_HZ
 
 
 
@@ -157,6 +168,9 @@ def acro_constants(loop: RateLoopConfig, motors: MotorConfig) -> list[float]:
     for j, pid in enumerate((loop.roll, loop.pitch, loop.yaw)):
         c[_C_PID + 5 * j:_C_PID + 5 * j + 5] = (pid.p, pid.i, pid.d, pid.ff, pid.imax)
         c[_C_FLT + 3 * j:_C_FLT + 3 * j + 3] = (pid.fltt_hz, pid.flte_hz, pid.fltd_hz)
+    c[_C_BV_MAX] = m.mot_bat_volt_max
+    c[_C_BV_MIN] = max(m.mot_bat_volt_min, 0.6 * m.mot_bat_volt_max)  # ArduCopter raises MIN to 0.6 x MAX
+    c[_C_BV_ALPHA] = _lp_alpha(BATT_VOLT_FILT_HZ, 1.0 / loop.loop_hz)  # filtered at the loop rate's fixed dt
     return [float(x) for x in c]
 
 
@@ -184,6 +198,16 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
     The one formulation of the controller: numba compiles it where it is installed (``controllers.jit``, with the
     physics' free-flight kernel, ``physics_jit``), CPython runs it where not (``GS_SIM_NO_JIT=1``; ``s`` and ``c``
     are then lists). ``AcroController`` owns the memory."""
+    # update_lift_max_from_batt_voltage: every tick, armed or not (AP_MotorsMulticopter::output)
+    vb, vmax, vmin = s[S_BATT_V], c[_C_BV_MAX], c[_C_BV_MIN]
+    if vmax <= 0.0 or vmin >= vmax or vb < 0.25 * vmin:
+        s[_BV_FILT] = 1.0  # disabled, misconfigured or no reading: no compensation
+        s[_LIFT] = 1.0
+    else:
+        vb = vmin if vb < vmin else (vmax if vb > vmax else vb)
+        vf = s[_BV_FILT] + c[_C_BV_ALPHA] * (vb / vmax - s[_BV_FILT])
+        s[_BV_FILT] = vf
+        s[_LIFT] = vf * (1.0 - c[_C_EXPO]) + c[_C_EXPO] * vf * vf
     if not armed:
         s[_RESET] = 1.0  # SHUT_DOWN: PIDs reset
         return _relax(s, bw, bx, by, bz, 0.0, c[_C_PWM_MIN])
@@ -312,10 +336,15 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
         else:
             yaw = o
 
-    # --- mixer: AP_MotorsMatrix::output_armed_stabilizing ---
+    # --- mixer: AP_MotorsMatrix::output_armed_stabilizing, on the inputs times the compensation gain ---
+    lift = s[_LIFT]
+    cgain = 1.0 / lift if lift > 0.0 else 1.0
+    roll, pitch, yaw = roll * cgain, pitch * cgain, yaw * cgain
+    thr_max = cgain  # _throttle_thrust_max (1: no MOT_BAT_CURR_MAX) x the gain
     mix = c[_C_MIX_MIN] if on_ground else c[_C_MIX_MAN]
-    avg_max = throttle * (1.0 - mix) + c[_C_HOVER] * mix
-    avg_max = throttle if avg_max < throttle else (1.0 if avg_max > 1.0 else avg_max)
+    avg_max = (throttle * (1.0 - mix) + c[_C_HOVER] * mix) * cgain
+    throttle = throttle * cgain
+    avg_max = throttle if avg_max < throttle else (thr_max if avg_max > thr_max else avg_max)
     best_rpy = 0.5 if avg_max > 0.5 else avg_max
     hr, hp = roll * 0.5, pitch * 0.5
     o0 = -hr + hp
@@ -363,14 +392,21 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
     t1_ = base + rpy_scale * o1
     t2_ = base + rpy_scale * o2
     t3_ = base + rpy_scale * o3
+    # apply_thrust_curve_and_volt_scaling: inv_curve(lift_max t) / v (thrust_in constrained to [0, 1])
+    t0_ = 0.0 if t0_ < 0.0 else (1.0 if t0_ > 1.0 else t0_)
+    t1_ = 0.0 if t1_ < 0.0 else (1.0 if t1_ > 1.0 else t1_)
+    t2_ = 0.0 if t2_ < 0.0 else (1.0 if t2_ > 1.0 else t2_)
+    t3_ = 0.0 if t3_ < 0.0 else (1.0 if t3_ > 1.0 else t3_)
+    vf = s[_BV_FILT]
+    bscale = 1.0 / vf if vf > 0.0 else 1.0
     if c[_C_EXPO] == 0.0:
-        a0, a1, a2, a3 = t0_, t1_, t2_, t3_
+        a0, a1, a2, a3 = lift * t0_ * bscale, lift * t1_ * bscale, lift * t2_ * bscale, lift * t3_ * bscale
     else:
         k1, k2, k3, k4 = c[_C_T2A], c[_C_T2A + 1], c[_C_T2A + 2], c[_C_T2A + 3]
-        a0 = k1 + math.sqrt(k2 + k3 * (t0_ if t0_ > 0.0 else 0.0)) * k4
-        a1 = k1 + math.sqrt(k2 + k3 * (t1_ if t1_ > 0.0 else 0.0)) * k4
-        a2 = k1 + math.sqrt(k2 + k3 * (t2_ if t2_ > 0.0 else 0.0)) * k4
-        a3 = k1 + math.sqrt(k2 + k3 * (t3_ if t3_ > 0.0 else 0.0)) * k4
+        a0 = (k1 + math.sqrt(k2 + k3 * (lift * t0_)) * k4) * bscale
+        a1 = (k1 + math.sqrt(k2 + k3 * (lift * t1_)) * k4) * bscale
+        a2 = (k1 + math.sqrt(k2 + k3 * (lift * t2_)) * k4) * bscale
+        a3 = (k1 + math.sqrt(k2 + k3 * (lift * t3_)) * k4) * bscale
     a0, a1, a2, a3 = _clamp01(a0), _clamp01(a1), _clamp01(a2), _clamp01(a3)
     off, gain = c[_C_PWM_OFF], c[_C_PWM_GAIN]
     # ESC PWM = int(x + 0.5): x > 0 here, so truncation = floor
@@ -411,6 +447,8 @@ class AcroController:
         s = [0.0] * _N_STATE
         s[_ATT] = 1.0
         s[_RESET] = 1.0
+        s[_BV_FILT] = 1.0  # AP_Motors: batt_voltage_filt.reset(1.0), lift_max 1
+        s[_LIFT] = 1.0
         self._c: Any = np.array(c) if self.compiled else c
         self._s: Any = np.array(s) if self.compiled else s
         self.spool = SpoolState.SHUT_DOWN
@@ -427,6 +465,30 @@ class AcroController:
     def rate_target_frd_rad_s(self) -> Vec3:
         s = self._s
         return (float(s[_TGT]), float(s[_TGT + 1]), float(s[_TGT + 2]))
+
+    def set_battery_voltage(self, resting_v: float, settle: bool = False) -> None:
+        """The battery monitor's resting-voltage estimate (V; 0: no reading) the next ticks compensate for.
+        ``settle``: also put the 0.5 Hz filter at rest on it (an autopilot that has been running on this battery)."""
+        s, c = self._s, self._c
+        s[S_BATT_V] = float(resting_v)
+        if settle:
+            vb, vmax, vmin = s[S_BATT_V], c[_C_BV_MAX], c[_C_BV_MIN]
+            if vmax <= 0.0 or vmin >= vmax or vb < 0.25 * vmin:
+                s[_BV_FILT] = s[_LIFT] = 1.0
+            else:
+                vf = min(max(vb, vmin), vmax) / vmax
+                s[_BV_FILT] = vf
+                s[_LIFT] = vf * (1.0 - c[_C_EXPO]) + c[_C_EXPO] * vf * vf
+
+    @property
+    def lift_max(self) -> float:
+        """AP_Motors' lift_max of the last tick (1: no voltage compensation)."""
+        return float(self._s[_LIFT])
+
+    @property
+    def batt_voltage_ratio(self) -> float:
+        """The filtered V / MOT_BAT_VOLT_MAX of the last tick (1: no voltage compensation)."""
+        return float(self._s[_BV_FILT])
 
     def integrators(self) -> Vec3:
         """The three rate PIDs' I terms (roll, pitch, yaw; normalised thrust units)."""

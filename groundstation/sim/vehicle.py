@@ -44,6 +44,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from groundstation.cpu_latency import MAX_CPU_LATENCY_US, CpuLatencyHold
 from groundstation.sim.autopilot import ArduCopterSim
 from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.disturbances import learned_hover_demand
 from groundstation.sim.interface import BodyPose, FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import NOT_HOT, HotPacket, decode_datagram
 from groundstation.sim.mavlink_jit import MAVLINK_JIT_AVAILABLE, hot_fields
@@ -700,16 +701,19 @@ def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
     """The parameters a tuned ArduCopter on this airframe would have (its param file).
 
     MOT_THST_HOVER is what MOT_HOVER_LEARN converges to for the carried mass (vehicle + arm or bar,
-    no load): m g / (4 T_max) in ArduPilot's normalised-thrust units. SERVO6/7_MIN/MAX are the fitted arm
-    servo's calibrated PWM range and the gripper's open..closed travel.
+    no load) on the configured battery (``disturbances.learned_hover_demand``: m g / (4 T_max) of T_max at the full
+    pack's voltage, through ArduCopter's voltage compensation MOT_BAT_VOLT_MAX/MIN, with the pack's I R sag at the
+    hover current). SERVO6/7_MIN/MAX are the fitted arm servo's calibrated PWM range and the gripper's
+    open..closed travel.
     """
-    hover = min(max(cfg.ideal_hover_throttle(cfg.carried_mass_kg()), 0.125), 0.6875)
+    hover = min(max(learned_hover_demand(cfg, cfg.carried_mass_kg()), 0.125), 0.6875)
     rl, mo, arm = cfg.rate_loop, cfg.motors, cfg.arm
     def cd(rad: float) -> float:  # rad -> centidegrees
         return math.degrees(rad) * 100.0
     return (
         ("MOT_THST_HOVER", round(hover, 4)), ("MOT_THST_EXPO", mo.mot_thst_expo), ("MOT_SPIN_MIN", mo.mot_spin_min),
         ("MOT_PWM_MIN", float(mo.mot_pwm_min_us)), ("MOT_PWM_MAX", float(mo.mot_pwm_max_us)),
+        ("MOT_BAT_VOLT_MAX", mo.mot_bat_volt_max), ("MOT_BAT_VOLT_MIN", mo.mot_bat_volt_min),
         ("ATC_ANG_RLL_P", rl.angle_p[0]), ("ATC_ANG_PIT_P", rl.angle_p[1]), ("ATC_ANG_YAW_P", rl.angle_p[2]),
         ("ATC_ACCEL_R_MAX", round(cd(rl.accel_max_rad_s2[0]))), ("ATC_ACCEL_P_MAX", round(cd(rl.accel_max_rad_s2[1]))),
         ("ATC_ACCEL_Y_MAX", round(cd(rl.accel_max_rad_s2[2]))),
