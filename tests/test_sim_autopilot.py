@@ -449,3 +449,42 @@ def test_legacy_request_data_stream_sets_rates() -> None:
     n0 = len(h.of("ATTITUDE")) + len(h.of("SYS_STATUS"))
     h.tick(int(1.0 / DT))
     assert len(h.of("ATTITUDE")) + len(h.of("SYS_STATUS")) == n0 and h.of("HEARTBEAT")  # heartbeat stays
+
+
+def test_mot_hover_learn_follows_the_hover_demand_outside_manual_throttle() -> None:
+    """MOT_HOVER_LEARN 2 (ArduCopter's default; SITL's copter.parm leaves it): level and not climbing in a mode
+    without manual throttle, MOT_THST_HOVER follows the throttle demand with a 10 s time constant; ACRO (manual
+    throttle) learns nothing, nor does MOT_HOVER_LEARN 0."""
+    def fly_guided(params: tuple[tuple[str, float], ...], thrust: float, seconds: float) -> Harness:
+        h = Harness(((("FS_THR_ENABLE", 0),) + params))
+        h.mode(Mode.GUIDED_NOGPS)
+        assert h.arm() == mavlink2.MAV_RESULT_ACCEPTED
+        h.state = flying()
+        mask = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+        for _ in range(int(seconds / 0.5)):  # a target every 0.5 s (within GUID_TIMEOUT)
+            h.send(h.gcs.set_attitude_target_encode(0, 1, 1, mask, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust))
+            h.tick(int(0.5 / DT))
+        return h
+
+    assert ParamTable().get("MOT_HOVER_LEARN") == 2
+    h0 = ParamTable().get("MOT_THST_HOVER")  # 0.35
+    h = fly_guided((), 0.45, 10.0)
+    learned = h.ap.params.get("MOT_THST_HOVER")
+    expected = 0.45 + (h0 - 0.45) * math.exp(-1.0)  # one time constant
+    assert learned == pytest.approx(expected, abs=0.004), (learned, expected)
+    assert fly_guided((("MOT_HOVER_LEARN", 0),), 0.45, 10.0).ap.params.get("MOT_THST_HOVER") == h0
+    tilted = Harness((("FS_THR_ENABLE", 0),))  # leaning 10 deg: not a hover
+    tilted.mode(Mode.GUIDED_NOGPS)
+    assert tilted.arm() == mavlink2.MAV_RESULT_ACCEPTED
+    s10 = math.sin(math.radians(5.0))
+    tilted.state = replace(flying(), q_wxyz=(math.cos(math.radians(5.0)), s10, 0.0, 0.0))
+    mask = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+    tilted.send(tilted.gcs.set_attitude_target_encode(0, 1, 1, mask, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.45))
+    tilted.tick(int(2.0 / DT))
+    assert tilted.ap.params.get("MOT_THST_HOVER") == h0
+    a = _armed_acro()
+    for _ in range(20):  # ACRO: manual throttle, 10 s above the hover value
+        a.rc(1500, 1500, 1700, 1500)
+        a.tick(int(0.5 / DT))
+        assert a.ap.flight.throttle_01 > 0.45
+    assert a.ap.params.get("MOT_THST_HOVER") == h0

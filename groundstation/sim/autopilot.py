@@ -118,6 +118,8 @@ class Mode(IntEnum):
 SUPPORTED_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS, Mode.LAND})
 ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO, Mode.ALT_HOLD, Mode.GUIDED_NOGPS})
 MANUAL_THROTTLE_MODES = frozenset({Mode.STABILIZE, Mode.ACRO})
+THST_HOVER_TC_S = 10.0  # AP_MOTORS_THST_HOVER_TC
+HOVER_LEARN_LEVEL_RAD = math.radians(5.0)  # Copter::update_throttle_hover: roll and pitch within 5 deg
 _RC_MEMO_MAX = 4096  # _refresh_rc's decoded PWM values kept (all channels) before they are dropped
 # the members as plain module names for the per-pass comparisons: ``Mode.ACRO`` is a ~0.25 us lookup through the
 # enum's metaclass in CPython 3.11, the global ~0.01 us (the same objects)
@@ -174,6 +176,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("LAND_SPEED", 50, 30, 200, P_INT16),  # cm/s
     ParamDef("RC_OVERRIDE_TIME", 3.0, -1.0, 120.0),  # s; 0 disables overrides, -1 never times out
     ParamDef("MOT_THST_HOVER", 0.35, 0.125, 0.6875),
+    ParamDef("MOT_HOVER_LEARN", 2, 0, 2, P_INT8),  # 0 off, 1 learn, 2 learn and save (the table is the EEPROM)
     ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.2),
     ParamDef("MOT_SPIN_MIN", 0.15, 0.0, 0.3),
@@ -263,6 +266,7 @@ class CopterParams:
     land_speed_cm_s: float
     rc_override_time_s: float
     mot_thst_hover: float
+    mot_hover_learn: int
     fs_thr_enable: int
     fs_gcs_enable: int
     fs_gcs_timeout_s: float
@@ -295,7 +299,8 @@ class CopterParams:
             pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
-            mot_thst_hover=v["MOT_THST_HOVER"], fs_thr_enable=int(v["FS_THR_ENABLE"]),
+            mot_thst_hover=v["MOT_THST_HOVER"], mot_hover_learn=int(v["MOT_HOVER_LEARN"]),
+            fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
             arming_check=int(v["ARMING_CHECK"]),
@@ -639,6 +644,7 @@ class ArduCopterSim:
         self._rc_key: tuple[object, ...] | None = None  # inputs of the last _refresh_rc
         self._changed_flag = False  # an input that changes the outputs arrived since take_inputs_changed()
         self._dirty = True  # _changed was set since the last full main-loop pass (see _steady_pass)
+        self._hover_learned: float | None = None  # MOT_HOVER_LEARN's value (the parameter holds it to 1e-4)
         self._steady_key: tuple[object, ...] | None = None  # the RC key of the last full pass
         self._now_s = 0.0
         self._euler_q: tuple[float, float, float, float] | None = None  # the attitude _euler_v was computed from
@@ -1575,10 +1581,34 @@ class ArduCopterSim:
             full = self._full_state(st)
             if self.mode == _ALT_HOLD:
                 self._run_alt_hold(full, dt)
+                if self._pilot_climb_rate_m_s() == 0.0:  # no climb or descent asked for
+                    self._update_throttle_hover(full, dt)
             elif self.mode == _LAND:
-                self._run_land(full, dt)
+                self._run_land(full, dt)  # (always descending: no learning)
             elif self.mode == _GUIDED_NOGPS:
                 self._run_guided_nogps(full, dt)
+                self._update_throttle_hover(full, dt)
+
+    def _update_throttle_hover(self, st: PhysicsState, dt: float) -> None:
+        """MOT_HOVER_LEARN (``Copter::update_throttle_hover``, ``AP_MotorsMulticopter::update_throttle_hover``): in a
+        mode without manual throttle, in the air (not land_complete), level within 5 deg and climbing or sinking
+        slower than 0.6 m/s, MOT_THST_HOVER follows the throttle demand with a 10 s time constant, within
+        [0.125, 0.6875]. The parameter is written when it moved by 1e-4 (a GCS reading it sees the learned value)."""
+        pv = self.params.view
+        thr = self.flight.throttle_01
+        if (pv.mot_hover_learn == 0 or dt <= 0.0 or self._t.land_complete or thr <= 0.0
+                or abs(st.v_enu_m_s[2]) >= 0.6):
+            return
+        roll, pitch, _ = self._euler
+        if abs(roll) >= HOVER_LEARN_LEVEL_RAD or abs(pitch) >= HOVER_LEARN_LEVEL_RAD:
+            return
+        h = self._hover_learned  # the learned value below the parameter's write step (unless the GCS set it since)
+        if h is None or abs(h - pv.mot_thst_hover) >= 1e-4:
+            h = pv.mot_thst_hover
+        h = _clamp(h + dt / (dt + THST_HOVER_TC_S) * (thr - h), 0.125, 0.6875)
+        self._hover_learned = h
+        if abs(h - pv.mot_thst_hover) >= 1e-4:
+            self.params.set("MOT_THST_HOVER", h)
 
     def _throttle_zero(self) -> bool:
         if self._thr_in > 0.0:
