@@ -106,21 +106,44 @@ def test_thesis_11_1_quick_claims_and_report(tmp_path: Path) -> None:
     assert b["steady_m"] < 0.06 and a["steady_m"] < 0.06
     # (c) is worse, on the robot's CoM and on its own tracked point
     assert c["rms_m"] > max(a["rms_m"], b["rms_m"]) and c["track_rms_m"] > b["track_rms_m"]
-    assert c["settled_legs"] < b["settled_legs"]
-    # the oblivious controller's integral runs into its box (it lacks the bar's weight)
-    assert min(leg["delta_hat_z_end_m_s2"] for leg in cfgs["c"]["legs"]) <= -2.9
-    # the integral action is needed: without it the bounded law cannot make up the thrust-model error
-    assert ni["steady_m"] > 2.0 * b["steady_m"] and ni["steady_z_m"] < -0.02
+    assert c["settled_legs"] < b["settled_legs"]  # on the CoM: the bar's 70 mm offset is outside the 50 mm band
+    # ... slightly worse, as the thesis saw (issue 15's target band): (c) / (b) RMS is ~1.5 here, ~1.7 in the full run
+    assert 1.1 <= c["rms_m"] / b["rms_m"] <= 2.0, (c["rms_m"], b["rms_m"])
+    # the oblivious controller's integral makes up the bar's weight it does not know, -g (m / m_q - 1) = -2.4 m/s^2,
+    # inside its 3 m/s^2 box (the voltage compensation holds the thrust as the battery sags)
+    for leg in cfgs["c"]["legs"]:
+        assert -2.9 < leg["delta_hat_z_end_m_s2"] < -2.0, leg
+    # the integral action is needed: without it the altitude follows the battery down (the I R sag ArduCopter's
+    # resting-voltage compensation leaves), with it the altitude holds
+    assert ni["steady_z_m"] < -0.02 and abs(b["steady_z_m"]) < 0.01
     # the bounded law is at least as good as PD with k1 = k2 = 1 (PD loses the vehicle in this simulator)
     pd = cfgs["b_pd"]
     assert not pd["ok"] or pd["summary"]["rms_m"] >= b["rms_m"]
     claims = {cl["claim"]: cl["holds"] for cl in res["claims"]}
-    assert len(claims) >= 4 and all(claims.values()), claims
+    assert len(claims) >= 6, claims
+    # every claim holds but (c)'s convergence on every leg, which needs the full legs: a 12 s hover leg starting 2 s
+    # after the climb ends while (c)'s integral is still winding up to the bar's weight (test below: the full run)
+    assert all(v for k, v in claims.items() if not k.startswith(C_SLIGHTLY_WORSE)), claims
     md = (tmp_path / "report_11_1.md").read_text()
     assert "| (b) bar, CoM-aware | hover (0,0,2) |" in md and "## Claims" in md
     for k in ("a", "b", "c", "b_no_integral", "3d"):
         png = tmp_path / f"fig_11_1_{k}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+C_SLIGHTLY_WORSE = "(c) is slightly worse than (b), as the thesis saw"
+
+
+@pytest.mark.slow
+def test_thesis_11_1_full_run_every_claim_holds(tmp_path: Path) -> None:
+    """The full §11.1 (30 s legs, seed 0; ~3 min on 2 cores): every claim holds, (c) included: it flies every leg,
+    converges on its tracked point (steady < 50 mm on every leg) and its RMS CoM error is 1.1-2x (b)'s."""
+    rc, out = _run_cli(["experiment", "thesis-11.1", "--json", "--no-progress", "--out", str(tmp_path)])
+    assert rc == 0, out
+    res = json.loads(out)
+    claims = {cl["claim"]: (cl["holds"], cl["evidence"]) for cl in res["claims"]}
+    assert any(k.startswith(C_SLIGHTLY_WORSE) for k in claims), claims
+    assert all(h for h, _ in claims.values()), claims
 
 
 def test_thesis_11_1_same_seed_same_flight(tmp_path: Path) -> None:

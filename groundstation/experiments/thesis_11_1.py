@@ -306,6 +306,8 @@ class Results:
 
 SIMILAR_REL = 0.25  # (b) ~ (a): RMS within 25 % ...
 SIMILAR_ABS_M = 0.01  # ... or within 1 cm
+C_VS_B_RMS = (1.1, 2.0)  # (c) "slightly worse" than (b): its RMS CoM error in this band of (b)'s (issue 15)
+C_CONVERGED_M = 0.05  # (c) converges: the steady error of the point it tracks within the settling band
 
 
 def evaluate(records: dict[str, FlightRecord], p: Params) -> Results:
@@ -329,24 +331,42 @@ def claims(sm: dict[str, FlightSummary], records: dict[str, FlightRecord] | None
                          f"mean per-leg RMS CoM error (a) {_mm(a.rms_m)}, (b) {_mm(b.rms_m)} "
                          f"(similar: within {SIMILAR_REL:.0%} or {_mm(SIMILAR_ABS_M)}); steady (a) {_mm(a.steady_m)}, "
                          f"(b) {_mm(b.steady_m)}"))
+    c_legs = records["c"].legs() if records and "c" in records and records["c"].ok else []
+    dz_c = [m.delta_hat_z_end_m_s2 for m in c_legs]
     if a and b and c:
         out.append(Claim("(c) oblivious is worse than (a) and (b) on the robot's CoM",
                          c.rms_m > a.rms_m and c.rms_m > b.rms_m,
                          f"RMS CoM error (a) {_mm(a.rms_m)}, (b) {_mm(b.rms_m)}, (c) {_mm(c.rms_m)}; steady (c) "
-                         f"{_mm(c.steady_m)}, of it {_mm(c.steady_z_m)} in z: the bar's 70 mm CoM offset, plus the "
-                         f"thrust it lacks (m_q-only thrust, then battery sag) once δ̂ is at its box "
-                         f"({100 * c.clip_frac:.0f} % of the ticks)"))
+                         f"{_mm(c.steady_m)}, of it {_mm(c.steady_z_m)} in z: the bar's 70 mm CoM offset (the "
+                         f"controller flies the vehicle's CoM); δ̂_z makes up the bar's weight, which the controller "
+                         f"does not know ({min(dz_c, default=math.nan):.2f} to {max(dz_c, default=math.nan):.2f} "
+                         f"m/s² at the legs' ends; at its box on {100 * c.clip_frac:.0f} % of the ticks)"))
+        c_track_settled = sum(1 for m in c_legs if math.isfinite(m.track_settling_s))
         out.append(Claim("(c) tracks even its own point (the vehicle) worse than (b) tracks the CoM "
                          "(slower convergence: the bar is a disturbance)",
                          c.track_rms_m > b.track_rms_m,
                          f"RMS tracked-point error (b) {_mm(b.track_rms_m)}, (c) {_mm(c.track_rms_m)}; legs settled "
-                         f"(b) {b.settled_legs}/5, (c) {c.settled_legs}/5"))
+                         f"on the CoM (b) {b.settled_legs}/5, (c) {c.settled_legs}/5, on the tracked point (c) "
+                         f"{c_track_settled}/5"))
+        ratio = c.rms_m / b.rms_m if b.rms_m > 0.0 else math.inf
+        worst = max((m.track_steady_m for m in c_legs), default=math.nan)
+        out.append(Claim("(c) is slightly worse than (b), as the thesis saw: it flies every leg, its RMS CoM error is "
+                         f"{C_VS_B_RMS[0]}-{C_VS_B_RMS[1]}x (b)'s, and it converges on the point it tracks (steady "
+                         f"error < {_mm(C_CONVERGED_M)} on every leg)",
+                         len(c_legs) == len(LEG_NAMES) and C_VS_B_RMS[0] <= ratio <= C_VS_B_RMS[1]
+                         and worst < C_CONVERGED_M,
+                         f"RMS CoM error (c) / (b) = {ratio:.2f}; worst leg's steady tracked-point error "
+                         f"{_mm(worst)}; legs flown {len(c_legs)}/{len(LEG_NAMES)}"))
     ni = sm.get("b_no_integral")
     if b and ni:
-        out.append(Claim("the integral action is needed (battery sag, thrust-model error)",
-                         ni.steady_m > 2.0 * b.steady_m and ni.steady_m > 0.02,
-                         f"steady CoM error with the integral {_mm(b.steady_m)}, without {_mm(ni.steady_m)} "
-                         f"(signed z: {_mm(b.steady_z_m)} vs {_mm(ni.steady_z_m)}); needed: > 2x and > 20 mm"))
+        ni_legs = records["b_no_integral"].legs() if records and "b_no_integral" in records else []
+        zs = ", ".join(f"{1e3 * m.steady_z_m:.0f}" for m in ni_legs)
+        out.append(Claim("the integral action is needed: without it the altitude follows the battery (thesis: "
+                         "'especially the altitude ... affected by the discharging of the battery')",
+                         abs(ni.steady_z_m) > 0.02 and abs(ni.steady_z_m) > 2.0 * abs(b.steady_z_m),
+                         f"steady z error with the integral {_mm(b.steady_z_m)}, without {_mm(ni.steady_z_m)} "
+                         f"(per leg without: {zs} mm); steady CoM error {_mm(b.steady_m)} vs {_mm(ni.steady_m)}; "
+                         f"needed: |z| > 20 mm and > 2x"))
     pd_rec = records.get("b_pd") if records else None
     if b and pd_rec is not None:
         pd = sm.get("b_pd")
