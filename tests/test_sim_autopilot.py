@@ -456,7 +456,7 @@ def test_mot_hover_learn_follows_the_hover_demand_outside_manual_throttle() -> N
     without manual throttle, MOT_THST_HOVER follows the throttle demand with a 10 s time constant; ACRO (manual
     throttle) learns nothing, nor does MOT_HOVER_LEARN 0."""
     def fly_guided(params: tuple[tuple[str, float], ...], thrust: float, seconds: float) -> Harness:
-        h = Harness(((("FS_THR_ENABLE", 0),) + params))
+        h = Harness((("FS_THR_ENABLE", 0),) + params)
         h.mode(Mode.GUIDED_NOGPS)
         assert h.arm() == mavlink2.MAV_RESULT_ACCEPTED
         h.state = flying()

@@ -17,8 +17,12 @@ Configurations:
 Every configuration is the same operator session, as a user would fly it: wait for ``ready``, arm (the
 ground station selects ACRO first), take off to 2 m, hold, start the §11.1 trajectory. The vehicle's
 MOT_THST_HOVER was learned with what it carries (docs/simulator.md), and ``link.thrust.hover_mass_kg`` says so
-in every configuration: the oblivious controller (c) therefore commands the thrust for m_q alone, 20 % short,
-and the integral action has to find the difference, which is the thesis's "seen as a disturbance".
+in every configuration: the station's thrust -> throttle map is then the vehicle's true one whatever the
+controller believes, so the oblivious controller (c) commands the thrust for m_q alone (19.5 % short of the
+robot's weight) and its integral action makes up the difference, -g (m / m_q - 1) = -2.4 m/s^2 of its 3 m/s^2 box:
+the thesis's "seen as a disturbance" (ch. 5 lists an imperfectly known mass among the disturbances δ). The
+vehicle compensates the battery's voltage as ArduCopter does (MOT_BAT_VOLT_MAX/MIN, SITL's copter.parm), so the
+sag that is left is the pack's I R drop under load (docs/experiments.md §thesis-11.1).
 
 Command backend: the thesis's RC override in ACRO (ArduCopter's default ACRO, the sim airframe's yaw tune), the
 thesis's heading gain ky = 5 1/s.
