@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -136,12 +137,15 @@ C_SLIGHTLY_WORSE = "(c) is slightly worse than (b), as the thesis saw"
 
 @pytest.mark.slow
 def test_thesis_11_1_full_run_every_claim_holds(tmp_path: Path) -> None:
-    """The full §11.1 (30 s legs, seed 0; ~3 min on 2 cores): every claim holds, (c) included: it flies every leg,
-    converges on its tracked point (steady < 50 mm on every leg) and its RMS CoM error is 1.1-2x (b)'s."""
-    rc, out = _run_cli(["experiment", "thesis-11.1", "--json", "--no-progress", "--out", str(tmp_path)])
-    assert rc == 0, out
-    res = json.loads(out)
-    claims = {cl["claim"]: (cl["holds"], cl["evidence"]) for cl in res["claims"]}
+    """The full §11.1 (30 s legs, seed 0; ~2-3 min on 2 cores): every claim holds, (c) included: it flies every leg,
+    converges on its tracked point (steady < 50 mm on every leg) and its RMS CoM error is 1.1-2x (b)'s. The wall
+    limit per configuration (a hang guard, 110 s by default) is lifted: on a loaded machine a 165 s flight may
+    need more, and the figures do not depend on it (lockstep)."""
+    from groundstation.experiments import thesis_11_1 as e
+
+    p = replace(e.Params(), data_dir=tmp_path, wall_limit_s=900.0)
+    res = e.evaluate(e.fly_all(e.CONFIGURATIONS, p, workers=2), p)
+    claims = {c.text: (c.holds, c.evidence) for c in res.claims}
     assert any(k.startswith(C_SLIGHTLY_WORSE) for k in claims), claims
     assert all(h for h, _ in claims.values()), claims
 
