@@ -18,6 +18,7 @@ from groundstation.sim.config import (
     BatteryConfig,
     GroundEffectConfig,
     MotorConfig,
+    PhysicsConfig,
     ThrustMismatchConfig,
     WindConfig,
 )
@@ -48,6 +49,52 @@ def thrust_curve(actuator_01: float, expo: float) -> float:
     return (1.0 - expo) * actuator_01 + expo * actuator_01 * actuator_01
 
 
+def compensation_ratio(motors: MotorConfig, resting_v: float) -> float:
+    """ArduCopter's settled voltage ratio v = constrain(V, MIN', MAX) / MOT_BAT_VOLT_MAX (``rate_loop``'s filter at
+    rest; MIN' = max(MOT_BAT_VOLT_MIN, 0.6 MAX)); 1 when the compensation is off or has no reading."""
+    vmax = motors.mot_bat_volt_max
+    vmin = max(motors.mot_bat_volt_min, 0.6 * vmax)
+    if vmax <= 0.0 or vmin >= vmax or resting_v < 0.25 * vmin:
+        return 1.0
+    return min(max(resting_v, vmin), vmax) / vmax
+
+
+def hover_demand(motors: MotorConfig, weight_N: float, resting_v: float | None, loaded_v: float | None,
+                 cells: int = 3) -> float:
+    """The steady thrust demand t (ArduCopter's normalised throttle) that holds ``weight_N`` up: the compensation
+    gives the actuator a = inv_curve(t) / v (v = ``compensation_ratio`` of the resting voltage), the rotors make
+    4 T_max curve(a) ``lift_scale``(loaded V / full V); so t = curve(v inv_curve(W / (4 T_max lift_scale))).
+    ``resting_v`` / ``loaded_v`` None: the ideal full supply (``cells`` x 4.2 V, no sag)."""
+    from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
+
+    full = cells * CELL_FULL_V
+    v_rest = full if resting_v is None else resting_v
+    v_load = full if loaded_v is None else loaded_v
+    e = motors.mot_thst_expo
+    a = thrust_to_actuator(weight_N / (4.0 * motors.max_thrust_N * lift_scale(v_load / full, e)), e)
+    return actuator_to_thrust(a * compensation_ratio(motors, v_rest), e)
+
+
+def loaded_voltage_v(cfg: BatteryConfig, v_oc: float, power_W: float) -> float:
+    """The pack's terminal voltage delivering ``power_W`` at open-circuit ``v_oc`` (``battery_step``'s current)."""
+    r = cfg.internal_resistance_ohm
+    return max(v_oc - pack_current_A(v_oc, power_W, r) * r, 0.0)
+
+
+def learned_hover_demand(cfg: PhysicsConfig, mass_kg: float) -> float:
+    """What MOT_HOVER_LEARN converges to for ``mass_kg`` on this vehicle: ``hover_demand`` on the configured battery
+    at its initial charge, loaded by the hover power of that weight (P_hover (m / m_q)^1.5, as ``Battery``), or on
+    the ideal supply when the battery model is off. The compensation takes out the open-circuit voltage; the I R
+    sag under load remains in it (ArduPilot compensates for the resting voltage)."""
+    b = cfg.disturbances.battery
+    w = mass_kg * G_M_S2
+    if not b.enabled:
+        return hover_demand(cfg.motors, w, None, None, b.cells)
+    v_oc = b.cells * cell_ocv_v(b.initial_remaining_01)
+    t = w / hover_weight_N(cfg.airframe.mass_kg)
+    return hover_demand(cfg.motors, w, v_oc, loaded_voltage_v(b, v_oc, b.hover_power_W * t * math.sqrt(t)), b.cells)
+
+
 @jitable
 def lift_scale(voltage_ratio: float, expo: float) -> float:
     """Thrust at a voltage relative to full, same actuator: (1 - e) v + e v^2 (ArduCopter's lift_max model)."""
@@ -65,6 +112,16 @@ def rotor_thrusts_N(max_thrust_N: tuple[float, float, float, float], actuator_01
 
 
 @jitable
+def pack_current_A(v_oc: float, power_W: float, r_ohm: float) -> float:
+    """The current delivering ``power_W`` from a pack at open-circuit ``v_oc`` with internal resistance ``r_ohm``:
+    P = V I with V = V_oc - I R (the smaller root), collapsing to V_oc / 2R beyond the pack's maximum power, A."""
+    if r_ohm > 0.0:
+        disc = v_oc * v_oc - 4.0 * r_ohm * power_W
+        return (v_oc - math.sqrt(disc)) / (2.0 * r_ohm) if disc > 0.0 else v_oc / (2.0 * r_ohm)
+    return power_W / v_oc if v_oc > 0.0 else 0.0
+
+
+@jitable
 def battery_step(soc_01: float, consumed_mAh: float, total_thrust_N: float, dt: float, hover_weight_N: float,
                  hover_power_W: float, cells: float, r_ohm: float, capacity_mAh: float, v_full: float,
                  expo: float) -> tuple[float, float, float, float, float]:
@@ -73,17 +130,18 @@ def battery_step(soc_01: float, consumed_mAh: float, total_thrust_N: float, dt: 
     t = (total_thrust_N if not (0.0 > total_thrust_N) else 0.0) / hover_weight_N
     power_w = hover_power_W * t * math.sqrt(t)
     v_oc = cells * cell_ocv_v(soc_01)
-    # current from P = V I with V = V_oc - I R (the smaller root); collapse to V_oc / 2R beyond the maximum
-    if r_ohm > 0.0:
-        disc = v_oc * v_oc - 4.0 * r_ohm * power_w
-        i = (v_oc - math.sqrt(disc)) / (2.0 * r_ohm) if disc > 0.0 else v_oc / (2.0 * r_ohm)
-    else:
-        i = power_w / v_oc if v_oc > 0.0 else 0.0
+    i = pack_current_A(v_oc, power_w, r_ohm)
     used_mAh = i * dt / 3.6
     soc = soc_01 - used_mAh / capacity_mAh
     v = v_oc - i * r_ohm
     v = v if not (0.0 > v) else 0.0
     return (soc if not (0.0 > soc) else 0.0), i, consumed_mAh + used_mAh, v, lift_scale(v / v_full, expo)
+
+
+@jitable
+def resting_voltage_v(voltage_v: float, current_A: float, r_ohm: float) -> float:
+    """The pack's resting (open-circuit) voltage as ArduPilot's battery monitor estimates it: V + I R, V."""
+    return voltage_v + current_A * r_ohm
 
 
 class Battery:
@@ -113,6 +171,14 @@ class Battery:
         c = self._cfg
         return (self._w_hover, c.hover_power_W, float(c.cells), c.internal_resistance_ohm, c.capacity_mAh,
                 self._v_full, self._expo)
+
+    def resting_voltage_v(self) -> float:
+        """What ArduPilot's battery monitor estimates as the resting voltage (``voltage_resting_estimate``: the
+        voltage with the sag I R removed; its resistance estimate taken as converged to the pack's R): the input of
+        ArduCopter's voltage compensation. The ideal supply (disabled): its full voltage."""
+        if not self._cfg.enabled:
+            return self._v_full
+        return resting_voltage_v(self.voltage_v, self.current_A, self._cfg.internal_resistance_ohm)
 
     def step(self, total_thrust_N: float, dt: float) -> None:
         """Drain the pack for ``dt`` at the rotors' total thrust (``battery_step``); nothing when disabled."""

@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 
 from groundstation.sim import disturbances, equations
-from groundstation.sim.disturbances import battery_step, drag_force_enu, rotor_thrusts_N
+from groundstation.sim.disturbances import battery_step, drag_force_enu, resting_voltage_v, rotor_thrusts_N
 from groundstation.sim.equations import contact_possible, cos_tilt, crash_step, servo_slew, tick_schedule
 from groundstation.sim.jit_ptr import _jit, _numba, jit_available
-from groundstation.sim.rate_loop import acro_update
+from groundstation.sim.rate_loop import S_BATT_V, acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
 F_DT = 0  # physics step, s
@@ -180,6 +180,8 @@ if FREE_FLIGHT_AVAILABLE:
                     f[F_BAT_SOC], f[F_BAT_I], f[F_BAT_MAH], f[F_BAT_V], f[F_SCALE] = battery_step(
                         f[F_BAT_SOC], f[F_BAT_MAH], act[0] + act[1] + act[2] + act[3], dt, f[F_BAT_W], f[F_BAT_P],
                         f[F_BAT_CELLS], f[F_BAT_R], f[F_BAT_CAP], f[F_BAT_VFULL], f[F_BAT_EXPO])
+                    # the next tick's voltage compensation reads the resting voltage (rate_loop.S_BATT_V)
+                    s[S_BATT_V] = resting_voltage_v(f[F_BAT_V], f[F_BAT_I], f[F_BAT_R])
                 # rotor thrust: true curve x battery scale (no ground effect here)
                 ctrl[0], ctrl[1], ctrl[2], ctrl[3] = rotor_thrusts_N(
                     (f[F_TM], f[F_TM + 1], f[F_TM + 2], f[F_TM + 3]), (a0, a1, a2, a3), f[F_EXPO], f[F_SCALE])
