@@ -53,6 +53,12 @@ BLIND_MARGIN_S = 2.0  # blind landing: from the predicted contact to the disarm,
 _FORCE_AFTER_LANDED_S = 0.0  # landed this long before a forced disarm, s ('landed' already needs the thrust
 # below touchdown_thrust_ratio of hover for touchdown_hold_s after the spool-down ramp; GROUND commands 0 since)
 _HOVER_TAU_S = 2.0  # time constant of the hover-thrust average learned while flying, s
+# landing at the take-off height, a hover thrust learned: the reference this far below the CoM (with the vehicle
+# near its height at arming and not moving vertically) is a first contact: the spool-down starts. The landing
+# decision then needs the thrust below touchdown_thrust_ratio of hover for touchdown_hold_s as well, which only a
+# support survives; so the reference need not first run touchdown_height_m (0.12 m) below the CoM (~1 s more), m
+_PRESSED_M = 0.03
+_CAP_RELEASE_M_S = 0.3  # ... the spool-down is released when the vehicle sinks faster than this: not on the ground
 _S = SupervisorState
 _ARMED_STATES = frozenset((_S.ARMED, _S.FLYING, _S.LANDING, _S.LANDED))
 
@@ -528,11 +534,17 @@ class Supervisor:
         # there dropped it (1.2 m/s at impact in 2 of 8 seeded lab landings). From the first such contact the thrust
         # is capped by a ramp to zero (``thrust_cap_acc_m_s2``): on the ground the thrust falls below the ratio
         # within ~0.2 s; floating, the vehicle settles onto the ground as the cap falls.
+        # Without a learned hover thrust (no thrust condition, no cap) the reference must be touchdown_height_m
+        # below the CoM; with one, _PRESSED_M: the thrust condition and the spool-down prove the support.
         cfg, h = self._cfg, self._hover_acc_m_s2
+        vz = inp.com_v_m_s[2]
         near = inp.com_p_m[2] - self._z_ground_m < cfg.touchdown_height_m
-        contact = near and abs(inp.com_v_m_s[2]) < 0.15 and inp.ref_below_m > cfg.touchdown_height_m
-        if not near:
-            self._contact_t0_s = None  # rose away (or not down yet): no cap
+        pressed_m = _PRESSED_M if h > 0.0 else cfg.touchdown_height_m
+        contact = near and abs(vz) < 0.15 and inp.ref_below_m > pressed_m
+        if not near or vz < -_CAP_RELEASE_M_S:
+            # rose away (or not down yet), or sinking under the cap (it was in the air: at the take-off height beside
+            # the table it took off from): no cap, the controller catches it
+            self._contact_t0_s = None
         elif contact and h > 0.0 and self._contact_t0_s is None:
             self._contact_t0_s = inp.t_s
             self._event(EventLevel.INFO, f"ground contact: thrust ramping down over {cfg.touchdown_spool_s:.1f} s")
