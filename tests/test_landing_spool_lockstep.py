@@ -28,18 +28,25 @@ def test_floor_landing_in_turbulence_is_on_the_floor_at_the_disarm(seed: int) ->
             assert out.ok, out
             down_m_s = [0.0]
             events: dict[str, None] = {}
+            contact_t: list[float] = []  # sim time of the first ground contact (the fake's physics)
 
             def watch(s: Snapshot) -> None:
                 tr = rig.truth()
                 events.update(dict.fromkeys(e.text for e in s.events))
                 if tr is not None and tr.p_enu_m[2] < 0.30:
                     down_m_s[0] = max(down_m_s[0], -tr.v_enu_m_s[2])
+                if tr is not None and tr.on_ground and not contact_t:
+                    contact_t.append(s.t_s)
 
             landed = await rig.run_until(lambda s: s.supervisor.state is not SupervisorState.LANDING, 30.0,
                                          on_snapshot=watch)
             assert landed and rig.snap().supervisor.state in (SupervisorState.LANDED, SupervisorState.READY)
             at_decision = rig.truth()
-            assert at_decision is not None
+            assert at_decision is not None and contact_t
+            # contact -> landed: 0.64 / 1.00 s (seeds 2 / 6); 1.94 / 2.40 s when the reference had to run 12 cm below
+            # the CoM first (issue 14: touchdown -> disarmed <= 2 s on ArduCopter SITL)
+            contact_to_landed_s = rig.snap().t_s - contact_t[0]
+            assert contact_to_landed_s < 1.5, f"landed {contact_to_landed_s:.2f} s after the ground contact"
             await rig.run_until(lambda s: False, 2.0, on_snapshot=watch)
             rest = rig.truth()
             assert rest is not None and rest.on_ground and not rest.crashed and not rig.snap().link.armed
@@ -48,6 +55,6 @@ def test_floor_landing_in_turbulence_is_on_the_floor_at_the_disarm(seed: int) ->
             assert down_m_s[0] < 0.5, f"{down_m_s[0]:.2f} m/s down near the floor"
             assert any("ground contact" in e for e in events), list(events)[-5:]
             print(f"\nseed {seed}: drop after the decision {drop_m * 100:.1f} cm, max down speed below 0.3 m "
-                  f"{down_m_s[0]:.2f} m/s")
+                  f"{down_m_s[0]:.2f} m/s, contact -> landed {contact_to_landed_s:.2f} s")
 
     asyncio.run(asyncio.wait_for(body(), 120.0))

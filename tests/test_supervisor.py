@@ -476,6 +476,65 @@ def test_touchdown_at_the_take_off_height_spools_the_thrust_down_before_landed()
     assert sum("ground contact" in x for x in texts) == 1, texts
 
 
+def test_a_touchdown_at_the_take_off_height_needs_only_a_3_cm_press_once_a_hover_thrust_is_learned() -> None:
+    """On the floor at the take-off height with the landing's first leg ending 4 cm below the CoM: the spool-down
+    starts there and ``landed`` follows 0.225 s + touchdown_hold_s later. Before, the reference had to run
+    touchdown_height_m (12 cm) below the CoM first: ~1 s more after the contact, and never with this reference
+    (issue 14: touchdown -> disarmed <= 2 s on ArduCopter SITL)."""
+    cfg = SafetySettings()
+    sup = Supervisor(cfg)
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    sup.on_land(t)
+    actions: list[ActionKind] = []
+    thrust, n = 9.5, 0
+    while sup.state is S.LANDING and n < int(3.0 / DT):
+        t, n = t + DT, n + 1
+        actions += [a.kind for a in sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1),
+                                                      ref_below_m=0.04, thrust_acc_m_s2=thrust)).actions]
+        thrust = min(9.5, sup.thrust_cap_acc_m_s2)
+    assert sup.state is S.LANDED and actions == [ActionKind.DISARM]
+    assert n * DT <= 0.225 + cfg.touchdown_hold_s + 4 * DT, n * DT  # (the first tick starts the ramp; DT steps)
+
+
+def test_no_press_is_a_touchdown_without_a_learned_hover_thrust() -> None:
+    """Nothing learned: no thrust condition and no spool-down to prove the support, so the 12 cm press stays."""
+    sup = Supervisor(SafetySettings())
+    t = flying(sup)
+    sup.on_land(t)
+    for k in range(100):
+        sup.update(inputs(t + k * DT, vehicle_armed=True, com_p_m=(0.0, 0.0, 0.1), ref_below_m=0.1))
+    assert sup.state is S.LANDING
+
+
+def test_a_spool_down_started_in_the_air_at_the_take_off_height_lets_go() -> None:
+    """Took off from a table, flown beside it and landing: the second leg starts from rest 5 cm below the table's
+    height, the vehicle still there for a moment with its reference 4 cm below: a 'contact' at the take-off
+    height (nothing below it but the floor, 0.75 m down). The spool-down starts, the vehicle sinks, and once
+    faster than 0.3 m/s the cap is released and the controller catches it: never 'landed' in the air, never a
+    free fall (a point mass under the loop's thrust: the controller's PD on the reference, capped)."""
+    sup = Supervisor(SafetySettings())
+    t = _fly_and_learn_hover(sup, flying(sup), hover=9.6)
+    sup.on_land(t)
+    z, vz, ref = 0.1, 0.0, 0.06  # CoM at the take-off height (0.1), the reference 4 cm below, descending
+    states, released, v_min = set(), False, 0.0
+    for _ in range(int(3.0 / DT)):
+        t += DT
+        ref = max(-0.65, ref - 0.05 * DT)
+        want = 9.6 + 6.0 * (ref - z) - 4.0 * vz
+        d = sup.update(inputs(t, vehicle_armed=True, com_p_m=(0.0, 0.0, z), com_v_m_s=(0.0, 0.0, vz),
+                              ref_below_m=z - ref, thrust_acc_m_s2=want))
+        assert ActionKind.DISARM not in [a.kind for a in d.actions]
+        cap = sup.thrust_cap_acc_m_s2
+        released |= cap == math.inf and v_min < -0.3
+        vz += (min(want, cap) - 9.6) * DT
+        z += vz * DT
+        v_min = min(v_min, vz)
+        states.add(sup.state)
+    assert states == {S.LANDING}
+    assert released, "the spool-down was never released"
+    assert v_min > -0.6, f"fell at {-v_min:.2f} m/s"
+
+
 def test_held_up_at_near_hover_thrust_at_the_take_off_height_is_not_a_touchdown() -> None:
     """Floating still in ground effect 10 cm up at 97 % of hover, the reference below: not landed (cutting the
     motors there dropped the vehicle 10 cm). Only once the commanded thrust falls (the loop's cap) is it."""
