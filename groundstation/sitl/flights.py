@@ -311,7 +311,26 @@ def _hover_then(f: Flight, hover_s: float = 15.0) -> tuple[float, tuple[float, f
     return time.monotonic(), last.p_enu_m
 
 
+def _failsafe_trace(f: Flight, t: float, step_s: float = 0.25) -> list[list[float]]:
+    """The ground truth after ``t`` every ``step_s``: [t - t_kill, x, y, z, vx, vy, vz, tilt_deg, mode] (what drives a
+    failsafe's drift: the velocity at the failsafe, the tilt it then flies, the time until touchdown)."""
+    rows: list[list[float]] = []
+    nxt = t
+    for s in f.truth():
+        if s.t_s < nxt:
+            continue
+        nxt = s.t_s + step_s
+        w, x, y, z = s.q_wxyz
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+        rows.append([round(s.t_s - t, 3), *(round(c, 4) for c in s.p_enu_m), *(round(c, 4) for c in s.v_enu_m_s),
+                     round(tilt, 2), float(s.mode)])
+        if not s.armed:
+            break
+    return rows
+
+
 def _score_failsafe(f: Flight, t: float, p0: tuple[float, float, float], prefix: str = "") -> None:
+    f.r[prefix + "trace"] = _failsafe_trace(f, t)
     td = f.touchdown(t)
     f.metrics[prefix + "disarmed_after_s"] = _armed_truth_after(f, t) - t
     if td is None:
