@@ -331,6 +331,10 @@ def _failsafe_trace(f: Flight, t: float, step_s: float = 0.25) -> list[list[floa
 
 def _score_failsafe(f: Flight, t: float, p0: tuple[float, float, float], prefix: str = "") -> None:
     f.r[prefix + "trace"] = _failsafe_trace(f, t)
+    after = [s for s in f.truth() if s.t_s >= t]
+    if after:  # the vehicle's own failsafe: its first mode change (heartbeats at 10 Hz on the bridge's channel)
+        f.metrics[prefix + "mode_change_after_s"] = next((s.t_s - t for s in after if s.mode != after[0].mode),
+                                                         math.inf)
     td = f.touchdown(t)
     f.metrics[prefix + "disarmed_after_s"] = _armed_truth_after(f, t) - t
     if td is None:
