@@ -12,7 +12,7 @@ GOOD = {
     "RC2_MIN": 1100, "RC2_MAX": 1900, "RC2_TRIM": 1500, "RC2_DZ": 20,
     "RC4_MIN": 1100, "RC4_MAX": 1900, "RC4_TRIM": 1500, "RC4_DZ": 20,
     "RC3_MIN": 1100, "RC3_MAX": 1900, "RC3_DZ": 30,
-    "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0,
+    "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0, "RC_FS_TIMEOUT": 0.2,
 }
 
 
@@ -117,16 +117,34 @@ def test_station_death_failsafes_are_required() -> None:
     for backend in CommandBackendKind:
         cfg = LinkConfig(backend=backend)
         assert {"FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE"} <= set(preflight_param_names(cfg))
-    # ArduCopter's defaults: GCS failsafe off, 5 s, continue in ACRO on GCS failsafe (16), radio failsafe RTL
-    defaults = {**GOOD, "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_OPTIONS": 16.0, "FS_THR_ENABLE": 1.0}
+    # ArduCopter's defaults: GCS failsafe off, 5 s, continue in ACRO on GCS failsafe (16), radio failsafe RTL, 1 s
+    defaults = {**GOOD, "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_OPTIONS": 16.0, "FS_THR_ENABLE": 1.0,
+                "RC_FS_TIMEOUT": 1.0}
     r = check_params(defaults, LinkConfig())
     assert not r.ok
-    assert dict(r.fixes()) == {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0}
+    assert dict(r.fixes()) == {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0,
+                               "RC_FS_TIMEOUT": 0.2}
     assert {i.name for i in r.issues if i.severity is Severity.ERROR} == {"FS_GCS_ENABLE", "FS_GCS_TIMEOUT",
-                                                                          "FS_OPTIONS"}
+                                                                          "FS_OPTIONS", "RC_FS_TIMEOUT"}
     assert check_params({**GOOD, "FS_OPTIONS": 17.0}, LinkConfig()).fixes() == (("FS_OPTIONS", 1.0),)
     assert not check_params({**GOOD, "FS_THR_ENABLE": 0.0}, LinkConfig()).ok
     assert check_params({**GOOD, "FS_THR_ENABLE": 1.0}, LinkConfig()).ok  # RTL fails indoors, then lands: a warning
+
+
+def test_a_short_radio_failsafe_is_required_with_the_rc_backend() -> None:
+    """Without a receiver ArduCopter's radio failsafe comes RC_FS_TIMEOUT after the station's last override (its
+    default, 1 s: 0.26 m/s picked up in SITL before LAND, 0.42-1.34 m drift); the preflight requires it short, says
+    how to fix it, and reads it only where it matters (the attitude-target backend sends no overrides)."""
+    r = check_params({**GOOD, "RC_FS_TIMEOUT": 1.0}, LinkConfig())
+    assert not r.ok
+    (issue,) = r.issues
+    assert issue.name == "RC_FS_TIMEOUT" and issue.fix == 0.2 and "link.fix_params=true sets RC_FS_TIMEOUT=0.2" \
+        in issue.message
+    assert check_params({**GOOD, "RC_FS_TIMEOUT": 0.5}, LinkConfig(rc_failsafe_timeout_s=0.5)).ok
+    att = LinkConfig(backend=CommandBackendKind.ATTITUDE_TARGET)
+    assert "RC_FS_TIMEOUT" not in preflight_param_names(att)
+    assert "RC_FS_TIMEOUT" not in preflight_param_names(LinkConfig(station_failsafe_required=False))
+    assert "RC_FS_TIMEOUT" not in names(check_params({**GOOD, "RC_FS_TIMEOUT": 1.0, "GUID_OPTIONS": 8.0}, att))
 
 
 def test_gcs_failsafe_must_end_before_the_overrides() -> None:

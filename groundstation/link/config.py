@@ -250,6 +250,13 @@ class LinkConfig(_Frozen):
                                           "RC_OVERRIDE_TIME (ArduCopter checks it at 3 Hz): its LAND then clears the "
                                           "overrides before a receiver's low throttle could take over (docs/"
                                           "reliability.md §Station death)")
+    rc_failsafe_timeout_s: float = Field(0.2, ge=0.1, le=1.0, description="RC_FS_TIMEOUT the preflight requires at "
+                                         "most with the RC backend (and sets when fixing), s: without a receiver the "
+                                         "station's overrides are ArduCopter's only RC input, so a dead station's "
+                                         "last sticks are flown that long before the radio failsafe lands the "
+                                         "vehicle (ArduCopter's default, 1 s: 0.26 m/s picked up in SITL; 0.2 s: "
+                                         "0.01-0.03 m/s). ArduCopter's minimum is 0.1 s (docs/reliability.md "
+                                         "§Station death)")
     station_failsafe_required: bool = Field(True, description="preflight: require the vehicle's failsafes that "
                                             "land it when the station dies (FS_GCS_*, FS_OPTIONS, FS_THR_ENABLE, "
                                             "docs/reliability.md §Station death); False only for the lockstep fake "

@@ -70,6 +70,8 @@ def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
     if cfg.backend is CommandBackendKind.RC_OVERRIDE:
         names += ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "RC_OVERRIDE_TIME",
                   "ACRO_THR_MID"]
+        if cfg.station_failsafe_required:
+            names.append("RC_FS_TIMEOUT")
         ch = cfg.channels
         for n in (ch.roll, ch.pitch, ch.yaw):
             names += [f"RC{n}_MIN", f"RC{n}_MAX", f"RC{n}_TRIM", f"RC{n}_DZ"]
@@ -193,7 +195,8 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
     (docs/reliability.md §Station death): ArduCopter's GCS failsafe set to LAND, soon (``FS_GCS_TIMEOUT`` at most
     ``link.gcs_failsafe_timeout_s``; with the RC backend it fires before RC_OVERRIDE_TIME ends and clears the
     overrides, so a receiver's throttle-low sticks never fly), not continued in ACRO (FS_OPTIONS bit 4, set by
-    default) nor in Guided; and the radio failsafe (no receiver: ~1 s after the overrides stop) lands too."""
+    default) nor in Guided; and the radio failsafe lands too: without a receiver (RC backend) it comes
+    ``RC_FS_TIMEOUT`` (at most ``link.rc_failsafe_timeout_s``) after the last override, before the GCS failsafe."""
     v = get("FS_GCS_ENABLE")
     if v is not None and v != FS_GCS_LAND:
         issues.append(ParamIssue("FS_GCS_ENABLE", v, Severity.ERROR, f"{v:g}: a dead station must leave a vehicle "
@@ -209,6 +212,17 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
         issues.append(ParamIssue("FS_OPTIONS", v, Severity.ERROR, f"{int(v)}: bit 4 (continue in pilot modes such "
                                  "as ACRO on GCS failsafe) or bit 2 (continue in Guided on RC failsafe) keeps a "
                                  "dead station's vehicle flying", fix=float(int(v) & ~_FS_OPTIONS_BAD)))
+    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        # without a receiver the overrides are the only RC input: ArduCopter's radio failsafe comes RC_FS_TIMEOUT
+        # after the last one (it keeps the last sticks until then, and the GCS failsafe comes later); with one, the
+        # receiver's frames keep it off and the GCS failsafe lands the vehicle
+        v = get("RC_FS_TIMEOUT")
+        if v is not None and not 0.0 < v <= cfg.rc_failsafe_timeout_s + 1e-6:
+            issues.append(ParamIssue("RC_FS_TIMEOUT", v, Severity.ERROR, f"{v:g} s: without a receiver a dead "
+                                     "station's last sticks are flown that long (the vehicle picks up speed it "
+                                     "cannot brake without a position); at most "
+                                     f"{cfg.rc_failsafe_timeout_s:g} s (link.rc_failsafe_timeout_s)",
+                                     fix=cfg.rc_failsafe_timeout_s))
     v = get("FS_THR_ENABLE")
     if v is not None and v == 0.0:
         issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.ERROR, "0: no radio failsafe (without a receiver "
