@@ -347,7 +347,7 @@ def test_gcs_heartbeat_follows_the_injected_clock() -> None:
 
     async def body() -> None:
         # with the station-death failsafes required the heartbeat comes every link.gcs_failsafe_timeout_s / 4
-        assert make_link(port)._hb_period_s == 0.125
+        assert make_link(port)._hb_period_s == 0.075
         with FakeAutopilot(port) as ap:
             link = make_link(port, clock, station_failsafe_required=False)  # heartbeat_period_s (1 s) as it is
             async with started(link):

@@ -12,7 +12,7 @@ GOOD = {
     "RC2_MIN": 1100, "RC2_MAX": 1900, "RC2_TRIM": 1500, "RC2_DZ": 20,
     "RC4_MIN": 1100, "RC4_MAX": 1900, "RC4_TRIM": 1500, "RC4_DZ": 20,
     "RC3_MIN": 1100, "RC3_MAX": 1900, "RC3_DZ": 30,
-    "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0, "RC_FS_TIMEOUT": 0.2,
+    "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.3, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0, "RC_FS_TIMEOUT": 0.2,
 }
 
 
@@ -122,7 +122,7 @@ def test_station_death_failsafes_are_required() -> None:
                 "RC_FS_TIMEOUT": 1.0}
     r = check_params(defaults, LinkConfig())
     assert not r.ok
-    assert dict(r.fixes()) == {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.5, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0,
+    assert dict(r.fixes()) == {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.3, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0,
                                "RC_FS_TIMEOUT": 0.2}
     assert {i.name for i in r.issues if i.severity is Severity.ERROR} == {"FS_GCS_ENABLE", "FS_GCS_TIMEOUT",
                                                                           "FS_OPTIONS", "RC_FS_TIMEOUT"}

@@ -271,7 +271,7 @@ class MavlinkLink:
         self._min_cmd_period_s = 1.0 / cfg.command_rate_max_hz if cfg.command_rate_max_hz > 0.0 else 0.0
         self._target_sys, self._target_comp = cfg.target_system, cfg.target_component
         self._loss_timeout_s = cfg.link_loss_timeout_s
-        # ArduCopter's GCS failsafe (FS_GCS_TIMEOUT, link.gcs_failsafe_timeout_s: 0.5 s) counts the GCS's heartbeats
+        # ArduCopter's GCS failsafe (FS_GCS_TIMEOUT, link.gcs_failsafe_timeout_s: 0.3 s) counts the GCS's heartbeats
         # (and, SITL shows, its RC overrides; not SET_ATTITUDE_TARGET): the heartbeat comes 4 times within it
         self._hb_period_s = (min(cfg.heartbeat_period_s, cfg.gcs_failsafe_timeout_s / 4.0)
                              if cfg.station_failsafe_required else cfg.heartbeat_period_s)
