@@ -79,9 +79,10 @@ def test_flight_arm_takeoff_hover_circle_land_disarmed(flights: dict[str, Future
     # (targets 3 mm and 1 cm; measured 9-23 mm and 2.4-2.8 cm on a machine at load 20-30: bench figures, not gates)
     assert m(r, "hover_rms_m") <= 0.05
     assert m(r, "circle_rms_m") <= 0.06
-    # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; now 2.7-3.1 s, the
-    # station's own touchdown detection taking most of it), and 'landed' is never shown with the vehicle armed after
-    assert m(r, "touchdown_to_disarmed_s") <= 5.0
+    # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; then 2.7-3.1 s, the
+    # reference having to run 12 cm below the CoM first; now 1.39-1.47 s: the spool-down starts at a 3 cm press), and
+    # 'landed' is never shown with the vehicle armed after
+    assert m(r, "touchdown_to_disarmed_s") <= 2.0
     assert r["armed_after_landing"] is False and r["state_after_landing"] in ("ready", "connected")
     assert m(r, "touchdown_speed_m_s") <= 0.7
     # Ctrl-C on the ground: exits cleanly
@@ -91,8 +92,9 @@ def test_flight_arm_takeoff_hover_circle_land_disarmed(flights: dict[str, Future
 def test_ctrl_c_in_flight_lands_and_disarms(flights: dict[str, Future[dict[str, Any]]]) -> None:
     """Issue problem 2: on Ctrl-C the GUIDED_NOGPS station retried disarm 20 times a second for ever."""
     r = result(flights, "ctrl_c_att")
-    assert m(r, "ctrl_c_to_disarmed_s") <= 10.0
-    assert m(r, "ctrl_c_to_exit_s") < math.inf
+    assert m(r, "ctrl_c_to_disarmed_s") <= 10.0  # measured 6.2 s (7.5-7.6 s before the faster touchdown)
+    # and the station exits soon after (measured 1.5-2.6 s after the disarm: the heartbeat saying so, the shutdown)
+    assert m(r, "ctrl_c_to_exit_s") - m(r, "ctrl_c_to_disarmed_s") <= 5.0
     assert m(r, "touchdown_speed_m_s") <= 0.7
 
 
@@ -114,14 +116,18 @@ def test_server_process_killed_the_loop_process_lands(flights: dict[str, Future[
 def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[dict[str, Any]]],
                                                    receiver: str) -> None:
     """Issue problem 6: with a receiver it flew the stale rates for 3 s (1.9 m) then dropped at 4.2 m/s; without
-    one it drifted 1.1 m. The preflight now requires (and fix_params sets) the GCS failsafe to LAND within 0.5 s,
-    before RC_OVERRIDE_TIME (1 s) ends."""
+    one it drifted 1.1 m. The preflight now requires (and fix_params sets) the GCS failsafe to LAND within 0.3 s
+    (FS_GCS_TIMEOUT), before RC_OVERRIDE_TIME (1 s) ends, and the radio failsafe 0.2 s (RC_FS_TIMEOUT) after the
+    last override: without a receiver that is what lands it."""
     r = result(flights, f"station_killed_{receiver}")
     assert m(r, "touchdown_speed_m_s") <= 0.7
     assert m(r, "disarmed_after_s") < 40.0
-    # target 0.5 m, not met: measured 0.56-1.35 m without a receiver, 0.34-1.99 m with one. The velocity picked up
-    # while the stale rates were flown (0.5-0.85 s; up to 0.37 m/s, depending on the last command) is not braked:
-    # LAND has no horizontal hold without a position (docs/reliability.md §Station death). Gate: inside the fence
+    # LAND after the kill: with a receiver the GCS failsafe (0.3 s + ArduCopter's 3.3 Hz check; 0.76-0.77 s with
+    # FS_GCS_TIMEOUT 0.5), without one the radio failsafe (0.19-0.27 s; 0.77 s with RC_FS_TIMEOUT 1)
+    assert m(r, "mode_change_after_s") <= (0.75 if receiver == "rx" else 0.5)
+    # drift: target 0.5 m, not met (docs/reliability.md §Station death): LAND has no horizontal hold without a
+    # position; it coasts on what the stale commands put on it and drifts on ArduCopter's own level error (~0.2 deg,
+    # 0.03-0.04 m/s^2) through its 4 s failsafe pause and the descent. Gate: inside the fence
     assert m(r, "drift_m") <= 2.5
 
 

@@ -333,8 +333,10 @@ def _score_failsafe(f: Flight, t: float, p0: tuple[float, float, float], prefix:
     f.r[prefix + "trace"] = _failsafe_trace(f, t)
     after = [s for s in f.truth() if s.t_s >= t]
     if after:  # the vehicle's own failsafe: its first mode change (heartbeats at 10 Hz on the bridge's channel)
-        f.metrics[prefix + "mode_change_after_s"] = next((s.t_s - t for s in after if s.mode != after[0].mode),
-                                                         math.inf)
+        changed = next((s for s in after if s.mode != after[0].mode), None)
+        f.metrics[prefix + "mode_change_after_s"] = changed.t_s - t if changed is not None else math.inf
+        if changed is not None:  # the horizontal speed it then has: what the stale commands put on it
+            f.metrics[prefix + "speed_at_mode_change_m_s"] = math.hypot(*changed.v_enu_m_s[:2])
     td = f.touchdown(t)
     f.metrics[prefix + "disarmed_after_s"] = _armed_truth_after(f, t) - t
     if td is None:
