@@ -183,6 +183,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("FS_THR_VALUE", 975, 910, 1100, P_INT16),
     ParamDef("FS_GCS_ENABLE", 0, 0, 7, P_INT8),
     ParamDef("FS_GCS_TIMEOUT", 5.0, 0.1, 120.0),  # ArduCopter documents 2..120 but takes less (SITL: 0.5 works)
+    # read and set by the station's preflight (RC backend, docs/reliability.md §Station death); NOT modelled yet:
+    # ArduCopter's radio failsafe comes RC_FS_TIMEOUT after the last RC input (overrides included), the fake's
+    # RC_OVERRIDE_TIME after the last override
+    ParamDef("RC_FS_TIMEOUT", 1.0, 0.1, 10.0),
     ParamDef("FS_CRASH_CHECK", 1, 0, 2, P_INT8),
     ParamDef("DISARM_DELAY", 10, 0, 127, P_INT8),
     ParamDef("ARMING_CHECK", 1, 0, 1048575, P_INT32),
