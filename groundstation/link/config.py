@@ -246,11 +246,11 @@ class LinkConfig(_Frozen):
                                       "most (and sets when fixing), s: a dead station's last sticks are flown that "
                                       "long (with a receiver: then its throttle-low sticks)")
     gcs_failsafe_timeout_s: float = Field(0.3, gt=0.0, le=5.0, description="FS_GCS_TIMEOUT the preflight requires "
-                                          "at most (and sets when fixing), s (0.3: ArduCopter SITL lands 0.48-0.52 "
+                                          "at most (and sets when fixing), s (0.3: ArduCopter SITL lands 0.36-0.57 "
                                           "s after a station death, 0.76-0.77 s with 0.5); with the RC backend it "
-                                          "must end before RC_OVERRIDE_TIME (ArduCopter checks it at 3 Hz): its LAND then clears the "
-                                          "overrides before a receiver's low throttle could take over (docs/"
-                                          "reliability.md §Station death)")
+                                          "must end before RC_OVERRIDE_TIME (ArduCopter checks it at 3 Hz): its "
+                                          "LAND then clears the overrides before a receiver's low throttle could "
+                                          "take over (docs/reliability.md §Station death)")
     rc_failsafe_timeout_s: float = Field(0.2, ge=0.1, le=1.0, description="RC_FS_TIMEOUT the preflight requires at "
                                          "most with the RC backend (and sets when fixing), s: without a receiver the "
                                          "station's overrides are ArduCopter's only RC input, so a dead station's "
