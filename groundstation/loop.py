@@ -98,7 +98,7 @@ from groundstation.tasks import (
 
 log = logging.getLogger(__name__)
 # the landing reference ends this far below the take-off height (or at the floor): at rest on the ground the vehicle
-# is then pressed, its reference > touchdown_height_m below it, which the land detector requires (m)
+# is then pressed, its reference well below it, which the land detector requires (m; Supervisor._check_touchdown)
 LAND_PRESS_M = 0.2
 LIFTOFF_LAG_M = 0.15  # take-off, CoM still in the ground band: the reference leads it by this at most, m
 LIFTOFF_CREEP_M = 0.01  # ... CoM this far up the band and rising faster than LIFTOFF_CREEP_M_S: creeping, m
