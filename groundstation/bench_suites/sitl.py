@@ -16,7 +16,9 @@ Figures (``<backend>``: ``rc`` for RC override in ACRO, ``att`` for attitude tar
   machine, ended it);
 * ``sitl_station_killed_touchdown_m_s`` / ``sitl_station_killed_drift_m`` with ``_receiver`` / ``_no_receiver``:
   the whole station killed (SIGKILL) in a 1 m hover, RC backend: impact speed, horizontal distance from the kill
-  to the touchdown;
+  to the touchdown; ``sitl_station_killed_failsafe_after_s_*``: the kill to the vehicle's own failsafe (its mode
+  change to LAND), ``sitl_station_killed_failsafe_speed_m_s_*``: its horizontal speed then (what the stale
+  commands put on it; docs/reliability.md §Station death);
 * ``sitl_loadavg``: the 1-minute load average at the end (the flights are real time: a loaded machine shows).
 
 Without the SITL binary or a network namespace the suite reports ``sitl_skipped`` (the reason) and no figures.
@@ -68,6 +70,8 @@ def run_bench(quick: bool) -> dict[str, Any]:
     for r, suffix in ((results[2], "receiver"), (results[3], "no_receiver")):
         out[f"sitl_station_killed_touchdown_m_s_{suffix}"] = _num(r, "touchdown_speed_m_s")
         out[f"sitl_station_killed_drift_m_{suffix}"] = _num(r, "drift_m")
+        out[f"sitl_station_killed_failsafe_after_s_{suffix}"] = _num(r, "mode_change_after_s")
+        out[f"sitl_station_killed_failsafe_speed_m_s_{suffix}"] = _num(r, "speed_at_mode_change_m_s")
     if not quick:
         out["sitl_rc_thesis_11_1_rms_m"] = _num(results[4], "thesis_11_1_rms_m")
         out["sitl_rc_thesis_11_1_flown_s"] = _num(results[4], "thesis_11_1_flown_s")  # 150: all of it
