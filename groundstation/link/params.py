@@ -60,7 +60,11 @@ FS_THR_LAND = 3.0  # FS_THR_ENABLE: always Land
 FS_OPTIONS_CONTINUE_GUIDED_RC = 1 << 2  # FS_OPTIONS bit 2: continue in Guided on RC failsafe
 FS_OPTIONS_CONTINUE_PILOT_GCS = 1 << 4  # bit 4 (default 16): continue in pilot modes (ACRO) on GCS failsafe
 _FS_OPTIONS_BAD = FS_OPTIONS_CONTINUE_GUIDED_RC | FS_OPTIONS_CONTINUE_PILOT_GCS
-STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE")
+STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE", "EK3_GYRO_P_NSE")
+# EK3_GYRO_P_NSE at least this (ArduCopter's default 0.015): a dead station's vehicle lands in LAND on ArduCopter's
+# own level, its EKF attitude, which without position aiding lags the gyro drift (SITL: 0.35-0.5 deg off, 0.67-0.80
+# m of drift without a receiver; with 0.05: 0.22 deg, 0.40-0.49 m; docs/reliability.md §Station death)
+EK3_GYRO_P_NSE_MIN = 0.05
 
 
 def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
@@ -223,6 +227,12 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
                                      "cannot brake without a position); at most "
                                      f"{cfg.rc_failsafe_timeout_s:g} s (link.rc_failsafe_timeout_s)",
                                      fix=cfg.rc_failsafe_timeout_s))
+    v = get("EK3_GYRO_P_NSE")
+    if v is not None and not v >= EK3_GYRO_P_NSE_MIN - 1e-9:
+        issues.append(ParamIssue("EK3_GYRO_P_NSE", v, Severity.WARNING, f"{v:g}: after a station death ArduCopter "
+                                 "lands on its own level, and without a position its EKF tilt lags the gyro drift "
+                                 f"(the vehicle drifts on the error); {EK3_GYRO_P_NSE_MIN:g} halves it (not for an EKF "
+                                 "with a position source, tuned for it)", fix=EK3_GYRO_P_NSE_MIN))
     v = get("FS_THR_ENABLE")
     if v is not None and v == 0.0:
         issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.ERROR, "0: no radio failsafe (without a receiver "
