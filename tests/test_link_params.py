@@ -13,7 +13,7 @@ GOOD = {
     "RC4_MIN": 1100, "RC4_MAX": 1900, "RC4_TRIM": 1500, "RC4_DZ": 20,
     "RC3_MIN": 1100, "RC3_MAX": 1900, "RC3_DZ": 30,
     "FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": 0.3, "FS_OPTIONS": 0.0, "FS_THR_ENABLE": 3.0, "RC_FS_TIMEOUT": 0.2,
-    "EK3_GYRO_P_NSE": 0.05,
+    "EK3_GYRO_P_NSE": 0.05, "EK3_NOAID_M_NSE": 0.5,
 }
 
 
@@ -148,18 +148,19 @@ def test_a_short_radio_failsafe_is_required_with_the_rc_backend() -> None:
     assert "RC_FS_TIMEOUT" not in names(check_params({**GOOD, "RC_FS_TIMEOUT": 1.0, "GUID_OPTIONS": 8.0}, att))
 
 
-def test_the_ekf_gyro_noise_that_halves_a_dead_stations_drift_is_recommended_with_a_fix() -> None:
-    """ArduCopter's LAND without a position flies its EKF's level; with EK3_GYRO_P_NSE at its default (0.015) that
-    lagged SITL's gyro drift by 0.35-0.5 deg (0.67-0.80 m of drift without a receiver), with 0.05 by 0.22 deg
-    (0.40-0.49 m). A warning (flyable: the vehicle still lands), written by fix_params, for both backends."""
+def test_the_ekf_settings_that_cut_a_dead_stations_drift_are_recommended_with_a_fix() -> None:
+    """ArduCopter's LAND without a position flies its EKF's level; with EK3_GYRO_P_NSE and EK3_NOAID_M_NSE at their
+    defaults (0.015, 10 m) that lagged SITL's gyro drift by 0.39-0.41 deg (0.67-0.80 m of drift without a
+    receiver); with 0.05 by 0.21-0.25 deg, with 0.5 m as well by 0.10 deg (0.26 m). Warnings (flyable: the vehicle
+    still lands), written by fix_params, for both backends."""
     for backend in CommandBackendKind:
         cfg = LinkConfig(backend=backend)
         assert "EK3_GYRO_P_NSE" in preflight_param_names(cfg)
         extra = {"GUID_OPTIONS": 8.0} if backend is CommandBackendKind.ATTITUDE_TARGET else {}
-        r = check_params({**GOOD, **extra, "EK3_GYRO_P_NSE": 0.015}, cfg)
-        assert r.ok and r.fixes() == (("EK3_GYRO_P_NSE", 0.05),)
-        (issue,) = r.issues
-        assert issue.severity is Severity.WARNING
+        assert "EK3_NOAID_M_NSE" in preflight_param_names(cfg)
+        r = check_params({**GOOD, **extra, "EK3_GYRO_P_NSE": 0.015, "EK3_NOAID_M_NSE": 10.0}, cfg)
+        assert r.ok and r.fixes() == (("EK3_GYRO_P_NSE", 0.05), ("EK3_NOAID_M_NSE", 0.5))
+        assert {i.severity for i in r.issues} == {Severity.WARNING}
     assert check_params({**GOOD, "EK3_GYRO_P_NSE": 0.08}, LinkConfig()).issues == ()
 
 

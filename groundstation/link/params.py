@@ -60,11 +60,16 @@ FS_THR_LAND = 3.0  # FS_THR_ENABLE: always Land
 FS_OPTIONS_CONTINUE_GUIDED_RC = 1 << 2  # FS_OPTIONS bit 2: continue in Guided on RC failsafe
 FS_OPTIONS_CONTINUE_PILOT_GCS = 1 << 4  # bit 4 (default 16): continue in pilot modes (ACRO) on GCS failsafe
 _FS_OPTIONS_BAD = FS_OPTIONS_CONTINUE_GUIDED_RC | FS_OPTIONS_CONTINUE_PILOT_GCS
-STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE", "EK3_GYRO_P_NSE")
+STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE", "EK3_GYRO_P_NSE",
+                           "EK3_NOAID_M_NSE")
 # EK3_GYRO_P_NSE at least this (ArduCopter's default 0.015): a dead station's vehicle lands in LAND on ArduCopter's
 # own level, its EKF attitude, which without position aiding lags the gyro drift (SITL: 0.35-0.5 deg off, 0.67-0.80
 # m of drift without a receiver; with 0.05: 0.22 deg, 0.40-0.49 m; docs/reliability.md §Station death)
 EK3_GYRO_P_NSE_MIN = 0.05
+# EK3_NOAID_M_NSE at most this (default 10 m; ArduCopter's minimum 0.5): the position uncertainty the EKF allows
+# without aiding; an indoor vehicle the station holds within centimetres: its tilt is corrected harder (SITL, with
+# the gyro noise above: 0.10 deg off in LAND, 0.26 m of drift)
+EK3_NOAID_M_NSE_MAX = 0.5
 
 
 def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
@@ -233,6 +238,13 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
                                  "lands on its own level, and without a position its EKF tilt lags the gyro drift "
                                  f"(the vehicle drifts on the error); {EK3_GYRO_P_NSE_MIN:g} halves it (not for an EKF "
                                  "with a position source, tuned for it)", fix=EK3_GYRO_P_NSE_MIN))
+    v = get("EK3_NOAID_M_NSE")
+    if v is not None and not v <= EK3_NOAID_M_NSE_MAX + 1e-9:
+        issues.append(ParamIssue("EK3_NOAID_M_NSE", v, Severity.WARNING, f"{v:g} m: without a position the EKF "
+                                 "corrects its tilt by the vehicle staying where it is, this loosely; the station "
+                                 f"holds it within centimetres: {EK3_NOAID_M_NSE_MAX:g} m (with EK3_GYRO_P_NSE "
+                                 f"{EK3_GYRO_P_NSE_MIN:g}) quarters the level error a dead station's LAND drifts on",
+                                 fix=EK3_NOAID_M_NSE_MAX))
     v = get("FS_THR_ENABLE")
     if v is not None and v == 0.0:
         issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.ERROR, "0: no radio failsafe (without a receiver "

@@ -188,6 +188,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     # RC_OVERRIDE_TIME after the last override
     ParamDef("RC_FS_TIMEOUT", 1.0, 0.1, 10.0),
     ParamDef("EK3_GYRO_P_NSE", 0.015, 0.0001, 0.1),  # read and set by the preflight; the fake has no EKF (no effect)
+    ParamDef("EK3_NOAID_M_NSE", 10.0, 0.5, 50.0),  # the same
     ParamDef("FS_CRASH_CHECK", 1, 0, 2, P_INT8),
     ParamDef("DISARM_DELAY", 10, 0, 127, P_INT8),
     ParamDef("ARMING_CHECK", 1, 0, 1048575, P_INT32),
