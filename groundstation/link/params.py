@@ -60,7 +60,16 @@ FS_THR_LAND = 3.0  # FS_THR_ENABLE: always Land
 FS_OPTIONS_CONTINUE_GUIDED_RC = 1 << 2  # FS_OPTIONS bit 2: continue in Guided on RC failsafe
 FS_OPTIONS_CONTINUE_PILOT_GCS = 1 << 4  # bit 4 (default 16): continue in pilot modes (ACRO) on GCS failsafe
 _FS_OPTIONS_BAD = FS_OPTIONS_CONTINUE_GUIDED_RC | FS_OPTIONS_CONTINUE_PILOT_GCS
-STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE")
+STATION_FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "FS_THR_ENABLE", "EK3_GYRO_P_NSE",
+                           "EK3_NOAID_M_NSE")
+# EK3_GYRO_P_NSE at least this (ArduCopter's default 0.015): a dead station's vehicle lands in LAND on ArduCopter's
+# own level, its EKF attitude, which without position aiding lags the gyro drift (SITL: 0.35-0.5 deg off, 0.67-0.80
+# m of drift without a receiver; with 0.05: 0.22 deg, 0.40-0.49 m; docs/reliability.md §Station death)
+EK3_GYRO_P_NSE_MIN = 0.05
+# EK3_NOAID_M_NSE at most this (default 10 m; ArduCopter's minimum 0.5): the position uncertainty the EKF allows
+# without aiding; an indoor vehicle the station holds within centimetres: its tilt is corrected harder (SITL, with
+# the gyro noise above: 0.10 deg off in LAND, 0.26 m of drift)
+EK3_NOAID_M_NSE_MAX = 0.5
 
 
 def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
@@ -70,6 +79,8 @@ def preflight_param_names(cfg: LinkConfig) -> tuple[str, ...]:
     if cfg.backend is CommandBackendKind.RC_OVERRIDE:
         names += ["ACRO_RP_RATE", "ACRO_Y_RATE", "ACRO_RP_EXPO", "ACRO_Y_EXPO", "ACRO_TRAINER", "RC_OVERRIDE_TIME",
                   "ACRO_THR_MID"]
+        if cfg.station_failsafe_required:
+            names.append("RC_FS_TIMEOUT")
         ch = cfg.channels
         for n in (ch.roll, ch.pitch, ch.yaw):
             names += [f"RC{n}_MIN", f"RC{n}_MAX", f"RC{n}_TRIM", f"RC{n}_DZ"]
@@ -193,7 +204,8 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
     (docs/reliability.md §Station death): ArduCopter's GCS failsafe set to LAND, soon (``FS_GCS_TIMEOUT`` at most
     ``link.gcs_failsafe_timeout_s``; with the RC backend it fires before RC_OVERRIDE_TIME ends and clears the
     overrides, so a receiver's throttle-low sticks never fly), not continued in ACRO (FS_OPTIONS bit 4, set by
-    default) nor in Guided; and the radio failsafe (no receiver: ~1 s after the overrides stop) lands too."""
+    default) nor in Guided; and the radio failsafe lands too: without a receiver (RC backend) it comes
+    ``RC_FS_TIMEOUT`` (at most ``link.rc_failsafe_timeout_s``) after the last override, before the GCS failsafe."""
     v = get("FS_GCS_ENABLE")
     if v is not None and v != FS_GCS_LAND:
         issues.append(ParamIssue("FS_GCS_ENABLE", v, Severity.ERROR, f"{v:g}: a dead station must leave a vehicle "
@@ -209,6 +221,30 @@ def _station_failsafe(issues: list[ParamIssue], get: Callable[[str], float | Non
         issues.append(ParamIssue("FS_OPTIONS", v, Severity.ERROR, f"{int(v)}: bit 4 (continue in pilot modes such "
                                  "as ACRO on GCS failsafe) or bit 2 (continue in Guided on RC failsafe) keeps a "
                                  "dead station's vehicle flying", fix=float(int(v) & ~_FS_OPTIONS_BAD)))
+    if cfg.backend is CommandBackendKind.RC_OVERRIDE:
+        # without a receiver the overrides are the only RC input: ArduCopter's radio failsafe comes RC_FS_TIMEOUT
+        # after the last one (it keeps the last sticks until then, and the GCS failsafe comes later); with one, the
+        # receiver's frames keep it off and the GCS failsafe lands the vehicle
+        v = get("RC_FS_TIMEOUT")
+        if v is not None and not 0.0 < v <= cfg.rc_failsafe_timeout_s + 1e-6:
+            issues.append(ParamIssue("RC_FS_TIMEOUT", v, Severity.ERROR, f"{v:g} s: without a receiver a dead "
+                                     "station's last sticks are flown that long (the vehicle picks up speed it "
+                                     "cannot brake without a position); at most "
+                                     f"{cfg.rc_failsafe_timeout_s:g} s (link.rc_failsafe_timeout_s)",
+                                     fix=cfg.rc_failsafe_timeout_s))
+    v = get("EK3_GYRO_P_NSE")
+    if v is not None and not v >= EK3_GYRO_P_NSE_MIN - 1e-9:
+        issues.append(ParamIssue("EK3_GYRO_P_NSE", v, Severity.WARNING, f"{v:g}: after a station death ArduCopter "
+                                 "lands on its own level, and without a position its EKF tilt lags the gyro drift "
+                                 f"(the vehicle drifts on the error); {EK3_GYRO_P_NSE_MIN:g} halves it (not for an EKF "
+                                 "with a position source, tuned for it)", fix=EK3_GYRO_P_NSE_MIN))
+    v = get("EK3_NOAID_M_NSE")
+    if v is not None and not v <= EK3_NOAID_M_NSE_MAX + 1e-9:
+        issues.append(ParamIssue("EK3_NOAID_M_NSE", v, Severity.WARNING, f"{v:g} m: without a position the EKF "
+                                 "corrects its tilt by the vehicle staying where it is, this loosely; the station "
+                                 f"holds it within centimetres: {EK3_NOAID_M_NSE_MAX:g} m (with EK3_GYRO_P_NSE "
+                                 f"{EK3_GYRO_P_NSE_MIN:g}) quarters the level error a dead station's LAND drifts on",
+                                 fix=EK3_NOAID_M_NSE_MAX))
     v = get("FS_THR_ENABLE")
     if v is not None and v == 0.0:
         issues.append(ParamIssue("FS_THR_ENABLE", v, Severity.ERROR, "0: no radio failsafe (without a receiver "
