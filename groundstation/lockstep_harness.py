@@ -144,6 +144,9 @@ class GatedLink:
         self._waiter: asyncio.Future[Snapshot] | None = None
         self._held_t_s: float | None = None
         self.acks_sent = 0
+        # set by the rig that gates its start-up (``LockstepRig._gate_preflight``): the link's preflight waits for it,
+        # so its parameter traffic and its result (the supervisor's ``ready``) fall at the gate's frame; None: no wait
+        self.preflight_go: asyncio.Event | None = None
 
     # -- the VehicleLink protocol, forwarded
     async def start(self) -> None:
@@ -170,7 +173,18 @@ class GatedLink:
     async def set_mode(self, mode: str) -> CommandReply:
         return await self.inner.set_mode(mode)
 
-    def __getattr__(self, name: str) -> Any:  # preflight(), params, ... of the concrete link
+    async def preflight(self) -> Any:
+        """The concrete link's preflight (read, check, fix the parameters), started once ``preflight_go`` is set.
+
+        The preflight runs on wall-clock request/reply round trips; started as soon as the link is up, it ended at a
+        simulated time that depended on the machine's speed (before the start-up gate on a fast run, during it on a
+        slow one), and with it the frame the supervisor became ``ready`` at and every frame after."""
+        go = self.preflight_go
+        if go is not None:
+            await go.wait()
+        return await self.inner.preflight()  # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> Any:  # params, prearm_ok, ... of the concrete link
         return getattr(self.inner, name)
 
     # -- the gate
@@ -234,7 +248,9 @@ class LockstepRig:
                              params=cfg.sim_params, signing_key=self._signing_key()),
             physics=self.physics_model, physics_config=cfg.physics if self.physics_model is None else None)
         self.settings = rig_settings(mocap_port, self._link_address(self.vehicle.mavlink_address), cfg)
-        self.gate = GatedLink(MavlinkLink(self.settings.link, LockstepClock()))
+        self.gate = self._make_gate(MavlinkLink(self.settings.link, LockstepClock()))
+        if cfg.gate_preflight:
+            self.gate.preflight_go = asyncio.Event()  # the preflight starts at the start-up gate (_gate_preflight)
         self.rt: Runtime = build_lockstep_runtime(self.settings, self.gate)
         self.gate.latest = self.rt.loop.latest
         self.rt.loop.on_tick = self._on_tick
@@ -250,6 +266,10 @@ class LockstepRig:
     def _effective_config(self) -> RigConfig:
         """The rig's config as flown (a subclass may add settings, e.g. a signing key file)."""
         return self.config
+
+    def _make_gate(self, link: MavlinkLink) -> GatedLink:
+        """The gate around the ground station's link (a test may slow its acks or its preflight)."""
+        return GatedLink(link)
 
     def _mocap_target(self, gs_mocap_port: int) -> tuple[str, int]:
         """Where the simulator sends its mocap datagrams: straight to the ground station's receiver."""
@@ -279,18 +299,22 @@ class LockstepRig:
             self.on_snapshot(s)
 
     async def _gate_preflight(self) -> None:
-        """Hold the first linked frame until the preflight passed (parameters read, fixed, thrust model set).
+        """Hold a linked frame at ``PREFLIGHT_GATE_T_S``, start the preflight there (``GatedLink.preflight_go``) and
+        keep holding until it passed (parameters read, fixed, thrust model set).
 
-        The preflight runs on wall-clock retries; holding simulated time meanwhile makes the frame at which
-        the supervisor can become ``ready`` independent of the machine's speed. A preflight that still
-        fails after ``PREFLIGHT_WALL_S`` is released as it is (the supervisor then reports why it is not
-        ready).
+        The preflight runs on wall-clock round trips and retries; started and finished while simulated time
+        stands still, the frame at which the supervisor can become ``ready`` (the first tick after the gate) is
+        independent of the machine's speed. Merely waiting for it at the gate was not enough: started when the link
+        came up, a fast run finished it frames before the gate. A preflight that still fails after
+        ``PREFLIGHT_WALL_S`` is released as it is (the supervisor then reports why it is not ready).
         """
         # at a fixed simulated time, not at the linking frame itself: whether the vehicle's first heartbeat is read
         # before or after the mocap frame that arrives with it is the order of two sockets' callbacks (a frame
         # either way), so the linking frame may differ between two runs of one seed; the frame at PREFLIGHT_GATE_T_S
         # does not (when the link is up by then, as it is within the sim's first heartbeats)
         await self.hold_when(lambda s: s.link.connected and s.t_s >= PREFLIGHT_GATE_T_S - 1e-9, max_sim_s=30.0)
+        if self.gate.preflight_go is not None:
+            self.gate.preflight_go.set()
         t_end = time.monotonic() + PREFLIGHT_WALL_S
         while self.rt.preflight.problems() and time.monotonic() < t_end:
             self._check_wall()
