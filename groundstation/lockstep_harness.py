@@ -13,9 +13,11 @@ simulated time*. Operator commands arrive on the command queue from another coro
 frame they land in would depend on the machine's speed. ``LockstepRig.hold_when(pred)`` removes that: the
 ack of the first frame whose published snapshot satisfies ``pred`` is held back (simulated time stands
 still, the simulator keeps answering COMMAND_LONGs and parameter requests at that instant), the caller
-issues its commands, and ``release()`` sends the ack. Start-up is gated the same way: the first frame after
-the link comes up is held until the link's preflight has read (and fixed) the vehicle's parameters. With
-that, the same seed gives the same flight bit for bit.
+issues its commands, and ``release()`` sends the ack. Start-up is gated the same way: a linked frame at
+``PREFLIGHT_GATE_T_S`` is held, the link's preflight starts there (not when the link comes up: it runs on wall-clock
+round trips) and the frame stays held until it has read (and fixed) the vehicle's parameters. With that, the same
+seed gives the same flight bit for bit. The rule for anything added: wall-clock work (a round trip, a retry) starts
+and ends while a frame is held.
 
 ``LockstepRig`` is an async context manager::
 

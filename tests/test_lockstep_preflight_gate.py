@@ -39,7 +39,7 @@ class _LatePreflightGate(GatedLink):
     """The preflight cannot end before simulated time reaches the gate's frame: a slow preflight (a slow link)."""
 
     async def preflight(self) -> Any:
-        clock = self.inner._clock  # noqa: SLF001 - the lockstep clock: the latest frame's capture time
+        clock = self.inner._clock  # type: ignore[attr-defined]  # noqa: SLF001  (the lockstep clock: the frame time)
         while clock.now_s() < PREFLIGHT_GATE_T_S - 1e-9:
             await asyncio.sleep(0.005)
         return await super().preflight()
