@@ -393,6 +393,14 @@ class RcOverrideBackend:
         self._ki = tuple(int(x) for x in (*(v for a in axes for v in (a.trim, a.dz_lo, a.dz_hi, a.lo, a.hi)),
                                           thr.min_us, thr.low, thr.span))
         self._kernel = RC_KERNEL.entry()  # compiled (or loaded from numba's cache) here, not at the first command
+        # error-feedback quantisation (``LinkConfig.rc_rate_error_feedback``): the rate (FLU, rad/s) demanded but not
+        # flown by the last command, added to the next one; bounded by ``_res_max`` (two microseconds of stick at
+        # the centre) so a saturated stick does not wind it up
+        self._feedback = cfg.rc_rate_error_feedback
+        self._res: Vec3 = (0.0, 0.0, 0.0)
+        self._res_max = (2.0 * self._rp_full * (1.0 - self._rp_expo) / min(self._roll.span_hi, self._pitch.span_hi),
+                         2.0 * self._rp_full * (1.0 - self._rp_expo) / min(self._roll.span_hi, self._pitch.span_hi),
+                         2.0 * self._y_full * (1.0 - self._y_expo) / self._yaw.span_hi)
 
     @property
     def acro(self) -> AcroRates:
@@ -407,14 +415,24 @@ class RcOverrideBackend:
         th = self._throttle
         stick = th.stick
         guess = math.nan if stick is None else stick
+        w = cmd.rates_b_flu_rad_s
+        if self._feedback:
+            r0, r1, r2 = self._res
+            w = (w[0] + r0, w[1] + r1, w[2] + r2)
         try:
             status, pwm4, rates, d_cl, sat, thrust_sat, recomputed, s = self._kernel(
-                cmd.rates_b_flu_rad_s, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
+                w, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
         except TypeError:  # not the compiled signature's types (a list for a tuple, an int...): run it in Python
             status, pwm4, rates, d_cl, sat, thrust_sat, recomputed, s = rc_encode(
-                cmd.rates_b_flu_rad_s, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
+                w, cmd.thrust_N, self._kc, self._ki, th.last_demand, guess)
         if status:
+            self._res = (0.0, 0.0, 0.0)
             raise CommandValueError(f"non-finite command: rates {cmd.rates_b_flu_rad_s}, thrust {cmd.thrust_N}")
+        if self._feedback:
+            # what was demanded (residue included) minus what the PWMs make ArduCopter fly, FRD -> FLU
+            m0, m1, m2 = self._res_max
+            e0, e1, e2 = w[0] - rates[0], w[1] + rates[1], w[2] + rates[2]
+            self._res = (min(m0, max(-m0, e0)), min(m1, max(-m1, e1)), min(m2, max(-m2, e2)))
         if recomputed:
             th.stick, th.last_demand, th.last_pwm = s, d_cl, pwm4[3]
         a = cmd.arm_angle_rad
@@ -434,6 +452,7 @@ class RcOverrideBackend:
     def throttle_low(self) -> RcOverride:
         """Sticks centred, throttle at the bottom (for arming: ArduCopter refuses to arm above min)."""
         cfg = self._cfg
+        self._res = (0.0, 0.0, 0.0)  # the sticks are centred: nothing owed
         chans = [RC_IGNORE] * N_RC_CHANNELS
         i_r, i_p, i_t, i_y, i_a, i_g = self._idx
         chans[i_r], chans[i_p], chans[i_y] = cfg.roll_pwm.trim_us, cfg.pitch_pwm.trim_us, cfg.yaw_pwm.trim_us

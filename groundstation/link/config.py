@@ -225,6 +225,11 @@ class LinkConfig(_Frozen):
     pitch_pwm: PwmRange = PwmRange()
     yaw_pwm: PwmRange = PwmRange()
     throttle_pwm: ThrottlePwm = ThrottlePwm()
+    rc_rate_error_feedback: bool = Field(False, description="RC backend: carry each rate stick's rounding "
+                                         "residue (the demanded minus the flown rate, one microsecond of stick is "
+                                         "~0.5 deg/s) into the next command, so the flown rates average to the "
+                                         "demanded ones (error-feedback quantisation; docs/simulator.md "
+                                         "§Tracking accuracy)")
     rc_calibration_from_vehicle: bool = Field(True, description="use the vehicle's RCn_MIN/MAX/TRIM/DZ for the "
                                               "sticks when read (else the settings, with a warning on mismatch)")
     acro: AcroRates | None = Field(None, description="None: read ACRO_* from the vehicle on connect (defaults "

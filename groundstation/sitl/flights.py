@@ -51,9 +51,10 @@ class FlightError(RuntimeError):
 class Flight:
     """One scripted flight: the operator's REST calls, the snapshots and the ground truth."""
 
-    def __init__(self, stack: SitlStack, result: dict[str, Any]) -> None:
+    def __init__(self, stack: SitlStack, result: dict[str, Any], record: bool = False) -> None:
         self.stack = stack
         self.r = result
+        self.record = record  # the station's own recording (POST /recorder/start) from arming to the end
         self.metrics: dict[str, float] = result.setdefault("metrics", {})
         self.log: list[str] = result.setdefault("log", [])
         self.snaps: list[tuple[float, dict[str, Any]]] = []  # (loop t_s, snapshot) recorded by ``watch``
@@ -131,6 +132,8 @@ class Flight:
         else:
             raise FlightError("arm refused 5 times")
         self.metrics["arm_refusals"] = float(refusals)
+        if self.record:
+            self.post("/recorder/start", {"name": "flight"})
         self.watch(1.0)
 
     def takeoff(self, altitude_m: float = HOVER_Z_M, hover_s: float = 15.0) -> None:
@@ -391,10 +394,11 @@ _RUN: dict[str, Callable[[Flight], None]] = {
 
 
 def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver: bool = True,
-        noise_m: float | None = None, seed: int = 0, sitl_params: dict[str, float] | None = None
-        ) -> dict[str, Any]:
+        noise_m: float | None = None, seed: int = 0, sitl_params: dict[str, float] | None = None,
+        record: bool = False, serve_sets: Sequence[str] = ()) -> dict[str, Any]:
     """Fly one scenario (in this process: must be inside an isolated namespace). Never raises: errors are in
-    ``result['error']``."""
+    ``result['error']``. ``record``: the station records every tick from arming on (its CSV and tlog under
+    ``workdir/data``); ``serve_sets``: extra ``--set key=value`` for the station (after the flights' own)."""
     backend = _BACKENDS[backend]
     if noise_m is None:
         noise_m = 0.0 if scenario == "frozen" else 0.0003
@@ -405,9 +409,9 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
                       # the loop as a lab runs it (root here: keeps its rate); and a 0.3 s mocap timeout: on a loaded
                       # 2-CPU machine SITL itself stalls its output 0.1-0.4 s now and then, no mocap does that (the
                       # station's default, 0.1 s, then lands blind: safe, but not what the flight was to measure)
-                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3"))
+                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3", *serve_sets))
     stack = SitlStack(cfg)
-    f = Flight(stack, result)
+    f = Flight(stack, result, record)
     try:
         stack.start()
         _RUN[scenario](f)
@@ -415,6 +419,11 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["traceback"] = traceback.format_exc()
     finally:
+        if record and stack.serve is not None and stack.serve.poll() is None:
+            try:
+                f.post("/recorder/stop")
+            except (OSError, ValueError):
+                pass
         result["events"] = f.events()
         _write_snaps(workdir / "snapshots.csv", f.snaps)
         if stack.bridge is not None:
@@ -452,7 +461,8 @@ def _loadavg() -> str:
 # --- from outside the namespace ------------------------------------------------------------------------
 def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = True, workdir: Path | None = None,
                  timeout_s: float = 600.0, noise_m: float | None = None,
-                 sitl_params: dict[str, float] | None = None) -> dict[str, Any]:
+                 sitl_params: dict[str, float] | None = None, record: bool = False,
+                 serve_sets: Sequence[str] = ()) -> dict[str, Any]:
     """Fly one scenario in a new loopback-only network namespace (a child process tree); its JSON result."""
     wd = Path(tempfile.mkdtemp(prefix=f"sitl-{scenario}-{instance}-")) if workdir is None else workdir
     out = wd / "result.json"
@@ -464,6 +474,10 @@ def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = Tr
         argv += ["--noise-m", repr(noise_m)]
     for k, v in (sitl_params or {}).items():
         argv += ["--sitl-param", f"{k}={v:g}"]
+    if record:
+        argv.append("--record")
+    for item in serve_sets:
+        argv += ["--serve-set", item]
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -500,11 +514,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--noise-m", type=float, default=None)
     p.add_argument("--sitl-param", action="append", default=[], metavar="NAME=VALUE",
                    help="an extra SITL default parameter (repeatable)")
+    p.add_argument("--record", action="store_true", help="the station records every tick (under WORKDIR/data)")
+    p.add_argument("--serve-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an extra setting for the station, as its --set (repeatable)")
     p.add_argument("--workdir", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     params = {k: float(v) for k, v in (item.split("=", 1) for item in a.sitl_param)}
-    res = fly(a.scenario, a.backend, a.workdir, a.instance, not a.no_receiver, a.noise_m, sitl_params=params)
+    res = fly(a.scenario, a.backend, a.workdir, a.instance, not a.no_receiver, a.noise_m, sitl_params=params,
+              record=a.record, serve_sets=a.serve_set)
     a.out.write_text(json.dumps(res, indent=1, default=str))
     return 0 if "error" not in res else 1
 
