@@ -210,6 +210,16 @@ class Circle:
     "plane tilt"): p*(t) = c + r (cos th u + sin th w), th = phase0 + omega t, u = e_x,
     w = (0, cos tilt, sin tilt). Derivatives: the k-th one is r omega^k (cos(th + k pi/2) u +
     sin(th + k pi/2) w); ||a*|| = r omega^2.
+
+    ``ramp_s`` > 0: the angular speed rises from 0 to omega over the first ``ramp_s`` seconds and falls back to 0
+    over the last ones, th-dot = omega h(t / ramp_s) with the minimum-jerk blend h(x) = 10 x^3 - 15 x^4 + 6 x^5
+    (and h((run - t) / ramp_s) at the end), so p*, v*, a* and jerk* are continuous at both ends (with 0 the
+    velocity jumps from 0 to r omega and back: a reference no vehicle can follow). th = phase0 + omega S(t),
+    S = ramp_s H(t / ramp_s) on the way up, H(x) = 5/2 x^4 - 3 x^5 + x^6 (H' = h), t - ramp_s / 2 in between,
+    so the full-speed part covers omega (run_s - 2 ramp_s) and each ramp omega ramp_s / 2. With f(th) = cos th u +
+    sin th w (f'' = -f) and th_k the k-th derivative of th: v* = r f' th_1, a* = r (-f th_1^2 + f' th_2),
+    jerk* = r (-f' th_1^3 - 3 f th_1 th_2 + f' th_3), snap* = r (f th_1^4 - 6 f' th_1^2 th_2 - 3 f th_2^2
+    - 4 f th_1 th_3 + f' th_4). Needs 2 ramp_s <= run_s.
     """
 
     centre_m: Vec3
@@ -219,6 +229,7 @@ class Circle:
     tilt_rad: float = 0.0
     phase0_rad: float = 0.0
     yaw_rad: float = 0.0
+    ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
         _finite_vec("circle centre", self.centre_m)
@@ -228,6 +239,35 @@ class Circle:
         _finite("circle tilt", self.tilt_rad)
         _finite("circle phase", self.phase0_rad)
         _finite("yaw", self.yaw_rad)
+        _finite("circle ramp", self.ramp_s, nonneg=True)
+        if 2.0 * self.ramp_s > self.run_s:
+            raise TrajectoryError(f"circle ramp {self.ramp_s:g} s: the two ramps must fit in the duration "
+                                  f"{self.run_s:g} s")
+
+    def _phase(self, t_s: float) -> tuple[float, float, float, float, float]:
+        """(th, th-dot, th-ddot, th-dddot, th-ddddot) at trajectory time ``t_s`` in [0, run_s] (class doc)."""
+        om, tr_s, run = self.omega_rad_s, self.ramp_s, self.run_s
+        if tr_s <= 0.0:
+            return self.phase0_rad + om * t_s, om, 0.0, 0.0, 0.0
+        sign = 1.0
+        if t_s <= tr_s:
+            x = t_s / tr_s
+        elif t_s >= run - tr_s:
+            x, sign = (run - t_s) / tr_s, -1.0
+        else:
+            return self.phase0_rad + om * (t_s - 0.5 * tr_s), om, 0.0, 0.0, 0.0
+        x2 = x * x
+        big_h = x2 * x2 * (2.5 - 3.0 * x + x2)  # H(x)
+        h = x2 * x * (10.0 - 15.0 * x + 6.0 * x2)
+        h1 = 30.0 * x2 * (1.0 - 2.0 * x + x2) / tr_s
+        h2 = (60.0 * x - 180.0 * x2 + 120.0 * x2 * x) / (tr_s * tr_s)
+        h3 = (60.0 - 360.0 * x + 360.0 * x2) / (tr_s * tr_s * tr_s)
+        if sign > 0.0:
+            th = self.phase0_rad + om * tr_s * big_h
+        else:  # the way down mirrors the way up: S(t) = S(run) - ramp H((run - t) / ramp), d/dt flips odd orders
+            th = self.phase0_rad + om * ((run - 1.5 * tr_s) + tr_s * (0.5 - big_h))
+            h1, h3 = -h1, -h3
+        return th, om * h, om * h1, om * h2, om * h3
 
     def _axes(self) -> tuple[Vec3, Vec3]:
         return (1.0, 0.0, 0.0), (0.0, math.cos(self.tilt_rad), math.sin(self.tilt_rad))
@@ -244,6 +284,8 @@ class Circle:
     def sample(self, t_s: float) -> Setpoint:
         inside = 0.0 < t_s < self.run_s
         tc = min(max(t_s, 0.0), self.run_s)
+        if self.ramp_s > 0.0:
+            return self._sample_ramped(tc, inside)
         th = self.phase0_rad + self.omega_rad_s * tc
         u, w = self._axes()
         c, s = math.cos(th), math.sin(th)
@@ -261,7 +303,26 @@ class Circle:
         # p, v, a, jerk, snap, yaw, yaw rate
         return _make_setpoint(_add(self.centre_m, deriv(0)), deriv(1), deriv(2), deriv(3), deriv(4), self.yaw_rad, 0.0)
 
+    def _sample_ramped(self, tc: float, inside: bool) -> Setpoint:
+        th, t1, t2, t3, t4 = self._phase(tc)
+        u, w = self._axes()
+        c, s = math.cos(th), math.sin(th)
+        r = self.radius_m
+        f = _add(_scale(c, u), _scale(s, w))  # f(th)
+        fd = _add(_scale(-s, u), _scale(c, w))  # f'(th); f'' = -f
+        p = _add(self.centre_m, _scale(r, f))
+        if not inside:
+            return _make_setpoint(p, ZERO3, ZERO3, ZERO3, ZERO3, self.yaw_rad, 0.0)
+        v = _scale(r * t1, fd)
+        a = _add(_scale(-r * t1 * t1, f), _scale(r * t2, fd))
+        j = _add(_scale(-3.0 * r * t1 * t2, f), _scale(r * (t3 - t1 * t1 * t1), fd))
+        sn = _add(_scale(r * (t1 ** 4 - 3.0 * t2 * t2 - 4.0 * t1 * t3), f), _scale(r * (t4 - 6.0 * t1 * t1 * t2), fd))
+        return _make_setpoint(p, v, a, j, sn, self.yaw_rad, 0.0)
+
     def max_accel_m_s2(self) -> float:
+        om = abs(self.omega_rad_s)
+        if self.ramp_s > 0.0:  # ||a*|| = r sqrt(th_1^4 + th_2^2) <= r sqrt(om^4 + (om max h' / ramp)^2), max h' = 15/8
+            return self.radius_m * math.hypot(om * om, _MINJERK_PEAK_SPEED * om / self.ramp_s)
         return self.radius_m * self.omega_rad_s * self.omega_rad_s
 
     def bounds_m(self) -> tuple[Vec3, Vec3]:
@@ -398,6 +459,7 @@ class CircleSpec:
     duration_s: float
     tilt_rad: float = 0.0
     approach_speed_m_s: float = 0.5
+    ramp_s: float = 0.0  # Circle.ramp_s: the angular speed's smooth rise and fall (inside duration_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -472,7 +534,7 @@ def build(spec: TrajectorySpec, start: Setpoint) -> Trajectory:
         ru = rel[0] * u[0] + rel[1] * u[1] + rel[2] * u[2]
         rw = rel[0] * w[0] + rel[1] * w[1] + rel[2] * w[2]
         phase = math.atan2(rw, ru) if math.hypot(ru, rw) > 1e-9 else 0.0
-        circle = Circle(c, spec.radius_m, spec.omega_rad_s, spec.duration_s, spec.tilt_rad, phase, yaw0)
+        circle = Circle(c, spec.radius_m, spec.omega_rad_s, spec.duration_s, spec.tilt_rad, phase, yaw0, spec.ramp_s)
         approach = MinJerk.with_speed(p0, circle.point_at_phase(phase), spec.approach_speed_m_s,
                                       yaw_start_rad=yaw0, yaw_end_rad=yaw0)
         return Sequence((approach, circle))

@@ -114,6 +114,8 @@ class CircleTrajectory(_Req):
     duration_s: float = Field(gt=0.0, le=3600.0, description="time on the circle, s")
     tilt_rad: float = Field(0.0, ge=-_PI / 2, le=_PI / 2, description="plane tilt about world x, rad")
     approach_speed_m_s: float = Field(0.5, gt=0.0, le=2.0, description="peak speed of the entry move, m/s")
+    ramp_s: float = Field(0.0, ge=0.0, le=60.0, description="smooth rise and fall of the angular speed at the start "
+                          "and the end, inside duration_s, s (0: the speed jumps)")
 
 
 class LandTrajectory(_Req):
@@ -189,7 +191,8 @@ def _leg_spec(m: HoldTrajectory | GotoTrajectory | CircleTrajectory) -> tr.LegSp
         return tr.HoldSpec(m.p_m, m.yaw_rad)
     if isinstance(m, GotoTrajectory):
         return tr.GotoSpec(m.target_m, m.yaw_rad, m.duration_s, m.speed_m_s)
-    return tr.CircleSpec(m.centre_m, m.radius_m, m.omega_rad_s, m.duration_s, m.tilt_rad, m.approach_speed_m_s)
+    return tr.CircleSpec(m.centre_m, m.radius_m, m.omega_rad_s, m.duration_s, m.tilt_rad, m.approach_speed_m_s,
+                         m.ramp_s)
 
 
 def trajectory_spec(m: Any) -> tr.TrajectorySpec:
