@@ -42,6 +42,7 @@ SCENARIOS = ("basic", "ctrl_c", "mocap_loss", "server_killed", "station_killed",
 _BACKENDS = {"rc": "rc_override", "rc_override": "rc_override", "att": "attitude_target",
              "attitude_target": "attitude_target"}
 HOVER_Z_M = 1.0
+CIRCLE_RAMP_S = 2.5  # the circle's angular speed rises (and falls) over this (Flight.circle)
 
 
 class FlightError(RuntimeError):
@@ -146,16 +147,18 @@ class Flight:
         self.watch(hover_s)
         self.t_hover_end = time.monotonic()
 
-    def circle(self, radius_m: float = 0.5, speed_m_s: float = 0.25) -> None:
+    def circle(self, radius_m: float = 0.5, speed_m_s: float = 0.25, ramp_s: float = CIRCLE_RAMP_S) -> None:
+        """One lap at ``speed_m_s``, its angular speed rising and falling over ``ramp_s`` (0: a velocity step of
+        ``speed_m_s`` at the start and at the end, which no vehicle follows: issue 14's first figures)."""
         s = self.state()
         assert s is not None and s["reference"] is not None
         p = s["reference"]["p_m"]
         omega = speed_m_s / radius_m
-        lap = 2.0 * math.pi / omega
+        lap = 2.0 * math.pi / omega + ramp_s  # the two ramps together cover omega ramp_s less than full speed
         centre = [p[0] - radius_m, p[1], p[2]]  # the hover point is on the circle: no approach leg
         self.t_circle = time.monotonic()
         code, body = self.post("/trajectory", {"kind": "circle", "centre_m": centre, "radius_m": radius_m,
-                                               "omega_rad_s": omega, "duration_s": lap})
+                                               "omega_rad_s": omega, "duration_s": lap, "ramp_s": ramp_s})
         if code != 200:
             raise FlightError(f"circle refused: {body}")
         self.watch(lap)

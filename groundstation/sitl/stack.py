@@ -27,6 +27,31 @@ _PROJECT_ROOT = Path(__file__).resolve().parents[2]
 HOME = "59.35,18.07,20,0"  # lat, lon, alt (m AMSL), heading (deg)
 
 
+SITL_TUNE: tuple[str, ...] = (
+    # The station's settings for SITL's quad (its "airframe tune", as a lab tunes a real vehicle; the defaults stay
+    # the thesis's, on the IRIS+). Measured on SITL (docs/simulator.md §Tracking accuracy on SITL): the 0.3 mm
+    # mocap noise differentiated at 100 Hz gives the median estimator 22 mm/s of velocity noise, which the
+    # thesis's soft gains (u_b ~ -0.5 e_p - 1.0 e_v near 0, the integral making it a lightly damped loop at
+    # ~1.5 rad/s) turn into ~5 mm of slow position error per axis; the Kalman filter halves the velocity noise and
+    # stiffer gains (u_b ~ -2 e_p - 2 e_v) reject it, the thrust-scale error and the attitude lag four times better.
+    'estimator.kind="kalman"',
+    "estimator.kf_accel_psd=0.1",
+    "gains.kb=2.0",
+    "gains.k_tilde=1.0",
+    "gains.c_tilde=0.5",
+    "gains.k_i=[2.5,2.5,2.0]",
+    "gains.delta_max_m_s2=[1.5,1.5,2.5]",
+    "link.rc_rate_error_feedback=true",
+)
+"""``StackConfig.tune``'s default: ``--set`` items for the station flying SITL's quad (before ``serve_sets``)."""
+
+SITL_HOVER_THROTTLE: dict[str, float] = {"rc_override": 0.356, "attitude_target": 0.370}
+"""MOT_THST_HOVER for SITL's quad per command path, measured (delta-hat z -> 0 in a hover): copter.parm's 0.39 is
+not what it hovers at, ArduCopter does not learn it in ACRO or GUIDED_NOGPS, and the station's thrust model reads
+it; with 0.39 the vehicle made 10 % (ACRO) / 5 % (GUIDED_NOGPS thrust) more thrust than asked, so every tilt the
+controller asked for gave that much more horizontal acceleration too (delta-hat z took up the vertical part only)."""
+
+
 class SitlError(RuntimeError):
     """The stack could not start (no binary, not isolated, a port that never opened, ...)."""
 
@@ -44,7 +69,9 @@ class StackConfig:
     mocap_port: int = 5005
     fix_params: bool = True
     sitl_params: dict[str, float] = field(default_factory=dict)  # extra SITL defaults (name -> value)
-    serve_sets: tuple[str, ...] = ()  # extra `--set key=value` for serve
+    serve_sets: tuple[str, ...] = ()  # extra `--set key=value` for serve (after ``tune``: they win)
+    tune: tuple[str, ...] = SITL_TUNE  # the station's settings for SITL's quad; () for the thesis's defaults
+    hover_throttle: float | None = None  # MOT_THST_HOVER for SITL; None: SITL_HOVER_THROTTLE[backend] (tune on)
     dashboard: bool = False
     require_isolated: bool = True
     serve_log: bool = True
@@ -155,6 +182,10 @@ class SitlStack:
         # an indoor lab: no GPS (with one, SITL stalls its output ~0.4 s when the EKF starts using it, on a loaded
         # machine: a mocap gap the station rightly lands blind for)
         params.setdefault("GPS1_TYPE", 0.0)
+        hover = cfg.hover_throttle if cfg.hover_throttle is not None else (
+            SITL_HOVER_THROTTLE.get(cfg.backend) if cfg.tune else None)
+        if hover is not None:
+            params.setdefault("MOT_THST_HOVER", hover)
         extra = sitl_dir / "extra.parm"
         extra.write_text("".join(f"{k} {v:g}\n" for k, v in params.items()))
         defaults = [str(p) for p in (defaults_file(binary), extra) if p is not None]
@@ -175,7 +206,7 @@ class SitlStack:
                 "--set", f"data_dir=\"{cfg.workdir / 'data'}\""]
         if not cfg.dashboard:
             argv.append("--no-dashboard")
-        for s in cfg.serve_sets:
+        for s in (*cfg.tune, *cfg.serve_sets):
             argv += ["--set", s]
         env = _env()
         out = open(cfg.workdir / "serve.log", "ab") if cfg.serve_log else subprocess.DEVNULL
