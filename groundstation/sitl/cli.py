@@ -43,6 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default: a new temporary one)")
     p.add_argument("--no-fix-params", action="store_true", help="do not let the station write the preflight "
                    "fixes (ACRO_TRAINER, failsafes, ...); it then refuses to arm until they are set")
+    p.add_argument("--thesis-tune", action="store_true", help="fly with the thesis's gains, estimator and SITL's "
+                   "copter.parm hover throttle instead of the SITL quad's tune (groundstation.sitl.stack.SITL_TUNE)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="a ground-station setting for serve (repeatable)")
     p.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)  # (the namespace's side)
@@ -76,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             "--port", str(args.port), "--dashboard-port", str(args.dashboard_port),
             "--listen-fds", ",".join(str(s.fileno()) for s in listeners)]
     for flag, on in (("--no-receiver", args.no_receiver), ("--no-dashboard", args.no_dashboard),
-                     ("--no-fix-params", args.no_fix_params)):
+                     ("--no-fix-params", args.no_fix_params), ("--thesis-tune", args.thesis_tune)):
         if on:
             argv.append(flag)
     if args.binary:
@@ -137,7 +139,8 @@ def _inside(args: argparse.Namespace) -> int:
     cfg = StackConfig(workdir=args.workdir, instance=args.instance, backend=args.backend,
                       receiver=not args.no_receiver, mocap_noise_m=args.noise_mm * 1e-3, binary=args.binary,
                       api_port=args.port, fix_params=not args.no_fix_params, dashboard=not args.no_dashboard,
-                      serve_sets=tuple(args.overrides) + (f"api.dashboard_port={args.dashboard_port}",))
+                      serve_sets=tuple(args.overrides) + (f"api.dashboard_port={args.dashboard_port}",),
+                      **({"tune": ()} if args.thesis_tune else {}))
     stack = SitlStack(cfg)
     stop = threading.Event()
     fds = [int(x) for x in args.listen_fds.split(",") if x] if args.listen_fds else []

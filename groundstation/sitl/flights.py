@@ -398,10 +398,12 @@ _RUN: dict[str, Callable[[Flight], None]] = {
 
 def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver: bool = True,
         noise_m: float | None = None, seed: int = 0, sitl_params: dict[str, float] | None = None,
-        record: bool = False, serve_sets: Sequence[str] = ()) -> dict[str, Any]:
+        record: bool = False, serve_sets: Sequence[str] = (), thesis_tune: bool = False) -> dict[str, Any]:
     """Fly one scenario (in this process: must be inside an isolated namespace). Never raises: errors are in
     ``result['error']``. ``record``: the station records every tick from arming on (its CSV and tlog under
-    ``workdir/data``); ``serve_sets``: extra ``--set key=value`` for the station (after the flights' own)."""
+    ``workdir/data``); ``serve_sets``: extra ``--set key=value`` for the station (after the flights' own);
+    ``thesis_tune``: the thesis's gains and estimator and copter.parm's hover throttle instead of
+    ``stack.SITL_TUNE`` (issue 14's first figures were flown so)."""
     backend = _BACKENDS[backend]
     if noise_m is None:
         noise_m = 0.0 if scenario == "frozen" else 0.0003
@@ -412,7 +414,8 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
                       # the loop as a lab runs it (root here: keeps its rate); and a 0.3 s mocap timeout: on a loaded
                       # 2-CPU machine SITL itself stalls its output 0.1-0.4 s now and then, no mocap does that (the
                       # station's default, 0.1 s, then lands blind: safe, but not what the flight was to measure)
-                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3", *serve_sets))
+                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3", *serve_sets),
+                      **({"tune": ()} if thesis_tune else {}))
     stack = SitlStack(cfg)
     f = Flight(stack, result, record)
     try:
@@ -465,7 +468,7 @@ def _loadavg() -> str:
 def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = True, workdir: Path | None = None,
                  timeout_s: float = 600.0, noise_m: float | None = None,
                  sitl_params: dict[str, float] | None = None, record: bool = False,
-                 serve_sets: Sequence[str] = ()) -> dict[str, Any]:
+                 serve_sets: Sequence[str] = (), thesis_tune: bool = False) -> dict[str, Any]:
     """Fly one scenario in a new loopback-only network namespace (a child process tree); its JSON result."""
     wd = Path(tempfile.mkdtemp(prefix=f"sitl-{scenario}-{instance}-")) if workdir is None else workdir
     out = wd / "result.json"
@@ -479,6 +482,8 @@ def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = Tr
         argv += ["--sitl-param", f"{k}={v:g}"]
     if record:
         argv.append("--record")
+    if thesis_tune:
+        argv.append("--thesis-tune")
     for item in serve_sets:
         argv += ["--serve-set", item]
     env = dict(os.environ)
@@ -520,12 +525,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--record", action="store_true", help="the station records every tick (under WORKDIR/data)")
     p.add_argument("--serve-set", action="append", default=[], metavar="KEY=VALUE",
                    help="an extra setting for the station, as its --set (repeatable)")
+    p.add_argument("--thesis-tune", action="store_true", help="the thesis's gains/estimator, copter.parm's hover "
+                   "throttle (not groundstation.sitl.stack.SITL_TUNE)")
     p.add_argument("--workdir", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     params = {k: float(v) for k, v in (item.split("=", 1) for item in a.sitl_param)}
     res = fly(a.scenario, a.backend, a.workdir, a.instance, not a.no_receiver, a.noise_m, sitl_params=params,
-              record=a.record, serve_sets=a.serve_set)
+              record=a.record, serve_sets=a.serve_set, thesis_tune=a.thesis_tune)
     a.out.write_text(json.dumps(res, indent=1, default=str))
     return 0 if "error" not in res else 1
 

@@ -33,7 +33,8 @@ SITL_TUNE: tuple[str, ...] = (
     # mocap noise differentiated at 100 Hz gives the median estimator 22 mm/s of velocity noise, which the
     # thesis's soft gains (u_b ~ -0.5 e_p - 1.0 e_v near 0, the integral making it a lightly damped loop at
     # ~1.5 rad/s) turn into ~5 mm of slow position error per axis; the Kalman filter halves the velocity noise and
-    # stiffer gains (u_b ~ -2 e_p - 2 e_v) reject it, the thrust-scale error and the attitude lag four times better.
+    # stiffer gains (u_b ~ -3 e_p - 2 e_v near 0, k_I 2.5) reject it, and a disturbance that rotates with the
+    # circle (the vehicle realises ~30 % more horizontal acceleration than the model there), several times better.
     'estimator.kind="kalman"',
     "estimator.kf_accel_psd=0.1",
     "gains.kb=2.0",
