@@ -76,9 +76,11 @@ def test_flight_arm_takeoff_hover_circle_land_disarmed(flights: dict[str, Future
     # SITL releases the vehicle from its ground band with a 4-7 m/s^2 kick; the 5 cm target is not reached in
     # every run, see docs/simulator.md §Measured)
     assert m(r, "takeoff_overshoot_m") <= 0.5
-    # (targets 3 mm and 1 cm; measured 9-23 mm and 2.4-2.8 cm on a machine at load 20-30: bench figures, not gates)
-    assert m(r, "hover_rms_m") <= 0.05
-    assert m(r, "circle_rms_m") <= 0.06
+    # tracking, with the SITL quad's tune (groundstation.sitl.stack.SITL_TUNE; docs/simulator.md §Tracking accuracy):
+    # targets 3 mm and 1 cm, measured 1.2-1.5 mm and 5.1-5.4 mm at load 10-14; the bounds leave room for a busier
+    # machine (with the thesis's defaults, as before: 7.7-10.1 mm and 25-28 mm even at load 0.2-3)
+    assert m(r, "hover_rms_m") <= 0.006
+    assert m(r, "circle_rms_m") <= 0.02
     # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; now 2.7-3.1 s, the
     # station's own touchdown detection taking most of it), and 'landed' is never shown with the vehicle armed after
     assert m(r, "touchdown_to_disarmed_s") <= 5.0
