@@ -134,13 +134,13 @@ def _pump(src: socket.socket, dst: socket.socket) -> None:
 
 
 def _inside(args: argparse.Namespace) -> int:
-    from groundstation.sitl.stack import SitlError, SitlStack, StackConfig
+    from groundstation.sitl.stack import SITL_TUNE, SitlError, SitlStack, StackConfig
 
     cfg = StackConfig(workdir=args.workdir, instance=args.instance, backend=args.backend,
                       receiver=not args.no_receiver, mocap_noise_m=args.noise_mm * 1e-3, binary=args.binary,
                       api_port=args.port, fix_params=not args.no_fix_params, dashboard=not args.no_dashboard,
                       serve_sets=tuple(args.overrides) + (f"api.dashboard_port={args.dashboard_port}",),
-                      **({"tune": ()} if args.thesis_tune else {}))
+                      tune=() if args.thesis_tune else SITL_TUNE)
     stack = SitlStack(cfg)
     stop = threading.Event()
     fds = [int(x) for x in args.listen_fds.split(",") if x] if args.listen_fds else []

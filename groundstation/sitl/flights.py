@@ -36,7 +36,7 @@ from typing import Any
 
 from groundstation.sitl import netns
 from groundstation.sitl.bridge import TruthSample
-from groundstation.sitl.stack import SitlStack, StackConfig
+from groundstation.sitl.stack import SITL_TUNE, SitlStack, StackConfig
 
 SCENARIOS = ("basic", "ctrl_c", "mocap_loss", "server_killed", "station_killed", "frozen", "thesis_11_1")
 _BACKENDS = {"rc": "rc_override", "rc_override": "rc_override", "att": "attitude_target",
@@ -415,7 +415,7 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
                       # 2-CPU machine SITL itself stalls its output 0.1-0.4 s now and then, no mocap does that (the
                       # station's default, 0.1 s, then lands blind: safe, but not what the flight was to measure)
                       serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3", *serve_sets),
-                      **({"tune": ()} if thesis_tune else {}))
+                      tune=() if thesis_tune else SITL_TUNE)
     stack = SitlStack(cfg)
     f = Flight(stack, result, record)
     try:
