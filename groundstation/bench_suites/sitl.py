@@ -8,7 +8,8 @@ Figures (``<backend>``: ``rc`` for RC override in ACRO, ``att`` for attitude tar
 * ``sitl_<backend>_takeoff_overshoot_m``: highest ground-truth height above the 1 m target during the take-off
   and the 15 s hover;
 * ``sitl_<backend>_hover_rms_m``: 3-D RMS of ground truth - reference over the last 10 s of that hover;
-* ``sitl_<backend>_circle_rms_m``: the same over one lap of a 0.5 m circle at 0.25 m/s;
+* ``sitl_<backend>_circle_rms_m``: the same over one lap of a 0.5 m circle at 0.25 m/s (its angular speed ramped
+  up and down over 2.5 s: ``flights.CIRCLE_RAMP_S``);
 * ``sitl_<backend>_touchdown_to_disarmed_s``: ground contact (truth within 2 cm of its height at arming) to the
   vehicle's heartbeat saying disarmed;
 * ``sitl_rc_thesis_11_1_rms_m``: the §11.1 sequence (2 m, five 30 s legs), RC backend, while it was flown
@@ -19,7 +20,8 @@ Figures (``<backend>``: ``rc`` for RC override in ACRO, ``att`` for attitude tar
   to the touchdown;
 * ``sitl_loadavg``: the 1-minute load average at the end (the flights are real time: a loaded machine shows).
 
-Without the SITL binary or a network namespace the suite reports ``sitl_skipped`` (the reason) and no figures.
+The station flies with the SITL quad's tune (``groundstation.sitl.stack.SITL_TUNE``, docs/simulator.md §Tracking
+accuracy on SITL). Without the SITL binary or a network namespace the suite reports ``sitl_skipped`` (the reason) and no figures.
 """
 
 from __future__ import annotations
