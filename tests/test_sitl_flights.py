@@ -77,8 +77,9 @@ def test_flight_arm_takeoff_hover_circle_land_disarmed(flights: dict[str, Future
     # every run, see docs/simulator.md §Measured)
     assert m(r, "takeoff_overshoot_m") <= 0.5
     # tracking, with the SITL quad's tune (groundstation.sitl.stack.SITL_TUNE; docs/simulator.md §Tracking accuracy):
-    # targets 3 mm and 1 cm, measured 1.2-1.5 mm and 5.1-5.4 mm at load 10-14; the bounds leave room for a busier
-    # machine (with the thesis's defaults, as before: 7.7-10.1 mm and 25-28 mm even at load 0.2-3)
+    # targets 3 mm and 1 cm, measured 0.9-1.5 mm and 4.8-5.6 mm in single flights at load 5-14; the bounds leave
+    # room for this module's four flights at once on a busy machine (with the thesis's defaults: 7.7-10.3 mm and
+    # 25-28 mm even at load 0.2-3, so both fail there)
     assert m(r, "hover_rms_m") <= 0.006
     assert m(r, "circle_rms_m") <= 0.02
     # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; now 2.7-3.1 s, the
