@@ -21,7 +21,8 @@ Figures (``<backend>``: ``rc`` for RC override in ACRO, ``att`` for attitude tar
 * ``sitl_loadavg``: the 1-minute load average at the end (the flights are real time: a loaded machine shows).
 
 The station flies with the SITL quad's tune (``groundstation.sitl.stack.SITL_TUNE``, docs/simulator.md §Tracking
-accuracy on SITL). Without the SITL binary or a network namespace the suite reports ``sitl_skipped`` (the reason) and no figures.
+accuracy on SITL). Without the SITL binary or a network namespace the suite reports ``sitl_skipped`` (the reason)
+and no figures.
 """
 
 from __future__ import annotations
