@@ -76,10 +76,13 @@ def test_flight_arm_takeoff_hover_circle_land_disarmed(flights: dict[str, Future
     # SITL releases the vehicle from its ground band with a 4-7 m/s^2 kick; the 5 cm target is not reached in
     # every run, see docs/simulator.md §Measured)
     assert m(r, "takeoff_overshoot_m") <= 0.5
-    # (targets 3 mm and 1 cm; measured 9-23 mm and 2.4-2.8 cm on a machine at load 20-30: bench figures, not gates)
-    assert m(r, "hover_rms_m") <= 0.05
-    assert m(r, "circle_rms_m") <= 0.06
-    # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; then 2.7-3.1 s, the
+    # tracking, with the SITL quad's tune (groundstation.sitl.stack.SITL_TUNE; docs/simulator.md §Tracking accuracy):
+    # targets 3 mm and 1 cm, measured 0.9-1.5 mm and 4.8-5.6 mm in single flights at load 5-14; the bounds leave
+    # room for this module's four flights at once on a busy machine (with the thesis's defaults: 7.7-10.3 mm and
+    # 25-28 mm even at load 0.2-3, so both fail there)
+    assert m(r, "hover_rms_m") <= 0.006
+    assert m(r, "circle_rms_m") <= 0.02
+    # the landing ends disarmed (GUIDED_NOGPS: never before; ACRO: 9-13 s, by ArduCopter itself; now 2.7-3.1 s, the
     # reference having to run 12 cm below the CoM first; now 1.39-1.47 s: the spool-down starts at a 3 cm press), and
     # 'landed' is never shown with the vehicle armed after
     assert m(r, "touchdown_to_disarmed_s") <= 2.0

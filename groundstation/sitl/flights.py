@@ -36,12 +36,13 @@ from typing import Any
 
 from groundstation.sitl import netns
 from groundstation.sitl.bridge import TruthSample
-from groundstation.sitl.stack import SitlStack, StackConfig
+from groundstation.sitl.stack import SITL_TUNE, SitlStack, StackConfig
 
 SCENARIOS = ("basic", "ctrl_c", "mocap_loss", "server_killed", "station_killed", "frozen", "thesis_11_1")
 _BACKENDS = {"rc": "rc_override", "rc_override": "rc_override", "att": "attitude_target",
              "attitude_target": "attitude_target"}
 HOVER_Z_M = 1.0
+CIRCLE_RAMP_S = 2.5  # the circle's angular speed rises (and falls) over this (Flight.circle)
 
 
 class FlightError(RuntimeError):
@@ -51,9 +52,10 @@ class FlightError(RuntimeError):
 class Flight:
     """One scripted flight: the operator's REST calls, the snapshots and the ground truth."""
 
-    def __init__(self, stack: SitlStack, result: dict[str, Any]) -> None:
+    def __init__(self, stack: SitlStack, result: dict[str, Any], record: bool = False) -> None:
         self.stack = stack
         self.r = result
+        self.record = record  # the station's own recording (POST /recorder/start) from arming to the end
         self.metrics: dict[str, float] = result.setdefault("metrics", {})
         self.log: list[str] = result.setdefault("log", [])
         self.snaps: list[tuple[float, dict[str, Any]]] = []  # (loop t_s, snapshot) recorded by ``watch``
@@ -131,6 +133,8 @@ class Flight:
         else:
             raise FlightError("arm refused 5 times")
         self.metrics["arm_refusals"] = float(refusals)
+        if self.record:
+            self.post("/recorder/start", {"name": "flight"})
         self.watch(1.0)
 
     def takeoff(self, altitude_m: float = HOVER_Z_M, hover_s: float = 15.0) -> None:
@@ -143,16 +147,18 @@ class Flight:
         self.watch(hover_s)
         self.t_hover_end = time.monotonic()
 
-    def circle(self, radius_m: float = 0.5, speed_m_s: float = 0.25) -> None:
+    def circle(self, radius_m: float = 0.5, speed_m_s: float = 0.25, ramp_s: float = CIRCLE_RAMP_S) -> None:
+        """One lap at ``speed_m_s``, its angular speed rising and falling over ``ramp_s`` (0: a velocity step of
+        ``speed_m_s`` at the start and at the end, which no vehicle follows: issue 14's first figures)."""
         s = self.state()
         assert s is not None and s["reference"] is not None
         p = s["reference"]["p_m"]
         omega = speed_m_s / radius_m
-        lap = 2.0 * math.pi / omega
+        lap = 2.0 * math.pi / omega + ramp_s  # the two ramps together cover omega ramp_s less than full speed
         centre = [p[0] - radius_m, p[1], p[2]]  # the hover point is on the circle: no approach leg
         self.t_circle = time.monotonic()
         code, body = self.post("/trajectory", {"kind": "circle", "centre_m": centre, "radius_m": radius_m,
-                                               "omega_rad_s": omega, "duration_s": lap})
+                                               "omega_rad_s": omega, "duration_s": lap, "ramp_s": ramp_s})
         if code != 200:
             raise FlightError(f"circle refused: {body}")
         self.watch(lap)
@@ -416,10 +422,13 @@ _RUN: dict[str, Callable[[Flight], None]] = {
 
 
 def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver: bool = True,
-        noise_m: float | None = None, seed: int = 0, sitl_params: dict[str, float] | None = None
-        ) -> dict[str, Any]:
+        noise_m: float | None = None, seed: int = 0, sitl_params: dict[str, float] | None = None,
+        record: bool = False, serve_sets: Sequence[str] = (), thesis_tune: bool = False) -> dict[str, Any]:
     """Fly one scenario (in this process: must be inside an isolated namespace). Never raises: errors are in
-    ``result['error']``."""
+    ``result['error']``. ``record``: the station records every tick from arming on (its CSV and tlog under
+    ``workdir/data``); ``serve_sets``: extra ``--set key=value`` for the station (after the flights' own);
+    ``thesis_tune``: the thesis's gains and estimator and copter.parm's hover throttle instead of
+    ``stack.SITL_TUNE`` (issue 14's first figures were flown so)."""
     backend = _BACKENDS[backend]
     if noise_m is None:
         noise_m = 0.0 if scenario == "frozen" else 0.0003
@@ -430,9 +439,10 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
                       # the loop as a lab runs it (root here: keeps its rate); and a 0.3 s mocap timeout: on a loaded
                       # 2-CPU machine SITL itself stalls its output 0.1-0.4 s now and then, no mocap does that (the
                       # station's default, 0.1 s, then lands blind: safe, but not what the flight was to measure)
-                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3"))
+                      serve_sets=("loop.realtime_priority=10", "safety.mocap_timeout_s=0.3", *serve_sets),
+                      tune=() if thesis_tune else SITL_TUNE)
     stack = SitlStack(cfg)
-    f = Flight(stack, result)
+    f = Flight(stack, result, record)
     try:
         stack.start()
         _RUN[scenario](f)
@@ -440,6 +450,11 @@ def fly(scenario: str, backend: str, workdir: Path, instance: int = 0, receiver:
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["traceback"] = traceback.format_exc()
     finally:
+        if record and stack.serve is not None and stack.serve.poll() is None:
+            try:
+                f.post("/recorder/stop")
+            except (OSError, ValueError):
+                pass
         result["events"] = f.events()
         _write_snaps(workdir / "snapshots.csv", f.snaps)
         if stack.bridge is not None:
@@ -477,7 +492,8 @@ def _loadavg() -> str:
 # --- from outside the namespace ------------------------------------------------------------------------
 def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = True, workdir: Path | None = None,
                  timeout_s: float = 600.0, noise_m: float | None = None,
-                 sitl_params: dict[str, float] | None = None) -> dict[str, Any]:
+                 sitl_params: dict[str, float] | None = None, record: bool = False,
+                 serve_sets: Sequence[str] = (), thesis_tune: bool = False) -> dict[str, Any]:
     """Fly one scenario in a new loopback-only network namespace (a child process tree); its JSON result."""
     wd = Path(tempfile.mkdtemp(prefix=f"sitl-{scenario}-{instance}-")) if workdir is None else workdir
     out = wd / "result.json"
@@ -489,6 +505,12 @@ def run_isolated(scenario: str, backend: str, instance: int, receiver: bool = Tr
         argv += ["--noise-m", repr(noise_m)]
     for k, v in (sitl_params or {}).items():
         argv += ["--sitl-param", f"{k}={v:g}"]
+    if record:
+        argv.append("--record")
+    if thesis_tune:
+        argv.append("--thesis-tune")
+    for item in serve_sets:
+        argv += ["--serve-set", item]
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -525,11 +547,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--noise-m", type=float, default=None)
     p.add_argument("--sitl-param", action="append", default=[], metavar="NAME=VALUE",
                    help="an extra SITL default parameter (repeatable)")
+    p.add_argument("--record", action="store_true", help="the station records every tick (under WORKDIR/data)")
+    p.add_argument("--serve-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an extra setting for the station, as its --set (repeatable)")
+    p.add_argument("--thesis-tune", action="store_true", help="the thesis's gains/estimator, copter.parm's hover "
+                   "throttle (not groundstation.sitl.stack.SITL_TUNE)")
     p.add_argument("--workdir", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     params = {k: float(v) for k, v in (item.split("=", 1) for item in a.sitl_param)}
-    res = fly(a.scenario, a.backend, a.workdir, a.instance, not a.no_receiver, a.noise_m, sitl_params=params)
+    res = fly(a.scenario, a.backend, a.workdir, a.instance, not a.no_receiver, a.noise_m, sitl_params=params,
+              record=a.record, serve_sets=a.serve_set, thesis_tune=a.thesis_tune)
     a.out.write_text(json.dumps(res, indent=1, default=str))
     return 0 if "error" not in res else 1
 
