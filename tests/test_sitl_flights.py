@@ -125,10 +125,11 @@ def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[di
     # LAND after the kill: with a receiver the GCS failsafe (0.3 s + ArduCopter's 3.3 Hz check; 0.76-0.77 s with
     # FS_GCS_TIMEOUT 0.5), without one the radio failsafe (0.19-0.27 s; 0.77 s with RC_FS_TIMEOUT 1)
     assert m(r, "mode_change_after_s") <= (0.75 if receiver == "rx" else 0.5)
-    # drift: target 0.5 m, not met (docs/reliability.md §Station death): LAND has no horizontal hold without a
-    # position; it coasts on what the stale commands put on it and drifts on ArduCopter's own level error (~0.2 deg,
-    # 0.03-0.04 m/s^2) through its 4 s failsafe pause and the descent. Gate: inside the fence
-    assert m(r, "drift_m") <= 2.5
+    # drift (docs/reliability.md §Station death): LAND has no horizontal hold without a position; it coasts on what
+    # the stale commands put on it and drifts on ArduCopter's own level error through its 4 s failsafe pause and the
+    # descent. With the EKF settings the preflight recommends (fix_params writes them): 0.04-0.07 m without a
+    # receiver (0.67-0.77 m with the defaults); with one 0.32-1.01 m (the GCS failsafe comes later). Target 0.5 m
+    assert m(r, "drift_m") <= (1.5 if receiver == "rx" else 0.5)
 
 
 def test_mocap_repeating_poses_at_rest_does_not_trip_the_frozen_check(
