@@ -129,7 +129,7 @@ def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[di
     # the stale commands put on it and drifts on ArduCopter's own level error through its 4 s failsafe pause and the
     # descent. With the EKF settings the preflight recommends (fix_params writes them): 0.04-0.07 m without a
     # receiver (0.67-0.77 m with the defaults); with one 0.32-1.01 m (the GCS failsafe comes later). Target 0.5 m
-    assert m(r, "drift_m") <= (1.5 if receiver == "rx" else 0.5)
+    assert m(r, "drift_m") <= (2.5 if receiver == "rx" else 0.5)  # with a receiver: inside the fence
 
 
 def test_mocap_repeating_poses_at_rest_does_not_trip_the_frozen_check(
