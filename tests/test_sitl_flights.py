@@ -127,7 +127,7 @@ def test_station_killed_the_vehicle_lands_by_itself(flights: dict[str, Future[di
     assert m(r, "mode_change_after_s") <= (0.75 if receiver == "rx" else 0.5)
     # drift (docs/reliability.md §Station death): LAND has no horizontal hold without a position; it coasts on what
     # the stale commands put on it and drifts on ArduCopter's own level error through its 4 s failsafe pause and the
-    # descent. With the EKF settings the preflight recommends (fix_params writes them): 0.04-0.07 m without a
+    # descent. With the EKF settings the preflight recommends (fix_params writes them): 0.04-0.23 m without a
     # receiver (0.67-0.77 m with the defaults); with one 0.32-1.01 m (the GCS failsafe comes later). Target 0.5 m
     assert m(r, "drift_m") <= (2.5 if receiver == "rx" else 0.5)  # with a receiver: inside the fence
 
