@@ -38,7 +38,7 @@ from __future__ import annotations
 import asyncio
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -47,9 +47,16 @@ from groundstation import commands_api as ca
 from groundstation.app import Preflight, Runtime
 from groundstation.commands_api import Command, CommandOutcome, CommandQueue
 from groundstation.estimator import make_estimator
-from groundstation.interfaces import CommandReply, LinkStatus, RateThrustCommand, VehicleLink
+from groundstation.interfaces import (
+    CommandReply,
+    LinkStatus,
+    MocapSource,
+    RateThrustCommand,
+    VehicleLink,
+)
 from groundstation.link.mavlink import MavlinkLink
 from groundstation.loop import ControlLoop, LockstepClock
+from groundstation.messages import MocapFrame, MocapStats
 from groundstation.mocap.factory import make_mocap_source
 from groundstation.recorder import Recorder, connect_traffic
 from groundstation.settings import Settings, load_settings
@@ -71,6 +78,7 @@ from groundstation.snapshot import Snapshot, SupervisorState
 Predicate = Callable[[Snapshot], bool]
 PREFLIGHT_WALL_S = 20.0  # longest the start-up gate waits for the link's preflight (wall clock)
 PREFLIGHT_GATE_T_S = 1.1  # simulated s: the earliest frame the preflight gate holds (see _gate_preflight)
+ROUND_TRIP_FRAME_WALL_S = 5.0  # longest a command's reply waits for the next frame (GatedLink._round_trip), wall s
 
 
 class LockstepStalled(TimeoutError):
@@ -149,6 +157,9 @@ class GatedLink:
         # set by the rig that gates its start-up (``LockstepRig._gate_preflight``): the link's preflight waits for it,
         # so its parameter traffic and its result (the supervisor's ``ready``) fall at the gate's frame; None: no wait
         self.preflight_go: asyncio.Event | None = None
+        self._busy = 0  # commands' round trips outstanding (_round_trip)
+        self._busy_held = False  # the held ack is the round trips' (sent when the last one ends)
+        self._frame_waiter: asyncio.Future[None] | None = None  # set at the next frame (_frame_after)
 
     # -- the VehicleLink protocol, forwarded
     async def start(self) -> None:
@@ -167,13 +178,48 @@ class GatedLink:
         self.inner.release()
 
     async def arm(self, force: bool = False) -> CommandReply:
-        return await self.inner.arm(force)
+        return await self._round_trip(self.inner.arm(force))
 
     async def disarm(self, force: bool = False) -> CommandReply:
-        return await self.inner.disarm(force)
+        return await self._round_trip(self.inner.disarm(force))
 
     async def set_mode(self, mode: str) -> CommandReply:
-        return await self.inner.set_mode(mode)
+        return await self._round_trip(self.inner.set_mode(mode))
+
+    async def _round_trip(self, call: Coroutine[Any, Any, CommandReply]) -> CommandReply:
+        """A command's round trip (COMMAND_LONG -> COMMAND_ACK) at a fixed simulated instant.
+
+        Sent while simulated time runs (the loop's own disarm after a landing, a task's mode change), the command
+        reaches the simulator in the next frame's wait and its ACK comes back beside that frame: which of the two
+        the ground station reads first is the order of two sockets' callbacks, so the reply used to take effect
+        at that frame or the next one depending on the machine (``thesis-11.2`` ended at 68.971 or 69.000 s).
+        Here the first frame that arrives while a round trip is outstanding keeps its ack until the reply is in,
+        and a reply read before that frame waits for it: the caller goes on at that frame's time, before its ack
+        goes out. Started while a frame is held, the round trip keeps that frame held until it ends.
+        """
+        clock = getattr(self.inner, "_clock", None)
+        t_sent = clock.now_s() if isinstance(clock, LockstepClock) else None
+        started_held = self.held
+        self._busy += 1
+        try:
+            reply = await call
+            if isinstance(clock, LockstepClock) and t_sent is not None and not started_held:
+                await self._frame_after(clock, t_sent)
+            return reply
+        finally:
+            self._busy -= 1
+            if not self._busy and self._busy_held:
+                self._busy_held = False
+                self._open_now()
+
+    async def _frame_after(self, clock: LockstepClock, t_s: float) -> None:
+        """Wait (bounded by ``ROUND_TRIP_FRAME_WALL_S`` of wall time) until a frame later than ``t_s`` arrived."""
+        wall_end = time.monotonic() + ROUND_TRIP_FRAME_WALL_S
+        while clock.now_s() <= t_s + 1e-9 and time.monotonic() < wall_end:
+            fut = self._frame_waiter
+            if fut is None or fut.done():
+                fut = self._frame_waiter = asyncio.get_running_loop().create_future()
+            await asyncio.wait({fut}, timeout=0.05)
 
     async def preflight(self) -> Any:
         """The concrete link's preflight (read, check, fix the parameters), started once ``preflight_go`` is set.
@@ -195,6 +241,9 @@ class GatedLink:
         return self._held_t_s is not None
 
     def lockstep_ack(self, t_mocap_s: float) -> None:
+        fw = self._frame_waiter
+        if fw is not None and not fw.done():
+            fw.set_result(None)
         if self._held_t_s is not None:  # already holding (a second frame cannot arrive, but be safe)
             self._held_t_s = max(self._held_t_s, t_mocap_s)
             return
@@ -206,6 +255,9 @@ class GatedLink:
                 if self._waiter is not None and not self._waiter.done():
                     self._waiter.set_result(snap)
                 return
+        if self._busy:  # a command's round trip is outstanding: this frame waits for its reply (_round_trip)
+            self._held_t_s, self._busy_held = t_mocap_s, True
+            return
         self._send(t_mocap_s)
 
     def _send(self, t_mocap_s: float) -> None:
@@ -213,7 +265,7 @@ class GatedLink:
         self.inner.lockstep_ack(t_mocap_s)
 
     def arm_gate(self, pred: Predicate) -> asyncio.Future[Snapshot]:
-        if self._pred is not None or self.held:
+        if self._pred is not None or self.held and not self._busy_held:  # (a round trip's hold: sent when it ends)
             raise RuntimeError("a lockstep gate is already armed or held")
         self._waiter = asyncio.get_running_loop().create_future()
         self._pred = pred
@@ -222,8 +274,15 @@ class GatedLink:
     def disarm_gate(self) -> None:
         self._pred = None
 
-    def open(self) -> None:
-        """Send the held ack (no-op when nothing is held)."""
+    def open(self, force: bool = False) -> None:
+        """Send the held ack (no-op when nothing is held); while a command's round trip is outstanding, when it ends
+        (``force``: now)."""
+        if self._busy and self._held_t_s is not None and not force:
+            self._busy_held = True
+            return
+        self._open_now()
+
+    def _open_now(self) -> None:
         t = self._held_t_s
         self._held_t_s = None
         if t is not None:
@@ -288,7 +347,7 @@ class LockstepRig:
     async def __aexit__(self, *exc: object) -> None:
         try:
             self.gate.disarm_gate()
-            self.gate.open()
+            self.gate.open(force=True)
             await self.rt.stop(land_first=False)
         finally:
             self.vehicle.stop()
@@ -437,6 +496,41 @@ class LockstepRig:
         return await self.hold_when(lambda s: s.t_s >= t_end, sim_s + 1.0)
 
 
+class LinkFirstMocap:
+    """The mocap source, each frame handed on only after the MAVLink datagrams already in the link's socket are read.
+
+    The simulator sends its telemetry (HEARTBEAT, SYS_STATUS, STATUSTEXT) for the steps before a frame ahead of that
+    frame's datagram, over loopback, so all of it is in the link's socket when the frame is read. The event loop
+    read the two sockets in readiness order, though: a heartbeat could reach the loop before or after the frame it
+    preceded, and the tick the link was seen up at (the supervisor's ``connected``, the first RC override, every
+    ``link.*`` field of a snapshot) differed by one between two runs of a seed. Reading the link's socket first makes
+    the order the simulator's. (The replies to commands the station sends while simulated time runs come *after*
+    the frame: ``GatedLink._round_trip`` handles those.)
+    """
+
+    def __init__(self, inner: MocapSource, drain: Callable[[], None]) -> None:
+        self.inner = inner
+        self._drain = drain
+        self.name = getattr(inner, "name", "")
+
+    async def start(self, on_frame: Callable[[MocapFrame], None]) -> None:
+        drain = self._drain
+
+        def link_first(frame: MocapFrame) -> None:
+            drain()
+            on_frame(frame)
+        await self.inner.start(link_first)
+
+    async def stop(self) -> None:
+        await self.inner.stop()
+
+    def stats(self) -> MocapStats:
+        return self.inner.stats()
+
+    def __getattr__(self, name: str) -> Any:  # the concrete source's checker, is_stale, ...
+        return getattr(self.inner, name)
+
+
 def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
     """``app.build_runtime`` for lockstep with the link given: loop and link share one ``LockstepClock``.
 
@@ -448,7 +542,11 @@ def build_lockstep_runtime(settings: Settings, link: GatedLink) -> Runtime:
     clock = link.inner._clock  # type: ignore[attr-defined]  # noqa: SLF001  (the clock the link was built with)
     if not isinstance(clock, LockstepClock):
         raise TypeError("the link must be built on a LockstepClock")
-    mocap = make_mocap_source(settings.mocap)
+    inner_link = link.inner
+    drain = getattr(inner_link, "_on_readable", None)  # MavlinkLink's socket reader (non-blocking, all pending)
+    mocap: MocapSource = make_mocap_source(settings.mocap)
+    if callable(drain):
+        mocap = LinkFirstMocap(mocap, drain)
     commands = CommandQueue()
     recorder = Recorder(settings.data_dir)
     connect_traffic(link, recorder)  # the .tlog beside each recording, as app.build_runtime does

@@ -17,9 +17,10 @@ from typing import Any
 
 from groundstation import commands_api as ca
 from groundstation.experiments import thesis_11_1 as t111
+from groundstation.interfaces import CommandReply
 from groundstation.link.mavlink import MavlinkLink
-from groundstation.lockstep_harness import PREFLIGHT_GATE_T_S, GatedLink, LockstepRig
-from groundstation.snapshot import Snapshot
+from groundstation.lockstep_harness import PREFLIGHT_GATE_T_S, GatedLink, LockstepRig, lab_rig_config
+from groundstation.snapshot import Snapshot, SupervisorState
 
 SLOW_ACK_S = 0.05  # wall delay of each ack before the gate: 13 frames from link-up to the gate take ~0.65 s
 
@@ -83,3 +84,40 @@ def test_ready_frame_does_not_depend_on_the_preflight_speed(tmp_path: Path) -> N
     assert PREFLIGHT_GATE_T_S <= t_fast < PREFLIGHT_GATE_T_S + 0.1
     assert len(log_fast) == len(log_late) > 90
     assert log_fast == log_late  # every tick to 1.5 s into the climb: estimate, CoM, reference, control, command
+
+
+# ---------------------------------------------------------------------- a command's round trip while time runs
+SLOW_REPLY_S = 0.3  # wall: the disarm's reply read this late (a busy machine); ~tens of frames at full speed
+
+
+async def _land(slow_reply: bool, data_dir: Path) -> list[tuple[Any, ...]]:
+    """Take off, land, run until 1 s after the loop's own disarm (a round trip started while time runs)."""
+    async with LockstepRig(lab_rig_config(3, with_load=False, data_dir=data_dir, wall_limit_s=120.0)) as rig:
+        if slow_reply:
+            inner = rig.gate.inner
+            disarm = inner.disarm
+
+            async def late_disarm(force: bool = False) -> CommandReply:
+                rep = await disarm(force)
+                await asyncio.sleep(SLOW_REPLY_S)
+                return rep
+            inner.disarm = late_disarm  # type: ignore[method-assign]
+        await rig.take_off(0.9)
+        out = await rig.call(ca.Land())
+        assert out.ok, out
+        down = await rig.run_until(lambda s: s.supervisor.state in (SupervisorState.READY, SupervisorState.CONNECTED),
+                                   40.0)
+        assert down, rig.snap().supervisor
+        await rig.wait_sim(1.0)
+    return [_figures(x) for x in rig.log]
+
+
+def test_disarm_after_landing_lands_at_the_same_frame_whatever_the_reply_delay(tmp_path: Path) -> None:
+    fast = asyncio.run(_land(False, tmp_path / "fast"))
+    slow = asyncio.run(_land(True, tmp_path / "slow"))
+    def disarmed_at(log: list[tuple[Any, ...]]) -> float:  # the first tick back on the ground, disarmed
+        flew = next(i for i, f in enumerate(log) if len(f) > 2 and f[2] is SupervisorState.FLYING)
+        return float(next(f[1] for f in log[flew:] if f[2] in (SupervisorState.CONNECTED, SupervisorState.READY)))
+    t_fast, t_slow = disarmed_at(fast), disarmed_at(slow)
+    assert t_fast == t_slow, (t_fast, t_slow)  # before: the slow reply took effect ~a dozen frames later
+    assert fast == slow
