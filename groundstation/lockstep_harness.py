@@ -16,8 +16,11 @@ still, the simulator keeps answering COMMAND_LONGs and parameter requests at tha
 issues its commands, and ``release()`` sends the ack. Start-up is gated the same way: a linked frame at
 ``PREFLIGHT_GATE_T_S`` is held, the link's preflight starts there (not when the link comes up: it runs on wall-clock
 round trips) and the frame stays held until it has read (and fixed) the vehicle's parameters. With that, the same
-seed gives the same flight bit for bit. The rule for anything added: wall-clock work (a round trip, a retry) starts
-and ends while a frame is held.
+seed gives the same flight bit for bit, given two more rules: a command the station sends while simulated time runs
+(the loop's disarm after a landing) holds the next frame until its reply is in (``GatedLink._round_trip``), and the
+link's socket is read before each mocap frame (``LinkFirstMocap``: the telemetry the simulator sent ahead of a
+frame is seen with it, not a readiness-order tick later). The rule for anything added: wall-clock work (a round
+trip, a retry) starts and ends while a frame is held.
 
 ``LockstepRig`` is an async context manager::
 
