@@ -56,9 +56,10 @@ class _Rig(LockstepRig):
 
 
 def _figures(s: Snapshot) -> tuple[Any, ...]:
-    """What a tick flew (no wall-clock statistics, no link telemetry: docs/experiments.md §Reproducibility)."""
-    v = s.vehicle
+    """What a tick flew and saw (no wall-clock statistics: docs/experiments.md §Reproducibility)."""
+    v, ln = s.vehicle, s.link
     return (s.seq, s.t_s, s.supervisor.state, s.supervisor.entered_t_s, s.supervisor.preflight_problems,
+            (ln.connected, ln.armed, ln.mode, ln.battery_v, ln.last_pwm_us),
             None if v is None else (v.p_m, v.q_wxyz, v.v_m_s), s.com, s.reference, s.control, s.command,
             s.trajectory)
 
