@@ -2,18 +2,30 @@
 
 Each figure is measured the same way on both (the autopilot alone, no ground station in the loop, real time):
 
-* ``hover_demand``: the throttle output (VFR_HUD.throttle, %) ArduCopter needs to hold 1 m in ALT_HOLD, mean of
-  the last 3 s of a 6 s hold;
 * ``liftoff_delay_s``: from the throttle stick raised in ALT_HOLD (full climb) until the vehicle is 5 cm up;
-* ``acro_<axis>_rise_s``: in ACRO (ACRO_TRAINER 0) at hover, a 0.3 stick step: until the body rate
-  (ATTITUDE at 50 Hz) reaches 63 % of the rate ACRO commands (``ACRO_*_RATE`` x ``input_expo(0.3, expo)``);
-  ``acro_<axis>_rate_ratio``: the rate reached after 0.4 s over the commanded;
-* ``touchdown_to_disarmed_s``: LAND from 1 m: from touchdown (5 cm up) to the heartbeat saying disarmed.
+* ``takeoff_overshoot_m``: that climb, the stick back to centre at 0.9 m: the highest height reached above the
+  height ALT_HOLD then holds (the mean of the last 3 s of a 6 s hold);
+* ``hover_demand``: the throttle output (VFR_HUD.throttle, %) ArduCopter needs in that hold, mean of its last 3 s;
+* ``acro_<axis>_rise_s``, ``acro_<axis>_peak_ratio``: in ACRO (ACRO_TRAINER 0) at hover, a 0.3 stick step, held
+  0.4 s on roll and pitch, 2 s on yaw: until the body rate (ATTITUDE at 50 Hz) reaches 63 % of the rate ACRO
+  commands, and the highest rate over the commanded. The commanded rate is ArduCopter's own: the stick through its
+  dead zone (``RCn_DZ``, read from the vehicle: 0.3 stick is 0.271 of full travel with the default 20 us), times
+  ``ACRO_*_RATE`` x ``input_expo(., ACRO_*_EXPO)``. ``acro_yaw_settled_ratio``: the mean yaw rate over the last
+  0.5 s of its 2 s step over the commanded (a yaw step settles in ~1.5 s on SITL: 0.4 s was too short);
+* ``touchdown_to_disarmed_s``: LAND from 1 m: from touchdown (5 cm up) to the heartbeat saying disarmed;
+* ``death_rx_*`` (the simulated receiver present, SIM_RC_FAIL 0) and ``death_norx_*`` (SIM_RC_FAIL 1): in an
+  ALT_HOLD hover at 1 m the pilot falls silent (no RC override, no heartbeat): ``_mode_s`` until the flight mode
+  changes (NaN: it did not; ``_mode`` the mode number then, -1 none), ``_touchdown_s`` until 5 cm up,
+  ``_touchdown_m_s`` the sink rate then (VFR_HUD.climb, the fastest over the last 0.5 s), ``_disarmed_s`` until the
+  heartbeat says disarmed (NaN: not within ``DEATH_WAIT_S``), ``_drift_m`` the horizontal distance from where the
+  pilot fell silent to the touchdown (SITL: SIM_STATE, its truth; the fake: LOCAL_POSITION_NED, its truth).
 
-The altitude is VFR_HUD.alt (the fake streams its truth; SITL its EKF's; SITL sends no LOCAL_POSITION_NED without an
-EKF origin), so both are measured by what their MAVLink says. ``python -m groundstation.sim.compare --target
-fake|sitl --json``; SITL runs in a loopback-only network namespace (``unshare -n``, root), the binary at
-``$ARDUCOPTER_SITL`` or ../shared/sitl/arducopter. docs/simulator.md §Side by side has the table.
+Heights and positions are each vehicle's truth: SITL's SIM_STATE, the fake's VFR_HUD.alt and LOCAL_POSITION_NED
+(which it streams from its true state). SITL flies without GPS (``GPS1_TYPE 0``, an indoor lab: RTL then fails and
+the radio failsafe lands).
+``python -m groundstation.sim.compare --target fake|sitl --json``; SITL runs in a loopback-only network namespace
+(``unshare -n``, root), the binary at ``$ARDUCOPTER_SITL`` or ../shared/sitl/arducopter. docs/simulator.md §Side by
+side has the table.
 """
 
 from __future__ import annotations
@@ -35,6 +47,8 @@ from pymavlink import mavutil
 ROOT = Path(__file__).resolve().parents[2]
 GCS_SYSID = 255
 STICK_STEP = 0.3
+DEATH_WAIT_S = 45.0
+_EARTH_R_M = 6378137.0
 
 
 def sitl_binary() -> Path | None:
@@ -46,13 +60,15 @@ def sitl_binary() -> Path | None:
 
 
 class Pilot:
-    """A pymavlink GCS: RC overrides at 25 Hz, heartbeats at 1 Hz, messages pumped while it waits."""
+    """A pymavlink GCS: RC overrides at 25 Hz, heartbeats at 1 Hz, messages pumped while it
+    waits; ``overriding`` False is a dead station (neither)."""
 
     def __init__(self, url: str) -> None:
         self.m = mavutil.mavlink_connection(url, source_system=GCS_SYSID, source_component=190)
         self.rc = [1500, 1500, 1000, 1500, 0, 0, 0, 0]
         self.last: dict[str, Any] = {}
         self.att: list[tuple[float, Any]] = []
+        self.hud: list[tuple[float, Any]] = []
         self.armed = False
         self._next_rc = self._next_hb = 0.0
         self.overriding = True
@@ -76,6 +92,8 @@ class Pilot:
             self.last[ty] = msg
             if ty == "ATTITUDE":
                 self.att.append((time.monotonic(), msg))
+            elif ty == "VFR_HUD":
+                self.hud.append((time.monotonic(), msg))
             elif ty == "HEARTBEAT" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                 self.armed = bool(msg.base_mode & 128)
 
@@ -86,8 +104,7 @@ class Pilot:
             if pred():
                 return time.monotonic() - t0
         lp, hud = self.last.get("LOCAL_POSITION_NED"), self.last.get("VFR_HUD")
-        raise TimeoutError(f"{what} (armed {self.armed}, {lp}, {hud}, mode "
-                           f"{getattr(self.last.get('HEARTBEAT'), 'custom_mode', None)})")
+        raise TimeoutError(f"{what} (armed {self.armed}, {lp}, {hud}, mode {self.mode_number()})")
 
     def command(self, cmd: int, *p: float, timeout_s: float = 3.0) -> int:
         self.m.mav.command_long_send(1, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
@@ -103,14 +120,44 @@ class Pilot:
     def mode(self, number: int) -> int:
         return self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, number)
 
+    def mode_number(self) -> int:
+        hb = self.last.get("HEARTBEAT")
+        return int(hb.custom_mode) if hb is not None else -1
+
     def param(self, name: str, value: float) -> None:
         self.m.mav.param_set_send(1, 1, name.encode(), value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         self.pump(0.3)
 
+    def read_param(self, name: str, default: float, timeout_s: float = 1.5) -> float:
+        """The vehicle's value (PARAM_REQUEST_READ), ``default`` if it does not answer."""
+        self.last.pop("PARAM_VALUE", None)
+        self.m.mav.param_request_read_send(1, 1, name.encode(), -1)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.pump(0.02)
+            pv = self.last.get("PARAM_VALUE")
+            if pv is not None and pv.param_id == name:
+                return float(pv.param_value)
+        return default
+
     def alt_m(self) -> float:
-        """VFR_HUD.alt (SITL: above sea level from its EKF; the fake: its truth): differences only."""
+        """Altitude, differences only: SITL's SIM_STATE (its truth; without GPS its EKF has no origin and VFR_HUD.alt
+        stays 0), else VFR_HUD.alt (the fake: its truth)."""
+        ss = self.last.get("SIM_STATE")
+        if ss is not None:
+            return float(ss.alt)
         hud = self.last.get("VFR_HUD")
         return float(hud.alt) if hud is not None else math.nan
+
+    def xy_m(self) -> tuple[float, float]:
+        """Horizontal position, m: SITL's SIM_STATE (truth; north, east from lat/lon), else LOCAL_POSITION_NED."""
+        ss = self.last.get("SIM_STATE")
+        if ss is not None:  # lat_int/lon_int (1e-7 deg) where sent, else the float degrees
+            lat = ss.lat_int * 1e-7 if getattr(ss, "lat_int", 0) else float(ss.lat)
+            lon = ss.lon_int * 1e-7 if getattr(ss, "lon_int", 0) else float(ss.lon)
+            return (math.radians(lat) * _EARTH_R_M, math.radians(lon) * _EARTH_R_M * math.cos(math.radians(lat)))
+        lp = self.last.get("LOCAL_POSITION_NED")
+        return (float(lp.x), float(lp.y)) if lp is not None else (math.nan, math.nan)
 
     def interval(self, msg_id: int, hz: float) -> None:
         self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
@@ -120,6 +167,74 @@ def _stick(x: float) -> int:
     return int(round(1500 + 500 * x))
 
 
+def _stick_dz(x: float, dz_us: float) -> float:
+    """``RC_Channel::norm_input_dz`` of the stick at ``x`` of its half travel (500 us): what the autopilot reads."""
+    us = 500.0 * abs(x)
+    return math.copysign(max(0.0, us - dz_us) / (500.0 - dz_us), x)
+
+
+def _expo(x: float, e: float) -> float:
+    """ArduPilot ``input_expo``."""
+    return x if e >= 0.95 else (1.0 - e) * x / (1.0 - e * abs(x))
+
+
+def _climb_to(p: Pilot, z0: float, height_m: float) -> float:
+    """ALT_HOLD, full climb until ``height_m`` up, then the stick to centre; returns the lift-off delay."""
+    p.rc[2] = 2000
+    delay = p.until(lambda: p.alt_m() - z0 > 0.05, 15.0, "never left the ground")
+    p.until(lambda: p.alt_m() - z0 > height_m, 15.0, f"never climbed to {height_m} m")
+    p.rc[2] = 1500
+    return delay
+
+
+def _arm_althold(p: Pilot) -> float:
+    """ALT_HOLD, throttle low, arm; returns the ground altitude (VFR_HUD.alt)."""
+    assert p.mode(2) == 0, "ALT_HOLD refused"
+    p.rc[2] = 1000
+    p.pump(0.5)
+    if p.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
+        raise RuntimeError("arm refused")
+    p.pump(1.0)
+    return p.alt_m()
+
+
+def _station_death(p: Pilot, out: dict[str, float], key: str) -> None:
+    """Hover in ALT_HOLD at 1 m, then the pilot falls silent: what the autopilot does (module docstring)."""
+    z0 = _arm_althold(p)
+    _climb_to(p, z0, 0.9)
+    p.pump(4.0)
+    mode0, xy0 = p.mode_number(), p.xy_m()
+    p.overriding = False
+    t0 = time.monotonic()
+    t_mode = t_touch = t_disarm = math.nan
+    sink = math.nan
+    xy_touch = (math.nan, math.nan)
+    while time.monotonic() - t0 < DEATH_WAIT_S:
+        p.pump(0.02)
+        t = time.monotonic() - t0
+        if math.isnan(t_mode) and p.mode_number() != mode0:
+            t_mode, out[f"{key}_mode"] = t, float(p.mode_number())
+        if math.isnan(t_touch) and p.alt_m() - z0 < 0.05:
+            t_touch, xy_touch = t, p.xy_m()
+            recent = [float(h.climb) for th, h in p.hud if th >= time.monotonic() - 0.5]
+            sink = -min(recent) if recent else math.nan
+        if not p.armed:
+            t_disarm = t
+            break
+    out.setdefault(f"{key}_mode", -1.0)
+    out[f"{key}_mode_s"], out[f"{key}_touchdown_s"], out[f"{key}_disarmed_s"] = t_mode, t_touch, t_disarm
+    out[f"{key}_touchdown_m_s"] = sink
+    out[f"{key}_drift_m"] = math.hypot(xy_touch[0] - xy0[0], xy_touch[1] - xy0[1])
+    # the station is back: throttle low, and a disarmed vehicle before the next flight
+    p.rc[2] = 1000
+    p.overriding = True
+    p.pump(1.0)
+    if p.armed:
+        assert p.mode(9) == 0, "LAND refused"
+        p.until(lambda: not p.armed, 40.0, "never disarmed after the station death")
+    p.pump(1.0)
+
+
 def fly(url: str, prearm_timeout_s: float = 60.0) -> dict[str, float]:
     """The scripted session; returns the figures (module docstring)."""
     p = Pilot(url)
@@ -127,55 +242,62 @@ def fly(url: str, prearm_timeout_s: float = 60.0) -> dict[str, float]:
     out: dict[str, float] = {}
     p.until(lambda: "HEARTBEAT" in p.last, 30.0, "no heartbeat")
     for mid, hz in ((ml.MAVLINK_MSG_ID_ATTITUDE, 50.0), (ml.MAVLINK_MSG_ID_VFR_HUD, 20.0),
-                    (ml.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
-        p.interval(mid, hz)
+                    (ml.MAVLINK_MSG_ID_SYS_STATUS, 2.0), (ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
+                    (ml.MAVLINK_MSG_ID_SIM_STATE, 50.0)):
+        p.interval(mid, hz)  # (the fake has no SIM_STATE: it refuses that one)
     p.param("ACRO_TRAINER", 0)
     p.param("RC_OVERRIDE_TIME", 3)
+    p.param("SIM_RC_FAIL", 0)
+    rd = {n: p.read_param(n, d) for n, d in (("ACRO_RP_RATE", 360.0), ("ACRO_Y_RATE", 202.5), ("ACRO_RP_EXPO", 0.3),
+                                             ("ACRO_Y_EXPO", 0.0), ("RC1_DZ", 20.0),
+                                             ("RC2_DZ", 20.0), ("RC4_DZ", 20.0))}
     p.until(lambda: "SYS_STATUS" in p.last and bool(p.last["SYS_STATUS"].onboard_control_sensors_health
                                                     & ml.MAV_SYS_STATUS_PREARM_CHECK), prearm_timeout_s,
             "pre-arm checks never passed")
-    assert p.mode(2) == 0, "ALT_HOLD refused"  # ALT_HOLD
-    p.rc[2] = 1000
-    p.pump(0.5)
-    if p.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
-        raise RuntimeError("arm refused")
-    p.pump(1.0)
-    z0 = p.alt_m()
-    p.rc[2] = 2000  # full climb
-    out["liftoff_delay_s"] = p.until(lambda: p.alt_m() - z0 > 0.05, 15.0, "never left the ground")
-    p.until(lambda: p.alt_m() - z0 > 0.9, 15.0, "never climbed to 1 m")
-    p.rc[2] = 1500  # hold
-    p.pump(3.0)
+    z0 = _arm_althold(p)
+    out["liftoff_delay_s"] = _climb_to(p, z0, 0.9)
+    alts: list[float] = []
+    t_end = time.monotonic() + 6.0
     hud: list[float] = []
-    t_end = time.monotonic() + 3.0
     while time.monotonic() < t_end:
-        p.pump(0.1)
-        hud.append(float(p.last["VFR_HUD"].throttle))
+        p.pump(0.05)
+        alts.append(p.alt_m() - z0)
+        if t_end - time.monotonic() < 3.0:
+            hud.append(float(p.last["VFR_HUD"].throttle))
+    hold = alts[len(alts) // 2:]
+    out["takeoff_overshoot_m"] = max(alts) - sum(hold) / len(hold)
     out["hover_demand"] = sum(hud) / len(hud) / 100.0
-    rates = {"roll": (0, "rollspeed", "ACRO_RP_RATE", "ACRO_RP_EXPO"),
-             "pitch": (1, "pitchspeed", "ACRO_RP_RATE", "ACRO_RP_EXPO"),
-             "yaw": (3, "yawspeed", "ACRO_Y_RATE", "ACRO_Y_EXPO")}
-    defaults = {"ACRO_RP_RATE": 360.0, "ACRO_Y_RATE": 202.5, "ACRO_RP_EXPO": 0.3, "ACRO_Y_EXPO": 0.0}
-    for axis, (ch, field, rate_p, expo_p) in rates.items():
+    rates = {"roll": (0, "rollspeed", "ACRO_RP_RATE", "ACRO_RP_EXPO", "RC1_DZ", 0.4),
+             "pitch": (1, "pitchspeed", "ACRO_RP_RATE", "ACRO_RP_EXPO", "RC2_DZ", 0.4),
+             "yaw": (3, "yawspeed", "ACRO_Y_RATE", "ACRO_Y_EXPO", "RC4_DZ", 2.0)}
+    for axis, (ch, field, rate_p, expo_p, dz_p, hold_s) in rates.items():
         assert p.mode(1) == 0, "ACRO refused"  # mid throttle stick: MOT_THST_HOVER (ACRO_THR_MID 0)
         p.pump(0.5)
-        e = defaults[expo_p]
-        want = math.radians(defaults[rate_p]) * (1 - e) * STICK_STEP / (1 - e * STICK_STEP)  # input_expo
+        want = math.radians(rd[rate_p]) * _expo(_stick_dz(STICK_STEP, rd[dz_p]), rd[expo_p])
         p.att.clear()
         t0 = time.monotonic()
         p.rc[ch] = _stick(STICK_STEP)  # stick up: +p, +q (nose up), +r (FRD)
-        p.pump(0.4)
+        p.pump(hold_s)
         p.rc[ch] = 1500
         series = [(t - t0, float(getattr(a, field))) for t, a in p.att]
         out[f"acro_{axis}_rise_s"] = next((t for t, v in series if v >= 0.63 * want), math.nan)
-        at = [v for t, v in series if t <= 0.4]
-        out[f"acro_{axis}_rate_ratio"] = max(at) / want if at else math.nan
+        at = [v for t, v in series if t <= hold_s]
+        out[f"acro_{axis}_peak_ratio"] = max(at) / want if at else math.nan
+        if axis == "yaw":
+            late = [v for t, v in series if hold_s - 0.5 <= t <= hold_s]
+            out["acro_yaw_settled_ratio"] = sum(late) / len(late) / want if late else math.nan
         # back to level and height in ALT_HOLD
         assert p.mode(2) == 0
         p.pump(2.0)
     assert p.mode(9) == 0, "LAND refused"
     p.until(lambda: p.alt_m() - z0 < 0.05, 30.0, "LAND never touched down")
     out["touchdown_to_disarmed_s"] = p.until(lambda: not p.armed, 30.0, "LAND never disarmed")
+    p.rc[2] = 1000
+    p.pump(2.0)
+    _station_death(p, out, "death_rx")
+    p.param("SIM_RC_FAIL", 1)
+    p.pump(1.0)
+    _station_death(p, out, "death_norx")
     return out
 
 
@@ -185,7 +307,9 @@ def _run_sitl(args: argparse.Namespace) -> dict[str, float]:
         raise SystemExit("ArduCopter SITL not found ($ARDUCOPTER_SITL, ../shared/sitl/arducopter)")
     work = tempfile.mkdtemp(prefix="gs-compare-sitl-")
     parm = binary.parent / "copter.parm"
-    proc = subprocess.Popen([str(binary), "--model", "quad", "--speedup", "1", "--defaults", str(parm),
+    extra = Path(work) / "extra.parm"
+    extra.write_text("GPS1_TYPE 0\n")  # an indoor lab (module docstring)
+    proc = subprocess.Popen([str(binary), "--model", "quad", "--speedup", "1", "--defaults", f"{parm},{extra}",
                              f"-I{args.instance}", "--home", "59.35,18.07,20,0"], cwd=work,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -197,7 +321,8 @@ def _run_sitl(args: argparse.Namespace) -> dict[str, float]:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _run_fake(args: argparse.Namespace) -> dict[str, float]:
+def _run_fake(args: argparse.Namespace, physics: Any = None) -> dict[str, float]:
+    """The fake vehicle (real time) with ``physics`` (a PhysicsConfig; None: the default)."""
     import socket
 
     from groundstation.sim.mocap_stream import MocapStreamConfig
@@ -206,7 +331,7 @@ def _run_fake(args: argparse.Namespace) -> dict[str, float]:
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     v = SimVehicle(SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), mocap=MocapStreamConfig(target=sink.getsockname()),
-                                    prearm_delay_s=0.0))
+                                    prearm_delay_s=0.0), physics_config=physics)
     v.start()
     try:
         host, port = v.mavlink_address

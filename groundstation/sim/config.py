@@ -69,6 +69,11 @@ class AirframeConfig:
     # plus a bluff-body term 0.5 rho Cd A with A ~ 0.05 m^2, Cd ~ 1 (estimates).
     drag_linear_N_s_m: float = 0.23
     drag_quadratic_N_s2_m2: float = 0.03
+    # Yaw damping: a torque -k r about the body's z axis. ArduCopter SITL's `quad` answers its yaw command u as
+    # r' = 14.4 u - 2.1 r (identified from its ACRO yaw steps, docs/simulator.md §The yaw rate tune); the fake's
+    # rotors alone damp ~0.05 1/s (momentum theory), and its yaw step overshot 1.39x where SITL's does 1.17x.
+    # k = 2.1 1/s x I_z gives the fake SITL's decay rate (0: none).
+    yaw_damping_Nm_s_rad: float = 0.1115
 
     def __post_init__(self) -> None:
         _positive("airframe.mass_kg", self.mass_kg)
@@ -80,6 +85,7 @@ class AirframeConfig:
         _positive("airframe.gear_depth_m", self.gear_depth_m)
         _non_negative("airframe.gear_half_span_m", *self.gear_half_span_m)
         _non_negative("airframe.drag", self.drag_linear_N_s_m, self.drag_quadratic_N_s2_m2)
+        _non_negative("airframe.yaw_damping_Nm_s_rad", self.yaw_damping_Nm_s_rad)
 
     @property
     def rotor_arm_m(self) -> float:
@@ -139,6 +145,14 @@ def _cdeg(cdeg: float) -> float:
     return math.radians(cdeg / 100.0)
 
 
+# ATC_RAT_YAW as a real IRIS+ flies it after AUTOTUNE: P 0.8, I 0.08, D 0, IMAX 0.5, FLTT 20, FLTE 5, FLTD 0.
+# ArduCopter's defaults (P 0.18, I 0.018, FLTE 2.5) and SITL's copter.parm (P 0.3, I 0.02) cross over at ~4-7 rad/s
+# on this airframe (23.4 rad/s^2 per unit yaw command), too close to ATC_ANG_YAW_P 4.5 and the station's ky = 5 1/s:
+# with SITL's tune the fake's ky = 5 heading loop limit-cycles, while the station holds SITL's heading within 0.05 deg
+# (docs/simulator.md §The yaw rate tune). With this tune a 90 deg ACRO heading step settles in ~2.5 s.
+IRIS_AUTOTUNED_YAW = AxisPidConfig(0.8, 0.08, 0.0, 0.5, 20.0, 5.0, 0.0)
+
+
 @dataclass(frozen=True, slots=True)
 class RateLoopConfig:
     """ArduCopter's onboard attitude/rate controller as it runs in ACRO (AC_AttitudeControl_Multi)."""
@@ -147,11 +161,9 @@ class RateLoopConfig:
     # ardu ATC_RAT_RLL_*/PIT_*: P 0.135, I 0.135, D 0.0036, IMAX 0.5, FLTT 20, FLTE 0, FLTD 20
     roll: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.135, 0.135, 0.0036, 0.5, 20.0, 0.0, 20.0))
     pitch: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.135, 0.135, 0.0036, 0.5, 20.0, 0.0, 20.0))
-    # ATC_RAT_YAW_*: the sim airframe's tune, like a real vehicle after autotune (ArduCopter's defaults P 0.18,
-    # I 0.018, FLTE 2.5 cross over at ~4 rad/s with this airframe's 23.4 rad/s^2 per unit yaw command, below
-    # ATC_ANG_YAW_P 4.5: the angle loop rang). P 0.8, I 0.08, D 0, IMAX 0.5, FLTT 20, FLTE 5, FLTD 0: a 90 deg
-    # ACRO heading step settles in ~2.5 s without residual oscillation (docs/simulator.md §Rate loop tune)
-    yaw: AxisPidConfig = field(default_factory=lambda: AxisPidConfig(0.8, 0.08, 0.0, 0.5, 20.0, 5.0, 0.0))
+    # ATC_RAT_YAW_*: the sim airframe's tune, like a real vehicle after autotune (IRIS_AUTOTUNED_YAW); with the
+    # airframe's yaw damping (AirframeConfig) the ACRO yaw step answers like SITL's (docs/simulator.md §Side by side)
+    yaw: AxisPidConfig = field(default_factory=lambda: IRIS_AUTOTUNED_YAW)
     angle_p: Vec3 = (4.5, 4.5, 4.5)  # ardu ATC_ANG_RLL_P / PIT_P / YAW_P
     # ardu ATC_ACCEL_R_MAX / P_MAX 110000 cdeg/s^2, ATC_ACCEL_Y_MAX 27000 cdeg/s^2 (FRD axes)
     accel_max_rad_s2: Vec3 = (_cdeg(110000.0), _cdeg(110000.0), _cdeg(27000.0))

@@ -221,6 +221,11 @@ def compile_model(cfg: PhysicsConfig, loads: Sequence[LoadConfig],
                   visual: bool = False) -> tuple[mujoco.MjModel, ModelIndex]:
     """Compile the MJCF (without the drawn-only geoms unless ``visual``) and resolve every id the physics needs."""
     model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, loads, visual))
+    # the airframe's yaw damping on the free joint's last dof: rotation about the body's own z axis (MuJoCo's free
+    # joint angular velocity is in the body frame); MJCF's freejoint takes no damping, and a joint-wide one would
+    # also damp the translation
+    vj_dof = int(model.jnt_dofadr[int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{VEHICLE}_free"))])
+    model.dof_damping[vj_dof + 5] = cfg.airframe.yaw_damping_Nm_s_rad
 
     def oid(kind: mujoco.mjtObj, name: str) -> int:
         return int(mujoco.mj_name2id(model, kind, name))
