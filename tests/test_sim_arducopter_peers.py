@@ -233,7 +233,9 @@ def test_without_a_receiver_stopped_overrides_are_a_radio_failsafe_that_lands() 
     h.rc(1500, 1500, 1800, 1500)
     h.tick(5)
     h.state = flying()
-    h.tick(int(3.1 / DT))
+    h.tick(int(0.9 / DT))
+    assert "Radio Failsafe" not in h.texts()
+    h.tick(int(0.2 / DT))  # RC_FS_TIMEOUT (1 s) after the last override: SITL's 0.99 s
     assert "Radio Failsafe" in h.texts() and h.ap.mode == Mode.LAND and h.ap.armed
 
 

@@ -290,16 +290,29 @@ def _first_time(h: Harness, text: str) -> float:
     return next(t for t, m in h.received if m.get_type() == "STATUSTEXT" and m.text == text)
 
 
-def test_rc_failsafe_lands_after_override_time() -> None:
+def test_rc_failsafe_lands_after_rc_fs_timeout() -> None:
+    """No receiver: the radio failsafe comes RC_FS_TIMEOUT (1 s) after the last override, though the override itself
+    is held for RC_OVERRIDE_TIME (3 s): ArduCopter's read_radio counts new frames (SITL, SIM_RC_FAIL 1: 0.99 s)."""
     h = _armed_acro()
     h.rc(1500, 1500, 1515, 1500)
     t_last = h.t
-    h.tick(int(2.9 / DT))
+    h.tick(int(0.9 / DT))
     assert h.ap.mode == Mode.ACRO and "Radio Failsafe" not in h.texts()
     h.tick(int(0.2 / DT))
     t_fs = _first_time(h, "Radio Failsafe")
-    assert 3.0 - 1e-9 <= t_fs - t_last <= 3.0 + DT + 1e-9
+    assert 1.0 - 1e-9 <= t_fs - t_last <= 1.0 + DT + 1e-9
     assert h.ap.mode == Mode.LAND and h.ap.armed
+
+
+def test_rc_failsafe_after_override_time_when_shorter() -> None:
+    """RC_OVERRIDE_TIME below RC_FS_TIMEOUT (the station's preflight writes 1 s; here 0.5 s): the failsafe at the
+    override's expiry."""
+    h = _armed_acro((("ACRO_TRAINER", 0), ("RC_OVERRIDE_TIME", 0.5)))
+    h.rc(1500, 1500, 1515, 1500)
+    t_last = h.t
+    h.tick(int(0.7 / DT))
+    assert 0.5 - 1e-9 <= _first_time(h, "Radio Failsafe") - t_last <= 0.5 + DT + 1e-9
+    assert h.ap.mode == Mode.LAND
 
 
 def test_rc_failsafe_disabled_keeps_mode() -> None:

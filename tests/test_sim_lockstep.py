@@ -140,17 +140,18 @@ def _texts_at(p: SimPilot, text: str) -> list[float]:
     return [t for t, m in p.log.by_type.get("STATUSTEXT", []) if m.text == text]
 
 
-def test_rc_failsafe_lands_after_override_time_and_land_disarms() -> None:
+def test_rc_failsafe_lands_after_rc_fs_timeout_and_land_disarms() -> None:
     with sim(params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 1))) as (p, v):  # no receiver: the radio failsafe
         takeoff(p, climb_s=0.8)
         p.run_for(0.5)
         p.overriding = False  # the pilot goes quiet (the lockstep ack continues)
         t_last = p.t_s - 0.01
-        p.run_for(3.2)
+        p.run_for(1.2)
         t_fs = _texts_at(p, "Radio Failsafe")
         assert t_fs, p.log.statustext
-        # STATUSTEXT is seen with the next frame: 3 s after the last override, within a mocap tick
-        assert 3.0 <= t_fs[0] - t_last <= 3.0 + 0.011
+        # STATUSTEXT is seen with the next frame: RC_FS_TIMEOUT (1 s) after the last override, within a mocap tick
+        # (the override itself would be held for RC_OVERRIDE_TIME, 3 s: no new frame is what counts, as SITL shows)
+        assert 1.0 <= t_fs[0] - t_last <= 1.0 + 0.011
         assert v.autopilot.mode == Mode.LAND
         assert p.wait_for(lambda: not v.autopilot.armed, 20.0), "LAND did not disarm"
         assert "Disarming: landed" in p.log.statustext

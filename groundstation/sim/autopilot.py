@@ -22,7 +22,8 @@ What follows ArduCopter (names are its parameters, in its units):
   touchdown), GUIDED_NOGPS (SET_ATTITUDE_TARGET, GUID_OPTIONS bit 3 = thrust, GUID_TIMEOUT).
 * Arming: "Arm: Throttle too high", "Arm: Mode not armable", "PreArm: RC not found"; the ACK is
   MAV_RESULT_FAILED as ArduPilot's. Auto-disarm after DISARM_DELAY landed with throttle low.
-* Failsafes: RC (overrides older than RC_OVERRIDE_TIME and no receiver -> "Radio Failsafe", LAND
+* Failsafes: RC (no receiver and no new override for RC_FS_TIMEOUT, or overrides older than RC_OVERRIDE_TIME
+  and no receiver -> "Radio Failsafe", LAND
   when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from SYSID_MYGCS for FS_GCS_TIMEOUT ->
   "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed -> "Crash: Disarming").
   RTL needs a position estimate the vehicle does not have, so an RTL action lands, as ArduCopter's
@@ -173,6 +174,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("THR_DZ", 100, 0, 300, P_INT16),  # of 1000
     ParamDef("LAND_SPEED", 50, 30, 200, P_INT16),  # cm/s
     ParamDef("RC_OVERRIDE_TIME", 3.0, -1.0, 120.0),  # s; 0 disables overrides, -1 never times out
+    # s: ArduCopter's radio failsafe when no new RC frame (override or receiver) came for this long (Copter::read_radio)
+    ParamDef("RC_FS_TIMEOUT", 1.0, 0.1, 10.0),
     ParamDef("MOT_THST_HOVER", 0.35, 0.125, 0.6875),
     ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.2),
@@ -258,6 +261,7 @@ class CopterParams:
     thr_dz: float
     land_speed_cm_s: float
     rc_override_time_s: float
+    rc_fs_timeout_s: float
     mot_thst_hover: float
     fs_thr_enable: int
     fs_gcs_enable: int
@@ -291,7 +295,8 @@ class CopterParams:
             pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
-            mot_thst_hover=v["MOT_THST_HOVER"], fs_thr_enable=int(v["FS_THR_ENABLE"]),
+            rc_fs_timeout_s=v["RC_FS_TIMEOUT"], mot_thst_hover=v["MOT_THST_HOVER"],
+            fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
             arming_check=int(v["ARMING_CHECK"]),
@@ -737,7 +742,7 @@ class ArduCopterSim:
             tm.landed_since_s = None
             tm.disarm_low_since_s = None
             return True
-        if (tm.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not tm.rc_failsafe) or (
+        if self._radio_lost(t, pv, tm) or (
                 tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                 and t - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s):
             return False  # _check_failsafes acts: the full pass
@@ -900,7 +905,7 @@ class ArduCopterSim:
         """``_steady_ok(False, False)`` at time ``t_s`` with ``_dirty`` clear, given ``params.view`` and ``_t``: armed
         trainer-less ACRO, RC live, throttle up, the RC key of the last full pass, no GCS failsafe due at ``t_s``."""
         return not (not self.armed or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
-                    or self._thr_in <= 0.0 or self._rc_key is not self._steady_key
+                    or self._thr_in <= 0.0 or self._rc_key is not self._steady_key or self._radio_lost(t_s, pv, tm)
                     or (tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                         and t_s - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
 
@@ -1497,10 +1502,19 @@ class ArduCopterSim:
         self._send_message(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)  # ArduCopter's set_mode notifies the GCS at once
 
     # ----------------------------------------------------------------------------- failsafes
+    def _radio_lost(self, t_s: float, pv: CopterParams, tm: _Timers) -> bool:
+        """The radio failsafe is due at ``t_s``: the overrides stopped, and either they timed out with no receiver
+        to take over (RC_OVERRIDE_TIME) or, with no receiver, no new RC frame came for RC_FS_TIMEOUT (ArduCopter's
+        ``Copter::read_radio``: an override held by RC_OVERRIDE_TIME is not a new frame; SITL with SIM_RC_FAIL 1 enters
+        radio failsafe ~1 s after the last override)."""
+        if not tm.overrides_seen or tm.rc_failsafe or pv.rc_override_time_s <= 0:
+            return False
+        return not self._rc_live or (pv.receiver_rc is None and t_s - tm.last_override_s >= pv.rc_fs_timeout_s)
+
     def _check_failsafes(self, st: PhysicsState | PassFlags) -> None:
         pv = self.params.view
         t = self._now_s
-        if self._t.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
+        if self._radio_lost(t, pv, self._t):
             self._t.rc_failsafe = True
             if self.armed and self._landed_now(st) and self.mode in MANUAL_THROTTLE_MODES:
                 self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe - Disarming")

@@ -5,6 +5,7 @@ Each figure is measured the same way on both (the autopilot alone, no ground sta
 * ``liftoff_delay_s``: from the throttle stick raised in ALT_HOLD (full climb) until the vehicle is 5 cm up;
 * ``takeoff_overshoot_m``: that climb, the stick back to centre at 0.9 m: the highest height reached above the
   height ALT_HOLD then holds (the mean of the last 3 s of a 6 s hold);
+  ``takeoff_climb_m_s`` the climb rate (VFR_HUD.climb) when the stick centred;
 * ``hover_demand``: the throttle output (VFR_HUD.throttle, %) ArduCopter needs in that hold, mean of its last 3 s;
 * ``acro_<axis>_rise_s``, ``acro_<axis>_peak_ratio``: in ACRO (ACRO_TRAINER 0) at hover, a 0.3 stick step, held
   0.4 s on roll and pitch, 2 s on yaw: until the body rate (ATTITUDE at 50 Hz) reaches 63 % of the rate ACRO
@@ -72,6 +73,8 @@ class Pilot:
         self.armed = False
         self._next_rc = self._next_hb = 0.0
         self.overriding = True
+        self.climb_at_release_m_s = math.nan
+        self.trace: list[str] = []  # the station-death timelines (printed to stderr with --trace)
 
     def pump(self, dur_s: float) -> None:
         end = time.monotonic() + dur_s
@@ -184,6 +187,8 @@ def _climb_to(p: Pilot, z0: float, height_m: float) -> float:
     delay = p.until(lambda: p.alt_m() - z0 > 0.05, 15.0, "never left the ground")
     p.until(lambda: p.alt_m() - z0 > height_m, 15.0, f"never climbed to {height_m} m")
     p.rc[2] = 1500
+    hud = p.last.get("VFR_HUD")
+    p.climb_at_release_m_s = float(hud.climb) if hud is not None else math.nan
     return delay
 
 
@@ -221,6 +226,8 @@ def _station_death(p: Pilot, out: dict[str, float], key: str) -> None:
         if not p.armed:
             t_disarm = t
             break
+        if not p.trace or float(p.trace[-1].split()[1]) <= t - 0.5:
+            p.trace.append(f"{key} {t:.2f} alt {p.alt_m() - z0:.3f} mode {p.mode_number()} armed {p.armed}")
     out.setdefault(f"{key}_mode", -1.0)
     out[f"{key}_mode_s"], out[f"{key}_touchdown_s"], out[f"{key}_disarmed_s"] = t_mode, t_touch, t_disarm
     out[f"{key}_touchdown_m_s"] = sink
@@ -256,6 +263,7 @@ def fly(url: str, prearm_timeout_s: float = 60.0) -> dict[str, float]:
             "pre-arm checks never passed")
     z0 = _arm_althold(p)
     out["liftoff_delay_s"] = _climb_to(p, z0, 0.9)
+    out["takeoff_climb_m_s"] = p.climb_at_release_m_s
     alts: list[float] = []
     t_end = time.monotonic() + 6.0
     hud: list[float] = []
@@ -298,6 +306,8 @@ def fly(url: str, prearm_timeout_s: float = 60.0) -> dict[str, float]:
     p.param("SIM_RC_FAIL", 1)
     p.pump(1.0)
     _station_death(p, out, "death_norx")
+    if os.environ.get("GS_COMPARE_TRACE"):
+        print("\n".join(p.trace), file=sys.stderr)
     return out
 
 
