@@ -258,6 +258,7 @@ class CopterParams:
     pilot_y_expo: float
     pilot_speed_up_cm_s: float
     pilot_speed_dn_cm_s: float
+    pilot_accel_z_cm_s2: float
     thr_dz: float
     land_speed_cm_s: float
     rc_override_time_s: float
@@ -294,6 +295,7 @@ class CopterParams:
             angle_max_cd=v["ANGLE_MAX"], pilot_y_rate_dps=v["PILOT_Y_RATE"], pilot_y_expo=v["PILOT_Y_EXPO"],
             pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
+            pilot_accel_z_cm_s2=v["PILOT_ACCEL_Z"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
             rc_fs_timeout_s=v["RC_FS_TIMEOUT"], mot_thst_hover=v["MOT_THST_HOVER"],
             fs_thr_enable=int(v["FS_THR_ENABLE"]),
@@ -570,6 +572,7 @@ class _Timers:
 class _CtrlState:
     yaw_tgt: float = 0.0  # NED yaw target of angle modes, rad
     z_tgt_m: float = 0.0
+    vz_tgt_m_s: float = 0.0  # ALT_HOLD's climb-rate target, shaped by PILOT_ACCEL_Z
     velz_i: float = 0.0  # m/s/s
     last_t_s: float | None = None
 
@@ -1497,6 +1500,7 @@ class ArduCopterSim:
         st = self._current_state()
         self._c.yaw_tgt = self._euler[2]
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
+        self._c.vz_tgt_m_s = st.v_enu_m_s[2] if st is not None else 0.0  # init_z_controller: from the vehicle's
         self._c.velz_i = 0.0
         self._guided = None
         self._send_message(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)  # ArduCopter's set_mode notifies the GCS at once
@@ -1712,21 +1716,33 @@ class ArduCopterSim:
         thr = self._boost(pilot_desired_throttle(self._thr_in, pv.mot_thst_hover))
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=_clamp(thr, 0.0, 1.0))
 
-    def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool) -> float:
-        """Simplified position-z controller: z target -> velocity (PSC_POSZ_P) -> accel (PI, PSC_VELZ_*)."""
+    def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool,
+                  accel_m_s2: float = 0.0) -> float:
+        """Simplified position-z controller: z target -> velocity (PSC_POSZ_P) -> accel (PI, PSC_VELZ_*).
+        ``accel_m_s2`` > 0: the climb-rate target moves towards ``climb_m_s`` at most that fast (ALT_HOLD's
+        PILOT_ACCEL_Z, ``set_pos_target_z_from_climb_rate``, its acceleration fed forward: full stick from a hover
+        asks 1 + 2.5/9.81 = 1.25x hover, as SITL; the stick centred, the target decelerates to a stop and ALT_HOLD
+        holds where it stopped, as SITL: 3 cm above it, not the 18 cm of an instant stop)."""
         pv = self.params.view
         c = self._c
         z, vz = st.p_enu_m[2], st.v_enu_m_s[2]
+        a_ff = 0.0
         if hold_alt:
-            c.z_tgt_m += climb_m_s * dt
+            if accel_m_s2 > 0.0:
+                prev = c.vz_tgt_m_s
+                c.vz_tgt_m_s = _clamp(climb_m_s, prev - accel_m_s2 * dt, prev + accel_m_s2 * dt)
+                a_ff = (c.vz_tgt_m_s - prev) / dt if dt > 0.0 else 0.0  # the shaped target's acceleration, fed forward
+            else:
+                c.vz_tgt_m_s = climb_m_s
+            c.z_tgt_m += c.vz_tgt_m_s * dt
             # keep the target reachable (ArduPilot limits the position error)
             c.z_tgt_m = _clamp(c.z_tgt_m, z - 1.0, z + 1.0)
-            v_sp = climb_m_s + pv.posz_p * (c.z_tgt_m - z)
+            v_sp = c.vz_tgt_m_s + pv.posz_p * (c.z_tgt_m - z)
         else:
             v_sp = climb_m_s
         ev = v_sp - vz
         c.velz_i = _clamp(c.velz_i + pv.velz_i * ev * dt, -0.5 * GRAVITY_M_S2, 0.5 * GRAVITY_M_S2)
-        a = pv.velz_p * ev + c.velz_i
+        a = pv.velz_p * ev + c.velz_i + a_ff
         return _clamp(self._boost(pv.mot_thst_hover * (1.0 + a / GRAVITY_M_S2)), 0.0, 1.0)
 
     def _run_alt_hold(self, st: PhysicsState, dt: float) -> None:
@@ -1734,14 +1750,16 @@ class ArduCopterSim:
         if st.on_ground and climb <= 0.0:
             # landed: ground idle, targets follow the vehicle
             self._c.z_tgt_m = st.p_enu_m[2]
+            self._c.vz_tgt_m_s = 0.0
             self._c.velz_i = 0.0
             self._c.yaw_tgt = self._euler[2]
             self.flight = FlightInputs(armed=True, throttle_01=0.0)
             return
         r, p, yr = self._pilot_lean()
         rates = self._angle_rates(r, p, yr, dt)
+        acc = self.params.view.pilot_accel_z_cm_s2 / 100.0
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates,
-                                   throttle_01=self._vertical(st, climb, dt, hold_alt=True))
+                                   throttle_01=self._vertical(st, climb, dt, hold_alt=True, accel_m_s2=acc))
 
     def _run_land(self, st: PhysicsState, dt: float) -> None:
         rates = self._angle_rates(0.0, 0.0, 0.0, dt)

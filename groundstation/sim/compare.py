@@ -15,11 +15,13 @@ Each figure is measured the same way on both (the autopilot alone, no ground sta
   0.5 s of its 2 s step over the commanded (a yaw step settles in ~1.5 s on SITL: 0.4 s was too short);
 * ``touchdown_to_disarmed_s``: LAND from 1 m: from touchdown (5 cm up) to the heartbeat saying disarmed;
 * ``death_rx_*`` (the simulated receiver present, SIM_RC_FAIL 0) and ``death_norx_*`` (SIM_RC_FAIL 1): in an
-  ALT_HOLD hover at 1 m the pilot falls silent (no RC override, no heartbeat): ``_mode_s`` until the flight mode
-  changes (NaN: it did not; ``_mode`` the mode number then, -1 none), ``_touchdown_s`` until 5 cm up,
-  ``_touchdown_m_s`` the sink rate then (VFR_HUD.climb, the fastest over the last 0.5 s), ``_disarmed_s`` until the
-  heartbeat says disarmed (NaN: not within ``DEATH_WAIT_S``), ``_drift_m`` the horizontal distance from where the
-  pilot fell silent to the touchdown (SITL: SIM_STATE, its truth; the fake: LOCAL_POSITION_NED, its truth).
+  ALT_HOLD hover at ~1 m (a gentle climb; ``_height_m`` the height then) the pilot falls silent (no RC override,
+  no heartbeat):
+  ``_mode_s`` until the flight mode changes (NaN: it did not; ``_mode`` the mode number then, -1 none),
+  ``_touchdown_s`` until 5 cm up, ``_touchdown_m_s`` the sink rate then (VFR_HUD.climb, the fastest over the last
+  0.5 s), ``_disarmed_s`` until the heartbeat says disarmed (NaN: not within ``DEATH_WAIT_S``), ``_drift_m`` the
+  horizontal distance from where the pilot fell silent to the touchdown (SITL: SIM_STATE; the fake:
+  LOCAL_POSITION_NED). ``GS_COMPARE_TRACE=1`` prints the timelines to stderr.
 
 Heights and positions are each vehicle's truth: SITL's SIM_STATE, the fake's VFR_HUD.alt and LOCAL_POSITION_NED
 (which it streams from its true state). SITL flies without GPS (``GPS1_TYPE 0``, an indoor lab: RTL then fails and
@@ -49,6 +51,9 @@ ROOT = Path(__file__).resolve().parents[2]
 GCS_SYSID = 255
 STICK_STEP = 0.3
 DEATH_WAIT_S = 45.0
+# the station-death flights climb gently (0.6 m/s: (1700 - 1600) / 400 x PILOT_SPEED_UP) so that both vehicles stop
+# near 1 m (at full stick ALT_HOLD's decelerating target carries SITL to ~3 m)
+DEATH_CLIMB_STICK_US = 1700
 _EARTH_R_M = 6378137.0
 
 
@@ -181,12 +186,14 @@ def _expo(x: float, e: float) -> float:
     return x if e >= 0.95 else (1.0 - e) * x / (1.0 - e * abs(x))
 
 
-def _climb_to(p: Pilot, z0: float, height_m: float) -> float:
-    """ALT_HOLD, full climb until ``height_m`` up, then the stick to centre; returns the lift-off delay."""
-    p.rc[2] = 2000
+def _climb_to(p: Pilot, z0: float, height_m: float, stick_us: int = 2000) -> float:
+    """ALT_HOLD, the throttle stick at ``stick_us`` (2000: full climb, PILOT_SPEED_UP) until ``height_m`` up, then
+    to centre; returns the lift-off delay."""
+    p.rc[2] = stick_us
     delay = p.until(lambda: p.alt_m() - z0 > 0.05, 15.0, "never left the ground")
     p.until(lambda: p.alt_m() - z0 > height_m, 15.0, f"never climbed to {height_m} m")
     p.rc[2] = 1500
+    p.trace.append(f"climb released at {p.alt_m() - z0:.3f} m (ground {z0:.3f})")
     hud = p.last.get("VFR_HUD")
     p.climb_at_release_m_s = float(hud.climb) if hud is not None else math.nan
     return delay
@@ -206,10 +213,12 @@ def _arm_althold(p: Pilot) -> float:
 def _station_death(p: Pilot, out: dict[str, float], key: str) -> None:
     """Hover in ALT_HOLD at 1 m, then the pilot falls silent: what the autopilot does (module docstring)."""
     z0 = _arm_althold(p)
-    _climb_to(p, z0, 0.9)
+    _climb_to(p, z0, 0.9, DEATH_CLIMB_STICK_US)
     p.pump(4.0)
     mode0, xy0 = p.mode_number(), p.xy_m()
+    out[f"{key}_height_m"] = p.alt_m() - z0
     p.overriding = False
+    t_trace = -1.0
     t0 = time.monotonic()
     t_mode = t_touch = t_disarm = math.nan
     sink = math.nan
@@ -226,7 +235,8 @@ def _station_death(p: Pilot, out: dict[str, float], key: str) -> None:
         if not p.armed:
             t_disarm = t
             break
-        if not p.trace or float(p.trace[-1].split()[1]) <= t - 0.5:
+        if t >= t_trace + 0.5:
+            t_trace = t
             p.trace.append(f"{key} {t:.2f} alt {p.alt_m() - z0:.3f} mode {p.mode_number()} armed {p.armed}")
     out.setdefault(f"{key}_mode", -1.0)
     out[f"{key}_mode_s"], out[f"{key}_touchdown_s"], out[f"{key}_disarmed_s"] = t_mode, t_touch, t_disarm
