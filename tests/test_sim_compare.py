@@ -5,6 +5,7 @@ fake's ACRO yaw step, flown on the physics alone (deterministic), answers like S
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -40,9 +41,9 @@ def _check(fig: dict[str, float]) -> None:
     # RC_OVERRIDE_TIME (3 s), then the receiver's low throttle: ALT_HOLD sinks at full rate, lands, disarms
     assert fig["death_rx_mode"] == -1.0 and math.isnan(fig["death_rx_mode_s"]), fig
     assert fig["death_rx_touchdown_s"] > 3.0 and fig["death_rx_touchdown_m_s"] > 1.0, fig
-    # no receiver (SIM_RC_FAIL 1): radio failsafe once the overrides time out, LAND (no GPS: no RTL), a LAND_SPEED
+    # no receiver (SIM_RC_FAIL 1): radio failsafe 1 s after the last frame, LAND (no GPS: no RTL), a LAND_SPEED
     # touchdown, disarmed by the land detector
-    assert fig["death_norx_mode"] == 9.0 and fig["death_norx_mode_s"] >= 3.0, fig
+    assert fig["death_norx_mode"] == 9.0 and 0.8 <= fig["death_norx_mode_s"] < 2.0, fig  # RC_FS_TIMEOUT: 1 s
     assert fig["death_norx_touchdown_m_s"] < 0.8, fig
     assert fig["death_norx_disarmed_s"] > fig["death_norx_touchdown_s"], fig
     for k in ("death_rx", "death_norx"):
@@ -50,7 +51,7 @@ def _check(fig: dict[str, float]) -> None:
 
 
 def test_the_fake_vehicle_measured_by_the_side_by_side_script() -> None:
-    _check(compare._run_fake(compare.argparse.Namespace(instance=0)))  # noqa: SLF001
+    _check(compare._run_fake(argparse.Namespace(instance=0)))  # noqa: SLF001
 
 
 @pytest.mark.slow

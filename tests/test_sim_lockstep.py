@@ -413,21 +413,28 @@ def test_alt_hold_stops_a_full_stick_climb_where_its_target_stops() -> None:
     compare.py; the fake stopping its target at once overshot 18 cm). The hold is above the release point (the
     stopping distance v^2 / 2a), and the climb itself asked 1.25x hover (the fed-forward 2.5 m/s^2)."""
     with sim() as (p, v):
+        def z() -> float:
+            st = v.latest_state
+            assert st is not None
+            return st.p_enu_m[2]
         assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
         p.rc[2] = 1000
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
         p.rc[2] = 2000
         hover = v.autopilot.params.get("MOT_THST_HOVER")
         thr: list[float] = []
-        assert p.wait_for(lambda: (thr.append(v.autopilot.flight.throttle_01), v.latest_state.p_enu_m[2])[1] > 0.6,
-                          10.0)
+
+        def climbed() -> bool:
+            thr.append(v.autopilot.flight.throttle_01)
+            return z() > 0.6
+        assert p.wait_for(climbed, 10.0)
         assert max(thr) > 1.2 * hover
-        assert p.wait_for(lambda: v.latest_state.p_enu_m[2] > 0.9 + 0.165, 10.0)
+        assert p.wait_for(lambda: z() > 0.9 + 0.165, 10.0)
         p.rc[2] = 1500
-        z: list[float] = []
+        zs: list[float] = []
         for _ in range(400):
             p.run_for(0.01)
-            z.append(v.latest_state.p_enu_m[2])
-        hold = sum(z[-100:]) / 100
+            zs.append(z())
+        hold = sum(zs[-100:]) / 100
         assert hold > 0.9 + 0.165 + 0.3  # carried on to the target's stop (~2 m/s at release: ~0.8 m)
-        assert max(z) - hold < 0.02, (max(z), hold)
+        assert max(zs) - hold < 0.02, (max(zs), hold)
