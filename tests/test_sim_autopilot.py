@@ -359,10 +359,12 @@ def test_land_descends_and_disarms_on_touchdown() -> None:
     h.tick(20)
     assert h.ap.flight.throttle_01 < hover  # too slow: less thrust
     h.state = state(on_ground=True)
-    h.tick(int(0.9 / DT))
+    h.tick(int(1.1 / DT))
+    assert h.ap.armed and h.ap.flight.throttle_01 == 0.0  # the land detector fired (1 s): spooling down
+    h.tick(int(0.3 / DT))
     assert h.ap.armed
-    h.tick(int(0.2 / DT))
-    assert not h.ap.armed and "Disarming: landed" in h.texts()
+    h.tick(int(0.2 / DT))  # 1 s + MOT_SPOOL_TIME 0.5 s after touchdown, as SITL's LAND (2.75-3.13 s with its
+    assert not h.ap.armed and "Disarming: landed" in h.texts()  # throttle wind-down)
 
 
 def test_alt_hold_climb_rate_around_mid_stick() -> None:

@@ -236,9 +236,10 @@ def _twin_script(k: int, rng: random.Random) -> tuple[bool, int | None, int, str
         return False, 1515 if k % 7 == 0 else None, 1500, None
     if 4400 <= k < 4450:  # throttle cut with the stick off centre: ACRO's throttle-zero hold (3 s since throttle up)
         return False, 1000, 1600, None
-    if 4700 <= k < 5000:  # on the ground at a low but non-zero throttle: the land detector runs
+    if 4600 <= k < 5000:  # on the ground at a low but non-zero throttle: the land detector runs
         return True, 1100 if k % 7 == 0 else None, 1500, None
-    if 5000 <= k < 5100:  # LAND there (disarms at once: landed for 1 s), then ACRO at zero throttle to arm again
+    if 5000 <= k < 5100:  # LAND there (disarms at once: landed for 2 s, past the detector's 1 s and the 0.5 s
+        # spool-down), then ACRO at zero throttle to arm again
         return True, 1000, 1500, "LAND" if k == 5000 else ("ACRO" if k == 5090 else None)
     if k >= 6500:  # LAND (the GCS failsafe, ~k 6200) touches down and disarms
         return True, 1515, 1500, None

@@ -81,6 +81,9 @@ FTP_OPEN_OPCODES = frozenset({4, 6, 11})  # OpenFileRO, CreateFile, OpenFileWO
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+# LAND disarms once the motors have spooled down to ground idle after the land detector fired (mode_land.cpp), which
+# takes MOT_SPOOL_TIME (default 0.5 s; MOT_SPOOL_TIM_DN 0: the same): SITL disarms 2.75-3.13 s after touchdown
+LAND_SPOOL_DOWN_S = 0.5
 # ArduCopter SITL's pre-arm checks pass 22.5 s after boot (measured on ../shared/sitl; before that "PreArm: EKF
 # attitude is bad", "Gyros inconsistent", "Accels inconsistent")
 PREARM_DELAY_SITL_S = 22.0
@@ -1565,7 +1568,8 @@ class ArduCopterSim:
         if landed:
             tm.land_complete = True
         if landed and self.mode == _LAND:
-            self.disarm("Disarming: landed")
+            if t - tm.landed_since_s >= LAND_DETECT_S + LAND_SPOOL_DOWN_S:  # type: ignore[operator]
+                self.disarm("Disarming: landed")
             return
         if landed and ((self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES
                        else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_live) and pv.disarm_delay_s > 0:
@@ -1763,6 +1767,9 @@ class ArduCopterSim:
 
     def _run_land(self, st: PhysicsState, dt: float) -> None:
         rates = self._angle_rates(0.0, 0.0, 0.0, dt)
+        if self._t.land_complete and st.on_ground:  # the land detector fired: spooling down to ground idle
+            self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=0.0)
+            return
         thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
 
