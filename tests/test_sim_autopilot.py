@@ -302,6 +302,13 @@ def test_rc_failsafe_lands_after_rc_fs_timeout() -> None:
     t_fs = _first_time(h, "Radio Failsafe")
     assert 1.0 - 1e-9 <= t_fs - t_last <= 1.0 + DT + 1e-9
     assert h.ap.mode == Mode.LAND and h.ap.armed
+    # a failsafe's LAND holds its altitude 4 s first (LAND_WITH_DELAY_MS; SITL held 1.24 m for ~4 s): at rest at the
+    # height it entered at, the thrust stays at hover; then it descends (at rest, LAND asks for less than hover)
+    hover = h.ap.params.get("MOT_THST_HOVER")
+    h.tick(int(3.5 / DT))
+    assert h.ap.flight.throttle_01 == pytest.approx(hover, abs=0.01)
+    h.tick(int(0.8 / DT))
+    assert h.ap.flight.throttle_01 < hover - 0.02
 
 
 def test_rc_failsafe_after_override_time_when_shorter() -> None:

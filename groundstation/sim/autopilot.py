@@ -23,9 +23,9 @@ What follows ArduCopter (names are its parameters, in its units):
 * Arming: "Arm: Throttle too high", "Arm: Mode not armable", "PreArm: RC not found"; the ACK is
   MAV_RESULT_FAILED as ArduPilot's. Auto-disarm after DISARM_DELAY landed with throttle low.
 * Failsafes: RC (no receiver and no new override for RC_FS_TIMEOUT, or overrides older than RC_OVERRIDE_TIME
-  and no receiver -> "Radio Failsafe", LAND
-  when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from SYSID_MYGCS for FS_GCS_TIMEOUT ->
-  "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed -> "Crash: Disarming").
+  and no receiver -> "Radio Failsafe", LAND when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from
+  SYSID_MYGCS for FS_GCS_TIMEOUT -> "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed ->
+  "Crash: Disarming"). A failsafe's LAND holds its altitude LAND_PAUSE_S before descending.
   RTL needs a position estimate the vehicle does not have, so an RTL action lands, as ArduCopter's
   fallback does.
 
@@ -84,6 +84,9 @@ LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
 # LAND disarms once the motors have spooled down to ground idle after the land detector fired (mode_land.cpp), which
 # takes MOT_SPOOL_TIME (default 0.5 s; MOT_SPOOL_TIM_DN 0: the same): SITL disarms 2.75-3.13 s after touchdown
 LAND_SPOOL_DOWN_S = 0.5
+# a failsafe's LAND (set_mode_land_with_pause: radio, GCS) holds its altitude this long before descending
+# (LAND_WITH_DELAY_MS): SITL, radio failsafe without a receiver, held 1.24 m for ~4 s, then descended
+LAND_PAUSE_S = 4.0
 # ArduCopter SITL's pre-arm checks pass 22.5 s after boot (measured on ../shared/sitl; before that "PreArm: EKF
 # attitude is bad", "Gyros inconsistent", "Accels inconsistent")
 PREARM_DELAY_SITL_S = 22.0
@@ -558,6 +561,7 @@ class _GuidedTarget:
 @dataclass(slots=True)
 class _Timers:
     last_override_s: float = -math.inf
+    land_pause_until_s: float = -math.inf  # a failsafe's LAND holds its altitude until then
     overrides_seen: bool = False
     rc_failsafe: bool = False
     last_gcs_hb_s: float = -math.inf
@@ -1500,6 +1504,7 @@ class ArduCopterSim:
             return
         self.mode = mode
         self._changed = True
+        self._t.land_pause_until_s = -math.inf  # (a failsafe's LAND sets its pause after this)
         st = self._current_state()
         self._c.yaw_tgt = self._euler[2]
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
@@ -1530,11 +1535,13 @@ class ArduCopterSim:
                 self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe")
                 if self.armed and pv.fs_thr_enable != 0:
                     self._enter(Mode.LAND)
+                    self._t.land_pause_until_s = t + LAND_PAUSE_S
         if (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
                 and t - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s and self.armed):
             self._t.gcs_failsafe = True
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, "GCS Failsafe")
             self._enter(Mode.LAND)
+            self._t.land_pause_until_s = t + LAND_PAUSE_S
         if st.crashed and self.armed and pv.fs_crash_check != 0:
             self.statustext(mavlink2.MAV_SEVERITY_EMERGENCY, "Crash: Disarming")
             self.disarm("Disarming")
@@ -1770,7 +1777,10 @@ class ArduCopterSim:
         if self._t.land_complete and st.on_ground:  # the land detector fired: spooling down to ground idle
             self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=0.0)
             return
-        thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
+        if self._now_s < self._t.land_pause_until_s and self.mode == _LAND:  # a failsafe's LAND: the pause
+            thr = self._vertical(st, 0.0, dt, hold_alt=True)
+        else:
+            thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
 
     def _run_guided_nogps(self, st: PhysicsState, dt: float) -> None:
