@@ -47,7 +47,11 @@ def _check(fig: dict[str, float]) -> None:
     assert fig["death_norx_touchdown_m_s"] < 0.8, fig
     assert fig["death_norx_disarmed_s"] > fig["death_norx_touchdown_s"], fig
     for k in ("death_rx", "death_norx"):
-        assert fig[f"{k}_drift_m"] < 0.5, fig  # ALT_HOLD holds level: no wandering off
+        assert 0.5 < fig[f"{k}_height_m"] < 2.0, fig  # the gentle climb stopped near 1 m
+        # no horizontal position control without GPS: SITL drifts 1.7-3.1 m (its EKF's attitude), the fake ~0
+        assert fig[f"{k}_drift_m"] < 5.0, fig
+    # a failsafe's LAND pauses 4 s at its height before its LAND_SPEED descent
+    assert fig["death_norx_touchdown_s"] > fig["death_norx_mode_s"] + 4.0 + 0.5 * fig["death_norx_height_m"], fig
 
 
 def test_the_fake_vehicle_measured_by_the_side_by_side_script() -> None:
