@@ -140,17 +140,18 @@ def _texts_at(p: SimPilot, text: str) -> list[float]:
     return [t for t, m in p.log.by_type.get("STATUSTEXT", []) if m.text == text]
 
 
-def test_rc_failsafe_lands_after_override_time_and_land_disarms() -> None:
+def test_rc_failsafe_lands_after_rc_fs_timeout_and_land_disarms() -> None:
     with sim(params=(("ACRO_TRAINER", 0), ("SIM_RC_FAIL", 1))) as (p, v):  # no receiver: the radio failsafe
         takeoff(p, climb_s=0.8)
         p.run_for(0.5)
         p.overriding = False  # the pilot goes quiet (the lockstep ack continues)
         t_last = p.t_s - 0.01
-        p.run_for(3.2)
+        p.run_for(1.2)
         t_fs = _texts_at(p, "Radio Failsafe")
         assert t_fs, p.log.statustext
-        # STATUSTEXT is seen with the next frame: 3 s after the last override, within a mocap tick
-        assert 3.0 <= t_fs[0] - t_last <= 3.0 + 0.011
+        # STATUSTEXT is seen with the next frame: RC_FS_TIMEOUT (1 s) after the last override, within a mocap tick
+        # (the override itself would be held for RC_OVERRIDE_TIME, 3 s: no new frame is what counts, as SITL shows)
+        assert 1.0 <= t_fs[0] - t_last <= 1.0 + 0.011
         assert v.autopilot.mode == Mode.LAND
         assert p.wait_for(lambda: not v.autopilot.armed, 20.0), "LAND did not disarm"
         assert "Disarming: landed" in p.log.statustext
@@ -404,3 +405,36 @@ def test_guided_nogps_set_attitude_target_flies_and_times_out_level() -> None:
         p.run_for(3.5)  # GUID_TIMEOUT (3 s): level, hold altitude, still armed
         assert v.autopilot.armed and v.autopilot.flight.throttle_01 < 0.5
         assert abs(p.log.frames[-1].bodies[0].q_wxyz[0]) > math.cos(math.radians(5) / 2)  # level
+
+
+def test_alt_hold_stops_a_full_stick_climb_where_its_target_stops() -> None:
+    """ALT_HOLD at full stick, centred at 0.9 m: the climb-rate target decelerates at PILOT_ACCEL_Z (ArduCopter's
+    set_pos_target_z_from_climb_rate) and the vehicle holds where it stopped, at most 2 cm above (SITL: 3 cm,
+    compare.py; the fake stopping its target at once overshot 18 cm). The hold is above the release point (the
+    stopping distance v^2 / 2a), and the climb itself asked 1.25x hover (the fed-forward 2.5 m/s^2)."""
+    with sim() as (p, v):
+        def z() -> float:
+            st = v.latest_state
+            assert st is not None
+            return st.p_enu_m[2]
+        assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[2] = 1000
+        assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
+        p.rc[2] = 2000
+        hover = v.autopilot.params.get("MOT_THST_HOVER")
+        thr: list[float] = []
+
+        def climbed() -> bool:
+            thr.append(v.autopilot.flight.throttle_01)
+            return z() > 0.6
+        assert p.wait_for(climbed, 10.0)
+        assert max(thr) > 1.2 * hover
+        assert p.wait_for(lambda: z() > 0.9 + 0.165, 10.0)
+        p.rc[2] = 1500
+        zs: list[float] = []
+        for _ in range(400):
+            p.run_for(0.01)
+            zs.append(z())
+        hold = sum(zs[-100:]) / 100
+        assert hold > 0.9 + 0.165 + 0.3  # carried on to the target's stop (~2 m/s at release: ~0.8 m)
+        assert max(zs) - hold < 0.02, (max(zs), hold)

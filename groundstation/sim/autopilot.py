@@ -22,9 +22,10 @@ What follows ArduCopter (names are its parameters, in its units):
   touchdown), GUIDED_NOGPS (SET_ATTITUDE_TARGET, GUID_OPTIONS bit 3 = thrust, GUID_TIMEOUT).
 * Arming: "Arm: Throttle too high", "Arm: Mode not armable", "PreArm: RC not found"; the ACK is
   MAV_RESULT_FAILED as ArduPilot's. Auto-disarm after DISARM_DELAY landed with throttle low.
-* Failsafes: RC (overrides older than RC_OVERRIDE_TIME and no receiver -> "Radio Failsafe", LAND
-  when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from SYSID_MYGCS for FS_GCS_TIMEOUT ->
-  "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed -> "Crash: Disarming").
+* Failsafes: RC (no receiver and no new override for RC_FS_TIMEOUT, or overrides older than RC_OVERRIDE_TIME
+  and no receiver -> "Radio Failsafe", LAND when FS_THR_ENABLE, disarm if landed), GCS (no heartbeat from
+  SYSID_MYGCS for FS_GCS_TIMEOUT -> "GCS Failsafe", LAND when FS_GCS_ENABLE), crash (PhysicsState.crashed ->
+  "Crash: Disarming"). A failsafe's LAND holds its altitude LAND_PAUSE_S before descending.
   RTL needs a position estimate the vehicle does not have, so an RTL action lands, as ArduCopter's
   fallback does.
 
@@ -80,6 +81,12 @@ FTP_OPEN_OPCODES = frozenset({4, 6, 11})  # OpenFileRO, CreateFile, OpenFileWO
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+# LAND disarms once the motors have spooled down to ground idle after the land detector fired (mode_land.cpp), which
+# takes MOT_SPOOL_TIME (default 0.5 s; MOT_SPOOL_TIM_DN 0: the same): SITL disarms 2.75-3.13 s after touchdown
+LAND_SPOOL_DOWN_S = 0.5
+# a failsafe's LAND (set_mode_land_with_pause: radio, GCS) holds its altitude this long before descending
+# (LAND_WITH_DELAY_MS): SITL, radio failsafe without a receiver, held 1.24 m for ~4 s, then descended
+LAND_PAUSE_S = 4.0
 # ArduCopter SITL's pre-arm checks pass 22.5 s after boot (measured on ../shared/sitl; before that "PreArm: EKF
 # attitude is bad", "Gyros inconsistent", "Accels inconsistent")
 PREARM_DELAY_SITL_S = 22.0
@@ -175,6 +182,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("THR_DZ", 100, 0, 300, P_INT16),  # of 1000
     ParamDef("LAND_SPEED", 50, 30, 200, P_INT16),  # cm/s
     ParamDef("RC_OVERRIDE_TIME", 3.0, -1.0, 120.0),  # s; 0 disables overrides, -1 never times out
+    # s: ArduCopter's radio failsafe when no new RC frame (override or receiver) came for this long (Copter::read_radio)
+    ParamDef("RC_FS_TIMEOUT", 1.0, 0.1, 10.0),
     ParamDef("MOT_THST_HOVER", 0.35, 0.125, 0.6875),
     ParamDef("MOT_HOVER_LEARN", 2, 0, 2, P_INT8),  # 0 off, 1 learn, 2 learn and save (the table is the EEPROM)
     ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
@@ -190,10 +199,6 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("FS_THR_VALUE", 975, 910, 1100, P_INT16),
     ParamDef("FS_GCS_ENABLE", 0, 0, 7, P_INT8),
     ParamDef("FS_GCS_TIMEOUT", 5.0, 0.1, 120.0),  # ArduCopter documents 2..120 but takes less (SITL: 0.5 works)
-    # read and set by the station's preflight (RC backend, docs/reliability.md §Station death); NOT modelled yet:
-    # ArduCopter's radio failsafe comes RC_FS_TIMEOUT after the last RC input (overrides included), the fake's
-    # RC_OVERRIDE_TIME after the last override
-    ParamDef("RC_FS_TIMEOUT", 1.0, 0.1, 10.0),
     ParamDef("EK3_GYRO_P_NSE", 0.015, 0.0001, 0.1),  # read and set by the preflight; the fake has no EKF (no effect)
     ParamDef("EK3_NOAID_M_NSE", 10.0, 0.5, 50.0),  # the same
     ParamDef("FS_CRASH_CHECK", 1, 0, 2, P_INT8),
@@ -268,9 +273,11 @@ class CopterParams:
     pilot_y_expo: float
     pilot_speed_up_cm_s: float
     pilot_speed_dn_cm_s: float
+    pilot_accel_z_cm_s2: float
     thr_dz: float
     land_speed_cm_s: float
     rc_override_time_s: float
+    rc_fs_timeout_s: float
     mot_thst_hover: float
     mot_hover_learn: int
     fs_thr_enable: int
@@ -304,8 +311,10 @@ class CopterParams:
             angle_max_cd=v["ANGLE_MAX"], pilot_y_rate_dps=v["PILOT_Y_RATE"], pilot_y_expo=v["PILOT_Y_EXPO"],
             pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
+            pilot_accel_z_cm_s2=v["PILOT_ACCEL_Z"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
-            mot_thst_hover=v["MOT_THST_HOVER"], mot_hover_learn=int(v["MOT_HOVER_LEARN"]),
+            rc_fs_timeout_s=v["RC_FS_TIMEOUT"], mot_thst_hover=v["MOT_THST_HOVER"],
+            mot_hover_learn=int(v["MOT_HOVER_LEARN"]),
             fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
@@ -563,6 +572,7 @@ class _GuidedTarget:
 @dataclass(slots=True)
 class _Timers:
     last_override_s: float = -math.inf
+    land_pause_until_s: float = -math.inf  # a failsafe's LAND holds its altitude until then
     overrides_seen: bool = False
     rc_failsafe: bool = False
     last_gcs_hb_s: float = -math.inf
@@ -580,6 +590,7 @@ class _Timers:
 class _CtrlState:
     yaw_tgt: float = 0.0  # NED yaw target of angle modes, rad
     z_tgt_m: float = 0.0
+    vz_tgt_m_s: float = 0.0  # ALT_HOLD's climb-rate target, shaped by PILOT_ACCEL_Z
     velz_i: float = 0.0  # m/s/s
     last_t_s: float | None = None
 
@@ -753,7 +764,7 @@ class ArduCopterSim:
             tm.landed_since_s = None
             tm.disarm_low_since_s = None
             return True
-        if (tm.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not tm.rc_failsafe) or (
+        if self._radio_lost(t, pv, tm) or (
                 tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                 and t - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s):
             return False  # _check_failsafes acts: the full pass
@@ -916,7 +927,7 @@ class ArduCopterSim:
         """``_steady_ok(False, False)`` at time ``t_s`` with ``_dirty`` clear, given ``params.view`` and ``_t``: armed
         trainer-less ACRO, RC live, throttle up, the RC key of the last full pass, no GCS failsafe due at ``t_s``."""
         return not (not self.armed or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
-                    or self._thr_in <= 0.0 or self._rc_key is not self._steady_key
+                    or self._thr_in <= 0.0 or self._rc_key is not self._steady_key or self._radio_lost(t_s, pv, tm)
                     or (tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                         and t_s - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
 
@@ -1505,18 +1516,29 @@ class ArduCopterSim:
             return
         self.mode = mode
         self._changed = True
+        self._t.land_pause_until_s = -math.inf  # (a failsafe's LAND sets its pause after this)
         st = self._current_state()
         self._c.yaw_tgt = self._euler[2]
         self._c.z_tgt_m = st.p_enu_m[2] if st is not None else 0.0
+        self._c.vz_tgt_m_s = st.v_enu_m_s[2] if st is not None else 0.0  # init_z_controller: from the vehicle's
         self._c.velz_i = 0.0
         self._guided = None
         self._send_message(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)  # ArduCopter's set_mode notifies the GCS at once
 
     # ----------------------------------------------------------------------------- failsafes
+    def _radio_lost(self, t_s: float, pv: CopterParams, tm: _Timers) -> bool:
+        """The radio failsafe is due at ``t_s``: the overrides stopped, and either they timed out with no receiver
+        to take over (RC_OVERRIDE_TIME) or, with no receiver, no new RC frame came for RC_FS_TIMEOUT (ArduCopter's
+        ``Copter::read_radio``: an override held by RC_OVERRIDE_TIME is not a new frame; SITL with SIM_RC_FAIL 1 enters
+        radio failsafe ~1 s after the last override)."""
+        if not tm.overrides_seen or tm.rc_failsafe or pv.rc_override_time_s <= 0:
+            return False
+        return not self._rc_live or (pv.receiver_rc is None and t_s - tm.last_override_s >= pv.rc_fs_timeout_s)
+
     def _check_failsafes(self, st: PhysicsState | PassFlags) -> None:
         pv = self.params.view
         t = self._now_s
-        if self._t.overrides_seen and not self._rc_live and pv.rc_override_time_s > 0 and not self._t.rc_failsafe:
+        if self._radio_lost(t, pv, self._t):
             self._t.rc_failsafe = True
             if self.armed and self._landed_now(st) and self.mode in MANUAL_THROTTLE_MODES:
                 self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe - Disarming")
@@ -1525,11 +1547,13 @@ class ArduCopterSim:
                 self.statustext(mavlink2.MAV_SEVERITY_WARNING, "Radio Failsafe")
                 if self.armed and pv.fs_thr_enable != 0:
                     self._enter(Mode.LAND)
+                    self._t.land_pause_until_s = t + LAND_PAUSE_S
         if (self._t.gcs_seen and not self._t.gcs_failsafe and pv.fs_gcs_enable != 0
                 and t - self._t.last_gcs_hb_s >= pv.fs_gcs_timeout_s and self.armed):
             self._t.gcs_failsafe = True
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, "GCS Failsafe")
             self._enter(Mode.LAND)
+            self._t.land_pause_until_s = t + LAND_PAUSE_S
         if st.crashed and self.armed and pv.fs_crash_check != 0:
             self.statustext(mavlink2.MAV_SEVERITY_EMERGENCY, "Crash: Disarming")
             self.disarm("Disarming")
@@ -1563,7 +1587,8 @@ class ArduCopterSim:
         if landed:
             tm.land_complete = True
         if landed and self.mode == _LAND:
-            self.disarm("Disarming: landed")
+            if t - tm.landed_since_s >= LAND_DETECT_S + LAND_SPOOL_DOWN_S:  # type: ignore[operator]
+                self.disarm("Disarming: landed")
             return
         if landed and ((self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES
                        else self._pilot_climb_rate_m_s() < 0.0 or not self._rc_live) and pv.disarm_delay_s > 0:
@@ -1738,21 +1763,33 @@ class ArduCopterSim:
         thr = self._boost(pilot_desired_throttle(self._thr_in, pv.mot_thst_hover))
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=_clamp(thr, 0.0, 1.0))
 
-    def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool) -> float:
-        """Simplified position-z controller: z target -> velocity (PSC_POSZ_P) -> accel (PI, PSC_VELZ_*)."""
+    def _vertical(self, st: PhysicsState, climb_m_s: float, dt: float, hold_alt: bool,
+                  accel_m_s2: float = 0.0) -> float:
+        """Simplified position-z controller: z target -> velocity (PSC_POSZ_P) -> accel (PI, PSC_VELZ_*).
+        ``accel_m_s2`` > 0: the climb-rate target moves towards ``climb_m_s`` at most that fast (ALT_HOLD's
+        PILOT_ACCEL_Z, ``set_pos_target_z_from_climb_rate``, its acceleration fed forward: full stick from a hover
+        asks 1 + 2.5/9.81 = 1.25x hover, as SITL; the stick centred, the target decelerates to a stop and ALT_HOLD
+        holds where it stopped, as SITL: 3 cm above it, not the 18 cm of an instant stop)."""
         pv = self.params.view
         c = self._c
         z, vz = st.p_enu_m[2], st.v_enu_m_s[2]
+        a_ff = 0.0
         if hold_alt:
-            c.z_tgt_m += climb_m_s * dt
+            if accel_m_s2 > 0.0:
+                prev = c.vz_tgt_m_s
+                c.vz_tgt_m_s = _clamp(climb_m_s, prev - accel_m_s2 * dt, prev + accel_m_s2 * dt)
+                a_ff = (c.vz_tgt_m_s - prev) / dt if dt > 0.0 else 0.0  # the shaped target's acceleration, fed forward
+            else:
+                c.vz_tgt_m_s = climb_m_s
+            c.z_tgt_m += c.vz_tgt_m_s * dt
             # keep the target reachable (ArduPilot limits the position error)
             c.z_tgt_m = _clamp(c.z_tgt_m, z - 1.0, z + 1.0)
-            v_sp = climb_m_s + pv.posz_p * (c.z_tgt_m - z)
+            v_sp = c.vz_tgt_m_s + pv.posz_p * (c.z_tgt_m - z)
         else:
             v_sp = climb_m_s
         ev = v_sp - vz
         c.velz_i = _clamp(c.velz_i + pv.velz_i * ev * dt, -0.5 * GRAVITY_M_S2, 0.5 * GRAVITY_M_S2)
-        a = pv.velz_p * ev + c.velz_i
+        a = pv.velz_p * ev + c.velz_i + a_ff
         return _clamp(self._boost(pv.mot_thst_hover * (1.0 + a / GRAVITY_M_S2)), 0.0, 1.0)
 
     def _run_alt_hold(self, st: PhysicsState, dt: float) -> None:
@@ -1760,18 +1797,26 @@ class ArduCopterSim:
         if st.on_ground and climb <= 0.0:
             # landed: ground idle, targets follow the vehicle
             self._c.z_tgt_m = st.p_enu_m[2]
+            self._c.vz_tgt_m_s = 0.0
             self._c.velz_i = 0.0
             self._c.yaw_tgt = self._euler[2]
             self.flight = FlightInputs(armed=True, throttle_01=0.0)
             return
         r, p, yr = self._pilot_lean()
         rates = self._angle_rates(r, p, yr, dt)
+        acc = self.params.view.pilot_accel_z_cm_s2 / 100.0
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates,
-                                   throttle_01=self._vertical(st, climb, dt, hold_alt=True))
+                                   throttle_01=self._vertical(st, climb, dt, hold_alt=True, accel_m_s2=acc))
 
     def _run_land(self, st: PhysicsState, dt: float) -> None:
         rates = self._angle_rates(0.0, 0.0, 0.0, dt)
-        thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
+        if self._t.land_complete and st.on_ground:  # the land detector fired: spooling down to ground idle
+            self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=0.0)
+            return
+        if self._now_s < self._t.land_pause_until_s and self.mode == _LAND:  # a failsafe's LAND: the pause
+            thr = self._vertical(st, 0.0, dt, hold_alt=True)
+        else:
+            thr = self._vertical(st, -self.params.view.land_speed_cm_s / 100.0, dt, hold_alt=False)
         self.flight = FlightInputs(armed=True, rate_sp_frd_rad_s=rates, throttle_01=thr)
 
     def _run_guided_nogps(self, st: PhysicsState, dt: float) -> None:
