@@ -114,11 +114,6 @@ def ub_minus_delta_sup(gains: FlightGains, config: ControllerConfig) -> float:
     return math.hypot(ub + dx, ub + dy, ub + dz)  # no overflow (inf) for huge gains
 
 
-def bounded_condition_margin(gains: FlightGains, a_ref_max_m_s2: float) -> float:
-    """g - ||a*||max - 3 (rho~ + kb sigma~ + M sigma~') [4.2.36]; the condition holds iff this is > 0."""
-    return gains.g_m_s2 - a_ref_max_m_s2 - 3.0 * bounded_law_bound(gains.kb, gains.k_tilde, gains.c_tilde)
-
-
 def stability_margin(gains: FlightGains, config: ControllerConfig, a_ref_max_m_s2: float) -> float:
     """g - ||a*||max - max(sup ||u_b - delta-hat||, [4.2.36]'s 3 ub~), m/s^2: the smallest ||u_c|| the gains
     guarantee for references with ||a*|| <= a_ref_max (both conditions hold iff this is > 0)."""

@@ -139,11 +139,6 @@ def format_values(values: list[object]) -> list[str]:
 _KINDS = column_kinds(row_values(Snapshot()))  # the JSON schema types of the columns (MCAP /row)
 
 
-def format_row(s: Snapshot) -> list[str]:
-    """One CSV row (``format_values(row_values(s))``)."""
-    return format_values(row_values(s))
-
-
 @dataclass(frozen=True, slots=True)
 class AxisError:
     rms_m: float
@@ -426,12 +421,6 @@ class Recorder:
         return recording_path(self._dir, name)
 
     # -- writer thread --------------------------------------------------------------------------
-    def _set_status(self, s: _Session, st: RecorderStatus) -> None:
-        """The status shows the latest recording only: an earlier one still finishing does not overwrite it."""
-        with self._lock:
-            if self._current is s:
-                self._status = st
-
     def _progress(self, s: _Session, rows: int, mcap_rows: int = 0, logs_error: str = "", error: str = "",
                   active: bool | None = None) -> None:
         tl = s.tlog

@@ -197,10 +197,6 @@ class GroundStationProcess:
     def base(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def kill9(self) -> None:
-        """SIGKILL the ground station only (its fake-vehicle child keeps flying: it is the vehicle)."""
-        self.proc.send_signal(signal.SIGKILL)
-
     def stop(self, timeout_s: float = 60.0) -> int | None:
         """Ctrl-C (the ground station lands first), then wait; kill the group if it does not exit."""
         if self.proc.poll() is None:

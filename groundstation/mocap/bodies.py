@@ -19,9 +19,6 @@ class BodyTable:
     def id_for_name(self, name: str, fallback_id: int) -> int:
         return self._by_name.get(name, fallback_id)
 
-    def name_for_id(self, body_id: int, fallback_name: str) -> str:
-        return self._by_id.get(body_id, fallback_name)
-
     def resolve(self, body_id: int, name: str) -> tuple[int, str]:
         """A body as the mocap system sent it -> (id, name) per the settings: by id first, then by name;
         unconfigured bodies keep what they were sent as."""

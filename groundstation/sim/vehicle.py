@@ -335,15 +335,12 @@ class SimVehicle:
                 self._advance_one_event()
 
     # ------------------------------------------------------------------ the loop
-    def _next_capture_step(self) -> int:
-        return int(round(self._k * self._frame_steps))
-
     def _advance_one_event(self) -> None:
         if self._calls:
             self._run_calls()
         step, ap_steps = self._step, self._ap_steps
         next_ap = (step // ap_steps + 1) * ap_steps
-        next_cap = int(round(self._k * self._frame_steps))  # _next_capture_step, inlined
+        next_cap = int(round(self._k * self._frame_steps))  # the next mocap capture step
         nxt = next_ap if next_ap < next_cap else next_cap
         pending = self._pending
         if pending and pending[0][0] < nxt:
