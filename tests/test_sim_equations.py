@@ -127,6 +127,8 @@ def test_battery_equations() -> None:
     rng = random.Random(6)
     _check(disturbances.cell_ocv_v, [(rng.uniform(-0.2, 1.2) if rng.random() < 0.9 else _f(rng),) for _ in range(500)])
     _check(disturbances.thrust_curve, [(_f(rng), rng.choice((0.0, 0.65, _f(rng)))) for _ in range(300)])
+    _check(disturbances.inverse_thrust_curve, [(rng.uniform(0.0, 1.0), rng.choice((0.0, 0.65, rng.uniform(1e-3, 1.0))))
+                                               for _ in range(300)])
     _check(disturbances.lift_scale, [(_f(rng), rng.choice((0.0, 0.65, _f(rng)))) for _ in range(300)])
     # the constants as BatteryConfig validates them (weight, power, capacity > 0, R >= 0): CPython's math.sqrt of a
     # negative raises where numba's gives NaN, and those are the only square roots of a possibly negative number

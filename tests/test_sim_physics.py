@@ -21,7 +21,14 @@ from groundstation.sim.config import (
     PhysicsConfig,
     RateLoopConfig,
 )
-from groundstation.sim.disturbances import Battery, compensation_ratio, hover_weight_N, lift_scale
+from groundstation.sim.disturbances import (
+    Battery,
+    compensation_ratio,
+    hover_weight_N,
+    inverse_thrust_curve,
+    lift_scale,
+    thrust_curve,
+)
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import (
     LOAD_BODY_ID0,
@@ -32,7 +39,6 @@ from groundstation.sim.physics import (
     hover_inputs,
     set_mujoco_stage_timers,
 )
-from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
 
 NO_SERVO = ServoInputs()
 ACRO_RP_RATE = math.radians(360.0)  # ArduCopter default, deg/s -> rad/s
@@ -137,7 +143,7 @@ def test_motor_lag_is_first_order() -> None:
     # actuator a = inv_curve(t) / v at the ideal 12.6 V supply (v = 12.6 / MOT_BAT_VOLT_MAX)
     v = compensation_ratio(cfg.motors, 12.6)
     e = cfg.motors.mot_thst_expo
-    t_final = cfg.motors.max_thrust_N * actuator_to_thrust(thrust_to_actuator(thr1, e) / v, e)
+    t_final = cfg.motors.max_thrust_N * thrust_curve(inverse_thrust_curve(thr1, e) / v, e)
     tau = cfg.motors.time_constant_s
     n_tau = int(round(tau / cfg.dt_s))
     ph.step(hover_inputs(cfg, thr1), NO_SERVO, n_tau)
@@ -339,8 +345,8 @@ def _compensated_thrust_N(cfg: PhysicsConfig, s: PhysicsState, throttle: float) 
     mo, b = cfg.motors, cfg.disturbances.battery
     e = mo.mot_thst_expo
     v = compensation_ratio(mo, s.battery_v + s.battery_current_A * b.internal_resistance_ohm)
-    a = thrust_to_actuator(throttle, e) / v
-    return 4.0 * mo.max_thrust_N * actuator_to_thrust(a, e) * lift_scale(s.battery_v / 12.6, e)
+    a = inverse_thrust_curve(throttle, e) / v
+    return 4.0 * mo.max_thrust_N * thrust_curve(a, e) * lift_scale(s.battery_v / 12.6, e)
 
 
 def test_voltage_compensation_holds_the_thrust_as_the_battery_sags() -> None:

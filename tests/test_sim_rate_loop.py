@@ -16,6 +16,7 @@ import pytest
 
 from controllers.jit import numba_installed
 from groundstation.sim.config import AxisPidConfig, MotorConfig, RateLoopConfig
+from groundstation.sim.disturbances import inverse_thrust_curve, thrust_curve
 from groundstation.sim.interface import Quat, Vec3
 from groundstation.sim.rate_loop import (
     PITCH_FACTORS,
@@ -24,8 +25,6 @@ from groundstation.sim.rate_loop import (
     AcroController,
     SpoolState,
     acro_update,
-    actuator_to_thrust,
-    thrust_to_actuator,
 )
 
 needs_numba = pytest.mark.skipif(not numba_installed(), reason="numba not installed: one way only")
@@ -175,24 +174,38 @@ def test_voltage_compensation_is_arducopters(compiled: bool, monkeypatch: pytest
     c.set_battery_voltage(12.8, settle=True)
     a = run(4)
     assert c.batt_voltage_ratio == 1.0 and c.lift_max == 1.0
-    assert a == pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)  # full voltage: the plain curve
+    assert a == pytest.approx((inverse_thrust_curve(thr, e),) * 4, abs=1e-12)  # full voltage: the plain curve
     c.set_battery_voltage(11.52)  # v = 0.9: the 0.5 Hz filter moves 63 % in 1 / (2 pi 0.5) s
     run(round(1.0 / (2.0 * math.pi * 0.5) / dt))
     assert c.batt_voltage_ratio == pytest.approx(1.0 - 0.1 * (1.0 - math.exp(-1.0)), abs=2e-3)
     a = run(round(6.0 / dt))  # settled
     assert c.batt_voltage_ratio == pytest.approx(0.9, abs=1e-4)
     assert c.lift_max == pytest.approx(0.35 * 0.9 + 0.65 * 0.81, abs=1e-4)
-    assert a == pytest.approx((thrust_to_actuator(thr, e) / 0.9,) * 4, abs=1e-4)
+    assert a == pytest.approx((inverse_thrust_curve(thr, e) / 0.9,) * 4, abs=1e-4)
     # the true thrust T_max curve(a v) (ArduCopter's model of a motor on a lower voltage) is the demand again
-    assert actuator_to_thrust(a[0] * 0.9, e) == pytest.approx(thr, abs=1e-4)
+    assert thrust_curve(a[0] * 0.9, e) == pytest.approx(thr, abs=1e-4)
     c.set_battery_voltage(8.0)  # below MOT_BAT_VOLT_MIN: constrained to 9.6 V
     run(round(6.0 / dt))
     assert c.batt_voltage_ratio == pytest.approx(9.6 / 12.8, abs=1e-4)
     c.set_battery_voltage(0.0)  # no reading: no compensation at once
     a = run(1)
     assert c.batt_voltage_ratio == 1.0 and c.lift_max == 1.0
-    assert a == pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)
+    assert a == pytest.approx((inverse_thrust_curve(thr, e),) * 4, abs=1e-12)
     off = AcroController(loop, replace(motors, mot_bat_volt_max=0.0))  # MOT_BAT_VOLT_MAX 0: off
     off.set_battery_voltage(11.0, settle=True)
     assert off.update(True, (0.0, 0.0, 0.0), thr, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False, dt) == \
-        pytest.approx((thrust_to_actuator(thr, e),) * 4, abs=1e-12)
+        pytest.approx((inverse_thrust_curve(thr, e),) * 4, abs=1e-12)
+
+
+def test_inverse_thrust_curve_inverts_the_thrust_curve() -> None:
+    """The linearisation the mixer applies (``disturbances.inverse_thrust_curve``) is the thrust curve's inverse on
+    [0, 1] for every MOT_THST_EXPO in [0, 1], and maps 0 and 1 to themselves."""
+    rng = random.Random(3)
+    for _ in range(500):
+        t, e = rng.uniform(0.0, 1.0), rng.choice((0.0, 0.65, rng.uniform(1e-6, 1.0)))
+        a = inverse_thrust_curve(t, e)
+        assert 0.0 <= a <= 1.0 + 1e-15
+        assert thrust_curve(a, e) == pytest.approx(t, abs=1e-12)
+    for e in (0.0, 0.3, 0.65, 1.0):
+        assert inverse_thrust_curve(0.0, e) == pytest.approx(0.0, abs=1e-15)
+        assert inverse_thrust_curve(1.0, e) == pytest.approx(1.0, abs=1e-15)

@@ -49,6 +49,17 @@ def thrust_curve(actuator_01: float, expo: float) -> float:
     return (1.0 - expo) * actuator_01 + expo * actuator_01 * actuator_01
 
 
+@jitable
+def inverse_thrust_curve(thrust_01: float, expo: float) -> float:
+    """The actuator value whose ``thrust_curve`` is ``thrust_01`` (in [0, 1]): the root in [0, 1] of
+    (1 - e) a + e a^2 = t, a = (e - 1) / (2e) + sqrt((1 - e)^2 + 4 e t) / (2e); t itself for e = 0 (ArduCopter's
+    thrust linearisation)."""
+    if expo == 0.0:
+        return thrust_01
+    return ((expo - 1.0) / (2.0 * expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * thrust_01)
+            * (1.0 / (2.0 * expo)))
+
+
 def compensation_ratio(motors: MotorConfig, resting_v: float) -> float:
     """ArduCopter's settled voltage ratio v = constrain(V, MIN', MAX) / MOT_BAT_VOLT_MAX (``rate_loop``'s filter at
     rest; MIN' = max(MOT_BAT_VOLT_MIN, 0.6 MAX)); 1 when the compensation is off or has no reading."""
@@ -65,14 +76,13 @@ def hover_demand(motors: MotorConfig, weight_N: float, resting_v: float | None, 
     gives the actuator a = inv_curve(t) / v (v = ``compensation_ratio`` of the resting voltage), the rotors make
     4 T_max curve(a) ``lift_scale``(loaded V / full V); so t = curve(v inv_curve(W / (4 T_max lift_scale))).
     ``resting_v`` / ``loaded_v`` None: the ideal full supply (``cells`` x 4.2 V, no sag)."""
-    from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
-
     full = cells * CELL_FULL_V
     v_rest = full if resting_v is None else resting_v
     v_load = full if loaded_v is None else loaded_v
     e = motors.mot_thst_expo
-    a = thrust_to_actuator(weight_N / (4.0 * motors.max_thrust_N * lift_scale(v_load / full, e)), e)
-    return actuator_to_thrust(a * compensation_ratio(motors, v_rest), e)
+    t = min(max(weight_N / (4.0 * motors.max_thrust_N * lift_scale(v_load / full, e)), 0.0), 1.0)
+    a = min(max(inverse_thrust_curve(t, e), 0.0), 1.0)
+    return thrust_curve(a * compensation_ratio(motors, v_rest), e)
 
 
 def loaded_voltage_v(cfg: BatteryConfig, v_oc: float, power_W: float) -> float:

@@ -43,7 +43,9 @@ from typing import Any
 import numpy as np
 
 from controllers.jit import Kernel, jitable
+from groundstation.sim import disturbances
 from groundstation.sim.config import MotorConfig, RateLoopConfig
+from groundstation.sim.disturbances import inverse_thrust_curve, thrust_curve
 from groundstation.sim.interface import Quat, Vec3
 
 # ArduCopter QUAD X factors (AP_MotorsMatrix::setup_motors + normalise_rpy_factors), order MOT_1..MOT_4.
@@ -94,21 +96,6 @@ def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) ->
     return correction
 
 
-def thrust_to_actuator(thrust_01: float, expo: float) -> float:
-    """ArduCopter's thrust linearisation: normalised thrust -> actuator in [0, 1] (inverse of (1-e)a + e a^2)."""
-    t = min(max(thrust_01, 0.0), 1.0)
-    if expo == 0.0:
-        return t
-    a = ((expo - 1.0) + math.sqrt((1.0 - expo) * (1.0 - expo) + 4.0 * expo * t)) / (2.0 * expo)
-    return min(max(a, 0.0), 1.0)
-
-
-def actuator_to_thrust(actuator_01: float, expo: float) -> float:
-    """The thrust curve MOT_THST_EXPO models: normalised thrust of an actuator value in [0, 1]."""
-    a = min(max(actuator_01, 0.0), 1.0)
-    return (1.0 - expo) * a + expo * a * a
-
-
 @jitable
 def _clamp01(a: float) -> float:
     return 0.0 if a < 0.0 else (1.0 if a > 1.0 else a)
@@ -124,12 +111,12 @@ _BV_FILT, _LIFT = 25, 26  # the 0.5 Hz filtered voltage ratio V / MOT_BAT_VOLT_M
 _N_STATE = 27
 # constant vector layout (float64)
 _C_TC, _C_ACC, _C_ALIM, _C_LD, _C_AP, _C_RMAX = 0, 1, 4, 7, 10, 13
-_C_ONLY, _C_EXPO, _C_T2A, _C_PWM_OFF, _C_PWM_GAIN, _C_YAW_HR = 16, 17, 18, 22, 23, 24
-_C_PWM_IDLE, _C_PWM_MIN, _C_HOVER, _C_MIX_MAN, _C_MIX_MIN = 25, 26, 27, 28, 29
-_C_PID = 30  # 30..44: (p, i, d, ff, imax) roll, pitch, yaw
-_C_FLT = 45  # 45..53: (fltt, flte, fltd) Hz roll, pitch, yaw
-_C_BV_MAX, _C_BV_MIN, _C_BV_ALPHA = 54, 55, 56  # MOT_BAT_VOLT_MAX, the effective MIN, the 0.5 Hz filter's alpha
-_N_CONST = 57
+_C_ONLY, _C_EXPO, _C_PWM_OFF, _C_PWM_GAIN, _C_YAW_HR = 16, 17, 18, 19, 20
+_C_PWM_IDLE, _C_PWM_MIN, _C_HOVER, _C_MIX_MAN, _C_MIX_MIN = 21, 22, 23, 24, 25
+_C_PID = 26  # 26..40: (p, i, d, ff, imax) roll, pitch, yaw
+_C_FLT = 41  # 41..49: (fltt, flte, fltd) Hz roll, pitch, yaw
+_C_BV_MAX, _C_BV_MIN, _C_BV_ALPHA = 50, 51, 52  # MOT_BAT_VOLT_MAX, the effective MIN, the 0.5 Hz filter's alpha
+_N_CONST = 53
 BATT_VOLT_FILT_HZ = 0.5  # AP_MOTORS_BATT_VOLT_FILT_HZ
 
 
@@ -150,11 +137,7 @@ def acro_constants(loop: RateLoopConfig, motors: MotorConfig) -> list[float]:
     c[_C_AP:_C_AP + 3] = loop.angle_p
     c[_C_RMAX:_C_RMAX + 3] = loop.rate_max_rad_s
     c[_C_ONLY] = 1.0 if loop.rate_loop_only else 0.0
-    expo = motors.mot_thst_expo
-    c[_C_EXPO] = expo
-    # thrust_to_actuator unrolled: a = c1 + sqrt(c2 + c3 t) * c4  (expo != 0)
-    if expo != 0.0:
-        c[_C_T2A:_C_T2A + 4] = ((expo - 1.0) / (2.0 * expo), (1.0 - expo) ** 2, 4.0 * expo, 1.0 / (2.0 * expo))
+    c[_C_EXPO] = motors.mot_thst_expo
     m = motors
     c[_C_PWM_OFF] = m.mot_pwm_min_us + (m.mot_pwm_max_us - m.mot_pwm_min_us) * m.mot_spin_min
     c[_C_PWM_GAIN] = (m.mot_pwm_max_us - m.mot_pwm_min_us) * (m.mot_spin_max - m.mot_spin_min)
@@ -207,7 +190,7 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
         vb = vmin if vb < vmin else (vmax if vb > vmax else vb)
         vf = s[_BV_FILT] + c[_C_BV_ALPHA] * (vb / vmax - s[_BV_FILT])
         s[_BV_FILT] = vf
-        s[_LIFT] = vf * (1.0 - c[_C_EXPO]) + c[_C_EXPO] * vf * vf
+        s[_LIFT] = thrust_curve(vf, c[_C_EXPO])
     if not armed:
         s[_RESET] = 1.0  # SHUT_DOWN: PIDs reset
         return _relax(s, bw, bx, by, bz, 0.0, c[_C_PWM_MIN])
@@ -399,15 +382,11 @@ def acro_update(s: Any, c: Any, armed: bool, r0: float, r1: float, r2: float,
     t3_ = 0.0 if t3_ < 0.0 else (1.0 if t3_ > 1.0 else t3_)
     vf = s[_BV_FILT]
     bscale = 1.0 / vf if vf > 0.0 else 1.0
-    if c[_C_EXPO] == 0.0:
-        a0, a1, a2, a3 = lift * t0_ * bscale, lift * t1_ * bscale, lift * t2_ * bscale, lift * t3_ * bscale
-    else:
-        k1, k2, k3, k4 = c[_C_T2A], c[_C_T2A + 1], c[_C_T2A + 2], c[_C_T2A + 3]
-        a0 = (k1 + math.sqrt(k2 + k3 * (lift * t0_)) * k4) * bscale
-        a1 = (k1 + math.sqrt(k2 + k3 * (lift * t1_)) * k4) * bscale
-        a2 = (k1 + math.sqrt(k2 + k3 * (lift * t2_)) * k4) * bscale
-        a3 = (k1 + math.sqrt(k2 + k3 * (lift * t3_)) * k4) * bscale
-    a0, a1, a2, a3 = _clamp01(a0), _clamp01(a1), _clamp01(a2), _clamp01(a3)
+    e = c[_C_EXPO]
+    a0 = _clamp01(inverse_thrust_curve(lift * t0_, e) * bscale)
+    a1 = _clamp01(inverse_thrust_curve(lift * t1_, e) * bscale)
+    a2 = _clamp01(inverse_thrust_curve(lift * t2_, e) * bscale)
+    a3 = _clamp01(inverse_thrust_curve(lift * t3_, e) * bscale)
     off, gain = c[_C_PWM_OFF], c[_C_PWM_GAIN]
     # ESC PWM = int(x + 0.5): x > 0 here, so truncation = floor
     return (a0, a1, a2, a3, math.floor(off + gain * a0 + 0.5), math.floor(off + gain * a1 + 0.5),
@@ -419,8 +398,9 @@ def _acro_signature(nt: Any) -> tuple[Any, ...]:
     return (a, a, b, f, f, f, f, f, f, f, f, f, f, f, b, f)
 
 
-ACRO_KERNEL = Kernel(acro_update, _acro_signature, env="GS_SIM_NO_JIT")
-"""``acro_update`` compiled for ``AcroController``'s float64 vectors (``controllers.jit``; ``GS_SIM_NO_JIT``)."""
+ACRO_KERNEL = Kernel(acro_update, _acro_signature, (disturbances,), env="GS_SIM_NO_JIT")
+"""``acro_update`` compiled for ``AcroController``'s float64 vectors (``controllers.jit``; ``GS_SIM_NO_JIT``); it
+inlines ``disturbances``' thrust curve and its inverse (the callees whose change flushes its cache)."""
 SPOOLS = (SpoolState.SHUT_DOWN, SpoolState.GROUND_IDLE, SpoolState.THROTTLE_UNLIMITED)
 
 
@@ -478,7 +458,7 @@ class AcroController:
             else:
                 vf = min(max(vb, vmin), vmax) / vmax
                 s[_BV_FILT] = vf
-                s[_LIFT] = vf * (1.0 - c[_C_EXPO]) + c[_C_EXPO] * vf * vf
+                s[_LIFT] = thrust_curve(vf, c[_C_EXPO])
 
     @property
     def lift_max(self) -> float:
