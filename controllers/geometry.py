@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+from controllers.jit import jitable
 from controllers.types import Mat3, Vec3
 
 Quat = tuple[float, float, float, float]
@@ -225,7 +226,13 @@ def R_from_quat_wxyz(q_wxyz: Quat) -> Mat3:
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not (n > 0.0 and math.isfinite(n)):
         raise ValueError(f"invalid quaternion {q_wxyz!r}")
-    w, x, y, z = w / n, x / n, y / n, z / n
+    return R_from_unit_quat_wxyz((w / n, x / n, y / n, z / n))
+
+
+@jitable
+def R_from_unit_quat_wxyz(q_wxyz: Quat) -> Mat3:
+    """Rotation matrix of a unit quaternion, as it is (no normalisation: the caller's quaternion is unit)."""
+    w, x, y, z = q_wxyz
     return (
         (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
         (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),

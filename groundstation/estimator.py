@@ -31,7 +31,9 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from controllers import geometry
 from controllers._fastinit import fast_constructor, fast_init
+from controllers.geometry import R_from_unit_quat_wxyz
 from controllers.jit import Kernel, jitable
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
@@ -94,16 +96,6 @@ def make_estimator(cfg: EstimatorConfig | None = None) -> Estimator:
 
 
 # --- the equations, once: plain functions on tuples (fast in CPython), compiled into ``_estimate`` by numba -----
-@jitable
-def quat_to_matrix(q: Quat) -> Mat3:
-    w, x, y, z = q
-    return (
-        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-    )
-
-
 @jitable
 def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
     """omega_b = log(R_prev^T R_now) / dt via q_rel = q_prev^* q_now (shortest way round)."""
@@ -201,7 +193,7 @@ def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev
     if kind == DT_IGNORE:
         return (EST_IGNORED, (1.0, 0.0, 0.0, 0.0), zm, z3, z3, z3, va, vb, vn, wa, wb, wn)
     q = _unit(qm)
-    R = quat_to_matrix(q)
+    R = R_from_unit_quat_wxyz(q)
     if kind == DT_SEED:
         return (EST_SEEDED, q, R, z3, z3, z3, z3, z3, 0, z3, z3, 0)
     dt = t - t_prev
@@ -218,7 +210,7 @@ def _estimate_signature(nt: Any) -> tuple[Any, ...]:
     return (b, f, v3, q4, b, f, f, v3, v3, v3, i, q4, v3, v3, i)
 
 
-ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature)
+ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature, callees=(geometry,))  # it inlines R_from_unit_quat_wxyz
 
 
 class _Median3:
@@ -303,7 +295,7 @@ class _Base:
             self._reset_translation()
         self._t = t
         q = _unit(pose.q_wxyz)
-        R = quat_to_matrix(q)
+        R = R_from_unit_quat_wxyz(q)
         pv = self._translate(pose.p_m, dt)
         wb: Vec3 | None = None
         if dt is None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.geometry import R_from_unit_quat_wxyz
 from controllers.types import ControlOutput, FlightState, Setpoint
 from groundstation.interfaces import LinkStatus, RateThrustCommand
 from groundstation.recording_reader import read_recording
@@ -40,13 +41,6 @@ TEXT_COLUMNS = ("supervisor_state", "failsafe", "vehicle_mode", "trajectory")
 class ReplayEvent:
     t_rel_s: float  # since the recording's first row, s
     text: str
-
-
-def _quat_to_R(q: tuple[float, float, float, float]) -> tuple[tuple[float, float, float], ...]:
-    w, x, y, z = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 class Replay:
@@ -169,7 +163,7 @@ class Replay:
                                   (f("roll_rad"), f("pitch_rad"), f("yaw_rad")))
             pc = self._v3("p_com", "m", i)
             if pc is not None:
-                com = FlightState(pc, self._v3("v_com", "m_s", i) or (0.0,) * 3, _quat_to_R(q))  # type: ignore[arg-type]
+                com = FlightState(pc, self._v3("v_com", "m_s", i) or (0.0,) * 3, R_from_unit_quat_wxyz(q))  # type: ignore[arg-type]
         ref = None
         pr = self._v3("p_ref", "m", i)
         if pr is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from controllers.geometry import quat_wxyz_from_R
+from controllers.geometry import R_from_unit_quat_wxyz, quat_wxyz_from_R
 from controllers.types import Mat3, Vec3
 from groundstation.mocap.config import UpAxis
 
@@ -33,13 +33,7 @@ def is_rotation(R: Mat3, tol: float = 1e-3) -> bool:
     return abs(a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) - 1.0) <= tol
 
 
-def matrix_from_quat(q: Quat) -> Mat3:
-    w, x, y, z = q
-    return (
-        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-    )
+matrix_from_quat = R_from_unit_quat_wxyz  # unit q_wxyz -> rotation matrix (rows): the one formula, in geometry
 
 
 def normalize_quat(q: Quat) -> Quat:
