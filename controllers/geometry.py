@@ -6,7 +6,7 @@ microsecond in CPython, which the 20 us controller budget cannot afford.
 
 * ``skew``: S(x), with S(x) y = x x y. Rows [0 -c b; c 0 -a; -b a 0] for x = (a, b, c). (The thesis's
   App. A misprints the last row.)
-* ``proj``/``proj_matrix``: Pi(x) = I - x x^T.
+* ``proj``: Pi(x) y with Pi(x) = I - x x^T.
 * ZYX Euler angles [C.0.5-C.0.7]: R = Rz(psi) Ry(theta) Rx(phi), and the Euler-rate <-> body-rate
   maps [C.0.8].
 * Frame changes at the MAVLink edge: FLU <-> FRD, ENU <-> NED, for vectors and rotations.
@@ -66,21 +66,10 @@ def skew(x: Vec3) -> Mat3:
     return ((0.0, -c, b), (c, 0.0, -a), (-b, a, 0.0))
 
 
-def vee(S: Mat3) -> Vec3:
-    """Inverse of ``skew`` (takes the antisymmetric part)."""
-    return (0.5 * (S[2][1] - S[1][2]), 0.5 * (S[0][2] - S[2][0]), 0.5 * (S[1][0] - S[0][1]))
-
-
 def proj(x: Vec3, y: Vec3) -> Vec3:
     """Pi(x) y = y - x (x^T y), the projection orthogonal to the unit vector x."""
     k = x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
     return (y[0] - k * x[0], y[1] - k * x[1], y[2] - k * x[2])
-
-
-def proj_matrix(x: Vec3) -> Mat3:
-    """Pi(x) = I - x x^T."""
-    a, b, c = x
-    return ((1.0 - a * a, -a * b, -a * c), (-a * b, 1.0 - b * b, -b * c), (-a * c, -b * c, 1.0 - c * c))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -198,15 +187,6 @@ def so3_exp(w: Vec3) -> Mat3:
     )
 
 
-def orthonormalize(R: Mat3) -> Mat3:
-    """The nearest-ish rotation by Gram-Schmidt on the columns (x, then y, z = x x y)."""
-    x = normalize((R[0][0], R[1][0], R[2][0]))
-    y0 = (R[0][1], R[1][1], R[2][1])
-    y = normalize(sub(y0, scale(dot(x, y0), x)))
-    z = cross(x, y)
-    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
-
-
 def angle_between(a: Vec3, b: Vec3) -> float:
     """Angle between two vectors in [0, pi] (atan2 form, accurate near 0 and pi)."""
     return math.atan2(norm(cross(a, b)), dot(a, b))
@@ -286,12 +266,7 @@ def ned_to_enu(v: Vec3) -> Vec3:
 
 def R_ned_frd_from_R_enu_flu(R_wb: Mat3) -> Mat3:
     """R_NED<-FRD = P_ENU->NED  R_ENU<-FLU  P_FRD->FLU, with P_ENU->NED = [[0,1,0],[1,0,0],[0,0,-1]] and
-    P_FRD->FLU = diag(1, -1, -1)."""
+    P_FRD->FLU = diag(1, -1, -1). Its own inverse (the same permutation: both maps are involutions)."""
     (a, b, c), (d, e, f), (g, h, i) = R_wb
     # rows swapped (0 <-> 1) and row 2 negated, then columns 1 and 2 negated
     return ((d, -e, -f), (a, -b, -c), (-g, h, i))
-
-
-def R_enu_flu_from_R_ned_frd(R_nf: Mat3) -> Mat3:
-    """Inverse of ``R_ned_frd_from_R_enu_flu`` (the same permutation, both maps are involutions)."""
-    return R_ned_frd_from_R_enu_flu(R_nf)

@@ -33,15 +33,13 @@ def test_skew_rows_and_cross_product() -> None:
         a, b = _rand_vec(), _rand_vec()
         np.testing.assert_allclose(geo.mat_vec(geo.skew(a), b), np.cross(a, b), atol=1e-12)
         np.testing.assert_allclose(geo.cross(a, b), np.cross(a, b), atol=1e-12)
-        np.testing.assert_allclose(geo.vee(geo.skew(a)), a, atol=1e-15)
 
 
 def test_projection() -> None:
     for _ in range(200):
         x = geo.normalize(_rand_vec())
         y = _rand_vec()
-        P = _np(geo.proj_matrix(x))
-        np.testing.assert_allclose(P, np.eye(3) - np.outer(x, x), atol=1e-14)
+        P = np.eye(3) - np.outer(x, x)
         py = geo.proj(x, y)
         np.testing.assert_allclose(py, P @ y, atol=1e-13)
         assert abs(geo.dot(py, x)) < 1e-13
@@ -107,7 +105,7 @@ def test_frame_changes() -> None:
         np.testing.assert_allclose(geo.mat_vec(Rn, geo.flu_to_frd(x)), geo.enu_to_ned(geo.mat_vec(R, x)), atol=1e-13)
         np.testing.assert_allclose(_np(Rn) @ _np(Rn).T, np.eye(3), atol=1e-13)
         assert np.linalg.det(_np(Rn)) == pytest.approx(1.0)
-        np.testing.assert_allclose(geo.R_enu_flu_from_R_ned_frd(Rn), R, atol=1e-15)
+        np.testing.assert_allclose(geo.R_ned_frd_from_R_enu_flu(Rn), R, atol=1e-15)  # its own inverse
     # level, facing east in ENU = facing east in NED: yaw 90 deg (ArduPilot heading, from north)
     Rn = geo.R_ned_frd_from_R_enu_flu(geo.rot_z(0.0))
     assert geo.euler_zyx_from_R(Rn)[2] == pytest.approx(math.pi / 2)
@@ -133,7 +131,7 @@ def test_quaternions() -> None:
         geo.R_from_quat_wxyz((math.nan, 0.0, 0.0, 1.0))
 
 
-def test_so3_exp_orthonormalize_and_angles() -> None:
+def test_so3_exp_and_angles() -> None:
     for _ in range(200):
         w = _rand_vec(2.0)
         R = _np(geo.so3_exp(w))
@@ -141,10 +139,6 @@ def test_so3_exp_orthonormalize_and_angles() -> None:
         np.testing.assert_allclose(R @ np.array(w), w, atol=1e-12)  # the axis is fixed
         # a rotation of angle ||w|| (mod 2 pi): trace = 1 + 2 cos ||w||
         assert np.trace(R) == pytest.approx(1.0 + 2.0 * math.cos(geo.norm(w)))
-        noisy = tuple(tuple(x + 1e-4 * RNG.normal() for x in row) for row in R.tolist())
-        Ro = _np(geo.orthonormalize(noisy))
-        np.testing.assert_allclose(Ro @ Ro.T, np.eye(3), atol=1e-13)
-        np.testing.assert_allclose(Ro, R, atol=1e-3)
     np.testing.assert_allclose(geo.so3_exp((1e-10, 0.0, 0.0)), _np(geo.skew((1e-10, 0.0, 0.0))) + np.eye(3), atol=1e-20)
     assert geo.angle_between((1.0, 0.0, 0.0), (-1.0, 1e-9, 0.0)) == pytest.approx(math.pi)
     assert geo.wrap_pi(3 * math.pi) == pytest.approx(-math.pi)
