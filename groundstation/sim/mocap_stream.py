@@ -77,10 +77,6 @@ class MocapStreamer:
         self._frame = 0
         self.frames_captured = 0
         self.frames_dropped = 0
-        # no noise, no dropouts: every body tracked with its true pose; the previous frame's bodies and their packed
-        # bytes, by position in the list
-        self._prev_bodies: list[BodyPose] = []
-        self._prev_segments: list[bytes] = []
         self._names: dict[str, bytes] = {}  # UTF-8 of the body names seen (at most 16 bytes each)
         self._split_rest: tuple[BodyPose, ...] | None = None  # capture_split: the other bodies last packed
         self._split_tail = b""  # ... and their bytes
@@ -171,36 +167,7 @@ class MocapStreamer:
         return True
 
     def _encode_exact(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
-        """``wire.encode`` of the frame with every body tracked (the same bytes: tests/test_sim_mocap_stream.py).
-
-        The header and each body are packed by their precompiled structs (little-endian, no padding: the
-        concatenation is the one-call layout); a pose object that was at the same place in the previous frame too
-        (a fixed target: an immutable ``BodyPose``, the same object every frame) reuses its packed bytes.
-        """
-        n_bodies = len(bodies)
-        if n_bodies > wire.MAX_BODIES:
-            return self._encode_checked(t_us, bodies)  # raises wire's WireError
-        prev, prev_segs, names = self._prev_bodies, self._prev_segments, self._names
-        n_prev = len(prev)
-        parts = [_HEADER.pack(wire.MAGIC, wire.VERSION, n_bodies, 0, self._frame & 0xFFFFFFFF, t_us, 0)]
-        for i, b in enumerate(bodies):
-            if i < n_prev and prev[i] is b:
-                parts.append(prev_segs[i])
-                continue
-            name = names.get(b.name)
-            if name is None:
-                name = b.name.encode("utf-8")
-                if len(name) > 16:
-                    return self._encode_checked(t_us, bodies)  # raises wire's WireError
-                names[b.name] = name
-            p = b.p_enu_m
-            parts.append(_BODY.pack(b.body_id, wire.FLAG_TRACKED, name, p[0], p[1], p[2], *unit_quat(b.q_wxyz), 0))
-        self._prev_bodies = list(bodies)
-        self._prev_segments = parts[1:]
-        payload = b"".join(parts)
-        return payload + _CRC.pack(zlib.crc32(payload))
-
-    def _encode_checked(self, t_us: int, bodies: Sequence[BodyPose]) -> bytes:
+        """The frame with every body tracked at its true pose (``wire.encode``, the one codec)."""
         return wire.encode(wire.WireFrame(self._frame, t_us, tuple(
             wire.WireBody(b.body_id, b.name, True, b.p_enu_m, unit_quat(b.q_wxyz)) for b in bodies)))
 
