@@ -2,8 +2,8 @@
 
 * ``jit_available()``: numba imports and ``GS_SIM_NO_JIT`` is not set (the simulator's switch, apart from the
   ground station's ``GS_NO_JIT``, so that either side can be A/B-tested alone).
-* ``_jit``: numba ``njit`` (no fastmath, ``error_model="python"``, cached on disk; compiled lazily on the first
-  call); the identity without numba.
+* The kernels are compiled by ``controllers.jit.njit`` (no fastmath, ``error_model="python"``, cached on disk;
+  compiled lazily on the first call), as every kernel of the tree.
 * The kernels take the arrays they work on as (address, length) entries of one int64 vector instead of as array
   arguments: numba unboxes every array argument at every call (~0.15-0.2 us apiece), a kernel called once per frame
   pays that for each. ``f64_ptr`` / ``u8_ptr`` turn such an address back into a ``float64*`` / ``uint8*`` inside a
@@ -15,10 +15,9 @@
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
-from controllers.jit import flush_if_callees_changed, load_numba, numba_installed
+from controllers.jit import flush_if_callees_changed, jit_enabled, load_numba, numba_installed
 
 # numba is a declared dependency; the sim's Python paths are the fallback. Loaded through controllers.jit: the
 # ``jitable`` functions (``rate_loop.acro_update``...) are then callable from the kernels compiled here.
@@ -29,14 +28,7 @@ __all__ = ["flush_if_callees_changed", "jit_available"]
 
 def jit_available() -> bool:
     """numba imports and ``GS_SIM_NO_JIT`` is not set."""
-    return _numba is not None and not os.environ.get("GS_SIM_NO_JIT")
-
-
-def _jit(fn: Any) -> Any:
-    """numba.njit, compiled lazily on the first call and cached on disk; identity without numba."""
-    if _numba is None:
-        return fn
-    return _numba.njit(cache=True, fastmath=False, error_model="python")(fn)
+    return jit_enabled("GS_SIM_NO_JIT")
 
 
 def _pointer_intrinsic(element: Any) -> Any:

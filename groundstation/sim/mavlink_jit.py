@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from groundstation.sim.jit_ptr import _jit, jit_available
+from controllers.jit import njit
+from groundstation.sim.jit_ptr import jit_available
 from groundstation.sim.mavlink_fast import hot_fields
 
 MAVLINK_JIT_AVAILABLE = jit_available()
-HOT_FIELDS: Callable[[bytes], tuple[int, ...]] = _jit(hot_fields) if MAVLINK_JIT_AVAILABLE else hot_fields
+HOT_FIELDS: Callable[[bytes], tuple[int, ...]] = njit(hot_fields) if MAVLINK_JIT_AVAILABLE else hot_fields
 """``hot_fields``, compiled where ``MAVLINK_JIT_AVAILABLE`` (the vehicle's decode of its hot datagrams)."""

@@ -28,10 +28,11 @@ from typing import Any
 
 import numpy as np
 
+from controllers.jit import njit
 from groundstation.mocap import wire
 from groundstation.sim.equations import rigid_body_pose, unit_quat
 from groundstation.sim.interface import BodyPose, Quat, Vec3
-from groundstation.sim.jit_ptr import _jit, _numba, jit_available
+from groundstation.sim.jit_ptr import _numba, jit_available
 
 _HEADER = struct.Struct(wire.HEADER_FORMAT)
 # byte offsets in the datagram of what changes from frame to frame (wire's header, then the first body)
@@ -76,7 +77,7 @@ if MOCAP_JIT_AVAILABLE:
 
     zlib_crc32: Any = _crc32_c
 
-    @_jit
+    @njit
     def _encode(iv: np.ndarray, frame_u32: int, t_us: int) -> None:
         """The datagram's frame number, capture time, vehicle pose and CRC, rewritten in the buffer from qpos."""
         buf = _numba.carray(u8_ptr(iv[I_BUF]), (iv[I_LEN],))

@@ -36,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from controllers.jit import njit
 from groundstation.sim import disturbances, equations
 from groundstation.sim.disturbances import battery_step, drag_force_enu, resting_voltage_v, rotor_thrusts_N
 from groundstation.sim.equations import contact_possible, cos_tilt, crash_step, servo_slew, tick_schedule
-from groundstation.sim.jit_ptr import _jit, _numba, jit_available
+from groundstation.sim.jit_ptr import _numba, jit_available
 from groundstation.sim.rate_loop import S_BATT_V, acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
@@ -135,11 +136,11 @@ if FREE_FLIGHT_AVAILABLE:
 
     mj_step_c = _mj_step
 
-    @_jit
+    @njit
     def _vec(iv: np.ndarray, i: int) -> np.ndarray:
         return _numba.carray(f64_ptr(iv[i]), (iv[i + 1],))
 
-    @_jit
+    @njit
     def _free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
                      act: np.ndarray, xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
                      n_steps: int) -> int:
@@ -215,7 +216,7 @@ if FREE_FLIGHT_AVAILABLE:
         iv[I_TICKS] = ticks
         return remaining
 
-    @_jit
+    @njit
     def _free_flight_bound(f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
         """``_free_flight`` on the arrays ``bind`` wrote into ``iv``."""
         return _free_flight(iv[I_M], iv[I_D], _vec(iv, I_QPOS), _vec(iv, I_QVEL), _vec(iv, I_CTRL), _vec(iv, I_ACT),

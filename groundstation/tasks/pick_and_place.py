@@ -36,6 +36,7 @@ import math
 from pydantic import Field
 
 from controllers.com import com_reference_from_end_effector
+from controllers.geometry import norm, sub
 from controllers.trajectory import GotoSpec
 from controllers.types import RobotModel, Vec3
 from groundstation.snapshot import SupervisorState
@@ -93,14 +94,6 @@ class PickAndPlaceParams(TaskParams):
                                       "ground (0: the transit height over target 1)")
 
 
-def _sub(a: Vec3, b: Vec3) -> Vec3:
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
-
-
-def _norm(a: Vec3) -> float:
-    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-
-
 def _hdist(a: Vec3, b: Vec3) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
@@ -117,7 +110,7 @@ def _resolve(p: PickAndPlaceParams, bodies: tuple[BodyObs, ...]) -> tuple[Vec3, 
     load_name: str | None = None
     if p.pick_m is not None:
         pick = p.pick_m
-        loads = [b for b in bodies if b.role is BodyRole.LOAD and b.tracked and _norm(_sub(b.p_m, pick)) < 0.1]
+        loads = [b for b in bodies if b.role is BodyRole.LOAD and b.tracked and norm(sub(b.p_m, pick)) < 0.1]
         load_name = loads[0].name if loads else None
     else:
         cand = [b for b in bodies if b.role is BodyRole.LOAD and (p.load_body is None or b.name == p.load_body)]
@@ -300,7 +293,7 @@ class PickAndPlace(Task):
             return NOTHING
         load = inp.body(self.load_name) if self.load_name else None
         centre = load.p_m if load is not None and load.tracked else self._pick0
-        d = _norm(_sub(inp.p_eef_m, self._grasp_point(centre)))  # tip to where it should close, 3-D
+        d = norm(sub(inp.p_eef_m, self._grasp_point(centre)))  # tip to where it should close, 3-D
         if d > self.p.grasp_tol_m and not self._issued:
             if self._in_phase_s() > self.p.settle_s + self.p.grasp_wait_s:  # not close enough: retry from above
                 return self._retry(inp, f"tip {d * 100:.1f} cm from the grasp point (> "
@@ -316,7 +309,7 @@ class PickAndPlace(Task):
             return TaskOutputs(gripper_closed=True, m_load_kg=self.p.m_load_kg)
         if inp.t_s - self._grip_t0 >= self.p.gripper_s:
             self._tip_z0 = inp.p_eef_m[2]
-            self._held_d0 = _norm(_sub(centre, inp.p_eef_m)) if load is not None and load.tracked else math.nan
+            self._held_d0 = norm(sub(centre, inp.p_eef_m)) if load is not None and load.tracked else math.nan
             self._goto_phase("confirm_grasp", 0.4)
         return NOTHING
 
@@ -332,16 +325,16 @@ class PickAndPlace(Task):
                 return NOTHING
             return self._retry(inp, "the load is not tracked")
         rise = inp.p_eef_m[2] - self._tip_z0
-        drift = abs(_norm(_sub(load.p_m, inp.p_eef_m)) - self._held_d0)
+        drift = abs(norm(sub(load.p_m, inp.p_eef_m)) - self._held_d0)
         if drift > 0.015:
             return self._retry(inp, f"the load did not move with the vehicle (stayed {drift * 100:.1f} cm behind)")
         if rise >= min(0.5 * self.p.lift_m, 0.02) and load.p_m[2] - self._load_z0 >= 0.8 * rise:
             # where the load sits relative to the tip (it is held where the gripper caught it): the placement
             # puts the *load*, not the tip, over target 2
-            self._load_offset = _sub(load.p_m, inp.p_eef_m)
+            self._load_offset = sub(load.p_m, inp.p_eef_m)
             self._event(f"grasp confirmed (attempt {self.attempts + 1}): load lifted "
                         f"{(load.p_m[2] - self._load_z0) * 100:.1f} cm with the vehicle, held "
-                        f"{_norm(self._load_offset) * 100:.1f} cm from the tip")
+                        f"{norm(self._load_offset) * 100:.1f} cm from the tip")
             self._goto_phase("climb_pick", 0.5)
             return NOTHING
         if self._in_phase_s() < self.p.confirm_s:
@@ -422,7 +415,7 @@ class PickAndPlace(Task):
             return NOTHING
         load = inp.body(self.load_name) if self.load_name else None
         stayed = (load is not None and load.tracked and abs(load.p_m[2] - self._load_z0) < 0.3 * self.p.lift_m
-                  and _norm(_sub(load.p_m, inp.p_eef_m)) > 0.5 * self.p.lift_m)
+                  and norm(sub(load.p_m, inp.p_eef_m)) > 0.5 * self.p.lift_m)
         if stayed:
             assert load is not None
             self._event(f"release confirmed: load {_hdist(load.p_m, self._place(inp)) * 100:.1f} cm from the "
