@@ -75,6 +75,7 @@ def proj(x: Vec3, y: Vec3) -> Vec3:
 # --------------------------------------------------------------------------------------------------
 # matrices (row-major tuples)
 # --------------------------------------------------------------------------------------------------
+@jitable
 def mat_vec(M: Mat3, x: Vec3) -> Vec3:
     """M x."""
     r0, r1, r2 = M
@@ -200,6 +201,26 @@ def wrap_pi(a: float) -> float:
 # --------------------------------------------------------------------------------------------------
 # quaternions (w, x, y, z), body to world
 # --------------------------------------------------------------------------------------------------
+@jitable
+def qmul(a: Quat, b: Quat) -> Quat:
+    """The Hamilton product a b of quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+@jitable
+def unit_quat(q: Quat) -> Quat:
+    """q / |q| (no check: a zero quaternion gives NaN or raises ZeroDivisionError in CPython)."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
 def R_from_quat_wxyz(q_wxyz: Quat) -> Mat3:
     """Rotation matrix of a quaternion (normalised first; a zero quaternion raises ValueError)."""
     w, x, y, z = q_wxyz

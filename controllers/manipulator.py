@@ -44,6 +44,7 @@ from dataclasses import dataclass, replace
 
 from controllers.com import arm_com_offset_b
 from controllers.gains import GainError
+from controllers.geometry import cross
 from controllers.types import ArmGeometry, Mat3, RobotModel, Vec3
 
 
@@ -158,10 +159,6 @@ def r_bar_from_arm(R_wb: Mat3, model: RobotModel) -> Vec3:
     )
 
 
-def _cross(a: Vec3, b: Vec3) -> Vec3:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
 def manipulator_step(
     r_bar: Vec3,
     omega_l_rad_s: Vec3,
@@ -176,15 +173,15 @@ def manipulator_step(
 ) -> ManipulatorOutput:
     """[8.2.3]-[8.2.6] and the exact [7.1.16] (module doc). ``r_joint``: j, the unit vector from the link's centre
     to the joint (``joint_direction``; None: r-bar, the joint at the vehicle's CoM). Pure: no memory."""
-    e_r = _cross(r_star, r_bar)
+    e_r = cross(r_star, r_bar)
     e_w = (
         omega_l_rad_s[0] - omega_l_star_rad_s[0],
         omega_l_rad_s[1] - omega_l_star_rad_s[1],
         omega_l_rad_s[2] - omega_l_star_rad_s[2],
     )
     # e_r-dot = r x (r* x w*) - r* x (r x w)
-    a = _cross(r_bar, _cross(r_star, omega_l_star_rad_s))
-    b = _cross(r_star, _cross(r_bar, omega_l_rad_s))
+    a = cross(r_bar, cross(r_star, omega_l_star_rad_s))
+    b = cross(r_star, cross(r_bar, omega_l_rad_s))
     e_rd = (a[0] - b[0], a[1] - b[1], a[2] - b[2])
     kr, kl, kw = gains.kr, gains.kl, gains.komega
     wd = omega_l_dot_star_rad_s2
@@ -196,7 +193,7 @@ def manipulator_step(
     k_t = params.lever_m * params.m_arm_kg * thrust_acc_m_s2
     k_a = params.alpha_inertia_kg_m2
     n = (R_wb[0][2], R_wb[1][2], R_wb[2][2])
-    rn = _cross(r_bar if r_joint is None else r_joint, n)
+    rn = cross(r_bar if r_joint is None else r_joint, n)
     tau = (k_t * rn[0] - k_a * alpha[0], k_t * rn[1] - k_a * alpha[1], k_t * rn[2] - k_a * alpha[2])
     joint = R_wb[0][1] * tau[0] + R_wb[1][1] * tau[1] + R_wb[2][1] * tau[2]
     return ManipulatorOutput(e_r, e_w, e_rd, alpha, tau, joint)

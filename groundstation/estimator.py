@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from controllers import geometry
 from controllers._fastinit import fast_constructor, fast_init
-from controllers.geometry import R_from_unit_quat_wxyz
+from controllers.geometry import R_from_unit_quat_wxyz, mat_vec, unit_quat
 from controllers.jit import Kernel, jitable
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
@@ -113,13 +113,6 @@ def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
 
 
 @jitable
-def _mat_vec(R: Mat3, v: Vec3) -> Vec3:
-    return (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
-            R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
-            R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])
-
-
-@jitable
 def _med3(a: float, b: float, c: float) -> float:
     if a > b:
         a, b = b, a
@@ -165,13 +158,6 @@ def _dt_kind(has_prev: bool, t: float, t_prev: float, max_gap_s: float) -> int:
     return DT_STEP
 
 
-@jitable
-def _unit(q: Quat) -> Quat:
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return (w / n, x / n, y / n, z / n)
-
-
 EST_VALID, EST_UNUSABLE, EST_IGNORED, EST_SEEDED = 0, 1, 2, 3
 _Z3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -192,7 +178,7 @@ def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev
     kind = _dt_kind(has_prev, t, t_prev, max_gap_s)
     if kind == DT_IGNORE:
         return (EST_IGNORED, (1.0, 0.0, 0.0, 0.0), zm, z3, z3, z3, va, vb, vn, wa, wb, wn)
-    q = _unit(qm)
+    q = unit_quat(qm)
     R = R_from_unit_quat_wxyz(q)
     if kind == DT_SEED:
         return (EST_SEEDED, q, R, z3, z3, z3, z3, z3, 0, z3, z3, 0)
@@ -201,7 +187,7 @@ def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev
     v, va, vb, vn = median3_push(va, vb, vn, ((p[0] - p_prev[0]) * inv, (p[1] - p_prev[1]) * inv,
                                               (p[2] - p_prev[2]) * inv))
     rate, wa, wb, wn = median3_push(wa, wb, wn, body_rate_from_quats(q_prev, q, dt))
-    return (EST_VALID, q, R, v, _mat_vec(R, rate), rate, va, vb, vn, wa, wb, wn)
+    return (EST_VALID, q, R, v, mat_vec(R, rate), rate, va, vb, vn, wa, wb, wn)
 
 
 def _estimate_signature(nt: Any) -> tuple[Any, ...]:
@@ -210,7 +196,7 @@ def _estimate_signature(nt: Any) -> tuple[Any, ...]:
     return (b, f, v3, q4, b, f, f, v3, v3, v3, i, q4, v3, v3, i)
 
 
-ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature, callees=(geometry,))  # it inlines R_from_unit_quat_wxyz
+ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature, callees=(geometry,))  # it inlines geometry's
 
 
 class _Median3:
@@ -294,7 +280,7 @@ class _Base:
             self._att.reset()
             self._reset_translation()
         self._t = t
-        q = _unit(pose.q_wxyz)
+        q = unit_quat(pose.q_wxyz)
         R = R_from_unit_quat_wxyz(q)
         pv = self._translate(pose.p_m, dt)
         wb: Vec3 | None = None
@@ -307,7 +293,7 @@ class _Base:
                                          self._last.omega_b_rad_s, False)
             return self._last
         p, v = pv
-        self._last = VehicleEstimate(t, p, v, R, q, _mat_vec(R, wb), wb, True)
+        self._last = VehicleEstimate(t, p, v, R, q, mat_vec(R, wb), wb, True)
         return self._last
 
 

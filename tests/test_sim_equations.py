@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from controllers import geometry
 from controllers.jit import njit, numba_installed
 from groundstation.sim import disturbances, equations
 
@@ -118,8 +119,8 @@ def test_crash_step() -> None:
 def test_quaternion_and_rigid_body_pose() -> None:
     rng = random.Random(5)
     _check(equations.rotate, [(_q(rng), _v(rng)) for _ in range(500)])
-    _check(equations.qmul, [(_q(rng), _q(rng)) for _ in range(500)])
-    _check(equations.unit_quat, [(_q(rng),) for _ in range(500)] + [((0.0, 0.0, 0.0, 0.0),)])
+    _check(geometry.qmul, [(_q(rng), _q(rng)) for _ in range(500)])
+    _check(geometry.unit_quat, [(_q(rng),) for _ in range(500)] + [((0.0, 0.0, 0.0, 0.0),)])
     _check(equations.rigid_body_pose, [(_v(rng, 3.0), _q(rng), _v(rng, 0.1), _q(rng)) for _ in range(500)])
 
 

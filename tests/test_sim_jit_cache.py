@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from controllers import geometry
 from groundstation.sim import disturbances, equations, jit_ptr, mocap_jit, physics_jit, rate_loop
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
@@ -67,7 +68,7 @@ def test_callee_change_flushes_the_cached_kernels(tmp_path: Path, monkeypatch: p
     physics_jit._drop_stale_cache()
     assert all(c.flushes == 1 for c in caches.values())
     h = hashlib.sha256()
-    for mod in (rate_loop, disturbances, equations, jit_ptr):
+    for mod in (rate_loop, disturbances, equations, geometry, jit_ptr):
         h.update(Path(str(mod.__file__)).read_bytes())
     assert stamp.read_text() == h.hexdigest()
     physics_jit._drop_stale_cache()  # unchanged sources: the cache is kept

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from controllers.geometry import R_from_unit_quat_wxyz, quat_wxyz_from_R
+from controllers.geometry import R_from_unit_quat_wxyz, qmul, quat_wxyz_from_R
 from controllers.types import Mat3, Vec3
 from groundstation.mocap.config import UpAxis
 
@@ -55,15 +55,6 @@ def column_major_to_rows(m9: tuple[float, ...] | list[float]) -> Mat3:
 _C_YUP: Quat = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 
 
-def _qmul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
 def to_enu(p_m: Vec3, q_wxyz: Quat, up: UpAxis) -> tuple[Vec3, Quat]:
     """Re-express a pose given in the mocap world (``up`` axis) in ENU.
 
@@ -76,4 +67,4 @@ def to_enu(p_m: Vec3, q_wxyz: Quat, up: UpAxis) -> tuple[Vec3, Quat]:
     x, y, z = p_m
     qc = _C_YUP
     qc_conj = (qc[0], -qc[1], -qc[2], -qc[3])
-    return (x, -z, y), normalize_quat(_qmul(_qmul(qc, q_wxyz), qc_conj))
+    return (x, -z, y), normalize_quat(qmul(qmul(qc, q_wxyz), qc_conj))

@@ -4,7 +4,8 @@
 ``mocap_jit``'s datagram) compile the same functions into themselves (``jitable``: registered with numba where it is
 installed). ``tests/test_sim_equations.py`` runs each one compiled and in CPython on the same inputs (bit for bit,
 NaN and signed zeros included). The battery, thrust-curve and drag equations live in ``disturbances`` beside the
-classes that own their memory; they are ``jitable`` the same way.
+classes that own their memory, the quaternion product and normalisation (``qmul``, ``unit_quat``) in
+``controllers.geometry``; they are ``jitable`` the same way.
 
 min/max are written out as CPython evaluates ``max(a, b)`` (``b if b > a else a``; ``min``: ``b if b < a else a``) so
 that NaN and -0.0 come out the same both ways (numba's own min/max differ there).
@@ -12,8 +13,7 @@ that NaN and -0.0 come out the same both ways (numba's own min/max differ there)
 
 from __future__ import annotations
 
-import math
-
+from controllers.geometry import qmul
 from controllers.jit import jitable
 from groundstation.sim.interface import Quat, Vec3
 
@@ -96,28 +96,9 @@ def rotate(q: Quat, v: Vec3) -> Vec3:
 
 
 @jitable
-def qmul(a: Quat, b: Quat) -> Quat:
-    """The Hamilton product a b of quaternions (w, x, y, z)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-@jitable
 def rigid_body_pose(p: Vec3, q: Quat, origin_body_m: Vec3, axes_q_wxyz: Quat) -> tuple[Vec3, Quat]:
     """The mocap rigid body's pose from the vehicle's (CoM ``p``, body FLU -> world ``q``): its origin at
     ``origin_body_m`` in the body frame, its axes ``axes_q_wxyz`` relative to the body's."""
     r = rotate(q, origin_body_m)
     return (p[0] + r[0], p[1] + r[1], p[2] + r[2]), qmul(q, axes_q_wxyz)
 
-
-@jitable
-def unit_quat(q: Quat) -> Quat:
-    """q / |q| (the mocap stream reports unit quaternions)."""
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)

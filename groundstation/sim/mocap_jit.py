@@ -6,7 +6,7 @@ the header and the vehicle's body packed, the CRC). When the other bodies are on
 loads) and the stream is exact (no noise, no dropouts), everything in the datagram but the frame number, the
 capture time and the vehicle's pose is the same every frame. ``Mcp1VehicleFrame`` keeps that datagram in a buffer
 and ``_encode`` (numba ``njit``) rewrites the variable parts from ``qpos`` in place: the pose by the functions
-``mocap_split`` and ``capture_split`` call (``equations.rigid_body_pose``, ``equations.unit_quat``: one source,
+``mocap_split`` and ``capture_split`` call (``equations.rigid_body_pose``, ``geometry.unit_quat``: one source,
 compiled in here), the doubles' bytes as ``struct`` packs them (little-endian IEEE 754), and the CRC by zlib's own
 C ``crc32`` (the function ``zlib.crc32`` calls), bound as an external function. ``tests/test_sim_mocap_jit.py``
 compares its datagrams with ``capture_split``'s byte for byte on random poses, rigid-body definitions and target
@@ -28,9 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from controllers.geometry import unit_quat
 from controllers.jit import njit
 from groundstation.mocap import wire
-from groundstation.sim.equations import rigid_body_pose, unit_quat
+from groundstation.sim.equations import rigid_body_pose
 from groundstation.sim.interface import BodyPose, Quat, Vec3
 from groundstation.sim.jit_ptr import _numba, jit_available
 
@@ -103,10 +104,12 @@ if MOCAP_JIT_AVAILABLE:
         for i in range(4):
             buf[m + i] = (crc >> (8 * i)) & 0xFF
 
+    from controllers import geometry
     from groundstation.sim import equations, jit_ptr
 
-    # the kernel inlines jit_ptr's intrinsics and equations' functions, which numba's disk cache does not track
-    jit_ptr.flush_if_callees_changed((_encode,), (jit_ptr, equations), "mocap_jit.callees.sha256")
+    # the kernel inlines jit_ptr's intrinsics and equations' and geometry's functions, which numba's disk cache does
+    # not track
+    jit_ptr.flush_if_callees_changed((_encode,), (jit_ptr, equations, geometry), "mocap_jit.callees.sha256")
 else:
     _encode = None
 

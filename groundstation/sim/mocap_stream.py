@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
+from controllers.geometry import qmul, unit_quat
 from groundstation.mocap import wire
-from groundstation.sim.equations import unit_quat
 from groundstation.sim.interface import BodyPose
 
 MAX_RATE_HZ = 500.0
@@ -184,8 +184,4 @@ def _perturb(q: tuple[float, float, float, float], rv: np.ndarray) -> tuple[floa
     if ang < 1e-15:
         return q
     s = math.sin(ang / 2) / ang
-    d = (math.cos(ang / 2), float(rv[0]) * s, float(rv[1]) * s, float(rv[2]) * s)
-    aw, ax, ay, az = q
-    bw, bx, by, bz = d
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+    return qmul(q, (math.cos(ang / 2), float(rv[0]) * s, float(rv[1]) * s, float(rv[2]) * s))

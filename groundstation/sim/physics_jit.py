@@ -224,13 +224,16 @@ if FREE_FLIGHT_AVAILABLE:
 
     def _drop_stale_cache() -> None:
         """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop.acro_update``, the
-        equations of ``disturbances`` and ``equations`` and ``jit_ptr``'s pointer intrinsic, which numba's disk
-        cache does not track: a change there would leave a stale compiled kernel (old gains law, old limits). Their
-        source hash is kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
+        equations of ``disturbances``, ``equations`` and ``controllers.geometry`` and ``jit_ptr``'s pointer intrinsic,
+        which numba's disk cache does not track: a change there would leave a stale compiled kernel (old gains law,
+        old limits). Their source hash is kept beside the cache; a change flushes this module's cached kernels
+        (recompiled once, ~5 s)."""
+        from controllers import geometry
         from groundstation.sim import jit_ptr, rate_loop
 
         jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec),
-                                         (rate_loop, disturbances, equations, jit_ptr), "physics_jit.callees.sha256")
+                                         (rate_loop, disturbances, equations, geometry, jit_ptr),
+                                         "physics_jit.callees.sha256")
 
     _drop_stale_cache()
 else:
