@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from controllers.com import arm_com_offset_b
-from controllers.geometry import R_from_quat_wxyz
+from controllers.geometry import R_from_quat_wxyz, mat_vec
 from controllers.manipulator import (
     ManipulatorGains,
     ManipulatorParams,
@@ -59,11 +59,6 @@ class TorqueArmStats:
     @property
     def e_r_rms(self) -> float:
         return math.sqrt(self.e_r_sq_sum / self.n) if self.n else 0.0
-
-
-def _mv(R: Mat3, v: Vec3) -> Vec3:
-    return (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2], R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
-            R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])
 
 
 class TorqueArmPhysics:
@@ -120,11 +115,12 @@ class TorqueArmPhysics:
         st = self.inner.state()
         R = R_from_quat_wxyz(st.q_wxyz)
         p, q, r = st.gyro_frd_rad_s
-        omega = _mv(R, (p, -q, -r))  # world angular velocity of the vehicle, from the FRD gyro
+        omega = mat_vec(R, (p, -q, -r))  # world angular velocity of the vehicle, from the FRD gyro
         y_b = (R[0][1], R[1][1], R[2][1])
         m_load = self._load_mass.get(st.grasped_load or "", 0.0)
         # the link with a grasped load (its mass, centre and inertia), issue 17 (b)
-        arm = link_with_load(self._arm_closed if st.gripper_closed else self._arm_open, m_load)
+        base = self._arm_closed if st.gripper_closed else self._arm_open
+        arm = link_with_load(base, m_load)
         r_bar = self._r_bar(R, arm, st.arm_angle_rad)
         r_star = self._r_bar(R, arm, self._g_ref)
         w_l = tuple(omega[i] + st.arm_rate_rad_s * y_b[i] for i in range(3))
@@ -132,9 +128,7 @@ class TorqueArmPhysics:
         wd_star = tuple(self._gdd_ref * y_b[i] for i in range(3))
         m_total = self.config.carried_mass_kg() + m_load
         T = sum(st.motor_thrust_N) / m_total  # thrust acceleration, m/s^2
-        ox, _, oz = arm_com_offset_b(arm, st.arm_angle_rad)
-        prm = ManipulatorParams(self.config.airframe.mass_kg, arm.m_arm_kg, math.hypot(ox, oz), arm.delta_l_m,
-                                arm.i_cm_kg_m2)  # the exact law (module doc)
+        prm = ManipulatorParams.from_arm(self.config.airframe.mass_kg, base, st.arm_angle_rad, m_load)  # the exact law
         out = manipulator_step(r_bar, w_l, r_star, w_star, wd_star, T, R, self.gains, prm,
                                joint_direction(R, st.arm_angle_rad))
         s = self.stats
@@ -152,5 +146,5 @@ class TorqueArmPhysics:
     def _r_bar(R: Mat3, arm: ArmGeometry, gamma: float) -> Vec3:
         ox, _, oz = arm_com_offset_b(arm, gamma)
         d = math.hypot(ox, oz)
-        v = _mv(R, (ox, 0.0, oz))
+        v = mat_vec(R, (ox, 0.0, oz))
         return (-v[0] / d, -v[1] / d, -v[2] / d)
