@@ -117,26 +117,6 @@ class Preflight:
                 await asyncio.sleep(0.2)
 
 
-def set_realtime(priority: int) -> tuple[int, int] | None:
-    """SCHED_FIFO at ``priority`` for the calling thread (``Runtime`` calls it on the control loop's thread:
-    the REST server's thread and every other keep normal scheduling), with SCHED_RESET_ON_FORK so that every
-    thread or process it starts afterwards (recorder writer, executor) is scheduled normally. Returns the
-    (policy, priority) to restore, or None when ``priority`` is 0, the platform has no SCHED_FIFO, or permission
-    is missing (then a warning: the loop runs at normal priority)."""
-    if priority <= 0:
-        return None
-    if not hasattr(os, "SCHED_FIFO"):
-        log.warning("loop.realtime_priority=%d: no SCHED_FIFO on this platform; normal scheduling", priority)
-        return None
-    try:
-        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-    except OSError as exc:  # EPERM without CAP_SYS_NICE / an RT budget
-        log.warning("loop.realtime_priority=%d refused (%s); normal scheduling", priority, exc.strerror or exc)
-        return None
-    return before
-
-
 def stall_limit_s(settings: Settings) -> float:
     """A loop that published nothing for this long has stalled (``failure()``, ``GET /health`` 503), s: 2 s, or
     3 tick periods at a slow configured rate."""
@@ -270,7 +250,7 @@ class Runtime:
     preflight: Preflight
     extras: list[object] = field(default_factory=list)  # e.g. the dashboard handle
     _switch_interval_s: float | None = None  # the interpreter's, restored at stop
-    _sched_before: tuple[int, int] | None = None  # (policy, priority) before set_realtime, restored at stop
+    _sched_before: tuple[int, int] | None = None  # (policy, priority) before SCHED_FIFO, restored at stop
     _thread: LoopThread | None = None  # the control loop's thread (None: it runs on the caller's event loop)
     _boosted: dict[int, tuple[int, int]] = field(default_factory=dict)  # native thread id -> policy before
     _boost_lock: threading.Lock = field(default_factory=threading.Lock)

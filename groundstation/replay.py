@@ -163,7 +163,7 @@ class Replay:
                                   (f("roll_rad"), f("pitch_rad"), f("yaw_rad")))
             pc = self._v3("p_com", "m", i)
             if pc is not None:
-                com = FlightState(pc, self._v3("v_com", "m_s", i) or (0.0,) * 3, R_from_unit_quat_wxyz(q))  # type: ignore[arg-type]
+                com = FlightState(pc, self._v3("v_com", "m_s", i) or (0.0,) * 3, R_from_unit_quat_wxyz(q))
         ref = None
         pr = self._v3("p_ref", "m", i)
         if pr is not None:

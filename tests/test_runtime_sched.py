@@ -14,7 +14,8 @@ import pytest
 from async_helpers import run
 from runtime_doubles import FakeLink, FakeMocap, api_client
 
-from groundstation.app import SWITCH_INTERVAL_S, build_runtime, restore_scheduling, set_realtime
+from groundstation.app import SWITCH_INTERVAL_S, build_runtime, restore_scheduling
+from groundstation.sched import LinuxSched
 from groundstation.settings import load_settings
 
 
@@ -26,18 +27,15 @@ def _policy_of_new_thread() -> int:
     return out[0]
 
 
-def test_priority_zero_leaves_scheduling_alone() -> None:
-    before = os.sched_getscheduler(0)
-    assert set_realtime(0) is None and os.sched_getscheduler(0) == before
-
-
 def test_realtime_priority_is_the_calling_thread_only_or_a_clean_refusal() -> None:
     out: list[object] = []
 
     def body() -> None:  # a fresh thread: whatever happens, pytest's own thread keeps its policy
         before = os.sched_getscheduler(0)
-        saved = set_realtime(10)
-        if saved is None:  # no CAP_SYS_NICE here: refused with a warning, nothing changed
+        saved = (before, os.sched_getparam(0).sched_priority)
+        try:
+            LinuxSched().set_fifo(10)  # the runtime's SCHED_FIFO (sched.apply_scheduling)
+        except OSError:  # no CAP_SYS_NICE here: refused, nothing changed
             out.append(("refused", os.sched_getscheduler(0) == before))
             return
         mine = os.sched_getscheduler(0) & 0xFF
