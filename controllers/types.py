@@ -25,7 +25,6 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 """A 3x3 matrix as three rows."""
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
-IDENTITY3: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 class ControllerVariant(StrEnum):

@@ -162,7 +162,6 @@ class Stopped:
 
     disarmed: bool
     snapshots_dropped: int  # snapshots the main process was too slow to take (its views only; the recording has all)
-    gc_summary: str = ""  # GcPacer: collections per generation and their longest pause
 
 
 # --------------------------------------------------------------------------------------------- codec
@@ -472,7 +471,7 @@ async def _child_async(settings: Settings, sock: socket.socket) -> None:
         log.info("control loop process: garbage collections after ticks: %s; snapshots not delivered: %d",
                  bridge.gc.summary(), bridge.snapshots_dropped)
         bridge.gc.close()
-        bridge.send_control(Stopped(disarmed, bridge.snapshots_dropped, bridge.gc.summary()))
+        bridge.send_control(Stopped(disarmed, bridge.snapshots_dropped))
         await bridge.drain()
         bridge.close()
 

@@ -29,9 +29,6 @@ class DisplayScale:
         return (v - self.offset) * self.factor
 
 
-IDENTITY = DisplayScale(0.0, 1.0, "", "")
-
-
 def display_scale(values: Iterable[float], unit: str, name: str = "value") -> DisplayScale:
     """The offset and factor that make the finite ``values`` readable (identity for a wide or empty range)."""
     lo, hi = math.inf, -math.inf

@@ -32,7 +32,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 from groundstation.cpu_latency import CPU_LATENCY_DEVICE
@@ -334,7 +334,6 @@ class RunawayGuard:
     nice: int = 0
     on_revoked: Callable[[str], None] | None = None
     revoked: str = ""
-    _installed: bool = field(default=False, repr=False)
 
     def install(self) -> bool:
         which = getattr(resource, "RLIMIT_RTTIME", None)
@@ -347,7 +346,6 @@ class RunawayGuard:
             signal.signal(signal.SIGXCPU, signal.SIG_DFL)
             log.warning("RLIMIT_RTTIME refused (%s): no runaway guard for the real-time loop", exc)
             return False
-        self._installed = True
         return True
 
     def _on_sigxcpu(self, signum: int, frame: object) -> None:

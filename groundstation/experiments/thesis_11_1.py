@@ -63,7 +63,6 @@ MOCAP_POS_NOISE_M = 0.001  # 1 mm, per axis
 MOCAP_ROT_NOISE_RAD = 0.0005
 BATTERY_INITIAL_01 = 1.0  # a full pack: it sags over the flight (internal resistance at once, then the drain)
 M_VEHICLE_KG = 1.442
-M_BAR_KG = 0.350
 
 
 @dataclass(frozen=True, slots=True)

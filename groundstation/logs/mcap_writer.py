@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -197,4 +197,3 @@ def column_kinds(sample: Sequence[object]) -> list[str]:
     return ["integer" if isinstance(v, int) else "number" if isinstance(v, float) else "string" for v in sample]
 
 
-ValuesOf = Callable[[Snapshot], list[object]]

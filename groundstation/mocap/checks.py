@@ -84,7 +84,6 @@ class FrameChecker:
         self._last_t: float = -math.inf
         self._last_arrival: float = -math.inf
         self._last_raw_frame: int | None = None
-        self._frame_offset = 0
         self._last_frame_out = -1
         self.frames = 0
         self.bad_packets = 0

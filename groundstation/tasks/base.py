@@ -190,7 +190,6 @@ class TaskRunner:
         self._task: Task | None = None
         self._status = TaskStatus.IDLE
         self._reason = ""
-        self._paused_by_operator = False
         self._abort_t0: float | None = None
         self._land_sent = False
         self._need_hold = False
@@ -204,7 +203,7 @@ class TaskRunner:
 
     def start(self, task: Task, t_s: float) -> None:
         self._task, self._status, self._reason = task, TaskStatus.RUNNING, ""
-        self._paused_by_operator, self._abort_t0, self._land_sent, self._need_hold = False, None, False, False
+        self._abort_t0, self._land_sent, self._need_hold = None, False, False
         self._events = []
         self._t_s = t_s
         self._log(t_s, f"{task.name} started")
@@ -213,14 +212,14 @@ class TaskRunner:
         """None when paused; else why not."""
         if self._status is not TaskStatus.RUNNING:
             return f"no running task to pause (task {self._status.value})"
-        self._status, self._paused_by_operator, self._need_hold = TaskStatus.PAUSED, True, True
+        self._status, self._need_hold = TaskStatus.PAUSED, True
         self._log(t_s, "paused by the operator: holding position")
         return None
 
     def resume(self, t_s: float) -> str | None:
         if self._status is not TaskStatus.PAUSED or self._task is None:
             return f"no paused task to resume (task {self._status.value})"
-        self._status, self._paused_by_operator = TaskStatus.RUNNING, False
+        self._status = TaskStatus.RUNNING
         self._task.restart_phase()
         self._log(t_s, "resumed by the operator")
         return None
