@@ -31,7 +31,9 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from controllers import geometry
 from controllers._fastinit import fast_constructor, fast_init
+from controllers.geometry import R_from_unit_quat_wxyz, mat_vec, unit_quat
 from controllers.jit import Kernel, jitable
 from controllers.types import Mat3, Vec3
 from groundstation.messages import MocapPose
@@ -95,16 +97,6 @@ def make_estimator(cfg: EstimatorConfig | None = None) -> Estimator:
 
 # --- the equations, once: plain functions on tuples (fast in CPython), compiled into ``_estimate`` by numba -----
 @jitable
-def quat_to_matrix(q: Quat) -> Mat3:
-    w, x, y, z = q
-    return (
-        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-    )
-
-
-@jitable
 def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
     """omega_b = log(R_prev^T R_now) / dt via q_rel = q_prev^* q_now (shortest way round)."""
     aw, ax, ay, az = q_prev[0], -q_prev[1], -q_prev[2], -q_prev[3]
@@ -118,13 +110,6 @@ def body_rate_from_quats(q_prev: Quat, q_now: Quat, dt_s: float) -> Vec3:
     s = math.sqrt(x * x + y * y + z * z)
     k = 2.0 / dt_s if s < 1e-9 else 2.0 * math.atan2(s, w) / (s * dt_s)
     return (x * k, y * k, z * k)
-
-
-@jitable
-def _mat_vec(R: Mat3, v: Vec3) -> Vec3:
-    return (R[0][0] * v[0] + R[0][1] * v[1] + R[0][2] * v[2],
-            R[1][0] * v[0] + R[1][1] * v[1] + R[1][2] * v[2],
-            R[2][0] * v[0] + R[2][1] * v[1] + R[2][2] * v[2])
 
 
 @jitable
@@ -173,13 +158,6 @@ def _dt_kind(has_prev: bool, t: float, t_prev: float, max_gap_s: float) -> int:
     return DT_STEP
 
 
-@jitable
-def _unit(q: Quat) -> Quat:
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return (w / n, x / n, y / n, z / n)
-
-
 EST_VALID, EST_UNUSABLE, EST_IGNORED, EST_SEEDED = 0, 1, 2, 3
 _Z3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -200,8 +178,8 @@ def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev
     kind = _dt_kind(has_prev, t, t_prev, max_gap_s)
     if kind == DT_IGNORE:
         return (EST_IGNORED, (1.0, 0.0, 0.0, 0.0), zm, z3, z3, z3, va, vb, vn, wa, wb, wn)
-    q = _unit(qm)
-    R = quat_to_matrix(q)
+    q = unit_quat(qm)
+    R = R_from_unit_quat_wxyz(q)
     if kind == DT_SEED:
         return (EST_SEEDED, q, R, z3, z3, z3, z3, z3, 0, z3, z3, 0)
     dt = t - t_prev
@@ -209,7 +187,7 @@ def _estimate(tracked: bool, t: float, p: Vec3, qm: Quat, has_prev: bool, t_prev
     v, va, vb, vn = median3_push(va, vb, vn, ((p[0] - p_prev[0]) * inv, (p[1] - p_prev[1]) * inv,
                                               (p[2] - p_prev[2]) * inv))
     rate, wa, wb, wn = median3_push(wa, wb, wn, body_rate_from_quats(q_prev, q, dt))
-    return (EST_VALID, q, R, v, _mat_vec(R, rate), rate, va, vb, vn, wa, wb, wn)
+    return (EST_VALID, q, R, v, mat_vec(R, rate), rate, va, vb, vn, wa, wb, wn)
 
 
 def _estimate_signature(nt: Any) -> tuple[Any, ...]:
@@ -218,7 +196,7 @@ def _estimate_signature(nt: Any) -> tuple[Any, ...]:
     return (b, f, v3, q4, b, f, f, v3, v3, v3, i, q4, v3, v3, i)
 
 
-ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature)
+ESTIMATE_KERNEL = Kernel(_estimate, _estimate_signature, callees=(geometry,))  # it inlines geometry's
 
 
 class _Median3:
@@ -302,8 +280,8 @@ class _Base:
             self._att.reset()
             self._reset_translation()
         self._t = t
-        q = _unit(pose.q_wxyz)
-        R = quat_to_matrix(q)
+        q = unit_quat(pose.q_wxyz)
+        R = R_from_unit_quat_wxyz(q)
         pv = self._translate(pose.p_m, dt)
         wb: Vec3 | None = None
         if dt is None:
@@ -315,7 +293,7 @@ class _Base:
                                          self._last.omega_b_rad_s, False)
             return self._last
         p, v = pv
-        self._last = VehicleEstimate(t, p, v, R, q, _mat_vec(R, wb), wb, True)
+        self._last = VehicleEstimate(t, p, v, R, q, mat_vec(R, wb), wb, True)
         return self._last
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from controllers import geometry
 from controllers.jit import njit, numba_installed
 from groundstation.sim import disturbances, equations
 
@@ -118,8 +119,8 @@ def test_crash_step() -> None:
 def test_quaternion_and_rigid_body_pose() -> None:
     rng = random.Random(5)
     _check(equations.rotate, [(_q(rng), _v(rng)) for _ in range(500)])
-    _check(equations.qmul, [(_q(rng), _q(rng)) for _ in range(500)])
-    _check(equations.unit_quat, [(_q(rng),) for _ in range(500)] + [((0.0, 0.0, 0.0, 0.0),)])
+    _check(geometry.qmul, [(_q(rng), _q(rng)) for _ in range(500)])
+    _check(geometry.unit_quat, [(_q(rng),) for _ in range(500)] + [((0.0, 0.0, 0.0, 0.0),)])
     _check(equations.rigid_body_pose, [(_v(rng, 3.0), _q(rng), _v(rng, 0.1), _q(rng)) for _ in range(500)])
 
 
@@ -127,6 +128,8 @@ def test_battery_equations() -> None:
     rng = random.Random(6)
     _check(disturbances.cell_ocv_v, [(rng.uniform(-0.2, 1.2) if rng.random() < 0.9 else _f(rng),) for _ in range(500)])
     _check(disturbances.thrust_curve, [(_f(rng), rng.choice((0.0, 0.65, _f(rng)))) for _ in range(300)])
+    _check(disturbances.inverse_thrust_curve, [(rng.uniform(0.0, 1.0), rng.choice((0.0, 0.65, rng.uniform(1e-3, 1.0))))
+                                               for _ in range(300)])
     _check(disturbances.lift_scale, [(_f(rng), rng.choice((0.0, 0.65, _f(rng)))) for _ in range(300)])
     # the constants as BatteryConfig validates them (weight, power, capacity > 0, R >= 0): CPython's math.sqrt of a
     # negative raises where numba's gives NaN, and those are the only square roots of a possibly negative number

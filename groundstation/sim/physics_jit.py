@@ -36,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from controllers.jit import njit
 from groundstation.sim import disturbances, equations
 from groundstation.sim.disturbances import battery_step, drag_force_enu, resting_voltage_v, rotor_thrusts_N
 from groundstation.sim.equations import contact_possible, cos_tilt, crash_step, servo_slew, tick_schedule
-from groundstation.sim.jit_ptr import _jit, _numba, jit_available
+from groundstation.sim.jit_ptr import _numba, jit_available
 from groundstation.sim.rate_loop import S_BATT_V, acro_update
 
 # float state/constant vector layout (float64), shared with QuadArmPhysics
@@ -135,11 +136,11 @@ if FREE_FLIGHT_AVAILABLE:
 
     mj_step_c = _mj_step
 
-    @_jit
+    @njit
     def _vec(iv: np.ndarray, i: int) -> np.ndarray:
         return _numba.carray(f64_ptr(iv[i]), (iv[i + 1],))
 
-    @_jit
+    @njit
     def _free_flight(m_addr: int, d_addr: int, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray,
                      act: np.ndarray, xfrc: np.ndarray, s: np.ndarray, c: np.ndarray, f: np.ndarray, iv: np.ndarray,
                      n_steps: int) -> int:
@@ -215,7 +216,7 @@ if FREE_FLIGHT_AVAILABLE:
         iv[I_TICKS] = ticks
         return remaining
 
-    @_jit
+    @njit
     def _free_flight_bound(f: np.ndarray, iv: np.ndarray, n_steps: int) -> int:
         """``_free_flight`` on the arrays ``bind`` wrote into ``iv``."""
         return _free_flight(iv[I_M], iv[I_D], _vec(iv, I_QPOS), _vec(iv, I_QVEL), _vec(iv, I_CTRL), _vec(iv, I_ACT),
@@ -223,13 +224,16 @@ if FREE_FLIGHT_AVAILABLE:
 
     def _drop_stale_cache() -> None:
         """``_free_flight`` (and ``_free_flight_bound``, compiled with it) inlines ``rate_loop.acro_update``, the
-        equations of ``disturbances`` and ``equations`` and ``jit_ptr``'s pointer intrinsic, which numba's disk
-        cache does not track: a change there would leave a stale compiled kernel (old gains law, old limits). Their
-        source hash is kept beside the cache; a change flushes this module's cached kernels (recompiled once, ~5 s)."""
+        equations of ``disturbances``, ``equations`` and ``controllers.geometry`` and ``jit_ptr``'s pointer intrinsic,
+        which numba's disk cache does not track: a change there would leave a stale compiled kernel (old gains law,
+        old limits). Their source hash is kept beside the cache; a change flushes this module's cached kernels
+        (recompiled once, ~5 s)."""
+        from controllers import geometry
         from groundstation.sim import jit_ptr, rate_loop
 
         jit_ptr.flush_if_callees_changed((_free_flight, _free_flight_bound, _vec),
-                                         (rate_loop, disturbances, equations, jit_ptr), "physics_jit.callees.sha256")
+                                         (rate_loop, disturbances, equations, geometry, jit_ptr),
+                                         "physics_jit.callees.sha256")
 
     _drop_stale_cache()
 else:
