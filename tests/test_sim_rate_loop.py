@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import pytest
 
-from controllers.jit import numba_installed
+from controllers.jit import jit_enabled, numba_installed
 from groundstation.sim.config import AxisPidConfig, MotorConfig, RateLoopConfig
 from groundstation.sim.disturbances import inverse_thrust_curve, thrust_curve
 from groundstation.sim.interface import Quat, Vec3
@@ -155,8 +155,8 @@ def test_voltage_compensation_is_arducopters(compiled: bool, monkeypatch: pytest
     """AP_Motors_Thrust_Linearization: the resting voltage constrained to [MOT_BAT_VOLT_MIN, MAX], low-passed at
     0.5 Hz, v = V / MAX, lift_max = (1 - e) v + e v^2; a level, still vehicle's four motors then get
     a = inv_curve(lift_max t / lift_max) / v = inv_curve(t) / v. No reading (or below MIN / 4): no compensation."""
-    if compiled and not numba_installed():
-        pytest.skip("numba not installed")
+    if compiled and not jit_enabled("GS_SIM_NO_JIT"):
+        pytest.skip("numba not installed, or GS_SIM_NO_JIT set (the CPython rerun): the compiled case needs it")
     if not compiled:
         monkeypatch.setenv("GS_SIM_NO_JIT", "1")
     loop, motors = replace(RateLoopConfig(), rate_loop_only=True), MotorConfig()
