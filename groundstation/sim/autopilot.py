@@ -85,6 +85,9 @@ LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
 PREARM_DELAY_SITL_S = 22.0
 PREARM_SETTLING_TEXT = "PreArm: EKF attitude is bad"
 THROTTLE_ZERO_HOLD_S = 3.0  # ArduCopter: throttle_zero after 3 s at zero stick
+# ArduCopter's ARMING_DELAY_SEC: the motor interlock stays off this long after arming (motors stopped, whatever the
+# throttle), every mode but THROW; then the spool (MOT_SPOOL_TIME) to ground idle and up to the throttle
+ARMING_DELAY_S = 2.0
 ACRO_LEVEL_MAX_ANGLE_CD = 3000.0
 ACRO_LEVEL_MAX_OVERSHOOT_CD = 1000.0
 N_RC = 8
@@ -176,6 +179,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("MOT_THST_HOVER", 0.35, 0.125, 0.6875),
     ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.2),
+    ParamDef("MOT_SPOOL_TIME", 0.5, 0.05, 2.0),
     ParamDef("MOT_SPIN_MIN", 0.15, 0.0, 0.3),
     ParamDef("MOT_PWM_MIN", 1000, 0, 2000, P_INT16),
     ParamDef("MOT_PWM_MAX", 2000, 0, 2000, P_INT16),
@@ -259,6 +263,7 @@ class CopterParams:
     land_speed_cm_s: float
     rc_override_time_s: float
     mot_thst_hover: float
+    mot_spool_time_s: float
     fs_thr_enable: int
     fs_gcs_enable: int
     fs_gcs_timeout_s: float
@@ -291,7 +296,7 @@ class CopterParams:
             pilot_speed_up_cm_s=v["PILOT_SPEED_UP"],
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
-            mot_thst_hover=v["MOT_THST_HOVER"], fs_thr_enable=int(v["FS_THR_ENABLE"]),
+            mot_thst_hover=v["MOT_THST_HOVER"], mot_spool_time_s=v["MOT_SPOOL_TIME"], fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
             arming_check=int(v["ARMING_CHECK"]),
@@ -559,6 +564,11 @@ class _Timers:
     # ArduCopter's ap.land_complete: set while disarmed and by the land detector; cleared once the throttle output
     # exceeds the non-takeoff throttle (MOT_THST_HOVER / 2). A GCS disarm without force needs it.
     land_complete: bool = True
+    # the motor start after arming (``ArduCopterSim._spool_gate``): arming time; the spool-up ramp's start (None:
+    # not begun); spooling: the gate still limits the output (False once the ramp reached the throttle)
+    armed_s: float = 0.0
+    ramp_t0_s: float | None = None
+    spooling: bool = False
 
 
 @dataclass(slots=True)
@@ -727,7 +737,10 @@ class ArduCopterSim:
         ``_land_and_disarm_checks`` off the ground, ``_send_due_streams`` with nothing due): the same state changes
         in the same order. False, with nothing changed that ``_pass`` would not set the same way (the clock and the
         idempotent RC refresh), where a failsafe is due: the caller runs ``_pass`` (tests/test_sim_fast_paths.py,
-        tests/test_sim_autopilot_steady.py fly both against each other)."""
+        tests/test_sim_autopilot_steady.py fly both against each other). False at once while the motors spool up
+        after arming (``_spool_gate`` runs in the full pass)."""
+        if self._t.spooling:
+            return False
         self._now_s = t
         self._refresh_rc()
         pv, tm = self.params.view, self._t
@@ -899,7 +912,7 @@ class ArduCopterSim:
     def _steady_at(self, t_s: float, pv: CopterParams, tm: _Timers) -> bool:
         """``_steady_ok(False, False)`` at time ``t_s`` with ``_dirty`` clear, given ``params.view`` and ``_t``: armed
         trainer-less ACRO, RC live, throttle up, the RC key of the last full pass, no GCS failsafe due at ``t_s``."""
-        return not (not self.armed or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
+        return not (not self.armed or tm.spooling or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
                     or self._thr_in <= 0.0 or self._rc_key is not self._steady_key
                     or (tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                         and t_s - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
@@ -1446,6 +1459,7 @@ class ArduCopterSim:
         self._t.last_nonzero_thr_s = self._now_s
         self._t.disarm_low_since_s = None
         self._t.landed_since_s = None
+        self._t.armed_s, self._t.ramp_t0_s, self._t.spooling = self._now_s, None, True
         return True
 
     def _arm_failure(self) -> str | None:
@@ -1470,6 +1484,7 @@ class ArduCopterSim:
             return
         self.armed = False
         self._changed = True
+        self._t.spooling = False
         self.statustext(mavlink2.MAV_SEVERITY_INFO, reason)
         self.flight = FlightInputs()
 
@@ -1575,6 +1590,34 @@ class ArduCopterSim:
                 self._run_land(full, dt)
             elif self.mode == _GUIDED_NOGPS:
                 self._run_guided_nogps(full, dt)
+        if self._t.spooling:
+            self._spool_gate()
+
+    def _spool_gate(self) -> None:
+        """ArduCopter's motor start after arming, on the mode's output (every mode): for ``ARMING_DELAY_S`` the
+        interlock is off (motors stopped: ``Copter::motors_output``, ``ap.in_arming_delay``), then MOT_SPOOL_TIME
+        spinning up to ground idle (throttle 0), then the spool-up: the throttle limited by a ramp from 0 at
+        1/MOT_SPOOL_TIME per second (``AP_MotorsMulticopter::output_logic``, SPOOLING_UP) until it reaches the
+        demand, free from then on. A demand of 0 keeps it at ground idle (the ramp starts again later). Measured on
+        SITL (dataflash RCOU/MOTB): motors at 1000 us for 2.0 s after arming, 1014 -> 1136 us over 0.5 s, ThrOut
+        0.10, 0.30, 0.46 at 0.1 s steps."""
+        tm, f = self._t, self.flight
+        t = self._now_s - tm.armed_s
+        spool_s = self.params.view.mot_spool_time_s
+        if t < ARMING_DELAY_S:
+            self.flight = FlightInputs()  # interlock off: SHUT_DOWN
+            return
+        if t < ARMING_DELAY_S + spool_s or f.throttle_01 <= 0.0:
+            tm.ramp_t0_s = None
+            self.flight = FlightInputs(armed=True, throttle_01=0.0)  # GROUND_IDLE
+            return
+        if tm.ramp_t0_s is None:
+            tm.ramp_t0_s = self._now_s
+        limit = (self._now_s - tm.ramp_t0_s) / spool_s
+        if limit >= f.throttle_01:
+            tm.spooling = False  # THROTTLE_UNLIMITED
+            return
+        self.flight = FlightInputs(True, f.rate_sp_frd_rad_s, limit)
 
     def _throttle_zero(self) -> bool:
         if self._thr_in > 0.0:

@@ -460,9 +460,16 @@ class PhysicsConfig:
     # None: standing on the ground. A height: the CoM starts there, at rest, rotors spinning at the hover thrust of
     # the carried mass (as if it had been hovering; the rate loop needs armed inputs to keep it there)
     initial_height_m: float | None = None
+    # ArduCopter SITL's ground contact (SIM_Aircraft::update_dynamics, GROUND_BEHAVIOR_NO_MOVEMENT): on the ground
+    # the position is pinned each physics step while an upward velocity is kept and integrates the thrust in excess
+    # of the weight (a downward one is zeroed); the vehicle comes free only once that velocity exceeds 1 mm per step,
+    # i.e. SIM_RATE_HZ (1200) x 1 mm = 1.2 m/s. So it sits still while the velocity builds (a ratchet: never lost
+    # below hover thrust) and then leaves at ~1.2 m/s. The fake reproduces that (0: ordinary contact, a real frame)
+    ground_release_m_s: float = 1.2
 
     def __post_init__(self) -> None:
         _in_range("dt_s", self.dt_s, 1e-4, 0.005)
+        _in_range("ground_release_m_s", self.ground_release_m_s, 0.0, 10.0)
         if self.rate_loop.loop_hz * self.dt_s > 1.0 + 1e-12:
             raise ValueError("rate_loop.loop_hz must not exceed the physics rate 1/dt_s")
         _finite("initial_xy_enu_m", *self.initial_xy_enu_m)

@@ -247,6 +247,8 @@ class QuadArmPhysics:
         self._pwm: tuple[int, int, int, int] = (cfg.motors.mot_pwm_min_us,) * 4
         self._att_error_rad = 0.0
         self._on_ground = True
+        self._v_glued_m_s = 0.0  # SITL's ground contact: the upward velocity built up while pinned (see _ground_hold)
+        self._glued_z_m: float | None = None  # ... the CoM height where it is pinned (None: not pinned)
         self._crash = CrashCheck(cfg.crash)
         # arm and gripper
         self._servo_cmd_rad = cfg.arm.initial_angle_rad
@@ -860,6 +862,9 @@ class QuadArmPhysics:
             xf[5] = tz
             self._torque_applied = bool(tx or ty or tz)
 
+        if (touching or self._glued_z_m is not None) and self._cfg.ground_release_m_s > 0.0:
+            self._ground_hold(q, z, touching, dt)
+
         # arm servo: the target moves towards the command at the servo's speed
         if self._servo_act >= 0 and not self._torque_mode:
             err = self._servo_cmd_rad - self._servo_target_rad
@@ -871,6 +876,37 @@ class QuadArmPhysics:
         x_, y_ = q[1], q[2]
         self._crash.update(flight.armed and flight.throttle_01 > 0.0, touching, 1.0 - 2.0 * (x_ * x_ + y_ * y_),
                            self._att_error_rad, math.sqrt(vx * vx + vy * vy + vz * vz), dt)
+
+    def _ground_hold(self, q: Quat, z: float, touching: bool, dt: float) -> None:
+        """ArduCopter SITL's ground contact (``PhysicsConfig.ground_release_m_s``), touching: the vertical thrust in
+        excess of the weight is held down (an opposing force on the body, so MuJoCo's contact keeps it resting) and
+        integrated into a kept upward velocity instead, never reduced while touching; once that velocity reaches the
+        release speed the hold ends and the body leaves the ground with it. Measured on SITL (its dataflash log:
+        SIM2 position pinned, velocity rising 0.1 -> 1.25 m/s over 0.9 s, then free at 1.25 m/s)."""
+        if self._glued_z_m is not None and not touching and z > self._glued_z_m + 0.005:
+            self._glued_z_m, self._v_glued_m_s = None, 0.0  # lifted clear by something else: no longer pinned
+            return
+        act, ctrl = self._act, self._ctrl
+        w, qx, qy, qz = q
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        m = float(self._model.body_subtreemass[self._idx.vehicle_body])
+        xf = self._xfrc
+        # the larger of the rotors' present thrust and the command they lag towards over this tick
+        thrust_N = max(act[0] + act[1] + act[2] + act[3], ctrl[0] + ctrl[1] + ctrl[2] + ctrl[3])
+        excess_N = r33 * thrust_N + xf[2] - m * G_M_S2
+        if excess_N <= 0.0:
+            return  # resting on the ground (the kept velocity stays: SITL zeroes only a downward one)
+        if self._glued_z_m is None:
+            self._glued_z_m = z
+        v = self._v_glued_m_s + excess_N / m * dt
+        if v >= self._cfg.ground_release_m_s:
+            self._qvel[self._vd + 2] = v  # free: it leaves with the kept velocity
+            self._glued_z_m, self._v_glued_m_s = None, 0.0
+            return
+        self._v_glued_m_s = v
+        xf[2] -= excess_N  # held down: the excess goes into the kept velocity instead
+        if self._qvel[self._vd + 2] > 0.0:
+            self._qvel[self._vd + 2] = 0.0
 
 
 def hover_inputs(config: PhysicsConfig, throttle_01: float | None = None) -> FlightInputs:
