@@ -1591,7 +1591,10 @@ class ArduCopterSim:
             elif self.mode == _GUIDED_NOGPS:
                 self._run_guided_nogps(full, dt)
         if self._t.spooling:
-            self._spool_gate()
+            if st.on_ground:
+                self._spool_gate()
+            else:  # off the ground (armed in the air: a start "as if it had been hovering"): nothing to spool
+                self._t.spooling = False
 
     def _spool_gate(self) -> None:
         """ArduCopter's motor start after arming, on the mode's output (every mode): for ``ARMING_DELAY_S`` the
