@@ -203,6 +203,74 @@ class MinJerk:
 
 
 @dataclass(frozen=True, slots=True)
+class Brake:
+    """Quintic from ``start_m`` moving at ``v0_m_s`` (zero acceleration) to rest at ``end_m`` in ``move_s`` seconds.
+
+    Per axis, with h = p1 - p0 and tau = t/T: p*(t) = p0 + v0 T b(tau) + h s(tau), s the minimum-jerk blend
+    (``MinJerk``) and b(tau) = tau - 6 tau^3 + 8 tau^4 - 3 tau^5 (b(0) = b(1) = 0, b'(0) = 1, b'(1) = b''(0) = b''(1)
+    = 0): the unique quintic with those end states. Along a 1-D move (v0 along h) its velocity is
+    (h/T) (1-tau)^2 (r + 2 r tau + (30 - 15 r) tau^2), r = v0 T / h: it never reverses (no overshoot of ``end_m``)
+    for r <= 2.5; ``to_rest`` picks r = 2 (then v = v0 (1-tau)^2 (1+2tau), peak deceleration 1.5 v0 / T). Used at a
+    late lift-off (``ControlLoop._on_liftoff``): the climb planned from where the vehicle is and how fast it moves.
+    """
+
+    start_m: Vec3
+    v0_m_s: Vec3
+    end_m: Vec3
+    move_s: float
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite_vec("start", self.start_m)
+        _finite_vec("start velocity", self.v0_m_s)
+        _finite_vec("target", self.end_m)
+        _finite("move duration", self.move_s, positive=True)
+        _finite("yaw", self.yaw_rad)
+
+    @staticmethod
+    def to_rest(start_m: Vec3, v0_m_s: Vec3, end_m: Vec3, speed_m_s: float, yaw_rad: float = 0.0) -> Brake:
+        """The move to rest at ``end_m``: a minimum-jerk pace at peak ``speed_m_s`` (m/s) when the start speed along
+        the move is below that, else braking with r = 2 (T = 2 h / v0), at least 0.3 s."""
+        v = _finite("speed", speed_m_s, positive=True)
+        d = _sub(_finite_vec("target", end_m), _finite_vec("start", start_m))
+        h = _norm(d)
+        along = (v0_m_s[0] * d[0] + v0_m_s[1] * d[1] + v0_m_s[2] * d[2]) / h if h > 0.0 else 0.0
+        move_s = _MINJERK_PEAK_SPEED * h / v
+        if along > 0.0:
+            move_s = min(move_s, 2.0 * h / along)
+        return Brake(start_m, v0_m_s, end_m, max(0.3, move_s), yaw_rad)
+
+    @property
+    def duration_s(self) -> float:
+        return self.move_s
+
+    def sample(self, t_s: float) -> Setpoint:
+        T = self.move_s
+        if t_s >= T:
+            return Setpoint(p_m=self.end_m, yaw_rad=self.yaw_rad)
+        tau = max(t_s / T, 0.0)
+        t2, t3 = tau * tau, tau * tau * tau
+        s = (t3 * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - 2.0 * tau + t2) / T,
+             (60.0 * tau - 180.0 * t2 + 120.0 * t3) / (T * T), (60.0 - 360.0 * tau + 360.0 * t2) / (T * T * T),
+             (-360.0 + 720.0 * tau) / (T * T * T * T))
+        b = (T * (tau - 6.0 * t3 + 8.0 * t3 * tau - 3.0 * t3 * t2), 1.0 - 18.0 * t2 + 32.0 * t3 - 15.0 * t3 * tau,
+             (-36.0 * tau + 96.0 * t2 - 60.0 * t3) / T, (-36.0 + 192.0 * tau - 180.0 * t2) / (T * T),
+             (192.0 - 360.0 * tau) / (T * T * T))
+        h, v0 = _sub(self.end_m, self.start_m), self.v0_m_s
+        out = [_add(_scale(s[k], h), _scale(b[k], v0)) for k in range(5)]
+        return _make_setpoint(_add(self.start_m, out[0]), out[1], out[2], out[3], out[4], self.yaw_rad, 0.0)
+
+    def max_accel_m_s2(self) -> float:
+        n = 64
+        return max(_norm(self.sample(self.move_s * k / n).a_m_s2) for k in range(n + 1))
+
+    def bounds_m(self) -> tuple[Vec3, Vec3]:
+        pts = [self.sample(self.move_s * k / 64).p_m for k in range(65)]
+        return ((min(p[0] for p in pts), min(p[1] for p in pts), min(p[2] for p in pts)),
+                (max(p[0] for p in pts), max(p[1] for p in pts), max(p[2] for p in pts)))
+
+
+@dataclass(frozen=True, slots=True)
 class Circle:
     """Circle of ``radius_m`` about ``centre_m`` at constant angular speed ``omega_rad_s`` for ``run_s``.
 

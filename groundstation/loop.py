@@ -40,6 +40,7 @@ from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
+    Brake,
     GotoSpec,
     Hold,
     LandSpec,
@@ -105,6 +106,10 @@ LIFTOFF_CREEP_M = 0.01  # ... CoM this far up the band and rising faster than LI
 LIFTOFF_CREEP_M_S = 0.02
 LIFTOFF_WOUND_M_S2 = 0.3  # ... lifted off with delta-hat z below minus this: wound up on the ground, reset, m/s^2
 LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
+LIFTOFF_RELEASE_M_S = 0.3  # ... the CoM above LIFTOFF_CREEP_M rising faster than this: released (SITL), m/s
+LIFTOFF_REPLAN_S = 0.5  # ... for this long after the lift-off the climb is planned again whenever the CoM
+LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mocap shows the release late), m/s
+LIFTOFF_BRAKE_M_S2 = 3.0  # ... that plan brakes at no more than about this, m/s^2
 DISARM_ATTEMPTS = 3  # rounds of the on-ground disarm policy (``ControlLoop._disarm_on_ground``)
 DISARM_RETRY_S = 1.0  # between them, s
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
@@ -255,6 +260,7 @@ class ControlLoop:
         # a take-off waiting for its lift-off (altitude m, peak speed m/s, yaw rad), None: none (see _check_liftoff)
         self._liftoff: tuple[float, float, float] | None = None
         self._liftoff_creep = False  # this tick: rising through the ground band before lift-off (integral frozen)
+        self._liftoff_at: float | None = None  # time of the lift-off of a take-off in its re-plan window (None: none)
         self._traj_t0 = 0.0
         self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
         self._traj_settled = False  # the status line says the trajectory's motion is over
@@ -776,6 +782,7 @@ class ControlLoop:
         self._traj_motion_s = motion_s(traj)
         if name != "takeoff":
             self._liftoff = None  # another reference replaced the take-off: no lift-off re-plan
+            self._liftoff_at = None
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
         self._traj_settled = False
@@ -816,7 +823,8 @@ class ControlLoop:
         # effect, it settles slower: 0.30 against 0.60 m/s at contact, seed 6 of tests/test_landing_spool_lockstep)
         gz = self._sup.ground_z_m
         on_ground = (-0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
-                     and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep
+                     and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep \
+            or self._liftoff_at is not None  # (and in the lift-off's re-plan window: its transient not learned)
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
@@ -830,18 +838,31 @@ class ControlLoop:
                        now: float) -> None:
         self._set_traj(traj, "takeoff", now)
         self._liftoff = (altitude_m, speed_m_s, yaw_rad)
+        self._liftoff_at = None
 
     def _check_liftoff(self, now: float, dt: float, com_p: Vec3, com_v: Vec3, ref: Setpoint) -> Setpoint:
         """A take-off before its lift-off: the CoM still within ``safety.touchdown_height_m`` of its height at
-        arming (ArduCopter SITL creeps up through that band on its landing gear for ~1-2 s before it flies). There
-        the reference may lead the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). Once above it:
-        ``_on_liftoff`` when the reference ran ahead or the integral wound up on the ground, else nothing (a vehicle
-        that lifted off at once, as the fake does)."""
+        arming. ArduCopter SITL holds the vehicle there for 1-2 s (its 2 s arming delay, the spool-up, then its
+        ground contact: pinned while an upward velocity builds, released at ~1.2 m/s; docs/simulator.md
+        §Take-off), its mocap (SIM_STATE, smoothed) showing a slow creep up the band. There the reference may lead
+        the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). The lift-off: the CoM out of the band, or
+        rising faster than ``LIFTOFF_RELEASE_M_S`` in it; then ``_on_liftoff`` when the reference ran ahead, the
+        integral wound up on the ground or the vehicle outruns the plan, else nothing (a vehicle that lifted off at
+        once, on its plan). For ``LIFTOFF_REPLAN_S`` after the lift-off the climb is planned again from the CoM's
+        state whenever it rises faster than planned (a mocap that shows the release late)."""
         traj = self._traj
         if traj is None:
             return ref
+        if self._liftoff_at is not None:
+            if now - self._liftoff_at > LIFTOFF_REPLAN_S:
+                self._liftoff = self._liftoff_at = None
+                return ref
+            if com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
+                return self._plan_climb(now, com_p, com_v)
+            return ref
         h = com_p[2] - self._sup.ground_z_m
-        if h <= self._s.safety.touchdown_height_m:
+        released = h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_RELEASE_M_S
+        if h <= self._s.safety.touchdown_height_m and not released:
             if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M and dt > 0.0:
                 self._traj_t0 += dt  # hold the climb's clock: no running ahead while it cannot follow
                 ref = traj.sample(now - self._traj_t0)
@@ -853,32 +874,44 @@ class ControlLoop:
                     dh = self._ctrl.delta_hat
                     self._ctrl.reset_integral((dh[0], dh[1], 0.0))
             return ref
-        if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2:
-            return traj.sample(self._on_liftoff(now, com_p))
+        if (ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2
+                or com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S):
+            return self._on_liftoff(now, com_p, com_v)
         self._liftoff = None
         return ref
 
-    def _on_liftoff(self, now: float, com_p: Vec3) -> float:
-        """The vehicle left the ground (``_check_liftoff``) during a take-off (issue 14 problem 5). A real autopilot
-        leaves it late: ArduCopter SITL needs ~1.25x its hover demand and ~1.8 s (spool-up, the motor model, its
-        landing gear), while the reference climbed on and the integral wound up (delta-hat z to -1.3 m/s^2, the
-        reference 0.48 m ahead: 0.7-0.9 m overshoot of a 1 m take-off; once clear of the ground the wound-up thrust
-        threw it up at 1.3 m/s). So here the integral's z is reset and the climb planned again from where the
-        vehicle is, at no more than ``LIFTOFF_CLIMB_M_S`` peak: the thrust model's error in the air (SITL:
-        MOT_THST_HOVER 0.39 against a real 0.356) is learned by the integral on the way up, not above the target.
-        Returns the new trajectory time (0)."""
+    def _on_liftoff(self, now: float, com_p: Vec3, com_v: Vec3) -> Setpoint:
+        """The vehicle left the ground (``_check_liftoff``) late during a take-off (issue 14 problem 5), while the
+        reference waited and the integral wound up (before: delta-hat z to -1.3 m/s^2, the reference 0.48 m ahead:
+        0.7-0.9 m overshoot of a 1 m take-off). SITL releases it at ~1.2 m/s (its ground contact), far faster than
+        the take-off's own climb. So the integral's z is reset and the climb planned again from the CoM's height
+        and vertical velocity to rest at the altitude (``_plan_climb``): the reference brakes the vehicle from its
+        release speed instead of starting from rest below it. Returns the new reference."""
         assert self._liftoff is not None
-        altitude_m, speed_m_s, yaw = self._liftoff
-        self._liftoff = None
         late_s = now - self._traj_t0
         dh = self._ctrl.delta_hat
         self._ctrl.reset_integral((dh[0], dh[1], 0.0))
-        if altitude_m - com_p[2] > 0.05:  # slower: the integral learns the airborne hover thrust on the way up
-            climb = takeoff(Setpoint(p_m=com_p, yaw_rad=yaw), altitude_m, min(speed_m_s, LIFTOFF_CLIMB_M_S))
-            self._set_traj(climb, "takeoff", now)
-        self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started: climb planned again "
-                    f"from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the ground) reset")
-        return 0.0
+        self._liftoff_at = now
+        self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started at {com_v[2]:.2f} m/s: "
+                    f"climb planned again from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the "
+                    "ground) reset")
+        return self._plan_climb(now, com_p, com_v)
+
+    def _plan_climb(self, now: float, com_p: Vec3, com_v: Vec3) -> Setpoint:
+        """The take-off's climb from the CoM's height moving at its vertical velocity to rest at the take-off
+        altitude (``Brake``: no reversal, so no overshoot of the plan; a minimum-jerk pace at no more than
+        ``LIFTOFF_CLIMB_M_S`` peak from a slow start, else braking at ~``LIFTOFF_BRAKE_M_S2`` at most), then hold.
+        Returns its first setpoint."""
+        assert self._liftoff is not None
+        altitude_m, speed_m_s, yaw = self._liftoff
+        top = (com_p[0], com_p[1], altitude_m)
+        v0 = (0.0, 0.0, com_v[2])
+        brake = Brake.to_rest(com_p, v0, top, min(speed_m_s, LIFTOFF_CLIMB_M_S), yaw)
+        min_s = 1.5 * abs(com_v[2]) / LIFTOFF_BRAKE_M_S2  # peak deceleration 1.5 v0 / T
+        if brake.move_s < min_s:
+            brake = Brake(com_p, v0, top, min_s, yaw)
+        self._set_traj(tr.Sequence((brake, Hold(top, yaw, math.inf))), "takeoff", now)
+        return brake.sample(0.0)
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""
