@@ -110,6 +110,11 @@ LIFTOFF_RELEASE_M_S = 0.3  # ... the CoM above LIFTOFF_CREEP_M rising faster tha
 LIFTOFF_REPLAN_S = 0.5  # ... for this long after the lift-off the climb is planned again whenever the CoM
 LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mocap shows the release late), m/s
 LIFTOFF_BRAKE_M_S2 = 3.0  # ... that plan brakes at no more than about this, m/s^2
+LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
+# ... the integral is frozen in the ground band for this long after the take-off starts (ArduCopter: 2 s arming
+# delay + 0.5 s spool + the spool-up; SITL pinned ~1 s more): no wind-up against stopped or pinned motors. Later it
+# winds, so that a thrust model too weak to lift still lifts in the end (then reset at the lift-off), s
+LIFTOFF_FREEZE_S = 4.0
 DISARM_ATTEMPTS = 3  # rounds of the on-ground disarm policy (``ControlLoop._disarm_on_ground``)
 DISARM_RETRY_S = 1.0  # between them, s
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
@@ -261,6 +266,7 @@ class ControlLoop:
         self._liftoff: tuple[float, float, float] | None = None
         self._liftoff_creep = False  # this tick: rising through the ground band before lift-off (integral frozen)
         self._liftoff_at: float | None = None  # time of the lift-off of a take-off in its re-plan window (None: none)
+        self._liftoff_t0 = 0.0  # when the take-off waiting for its lift-off started
         self._traj_t0 = 0.0
         self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
         self._traj_settled = False  # the status line says the trajectory's motion is over
@@ -839,6 +845,7 @@ class ControlLoop:
         self._set_traj(traj, "takeoff", now)
         self._liftoff = (altitude_m, speed_m_s, yaw_rad)
         self._liftoff_at = None
+        self._liftoff_t0 = now
 
     def _check_liftoff(self, now: float, dt: float, com_p: Vec3, com_v: Vec3, ref: Setpoint) -> Setpoint:
         """A take-off before its lift-off: the CoM still within ``safety.touchdown_height_m`` of its height at
@@ -866,6 +873,8 @@ class ControlLoop:
             if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M and dt > 0.0:
                 self._traj_t0 += dt  # hold the climb's clock: no running ahead while it cannot follow
                 ref = traj.sample(now - self._traj_t0)
+            if now - self._liftoff_t0 < LIFTOFF_FREEZE_S:
+                self._liftoff_creep = True  # no winding up against motors not yet running or a vehicle pinned
             if h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_CREEP_M_S:
                 # rising through the band (SITL: on its landing gear): what it has lifts it, so no more winding up
                 # (the thrust it would fly off with once clear of the ground); back to 0 what the spool-up wound
@@ -874,7 +883,7 @@ class ControlLoop:
                     dh = self._ctrl.delta_hat
                     self._ctrl.reset_integral((dh[0], dh[1], 0.0))
             return ref
-        if (ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2
+        if (ref.p_m[2] - com_p[2] > LIFTOFF_LEAD_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2
                 or com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S):
             return self._on_liftoff(now, com_p, com_v)
         self._liftoff = None
@@ -906,7 +915,7 @@ class ControlLoop:
         altitude_m, speed_m_s, yaw = self._liftoff
         top = (com_p[0], com_p[1], altitude_m)
         v0 = (0.0, 0.0, com_v[2])
-        brake = Brake.to_rest(com_p, v0, top, min(speed_m_s, LIFTOFF_CLIMB_M_S), yaw)
+        brake = Brake.to_rest(com_p, v0, top, speed_m_s, yaw)
         min_s = 1.5 * abs(com_v[2]) / LIFTOFF_BRAKE_M_S2  # peak deceleration 1.5 v0 / T
         if brake.move_s < min_s:
             brake = Brake(com_p, v0, top, min_s, yaw)
