@@ -260,14 +260,25 @@ class Brake:
         out = [_add(_scale(s[k], h), _scale(b[k], v0)) for k in range(5)]
         return _make_setpoint(_add(self.start_m, out[0]), out[1], out[2], out[3], out[4], self.yaw_rad, 0.0)
 
+    def _grid(self) -> tuple[float, list[Setpoint]]:
+        n = 512
+        dt = self.move_s / n
+        return dt, [self.sample(dt * k) for k in range(n + 1)]
+
     def max_accel_m_s2(self) -> float:
-        n = 64
-        return max(_norm(self.sample(self.move_s * k / n).a_m_s2) for k in range(n + 1))
+        """The largest |a*| on a 512-point grid, raised by what the jerk and snap allow between its points (an
+        upper bound, within ~0.1 % of the true maximum)."""
+        dt, pts = self._grid()
+        j = max(_norm(p.j_m_s3) for p in pts)
+        sn = max(_norm(p.s_m_s4) for p in pts)
+        return max(_norm(p.a_m_s2) for p in pts) + 0.5 * dt * j + 0.125 * dt * dt * sn
 
     def bounds_m(self) -> tuple[Vec3, Vec3]:
-        pts = [self.sample(self.move_s * k / 64).p_m for k in range(65)]
-        return ((min(p[0] for p in pts), min(p[1] for p in pts), min(p[2] for p in pts)),
-                (max(p[0] for p in pts), max(p[1] for p in pts), max(p[2] for p in pts)))
+        """The grid's box, padded by what the speed allows between its points (contains the whole path)."""
+        dt, pts = self._grid()
+        pad = 0.5 * dt * max(_norm(p.v_m_s) for p in pts) + 0.125 * dt * dt * max(_norm(p.a_m_s2) for p in pts)
+        return ((min(p.p_m[0] for p in pts) - pad, min(p.p_m[1] for p in pts) - pad, min(p.p_m[2] for p in pts) - pad),
+                (max(p.p_m[0] for p in pts) + pad, max(p.p_m[1] for p in pts) + pad, max(p.p_m[2] for p in pts) + pad))
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,6 +22,7 @@ vehicle gets a safe command in the same tick; the loop never stops silently.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
@@ -44,6 +45,7 @@ from controllers.trajectory import (
     GotoSpec,
     Hold,
     LandSpec,
+    MinJerk,
     Trajectory,
     TrajectoryError,
     build,
@@ -109,7 +111,17 @@ LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
 LIFTOFF_RELEASE_M_S = 0.3  # ... the CoM above LIFTOFF_CREEP_M rising faster than this: released (SITL), m/s
 LIFTOFF_REPLAN_S = 0.5  # ... for this long after the lift-off the climb is planned again whenever the CoM
 LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mocap shows the release late), m/s
-LIFTOFF_BRAKE_M_S2 = 3.0  # ... that plan brakes at no more than about this, m/s^2
+# ... from LIFTOFF_SEED_S[0] to [1] after the lift-off the vertical acceleration is compared with what the commanded
+# thrust gives by the station's thrust model: the difference (the model's error in the air, SITL: +1.35 m/s^2) seeds
+# delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s to learn it, while the
+# bounded law's position feedback (k~ 0.5) cannot hold such an error: the vehicle rose 0.2-0.3 m/s past its plan)
+LIFTOFF_SEED_S = (0.3, 0.6)
+LIFTOFF_SEED_RATE = 5.0  # m/s^3
+LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many ticks ago (motors, rate loop, mocap)
+LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this since the last tick (a release still
+# appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
+LIFTOFF_BRAKE_M_S2 = 2.5  # ... that plan brakes to rest at this peak deceleration, m/s^2
+LIFTOFF_APPROACH_M = 0.25  # ... then climbs slowly (LIFTOFF_CLIMB_M_S) the rest, at least this much, m
 LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
 # ... the integral is frozen in the ground band for this long after the take-off starts (ArduCopter: 2 s arming
 # delay + 0.5 s spool + the spool-up; SITL pinned ~1 s more): no wind-up against stopped or pinned motors. Later it
@@ -267,6 +279,14 @@ class ControlLoop:
         self._liftoff_creep = False  # this tick: rising through the ground band before lift-off (integral frozen)
         self._liftoff_at: float | None = None  # time of the lift-off of a take-off in its re-plan window (None: none)
         self._liftoff_t0 = 0.0  # when the take-off waiting for its lift-off started
+        self._liftoff_vz = 0.0  # the CoM's vertical speed at the last tick of the re-plan window, m/s
+        # after a lift-off: (t, vz, commanded vertical acceleration) samples of the LIFTOFF_SEED_S window, and the
+        # delta-hat z they give, being ramped in (None: none)
+        self._seed_samples: list[tuple[float, float, float]] = []
+        self._seed_dz: float | None = None
+        # the commanded vertical accelerations (thrust model, tilt) of the last ticks, newest last, m/s^2
+        self._cmd_az: collections.deque[float] = collections.deque([0.0] * (LIFTOFF_SEED_LAG_TICKS + 1),
+                                                                   maxlen=LIFTOFF_SEED_LAG_TICKS + 1)
         self._traj_t0 = 0.0
         self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
         self._traj_settled = False  # the status line says the trajectory's motion is over
@@ -829,8 +849,12 @@ class ControlLoop:
         # effect, it settles slower: 0.30 against 0.60 m/s at contact, seed 6 of tests/test_landing_spool_lockstep)
         gz = self._sup.ground_z_m
         on_ground = (-0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
-                     and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep \
-            or self._liftoff_at is not None  # (and in the lift-off's re-plan window: its transient not learned)
+                     and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep
+        if self._seed_dz is not None:
+            if self._traj_name == "takeoff" and dt > 0.0:
+                self._ramp_seed(dt)
+            else:
+                self._seed_dz = None  # another reference: no more seeding
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
@@ -838,7 +862,10 @@ class ControlLoop:
         cap_N = self._sup.thrust_cap_acc_m_s2 * self._mass  # inf but in a landing's spool-down on the ground
         if thrust > cap_N:
             thrust = cap_N
-        return RateThrustCommand(w, thrust if thrust > 0.0 else 0.0, arm, grip), out, ref
+        if thrust < 0.0:
+            thrust = 0.0
+        self._cmd_az.append(thrust / self._mass * est.R_wb[2][2] - self._gains.g_m_s2)
+        return RateThrustCommand(w, thrust, arm, grip), out, ref
 
     def _start_takeoff(self, traj: Trajectory, altitude_m: float, speed_m_s: float, yaw_rad: float,
                        now: float) -> None:
@@ -861,10 +888,19 @@ class ControlLoop:
         if traj is None:
             return ref
         if self._liftoff_at is not None:
-            if now - self._liftoff_at > LIFTOFF_REPLAN_S:
+            since = now - self._liftoff_at
+            if LIFTOFF_SEED_S[0] <= since <= LIFTOFF_SEED_S[1]:
+                self._seed_samples.append((now, com_v[2], self._cmd_az[0]))
+            if since > LIFTOFF_SEED_S[1]:
+                self._seed_from_samples()
                 self._liftoff = self._liftoff_at = None
                 return ref
-            if com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
+            if since > LIFTOFF_REPLAN_S:
+                return ref
+            jump = dt > 0.0 and com_v[2] - self._liftoff_vz > LIFTOFF_JUMP_M_S2 * dt
+            self._liftoff_vz = com_v[2]
+            if jump and com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
+                self._liftoff_creep = True  # (the integral: not this tick's transient)
                 return self._plan_climb(now, com_p, com_v)
             return ref
         h = com_p[2] - self._sup.ground_z_m
@@ -901,26 +937,74 @@ class ControlLoop:
         dh = self._ctrl.delta_hat
         self._ctrl.reset_integral((dh[0], dh[1], 0.0))
         self._liftoff_at = now
+        self._liftoff_vz = com_v[2]
+        self._seed_samples = []
+        self._liftoff_creep = True
         self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started at {com_v[2]:.2f} m/s: "
                     f"climb planned again from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the "
                     "ground) reset")
         return self._plan_climb(now, com_p, com_v)
 
+    def _seed_from_samples(self) -> None:
+        """The LIFTOFF_SEED_S window is over: delta-hat z is to become the measured vertical acceleration minus the
+        commanded one (the disturbance the integral would learn), if that differs from it by more than 0.2 m/s^2."""
+        smp, self._seed_samples = self._seed_samples, []
+        if len(smp) < 3 or smp[-1][0] - smp[0][0] < 0.15:
+            return
+        a_meas = (smp[-1][1] - smp[0][1]) / (smp[-1][0] - smp[0][0])
+        a_cmd = sum(c for _, _, c in smp[1:]) / (len(smp) - 1)  # (the command acting before each sample)
+        g = self._gains.g_m_s2
+        if a_cmd + g < 0.3 * g:
+            return  # too little thrust to tell a scale error
+        dz = ((a_meas + g) / (a_cmd + g) - 1.0) * g  # a thrust model off by a factor: its error at hover
+        if math.isfinite(dz) and abs(dz - self._ctrl.delta_hat[2]) > 0.2:
+            self._seed_dz = dz
+            self._event(EventLevel.INFO, f"after the lift-off: vertical acceleration {a_meas:+.2f} m/s^2 against "
+                        f"{a_cmd:+.2f} commanded: integral z brought to {dz:+.2f} m/s^2 (the thrust model's error)")
+
+    def _ramp_seed(self, dt: float) -> None:
+        """Move delta-hat z towards ``_seed_dz`` by LIFTOFF_SEED_RATE x dt (no step in the thrust)."""
+        target = self._seed_dz
+        if target is None:
+            return
+        dh = self._ctrl.delta_hat
+        step = LIFTOFF_SEED_RATE * dt
+        if abs(target - dh[2]) <= step:
+            self._seed_dz = None
+            z = target
+        else:
+            z = dh[2] + (step if target > dh[2] else -step)
+        self._ctrl.reset_integral((dh[0], dh[1], z))
+
     def _plan_climb(self, now: float, com_p: Vec3, com_v: Vec3) -> Setpoint:
-        """The take-off's climb from the CoM's height moving at its vertical velocity to rest at the take-off
-        altitude (``Brake``: no reversal, so no overshoot of the plan; a minimum-jerk pace at no more than
-        ``LIFTOFF_CLIMB_M_S`` peak from a slow start, else braking at ~``LIFTOFF_BRAKE_M_S2`` at most), then hold.
-        Returns its first setpoint."""
+        """The take-off's climb after a late lift-off, from the CoM's height moving at its vertical velocity v0:
+        first a ``Brake`` to rest (no reversal) after the distance 0.75 v0^2 / ``LIFTOFF_BRAKE_M_S2`` (peak
+        deceleration that), then a minimum-jerk climb to the altitude at ``LIFTOFF_CLIMB_M_S`` peak, then hold.
+        The slow last part is where the integral learns the thrust model's error in the air (SITL: MOT_THST_HOVER
+        0.39 against a real 0.356, ~13 % more thrust than the station asks for; the fast release leaves no time
+        for it before). Where that stop would come within ``LIFTOFF_APPROACH_M`` of the altitude the brake goes to
+        the altitude itself. A slow start (v0 < ``LIFTOFF_CLIMB_M_S``) is the minimum-jerk pace from there.
+        Returns the first setpoint."""
         assert self._liftoff is not None
-        altitude_m, speed_m_s, yaw = self._liftoff
-        top = (com_p[0], com_p[1], altitude_m)
-        v0 = (0.0, 0.0, com_v[2])
-        brake = Brake.to_rest(com_p, v0, top, speed_m_s, yaw)
-        min_s = 1.5 * abs(com_v[2]) / LIFTOFF_BRAKE_M_S2  # peak deceleration 1.5 v0 / T
-        if brake.move_s < min_s:
-            brake = Brake(com_p, v0, top, min_s, yaw)
-        self._set_traj(tr.Sequence((brake, Hold(top, yaw, math.inf))), "takeoff", now)
-        return brake.sample(0.0)
+        altitude_m, _speed_m_s, yaw = self._liftoff
+        x, y, z = com_p
+        vz = com_v[2]
+        top = (x, y, altitude_m)
+        legs: list[Trajectory] = []
+        if vz > LIFTOFF_CLIMB_M_S:
+            stop_z = z + 0.75 * vz * vz / LIFTOFF_BRAKE_M_S2
+            if stop_z > altitude_m - LIFTOFF_APPROACH_M:
+                stop_z = altitude_m
+            stop = (x, y, stop_z)
+            legs.append(Brake(com_p, (0.0, 0.0, vz), stop, max(0.3, 2.0 * (stop_z - z) / vz), yaw))
+            if altitude_m - stop_z > 0.01:
+                legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
+                                               yaw_end_rad=yaw))
+        else:
+            legs.append(Brake.to_rest(com_p, (0.0, 0.0, vz), top, LIFTOFF_CLIMB_M_S, yaw))
+        legs.append(Hold(top, yaw, math.inf))
+        self._set_traj(tr.Sequence(tuple(legs)), "takeoff", now)
+        return legs[0].sample(0.0)
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""

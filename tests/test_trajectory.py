@@ -8,6 +8,7 @@ import pytest
 
 from controllers.gains import GainError, check_reference, max_reference_acceleration
 from controllers.trajectory import (
+    Brake,
     Circle,
     CircleSpec,
     Geofence,
@@ -45,6 +46,8 @@ def _cases() -> list[tuple[str, Trajectory]]:
         ("land", build(LandSpec(0.0, 0.3), Setpoint(p_m=(0.0, 0.0, 1.0)))),
         ("land_to_floor", build(LandSpec(0.55, 0.3, floor_z_m=0.0, press_m=0.2), Setpoint(p_m=(0.0, 0.0, 1.2)))),
         ("thesis", thesis_sequence(START, leg_s=12.0, smooth=True, move_s=4.0)),
+        ("brake_liftoff", Brake.to_rest((0.0, 0.0, 0.2), (0.0, 0.0, 1.2), (0.0, 0.0, 1.0), 0.5)),
+        ("brake_3d", Brake((0.1, -0.2, 0.3), (0.4, 0.1, 0.9), (0.5, 0.2, 1.2), 1.7, 0.3)),
     ]
 
 
@@ -221,3 +224,18 @@ def test_land_goes_on_below_the_take_off_height_to_the_floor_or_the_press_depth(
         land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1, floor_z_m=math.nan)
     with pytest.raises(TrajectoryError):
         land(Setpoint(p_m=(0.0, 0.0, 1.0)), ground_z_m=0.1, press_m=-0.1)
+
+
+@pytest.mark.parametrize("v0", [0.0, 0.1, 0.3, 0.8, 1.2, 1.3, 2.0])
+def test_brake_to_rest_reaches_the_target_without_reversing(v0: float) -> None:
+    """The late lift-off's climb (``ControlLoop._plan_climb``): from the CoM rising at v0 to rest at the altitude,
+    its start state exact, monotone (never above the target), ending at rest."""
+    b = Brake.to_rest((0.0, 0.0, 0.2), (0.0, 0.0, v0), (0.0, 0.0, 1.0), 0.5)
+    s0 = b.sample(0.0)
+    assert s0.p_m[2] == pytest.approx(0.2) and s0.v_m_s[2] == pytest.approx(v0) and s0.a_m_s2[2] == pytest.approx(0.0)
+    zs = [b.sample(b.duration_s * k / 400).p_m[2] for k in range(401)]
+    assert all(z2 >= z1 - 1e-12 for z1, z2 in zip(zs, zs[1:], strict=False)) and max(zs) <= 1.0 + 1e-12
+    end = b.sample(b.duration_s)
+    assert end.p_m[2] == 1.0 and end.v_m_s == (0.0, 0.0, 0.0)
+    if v0 > 0.5 * 15.0 / 8.0:  # faster than the pace allows: braking, peak deceleration 1.5 v0 / T
+        assert b.max_accel_m_s2() == pytest.approx(1.5 * v0 / b.duration_s, rel=0.01)
