@@ -115,12 +115,15 @@ LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mo
 # thrust gives by the station's thrust model: the difference (the model's error in the air, SITL: +1.35 m/s^2) seeds
 # delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s to learn it, while the
 # bounded law's position feedback (k~ 0.5) cannot hold such an error: the vehicle rose 0.2-0.3 m/s past its plan)
-LIFTOFF_SEED_S = (0.3, 0.6)
-LIFTOFF_SEED_RATE = 5.0  # m/s^3
+LIFTOFF_SEED_S = (0.25, 0.65)
+LIFTOFF_DRAG_MAX = 1.5  # ... the drag fitted at most (SITL's quad: g / 15 m/s = 0.65), 1/s
+LIFTOFF_SEED_MAX_M_S2 = 2.0  # ... and a seed larger than this is not believed (SITL's error: ~1.3), m/s^2
+LIFTOFF_SEED_RATE = 10.0  # m/s^3
 LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many ticks ago (motors, rate loop, mocap)
 LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this since the last tick (a release still
 # appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
 LIFTOFF_BRAKE_M_S2 = 2.5  # ... that plan brakes to rest at this peak deceleration, m/s^2
+LIFTOFF_FAST_M_S = 0.6  # ... a lift-off faster than this (SITL's release) gets that brake and slow approach, m/s
 LIFTOFF_APPROACH_M = 0.25  # ... then climbs slowly (LIFTOFF_CLIMB_M_S) the rest, at least this much, m
 LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
 # ... the integral is frozen in the ground band for this long after the take-off starts (ArduCopter: 2 s arming
@@ -888,11 +891,13 @@ class ControlLoop:
         if traj is None:
             return ref
         if self._liftoff_at is not None:
-            since = now - self._liftoff_at
+            since = now - self._liftoff_at  # (since the lift-off or the last jump that re-planned it)
             if LIFTOFF_SEED_S[0] <= since <= LIFTOFF_SEED_S[1]:
                 self._seed_samples.append((now, com_v[2], self._cmd_az[0]))
             if since > LIFTOFF_SEED_S[1]:
                 self._seed_from_samples()
+                if self._seed_dz is not None:  # planned again from here: no tracking error for the new delta-hat
+                    ref = self._plan_climb(now, com_p, com_v)  # to fight (the vehicle overran the old plan)
                 self._liftoff = self._liftoff_at = None
                 return ref
             if since > LIFTOFF_REPLAN_S:
@@ -901,6 +906,7 @@ class ControlLoop:
             self._liftoff_vz = com_v[2]
             if jump and com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
                 self._liftoff_creep = True  # (the integral: not this tick's transient)
+                self._liftoff_at, self._seed_samples = now, []  # the seed's window starts again after it
                 return self._plan_climb(now, com_p, com_v)
             return ref
         h = com_p[2] - self._sup.ground_z_m
@@ -946,21 +952,44 @@ class ControlLoop:
         return self._plan_climb(now, com_p, com_v)
 
     def _seed_from_samples(self) -> None:
-        """The LIFTOFF_SEED_S window is over: delta-hat z is to become the measured vertical acceleration minus the
-        commanded one (the disturbance the integral would learn), if that differs from it by more than 0.2 m/s^2."""
+        """The LIFTOFF_SEED_S window is over: fit the vertical acceleration the thrust model does not explain,
+        a_meas - a_cmd = d - c v_z (least squares over the window: d the thrust model's error, c the drag, which a
+        vehicle braking from its release speed feels as much as d), and bring delta-hat z to d as a scale error at
+        hover (d g / (a_cmd + g) at the window's mean command), if it differs from it by more than 0.2 m/s^2."""
         smp, self._seed_samples = self._seed_samples, []
-        if len(smp) < 3 or smp[-1][0] - smp[0][0] < 0.15:
+        if not smp or max(v for _, v, _ in smp) < LIFTOFF_FAST_M_S:
+            return  # an ordinary lift-off: the integral learns in the climb as in any flight
+        k = 3  # central differences over +-k ticks
+        rows: list[tuple[float, float]] = []  # (v, a_meas - a_cmd)
+        cmd: list[float] = []
+        for i in range(k, len(smp) - k):
+            t0, v0, _ = smp[i - k]
+            t1, v1, _ = smp[i + k]
+            if t1 - t0 <= 0.0:
+                continue
+            rows.append((smp[i][1], (v1 - v0) / (t1 - t0) - smp[i][2]))
+            cmd.append(smp[i][2])
+        if len(rows) < 5:
             return
-        a_meas = (smp[-1][1] - smp[0][1]) / (smp[-1][0] - smp[0][0])
-        a_cmd = sum(c for _, _, c in smp[1:]) / (len(smp) - 1)  # (the command acting before each sample)
+        n = len(rows)
+        mv = sum(v for v, _ in rows) / n
+        me = sum(e for _, e in rows) / n
+        svv = sum((v - mv) ** 2 for v, _ in rows)
+        slope = sum((v - mv) * (e - me) for v, e in rows) / svv if svv > 1e-4 else 0.0
+        slope = min(0.0, max(-LIFTOFF_DRAG_MAX, slope))  # drag only decelerates, and not more than that
+        d = me - slope * mv  # the error at v = 0
         g = self._gains.g_m_s2
+        a_cmd = sum(cmd) / n
         if a_cmd + g < 0.3 * g:
             return  # too little thrust to tell a scale error
-        dz = ((a_meas + g) / (a_cmd + g) - 1.0) * g  # a thrust model off by a factor: its error at hover
+        dz = d * g / (a_cmd + g)
+        if not abs(dz) <= LIFTOFF_SEED_MAX_M_S2:
+            return  # not a thrust model's error: leave it to the integral
         if math.isfinite(dz) and abs(dz - self._ctrl.delta_hat[2]) > 0.2:
             self._seed_dz = dz
-            self._event(EventLevel.INFO, f"after the lift-off: vertical acceleration {a_meas:+.2f} m/s^2 against "
-                        f"{a_cmd:+.2f} commanded: integral z brought to {dz:+.2f} m/s^2 (the thrust model's error)")
+            self._event(EventLevel.INFO, f"after the lift-off: {d:+.2f} m/s^2 of vertical acceleration the thrust "
+                        f"model does not give (drag {-slope:.2f} /s taken out): integral z brought to {dz:+.2f} "
+                        "m/s^2")
 
     def _ramp_seed(self, dt: float) -> None:
         """Move delta-hat z towards ``_seed_dz`` by LIFTOFF_SEED_RATE x dt (no step in the thrust)."""
@@ -983,15 +1012,16 @@ class ControlLoop:
         The slow last part is where the integral learns the thrust model's error in the air (SITL: MOT_THST_HOVER
         0.39 against a real 0.356, ~13 % more thrust than the station asks for; the fast release leaves no time
         for it before). Where that stop would come within ``LIFTOFF_APPROACH_M`` of the altitude the brake goes to
-        the altitude itself. A slow start (v0 < ``LIFTOFF_CLIMB_M_S``) is the minimum-jerk pace from there.
+        the altitude itself. A lift-off slower than ``LIFTOFF_FAST_M_S`` climbs to the altitude at the take-off's
+        own pace (a ``Brake`` from v0 at minimum-jerk pace).
         Returns the first setpoint."""
         assert self._liftoff is not None
-        altitude_m, _speed_m_s, yaw = self._liftoff
+        altitude_m, speed_m_s, yaw = self._liftoff
         x, y, z = com_p
         vz = com_v[2]
         top = (x, y, altitude_m)
         legs: list[Trajectory] = []
-        if vz > LIFTOFF_CLIMB_M_S:
+        if vz > LIFTOFF_FAST_M_S:
             stop_z = z + 0.75 * vz * vz / LIFTOFF_BRAKE_M_S2
             if stop_z > altitude_m - LIFTOFF_APPROACH_M:
                 stop_z = altitude_m
@@ -1000,8 +1030,8 @@ class ControlLoop:
             if altitude_m - stop_z > 0.01:
                 legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
                                                yaw_end_rad=yaw))
-        else:
-            legs.append(Brake.to_rest(com_p, (0.0, 0.0, vz), top, LIFTOFF_CLIMB_M_S, yaw))
+        else:  # an ordinary lift-off: the take-off's own pace from here
+            legs.append(Brake.to_rest(com_p, (0.0, 0.0, vz), top, speed_m_s, yaw))
         legs.append(Hold(top, yaw, math.inf))
         self._set_traj(tr.Sequence(tuple(legs)), "takeoff", now)
         return legs[0].sample(0.0)
