@@ -111,14 +111,15 @@ LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
 LIFTOFF_RELEASE_M_S = 0.3  # ... the CoM above LIFTOFF_CREEP_M rising faster than this: released (SITL), m/s
 LIFTOFF_REPLAN_S = 0.5  # ... for this long after the lift-off the climb is planned again whenever the CoM
 LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mocap shows the release late), m/s
-# ... from LIFTOFF_SEED_S[0] to [1] after the lift-off the vertical acceleration is compared with what the commanded
-# thrust gives by the station's thrust model: the difference (the model's error in the air, SITL: +1.35 m/s^2) seeds
-# delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s to learn it, while the
-# bounded law's position feedback (k~ 0.5) cannot hold such an error: the vehicle rose 0.2-0.3 m/s past its plan)
-LIFTOFF_SEED_S = (0.25, 0.65)
-LIFTOFF_DRAG_MAX = 1.5  # ... the drag fitted at most (SITL's quad: g / 15 m/s = 0.65), 1/s
-LIFTOFF_SEED_MAX_M_S2 = 2.0  # ... and a seed larger than this is not believed (SITL's error: ~1.3), m/s^2
-LIFTOFF_SEED_RATE = 10.0  # m/s^3
+# ... after a fast release, in the LIFTOFF_SEED_WINDOW_S once its brake has ended (the reference at rest, the vehicle
+# near it: little speed, so little drag; a steady command, so no lag to mind), the vertical acceleration is compared
+# with what the commanded thrust gives by the station's thrust model: the difference (the model's error in the air,
+# SITL: +1.0-1.3 m/s^2) seeds delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s
+# to learn it, while the bounded law's position feedback (k~ 0.5) cannot hold it: the vehicle rose 0.2-0.3 m/s past
+# its plan, 0.34-0.64 m over the altitude on SITL)
+LIFTOFF_SEED_WINDOW_S = 0.4
+LIFTOFF_SEED_MAX_M_S2 = 2.0  # ... a seed larger than this is not believed, m/s^2
+LIFTOFF_SEED_RATE = 5.0  # m/s^3
 LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many ticks ago (motors, rate loop, mocap)
 LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this since the last tick (a release still
 # appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
@@ -286,6 +287,7 @@ class ControlLoop:
         # after a lift-off: (t, vz, commanded vertical acceleration) samples of the LIFTOFF_SEED_S window, and the
         # delta-hat z they give, being ramped in (None: none)
         self._seed_samples: list[tuple[float, float, float]] = []
+        self._seed_t0: float | None = None  # when the seed's window starts (the fast release's brake ends)
         self._seed_dz: float | None = None
         # the commanded vertical accelerations (thrust model, tilt) of the last ticks, newest last, m/s^2
         self._cmd_az: collections.deque[float] = collections.deque([0.0] * (LIFTOFF_SEED_LAG_TICKS + 1),
@@ -892,13 +894,17 @@ class ControlLoop:
             return ref
         if self._liftoff_at is not None:
             since = now - self._liftoff_at  # (since the lift-off or the last jump that re-planned it)
-            if LIFTOFF_SEED_S[0] <= since <= LIFTOFF_SEED_S[1]:
+            t0 = self._seed_t0
+            if t0 is not None and t0 <= now <= t0 + LIFTOFF_SEED_WINDOW_S:
                 self._seed_samples.append((now, com_v[2], self._cmd_az[0]))
-            if since > LIFTOFF_SEED_S[1]:
+            if t0 is None and since > LIFTOFF_REPLAN_S:
+                self._liftoff = self._liftoff_at = None
+                return ref
+            if t0 is not None and now > t0 + LIFTOFF_SEED_WINDOW_S:
                 self._seed_from_samples()
                 if self._seed_dz is not None:  # planned again from here: no tracking error for the new delta-hat
                     ref = self._plan_climb(now, com_p, com_v)  # to fight (the vehicle overran the old plan)
-                self._liftoff = self._liftoff_at = None
+                self._liftoff = self._liftoff_at = self._seed_t0 = None
                 return ref
             if since > LIFTOFF_REPLAN_S:
                 return ref
@@ -906,7 +912,7 @@ class ControlLoop:
             self._liftoff_vz = com_v[2]
             if jump and com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
                 self._liftoff_creep = True  # (the integral: not this tick's transient)
-                self._liftoff_at, self._seed_samples = now, []  # the seed's window starts again after it
+                self._liftoff_at, self._seed_samples = now, []
                 return self._plan_climb(now, com_p, com_v)
             return ref
         h = com_p[2] - self._sup.ground_z_m
@@ -944,7 +950,7 @@ class ControlLoop:
         self._ctrl.reset_integral((dh[0], dh[1], 0.0))
         self._liftoff_at = now
         self._liftoff_vz = com_v[2]
-        self._seed_samples = []
+        self._seed_samples, self._seed_t0 = [], None
         self._liftoff_creep = True
         self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started at {com_v[2]:.2f} m/s: "
                     f"climb planned again from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the "
@@ -952,44 +958,26 @@ class ControlLoop:
         return self._plan_climb(now, com_p, com_v)
 
     def _seed_from_samples(self) -> None:
-        """The LIFTOFF_SEED_S window is over: fit the vertical acceleration the thrust model does not explain,
-        a_meas - a_cmd = d - c v_z (least squares over the window: d the thrust model's error, c the drag, which a
-        vehicle braking from its release speed feels as much as d), and bring delta-hat z to d as a scale error at
-        hover (d g / (a_cmd + g) at the window's mean command), if it differs from it by more than 0.2 m/s^2."""
+        """The seed's window is over: delta-hat z is to become the vertical acceleration the commanded thrust does
+        not explain (a_meas - a_cmd, as a thrust scale error at hover: d g / (a_cmd + g)), if the vehicle stayed
+        slow (|v_z| < ``LIFTOFF_FAST_M_S``: little drag) and that differs from delta-hat by more than 0.2 m/s^2."""
         smp, self._seed_samples = self._seed_samples, []
-        if not smp or max(v for _, v, _ in smp) < LIFTOFF_FAST_M_S:
-            return  # an ordinary lift-off: the integral learns in the climb as in any flight
-        k = 3  # central differences over +-k ticks
-        rows: list[tuple[float, float]] = []  # (v, a_meas - a_cmd)
-        cmd: list[float] = []
-        for i in range(k, len(smp) - k):
-            t0, v0, _ = smp[i - k]
-            t1, v1, _ = smp[i + k]
-            if t1 - t0 <= 0.0:
-                continue
-            rows.append((smp[i][1], (v1 - v0) / (t1 - t0) - smp[i][2]))
-            cmd.append(smp[i][2])
-        if len(rows) < 5:
+        if len(smp) < 5 or smp[-1][0] - smp[0][0] < 0.5 * LIFTOFF_SEED_WINDOW_S:
             return
-        n = len(rows)
-        mv = sum(v for v, _ in rows) / n
-        me = sum(e for _, e in rows) / n
-        svv = sum((v - mv) ** 2 for v, _ in rows)
-        slope = sum((v - mv) * (e - me) for v, e in rows) / svv if svv > 1e-4 else 0.0
-        slope = min(0.0, max(-LIFTOFF_DRAG_MAX, slope))  # drag only decelerates, and not more than that
-        d = me - slope * mv  # the error at v = 0
+        if max(abs(v) for _, v, _ in smp) >= LIFTOFF_FAST_M_S:
+            return  # still fast: drag would pass for a thrust error
+        a_meas = (smp[-1][1] - smp[0][1]) / (smp[-1][0] - smp[0][0])
+        a_cmd = sum(c for _, _, c in smp) / len(smp)
         g = self._gains.g_m_s2
-        a_cmd = sum(cmd) / n
         if a_cmd + g < 0.3 * g:
             return  # too little thrust to tell a scale error
-        dz = d * g / (a_cmd + g)
-        if not abs(dz) <= LIFTOFF_SEED_MAX_M_S2:
-            return  # not a thrust model's error: leave it to the integral
-        if math.isfinite(dz) and abs(dz - self._ctrl.delta_hat[2]) > 0.2:
+        dz = (a_meas - a_cmd) * g / (a_cmd + g)
+        if not (math.isfinite(dz) and abs(dz) <= LIFTOFF_SEED_MAX_M_S2):
+            return  # not a thrust model's error: left to the integral
+        if abs(dz - self._ctrl.delta_hat[2]) > 0.2:
             self._seed_dz = dz
-            self._event(EventLevel.INFO, f"after the lift-off: {d:+.2f} m/s^2 of vertical acceleration the thrust "
-                        f"model does not give (drag {-slope:.2f} /s taken out): integral z brought to {dz:+.2f} "
-                        "m/s^2")
+            self._event(EventLevel.INFO, f"after the lift-off: vertical acceleration {a_meas:+.2f} m/s^2 against "
+                        f"{a_cmd:+.2f} commanded: integral z brought to {dz:+.2f} m/s^2 (the thrust model's error)")
 
     def _ramp_seed(self, dt: float) -> None:
         """Move delta-hat z towards ``_seed_dz`` by LIFTOFF_SEED_RATE x dt (no step in the thrust)."""
@@ -1027,11 +1015,13 @@ class ControlLoop:
                 stop_z = altitude_m
             stop = (x, y, stop_z)
             legs.append(Brake(com_p, (0.0, 0.0, vz), stop, max(0.3, 2.0 * (stop_z - z) / vz), yaw))
+            self._seed_t0 = now + legs[0].duration_s  # (seeded once the brake is over)
             if altitude_m - stop_z > 0.01:
                 legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
                                                yaw_end_rad=yaw))
         else:  # an ordinary lift-off: the take-off's own pace from here
             legs.append(Brake.to_rest(com_p, (0.0, 0.0, vz), top, speed_m_s, yaw))
+            self._seed_t0 = None
         legs.append(Hold(top, yaw, math.inf))
         self._set_traj(tr.Sequence(tuple(legs)), "takeoff", now)
         return legs[0].sample(0.0)
