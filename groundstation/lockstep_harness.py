@@ -462,12 +462,11 @@ def lab_disturbances(gust_std_m_s: float = 0.3, mean_wind_m_s: float = 0.2) -> D
 
 
 def lab_physics_config(disturbances: DisturbanceConfig | None = None, with_load: bool = True) -> PhysicsConfig:
-    """The fake vehicle (arm fitted, ArduCopter's default ACRO) in the lab scene; the brick on target 1. A real
-    frame's ground contact (``ground_release_m_s`` 0): SITL's pinned-then-released contact is SITL's, not the lab's."""
+    """The fake vehicle (arm fitted, ArduCopter's default ACRO) in the lab scene; the brick on target 1."""
     scene = SceneConfig(table=TableConfig(TABLE_XY_M, TABLE_SIZE_M, TABLE_H_M),
                         targets=(TargetConfig("target1", TARGET1_M), TargetConfig("target2", TARGET2_M)),
                         loads=(LoadConfig("brick", LOAD_M, half_extents_m=LOAD_HALF_M),) if with_load else ())
-    return PhysicsConfig(scene=scene, disturbances=disturbances or DisturbanceConfig(), ground_release_m_s=0.0)
+    return PhysicsConfig(scene=scene, disturbances=disturbances or DisturbanceConfig())
 
 
 def lab_settings_overrides(gains: dict[str, Any] | None = None,

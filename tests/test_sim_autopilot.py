@@ -11,7 +11,6 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.autopilot import (
-    ARMING_DELAY_S,
     ArduCopterSim,
     Mode,
     ParamError,
@@ -361,9 +360,8 @@ def test_alt_hold_climb_rate_around_mid_stick() -> None:
     h.tick(10)
     assert h.ap.flight.throttle_01 == 0.0  # landed, stick at mid: ground idle
     hover = h.ap.params.get("MOT_THST_HOVER")
-    h.tick(int((ARMING_DELAY_S + 0.5) / DT))  # the arming delay and the spin-up to ground idle (tests/test_sim_liftoff)
     h.rc(1500, 1500, 2000, 1500)  # full up: PILOT_SPEED_UP
-    h.tick(int(0.5 / DT))  # the spool-up ramp
+    h.tick(1)
     assert h.ap.flight.throttle_01 > hover + 0.05  # takes off
     h.state = flying()
     h.tick()

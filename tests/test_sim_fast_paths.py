@@ -119,9 +119,8 @@ def _scripted_flight(fast: bool, rc_fail: int = 1) -> tuple[list[bytes], list[tu
         assert p.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 40_000) == 0
         assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-        p.run_for(2.6)  # the arming delay and the spin-up to ground idle (tests/test_sim_liftoff.py)
         p.rc[2] = 1600
-        p.run_for(2.4)  # the spool-up, the time pinned on the ground (SITL's contact), the climb
+        p.run_for(1.2)
         p.rc[2] = 1515
         p.rc[5], p.rc[6] = 1700, 1600  # arm servo and gripper by passthrough
         p.run_for(0.6)

@@ -5,7 +5,9 @@ Measured on SITL (its dataflash log, a ground-station take-off in ACRO and in GU
 MOT_SPOOL_TIME (0.5 s), the throttle output then ramps up at 1/MOT_SPOOL_TIME per second; with the thrust above
 the weight the position stays pinned while an upward velocity builds (SIM_Aircraft's ground contact), and the
 vehicle leaves at ~1.2-1.25 m/s (1 mm per 1200 Hz physics step). The autopilot and the physics are driven here
-directly, pass by pass (400 Hz), as the vehicle's loop drives them.
+directly, pass by pass (400 Hz), as the vehicle's loop drives them. Both are opt-in (SIM_TKOFF_SPOOL 1,
+``PhysicsConfig.ground_release_m_s`` = ``SITL_GROUND_RELEASE_M_S``): the fake's other tests fly its former
+climb-at-once take-off.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.autopilot import ARMING_DELAY_S, ArduCopterSim, Mode
-from groundstation.sim.config import PhysicsConfig
+from groundstation.sim.config import SITL_GROUND_RELEASE_M_S, PhysicsConfig
 from groundstation.sim.physics import QuadArmPhysics
 
 U = 65535
@@ -38,11 +40,12 @@ class _Sink:
         self.buf += bytes(b)
 
 
-def _fly(release_m_s: float, thr_pwm: int, seconds: float = 5.0) -> list[_Row]:
+def _fly(release_m_s: float, thr_pwm: int, seconds: float = 5.0, spool: bool = True) -> list[_Row]:
     """Arm in ACRO (trainer off), throttle stick to ``thr_pwm`` at once, fly ``seconds``: one row per pass."""
     cfg = PhysicsConfig(ground_release_m_s=release_m_s)
     ph = QuadArmPhysics(cfg)
-    ap = ArduCopterSim((("ACRO_TRAINER", 0.0), ("SIM_RC_FAIL", 1.0)), prearm_delay_s=0.0)
+    ap = ArduCopterSim((("ACRO_TRAINER", 0.0), ("SIM_RC_FAIL", 1.0), ("SIM_TKOFF_SPOOL", float(spool))),
+                       prearm_delay_s=0.0)
     sink = _Sink()
     gcs = mavlink2.MAVLink(sink, srcSystem=255, srcComponent=190)
     parser = mavlink2.MAVLink(None)
@@ -86,7 +89,7 @@ def _liftoff(rows: list[_Row]) -> _Row | None:
 
 
 def test_motors_stay_stopped_for_the_arming_delay_then_spool_up_over_mot_spool_time() -> None:
-    rows = _fly(1.2, 1600, seconds=3.5)
+    rows = _fly(SITL_GROUND_RELEASE_M_S, 1600, seconds=3.5)
     assert all(not r.motors_armed for r in rows if r.t_s < ARMING_DELAY_S - 0.01)  # interlock off: stopped
     assert all(r.motors_armed and r.throttle_01 == 0.0 for r in rows if ARMING_DELAY_S + 0.01 < r.t_s
                < ARMING_DELAY_S + 0.49)  # ground idle while spinning up
@@ -99,7 +102,7 @@ def test_motors_stay_stopped_for_the_arming_delay_then_spool_up_over_mot_spool_t
 
 
 def test_the_vehicle_stays_pinned_then_leaves_at_sitls_release_speed() -> None:
-    rows = _fly(1.2, 1600)
+    rows = _fly(SITL_GROUND_RELEASE_M_S, 1600)
     off = _liftoff(rows)
     assert off is not None
     full = next(r for r in rows if r.throttle_01 >= rows[-1].throttle_01 - 1e-9 and r.t_s > ARMING_DELAY_S)
@@ -114,3 +117,10 @@ def test_an_ordinary_contact_climbs_away_slowly() -> None:
     rows = _fly(0.0, 1600)
     off = _liftoff(rows)
     assert off is not None and off.vz_m_s < 0.5, off
+
+
+def test_both_are_off_by_default() -> None:
+    """The fake's defaults (SIM_TKOFF_SPOOL 0, ``ground_release_m_s`` 0): the motors follow the throttle at once."""
+    assert PhysicsConfig().ground_release_m_s == 0.0
+    rows = _fly(0.0, 1600, seconds=1.0, spool=False)
+    assert rows[5].motors_armed and rows[5].throttle_01 > 0.4

@@ -20,12 +20,9 @@ ALT_M = 1.0
 HOVER_S = 8.0
 # stated bounds; measured (seed 3): peak 0.7 cm *below* the hover height, hover RMS 20 mm; with the former 1.442 kg
 # hover mass the same take-off peaks 46 cm over it and the hover RMS is 300 mm (the thrust 20 % high until k_I
-# integrates the difference). Session 9: the fake now has ArduCopter's 2 s arming delay and spool, so the hover
-# falls 2.5 s later on the seed's gusts: peak 0.9 cm below, hover RMS 39 mm. That RMS is the gusts' timing, not the
-# take-off: the old fake, its task started 1.0 / 2.5 s after arming, gives 43 / 41 mm; seeds 1-6 with the delay
-# 18-50 mm (without it 23-44 mm).
+# integrates the difference)
 TAKEOFF_OVERSHOOT_MAX_M = 0.05  # the CoM never climbs more than 5 cm over the hover height
-HOVER_RMS_MAX_M = 0.045  # RMS of |p - p*| while hovering (turbulence and gusts on)
+HOVER_RMS_MAX_M = 0.03  # RMS of |p - p*| while hovering (turbulence and gusts on)
 
 # §11.1, per leg (30 s each; the moves between the points are min-jerk over 6 s): stated RMS bounds of |p - p*|
 # over the whole leg and over its last third (steady). Measured (seed 5, lab disturbances at 2 m): RMS 49.8, 26.0,

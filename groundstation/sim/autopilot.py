@@ -206,6 +206,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     # stop (RC_OVERRIDE_TIME) hand the channels back to it; 1 no receiver (the usual indoor lab): the channels then
     # have no signal and the radio failsafe acts
     ParamDef("SIM_RC_FAIL", 0, 0, 1, P_INT8),
+    # the fake's own: 1 = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as SITL and a
+    # real ArduCopter do it (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py); 0 (default, the fake's
+    # behaviour before): the motors follow the throttle at once
+    ParamDef("SIM_TKOFF_SPOOL", 0, 0, 1, P_INT8),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
     # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
@@ -264,6 +268,7 @@ class CopterParams:
     rc_override_time_s: float
     mot_thst_hover: float
     mot_spool_time_s: float
+    spool_gate: bool
     fs_thr_enable: int
     fs_gcs_enable: int
     fs_gcs_timeout_s: float
@@ -297,6 +302,7 @@ class CopterParams:
             pilot_speed_dn_cm_s=v["PILOT_SPEED_DN"] if v["PILOT_SPEED_DN"] > 0 else v["PILOT_SPEED_UP"],
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
             mot_thst_hover=v["MOT_THST_HOVER"], mot_spool_time_s=v["MOT_SPOOL_TIME"],
+            spool_gate=int(v["SIM_TKOFF_SPOOL"]) != 0,
             fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
@@ -1460,7 +1466,7 @@ class ArduCopterSim:
         self._t.last_nonzero_thr_s = self._now_s
         self._t.disarm_low_since_s = None
         self._t.landed_since_s = None
-        self._t.armed_s, self._t.ramp_t0_s, self._t.spooling = self._now_s, None, True
+        self._t.armed_s, self._t.ramp_t0_s, self._t.spooling = self._now_s, None, self.params.view.spool_gate
         return True
 
     def _arm_failure(self) -> str | None:

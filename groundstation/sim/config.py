@@ -440,6 +440,9 @@ class DisturbanceConfig:
         )
 
 
+SITL_GROUND_RELEASE_M_S = 1.2  # SIM_RATE_HZ 1200 x 1 mm (PhysicsConfig.ground_release_m_s)
+
+
 @dataclass(frozen=True, slots=True)
 class PhysicsConfig:
     """Everything the physics needs. ``dt_s`` is MuJoCo's step (1 kHz)."""
@@ -464,8 +467,9 @@ class PhysicsConfig:
     # the position is pinned each physics step while an upward velocity is kept and integrates the thrust in excess
     # of the weight (a downward one is zeroed); the vehicle comes free only once that velocity exceeds 1 mm per step,
     # i.e. SIM_RATE_HZ (1200) x 1 mm = 1.2 m/s. So it sits still while the velocity builds (a ratchet: never lost
-    # below hover thrust) and then leaves at ~1.2 m/s. The fake reproduces that (0: ordinary contact, a real frame)
-    ground_release_m_s: float = 1.2
+    # below hover thrust) and then leaves at ~1.2 m/s. ``SITL_GROUND_RELEASE_M_S`` reproduces that; 0 (default): an
+    # ordinary contact (a real frame, and the fake before)
+    ground_release_m_s: float = 0.0
 
     def __post_init__(self) -> None:
         _in_range("dt_s", self.dt_s, 1e-4, 0.005)
