@@ -124,6 +124,7 @@ LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many tic
 LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this since the last tick (a release still
 # appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
 LIFTOFF_BRAKE_M_S2 = 2.5  # ... that plan brakes to rest at this peak deceleration, m/s^2
+LIFTOFF_BRAKE_MAX_M_S2 = 4.5  # ... or harder, up to this, where the stop would come too close to the altitude, m/s^2
 LIFTOFF_FAST_M_S = 0.6  # ... a lift-off faster than this (SITL's release) gets that brake and slow approach, m/s
 LIFTOFF_APPROACH_M = 0.25  # ... then climbs slowly (LIFTOFF_CLIMB_M_S) the rest, at least this much, m
 LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
@@ -1011,6 +1012,8 @@ class ControlLoop:
         legs: list[Trajectory] = []
         if vz > LIFTOFF_FAST_M_S:
             stop_z = z + 0.75 * vz * vz / LIFTOFF_BRAKE_M_S2
+            if stop_z > altitude_m - LIFTOFF_APPROACH_M:  # harder, up to LIFTOFF_BRAKE_MAX_M_S2, to stop below it
+                stop_z = max(altitude_m - LIFTOFF_APPROACH_M, z + 0.75 * vz * vz / LIFTOFF_BRAKE_MAX_M_S2)
             if stop_z > altitude_m - LIFTOFF_APPROACH_M:
                 stop_z = altitude_m
             stop = (x, y, stop_z)
