@@ -8,8 +8,9 @@ Also with SITL's thrust model error: MOT_THST_HOVER set 9.6 % above the vehicle'
 Before (the climb re-planned from rest at 0.2 m/s peak when the vehicle left the band): the vehicle released at
 1.2 m/s ran through its slow plan and overshot 12.8 cm, then oscillated (0.70-1.13 m). Now (``ControlLoop.
 _check_liftoff``): braked from the release speed (``controllers.trajectory.Brake``), the rest climbed slowly,
-delta-hat z seeded from the first free-flight acceleration. Measured (no disturbances, seed 3): 2.6 / 3.1 cm (RC /
-attitude target); with the thrust model error 4.2 / 4.5 cm (38 cm without the seed).
+delta-hat z seeded from the acceleration the thrust model does not explain once braked. Measured (no
+disturbances, seed 3, the station's CoM estimate): 1.5 / 2.0 cm (RC / attitude target); with the thrust model
+error 1.4 / 1.3 cm (38 cm braking without the seed). Thrust steps 0.06-0.09 m g per tick.
 """
 
 from __future__ import annotations
