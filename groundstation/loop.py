@@ -1017,7 +1017,9 @@ class ControlLoop:
             if stop_z > altitude_m - LIFTOFF_APPROACH_M:
                 stop_z = altitude_m
             stop = (x, y, stop_z)
-            legs.append(Brake(com_p, (0.0, 0.0, vz), stop, max(0.3, 2.0 * (stop_z - z) / vz), yaw))
+            # (at least the time braking at LIFTOFF_BRAKE_MAX_M_S2 peak takes: also where the altitude is below z)
+            legs.append(Brake(com_p, (0.0, 0.0, vz), stop,
+                              max(0.3, 1.5 * vz / LIFTOFF_BRAKE_MAX_M_S2, 2.0 * (stop_z - z) / vz), yaw))
             self._seed_t0 = now + legs[0].duration_s  # (seeded once the brake is over)
             if altitude_m - stop_z > 0.01:
                 legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
