@@ -1014,7 +1014,7 @@ class ControlLoop:
             stop_z = z + 0.75 * vz * vz / LIFTOFF_BRAKE_M_S2
             if stop_z > altitude_m - LIFTOFF_APPROACH_M:  # harder, up to LIFTOFF_BRAKE_MAX_M_S2, to stop below it
                 stop_z = max(altitude_m - LIFTOFF_APPROACH_M, z + 0.75 * vz * vz / LIFTOFF_BRAKE_MAX_M_S2)
-            if stop_z > altitude_m - LIFTOFF_APPROACH_M:
+            if stop_z > altitude_m:  # (else as low as that allows: the rest, however short, slowly)
                 stop_z = altitude_m
             stop = (x, y, stop_z)
             # (at least the time braking at LIFTOFF_BRAKE_MAX_M_S2 peak takes: also where the altitude is below z)
