@@ -125,6 +125,7 @@ LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this sinc
 # appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
 LIFTOFF_BRAKE_M_S2 = 2.5  # ... that plan brakes to rest at this peak deceleration, m/s^2
 LIFTOFF_BRAKE_MAX_M_S2 = 4.5  # ... or harder, up to this, where the stop would come too close to the altitude, m/s^2
+LIFTOFF_PLAN_MIN_S = 1.0  # ... a plan from a slow CoM lasts at least this, s
 LIFTOFF_FAST_M_S = 0.6  # ... a lift-off faster than this (SITL's release) gets that brake and slow approach, m/s
 LIFTOFF_APPROACH_M = 0.25  # ... then climbs slowly (LIFTOFF_CLIMB_M_S) the rest, at least this much, m
 LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
@@ -1024,8 +1025,11 @@ class ControlLoop:
             if altitude_m - stop_z > 0.01:
                 legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
                                                yaw_end_rad=yaw))
-        else:  # an ordinary lift-off: the take-off's own pace from here
-            legs.append(Brake.to_rest(com_p, (0.0, 0.0, vz), top, speed_m_s, yaw))
+        else:  # an ordinary lift-off (or the re-plan once seeded): the take-off's own pace from here, >= 1 s (the
+            # vehicle may be past the altitude, moving away: a 0.3 s plan back asked 0.4 g then 1.5 g on SITL)
+            slow = Brake.to_rest(com_p, (0.0, 0.0, vz), top, speed_m_s, yaw)
+            legs.append(slow if slow.move_s >= LIFTOFF_PLAN_MIN_S else
+                        Brake(com_p, (0.0, 0.0, vz), top, LIFTOFF_PLAN_MIN_S, yaw))
             self._seed_t0 = None
         legs.append(Hold(top, yaw, math.inf))
         self._set_traj(tr.Sequence(tuple(legs)), "takeoff", now)
