@@ -117,7 +117,7 @@ LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mo
 # SITL: +1.0-1.3 m/s^2) seeds delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s
 # to learn it, while the bounded law's position feedback (k~ 0.5) cannot hold it: the vehicle rose 0.2-0.3 m/s past
 # its plan, 0.34-0.64 m over the altitude on SITL)
-LIFTOFF_SEED_WINDOW_S = 0.4
+LIFTOFF_SEED_WINDOW_S = 0.25
 LIFTOFF_SEED_MAX_M_S2 = 2.0  # ... a seed larger than this is not believed, m/s^2
 LIFTOFF_SEED_RATE = 5.0  # m/s^3
 LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many ticks ago (motors, rate loop, mocap)
