@@ -22,6 +22,7 @@ vehicle gets a safe command in the same tick; the loop never stops silently.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
@@ -40,9 +41,11 @@ from controllers.flight import FlightController
 from controllers.gains import GainError, check_reference
 from controllers.geometry import euler_zyx_from_R
 from controllers.trajectory import (
+    Brake,
     GotoSpec,
     Hold,
     LandSpec,
+    MinJerk,
     Trajectory,
     TrajectoryError,
     build,
@@ -105,6 +108,31 @@ LIFTOFF_CREEP_M = 0.01  # ... CoM this far up the band and rising faster than LI
 LIFTOFF_CREEP_M_S = 0.02
 LIFTOFF_WOUND_M_S2 = 0.3  # ... lifted off with delta-hat z below minus this: wound up on the ground, reset, m/s^2
 LIFTOFF_CLIMB_M_S = 0.2  # ... and climbs on at this peak speed at most, m/s
+LIFTOFF_RELEASE_M_S = 0.3  # ... the CoM above LIFTOFF_CREEP_M rising faster than this: released (SITL), m/s
+LIFTOFF_REPLAN_S = 0.5  # ... for this long after the lift-off the climb is planned again whenever the CoM
+LIFTOFF_OUTRUN_M_S = 0.05  # ... rises this much faster than its plan (SITL's mocap shows the release late), m/s
+# ... after a fast release, in the LIFTOFF_SEED_WINDOW_S once its brake has ended (the reference at rest, the vehicle
+# near it: little speed, so little drag; a steady command, so no lag to mind), the vertical acceleration is compared
+# with what the commanded thrust gives by the station's thrust model: the difference (the model's error in the air,
+# SITL: +1.0-1.3 m/s^2) seeds delta-hat z, brought there at LIFTOFF_SEED_RATE at most (the thesis's k_I takes ~2 s
+# to learn it, while the bounded law's position feedback (k~ 0.5) cannot hold it: the vehicle rose 0.2-0.3 m/s past
+# its plan, 0.34-0.64 m over the altitude on SITL)
+LIFTOFF_SEED_WINDOW_S = 0.25
+LIFTOFF_SEED_MAX_M_S2 = 2.0  # ... a seed larger than this is not believed, m/s^2
+LIFTOFF_SEED_RATE = 5.0  # m/s^3
+LIFTOFF_SEED_LAG_TICKS = 2  # the command that acts now is that of this many ticks ago (motors, rate loop, mocap)
+LIFTOFF_JUMP_M_S2 = 3.0  # ... and its vertical speed grew faster than this since the last tick (a release still
+# appearing in the mocap, not a thrust that is too strong: that the climb's plan and the integral must absorb), m/s^2
+LIFTOFF_BRAKE_M_S2 = 2.5  # ... that plan brakes to rest at this peak deceleration, m/s^2
+LIFTOFF_BRAKE_MAX_M_S2 = 4.5  # ... or harder, up to this, where the stop would come too close to the altitude, m/s^2
+LIFTOFF_PLAN_MIN_S = 1.0  # ... a plan from a slow CoM lasts at least this, s
+LIFTOFF_FAST_M_S = 0.6  # ... a lift-off faster than this (SITL's release) gets that brake and slow approach, m/s
+LIFTOFF_APPROACH_M = 0.25  # ... then climbs slowly (LIFTOFF_CLIMB_M_S) the rest, at least this much, m
+LIFTOFF_LEAD_M = 0.05  # ... at the lift-off the climb is planned again if the reference leads the CoM by more, m
+# ... the integral is frozen in the ground band for this long after the take-off starts (ArduCopter: 2 s arming
+# delay + 0.5 s spool + the spool-up; SITL pinned ~1 s more): no wind-up against stopped or pinned motors. Later it
+# winds, so that a thrust model too weak to lift still lifts in the end (then reset at the lift-off), s
+LIFTOFF_FREEZE_S = 4.0
 DISARM_ATTEMPTS = 3  # rounds of the on-ground disarm policy (``ControlLoop._disarm_on_ground``)
 DISARM_RETRY_S = 1.0  # between them, s
 GUARD_US_DEFAULT = 1500.0  # loop.guard_us when unset (us)
@@ -255,6 +283,17 @@ class ControlLoop:
         # a take-off waiting for its lift-off (altitude m, peak speed m/s, yaw rad), None: none (see _check_liftoff)
         self._liftoff: tuple[float, float, float] | None = None
         self._liftoff_creep = False  # this tick: rising through the ground band before lift-off (integral frozen)
+        self._liftoff_at: float | None = None  # time of the lift-off of a take-off in its re-plan window (None: none)
+        self._liftoff_t0 = 0.0  # when the take-off waiting for its lift-off started
+        self._liftoff_vz = 0.0  # the CoM's vertical speed at the last tick of the re-plan window, m/s
+        # after a lift-off: (t, vz, commanded vertical acceleration) samples of the LIFTOFF_SEED_S window, and the
+        # delta-hat z they give, being ramped in (None: none)
+        self._seed_samples: list[tuple[float, float, float]] = []
+        self._seed_t0: float | None = None  # when the seed's window starts (the fast release's brake ends)
+        self._seed_dz: float | None = None
+        # the commanded vertical accelerations (thrust model, tilt) of the last ticks, newest last, m/s^2
+        self._cmd_az: collections.deque[float] = collections.deque([0.0] * (LIFTOFF_SEED_LAG_TICKS + 1),
+                                                                   maxlen=LIFTOFF_SEED_LAG_TICKS + 1)
         self._traj_t0 = 0.0
         self._traj_motion_s = 0.0  # motion_s(self._traj): until an endless trajectory only holds, s
         self._traj_settled = False  # the status line says the trajectory's motion is over
@@ -776,6 +815,7 @@ class ControlLoop:
         self._traj_motion_s = motion_s(traj)
         if name != "takeoff":
             self._liftoff = None  # another reference replaced the take-off: no lift-off re-plan
+            self._liftoff_at = None
         self._traj_amax = traj.max_accel_m_s2()  # for the snapshot: a sequence's is a max over its legs
         self._land_after_move = False
         self._traj_settled = False
@@ -817,6 +857,11 @@ class ControlLoop:
         gz = self._sup.ground_z_m
         on_ground = (-0.05 < com_p[2] - gz < 0.05 and ref.p_m[2] - gz < 0.1
                      and self._sup.state is not SupervisorState.LANDING) or self._liftoff_creep
+        if self._seed_dz is not None:
+            if self._traj_name == "takeoff" and dt > 0.0:
+                self._ramp_seed(dt)
+            else:
+                self._seed_dz = None  # another reference: no more seeding
         out = self._ctrl.step(FlightState(com_p, com_v, est.R_wb), ref, dt, self._mass, freeze_integral=on_ground)
         w, thrust = out.omega_b_rad_s, out.thrust_N
         if not (_isfinite(thrust) and _isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
@@ -824,27 +869,62 @@ class ControlLoop:
         cap_N = self._sup.thrust_cap_acc_m_s2 * self._mass  # inf but in a landing's spool-down on the ground
         if thrust > cap_N:
             thrust = cap_N
-        return RateThrustCommand(w, thrust if thrust > 0.0 else 0.0, arm, grip), out, ref
+        if thrust < 0.0:
+            thrust = 0.0
+        self._cmd_az.append(thrust / self._mass * est.R_wb[2][2] - self._gains.g_m_s2)
+        return RateThrustCommand(w, thrust, arm, grip), out, ref
 
     def _start_takeoff(self, traj: Trajectory, altitude_m: float, speed_m_s: float, yaw_rad: float,
                        now: float) -> None:
         self._set_traj(traj, "takeoff", now)
         self._liftoff = (altitude_m, speed_m_s, yaw_rad)
+        self._liftoff_at = None
+        self._liftoff_t0 = now
 
     def _check_liftoff(self, now: float, dt: float, com_p: Vec3, com_v: Vec3, ref: Setpoint) -> Setpoint:
         """A take-off before its lift-off: the CoM still within ``safety.touchdown_height_m`` of its height at
-        arming (ArduCopter SITL creeps up through that band on its landing gear for ~1-2 s before it flies). There
-        the reference may lead the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). Once above it:
-        ``_on_liftoff`` when the reference ran ahead or the integral wound up on the ground, else nothing (a vehicle
-        that lifted off at once, as the fake does)."""
+        arming. ArduCopter SITL holds the vehicle there for 1-2 s (its 2 s arming delay, the spool-up, then its
+        ground contact: pinned while an upward velocity builds, released at ~1.2 m/s; docs/simulator.md
+        §Take-off), its mocap (SIM_STATE, smoothed) showing a slow creep up the band. There the reference may lead
+        the CoM by ``LIFTOFF_LAG_M`` at most (the take-off's clock waits). The lift-off: the CoM out of the band, or
+        rising faster than ``LIFTOFF_RELEASE_M_S`` in it; then ``_on_liftoff`` when the reference ran ahead, the
+        integral wound up on the ground or the vehicle outruns the plan, else nothing (a vehicle that lifted off at
+        once, on its plan). For ``LIFTOFF_REPLAN_S`` after the lift-off the climb is planned again from the CoM's
+        state whenever it rises faster than planned (a mocap that shows the release late)."""
         traj = self._traj
         if traj is None:
             return ref
+        if self._liftoff_at is not None:
+            since = now - self._liftoff_at  # (since the lift-off or the last jump that re-planned it)
+            t0 = self._seed_t0
+            if t0 is not None and t0 <= now <= t0 + LIFTOFF_SEED_WINDOW_S:
+                self._seed_samples.append((now, com_v[2], self._cmd_az[0]))
+            if t0 is None and since > LIFTOFF_REPLAN_S:
+                self._liftoff = self._liftoff_at = None
+                return ref
+            if t0 is not None and now > t0 + LIFTOFF_SEED_WINDOW_S:
+                self._seed_from_samples()
+                if self._seed_dz is not None:  # planned again from here: no tracking error for the new delta-hat
+                    ref = self._plan_climb(now, com_p, com_v)  # to fight (the vehicle overran the old plan)
+                self._liftoff = self._liftoff_at = self._seed_t0 = None
+                return ref
+            if since > LIFTOFF_REPLAN_S:
+                return ref
+            jump = dt > 0.0 and com_v[2] - self._liftoff_vz > LIFTOFF_JUMP_M_S2 * dt
+            self._liftoff_vz = com_v[2]
+            if jump and com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S:
+                self._liftoff_creep = True  # (the integral: not this tick's transient)
+                self._liftoff_at, self._seed_samples = now, []
+                return self._plan_climb(now, com_p, com_v)
+            return ref
         h = com_p[2] - self._sup.ground_z_m
-        if h <= self._s.safety.touchdown_height_m:
+        released = h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_RELEASE_M_S
+        if h <= self._s.safety.touchdown_height_m and not released:
             if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M and dt > 0.0:
                 self._traj_t0 += dt  # hold the climb's clock: no running ahead while it cannot follow
                 ref = traj.sample(now - self._traj_t0)
+            if now - self._liftoff_t0 < LIFTOFF_FREEZE_S:
+                self._liftoff_creep = True  # no winding up against motors not yet running or a vehicle pinned
             if h > LIFTOFF_CREEP_M and com_v[2] > LIFTOFF_CREEP_M_S:
                 # rising through the band (SITL: on its landing gear): what it has lifts it, so no more winding up
                 # (the thrust it would fly off with once clear of the ground); back to 0 what the spool-up wound
@@ -853,32 +933,107 @@ class ControlLoop:
                     dh = self._ctrl.delta_hat
                     self._ctrl.reset_integral((dh[0], dh[1], 0.0))
             return ref
-        if ref.p_m[2] - com_p[2] > LIFTOFF_LAG_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2:
-            return traj.sample(self._on_liftoff(now, com_p))
+        if (ref.p_m[2] - com_p[2] > LIFTOFF_LEAD_M or self._ctrl.delta_hat[2] < -LIFTOFF_WOUND_M_S2
+                or com_v[2] > ref.v_m_s[2] + LIFTOFF_OUTRUN_M_S):
+            return self._on_liftoff(now, com_p, com_v)
         self._liftoff = None
         return ref
 
-    def _on_liftoff(self, now: float, com_p: Vec3) -> float:
-        """The vehicle left the ground (``_check_liftoff``) during a take-off (issue 14 problem 5). A real autopilot
-        leaves it late: ArduCopter SITL needs ~1.25x its hover demand and ~1.8 s (spool-up, the motor model, its
-        landing gear), while the reference climbed on and the integral wound up (delta-hat z to -1.3 m/s^2, the
-        reference 0.48 m ahead: 0.7-0.9 m overshoot of a 1 m take-off; once clear of the ground the wound-up thrust
-        threw it up at 1.3 m/s). So here the integral's z is reset and the climb planned again from where the
-        vehicle is, at no more than ``LIFTOFF_CLIMB_M_S`` peak: the thrust model's error in the air (SITL:
-        MOT_THST_HOVER 0.39 against a real 0.356) is learned by the integral on the way up, not above the target.
-        Returns the new trajectory time (0)."""
+    def _on_liftoff(self, now: float, com_p: Vec3, com_v: Vec3) -> Setpoint:
+        """The vehicle left the ground (``_check_liftoff``) late during a take-off (issue 14 problem 5), while the
+        reference waited and the integral wound up (before: delta-hat z to -1.3 m/s^2, the reference 0.48 m ahead:
+        0.7-0.9 m overshoot of a 1 m take-off). SITL releases it at ~1.2 m/s (its ground contact), far faster than
+        the take-off's own climb. So the integral's z is reset and the climb planned again from the CoM's height
+        and vertical velocity to rest at the altitude (``_plan_climb``): the reference brakes the vehicle from its
+        release speed instead of starting from rest below it. Returns the new reference."""
         assert self._liftoff is not None
-        altitude_m, speed_m_s, yaw = self._liftoff
-        self._liftoff = None
         late_s = now - self._traj_t0
         dh = self._ctrl.delta_hat
         self._ctrl.reset_integral((dh[0], dh[1], 0.0))
-        if altitude_m - com_p[2] > 0.05:  # slower: the integral learns the airborne hover thrust on the way up
-            climb = takeoff(Setpoint(p_m=com_p, yaw_rad=yaw), altitude_m, min(speed_m_s, LIFTOFF_CLIMB_M_S))
-            self._set_traj(climb, "takeoff", now)
-        self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started: climb planned again "
-                    f"from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the ground) reset")
-        return 0.0
+        self._liftoff_at = now
+        self._liftoff_vz = com_v[2]
+        self._seed_samples, self._seed_t0 = [], None
+        self._liftoff_creep = True
+        self._event(EventLevel.INFO, f"lift-off {late_s:.2f} s after the take-off started at {com_v[2]:.2f} m/s: "
+                    f"climb planned again from z {com_p[2]:.2f} m, integral z {dh[2]:+.2f} m/s^2 (wound up on the "
+                    "ground) reset")
+        return self._plan_climb(now, com_p, com_v)
+
+    def _seed_from_samples(self) -> None:
+        """The seed's window is over: delta-hat z is to become the vertical acceleration the commanded thrust does
+        not explain (a_meas - a_cmd, as a thrust scale error at hover: d g / (a_cmd + g)), if the vehicle stayed
+        slow (|v_z| < ``LIFTOFF_FAST_M_S``: little drag) and that differs from delta-hat by more than 0.2 m/s^2."""
+        smp, self._seed_samples = self._seed_samples, []
+        if len(smp) < 5 or smp[-1][0] - smp[0][0] < 0.5 * LIFTOFF_SEED_WINDOW_S:
+            return
+        if max(abs(v) for _, v, _ in smp) >= LIFTOFF_FAST_M_S:
+            return  # still fast: drag would pass for a thrust error
+        a_meas = (smp[-1][1] - smp[0][1]) / (smp[-1][0] - smp[0][0])
+        a_cmd = sum(c for _, _, c in smp) / len(smp)
+        g = self._gains.g_m_s2
+        if a_cmd + g < 0.3 * g:
+            return  # too little thrust to tell a scale error
+        dz = (a_meas - a_cmd) * g / (a_cmd + g)
+        if not (math.isfinite(dz) and abs(dz) <= LIFTOFF_SEED_MAX_M_S2):
+            return  # not a thrust model's error: left to the integral
+        if abs(dz - self._ctrl.delta_hat[2]) > 0.2:
+            self._seed_dz = dz
+            self._event(EventLevel.INFO, f"after the lift-off: vertical acceleration {a_meas:+.2f} m/s^2 against "
+                        f"{a_cmd:+.2f} commanded: integral z brought to {dz:+.2f} m/s^2 (the thrust model's error)")
+
+    def _ramp_seed(self, dt: float) -> None:
+        """Move delta-hat z towards ``_seed_dz`` by LIFTOFF_SEED_RATE x dt (no step in the thrust)."""
+        target = self._seed_dz
+        if target is None:
+            return
+        dh = self._ctrl.delta_hat
+        step = LIFTOFF_SEED_RATE * dt
+        if abs(target - dh[2]) <= step:
+            self._seed_dz = None
+            z = target
+        else:
+            z = dh[2] + (step if target > dh[2] else -step)
+        self._ctrl.reset_integral((dh[0], dh[1], z))
+
+    def _plan_climb(self, now: float, com_p: Vec3, com_v: Vec3) -> Setpoint:
+        """The take-off's climb after a late lift-off, from the CoM's height moving at its vertical velocity v0:
+        first a ``Brake`` to rest (no reversal) after the distance 0.75 v0^2 / ``LIFTOFF_BRAKE_M_S2`` (peak
+        deceleration that), then a minimum-jerk climb to the altitude at ``LIFTOFF_CLIMB_M_S`` peak, then hold.
+        The slow last part is where the integral learns the thrust model's error in the air (SITL: MOT_THST_HOVER
+        0.39 against a real 0.356, ~13 % more thrust than the station asks for; the fast release leaves no time
+        for it before). Where that stop would come within ``LIFTOFF_APPROACH_M`` of the altitude the brake goes to
+        the altitude itself. A lift-off slower than ``LIFTOFF_FAST_M_S`` climbs to the altitude at the take-off's
+        own pace (a ``Brake`` from v0 at minimum-jerk pace).
+        Returns the first setpoint."""
+        assert self._liftoff is not None
+        altitude_m, speed_m_s, yaw = self._liftoff
+        x, y, z = com_p
+        vz = com_v[2]
+        top = (x, y, altitude_m)
+        legs: list[Trajectory] = []
+        if vz > LIFTOFF_FAST_M_S:
+            stop_z = z + 0.75 * vz * vz / LIFTOFF_BRAKE_M_S2
+            if stop_z > altitude_m - LIFTOFF_APPROACH_M:  # harder, up to LIFTOFF_BRAKE_MAX_M_S2, to stop below it
+                stop_z = max(altitude_m - LIFTOFF_APPROACH_M, z + 0.75 * vz * vz / LIFTOFF_BRAKE_MAX_M_S2)
+            if stop_z > altitude_m:  # (else as low as that allows: the rest, however short, slowly)
+                stop_z = altitude_m
+            stop = (x, y, stop_z)
+            # (at least the time braking at LIFTOFF_BRAKE_MAX_M_S2 peak takes: also where the altitude is below z)
+            legs.append(Brake(com_p, (0.0, 0.0, vz), stop,
+                              max(0.3, 1.5 * vz / LIFTOFF_BRAKE_MAX_M_S2, 2.0 * (stop_z - z) / vz), yaw))
+            self._seed_t0 = now + legs[0].duration_s  # (seeded once the brake is over)
+            if altitude_m - stop_z > 0.01:
+                legs.append(MinJerk.with_speed(stop, top, LIFTOFF_CLIMB_M_S, min_move_s=0.5, yaw_start_rad=yaw,
+                                               yaw_end_rad=yaw))
+        else:  # an ordinary lift-off (or the re-plan once seeded): the take-off's own pace from here, >= 1 s (the
+            # vehicle may be past the altitude, moving away: a 0.3 s plan back asked 0.4 g then 1.5 g on SITL)
+            slow = Brake.to_rest(com_p, (0.0, 0.0, vz), top, speed_m_s, yaw)
+            legs.append(slow if slow.move_s >= LIFTOFF_PLAN_MIN_S else
+                        Brake(com_p, (0.0, 0.0, vz), top, LIFTOFF_PLAN_MIN_S, yaw))
+            self._seed_t0 = None
+        legs.append(Hold(top, yaw, math.inf))
+        self._set_traj(tr.Sequence(tuple(legs)), "takeoff", now)
+        return legs[0].sample(0.0)
 
     def _safe_command(self) -> RateThrustCommand | None:
         """One tick's fallback after an exception: keep the attitude (zero rates), hover thrust."""

@@ -92,6 +92,9 @@ LAND_PAUSE_S = 4.0
 PREARM_DELAY_SITL_S = 22.0
 PREARM_SETTLING_TEXT = "PreArm: EKF attitude is bad"
 THROTTLE_ZERO_HOLD_S = 3.0  # ArduCopter: throttle_zero after 3 s at zero stick
+# ArduCopter's ARMING_DELAY_SEC: the motor interlock stays off this long after arming (motors stopped, whatever the
+# throttle), every mode but THROW; then the spool (MOT_SPOOL_TIME) to ground idle and up to the throttle
+ARMING_DELAY_S = 2.0
 ACRO_LEVEL_MAX_ANGLE_CD = 3000.0
 ACRO_LEVEL_MAX_OVERSHOOT_CD = 1000.0
 N_RC = 8
@@ -188,6 +191,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     ParamDef("MOT_HOVER_LEARN", 2, 0, 2, P_INT8),  # 0 off, 1 learn, 2 learn and save (the table is the EEPROM)
     ParamDef("MOT_THST_EXPO", 0.65, -1.0, 1.0),
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.2),
+    ParamDef("MOT_SPOOL_TIME", 0.5, 0.05, 2.0),
     ParamDef("MOT_SPIN_MIN", 0.15, 0.0, 0.3),
     ParamDef("MOT_PWM_MIN", 1000, 0, 2000, P_INT16),
     ParamDef("MOT_PWM_MAX", 2000, 0, 2000, P_INT16),
@@ -220,6 +224,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     # stop (RC_OVERRIDE_TIME) hand the channels back to it; 1 no receiver (the usual indoor lab): the channels then
     # have no signal and the radio failsafe acts
     ParamDef("SIM_RC_FAIL", 0, 0, 1, P_INT8),
+    # the fake's own: 1 = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as SITL and a
+    # real ArduCopter do it (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py); 0 (default, the fake's
+    # behaviour before): the motors follow the throttle at once
+    ParamDef("SIM_TKOFF_SPOOL", 0, 0, 1, P_INT8),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
     # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
@@ -280,6 +288,8 @@ class CopterParams:
     rc_fs_timeout_s: float
     mot_thst_hover: float
     mot_hover_learn: int
+    mot_spool_time_s: float
+    spool_gate: bool
     fs_thr_enable: int
     fs_gcs_enable: int
     fs_gcs_timeout_s: float
@@ -315,6 +325,7 @@ class CopterParams:
             thr_dz=v["THR_DZ"], land_speed_cm_s=v["LAND_SPEED"], rc_override_time_s=v["RC_OVERRIDE_TIME"],
             rc_fs_timeout_s=v["RC_FS_TIMEOUT"], mot_thst_hover=v["MOT_THST_HOVER"],
             mot_hover_learn=int(v["MOT_HOVER_LEARN"]),
+            mot_spool_time_s=v["MOT_SPOOL_TIME"], spool_gate=int(v["SIM_TKOFF_SPOOL"]) != 0,
             fs_thr_enable=int(v["FS_THR_ENABLE"]),
             fs_gcs_enable=int(v["FS_GCS_ENABLE"]), fs_gcs_timeout_s=v["FS_GCS_TIMEOUT"],
             fs_crash_check=int(v["FS_CRASH_CHECK"]), disarm_delay_s=v["DISARM_DELAY"],
@@ -584,6 +595,11 @@ class _Timers:
     # ArduCopter's ap.land_complete: set while disarmed and by the land detector; cleared once the throttle output
     # exceeds the non-takeoff throttle (MOT_THST_HOVER / 2). A GCS disarm without force needs it.
     land_complete: bool = True
+    # the motor start after arming (``ArduCopterSim._spool_gate``): arming time; the spool-up ramp's start (None:
+    # not begun); spooling: the gate still limits the output (False once the ramp reached the throttle)
+    armed_s: float = 0.0
+    ramp_t0_s: float | None = None
+    spooling: bool = False
 
 
 @dataclass(slots=True)
@@ -754,7 +770,10 @@ class ArduCopterSim:
         ``_land_and_disarm_checks`` off the ground, ``_send_due_streams`` with nothing due): the same state changes
         in the same order. False, with nothing changed that ``_pass`` would not set the same way (the clock and the
         idempotent RC refresh), where a failsafe is due: the caller runs ``_pass`` (tests/test_sim_fast_paths.py,
-        tests/test_sim_autopilot_steady.py fly both against each other)."""
+        tests/test_sim_autopilot_steady.py fly both against each other). False at once while the motors spool up
+        after arming (``_spool_gate`` runs in the full pass)."""
+        if self._t.spooling:
+            return False
         self._now_s = t
         self._refresh_rc()
         pv, tm = self.params.view, self._t
@@ -926,7 +945,8 @@ class ArduCopterSim:
     def _steady_at(self, t_s: float, pv: CopterParams, tm: _Timers) -> bool:
         """``_steady_ok(False, False)`` at time ``t_s`` with ``_dirty`` clear, given ``params.view`` and ``_t``: armed
         trainer-less ACRO, RC live, throttle up, the RC key of the last full pass, no GCS failsafe due at ``t_s``."""
-        return not (not self.armed or self.mode != _ACRO or pv.acro_trainer != 0 or not self._rc_live
+        return not (not self.armed or tm.spooling or self.mode != _ACRO or pv.acro_trainer != 0
+                    or not self._rc_live
                     or self._thr_in <= 0.0 or self._rc_key is not self._steady_key or self._radio_lost(t_s, pv, tm)
                     or (tm.gcs_seen and not tm.gcs_failsafe and pv.fs_gcs_enable != 0
                         and t_s - tm.last_gcs_hb_s >= pv.fs_gcs_timeout_s))
@@ -1473,6 +1493,7 @@ class ArduCopterSim:
         self._t.last_nonzero_thr_s = self._now_s
         self._t.disarm_low_since_s = None
         self._t.landed_since_s = None
+        self._t.armed_s, self._t.ramp_t0_s, self._t.spooling = self._now_s, None, self.params.view.spool_gate
         return True
 
     def _arm_failure(self) -> str | None:
@@ -1497,6 +1518,7 @@ class ArduCopterSim:
             return
         self.armed = False
         self._changed = True
+        self._t.spooling = False
         self.statustext(mavlink2.MAV_SEVERITY_INFO, reason)
         self.flight = FlightInputs()
 
@@ -1619,6 +1641,37 @@ class ArduCopterSim:
             elif self.mode == _GUIDED_NOGPS:
                 self._run_guided_nogps(full, dt)
                 self._update_throttle_hover(full, dt)
+        if self._t.spooling:
+            if st.on_ground:
+                self._spool_gate()
+            else:  # off the ground (armed in the air: a start "as if it had been hovering"): nothing to spool
+                self._t.spooling = False
+
+    def _spool_gate(self) -> None:
+        """ArduCopter's motor start after arming, on the mode's output (every mode): for ``ARMING_DELAY_S`` the
+        interlock is off (motors stopped: ``Copter::motors_output``, ``ap.in_arming_delay``), then MOT_SPOOL_TIME
+        spinning up to ground idle (throttle 0), then the spool-up: the throttle limited by a ramp from 0 at
+        1/MOT_SPOOL_TIME per second (``AP_MotorsMulticopter::output_logic``, SPOOLING_UP) until it reaches the
+        demand, free from then on. A demand of 0 keeps it at ground idle (the ramp starts again later). Measured on
+        SITL (dataflash RCOU/MOTB): motors at 1000 us for 2.0 s after arming, 1014 -> 1136 us over 0.5 s, ThrOut
+        0.10, 0.30, 0.46 at 0.1 s steps."""
+        tm, f = self._t, self.flight
+        t = self._now_s - tm.armed_s
+        spool_s = self.params.view.mot_spool_time_s
+        if t < ARMING_DELAY_S:
+            self.flight = FlightInputs()  # interlock off: SHUT_DOWN
+            return
+        if t < ARMING_DELAY_S + spool_s or f.throttle_01 <= 0.0:
+            tm.ramp_t0_s = None
+            self.flight = FlightInputs(armed=True, throttle_01=0.0)  # GROUND_IDLE
+            return
+        if tm.ramp_t0_s is None:
+            tm.ramp_t0_s = self._now_s
+        limit = (self._now_s - tm.ramp_t0_s) / spool_s
+        if limit >= f.throttle_01:
+            tm.spooling = False  # THROTTLE_UNLIMITED
+            return
+        self.flight = FlightInputs(True, f.rate_sp_frd_rad_s, limit)
 
     def _update_throttle_hover(self, st: PhysicsState, dt: float) -> None:
         """MOT_HOVER_LEARN (``Copter::update_throttle_hover``, ``AP_MotorsMulticopter::update_throttle_hover``): in a
