@@ -81,9 +81,6 @@ FTP_OPEN_OPCODES = frozenset({4, 6, 11})  # OpenFileRO, CreateFile, OpenFileWO
 FTP_ERR_UNKNOWN_COMMAND = 7
 FTP_ERR_FILE_NOT_FOUND = 10
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
-# LAND disarms once the motors have spooled down to ground idle after the land detector fired (mode_land.cpp), which
-# takes MOT_SPOOL_TIME (default 0.5 s; MOT_SPOOL_TIM_DN 0: the same): SITL disarms 2.75-3.13 s after touchdown
-LAND_SPOOL_DOWN_S = 0.5
 # a failsafe's LAND (set_mode_land_with_pause: radio, GCS) holds its altitude this long before descending
 # (LAND_WITH_DELAY_MS): SITL, radio failsafe without a receiver, held 1.24 m for ~4 s, then descended
 LAND_PAUSE_S = 4.0
@@ -1609,7 +1606,9 @@ class ArduCopterSim:
         if landed:
             tm.land_complete = True
         if landed and self.mode == _LAND:
-            if t - tm.landed_since_s >= LAND_DETECT_S + LAND_SPOOL_DOWN_S:  # type: ignore[operator]
+            # disarmed once the motors have spooled down to ground idle after the land detector fired (mode_land.cpp):
+            # MOT_SPOOL_TIME (default 0.5 s; MOT_SPOOL_TIM_DN 0: the same); SITL disarms 2.75-3.13 s after touchdown
+            if t - tm.landed_since_s >= LAND_DETECT_S + pv.mot_spool_time_s:  # type: ignore[operator]
                 self.disarm("Disarming: landed")
             return
         if landed and ((self._thr_in <= 0.0) if self.mode in MANUAL_THROTTLE_MODES
