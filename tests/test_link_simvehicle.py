@@ -53,15 +53,25 @@ def test_arm_disarm_the_fake_vehicle_over_real_sockets() -> None:
             assert r.result is CommandResult.ACCEPTED, r
             r = await link.arm()  # no RC override yet: ArduCopter says why
             assert r.result is not CommandResult.ACCEPTED and "RC not found" in r.detail, r
-            for _ in range(10):
-                link.send_throttle_low()
-                await asyncio.sleep(0.02)
-            r = await link.arm()
-            assert r.result is CommandResult.ACCEPTED, r
-            assert await until(lambda: link.status().armed and link.status().mode == "ACRO")
-            r = await link.disarm()
-            assert r.result is CommandResult.ACCEPTED, r
-            assert await until(lambda: not link.status().armed)
+
+            async def sticks() -> None:
+                # the RC stream goes on, as the loop's does: without a receiver ArduCopter's radio failsafe comes
+                # RC_FS_TIMEOUT (the preflight's 0.2 s) after the last override and disarms a vehicle on the ground
+                while True:
+                    link.send_throttle_low()
+                    await asyncio.sleep(0.02)
+
+            rc = asyncio.create_task(sticks())
+            try:
+                await asyncio.sleep(0.2)
+                r = await link.arm()
+                assert r.result is CommandResult.ACCEPTED, r
+                assert await until(lambda: link.status().armed and link.status().mode == "ACRO")
+                r = await link.disarm()
+                assert r.result is CommandResult.ACCEPTED, r
+                assert await until(lambda: not link.status().armed)
+            finally:
+                rc.cancel()
             assert link.status().packets_bad == 0
         finally:
             await link.stop()
