@@ -44,6 +44,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from controllers import geometry as geo
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from controllers.jit import Kernel, jit_enabled, jitable
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
@@ -475,25 +476,7 @@ def euler_ned_from_q_enu_flu(q_wxyz: tuple[float, float, float, float]) -> tuple
 
     R_ned_frd = T R_enu_flu D with T = ENU->NED, D = FLU->FRD (docs/conventions.md); ZYX Euler [C.0.5-7].
     """
-    w, x, y, z = q_wxyz
-    r11 = 1 - 2 * (y * y + z * z)
-    r21 = 2 * (x * y + w * z)
-    r31 = 2 * (x * z - w * y)
-    r32 = 2 * (y * z + w * x)
-    r33 = 1 - 2 * (x * x + y * y)
-    # T R: rows (r2, r1, -r3); (T R) D: columns x (1, -1, -1)
-    n11, n21, n31, n32, n33 = r21, r11, -r31, r32, r33
-    roll = math.atan2(n32, n33)
-    pitch = math.asin(_clamp(-n31, -1.0, 1.0))
-    yaw = math.atan2(n21, n11)
-    return roll, pitch, yaw
-
-
-def euler_rate_to_body_rate(roll: float, pitch: float, er: tuple[float, float, float]) -> tuple[float, float, float]:
-    """``AC_AttitudeControl::euler_rate_to_ang_vel`` (ZYX Euler rates -> FRD body rates)."""
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    sr, cr = math.sin(roll), math.cos(roll)
-    return (er[0] - sp * er[2], cr * er[1] + sr * cp * er[2], -sr * er[1] + cp * cr * er[2])
+    return geo.euler_zyx_from_R(geo.R_ned_frd_from_R_enu_flu(geo.R_from_unit_quat_wxyz(q_wxyz)))
 
 
 def _memo_decode(memo: dict[int, float], pwm_us: int, decode: Any, cal: Any) -> float:
@@ -502,10 +485,6 @@ def _memo_decode(memo: dict[int, float], pwm_us: int, decode: Any, cal: Any) -> 
     if v is None:
         v = memo[pwm_us] = 0.0 if pwm_us == 0 else decode(pwm_us, cal)
     return v
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1674,7 +1653,7 @@ class ArduCopterSim:
                         lv[i] += sqrt_controller(amax - ang, p_lim, acc, 0.0)
                     elif ang < -amax:
                         lv[i] += sqrt_controller(-amax - ang, p_lim, acc, 0.0)
-            bf = euler_rate_to_body_rate(self._euler[0], self._euler[1], (lv[0], lv[1], lv[2]))
+            bf = geo.body_rates_from_euler_rates(self._euler, (lv[0], lv[1], lv[2]))
             if pv.acro_trainer == 2:
                 req = [req[i] + bf[i] for i in range(3)]
             else:
@@ -1723,15 +1702,15 @@ class ArduCopterSim:
         """Attitude controller: sqrt_controller on the body-frame attitude error + yaw-rate feedforward."""
         pv = self.params.view
         c = self._c
-        c.yaw_tgt = _wrap_pi(c.yaw_tgt + yaw_rate_t * dt)
+        c.yaw_tgt = geo.wrap_pi(c.yaw_tgt + yaw_rate_t * dt)
         q_t = q_target if q_target is not None else _q_from_euler(roll_t, pitch_t, c.yaw_tgt)
         q = _q_from_euler(*self._euler)
-        e = _rotvec(_qmul(_qconj(q), q_t))  # body-frame (FRD) error rotation
+        e = _rotvec(geo.qmul(_qconj(q), q_t))  # body-frame (FRD) error rotation
         out = []
         for i in range(3):
             acc = math.radians(pv.accel_max_rpy_cdss[i] / 100.0)
             out.append(sqrt_controller(e[i], pv.ang_p_rpy[i], acc, 0.0))
-        ff = euler_rate_to_body_rate(self._euler[0], self._euler[1], (0.0, 0.0, yaw_rate_t))
+        ff = geo.body_rates_from_euler_rates(self._euler, (0.0, 0.0, yaw_rate_t))
         return (out[0] + ff[0], out[1] + ff[1], out[2] + ff[2])
 
     def _boost(self, thr: float) -> float:
@@ -1868,13 +1847,6 @@ def _q_from_euler(roll: float, pitch: float, yaw: float) -> Q:
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
-def _qmul(a: Q, b: Q) -> Q:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
 def _qconj(a: Q) -> Q:
     return (a[0], -a[1], -a[2], -a[3])
 
@@ -1895,7 +1867,7 @@ def _q_ned_frd(q_enu_flu: Q) -> Q:
     s = math.sqrt(0.5)
     q_ne = (0.0, s, s, 0.0)  # ENU -> NED: 180° about (1, 1, 0)/√2
     q_fl = (0.0, 1.0, 0.0, 0.0)  # FRD -> FLU: 180° about x
-    return _qmul(_qmul(q_ne, q_enu_flu), q_fl)
+    return geo.qmul(geo.qmul(q_ne, q_enu_flu), q_fl)
 
 
 def _param_name(raw: Any) -> str:
