@@ -51,15 +51,6 @@ def sigma_integral(s: float, k: float, c: float) -> float:
     return k * c * s * s / (math.sqrt(c * c + s * s) + c)
 
 
-def sigma_all(s: float, k: float, c: float) -> tuple[float, float, float]:
-    """(sigma, sigma', sigma'') in one pass (one sqrt)."""
-    q = c * c + s * s
-    rq = math.sqrt(q)
-    kc3 = k * c * c * c
-    d1 = kc3 / (q * rq)
-    return (k * c * s / rq, d1, -3.0 * s * d1 / q)
-
-
 # --------------------------------------------------------------------------------------------------
 # Omega [4.2.5], C2 piecewise; each range is open on the left
 # --------------------------------------------------------------------------------------------------
@@ -68,18 +59,8 @@ def omega(v: float) -> float:
     return omega_all(v)[0]
 
 
-def omega_d(v: float) -> float:
-    """Omega'(v) >= 1."""
-    return omega_all(v)[1]
-
-
-def omega_dd(v: float) -> float:
-    """Omega''(v) (continuous: 0 on |v| <= 1, +-1 beyond |v| = 2)."""
-    return omega_all(v)[2]
-
-
 def omega_all(v: float) -> tuple[float, float, float]:
-    """(Omega, Omega', Omega'') of the spec's table."""
+    """(Omega, Omega' >= 1, Omega'') of the spec's table (Omega'' continuous: 0 on |v| <= 1, +-1 beyond |v| = 2)."""
     if v > 1.0:
         if v > 2.0:
             return ((3.0 * v * v - 3.0 * v + 7.0) / 6.0, v - 0.5, 1.0)

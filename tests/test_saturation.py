@@ -18,10 +18,7 @@ from controllers.saturation import (
     bounded_law_bound,
     omega,
     omega_all,
-    omega_d,
-    omega_dd,
     sigma,
-    sigma_all,
     sigma_d,
     sigma_dd,
     sigma_integral,
@@ -76,9 +73,7 @@ def test_sigma_derivatives_match_finite_differences(k: float, c: float) -> None:
     rng = np.random.default_rng(1)
     worst1 = worst2 = worst_int = 0.0
     for x in _points(rng, scale=6.0):
-        s0, s1, s2 = sigma_all(x, k, c)
-        assert abs(s0 - sigma(x, k, c)) <= 1e-14 and abs(s1 - sigma_d(x, k, c)) <= 1e-14
-        assert abs(s2 - sigma_dd(x, k, c)) <= 1e-14
+        s0, s1, s2 = sigma(x, k, c), sigma_d(x, k, c), sigma_dd(x, k, c)
         worst1 = max(worst1, abs(_fd(lambda y: sigma(y, k, c), x) - s1))
         worst2 = max(worst2, abs(_fd(lambda y: sigma_d(y, k, c), x) - s2))
         worst_int = max(worst_int, abs(_fd(lambda y: sigma_integral(y, k, c), x) - s0))
@@ -89,8 +84,8 @@ def test_omega_table_and_continuity() -> None:
     # the spec's values at the breakpoints: Omega(+-1) = +-1, Omega(+-2) = +-13/6, Omega'(+-2) = 3/2
     assert omega(1.0) == 1.0 and omega(-1.0) == -1.0
     assert omega(2.0) == pytest.approx(13.0 / 6.0) and omega(-2.0) == pytest.approx(-13.0 / 6.0)
-    assert omega_d(2.0) == pytest.approx(1.5) and omega_d(-2.0) == pytest.approx(1.5)
-    assert omega_dd(2.0) == pytest.approx(1.0) and omega_dd(-2.0) == pytest.approx(-1.0)
+    assert omega_all(2.0)[1] == pytest.approx(1.5) and omega_all(-2.0)[1] == pytest.approx(1.5)
+    assert omega_all(2.0)[2] == pytest.approx(1.0) and omega_all(-2.0)[2] == pytest.approx(-1.0)
     # C2: value, first and second derivative continuous across every breakpoint
     for b in (-2.0, -1.0, 1.0, 2.0):
         lo, hi = omega_all(b - 1e-12), omega_all(b + 1e-12)
@@ -99,7 +94,7 @@ def test_omega_table_and_continuity() -> None:
     # odd function, increasing, Omega' >= 1
     for v in np.linspace(-10, 10, 2001):
         assert abs(omega(-v) + omega(v)) <= 1e-12
-        assert omega_d(v) >= 1.0
+        assert omega_all(v)[1] >= 1.0
 
 
 def test_omega_derivatives_match_finite_differences() -> None:
@@ -107,17 +102,17 @@ def test_omega_derivatives_match_finite_differences() -> None:
     worst1 = worst2 = 0.0
     for x in _points(rng):
         o0, o1, o2 = omega_all(x)
-        assert (o0, o1, o2) == (omega(x), omega_d(x), omega_dd(x))
+        assert o0 == omega(x)
         # Omega'' has kinks at the breakpoints: the central difference of Omega' is O(h) there
         worst1 = max(worst1, abs(_fd(omega, x) - o1))
-        worst2 = max(worst2, abs(_fd(omega_d, x) - o2))
+        worst2 = max(worst2, abs(_fd(lambda y: omega_all(y)[1], x) - o2))
     assert worst1 < 1e-7
     assert worst2 < 1e-5
 
 
 def test_omega_m_bounds_v_over_omega_prime() -> None:
     v = np.linspace(-50, 50, 200_001)
-    ratio = max(abs(x) / omega_d(float(x)) for x in v[::7])
+    ratio = max(abs(x) / omega_all(float(x))[1] for x in v[::7])
     assert ratio <= OMEGA_M
     assert ratio == pytest.approx((1 + math.sqrt(3)) / 2, abs=1e-4)
 
@@ -135,7 +130,7 @@ def test_bounded_law_partials_match_finite_differences(law: Law) -> None:
         fd_v = (law(p, v + H, KB, K, C)[0] - law(p, v - H, KB, K, C)[0]) / (2 * H)
         fd_Vv = (law(p, v + H, KB, K, C)[4] - law(p, v - H, KB, K, C)[4]) / (2 * H)
         # dV_b/dp = kb sigma + (Omega + sigma) sigma' [4.2.14]
-        s0, s1, _ = sigma_all(p, K, C)
+        s0, s1 = sigma(p, K, C), sigma_d(p, K, C)
         fd_Vp = (law(p + H, v, KB, K, C)[4] - law(p - H, v, KB, K, C)[4]) / (2 * H)
         dVp = KB * s0 + (omega(v) + s0) * s1
         scale = 1.0 + abs(v)
@@ -152,7 +147,7 @@ def test_bounded_law_reduces_to_the_formula() -> None:
     for _ in range(2000):
         p, v = rng.uniform(-5, 5, 2)
         s, s1 = sigma(p, K, C), sigma_d(p, K, C)
-        om, om1 = omega(v), omega_d(v)
+        om, om1, _ = omega_all(v)
         r = 1.0 if abs(v) <= 1.0 else (v + s) / (om + s)
         u_ref = -KB * r * s / om1 - s1 * v / om1 - sigma(om + s, K, C)
         assert abs(bounded_law(p, v, KB, K, C)[0] - u_ref) <= 1e-12 * (1.0 + abs(u_ref))
@@ -171,7 +166,7 @@ def test_lyapunov_decreases_along_the_double_integrator(law: Law) -> None:
             Vm = law(p_ - h * v_, v_ - h * u, KB, K, C)[4]
             vdot_fd = (Vp - Vm) / (2 * h)
             s = omega(v_) + sigma(p_, K, C)
-            vdot = -KB * sigma(p_, K, C) ** 2 - s * sigma(s, K, C) * omega_d(v_)
+            vdot = -KB * sigma(p_, K, C) ** 2 - s * sigma(s, K, C) * omega_all(v_)[1]
             assert vdot <= 0.0
             assert vdot_fd <= 1e-6 * (1.0 + abs(v_)) ** 3
             assert abs(vdot_fd - vdot) <= 1e-5 * (1.0 + abs(v_)) ** 3
