@@ -321,7 +321,6 @@ class MavlinkLink:
         self._param_types: dict[str, int] = {}
         self._ack_waiters: dict[int, list[asyncio.Future[tuple[int, int]]]] = {}
         self._param_event = asyncio.Event()
-        self._preflight: PreflightReport | None = None
         acro = cfg.acro if cfg.acro is not None else AcroRates()
         # its encode compiled where numba is installed (numba loaded only where a link is built, docs/runtime.md)
         self._rc = RcOverrideBackend(cfg, acro, cfg.thrust.hover_throttle)
@@ -970,7 +969,6 @@ class MavlinkLink:
         return report
 
     def _apply_report(self, report: PreflightReport) -> None:
-        self._preflight = report
         cfg = self.cfg
         update: dict[str, Any] = {"roll_pwm": report.roll_pwm, "pitch_pwm": report.pitch_pwm,
                                   "yaw_pwm": report.yaw_pwm, "throttle_pwm": report.throttle_pwm}
@@ -979,9 +977,6 @@ class MavlinkLink:
         cfg = cfg.model_copy(update=update)
         self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
-
-    def preflight_report(self) -> PreflightReport | None:
-        return self._preflight
 
 
 def _reply(result: int, texts: str) -> CommandReply:

@@ -685,10 +685,6 @@ class ArduCopterSim:
         self._changed_flag = False  # the ``_changed`` setter with False (it leaves _dirty alone)
         return c
 
-    def has_output(self) -> bool:
-        """True if packets are waiting for ``drain``."""
-        return bool(self._out.packets)
-
     def drain(self) -> list[bytes]:
         """Packets to send (in order) since the last call."""
         out, self._out.packets = self._out.packets, []

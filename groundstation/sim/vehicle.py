@@ -647,7 +647,7 @@ class SimVehicle:
         self._dests = tuple(dict.fromkeys((*self._peers, *self._gcs_targets)))
 
     def _flush(self) -> None:
-        if not self.autopilot._out.packets:  # noqa: SLF001 - has_output() without the call (3 per lockstep frame)
+        if not self.autopilot._out.packets:  # noqa: SLF001 - checked without a call (3 per lockstep frame)
             return
         pkts = self.autopilot.drain()
         dests = self._dests
