@@ -156,7 +156,6 @@ class GatedLink:
         self._pred: Predicate | None = None
         self._waiter: asyncio.Future[Snapshot] | None = None
         self._held_t_s: float | None = None
-        self.acks_sent = 0
         # set by the rig that gates its start-up (``LockstepRig._gate_preflight``): the link's preflight waits for it,
         # so its parameter traffic and its result (the supervisor's ``ready``) fall at the gate's frame; None: no wait
         self.preflight_go: asyncio.Event | None = None
@@ -264,7 +263,6 @@ class GatedLink:
         self._send(t_mocap_s)
 
     def _send(self, t_mocap_s: float) -> None:
-        self.acks_sent += 1
         self.inner.lockstep_ack(t_mocap_s)
 
     def arm_gate(self, pred: Predicate) -> asyncio.Future[Snapshot]:

@@ -765,9 +765,6 @@ class MavlinkLink:
         hb0 = self._first_hb_t_s
         return False if hb0 > -math.inf and self._clock.now_s() - hb0 < _PREARM_WAIT_S else None
 
-    def statustexts(self) -> tuple[StatusText, ...]:
-        return tuple(self._statustext)
-
     @property
     def messages_received(self) -> int:
         return self._received

@@ -522,11 +522,8 @@ class _Stream:
 
 @dataclass(slots=True)
 class AutopilotCounters:
-    messages_in: int = 0
     ignored: int = 0  # wrong target, not from the GCS, unsupported
-    rc_overrides: int = 0
     commands: int = 0
-    param_sets_refused: int = 0
 
 
 class _Outbox:
@@ -696,7 +693,6 @@ class ArduCopterSim:
 
     def handle(self, msg: Any) -> None:
         """One decoded MAVLink message, applied at the current simulated time."""
-        self.counters.messages_in += 1
         handler = self._handlers.get(msg.get_type())
         if handler is None:
             self.counters.ignored += 1
@@ -1085,7 +1081,6 @@ class ArduCopterSim:
 
     def handle_timesync(self, src_system: int, tc1: int, ts1: int) -> None:
         """``handle`` of a TIMESYNC given its fields (for a decoder that builds no message object)."""
-        self.counters.messages_in += 1
         if self._gcs_timesync_is_ack and src_system == self.params.view.gcs_sysid:
             return  # _timesync's first case, checked here: the lockstep ack of every frame
         self._timesync(src_system, tc1, ts1)
@@ -1103,14 +1098,11 @@ class ArduCopterSim:
     def _on_rc_override(self, msg: Any) -> None:
         self.handle_rc_override(msg.get_srcSystem(), msg.target_system,
                                 (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
-                                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw), True)
+                                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw))
 
-    def handle_rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...],
-                           counted: bool = False) -> None:
+    def handle_rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...]) -> None:
         """``handle`` of an RC_CHANNELS_OVERRIDE given its fields (``vals``: chan1_raw..chan8_raw, us), for a decoder
-        that builds no message object; ``counted``: ``handle`` already counted the message (``_on_rc_override``)."""
-        if not counted:
-            self.counters.messages_in += 1
+        that builds no message object."""
         pv = self.params.view
         if src_system != pv.gcs_sysid or target_system not in (0, pv.sysid):
             self.counters.ignored += 1  # ArduPilot: only accept control from our GCS
@@ -1118,7 +1110,6 @@ class ArduCopterSim:
         if pv.rc_override_time_s == 0.0:
             self.counters.ignored += 1  # overrides disabled
             return
-        self.counters.rc_overrides += 1
         was_live = self._rc_live
         rc, changed = self._rc, False
         sp = self._servo_pwm
@@ -1342,7 +1333,6 @@ class ArduCopterSim:
         try:
             self.params.set(name, float(msg.param_value))
         except ParamError as exc:
-            self.counters.param_sets_refused += 1
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, f"Param: {exc}")
             if name in _DEF_BY_NAME:
                 self._send_param(self.params.index(name))  # current value: the GCS sees the set failed

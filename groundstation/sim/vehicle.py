@@ -631,7 +631,7 @@ class SimVehicle:
         self._fast_in += 1  # (stats' mavlink_in counts them too: _mav_in + _fast_in)
         ap = self.autopilot
         if msg_id == _RC_OVERRIDE_ID:  # chan1_raw..chan8_raw, target_system
-            ap.handle_rc_override(src_system, hot[10], hot[2:10])  # (counts the message in the autopilot)
+            ap.handle_rc_override(src_system, hot[10], hot[2:10])
         else:
             tc1, ts1 = hot[2], hot[3]
             ap.handle_timesync(src_system, tc1, ts1)
