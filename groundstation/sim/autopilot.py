@@ -47,6 +47,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from controllers import geometry as geo
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from controllers.jit import Kernel, jit_enabled, jitable
+from groundstation.sim.disturbances import inverse_thrust_curve
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
 from groundstation.sim.rate_loop import sqrt_controller  # AP_Math's, one copy for the sim
@@ -1041,9 +1042,7 @@ class ArduCopterSim:
         e = self.params.get("MOT_THST_EXPO")
         out = []
         for f in st.motor_thrust_N:
-            th = _clamp(f / self._motor_max_thrust_N, 0.0, 1.0)
-            # invert ArduPilot's thrust curve thrust = (1 - e) a + e a^2 to the actuator a
-            a = th if abs(e) < 1e-6 else (-(1 - e) + math.sqrt((1 - e) ** 2 + 4 * e * th)) / (2 * e)
+            a = inverse_thrust_curve(_clamp(f / self._motor_max_thrust_N, 0.0, 1.0), e)  # ArduPilot's thrust curve
             out.append(int(round(pmin + (pmax - pmin) * _clamp(a, 0.0, 1.0))))
         return out
 
