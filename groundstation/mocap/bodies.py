@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+
 from groundstation.messages import MocapFrame, MocapPose
 from groundstation.mocap.config import MocapConfig
 from groundstation.mocap.convert import NAN3, NAN4
+
+log = logging.getLogger(__name__)
+
+
+def deliver(frame: MocapFrame, on_frame: Callable[[MocapFrame], None] | None) -> MocapFrame:
+    """Hand ``frame`` to the consumer (if any) and return it. The consumer's exception is logged, never raised: its
+    bug must not kill the receiver."""
+    if on_frame is not None:
+        try:
+            on_frame(frame)
+        except Exception:
+            log.exception("mocap on_frame callback failed")
+    return frame
 
 
 class BodyTable:

@@ -32,7 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 from groundstation.messages import MocapFrame, MocapPose, MocapStats
-from groundstation.mocap.bodies import BodyTable
+from groundstation.mocap.bodies import BodyTable, deliver
 from groundstation.mocap.checks import FrameChecker, Verdict
 from groundstation.mocap.config import MocapConfig, UpAxis
 from groundstation.mocap.convert import NAN3, NAN4, Quat, to_enu
@@ -206,10 +206,4 @@ class MotionCaptureSource:
             return None
         poses = [MocapPose(self._id_for(name), name, frame_no, t_s, t_arrival, p, q, tracked)
                  for name, tracked, p, q in bodies]
-        frame = self._bodies.assemble(frame_no, t_s, t_arrival, poses)
-        if self._on_frame is not None:
-            try:
-                self._on_frame(frame)
-            except Exception:
-                log.exception("mocap on_frame callback failed")
-        return frame
+        return deliver(self._bodies.assemble(frame_no, t_s, t_arrival, poses), self._on_frame)

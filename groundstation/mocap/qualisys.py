@@ -28,7 +28,7 @@ from typing import Any
 
 from controllers.types import Vec3
 from groundstation.messages import MocapFrame, MocapPose, MocapStats
-from groundstation.mocap.bodies import BodyTable
+from groundstation.mocap.bodies import BodyTable, deliver
 from groundstation.mocap.checks import FrameChecker, Verdict
 from groundstation.mocap.config import MocapConfig, UpAxis
 from groundstation.mocap.convert import (
@@ -233,10 +233,4 @@ class QualisysSource:
             bid = self._ids[i] if i < len(self._ids) else 1000 + i
             tracked, p, q = pose_from_qtm((pos.x, pos.y, pos.z), rot.matrix, self.cfg.up_axis)
             poses.append(MocapPose(bid, name, frame_no, t_mocap, t_arrival, p, q, tracked))
-        frame = self._bodies.assemble(frame_no, t_mocap, t_arrival, poses)
-        if self._on_frame is not None:
-            try:
-                self._on_frame(frame)
-            except Exception:
-                log.exception("mocap on_frame callback failed")
-        return frame
+        return deliver(self._bodies.assemble(frame_no, t_mocap, t_arrival, poses), self._on_frame)

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from groundstation.messages import MocapFrame, MocapPose, MocapStats
-from groundstation.mocap.bodies import BodyTable
+from groundstation.mocap.bodies import BodyTable, deliver
 from groundstation.mocap.checks import FrameChecker, Verdict
 from groundstation.mocap.config import SOURCE_FIRST, MocapConfig, parse_source
 from groundstation.mocap.convert import NAN3, NAN4
@@ -127,10 +127,4 @@ class UdpMocapSource:
             poses.append(MocapPose(body_id=bid, name=name, frame=frame_no, t_mocap_s=t_mocap, t_arrival_s=t_arrival,
                                    p_m=b.p_m if b.tracked else NAN3, q_wxyz=b.q_wxyz if b.tracked else NAN4,
                                    tracked=b.tracked))
-        frame = self._bodies.assemble(frame_no, t_mocap, t_arrival, poses)
-        if self._on_frame is not None:
-            try:
-                self._on_frame(frame)
-            except Exception:  # the consumer's bug must not kill the receiver
-                log.exception("mocap on_frame callback failed")
-        return frame
+        return deliver(self._bodies.assemble(frame_no, t_mocap, t_arrival, poses), self._on_frame)
