@@ -39,7 +39,6 @@ gusts, battery sag, thrust-model mismatch) when asked for.
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
@@ -61,6 +60,7 @@ from groundstation.link.mavlink import MavlinkLink
 from groundstation.loop import ControlLoop, LockstepClock
 from groundstation.messages import MocapFrame, MocapStats
 from groundstation.mocap.factory import make_mocap_source
+from groundstation.netutil import free_port
 from groundstation.recorder import Recorder, connect_traffic
 from groundstation.settings import Settings, load_settings
 from groundstation.sim.config import (
@@ -95,13 +95,6 @@ class SimulatorFailed(RuntimeError):
 class RigStepFailed(RuntimeError):
     """An operator step of the rig (``until_ready``, ``arm``, ``take_off``) was refused or did not happen in time;
     the message says which and shows the supervisor's (or the command's) view."""
-
-
-def free_udp_port() -> int:
-    """A free UDP port on loopback (bound and released; the caller binds it again at once)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def deep_merge(base: dict[str, Any], extra: dict[str, Any] | None) -> dict[str, Any]:
@@ -303,7 +296,7 @@ class LockstepRig:
     async def __aenter__(self) -> LockstepRig:
         self._wall0 = time.monotonic()
         cfg = self._effective_config()
-        mocap_port = free_udp_port()  # the ground station's mocap receiver
+        mocap_port = free_port()  # the ground station's mocap receiver
         self.vehicle = SimVehicle(
             SimVehicleConfig(mavlink_bind=("127.0.0.1", 0), lockstep=True, seed=cfg.seed,
                              mocap=replace(cfg.mocap, target=self._mocap_target(mocap_port)),

@@ -25,7 +25,7 @@ import pytest
 from controllers.trajectory import HoldSpec, ThesisSequenceSpec
 from groundstation import commands_api as ca
 from groundstation.app import Runtime, build_runtime
-from groundstation.lockstep_harness import free_udp_port
+from groundstation.netutil import free_port as free_udp_port
 from groundstation.settings import Settings, load_settings
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.mocap_stream import MocapStreamConfig
@@ -38,7 +38,7 @@ WALL_LIMIT_S = 300.0  # per test: the flights take ~5-40 s of wall time, far mor
 S = SupervisorState
 
 
-_free_port = free_udp_port  # the shared lockstep harness's (groundstation/lockstep_harness.py)
+_free_port = free_udp_port  # groundstation/netutil.py
 
 
 def _physics() -> PhysicsConfig:

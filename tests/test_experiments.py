@@ -230,7 +230,7 @@ def test_healthcheck_command_against_a_running_server(tmp_path: Path) -> None:
 
     from groundstation.api import create_app
     from groundstation.app import build_runtime
-    from groundstation.lockstep_harness import free_udp_port
+    from groundstation.netutil import free_port as free_udp_port
     from groundstation.settings import load_settings
 
     port = _free_tcp_port()

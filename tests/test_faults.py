@@ -371,7 +371,7 @@ class RealTimeFlight:
         import sys
 
         from groundstation.faults.proxy import MocapFaultProxy
-        from groundstation.lockstep_harness import free_udp_port
+        from groundstation.netutil import free_port as free_udp_port
         from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
         base = PhysicsConfig(arm_kind=ArmKind.NONE)

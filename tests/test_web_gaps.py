@@ -131,7 +131,7 @@ def test_connection_panel_reconnect_and_state_text(tmp_path: Path) -> None:
 def test_connection_panel_switches_the_mocap_source_against_a_real_loop(tmp_path: Path) -> None:
     """The dashboard's mocap switch goes through the loop: a bad kind is refused with the field named and the
     source unchanged; a good one (a free UDP port, the address stripped) is taken."""
-    from groundstation.lockstep_harness import free_udp_port
+    from groundstation.netutil import free_port as free_udp_port
 
     s = settings(str(tmp_path))
     with RuntimeThread(lambda: build_runtime(s, link=FakeLink(), mocap=FakeMocap())) as rth:

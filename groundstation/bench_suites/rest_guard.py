@@ -75,12 +75,12 @@ def bench_oversize(quick: bool) -> dict[str, float]:
 
     from groundstation.api import create_app
     from groundstation.app import build_runtime
-    from groundstation.lockstep_harness import free_udp_port
+    from groundstation.netutil import free_port
     from groundstation.settings import load_settings
 
     data = tempfile.mkdtemp(prefix="gs-bench-guard-")
-    settings = load_settings(None, {"data_dir": data, "link": {"url": f"udpout:127.0.0.1:{free_udp_port()}"},
-                                    "mocap": {"kind": "udp", "address": f"127.0.0.1:{free_udp_port()}"}})
+    settings = load_settings(None, {"data_dir": data, "link": {"url": f"udpout:127.0.0.1:{free_port()}"},
+                                    "mocap": {"kind": "udp", "address": f"127.0.0.1:{free_port()}"}})
     server = uvicorn.Server(uvicorn.Config(create_app(lambda: build_runtime(settings)), host="127.0.0.1", port=0,
                                            log_level="error"))
     th = threading.Thread(target=lambda: asyncio.run(server.serve()), name="bench-guard-uvicorn", daemon=True)

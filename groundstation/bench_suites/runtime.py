@@ -50,6 +50,7 @@ import time
 from array import array
 from typing import Any
 
+from groundstation.netutil import free_port
 from groundstation.procstat import StealMeter
 
 N_CLIENTS = 10
@@ -67,12 +68,6 @@ def _set_event(ev: Any, proc: Any) -> None:
     t.join(2.0)
 
 
-def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _pct(vals: list[float], q: float) -> float:
     v = sorted(vals)
     return v[min(len(v) - 1, int(q * len(v)))] if v else math.nan
@@ -87,14 +82,14 @@ class _Session:
         from groundstation.commands.demo import run_fake_vehicle
         from groundstation.settings import load_settings
 
-        mport, vport = _free_port(), _free_port()
+        mport, vport = free_port(), free_port()
         ctx = multiprocessing.get_context("spawn")
         self._stop = ctx.Event()
         self.sim = ctx.Process(target=run_fake_vehicle, args=(vport, mport, mocap_hz, 0, "none", self._stop),
                                daemon=True)
         self.sim.start()
         pwm = {"min_us": 1000, "max_us": 2000}
-        self.api_port = _free_port(socket.SOCK_STREAM)
+        self.api_port = free_port(socket.SOCK_STREAM)
         self.settings = load_settings(None, {
             "link": {"url": f"udpout:127.0.0.1:{vport}", "fix_params": True, "roll_pwm": pwm,
                      "pitch_pwm": pwm, "yaw_pwm": pwm, "throttle_pwm": pwm},

@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from groundstation.netutil import free_port
+
 N_REST_CLIENTS = 10
 
 
@@ -34,18 +36,12 @@ def _pct(vals: list[float], q: float) -> float:
     return v[min(len(v) - 1, int(q * len(v)))] if v else math.nan
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _settings(rate_hz: float, data_dir: str, api_port: int = 0) -> Any:
     from groundstation.settings import load_settings
 
     return load_settings(None, {
-        "link": {"url": f"udpout:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"},
-        "mocap": {"kind": "udp", "address": f"127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"},
+        "link": {"url": f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"},
+        "mocap": {"kind": "udp", "address": f"127.0.0.1:{free_port(socket.SOCK_DGRAM)}"},
         "loop": {"rate_hz": rate_hz},
         "api": {"port": api_port},
         "data_dir": data_dir,
@@ -116,7 +112,7 @@ async def _rest(seconds: float) -> tuple[list[float], float]:
     from groundstation.app import build_runtime
 
     with tempfile.TemporaryDirectory() as tmp:
-        port = _free_port(socket.SOCK_STREAM)
+        port = free_port(socket.SOCK_STREAM)
         app = create_app(lambda: build_runtime(_settings(35.0, tmp, port)), start_dashboard=False)
         server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
         serve = asyncio.create_task(server.serve())

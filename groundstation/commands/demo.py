@@ -10,18 +10,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import socket
 import sys
 import time
 from typing import Any
 
+from groundstation.netutil import free_port
 from groundstation.settings import Settings, add_settings_arguments, overrides_to_dict, settings_from_args
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _vehicle_fitting(settings: Settings) -> str:
@@ -161,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     step = StartupSteps(startup_t0())
-    mav_port, mocap_port = free_udp_port(), free_udp_port()
+    mav_port, mocap_port = free_port(), free_port()
     extra: dict[str, Any] = {"link": {"url": f"udpout:127.0.0.1:{mav_port}"},
                              "mocap": {"kind": "udp", "address": f"127.0.0.1:{mocap_port}"},
                              "loop": {"lockstep": False}}

@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from groundstation.netutil import free_port
 from groundstation.procstat import StealMeter
 from groundstation.recording_reader import read_recording
 
@@ -156,20 +157,14 @@ def period_stats(*recordings: list[float], rate_hz: float = RATE_HZ) -> PeriodSt
                        sum(1 for p in periods if p > 1.5 * nominal))
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class GroundStationProcess:
     """``groundstation demo`` in a child process on free ports (REST + dashboard), data in ``data_dir``."""
 
     def __init__(self, data_dir: Path, dashboard: bool = True, realtime_priority: int | None = None,
                  loop_process: bool = True, loop_cpus: tuple[int, ...] = (), cpu_latency_us: int | None = -1,
                  unprivileged: bool = False, settings: tuple[str, ...] = ()) -> None:
-        self.port = _free_tcp_port()
-        self.dash_port = _free_tcp_port()
+        self.port = free_port(socket.SOCK_STREAM)
+        self.dash_port = free_port(socket.SOCK_STREAM)
         self.data_dir = data_dir
         cmd = [sys.executable, "-m", "groundstation.cli", "demo", "--port", str(self.port),
                "--set", f"api.dashboard_port={self.dash_port}", "--set", f"data_dir={json.dumps(str(data_dir))}",
