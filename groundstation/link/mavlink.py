@@ -321,7 +321,6 @@ class MavlinkLink:
         self._param_types: dict[str, int] = {}
         self._ack_waiters: dict[int, list[asyncio.Future[tuple[int, int]]]] = {}
         self._param_event = asyncio.Event()
-        self._preflight: PreflightReport | None = None
         acro = cfg.acro if cfg.acro is not None else AcroRates()
         # its encode compiled where numba is installed (numba loaded only where a link is built, docs/runtime.md)
         self._rc = RcOverrideBackend(cfg, acro, cfg.thrust.hover_throttle)
@@ -766,9 +765,6 @@ class MavlinkLink:
         hb0 = self._first_hb_t_s
         return False if hb0 > -math.inf and self._clock.now_s() - hb0 < _PREARM_WAIT_S else None
 
-    def statustexts(self) -> tuple[StatusText, ...]:
-        return tuple(self._statustext)
-
     @property
     def messages_received(self) -> int:
         return self._received
@@ -970,7 +966,6 @@ class MavlinkLink:
         return report
 
     def _apply_report(self, report: PreflightReport) -> None:
-        self._preflight = report
         cfg = self.cfg
         update: dict[str, Any] = {"roll_pwm": report.roll_pwm, "pitch_pwm": report.pitch_pwm,
                                   "yaw_pwm": report.yaw_pwm, "throttle_pwm": report.throttle_pwm}
@@ -979,9 +974,6 @@ class MavlinkLink:
         cfg = cfg.model_copy(update=update)
         self._rc = RcOverrideBackend(cfg, report.acro, report.hover_throttle, report.throttle_mid)
         self._att = AttitudeTargetBackend(cfg, report.hover_throttle)
-
-    def preflight_report(self) -> PreflightReport | None:
-        return self._preflight
 
 
 def _reply(result: int, texts: str) -> CommandReply:

@@ -44,8 +44,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from controllers import geometry as geo
 from controllers._fastinit import fast_init  # a dataclass utility (no controller math)
 from controllers.jit import Kernel, jit_enabled, jitable
+from groundstation.sim.disturbances import inverse_thrust_curve
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.mavlink_fast import MavFramer
 from groundstation.sim.rate_loop import sqrt_controller  # AP_Math's, one copy for the sim
@@ -483,25 +485,7 @@ def euler_ned_from_q_enu_flu(q_wxyz: tuple[float, float, float, float]) -> tuple
 
     R_ned_frd = T R_enu_flu D with T = ENU->NED, D = FLU->FRD (docs/conventions.md); ZYX Euler [C.0.5-7].
     """
-    w, x, y, z = q_wxyz
-    r11 = 1 - 2 * (y * y + z * z)
-    r21 = 2 * (x * y + w * z)
-    r31 = 2 * (x * z - w * y)
-    r32 = 2 * (y * z + w * x)
-    r33 = 1 - 2 * (x * x + y * y)
-    # T R: rows (r2, r1, -r3); (T R) D: columns x (1, -1, -1)
-    n11, n21, n31, n32, n33 = r21, r11, -r31, r32, r33
-    roll = math.atan2(n32, n33)
-    pitch = math.asin(_clamp(-n31, -1.0, 1.0))
-    yaw = math.atan2(n21, n11)
-    return roll, pitch, yaw
-
-
-def euler_rate_to_body_rate(roll: float, pitch: float, er: tuple[float, float, float]) -> tuple[float, float, float]:
-    """``AC_AttitudeControl::euler_rate_to_ang_vel`` (ZYX Euler rates -> FRD body rates)."""
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    sr, cr = math.sin(roll), math.cos(roll)
-    return (er[0] - sp * er[2], cr * er[1] + sr * cp * er[2], -sr * er[1] + cp * cr * er[2])
+    return geo.euler_zyx_from_R(geo.R_ned_frd_from_R_enu_flu(geo.R_from_unit_quat_wxyz(q_wxyz)))
 
 
 def _memo_decode(memo: dict[int, float], pwm_us: int, decode: Any, cal: Any) -> float:
@@ -510,10 +494,6 @@ def _memo_decode(memo: dict[int, float], pwm_us: int, decode: Any, cal: Any) -> 
     if v is None:
         v = memo[pwm_us] = 0.0 if pwm_us == 0 else decode(pwm_us, cal)
     return v
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -551,11 +531,8 @@ class _Stream:
 
 @dataclass(slots=True)
 class AutopilotCounters:
-    messages_in: int = 0
     ignored: int = 0  # wrong target, not from the GCS, unsupported
-    rc_overrides: int = 0
     commands: int = 0
-    param_sets_refused: int = 0
 
 
 class _Outbox:
@@ -719,10 +696,6 @@ class ArduCopterSim:
         self._changed_flag = False  # the ``_changed`` setter with False (it leaves _dirty alone)
         return c
 
-    def has_output(self) -> bool:
-        """True if packets are waiting for ``drain``."""
-        return bool(self._out.packets)
-
     def drain(self) -> list[bytes]:
         """Packets to send (in order) since the last call."""
         out, self._out.packets = self._out.packets, []
@@ -734,7 +707,6 @@ class ArduCopterSim:
 
     def handle(self, msg: Any) -> None:
         """One decoded MAVLink message, applied at the current simulated time."""
-        self.counters.messages_in += 1
         handler = self._handlers.get(msg.get_type())
         if handler is None:
             self.counters.ignored += 1
@@ -1087,9 +1059,7 @@ class ArduCopterSim:
         e = self.params.get("MOT_THST_EXPO")
         out = []
         for f in st.motor_thrust_N:
-            th = _clamp(f / self._motor_max_thrust_N, 0.0, 1.0)
-            # invert ArduPilot's thrust curve thrust = (1 - e) a + e a^2 to the actuator a
-            a = th if abs(e) < 1e-6 else (-(1 - e) + math.sqrt((1 - e) ** 2 + 4 * e * th)) / (2 * e)
+            a = inverse_thrust_curve(_clamp(f / self._motor_max_thrust_N, 0.0, 1.0), e)  # ArduPilot's thrust curve
             out.append(int(round(pmin + (pmax - pmin) * _clamp(a, 0.0, 1.0))))
         return out
 
@@ -1127,7 +1097,6 @@ class ArduCopterSim:
 
     def handle_timesync(self, src_system: int, tc1: int, ts1: int) -> None:
         """``handle`` of a TIMESYNC given its fields (for a decoder that builds no message object)."""
-        self.counters.messages_in += 1
         if self._gcs_timesync_is_ack and src_system == self.params.view.gcs_sysid:
             return  # _timesync's first case, checked here: the lockstep ack of every frame
         self._timesync(src_system, tc1, ts1)
@@ -1145,14 +1114,11 @@ class ArduCopterSim:
     def _on_rc_override(self, msg: Any) -> None:
         self.handle_rc_override(msg.get_srcSystem(), msg.target_system,
                                 (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw,
-                                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw), True)
+                                 msg.chan5_raw, msg.chan6_raw, msg.chan7_raw, msg.chan8_raw))
 
-    def handle_rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...],
-                           counted: bool = False) -> None:
+    def handle_rc_override(self, src_system: int, target_system: int, vals: tuple[int, ...]) -> None:
         """``handle`` of an RC_CHANNELS_OVERRIDE given its fields (``vals``: chan1_raw..chan8_raw, us), for a decoder
-        that builds no message object; ``counted``: ``handle`` already counted the message (``_on_rc_override``)."""
-        if not counted:
-            self.counters.messages_in += 1
+        that builds no message object."""
         pv = self.params.view
         if src_system != pv.gcs_sysid or target_system not in (0, pv.sysid):
             self.counters.ignored += 1  # ArduPilot: only accept control from our GCS
@@ -1160,7 +1126,6 @@ class ArduCopterSim:
         if pv.rc_override_time_s == 0.0:
             self.counters.ignored += 1  # overrides disabled
             return
-        self.counters.rc_overrides += 1
         was_live = self._rc_live
         rc, changed = self._rc, False
         sp = self._servo_pwm
@@ -1384,7 +1349,6 @@ class ArduCopterSim:
         try:
             self.params.set(name, float(msg.param_value))
         except ParamError as exc:
-            self.counters.param_sets_refused += 1
             self.statustext(mavlink2.MAV_SEVERITY_WARNING, f"Param: {exc}")
             if name in _DEF_BY_NAME:
                 self._send_param(self.params.index(name))  # current value: the GCS sees the set failed
@@ -1726,7 +1690,7 @@ class ArduCopterSim:
                         lv[i] += sqrt_controller(amax - ang, p_lim, acc, 0.0)
                     elif ang < -amax:
                         lv[i] += sqrt_controller(-amax - ang, p_lim, acc, 0.0)
-            bf = euler_rate_to_body_rate(self._euler[0], self._euler[1], (lv[0], lv[1], lv[2]))
+            bf = geo.body_rates_from_euler_rates(self._euler, (lv[0], lv[1], lv[2]))
             if pv.acro_trainer == 2:
                 req = [req[i] + bf[i] for i in range(3)]
             else:
@@ -1775,15 +1739,15 @@ class ArduCopterSim:
         """Attitude controller: sqrt_controller on the body-frame attitude error + yaw-rate feedforward."""
         pv = self.params.view
         c = self._c
-        c.yaw_tgt = _wrap_pi(c.yaw_tgt + yaw_rate_t * dt)
+        c.yaw_tgt = geo.wrap_pi(c.yaw_tgt + yaw_rate_t * dt)
         q_t = q_target if q_target is not None else _q_from_euler(roll_t, pitch_t, c.yaw_tgt)
         q = _q_from_euler(*self._euler)
-        e = _rotvec(_qmul(_qconj(q), q_t))  # body-frame (FRD) error rotation
+        e = _rotvec(geo.qmul(_qconj(q), q_t))  # body-frame (FRD) error rotation
         out = []
         for i in range(3):
             acc = math.radians(pv.accel_max_rpy_cdss[i] / 100.0)
             out.append(sqrt_controller(e[i], pv.ang_p_rpy[i], acc, 0.0))
-        ff = euler_rate_to_body_rate(self._euler[0], self._euler[1], (0.0, 0.0, yaw_rate_t))
+        ff = geo.body_rates_from_euler_rates(self._euler, (0.0, 0.0, yaw_rate_t))
         return (out[0] + ff[0], out[1] + ff[1], out[2] + ff[2])
 
     def _boost(self, thr: float) -> float:
@@ -1920,13 +1884,6 @@ def _q_from_euler(roll: float, pitch: float, yaw: float) -> Q:
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
-def _qmul(a: Q, b: Q) -> Q:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
 def _qconj(a: Q) -> Q:
     return (a[0], -a[1], -a[2], -a[3])
 
@@ -1947,7 +1904,7 @@ def _q_ned_frd(q_enu_flu: Q) -> Q:
     s = math.sqrt(0.5)
     q_ne = (0.0, s, s, 0.0)  # ENU -> NED: 180° about (1, 1, 0)/√2
     q_fl = (0.0, 1.0, 0.0, 0.0)  # FRD -> FLU: 180° about x
-    return _qmul(_qmul(q_ne, q_enu_flu), q_fl)
+    return geo.qmul(geo.qmul(q_ne, q_enu_flu), q_fl)
 
 
 def _param_name(raw: Any) -> str:

@@ -631,7 +631,7 @@ class SimVehicle:
         self._fast_in += 1  # (stats' mavlink_in counts them too: _mav_in + _fast_in)
         ap = self.autopilot
         if msg_id == _RC_OVERRIDE_ID:  # chan1_raw..chan8_raw, target_system
-            ap.handle_rc_override(src_system, hot[10], hot[2:10])  # (counts the message in the autopilot)
+            ap.handle_rc_override(src_system, hot[10], hot[2:10])
         else:
             tc1, ts1 = hot[2], hot[3]
             ap.handle_timesync(src_system, tc1, ts1)
@@ -647,7 +647,7 @@ class SimVehicle:
         self._dests = tuple(dict.fromkeys((*self._peers, *self._gcs_targets)))
 
     def _flush(self) -> None:
-        if not self.autopilot._out.packets:  # noqa: SLF001 - has_output() without the call (3 per lockstep frame)
+        if not self.autopilot._out.packets:  # noqa: SLF001 - checked without a call (3 per lockstep frame)
             return
         pkts = self.autopilot.drain()
         dests = self._dests
