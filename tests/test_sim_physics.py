@@ -21,7 +21,13 @@ from groundstation.sim.config import (
     PhysicsConfig,
     RateLoopConfig,
 )
-from groundstation.sim.disturbances import Battery, compensation_ratio, hover_weight_N, lift_scale
+from groundstation.sim.disturbances import (
+    Battery,
+    compensation_ratio,
+    hover_weight_N,
+    learned_hover_demand,
+    lift_scale,
+)
 from groundstation.sim.interface import FlightInputs, PhysicsState, ServoInputs
 from groundstation.sim.physics import (
     LOAD_BODY_ID0,
@@ -33,6 +39,7 @@ from groundstation.sim.physics import (
     set_mujoco_stage_timers,
 )
 from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
+from groundstation.sim.vehicle import boot_params
 
 NO_SERVO = ServoInputs()
 ACRO_RP_RATE = math.radians(360.0)  # ArduCopter default, deg/s -> rad/s
@@ -548,6 +555,30 @@ def test_bar_configuration_hovers_with_the_carried_mass() -> None:
     bar = next(b for b in ph.mocap_bodies() if b.name == "bar")
     assert bar.p_enu_m[2] == pytest.approx(s.p_enu_m[2] - 0.36, abs=0.01)
     assert abs(_hover_thr(cfg) - cfg.ideal_hover_throttle()) > 0.05  # the bar's 0.35 kg needs more throttle
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_boot_hover_throttle_is_what_the_true_rotors_hover_at(seed: int) -> None:
+    """The booted MOT_THST_HOVER (what MOT_HOVER_LEARN converges to) is the demand the *true* rotors hover at:
+    the thrust mismatch's curve, scale and seeded per-rotor spread included, with the battery's sag and the
+    voltage compensation (the lab's disturbances without wind or ground effect, 2 m up). The old value was
+    ArduCopter's model of the rotors (0.4142 with the arm, the true hover 0.4064 at seed 3): 1.9 % too much thrust,
+    the station's take-off ran 15 cm ahead of its reference (tests/test_tasks_flights.py)."""
+    lab = DisturbanceConfig.lab()
+    dist = DisturbanceConfig(battery=lab.battery, thrust_mismatch=lab.thrust_mismatch)
+    cfg = _cfg(initial_height_m=2.0, disturbances=dist)
+    ph = QuadArmPhysics(cfg, seed=seed)
+    hover = dict(boot_params(cfg, ph.rotor_max_thrust_N))["MOT_THST_HOVER"]
+    model = dict(boot_params(cfg))["MOT_THST_HOVER"]  # the mismatch's mean scale, no seeded spread
+    assert hover == pytest.approx(model, abs=0.01)
+    assert hover < learned_hover_demand(replace(cfg, disturbances=DisturbanceConfig(battery=lab.battery)),
+                                        cfg.carried_mass_kg()) - 0.004  # the true rotors are stronger at hover
+    ph.step(hover_inputs(cfg, hover), NO_SERVO, 3000)
+    s = ph.state()
+    assert abs(s.p_enu_m[2] - 2.0) < 0.03 and abs(s.v_enu_m_s[2]) < 0.03, s  # old value: +0.65 m, +0.40 m/s (seed 3)
+    ph2 = QuadArmPhysics(cfg, seed=seed)
+    ph2.step(hover_inputs(cfg, hover * 1.02), NO_SERVO, 3000)
+    assert ph2.state().p_enu_m[2] > 2.1  # 2 % more climbs: the bound above resolves the old error
 
 
 def test_bad_inputs_raise_typed_errors_and_leave_the_state() -> None:

@@ -97,7 +97,8 @@ class FaultRig(LockstepRig):
         pc = v.physics_config if isinstance(v.physics_config, PhysicsConfig) else PhysicsConfig()
 
         def reboot(_: Any) -> None:
-            ap = ArduCopterSim((*boot_params(pc), *v.config.params), motor_max_thrust_N=pc.motors.max_thrust_N,
+            boot = boot_params(pc, getattr(v.physics, "rotor_max_thrust_N", None))
+            ap = ArduCopterSim((*boot, *v.config.params), motor_max_thrust_N=pc.motors.max_thrust_N,
                                gcs_timesync_is_ack=True)
             if v.config.signing_key is not None:  # the key survives a reboot (ArduPilot keeps it in storage)
                 sign_mavlink(ap._mav, v.config.signing_key, sim_clock_s=v.signing_clock())  # noqa: SLF001

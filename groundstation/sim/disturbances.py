@@ -9,6 +9,7 @@ Forces are returned as plain float tuples (world ENU, N; torques N m, body FLU) 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -60,18 +61,22 @@ def compensation_ratio(motors: MotorConfig, resting_v: float) -> float:
 
 
 def hover_demand(motors: MotorConfig, weight_N: float, resting_v: float | None, loaded_v: float | None,
-                 cells: int = 3) -> float:
+                 cells: int = 3, true_expo: float | None = None, total_max_thrust_N: float | None = None) -> float:
     """The steady thrust demand t (ArduCopter's normalised throttle) that holds ``weight_N`` up: the compensation
     gives the actuator a = inv_curve(t) / v (v = ``compensation_ratio`` of the resting voltage), the rotors make
-    4 T_max curve(a) ``lift_scale``(loaded V / full V); so t = curve(v inv_curve(W / (4 T_max lift_scale))).
-    ``resting_v`` / ``loaded_v`` None: the ideal full supply (``cells`` x 4.2 V, no sag)."""
+    T_total curve_true(a) ``lift_scale``(loaded V / full V); so t = curve(v inv_curve_true(W / (T_total lift_scale))).
+    ``resting_v`` / ``loaded_v`` None: the ideal full supply (``cells`` x 4.2 V, no sag). ``true_expo`` /
+    ``total_max_thrust_N``: the rotors' true curve and summed maximum thrust (``ThrustModel``; None: ArduCopter's
+    MOT_THST_EXPO and 4 ``max_thrust_N``)."""
     from groundstation.sim.rate_loop import actuator_to_thrust, thrust_to_actuator
 
     full = cells * CELL_FULL_V
     v_rest = full if resting_v is None else resting_v
     v_load = full if loaded_v is None else loaded_v
     e = motors.mot_thst_expo
-    a = thrust_to_actuator(weight_N / (4.0 * motors.max_thrust_N * lift_scale(v_load / full, e)), e)
+    e_true = e if true_expo is None else true_expo
+    t_total = 4.0 * motors.max_thrust_N if total_max_thrust_N is None else total_max_thrust_N
+    a = thrust_to_actuator(weight_N / (t_total * lift_scale(v_load / full, e)), e_true)
     return actuator_to_thrust(a * compensation_ratio(motors, v_rest), e)
 
 
@@ -81,18 +86,25 @@ def loaded_voltage_v(cfg: BatteryConfig, v_oc: float, power_W: float) -> float:
     return max(v_oc - pack_current_A(v_oc, power_W, r) * r, 0.0)
 
 
-def learned_hover_demand(cfg: PhysicsConfig, mass_kg: float) -> float:
-    """What MOT_HOVER_LEARN converges to for ``mass_kg`` on this vehicle: ``hover_demand`` on the configured battery
-    at its initial charge, loaded by the hover power of that weight (P_hover (m / m_q)^1.5, as ``Battery``), or on
-    the ideal supply when the battery model is off. The compensation takes out the open-circuit voltage; the I R
-    sag under load remains in it (ArduPilot compensates for the resting voltage)."""
-    b = cfg.disturbances.battery
+def learned_hover_demand(cfg: PhysicsConfig, mass_kg: float,
+                         rotor_max_thrust_N: Sequence[float] | None = None) -> float:
+    """What MOT_HOVER_LEARN converges to for ``mass_kg`` on this vehicle: ``hover_demand`` of its true rotors
+    (the thrust mismatch's curve ``true_expo`` and maximum thrusts: ``rotor_max_thrust_N``, the physics' seeded
+    rotors, or 4 x ``max_thrust_N`` x ``max_thrust_scale`` without them; learning converges to the demand the
+    real rotors hover at, not to ArduCopter's model of them) on the configured battery at its initial charge,
+    loaded by the hover power of that weight (P_hover (m / m_q)^1.5, as ``Battery``), or on the ideal supply
+    when the battery model is off. The compensation takes out the open-circuit voltage; the I R sag under load
+    remains in it (ArduPilot compensates for the resting voltage)."""
+    b, tm = cfg.disturbances.battery, cfg.disturbances.thrust_mismatch
+    total = (4.0 * cfg.motors.max_thrust_N * tm.max_thrust_scale if rotor_max_thrust_N is None
+             else float(sum(rotor_max_thrust_N)))
     w = mass_kg * G_M_S2
     if not b.enabled:
-        return hover_demand(cfg.motors, w, None, None, b.cells)
+        return hover_demand(cfg.motors, w, None, None, b.cells, tm.true_expo, total)
     v_oc = b.cells * cell_ocv_v(b.initial_remaining_01)
     t = w / hover_weight_N(cfg.airframe.mass_kg)
-    return hover_demand(cfg.motors, w, v_oc, loaded_voltage_v(b, v_oc, b.hover_power_W * t * math.sqrt(t)), b.cells)
+    return hover_demand(cfg.motors, w, v_oc, loaded_voltage_v(b, v_oc, b.hover_power_W * t * math.sqrt(t)), b.cells,
+                        tm.true_expo, total)
 
 
 @jitable

@@ -325,6 +325,11 @@ class QuadArmPhysics:
         return self._cfg
 
     @property
+    def rotor_max_thrust_N(self) -> tuple[float, float, float, float]:
+        """The rotors' true maximum thrusts, MOT_1..4 (the thrust mismatch's scale and seeded spread in), N."""
+        return self._thrust.max_thrust_N
+
+    @property
     def model(self) -> mujoco.MjModel:
         """The compiled MuJoCo model (read-only use: viewers, tests). Replaced by ``spawn_load``/``reset``."""
         return self._model

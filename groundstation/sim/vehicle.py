@@ -35,7 +35,7 @@ import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
@@ -162,7 +162,8 @@ class SimVehicle:
         self._ap_steps = int(round(ratio))
         self._frame_steps = 1.0 / (config.mocap.rate_hz * self._dt)
         self._latency_steps = int(round(config.mocap.latency_s / self._dt))
-        boot = boot_params(physics_config) if isinstance(physics_config, PhysicsConfig) else ()
+        boot = (boot_params(physics_config, getattr(physics, "rotor_max_thrust_N", None))
+                if isinstance(physics_config, PhysicsConfig) else ())
         max_thrust = physics_config.motors.max_thrust_N if isinstance(physics_config, PhysicsConfig) else 10.0
         self.autopilot = ArduCopterSim((*boot, *config.params), motor_max_thrust_N=max_thrust,
                                        gcs_timesync_is_ack=config.lockstep, prearm_delay_s=config.prearm_delay_s)
@@ -696,16 +697,18 @@ def sign_mavlink(mav: Any, key: bytes, link_id: int = 0, sim_clock_s: Callable[[
     mav.signing = s
 
 
-def boot_params(cfg: PhysicsConfig) -> tuple[tuple[str, float], ...]:
+def boot_params(cfg: PhysicsConfig, rotor_max_thrust_N: Sequence[float] | None = None) -> tuple[tuple[str, float], ...]:
     """The parameters a tuned ArduCopter on this airframe would have (its param file).
 
     MOT_THST_HOVER is what MOT_HOVER_LEARN converges to for the carried mass (vehicle + arm or bar,
     no load) on the configured battery (``disturbances.learned_hover_demand``: m g / (4 T_max) of T_max at the full
     pack's voltage, through ArduCopter's voltage compensation MOT_BAT_VOLT_MAX/MIN, with the pack's I R sag at the
-    hover current). SERVO6/7_MIN/MAX are the fitted arm servo's calibrated PWM range and the gripper's
+    hover current), on the true rotors: the thrust mismatch's curve and ``rotor_max_thrust_N`` (the physics'
+    seeded rotors, ``QuadArmPhysics.rotor_max_thrust_N``; None: the mismatch's mean scale), as a vehicle that
+    has flown in ALT_HOLD learned it. SERVO6/7_MIN/MAX are the fitted arm servo's calibrated PWM range and the gripper's
     open..closed travel.
     """
-    hover = min(max(learned_hover_demand(cfg, cfg.carried_mass_kg()), 0.125), 0.6875)
+    hover = min(max(learned_hover_demand(cfg, cfg.carried_mass_kg(), rotor_max_thrust_N), 0.125), 0.6875)
     rl, mo, arm = cfg.rate_loop, cfg.motors, cfg.arm
     def cd(rad: float) -> float:  # rad -> centidegrees
         return math.degrees(rad) * 100.0
