@@ -42,3 +42,26 @@ def test_abort_once_holds_then_lands_after_the_hold_time() -> None:
     assert all(o == NOTHING for o in mid)
     late = r.step(_inputs(2.5))
     assert late.land
+
+
+def test_takeoff_ends_only_when_the_reference_has_reached_the_altitude_too() -> None:
+    """takeoff_hover_land's hover holds the reference where it is: a vehicle climbing ahead of its take-off
+    reference (CoM at 0.97 m, reference still at 0.80 m) must not end the take-off, or it hovers 20 cm low (the old
+    check looked at the CoM alone: the lab's take-off held 0.80 m for 1 m, the hover RMS 89 mm)."""
+    from groundstation.tasks.flights import TakeoffHoverLand, TakeoffHoverLandParams
+
+    task = TakeoffHoverLand(TakeoffHoverLandParams(altitude_m=1.0, hover_s=5.0))
+
+    def at(t: float, com_z: float, ref_z: float | None, state: SupervisorState = SupervisorState.FLYING) -> TaskOutputs:
+        ref = None if ref_z is None else (0.0, 0.0, ref_z)
+        return task.step(TaskInputs(t, state, (0.0, 0.0, com_z), None, 0.0, False, ref, RobotModel()))
+
+    assert at(0.0, 0.15, None, SupervisorState.ARMED).takeoff_altitude_m == 1.0
+    for k in range(100):  # 2 s at 50 Hz: the CoM within 5 cm of the altitude, the reference 20 cm short
+        at(0.02 * (k + 1), 0.97, 0.80)
+        assert task.phase == "takeoff", k
+    at(2.1, 0.97, None)  # no reference: not climbed either
+    assert task.phase == "takeoff"
+    at(2.2, 0.97, 0.96)  # both there: the hover starts
+    assert task.phase == "fly"
+    assert at(2.22, 0.97, 0.96).trajectory is not None

@@ -81,7 +81,13 @@ class _FlyThenLand(Task):
         return NOTHING
 
     def _climbed(self, inp: TaskInputs) -> bool:
+        """The take-off is over when the CoM is within 5 cm of the altitude *and* so is the take-off's reference:
+        the fly phase holds the reference where it is (``HoldSpec``), so a vehicle climbing ahead of its
+        reference (more thrust than the thrust model says: ground effect, a hover throttle learned high) must
+        not end the take-off while the reference is still short of the altitude (it held 0.80 m for a 1 m
+        take-off, the vehicle at 0.96 m)."""
         return (inp.com_p_m is not None and abs(inp.com_p_m[2] - self.altitude_m) < 0.05
+                and inp.reference_p_m is not None and abs(inp.reference_p_m[2] - self.altitude_m) < 0.05
                 and self._in_phase_s() > 1.0)
 
     def _fly_fraction(self, inp: TaskInputs) -> float:
