@@ -18,9 +18,9 @@ from groundstation.snapshot import Snapshot, SupervisorState
 
 ALT_M = 1.0
 HOVER_S = 8.0
-# stated bounds; measured (seed 3): peak 0.7 cm *below* the hover height, hover RMS 20 mm; with the former 1.442 kg
-# hover mass the same take-off peaks 46 cm over it and the hover RMS is 300 mm (the thrust 20 % high until k_I
-# integrates the difference)
+# stated bounds; measured (seed 3, 2026-12-25, the fake's boot MOT_THST_HOVER on its true rotors): peak 3.0 cm over
+# the hover height, hover RMS 28.5 mm; with the former 1.442 kg hover mass the same take-off peaks 82 cm over it and
+# the hover RMS is 123 mm (the thrust 20 % high until k_I integrates the difference)
 TAKEOFF_OVERSHOOT_MAX_M = 0.05  # the CoM never climbs more than 5 cm over the hover height
 HOVER_RMS_MAX_M = 0.03  # RMS of |p - p*| while hovering (turbulence and gusts on)
 
