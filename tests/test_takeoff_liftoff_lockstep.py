@@ -23,6 +23,7 @@ import pytest
 
 from groundstation import commands_api as ca
 from groundstation.lockstep_harness import LockstepRig, lab_rig_config
+from groundstation.loop import LIFTOFF_FAST_M_S
 from groundstation.sim.config import SITL_GROUND_RELEASE_M_S
 from groundstation.sim.vehicle import boot_params
 from groundstation.snapshot import Snapshot
@@ -74,7 +75,10 @@ def _takeoff(backend: str, hover_error: float = 1.0) -> dict[str, float]:
 def test_takeoff_released_at_sitl_speed_overshoots_at_most_5_cm(backend: str) -> None:
     r = _takeoff(backend)
     print(backend, r)
-    assert r["liftoff_m_s"] > 1.0, r  # it was SITL's release that the station planned from
+    # it was SITL's release that the station planned from: a fast one (the vehicle leaves the ground at ~1.2 m/s; the
+    # station's estimate when it sees the lift-off lags: 0.84 m/s with the boot MOT_THST_HOVER on the true rotors, the
+    # thrust then ~2 % less strong than before; faster than LIFTOFF_FAST_M_S is what the take-off brakes from)
+    assert r["liftoff_m_s"] > LIFTOFF_FAST_M_S, r
     assert r["overshoot_m"] <= OVERSHOOT_MAX_M, r
     assert r["thrust_step"] < THRUST_STEP_MAX, r
 
