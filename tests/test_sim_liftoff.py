@@ -5,9 +5,9 @@ Measured on SITL (its dataflash log, a ground-station take-off in ACRO and in GU
 MOT_SPOOL_TIME (0.5 s), the throttle output then ramps up at 1/MOT_SPOOL_TIME per second; with the thrust above
 the weight the position stays pinned while an upward velocity builds (SIM_Aircraft's ground contact), and the
 vehicle leaves at ~1.2-1.25 m/s (1 mm per 1200 Hz physics step). The autopilot and the physics are driven here
-directly, pass by pass (400 Hz), as the vehicle's loop drives them. Both are opt-in (SIM_TKOFF_SPOOL 1,
-``PhysicsConfig.ground_release_m_s`` = ``SITL_GROUND_RELEASE_M_S``): the fake's other tests fly its former
-climb-at-once take-off.
+directly, pass by pass (400 Hz), as the vehicle's loop drives them. The arming delay and the spool are the fake's
+default (SIM_TKOFF_SPOOL 1: ArduCopter does them on every vehicle); the pinned contact is SITL's physics, opt-in
+(``PhysicsConfig.ground_release_m_s`` = ``SITL_GROUND_RELEASE_M_S``).
 """
 
 from __future__ import annotations
@@ -119,8 +119,12 @@ def test_an_ordinary_contact_climbs_away_slowly() -> None:
     assert off is not None and off.vz_m_s < 0.5, off
 
 
-def test_both_are_off_by_default() -> None:
-    """The fake's defaults (SIM_TKOFF_SPOOL 0, ``ground_release_m_s`` 0): the motors follow the throttle at once."""
+def test_the_motor_start_is_on_by_default_the_pinned_contact_off() -> None:
+    """The fake's defaults: ArduCopter's arming delay and spool on (SIM_TKOFF_SPOOL 1: the autopilot's behaviour on
+    every vehicle), SITL's pinned contact off (``ground_release_m_s`` 0: SITL's physics, not an airframe's).
+    SIM_TKOFF_SPOOL 0 (the fake's former instant start) makes the motors follow the throttle at once."""
     assert PhysicsConfig().ground_release_m_s == 0.0
+    ap = ArduCopterSim(prearm_delay_s=0.0)
+    assert ap.params.get("SIM_TKOFF_SPOOL") == 1.0 and ap.params.view.spool_gate
     rows = _fly(0.0, 1600, seconds=1.0, spool=False)
     assert rows[5].motors_armed and rows[5].throttle_01 > 0.4

@@ -221,10 +221,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     # stop (RC_OVERRIDE_TIME) hand the channels back to it; 1 no receiver (the usual indoor lab): the channels then
     # have no signal and the radio failsafe acts
     ParamDef("SIM_RC_FAIL", 0, 0, 1, P_INT8),
-    # the fake's own: 1 = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as SITL and a
-    # real ArduCopter do it (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py); 0 (default, the fake's
-    # behaviour before): the motors follow the throttle at once
-    ParamDef("SIM_TKOFF_SPOOL", 0, 0, 1, P_INT8),
+    # the fake's own: 1 (default) = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as
+    # SITL and a real ArduCopter do it on every vehicle (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py);
+    # 0 = the fake's former instant start (the motors follow the throttle at once; no test needs it but the one
+    # comparing the two)
+    ParamDef("SIM_TKOFF_SPOOL", 1, 0, 1, P_INT8),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
     # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
