@@ -1644,6 +1644,12 @@ class ArduCopterSim:
         if self._t.spooling:
             if st.on_ground:
                 self._spool_gate()
+                if self._t.spooling and self.mode != _ACRO and self.mode != _STABILIZE:
+                    # not spooled up yet: ArduCopter relaxes the altitude controller (``relax_z_controller``: the
+                    # MotorStopped state, the take-off's wait for THROTTLE_UNLIMITED), so no climb target and no
+                    # integral wind up behind the stopped or ramping motors (compare.py: 3.8 m/s, 14 cm overshoot)
+                    full = self._full_state(st)
+                    self._c.z_tgt_m, self._c.vz_tgt_m_s, self._c.velz_i = full.p_enu_m[2], 0.0, 0.0
             else:  # off the ground (armed in the air: a start "as if it had been hovering"): nothing to spool
                 self._t.spooling = False
 
