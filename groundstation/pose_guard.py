@@ -18,9 +18,10 @@ over after ``mocap_timeout_s`` if no pose is accepted meanwhile.
   Hz) resets the candidate with each accepted pose, so no train of forged frames latches while it runs.
 * **Old**: captured at or before the last accepted pose (a replayed / stale frame): rejected, not latched.
 * **Frozen**: bit-identical position and attitude for longer than ``frozen_s`` of *airborne* time once the pose
-  has changed in the air, or ``frozen_takeoff_s`` from take-off while it has not (a flying vehicle's pose always
-  changes in the last bits; a rounded, filtered or replayed stream repeats the pose while the vehicle sits, and
-  keeps repeating it while the motors spool up: issue 14). Time on the ground does not count. Not latched: the
+  has changed in the air ``LIFTED_M`` above its last height on the ground, or ``frozen_takeoff_s`` while it has not
+  (a rounded stream's last digits flip on a vehicle that still sits while its motors spool up; a flying vehicle's
+  pose always changes in the last bits; a rounded, filtered or replayed stream repeats the pose while the vehicle
+  sits, and keeps repeating it while the motors spool up: issue 14). Time on the ground does not count. Not latched: the
   pose is accepted again as soon as it moves (and passes the gates).
 
 The gate arithmetic is one plain function, ``_gate``, compiled by numba where it is installed (``GS_NO_JIT``:
@@ -98,6 +99,12 @@ _OK = PoseVerdict.OK
 _Z3: Vec3 = (0.0, 0.0, 0.0)
 
 
+# how far above its last height on the ground a changed pose must be for the vehicle to count as moved in the air
+# (then ``frozen_s`` applies; before, ``frozen_takeoff_s`` since the last change): above a rounded stream's digit
+# flips and a mocap's noise on a vehicle that sits, below any climb's first tick, m
+LIFTED_M = 0.01
+
+
 class PoseGuard:
     """Has memory (the last accepted pose, the jump candidate, the latch): one per vehicle body, fed on the loop
     thread."""
@@ -112,7 +119,8 @@ class PoseGuard:
         self._v: Vec3 = _Z3
         self._same_since = math.nan  # mocap time the current value was first seen in the air
         self._raw: tuple[Vec3, Quat] | None = None
-        self._moved_in_air = False  # the pose changed since take-off
+        self._moved_in_air = False  # the pose changed in the air since take-off, the vehicle up off the ground
+        self._z_ground = math.nan  # the last height accepted on the ground, m (ENU)
         # the jump candidate: consecutive outliers consistent with each other (count, first time, last pose)
         self._n_out = 0
         self._t_out0 = math.nan
@@ -146,7 +154,11 @@ class PoseGuard:
                                                          self._kc)
                 except TypeError:  # not the compiled signature's types (a list, an int): the same in CPython
                     inside, err, ang, dt, v = _gate(t_s, p_m, q_wxyz, t_last, self._p, self._v, self._q, self._kc)
-                self._raw, self._same_since, self._moved_in_air = raw, t_s, True
+                # a changed pose counts as moved in the air only LIFTED_M above the ground: a rounded stream's
+                # last-digit flips while the motors spool up (ArduCopter: 2 s arming delay, then the ramp) do not
+                self._raw, self._same_since = raw, t_s
+                # (never seen on the ground, NaN: a start in the air, where any change counts)
+                self._moved_in_air = self._moved_in_air or not p_m[2] - self._z_ground <= LIFTED_M
                 if inside:
                     self._n_out = 0
                     self._v, self._t, self._p, self._q = v, t_s, p_m, q_wxyz
@@ -162,6 +174,7 @@ class PoseGuard:
             self._n_out = 0
             self._moved_in_air = False
             self._raw, self._same_since = raw, t_s  # time on the ground does not count as frozen
+            self._z_ground = p_m[2]
             self._accept(t_s, p_m, q_wxyz)
             return _OK
         if self.latched:

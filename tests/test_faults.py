@@ -266,11 +266,6 @@ def test_frozen_pose(tmp_path: Path) -> None:
     print(f"\nfrozen pose: down and disarmed {t_land:.2f} s after the fault")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "station bug exposed by the fake's ArduCopter motor start (s9-spool): between the take-off command and the "
-    "lift-off the spool-up ramp keeps the vehicle on the ground ~0.3 s; the rounded pose changes once there "
-    "(PoseGuard counts that as 'moved in the air') and then repeats for > frozen_s: 'vehicle pose frozen for "
-    "0.11 s in the air' (groundstation/pose_guard.py, not fixed here)"))
 def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Path) -> None:
     """Issue 14 (1): a mocap that repeats the identical pose while the vehicle sits (here: rounded to 0.1 mm and
     1e-4, as a rounded or filtered SDK stream; SITL) for 8 s, then a take-off. Before: the first airborne frame was
