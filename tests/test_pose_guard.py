@@ -116,6 +116,24 @@ def test_identical_pose_at_rest_then_take_off_is_not_frozen() -> None:
         assert g.check(t0 + 0.01 * i, (0.0, 0.0, z), Q0, True) is PoseVerdict.OK, i
 
 
+def test_a_rounded_pose_flipping_a_digit_while_the_motors_spool_up_is_not_frozen() -> None:
+    """A rounded stream (0.1 mm) on a vehicle that still sits after the take-off command (ArduCopter's 2 s arming
+    delay and spool-up): its last digit flips now and then, then repeats. Before, the first flip counted as "moved in
+    the air", so the next 0.1 s of the same pose was "frozen in the air" and a blind landing followed."""
+    g = PoseGuard(PoseGuardConfig(frozen_s=0.1, frozen_takeoff_s=2.5))
+    p, p_flip = (0.0, 0.0, 0.0500), (0.0, 0.0, 0.0501)
+    for i in range(100):
+        assert g.check(0.01 * i, p, Q0, False) is PoseVerdict.OK
+    for i in range(250):  # 2.5 s spooling on the ground: a flip every 0.5 s, identical between
+        pose = p_flip if i % 50 == 25 else p
+        assert g.check(1.0 + 0.01 * i, pose, Q0, True) is PoseVerdict.OK, i
+    for i in range(100):  # lift-off: it rises, then a freeze in the air is caught after frozen_s
+        assert g.check(3.5 + 0.01 * i, (0.0, 0.0, 0.05 + 0.003 * (i + 1)), Q0, True) is PoseVerdict.OK, i
+    up = (0.0, 0.0, 0.05 + 0.003 * 100)
+    verdicts = [g.check(4.5 + 0.01 * k, up, Q0, True) for k in range(1, 20)]
+    assert verdicts[:9] == [PoseVerdict.OK] * 9 and set(verdicts[11:]) == {PoseVerdict.FROZEN}
+
+
 def test_a_stream_frozen_in_the_air_is_still_detected() -> None:
     g = PoseGuard(PoseGuardConfig(frozen_s=0.1))
     for i in range(100):
