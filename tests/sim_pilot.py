@@ -19,11 +19,6 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.mocap import wire
-from groundstation.sim.autopilot import ARMING_DELAY_S, PARAM_DEFS
-
-# ArduCopter's motor start after arming (the fake's default, as SITL's: ``ArduCopterSim._spool_gate``): motors
-# stopped for ARMING_DELAY_S, then MOT_SPOOL_TIME (its default) spinning up to ground idle; the throttle then ramps
-MOTOR_START_S = ARMING_DELAY_S + next(d.default for d in PARAM_DEFS if d.name == "MOT_SPOOL_TIME")
 
 UINT16_MAX = 65535
 
@@ -108,11 +103,6 @@ class SimPilot:
 
     def run_for(self, seconds: float, rate_hz: float = 100.0) -> None:
         self.step(max(1, int(round(seconds * rate_hz))))
-
-    def wait_motor_start(self) -> None:
-        """After arming, wait as a pilot of a real ArduCopter does until the motors spin at ground idle
-        (``MOTOR_START_S``): a throttle given earlier is ignored, then ramped."""
-        self.run_for(MOTOR_START_S)
 
     def _one_frame(self) -> None:
         data = self.mocap_sock.recv(65535)  # raises socket.timeout when the sim is stuck

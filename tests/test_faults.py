@@ -24,7 +24,6 @@ from groundstation.faults.proxy import LinkFault, LinkFaultKind, MocapFault, Moc
 from groundstation.faults.rig import FaultRig
 from groundstation.lockstep_harness import RigConfig
 from groundstation.settings import SafetySettings
-from groundstation.sim.autopilot import ARMING_DELAY_S, PARAM_DEFS
 from groundstation.sim.config import ArmKind, PhysicsConfig
 from groundstation.sim.interface import PhysicsState
 from groundstation.sim.mocap_stream import MocapStreamConfig
@@ -38,9 +37,6 @@ OVERRIDES: dict[str, Any] = {
     "loop": {"rate_hz": 50.0},
 }
 FENCE = SafetySettings()
-
-# ArduCopter's motor start after arming: the arming delay, then MOT_SPOOL_TIME (its default) to ground idle
-MOTOR_START_S = ARMING_DELAY_S + next(d.default for d in PARAM_DEFS if d.name == "MOT_SPOOL_TIME")
 
 
 def tilt_rad(q: tuple[float, float, float, float]) -> float:
@@ -270,19 +266,17 @@ def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Pa
     """Issue 14 (1): a mocap that repeats the identical pose while the vehicle sits (here: rounded to 0.1 mm and
     1e-4, as a rounded or filtered SDK stream; SITL) for 8 s, then a take-off. Before: the first airborne frame was
     "frozen for 8 s", mocap_lost fired just after take-off and a blind landing followed. The rounding lasts through
-    the lift-off (11 s from the start of the fault, plus the motor start), not through the hover: the noise-free
-    simulated hover can hold still within 0.1 mm long enough to repeat a rounded pose for 0.1 s in the air, which
-    no flying vehicle does, and there the frozen check rightly flags it."""
+    the lift-off (11 s from the start of the fault), not through the hover: the noise-free simulated hover can hold
+    still within 0.1 mm long enough to repeat a rounded pose for 0.1 s in the air, which no flying vehicle does, and
+    there the frozen check rightly flags it."""
 
     async def script(rig: FaultRig, watch: Watch) -> list[Snapshot]:
         await rig.hold_when(lambda s: s.supervisor.state is S.READY, max_sim_s=20.0)
-        rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 11.0 + MOTOR_START_S, quantum_m=1e-4))
+        rig.mocap.inject(MocapFault(MocapFaultKind.ROUNDED, 11.0, quantum_m=1e-4))
         rig.release()
         await rig.wait_sim(8.0)
         rig.release()
         assert (await rig.call(ca.Arm())).ok
-        await rig.wait_sim(MOTOR_START_S)  # the motors at ground idle (ArduCopter's arming delay and spool)
-        rig.release()
         assert (await rig.call(ca.Takeoff(ALT_M, 0.5))).ok
         ok = await rig.run_until(lambda s: s.com is not None and abs(s.com.p_m[2] - ALT_M) < 0.05
                                  and s.trajectory.t_s > 4.0, max_sim_s=15.0)
@@ -293,7 +287,7 @@ def test_a_rounded_pose_repeated_at_rest_does_not_fail_the_take_off(tmp_path: Pa
 
     watch, log, _ = fly(tmp_path, script)
     assert not [x for x in log if x.supervisor.failsafe is not Failsafe.NONE], events_text(log)
-    assert "frozen" not in events_text(log), events_text(log)[-1500:]
+    assert "frozen" not in events_text(log)
     assert log[-1].supervisor.state is S.FLYING and abs(watch.truths[-1].p_enu_m[2] - ALT_M) < 0.1
 
 

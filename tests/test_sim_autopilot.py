@@ -11,7 +11,6 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.sim.autopilot import (
-    ARMING_DELAY_S,
     ArduCopterSim,
     Mode,
     ParamError,
@@ -380,17 +379,11 @@ def test_alt_hold_climb_rate_around_mid_stick() -> None:
     h.mode(Mode.ALT_HOLD)
     h.rc(1500, 1500, 1515, 1500)
     assert h.arm() == mavlink2.MAV_RESULT_ACCEPTED
-    for _ in range(int(round((ARMING_DELAY_S + h.ap.params.get("MOT_SPOOL_TIME")) / DT)) + 1):  # motors start
-        h.rc(1500, 1500, 1515, 1500)  # (the pilot's stream goes on)
-        h.tick()
-    assert h.ap.armed and h.ap.flight.throttle_01 == 0.0  # landed, stick at mid: ground idle
+    h.tick(10)
+    assert h.ap.flight.throttle_01 == 0.0  # landed, stick at mid: ground idle
     hover = h.ap.params.get("MOT_THST_HOVER")
     h.rc(1500, 1500, 2000, 1500)  # full up: PILOT_SPEED_UP
-    h.tick(2)  # (the ramp starts from 0 at the first pass asking for throttle)
-    assert 0.0 < h.ap.flight.throttle_01 < hover  # the spool-up ramp (1 / MOT_SPOOL_TIME per second)
-    for _ in range(int(round(h.ap.params.get("MOT_SPOOL_TIME") / DT))):
-        h.rc(1500, 1500, 2000, 1500)
-        h.tick()
+    h.tick(1)
     assert h.ap.flight.throttle_01 > hover + 0.05  # takes off
     h.state = flying()
     h.tick()

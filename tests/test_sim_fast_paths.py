@@ -103,7 +103,6 @@ def _scripted_flight(fast: bool, rc_fail: int = 1) -> tuple[list[bytes], list[tu
         assert p.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 40_000) == 0
         assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-        p.wait_motor_start()  # ArduCopter's arming delay and spool
         p.rc[2] = 1600
         p.run_for(1.2)
         p.rc[2] = 1515

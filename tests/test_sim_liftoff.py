@@ -5,9 +5,9 @@ Measured on SITL (its dataflash log, a ground-station take-off in ACRO and in GU
 MOT_SPOOL_TIME (0.5 s), the throttle output then ramps up at 1/MOT_SPOOL_TIME per second; with the thrust above
 the weight the position stays pinned while an upward velocity builds (SIM_Aircraft's ground contact), and the
 vehicle leaves at ~1.2-1.25 m/s (1 mm per 1200 Hz physics step). The autopilot and the physics are driven here
-directly, pass by pass (400 Hz), as the vehicle's loop drives them. The arming delay and the spool are the fake's
-default (SIM_TKOFF_SPOOL 1: ArduCopter does them on every vehicle); the pinned contact is SITL's physics, opt-in
-(``PhysicsConfig.ground_release_m_s`` = ``SITL_GROUND_RELEASE_M_S``).
+directly, pass by pass (400 Hz), as the vehicle's loop drives them. Both are opt-in (SIM_TKOFF_SPOOL 1,
+``PhysicsConfig.ground_release_m_s`` = ``SITL_GROUND_RELEASE_M_S``): the fake's other tests fly its former
+climb-at-once take-off.
 """
 
 from __future__ import annotations
@@ -40,10 +40,8 @@ class _Sink:
         self.buf += bytes(b)
 
 
-def _fly(release_m_s: float, thr_pwm: int, seconds: float = 5.0, spool: bool = True,
-         mode: Mode = Mode.ACRO) -> list[_Row]:
-    """Arm in ``mode`` (ACRO: trainer off), throttle stick to ``thr_pwm`` at once, fly ``seconds``: one row per
-    pass."""
+def _fly(release_m_s: float, thr_pwm: int, seconds: float = 5.0, spool: bool = True) -> list[_Row]:
+    """Arm in ACRO (trainer off), throttle stick to ``thr_pwm`` at once, fly ``seconds``: one row per pass."""
     cfg = PhysicsConfig(ground_release_m_s=release_m_s)
     ph = QuadArmPhysics(cfg)
     ap = ArduCopterSim((("ACRO_TRAINER", 0.0), ("SIM_RC_FAIL", 1.0), ("SIM_TKOFF_SPOOL", float(spool))),
@@ -66,7 +64,7 @@ def _fly(release_m_s: float, thr_pwm: int, seconds: float = 5.0, spool: bool = T
 
     run_pass()
     send(gcs.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
-    send(gcs.set_mode_encode(1, 1, int(mode)))
+    send(gcs.set_mode_encode(1, 1, int(Mode.ACRO)))
     send(gcs.rc_channels_override_encode(1, 1, 1500, 1500, 1000, 1500, U, U, U, U))
     for _ in range(20):
         run_pass()
@@ -121,22 +119,8 @@ def test_an_ordinary_contact_climbs_away_slowly() -> None:
     assert off is not None and off.vz_m_s < 0.5, off
 
 
-def test_the_motor_start_is_on_by_default_the_pinned_contact_off() -> None:
-    """The fake's defaults: ArduCopter's arming delay and spool on (SIM_TKOFF_SPOOL 1: the autopilot's behaviour on
-    every vehicle), SITL's pinned contact off (``ground_release_m_s`` 0: SITL's physics, not an airframe's).
-    SIM_TKOFF_SPOOL 0 (the fake's former instant start) makes the motors follow the throttle at once."""
+def test_both_are_off_by_default() -> None:
+    """The fake's defaults (SIM_TKOFF_SPOOL 0, ``ground_release_m_s`` 0): the motors follow the throttle at once."""
     assert PhysicsConfig().ground_release_m_s == 0.0
-    ap = ArduCopterSim(prearm_delay_s=0.0)
-    assert ap.params.get("SIM_TKOFF_SPOOL") == 1.0 and ap.params.view.spool_gate
     rows = _fly(0.0, 1600, seconds=1.0, spool=False)
     assert rows[5].motors_armed and rows[5].throttle_01 > 0.4
-
-
-def test_alt_hold_climbs_at_pilot_speed_up_after_the_motor_start() -> None:
-    """ALT_HOLD, full stick from the arming on: ArduCopter relaxes the altitude controller until the motors are
-    spooled up, so the climb starts from rest at PILOT_SPEED_UP (2.5 m/s). Before (the target climbing and the
-    integral winding up behind the stopped motors) the fake shot up at 3.8 m/s (compare.py)."""
-    rows = _fly(0.0, 2000, seconds=5.0, mode=Mode.ALT_HOLD)
-    off = _liftoff(rows)
-    assert off is not None and off.t_s > ARMING_DELAY_S, off
-    assert max(r.vz_m_s for r in rows) < 2.5 * 1.1, max(r.vz_m_s for r in rows)

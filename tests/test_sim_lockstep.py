@@ -48,7 +48,6 @@ def sim(params: tuple[tuple[str, float], ...] = (("ACRO_TRAINER", 0),), seed: in
 def takeoff(p: SimPilot, climb_s: float = 1.0, pwm: int = 1600) -> None:
     assert p.set_mode(Mode.ACRO) == mavlink2.MAV_RESULT_ACCEPTED
     assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-    p.wait_motor_start()  # ArduCopter's arming delay and spool to ground idle
     p.rc[2] = pwm
     p.run_for(climb_s)
     p.rc[2] = HOVER_PWM
@@ -377,7 +376,6 @@ def test_alt_hold_climbs_on_stick_and_holds_at_mid_stabilize_leans_to_angle_max(
         assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
         p.rc[2] = HOVER_PWM  # ALT_HOLD arms with the throttle in the mid band
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-        p.wait_motor_start()
         p.rc[2] = 1900  # climb rate = PILOT_SPEED_UP x (897 - 600) / 400 = 1.86 m/s
         p.run_for(1.5)
         st = v.latest_state
@@ -398,7 +396,6 @@ def test_guided_nogps_set_attitude_target_flies_and_times_out_level() -> None:
         p.overriding = False  # no RC at all: SET_ATTITUDE_TARGET only
         assert p.set_mode(Mode.GUIDED_NOGPS) == mavlink2.MAV_RESULT_ACCEPTED
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-        p.wait_motor_start()
         mask = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
         for _ in range(100):  # 1 s of body rates 0 and thrust 0.5 > MOT_THST_HOVER (0.41): climbs
             p.send(p.mav.set_attitude_target_encode(0, 1, 1, mask, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.5))
@@ -423,7 +420,6 @@ def test_alt_hold_stops_a_full_stick_climb_where_its_target_stops() -> None:
         assert p.set_mode(Mode.ALT_HOLD) == mavlink2.MAV_RESULT_ACCEPTED
         p.rc[2] = 1000
         assert p.arm() == mavlink2.MAV_RESULT_ACCEPTED
-        p.wait_motor_start()
         p.rc[2] = 2000
         hover = v.autopilot.params.get("MOT_THST_HOVER")
         thr: list[float] = []

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import socket
 import struct
-import sys
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -22,13 +20,7 @@ from groundstation.sim.mavlink_fast import FramePacker
 from groundstation.sim.mocap_stream import MocapStreamConfig
 from groundstation.sim.vehicle import SimVehicle, SimVehicleConfig
 
-sys.path.insert(0, str(Path(__file__).parent))
-from sim_pilot import MOTOR_START_S  # noqa: E402
-
-ARM_FRAME = 30
-# the throttle goes up once ArduCopter's arming delay and spool to ground idle are over (100 Hz frames)
-THROTTLE_FRAME = ARM_FRAME + 10 + int(round(MOTOR_START_S * 100))
-FRAMES = THROTTLE_FRAME + 120
+FRAMES = 160
 
 
 class _Sink:
@@ -71,12 +63,12 @@ def _fly(gaps_s: tuple[float, ...]) -> tuple[list[bytes], tuple[object, ...], ob
             data = mocap.recv(65535)
             frames.append(data)
             t_us = struct.unpack_from("<Q", data, 12)[0]
-            thr, yaw = (1000, 1500) if n < THROTTLE_FRAME else (1580 + (n % 7) * 5, 1460 + (n % 11) * 8)
+            thr, yaw = (1000, 1500) if n < 40 else (1580 + (n % 7) * 5, 1460 + (n % 11) * 8)
             out.sendto(fast(rc, 1, 1, 1500, 1500, thr, yaw, 0, 1500, 1000, 0, *(0,) * 10), addr)
             if n == 10:
                 out.sendto(slow(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1, 1, 0, 0, 0, 0, 0)),
                            addr)
-            if n == ARM_FRAME:
+            if n == 30:
                 out.sendto(slow(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
                                                         0, 0, 0)), addr)
             if n % 9 == 4:  # a datagram that is neither hot nor the ack between the two

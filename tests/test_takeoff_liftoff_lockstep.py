@@ -48,8 +48,8 @@ def _takeoff(backend: str, hover_error: float = 1.0) -> dict[str, float]:
     async def body() -> dict[str, float]:
         cfg = lab_rig_config(3, None, with_load=False, settings_extra={"link": {"backend": backend}},
                              wall_limit_s=90.0)
-        # SITL's contact (the arming delay and the spool are the fake's default, SIM_TKOFF_SPOOL 1)
-        cfg = replace(cfg, physics=replace(cfg.physics, ground_release_m_s=SITL_GROUND_RELEASE_M_S))
+        cfg = replace(cfg, physics=replace(cfg.physics, ground_release_m_s=SITL_GROUND_RELEASE_M_S),  # SITL's contact
+                      sim_params=cfg.sim_params + (("SIM_TKOFF_SPOOL", 1.0),))  # ArduCopter's arming delay, spool
         if hover_error != 1.0:
             hover = dict(boot_params(cfg.physics))["MOT_THST_HOVER"]
             cfg = replace(cfg, sim_params=cfg.sim_params + (("MOT_THST_HOVER", round(hover * hover_error, 4)),))

@@ -223,11 +223,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = tuple([
     # stop (RC_OVERRIDE_TIME) hand the channels back to it; 1 no receiver (the usual indoor lab): the channels then
     # have no signal and the radio failsafe acts
     ParamDef("SIM_RC_FAIL", 0, 0, 1, P_INT8),
-    # the fake's own: 1 (default) = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as
-    # SITL and a real ArduCopter do it on every vehicle (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py);
-    # 0 = the fake's former instant start (the motors follow the throttle at once; no test needs it but the one
-    # comparing the two)
-    ParamDef("SIM_TKOFF_SPOOL", 1, 0, 1, P_INT8),
+    # the fake's own: 1 = ArduCopter's motor start after arming (the 2 s arming delay, MOT_SPOOL_TIME), as SITL and a
+    # real ArduCopter do it (``ArduCopterSim._spool_gate``, tests/test_sim_liftoff.py); 0 (default, the fake's
+    # behaviour before): the motors follow the throttle at once
+    ParamDef("SIM_TKOFF_SPOOL", 0, 0, 1, P_INT8),
     ParamDef("SERVO6_FUNCTION", 56, 0, 200, P_INT16),  # RCIN6 passthrough: arm joint
     ParamDef("SERVO7_FUNCTION", 57, 0, 200, P_INT16),  # RCIN7 passthrough: gripper
     # output limits (ArduPilot's SERVOn_MIN/MAX, defaults 1100/1900 us); the vehicle's param file (boot_params)
@@ -1608,12 +1607,6 @@ class ArduCopterSim:
         if self._t.spooling:
             if st.on_ground:
                 self._spool_gate()
-                if self._t.spooling and self.mode != _ACRO and self.mode != _STABILIZE:
-                    # not spooled up yet: ArduCopter relaxes the altitude controller (``relax_z_controller``: the
-                    # MotorStopped state, the take-off's wait for THROTTLE_UNLIMITED), so no climb target and no
-                    # integral wind up behind the stopped or ramping motors (compare.py: 3.8 m/s, 14 cm overshoot)
-                    full = self._full_state(st)
-                    self._c.z_tgt_m, self._c.vz_tgt_m_s, self._c.velz_i = full.p_enu_m[2], 0.0, 0.0
             else:  # off the ground (armed in the air: a start "as if it had been hovering"): nothing to spool
                 self._t.spooling = False
 
